@@ -1,0 +1,37 @@
+"""fpem: the First-Principle based Engine Model of a gasoline engine.
+
+The reduced crank-rod-piston dynamics of Yar's thesis (chapters 3 and 4), for any planar
+engine layout, with engine definitions in TOML (see CONVENTIONS.md and the README).
+"""
+
+from .definition import (
+    Crankshaft,
+    Cylinder,
+    Engine,
+    EngineDefinitionError,
+    Piston,
+    Rod,
+    engine_from_dict,
+    load_engine,
+)
+from .mechanism import (
+    ControlAffine,
+    JointReactions,
+    Kinematics,
+    control_affine,
+    crank_acceleration,
+    effective_inertia,
+    joint_reactions,
+    kinematics,
+    kinetic_energy,
+    piston_position,
+)
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "Crankshaft", "Cylinder", "Engine", "EngineDefinitionError", "Piston", "Rod",
+    "engine_from_dict", "load_engine",
+    "ControlAffine", "JointReactions", "Kinematics", "control_affine", "crank_acceleration",
+    "effective_inertia", "joint_reactions", "kinematics", "kinetic_energy", "piston_position",
+]

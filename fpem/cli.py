@@ -1,0 +1,124 @@
+"""The ``fpem`` command line: validate, generate, simulate, derive.
+
+Every sub-command loads its engine through :func:`fpem.load_engine`; a bad definition or
+argument prints one line naming the file and key and exits 2, without a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from .definition import EngineDefinitionError
+
+__all__ = ["main", "default_engine_path", "engines_dir", "UsageError"]
+
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+
+
+class UsageError(Exception):
+    """Bad command-line input: printed as ``fpem: error: ...`` with exit status 2."""
+
+
+def repo_root() -> Path:
+    """The checkout this package lives in (models/ sits beside fpem/)."""
+    return Path(__file__).resolve().parent.parent
+
+
+def engines_dir() -> Path:
+    """``models/engines`` of the current directory if it exists, else of the checkout."""
+    local = Path("models/engines")
+    return local if local.is_dir() else repo_root() / "models" / "engines"
+
+
+def default_engine_path() -> Path:
+    return engines_dir() / "thesis_i4.toml"
+
+
+def _cmd_validate(args) -> int:
+    from . import validation
+    if args.all and args.engine:
+        raise UsageError("--engine and --all exclude each other")
+    paths = sorted(engines_dir().glob("*.toml")) if args.all else \
+        [Path(args.engine) if args.engine else default_engine_path()]
+    if not paths:
+        raise UsageError(f"no engine definitions in {engines_dir()}")
+    return validation.run_cli(paths, Path(args.out))
+
+
+def _cmd_generate(args) -> int:
+    from . import modelfiles
+    from .definition import load_engine
+    engine = load_engine(args.file)
+    out = Path(args.out) if args.out else None
+    written = modelfiles.generate(engine, out_dir=out, stem=Path(args.file).stem)
+    for path in written:
+        print(f"wrote {path}")
+    return EXIT_OK
+
+
+def _cmd_simulate(args) -> int:
+    from . import scenarios
+    return scenarios.run_cli(args)
+
+
+def _cmd_derive(args) -> int:
+    from . import symbolic
+    from .definition import load_engine
+    engine = load_engine(args.file)
+    text = symbolic.export(engine, fmt=args.format)
+    if args.out:
+        Path(args.out).write_text(text, encoding="utf-8")
+        print(f"wrote {args.out}")
+    else:
+        print(text)
+    return EXIT_OK
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="fpem", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True)
+
+    v = sub.add_parser("validate", help="cross-validate the FPEM against Pinocchio and MuJoCo")
+    v.add_argument("--engine", metavar="FILE", help="engine definition (default: thesis_i4)")
+    v.add_argument("--all", action="store_true", help="every engine in models/engines/")
+    v.add_argument("--out", metavar="DIR", default="reports/validation",
+                   help="report folder (default: reports/validation)")
+    v.set_defaults(func=_cmd_validate)
+
+    g = sub.add_parser("generate", help="write URDF and MJCF for an engine definition")
+    g.add_argument("file", metavar="FILE")
+    g.add_argument("--out", metavar="DIR", help="folder (default: models/urdf and models/mjcf)")
+    g.set_defaults(func=_cmd_generate)
+
+    s = sub.add_parser("simulate", help="run a whole-engine scenario")
+    s.add_argument("--scenario", metavar="NAME")
+    s.add_argument("--list", action="store_true", help="print the scenario names")
+    s.add_argument("--engine", metavar="FILE")
+    s.add_argument("--out", metavar="DIR")
+    s.set_defaults(func=_cmd_simulate)
+
+    d = sub.add_parser("derive", help="print the symbolic f, g_tau, g_b of an engine")
+    d.add_argument("file", metavar="FILE")
+    d.add_argument("--format", choices=["text", "latex"], default="text")
+    d.add_argument("--out", metavar="FILE")
+    d.set_defaults(func=_cmd_derive)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except (EngineDefinitionError, UsageError) as exc:
+        print(f"fpem: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("fpem: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

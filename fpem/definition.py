@@ -1,0 +1,636 @@
+"""Engine definitions: the TOML format of CONVENTIONS.md, loaded into frozen dataclasses.
+
+An engine file is read once, validated against :data:`SCHEMA`, and turned into an
+:class:`Engine`.  Every error is an :class:`EngineDefinitionError` whose message names
+the file and the dotted key (``cylinder[2].rod.length``) and, for a misspelt key, the
+nearest valid one.
+
+Sections later issues add (``[combustion]``, ``[intake]``, ...) register their keys in
+:data:`SCHEMA` through :func:`register_section`; they are validated the same way and
+kept on :attr:`Engine.sections` as plain frozen mappings for the subsystem that owns them.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import re
+import tomllib
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any, Callable, Mapping
+
+import numpy as np
+
+__all__ = [
+    "EngineDefinitionError",
+    "Crankshaft",
+    "Rod",
+    "Piston",
+    "Cylinder",
+    "Engine",
+    "load_engine",
+    "engine_from_dict",
+    "register_section",
+    "SCHEMA",
+]
+
+SCHEMA_VERSION = 1
+_NAME_RE = re.compile(r"^[a-z0-9]+(-[a-z0-9]+)*$")
+
+
+class EngineDefinitionError(ValueError):
+    """Invalid engine definition.  ``str(err)`` is ``"<file>: <key>: <problem>"``."""
+
+    def __init__(self, source: str, key: str, problem: str):
+        self.source = source
+        self.key = key
+        self.problem = problem
+        super().__init__(f"{source}: {key}: {problem}" if key else f"{source}: {problem}")
+
+
+# --------------------------------------------------------------------------- schema
+
+@dataclass(frozen=True)
+class Key:
+    """One key of the format: its kind, whether it is required and its constraint."""
+
+    kind: str                     # "float", "int", "str", "bool", "int_list", "float_list", "str_map"
+    required: bool = False
+    default: Any = None
+    positive: bool = False        # strictly > 0
+    nonnegative: bool = False     # >= 0
+    doc: str = ""
+    check: Callable[[Any], str | None] | None = None   # returns a problem or None
+
+
+def _f(doc: str, **kw) -> Key:
+    return Key("float", doc=doc, **kw)
+
+
+_ROD_KEYS = {
+    "length": _f("m, big-end to small-end centres (thesis l_2, l_i)", positive=True),
+    "mass": _f("kg (thesis m_2, m_i)", positive=True),
+    "com_from_big_end": _f("m, CoM distance from the big end; default length/2", nonnegative=True),
+    "inertia": _f("kg m^2 about the CoM, about z; default mass*length^2/12 (thesis J_2, J_i)",
+                  positive=True),
+}
+_PISTON_KEYS = {
+    "mass": _f("kg, piston with pin and rings (thesis m_3, m_si)", positive=True),
+    "bore": _f("m", positive=True),
+    "pin_offset": _f("m, piston axis offset along +y of the cylinder frame", default=0.0),
+}
+
+#: The format: section name -> key name -> :class:`Key`.  ``None`` marks the top level.
+SCHEMA: dict[str | None, dict[str, Key]] = {
+    None: {
+        "schema": Key("int", required=True, doc="format version, 1"),
+        "name": Key("str", required=True, doc="identifier: lower case, digits, '-'"),
+        "title": Key("str", required=True, doc="human-readable title"),
+        "firing_order": Key("int_list", doc="permutation of 1..N"),
+    },
+    "crankshaft": {
+        "radius": _f("m, crank throw (thesis l_c, l_1)", required=True, positive=True),
+        "inertia": _f("kg m^2 about the crank axis: crank, flywheel, all that turns with it",
+                      required=True, positive=True),
+        "mass": _f("kg, optional (model files, lumped chapter-3 model)", positive=True),
+        "com_radius": _f("m, CoM distance from the axis (chapter 3: radius/2)",
+                         default=0.0, nonnegative=True),
+    },
+    "rod": dict(_ROD_KEYS),
+    "piston": dict(_PISTON_KEYS),
+    "assumptions": {},   # free dotted keys -> reason strings, checked separately
+}
+_CYLINDER_KEYS = {
+    "throw_deg": _f("deg, crank-pin angle relative to cylinder 1's", required=True),
+    "bank_deg": _f("deg, direction of the cylinder axis in the x-y plane", default=0.0),
+    "axial_position": _f("m along z (model files only)", default=None),
+}
+_CORE_SECTIONS = {"crankshaft", "rod", "piston", "cylinder", "assumptions"}
+_SECTION_VALIDATORS: dict[str, Callable[[str, Mapping[str, Any]], None]] = {}
+
+
+def register_section(name: str, keys: Mapping[str, Key],
+                     validator: Callable[[str, Mapping[str, Any]], None] | None = None) -> None:
+    """Add an optional top-level section (``[combustion]``, ...) to the format.
+
+    ``validator(source, values)`` may raise :class:`EngineDefinitionError` for rules
+    that involve several keys; single-key rules belong in the :class:`Key`.
+    """
+    SCHEMA[name] = dict(keys)
+    if validator is not None:
+        _SECTION_VALIDATORS[name] = validator
+
+
+# --------------------------------------------------------------------------- dataclasses
+
+@dataclass(frozen=True)
+class Crankshaft:
+    """The crankshaft with everything that turns with it.
+
+    Attributes
+    ----------
+    radius : float
+        Crank throw, m (thesis ``l_c`` in chapter 4, ``l_1`` in chapter 3).
+    inertia : float
+        Moment of inertia about the crank axis, kg m^2 (includes ``mass*com_radius**2``).
+    mass : float or None
+        Mass, kg; only needed for model files and bearing forces.
+    com_radius : float
+        Distance of the centre of mass from the axis along cylinder 1's crank pin, m
+        (chapter 3, eq. 3.4: ``radius/2``).
+    """
+
+    radius: float
+    inertia: float
+    mass: float | None = None
+    com_radius: float = 0.0
+
+    @property
+    def inertia_about_com(self) -> float:
+        """Moment of inertia about the centre of mass, kg m^2 (thesis ``J_1`` of eq. 3.3b)."""
+        return self.inertia - (self.mass or 0.0) * self.com_radius ** 2
+
+
+@dataclass(frozen=True)
+class Rod:
+    """Connecting rod.
+
+    Attributes
+    ----------
+    length : float
+        Big-end to small-end centres, m (thesis ``l_2``; ``l_i`` in chapter 4).
+    mass : float
+        kg (thesis ``m_2``; ``m_i``).
+    com_from_big_end : float
+        Distance of the centre of mass from the big end, m.
+    inertia : float
+        Moment of inertia about the centre of mass, about z, kg m^2 (thesis ``J_2``; ``J_i``).
+    """
+
+    length: float
+    mass: float
+    com_from_big_end: float
+    inertia: float
+
+
+@dataclass(frozen=True)
+class Piston:
+    """Piston with pin and rings.
+
+    Attributes
+    ----------
+    mass : float
+        kg (thesis ``m_3``; ``m_si``).
+    bore : float
+        Cylinder bore, m.
+    pin_offset : float
+        Offset ``e`` of the piston axis from the crank axis along +y of the cylinder frame, m.
+    """
+
+    mass: float
+    bore: float
+    pin_offset: float = 0.0
+
+    @property
+    def area(self) -> float:
+        """Piston crown area ``A_p = pi bore^2 / 4``, m^2."""
+        return math.pi * self.bore ** 2 / 4.0
+
+
+@dataclass(frozen=True)
+class Cylinder:
+    """One cylinder: where its crank pin and axis are, and its rod and piston.
+
+    Attributes
+    ----------
+    index : int
+        1-based cylinder number.
+    throw_deg : float
+        Angle of its crank pin relative to cylinder 1's, deg.
+    bank_deg : float
+        Direction of its axis in the x-y plane, deg.
+    axial_position : float or None
+        Position along the crank axis z, m (model files only).
+    rod, piston : Rod, Piston
+    """
+
+    index: int
+    throw_deg: float
+    bank_deg: float
+    axial_position: float | None
+    rod: Rod
+    piston: Piston
+
+    @property
+    def throw(self) -> float:
+        """Crank-pin angle relative to cylinder 1's, rad."""
+        return math.radians(self.throw_deg)
+
+    @property
+    def bank(self) -> float:
+        """Direction of the cylinder axis, rad."""
+        return math.radians(self.bank_deg)
+
+    @property
+    def pin_phase(self) -> float:
+        """``throw - bank``: the crank-pin angle from this cylinder's axis is ``theta + pin_phase``."""
+        return self.throw - self.bank
+
+
+@dataclass(frozen=True)
+class CylinderArrays:
+    """Per-cylinder parameters as read-only arrays of shape ``(n_cylinders,)`` (vectorized math)."""
+
+    radius: float
+    rod_length: np.ndarray
+    rod_mass: np.ndarray
+    rod_com: np.ndarray          # com_from_big_end / length (dimensionless k)
+    rod_inertia: np.ndarray
+    piston_mass: np.ndarray
+    pin_offset: np.ndarray
+    bore: np.ndarray
+    piston_area: np.ndarray
+    pin_phase: np.ndarray        # throw - bank, rad
+    cos_phase: np.ndarray
+    sin_phase: np.ndarray
+    bank: np.ndarray
+    cos_bank: np.ndarray
+    sin_bank: np.ndarray
+    throw: np.ndarray
+
+
+@dataclass(frozen=True)
+class Engine:
+    """A validated engine definition (CONVENTIONS.md, ``schema = 1``).
+
+    Attributes
+    ----------
+    name, title : str
+    crankshaft : Crankshaft
+    cylinders : tuple of Cylinder
+        Cylinder 1 first.
+    firing_order : tuple of int or None
+        A permutation of ``1..n_cylinders``.
+    assumptions : mapping of str to str
+        Dotted key -> reason, for every value the source does not give.
+    sections : mapping of str to mapping
+        Validated optional sections (``combustion``, ``intake``, ...), defaults filled in.
+    source : str
+        File the definition came from (or ``"<dict>"``).
+    """
+
+    name: str
+    title: str
+    crankshaft: Crankshaft
+    cylinders: tuple[Cylinder, ...]
+    firing_order: tuple[int, ...] | None = None
+    assumptions: Mapping[str, str] = field(default_factory=dict, hash=False)
+    sections: Mapping[str, Mapping[str, Any]] = field(default_factory=dict, hash=False)
+    source: str = "<dict>"
+
+    @property
+    def n_cylinders(self) -> int:
+        return len(self.cylinders)
+
+    @cached_property
+    def arrays(self) -> CylinderArrays:
+        """Per-cylinder parameters as arrays, for the vectorized mechanism."""
+        def arr(values):
+            a = np.array(values, dtype=float)
+            a.setflags(write=False)
+            return a
+        cyl = self.cylinders
+        phase = arr([c.pin_phase for c in cyl])
+        bank = arr([c.bank for c in cyl])
+        return CylinderArrays(
+            radius=self.crankshaft.radius,
+            rod_length=arr([c.rod.length for c in cyl]),
+            rod_mass=arr([c.rod.mass for c in cyl]),
+            rod_com=arr([c.rod.com_from_big_end / c.rod.length for c in cyl]),
+            rod_inertia=arr([c.rod.inertia for c in cyl]),
+            piston_mass=arr([c.piston.mass for c in cyl]),
+            pin_offset=arr([c.piston.pin_offset for c in cyl]),
+            bore=arr([c.piston.bore for c in cyl]),
+            piston_area=arr([c.piston.area for c in cyl]),
+            pin_phase=phase, cos_phase=arr(np.cos(phase)), sin_phase=arr(np.sin(phase)),
+            bank=bank, cos_bank=arr(np.cos(bank)), sin_bank=arr(np.sin(bank)),
+            throw=arr([c.throw for c in cyl]),
+        )
+
+    def section(self, name: str) -> Mapping[str, Any]:
+        """The validated optional section ``name`` (``{}`` when the file has none)."""
+        return self.sections.get(name, MappingProxyType({}))
+
+    def with_changes(self, **changes) -> "Engine":
+        """A copy with crankshaft, rod or piston values changed, validated again.
+
+        ``engine.with_changes(rod={"length": 0.16}, crankshaft={"radius": 0.045})``
+        changes the defaults and every cylinder's value alike.
+        """
+        data = self.to_dict()
+        for section, values in changes.items():
+            if section in ("rod", "piston"):
+                data[section].update(values)
+                for c in data["cylinder"]:
+                    c.pop(section, None)
+            elif isinstance(values, Mapping):
+                data.setdefault(section, {}).update(values)
+            else:
+                data[section] = values
+        return engine_from_dict(data, source=f"{self.source} (modified)")
+
+    def to_dict(self) -> dict[str, Any]:
+        """The definition as a mapping of the file format (per-cylinder values explicit)."""
+        c0 = self.cylinders[0]
+        out: dict[str, Any] = {
+            "schema": SCHEMA_VERSION, "name": self.name, "title": self.title,
+            "crankshaft": {k: v for k, v in vars(self.crankshaft).items() if v is not None},
+            "rod": dict(vars(c0.rod)), "piston": dict(vars(c0.piston)),
+            "cylinder": [],
+        }
+        for c in self.cylinders:
+            entry: dict[str, Any] = {"throw_deg": c.throw_deg, "bank_deg": c.bank_deg,
+                                     "rod": dict(vars(c.rod)), "piston": dict(vars(c.piston))}
+            if c.axial_position is not None:
+                entry["axial_position"] = c.axial_position
+            out["cylinder"].append(entry)
+        if self.firing_order is not None:
+            out["firing_order"] = list(self.firing_order)
+        if self.assumptions:
+            out["assumptions"] = dict(self.assumptions)
+        for name, values in self.sections.items():
+            out[name] = _thaw(values)
+        return out
+
+
+def _thaw(value):
+    if isinstance(value, Mapping):
+        return {k: _thaw(v) for k, v in value.items()}
+    if isinstance(value, tuple):
+        return [_thaw(v) for v in value]
+    return value
+
+
+def _freeze(value):
+    if isinstance(value, Mapping):
+        return MappingProxyType({k: _freeze(v) for k, v in value.items()})
+    if isinstance(value, list):
+        return tuple(_freeze(v) for v in value)
+    return value
+
+
+# --------------------------------------------------------------------------- loading
+
+def load_engine(path: str | Path) -> Engine:
+    """Read and validate an engine definition file.
+
+    Parameters
+    ----------
+    path : str or Path
+        A TOML file in the format of CONVENTIONS.md.
+
+    Raises
+    ------
+    EngineDefinitionError
+        For a missing file, a TOML syntax error or any validation rule; the message names
+        the file and the key.
+    """
+    p = Path(path)
+    source = str(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise EngineDefinitionError(source, "", "no such file") from None
+    except OSError as exc:
+        raise EngineDefinitionError(source, "", f"cannot read: {exc.strerror}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise EngineDefinitionError(source, "", f"TOML syntax error: {exc}") from None
+    return engine_from_dict(data, source=source)
+
+
+def engine_from_dict(mapping: Mapping[str, Any], source: str = "<dict>") -> Engine:
+    """Validate a mapping in the schema of the TOML file and build an :class:`Engine`."""
+    if not isinstance(mapping, Mapping):
+        raise EngineDefinitionError(source, "", f"expected a table, got {type(mapping).__name__}")
+    v = _Validator(source)
+    top = v.table(mapping, "", SCHEMA[None],
+                  extra_sections=set(SCHEMA) - {None} | {"cylinder"})
+    if top["schema"] != SCHEMA_VERSION:
+        v.fail("schema", f"unsupported schema version {top['schema']!r}; this fpem reads "
+                         f"schema = {SCHEMA_VERSION}")
+    if not _NAME_RE.match(top["name"]):
+        v.fail("name", f"{top['name']!r} is not an identifier (lower case, digits, '-')")
+
+    for section in ("crankshaft", "rod", "piston"):
+        if section not in mapping:
+            v.fail(section, "missing required section")
+    crank_vals = v.table(v.sub(mapping, "crankshaft"), "crankshaft", SCHEMA["crankshaft"])
+    crank = Crankshaft(**crank_vals)
+    if crank.com_radius > 0 and crank.mass is None:
+        v.fail("crankshaft.mass", "required when crankshaft.com_radius > 0")
+    if crank.mass is not None and crank.inertia < crank.mass * crank.com_radius ** 2:
+        v.fail("crankshaft.inertia",
+               f"{crank.inertia:g} kg m^2 is below mass * com_radius^2 = "
+               f"{crank.mass * crank.com_radius ** 2:g} kg m^2 (inertia is about the crank axis)")
+
+    rod_default = v.table(v.sub(mapping, "rod"), "rod", _ROD_KEYS, fill_defaults=False)
+    piston_default = v.table(v.sub(mapping, "piston"), "piston", _PISTON_KEYS, fill_defaults=False)
+
+    cyl_list = mapping.get("cylinder")
+    if cyl_list is None:
+        v.fail("cylinder", "missing: at least one [[cylinder]] table is required")
+    if not isinstance(cyl_list, list) or not all(isinstance(c, Mapping) for c in cyl_list):
+        v.fail("cylinder", "must be an array of tables ([[cylinder]])")
+    if not cyl_list:
+        v.fail("cylinder", "at least one [[cylinder]] table is required")
+
+    cylinders = []
+    for i, c in enumerate(cyl_list, start=1):
+        ck = f"cylinder[{i}]"
+        cv = v.table(c, ck, _CYLINDER_KEYS, extra_sections={"rod", "piston"})
+        rod_vals = dict(rod_default)
+        rod_vals.update(v.table(v.sub(c, "rod", ck, optional=True), f"{ck}.rod", _ROD_KEYS,
+                                fill_defaults=False))
+        pis_vals = dict(piston_default)
+        pis_vals.update(v.table(v.sub(c, "piston", ck, optional=True), f"{ck}.piston",
+                                _PISTON_KEYS, fill_defaults=False))
+        for key in ("length", "mass"):
+            if key not in rod_vals:
+                v.fail(f"rod.{key}", f"missing required key (needed by {ck})")
+        for key in ("mass", "bore"):
+            if key not in pis_vals:
+                v.fail(f"piston.{key}", f"missing required key (needed by {ck})")
+        where_rod = f"{ck}.rod" if "rod" in c else "rod"
+        where_pis = f"{ck}.piston" if "piston" in c else "piston"
+        length = rod_vals["length"]
+        com = rod_vals.get("com_from_big_end", length / 2.0)
+        if com > length:
+            v.fail(f"{where_rod}.com_from_big_end",
+                   f"{com:g} m lies beyond the rod (length {length:g} m)")
+        rod = Rod(length=length, mass=rod_vals["mass"], com_from_big_end=com,
+                  inertia=rod_vals.get("inertia", rod_vals["mass"] * length ** 2 / 12.0))
+        piston = Piston(mass=pis_vals["mass"], bore=pis_vals["bore"],
+                        pin_offset=pis_vals.get("pin_offset", 0.0))
+        if rod.length <= crank.radius + abs(piston.pin_offset):
+            v.fail(f"{where_rod}.length",
+                   f"rod of {rod.length:g} m cannot reach: it must be longer than "
+                   f"crankshaft.radius + |pin_offset| = {crank.radius + abs(piston.pin_offset):g} m")
+        cylinders.append(Cylinder(index=i, throw_deg=cv["throw_deg"], bank_deg=cv["bank_deg"],
+                                  axial_position=cv["axial_position"], rod=rod, piston=piston))
+    if cylinders[0].throw_deg != 0.0:
+        v.fail("cylinder[1].throw_deg", "cylinder 1 is the reference: its throw_deg must be 0")
+    if cylinders[0].bank_deg != 0.0:
+        v.fail("cylinder[1].bank_deg",
+               "cylinder 1 defines the world x axis: its bank_deg must be 0 "
+               "(theta = 0 puts its crank pin on its axis); give the other banks relative to it")
+
+    firing = top.get("firing_order")
+    if firing is not None:
+        n = len(cylinders)
+        if sorted(firing) != list(range(1, n + 1)):
+            v.fail("firing_order", f"{list(firing)} is not a permutation of the cylinders 1..{n}")
+        firing = tuple(firing)
+
+    assumptions = mapping.get("assumptions", {})
+    if not isinstance(assumptions, Mapping):
+        v.fail("assumptions", "must be a table of dotted key = \"reason\"")
+    for key, reason in assumptions.items():
+        if not isinstance(reason, str) or not reason.strip():
+            v.fail(f"assumptions.{key}", "the reason must be a non-empty string")
+        if not _key_exists(mapping, key):
+            v.fail(f"assumptions.{key}", "names a value that is not in the file")
+
+    sections = {}
+    for name, keys in SCHEMA.items():
+        if name is None or name in _CORE_SECTIONS or name not in mapping:
+            continue
+        vals = v.table(v.sub(mapping, name), name, keys)
+        if name in _SECTION_VALIDATORS:
+            _SECTION_VALIDATORS[name](source, vals)
+        sections[name] = _freeze(vals)
+
+    return Engine(name=top["name"], title=top["title"], crankshaft=crank,
+                  cylinders=tuple(cylinders), firing_order=firing,
+                  assumptions=MappingProxyType(dict(assumptions)),
+                  sections=MappingProxyType(sections), source=source)
+
+
+def _key_exists(mapping: Mapping[str, Any], dotted: str) -> bool:
+    node: Any = mapping
+    for part in re.split(r"\.", dotted):
+        m = re.fullmatch(r"([A-Za-z_0-9]+)\[(\d+)\]", part)
+        if m:
+            name, idx = m.group(1), int(m.group(2))
+            if not isinstance(node, Mapping) or not isinstance(node.get(name), list):
+                return False
+            lst = node[name]
+            if not 1 <= idx <= len(lst):
+                return False
+            node = lst[idx - 1]
+        else:
+            if not isinstance(node, Mapping) or part not in node:
+                return False
+            node = node[part]
+    return True
+
+
+class _Validator:
+    def __init__(self, source: str):
+        self.source = source
+
+    def fail(self, key: str, problem: str):
+        raise EngineDefinitionError(self.source, key, problem)
+
+    def sub(self, mapping, name, parent="", optional=False):
+        full = f"{parent}.{name}" if parent else name
+        value = mapping.get(name, {} if optional else None)
+        if value is None:
+            self.fail(full, "missing required section")
+        if not isinstance(value, Mapping):
+            self.fail(full, f"must be a table, got {_type_name(value)}")
+        return value
+
+    def table(self, mapping: Mapping[str, Any], prefix: str, keys: Mapping[str, Key],
+              extra_sections=frozenset(), fill_defaults: bool = True) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        allowed = set(keys) | set(extra_sections)
+        for name in mapping:
+            if name not in allowed:
+                near = difflib.get_close_matches(name, sorted(allowed), n=1, cutoff=0.6)
+                hint = f" (did you mean '{near[0]}'?)" if near else \
+                    f" (valid keys: {', '.join(sorted(allowed))})"
+                self.fail(_join(prefix, name), f"unknown key{hint}")
+        for name, spec in keys.items():
+            full = _join(prefix, name)
+            if name not in mapping:
+                if spec.required:
+                    self.fail(full, "missing required key")
+                if fill_defaults:
+                    out[name] = spec.default
+                continue
+            out[name] = self.value(mapping[name], full, spec)
+        return out
+
+    def value(self, raw: Any, full: str, spec: Key) -> Any:
+        kind = spec.kind
+        if kind in ("float", "int"):
+            ok = isinstance(raw, (int, float)) and not isinstance(raw, bool)
+            if kind == "int":
+                ok = isinstance(raw, int) and not isinstance(raw, bool)
+            if not ok:
+                want = "an integer" if kind == "int" else "a number"
+                self.fail(full, f"must be {want}, got {_type_name(raw)} {raw!r}")
+            val = float(raw) if kind == "float" else raw
+            self.finite(val, full)
+            self.sign(val, full, spec)
+        elif kind == "str":
+            if not isinstance(raw, str):
+                self.fail(full, f"must be a string, got {_type_name(raw)}")
+            val = raw
+        elif kind == "bool":
+            if not isinstance(raw, bool):
+                self.fail(full, f"must be true or false, got {_type_name(raw)}")
+            val = raw
+        elif kind in ("int_list", "float_list"):
+            if not isinstance(raw, list):
+                self.fail(full, f"must be an array, got {_type_name(raw)}")
+            val = []
+            for j, item in enumerate(raw):
+                ik = "int" if kind == "int_list" else "float"
+                val.append(self.value(item, f"{full}[{j + 1}]",
+                                      Key(ik, positive=spec.positive, nonnegative=spec.nonnegative)))
+        elif kind == "str_map":
+            if not isinstance(raw, Mapping):
+                self.fail(full, f"must be a table, got {_type_name(raw)}")
+            val = dict(raw)
+        else:  # pragma: no cover - schema error
+            raise AssertionError(kind)
+        if spec.check is not None:
+            problem = spec.check(val)
+            if problem:
+                self.fail(full, problem)
+        return val
+
+    def finite(self, val, full):
+        if isinstance(val, float) and not math.isfinite(val):
+            self.fail(full, f"must be finite, got {val}")
+
+    def sign(self, val, full, spec):
+        if spec.positive and not val > 0:
+            self.fail(full, f"must be positive, got {val:g}")
+        if spec.nonnegative and not val >= 0:
+            self.fail(full, f"must not be negative, got {val:g}")
+
+
+def _join(prefix: str, name: str) -> str:
+    return f"{prefix}.{name}" if prefix else name
+
+
+def _type_name(value: Any) -> str:
+    return {bool: "a boolean", int: "an integer", float: "a number", str: "a string",
+            list: "an array", dict: "a table"}.get(type(value), type(value).__name__)

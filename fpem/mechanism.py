@@ -1,0 +1,441 @@
+"""Reduced crank-rod-piston dynamics (FPEM, thesis eq. 4.17) in closed form, vectorized numpy.
+
+For any planar layout the format describes, the constrained Lagrangian system of the thesis
+(chapter 3: 7 coordinates and 6 constraints; chapter 4: 17 and 16) reduces to one ODE in the
+crank angle.  With the crank angle ``theta`` as the independent coordinate, every other
+coordinate is a function of it (the constraints solved), and the equation of motion is
+
+    J(theta) theta'' + J'(theta)/2 omega^2 = tau - sum_b F_b s_b'(theta)
+
+so that, in the control-affine form of eq. 4.17,
+
+    f(theta, omega) = -J'(theta) omega^2 / (2 J(theta)),
+    g_tau(theta)    = 1 / J(theta),
+    g_b(theta)      = -s_b'(theta) / J(theta)     (F_b > 0 pushes piston b toward the crank).
+
+``J`` is the effective inertia: crank inertia plus, per cylinder, piston mass times the
+square of the piston velocity ratio ``s'``, rod mass times the square of its CoM velocity
+ratio and rod inertia times the square of the rod angular-velocity ratio.
+
+Kinematics of cylinder i (cylinder frame, CONVENTIONS.md): crank-pin angle from the cylinder
+axis ``a = theta + throw - bank``, crank pin ``P = r (cos a, sin a)``, piston pin
+``S = (s, e)`` with ``e`` the pin offset, rod vector ``S - P = (c, u)`` with
+``u = e - r sin a`` and ``c = sqrt(l^2 - u^2)``, so ``s = r cos a + c`` (eq. 1.1 when e = 0)
+and the rod angle ``phi = asin(u / l)``.  The thesis measures the rod angle the same way:
+eq. 3.6f, ``l_1 sin theta_1 + l_2 sin theta_2 = 0``, is ``u = 0 - r sin a`` with e = 0.
+
+The symbolic derivation in :mod:`fpem.symbolic` follows the thesis's own procedure (all
+coordinates, multipliers eliminated) and is checked against this module in the tests.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from .definition import Engine
+
+__all__ = [
+    "Kinematics",
+    "JointReactions",
+    "ControlAffine",
+    "kinematics",
+    "crank_acceleration",
+    "control_affine",
+    "effective_inertia",
+    "kinetic_energy",
+    "joint_reactions",
+    "piston_position",
+]
+
+_CHUNK = 4096   # states per block: keeps the temporaries in cache
+
+
+# --------------------------------------------------------------------------- grouping
+
+@dataclass(frozen=True)
+class _Groups:
+    """Cylinders with identical kinematics and masses, computed once per group.
+
+    ``incidence`` (n_cylinders, n_groups) maps cylinder forces to group sums; ``index``
+    maps each cylinder to its group.  An inline four has two groups (throws 0 and 180).
+    """
+
+    cos_phase: np.ndarray
+    sin_phase: np.ndarray
+    radius: float
+    length_sq: np.ndarray
+    offset: np.ndarray
+    com: np.ndarray
+    piston_mass: np.ndarray      # summed over the group
+    rod_mass: np.ndarray         # summed
+    rod_inertia: np.ndarray      # summed
+    incidence: np.ndarray
+    index: np.ndarray
+
+
+@lru_cache(maxsize=64)
+def _groups(engine: Engine) -> _Groups:
+    a = engine.arrays
+    phase = np.mod(a.pin_phase, 2 * np.pi)
+    phase = np.where(np.isclose(phase, 2 * np.pi, rtol=0, atol=1e-12), 0.0, phase)
+    keys = np.stack([np.round(phase, 12), a.rod_length, a.pin_offset, a.rod_com], axis=1)
+    mass_keys = np.stack([a.piston_mass, a.rod_mass, a.rod_inertia], axis=1)
+    # group by kinematics only: masses of a group add up (they multiply the same ratios)
+    _, first, index = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+    index = index.ravel()
+    n_groups = len(first)
+    inc = np.zeros((engine.n_cylinders, n_groups))
+    inc[np.arange(engine.n_cylinders), index] = 1.0
+    summed = inc.T @ mass_keys
+    return _Groups(
+        cos_phase=a.cos_phase[first], sin_phase=a.sin_phase[first], radius=a.radius,
+        length_sq=a.rod_length[first] ** 2, offset=a.pin_offset[first], com=a.rod_com[first],
+        piston_mass=summed[:, 0], rod_mass=summed[:, 1], rod_inertia=summed[:, 2],
+        incidence=inc, index=index,
+    )
+
+
+def _ratios(g: _Groups, ct: np.ndarray, st: np.ndarray):
+    """Velocity ratios and their derivatives per group; ct, st shape (n, 1).
+
+    Returns ``s', s'', phi', phi'', Gx', Gx'', Gy', Gy''`` (derivatives with respect to the
+    crank angle) and ``u, c, sin a, cos a``, each of shape (n, n_groups).
+    """
+    r = g.radius
+    ca = ct * g.cos_phase - st * g.sin_phase
+    sa = st * g.cos_phase + ct * g.sin_phase
+    u = g.offset - r * sa
+    c = np.sqrt(g.length_sq - u * u)
+    inv_c = 1.0 / c
+    u1 = -r * ca                       # du/da
+    u2 = r * sa                        # d2u/da2
+    c1 = -u * u1 * inv_c               # dc/da
+    c2 = -(u1 * u1 + u * u2 + c1 * c1) * inv_c
+    s1 = -r * sa + c1
+    s2 = -r * ca + c2
+    p1 = u1 * inv_c                    # dphi/da
+    p2 = (u2 - p1 * c1) * inv_c
+    k = g.com
+    gx1 = -r * sa + k * c1
+    gx2 = -r * ca + k * c2
+    gy1 = (1.0 - k) * r * ca
+    gy2 = -(1.0 - k) * r * sa
+    return s1, s2, p1, p2, gx1, gx2, gy1, gy2, u, c, sa, ca
+
+
+def _inertia_terms(engine: Engine, g: _Groups, ct, st):
+    """``J`` and ``J'/2`` per state (shape (n,)) plus the piston ratios per group."""
+    s1, s2, p1, p2, gx1, gx2, gy1, gy2, *_ = _ratios(g, ct, st)
+    mp, mr, ir = g.piston_mass, g.rod_mass, g.rod_inertia
+    j = engine.crankshaft.inertia + (mp * s1 * s1 + mr * (gx1 * gx1 + gy1 * gy1)
+                                     + ir * p1 * p1).sum(axis=1)
+    half_dj = (mp * s1 * s2 + mr * (gx1 * gx2 + gy1 * gy2) + ir * p1 * p2).sum(axis=1)
+    return j, half_dj, s1
+
+
+# --------------------------------------------------------------------------- broadcasting
+
+def _prepare(engine: Engine, theta, omega, crank_torque, piston_forces):
+    theta = np.asarray(theta, dtype=float)
+    omega = np.asarray(omega, dtype=float)
+    tau = np.asarray(crank_torque, dtype=float)
+    forces = np.asarray(piston_forces, dtype=float)
+    n = engine.n_cylinders
+    if forces.ndim == 0 or forces.shape[-1] != n:
+        raise ValueError(f"piston_forces must have a trailing axis of length n_cylinders = {n}, "
+                         f"got shape {forces.shape}")
+    shape = np.broadcast_shapes(theta.shape, omega.shape, tau.shape, forces.shape[:-1])
+    size = int(np.prod(shape))
+    flat = lambda x: np.broadcast_to(x, shape).reshape(size)
+    return shape, flat(theta), flat(omega), flat(tau), \
+        np.broadcast_to(forces, shape + (n,)).reshape(size, n)
+
+
+def _blocks(size: int):
+    for start in range(0, size, _CHUNK):
+        yield slice(start, min(start + _CHUNK, size))
+
+
+# --------------------------------------------------------------------------- public API
+
+def crank_acceleration(engine: Engine, theta, omega, crank_torque, piston_forces):
+    """Crank angular acceleration of the reduced FPEM (thesis eq. 4.17), rad/s^2.
+
+    Parameters
+    ----------
+    engine : Engine
+    theta : array_like, shape (...)
+        Crank angle, rad (CONVENTIONS.md: 0 with cylinder 1's pin on its axis).
+    omega : array_like, shape (...)
+        Crank speed, rad/s.
+    crank_torque : array_like, shape (...)
+        Torque on the crank about +z, N m (> 0 accelerates the crank).
+    piston_forces : array_like, shape (..., n_cylinders)
+        Force on each piston, N (> 0 pushes the piston toward the crank).
+
+    Returns
+    -------
+    ndarray, shape (...)
+        ``f + g_tau tau + sum_b g_b F_b``; all arguments broadcast over leading dimensions.
+    """
+    shape, th, om, tau, forces = _prepare(engine, theta, omega, crank_torque, piston_forces)
+    g = _groups(engine)
+    fg = forces @ g.incidence                          # group force sums, (size, n_groups)
+    out = np.empty(th.shape)
+    for b in _blocks(th.size):
+        t = th[b]
+        ct = np.cos(t)[:, None]
+        st = np.sin(t)[:, None]
+        j, half_dj, s1 = _inertia_terms(engine, g, ct, st)
+        w = om[b]
+        out[b] = (tau[b] - (s1 * fg[b]).sum(axis=1) - half_dj * w * w) / j
+    return out.reshape(shape)
+
+
+@dataclass(frozen=True)
+class ControlAffine:
+    """The control-affine coefficients of eq. 4.17: ``theta'' = f + g_tau tau + sum_b g_b F_b``.
+
+    Attributes
+    ----------
+    f : ndarray, shape (...)
+        Drift, rad/s^2.
+    g_tau : ndarray, shape (...)
+        Gain of the crank torque, 1/(kg m^2).
+    g_b : ndarray, shape (..., n_cylinders)
+        Gain of each piston force, 1/(kg m).
+    """
+
+    f: np.ndarray
+    g_tau: np.ndarray
+    g_b: np.ndarray
+
+
+def control_affine(engine: Engine, theta, omega) -> ControlAffine:
+    """``f(theta, omega)``, ``g_tau(theta)`` and ``g_b(theta)`` of eq. 4.17, separately."""
+    theta, omega = np.broadcast_arrays(np.asarray(theta, float), np.asarray(omega, float))
+    shape = theta.shape
+    j, half_dj, s1 = _full_inertia(engine, theta.ravel())
+    w = omega.ravel()
+    return ControlAffine(
+        f=(-half_dj * w * w / j).reshape(shape),
+        g_tau=(1.0 / j).reshape(shape),
+        g_b=(-s1 / j[:, None]).reshape(shape + (engine.n_cylinders,)),
+    )
+
+
+def _full_inertia(engine: Engine, theta_flat: np.ndarray):
+    """J, J'/2 and the per-cylinder ``s'`` for a flat array of angles."""
+    g = _groups(engine)
+    ct = np.cos(theta_flat)[:, None]
+    st = np.sin(theta_flat)[:, None]
+    j, half_dj, s1g = _inertia_terms(engine, g, ct, st)
+    return j, half_dj, s1g[:, g.index]
+
+
+def effective_inertia(engine: Engine, theta):
+    """Effective inertia ``J(theta)`` about the crank axis, kg m^2 (``T = J omega^2 / 2``)."""
+    theta = np.asarray(theta, float)
+    return _full_inertia(engine, theta.ravel())[0].reshape(theta.shape)
+
+
+def kinetic_energy(engine: Engine, theta, omega):
+    """Kinetic energy of the whole mechanism, J."""
+    theta, omega = np.broadcast_arrays(np.asarray(theta, float), np.asarray(omega, float))
+    return 0.5 * effective_inertia(engine, theta) * omega ** 2
+
+
+def piston_position(engine: Engine, theta):
+    """Piston-pin distance from the crank axis along each cylinder axis, m, shape (..., N).
+
+    ``s = r cos a + sqrt(l^2 - (e - r sin a)^2)``: thesis eq. 1.1 (and 3.28) when e = 0.
+    """
+    return kinematics(engine, theta).piston_position
+
+
+# --------------------------------------------------------------------------- kinematics
+
+@dataclass(frozen=True)
+class Kinematics:
+    """Positions, velocities and accelerations of every body, shape (..., n_cylinders[, 2]).
+
+    Vectors are in each cylinder's frame (x along the axis toward the head) unless the name
+    says ``world``.
+    """
+
+    crank_pin_angle: np.ndarray      # a = theta + throw - bank, rad
+    crank_pin: np.ndarray            # (..., N, 2), m
+    crank_pin_world: np.ndarray      # (..., N, 2), m
+    piston_position: np.ndarray      # s, m
+    piston_velocity: np.ndarray      # m/s
+    piston_acceleration: np.ndarray  # m/s^2
+    rod_angle: np.ndarray            # phi, rad, angle of (piston pin - crank pin) from the axis
+    rod_angular_velocity: np.ndarray
+    rod_angular_acceleration: np.ndarray
+    rod_com: np.ndarray              # (..., N, 2), m
+    rod_com_velocity: np.ndarray
+    rod_com_acceleration: np.ndarray
+    rod_com_world: np.ndarray        # (..., N, 2), m
+    piston_pin_world: np.ndarray     # (..., N, 2), m
+
+
+def kinematics(engine: Engine, theta, omega=0.0, alpha=0.0) -> Kinematics:
+    """Kinematics of every cylinder at crank angle ``theta``, speed ``omega`` and acceleration
+    ``alpha`` (rad, rad/s, rad/s^2; broadcast together)."""
+    theta, omega, alpha = np.broadcast_arrays(*(np.asarray(x, float) for x in
+                                                (theta, omega, alpha)))
+    shape = theta.shape
+    a = engine.arrays
+    t = theta.reshape(-1, 1)
+    w = omega.reshape(-1, 1)
+    al = alpha.reshape(-1, 1)
+    ang = t + a.pin_phase
+    r = a.radius
+    ca, sa = np.cos(ang), np.sin(ang)
+    g = _Groups(cos_phase=a.cos_phase, sin_phase=a.sin_phase, radius=r,
+                length_sq=a.rod_length ** 2, offset=a.pin_offset, com=a.rod_com,
+                piston_mass=a.piston_mass, rod_mass=a.rod_mass, rod_inertia=a.rod_inertia,
+                incidence=np.eye(engine.n_cylinders), index=np.arange(engine.n_cylinders))
+    s1, s2, p1, p2, gx1, gx2, gy1, gy2, u, c, _, _ = _ratios(g, np.cos(t), np.sin(t))
+    k = a.rod_com
+    s = r * ca + c
+    gx = r * ca + k * c
+    gy = r * sa + k * u
+    vel = lambda d1: d1 * w
+    acc = lambda d1, d2: d1 * al + d2 * w * w
+    pair = lambda x, y: np.stack([x, y], axis=-1)
+
+    def world(x, y):
+        cb, sb = a.cos_bank, a.sin_bank
+        return pair(cb * x - sb * y, sb * x + cb * y)
+
+    shp = lambda x: x.reshape(shape + x.shape[1:])
+    return Kinematics(
+        crank_pin_angle=shp(ang),
+        crank_pin=shp(pair(r * ca, r * sa)),
+        crank_pin_world=shp(world(r * ca, r * sa)),
+        piston_position=shp(s),
+        piston_velocity=shp(vel(s1)),
+        piston_acceleration=shp(acc(s1, s2)),
+        rod_angle=shp(np.arcsin(u / a.rod_length)),
+        rod_angular_velocity=shp(vel(p1)),
+        rod_angular_acceleration=shp(acc(p1, p2)),
+        rod_com=shp(pair(gx, gy)),
+        rod_com_velocity=shp(pair(vel(gx1), vel(gy1))),
+        rod_com_acceleration=shp(pair(acc(gx1, gx2), acc(gy1, gy2))),
+        rod_com_world=shp(world(gx, gy)),
+        piston_pin_world=shp(world(s, np.broadcast_to(a.pin_offset, s.shape))),
+    )
+
+
+# --------------------------------------------------------------------------- reactions
+
+@dataclass(frozen=True)
+class JointReactions:
+    """Joint forces of the reduced model (CONVENTIONS.md), N.
+
+    Attributes
+    ----------
+    piston_pin : ndarray, shape (..., n_cylinders, 2)
+        Force of the rod on the piston, cylinder frame (x along the axis, y = z x x).
+    crank_pin : ndarray, shape (..., n_cylinders, 2)
+        Force of the crank on the rod, cylinder frame.
+    side_thrust : ndarray, shape (..., n_cylinders)
+        Force of the cylinder wall on the piston along y.
+    rod_tension : ndarray, shape (..., n_cylinders)
+        The thesis's "translational tension" ``sqrt(lambda_a^2 + lambda_b^2)`` (eq. 3.27;
+        eq. 4.25 as printed lacks the squares).  The multipliers of the rod's translational
+        equations are ``lambda = -m_rod * (CoM acceleration)`` (eqs. 3.15d-e, 4.12a-b), so
+        the "tension" is the magnitude of the *net* force on the rod, ``m_rod |a_CoM|``:
+        the vector sum of the two pin forces, not the axial load the rod carries.  The axial
+        load is :attr:`rod_axial_force`.
+    rod_axial_force : ndarray, shape (..., n_cylinders)
+        Component along the rod (crank pin to piston pin) of the force of the rod on the
+        piston: > 0 when the rod is in compression (pushes the piston toward the head).
+    main_bearing : ndarray, shape (..., 2)
+        Total force of the main bearings on the crank, world frame (x, y).
+    crank_acceleration : ndarray, shape (...)
+        The crank acceleration these forces belong to, rad/s^2.
+    """
+
+    piston_pin: np.ndarray
+    crank_pin: np.ndarray
+    side_thrust: np.ndarray
+    rod_tension: np.ndarray
+    rod_axial_force: np.ndarray
+    main_bearing: np.ndarray
+    crank_acceleration: np.ndarray
+
+
+def joint_reactions(engine: Engine, theta, omega, crank_torque, piston_forces) -> JointReactions:
+    """Joint reactions of the reduced FPEM at the state (theta, omega) under the given inputs.
+
+    Arguments as for :func:`crank_acceleration`.  The crank acceleration is solved first;
+    then, per cylinder, the piston's axial equation gives the rod force along the cylinder
+    axis, the rod's moment equation the transverse component, the rod's Newton equation the
+    crank-pin force, and the crank's Newton equation the main-bearing force.
+    """
+    shape, th, om, tau, forces = _prepare(engine, theta, omega, crank_torque, piston_forces)
+    g = _groups(engine)
+    a = engine.arrays
+    n = engine.n_cylinders
+    size = th.size
+    pin = np.empty((size, n, 2))
+    cpin = np.empty((size, n, 2))
+    tension = np.empty((size, n))
+    axial = np.empty((size, n))
+    bearing = np.empty((size, 2))
+    alpha_out = np.empty(size)
+    idx = g.index
+    mp, mr, ir, k = a.piston_mass, a.rod_mass, a.rod_inertia, a.rod_com
+    cb, sb = a.cos_bank, a.sin_bank
+    crank = engine.crankshaft
+    m_c = (crank.mass or 0.0) * crank.com_radius
+    inv_l = 1.0 / a.rod_length
+    fg_all = forces @ g.incidence
+    for b in _blocks(size):
+        t = th[b]
+        ct = np.cos(t)[:, None]
+        st = np.sin(t)[:, None]
+        ratios = _ratios(g, ct, st)
+        mp_g, mr_g, ir_g = g.piston_mass, g.rod_mass, g.rod_inertia
+        s1g, s2g, p1g, p2g, gx1g, gx2g, gy1g, gy2g = ratios[:8]
+        j = crank.inertia + (mp_g * s1g * s1g + mr_g * (gx1g * gx1g + gy1g * gy1g)
+                             + ir_g * p1g * p1g).sum(1)
+        half_dj = (mp_g * s1g * s2g + mr_g * (gx1g * gx2g + gy1g * gy2g)
+                   + ir_g * p1g * p2g).sum(1)
+        w2 = (om[b] * om[b])[:, None]
+        alpha = (tau[b] - (s1g * fg_all[b]).sum(1) - half_dj * w2[:, 0]) / j
+        s1, s2, p1, p2, gx1, gx2, gy1, gy2, u, c, _, _ = (x[:, idx] for x in ratios)
+        al = alpha[:, None]
+        f = forces[b]
+        sdd = s1 * al + s2 * w2
+        axx = gx1 * al + gx2 * w2
+        ayy = gy1 * al + gy2 * w2
+        pdd = p1 * al + p2 * w2
+        rx = mp * sdd + f
+        ry = (u * rx - ir * pdd - k * mr * (c * ayy - u * axx)) / c
+        cx = mr * axx + rx
+        cy = mr * ayy + ry
+        pin[b, :, 0] = rx
+        pin[b, :, 1] = ry
+        cpin[b, :, 0] = cx
+        cpin[b, :, 1] = cy
+        tension[b] = mr * np.sqrt(axx * axx + ayy * ayy)
+        axial[b] = (c * rx + u * ry) * inv_l
+        cosw, sinw = ct[:, 0], st[:, 0]
+        bearing[b, 0] = m_c * (-al[:, 0] * sinw - w2[:, 0] * cosw) + (cb * cx - sb * cy).sum(1)
+        bearing[b, 1] = m_c * (al[:, 0] * cosw - w2[:, 0] * sinw) + (sb * cx + cb * cy).sum(1)
+        alpha_out[b] = alpha
+    return JointReactions(
+        piston_pin=pin.reshape(shape + (n, 2)),
+        crank_pin=cpin.reshape(shape + (n, 2)),
+        side_thrust=-pin[:, :, 1].reshape(shape + (n,)),
+        rod_tension=tension.reshape(shape + (n,)),
+        rod_axial_force=axial.reshape(shape + (n,)),
+        main_bearing=bearing.reshape(shape + (2,)),
+        crank_acceleration=alpha_out.reshape(shape),
+    )
