@@ -1,0 +1,138 @@
+"""One force-law interface for the FPEM and both reference simulators.
+
+A force law gives the piston forces ``F_b(t, theta, omega)`` (N, > 0 toward the crank) and
+the crank torque ``tau(t, theta, omega)`` (N m).  The FPEM evaluates it inside its
+right-hand side; Pinocchio applies it as joint forces on the piston slides and the crank at
+every RK stage; MuJoCo through ``mjcb_control`` at every RK stage.
+
+Until the cylinder-pressure model of :mod:`fpem.combustion` drives a law,
+:class:`SyntheticGasForce` gives a four-stroke-shaped pressure trace per cylinder, phased
+by the firing order.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Protocol
+
+import numpy as np
+
+from .definition import Engine
+from .mechanism import piston_position
+from .phasing import cycle_angle
+
+__all__ = ["ForceLaw", "ConstantInputs", "SyntheticGasForce", "CallableLaw"]
+
+
+class ForceLaw(Protocol):
+    """Inputs of the mechanism as functions of time and state."""
+
+    def piston_forces(self, t: float, theta: float, omega: float) -> np.ndarray:
+        """Force on each piston, N, shape (n_cylinders,) (> 0 pushes toward the crank)."""
+
+    def crank_torque(self, t: float, theta: float, omega: float) -> float:
+        """Torque on the crank, N m (> 0 accelerates it)."""
+
+
+@dataclass(frozen=True)
+class ConstantInputs:
+    """Constant crank torque and piston forces (zero by default)."""
+
+    n_cylinders: int
+    torque: float = 0.0
+    forces: tuple[float, ...] | None = None
+
+    def piston_forces(self, t, theta, omega):
+        if self.forces is None:
+            return np.zeros(self.n_cylinders)
+        return np.array(self.forces, dtype=float)
+
+    def crank_torque(self, t, theta, omega):
+        return float(self.torque)
+
+
+@dataclass(frozen=True)
+class CallableLaw:
+    """A law from two callables ``forces(t, theta, omega)`` and ``torque(t, theta, omega)``."""
+
+    forces: Callable[[float, float, float], np.ndarray]
+    torque: Callable[[float, float, float], float]
+
+    def piston_forces(self, t, theta, omega):
+        return np.asarray(self.forces(t, theta, omega), dtype=float)
+
+    def crank_torque(self, t, theta, omega):
+        return float(self.torque(t, theta, omega))
+
+
+class SyntheticGasForce:
+    """A four-stroke-shaped gas force per cylinder, phased by the firing order.
+
+    Not a combustion model: a smooth stand-in with the right shape for cross-validation.
+    Per cylinder, with ``psi`` the angle after its firing TDC and ``V`` its volume from the
+    real piston position: intake at ``intake_pressure``; compression and expansion on the
+    polytrope ``p_in (V_max / V)^kappa``; a combustion bump
+    ``(peak_pressure / p_motored_tdc - 1) exp(-((psi - psi_peak)/width)^2)`` multiplying the
+    polytrope; exhaust at ``exhaust_pressure``.  ``F = (p - crankcase_pressure) A_p``.
+
+    Parameters
+    ----------
+    engine : Engine
+    peak_pressure : float
+        Peak cylinder pressure, Pa.
+    compression_ratio : float
+    intake_pressure, exhaust_pressure, crankcase_pressure : float
+        Pa.
+    kappa : float
+        Polytropic exponent.
+    peak_angle_deg, width_deg : float
+        Position after TDC and width of the combustion bump, deg CA.
+    torque : float
+        Constant crank torque, N m (a load is negative).
+    """
+
+    def __init__(self, engine: Engine, peak_pressure: float = 5.0e6,
+                 compression_ratio: float = 10.0, intake_pressure: float = 0.6e5,
+                 exhaust_pressure: float = 1.1e5, crankcase_pressure: float = 1.0e5,
+                 kappa: float = 1.3, peak_angle_deg: float = 15.0, width_deg: float = 20.0,
+                 torque: float = 0.0):
+        self.engine = engine
+        a = engine.arrays
+        stroke_max = piston_position(engine, np.linspace(0, 2 * np.pi, 721)).max(axis=0)
+        stroke_min = piston_position(engine, np.linspace(0, 2 * np.pi, 721)).min(axis=0)
+        self.area = a.piston_area
+        swept = self.area * (stroke_max - stroke_min)
+        self.clearance = swept / (compression_ratio - 1.0)
+        self.s_top = stroke_max
+        self.v_max = swept + self.clearance
+        self.p_in = intake_pressure
+        self.p_exh = exhaust_pressure
+        self.p_ck = crankcase_pressure
+        self.kappa = kappa
+        self.psi_peak = np.radians(peak_angle_deg)
+        self.width = np.radians(width_deg)
+        p_tdc = intake_pressure * compression_ratio ** kappa
+        self.bump = max(peak_pressure / p_tdc - 1.0, 0.0)
+        self.torque = float(torque)
+
+    def pressure(self, theta) -> np.ndarray:
+        """Cylinder pressures, Pa, shape (..., n_cylinders)."""
+        theta = np.asarray(theta, dtype=float)
+        psi = cycle_angle(self.engine, theta)
+        vol = self.clearance + self.area * (self.s_top - piston_position(self.engine, theta))
+        poly = self.p_in * (self.v_max / vol) ** self.kappa
+        burn = 1.0 + self.bump * np.exp(-((psi - self.psi_peak) / self.width) ** 2)
+        closed = np.abs(psi) < np.pi
+        p = np.where(closed, poly * burn, np.where(psi >= np.pi, self.p_exh, self.p_in))
+        return p
+
+    def piston_forces(self, t, theta, omega):
+        return (self.pressure(theta) - self.p_ck) * self.area
+
+    def crank_torque(self, t, theta, omega):
+        return self.torque
+
+    def peak_force(self) -> float:
+        """Largest piston force over a cycle, N."""
+        th = np.linspace(0, 4 * np.pi, 2881)
+        return float(np.abs((self.pressure(th) - self.p_ck) * self.area).max())
