@@ -8,12 +8,13 @@ A reference builds from the generated model file of an engine (``models/urdf``,
 from __future__ import annotations
 
 import abc
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from fpem.definition import Engine
 from fpem.forcelaw import ForceLaw
+from fpem.trajectory import Trajectory
 
 __all__ = ["ReferenceEngine", "ReferenceReactions", "Trajectory", "ReferenceError"]
 
@@ -32,30 +33,6 @@ class ReferenceReactions:
     side_thrust: np.ndarray     # (..., N)
     rod_tension: np.ndarray     # (..., N) thesis translational tension, m_rod |a_CoM|
     main_bearing: np.ndarray | None = None   # (..., 2) world, when the reference gives it
-
-
-@dataclass(frozen=True)
-class Trajectory:
-    """A time simulation: crank angle and speed at every step, plus diagnostics.
-
-    Attributes
-    ----------
-    time, theta, omega : ndarray, shape (n,)
-        s, rad, rad/s.
-    loop_gap : ndarray, shape (n,)
-        Largest loop-closure gap over the cylinders at each sample, m (0 for the FPEM).
-    energy : ndarray, shape (n,)
-        Kinetic energy of the mechanism, J.
-    info : dict
-        Integrator, step, settings, wall time.
-    """
-
-    time: np.ndarray
-    theta: np.ndarray
-    omega: np.ndarray
-    loop_gap: np.ndarray
-    energy: np.ndarray
-    info: dict = field(default_factory=dict)
 
 
 class ReferenceEngine(abc.ABC):
