@@ -1,0 +1,623 @@
+"""Pinocchio reference: the engine as a kinematic tree closed by point constraints.
+
+The model comes from the generated URDF (``pin.buildModelFromUrdf``; the loop closures are
+built here from the joint names of docs/models.md) or from the generated MJCF
+(``pin.buildModelAndLegacyConstraintsFromMJCF``; the closures come from its
+``<equality><connect>``).  Either way each loop is a bilateral 3-D point constraint between
+the small end of ``rod_i`` and the pin of ``piston_i`` (``CONTACT_3D``,
+``LOCAL_WORLD_ALIGNED``), and the constrained forward dynamics is Pinocchio's
+``constraintDynamics`` with explicit proximal settings (REFERENCE_NOTES.md: the defaults give
+NaN because the z rows of a planar point constraint vanish).
+
+fpem is used only for geometry: :func:`fpem.kinematics` turns ``(theta, omega)`` into a
+consistent tree state ``(q, v)`` through the q mapping of docs/models.md, and that state's
+loop residual is checked in Pinocchio before it is used.  Every answer (accelerations,
+constraint and joint forces) is Pinocchio's.
+
+Inputs: the crank torque is the joint torque of ``crank``; a piston force ``F`` (> 0 toward
+the crank) is the joint force ``-F`` of the prismatic ``piston_i``, whose axis points toward
+the head.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from fpem.definition import Engine
+from fpem.forcelaw import ForceLaw
+from fpem.mechanism import kinematics
+from fpem.trajectory import Trajectory
+
+from .base import ReferenceEngine, ReferenceError, ReferenceReactions
+
+__all__ = ["PinocchioEngine", "DEFAULT_PROXIMAL", "STATE_GAP_TOLERANCE",
+           "STATE_VELOCITY_TOLERANCE", "SIMULATION_GAP_TOLERANCE"]
+
+_ROOT = Path(__file__).resolve().parent.parent
+
+#: ``(absolute_accuracy, relative_accuracy, mu, max_iter)`` of ``pin.ProximalSettings``.
+#: mu = 1e-10 with 3 iterations: the measured crank-acceleration error against the closed
+#: form is at the round-off floor (~1e-15 relative) for mu from 1e-12 to 1e-8 at 3 iterations;
+#: mu = 0 gives NaN and one iteration leaves a bias proportional to mu (REFERENCE_NOTES.md).
+DEFAULT_PROXIMAL = (1e-13, 1e-13, 1e-10, 3)
+
+#: Largest loop gap (m) accepted at a state built from (theta, omega): positions are ~0.2 m,
+#: so round-off gives ~1e-16 m; 1e-12 m catches any model file that disagrees with the
+#: q mapping of docs/models.md (a wrong frame is off by millimetres).
+STATE_GAP_TOLERANCE = 1e-12
+
+#: Largest relative-velocity mismatch (m/s) of the two ends of a loop at a consistent state;
+#: point speeds reach ~30 m/s at 400 rad/s, round-off ~1e-14 m/s.
+STATE_VELOCITY_TOLERANCE = 1e-9
+
+#: Largest loop gap (m) tolerated during a simulation; with the light Baumgarte correction
+#: the gap stays near 1e-13 m (REFERENCE_NOTES.md), so 1e-9 m means the integration failed.
+SIMULATION_GAP_TOLERANCE = 1e-9
+
+#: Baumgarte gains of the loop closures during simulation (REFERENCE_NOTES.md).
+BAUMGARTE_KP = 1e4
+BAUMGARTE_KD = 2e2
+
+
+def _default_model_path(engine: Engine, source: str) -> Path:
+    """The generated model file of ``engine``: :mod:`fpem.modelfiles` when present, else
+    ``models/<urdf|mjcf>/<stem of the engine file>.<urdf|xml>``."""
+    try:
+        from fpem import modelfiles  # noqa: PLC0415 - optional until it lands
+    except ImportError:
+        modelfiles = None
+    if modelfiles is not None:
+        try:
+            return Path(modelfiles.urdf_path(engine) if source == "urdf"
+                        else modelfiles.mjcf_path(engine))
+        except Exception as err:   # ModelFileError: missing or stale file
+            raise ReferenceError(f"pinocchio-{source}: {err}") from err
+    if engine.source.startswith("<"):
+        raise ReferenceError(f"engine {engine.name!r} was not loaded from a file; "
+                             "pass model_path to PinocchioEngine")
+    stem = Path(engine.source.split(" ")[0]).stem
+    return _ROOT / "models" / (source if source == "urdf" else "mjcf") / \
+        (f"{stem}.urdf" if source == "urdf" else f"{stem}.xml")
+
+
+class PinocchioEngine(ReferenceEngine):
+    """An engine in Pinocchio, built from its generated URDF or MJCF (docs/models.md).
+
+    Parameters
+    ----------
+    engine : Engine
+        The definition the model file was generated from; used for the cylinder frames and
+        to build consistent states, never for the dynamics.
+    source : {"urdf", "mjcf"}
+        Which generated file to build from.
+    model_path : str or Path, optional
+        The model file; by default the generated file of ``engine``.
+    proximal : tuple, optional
+        ``(absolute_accuracy, relative_accuracy, mu, max_iter)`` for ``pin.ProximalSettings``;
+        default :data:`DEFAULT_PROXIMAL`.
+
+    Attributes
+    ----------
+    name : str
+        ``"pinocchio-urdf"`` or ``"pinocchio-mjcf"``.
+    model_path : Path
+    model : pinocchio.Model
+        Gravity zeroed.
+    constraint_models : list of pinocchio.RigidConstraintModel
+        One per cylinder, cylinder order, rod joint first.
+
+    Raises
+    ------
+    ReferenceError
+        The file is missing, a joint of docs/models.md is missing or of the wrong kind, or
+        the loop closures do not match the cylinders.
+    """
+
+    def __init__(self, engine: Engine, source: str = "urdf", model_path=None,
+                 proximal: tuple | None = None):
+        super().__init__(engine)
+        import pinocchio as pin  # noqa: PLC0415 - heavy import inside the adapter
+        self._pin = pin
+        if source not in ("urdf", "mjcf"):
+            raise ValueError(f"source must be 'urdf' or 'mjcf', got {source!r}")
+        self.source = source
+        self.name = f"pinocchio-{source}"
+        path = Path(model_path) if model_path is not None else _default_model_path(engine, source)
+        if not path.is_file():
+            raise ReferenceError(f"{self.name}: model file {path} does not exist")
+        self.model_path = path
+        n = engine.n_cylinders
+        try:
+            if source == "urdf":
+                model = pin.buildModelFromUrdf(str(path))
+                loaded = None
+            else:
+                model, loaded = pin.buildModelAndLegacyConstraintsFromMJCF(str(path))
+        except Exception as err:  # the parsers raise bare RuntimeError/ValueError
+            raise ReferenceError(f"{self.name}: cannot load {path}: {err}") from err
+        model.gravity.setZero()
+        self.model = model
+
+        self._crank = self._joint("crank", ("RZ", "RUBZ"))
+        self._rods = [self._joint(f"rod_{i}", ("RZ", "RUBZ")) for i in range(1, n + 1)]
+        self._pistons = [self._joint(f"piston_{i}", ("PX", "PY", "PZ", "PrismaticUnaligned"))
+                         for i in range(1, n + 1)]
+        if model.nv != 1 + 2 * n:
+            raise ReferenceError(f"{self.name}: {path} has nv = {model.nv}, expected "
+                                 f"{1 + 2 * n} (crank, {n} rods, {n} pistons)")
+        if np.any(np.asarray(model.armature) != 0) or np.any(np.asarray(model.damping) != 0):
+            raise ReferenceError(f"{self.name}: {path} gives joints armature or damping, which "
+                                 "the engine definition does not have")
+
+        lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+        cms = []
+        if loaded is None:
+            for i, c in enumerate(engine.cylinders):
+                cms.append(pin.RigidConstraintModel(
+                    pin.ContactType.CONTACT_3D, model, self._rods[i].id,
+                    pin.SE3(np.eye(3), np.array([c.rod.length, 0.0, 0.0])),
+                    self._pistons[i].id, pin.SE3.Identity(), lwa))
+        else:
+            by_pair = {(cm.joint1_id, cm.joint2_id): cm for cm in loaded}
+            if len(loaded) != n:
+                raise ReferenceError(f"{self.name}: {path} has {len(loaded)} loop closures, "
+                                     f"expected {n}")
+            for i in range(n):
+                cm = by_pair.get((self._rods[i].id, self._pistons[i].id))
+                if cm is None:
+                    raise ReferenceError(f"{self.name}: {path} has no connect between rod_{i + 1}"
+                                         f" (site 1) and piston_{i + 1} (site 2)")
+                if cm.type != pin.ContactType.CONTACT_3D:
+                    raise ReferenceError(f"{self.name}: loop {i + 1} of {path} is {cm.type}, "
+                                         "expected a point (CONTACT_3D) constraint")
+                cm.reference_frame = lwa
+                cms.append(cm)
+        self._cms = pin.StdVec_RigidConstraintModel()
+        for cm in cms:
+            self._cms.append(cm)
+        self.constraint_models = [self._cms[i] for i in range(n)]
+        self._cds = pin.StdVec_RigidConstraintData()
+        for cm in self.constraint_models:
+            self._cds.append(cm.createData())
+        self.proximal = tuple(DEFAULT_PROXIMAL if proximal is None else proximal)
+        self._settings = pin.ProximalSettings(*self.proximal)
+
+        # rod centres of mass from the file's own inertias (rod tension)
+        self._rod_mass = np.array([model.inertias[j.id].mass for j in self._rods])
+        self._rod_com_frames = []
+        for i, j in enumerate(self._rods):
+            lever = np.array(model.inertias[j.id].lever)
+            frame = pin.Frame(f"fpem_rod_{i + 1}_com", j.id, 0, pin.SE3(np.eye(3), lever),
+                              pin.FrameType.OP_FRAME)
+            self._rod_com_frames.append(model.addFrame(frame))
+        self._data = model.createData()
+        self._rnea_data = model.createData()
+        pin.initConstraintDynamics(model, self._data, self._cms, self._cds)
+
+        a = engine.arrays
+        # world -> cylinder frame: rotate by -bank about z
+        self._cb = np.array(a.cos_bank)
+        self._sb = np.array(a.sin_bank)
+        self._phi0 = np.array(kinematics(engine, 0.0).rod_angle)
+        self._s0 = np.array(kinematics(engine, 0.0).piston_position)
+        self._check_assembled_pose()
+
+    # ------------------------------------------------------------------ model helpers
+
+    class _Joint:
+        __slots__ = ("id", "idx_q", "idx_v", "nq")
+
+        def __init__(self, jid, joint):
+            self.id = jid
+            self.idx_q = joint.idx_q
+            self.idx_v = joint.idx_v
+            self.nq = joint.nq
+
+    def _joint(self, name: str, kinds: tuple[str, ...]) -> "_Joint":
+        model = self.model
+        if not model.existJointName(name):
+            raise ReferenceError(f"{self.name}: {self.model_path} has no joint {name!r} "
+                                 "(docs/models.md)")
+        jid = model.getJointId(name)
+        joint = model.joints[jid]
+        short = joint.shortname()
+        if not any(short.endswith(k) for k in kinds):
+            raise ReferenceError(f"{self.name}: joint {name!r} of {self.model_path} is {short}, "
+                                 f"expected one of {kinds}")
+        if joint.nv != 1:
+            raise ReferenceError(f"{self.name}: joint {name!r} has nv = {joint.nv}, expected 1")
+        return self._Joint(jid, joint)
+
+    def _check_assembled_pose(self) -> None:
+        """The neutral configuration must close every loop (docs/models.md: q = 0 is the
+        mechanism at theta = 0)."""
+        q, v = self.state(0.0, 0.0)
+        self._check_state(q[0], v[0], 0.0)
+
+    # ------------------------------------------------------------------ states
+
+    def state(self, theta, omega):
+        """Consistent tree states from crank angle and speed (docs/models.md q mapping).
+
+        Parameters
+        ----------
+        theta, omega : array_like, shape (...)
+            rad, rad/s; broadcast together.
+
+        Returns
+        -------
+        q : ndarray, shape (n, nq)
+        v : ndarray, shape (n, nv)
+            ``n`` is the number of broadcast states (flattened).
+        """
+        theta, omega = np.broadcast_arrays(np.asarray(theta, float), np.asarray(omega, float))
+        th = theta.reshape(-1)
+        om = omega.reshape(-1)
+        kin = kinematics(self.engine, th, om)
+        size = th.size
+        q = np.zeros((size, self.model.nq))
+        v = np.zeros((size, self.model.nv))
+
+        def put_angle(joint, angle):
+            if joint.nq == 1:
+                q[:, joint.idx_q] = angle
+            else:   # unbounded revolute: (cos, sin)
+                q[:, joint.idx_q] = np.cos(angle)
+                q[:, joint.idx_q + 1] = np.sin(angle)
+
+        put_angle(self._crank, th)
+        v[:, self._crank.idx_v] = om
+        for i in range(self.engine.n_cylinders):
+            put_angle(self._rods[i], kin.rod_angle[:, i] - self._phi0[i] - th)
+            v[:, self._rods[i].idx_v] = kin.rod_angular_velocity[:, i] - om
+            q[:, self._pistons[i].idx_q] = kin.piston_position[:, i] - self._s0[i]
+            v[:, self._pistons[i].idx_v] = kin.piston_velocity[:, i]
+        return q, v
+
+    def loop_gaps(self, q, v=None, data=None):
+        """Loop-closure residuals at one tree state, from Pinocchio's forward kinematics.
+
+        Parameters
+        ----------
+        q : ndarray, shape (nq,)
+        v : ndarray, shape (nv,), optional
+
+        Returns
+        -------
+        gap : ndarray, shape (n_cylinders,)
+            Distance between rod small end and piston pin, m.
+        velocity_gap : ndarray, shape (n_cylinders,) or None
+            Speed of the small end relative to the pin, m/s (when ``v`` is given).
+        """
+        pin = self._pin
+        data = self._rnea_data if data is None else data
+        if v is None:
+            pin.forwardKinematics(self.model, data, q)
+        else:
+            pin.forwardKinematics(self.model, data, q, v)
+        n = self.engine.n_cylinders
+        gap = np.empty(n)
+        vgap = np.empty(n) if v is not None else None
+        for i, cm in enumerate(self.constraint_models):
+            m1 = data.oMi[cm.joint1_id]
+            m2 = data.oMi[cm.joint2_id]
+            p1 = m1.act(cm.joint1_placement.translation)
+            p2 = m2.act(cm.joint2_placement.translation)
+            gap[i] = np.linalg.norm(p1 - p2)
+            if v is not None:
+                v1 = data.v[cm.joint1_id]
+                v2 = data.v[cm.joint2_id]
+                l1 = cm.joint1_placement.translation
+                l2 = cm.joint2_placement.translation
+                w1 = m1.rotation @ (v1.linear + np.cross(v1.angular, l1))
+                w2 = m2.rotation @ (v2.linear + np.cross(v2.angular, l2))
+                vgap[i] = np.linalg.norm(w1 - w2)
+        return gap, vgap
+
+    def _check_state(self, q, v, theta):
+        gap, vgap = self.loop_gaps(q, v)
+        if not (gap.max() <= STATE_GAP_TOLERANCE and vgap.max() <= STATE_VELOCITY_TOLERANCE):
+            raise ReferenceError(
+                f"{self.name}: state built from theta = {theta!r} rad does not close the loops "
+                f"of {self.model_path}: gap {gap.max():.3e} m (tolerance {STATE_GAP_TOLERANCE}),"
+                f" velocity gap {vgap.max():.3e} m/s (tolerance {STATE_VELOCITY_TOLERANCE}); "
+                "the model file disagrees with docs/models.md")
+
+    # ------------------------------------------------------------------ inputs
+
+    def _prepare(self, theta, omega, crank_torque, piston_forces):
+        n = self.engine.n_cylinders
+        theta = np.asarray(theta, float)
+        omega = np.asarray(omega, float)
+        tau = np.asarray(crank_torque, float)
+        forces = np.asarray(piston_forces, float)
+        if forces.ndim == 0 or forces.shape[-1] != n:
+            raise ValueError(f"piston_forces must have a trailing axis of length n_cylinders = "
+                             f"{n}, got shape {forces.shape}")
+        shape = np.broadcast_shapes(theta.shape, omega.shape, tau.shape, forces.shape[:-1])
+        size = math.prod(shape)
+        flat = lambda x: np.broadcast_to(x, shape).reshape(size)
+        th, om, tq = flat(theta), flat(omega), flat(tau)
+        fo = np.broadcast_to(forces, shape + (n,)).reshape(size, n)
+        for label, x in (("theta", th), ("omega", om), ("crank_torque", tq),
+                         ("piston_forces", fo)):
+            if not np.all(np.isfinite(x)):
+                raise ReferenceError(f"{self.name}: {label} is not finite")
+        return shape, th, om, tq, fo
+
+    def _tau(self, crank_torque, forces):
+        """Generalized force vector: crank torque on ``crank``, ``-F_i`` on ``piston_i``."""
+        tau = np.zeros(self.model.nv)
+        tau[self._crank.idx_v] = crank_torque
+        for i, j in enumerate(self._pistons):
+            tau[j.idx_v] = -forces[i]
+        return tau
+
+    # ------------------------------------------------------------------ dynamics
+
+    def _forward(self, q, v, tau):
+        """Constrained forward dynamics at one state; returns a copy of ddq."""
+        ddq = self._pin.constraintDynamics(self.model, self._data, q, v, tau, self._cms,
+                                           self._cds, self._settings)
+        ddq = np.array(ddq)
+        if not np.all(np.isfinite(ddq)):
+            raise ReferenceError(f"{self.name}: constraintDynamics returned NaN at q = {q}, "
+                                 f"v = {v} (settings {self.proximal})")
+        return ddq
+
+    def acceleration(self, q, v, tau):
+        """Pinocchio's constrained joint accelerations at a tree state, rad/s^2 and m/s^2.
+
+        Parameters
+        ----------
+        q : ndarray, shape (nq,)
+        v, tau : ndarray, shape (nv,)
+
+        Returns
+        -------
+        ndarray, shape (nv,)
+        """
+        return self._forward(np.asarray(q, float), np.asarray(v, float), np.asarray(tau, float))
+
+    def crank_acceleration(self, theta, omega, crank_torque, piston_forces) -> np.ndarray:
+        """Crank acceleration at consistent states built from (theta, omega), rad/s^2.
+
+        Parameters
+        ----------
+        theta, omega, crank_torque : array_like, shape (...)
+            rad, rad/s, N m.
+        piston_forces : array_like, shape (..., n_cylinders)
+            N, > 0 toward the crank.
+
+        Returns
+        -------
+        ndarray, shape (...)
+
+        Raises
+        ------
+        ReferenceError
+            A non-finite input, a state whose loops do not close, or a NaN from Pinocchio.
+        """
+        shape, th, om, tq, fo = self._prepare(theta, omega, crank_torque, piston_forces)
+        q, v = self.state(th, om)
+        out = np.empty(th.size)
+        ic = self._crank.idx_v
+        for k in range(th.size):
+            self._check_state(q[k], v[k], th[k])
+            out[k] = self._forward(q[k], v[k], self._tau(tq[k], fo[k]))[ic]
+        return out.reshape(shape)
+
+    def _reactions_one(self, q, v, tau):
+        """Pin forces (world, on the rod), Pinocchio RNEA joint forces and rod CoM
+        accelerations at one state."""
+        pin = self._pin
+        model = self.model
+        ddq = self._forward(q, v, tau)
+        lam = [np.array(cd.contact_force.linear) for cd in self._cds]   # on the rod, world axes
+        rd = self._rnea_data
+        pin.forwardKinematics(model, rd, q, v, ddq)
+        fext = pin.StdVec_Force()
+        for _ in range(model.njoints):
+            fext.append(pin.Force.Zero())
+        for cm, f_rod in zip(self.constraint_models, lam):
+            for jid, placement, f_world in ((cm.joint1_id, cm.joint1_placement, f_rod),
+                                            (cm.joint2_id, cm.joint2_placement, -f_rod)):
+                f_local = rd.oMi[jid].rotation.T @ f_world
+                lever = placement.translation
+                fext[jid] = fext[jid] + pin.Force(f_local, np.cross(lever, f_local))
+        tau_id = np.array(pin.rnea(model, rd, q, v, ddq, fext))
+        scale = max(np.abs(tau).max(), max(np.abs(f).max() for f in lam) * 0.1, 1.0)
+        if np.abs(tau_id - tau).max() > 1e-7 * scale:
+            raise ReferenceError(f"{self.name}: RNEA with the constraint forces does not "
+                                 f"reproduce the applied joint forces ({tau_id} vs {tau})")
+        f_joint = {}
+        for j in [self._crank, *self._rods, *self._pistons]:
+            f_joint[j.id] = rd.oMi[j.id].rotation @ np.array(rd.f[j.id].linear)   # world
+        pin.updateFramePlacements(model, rd)
+        a_com = np.array([pin.getFrameClassicalAcceleration(
+            model, rd, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED).linear
+            for fid in self._rod_com_frames])
+        return ddq, lam, f_joint, a_com
+
+    def joint_reactions(self, theta, omega, crank_torque, piston_forces) -> ReferenceReactions:
+        """Joint reactions at consistent states, from Pinocchio's constraint and joint forces.
+
+        - piston pin: minus the loop-closure force (``contact_force``, which acts on the rod),
+          in the cylinder frame;
+        - crank pin: ``data.f`` of the rod joint from ``pin.rnea`` with the loop-closure forces
+          as ``fext`` (the force the crank transmits to the rod);
+        - side thrust: the y component (cylinder frame) of ``data.f`` of the prismatic piston
+          joint from the same RNEA (the wall's constraint force on the piston);
+        - rod tension: rod mass times the classical acceleration of the rod CoM computed by
+          Pinocchio (``getFrameClassicalAcceleration`` at the file's CoM);
+        - main bearing: ``data.f`` of the crank joint (world frame).
+
+        Arguments as for :meth:`crank_acceleration`.
+
+        Returns
+        -------
+        ReferenceReactions
+        """
+        shape, th, om, tq, fo = self._prepare(theta, omega, crank_torque, piston_forces)
+        n = self.engine.n_cylinders
+        q, v = self.state(th, om)
+        size = th.size
+        pin_w = np.empty((size, n, 2))
+        crank_w = np.empty((size, n, 2))
+        wall_w = np.empty((size, n, 2))
+        tension = np.empty((size, n))
+        bearing = np.empty((size, 2))
+        for k in range(size):
+            self._check_state(q[k], v[k], th[k])
+            _, lam, f_joint, a_com = self._reactions_one(q[k], v[k], self._tau(tq[k], fo[k]))
+            for i in range(n):
+                pin_w[k, i] = -lam[i][:2]
+                crank_w[k, i] = f_joint[self._rods[i].id][:2]
+                wall_w[k, i] = f_joint[self._pistons[i].id][:2]
+            tension[k] = self._rod_mass * np.linalg.norm(a_com, axis=1)
+            bearing[k] = f_joint[self._crank.id][:2]
+        to_cyl = lambda w: np.stack([self._cb * w[..., 0] + self._sb * w[..., 1],
+                                     -self._sb * w[..., 0] + self._cb * w[..., 1]], axis=-1)
+        return ReferenceReactions(
+            piston_pin=to_cyl(pin_w).reshape(shape + (n, 2)),
+            crank_pin=to_cyl(crank_w).reshape(shape + (n, 2)),
+            side_thrust=to_cyl(wall_w)[..., 1].reshape(shape + (n,)),
+            rod_tension=tension.reshape(shape + (n,)),
+            main_bearing=bearing.reshape(shape + (2,)),
+        )
+
+    # ------------------------------------------------------------------ simulation
+
+    def simulate(self, law: ForceLaw, theta0: float, omega0: float, t_end: float,
+                 dt: float = 1e-5, record_every: int = 1) -> Trajectory:
+        """Integrate the constrained tree with classical RK4 on (q, v), ``pin.integrate``.
+
+        The force law is evaluated at every RK stage at that stage's time, crank angle
+        (``q_crank``, unwrapped) and crank speed (``v_crank``).  The loop closures carry a
+        light Baumgarte correction (Kp = 1e4 1/s^2, Kd = 2e2 1/s) during the simulation.
+
+        Parameters
+        ----------
+        law : ForceLaw
+        theta0, omega0 : float
+            Initial crank angle (rad) and speed (rad/s); the initial tree state is built
+            from them by the q mapping of docs/models.md and checked.
+        t_end : float
+            s, > 0.
+        dt : float
+            Fixed step, s.
+        record_every : int
+            Record every this many steps (the first and the last state are always recorded).
+
+        Returns
+        -------
+        Trajectory
+            ``loop_gap`` is the largest loop gap over the cylinders (m), ``energy`` the kinetic
+            energy from ``pin.computeKineticEnergy`` (J); ``info`` holds the integrator, dt,
+            proximal settings, Baumgarte gains, largest gap of the run and wall time.
+
+        Raises
+        ------
+        ReferenceError
+            NaN anywhere, or a loop gap above :data:`SIMULATION_GAP_TOLERANCE`.
+        """
+        pin = self._pin
+        if not (dt > 0 and t_end > 0 and math.isfinite(dt) and math.isfinite(t_end)):
+            raise ValueError(f"dt and t_end must be positive and finite, got {dt}, {t_end}")
+        if record_every < 1:
+            raise ValueError(f"record_every must be >= 1, got {record_every}")
+        n_steps = int(round(t_end / dt))
+        if abs(n_steps * dt - t_end) > 1e-9 * max(t_end, dt):
+            raise ValueError(f"t_end = {t_end} is not a whole number of steps dt = {dt}")
+        model = self.model
+        ic = self._crank.idx_v
+        n = self.engine.n_cylinders
+        q_all, v_all = self.state(theta0, omega0)
+        q, v = q_all[0].copy(), v_all[0].copy()
+        self._check_state(q, v, theta0)
+
+        saved = [pin.BaumgarteCorrectorParameters(cm.m_baumgarte_parameters.Kp,
+                                                  cm.m_baumgarte_parameters.Kd)
+                 for cm in self.constraint_models]
+        gains = pin.BaumgarteCorrectorParameters(BAUMGARTE_KP, BAUMGARTE_KD)
+        for cm in self.constraint_models:
+            cm.setBaumgarteCorrectorParameters(gains)
+
+        def inputs(t, theta, omega):
+            forces = np.asarray(law.piston_forces(t, theta, omega), float)
+            torque = float(law.crank_torque(t, theta, omega))
+            if forces.shape != (n,):
+                raise ReferenceError(f"{self.name}: the force law returned piston forces of "
+                                     f"shape {forces.shape}, expected ({n},)")
+            if not (np.all(np.isfinite(forces)) and math.isfinite(torque)):
+                raise ReferenceError(f"{self.name}: the force law returned a non-finite input "
+                                     f"at t = {t}, theta = {theta}")
+            return self._tau(torque, forces)
+
+        def rhs(t, qq, vv, theta):
+            return self._forward(qq, vv, inputs(t, theta, vv[ic]))
+
+        n_rec = n_steps // record_every + 1 + (1 if n_steps % record_every else 0)
+        rec_t = np.empty(n_rec)
+        rec_th = np.empty(n_rec)
+        rec_om = np.empty(n_rec)
+        rec_gap = np.empty(n_rec)
+        rec_e = np.empty(n_rec)
+
+        def record(slot, t, theta, qq, vv):
+            gap, _ = self.loop_gaps(qq)
+            rec_t[slot] = t
+            rec_th[slot] = theta
+            rec_om[slot] = vv[ic]
+            rec_gap[slot] = gap.max()
+            rec_e[slot] = pin.computeKineticEnergy(model, self._rnea_data, qq, vv)
+            if not gap.max() <= SIMULATION_GAP_TOLERANCE:
+                raise ReferenceError(f"{self.name}: loop gap {gap.max():.3e} m at t = {t} s "
+                                     f"exceeds {SIMULATION_GAP_TOLERANCE} m")
+
+        start = time.perf_counter()
+        try:
+            theta = float(theta0)
+            record(0, 0.0, theta, q, v)
+            slot = 1
+            integ = pin.integrate
+            h = dt / 2
+            for step in range(n_steps):
+                t = step * dt
+                a1 = rhs(t, q, v, theta)
+                v2 = v + h * a1
+                a2 = rhs(t + h, integ(model, q, h * v), v2, theta + h * v[ic])
+                v3 = v + h * a2
+                a3 = rhs(t + h, integ(model, q, h * v2), v3, theta + h * v2[ic])
+                v4 = v + dt * a3
+                a4 = rhs(t + dt, integ(model, q, dt * v3), v4, theta + dt * v3[ic])
+                dq = (dt / 6.0) * (v + 2.0 * v2 + 2.0 * v3 + v4)
+                q = np.array(integ(model, q, dq))
+                v = v + (dt / 6.0) * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+                theta += dq[ic]
+                if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
+                    raise ReferenceError(f"{self.name}: NaN in the state at t = {t + dt} s")
+                if (step + 1) % record_every == 0 or step + 1 == n_steps:
+                    record(slot, (step + 1) * dt, theta, q, v)
+                    slot += 1
+        finally:
+            for cm, params in zip(self.constraint_models, saved):
+                cm.setBaumgarteCorrectorParameters(params)
+        wall = time.perf_counter() - start
+        return Trajectory(
+            time=rec_t[:slot], theta=rec_th[:slot], omega=rec_om[:slot],
+            loop_gap=rec_gap[:slot], energy=rec_e[:slot],
+            info={"reference": self.name, "model_path": str(self.model_path),
+                  "integrator": "RK4 on (q, v) with pin.integrate", "dt": dt,
+                  "steps": n_steps, "record_every": record_every,
+                  "proximal_settings": dict(zip(
+                      ("absolute_accuracy", "relative_accuracy", "mu", "max_iter"),
+                      self.proximal)),
+                  "baumgarte": {"Kp": BAUMGARTE_KP, "Kd": BAUMGARTE_KD},
+                  "max_loop_gap": float(rec_gap[:slot].max()),
+                  "wall_time": wall},
+        )
