@@ -468,6 +468,11 @@ def engine_from_dict(mapping: Mapping[str, Any], source: str = "<dict>") -> Engi
         where_rod = f"{ck}.rod" if "rod" in c else "rod"
         where_pis = f"{ck}.piston" if "piston" in c else "piston"
         length = rod_vals["length"]
+        offset = pis_vals.get("pin_offset", 0.0)
+        if length <= crank.radius + abs(offset):
+            v.fail(f"{where_rod}.length",
+                   f"rod of {length:g} m cannot reach: it must be longer than "
+                   f"crankshaft.radius + |pin_offset| = {crank.radius + abs(offset):g} m")
         com = rod_vals.get("com_from_big_end", length / 2.0)
         if com > length:
             v.fail(f"{where_rod}.com_from_big_end",
@@ -476,10 +481,6 @@ def engine_from_dict(mapping: Mapping[str, Any], source: str = "<dict>") -> Engi
                   inertia=rod_vals.get("inertia", rod_vals["mass"] * length ** 2 / 12.0))
         piston = Piston(mass=pis_vals["mass"], bore=pis_vals["bore"],
                         pin_offset=pis_vals.get("pin_offset", 0.0))
-        if rod.length <= crank.radius + abs(piston.pin_offset):
-            v.fail(f"{where_rod}.length",
-                   f"rod of {rod.length:g} m cannot reach: it must be longer than "
-                   f"crankshaft.radius + |pin_offset| = {crank.radius + abs(piston.pin_offset):g} m")
         cylinders.append(Cylinder(index=i, throw_deg=cv["throw_deg"], bank_deg=cv["bank_deg"],
                                   axial_position=cv["axial_position"], rod=rod, piston=piston))
     if cylinders[0].throw_deg != 0.0:

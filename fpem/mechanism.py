@@ -31,6 +31,7 @@ coordinates, multipliers eliminated) and is checked against this module in the t
 from __future__ import annotations
 
 from dataclasses import dataclass
+import math
 from functools import lru_cache
 
 import numpy as np
@@ -57,9 +58,10 @@ _CHUNK = 4096   # states per block: keeps the temporaries in cache
 
 @dataclass(frozen=True)
 class _Groups:
-    """Cylinders with identical kinematics and masses, computed once per group.
+    """Cylinders with identical kinematics, computed once per group.
 
-    ``incidence`` (n_cylinders, n_groups) maps cylinder forces to group sums; ``index``
+    Parameters are column vectors, shape (n_groups, 1), so that every temporary has the
+    layout (n_groups, n_states) with the long axis innermost.  ``incidence`` (n_cylinders, n_groups) maps cylinder forces to group sums; ``index``
     maps each cylinder to its group.  An inline four has two groups (throws 0 and 180).
     """
 
@@ -74,6 +76,9 @@ class _Groups:
     rod_inertia: np.ndarray      # summed
     incidence: np.ndarray
     index: np.ndarray
+    unit_piston_mass: np.ndarray | None = None   # one cylinder's values (all equal in a group)
+    unit_rod_mass: np.ndarray | None = None
+    unit_rod_inertia: np.ndarray | None = None
 
 
 @lru_cache(maxsize=64)
@@ -81,28 +86,32 @@ def _groups(engine: Engine) -> _Groups:
     a = engine.arrays
     phase = np.mod(a.pin_phase, 2 * np.pi)
     phase = np.where(np.isclose(phase, 2 * np.pi, rtol=0, atol=1e-12), 0.0, phase)
-    keys = np.stack([np.round(phase, 12), a.rod_length, a.pin_offset, a.rod_com], axis=1)
     mass_keys = np.stack([a.piston_mass, a.rod_mass, a.rod_inertia], axis=1)
-    # group by kinematics only: masses of a group add up (they multiply the same ratios)
+    keys = np.concatenate([np.stack([np.round(phase, 12), a.rod_length, a.pin_offset,
+                                     a.rod_com], axis=1), mass_keys], axis=1)
+    # cylinders with equal kinematics and masses share every inertial term
     _, first, index = np.unique(keys, axis=0, return_index=True, return_inverse=True)
     index = index.ravel()
     n_groups = len(first)
     inc = np.zeros((engine.n_cylinders, n_groups))
     inc[np.arange(engine.n_cylinders), index] = 1.0
     summed = inc.T @ mass_keys
+    col = lambda x: np.ascontiguousarray(x)[:, None]
     return _Groups(
-        cos_phase=a.cos_phase[first], sin_phase=a.sin_phase[first], radius=a.radius,
-        length_sq=a.rod_length[first] ** 2, offset=a.pin_offset[first], com=a.rod_com[first],
-        piston_mass=summed[:, 0], rod_mass=summed[:, 1], rod_inertia=summed[:, 2],
-        incidence=inc, index=index,
+        cos_phase=col(a.cos_phase[first]), sin_phase=col(a.sin_phase[first]), radius=a.radius,
+        length_sq=col(a.rod_length[first] ** 2), offset=col(a.pin_offset[first]),
+        com=col(a.rod_com[first]), piston_mass=col(summed[:, 0]), rod_mass=col(summed[:, 1]),
+        rod_inertia=col(summed[:, 2]), incidence=inc, index=index,
+        unit_piston_mass=col(a.piston_mass[first]), unit_rod_mass=col(a.rod_mass[first]),
+        unit_rod_inertia=col(a.rod_inertia[first]),
     )
 
 
 def _ratios(g: _Groups, ct: np.ndarray, st: np.ndarray):
-    """Velocity ratios and their derivatives per group; ct, st shape (n, 1).
+    """Velocity ratios and their derivatives per group; ct, st = cos, sin theta, shape (n,).
 
     Returns ``s', s'', phi', phi'', Gx', Gx'', Gy', Gy''`` (derivatives with respect to the
-    crank angle) and ``u, c, sin a, cos a``, each of shape (n, n_groups).
+    crank angle) and ``u, c, sin a, cos a``, each of shape (n_groups, n).
     """
     r = g.radius
     ca = ct * g.cos_phase - st * g.sin_phase
@@ -131,8 +140,8 @@ def _inertia_terms(engine: Engine, g: _Groups, ct, st):
     s1, s2, p1, p2, gx1, gx2, gy1, gy2, *_ = _ratios(g, ct, st)
     mp, mr, ir = g.piston_mass, g.rod_mass, g.rod_inertia
     j = engine.crankshaft.inertia + (mp * s1 * s1 + mr * (gx1 * gx1 + gy1 * gy1)
-                                     + ir * p1 * p1).sum(axis=1)
-    half_dj = (mp * s1 * s2 + mr * (gx1 * gx2 + gy1 * gy2) + ir * p1 * p2).sum(axis=1)
+                                     + ir * p1 * p1).sum(axis=0)
+    half_dj = (mp * s1 * s2 + mr * (gx1 * gx2 + gy1 * gy2) + ir * p1 * p2).sum(axis=0)
     return j, half_dj, s1
 
 
@@ -161,6 +170,46 @@ def _blocks(size: int):
 
 # --------------------------------------------------------------------------- public API
 
+@lru_cache(maxsize=64)
+def _scalar_groups(engine: Engine):
+    """The group parameters as Python floats, for the one-state path of the ODE solvers."""
+    g = _groups(engine)
+    rows = tuple(zip(*(x.ravel().tolist() for x in (g.cos_phase, g.sin_phase, g.length_sq, g.offset,
+                                             g.com, g.piston_mass, g.rod_mass,
+                                             g.rod_inertia))))
+    members = tuple(tuple(np.flatnonzero(g.index == j).tolist()) for j in range(len(rows)))
+    return g.radius, engine.crankshaft.inertia, rows, members
+
+
+def _acceleration_one(engine: Engine, theta: float, omega: float, tau: float, forces) -> float:
+    """Same as :func:`crank_acceleration` for one state, in plain floats (no array overhead)."""
+    r, j, rows, members = _scalar_groups(engine)
+    ct, st = math.cos(theta), math.sin(theta)
+    half_dj = 0.0
+    work = 0.0
+    for (cp, sp, l2, e, k, mp, mr, ir), mem in zip(rows, members):
+        ca = ct * cp - st * sp
+        sa = st * cp + ct * sp
+        u = e - r * sa
+        c = math.sqrt(l2 - u * u)
+        u1 = -r * ca
+        u2 = r * sa
+        c1 = -u * u1 / c
+        c2 = -(u1 * u1 + u * u2 + c1 * c1) / c
+        s1 = -r * sa + c1
+        s2 = -r * ca + c2
+        p1 = u1 / c
+        p2 = (u2 - p1 * c1) / c
+        gx1 = -r * sa + k * c1
+        gx2 = -r * ca + k * c2
+        gy1 = (1.0 - k) * r * ca
+        gy2 = -(1.0 - k) * r * sa
+        j += mp * s1 * s1 + mr * (gx1 * gx1 + gy1 * gy1) + ir * p1 * p1
+        half_dj += mp * s1 * s2 + mr * (gx1 * gx2 + gy1 * gy2) + ir * p1 * p2
+        work += s1 * sum(forces[i] for i in mem)
+    return (tau - work - half_dj * omega * omega) / j
+
+
 def crank_acceleration(engine: Engine, theta, omega, crank_torque, piston_forces):
     """Crank angular acceleration of the reduced FPEM (thesis eq. 4.17), rad/s^2.
 
@@ -181,17 +230,19 @@ def crank_acceleration(engine: Engine, theta, omega, crank_torque, piston_forces
     ndarray, shape (...)
         ``f + g_tau tau + sum_b g_b F_b``; all arguments broadcast over leading dimensions.
     """
+    if np.ndim(theta) == 0 and np.ndim(omega) == 0 and np.ndim(crank_torque) == 0 \
+            and np.ndim(piston_forces) == 1 and len(piston_forces) == engine.n_cylinders:
+        return _acceleration_one(engine, float(theta), float(omega), float(crank_torque),
+                                 [float(f) for f in piston_forces])
     shape, th, om, tau, forces = _prepare(engine, theta, omega, crank_torque, piston_forces)
     g = _groups(engine)
-    fg = forces @ g.incidence                          # group force sums, (size, n_groups)
+    fg = g.incidence.T @ forces.T                      # group force sums, (n_groups, size)
     out = np.empty(th.shape)
     for b in _blocks(th.size):
         t = th[b]
-        ct = np.cos(t)[:, None]
-        st = np.sin(t)[:, None]
-        j, half_dj, s1 = _inertia_terms(engine, g, ct, st)
+        j, half_dj, s1 = _inertia_terms(engine, g, np.cos(t), np.sin(t))
         w = om[b]
-        out[b] = (tau[b] - (s1 * fg[b]).sum(axis=1) - half_dj * w * w) / j
+        out[b] = (tau[b] - (s1 * fg[:, b]).sum(axis=0) - half_dj * w * w) / j
     return out.reshape(shape)
 
 
@@ -230,10 +281,8 @@ def control_affine(engine: Engine, theta, omega) -> ControlAffine:
 def _full_inertia(engine: Engine, theta_flat: np.ndarray):
     """J, J'/2 and the per-cylinder ``s'`` for a flat array of angles."""
     g = _groups(engine)
-    ct = np.cos(theta_flat)[:, None]
-    st = np.sin(theta_flat)[:, None]
-    j, half_dj, s1g = _inertia_terms(engine, g, ct, st)
-    return j, half_dj, s1g[:, g.index]
+    j, half_dj, s1g = _inertia_terms(engine, g, np.cos(theta_flat), np.sin(theta_flat))
+    return j, half_dj, s1g[g.index].T
 
 
 def effective_inertia(engine: Engine, theta):
@@ -295,11 +344,14 @@ def kinematics(engine: Engine, theta, omega=0.0, alpha=0.0) -> Kinematics:
     ang = t + a.pin_phase
     r = a.radius
     ca, sa = np.cos(ang), np.sin(ang)
-    g = _Groups(cos_phase=a.cos_phase, sin_phase=a.sin_phase, radius=r,
-                length_sq=a.rod_length ** 2, offset=a.pin_offset, com=a.rod_com,
-                piston_mass=a.piston_mass, rod_mass=a.rod_mass, rod_inertia=a.rod_inertia,
-                incidence=np.eye(engine.n_cylinders), index=np.arange(engine.n_cylinders))
-    s1, s2, p1, p2, gx1, gx2, gy1, gy2, u, c, _, _ = _ratios(g, np.cos(t), np.sin(t))
+    col = lambda x: x[:, None]
+    g = _Groups(cos_phase=col(a.cos_phase), sin_phase=col(a.sin_phase), radius=r,
+                length_sq=col(a.rod_length ** 2), offset=col(a.pin_offset), com=col(a.rod_com),
+                piston_mass=col(a.piston_mass), rod_mass=col(a.rod_mass),
+                rod_inertia=col(a.rod_inertia), incidence=np.eye(engine.n_cylinders),
+                index=np.arange(engine.n_cylinders))
+    s1, s2, p1, p2, gx1, gx2, gy1, gy2, u, c, _, _ = (
+        x.T for x in _ratios(g, np.cos(t[:, 0]), np.sin(t[:, 0])))
     k = a.rod_com
     s = r * ca + c
     gx = r * ca + k * c
@@ -383,59 +435,60 @@ def joint_reactions(engine: Engine, theta, omega, crank_torque, piston_forces) -
     a = engine.arrays
     n = engine.n_cylinders
     size = th.size
-    pin = np.empty((size, n, 2))
-    cpin = np.empty((size, n, 2))
-    tension = np.empty((size, n))
-    axial = np.empty((size, n))
-    bearing = np.empty((size, 2))
+    # outputs in (component, cylinder, state) layout, long axis innermost; transposed at the end
+    pin = np.empty((2, n, size))
+    cpin = np.empty((2, n, size))
+    tension = np.empty((n, size))
+    axial = np.empty((n, size))
+    bearing = np.empty((2, size))
     alpha_out = np.empty(size)
     idx = g.index
-    mp, mr, ir, k = a.piston_mass, a.rod_mass, a.rod_inertia, a.rod_com
+    mp, mr, ir, k = g.unit_piston_mass, g.unit_rod_mass, g.unit_rod_inertia, g.com
+    length = np.sqrt(g.length_sq)
     cb, sb = a.cos_bank, a.sin_bank
     crank = engine.crankshaft
     m_c = (crank.mass or 0.0) * crank.com_radius
-    inv_l = 1.0 / a.rod_length
-    fg_all = forces @ g.incidence
+    fg_all = g.incidence.T @ forces.T                  # (n_groups, size)
+    forces_t = forces.T                                # (n, size)
     for b in _blocks(size):
         t = th[b]
-        ct = np.cos(t)[:, None]
-        st = np.sin(t)[:, None]
-        ratios = _ratios(g, ct, st)
-        mp_g, mr_g, ir_g = g.piston_mass, g.rod_mass, g.rod_inertia
-        s1g, s2g, p1g, p2g, gx1g, gx2g, gy1g, gy2g = ratios[:8]
-        j = crank.inertia + (mp_g * s1g * s1g + mr_g * (gx1g * gx1g + gy1g * gy1g)
-                             + ir_g * p1g * p1g).sum(1)
-        half_dj = (mp_g * s1g * s2g + mr_g * (gx1g * gx2g + gy1g * gy2g)
-                   + ir_g * p1g * p2g).sum(1)
-        w2 = (om[b] * om[b])[:, None]
-        alpha = (tau[b] - (s1g * fg_all[b]).sum(1) - half_dj * w2[:, 0]) / j
-        s1, s2, p1, p2, gx1, gx2, gy1, gy2, u, c, _, _ = (x[:, idx] for x in ratios)
-        al = alpha[:, None]
-        f = forces[b]
-        sdd = s1 * al + s2 * w2
-        axx = gx1 * al + gx2 * w2
-        ayy = gy1 * al + gy2 * w2
-        pdd = p1 * al + p2 * w2
-        rx = mp * sdd + f
-        ry = (u * rx - ir * pdd - k * mr * (c * ayy - u * axx)) / c
-        cx = mr * axx + rx
-        cy = mr * ayy + ry
-        pin[b, :, 0] = rx
-        pin[b, :, 1] = ry
-        cpin[b, :, 0] = cx
-        cpin[b, :, 1] = cy
-        tension[b] = mr * np.sqrt(axx * axx + ayy * ayy)
-        axial[b] = (c * rx + u * ry) * inv_l
-        cosw, sinw = ct[:, 0], st[:, 0]
-        bearing[b, 0] = m_c * (-al[:, 0] * sinw - w2[:, 0] * cosw) + (cb * cx - sb * cy).sum(1)
-        bearing[b, 1] = m_c * (al[:, 0] * cosw - w2[:, 0] * sinw) + (sb * cx + cb * cy).sum(1)
+        cosw, sinw = np.cos(t), np.sin(t)
+        s1, s2, p1, p2, gx1, gx2, gy1, gy2, u, c, _, _ = _ratios(g, cosw, sinw)
+        j = crank.inertia + (g.piston_mass * s1 * s1 + g.rod_mass * (gx1 * gx1 + gy1 * gy1)
+                             + g.rod_inertia * p1 * p1).sum(0)
+        half_dj = (g.piston_mass * s1 * s2 + g.rod_mass * (gx1 * gx2 + gy1 * gy2)
+                   + g.rod_inertia * p1 * p2).sum(0)
+        w2 = om[b] * om[b]
+        alpha = (tau[b] - (s1 * fg_all[:, b]).sum(0) - half_dj * w2) / j
+        # inertial parts per group (n_groups, n); the piston force enters linearly below
+        axx = gx1 * alpha + gx2 * w2
+        ayy = gy1 * alpha + gy2 * w2
+        rx0 = mp * (s1 * alpha + s2 * w2)
+        inv_c = 1.0 / c
+        ry0 = (u * rx0 - ir * (p1 * alpha + p2 * w2) - k * mr * (c * ayy - u * axx)) * inv_c
+        q = (u * inv_c)[idx]                           # d(ry)/dF per cylinder
+        f = forces_t[:, b]
+        rx = rx0[idx] + f
+        ry = ry0[idx] + q * f
+        cx = (mr * axx)[idx] + rx
+        cy = (mr * ayy)[idx] + ry
+        pin[0, :, b] = rx
+        pin[1, :, b] = ry
+        cpin[0, :, b] = cx
+        cpin[1, :, b] = cy
+        tension[:, b] = (mr * np.sqrt(axx * axx + ayy * ayy))[idx]
+        axial[:, b] = ((c * rx0 + u * ry0) / length)[idx] + (length * inv_c)[idx] * f
+        bearing[0, b] = m_c * (-alpha * sinw - w2 * cosw) + cb @ cx - sb @ cy
+        bearing[1, b] = m_c * (alpha * cosw - w2 * sinw) + sb @ cx + cb @ cy
         alpha_out[b] = alpha
+    per_cyl = lambda x: x.T.reshape(shape + (n,))
+    vec = lambda x: np.moveaxis(x, 0, -1).transpose(1, 0, 2).reshape(shape + (n, 2))
     return JointReactions(
-        piston_pin=pin.reshape(shape + (n, 2)),
-        crank_pin=cpin.reshape(shape + (n, 2)),
-        side_thrust=-pin[:, :, 1].reshape(shape + (n,)),
-        rod_tension=tension.reshape(shape + (n,)),
-        rod_axial_force=axial.reshape(shape + (n,)),
-        main_bearing=bearing.reshape(shape + (2,)),
+        piston_pin=vec(pin),
+        crank_pin=vec(cpin),
+        side_thrust=-per_cyl(pin[1]),
+        rod_tension=per_cyl(tension),
+        rod_axial_force=per_cyl(axial),
+        main_bearing=bearing.T.reshape(shape + (2,)),
         crank_acceleration=alpha_out.reshape(shape),
     )
