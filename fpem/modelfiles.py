@@ -259,17 +259,20 @@ def _crank_visuals(engine: Engine) -> list[_Visual]:
                                _STEEL))
         for side, sign in (("a", -1.0), ("b", 1.0)):
             zw = z + sign * (pin_width / 2.0 + web / 2.0)
-            # web: a box from behind the axis (counterweight side) out past the pin
-            length = 1.0 * radius + 1.3 * pin_radius + 0.55 * radius
-            centre = (1.0 * radius + 1.3 * pin_radius - length / 2.0)
+            # web: a box from the axis to the pin, rounded at the pin by a disc, and a round
+            # counterweight opposite the pin (slightly thinner: no coplanar faces)
+            cos_t, sin_t = math.cos(cyl.throw), math.sin(cyl.throw)
+            half_width = 1.25 * pin_radius
             visuals.append(_Visual(
-                f"crank_web_{i}{side}", "box",
-                (centre * math.cos(cyl.throw), centre * math.sin(cyl.throw), zw), (0, 0, 0), 0.0,
-                (length / 2.0, 1.25 * pin_radius, web / 2.0), cyl.throw, _STEEL))
+                f"crank_web_{i}{side}", "box", (0.5 * radius * cos_t, 0.5 * radius * sin_t, zw),
+                (0, 0, 0), 0.0, (0.5 * radius, half_width, web / 2.0), cyl.throw, _STEEL))
             visuals.append(_Visual(
-                f"counterweight_{i}{side}", "box",
-                (-0.62 * radius * math.cos(cyl.throw), -0.62 * radius * math.sin(cyl.throw), zw),
-                (0, 0, 0), 0.0, (0.32 * radius, 2.2 * pin_radius, web / 2.0), cyl.throw,
+                f"crank_web_end_{i}{side}", "cylinder", (cx, cy, zw - 0.5 * web),
+                (cx, cy, zw + 0.5 * web), half_width, (0, 0, 0), 0.0, _STEEL))
+            weight = (-0.35 * radius * cos_t, -0.35 * radius * sin_t)
+            visuals.append(_Visual(
+                f"counterweight_{i}{side}", "cylinder", (weight[0], weight[1], zw - 0.49 * web),
+                (weight[0], weight[1], zw + 0.49 * web), 0.8 * radius, (0, 0, 0), 0.0,
                 _DARK_STEEL))
     return visuals
 
@@ -278,7 +281,7 @@ def _rod_visuals(engine: Engine, cylinder_index: int) -> list[_Visual]:
     cyl = engine.cylinders[cylinder_index - 1]
     radius = engine.crankshaft.radius
     length = cyl.rod.length
-    shank = 0.16 * radius
+    shank = 0.2 * radius
     return [
         _Visual(f"rod_{cylinder_index}_shank", "capsule", (0.0, 0.0, 0.0), (length, 0.0, 0.0),
                 shank, (0, 0, 0), 0.0, _ROD_COLOUR),
@@ -663,13 +666,17 @@ def build_mjcf_string(engine: Engine) -> str:
 
 # --------------------------------------------------------------------------- files
 
-def _write_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file in the same folder."""
+def _write_atomic_bytes(path: Path, content: bytes) -> None:
+    """Write ``content`` to ``path`` through a temporary file in the same folder.
+
+    Either the old file stays or the complete new one replaces it: never a half-written one.
+    """
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
-        with os.fdopen(handle, "w", encoding="utf-8", newline="\n") as stream:
-            stream.write(text)
+        with os.fdopen(handle, "wb") as stream:
+            stream.write(content)
         os.replace(temporary, path)
     except BaseException:
         try:
@@ -677,6 +684,11 @@ def _write_atomic(path: Path, text: str) -> None:
         except FileNotFoundError:
             pass
         raise
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    """Write ``text`` as UTF-8 with LF line ends, atomically (:func:`_write_atomic_bytes`)."""
+    _write_atomic_bytes(path, text.encode("utf-8"))
 
 
 def generate(engine: Engine, out_dir: str | Path | None = None,

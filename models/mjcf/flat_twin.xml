@@ -25,29 +25,33 @@
         <joint name="crank"/>
         <geom name="main_journal" size="0.0147 0.068" pos="0 0 0.02" type="cylinder" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
         <geom name="crank_pin_1" size="0.0126 0.0225" pos="0.035 0 0" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="crank_web_1a" size="0.035315 0.01575 0.00375" pos="0.016065 0 -0.01875" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="counterweight_1a" size="0.0112 0.02772 0.00375" pos="-0.0217 0 -0.01875" type="box" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
-        <geom name="crank_web_1b" size="0.035315 0.01575 0.00375" pos="0.016065 0 0.01875" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="counterweight_1b" size="0.0112 0.02772 0.00375" pos="-0.0217 0 0.01875" type="box" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
+        <geom name="crank_web_1a" size="0.0175 0.01575 0.00375" pos="0.0175 0 -0.01875" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="crank_web_end_1a" size="0.01575 0.00375" pos="0.035 0 -0.01875" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="counterweight_1a" size="0.028 0.003675" pos="-0.01225 0 -0.01875" type="cylinder" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
+        <geom name="crank_web_1b" size="0.0175 0.01575 0.00375" pos="0.0175 0 0.01875" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="crank_web_end_1b" size="0.01575 0.00375" pos="0.035 0 0.01875" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="counterweight_1b" size="0.028 0.003675" pos="-0.01225 0 0.01875" type="cylinder" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
         <geom name="crank_pin_2" size="0.0126 0.0225" pos="-0.035 0 0.04" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="crank_web_2a" size="0.035315 0.01575 0.00375" pos="-0.016065 0 0.02125" quat="0 0 0 1" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="counterweight_2a" size="0.0112 0.02772 0.00375" pos="0.0217 0 0.02125" quat="0 0 0 1" type="box" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
-        <geom name="crank_web_2b" size="0.035315 0.01575 0.00375" pos="-0.016065 0 0.05875" quat="0 0 0 1" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="counterweight_2b" size="0.0112 0.02772 0.00375" pos="0.0217 0 0.05875" quat="0 0 0 1" type="box" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
+        <geom name="crank_web_2a" size="0.0175 0.01575 0.00375" pos="-0.0175 0 0.02125" quat="0 0 0 1" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="crank_web_end_2a" size="0.01575 0.00375" pos="-0.035 0 0.02125" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="counterweight_2a" size="0.028 0.003675" pos="0.01225 0 0.02125" type="cylinder" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
+        <geom name="crank_web_2b" size="0.0175 0.01575 0.00375" pos="-0.0175 0 0.05875" quat="0 0 0 1" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="crank_web_end_2b" size="0.01575 0.00375" pos="-0.035 0 0.05875" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="counterweight_2b" size="0.028 0.003675" pos="0.01225 0 0.05875" type="cylinder" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
         <body name="rod_1" pos="0.035 0 0">
           <inertial pos="0.0625 0 0" mass="0.45" diaginertia="3.5e-05 0.0007 0.0007"/>
           <joint name="rod_1"/>
-          <geom name="rod_1_shank" size="0.0056 0.0625" pos="0.0625 0 0" quat="0.707106781187 0 0.707106781187 0" type="capsule" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
-          <geom name="rod_1_big_end" size="0.01925 0.00448" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
-          <geom name="rod_1_small_end" size="0.01316 0.00448" pos="0.125 0 0" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_1_shank" size="0.007 0.0625" pos="0.0625 0 0" quat="0.707106781187 0 0.707106781187 0" type="capsule" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_1_big_end" size="0.01925 0.0056" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_1_small_end" size="0.01316 0.0056" pos="0.125 0 0" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
           <site name="rod_1_small_end" size="0.0047" pos="0.125 0 0" group="3"/>
         </body>
         <body name="rod_2" pos="-0.035 0 0.04" quat="0 0 0 1">
           <inertial pos="0.0625 0 0" mass="0.45" diaginertia="3.5e-05 0.0007 0.0007"/>
           <joint name="rod_2"/>
-          <geom name="rod_2_shank" size="0.0056 0.0625" pos="0.0625 0 0" quat="0.707106781187 0 0.707106781187 0" type="capsule" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
-          <geom name="rod_2_big_end" size="0.01925 0.00448" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
-          <geom name="rod_2_small_end" size="0.01316 0.00448" pos="0.125 0 0" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_2_shank" size="0.007 0.0625" pos="0.0625 0 0" quat="0.707106781187 0 0.707106781187 0" type="capsule" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_2_big_end" size="0.01925 0.0056" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_2_small_end" size="0.01316 0.0056" pos="0.125 0 0" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
           <site name="rod_2_small_end" size="0.0047" pos="0.125 0 0" group="3"/>
         </body>
       </body>

@@ -26,42 +26,48 @@
         <joint name="crank"/>
         <geom name="main_journal" size="0.017304 0.1167104" pos="0 0 0.08" type="cylinder" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
         <geom name="crank_pin_1" size="0.014832 0.017208" pos="0.0412 0 0" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="crank_web_1a" size="0.0415708 0.01854 0.002868" pos="0.0189108 0 -0.01434" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="counterweight_1a" size="0.013184 0.0326304 0.002868" pos="-0.025544 0 -0.01434" type="box" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
-        <geom name="crank_web_1b" size="0.0415708 0.01854 0.002868" pos="0.0189108 0 0.01434" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="counterweight_1b" size="0.013184 0.0326304 0.002868" pos="-0.025544 0 0.01434" type="box" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
+        <geom name="crank_web_1a" size="0.0206 0.01854 0.002868" pos="0.0206 0 -0.01434" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="crank_web_end_1a" size="0.01854 0.002868" pos="0.0412 0 -0.01434" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="counterweight_1a" size="0.03296 0.00281064" pos="-0.01442 0 -0.01434" type="cylinder" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
+        <geom name="crank_web_1b" size="0.0206 0.01854 0.002868" pos="0.0206 0 0.01434" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="crank_web_end_1b" size="0.01854 0.002868" pos="0.0412 0 0.01434" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="counterweight_1b" size="0.03296 0.00281064" pos="-0.01442 0 0.01434" type="cylinder" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
         <geom name="crank_pin_2" size="0.014832 0.017208" pos="-0.0206 0.0356802466359 0.08" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="crank_web_2a" size="0.0415708 0.01854 0.002868" pos="-0.0094554 0.0163772332059 0.06566" quat="0.5 0 0 0.866025403784" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="counterweight_2a" size="0.013184 0.0326304 0.002868" pos="0.012772 -0.0221217529143 0.06566" quat="0.5 0 0 0.866025403784" type="box" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
-        <geom name="crank_web_2b" size="0.0415708 0.01854 0.002868" pos="-0.0094554 0.0163772332059 0.09434" quat="0.5 0 0 0.866025403784" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="counterweight_2b" size="0.013184 0.0326304 0.002868" pos="0.012772 -0.0221217529143 0.09434" quat="0.5 0 0 0.866025403784" type="box" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
+        <geom name="crank_web_2a" size="0.0206 0.01854 0.002868" pos="-0.0103 0.017840123318 0.06566" quat="0.5 0 0 0.866025403784" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="crank_web_end_2a" size="0.01854 0.002868" pos="-0.0206 0.0356802466359 0.06566" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="counterweight_2a" size="0.03296 0.00281064" pos="0.00721 -0.0124880863226 0.06566" type="cylinder" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
+        <geom name="crank_web_2b" size="0.0206 0.01854 0.002868" pos="-0.0103 0.017840123318 0.09434" quat="0.5 0 0 0.866025403784" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="crank_web_end_2b" size="0.01854 0.002868" pos="-0.0206 0.0356802466359 0.09434" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="counterweight_2b" size="0.03296 0.00281064" pos="0.00721 -0.0124880863226 0.09434" type="cylinder" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
         <geom name="crank_pin_3" size="0.014832 0.017208" pos="-0.0206 -0.0356802466359 0.16" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="crank_web_3a" size="0.0415708 0.01854 0.002868" pos="-0.0094554 -0.0163772332059 0.14566" quat="-0.5 0 0 0.866025403784" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="counterweight_3a" size="0.013184 0.0326304 0.002868" pos="0.012772 0.0221217529143 0.14566" quat="-0.5 0 0 0.866025403784" type="box" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
-        <geom name="crank_web_3b" size="0.0415708 0.01854 0.002868" pos="-0.0094554 -0.0163772332059 0.17434" quat="-0.5 0 0 0.866025403784" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="counterweight_3b" size="0.013184 0.0326304 0.002868" pos="0.012772 0.0221217529143 0.17434" quat="-0.5 0 0 0.866025403784" type="box" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
+        <geom name="crank_web_3a" size="0.0206 0.01854 0.002868" pos="-0.0103 -0.017840123318 0.14566" quat="-0.5 0 0 0.866025403784" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="crank_web_end_3a" size="0.01854 0.002868" pos="-0.0206 -0.0356802466359 0.14566" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="counterweight_3a" size="0.03296 0.00281064" pos="0.00721 0.0124880863226 0.14566" type="cylinder" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
+        <geom name="crank_web_3b" size="0.0206 0.01854 0.002868" pos="-0.0103 -0.017840123318 0.17434" quat="-0.5 0 0 0.866025403784" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="crank_web_end_3b" size="0.01854 0.002868" pos="-0.0206 -0.0356802466359 0.17434" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="counterweight_3b" size="0.03296 0.00281064" pos="0.00721 0.0124880863226 0.17434" type="cylinder" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
         <body name="rod_1" pos="0.0412 0 0">
           <inertial pos="0.046 0 0" mass="0.52" diaginertia="9.5e-05 0.0019 0.0019"/>
           <joint name="rod_1"/>
-          <geom name="rod_1_shank" size="0.006592 0.069" pos="0.069 0 0" quat="0.707106781187 0 0.707106781187 0" type="capsule" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
-          <geom name="rod_1_big_end" size="0.02266 0.0052736" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
-          <geom name="rod_1_small_end" size="0.010038 0.0052736" pos="0.138 0 0" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_1_shank" size="0.00824 0.069" pos="0.069 0 0" quat="0.707106781187 0 0.707106781187 0" type="capsule" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_1_big_end" size="0.02266 0.006592" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_1_small_end" size="0.010038 0.006592" pos="0.138 0 0" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
           <site name="rod_1_small_end" size="0.003585" pos="0.138 0 0" group="3"/>
         </body>
         <body name="rod_2" pos="-0.0206 0.0356802466359 0.08" quat="0.991462859679 0 0 -0.130389408605">
           <inertial pos="0.046 0 0" mass="0.52" diaginertia="9.5e-05 0.0019 0.0019"/>
           <joint name="rod_2"/>
-          <geom name="rod_2_shank" size="0.006592 0.069" pos="0.069 0 0" quat="0.707106781187 0 0.707106781187 0" type="capsule" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
-          <geom name="rod_2_big_end" size="0.02266 0.0052736" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
-          <geom name="rod_2_small_end" size="0.010038 0.0052736" pos="0.138 0 0" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_2_shank" size="0.00824 0.069" pos="0.069 0 0" quat="0.707106781187 0 0.707106781187 0" type="capsule" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_2_big_end" size="0.02266 0.006592" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_2_small_end" size="0.010038 0.006592" pos="0.138 0 0" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
           <site name="rod_2_small_end" size="0.003585" pos="0.138 0 0" group="3"/>
         </body>
         <body name="rod_3" pos="-0.0206 -0.0356802466359 0.16" quat="0.991462859679 0 0 0.130389408605">
           <inertial pos="0.046 0 0" mass="0.52" diaginertia="9.5e-05 0.0019 0.0019"/>
           <joint name="rod_3"/>
-          <geom name="rod_3_shank" size="0.006592 0.069" pos="0.069 0 0" quat="0.707106781187 0 0.707106781187 0" type="capsule" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
-          <geom name="rod_3_big_end" size="0.02266 0.0052736" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
-          <geom name="rod_3_small_end" size="0.010038 0.0052736" pos="0.138 0 0" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_3_shank" size="0.00824 0.069" pos="0.069 0 0" quat="0.707106781187 0 0.707106781187 0" type="capsule" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_3_big_end" size="0.02266 0.006592" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_3_small_end" size="0.010038 0.006592" pos="0.138 0 0" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
           <site name="rod_3_small_end" size="0.003585" pos="0.138 0 0" group="3"/>
         </body>
       </body>

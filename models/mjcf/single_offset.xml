@@ -24,16 +24,18 @@
         <joint name="crank"/>
         <geom name="main_journal" size="0.01155 0.038912" type="cylinder" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
         <geom name="crank_pin_1" size="0.0099 0.01824" pos="0.0275 0 0" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="crank_web_1a" size="0.0277475 0.012375 0.00304" pos="0.0126225 0 -0.0152" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="counterweight_1a" size="0.0088 0.02178 0.00304" pos="-0.01705 0 -0.0152" type="box" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
-        <geom name="crank_web_1b" size="0.0277475 0.012375 0.00304" pos="0.0126225 0 0.0152" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="counterweight_1b" size="0.0088 0.02178 0.00304" pos="-0.01705 0 0.0152" type="box" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
+        <geom name="crank_web_1a" size="0.01375 0.012375 0.00304" pos="0.01375 0 -0.0152" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="crank_web_end_1a" size="0.012375 0.00304" pos="0.0275 0 -0.0152" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="counterweight_1a" size="0.022 0.0029792" pos="-0.009625 0 -0.0152" type="cylinder" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
+        <geom name="crank_web_1b" size="0.01375 0.012375 0.00304" pos="0.01375 0 0.0152" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="crank_web_end_1b" size="0.012375 0.00304" pos="0.0275 0 0.0152" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="counterweight_1b" size="0.022 0.0029792" pos="-0.009625 0 0.0152" type="cylinder" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
         <body name="rod_1" pos="0.0275 0 0" quat="0.999974488169 0 0 0.00714303937488">
           <inertial pos="0.035 0 0" mass="0.28" diaginertia="1.55e-05 0.00031 0.00031"/>
           <joint name="rod_1"/>
-          <geom name="rod_1_shank" size="0.0044 0.0525" pos="0.0525 0 0" quat="0.707106781187 0 0.707106781187 0" type="capsule" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
-          <geom name="rod_1_big_end" size="0.015125 0.00352" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
-          <geom name="rod_1_small_end" size="0.01064 0.00352" pos="0.105 0 0" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_1_shank" size="0.0055 0.0525" pos="0.0525 0 0" quat="0.707106781187 0 0.707106781187 0" type="capsule" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_1_big_end" size="0.015125 0.0044" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_1_small_end" size="0.01064 0.0044" pos="0.105 0 0" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
           <site name="rod_1_small_end" size="0.0038" pos="0.105 0 0" group="3"/>
         </body>
       </body>

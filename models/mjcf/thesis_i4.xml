@@ -27,55 +27,63 @@
         <joint name="crank"/>
         <geom name="main_journal" size="0.02142 0.1600358592" pos="0 0 0.1275" type="cylinder" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
         <geom name="crank_pin_1" size="0.01836 0.015251184" pos="0.051 0 0" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="crank_web_1a" size="0.051459 0.02295 0.002541864" pos="0.023409 0 -0.01270932" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="counterweight_1a" size="0.01632 0.040392 0.002541864" pos="-0.03162 0 -0.01270932" type="box" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
-        <geom name="crank_web_1b" size="0.051459 0.02295 0.002541864" pos="0.023409 0 0.01270932" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="counterweight_1b" size="0.01632 0.040392 0.002541864" pos="-0.03162 0 0.01270932" type="box" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
+        <geom name="crank_web_1a" size="0.0255 0.02295 0.002541864" pos="0.0255 0 -0.01270932" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="crank_web_end_1a" size="0.02295 0.002541864" pos="0.051 0 -0.01270932" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="counterweight_1a" size="0.0408 0.00249102672" pos="-0.01785 0 -0.01270932" type="cylinder" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
+        <geom name="crank_web_1b" size="0.0255 0.02295 0.002541864" pos="0.0255 0 0.01270932" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="crank_web_end_1b" size="0.02295 0.002541864" pos="0.051 0 0.01270932" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="counterweight_1b" size="0.0408 0.00249102672" pos="-0.01785 0 0.01270932" type="cylinder" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
         <geom name="crank_pin_2" size="0.01836 0.015251184" pos="-0.051 0 0.085" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="crank_web_2a" size="0.051459 0.02295 0.002541864" pos="-0.023409 0 0.07229068" quat="0 0 0 1" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="counterweight_2a" size="0.01632 0.040392 0.002541864" pos="0.03162 0 0.07229068" quat="0 0 0 1" type="box" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
-        <geom name="crank_web_2b" size="0.051459 0.02295 0.002541864" pos="-0.023409 0 0.09770932" quat="0 0 0 1" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="counterweight_2b" size="0.01632 0.040392 0.002541864" pos="0.03162 0 0.09770932" quat="0 0 0 1" type="box" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
+        <geom name="crank_web_2a" size="0.0255 0.02295 0.002541864" pos="-0.0255 0 0.07229068" quat="0 0 0 1" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="crank_web_end_2a" size="0.02295 0.002541864" pos="-0.051 0 0.07229068" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="counterweight_2a" size="0.0408 0.00249102672" pos="0.01785 0 0.07229068" type="cylinder" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
+        <geom name="crank_web_2b" size="0.0255 0.02295 0.002541864" pos="-0.0255 0 0.09770932" quat="0 0 0 1" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="crank_web_end_2b" size="0.02295 0.002541864" pos="-0.051 0 0.09770932" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="counterweight_2b" size="0.0408 0.00249102672" pos="0.01785 0 0.09770932" type="cylinder" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
         <geom name="crank_pin_3" size="0.01836 0.015251184" pos="-0.051 0 0.17" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="crank_web_3a" size="0.051459 0.02295 0.002541864" pos="-0.023409 0 0.15729068" quat="0 0 0 1" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="counterweight_3a" size="0.01632 0.040392 0.002541864" pos="0.03162 0 0.15729068" quat="0 0 0 1" type="box" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
-        <geom name="crank_web_3b" size="0.051459 0.02295 0.002541864" pos="-0.023409 0 0.18270932" quat="0 0 0 1" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="counterweight_3b" size="0.01632 0.040392 0.002541864" pos="0.03162 0 0.18270932" quat="0 0 0 1" type="box" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
+        <geom name="crank_web_3a" size="0.0255 0.02295 0.002541864" pos="-0.0255 0 0.15729068" quat="0 0 0 1" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="crank_web_end_3a" size="0.02295 0.002541864" pos="-0.051 0 0.15729068" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="counterweight_3a" size="0.0408 0.00249102672" pos="0.01785 0 0.15729068" type="cylinder" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
+        <geom name="crank_web_3b" size="0.0255 0.02295 0.002541864" pos="-0.0255 0 0.18270932" quat="0 0 0 1" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="crank_web_end_3b" size="0.02295 0.002541864" pos="-0.051 0 0.18270932" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="counterweight_3b" size="0.0408 0.00249102672" pos="0.01785 0 0.18270932" type="cylinder" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
         <geom name="crank_pin_4" size="0.01836 0.015251184" pos="0.051 0 0.255" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="crank_web_4a" size="0.051459 0.02295 0.002541864" pos="0.023409 0 0.24229068" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="counterweight_4a" size="0.01632 0.040392 0.002541864" pos="-0.03162 0 0.24229068" type="box" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
-        <geom name="crank_web_4b" size="0.051459 0.02295 0.002541864" pos="0.023409 0 0.26770932" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="counterweight_4b" size="0.01632 0.040392 0.002541864" pos="-0.03162 0 0.26770932" type="box" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
+        <geom name="crank_web_4a" size="0.0255 0.02295 0.002541864" pos="0.0255 0 0.24229068" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="crank_web_end_4a" size="0.02295 0.002541864" pos="0.051 0 0.24229068" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="counterweight_4a" size="0.0408 0.00249102672" pos="-0.01785 0 0.24229068" type="cylinder" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
+        <geom name="crank_web_4b" size="0.0255 0.02295 0.002541864" pos="0.0255 0 0.26770932" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="crank_web_end_4b" size="0.02295 0.002541864" pos="0.051 0 0.26770932" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="counterweight_4b" size="0.0408 0.00249102672" pos="-0.01785 0 0.26770932" type="cylinder" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
         <body name="rod_1" pos="0.051 0 0">
           <inertial pos="0.0725 0 0" mass="0.6" diaginertia="5.25625e-05 0.00105125 0.00105125"/>
           <joint name="rod_1"/>
-          <geom name="rod_1_shank" size="0.00816 0.0725" pos="0.0725 0 0" quat="0.707106781187 0 0.707106781187 0" type="capsule" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
-          <geom name="rod_1_big_end" size="0.02805 0.006528" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
-          <geom name="rod_1_small_end" size="0.008896524 0.006528" pos="0.145 0 0" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_1_shank" size="0.0102 0.0725" pos="0.0725 0 0" quat="0.707106781187 0 0.707106781187 0" type="capsule" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_1_big_end" size="0.02805 0.00816" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_1_small_end" size="0.008896524 0.00816" pos="0.145 0 0" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
           <site name="rod_1_small_end" size="0.00317733" pos="0.145 0 0" group="3"/>
         </body>
         <body name="rod_2" pos="-0.051 0 0.085">
           <inertial pos="0.0725 0 0" mass="0.6" diaginertia="5.25625e-05 0.00105125 0.00105125"/>
           <joint name="rod_2"/>
-          <geom name="rod_2_shank" size="0.00816 0.0725" pos="0.0725 0 0" quat="0.707106781187 0 0.707106781187 0" type="capsule" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
-          <geom name="rod_2_big_end" size="0.02805 0.006528" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
-          <geom name="rod_2_small_end" size="0.008896524 0.006528" pos="0.145 0 0" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_2_shank" size="0.0102 0.0725" pos="0.0725 0 0" quat="0.707106781187 0 0.707106781187 0" type="capsule" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_2_big_end" size="0.02805 0.00816" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_2_small_end" size="0.008896524 0.00816" pos="0.145 0 0" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
           <site name="rod_2_small_end" size="0.00317733" pos="0.145 0 0" group="3"/>
         </body>
         <body name="rod_3" pos="-0.051 0 0.17">
           <inertial pos="0.0725 0 0" mass="0.6" diaginertia="5.25625e-05 0.00105125 0.00105125"/>
           <joint name="rod_3"/>
-          <geom name="rod_3_shank" size="0.00816 0.0725" pos="0.0725 0 0" quat="0.707106781187 0 0.707106781187 0" type="capsule" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
-          <geom name="rod_3_big_end" size="0.02805 0.006528" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
-          <geom name="rod_3_small_end" size="0.008896524 0.006528" pos="0.145 0 0" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_3_shank" size="0.0102 0.0725" pos="0.0725 0 0" quat="0.707106781187 0 0.707106781187 0" type="capsule" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_3_big_end" size="0.02805 0.00816" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_3_small_end" size="0.008896524 0.00816" pos="0.145 0 0" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
           <site name="rod_3_small_end" size="0.00317733" pos="0.145 0 0" group="3"/>
         </body>
         <body name="rod_4" pos="0.051 0 0.255">
           <inertial pos="0.0725 0 0" mass="0.6" diaginertia="5.25625e-05 0.00105125 0.00105125"/>
           <joint name="rod_4"/>
-          <geom name="rod_4_shank" size="0.00816 0.0725" pos="0.0725 0 0" quat="0.707106781187 0 0.707106781187 0" type="capsule" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
-          <geom name="rod_4_big_end" size="0.02805 0.006528" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
-          <geom name="rod_4_small_end" size="0.008896524 0.006528" pos="0.145 0 0" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_4_shank" size="0.0102 0.0725" pos="0.0725 0 0" quat="0.707106781187 0 0.707106781187 0" type="capsule" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_4_big_end" size="0.02805 0.00816" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_4_small_end" size="0.008896524 0.00816" pos="0.145 0 0" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
           <site name="rod_4_small_end" size="0.00317733" pos="0.145 0 0" group="3"/>
         </body>
       </body>

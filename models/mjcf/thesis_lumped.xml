@@ -24,16 +24,18 @@
         <joint name="crank"/>
         <geom name="main_journal" size="0.02142 0.065071616" type="cylinder" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
         <geom name="crank_pin_1" size="0.01836 0.03050232" pos="0.051 0 0" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="crank_web_1a" size="0.051459 0.02295 0.00508372" pos="0.023409 0 -0.0254186" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="counterweight_1a" size="0.01632 0.040392 0.00508372" pos="-0.03162 0 -0.0254186" type="box" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
-        <geom name="crank_web_1b" size="0.051459 0.02295 0.00508372" pos="0.023409 0 0.0254186" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="counterweight_1b" size="0.01632 0.040392 0.00508372" pos="-0.03162 0 0.0254186" type="box" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
+        <geom name="crank_web_1a" size="0.0255 0.02295 0.00508372" pos="0.0255 0 -0.0254186" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="crank_web_end_1a" size="0.02295 0.00508372" pos="0.051 0 -0.0254186" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="counterweight_1a" size="0.0408 0.0049820456" pos="-0.01785 0 -0.0254186" type="cylinder" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
+        <geom name="crank_web_1b" size="0.0255 0.02295 0.00508372" pos="0.0255 0 0.0254186" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="crank_web_end_1b" size="0.02295 0.00508372" pos="0.051 0 0.0254186" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="counterweight_1b" size="0.0408 0.0049820456" pos="-0.01785 0 0.0254186" type="cylinder" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
         <body name="rod_1" pos="0.051 0 0">
           <inertial pos="0.0725 0 0" mass="0.6" diaginertia="5.25625e-05 0.00105125 0.00105125"/>
           <joint name="rod_1"/>
-          <geom name="rod_1_shank" size="0.00816 0.0725" pos="0.0725 0 0" quat="0.707106781187 0 0.707106781187 0" type="capsule" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
-          <geom name="rod_1_big_end" size="0.02805 0.006528" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
-          <geom name="rod_1_small_end" size="0.01779302 0.006528" pos="0.145 0 0" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_1_shank" size="0.0102 0.0725" pos="0.0725 0 0" quat="0.707106781187 0 0.707106781187 0" type="capsule" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_1_big_end" size="0.02805 0.00816" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_1_small_end" size="0.01779302 0.00816" pos="0.145 0 0" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
           <site name="rod_1_small_end" size="0.00635465" pos="0.145 0 0" group="3"/>
         </body>
       </body>

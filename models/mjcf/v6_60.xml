@@ -29,81 +29,93 @@
         <joint name="crank"/>
         <geom name="main_journal" size="0.01743 0.1424" pos="0 0 0.116" type="cylinder" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
         <geom name="crank_pin_1" size="0.01494 0.012375" pos="0.0415 0 0" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="crank_web_1a" size="0.0418735 0.018675 0.0020625" pos="0.0190485 0 -0.0103125" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="counterweight_1a" size="0.01328 0.032868 0.0020625" pos="-0.02573 0 -0.0103125" type="box" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
-        <geom name="crank_web_1b" size="0.0418735 0.018675 0.0020625" pos="0.0190485 0 0.0103125" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="counterweight_1b" size="0.01328 0.032868 0.0020625" pos="-0.02573 0 0.0103125" type="box" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
+        <geom name="crank_web_1a" size="0.02075 0.018675 0.0020625" pos="0.02075 0 -0.0103125" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="crank_web_end_1a" size="0.018675 0.0020625" pos="0.0415 0 -0.0103125" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="counterweight_1a" size="0.0332 0.00202125" pos="-0.014525 0 -0.0103125" type="cylinder" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
+        <geom name="crank_web_1b" size="0.02075 0.018675 0.0020625" pos="0.02075 0 0.0103125" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="crank_web_end_1b" size="0.018675 0.0020625" pos="0.0415 0 0.0103125" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="counterweight_1b" size="0.0332 0.00202125" pos="-0.014525 0 0.0103125" type="cylinder" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
         <geom name="crank_pin_2" size="0.01494 0.012375" pos="0.02075 -0.0359400542571 0.022" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="crank_web_2a" size="0.0418735 0.018675 0.0020625" pos="0.00952425 -0.016496484904 0.0116875" quat="-0.866025403784 0 0 0.5" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="counterweight_2a" size="0.01328 0.032868 0.0020625" pos="-0.012865 0.0222828336394 0.0116875" quat="-0.866025403784 0 0 0.5" type="box" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
-        <geom name="crank_web_2b" size="0.0418735 0.018675 0.0020625" pos="0.00952425 -0.016496484904 0.0323125" quat="-0.866025403784 0 0 0.5" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="counterweight_2b" size="0.01328 0.032868 0.0020625" pos="-0.012865 0.0222828336394 0.0323125" quat="-0.866025403784 0 0 0.5" type="box" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
+        <geom name="crank_web_2a" size="0.02075 0.018675 0.0020625" pos="0.010375 -0.0179700271285 0.0116875" quat="-0.866025403784 0 0 0.5" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="crank_web_end_2a" size="0.018675 0.0020625" pos="0.02075 -0.0359400542571 0.0116875" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="counterweight_2a" size="0.0332 0.00202125" pos="-0.0072625 0.01257901899 0.0116875" type="cylinder" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
+        <geom name="crank_web_2b" size="0.02075 0.018675 0.0020625" pos="0.010375 -0.0179700271285 0.0323125" quat="-0.866025403784 0 0 0.5" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="crank_web_end_2b" size="0.018675 0.0020625" pos="0.02075 -0.0359400542571 0.0323125" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="counterweight_2b" size="0.0332 0.00202125" pos="-0.0072625 0.01257901899 0.0323125" type="cylinder" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
         <geom name="crank_pin_3" size="0.01494 0.012375" pos="-0.02075 0.0359400542571 0.105" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="crank_web_3a" size="0.0418735 0.018675 0.0020625" pos="-0.00952425 0.016496484904 0.0946875" quat="0.5 0 0 0.866025403784" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="counterweight_3a" size="0.01328 0.032868 0.0020625" pos="0.012865 -0.0222828336394 0.0946875" quat="0.5 0 0 0.866025403784" type="box" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
-        <geom name="crank_web_3b" size="0.0418735 0.018675 0.0020625" pos="-0.00952425 0.016496484904 0.1153125" quat="0.5 0 0 0.866025403784" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="counterweight_3b" size="0.01328 0.032868 0.0020625" pos="0.012865 -0.0222828336394 0.1153125" quat="0.5 0 0 0.866025403784" type="box" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
+        <geom name="crank_web_3a" size="0.02075 0.018675 0.0020625" pos="-0.010375 0.0179700271285 0.0946875" quat="0.5 0 0 0.866025403784" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="crank_web_end_3a" size="0.018675 0.0020625" pos="-0.02075 0.0359400542571 0.0946875" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="counterweight_3a" size="0.0332 0.00202125" pos="0.0072625 -0.01257901899 0.0946875" type="cylinder" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
+        <geom name="crank_web_3b" size="0.02075 0.018675 0.0020625" pos="-0.010375 0.0179700271285 0.1153125" quat="0.5 0 0 0.866025403784" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="crank_web_end_3b" size="0.018675 0.0020625" pos="-0.02075 0.0359400542571 0.1153125" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="counterweight_3b" size="0.0332 0.00202125" pos="0.0072625 -0.01257901899 0.1153125" type="cylinder" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
         <geom name="crank_pin_4" size="0.01494 0.012375" pos="0.02075 0.0359400542571 0.127" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="crank_web_4a" size="0.0418735 0.018675 0.0020625" pos="0.00952425 0.016496484904 0.1166875" quat="0.866025403784 0 0 0.5" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="counterweight_4a" size="0.01328 0.032868 0.0020625" pos="-0.012865 -0.0222828336394 0.1166875" quat="0.866025403784 0 0 0.5" type="box" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
-        <geom name="crank_web_4b" size="0.0418735 0.018675 0.0020625" pos="0.00952425 0.016496484904 0.1373125" quat="0.866025403784 0 0 0.5" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="counterweight_4b" size="0.01328 0.032868 0.0020625" pos="-0.012865 -0.0222828336394 0.1373125" quat="0.866025403784 0 0 0.5" type="box" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
+        <geom name="crank_web_4a" size="0.02075 0.018675 0.0020625" pos="0.010375 0.0179700271285 0.1166875" quat="0.866025403784 0 0 0.5" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="crank_web_end_4a" size="0.018675 0.0020625" pos="0.02075 0.0359400542571 0.1166875" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="counterweight_4a" size="0.0332 0.00202125" pos="-0.0072625 -0.01257901899 0.1166875" type="cylinder" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
+        <geom name="crank_web_4b" size="0.02075 0.018675 0.0020625" pos="0.010375 0.0179700271285 0.1373125" quat="0.866025403784 0 0 0.5" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="crank_web_end_4b" size="0.018675 0.0020625" pos="0.02075 0.0359400542571 0.1373125" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="counterweight_4b" size="0.0332 0.00202125" pos="-0.0072625 -0.01257901899 0.1373125" type="cylinder" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
         <geom name="crank_pin_5" size="0.01494 0.012375" pos="-0.02075 -0.0359400542571 0.21" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="crank_web_5a" size="0.0418735 0.018675 0.0020625" pos="-0.00952425 -0.016496484904 0.1996875" quat="-0.5 0 0 0.866025403784" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="counterweight_5a" size="0.01328 0.032868 0.0020625" pos="0.012865 0.0222828336394 0.1996875" quat="-0.5 0 0 0.866025403784" type="box" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
-        <geom name="crank_web_5b" size="0.0418735 0.018675 0.0020625" pos="-0.00952425 -0.016496484904 0.2203125" quat="-0.5 0 0 0.866025403784" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="counterweight_5b" size="0.01328 0.032868 0.0020625" pos="0.012865 0.0222828336394 0.2203125" quat="-0.5 0 0 0.866025403784" type="box" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
+        <geom name="crank_web_5a" size="0.02075 0.018675 0.0020625" pos="-0.010375 -0.0179700271285 0.1996875" quat="-0.5 0 0 0.866025403784" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="crank_web_end_5a" size="0.018675 0.0020625" pos="-0.02075 -0.0359400542571 0.1996875" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="counterweight_5a" size="0.0332 0.00202125" pos="0.0072625 0.01257901899 0.1996875" type="cylinder" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
+        <geom name="crank_web_5b" size="0.02075 0.018675 0.0020625" pos="-0.010375 -0.0179700271285 0.2203125" quat="-0.5 0 0 0.866025403784" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="crank_web_end_5b" size="0.018675 0.0020625" pos="-0.02075 -0.0359400542571 0.2203125" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="counterweight_5b" size="0.0332 0.00202125" pos="0.0072625 0.01257901899 0.2203125" type="cylinder" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
         <geom name="crank_pin_6" size="0.01494 0.012375" pos="-0.0415 0 0.232" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="crank_web_6a" size="0.0418735 0.018675 0.0020625" pos="-0.0190485 0 0.2216875" quat="0 0 0 1" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="counterweight_6a" size="0.01328 0.032868 0.0020625" pos="0.02573 0 0.2216875" quat="0 0 0 1" type="box" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
-        <geom name="crank_web_6b" size="0.0418735 0.018675 0.0020625" pos="-0.0190485 0 0.2423125" quat="0 0 0 1" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
-        <geom name="counterweight_6b" size="0.01328 0.032868 0.0020625" pos="0.02573 0 0.2423125" quat="0 0 0 1" type="box" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
+        <geom name="crank_web_6a" size="0.02075 0.018675 0.0020625" pos="-0.02075 0 0.2216875" quat="0 0 0 1" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="crank_web_end_6a" size="0.018675 0.0020625" pos="-0.0415 0 0.2216875" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="counterweight_6a" size="0.0332 0.00202125" pos="0.014525 0 0.2216875" type="cylinder" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
+        <geom name="crank_web_6b" size="0.02075 0.018675 0.0020625" pos="-0.02075 0 0.2423125" quat="0 0 0 1" type="box" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="crank_web_end_6b" size="0.018675 0.0020625" pos="-0.0415 0 0.2423125" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>
+        <geom name="counterweight_6b" size="0.0332 0.00202125" pos="0.014525 0 0.2423125" type="cylinder" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
         <body name="rod_1" pos="0.0415 0 0">
           <inertial pos="0.05 0 0" mass="0.55" diaginertia="0.00012 0.0024 0.0024"/>
           <joint name="rod_1"/>
-          <geom name="rod_1_shank" size="0.00664 0.075" pos="0.075 0 0" quat="0.707106781187 0 0.707106781187 0" type="capsule" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
-          <geom name="rod_1_big_end" size="0.022825 0.005312" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
-          <geom name="rod_1_small_end" size="0.01246 0.005312" pos="0.15 0 0" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_1_shank" size="0.0083 0.075" pos="0.075 0 0" quat="0.707106781187 0 0.707106781187 0" type="capsule" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_1_big_end" size="0.022825 0.00664" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_1_small_end" size="0.01246 0.00664" pos="0.15 0 0" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
           <site name="rod_1_small_end" size="0.00445" pos="0.15 0 0" group="3"/>
         </body>
         <body name="rod_2" pos="0.02075 -0.0359400542571 0.022" quat="0.799354677465 0 0 0.600859467442">
           <inertial pos="0.05 0 0" mass="0.55" diaginertia="0.00012 0.0024 0.0024"/>
           <joint name="rod_2"/>
-          <geom name="rod_2_shank" size="0.00664 0.075" pos="0.075 0 0" quat="0.707106781187 0 0.707106781187 0" type="capsule" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
-          <geom name="rod_2_big_end" size="0.022825 0.005312" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
-          <geom name="rod_2_small_end" size="0.01246 0.005312" pos="0.15 0 0" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_2_shank" size="0.0083 0.075" pos="0.075 0 0" quat="0.707106781187 0 0.707106781187 0" type="capsule" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_2_big_end" size="0.022825 0.00664" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_2_small_end" size="0.01246 0.00664" pos="0.15 0 0" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
           <site name="rod_2_small_end" size="0.00445" pos="0.15 0 0" group="3"/>
         </body>
         <body name="rod_3" pos="-0.02075 0.0359400542571 0.105" quat="0.99269119104 0 0 -0.120682224178">
           <inertial pos="0.05 0 0" mass="0.55" diaginertia="0.00012 0.0024 0.0024"/>
           <joint name="rod_3"/>
-          <geom name="rod_3_shank" size="0.00664 0.075" pos="0.075 0 0" quat="0.707106781187 0 0.707106781187 0" type="capsule" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
-          <geom name="rod_3_big_end" size="0.022825 0.005312" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
-          <geom name="rod_3_small_end" size="0.01246 0.005312" pos="0.15 0 0" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_3_shank" size="0.0083 0.075" pos="0.075 0 0" quat="0.707106781187 0 0.707106781187 0" type="capsule" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_3_big_end" size="0.022825 0.00664" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_3_small_end" size="0.01246 0.00664" pos="0.15 0 0" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
           <site name="rod_3_small_end" size="0.00445" pos="0.15 0 0" group="3"/>
         </body>
         <body name="rod_4" pos="0.02075 0.0359400542571 0.127" quat="0.866025403784 0 0 0.500000000001">
           <inertial pos="0.05 0 0" mass="0.55" diaginertia="0.00012 0.0024 0.0024"/>
           <joint name="rod_4"/>
-          <geom name="rod_4_shank" size="0.00664 0.075" pos="0.075 0 0" quat="0.707106781187 0 0.707106781187 0" type="capsule" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
-          <geom name="rod_4_big_end" size="0.022825 0.005312" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
-          <geom name="rod_4_small_end" size="0.01246 0.005312" pos="0.15 0 0" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_4_shank" size="0.0083 0.075" pos="0.075 0 0" quat="0.707106781187 0 0.707106781187 0" type="capsule" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_4_big_end" size="0.022825 0.00664" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_4_small_end" size="0.01246 0.00664" pos="0.15 0 0" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
           <site name="rod_4_small_end" size="0.00445" pos="0.15 0 0" group="3"/>
         </body>
         <body name="rod_5" pos="-0.02075 -0.0359400542571 0.21" quat="0.99269119104 0 0 0.120682224178">
           <inertial pos="0.05 0 0" mass="0.55" diaginertia="0.00012 0.0024 0.0024"/>
           <joint name="rod_5"/>
-          <geom name="rod_5_shank" size="0.00664 0.075" pos="0.075 0 0" quat="0.707106781187 0 0.707106781187 0" type="capsule" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
-          <geom name="rod_5_big_end" size="0.022825 0.005312" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
-          <geom name="rod_5_small_end" size="0.01246 0.005312" pos="0.15 0 0" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_5_shank" size="0.0083 0.075" pos="0.075 0 0" quat="0.707106781187 0 0.707106781187 0" type="capsule" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_5_big_end" size="0.022825 0.00664" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_5_small_end" size="0.01246 0.00664" pos="0.15 0 0" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
           <site name="rod_5_small_end" size="0.00445" pos="0.15 0 0" group="3"/>
         </body>
         <body name="rod_6" pos="-0.0415 0 0.232" quat="0.920036901642 0 0 0.391831723596">
           <inertial pos="0.05 0 0" mass="0.55" diaginertia="0.00012 0.0024 0.0024"/>
           <joint name="rod_6"/>
-          <geom name="rod_6_shank" size="0.00664 0.075" pos="0.075 0 0" quat="0.707106781187 0 0.707106781187 0" type="capsule" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
-          <geom name="rod_6_big_end" size="0.022825 0.005312" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
-          <geom name="rod_6_small_end" size="0.01246 0.005312" pos="0.15 0 0" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_6_shank" size="0.0083 0.075" pos="0.075 0 0" quat="0.707106781187 0 0.707106781187 0" type="capsule" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_6_big_end" size="0.022825 0.00664" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
+          <geom name="rod_6_small_end" size="0.01246 0.00664" pos="0.15 0 0" type="cylinder" contype="0" conaffinity="0" rgba="0.8125 0.515625 0.203125 1" mass="0"/>
           <site name="rod_6_small_end" size="0.00445" pos="0.15 0 0" group="3"/>
         </body>
       </body>

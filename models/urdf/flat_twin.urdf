@@ -27,30 +27,44 @@
     </visual>
     <visual name="crank_web_1a">
       <geometry>
-        <box size="0.07063 0.0315 0.0075"/>
+        <box size="0.035 0.0315 0.0075"/>
       </geometry>
-      <origin xyz="0.016065 0 -0.01875" rpy="0 0 0"/>
+      <origin xyz="0.0175 0 -0.01875" rpy="0 0 0"/>
+      <material name="steel"/>
+    </visual>
+    <visual name="crank_web_end_1a">
+      <geometry>
+        <cylinder radius="0.01575" length="0.0075"/>
+      </geometry>
+      <origin xyz="0.035 0 -0.01875" rpy="0 0 0"/>
       <material name="steel"/>
     </visual>
     <visual name="counterweight_1a">
       <geometry>
-        <box size="0.0224 0.05544 0.0075"/>
+        <cylinder radius="0.028" length="0.00735"/>
       </geometry>
-      <origin xyz="-0.0217 0 -0.01875" rpy="0 0 0"/>
+      <origin xyz="-0.01225 0 -0.01875" rpy="0 0 0"/>
       <material name="dark_steel"/>
     </visual>
     <visual name="crank_web_1b">
       <geometry>
-        <box size="0.07063 0.0315 0.0075"/>
+        <box size="0.035 0.0315 0.0075"/>
       </geometry>
-      <origin xyz="0.016065 0 0.01875" rpy="0 0 0"/>
+      <origin xyz="0.0175 0 0.01875" rpy="0 0 0"/>
+      <material name="steel"/>
+    </visual>
+    <visual name="crank_web_end_1b">
+      <geometry>
+        <cylinder radius="0.01575" length="0.0075"/>
+      </geometry>
+      <origin xyz="0.035 0 0.01875" rpy="0 0 0"/>
       <material name="steel"/>
     </visual>
     <visual name="counterweight_1b">
       <geometry>
-        <box size="0.0224 0.05544 0.0075"/>
+        <cylinder radius="0.028" length="0.00735"/>
       </geometry>
-      <origin xyz="-0.0217 0 0.01875" rpy="0 0 0"/>
+      <origin xyz="-0.01225 0 0.01875" rpy="0 0 0"/>
       <material name="dark_steel"/>
     </visual>
     <visual name="crank_pin_2">
@@ -62,30 +76,44 @@
     </visual>
     <visual name="crank_web_2a">
       <geometry>
-        <box size="0.07063 0.0315 0.0075"/>
+        <box size="0.035 0.0315 0.0075"/>
       </geometry>
-      <origin xyz="-0.016065 0 0.02125" rpy="0 0 3.14159265359"/>
+      <origin xyz="-0.0175 0 0.02125" rpy="0 0 3.14159265359"/>
+      <material name="steel"/>
+    </visual>
+    <visual name="crank_web_end_2a">
+      <geometry>
+        <cylinder radius="0.01575" length="0.0075"/>
+      </geometry>
+      <origin xyz="-0.035 0 0.02125" rpy="0 0 0"/>
       <material name="steel"/>
     </visual>
     <visual name="counterweight_2a">
       <geometry>
-        <box size="0.0224 0.05544 0.0075"/>
+        <cylinder radius="0.028" length="0.00735"/>
       </geometry>
-      <origin xyz="0.0217 0 0.02125" rpy="0 0 3.14159265359"/>
+      <origin xyz="0.01225 0 0.02125" rpy="0 0 0"/>
       <material name="dark_steel"/>
     </visual>
     <visual name="crank_web_2b">
       <geometry>
-        <box size="0.07063 0.0315 0.0075"/>
+        <box size="0.035 0.0315 0.0075"/>
       </geometry>
-      <origin xyz="-0.016065 0 0.05875" rpy="0 0 3.14159265359"/>
+      <origin xyz="-0.0175 0 0.05875" rpy="0 0 3.14159265359"/>
+      <material name="steel"/>
+    </visual>
+    <visual name="crank_web_end_2b">
+      <geometry>
+        <cylinder radius="0.01575" length="0.0075"/>
+      </geometry>
+      <origin xyz="-0.035 0 0.05875" rpy="0 0 0"/>
       <material name="steel"/>
     </visual>
     <visual name="counterweight_2b">
       <geometry>
-        <box size="0.0224 0.05544 0.0075"/>
+        <cylinder radius="0.028" length="0.00735"/>
       </geometry>
-      <origin xyz="0.0217 0 0.05875" rpy="0 0 3.14159265359"/>
+      <origin xyz="0.01225 0 0.05875" rpy="0 0 0"/>
       <material name="dark_steel"/>
     </visual>
   </link>
@@ -97,21 +125,21 @@
     </inertial>
     <visual name="rod_1_shank">
       <geometry>
-        <cylinder radius="0.0056" length="0.1362"/>
+        <cylinder radius="0.007" length="0.139"/>
       </geometry>
       <origin xyz="0.0625 0 0" rpy="0 1.57079632679 0"/>
       <material name="rod"/>
     </visual>
     <visual name="rod_1_big_end">
       <geometry>
-        <cylinder radius="0.01925" length="0.00896"/>
+        <cylinder radius="0.01925" length="0.0112"/>
       </geometry>
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <material name="rod"/>
     </visual>
     <visual name="rod_1_small_end">
       <geometry>
-        <cylinder radius="0.01316" length="0.00896"/>
+        <cylinder radius="0.01316" length="0.0112"/>
       </geometry>
       <origin xyz="0.125 0 0" rpy="0 0 0"/>
       <material name="rod"/>
@@ -125,21 +153,21 @@
     </inertial>
     <visual name="rod_2_shank">
       <geometry>
-        <cylinder radius="0.0056" length="0.1362"/>
+        <cylinder radius="0.007" length="0.139"/>
       </geometry>
       <origin xyz="0.0625 0 0" rpy="0 1.57079632679 0"/>
       <material name="rod"/>
     </visual>
     <visual name="rod_2_big_end">
       <geometry>
-        <cylinder radius="0.01925" length="0.00896"/>
+        <cylinder radius="0.01925" length="0.0112"/>
       </geometry>
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <material name="rod"/>
     </visual>
     <visual name="rod_2_small_end">
       <geometry>
-        <cylinder radius="0.01316" length="0.00896"/>
+        <cylinder radius="0.01316" length="0.0112"/>
       </geometry>
       <origin xyz="0.125 0 0" rpy="0 0 0"/>
       <material name="rod"/>

@@ -27,30 +27,44 @@
     </visual>
     <visual name="crank_web_1a">
       <geometry>
-        <box size="0.0831416 0.03708 0.005736"/>
+        <box size="0.0412 0.03708 0.005736"/>
       </geometry>
-      <origin xyz="0.0189108 0 -0.01434" rpy="0 0 0"/>
+      <origin xyz="0.0206 0 -0.01434" rpy="0 0 0"/>
+      <material name="steel"/>
+    </visual>
+    <visual name="crank_web_end_1a">
+      <geometry>
+        <cylinder radius="0.01854" length="0.005736"/>
+      </geometry>
+      <origin xyz="0.0412 0 -0.01434" rpy="0 0 0"/>
       <material name="steel"/>
     </visual>
     <visual name="counterweight_1a">
       <geometry>
-        <box size="0.026368 0.0652608 0.005736"/>
+        <cylinder radius="0.03296" length="0.00562128"/>
       </geometry>
-      <origin xyz="-0.025544 0 -0.01434" rpy="0 0 0"/>
+      <origin xyz="-0.01442 0 -0.01434" rpy="0 0 0"/>
       <material name="dark_steel"/>
     </visual>
     <visual name="crank_web_1b">
       <geometry>
-        <box size="0.0831416 0.03708 0.005736"/>
+        <box size="0.0412 0.03708 0.005736"/>
       </geometry>
-      <origin xyz="0.0189108 0 0.01434" rpy="0 0 0"/>
+      <origin xyz="0.0206 0 0.01434" rpy="0 0 0"/>
+      <material name="steel"/>
+    </visual>
+    <visual name="crank_web_end_1b">
+      <geometry>
+        <cylinder radius="0.01854" length="0.005736"/>
+      </geometry>
+      <origin xyz="0.0412 0 0.01434" rpy="0 0 0"/>
       <material name="steel"/>
     </visual>
     <visual name="counterweight_1b">
       <geometry>
-        <box size="0.026368 0.0652608 0.005736"/>
+        <cylinder radius="0.03296" length="0.00562128"/>
       </geometry>
-      <origin xyz="-0.025544 0 0.01434" rpy="0 0 0"/>
+      <origin xyz="-0.01442 0 0.01434" rpy="0 0 0"/>
       <material name="dark_steel"/>
     </visual>
     <visual name="crank_pin_2">
@@ -62,30 +76,44 @@
     </visual>
     <visual name="crank_web_2a">
       <geometry>
-        <box size="0.0831416 0.03708 0.005736"/>
+        <box size="0.0412 0.03708 0.005736"/>
       </geometry>
-      <origin xyz="-0.0094554 0.0163772332059 0.06566" rpy="0 0 2.09439510239"/>
+      <origin xyz="-0.0103 0.017840123318 0.06566" rpy="0 0 2.09439510239"/>
+      <material name="steel"/>
+    </visual>
+    <visual name="crank_web_end_2a">
+      <geometry>
+        <cylinder radius="0.01854" length="0.005736"/>
+      </geometry>
+      <origin xyz="-0.0206 0.0356802466359 0.06566" rpy="0 0 0"/>
       <material name="steel"/>
     </visual>
     <visual name="counterweight_2a">
       <geometry>
-        <box size="0.026368 0.0652608 0.005736"/>
+        <cylinder radius="0.03296" length="0.00562128"/>
       </geometry>
-      <origin xyz="0.012772 -0.0221217529143 0.06566" rpy="0 0 2.09439510239"/>
+      <origin xyz="0.00721 -0.0124880863226 0.06566" rpy="0 0 0"/>
       <material name="dark_steel"/>
     </visual>
     <visual name="crank_web_2b">
       <geometry>
-        <box size="0.0831416 0.03708 0.005736"/>
+        <box size="0.0412 0.03708 0.005736"/>
       </geometry>
-      <origin xyz="-0.0094554 0.0163772332059 0.09434" rpy="0 0 2.09439510239"/>
+      <origin xyz="-0.0103 0.017840123318 0.09434" rpy="0 0 2.09439510239"/>
+      <material name="steel"/>
+    </visual>
+    <visual name="crank_web_end_2b">
+      <geometry>
+        <cylinder radius="0.01854" length="0.005736"/>
+      </geometry>
+      <origin xyz="-0.0206 0.0356802466359 0.09434" rpy="0 0 0"/>
       <material name="steel"/>
     </visual>
     <visual name="counterweight_2b">
       <geometry>
-        <box size="0.026368 0.0652608 0.005736"/>
+        <cylinder radius="0.03296" length="0.00562128"/>
       </geometry>
-      <origin xyz="0.012772 -0.0221217529143 0.09434" rpy="0 0 2.09439510239"/>
+      <origin xyz="0.00721 -0.0124880863226 0.09434" rpy="0 0 0"/>
       <material name="dark_steel"/>
     </visual>
     <visual name="crank_pin_3">
@@ -97,30 +125,44 @@
     </visual>
     <visual name="crank_web_3a">
       <geometry>
-        <box size="0.0831416 0.03708 0.005736"/>
+        <box size="0.0412 0.03708 0.005736"/>
       </geometry>
-      <origin xyz="-0.0094554 -0.0163772332059 0.14566" rpy="0 0 -2.09439510239"/>
+      <origin xyz="-0.0103 -0.017840123318 0.14566" rpy="0 0 -2.09439510239"/>
+      <material name="steel"/>
+    </visual>
+    <visual name="crank_web_end_3a">
+      <geometry>
+        <cylinder radius="0.01854" length="0.005736"/>
+      </geometry>
+      <origin xyz="-0.0206 -0.0356802466359 0.14566" rpy="0 0 0"/>
       <material name="steel"/>
     </visual>
     <visual name="counterweight_3a">
       <geometry>
-        <box size="0.026368 0.0652608 0.005736"/>
+        <cylinder radius="0.03296" length="0.00562128"/>
       </geometry>
-      <origin xyz="0.012772 0.0221217529143 0.14566" rpy="0 0 -2.09439510239"/>
+      <origin xyz="0.00721 0.0124880863226 0.14566" rpy="0 0 0"/>
       <material name="dark_steel"/>
     </visual>
     <visual name="crank_web_3b">
       <geometry>
-        <box size="0.0831416 0.03708 0.005736"/>
+        <box size="0.0412 0.03708 0.005736"/>
       </geometry>
-      <origin xyz="-0.0094554 -0.0163772332059 0.17434" rpy="0 0 -2.09439510239"/>
+      <origin xyz="-0.0103 -0.017840123318 0.17434" rpy="0 0 -2.09439510239"/>
+      <material name="steel"/>
+    </visual>
+    <visual name="crank_web_end_3b">
+      <geometry>
+        <cylinder radius="0.01854" length="0.005736"/>
+      </geometry>
+      <origin xyz="-0.0206 -0.0356802466359 0.17434" rpy="0 0 0"/>
       <material name="steel"/>
     </visual>
     <visual name="counterweight_3b">
       <geometry>
-        <box size="0.026368 0.0652608 0.005736"/>
+        <cylinder radius="0.03296" length="0.00562128"/>
       </geometry>
-      <origin xyz="0.012772 0.0221217529143 0.17434" rpy="0 0 -2.09439510239"/>
+      <origin xyz="0.00721 0.0124880863226 0.17434" rpy="0 0 0"/>
       <material name="dark_steel"/>
     </visual>
   </link>
@@ -132,21 +174,21 @@
     </inertial>
     <visual name="rod_1_shank">
       <geometry>
-        <cylinder radius="0.006592" length="0.151184"/>
+        <cylinder radius="0.00824" length="0.15448"/>
       </geometry>
       <origin xyz="0.069 0 0" rpy="0 1.57079632679 0"/>
       <material name="rod"/>
     </visual>
     <visual name="rod_1_big_end">
       <geometry>
-        <cylinder radius="0.02266" length="0.0105472"/>
+        <cylinder radius="0.02266" length="0.013184"/>
       </geometry>
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <material name="rod"/>
     </visual>
     <visual name="rod_1_small_end">
       <geometry>
-        <cylinder radius="0.010038" length="0.0105472"/>
+        <cylinder radius="0.010038" length="0.013184"/>
       </geometry>
       <origin xyz="0.138 0 0" rpy="0 0 0"/>
       <material name="rod"/>
@@ -160,21 +202,21 @@
     </inertial>
     <visual name="rod_2_shank">
       <geometry>
-        <cylinder radius="0.006592" length="0.151184"/>
+        <cylinder radius="0.00824" length="0.15448"/>
       </geometry>
       <origin xyz="0.069 0 0" rpy="0 1.57079632679 0"/>
       <material name="rod"/>
     </visual>
     <visual name="rod_2_big_end">
       <geometry>
-        <cylinder radius="0.02266" length="0.0105472"/>
+        <cylinder radius="0.02266" length="0.013184"/>
       </geometry>
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <material name="rod"/>
     </visual>
     <visual name="rod_2_small_end">
       <geometry>
-        <cylinder radius="0.010038" length="0.0105472"/>
+        <cylinder radius="0.010038" length="0.013184"/>
       </geometry>
       <origin xyz="0.138 0 0" rpy="0 0 0"/>
       <material name="rod"/>
@@ -188,21 +230,21 @@
     </inertial>
     <visual name="rod_3_shank">
       <geometry>
-        <cylinder radius="0.006592" length="0.151184"/>
+        <cylinder radius="0.00824" length="0.15448"/>
       </geometry>
       <origin xyz="0.069 0 0" rpy="0 1.57079632679 0"/>
       <material name="rod"/>
     </visual>
     <visual name="rod_3_big_end">
       <geometry>
-        <cylinder radius="0.02266" length="0.0105472"/>
+        <cylinder radius="0.02266" length="0.013184"/>
       </geometry>
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <material name="rod"/>
     </visual>
     <visual name="rod_3_small_end">
       <geometry>
-        <cylinder radius="0.010038" length="0.0105472"/>
+        <cylinder radius="0.010038" length="0.013184"/>
       </geometry>
       <origin xyz="0.138 0 0" rpy="0 0 0"/>
       <material name="rod"/>

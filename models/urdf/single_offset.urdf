@@ -27,30 +27,44 @@
     </visual>
     <visual name="crank_web_1a">
       <geometry>
-        <box size="0.055495 0.02475 0.00608"/>
+        <box size="0.0275 0.02475 0.00608"/>
       </geometry>
-      <origin xyz="0.0126225 0 -0.0152" rpy="0 0 0"/>
+      <origin xyz="0.01375 0 -0.0152" rpy="0 0 0"/>
+      <material name="steel"/>
+    </visual>
+    <visual name="crank_web_end_1a">
+      <geometry>
+        <cylinder radius="0.012375" length="0.00608"/>
+      </geometry>
+      <origin xyz="0.0275 0 -0.0152" rpy="0 0 0"/>
       <material name="steel"/>
     </visual>
     <visual name="counterweight_1a">
       <geometry>
-        <box size="0.0176 0.04356 0.00608"/>
+        <cylinder radius="0.022" length="0.0059584"/>
       </geometry>
-      <origin xyz="-0.01705 0 -0.0152" rpy="0 0 0"/>
+      <origin xyz="-0.009625 0 -0.0152" rpy="0 0 0"/>
       <material name="dark_steel"/>
     </visual>
     <visual name="crank_web_1b">
       <geometry>
-        <box size="0.055495 0.02475 0.00608"/>
+        <box size="0.0275 0.02475 0.00608"/>
       </geometry>
-      <origin xyz="0.0126225 0 0.0152" rpy="0 0 0"/>
+      <origin xyz="0.01375 0 0.0152" rpy="0 0 0"/>
+      <material name="steel"/>
+    </visual>
+    <visual name="crank_web_end_1b">
+      <geometry>
+        <cylinder radius="0.012375" length="0.00608"/>
+      </geometry>
+      <origin xyz="0.0275 0 0.0152" rpy="0 0 0"/>
       <material name="steel"/>
     </visual>
     <visual name="counterweight_1b">
       <geometry>
-        <box size="0.0176 0.04356 0.00608"/>
+        <cylinder radius="0.022" length="0.0059584"/>
       </geometry>
-      <origin xyz="-0.01705 0 0.0152" rpy="0 0 0"/>
+      <origin xyz="-0.009625 0 0.0152" rpy="0 0 0"/>
       <material name="dark_steel"/>
     </visual>
   </link>
@@ -62,21 +76,21 @@
     </inertial>
     <visual name="rod_1_shank">
       <geometry>
-        <cylinder radius="0.0044" length="0.1138"/>
+        <cylinder radius="0.0055" length="0.116"/>
       </geometry>
       <origin xyz="0.0525 0 0" rpy="0 1.57079632679 0"/>
       <material name="rod"/>
     </visual>
     <visual name="rod_1_big_end">
       <geometry>
-        <cylinder radius="0.015125" length="0.00704"/>
+        <cylinder radius="0.015125" length="0.0088"/>
       </geometry>
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <material name="rod"/>
     </visual>
     <visual name="rod_1_small_end">
       <geometry>
-        <cylinder radius="0.01064" length="0.00704"/>
+        <cylinder radius="0.01064" length="0.0088"/>
       </geometry>
       <origin xyz="0.105 0 0" rpy="0 0 0"/>
       <material name="rod"/>

@@ -27,30 +27,44 @@
     </visual>
     <visual name="crank_web_1a">
       <geometry>
-        <box size="0.102918 0.0459 0.005083728"/>
+        <box size="0.051 0.0459 0.005083728"/>
       </geometry>
-      <origin xyz="0.023409 0 -0.01270932" rpy="0 0 0"/>
+      <origin xyz="0.0255 0 -0.01270932" rpy="0 0 0"/>
+      <material name="steel"/>
+    </visual>
+    <visual name="crank_web_end_1a">
+      <geometry>
+        <cylinder radius="0.02295" length="0.005083728"/>
+      </geometry>
+      <origin xyz="0.051 0 -0.01270932" rpy="0 0 0"/>
       <material name="steel"/>
     </visual>
     <visual name="counterweight_1a">
       <geometry>
-        <box size="0.03264 0.080784 0.005083728"/>
+        <cylinder radius="0.0408" length="0.00498205344"/>
       </geometry>
-      <origin xyz="-0.03162 0 -0.01270932" rpy="0 0 0"/>
+      <origin xyz="-0.01785 0 -0.01270932" rpy="0 0 0"/>
       <material name="dark_steel"/>
     </visual>
     <visual name="crank_web_1b">
       <geometry>
-        <box size="0.102918 0.0459 0.005083728"/>
+        <box size="0.051 0.0459 0.005083728"/>
       </geometry>
-      <origin xyz="0.023409 0 0.01270932" rpy="0 0 0"/>
+      <origin xyz="0.0255 0 0.01270932" rpy="0 0 0"/>
+      <material name="steel"/>
+    </visual>
+    <visual name="crank_web_end_1b">
+      <geometry>
+        <cylinder radius="0.02295" length="0.005083728"/>
+      </geometry>
+      <origin xyz="0.051 0 0.01270932" rpy="0 0 0"/>
       <material name="steel"/>
     </visual>
     <visual name="counterweight_1b">
       <geometry>
-        <box size="0.03264 0.080784 0.005083728"/>
+        <cylinder radius="0.0408" length="0.00498205344"/>
       </geometry>
-      <origin xyz="-0.03162 0 0.01270932" rpy="0 0 0"/>
+      <origin xyz="-0.01785 0 0.01270932" rpy="0 0 0"/>
       <material name="dark_steel"/>
     </visual>
     <visual name="crank_pin_2">
@@ -62,30 +76,44 @@
     </visual>
     <visual name="crank_web_2a">
       <geometry>
-        <box size="0.102918 0.0459 0.005083728"/>
+        <box size="0.051 0.0459 0.005083728"/>
       </geometry>
-      <origin xyz="-0.023409 0 0.07229068" rpy="0 0 3.14159265359"/>
+      <origin xyz="-0.0255 0 0.07229068" rpy="0 0 3.14159265359"/>
+      <material name="steel"/>
+    </visual>
+    <visual name="crank_web_end_2a">
+      <geometry>
+        <cylinder radius="0.02295" length="0.005083728"/>
+      </geometry>
+      <origin xyz="-0.051 0 0.07229068" rpy="0 0 0"/>
       <material name="steel"/>
     </visual>
     <visual name="counterweight_2a">
       <geometry>
-        <box size="0.03264 0.080784 0.005083728"/>
+        <cylinder radius="0.0408" length="0.00498205344"/>
       </geometry>
-      <origin xyz="0.03162 0 0.07229068" rpy="0 0 3.14159265359"/>
+      <origin xyz="0.01785 0 0.07229068" rpy="0 0 0"/>
       <material name="dark_steel"/>
     </visual>
     <visual name="crank_web_2b">
       <geometry>
-        <box size="0.102918 0.0459 0.005083728"/>
+        <box size="0.051 0.0459 0.005083728"/>
       </geometry>
-      <origin xyz="-0.023409 0 0.09770932" rpy="0 0 3.14159265359"/>
+      <origin xyz="-0.0255 0 0.09770932" rpy="0 0 3.14159265359"/>
+      <material name="steel"/>
+    </visual>
+    <visual name="crank_web_end_2b">
+      <geometry>
+        <cylinder radius="0.02295" length="0.005083728"/>
+      </geometry>
+      <origin xyz="-0.051 0 0.09770932" rpy="0 0 0"/>
       <material name="steel"/>
     </visual>
     <visual name="counterweight_2b">
       <geometry>
-        <box size="0.03264 0.080784 0.005083728"/>
+        <cylinder radius="0.0408" length="0.00498205344"/>
       </geometry>
-      <origin xyz="0.03162 0 0.09770932" rpy="0 0 3.14159265359"/>
+      <origin xyz="0.01785 0 0.09770932" rpy="0 0 0"/>
       <material name="dark_steel"/>
     </visual>
     <visual name="crank_pin_3">
@@ -97,30 +125,44 @@
     </visual>
     <visual name="crank_web_3a">
       <geometry>
-        <box size="0.102918 0.0459 0.005083728"/>
+        <box size="0.051 0.0459 0.005083728"/>
       </geometry>
-      <origin xyz="-0.023409 0 0.15729068" rpy="0 0 3.14159265359"/>
+      <origin xyz="-0.0255 0 0.15729068" rpy="0 0 3.14159265359"/>
+      <material name="steel"/>
+    </visual>
+    <visual name="crank_web_end_3a">
+      <geometry>
+        <cylinder radius="0.02295" length="0.005083728"/>
+      </geometry>
+      <origin xyz="-0.051 0 0.15729068" rpy="0 0 0"/>
       <material name="steel"/>
     </visual>
     <visual name="counterweight_3a">
       <geometry>
-        <box size="0.03264 0.080784 0.005083728"/>
+        <cylinder radius="0.0408" length="0.00498205344"/>
       </geometry>
-      <origin xyz="0.03162 0 0.15729068" rpy="0 0 3.14159265359"/>
+      <origin xyz="0.01785 0 0.15729068" rpy="0 0 0"/>
       <material name="dark_steel"/>
     </visual>
     <visual name="crank_web_3b">
       <geometry>
-        <box size="0.102918 0.0459 0.005083728"/>
+        <box size="0.051 0.0459 0.005083728"/>
       </geometry>
-      <origin xyz="-0.023409 0 0.18270932" rpy="0 0 3.14159265359"/>
+      <origin xyz="-0.0255 0 0.18270932" rpy="0 0 3.14159265359"/>
+      <material name="steel"/>
+    </visual>
+    <visual name="crank_web_end_3b">
+      <geometry>
+        <cylinder radius="0.02295" length="0.005083728"/>
+      </geometry>
+      <origin xyz="-0.051 0 0.18270932" rpy="0 0 0"/>
       <material name="steel"/>
     </visual>
     <visual name="counterweight_3b">
       <geometry>
-        <box size="0.03264 0.080784 0.005083728"/>
+        <cylinder radius="0.0408" length="0.00498205344"/>
       </geometry>
-      <origin xyz="0.03162 0 0.18270932" rpy="0 0 3.14159265359"/>
+      <origin xyz="0.01785 0 0.18270932" rpy="0 0 0"/>
       <material name="dark_steel"/>
     </visual>
     <visual name="crank_pin_4">
@@ -132,30 +174,44 @@
     </visual>
     <visual name="crank_web_4a">
       <geometry>
-        <box size="0.102918 0.0459 0.005083728"/>
+        <box size="0.051 0.0459 0.005083728"/>
       </geometry>
-      <origin xyz="0.023409 0 0.24229068" rpy="0 0 0"/>
+      <origin xyz="0.0255 0 0.24229068" rpy="0 0 0"/>
+      <material name="steel"/>
+    </visual>
+    <visual name="crank_web_end_4a">
+      <geometry>
+        <cylinder radius="0.02295" length="0.005083728"/>
+      </geometry>
+      <origin xyz="0.051 0 0.24229068" rpy="0 0 0"/>
       <material name="steel"/>
     </visual>
     <visual name="counterweight_4a">
       <geometry>
-        <box size="0.03264 0.080784 0.005083728"/>
+        <cylinder radius="0.0408" length="0.00498205344"/>
       </geometry>
-      <origin xyz="-0.03162 0 0.24229068" rpy="0 0 0"/>
+      <origin xyz="-0.01785 0 0.24229068" rpy="0 0 0"/>
       <material name="dark_steel"/>
     </visual>
     <visual name="crank_web_4b">
       <geometry>
-        <box size="0.102918 0.0459 0.005083728"/>
+        <box size="0.051 0.0459 0.005083728"/>
       </geometry>
-      <origin xyz="0.023409 0 0.26770932" rpy="0 0 0"/>
+      <origin xyz="0.0255 0 0.26770932" rpy="0 0 0"/>
+      <material name="steel"/>
+    </visual>
+    <visual name="crank_web_end_4b">
+      <geometry>
+        <cylinder radius="0.02295" length="0.005083728"/>
+      </geometry>
+      <origin xyz="0.051 0 0.26770932" rpy="0 0 0"/>
       <material name="steel"/>
     </visual>
     <visual name="counterweight_4b">
       <geometry>
-        <box size="0.03264 0.080784 0.005083728"/>
+        <cylinder radius="0.0408" length="0.00498205344"/>
       </geometry>
-      <origin xyz="-0.03162 0 0.26770932" rpy="0 0 0"/>
+      <origin xyz="-0.01785 0 0.26770932" rpy="0 0 0"/>
       <material name="dark_steel"/>
     </visual>
   </link>
@@ -167,21 +223,21 @@
     </inertial>
     <visual name="rod_1_shank">
       <geometry>
-        <cylinder radius="0.00816" length="0.16132"/>
+        <cylinder radius="0.0102" length="0.1654"/>
       </geometry>
       <origin xyz="0.0725 0 0" rpy="0 1.57079632679 0"/>
       <material name="rod"/>
     </visual>
     <visual name="rod_1_big_end">
       <geometry>
-        <cylinder radius="0.02805" length="0.013056"/>
+        <cylinder radius="0.02805" length="0.01632"/>
       </geometry>
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <material name="rod"/>
     </visual>
     <visual name="rod_1_small_end">
       <geometry>
-        <cylinder radius="0.008896524" length="0.013056"/>
+        <cylinder radius="0.008896524" length="0.01632"/>
       </geometry>
       <origin xyz="0.145 0 0" rpy="0 0 0"/>
       <material name="rod"/>
@@ -195,21 +251,21 @@
     </inertial>
     <visual name="rod_2_shank">
       <geometry>
-        <cylinder radius="0.00816" length="0.16132"/>
+        <cylinder radius="0.0102" length="0.1654"/>
       </geometry>
       <origin xyz="0.0725 0 0" rpy="0 1.57079632679 0"/>
       <material name="rod"/>
     </visual>
     <visual name="rod_2_big_end">
       <geometry>
-        <cylinder radius="0.02805" length="0.013056"/>
+        <cylinder radius="0.02805" length="0.01632"/>
       </geometry>
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <material name="rod"/>
     </visual>
     <visual name="rod_2_small_end">
       <geometry>
-        <cylinder radius="0.008896524" length="0.013056"/>
+        <cylinder radius="0.008896524" length="0.01632"/>
       </geometry>
       <origin xyz="0.145 0 0" rpy="0 0 0"/>
       <material name="rod"/>
@@ -223,21 +279,21 @@
     </inertial>
     <visual name="rod_3_shank">
       <geometry>
-        <cylinder radius="0.00816" length="0.16132"/>
+        <cylinder radius="0.0102" length="0.1654"/>
       </geometry>
       <origin xyz="0.0725 0 0" rpy="0 1.57079632679 0"/>
       <material name="rod"/>
     </visual>
     <visual name="rod_3_big_end">
       <geometry>
-        <cylinder radius="0.02805" length="0.013056"/>
+        <cylinder radius="0.02805" length="0.01632"/>
       </geometry>
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <material name="rod"/>
     </visual>
     <visual name="rod_3_small_end">
       <geometry>
-        <cylinder radius="0.008896524" length="0.013056"/>
+        <cylinder radius="0.008896524" length="0.01632"/>
       </geometry>
       <origin xyz="0.145 0 0" rpy="0 0 0"/>
       <material name="rod"/>
@@ -251,21 +307,21 @@
     </inertial>
     <visual name="rod_4_shank">
       <geometry>
-        <cylinder radius="0.00816" length="0.16132"/>
+        <cylinder radius="0.0102" length="0.1654"/>
       </geometry>
       <origin xyz="0.0725 0 0" rpy="0 1.57079632679 0"/>
       <material name="rod"/>
     </visual>
     <visual name="rod_4_big_end">
       <geometry>
-        <cylinder radius="0.02805" length="0.013056"/>
+        <cylinder radius="0.02805" length="0.01632"/>
       </geometry>
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <material name="rod"/>
     </visual>
     <visual name="rod_4_small_end">
       <geometry>
-        <cylinder radius="0.008896524" length="0.013056"/>
+        <cylinder radius="0.008896524" length="0.01632"/>
       </geometry>
       <origin xyz="0.145 0 0" rpy="0 0 0"/>
       <material name="rod"/>

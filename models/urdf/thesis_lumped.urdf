@@ -27,30 +27,44 @@
     </visual>
     <visual name="crank_web_1a">
       <geometry>
-        <box size="0.102918 0.0459 0.01016744"/>
+        <box size="0.051 0.0459 0.01016744"/>
       </geometry>
-      <origin xyz="0.023409 0 -0.0254186" rpy="0 0 0"/>
+      <origin xyz="0.0255 0 -0.0254186" rpy="0 0 0"/>
+      <material name="steel"/>
+    </visual>
+    <visual name="crank_web_end_1a">
+      <geometry>
+        <cylinder radius="0.02295" length="0.01016744"/>
+      </geometry>
+      <origin xyz="0.051 0 -0.0254186" rpy="0 0 0"/>
       <material name="steel"/>
     </visual>
     <visual name="counterweight_1a">
       <geometry>
-        <box size="0.03264 0.080784 0.01016744"/>
+        <cylinder radius="0.0408" length="0.0099640912"/>
       </geometry>
-      <origin xyz="-0.03162 0 -0.0254186" rpy="0 0 0"/>
+      <origin xyz="-0.01785 0 -0.0254186" rpy="0 0 0"/>
       <material name="dark_steel"/>
     </visual>
     <visual name="crank_web_1b">
       <geometry>
-        <box size="0.102918 0.0459 0.01016744"/>
+        <box size="0.051 0.0459 0.01016744"/>
       </geometry>
-      <origin xyz="0.023409 0 0.0254186" rpy="0 0 0"/>
+      <origin xyz="0.0255 0 0.0254186" rpy="0 0 0"/>
+      <material name="steel"/>
+    </visual>
+    <visual name="crank_web_end_1b">
+      <geometry>
+        <cylinder radius="0.02295" length="0.01016744"/>
+      </geometry>
+      <origin xyz="0.051 0 0.0254186" rpy="0 0 0"/>
       <material name="steel"/>
     </visual>
     <visual name="counterweight_1b">
       <geometry>
-        <box size="0.03264 0.080784 0.01016744"/>
+        <cylinder radius="0.0408" length="0.0099640912"/>
       </geometry>
-      <origin xyz="-0.03162 0 0.0254186" rpy="0 0 0"/>
+      <origin xyz="-0.01785 0 0.0254186" rpy="0 0 0"/>
       <material name="dark_steel"/>
     </visual>
   </link>
@@ -62,21 +76,21 @@
     </inertial>
     <visual name="rod_1_shank">
       <geometry>
-        <cylinder radius="0.00816" length="0.16132"/>
+        <cylinder radius="0.0102" length="0.1654"/>
       </geometry>
       <origin xyz="0.0725 0 0" rpy="0 1.57079632679 0"/>
       <material name="rod"/>
     </visual>
     <visual name="rod_1_big_end">
       <geometry>
-        <cylinder radius="0.02805" length="0.013056"/>
+        <cylinder radius="0.02805" length="0.01632"/>
       </geometry>
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <material name="rod"/>
     </visual>
     <visual name="rod_1_small_end">
       <geometry>
-        <cylinder radius="0.01779302" length="0.013056"/>
+        <cylinder radius="0.01779302" length="0.01632"/>
       </geometry>
       <origin xyz="0.145 0 0" rpy="0 0 0"/>
       <material name="rod"/>

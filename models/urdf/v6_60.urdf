@@ -27,30 +27,44 @@
     </visual>
     <visual name="crank_web_1a">
       <geometry>
-        <box size="0.083747 0.03735 0.004125"/>
+        <box size="0.0415 0.03735 0.004125"/>
       </geometry>
-      <origin xyz="0.0190485 0 -0.0103125" rpy="0 0 0"/>
+      <origin xyz="0.02075 0 -0.0103125" rpy="0 0 0"/>
+      <material name="steel"/>
+    </visual>
+    <visual name="crank_web_end_1a">
+      <geometry>
+        <cylinder radius="0.018675" length="0.004125"/>
+      </geometry>
+      <origin xyz="0.0415 0 -0.0103125" rpy="0 0 0"/>
       <material name="steel"/>
     </visual>
     <visual name="counterweight_1a">
       <geometry>
-        <box size="0.02656 0.065736 0.004125"/>
+        <cylinder radius="0.0332" length="0.0040425"/>
       </geometry>
-      <origin xyz="-0.02573 0 -0.0103125" rpy="0 0 0"/>
+      <origin xyz="-0.014525 0 -0.0103125" rpy="0 0 0"/>
       <material name="dark_steel"/>
     </visual>
     <visual name="crank_web_1b">
       <geometry>
-        <box size="0.083747 0.03735 0.004125"/>
+        <box size="0.0415 0.03735 0.004125"/>
       </geometry>
-      <origin xyz="0.0190485 0 0.0103125" rpy="0 0 0"/>
+      <origin xyz="0.02075 0 0.0103125" rpy="0 0 0"/>
+      <material name="steel"/>
+    </visual>
+    <visual name="crank_web_end_1b">
+      <geometry>
+        <cylinder radius="0.018675" length="0.004125"/>
+      </geometry>
+      <origin xyz="0.0415 0 0.0103125" rpy="0 0 0"/>
       <material name="steel"/>
     </visual>
     <visual name="counterweight_1b">
       <geometry>
-        <box size="0.02656 0.065736 0.004125"/>
+        <cylinder radius="0.0332" length="0.0040425"/>
       </geometry>
-      <origin xyz="-0.02573 0 0.0103125" rpy="0 0 0"/>
+      <origin xyz="-0.014525 0 0.0103125" rpy="0 0 0"/>
       <material name="dark_steel"/>
     </visual>
     <visual name="crank_pin_2">
@@ -62,30 +76,44 @@
     </visual>
     <visual name="crank_web_2a">
       <geometry>
-        <box size="0.083747 0.03735 0.004125"/>
+        <box size="0.0415 0.03735 0.004125"/>
       </geometry>
-      <origin xyz="0.00952425 -0.016496484904 0.0116875" rpy="0 0 -1.0471975512"/>
+      <origin xyz="0.010375 -0.0179700271285 0.0116875" rpy="0 0 -1.0471975512"/>
+      <material name="steel"/>
+    </visual>
+    <visual name="crank_web_end_2a">
+      <geometry>
+        <cylinder radius="0.018675" length="0.004125"/>
+      </geometry>
+      <origin xyz="0.02075 -0.0359400542571 0.0116875" rpy="0 0 0"/>
       <material name="steel"/>
     </visual>
     <visual name="counterweight_2a">
       <geometry>
-        <box size="0.02656 0.065736 0.004125"/>
+        <cylinder radius="0.0332" length="0.0040425"/>
       </geometry>
-      <origin xyz="-0.012865 0.0222828336394 0.0116875" rpy="0 0 -1.0471975512"/>
+      <origin xyz="-0.0072625 0.01257901899 0.0116875" rpy="0 0 0"/>
       <material name="dark_steel"/>
     </visual>
     <visual name="crank_web_2b">
       <geometry>
-        <box size="0.083747 0.03735 0.004125"/>
+        <box size="0.0415 0.03735 0.004125"/>
       </geometry>
-      <origin xyz="0.00952425 -0.016496484904 0.0323125" rpy="0 0 -1.0471975512"/>
+      <origin xyz="0.010375 -0.0179700271285 0.0323125" rpy="0 0 -1.0471975512"/>
+      <material name="steel"/>
+    </visual>
+    <visual name="crank_web_end_2b">
+      <geometry>
+        <cylinder radius="0.018675" length="0.004125"/>
+      </geometry>
+      <origin xyz="0.02075 -0.0359400542571 0.0323125" rpy="0 0 0"/>
       <material name="steel"/>
     </visual>
     <visual name="counterweight_2b">
       <geometry>
-        <box size="0.02656 0.065736 0.004125"/>
+        <cylinder radius="0.0332" length="0.0040425"/>
       </geometry>
-      <origin xyz="-0.012865 0.0222828336394 0.0323125" rpy="0 0 -1.0471975512"/>
+      <origin xyz="-0.0072625 0.01257901899 0.0323125" rpy="0 0 0"/>
       <material name="dark_steel"/>
     </visual>
     <visual name="crank_pin_3">
@@ -97,30 +125,44 @@
     </visual>
     <visual name="crank_web_3a">
       <geometry>
-        <box size="0.083747 0.03735 0.004125"/>
+        <box size="0.0415 0.03735 0.004125"/>
       </geometry>
-      <origin xyz="-0.00952425 0.016496484904 0.0946875" rpy="0 0 2.09439510239"/>
+      <origin xyz="-0.010375 0.0179700271285 0.0946875" rpy="0 0 2.09439510239"/>
+      <material name="steel"/>
+    </visual>
+    <visual name="crank_web_end_3a">
+      <geometry>
+        <cylinder radius="0.018675" length="0.004125"/>
+      </geometry>
+      <origin xyz="-0.02075 0.0359400542571 0.0946875" rpy="0 0 0"/>
       <material name="steel"/>
     </visual>
     <visual name="counterweight_3a">
       <geometry>
-        <box size="0.02656 0.065736 0.004125"/>
+        <cylinder radius="0.0332" length="0.0040425"/>
       </geometry>
-      <origin xyz="0.012865 -0.0222828336394 0.0946875" rpy="0 0 2.09439510239"/>
+      <origin xyz="0.0072625 -0.01257901899 0.0946875" rpy="0 0 0"/>
       <material name="dark_steel"/>
     </visual>
     <visual name="crank_web_3b">
       <geometry>
-        <box size="0.083747 0.03735 0.004125"/>
+        <box size="0.0415 0.03735 0.004125"/>
       </geometry>
-      <origin xyz="-0.00952425 0.016496484904 0.1153125" rpy="0 0 2.09439510239"/>
+      <origin xyz="-0.010375 0.0179700271285 0.1153125" rpy="0 0 2.09439510239"/>
+      <material name="steel"/>
+    </visual>
+    <visual name="crank_web_end_3b">
+      <geometry>
+        <cylinder radius="0.018675" length="0.004125"/>
+      </geometry>
+      <origin xyz="-0.02075 0.0359400542571 0.1153125" rpy="0 0 0"/>
       <material name="steel"/>
     </visual>
     <visual name="counterweight_3b">
       <geometry>
-        <box size="0.02656 0.065736 0.004125"/>
+        <cylinder radius="0.0332" length="0.0040425"/>
       </geometry>
-      <origin xyz="0.012865 -0.0222828336394 0.1153125" rpy="0 0 2.09439510239"/>
+      <origin xyz="0.0072625 -0.01257901899 0.1153125" rpy="0 0 0"/>
       <material name="dark_steel"/>
     </visual>
     <visual name="crank_pin_4">
@@ -132,30 +174,44 @@
     </visual>
     <visual name="crank_web_4a">
       <geometry>
-        <box size="0.083747 0.03735 0.004125"/>
+        <box size="0.0415 0.03735 0.004125"/>
       </geometry>
-      <origin xyz="0.00952425 0.016496484904 0.1166875" rpy="0 0 1.0471975512"/>
+      <origin xyz="0.010375 0.0179700271285 0.1166875" rpy="0 0 1.0471975512"/>
+      <material name="steel"/>
+    </visual>
+    <visual name="crank_web_end_4a">
+      <geometry>
+        <cylinder radius="0.018675" length="0.004125"/>
+      </geometry>
+      <origin xyz="0.02075 0.0359400542571 0.1166875" rpy="0 0 0"/>
       <material name="steel"/>
     </visual>
     <visual name="counterweight_4a">
       <geometry>
-        <box size="0.02656 0.065736 0.004125"/>
+        <cylinder radius="0.0332" length="0.0040425"/>
       </geometry>
-      <origin xyz="-0.012865 -0.0222828336394 0.1166875" rpy="0 0 1.0471975512"/>
+      <origin xyz="-0.0072625 -0.01257901899 0.1166875" rpy="0 0 0"/>
       <material name="dark_steel"/>
     </visual>
     <visual name="crank_web_4b">
       <geometry>
-        <box size="0.083747 0.03735 0.004125"/>
+        <box size="0.0415 0.03735 0.004125"/>
       </geometry>
-      <origin xyz="0.00952425 0.016496484904 0.1373125" rpy="0 0 1.0471975512"/>
+      <origin xyz="0.010375 0.0179700271285 0.1373125" rpy="0 0 1.0471975512"/>
+      <material name="steel"/>
+    </visual>
+    <visual name="crank_web_end_4b">
+      <geometry>
+        <cylinder radius="0.018675" length="0.004125"/>
+      </geometry>
+      <origin xyz="0.02075 0.0359400542571 0.1373125" rpy="0 0 0"/>
       <material name="steel"/>
     </visual>
     <visual name="counterweight_4b">
       <geometry>
-        <box size="0.02656 0.065736 0.004125"/>
+        <cylinder radius="0.0332" length="0.0040425"/>
       </geometry>
-      <origin xyz="-0.012865 -0.0222828336394 0.1373125" rpy="0 0 1.0471975512"/>
+      <origin xyz="-0.0072625 -0.01257901899 0.1373125" rpy="0 0 0"/>
       <material name="dark_steel"/>
     </visual>
     <visual name="crank_pin_5">
@@ -167,30 +223,44 @@
     </visual>
     <visual name="crank_web_5a">
       <geometry>
-        <box size="0.083747 0.03735 0.004125"/>
+        <box size="0.0415 0.03735 0.004125"/>
       </geometry>
-      <origin xyz="-0.00952425 -0.016496484904 0.1996875" rpy="0 0 -2.09439510239"/>
+      <origin xyz="-0.010375 -0.0179700271285 0.1996875" rpy="0 0 -2.09439510239"/>
+      <material name="steel"/>
+    </visual>
+    <visual name="crank_web_end_5a">
+      <geometry>
+        <cylinder radius="0.018675" length="0.004125"/>
+      </geometry>
+      <origin xyz="-0.02075 -0.0359400542571 0.1996875" rpy="0 0 0"/>
       <material name="steel"/>
     </visual>
     <visual name="counterweight_5a">
       <geometry>
-        <box size="0.02656 0.065736 0.004125"/>
+        <cylinder radius="0.0332" length="0.0040425"/>
       </geometry>
-      <origin xyz="0.012865 0.0222828336394 0.1996875" rpy="0 0 -2.09439510239"/>
+      <origin xyz="0.0072625 0.01257901899 0.1996875" rpy="0 0 0"/>
       <material name="dark_steel"/>
     </visual>
     <visual name="crank_web_5b">
       <geometry>
-        <box size="0.083747 0.03735 0.004125"/>
+        <box size="0.0415 0.03735 0.004125"/>
       </geometry>
-      <origin xyz="-0.00952425 -0.016496484904 0.2203125" rpy="0 0 -2.09439510239"/>
+      <origin xyz="-0.010375 -0.0179700271285 0.2203125" rpy="0 0 -2.09439510239"/>
+      <material name="steel"/>
+    </visual>
+    <visual name="crank_web_end_5b">
+      <geometry>
+        <cylinder radius="0.018675" length="0.004125"/>
+      </geometry>
+      <origin xyz="-0.02075 -0.0359400542571 0.2203125" rpy="0 0 0"/>
       <material name="steel"/>
     </visual>
     <visual name="counterweight_5b">
       <geometry>
-        <box size="0.02656 0.065736 0.004125"/>
+        <cylinder radius="0.0332" length="0.0040425"/>
       </geometry>
-      <origin xyz="0.012865 0.0222828336394 0.2203125" rpy="0 0 -2.09439510239"/>
+      <origin xyz="0.0072625 0.01257901899 0.2203125" rpy="0 0 0"/>
       <material name="dark_steel"/>
     </visual>
     <visual name="crank_pin_6">
@@ -202,30 +272,44 @@
     </visual>
     <visual name="crank_web_6a">
       <geometry>
-        <box size="0.083747 0.03735 0.004125"/>
+        <box size="0.0415 0.03735 0.004125"/>
       </geometry>
-      <origin xyz="-0.0190485 0 0.2216875" rpy="0 0 3.14159265359"/>
+      <origin xyz="-0.02075 0 0.2216875" rpy="0 0 3.14159265359"/>
+      <material name="steel"/>
+    </visual>
+    <visual name="crank_web_end_6a">
+      <geometry>
+        <cylinder radius="0.018675" length="0.004125"/>
+      </geometry>
+      <origin xyz="-0.0415 0 0.2216875" rpy="0 0 0"/>
       <material name="steel"/>
     </visual>
     <visual name="counterweight_6a">
       <geometry>
-        <box size="0.02656 0.065736 0.004125"/>
+        <cylinder radius="0.0332" length="0.0040425"/>
       </geometry>
-      <origin xyz="0.02573 0 0.2216875" rpy="0 0 3.14159265359"/>
+      <origin xyz="0.014525 0 0.2216875" rpy="0 0 0"/>
       <material name="dark_steel"/>
     </visual>
     <visual name="crank_web_6b">
       <geometry>
-        <box size="0.083747 0.03735 0.004125"/>
+        <box size="0.0415 0.03735 0.004125"/>
       </geometry>
-      <origin xyz="-0.0190485 0 0.2423125" rpy="0 0 3.14159265359"/>
+      <origin xyz="-0.02075 0 0.2423125" rpy="0 0 3.14159265359"/>
+      <material name="steel"/>
+    </visual>
+    <visual name="crank_web_end_6b">
+      <geometry>
+        <cylinder radius="0.018675" length="0.004125"/>
+      </geometry>
+      <origin xyz="-0.0415 0 0.2423125" rpy="0 0 0"/>
       <material name="steel"/>
     </visual>
     <visual name="counterweight_6b">
       <geometry>
-        <box size="0.02656 0.065736 0.004125"/>
+        <cylinder radius="0.0332" length="0.0040425"/>
       </geometry>
-      <origin xyz="0.02573 0 0.2423125" rpy="0 0 3.14159265359"/>
+      <origin xyz="0.014525 0 0.2423125" rpy="0 0 0"/>
       <material name="dark_steel"/>
     </visual>
   </link>
@@ -237,21 +321,21 @@
     </inertial>
     <visual name="rod_1_shank">
       <geometry>
-        <cylinder radius="0.00664" length="0.16328"/>
+        <cylinder radius="0.0083" length="0.1666"/>
       </geometry>
       <origin xyz="0.075 0 0" rpy="0 1.57079632679 0"/>
       <material name="rod"/>
     </visual>
     <visual name="rod_1_big_end">
       <geometry>
-        <cylinder radius="0.022825" length="0.010624"/>
+        <cylinder radius="0.022825" length="0.01328"/>
       </geometry>
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <material name="rod"/>
     </visual>
     <visual name="rod_1_small_end">
       <geometry>
-        <cylinder radius="0.01246" length="0.010624"/>
+        <cylinder radius="0.01246" length="0.01328"/>
       </geometry>
       <origin xyz="0.15 0 0" rpy="0 0 0"/>
       <material name="rod"/>
@@ -265,21 +349,21 @@
     </inertial>
     <visual name="rod_2_shank">
       <geometry>
-        <cylinder radius="0.00664" length="0.16328"/>
+        <cylinder radius="0.0083" length="0.1666"/>
       </geometry>
       <origin xyz="0.075 0 0" rpy="0 1.57079632679 0"/>
       <material name="rod"/>
     </visual>
     <visual name="rod_2_big_end">
       <geometry>
-        <cylinder radius="0.022825" length="0.010624"/>
+        <cylinder radius="0.022825" length="0.01328"/>
       </geometry>
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <material name="rod"/>
     </visual>
     <visual name="rod_2_small_end">
       <geometry>
-        <cylinder radius="0.01246" length="0.010624"/>
+        <cylinder radius="0.01246" length="0.01328"/>
       </geometry>
       <origin xyz="0.15 0 0" rpy="0 0 0"/>
       <material name="rod"/>
@@ -293,21 +377,21 @@
     </inertial>
     <visual name="rod_3_shank">
       <geometry>
-        <cylinder radius="0.00664" length="0.16328"/>
+        <cylinder radius="0.0083" length="0.1666"/>
       </geometry>
       <origin xyz="0.075 0 0" rpy="0 1.57079632679 0"/>
       <material name="rod"/>
     </visual>
     <visual name="rod_3_big_end">
       <geometry>
-        <cylinder radius="0.022825" length="0.010624"/>
+        <cylinder radius="0.022825" length="0.01328"/>
       </geometry>
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <material name="rod"/>
     </visual>
     <visual name="rod_3_small_end">
       <geometry>
-        <cylinder radius="0.01246" length="0.010624"/>
+        <cylinder radius="0.01246" length="0.01328"/>
       </geometry>
       <origin xyz="0.15 0 0" rpy="0 0 0"/>
       <material name="rod"/>
@@ -321,21 +405,21 @@
     </inertial>
     <visual name="rod_4_shank">
       <geometry>
-        <cylinder radius="0.00664" length="0.16328"/>
+        <cylinder radius="0.0083" length="0.1666"/>
       </geometry>
       <origin xyz="0.075 0 0" rpy="0 1.57079632679 0"/>
       <material name="rod"/>
     </visual>
     <visual name="rod_4_big_end">
       <geometry>
-        <cylinder radius="0.022825" length="0.010624"/>
+        <cylinder radius="0.022825" length="0.01328"/>
       </geometry>
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <material name="rod"/>
     </visual>
     <visual name="rod_4_small_end">
       <geometry>
-        <cylinder radius="0.01246" length="0.010624"/>
+        <cylinder radius="0.01246" length="0.01328"/>
       </geometry>
       <origin xyz="0.15 0 0" rpy="0 0 0"/>
       <material name="rod"/>
@@ -349,21 +433,21 @@
     </inertial>
     <visual name="rod_5_shank">
       <geometry>
-        <cylinder radius="0.00664" length="0.16328"/>
+        <cylinder radius="0.0083" length="0.1666"/>
       </geometry>
       <origin xyz="0.075 0 0" rpy="0 1.57079632679 0"/>
       <material name="rod"/>
     </visual>
     <visual name="rod_5_big_end">
       <geometry>
-        <cylinder radius="0.022825" length="0.010624"/>
+        <cylinder radius="0.022825" length="0.01328"/>
       </geometry>
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <material name="rod"/>
     </visual>
     <visual name="rod_5_small_end">
       <geometry>
-        <cylinder radius="0.01246" length="0.010624"/>
+        <cylinder radius="0.01246" length="0.01328"/>
       </geometry>
       <origin xyz="0.15 0 0" rpy="0 0 0"/>
       <material name="rod"/>
@@ -377,21 +461,21 @@
     </inertial>
     <visual name="rod_6_shank">
       <geometry>
-        <cylinder radius="0.00664" length="0.16328"/>
+        <cylinder radius="0.0083" length="0.1666"/>
       </geometry>
       <origin xyz="0.075 0 0" rpy="0 1.57079632679 0"/>
       <material name="rod"/>
     </visual>
     <visual name="rod_6_big_end">
       <geometry>
-        <cylinder radius="0.022825" length="0.010624"/>
+        <cylinder radius="0.022825" length="0.01328"/>
       </geometry>
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <material name="rod"/>
     </visual>
     <visual name="rod_6_small_end">
       <geometry>
-        <cylinder radius="0.01246" length="0.010624"/>
+        <cylinder radius="0.01246" length="0.01328"/>
       </geometry>
       <origin xyz="0.15 0 0" rpy="0 0 0"/>
       <material name="rod"/>
