@@ -1,0 +1,614 @@
+"""MuJoCo reference: the generated MJCF of an engine, driven by MuJoCo's own dynamics.
+
+Two paths, both built from the same model file (docs/models.md):
+
+``path="soft"`` (name ``"mujoco-soft"``)
+    MuJoCo as it is: ``mj_forward`` with the inputs in ``ctrl``; the crank acceleration is
+    ``qacc`` of the ``crank`` joint and the loop forces are the equality rows of
+    ``efc_force``.  MuJoCo's constraints are soft, so this path carries MuJoCo's floor
+    (about 1.1e-4 of max|theta''| at the stiffest legitimate ``solimp``, REFERENCE_NOTES.md).
+``path="exact"`` (name ``"mujoco-exact"``)
+    The hard-constraint KKT system assembled from MuJoCo's own terms of the same file:
+    ``mj_fullM`` (mass matrix), ``qfrc_bias`` (Coriolis/centrifugal), ``qfrc_actuator`` and
+    ``qfrc_passive`` (inputs through the file's actuators), ``mj_jac`` of the two sites of
+    each ``connect`` and ``mj_jacDot`` for the ``J' v`` term::
+
+        [ M  -J^T ] [qacc  ]   [qfrc_actuator + qfrc_passive - qfrc_bias]
+        [ J   0   ] [lambda] = [-J' v                                   ]
+
+    with ``J = J(site1) - J(site2)`` (world x and y rows; the z rows of a planar engine are
+    identically zero and are checked to be).  ``lambda`` is the force on site 1's body (the
+    rod), the same sign as MuJoCo's ``efc_force``.  This checks the model file itself
+    (masses, inertias, geometry, actuator gears) independently of constraint softness.
+
+Reactions (both paths), with MuJoCo's accelerations ``a = J(p) qacc + J'(p) v`` at body
+centres of mass ``p``:
+
+- piston pin (force of rod on piston) = minus the loop force on the rod, turned into the
+  cylinder frame;
+- crank pin (force of crank on rod) from Newton on the rod:
+  ``m_rod a_rod - (force of piston on rod)``;
+- side thrust (wall on piston, cylinder y) from Newton on the piston:
+  ``m_piston a_piston,y - (piston pin)_y`` (the gas force acts along the axis);
+- rod tension (the thesis's "translational tension", eq. 3.27) ``m_rod |a_rod|``;
+- main bearing (bearings on the crank, world x, y) from Newton on the crankshaft:
+  ``m_crank a_crank + sum_i (crank pin force)_i``.
+
+:meth:`MujocoEngine.simulate` always integrates MuJoCo's own (soft) dynamics with
+``mj_step`` and RK4, for either path; the force law is evaluated at every RK stage through
+``mujoco.set_mjcb_control``.
+
+Process-global state: ``mjcb_control`` is global to the process.  :meth:`simulate`
+installs its callback only for the duration of the run, restores the previous one in a
+``finally`` clause, and hands every call that is not for its own ``MjData`` on to the
+previous callback, so nested runs and other MuJoCo models keep working.  Runs in several
+threads at once are serialised by a module lock.
+"""
+
+from __future__ import annotations
+
+import copy
+import threading
+import time as _time
+from pathlib import Path
+
+import numpy as np
+
+from fpem.definition import Engine
+from fpem.forcelaw import ForceLaw
+from fpem.mechanism import kinematics
+from fpem.trajectory import Trajectory
+
+from .base import ReferenceEngine, ReferenceError, ReferenceReactions
+
+__all__ = ["MujocoEngine", "default_mjcf_path"]
+
+#: Largest loop-closure gap accepted in a state built from (theta, omega), in units of
+#: the crank radius.  The mapping of docs/models.md is exact; what remains is the rounding
+#: of the numbers written in the model file (a few 1e-16 relative with repr-precision
+#: floats).  1e-9 leaves room for files written with ~12 significant digits.
+STATE_GAP_TOL = 1e-9
+
+#: Loop gap, in units of the crank radius, above which a simulation counts as diverged.
+#: MuJoCo's soft loop closure at the file's stiff settings keeps the gap orders of
+#: magnitude below this (measured and reported by the tests); 1e-4 r (a few micrometres)
+#: only trips on a real failure.
+SIM_GAP_LIMIT = 1e-2
+
+_LOCK = threading.RLock()
+
+
+def default_mjcf_path(engine: Engine) -> Path:
+    """The committed MJCF of ``engine`` (:func:`fpem.modelfiles.mjcf_path`, which also checks
+    that the file is exactly what this engine generates).
+
+    Raises
+    ------
+    ReferenceError
+        The file is missing or stale (the message of :class:`fpem.modelfiles.ModelFileError`).
+    """
+    from fpem.modelfiles import ModelFileError, mjcf_path
+    try:
+        return Path(mjcf_path(engine))
+    except ModelFileError as err:
+        raise ReferenceError(str(err)) from err
+
+
+def _warnings(data) -> list[str]:
+    import mujoco
+    numbers = np.asarray(data.warning.number)
+    names = {int(v): k for k, v in mujoco.mjtWarning.__members__.items()}
+    return [f"{names.get(i, i)} x{int(n)}" for i, n in enumerate(numbers) if n > 0]
+
+
+class MujocoEngine(ReferenceEngine):
+    """An engine as a MuJoCo model built from its generated MJCF (docs/models.md).
+
+    Parameters
+    ----------
+    engine : Engine
+        The engine definition; used only to name the file and to build consistent states
+        (the q mapping of docs/models.md), never for the dynamics.
+    path : {"soft", "exact"}
+        ``"soft"``: MuJoCo's own constrained dynamics (``qacc``, ``efc_force``);
+        ``"exact"``: the hard-constraint KKT system from MuJoCo's terms (module docstring).
+    model_path : str or Path, optional
+        The MJCF file; default :func:`default_mjcf_path`.  The file's equality settings
+        (``solref``, ``solimp``) are kept as written.
+
+    Raises
+    ------
+    ReferenceError
+        When the file is missing, fails to load, or lacks a body, joint, site, equality or
+        actuator of the contract, or its ``q = 0`` pose is not the closed mechanism.
+    ValueError
+        For an unknown ``path``.
+    """
+
+    def __init__(self, engine: Engine, path: str = "soft", model_path=None):
+        super().__init__(engine)
+        import mujoco
+        if path not in ("soft", "exact"):
+            raise ValueError(f"path must be 'soft' or 'exact', got {path!r}")
+        self.path = path
+        self.name = f"mujoco-{path}"
+        self.model_path = Path(model_path) if model_path is not None \
+            else default_mjcf_path(engine)
+        if not self.model_path.is_file():
+            raise ReferenceError(f"MJCF file not found: {self.model_path}")
+        try:
+            self.model = mujoco.MjModel.from_xml_path(str(self.model_path))
+        except Exception as err:   # mujoco raises ValueError with the parser's message
+            raise ReferenceError(f"{self.model_path}: MuJoCo cannot load it: {err}") from err
+        self.data = mujoco.MjData(self.model)
+        self._index()
+        self._check_assembled_pose()
+
+    # ------------------------------------------------------------------ model layout
+
+    def _index(self):
+        import mujoco
+        m = self.model
+        n = self.engine.n_cylinders
+
+        def get(kind, name):
+            try:
+                return getattr(m, kind)(name).id
+            except KeyError:
+                raise ReferenceError(f"{self.model_path}: no {kind} named {name!r} "
+                                     "(docs/models.md)") from None
+
+        cr = get("joint", "crank")
+        self._crank_qpos = int(m.jnt_qposadr[cr])
+        self._crank_dof = int(m.jnt_dofadr[cr])
+        rod_j = [get("joint", f"rod_{i}") for i in range(1, n + 1)]
+        pis_j = [get("joint", f"piston_{i}") for i in range(1, n + 1)]
+        for j, kind in [(cr, mujoco.mjtJoint.mjJNT_HINGE)] + \
+                [(j, mujoco.mjtJoint.mjJNT_HINGE) for j in rod_j] + \
+                [(j, mujoco.mjtJoint.mjJNT_SLIDE) for j in pis_j]:
+            if m.jnt_type[j] != kind:
+                raise ReferenceError(f"{self.model_path}: joint {m.joint(j).name!r} has the "
+                                     "wrong type (docs/models.md)")
+        if m.nv != 1 + 2 * n or m.nq != m.nv:
+            raise ReferenceError(f"{self.model_path}: expected {1 + 2 * n} degrees of freedom, "
+                                 f"got nq={m.nq}, nv={m.nv}")
+        self._rod_qpos = np.array([m.jnt_qposadr[j] for j in rod_j])
+        self._rod_dof = np.array([m.jnt_dofadr[j] for j in rod_j])
+        self._pis_qpos = np.array([m.jnt_qposadr[j] for j in pis_j])
+        self._pis_dof = np.array([m.jnt_dofadr[j] for j in pis_j])
+        self._crank_body = get("body", "crankshaft")
+        self._rod_body = np.array([get("body", f"rod_{i}") for i in range(1, n + 1)])
+        self._pis_body = np.array([get("body", f"piston_{i}") for i in range(1, n + 1)])
+        self._site1 = np.array([get("site", f"rod_{i}_small_end") for i in range(1, n + 1)])
+        self._site2 = np.array([get("site", f"piston_{i}_pin") for i in range(1, n + 1)])
+        self._eq = np.array([get("equality", f"loop_{i}") for i in range(1, n + 1)])
+        for k, e in enumerate(self._eq):
+            if (m.eq_type[e] != mujoco.mjtEq.mjEQ_CONNECT or m.eq_objtype[e] != mujoco.mjtObj.mjOBJ_SITE
+                    or m.eq_obj1id[e] != self._site1[k] or m.eq_obj2id[e] != self._site2[k]):
+                raise ReferenceError(f"{self.model_path}: equality loop_{k + 1} must be a site "
+                                     f"connect rod_{k + 1}_small_end -> piston_{k + 1}_pin")
+        self._act_tau = get("actuator", "crank_torque")
+        self._act_f = np.array([get("actuator", f"piston_force_{i}") for i in range(1, n + 1)])
+        if m.nu != n + 1:
+            raise ReferenceError(f"{self.model_path}: expected {n + 1} actuators, got {m.nu}")
+        self._m_rod = m.body_mass[self._rod_body].copy()
+        self._m_pis = m.body_mass[self._pis_body].copy()
+        self._m_crank = float(m.body_mass[self._crank_body])
+        a = self.engine.arrays
+        self._cb = np.asarray(a.cos_bank, float)
+        self._sb = np.asarray(a.sin_bank, float)
+        k0 = kinematics(self.engine, 0.0)
+        self._phi0 = np.asarray(k0.rod_angle, float).copy()
+        self._s0 = np.asarray(k0.piston_position, float).copy()
+        self._length_scale = float(self.engine.crankshaft.radius)
+
+    def _check_assembled_pose(self):
+        import mujoco
+        d = self.data
+        d.qpos[:] = 0.0
+        mujoco.mj_kinematics(self.model, d)
+        gap = self._gap(d)
+        if gap > STATE_GAP_TOL * self._length_scale:
+            raise ReferenceError(f"{self.model_path}: q = 0 is not the closed mechanism: loop "
+                                 f"gap {gap:.3e} m (docs/models.md, assembled pose)")
+
+    def _gap(self, d) -> float:
+        diff = d.site_xpos[self._site1] - d.site_xpos[self._site2]
+        return float(np.sqrt((diff * diff).sum(axis=1)).max())
+
+    # ------------------------------------------------------------------ states
+
+    def consistent_state(self, theta, omega):
+        """Joint positions and velocities of the closed mechanism at (theta, omega).
+
+        Parameters
+        ----------
+        theta, omega : array_like, shape (...)
+            Crank angle (rad) and speed (rad/s), broadcast together.
+
+        Returns
+        -------
+        qpos, qvel : ndarray, shape (..., nq), (..., nv)
+            In MuJoCo's address order, by the mapping of docs/models.md:
+            ``q_crank = theta``, ``q_rod_i = phi_i - phi_i(0) - theta``,
+            ``q_piston_i = s_i - s_i(0)``.
+        """
+        theta, omega = np.broadcast_arrays(np.asarray(theta, float), np.asarray(omega, float))
+        k = kinematics(self.engine, theta, omega)
+        shape = theta.shape
+        qpos = np.zeros(shape + (self.model.nq,))
+        qvel = np.zeros(shape + (self.model.nv,))
+        qpos[..., self._crank_qpos] = theta
+        qpos[..., self._rod_qpos] = k.rod_angle - self._phi0 - theta[..., None]
+        qpos[..., self._pis_qpos] = k.piston_position - self._s0
+        qvel[..., self._crank_dof] = omega
+        qvel[..., self._rod_dof] = k.rod_angular_velocity - omega[..., None]
+        qvel[..., self._pis_dof] = k.piston_velocity
+        return qpos, qvel
+
+    # ------------------------------------------------------------------ one state
+
+    def _set_state(self, d, qpos, qvel, tau, forces):
+        d.qpos[:] = qpos
+        d.qvel[:] = qvel
+        d.ctrl[self._act_tau] = tau
+        d.ctrl[self._act_f] = forces
+
+    def _forward(self, qpos, qvel, tau, forces):
+        """``mj_forward`` at one state with checks; returns the data (not copied)."""
+        import mujoco
+        m, d = self.model, self.data
+        self._set_state(d, qpos, qvel, tau, forces)
+        mujoco.mj_forward(m, d)
+        ctrl_ok = (d.ctrl[self._act_tau] == tau) and np.array_equal(d.ctrl[self._act_f], forces)
+        if not ctrl_ok:
+            raise ReferenceError("a foreign mjcb_control callback changed ctrl during "
+                                 "mj_forward; uninstall it before using MujocoEngine")
+        warn = _warnings(d)
+        if warn:
+            d.warning.number[:] = 0   # leave the data usable for the next call
+            raise ReferenceError(f"MuJoCo warnings at theta={qpos[self._crank_qpos]!r}: "
+                                 + ", ".join(warn))
+        gap = self._gap(d)
+        if gap > STATE_GAP_TOL * self._length_scale:
+            raise ReferenceError(f"state at theta={qpos[self._crank_qpos]!r} is not closed: "
+                                 f"loop gap {gap:.3e} m")
+        if not np.all(np.isfinite(d.qacc)):
+            raise ReferenceError("MuJoCo returned a non-finite qacc")
+        return d
+
+    def _point_jacobians(self, d, points, bodies):
+        """Position Jacobians and their time derivatives at world points on bodies,
+        shape (k, 3, nv) each."""
+        import mujoco
+        nv = self.model.nv
+        jac = np.zeros((len(bodies), 3, nv))
+        jdot = np.zeros((len(bodies), 3, nv))
+        for k, (p, b) in enumerate(zip(points, bodies)):
+            point = np.ascontiguousarray(p, dtype=float).reshape(3, 1)
+            mujoco.mj_jac(self.model, d, jac[k], None, point, int(b))
+            mujoco.mj_jacDot(self.model, d, jdot[k], None, point, int(b))
+        return jac, jdot
+
+    def _loop_jacobian(self, d):
+        """``J = J(site1) - J(site2)`` and ``J' v`` (world x, y rows), shapes (2N, nv), (2N,)."""
+        n = self.engine.n_cylinders
+        s1, s2 = self._site1, self._site2
+        pts = np.concatenate([d.site_xpos[s1], d.site_xpos[s2]])
+        bodies = np.concatenate([self.model.site_bodyid[s1], self.model.site_bodyid[s2]])
+        jac, jdot = self._point_jacobians(d, pts, bodies)
+        j = jac[:n] - jac[n:]
+        jd = (jdot[:n] - jdot[n:]) @ d.qvel
+        scale = max(1.0, float(np.abs(j).max()))
+        if np.abs(j[:, 2, :]).max() > 1e-12 * scale:
+            raise ReferenceError(f"{self.model_path}: the loop Jacobian has z rows: the model "
+                                 "is not planar (docs/models.md)")
+        return j[:, :2, :].reshape(2 * n, -1), jd[:, :2].reshape(2 * n)
+
+    def _exact_solution(self, d):
+        """``qacc`` and the loop forces on the rods (world, (N, 2)) of the hard KKT system."""
+        import mujoco
+        m = self.model
+        nv = m.nv
+        M = np.zeros((nv, nv))
+        mujoco.mj_fullM(m, d, M)
+        j, jdv = self._loop_jacobian(d)
+        nc = j.shape[0]
+        kkt = np.zeros((nv + nc, nv + nc))
+        kkt[:nv, :nv] = M
+        kkt[:nv, nv:] = -j.T
+        kkt[nv:, :nv] = j
+        rhs = np.concatenate([d.qfrc_actuator + d.qfrc_passive + d.qfrc_applied - d.qfrc_bias,
+                              -jdv])
+        try:
+            sol = np.linalg.solve(kkt, rhs)
+        except np.linalg.LinAlgError as err:
+            raise ReferenceError(f"singular KKT system: {err}") from err
+        if not np.all(np.isfinite(sol)):
+            raise ReferenceError("non-finite KKT solution")
+        return sol[:nv], sol[nv:].reshape(-1, 2)
+
+    def _soft_loop_forces(self, d):
+        """Loop forces on the rods from MuJoCo's equality rows of efc_force, world (N, 2)."""
+        import mujoco
+        eq_type = int(mujoco.mjtConstraint.mjCNSTR_EQUALITY)
+        efc_type = d.efc_type
+        efc_id = d.efc_id
+        out = np.empty((self.engine.n_cylinders, 2))
+        for k, e in enumerate(self._eq):
+            rows = np.flatnonzero((efc_type == eq_type) & (efc_id == e))
+            if rows.size != 3:
+                raise ReferenceError(f"equality loop_{k + 1} has {rows.size} constraint rows, "
+                                     "expected 3 (is it active?)")
+            out[k] = d.efc_force[rows[:2]]
+        return out
+
+    def _reactions_one(self, d, qacc, loop_force):
+        """Reactions at one state from accelerations and loop forces on the rods."""
+        n = self.engine.n_cylinders
+        bodies = np.concatenate([self._rod_body, self._pis_body, [self._crank_body]])
+        pts = d.xipos[bodies]
+        jac, jdot = self._point_jacobians(d, pts, bodies)
+        acc = (jac @ qacc + jdot @ d.qvel)[:, :2]          # CoM accelerations, world x, y
+        a_rod, a_pis, a_crank = acc[:n], acc[n:2 * n], acc[2 * n]
+        pin_w = -loop_force                                  # rod on piston, world
+        cpin_w = self._m_rod[:, None] * a_rod - loop_force   # crank on rod (Newton on rod)
+        cb, sb = self._cb, self._sb
+        to_cyl = lambda v: np.stack([cb * v[:, 0] + sb * v[:, 1],
+                                     -sb * v[:, 0] + cb * v[:, 1]], axis=-1)
+        pin = to_cyl(pin_w)
+        a_pis_c = to_cyl(a_pis)
+        side = self._m_pis * a_pis_c[:, 1] - pin[:, 1]       # Newton on the piston, y
+        tension = self._m_rod * np.sqrt((a_rod * a_rod).sum(axis=1))
+        bearing = self._m_crank * a_crank + cpin_w.sum(axis=0)
+        return pin, to_cyl(cpin_w), side, tension, bearing
+
+    # ------------------------------------------------------------------ broadcasting
+
+    def _states(self, theta, omega, crank_torque, piston_forces):
+        theta = np.asarray(theta, dtype=float)
+        omega = np.asarray(omega, dtype=float)
+        tau = np.asarray(crank_torque, dtype=float)
+        forces = np.asarray(piston_forces, dtype=float)
+        n = self.engine.n_cylinders
+        if forces.ndim == 0 or forces.shape[-1] != n:
+            raise ValueError(f"piston_forces must have a trailing axis of length "
+                             f"n_cylinders = {n}, got shape {forces.shape}")
+        shape = np.broadcast_shapes(theta.shape, omega.shape, tau.shape, forces.shape[:-1])
+        size = int(np.prod(shape))
+        flat = lambda x: np.broadcast_to(x, shape).reshape(size)
+        th, om, tq = flat(theta), flat(omega), flat(tau)
+        fo = np.broadcast_to(forces, shape + (n,)).reshape(size, n)
+        for name, x in (("theta", th), ("omega", om), ("crank_torque", tq),
+                        ("piston_forces", fo)):
+            if not np.all(np.isfinite(x)):
+                raise ReferenceError(f"non-finite {name} given to {self.name}")
+        qpos, qvel = self.consistent_state(th, om)
+        return shape, qpos, qvel, tq, fo
+
+    # ------------------------------------------------------------------ public API
+
+    def crank_acceleration(self, theta, omega, crank_torque, piston_forces) -> np.ndarray:
+        """Crank acceleration at consistent states built from (theta, omega), rad/s^2.
+
+        Parameters
+        ----------
+        theta, omega : array_like, shape (...)
+            Crank angle, rad; crank speed, rad/s.
+        crank_torque : array_like, shape (...)
+            Torque on the crank, N m (> 0 accelerates it).
+        piston_forces : array_like, shape (..., n_cylinders)
+            Force on each piston, N (> 0 toward the crank).
+
+        Returns
+        -------
+        ndarray, shape (...)
+            ``qacc`` of the ``crank`` joint (soft path) or of the hard KKT solution (exact
+            path).
+
+        Raises
+        ------
+        ReferenceError
+            Non-finite input or output, a MuJoCo warning, or a state whose loop gap exceeds
+            :data:`STATE_GAP_TOL` times the crank radius.
+        """
+        shape, qpos, qvel, tau, forces = self._states(theta, omega, crank_torque, piston_forces)
+        out = np.empty(len(tau))
+        for k in range(len(tau)):
+            d = self._forward(qpos[k], qvel[k], tau[k], forces[k])
+            if self.path == "soft":
+                out[k] = d.qacc[self._crank_dof]
+            else:
+                out[k] = self._exact_solution(d)[0][self._crank_dof]
+        return out.reshape(shape)
+
+    def joint_reactions(self, theta, omega, crank_torque, piston_forces) -> ReferenceReactions:
+        """Joint reactions at consistent states, as :func:`fpem.joint_reactions` (N).
+
+        Arguments as for :meth:`crank_acceleration`.  Loop forces from ``efc_force``
+        (soft) or the KKT multipliers (exact); the other reactions from Newton's equations
+        of the rod, piston and crankshaft with MuJoCo's accelerations (module docstring).
+
+        Returns
+        -------
+        ReferenceReactions
+            ``piston_pin`` and ``crank_pin`` (..., N, 2) in the cylinder frames,
+            ``side_thrust`` and ``rod_tension`` (..., N), ``main_bearing`` (..., 2) world.
+        """
+        shape, qpos, qvel, tau, forces = self._states(theta, omega, crank_torque, piston_forces)
+        n = self.engine.n_cylinders
+        size = len(tau)
+        pin = np.empty((size, n, 2))
+        cpin = np.empty((size, n, 2))
+        side = np.empty((size, n))
+        tension = np.empty((size, n))
+        bearing = np.empty((size, 2))
+        for k in range(size):
+            d = self._forward(qpos[k], qvel[k], tau[k], forces[k])
+            if self.path == "soft":
+                qacc, loop = d.qacc.copy(), self._soft_loop_forces(d)
+            else:
+                qacc, loop = self._exact_solution(d)
+            pin[k], cpin[k], side[k], tension[k], bearing[k] = self._reactions_one(d, qacc, loop)
+        return ReferenceReactions(
+            piston_pin=pin.reshape(shape + (n, 2)),
+            crank_pin=cpin.reshape(shape + (n, 2)),
+            side_thrust=side.reshape(shape + (n,)),
+            rod_tension=tension.reshape(shape + (n,)),
+            main_bearing=bearing.reshape(shape + (2,)),
+        )
+
+    def simulate(self, law: ForceLaw, theta0: float, omega0: float, t_end: float,
+                 dt: float = 1e-5, record_every: int = 1) -> Trajectory:
+        """Integrate MuJoCo's dynamics with RK4 from the consistent state (theta0, omega0).
+
+        Parameters
+        ----------
+        law : ForceLaw
+            Evaluated at every RK stage (``mjcb_control``) at that stage's time, crank angle
+            and speed.
+        theta0, omega0 : float
+            Initial crank angle (rad) and speed (rad/s).
+        t_end : float
+            Duration, s; the run takes ``round(t_end / dt)`` steps.
+        dt : float
+            Step, s.
+        record_every : int
+            Record every k-th step (the first and last state are always recorded).
+
+        Returns
+        -------
+        Trajectory
+            ``time``, ``theta``, ``omega``, ``loop_gap`` (largest over the cylinders, m),
+            ``energy`` (kinetic, ``mj_energyVel``, J); ``info`` holds the integrator, step,
+            equality settings and wall time.
+
+        Raises
+        ------
+        ReferenceError
+            Non-finite state or input, a force law that raises or returns the wrong shape,
+            a MuJoCo warning, or a loop gap above :data:`SIM_GAP_LIMIT` times the crank
+            radius.
+        """
+        import mujoco
+        for name, x in (("theta0", theta0), ("omega0", omega0), ("t_end", t_end), ("dt", dt)):
+            if not np.isfinite(x):
+                raise ReferenceError(f"non-finite {name} = {x!r}")
+        if dt <= 0 or t_end <= 0:
+            raise ValueError(f"dt and t_end must be positive, got dt={dt!r}, t_end={t_end!r}")
+        record_every = int(record_every)
+        if record_every < 1:
+            raise ValueError(f"record_every must be >= 1, got {record_every}")
+        n_steps = int(round(t_end / dt))
+        if n_steps < 1:
+            raise ValueError(f"t_end={t_end!r} is shorter than one step dt={dt!r}")
+
+        m = copy.copy(self.model)                   # own options; the shared model stays as is
+        m.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4
+        m.opt.timestep = float(dt)
+        d = mujoco.MjData(m)
+        qpos, qvel = self.consistent_state(float(theta0), float(omega0))
+        d.qpos[:] = qpos
+        d.qvel[:] = qvel
+        d.time = 0.0
+        mujoco.mj_kinematics(m, d)
+        gap0 = self._gap(d)
+        if gap0 > STATE_GAP_TOL * self._length_scale:
+            raise ReferenceError(f"initial state not closed: loop gap {gap0:.3e} m")
+
+        n = self.engine.n_cylinders
+        cq, cd = self._crank_qpos, self._crank_dof
+        act_tau, act_f = self._act_tau, self._act_f
+        address = d._address
+        errors: list[BaseException] = []
+
+        def control(model, data):
+            if data._address != address:
+                if previous is not None:
+                    previous(model, data)
+                return
+            if errors:
+                data.ctrl[:] = 0.0
+                return
+            try:
+                t, th, om = float(data.time), float(data.qpos[cq]), float(data.qvel[cd])
+                forces = np.asarray(law.piston_forces(t, th, om), dtype=float)
+                tau = float(law.crank_torque(t, th, om))
+                if forces.shape != (n,):
+                    raise ReferenceError(f"force law returned piston forces of shape "
+                                         f"{forces.shape}, expected ({n},)")
+                if not (np.isfinite(tau) and np.all(np.isfinite(forces))):
+                    raise ReferenceError(f"force law returned non-finite inputs at t={t!r}: "
+                                         f"tau={tau!r}, forces={forces!r}")
+                data.ctrl[act_tau] = tau
+                data.ctrl[act_f] = forces
+            except BaseException as err:   # never let an exception cross MuJoCo's C stack
+                errors.append(err)
+                data.ctrl[:] = 0.0
+
+        n_rec = 1 + n_steps // record_every + (1 if n_steps % record_every else 0)
+        time_ = np.empty(n_rec)
+        theta = np.empty(n_rec)
+        omega = np.empty(n_rec)
+        gap = np.empty(n_rec)
+        energy = np.empty(n_rec)
+        limit = SIM_GAP_LIMIT * self._length_scale
+
+        def record(i, step):
+            mujoco.mj_fwdPosition(m, d)
+            mujoco.mj_energyVel(m, d)
+            time_[i] = step * dt                # d.time accumulates rounding; same to ~1e-16 s
+            theta[i] = d.qpos[cq]
+            omega[i] = d.qvel[cd]
+            gap[i] = self._gap(d)
+            energy[i] = d.energy[1]
+            if gap[i] > limit:
+                raise ReferenceError(f"{self.name}: loop gap {gap[i]:.3e} m at t={d.time:.6g} s "
+                                     f"exceeds {limit:.3e} m: diverged")
+
+        warning_numbers = d.warning.number
+        with _LOCK:
+            previous = mujoco.get_mjcb_control()
+            start = _time.perf_counter()
+            mujoco.set_mjcb_control(control)
+            try:
+                record(0, 0)
+                i = 1
+                for step in range(1, n_steps + 1):
+                    mujoco.mj_step(m, d)
+                    if errors:
+                        err = errors[0]
+                        if isinstance(err, ReferenceError):
+                            raise err
+                        raise ReferenceError(f"force law failed at step {step}: {err!r}") \
+                            from err
+                    if warning_numbers.any():
+                        raise ReferenceError(f"MuJoCo warnings at step {step} "
+                                             f"(t={d.time:.6g} s): " + ", ".join(_warnings(d)))
+                    if not (np.isfinite(d.qpos[cq]) and np.isfinite(d.qvel[cd])):
+                        raise ReferenceError(f"non-finite state at step {step}")
+                    if step % record_every == 0 or step == n_steps:
+                        record(i, step)
+                        i += 1
+            finally:
+                mujoco.set_mjcb_control(previous)
+            wall = _time.perf_counter() - start
+        if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
+            raise ReferenceError("non-finite final state")
+        sl = slice(0, i)
+        return Trajectory(
+            time=time_[sl].copy(), theta=theta[sl].copy(), omega=omega[sl].copy(),
+            loop_gap=gap[sl].copy(), energy=energy[sl].copy(),
+            info={
+                "reference": self.name, "model_path": str(self.model_path),
+                "integrator": "RK4 (mj_step)", "dt": float(dt), "steps": n_steps,
+                "record_every": record_every,
+                "inputs": "mjcb_control at every RK stage",
+                "dynamics": "MuJoCo soft equality constraints (both paths)",
+                "eq_solref": self.model.eq_solref[self._eq].copy().tolist(),
+                "eq_solimp": self.model.eq_solimp[self._eq].copy().tolist(),
+                "solver": int(m.opt.solver), "iterations": int(m.opt.iterations),
+                "tolerance": float(m.opt.tolerance),
+                "wall_time_s": wall, "wall_time_per_step_s": wall / n_steps,
+            },
+        )
