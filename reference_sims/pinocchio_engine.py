@@ -194,9 +194,31 @@ class PinocchioEngine(ReferenceEngine):
             frame = pin.Frame(f"fpem_rod_{i + 1}_com", j.id, 0, pin.SE3(np.eye(3), lever),
                               pin.FrameType.OP_FRAME)
             self._rod_com_frames.append(model.addFrame(frame))
+        # the two ends of every loop as frames (loop gaps at recorded states)
+        self._end_frames = []
+        for i, cm in enumerate(self.constraint_models):
+            pair = []
+            for label, jid, placement in (("small_end", cm.joint1_id, cm.joint1_placement),
+                                          ("pin", cm.joint2_id, cm.joint2_placement)):
+                frame = pin.Frame(f"fpem_loop_{i + 1}_{label}", jid, 0, pin.SE3(placement),
+                                  pin.FrameType.OP_FRAME)
+                pair.append(model.addFrame(frame))
+            self._end_frames.append(tuple(pair))
+        self._cd_list = [self._cds[i] for i in range(n)]
         self._data = model.createData()
         self._rnea_data = model.createData()
         pin.initConstraintDynamics(model, self._data, self._cms, self._cds)
+        # per loop: joint ids, contact-point levers and their cross-product matrices
+        self._loop_ends = []
+        for cm in self.constraint_models:
+            ends = []
+            for jid, placement, sign in ((cm.joint1_id, cm.joint1_placement, 1.0),
+                                         (cm.joint2_id, cm.joint2_placement, -1.0)):
+                lx, ly, lz = np.array(placement.translation)
+                skew = np.array([[0.0, -lz, ly], [lz, 0.0, -lx], [-ly, lx, 0.0]])
+                ends.append((jid, skew, sign))
+            self._loop_ends.append(ends)
+        self._v_index = np.array([self._crank.idx_v] + [j.idx_v for j in self._pistons])
 
         a = engine.arrays
         # world -> cylinder frame: rotate by -bank about z
@@ -278,7 +300,7 @@ class PinocchioEngine(ReferenceEngine):
             v[:, self._pistons[i].idx_v] = kin.piston_velocity[:, i]
         return q, v
 
-    def loop_gaps(self, q, v=None, data=None):
+    def loop_gaps(self, q, v=None):
         """Loop-closure residuals at one tree state, from Pinocchio's forward kinematics.
 
         Parameters
@@ -294,31 +316,57 @@ class PinocchioEngine(ReferenceEngine):
             Speed of the small end relative to the pin, m/s (when ``v`` is given).
         """
         pin = self._pin
-        data = self._rnea_data if data is None else data
+        model, data = self.model, self._rnea_data
         if v is None:
-            pin.forwardKinematics(self.model, data, q)
+            pin.forwardKinematics(model, data, q)
         else:
-            pin.forwardKinematics(self.model, data, q, v)
+            pin.forwardKinematics(model, data, q, v)
+        pin.updateFramePlacements(model, data)
         n = self.engine.n_cylinders
         gap = np.empty(n)
         vgap = np.empty(n) if v is not None else None
-        for i, cm in enumerate(self.constraint_models):
-            m1 = data.oMi[cm.joint1_id]
-            m2 = data.oMi[cm.joint2_id]
-            p1 = m1.act(cm.joint1_placement.translation)
-            p2 = m2.act(cm.joint2_placement.translation)
-            gap[i] = np.linalg.norm(p1 - p2)
+        lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+        for i, (f1, f2) in enumerate(self._end_frames):
+            d = data.oMf[f1].translation - data.oMf[f2].translation
+            gap[i] = math.sqrt(d @ d)
             if v is not None:
-                v1 = data.v[cm.joint1_id]
-                v2 = data.v[cm.joint2_id]
-                l1 = cm.joint1_placement.translation
-                l2 = cm.joint2_placement.translation
-                w1 = m1.rotation @ (v1.linear + np.cross(v1.angular, l1))
-                w2 = m2.rotation @ (v2.linear + np.cross(v2.angular, l2))
-                vgap[i] = np.linalg.norm(w1 - w2)
+                dv = (pin.getFrameVelocity(model, data, f1, lwa).linear
+                      - pin.getFrameVelocity(model, data, f2, lwa).linear)
+                vgap[i] = math.sqrt(dv @ dv)
         return gap, vgap
 
+    def _solved_residual(self):
+        """Largest loop gap (m) and relative speed of the loop ends (m/s) at the state of the
+        last ``constraintDynamics`` call, from Pinocchio's own constraint data."""
+        gap2 = vel2 = 0.0
+        for cd in self._cd_list:
+            p = cd.contact_placement_error.linear
+            w = cd.contact_velocity_error.linear
+            gap2 = max(gap2, p @ p)
+            vel2 = max(vel2, w @ w)
+        return math.sqrt(gap2), math.sqrt(vel2)
+
+    def _solved_gap(self):
+        """Largest loop gap (m) at the state of the last ``constraintDynamics`` call."""
+        gap2 = 0.0
+        for cd in self._cd_list:
+            p = cd.contact_placement_error.linear
+            gap2 = max(gap2, p @ p)
+        return math.sqrt(gap2)
+
+    def _check_solved(self, theta):
+        """Raise unless the state of the last solve closes every loop (it was built from
+        ``theta`` by the q mapping of docs/models.md)."""
+        gap, vgap = self._solved_residual()
+        if not (gap <= STATE_GAP_TOLERANCE and vgap <= STATE_VELOCITY_TOLERANCE):
+            raise ReferenceError(
+                f"{self.name}: state built from theta = {theta!r} rad does not close the loops "
+                f"of {self.model_path}: gap {gap:.3e} m (tolerance {STATE_GAP_TOLERANCE}),"
+                f" velocity gap {vgap:.3e} m/s (tolerance {STATE_VELOCITY_TOLERANCE}); "
+                "the model file disagrees with docs/models.md")
+
     def _check_state(self, q, v, theta):
+        """Raise unless (q, v) closes every loop (Pinocchio forward kinematics)."""
         gap, vgap = self.loop_gaps(q, v)
         if not (gap.max() <= STATE_GAP_TOLERANCE and vgap.max() <= STATE_VELOCITY_TOLERANCE):
             raise ReferenceError(
@@ -350,11 +398,13 @@ class PinocchioEngine(ReferenceEngine):
         return shape, th, om, tq, fo
 
     def _tau(self, crank_torque, forces):
-        """Generalized force vector: crank torque on ``crank``, ``-F_i`` on ``piston_i``."""
-        tau = np.zeros(self.model.nv)
-        tau[self._crank.idx_v] = crank_torque
-        for i, j in enumerate(self._pistons):
-            tau[j.idx_v] = -forces[i]
+        """Generalized forces: crank torque on ``crank``, ``-F_i`` on ``piston_i``.
+
+        ``crank_torque`` shape (...) and ``forces`` shape (..., n) give shape (..., nv)."""
+        crank_torque = np.asarray(crank_torque, float)
+        forces = np.asarray(forces, float)
+        tau = np.zeros(crank_torque.shape + (self.model.nv,))
+        tau[..., self._v_index] = np.concatenate([crank_torque[..., None], -forces], axis=-1)
         return tau
 
     # ------------------------------------------------------------------ dynamics
@@ -364,7 +414,7 @@ class PinocchioEngine(ReferenceEngine):
         ddq = self._pin.constraintDynamics(self.model, self._data, q, v, tau, self._cms,
                                            self._cds, self._settings)
         ddq = np.array(ddq)
-        if not np.all(np.isfinite(ddq)):
+        if not math.isfinite(ddq.sum()):       # a NaN or inf anywhere makes the sum non-finite
             raise ReferenceError(f"{self.name}: constraintDynamics returned NaN at q = {q}, "
                                  f"v = {v} (settings {self.proximal})")
         return ddq
@@ -404,31 +454,34 @@ class PinocchioEngine(ReferenceEngine):
         """
         shape, th, om, tq, fo = self._prepare(theta, omega, crank_torque, piston_forces)
         q, v = self.state(th, om)
+        tau = self._tau(tq, fo)
         out = np.empty(th.size)
         ic = self._crank.idx_v
         for k in range(th.size):
-            self._check_state(q[k], v[k], th[k])
-            out[k] = self._forward(q[k], v[k], self._tau(tq[k], fo[k]))[ic]
+            ddq = self._forward(q[k], v[k], tau[k])
+            self._check_solved(th[k])     # the loop residual of this very state
+            out[k] = ddq[ic]
         return out.reshape(shape)
 
-    def _reactions_one(self, q, v, tau):
+    def _reactions_one(self, q, v, tau, theta):
         """Pin forces (world, on the rod), Pinocchio RNEA joint forces and rod CoM
         accelerations at one state."""
         pin = self._pin
         model = self.model
         ddq = self._forward(q, v, tau)
-        lam = [np.array(cd.contact_force.linear) for cd in self._cds]   # on the rod, world axes
+        self._check_solved(theta)
+        lam = [np.array(cd.contact_force.linear) for cd in self._cd_list]  # on the rod, world
         rd = self._rnea_data
         pin.forwardKinematics(model, rd, q, v, ddq)
+        wrench = np.zeros((model.njoints, 6))    # fext per joint, local frame (linear, angular)
+        for ends, f_rod in zip(self._loop_ends, lam):
+            for jid, skew, sign in ends:
+                f_local = rd.oMi[jid].rotation.T @ (sign * f_rod)
+                wrench[jid, :3] += f_local
+                wrench[jid, 3:] += skew @ f_local
         fext = pin.StdVec_Force()
-        for _ in range(model.njoints):
-            fext.append(pin.Force.Zero())
-        for cm, f_rod in zip(self.constraint_models, lam):
-            for jid, placement, f_world in ((cm.joint1_id, cm.joint1_placement, f_rod),
-                                            (cm.joint2_id, cm.joint2_placement, -f_rod)):
-                f_local = rd.oMi[jid].rotation.T @ f_world
-                lever = placement.translation
-                fext[jid] = fext[jid] + pin.Force(f_local, np.cross(lever, f_local))
+        for row in wrench:
+            fext.append(pin.Force(row))
         tau_id = np.array(pin.rnea(model, rd, q, v, ddq, fext))
         scale = max(np.abs(tau).max(), max(np.abs(f).max() for f in lam) * 0.1, 1.0)
         if np.abs(tau_id - tau).max() > 1e-7 * scale:
@@ -471,9 +524,9 @@ class PinocchioEngine(ReferenceEngine):
         wall_w = np.empty((size, n, 2))
         tension = np.empty((size, n))
         bearing = np.empty((size, 2))
+        tau = self._tau(tq, fo)
         for k in range(size):
-            self._check_state(q[k], v[k], th[k])
-            _, lam, f_joint, a_com = self._reactions_one(q[k], v[k], self._tau(tq[k], fo[k]))
+            _, lam, f_joint, a_com = self._reactions_one(q[k], v[k], tau[k], th[k])
             for i in range(n):
                 pin_w[k, i] = -lam[i][:2]
                 crank_w[k, i] = f_joint[self._rods[i].id][:2]
@@ -535,6 +588,8 @@ class PinocchioEngine(ReferenceEngine):
             raise ValueError(f"t_end = {t_end} is not a whole number of steps dt = {dt}")
         model = self.model
         ic = self._crank.idx_v
+        nv = model.nv
+        i_crank, i_pistons = self._v_index[0], self._v_index[1:]
         n = self.engine.n_cylinders
         q_all, v_all = self.state(theta0, omega0)
         q, v = q_all[0].copy(), v_all[0].copy()
@@ -553,10 +608,13 @@ class PinocchioEngine(ReferenceEngine):
             if forces.shape != (n,):
                 raise ReferenceError(f"{self.name}: the force law returned piston forces of "
                                      f"shape {forces.shape}, expected ({n},)")
-            if not (np.all(np.isfinite(forces)) and math.isfinite(torque)):
+            if not math.isfinite(forces.sum() + torque):
                 raise ReferenceError(f"{self.name}: the force law returned a non-finite input "
                                      f"at t = {t}, theta = {theta}")
-            return self._tau(torque, forces)
+            tau = np.zeros(nv)
+            tau[i_crank] = torque
+            tau[i_pistons] = -forces
+            return tau
 
         def rhs(t, qq, vv, theta):
             return self._forward(qq, vv, inputs(t, theta, vv[ic]))
@@ -582,6 +640,7 @@ class PinocchioEngine(ReferenceEngine):
         start = time.perf_counter()
         try:
             theta = float(theta0)
+            worst_gap = 0.0
             record(0, 0.0, theta, q, v)
             slot = 1
             integ = pin.integrate
@@ -589,6 +648,11 @@ class PinocchioEngine(ReferenceEngine):
             for step in range(n_steps):
                 t = step * dt
                 a1 = rhs(t, q, v, theta)
+                gap = self._solved_gap()    # loop gap of the current state, from Pinocchio
+                if not gap <= SIMULATION_GAP_TOLERANCE:
+                    raise ReferenceError(f"{self.name}: loop gap {gap:.3e} m at t = {t} s "
+                                         f"exceeds {SIMULATION_GAP_TOLERANCE} m")
+                worst_gap = max(worst_gap, gap)
                 v2 = v + h * a1
                 a2 = rhs(t + h, integ(model, q, h * v), v2, theta + h * v[ic])
                 v3 = v + h * a2
@@ -599,7 +663,7 @@ class PinocchioEngine(ReferenceEngine):
                 q = np.array(integ(model, q, dq))
                 v = v + (dt / 6.0) * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
                 theta += dq[ic]
-                if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
+                if not math.isfinite(q.sum() + v.sum()):
                     raise ReferenceError(f"{self.name}: NaN in the state at t = {t + dt} s")
                 if (step + 1) % record_every == 0 or step + 1 == n_steps:
                     record(slot, (step + 1) * dt, theta, q, v)
@@ -618,6 +682,6 @@ class PinocchioEngine(ReferenceEngine):
                       ("absolute_accuracy", "relative_accuracy", "mu", "max_iter"),
                       self.proximal)),
                   "baumgarte": {"Kp": BAUMGARTE_KP, "Kd": BAUMGARTE_KD},
-                  "max_loop_gap": float(rec_gap[:slot].max()),
+                  "max_loop_gap": float(max(rec_gap[:slot].max(), worst_gap)),
                   "wall_time": wall},
         )
