@@ -1,14 +1,19 @@
 """Pictures of an engine: its generated MuJoCo model rendered offscreen to a PNG.
 
 Offscreen rendering needs an OpenGL backend; on machines without a display EGL works
-(OSMesa is usually absent).  ``MUJOCO_GL`` is set to ``egl`` here when it is unset, which
-only takes effect if MuJoCo has not been imported yet in this process.
+(OSMesa is usually absent).  ``MUJOCO_GL`` is set to ``egl`` here when it is unset.  MuJoCo
+reads that variable once, when it is first imported; if it was imported earlier with the
+variable unset (it then picks GLFW, which needs a display), :func:`render_png` still uses
+EGL on Linux.  An explicit ``MUJOCO_GL`` chosen by the user is always honoured.
 """
 
 from __future__ import annotations
 
 import math
 import os
+import platform
+import threading
+from contextlib import contextmanager
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -20,12 +25,37 @@ from .definition import Engine  # noqa: E402
 
 __all__ = ["render_png", "assembled_qpos"]
 
+_CONTEXT_LOCK = threading.Lock()
+
 #: Camera tilt away from the crank axis, deg: about the picture's vertical (shows the crank
 #: throws side by side) and about its horizontal (shows the piston crowns a little).
 CAMERA_TILT_SIDE_DEG = 32.0
 CAMERA_TILT_UP_DEG = 12.0
 #: Vertical field of view, deg.
 CAMERA_FOVY_DEG = 30.0
+
+
+@contextmanager
+def _offscreen_backend():
+    """Use EGL for the renderers made inside, when MuJoCo was imported with no ``MUJOCO_GL``.
+
+    Yields the backend name (for error messages).
+    """
+    from mujoco.rendering.classic import gl_context
+
+    chosen = getattr(gl_context, "_MUJOCO_GL", os.environ.get("MUJOCO_GL", ""))
+    if chosen or platform.system() != "Linux":
+        yield chosen or "(MuJoCo's default)"
+        return
+    from mujoco import egl
+
+    with _CONTEXT_LOCK:
+        saved = gl_context.GLContext
+        gl_context.GLContext = egl.GLContext
+        try:
+            yield "egl (MuJoCo was imported with MUJOCO_GL unset)"
+        finally:
+            gl_context.GLContext = saved
 
 
 def _render_model(engine: Engine, width: int, height: int):
@@ -174,11 +204,16 @@ def render_png(engine: Engine, path, width: int = 640, height: int = 480,
     option.sitegroup[:] = 0
 
     try:
-        renderer = mujoco.Renderer(model, height=height, width=width)
-    except Exception as exc:   # the GL backends raise several unrelated types
-        raise RuntimeError(
-            f"render_png: offscreen rendering unavailable with MUJOCO_GL="
-            f"{os.environ.get('MUJOCO_GL', '(unset)')}: {exc}") from exc
+        with _offscreen_backend() as backend:
+            try:
+                renderer = mujoco.Renderer(model, height=height, width=width)
+            except Exception as exc:   # the GL backends raise several unrelated types
+                raise RuntimeError(
+                    f"render_png: offscreen rendering unavailable with MUJOCO_GL={backend}: "
+                    f"{exc}") from exc
+    except ImportError as exc:
+        raise RuntimeError(f"render_png: no OpenGL backend for offscreen rendering: {exc}") \
+            from exc
     try:
         renderer.update_scene(data, camera="view", scene_option=option)
         pixels = renderer.render()
