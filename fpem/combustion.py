@@ -424,6 +424,12 @@ class CylinderPressureModel:
         self.volume_evo = self._volume_psi(self._evo)
         self._volume_blowdown_end = self._volume_psi(self._evo + self._blowdown)
         self._compression_at_c = (self.volume_ivc / self.volume_combustion) ** self._kc
+        # per-cylinder constants as Python floats for the scalar fast path
+        self._scalar = tuple(zip(*(np.asarray(x, dtype=float).tolist() for x in (
+            self._firing, self._a_tdc, self.clearance_volume, self.piston_area, self._s_top,
+            self._length_sq, self._offset, self.volume_ivc, self.volume_combustion,
+            self._compression_at_c))))
+        self._closed_end = self._evo + self._blowdown
 
     # ----------------------------------------------------------------- geometry
 
@@ -513,6 +519,97 @@ class CylinderPressureModel:
             raise ValueError(f"manifold_pressure: must be positive, got {manifold_pressure!r}")
         return p_man[..., None]
 
+    # ----------------------------------------------------------------- scalar fast path
+
+    def _pressure_scalar(self, theta, p_man, t_man, spark_advance_deg, air_fuel_ratio, fired):
+        """:meth:`pressure` for one crank angle with math-module arithmetic, shape (N,).
+
+        The same formulas as :meth:`_state`, evaluated only for the phase each cylinder is
+        in; the ODE right-hand side calls this at every stage.
+        """
+        par = self.parameters
+        n = self.n_cylinders
+        if not p_man > 0.0:
+            raise ValueError(f"manifold_pressure: must be positive, got {p_man!r}")
+        if not t_man > 0.0:
+            raise ValueError(f"manifold_temperature: must be positive, got {t_man!r}")
+
+        def per_cylinder(value, default):
+            if value is None:
+                return [default] * n
+            if isinstance(value, (int, float)) or np.ndim(value) == 0:
+                return [float(value)] * n
+            return [float(x) for x in np.broadcast_to(value, (n,))]
+
+        advances = per_cylinder(spark_advance_deg, par.spark_advance_deg)
+        afrs = per_cylinder(air_fuel_ratio, par.air_fuel_ratio)
+        if isinstance(fired, (bool, np.bool_)):
+            fires = [bool(fired)] * n
+        else:
+            fires = [bool(x) for x in np.broadcast_to(np.asarray(fired, dtype=bool), (n,))]
+        ivc_, evo_ = self._ivc, self._evo
+        for adv in advances:
+            if not ivc_ < -math.radians(adv) < evo_:
+                self._spark(adv)                        # raises with the message
+        for afr in afrs:
+            if not afr / par.stoichiometric_afr > 1.0 / 6.0:
+                self._lambda(afr)                       # raises with the message
+        x_r = par.residual_fraction
+        t_ivc = (1.0 - x_r) * t_man + x_r * par.residual_temperature
+        kc, ke = self._kc, self._ke
+        ivc, evo, ivo, evc = self._ivc, self._evo, self._ivo, self._evc
+        closed_end, blowdown, theta_c = self._closed_end, self._blowdown, self._theta_c
+        p_exh = par.exhaust_pressure
+        r = self._radius
+        out = np.empty(n)
+        for i, (firing, a_tdc, v_c, area, s_top, l_sq, e, v_ivc, v3, comp_c) in \
+                enumerate(self._scalar):
+            psi = (theta - firing + _TWO_PI) % _FOUR_PI - _TWO_PI
+            u = ivc + (psi - ivc) % _FOUR_PI
+            if u <= closed_end:
+                soc = -math.radians(advances[i])
+                a = a_tdc + u
+                w = e - r * math.sin(a)
+                vol = v_c + area * (s_top - r * math.cos(a) - math.sqrt(l_sq - w * w))
+                p_c = p_man * (v_ivc / vol) ** kc
+                if fires[i]:
+                    lam = afrs[i] / par.stoichiometric_afr
+                    eta = par.combustion_efficiency * min(1.0, max(0.0, 1.2 * lam - 0.2))
+                    delta_t = ((1.0 - x_r) * par.heating_value * eta
+                               / ((lam * par.stoichiometric_afr + 1.0) * par.cv))
+                    x = max(u - soc, 0.0) / self._wiebe_total
+                    x_b = -math.expm1(-self._wiebe_a * x ** (self._wiebe_m + 1.0))
+                else:
+                    delta_t = 0.0
+                    x_b = 1.0 if u > theta_c else 0.0
+                if x_b > 0.0:
+                    t_c = t_ivc * comp_c ** ((kc - 1.0) / kc)
+                    p_e = p_man * comp_c * (t_c + delta_t) / t_c * (v3 / vol) ** ke
+                    p_closed = p_c + x_b * (p_e - p_c)
+                else:
+                    p_closed = p_c
+                if u > evo:
+                    weight = 0.5 * (1.0 + math.cos(math.pi * (u - evo) / blowdown))
+                    out[i] = p_exh + weight * (p_closed - p_exh)
+                else:
+                    out[i] = p_closed
+            elif u <= ivo:
+                out[i] = p_exh
+            elif u <= evc:
+                weight = 0.5 * (1.0 - math.cos(math.pi * (u - ivo) / (evc - ivo)))
+                out[i] = p_exh + weight * (p_man - p_exh)
+            else:
+                out[i] = p_man
+        return out
+
+    def _is_scalar_call(self, theta, manifold_pressure, manifold_temperature, *rest):
+        scalar = (float, int, np.floating)
+        for x in (theta, manifold_pressure, manifold_temperature):
+            if not (isinstance(x, scalar) or np.ndim(x) == 0):
+                return False
+        return all(x is None or isinstance(x, (bool, float, int, np.generic)) or np.ndim(x) == 0
+                   or np.shape(x) == (self.n_cylinders,) for x in rest)
+
     # ----------------------------------------------------------------- traces
 
     def _state(self, psi, manifold_pressure, manifold_temperature, spark_advance_deg,
@@ -599,6 +696,11 @@ class CylinderPressureModel:
             Naming the argument, for a spark outside IVC..EVO, lambda <= 1/6 or a non-positive
             manifold pressure or temperature.
         """
+        if self._is_scalar_call(theta, manifold_pressure, manifold_temperature,
+                                spark_advance_deg, air_fuel_ratio, fired):
+            return self._pressure_scalar(float(theta), float(manifold_pressure),
+                                         float(manifold_temperature), spark_advance_deg,
+                                         air_fuel_ratio, fired)
         psi = self.cycle_angle(theta)
         return self._state(psi, manifold_pressure, manifold_temperature, spark_advance_deg,
                            air_fuel_ratio, fired, False)[0]
