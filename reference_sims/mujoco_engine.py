@@ -50,6 +50,8 @@ from __future__ import annotations
 import copy
 import threading
 import time as _time
+import warnings as _pywarnings
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -94,11 +96,42 @@ def default_mjcf_path(engine: Engine) -> Path:
         raise ReferenceError(str(err)) from err
 
 
-def _warnings(data) -> list[str]:
+def _warnings(data, messages=()) -> str:
+    """The warnings counted in ``data`` (names and counts) and MuJoCo's messages."""
     import mujoco
     numbers = np.asarray(data.warning.number)
     names = {int(v): k for k, v in mujoco.mjtWarning.__members__.items()}
-    return [f"{names.get(i, i)} x{int(n)}" for i, n in enumerate(numbers) if n > 0]
+    text = ", ".join(f"{names.get(i, i)} x{int(n)}" for i, n in enumerate(numbers) if n > 0)
+    if messages:
+        text += " (" + " | ".join(messages) + ")"
+    return text
+
+
+@contextmanager
+def _captured_warnings():
+    """Collect MuJoCo's warning messages instead of letting MuJoCo print them.
+
+    Installs a ``mju_user_warning`` handler (process-global) for the duration and restores
+    the previous one.  On a normal exit, messages nobody raised on (another model's
+    warnings during the window) go on to the previous handler, or to Python's ``warnings``
+    when there was none; on an exception they are already part of its message.
+    """
+    import mujoco
+    with _LOCK:
+        previous = mujoco.get_mju_user_warning()
+        messages: list[str] = []
+        mujoco.set_mju_user_warning(messages.append)
+        try:
+            yield messages
+        except BaseException:
+            mujoco.set_mju_user_warning(previous)
+            raise
+        mujoco.set_mju_user_warning(previous)
+    for msg in messages:
+        if previous is not None:
+            previous(msg)
+        else:
+            _pywarnings.warn(f"MuJoCo: {msg}", RuntimeWarning, stacklevel=3)
 
 
 class MujocoEngine(ReferenceEngine):
@@ -183,7 +216,8 @@ class MujocoEngine(ReferenceEngine):
         self._site2 = np.array([get("site", f"piston_{i}_pin") for i in range(1, n + 1)])
         self._eq = np.array([get("equality", f"loop_{i}") for i in range(1, n + 1)])
         for k, e in enumerate(self._eq):
-            if (m.eq_type[e] != mujoco.mjtEq.mjEQ_CONNECT or m.eq_objtype[e] != mujoco.mjtObj.mjOBJ_SITE
+            if (m.eq_type[e] != mujoco.mjtEq.mjEQ_CONNECT
+                    or m.eq_objtype[e] != mujoco.mjtObj.mjOBJ_SITE
                     or m.eq_obj1id[e] != self._site1[k] or m.eq_obj2id[e] != self._site2[k]):
                 raise ReferenceError(f"{self.model_path}: equality loop_{k + 1} must be a site "
                                      f"connect rod_{k + 1}_small_end -> piston_{k + 1}_pin")
@@ -254,21 +288,22 @@ class MujocoEngine(ReferenceEngine):
         d.ctrl[self._act_tau] = tau
         d.ctrl[self._act_f] = forces
 
-    def _forward(self, qpos, qvel, tau, forces):
+    def _forward(self, qpos, qvel, tau, forces, messages):
         """``mj_forward`` at one state with checks; returns the data (not copied)."""
         import mujoco
         m, d = self.model, self.data
         self._set_state(d, qpos, qvel, tau, forces)
         mujoco.mj_forward(m, d)
+        if d.warning.number.any():
+            text = _warnings(d, messages)
+            d.warning.number[:] = 0   # leave the data usable for the next call
+            messages.clear()
+            raise ReferenceError(f"MuJoCo warnings at theta={qpos[self._crank_qpos]!r}: "
+                                 + text)
         ctrl_ok = (d.ctrl[self._act_tau] == tau) and np.array_equal(d.ctrl[self._act_f], forces)
         if not ctrl_ok:
             raise ReferenceError("a foreign mjcb_control callback changed ctrl during "
                                  "mj_forward; uninstall it before using MujocoEngine")
-        warn = _warnings(d)
-        if warn:
-            d.warning.number[:] = 0   # leave the data usable for the next call
-            raise ReferenceError(f"MuJoCo warnings at theta={qpos[self._crank_qpos]!r}: "
-                                 + ", ".join(warn))
         gap = self._gap(d)
         if gap > STATE_GAP_TOL * self._length_scale:
             raise ReferenceError(f"state at theta={qpos[self._crank_qpos]!r} is not closed: "
@@ -414,12 +449,13 @@ class MujocoEngine(ReferenceEngine):
         """
         shape, qpos, qvel, tau, forces = self._states(theta, omega, crank_torque, piston_forces)
         out = np.empty(len(tau))
-        for k in range(len(tau)):
-            d = self._forward(qpos[k], qvel[k], tau[k], forces[k])
-            if self.path == "soft":
-                out[k] = d.qacc[self._crank_dof]
-            else:
-                out[k] = self._exact_solution(d)[0][self._crank_dof]
+        with _captured_warnings() as messages:
+            for k in range(len(tau)):
+                d = self._forward(qpos[k], qvel[k], tau[k], forces[k], messages)
+                if self.path == "soft":
+                    out[k] = d.qacc[self._crank_dof]
+                else:
+                    out[k] = self._exact_solution(d)[0][self._crank_dof]
         return out.reshape(shape)
 
     def joint_reactions(self, theta, omega, crank_torque, piston_forces) -> ReferenceReactions:
@@ -443,13 +479,15 @@ class MujocoEngine(ReferenceEngine):
         side = np.empty((size, n))
         tension = np.empty((size, n))
         bearing = np.empty((size, 2))
-        for k in range(size):
-            d = self._forward(qpos[k], qvel[k], tau[k], forces[k])
-            if self.path == "soft":
-                qacc, loop = d.qacc.copy(), self._soft_loop_forces(d)
-            else:
-                qacc, loop = self._exact_solution(d)
-            pin[k], cpin[k], side[k], tension[k], bearing[k] = self._reactions_one(d, qacc, loop)
+        with _captured_warnings() as messages:
+            for k in range(size):
+                d = self._forward(qpos[k], qvel[k], tau[k], forces[k], messages)
+                if self.path == "soft":
+                    qacc, loop = d.qacc.copy(), self._soft_loop_forces(d)
+                else:
+                    qacc, loop = self._exact_solution(d)
+                pin[k], cpin[k], side[k], tension[k], bearing[k] = \
+                    self._reactions_one(d, qacc, loop)
         return ReferenceReactions(
             piston_pin=pin.reshape(shape + (n, 2)),
             crank_pin=cpin.reshape(shape + (n, 2)),
@@ -563,11 +601,11 @@ class MujocoEngine(ReferenceEngine):
             gap[i] = self._gap(d)
             energy[i] = d.energy[1]
             if gap[i] > limit:
-                raise ReferenceError(f"{self.name}: loop gap {gap[i]:.3e} m at t={d.time:.6g} s "
-                                     f"exceeds {limit:.3e} m: diverged")
+                raise ReferenceError(f"{self.name}: loop gap {gap[i]:.3e} m at "
+                                     f"t={step * dt:.6g} s exceeds {limit:.3e} m: diverged")
 
-        warning_numbers = d.warning.number
-        with _LOCK:
+        warning_numbers = d.warning.number          # a view into the MjData
+        with _LOCK, _captured_warnings() as messages:
             previous = mujoco.get_mjcb_control()
             start = _time.perf_counter()
             mujoco.set_mjcb_control(control)
@@ -578,13 +616,15 @@ class MujocoEngine(ReferenceEngine):
                     mujoco.mj_step(m, d)
                     if errors:
                         err = errors[0]
-                        if isinstance(err, ReferenceError):
+                        if isinstance(err, (ReferenceError, KeyboardInterrupt, SystemExit)):
                             raise err
                         raise ReferenceError(f"force law failed at step {step}: {err!r}") \
                             from err
                     if warning_numbers.any():
+                        text = _warnings(d, messages)
+                        messages.clear()
                         raise ReferenceError(f"MuJoCo warnings at step {step} "
-                                             f"(t={d.time:.6g} s): " + ", ".join(_warnings(d)))
+                                             f"(t={step * dt:.6g} s): " + text)
                     if not (np.isfinite(d.qpos[cq]) and np.isfinite(d.qvel[cd])):
                         raise ReferenceError(f"non-finite state at step {step}")
                     if step % record_every == 0 or step == n_steps:

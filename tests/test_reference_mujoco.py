@@ -17,8 +17,10 @@ Tolerances, each in units of the largest reference value over the compared state
   the tight FPEM trajectory) integrates, in the worst (coherent) case, to
   |d omega| <= 3e-4 A t and |d theta| <= 3e-4 A t^2 / 2; RK4 at dt = 1e-5 adds far less
   (1e-9 rad allowed; the FPEM's own RK4 reaches ~3e-10 rad over 1 s, REFERENCE_NOTES).
-  Writing ctrl once per step instead of at every RK stage errs by ~1e-2 rad within
-  0.03 s (REFERENCE_NOTES: 0.36 rad after 0.2 s), above this bound.
+  Runs last 0.01 s from 0.5 rad before a firing TDC (through the peak of the gas force).
+  Writing ctrl once per step instead of at every RK stage errs by 1.7e-4 rad and
+  2.9e-2 rad/s there (measured, thesis_i4), above the bounds 6.2e-5 rad and 1.2e-2 rad/s:
+  the test sees the difference.
 """
 
 from __future__ import annotations
@@ -244,14 +246,14 @@ def test_simulation_with_gas_force_matches_tight_fpem(stem):
     engine = _engine(stem)
     ref = _reference(stem, "soft")
     law = SyntheticGasForce(engine, torque=-20.0)
-    t_end = 0.03
+    t_end = 0.01
     theta0 = float(firing_angles(engine)[0]) - 0.5     # a firing inside the run
     omega0 = 3000.0 * 2 * np.pi / 60
     traj = ref.simulate(law, theta0, omega0, t_end, dt=1e-5, record_every=50)
     assert traj.time[0] == 0.0 and traj.time[-1] == pytest.approx(t_end, abs=1e-12)
     assert traj.theta.shape == traj.omega.shape == traj.loop_gap.shape == traj.energy.shape
     tight = simulate_mechanism(engine, law, theta0, omega0, traj.time[-1], t_eval=traj.time,
-                               rtol=1e-12, atol=1e-12, max_step=1e-4)
+                               rtol=1e-12, atol=1e-12)
     alpha = np.array([fpem.crank_acceleration(engine, th, om, law.crank_torque(t, th, om),
                                               law.piston_forces(t, th, om))
                       for t, th, om in zip(tight.time, tight.theta, tight.omega)])
