@@ -77,6 +77,8 @@ __all__ = [
 #: looser value for a reference with a known floor (MuJoCo, finite differences).
 DEFAULT_TOLERANCE = 1e-9
 
+_TINY_INERTIA = 1e-12   # kg m^2, "zero" rod inertia (see _tiny_rod_inertia)
+
 ReferenceAcceleration = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 
 
@@ -690,8 +692,13 @@ def _states(n_states: int, seed: int):
 
 
 def _tiny_rod_inertia(engine: Engine) -> Engine:
-    """The engine with ``J_i = 0`` (the validator wants > 0: 1e-15 kg m^2, ~1e-14 relative)."""
-    return engine.with_changes(rod={"inertia": 1e-15})
+    """The engine with ``J_i = 0``.
+
+    The validator (and MuJoCo, whose floor is ``mjMINVAL = 1e-15``) wants a positive
+    inertia: 1e-12 kg m^2, which moves every coefficient by less than ~1e-11 relative
+    (``J_i phi'^2 / J`` with ``phi' <= r/l``), two orders below :data:`DEFAULT_TOLERANCE`.
+    """
+    return engine.with_changes(rod={"inertia": _TINY_INERTIA})
 
 
 def _point_mass_rod(engine: Engine) -> Engine:
@@ -773,6 +780,9 @@ def _check_appendix_b(engine, reference, variant_reference, theta, omega, tolera
          "repair", _b_repaired_inputs(th1, omega, p_neg, 1.0), ref_j0),
         ("J_2 = 0, m3 -> -m3, n1 -> 32 R^5, n2 -> 4 n2, f_in = -F",
          "repair", _b_repaired_inputs(th1, omega, p_neg, -1.0), ref_j0),
+        ("m3 -> -m3, n1 -> 32 R^5, n2 -> 4 n2, f_in = F, against the engine with its own J_2 "
+         "(the cost of neglecting the rod inertia)",
+         "repair", _b_repaired_inputs(th1, omega, p_neg, 1.0), ref),
     ]
     readings = [_reading(name, kind, pr, rf, tolerance) for name, kind, pr, rf in rows]
     notes = []
@@ -839,6 +849,9 @@ def _check_appendix_c(engine, reference, variant_reference, theta, omega, tolera
          _c_normalised(th_c, omega, p, 1.0), ref_j0),
         ("J_i = 0, k carries J_c (k -> k - 1) and bold g1 = -1/J_c, f_in = -F (eq. 4.16)",
          "repair", _c_normalised(th_c, omega, p, -1.0), ref_j0),
+        ("k -> k - 1, bold g1 = -1/J_c, f_in = -F, against the engine with its own J_i "
+         "(the cost of neglecting the rod inertia)",
+         "repair", _c_normalised(th_c, omega, p, -1.0), ref),
     ]
     readings = [_reading(name, kind, pr, rf, tolerance) for name, kind, pr, rf in rows]
     notes = []
