@@ -159,7 +159,7 @@ def _validate_friction(source, v):
     fmep = _poly(coeffs, w)
     if np.any(fmep < 0.0):
         bad = w[np.argmax(fmep < 0.0)]
-        key = "a0" if coeffs[0] < 0 else "a1"
+        key = f"a{next(k for k, c in enumerate(coeffs) if c < 0)}"   # some a_k must be < 0
         raise EngineDefinitionError(source, f"friction.{key}",
                                     f"fmep({bad:.0f} rad/s) = {_poly(coeffs, bad):.3g} Pa is "
                                     "negative: friction would drive the engine")
