@@ -466,18 +466,19 @@ def joint_reactions(engine: Engine, theta, omega, crank_torque, piston_forces) -
         rx0 = mp * (s1 * alpha + s2 * w2)
         inv_c = 1.0 / c
         ry0 = (u * rx0 - ir * (p1 * alpha + p2 * w2) - k * mr * (c * ayy - u * axx)) * inv_c
-        q = (u * inv_c)[idx]                           # d(ry)/dF per cylinder
         f = forces_t[:, b]
-        rx = rx0[idx] + f
-        ry = ry0[idx] + q * f
-        cx = (mr * axx)[idx] + rx
-        cy = (mr * ayy)[idx] + ry
-        pin[0, :, b] = rx
-        pin[1, :, b] = ry
-        cpin[0, :, b] = cx
-        cpin[1, :, b] = cy
-        tension[:, b] = (mr * np.sqrt(axx * axx + ayy * ayy))[idx]
-        axial[:, b] = ((c * rx0 + u * ry0) / length)[idx] + (length * inv_c)[idx] * f
+        # per cylinder: the group's inertial part plus the piston force's linear part,
+        # written straight into the outputs
+        rx, ry, cx, cy = pin[0, :, b], pin[1, :, b], cpin[0, :, b], cpin[1, :, b]
+        np.add(rx0[idx], f, out=rx)
+        np.multiply((u * inv_c)[idx], f, out=ry)      # d(ry)/dF = u / c
+        ry += ry0[idx]
+        np.add((mr * axx)[idx], rx, out=cx)
+        np.add((mr * ayy)[idx], ry, out=cy)
+        np.take(mr * np.sqrt(axx * axx + ayy * ayy), idx, axis=0, out=tension[:, b])
+        ax = axial[:, b]
+        np.multiply((length * inv_c)[idx], f, out=ax)
+        ax += ((c * rx0 + u * ry0) / length)[idx]
         bearing[0, b] = m_c * (-alpha * sinw - w2 * cosw) + cb @ cx - sb @ cy
         bearing[1, b] = m_c * (alpha * cosw - w2 * sinw) + sb @ cx + cb @ cy
         alpha_out[b] = alpha
