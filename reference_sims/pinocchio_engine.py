@@ -35,14 +35,18 @@ from fpem.trajectory import Trajectory
 from .base import ReferenceEngine, ReferenceError, ReferenceReactions
 
 __all__ = ["PinocchioEngine", "DEFAULT_PROXIMAL", "STATE_GAP_TOLERANCE",
-           "STATE_VELOCITY_TOLERANCE", "SIMULATION_GAP_TOLERANCE"]
+           "STATE_VELOCITY_TOLERANCE", "SIMULATION_GAP_TOLERANCE", "RNEA_CONSISTENCY_TOLERANCE",
+           "BAUMGARTE_KP", "BAUMGARTE_KD"]
 
 _ROOT = Path(__file__).resolve().parent.parent
 
 #: ``(absolute_accuracy, relative_accuracy, mu, max_iter)`` of ``pin.ProximalSettings``.
-#: mu = 1e-10 with 3 iterations: the measured crank-acceleration error against the closed
-#: form is at the round-off floor (~1e-15 relative) for mu from 1e-12 to 1e-8 at 3 iterations;
-#: mu = 0 gives NaN and one iteration leaves a bias proportional to mu (REFERENCE_NOTES.md).
+#: mu = 1e-10 with 3 iterations.  Measured (200 random states, thesis_lumped and thesis_i4,
+#: max error of the crank acceleration / max|theta''|): mu = 0 gives NaN at any iteration
+#: count; one iteration leaves a bias ~0.5 mu (5e-11 at mu = 1e-10); from two iterations the
+#: error is at the round-off floor (~5e-16) for mu = 1e-14 ... 1e-8, and at three for
+#: mu up to 1e-6 (mu = 1e-4 needs five).  mu = 1e-10 at three iterations sits in the middle
+#: of the flat region (REFERENCE_NOTES.md).
 DEFAULT_PROXIMAL = (1e-13, 1e-13, 1e-10, 3)
 
 #: Largest loop gap (m) accepted at a state built from (theta, omega): positions are ~0.2 m,
@@ -57,6 +61,10 @@ STATE_VELOCITY_TOLERANCE = 1e-9
 #: Largest loop gap (m) tolerated during a simulation; with the light Baumgarte correction
 #: the gap stays near 1e-13 m (REFERENCE_NOTES.md), so 1e-9 m means the integration failed.
 SIMULATION_GAP_TOLERANCE = 1e-9
+
+#: Relative mismatch allowed between the applied joint forces and those RNEA recovers from
+#: Pinocchio's accelerations and constraint forces (round-off is ~3e-16).
+RNEA_CONSISTENCY_TOLERANCE = 1e-10
 
 #: Baumgarte gains of the loop closures during simulation (REFERENCE_NOTES.md).
 BAUMGARTE_KP = 1e4
@@ -483,8 +491,11 @@ class PinocchioEngine(ReferenceEngine):
         for row in wrench:
             fext.append(pin.Force(row))
         tau_id = np.array(pin.rnea(model, rd, q, v, ddq, fext))
-        scale = max(np.abs(tau).max(), max(np.abs(f).max() for f in lam) * 0.1, 1.0)
-        if np.abs(tau_id - tau).max() > 1e-7 * scale:
+        # Guard: RNEA with the constraint forces must give back the applied joint forces.
+        # A wrong sign or frame of fext leaves a mismatch of the order of the pin forces;
+        # measured round-off is below 3e-16 of max(|tau|, |lambda|) on the shipped engines.
+        scale = max(np.abs(tau).max(), max(np.abs(f).max() for f in lam), 1.0)
+        if np.abs(tau_id - tau).max() > RNEA_CONSISTENCY_TOLERANCE * scale:
             raise ReferenceError(f"{self.name}: RNEA with the constraint forces does not "
                                  f"reproduce the applied joint forces ({tau_id} vs {tau})")
         f_joint = {}
@@ -682,6 +693,7 @@ class PinocchioEngine(ReferenceEngine):
                       ("absolute_accuracy", "relative_accuracy", "mu", "max_iter"),
                       self.proximal)),
                   "baumgarte": {"Kp": BAUMGARTE_KP, "Kd": BAUMGARTE_KD},
+                  "inputs": "force law at every RK stage",
                   "max_loop_gap": float(max(rec_gap[:slot].max(), worst_gap)),
-                  "wall_time": wall},
+                  "wall_time_s": wall, "wall_time_per_step_s": wall / max(n_steps, 1)},
         )

@@ -184,7 +184,7 @@ def test_free_spin_conserves_energy_and_matches_fpem(stem, source):
     assert np.abs(traj.energy - traj.energy[0]).max() <= 1e-9 * traj.energy[0]
     assert np.abs(traj.energy - energy).max() <= 1e-9 * energy.max()
     assert traj.loop_gap.max() <= 1e-11
-    assert traj.info["dt"] == 1e-5 and traj.info["wall_time"] > 0
+    assert traj.info["dt"] == 1e-5 and traj.info["wall_time_s"] > 0
 
 
 def test_state_dependent_law_is_evaluated_at_every_stage(i4):
@@ -201,3 +201,23 @@ def test_state_dependent_law_is_evaluated_at_every_stage(i4):
     assert np.abs(traj.theta - theta).max() <= 1e-9
     assert np.abs(traj.omega - omega).max() <= 1e-9 * 2 * 200.0
     assert traj.loop_gap.max() <= 1e-11
+
+
+@pytest.mark.parametrize("source", SOURCES)
+def test_modified_geometry_from_freshly_generated_files(source, tmp_path):
+    """An engine outside the shipped set (offset pin, CoM off the rod centre, longer rod,
+    unbalanced crank), generated into a temporary folder: still the round-off floor."""
+    from fpem import modelfiles
+    base = fpem.load_engine([p for p in ENGINE_FILES if p.stem == "inline3"][0])
+    engine = base.with_changes(rod={"length": 0.162, "com_from_big_end": 0.05},
+                               piston={"pin_offset": -0.002},
+                               crankshaft={"com_radius": 0.006})
+    urdf, mjcf = modelfiles.generate(engine, out_dir=tmp_path)
+    ref = PinocchioEngine(engine, source, model_path=urdf if source == "urdf" else mjcf)
+    th, om, tq, fo = random_states(engine, seed=3, n=60)
+    assert rel_err(ref.crank_acceleration(th, om, tq, fo),
+                   fpem.crank_acceleration(engine, th, om, tq, fo)) <= REL_TOL
+    got = ref.joint_reactions(th, om, tq, fo)
+    want = fpem.joint_reactions(engine, th, om, tq, fo)
+    for name in ("piston_pin", "crank_pin", "side_thrust", "rod_tension", "main_bearing"):
+        assert rel_err(getattr(got, name), getattr(want, name)) <= REL_TOL, name
