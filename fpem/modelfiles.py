@@ -200,8 +200,7 @@ def body_layout(engine: Engine) -> list[BodyLayout]:
     crank = engine.crankshaft
     radius = crank.radius
     crank_mass = crank.mass if crank.mass is not None else _DEFAULT_CRANK_MASS
-    crank_izz = crank.inertia - crank_mass * crank.com_radius ** 2 if crank.mass is not None \
-        else crank.inertia
+    crank_izz = crank.inertia_about_com     # com_radius is 0 when the mass is not given
     bodies = [BodyLayout(
         name="crankshaft", joint="crank", parent="world", position=(0.0, 0.0, 0.0), angle=0.0,
         joint_type="revolute", mass=_round(crank_mass),

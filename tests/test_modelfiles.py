@@ -17,6 +17,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 import yourdfpy
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import fpem
 from fpem import modelfiles
@@ -333,6 +335,57 @@ def test_files_reproduce_the_reduced_dynamics(engine, source):
                                           pin.ProximalSettings(1e-13, 1e-13, 1e-10, 3))
     expected = float(fpem.crank_acceleration(engine, theta, omega, torque, forces))
     assert abs(acceleration[index("crank")] - expected) <= 1e-10 * abs(expected)
+
+
+@st.composite
+def _random_engines(draw):
+    """Valid engines beyond the shipped ones: any throws, banks, offsets, spacing, rods."""
+    radius = draw(st.floats(0.01, 0.08))
+    n = draw(st.integers(1, 3))
+    angle = st.floats(-360.0, 360.0)
+    cylinders = [{"throw_deg": 0.0, "bank_deg": 0.0}] + \
+        [{"throw_deg": draw(angle), "bank_deg": draw(angle)} for _ in range(n - 1)]
+    if draw(st.booleans()):
+        for k, c in enumerate(cylinders):
+            c["axial_position"] = 0.03 * k
+    offset = draw(st.floats(-0.3, 0.3)) * radius
+    length = draw(st.floats(1.5, 4.0)) * (radius + abs(offset))
+    crank = {"radius": radius, "inertia": draw(st.floats(0.01, 0.5))}
+    if draw(st.booleans()):
+        crank.update(mass=draw(st.floats(1.0, 20.0)), com_radius=draw(st.floats(0.0, 0.5))
+                     * radius)
+        crank["inertia"] += crank["mass"] * crank["com_radius"] ** 2
+    return fpem.engine_from_dict({
+        "schema": 1, "name": "random", "title": "random", "crankshaft": crank,
+        "rod": {"length": length, "mass": draw(st.floats(0.1, 2.0)),
+                "com_from_big_end": draw(st.floats(0.0, 1.0)) * length},
+        "piston": {"mass": draw(st.floats(0.1, 2.0)), "bore": draw(st.floats(0.03, 0.13)),
+                   "pin_offset": offset},
+        "cylinder": cylinders})
+
+
+@settings(max_examples=15, deadline=None)
+@given(engine=_random_engines(), theta=st.floats(-7.0, 7.0))
+def test_random_engines_assemble(engine, theta):
+    """Any valid definition gives files whose loops close along docs/models.md's q(theta)."""
+    values = _docs_q(engine, theta)
+    kin = fpem.kinematics(engine, theta)
+    model = mujoco.MjModel.from_xml_string(modelfiles.build_mjcf_string(engine))
+    data = mujoco.MjData(model)
+    data.qpos[:] = _mujoco_qpos(model, values)
+    mujoco.mj_kinematics(model, data)
+    robot = pin.buildModelFromXML(modelfiles.build_urdf_string(engine))
+    robot_data = robot.createData()
+    pin.forwardKinematics(robot, robot_data, _pinocchio_q(robot, values))
+    for k, c in enumerate(engine.cylinders):
+        gap = data.site(f"rod_{c.index}_small_end").xpos - data.site(f"piston_{c.index}_pin").xpos
+        assert np.linalg.norm(gap) < GAP
+        assert np.allclose(data.site(f"piston_{c.index}_pin").xpos[:2], kin.piston_pin_world[k],
+                           atol=GAP)
+        rod_end = robot_data.oMi[robot.getJointId(f"rod_{c.index}")].act(
+            np.array([c.rod.length, 0.0, 0.0]))
+        piston_pin = robot_data.oMi[robot.getJointId(f"piston_{c.index}")].translation
+        assert np.linalg.norm(rod_end - piston_pin) < GAP
 
 
 # --------------------------------------------------------------------------- paths and CLI
