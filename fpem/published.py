@@ -480,7 +480,7 @@ class CoefficientComparison:
         ``max |printed - reference| / max |reference|``.
     ratio_min, ratio_max : float
         Range of ``printed / reference`` over states where ``|reference|`` exceeds 1e-6 of
-        its maximum (NaN when the reference vanishes everywhere).
+        its maximum and the printed value is finite (NaN when there are none).
     agrees : bool
         ``max_rel_error <= tolerance``.
     """
@@ -503,7 +503,9 @@ class CoefficientComparison:
         """``"g_b[1]: rel 7.5e-01, ratio constant 0.25"`` and the like."""
         if self.agrees:
             return f"{self.coefficient} agrees (rel {self.max_rel_error:.1e})"
-        if not np.isfinite(self.ratio_min):
+        if not np.isfinite(self.max_rel_error):
+            ratio = "printed value not finite at some states"
+        elif not np.isfinite(self.ratio_min):
             ratio = "reference vanishes"
         elif self.ratio_is_constant:
             r = 0.5 * (self.ratio_min + self.ratio_max)
@@ -601,6 +603,7 @@ def _compare(name: str, printed: np.ndarray, reference: np.ndarray,
     else:
         err = 0.0 if float(np.max(diff)) == 0.0 else float("inf")
     mask = np.abs(reference) > 1e-6 * scale if scale > 0 else np.zeros(reference.shape, bool)
+    mask &= np.isfinite(printed)
     if np.any(mask):
         with np.errstate(divide="ignore", invalid="ignore"):
             ratio = printed[mask] / reference[mask]
