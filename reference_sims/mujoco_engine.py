@@ -649,6 +649,7 @@ class MujocoEngine(ReferenceEngine):
                 "eq_solimp": self.model.eq_solimp[self._eq].copy().tolist(),
                 "solver": int(m.opt.solver), "iterations": int(m.opt.iterations),
                 "tolerance": float(m.opt.tolerance),
+                "max_loop_gap_m": float(gap[sl].max()),
                 "wall_time_s": wall, "wall_time_per_step_s": wall / n_steps,
             },
         )

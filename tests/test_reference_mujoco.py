@@ -270,15 +270,20 @@ def test_simulation_with_gas_force_matches_tight_fpem(stem):
 
 
 def test_free_spin_conserves_energy():
-    """No input: kinetic energy constant; the soft constraint's damping may only remove
-    energy at the order of the soft floor over the run."""
+    """No input: the kinetic energy J(theta) omega^2 / 2 is constant.  Its relative error
+    from the soft floor is at most 2 |d omega| / omega at the states where J is the same,
+    so the bound is 2 * 3e-4 * A * t / omega_min (A = max|theta''| of the free spin)."""
     engine = _engine("thesis_i4")
-    traj = _reference("thesis_i4", "soft").simulate(ConstantInputs(4), 0.0, 314.159, 0.02,
+    t_end = 0.02
+    traj = _reference("thesis_i4", "soft").simulate(ConstantInputs(4), 0.0, 314.159, t_end,
                                                     record_every=100)
+    alpha = fpem.crank_acceleration(engine, traj.theta, traj.omega, 0.0, np.zeros(4))
+    bound = 2 * SOFT_TOL * np.abs(alpha).max() * t_end / traj.omega.min()
     drift = np.abs(traj.energy / traj.energy[0] - 1.0).max()
-    assert drift <= SOFT_TOL
+    assert drift <= bound
+    assert traj.energy[0] == pytest.approx(
+        float(fpem.kinetic_energy(engine, 0.0, 314.159)), rel=1e-9)
     assert np.all(np.diff(traj.theta) > 0)
-    del engine
 
 
 def test_law_evaluated_at_every_rk_stage():
