@@ -428,7 +428,7 @@ def eq_4_25_translational_tension(lambda_a, lambda_b):
         return np.sqrt(total)
 
 
-# =========================================================================== reference coefficients
+# ====================================================================== reference coefficients
 
 def reference_control_affine(reference_acceleration: ReferenceAcceleration, n_cylinders: int,
                              theta, omega, *, probe_torque: float = 1.0,
@@ -711,7 +711,7 @@ def _point_mass_rod(engine: Engine) -> Engine:
                                     "com_from_big_end": rod.length / 2})
 
 
-def _summarise(name: str, readings: list[ReadingResult], notes: Sequence[str]) -> str:
+def _summarise(readings: list[ReadingResult], notes: Sequence[str]) -> str:
     literal = readings[0]
     parts = []
     if literal.agrees:
@@ -803,7 +803,7 @@ def _check_appendix_b(engine, reference, variant_reference, theta, omega, tolera
         equation="Appendix B (detailed form of eqs. 3.16b / 3.24c)",
         verdict="agrees" if literal.agrees else "disagrees",
         max_rel_error=literal.max_rel_error, tolerance=tolerance,
-        diagnosis=_summarise("appendix-B-lumped", readings, notes),
+        diagnosis=_summarise(readings, notes),
         readings=tuple(readings))
 
 
@@ -876,11 +876,11 @@ def _check_appendix_c(engine, reference, variant_reference, theta, omega, tolera
         equation="Appendix C (detailed form of eq. 4.17)",
         verdict="agrees" if literal.agrees else "disagrees",
         max_rel_error=literal.max_rel_error, tolerance=tolerance,
-        diagnosis=_summarise("appendix-C-i4", readings, notes),
+        diagnosis=_summarise(readings, notes),
         readings=tuple(readings))
 
 
-# =========================================================================== eqs. 3.28, 3.27, 4.25 checks
+# ====================================================================== eqs. 3.28, 3.27, 4.25
 
 def _check_piston_position(engine, reference_piston_position, theta, tolerance):
     a = engine.arrays
