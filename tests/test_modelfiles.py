@@ -388,6 +388,51 @@ def test_random_engines_assemble(engine, theta):
         assert np.linalg.norm(rod_end - piston_pin) < GAP
 
 
+def test_mujoco_terms_reproduce_the_reduced_dynamics(engine):
+    """MuJoCo's own mass matrix, bias forces, site Jacobians and actuators (gear signs) give
+    fpem's crank acceleration when the loops are closed exactly (KKT), free of constraint
+    softness.  REFERENCE_NOTES measured 3e-15 for this path with exact geometry; the 12-digit
+    rounding of the files bounds it at a few 1e-12, so 1e-10 as above."""
+    model = mujoco.MjModel.from_xml_path(str(modelfiles.mjcf_path(engine)))
+    data = mujoco.MjData(model)
+    theta, omega, torque = -1.9, 220.0, -30.0
+    forces = np.linspace(2500.0, -400.0, engine.n_cylinders)
+    kin = fpem.kinematics(engine, theta, omega)
+    data.qpos[:] = _mujoco_qpos(model, _docs_q(engine, theta))
+    velocity = {"crank": omega}
+    for k, c in enumerate(engine.cylinders):
+        velocity[f"rod_{c.index}"] = kin.rod_angular_velocity[k] - omega
+        velocity[f"piston_{c.index}"] = kin.piston_velocity[k]
+        data.ctrl[model.actuator(f"piston_force_{c.index}").id] = forces[k]
+    for name, value in velocity.items():
+        data.qvel[model.joint(name).dofadr[0]] = value
+    data.ctrl[model.actuator("crank_torque").id] = torque
+    mujoco.mj_forward(model, data)
+    nv = model.nv
+    mass_matrix = np.zeros((nv, nv))
+    mujoco.mj_fullM(model, data, mass_matrix)
+    rows, rates = [], []
+    for c in engine.cylinders:
+        jacobian, jacobian_rate = np.zeros((3, nv)), np.zeros((3, nv))
+        for sign, site_name in ((1.0, f"rod_{c.index}_small_end"), (-1.0, f"piston_{c.index}_pin")):
+            site = model.site(site_name)
+            jp, jd = np.zeros((3, nv)), np.zeros((3, nv))
+            mujoco.mj_jacSite(model, data, jp, None, site.id)
+            mujoco.mj_jacDot(model, data, jd, None, data.site_xpos[site.id], site.bodyid[0])
+            jacobian += sign * jp
+            jacobian_rate += sign * jd
+        rows.append(jacobian[:2])          # the loops are planar: z rows vanish
+        rates.append(jacobian_rate[:2] @ data.qvel)
+    jacobian, rate = np.vstack(rows), np.concatenate(rates)
+    m = jacobian.shape[0]
+    kkt = np.block([[mass_matrix, jacobian.T], [jacobian, np.zeros((m, m))]])
+    rhs = np.concatenate([data.qfrc_actuator - data.qfrc_bias, -rate])
+    acceleration = np.linalg.solve(kkt, rhs)[:nv]
+    expected = float(fpem.crank_acceleration(engine, theta, omega, torque, forces))
+    crank = model.joint("crank").dofadr[0]
+    assert abs(acceleration[crank] - expected) <= 1e-10 * abs(expected)
+
+
 # --------------------------------------------------------------------------- paths and CLI
 
 def test_committed_paths(i4):
