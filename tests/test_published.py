@@ -359,3 +359,25 @@ def test_to_metrics_is_json_and_has_the_contract_keys(i4):
 
 def test_default_tolerance_is_stated():
     assert 0 < DEFAULT_TOLERANCE <= 1e-6
+
+
+def test_checker_takes_a_simulator_reference(i4, tmp_path):
+    """Any callable will do: Pinocchio's, with its own variant models, sees what fpem sees."""
+    pytest.importorskip("pinocchio")
+    from fpem.modelfiles import generate
+    from reference_sims.pinocchio_engine import PinocchioEngine
+
+    count = iter(range(100))
+
+    def pinocchio_for(engine):
+        urdf, _ = generate(engine, out_dir=tmp_path, stem=f"variant{next(count)}")
+        return PinocchioEngine(engine, model_path=urdf).crank_acceleration
+
+    ref = PinocchioEngine(i4)
+    pin = _by_name(check_published(i4, ref.crank_acceleration, n_states=16,
+                                   variant_reference=pinocchio_for))["appendix-C-i4"]
+    own = _by_name(check_published(i4, n_states=16))["appendix-C-i4"]
+    assert pin.verdict == own.verdict
+    for a, b in zip(pin.readings, own.readings):
+        assert a.reading == b.reading and a.agrees == b.agrees
+        assert a.max_rel_error == pytest.approx(b.max_rel_error, rel=1e-6, abs=1e-9)
