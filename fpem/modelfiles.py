@@ -211,7 +211,8 @@ def body_layout(engine: Engine) -> list[BodyLayout]:
         rod = cyl.rod
         pin = (radius * math.cos(cyl.throw), radius * math.sin(cyl.throw), heights[k])
         bodies.append(BodyLayout(
-            name=f"rod_{cyl.index}", joint=f"rod_{cyl.index}", parent="crankshaft", position=tuple(_vec(pin)),
+            name=f"rod_{cyl.index}", joint=f"rod_{cyl.index}", parent="crankshaft",
+            position=tuple(_vec(pin)),
             angle=_round(cyl.bank + rod_angle[k]), joint_type="revolute",
             mass=_round(rod.mass), com=tuple(_vec((rod.com_from_big_end, 0.0, 0.0))),
             inertia=tuple(_vec((0.05 * rod.inertia, rod.inertia, rod.inertia)))))
@@ -225,7 +226,8 @@ def body_layout(engine: Engine) -> list[BodyLayout]:
         axial = piston.mass * bore_radius ** 2 / 2.0
         transverse = piston.mass * (3.0 * bore_radius ** 2 + height ** 2) / 12.0
         bodies.append(BodyLayout(
-            name=f"piston_{cyl.index}", joint=f"piston_{cyl.index}", parent="world", position=tuple(_vec(origin)),
+            name=f"piston_{cyl.index}", joint=f"piston_{cyl.index}", parent="world",
+            position=tuple(_vec(origin)),
             angle=_round(cyl.bank), joint_type="prismatic", mass=_round(piston.mass),
             com=(0.0, 0.0, 0.0), inertia=tuple(_vec((axial, transverse, transverse)))))
     return bodies

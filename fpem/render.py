@@ -69,9 +69,9 @@ def _render_model(engine: Engine, width: int, height: int):
                      builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT, rgb1=[0.93, 0.94, 0.96],
                      rgb2=[0.62, 0.66, 0.72], width=256, height=256)
     spec.worldbody.add_camera(name="view", fovy=CAMERA_FOVY_DEG)
-    spec.worldbody.add_light(name="key", type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, pos=[0.0, 0.0, 2.0],
-                             dir=[0.3, -0.3, -1.0], diffuse=[0.55, 0.55, 0.55], castshadow=0,
-                             specular=[0.2, 0.2, 0.2])
+    spec.worldbody.add_light(name="key", type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL,
+                             pos=[0.0, 0.0, 2.0], dir=[0.3, -0.3, -1.0],
+                             diffuse=[0.55, 0.55, 0.55], specular=[0.2, 0.2, 0.2], castshadow=0)
     spec.visual.global_.offwidth = max(width, 640)
     spec.visual.global_.offheight = max(height, 480)
     spec.visual.quality.offsamples = 8
