@@ -63,7 +63,7 @@ from fpem.trajectory import Trajectory
 
 from .base import ReferenceEngine, ReferenceError, ReferenceReactions
 
-__all__ = ["MujocoEngine", "default_mjcf_path"]
+__all__ = ["MujocoEngine", "default_mjcf_path", "STATE_GAP_TOL", "SIM_GAP_LIMIT"]
 
 #: Largest loop-closure gap accepted in a state built from (theta, omega), in units of
 #: the crank radius.  The mapping of docs/models.md is exact; what remains is the rounding

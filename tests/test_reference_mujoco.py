@@ -160,6 +160,53 @@ def test_broadcasting_like_fpem():
         ref.crank_acceleration(0.3, 100.0, 0.0, forces[:3])
 
 
+def _random_engine(rng: np.random.Generator, n: int) -> fpem.Engine:
+    """A random valid layout: banks, throws, pin offsets, rod CoMs and an unbalanced crank."""
+    radius = rng.uniform(0.02, 0.06)
+    cylinders = []
+    for i in range(n):
+        length = radius * rng.uniform(2.6, 4.0)
+        cylinders.append({
+            "throw_deg": float(rng.uniform(0, 360)) if i else 0.0,   # cylinder 1: reference
+            "bank_deg": float(rng.uniform(-90, 90)) if i else 0.0,
+            "axial_position": float(rng.uniform(-0.1, 0.1)),
+            "rod": {"length": length, "mass": rng.uniform(0.2, 0.9),
+                    "com_from_big_end": length * rng.uniform(0.2, 0.6),
+                    "inertia": rng.uniform(2e-4, 3e-3)},
+            "piston": {"mass": rng.uniform(0.2, 0.7), "bore": rng.uniform(0.06, 0.1),
+                       "pin_offset": rng.uniform(-0.3, 0.3) * (length - radius) * 0.05},
+        })
+    mass = rng.uniform(2.0, 15.0)
+    com = rng.uniform(0.0, 0.5) * radius
+    return fpem.engine_from_dict({
+        "schema": 1, "name": "random-engine", "title": "random layout (test)",
+        "crankshaft": {"radius": radius, "mass": mass, "com_radius": com,
+                       "inertia": mass * com ** 2 + rng.uniform(0.01, 0.2)},
+        "rod": {"length": 4 * radius, "mass": 0.5},
+        "piston": {"mass": 0.4, "bore": 0.08},
+        "cylinder": cylinders,
+    })
+
+
+@pytest.mark.parametrize("seed, n", [(11, 1), (12, 2), (13, 3), (14, 5)])
+def test_exact_path_on_random_geometry(tmp_path, seed, n):
+    """Freshly generated files of random layouts (fpem.modelfiles.generate): the exact path
+    reproduces the reduced dynamics and its reactions at the file-rounding floor."""
+    from fpem.modelfiles import generate
+    rng = np.random.default_rng(seed)
+    engine = _random_engine(rng, n)
+    mjcf = [p for p in generate(engine, out_dir=tmp_path, stem="random") if p.suffix == ".xml"]
+    ref = MujocoEngine(engine, path="exact", model_path=mjcf[0])
+    theta, omega, torque, forces = _states(engine, n=60, seed=seed)
+    expected = fpem.crank_acceleration(engine, theta, omega, torque, forces)
+    got = ref.crank_acceleration(theta, omega, torque, forces)
+    assert np.abs(got - expected).max() <= EXACT_ACC_TOL * np.abs(expected).max()
+    r_exp = fpem.joint_reactions(engine, theta, omega, torque, forces)
+    errors = _reaction_errors(ref.joint_reactions(theta, omega, torque, forces), r_exp)
+    f_max = _loop_force_max(r_exp)
+    assert max(errors.values()) <= EXACT_FORCE_TOL * f_max, errors
+
+
 # --------------------------------------------------------------------------- reactions
 
 def _reaction_errors(got: ReferenceReactions, expected: fpem.JointReactions):
