@@ -117,11 +117,11 @@ FRICTION_KEYS: dict[str, Key] = {
 
 #: ``[load]``: load torque on the crank (tau_L > 0 brakes the engine).
 LOAD_KEYS: dict[str, Key] = {
-    "torque": _f("N m, constant load torque (default 0 when no table is given)"),
-    "speed_points": Key("float_list", nonnegative=True,
+    "torque": _f("N m, constant load torque (0 when a table is given)", 0.0),
+    "speed_points": Key("float_list", default=(), nonnegative=True,
                         doc="rad/s, strictly increasing speeds of a load table"),
-    "torque_points": Key("float_list", doc="N m, load torque at speed_points (linear between, "
-                                           "constant beyond)"),
+    "torque_points": Key("float_list", default=(),
+                         doc="N m, load torque at speed_points (linear between, constant beyond)"),
 }
 
 
@@ -169,11 +169,11 @@ def _validate_load(source, v):
     def fail(key, problem):
         raise EngineDefinitionError(source, f"load.{key}", problem)
     speeds, torques = v["speed_points"], v["torque_points"]
-    if (speeds is None) != (torques is None):
-        fail("speed_points" if speeds is None else "torque_points",
+    if bool(len(speeds)) != bool(len(torques)):
+        fail("speed_points" if not len(speeds) else "torque_points",
              "a load table needs both speed_points and torque_points")
-    if speeds is not None:
-        if v["torque"] is not None:
+    if len(speeds):
+        if v["torque"] != 0.0:
             fail("torque", "give either a constant torque or a table (speed_points, "
                            "torque_points), not both")
         if len(speeds) < 2 or len(speeds) != len(torques):
@@ -326,8 +326,8 @@ class LoadParameters:
     def from_engine(cls, engine: Engine) -> "LoadParameters":
         """Read ``[load]`` (zero load when the section is missing)."""
         v = _section_or_defaults(engine, "load", LOAD_KEYS)
-        table = v["speed_points"] is not None
-        return cls(torque=float(v["torque"] or 0.0),
+        table = len(v["speed_points"]) > 0
+        return cls(torque=float(v["torque"]),
                    speed_points=tuple(v["speed_points"]) if table else None,
                    torque_points=tuple(v["torque_points"]) if table else None)
 

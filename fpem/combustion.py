@@ -109,8 +109,8 @@ COMBUSTION_KEYS: dict[str, Key] = {
     "heating_value": _f("J/kg, lower heating value of the fuel, q_HV", 44.0e6, positive=True),
     "stoichiometric_afr": _f("(A/F)_s, stoichiometric air-fuel mass ratio", 14.67,
                              positive=True),
-    "air_fuel_ratio": _f("A/F of the trapped charge when the caller gives none; "
-                         "default stoichiometric_afr", None, positive=True),
+    "relative_air_fuel_ratio": _f("lambda of the trapped charge when the caller gives no A/F",
+                                  1.0, positive=True),
     "residual_fraction": _f("x_r, residual gas mass fraction", 0.07, check=_fraction),
     "residual_temperature": _f("K, T_r, residual gas temperature", 1000.0, positive=True),
     "cv": _f("J/(kg K), c_v of the cylinder charge", 1000.0, positive=True),
@@ -171,10 +171,10 @@ def _validate_combustion(source: str, v) -> None:
     if not evo + v["blowdown_deg"] <= ivo:
         fail("blowdown_deg", f"{v['blowdown_deg']:g} deg: the blow-down after EVO ({evo:g}) must "
                              f"end by IVO ({ivo:g})")
-    afr = v["air_fuel_ratio"]
-    if afr is not None and not afr / v["stoichiometric_afr"] > 1.0 / 6.0:
-        fail("air_fuel_ratio", f"{afr:g} gives lambda = {afr / v['stoichiometric_afr']:g}; "
-                               "eta_f = 0.95 min(1, 1.2 lambda - 0.2) needs lambda > 1/6")
+    lam = v["relative_air_fuel_ratio"]
+    if not lam > 1.0 / 6.0:
+        fail("relative_air_fuel_ratio", f"lambda = {lam:g}: eta_f = eta_max min(1, 1.2 lambda "
+                                        "- 0.2) needs lambda > 1/6")
 
 
 register_section("combustion", COMBUSTION_KEYS, _validate_combustion)
@@ -199,7 +199,7 @@ class CombustionParameters:
     stoichiometric_afr : float
         ``(A/F)_s``.
     air_fuel_ratio : float
-        A/F used when a call gives none.
+        A/F used when a call gives none: ``relative_air_fuel_ratio * stoichiometric_afr``.
     residual_fraction : float
         ``x_r``.
     residual_temperature : float
@@ -259,8 +259,7 @@ class CombustionParameters:
                                         "missing section: the cylinder-pressure model needs at "
                                         "least combustion.compression_ratio")
         values = dict(section)
-        if values.get("air_fuel_ratio") is None:
-            values["air_fuel_ratio"] = values["stoichiometric_afr"]
+        values["air_fuel_ratio"] = values["relative_air_fuel_ratio"] * values["stoichiometric_afr"]
         return cls(**{f.name: float(values[f.name]) for f in fields(cls)})
 
     @property

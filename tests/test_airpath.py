@@ -247,6 +247,7 @@ def test_thesis_operating_range_reachable(omega):
     ("load", {"speed_points": [10.0, 20.0]}, "torque_points", "needs both"),
     ("load", {"torque": 3.0, "speed_points": [10.0, 20.0], "torque_points": [1.0, 2.0]},
      "torque", "not both"),
+    ("load", {"torque_points": [1.0, 2.0]}, "speed_points", "needs both"),
 ])
 def test_validation(i4, section, values, key, words):
     base = {"intake": dict(INTAKE), "fuel": {}, "friction": dict(FRICTION), "load": {}}
@@ -267,6 +268,13 @@ def test_intake_required_keys(i4, missing):
     values = {k: v for k, v in INTAKE.items() if k != missing}
     with pytest.raises(EngineDefinitionError, match=rf"test\.toml: intake\.{missing}: missing"):
         with_sections(i4, intake=values)
+
+
+def test_round_trip_of_sections(i4):
+    e = with_sections(i4, intake=INTAKE, friction=FRICTION, fuel={}, load={})
+    again = engine_from_dict(e.to_dict(), source="again.toml")
+    for name in ("intake", "fuel", "friction", "load"):
+        assert dict(again.section(name)) == dict(e.section(name))
 
 
 def test_missing_sections(i4):

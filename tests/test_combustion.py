@@ -340,7 +340,7 @@ def test_cycle_work_converges_with_grid(model):
     ({"exhaust_pressure": 0.0}, "exhaust_pressure", "positive"),
     ({"heating_value": 0.0}, "heating_value", "positive"),
     ({"combustion_efficiency": 1.2}, "combustion_efficiency", "(0, 1]"),
-    ({"air_fuel_ratio": 2.0}, "air_fuel_ratio", "lambda"),
+    ({"relative_air_fuel_ratio": 0.1}, "relative_air_fuel_ratio", "lambda"),
     ({"stoichiometric_afr": -14.0}, "stoichiometric_afr", "positive"),
     ({"spark_advance_deg": -150.0}, "spark_advance_deg", "EVO"),
     ({"spark_advance_deg": 140.0}, "spark_advance_deg", "IVC"),
@@ -408,3 +408,16 @@ def test_defaults_filled(i4):
     assert par.ivc_deg == -130.0 and par.evo_deg == 140.0
     assert par.evc_unwrapped_deg == 370.0
     assert par.heat_capacity_ratio == pytest.approx(1.287)
+    rich = C.CombustionParameters.from_engine(with_combustion(i4, relative_air_fuel_ratio=0.9,
+                                                              stoichiometric_afr=14.5))
+    assert rich.air_fuel_ratio == pytest.approx(0.9 * 14.5)
+
+
+def test_engine_round_trip(i4):
+    """to_dict / with_changes keep the sections (defaults filled) valid."""
+    e = with_combustion(i4, ivc_deg=-120.0)
+    again = engine_from_dict(e.to_dict(), source="again.toml")
+    assert dict(again.section("combustion")) == dict(e.section("combustion"))
+    changed = e.with_changes(combustion={"spark_advance_deg": 30.0})
+    assert changed.section("combustion")["spark_advance_deg"] == 30.0
+    assert changed.section("combustion")["ivc_deg"] == -120.0
