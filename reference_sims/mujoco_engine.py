@@ -67,15 +67,18 @@ __all__ = ["MujocoEngine", "default_mjcf_path", "STATE_GAP_TOL", "SIM_GAP_LIMIT"
 
 #: Largest loop-closure gap accepted in a state built from (theta, omega), in units of
 #: the crank radius.  The mapping of docs/models.md is exact; what remains is the rounding
-#: of the numbers written in the model file (a few 1e-16 relative with repr-precision
-#: floats).  1e-9 leaves room for files written with ~12 significant digits.
+#: of the model file's numbers to 12 significant digits (docs/models.md: gaps at q = 0
+#: below 1e-12 m, i.e. ~2e-11 r).  1e-9 r leaves a factor of ~50 and still rejects any real
+#: mismatch between the file and the definition (0.1 mm is 2e-3 r).
 STATE_GAP_TOL = 1e-9
 
 #: Loop gap, in units of the crank radius, above which a simulation counts as diverged.
-#: MuJoCo's soft loop closure at the file's stiff settings keeps the gap orders of
-#: magnitude below this (measured and reported by the tests); 1e-4 r (a few micrometres)
-#: only trips on a real failure.
-SIM_GAP_LIMIT = 1e-2
+#: Measured at dt = 1e-5 with the file's solref (2e-5 s) and solimp (0.9999): about
+#: 3e-9 m = 6e-8 r over 1 s at 3000 rpm, with or without gas forces.  A larger dt makes
+#: MuJoCo raise the time constant to 2 dt and the gap grows about as its square (measured
+#: 3e-8 m at 2e-4 s, 2e-6 m at 2e-3 s).  1e-3 r is far above all of those and far below a
+#: mechanism that has come apart.
+SIM_GAP_LIMIT = 1e-3
 
 _LOCK = threading.RLock()
 
