@@ -199,8 +199,6 @@ def test_thesis_operating_range_reachable(omega):
     """Steady state of the thesis I4 (mean indicated torque = friction + load, throttle flow
     = port flow) at idle and at 150 rad/s: throttle angles inside a plausible 3-30 deg."""
     e = fpem.load_engine(ENGINES_DIR / "thesis_i4.toml")
-    if not e.section("intake"):
-        pytest.skip("thesis_i4.toml has no [intake] section yet")
     model = C.CylinderPressureModel(e)
     intake = A.IntakeParameters.from_engine(e)
     friction = A.FrictionParameters.from_engine(e)
@@ -285,3 +283,45 @@ def test_missing_sections(i4):
         A.FrictionParameters.from_engine(bare)
     assert A.FuelParameters.from_engine(bare) == A.FuelParameters(0.3, 0.3, 14.67)
     assert A.LoadParameters.from_engine(bare).torque == 0.0
+
+
+# --------------------------------------------------------------------------- shipped files
+
+#: Values the thesis gives, by file: (section, key) -> (value, source).
+THESIS_VALUES = {
+    "thesis_i4": {("combustion", "compression_ratio"): (10.5, "Table A.1"),
+                  ("intake", "manifold_volume"): (1.127e-3, "Table A.1"),
+                  ("intake", "discharge_coefficient"): (0.32, "Table 4.3"),
+                  ("intake", "idle_air_mass_flow"): (1.0e-4, "Table 4.3"),
+                  ("friction", "a0"): (5.5e4, "Table 4.3"), ("friction", "a1"): (350.41e-5, ""),
+                  ("friction", "a2"): (520e-3, ""), ("friction", "a3"): (6.6e-6, ""),
+                  ("friction", "a4"): (4.3e-9, "")},
+    "thesis_lumped": {("combustion", "compression_ratio"): (10.5, "Table A.1"),
+                      ("intake", "manifold_volume"): (1.127e-3, "Table A.1"),
+                      ("intake", "discharge_coefficient"): (0.35, "Table 3.4"),
+                      ("intake", "idle_air_mass_flow"): (1.0e-4, "Table 3.4"),
+                      ("friction", "a0"): (4e4, "Table 3.4"), ("friction", "a1"): (64.4e-2, ""),
+                      ("friction", "a2"): (8.4e-4, ""), ("friction", "a3"): (6.4e-9, ""),
+                      ("friction", "a4"): (4e-6, "")},
+}
+#: Keys that are physical constants or definitions rather than engine data.
+NOT_ENGINE_DATA = {("intake", "throttle_max_deg"), ("intake", "volumetric_efficiency")}
+
+
+@pytest.mark.parametrize("stem", sorted(THESIS_VALUES))
+def test_thesis_files(stem):
+    """The thesis engine files carry Tables A.1, A.2, 3.4 / 4.3, and every other value in
+    the new sections is a documented assumption."""
+    import tomllib
+    path = ENGINES_DIR / f"{stem}.toml"
+    raw = tomllib.loads(path.read_text())
+    e = fpem.load_engine(path)
+    for (section, key), (value, _source) in THESIS_VALUES[stem].items():
+        assert e.section(section)[key] == pytest.approx(value, rel=1e-12), (section, key)
+    assert tuple(e.section("intake")["volumetric_efficiency"]) == pytest.approx(
+        (0.6718, 0.00162, -3.19e-6, 7.623e-10), rel=1e-12)             # Table A.2
+    for section in ("combustion", "intake", "fuel", "friction", "load"):
+        for key in raw[section]:
+            if (section, key) in THESIS_VALUES[stem] or (section, key) in NOT_ENGINE_DATA:
+                continue
+            assert f"{section}.{key}" in e.assumptions, f"{stem}: {section}.{key} unexplained"
