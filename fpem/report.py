@@ -169,6 +169,7 @@ def metrics_dict(result) -> dict[str, Any]:
         "published": [_jsonable(row) for row in result.published],
         "published_note": result.published_note,
         "render": "embedded in report.html" if result.render_png else result.render_note,
+        "engine_note": getattr(result, "engine_note", ""),
     }
 
 
@@ -264,6 +265,8 @@ def markdown_report(result) -> str:
     if broken:
         lines += ["", "Checks that could not run:", ""]
         lines += [f"- `{c.name}` ({c.reference}): {c.detail}" for c in broken]
+    if getattr(result, "engine_note", ""):
+        lines += ["", f"Whole-engine checks: {result.engine_note}."]
     lines += ["", "### Published expressions (informational, never fail the run)", ""]
     if result.published:
         ref = result.published[0].get("reference", "")
@@ -407,8 +410,8 @@ def _fig_rod_forces(result):
     fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
     cmap = plt.get_cmap("viridis", max(n, 2))
     panels = (("rod_tension", "thesis rod tension (N)\nm_rod |a_CoM|, eq. 3.27"),
-              ("rod_axial_force", "rod axial force (N)\n> 0 compression"),
-              ("side_thrust", "side thrust (N)"))
+              ("piston_pin_axial", "piston-pin force along\nthe cylinder axis (N)"),
+              ("side_thrust", "side thrust (N)\nwall on piston, y"))
     for ax, (key, label) in zip(axes, panels):
         for i in range(n):
             ax.plot(deg, d[key][:, i], color=cmap(i),
@@ -420,6 +423,11 @@ def _fig_rod_forces(result):
                     ax.plot(np.degrees(rr["theta"]), vals[:, i], "o", mfc="none", ms=4,
                             color=COLOURS.get(name),
                             label=name if i == 0 else None)
+        if key == "piston_pin_axial":
+            for i in range(n):
+                ax.plot(deg, d["rod_axial_force"][:, i], color=cmap(i), lw=0.8, ls=":",
+                        label="rod axial force (FPEM)" if i == 0 else None)
+            ax.legend(fontsize=7, loc="upper right")
         ax.set_ylabel(label, fontsize=8)
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7, ncol=min(n + 2, 6), loc="upper right")
@@ -456,7 +464,8 @@ def figures(result) -> list[tuple[str, str, bytes]]:
          "FPEM joint reactions over a 720 deg cycle at 3000 rpm with the synthetic gas "
          "force; circles are the references at every 10 deg.  The thesis's 'translational "
          "tension' is the magnitude of the net force on the rod (m_rod |a_CoM|), not the "
-         "load the rod carries: that is the axial force."),
+         "load the rod carries: that is the rod axial force (dotted, > 0 in compression), "
+         "close to the piston-pin force along the cylinder axis."),
     )
     for fn, title, caption in specs:
         try:
@@ -577,6 +586,8 @@ def html_report(result, figs: list[tuple[str, str, bytes]] | None = None) -> str
     parts += ["<h2>Checks</h2>",
               "<p>Error / tol is the error in units of the tolerance (a check passes at "
               "&le; 1).  <i>info</i> rows never fail the run.</p>", _check_rows(result)]
+    if getattr(result, "engine_note", ""):
+        parts.append(f"<p><b>Whole-engine checks:</b> {html.escape(result.engine_note)}.</p>")
     parts.append("<h2>Figures</h2>")
     for title, caption, png in figs:
         if png:

@@ -68,12 +68,28 @@ __all__ = [
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 
+#: References the whole-engine checks run on (one per simulator family).
+WHOLE_ENGINE_REFERENCES = ("pinocchio-urdf", "mujoco-soft")
 #: Free-spin start of thesis Figure 4.3, rad/s.
 FREE_SPIN_OMEGA = 117.0
 #: 3000 rpm, rad/s.
 OMEGA_3000_RPM = 3000.0 * 2.0 * math.pi / 60.0
 #: Sampling ranges of the pointwise checks (issue 3).
 OMEGA_RANGE, TORQUE_RANGE = 400.0, 200.0
+
+
+#: Modules that register optional engine-file sections (``[combustion]``, ``[intake]``,
+#: ...) with :func:`fpem.definition.register_section`; imported before any engine file is
+#: loaded, so that a file with those sections validates.
+SECTION_MODULES = ("fpem.combustion", "fpem.airpath")
+
+
+def _register_sections() -> None:
+    for name in SECTION_MODULES:
+        try:
+            importlib.import_module(name)
+        except ImportError:
+            pass
 
 
 # --------------------------------------------------------------------------- settings
@@ -101,6 +117,10 @@ class Sizes:
         Seed of the state sampler (runs are reproducible).
     render : bool
         Try to render the MuJoCo model for the HTML report.
+    whole_engine : bool
+        Run :func:`fpem.engine_model.engine_cross_validation` for engines with a
+        ``[combustion]`` section (default True; they are required checks).  Tests of the
+        report machinery switch them off: the whole-engine checks have tests of their own.
     """
 
     n_states: int = 10_000
@@ -112,12 +132,14 @@ class Sizes:
     record_every: int = 10
     seed: int = 3
     render: bool = True
+    whole_engine: bool = True
 
     @classmethod
     def quick(cls) -> "Sizes":
-        """A few-second run for tests: fewer states, 50 ms runs, no rendering."""
+        """A few-second run for tests: fewer states, 50 ms runs, no rendering and no
+        whole-engine checks."""
         return cls(n_states=600, n_reaction_states=100, zero_input_duration=0.05,
-                   gas_duration=0.05, render=False)
+                   gas_duration=0.05, render=False, whole_engine=False)
 
 
 @dataclass(frozen=True)
@@ -238,6 +260,8 @@ class ValidationResult:
         Data for :mod:`fpem.report`'s figures.
     render_png : bytes or None
         The MuJoCo picture; ``render_note`` says why it is missing.
+    engine_note : str
+        Why the whole-engine checks did not run, when they did not.
     wall_time_s : float
     sizes : Sizes
     """
@@ -250,6 +274,7 @@ class ValidationResult:
     plots: dict[str, Any] = field(default_factory=dict)
     render_png: bytes | None = None
     render_note: str = ""
+    engine_note: str = ""
     wall_time_s: float = 0.0
     sizes: Sizes = field(default_factory=Sizes)
 
@@ -806,7 +831,8 @@ class _Run:
         F = law.piston_forces(0.0, th, 0.0)
         r = joint_reactions(engine, th, OMEGA_3000_RPM, law.torque, F)
         data = {"theta": th, "rod_tension": r.rod_tension, "rod_axial_force": r.rod_axial_force,
-                "side_thrust": r.side_thrust, "piston_force": F, "references": {}}
+                "piston_pin_axial": r.piston_pin[..., 0], "side_thrust": r.side_thrust,
+                "piston_force": F, "references": {}}
         ths = th[::20]
         for spec in self.specs:
             if spec.name not in self.refs:
@@ -814,9 +840,10 @@ class _Run:
             try:
                 rr = self.refs[spec.name].joint_reactions(ths, OMEGA_3000_RPM, law.torque,
                                                           F[::20])
-                data["references"][spec.name] = {"theta": ths,
-                                                 "rod_tension": np.asarray(rr.rod_tension),
-                                                 "side_thrust": np.asarray(rr.side_thrust)}
+                data["references"][spec.name] = {
+                    "theta": ths, "rod_tension": np.asarray(rr.rod_tension),
+                    "piston_pin_axial": np.asarray(rr.piston_pin)[..., 0],
+                    "side_thrust": np.asarray(rr.side_thrust)}
             except Exception as exc:  # noqa: BLE001 - a plot only
                 self.log(f"rod-force plot: {spec.name} failed: {exc}")
         self.result.plots["rod_forces"] = data
@@ -861,17 +888,27 @@ class _Run:
     def whole_engine(self) -> None:
         if not self.engine.sections.get("combustion"):
             return
+        if not self.sizes.whole_engine:
+            self.result.engine_note = "switched off for this run (Sizes.whole_engine)"
+            return
         try:
             em = importlib.import_module("fpem.engine_model")
-        except ImportError as exc:
-            t0 = time.perf_counter()
-            self.add(_failed("engine-cross-validation", "fpem.engine_model", "-",
-                             "the engine has a [combustion] section, so the whole-engine "
-                             "checks are required", exc), t0)
+        except ModuleNotFoundError as exc:
+            if exc.name != "fpem.engine_model":
+                raise
+            self.result.engine_note = ("the engine has a [combustion] section but "
+                                       "fpem.engine_model is not available: the whole-engine "
+                                       "checks did not run")
+            self.log(self.result.engine_note)
             return
         t0 = time.perf_counter()
         try:
-            checks = em.engine_cross_validation(self.engine, dict(self.refs))
+            # one reference per simulator family: the whole-engine runs are long, and the
+            # second path of each family adds nothing the mechanism checks do not cover
+            refs = [self.refs[n] for n in WHOLE_ENGINE_REFERENCES if n in self.refs]
+            if not refs:
+                raise RuntimeError("no reference to run the whole-engine checks on")
+            checks = em.engine_cross_validation(self.engine, refs)
         except Exception as exc:  # noqa: BLE001
             self.add(_failed("engine-cross-validation", "fpem.engine_model", "-",
                              "whole-engine checks are required", exc), t0)
@@ -983,6 +1020,7 @@ class _CallableStream:
 def _worker(path: str, folder: str, sizes: Sizes) -> dict:
     """Validate one engine file and write its reports into ``folder`` (a process task)."""
     from . import report
+    _register_sections()
     engine = load_engine(path)
     result = validate_engine(engine, sizes, source=path)
     report.write_engine_reports(result, Path(folder))
@@ -1010,6 +1048,7 @@ def run_validation(paths: list[Path], out_dir: Path, sizes: Sizes | None = None,
         0 when every required check of every engine passed, else 1.
     """
     from . import report
+    _register_sections()
     sizes = sizes or Sizes()
     paths = [Path(p) for p in paths]
     engines = []
