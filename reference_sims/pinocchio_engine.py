@@ -49,10 +49,13 @@ _ROOT = Path(__file__).resolve().parent.parent
 #: of the flat region (REFERENCE_NOTES.md).
 DEFAULT_PROXIMAL = (1e-13, 1e-13, 1e-10, 3)
 
-#: Largest loop gap (m) accepted at a state built from (theta, omega): positions are ~0.2 m,
-#: so round-off gives ~1e-16 m; 1e-12 m catches any model file that disagrees with the
-#: q mapping of docs/models.md (a wrong frame is off by millimetres).
-STATE_GAP_TOLERANCE = 1e-12
+#: Largest loop gap (m) accepted at a state built from (theta, omega).  The floor is the
+#: files' own rounding: every number is written with 12 significant digits (5e-13 relative,
+#: fpem.modelfiles), which on lengths and angles of order 0.1 m and 1 rad leaves gaps up to
+#: ~1e-12 m (measured 1.04e-12 m on a random layout); round-off alone gives ~1e-16 m.
+#: 1e-10 m is 100 times the floor and far below what a model file that disagrees with the
+#: q mapping of docs/models.md produces (a wrong frame or offset is off by millimetres).
+STATE_GAP_TOLERANCE = 1e-10
 
 #: Largest relative-velocity mismatch (m/s) of the two ends of a loop at a consistent state;
 #: point speeds reach ~30 m/s at 400 rad/s, round-off ~1e-14 m/s.
