@@ -33,6 +33,10 @@ import numpy as np
 import pytest
 
 import fpem
+# The shipped engine files carry [combustion], [intake], ... sections, which these modules
+# register on import; plain ``import fpem`` does not import them (reported to the lead).
+import fpem.airpath  # noqa: F401
+import fpem.combustion  # noqa: F401
 from fpem.forcelaw import CallableLaw, ConstantInputs, SyntheticGasForce
 from fpem.phasing import firing_angles, tdc_angles
 from fpem.simulation import simulate_mechanism
@@ -273,17 +277,40 @@ def test_reactions_agree_with_mujoco_rne(stem):
         assert np.abs(side - got.side_thrust[k]).max() <= 1e-9 * f_max
 
 
-def test_reaction_signs_static_push():
-    """At rest with a piston force only: the rod pushes the piston toward the head (x > 0),
-    the crank pin holds the rod against it, and the wall holds the piston against the
-    rod's transverse push (physics, not fpem)."""
-    engine = _engine("single_offset")
-    ref = _reference("single_offset", "exact")
-    theta = 0.8                    # crank pin off the axis: the rod leans
-    r = ref.joint_reactions(theta, 0.0, 0.0, [1e4])
-    assert r.piston_pin[0, 0] > 0.9e4
-    assert r.side_thrust[0] == pytest.approx(-r.piston_pin[0, 1], rel=1e-12)
-    del engine
+@pytest.mark.parametrize("stem", ["single_offset", "flat_twin"])
+def test_static_equilibrium_reactions(stem):
+    """Physics, not fpem: at rest (omega = 0) under piston forces and the crank torque that
+    holds them (found from the reference itself: theta'' is affine in the torque), every
+    body is in equilibrium.  So each rod is a two-force member: the force of the rod on the
+    piston points along the rod (crank pin to piston pin), its axial component balances
+    the gas force, the crank exerts the same force on the rod, the wall takes the
+    transverse part, the rod's net force (tension) is 0 and the main bearing carries the
+    sum of the crank-pin forces."""
+    engine = _engine(stem)
+    ref = _reference(stem, "exact")
+    n = engine.n_cylinders
+    a = engine.arrays
+    forces = np.linspace(8e3, 1.5e4, n)
+    for theta in (0.8, 2.0, 4.1):
+        a0 = ref.crank_acceleration(theta, 0.0, 0.0, forces)
+        a1 = ref.crank_acceleration(theta, 0.0, 1.0, forces)
+        tau = -a0 / (a1 - a0)
+        assert abs(ref.crank_acceleration(theta, 0.0, tau, forces)) <= 1e-9 * abs(a1 - a0)
+        r = ref.joint_reactions(theta, 0.0, tau, forces)
+        f_max = forces.max()
+        # rod direction in the cylinder frame from the geometry (eq. 1.1 construction)
+        ang = theta + a.pin_phase
+        u = a.pin_offset - a.radius * np.sin(ang)
+        c = np.sqrt(a.rod_length ** 2 - u ** 2)
+        assert np.allclose(r.piston_pin[:, 0], forces, rtol=0, atol=1e-9 * f_max)
+        assert np.allclose(r.piston_pin[:, 1], forces * u / c, rtol=0, atol=1e-9 * f_max)
+        assert np.allclose(r.crank_pin, r.piston_pin, rtol=0, atol=1e-9 * f_max)
+        assert np.allclose(r.side_thrust, -r.piston_pin[:, 1], rtol=0, atol=1e-9 * f_max)
+        assert np.allclose(r.rod_tension, 0.0, rtol=0, atol=1e-9 * f_max)
+        cb, sb = np.asarray(a.cos_bank), np.asarray(a.sin_bank)
+        world = np.stack([cb * r.crank_pin[:, 0] - sb * r.crank_pin[:, 1],
+                          sb * r.crank_pin[:, 0] + cb * r.crank_pin[:, 1]], axis=-1)
+        assert np.allclose(r.main_bearing, world.sum(axis=0), rtol=0, atol=1e-9 * f_max)
 
 
 # --------------------------------------------------------------------------- simulation
@@ -334,7 +361,6 @@ def test_free_spin_conserves_energy():
 
 
 def test_law_evaluated_at_every_rk_stage():
-    engine = _engine("single_offset")
     ref = _reference("single_offset", "soft")
     calls = []
 
@@ -352,7 +378,6 @@ def test_law_evaluated_at_every_rk_stage():
     # intermediate stages see intermediate states (theta moves within a step)
     thetas = np.array([c[1] for c in calls]).reshape(5, 4)
     assert np.all(thetas[:, 1] > thetas[:, 0]) and np.all(thetas[:, 3] > thetas[:, 1])
-    del engine
 
 
 class _Sentinel:
