@@ -342,7 +342,8 @@ def displacement(engine: Engine) -> float:
     """
     a = engine.arrays
     e2 = np.asarray(a.pin_offset) ** 2
-    travel = np.sqrt((a.rod_length + a.radius) ** 2 - e2) - np.sqrt((a.rod_length - a.radius) ** 2 - e2)
+    travel = (np.sqrt((a.rod_length + a.radius) ** 2 - e2)
+              - np.sqrt((a.rod_length - a.radius) ** 2 - e2))
     return float(np.sum(a.piston_area * travel))
 
 

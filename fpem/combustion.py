@@ -486,7 +486,8 @@ class CylinderPressureModel:
         p = self.parameters
         t_man = np.asarray(manifold_temperature, dtype=float)
         if np.any(~(t_man > 0)):
-            raise ValueError(f"manifold_temperature: must be positive, got {manifold_temperature!r}")
+            raise ValueError("manifold_temperature: must be positive, got "
+                             f"{manifold_temperature!r}")
         return (1.0 - p.residual_fraction) * t_man + p.residual_fraction * p.residual_temperature
 
     def _temperature_rise(self, lam):

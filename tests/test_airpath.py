@@ -51,7 +51,8 @@ def test_choked_branch_is_continuous(intake):
     eps = 1e-9
     below, above = A.pressure_ratio_function([crit - eps, crit + eps], 1.4)
     assert below == pytest.approx(above, rel=1e-7)
-    # standard compressible-orifice choked value sqrt((gamma-1)/(gamma+1)) (2/(gamma+1))^(1/(gamma-1))
+    # the compressible-orifice choked value
+    # sqrt((gamma-1)/(gamma+1)) (2/(gamma+1))^(1/(gamma-1))
     choked = math.sqrt(0.4 / 2.4) * (2 / 2.4) ** (1 / 0.4)
     np.testing.assert_allclose(A.pressure_ratio_function([0.0, 0.2, crit - 1e-6], 1.4), choked,
                                rtol=1e-12)
@@ -70,8 +71,8 @@ def test_thesis_printed_choked_constant_differs_by_sqrt_gamma():
 
 
 def test_subsonic_branch_formula(intake):
-    """P_r >= critical: m = C_D P_amb sqrt(gamma') / sqrt(R T) beta_1 sqrt(P_r^(2/g) - P_r^((g+1)/g))
-    + m_aio (eq. 3.21), computed by hand at one point."""
+    """P_r >= critical: m = C_D P_amb sqrt(gamma') / sqrt(R T) beta_1
+    sqrt(P_r^(2/g) - P_r^((g+1)/g)) + m_aio (eq. 3.21), computed by hand at one point."""
     pr, alpha = 0.8, 20.0
     beta1 = math.pi / 4 * 0.04 ** 2 * (1 - math.cos(math.radians(alpha)))
     beta2 = math.sqrt(pr ** (2 / 1.4) - pr ** (2.4 / 1.4))
