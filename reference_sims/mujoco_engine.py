@@ -177,6 +177,7 @@ class MujocoEngine(ReferenceEngine):
         except Exception as err:   # mujoco raises ValueError with the parser's message
             raise ReferenceError(f"{self.model_path}: MuJoCo cannot load it: {err}") from err
         self.data = mujoco.MjData(self.model)
+        self._aux = mujoco.MjData(self.model)      # for loop_gaps, leaves self.data alone
         self._index()
         self._check_assembled_pose()
 
@@ -255,7 +256,7 @@ class MujocoEngine(ReferenceEngine):
 
     # ------------------------------------------------------------------ states
 
-    def consistent_state(self, theta, omega):
+    def state(self, theta, omega):
         """Joint positions and velocities of the closed mechanism at (theta, omega).
 
         Parameters
@@ -265,23 +266,61 @@ class MujocoEngine(ReferenceEngine):
 
         Returns
         -------
-        qpos, qvel : ndarray, shape (..., nq), (..., nv)
-            In MuJoCo's address order, by the mapping of docs/models.md:
-            ``q_crank = theta``, ``q_rod_i = phi_i - phi_i(0) - theta``,
-            ``q_piston_i = s_i - s_i(0)``.
+        qpos : ndarray, shape (n, nq)
+        qvel : ndarray, shape (n, nv)
+            ``n`` is the number of broadcast states (flattened, as
+            :meth:`reference_sims.pinocchio_engine.PinocchioEngine.state`); MuJoCo's address
+            order, by the mapping of docs/models.md: ``q_crank = theta``,
+            ``q_rod_i = phi_i - phi_i(0) - theta``, ``q_piston_i = s_i - s_i(0)``.
         """
         theta, omega = np.broadcast_arrays(np.asarray(theta, float), np.asarray(omega, float))
-        k = kinematics(self.engine, theta, omega)
-        shape = theta.shape
-        qpos = np.zeros(shape + (self.model.nq,))
-        qvel = np.zeros(shape + (self.model.nv,))
-        qpos[..., self._crank_qpos] = theta
-        qpos[..., self._rod_qpos] = k.rod_angle - self._phi0 - theta[..., None]
-        qpos[..., self._pis_qpos] = k.piston_position - self._s0
-        qvel[..., self._crank_dof] = omega
-        qvel[..., self._rod_dof] = k.rod_angular_velocity - omega[..., None]
-        qvel[..., self._pis_dof] = k.piston_velocity
+        th = theta.reshape(-1)
+        om = omega.reshape(-1)
+        k = kinematics(self.engine, th, om)
+        qpos = np.zeros((th.size, self.model.nq))
+        qvel = np.zeros((th.size, self.model.nv))
+        qpos[:, self._crank_qpos] = th
+        qpos[:, self._rod_qpos] = k.rod_angle - self._phi0 - th[:, None]
+        qpos[:, self._pis_qpos] = k.piston_position - self._s0
+        qvel[:, self._crank_dof] = om
+        qvel[:, self._rod_dof] = k.rod_angular_velocity - om[:, None]
+        qvel[:, self._pis_dof] = k.piston_velocity
         return qpos, qvel
+
+    def loop_gaps(self, qpos, qvel=None):
+        """Loop-closure residuals at one joint state, from MuJoCo's kinematics.
+
+        Parameters
+        ----------
+        qpos : ndarray, shape (nq,)
+        qvel : ndarray, shape (nv,), optional
+
+        Returns
+        -------
+        gap : ndarray, shape (n_cylinders,)
+            Distance between the sites of each connect (rod small end, piston pin), m.
+        velocity_gap : ndarray, shape (n_cylinders,) or None
+            Speed of the small end relative to the pin, m/s (when ``qvel`` is given).
+        """
+        import mujoco
+        m, d = self.model, self._aux
+        d.qpos[:] = qpos
+        d.qvel[:] = 0.0 if qvel is None else qvel
+        mujoco.mj_kinematics(m, d)
+        diff = d.site_xpos[self._site1] - d.site_xpos[self._site2]
+        gap = np.sqrt((diff * diff).sum(axis=1))
+        if qvel is None:
+            return gap, None
+        mujoco.mj_comPos(m, d)
+        mujoco.mj_comVel(m, d)
+        vel = np.zeros(6)
+        vgap = np.empty(len(gap))
+        for i, (s1, s2) in enumerate(zip(self._site1, self._site2)):
+            mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_SITE, int(s1), vel, 0)
+            v1 = vel[3:].copy()
+            mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_SITE, int(s2), vel, 0)
+            vgap[i] = float(np.linalg.norm(v1 - vel[3:]))
+        return gap, vgap
 
     # ------------------------------------------------------------------ one state
 
@@ -421,7 +460,7 @@ class MujocoEngine(ReferenceEngine):
                         ("piston_forces", fo)):
             if not np.all(np.isfinite(x)):
                 raise ReferenceError(f"non-finite {name} given to {self.name}")
-        qpos, qvel = self.consistent_state(th, om)
+        qpos, qvel = self.state(th, om)
         return shape, qpos, qvel, tq, fo
 
     # ------------------------------------------------------------------ public API
@@ -548,9 +587,9 @@ class MujocoEngine(ReferenceEngine):
         m.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4
         m.opt.timestep = float(dt)
         d = mujoco.MjData(m)
-        qpos, qvel = self.consistent_state(float(theta0), float(omega0))
-        d.qpos[:] = qpos
-        d.qvel[:] = qvel
+        qpos, qvel = self.state(float(theta0), float(omega0))
+        d.qpos[:] = qpos[0]
+        d.qvel[:] = qvel[0]
         d.time = 0.0
         mujoco.mj_kinematics(m, d)
         gap0 = self._gap(d)

@@ -100,23 +100,19 @@ def test_consistent_states_close_the_loops(stem):
     engine = _engine(stem)
     ref = _reference(stem, "soft")
     theta, omega, _, _ = _states(engine)
-    qpos, qvel = ref.consistent_state(theta, omega)
-    m = ref.model
-    d = mujoco.MjData(m)
+    qpos, qvel = ref.state(theta, omega)
+    assert qpos.shape == (theta.size, ref.model.nq) and qvel.shape == (theta.size, ref.model.nv)
     r = engine.crankshaft.radius
-    vel = np.zeros(6)
     for k in range(theta.size):
-        d.qpos[:] = qpos[k]
-        d.qvel[:] = qvel[k]
-        mujoco.mj_forward(m, d)
-        gap = d.site_xpos[ref._site1] - d.site_xpos[ref._site2]
-        assert np.abs(gap).max() <= STATE_GAP_TOL * r
-        for s1, s2 in zip(ref._site1, ref._site2):
-            mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_SITE, int(s1), vel, 0)
-            v1 = vel[3:].copy()
-            mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_SITE, int(s2), vel, 0)
-            # relative velocity of the two pins: rounding of the file, << r |omega|
-            assert np.abs(v1 - vel[3:]).max() <= 1e-9 * r * max(abs(omega[k]), 1.0)
+        gap, vgap = ref.loop_gaps(qpos[k], qvel[k])
+        assert gap.shape == vgap.shape == (engine.n_cylinders,)
+        assert gap.max() <= STATE_GAP_TOL * r
+        # relative velocity of the two pins: rounding of the file, << r |omega|
+        assert vgap.max() <= 1e-9 * r * max(abs(omega[k]), 1.0)
+    # and the residual is not trivially zero: a wrong piston coordinate opens the loop
+    q_bad = qpos[7].copy()
+    q_bad[ref._pis_qpos[0]] += 1e-6
+    assert ref.loop_gaps(q_bad)[0][0] == pytest.approx(1e-6, rel=1e-6)
 
 
 # --------------------------------------------------------------------------- crank acceleration
@@ -253,7 +249,7 @@ def test_reactions_agree_with_mujoco_rne(stem):
     ref = _reference(stem, "soft")
     theta, omega, torque, forces = _states(engine, n=20, seed=5)
     got = ref.joint_reactions(theta, omega, torque, forces)
-    qpos, qvel = ref.consistent_state(theta, omega)
+    qpos, qvel = ref.state(theta, omega)
     m = ref.model
     d = mujoco.MjData(m)
     a = engine.arrays
