@@ -27,6 +27,12 @@ from .mechanism import (
     piston_position,
 )
 
+# the engine sections ([combustion], [intake], [fuel], [friction], [load]) register their
+# keys with the definition format on import: load them before any engine file is read
+from . import airpath, combustion  # noqa: E402,F401
+from .simulation import simulate_mechanism, simulate_mechanism_rk4  # noqa: E402
+from .phasing import firing_angles, tdc_angles  # noqa: E402
+
 __version__ = "0.1.0"
 
 __all__ = [
@@ -34,4 +40,5 @@ __all__ = [
     "engine_from_dict", "load_engine",
     "ControlAffine", "JointReactions", "Kinematics", "control_affine", "crank_acceleration",
     "effective_inertia", "joint_reactions", "kinematics", "kinetic_energy", "piston_position",
+    "simulate_mechanism", "simulate_mechanism_rk4", "firing_angles", "tdc_angles",
 ]

@@ -32,7 +32,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import math
-from functools import lru_cache
 
 import numpy as np
 
@@ -52,6 +51,7 @@ __all__ = [
 ]
 
 _CHUNK = 4096   # states per block: keeps the temporaries in cache
+_SCALARS = (float, int, np.floating, np.integer)
 
 
 # --------------------------------------------------------------------------- grouping
@@ -81,7 +81,27 @@ class _Groups:
     unit_rod_inertia: np.ndarray | None = None
 
 
-@lru_cache(maxsize=64)
+def _per_engine(build):
+    """Cache ``build(engine)`` on the engine instance itself.
+
+    An lru_cache would hash the frozen Engine (all its nested fields) on every call, which
+    costs more than the one-state dynamics; the instance dict is written directly, as
+    ``functools.cached_property`` does on frozen dataclasses.
+    """
+    key = f"_cache_{build.__name__}"
+
+    def cached(engine: Engine):
+        store = engine.__dict__
+        try:
+            return store[key]
+        except KeyError:
+            value = store[key] = build(engine)
+            return value
+    cached.__doc__ = build.__doc__
+    return cached
+
+
+@_per_engine
 def _groups(engine: Engine) -> _Groups:
     a = engine.arrays
     phase = np.mod(a.pin_phase, 2 * np.pi)
@@ -170,7 +190,7 @@ def _blocks(size: int):
 
 # --------------------------------------------------------------------------- public API
 
-@lru_cache(maxsize=64)
+@_per_engine
 def _scalar_groups(engine: Engine):
     """The group parameters as Python floats, for the one-state path of the ODE solvers."""
     g = _groups(engine)
@@ -206,7 +226,8 @@ def _acceleration_one(engine: Engine, theta: float, omega: float, tau: float, fo
         gy2 = -(1.0 - k) * r * sa
         j += mp * s1 * s1 + mr * (gx1 * gx1 + gy1 * gy1) + ir * p1 * p1
         half_dj += mp * s1 * s2 + mr * (gx1 * gx2 + gy1 * gy2) + ir * p1 * p2
-        work += s1 * sum(forces[i] for i in mem)
+        for i in mem:
+            work += s1 * forces[i]
     return (tau - work - half_dj * omega * omega) / j
 
 
@@ -230,10 +251,15 @@ def crank_acceleration(engine: Engine, theta, omega, crank_torque, piston_forces
     ndarray, shape (...)
         ``f + g_tau tau + sum_b g_b F_b``; all arguments broadcast over leading dimensions.
     """
-    if np.ndim(theta) == 0 and np.ndim(omega) == 0 and np.ndim(crank_torque) == 0 \
-            and np.ndim(piston_forces) == 1 and len(piston_forces) == engine.n_cylinders:
-        return _acceleration_one(engine, float(theta), float(omega), float(crank_torque),
-                                 [float(f) for f in piston_forces])
+    if isinstance(theta, _SCALARS) and isinstance(omega, _SCALARS) \
+            and isinstance(crank_torque, _SCALARS):
+        # one state (ODE right-hand sides): plain floats, no array machinery
+        forces = piston_forces.tolist() if isinstance(piston_forces, np.ndarray) \
+            else list(piston_forces) if isinstance(piston_forces, (list, tuple)) else None
+        if forces is not None and len(forces) == engine.n_cylinders \
+                and all(isinstance(f, _SCALARS) for f in forces):
+            return _acceleration_one(engine, float(theta), float(omega), float(crank_torque),
+                                     forces)
     shape, th, om, tau, forces = _prepare(engine, theta, omega, crank_torque, piston_forces)
     g = _groups(engine)
     fg = g.incidence.T @ forces.T                      # group force sums, (n_groups, size)

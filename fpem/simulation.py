@@ -13,6 +13,7 @@ The force law is evaluated at every stage at that stage's state.  Results are
 
 from __future__ import annotations
 
+import math
 import time as _time
 
 import numpy as np
@@ -37,7 +38,7 @@ def mechanism_rhs(engine: Engine, law: ForceLaw):
 
 
 def simulate_mechanism(engine: Engine, law: ForceLaw, theta0: float, omega0: float,
-                       t_end: float, *, t_eval=None, rtol: float = 1e-12, atol: float = 1e-12,
+                       t_end: float, *, t_eval=None, rtol: float = 1e-13, atol: float = 1e-13,
                        method: str = "DOP853", max_step: float = np.inf) -> Trajectory:
     """Integrate the reduced mechanism with an adaptive high-order method.
 
@@ -52,7 +53,9 @@ def simulate_mechanism(engine: Engine, law: ForceLaw, theta0: float, omega0: flo
     t_eval : array_like, optional
         Output times (default: 1001 evenly spaced).
     rtol, atol : float
-        solve_ivp tolerances (defaults tight enough for a 1e-9 rad reference over 1 s).
+        solve_ivp tolerances.  Measured on the I4, 1 s at 3000 rpm: 1e-12 leaves 9e-10 rad
+        against a 1e-14 run, 1e-13 about 1e-10 rad (the default, below Pinocchio's RK4
+        error at dt = 1e-5).
     method : str
         solve_ivp method.
     max_step : float
@@ -78,24 +81,33 @@ def simulate_mechanism_rk4(engine: Engine, law: ForceLaw, theta0: float, omega0:
                            t_end: float, dt: float = 1e-5, record_every: int = 1) -> Trajectory:
     """Integrate the reduced mechanism with classical RK4 at a fixed step ``dt`` (s)."""
     n = int(round(t_end / dt))
-    rhs = mechanism_rhs(engine, law)
-    x = np.array([theta0, omega0], dtype=float)
-    times, thetas, omegas = [0.0], [x[0]], [x[1]]
+    forces, torque = law.piston_forces, law.crank_torque
+
+    def acc(t, th, w):   # plain floats: the one-state path of crank_acceleration
+        return float(crank_acceleration(engine, th, w, torque(t, th, w), forces(t, th, w)))
+
+    th, w = float(theta0), float(omega0)
+    times, thetas, omegas = [0.0], [th], [w]
     start = _time.perf_counter()
     t = 0.0
+    h2, h6 = dt / 2.0, dt / 6.0
     for k in range(1, n + 1):
-        k1 = rhs(t, x)
-        k2 = rhs(t + dt / 2, x + dt / 2 * k1)
-        k3 = rhs(t + dt / 2, x + dt / 2 * k2)
-        k4 = rhs(t + dt, x + dt * k3)
-        x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        a1 = acc(t, th, w)
+        w2 = w + h2 * a1
+        a2 = acc(t + h2, th + h2 * w, w2)
+        w3 = w + h2 * a2
+        a3 = acc(t + h2, th + h2 * w2, w3)
+        w4 = w + dt * a3
+        a4 = acc(t + dt, th + dt * w3, w4)
+        th += h6 * (w + 2.0 * w2 + 2.0 * w3 + w4)
+        w += h6 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
         t = k * dt
-        if not np.all(np.isfinite(x)):
+        if not (math.isfinite(th) and math.isfinite(w)):
             raise RuntimeError(f"FPEM RK4 integration diverged at t = {t:g} s")
         if k % record_every == 0 or k == n:
             times.append(t)
-            thetas.append(x[0])
-            omegas.append(x[1])
+            thetas.append(th)
+            omegas.append(w)
     wall = _time.perf_counter() - start
     theta, omega = np.array(thetas), np.array(omegas)
     return Trajectory(time=np.array(times), theta=theta, omega=omega,
