@@ -441,3 +441,65 @@ def test_every_shipped_engine(path):
     expect = np.mod(np.degrees(fpem.phasing.firing_angles(engine)) + m.peak_pressure_angle_deg,
                     720.0)
     np.testing.assert_allclose(peaks, expect, atol=0.1)
+
+
+# --------------------------------------------------------------------------- invariants
+
+from hypothesis import given, settings, strategies as st   # noqa: E402
+
+
+@st.composite
+def timings(draw):
+    ivc = draw(st.floats(-220.0, -90.0))
+    evo = draw(st.floats(90.0, 175.0))
+    blowdown = draw(st.floats(10.0, 80.0))       # blends of >= 10 deg: no steep cells
+    ivo = draw(st.floats(evo + blowdown + 1.0, 359.0))
+    evc = draw(st.floats(ivo + 10.0, min(ivo + 80.0, 719.0 + ivc))) - 720.0
+    spark = draw(st.floats(-30.0, 50.0))
+    return {"ivc_deg": ivc, "evo_deg": evo, "blowdown_deg": blowdown, "ivo_deg": ivo,
+            "evc_deg": evc, "spark_advance_deg": spark,
+            "burn_delay_deg": draw(st.floats(5.0, 30.0)),
+            "burn_duration_deg": draw(st.floats(10.0, 50.0)),
+            "compression_ratio": draw(st.floats(6.0, 14.0)),
+            "polytropic_compression": draw(st.floats(1.2, 1.4)),
+            "polytropic_expansion": draw(st.floats(1.2, 1.4))}
+
+
+@settings(max_examples=25, deadline=None)
+@given(values=timings(), p_man=st.floats(0.2e5, 1.0e5))
+def test_random_valid_timings_give_continuous_positive_traces(i4, values, p_man):
+    """For any valid cam, spark and burn: positive, jump-free traces, misfire below fired,
+    the first law of the asymptotic cycle, and the scalar path equal to the vector path."""
+    model = C.CylinderPressureModel(with_combustion(i4, **values))
+    psi = np.linspace(-360.0, 360.0, 14401)
+    events = [values[k] for k in ("ivc_deg", "evo_deg", "ivo_deg", "evc_deg")]
+    events += [values["evo_deg"] + values["blowdown_deg"], -values["spark_advance_deg"], 0.0]
+    for fired in (True, False):
+        p = single_cylinder_trace(model, psi, p=p_man, fired=fired)
+        assert np.all(p > 0)
+        jump = np.abs(np.diff(p)) / p.max()                   # 0.05 deg cells
+        assert jump.max() < 0.02, (psi[np.argmax(jump)], jump.max())
+        for ev in events:
+            left, right = single_cylinder_trace(model, np.array([ev - 1e-7, ev + 1e-7]),
+                                                p=p_man, fired=fired)
+            assert abs(right - left) <= 1e-5 * max(left, right)
+    # up to theta_c (TDC) a misfire follows the compression polytrope, the fired trace lies
+    # on or above it; once the burn is complete the fired trace is the expansion polytrope
+    # of the hotter charge, above the misfire's.  (During a burn that starts after TDC the
+    # fired trace blends from the compression polytrope continued past TDC, which lies
+    # below the misfire's k_e expansion when k_e < k_c: Eriksson and Andersson's blend.)
+    a, m_w, total = C.wiebe_parameters(values["burn_delay_deg"], values["burn_duration_deg"])
+    soc = -values["spark_advance_deg"]
+    done = soc + total                          # x_b = 1 - exp(-a) there, a > 1
+    check = ((psi > values["ivc_deg"]) & (psi <= 0.0)) | ((psi > done) & (psi < values["evo_deg"]))
+    fired_p = single_cylinder_trace(model, psi[check], p=p_man)
+    mis_p = single_cylinder_trace(model, psi[check], p=p_man, fired=False)
+    assert a > 1.0
+    assert np.all(mis_p <= fired_p * (1 + 1e-12))
+    m = model.cycle(p_man, T_MAN)
+    balance = (m.heat_released - m.heat_rejected_compression - m.heat_rejected_expansion
+               - m.exhaust_energy)
+    np.testing.assert_allclose(balance, m.asymptote_work, rtol=1e-9)
+    theta = np.radians(psi[::400])
+    np.testing.assert_allclose(np.array([model.pressure(float(t), p_man, T_MAN) for t in theta]),
+                               model.pressure(theta, p_man, T_MAN), rtol=1e-12)
