@@ -152,6 +152,17 @@ class MujocoEngine(ReferenceEngine):
         The MJCF file; default :func:`default_mjcf_path`.  The file's equality settings
         (``solref``, ``solimp``) are kept as written.
 
+    Attributes
+    ----------
+    name : str
+        ``"mujoco-soft"`` or ``"mujoco-exact"``.
+    path : str
+    model_path : Path
+    model : mujoco.MjModel
+        As loaded; :meth:`simulate` integrates a copy with its own ``timestep``.
+    data : mujoco.MjData
+        Scratch data of the pointwise methods (overwritten by every call).
+
     Raises
     ------
     ReferenceError
