@@ -362,7 +362,8 @@ class Engine:
         if self.assumptions:
             out["assumptions"] = dict(self.assumptions)
         for name, values in self.sections.items():
-            out[name] = _thaw(values)
+            # keys left at a None default were absent from the file: leave them out again
+            out[name] = {k: _thaw(v) for k, v in values.items() if v is not None}
         return out
 
 

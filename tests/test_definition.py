@@ -275,3 +275,11 @@ def test_cli_prints_the_message_without_traceback_and_exits_2(tmp_path, capsys):
     assert err.startswith("fpem: error: ") and "rod.length" in err and str(bad) in err
     assert "Traceback" not in err
     assert not (tmp_path / "out").exists()
+
+
+def test_to_dict_round_trips_every_shipped_engine():
+    for path in ENGINE_FILES:
+        engine = fpem.load_engine(path)
+        again = fpem.engine_from_dict(engine.to_dict(), source=engine.source)
+        assert again == engine
+        assert dict(again.sections) == dict(engine.sections)
