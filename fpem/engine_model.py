@@ -906,7 +906,7 @@ class _Forcing:
 
 def simulate_engine(engine: Engine | EngineParams, inputs: EngineInputs, t_end: float, *,
                     realization: str | None = None, x0=None, step_deg: float = 2.0,
-                    segment_deg: float = 2880.0, rtol: float = 1e-8, max_sweeps: int = 40,
+                    segment_deg: float = 2880.0, rtol: float = 1e-7, max_sweeps: int = 40,
                     forces: str = "table", min_speed: float = 2.0,
                     progress: bool = False) -> EngineResult:
     """Simulate the whole engine from ``x0`` for ``t_end`` seconds.
@@ -994,7 +994,7 @@ def simulate_engine(engine: Engine | EngineParams, inputs: EngineInputs, t_end: 
     e0 = 0.5 * j0 * x0[2] ** 2
     rec = {k: [] for k in ("t", "idx", "p", "w", "m", "tau", "gas", "pres", "fired", "mao",
                            "mfo", "ti", "tp")}
-    prev_delta = None
+    prev_delta = prev_prev = None
     sweeps_total, n_seg = 0, 0
     last_report = wall0
     idx_local = np.arange(seg_n + 1)
@@ -1010,10 +1010,15 @@ def simulate_engine(engine: Engine | EngineParams, inputs: EngineInputs, t_end: 
             y_t = t0 + (theta - theta[0]) / w_g
             y_p = np.full(idx.size, p0)
             y_e = np.full(idx.size, e0) * inertia / inertia[0]
-        else:
+        elif prev_prev is None:
             y_t = t0 + prev_delta[0]
             y_p = p0 + prev_delta[1]
             y_e = e0 + prev_delta[2]
+        else:
+            # the increments of the last two segments, extrapolated linearly
+            y_t = t0 + 2.0 * prev_delta[0] - prev_prev[0]
+            y_p = p0 + 2.0 * prev_delta[1] - prev_prev[1]
+            y_e = e0 + 2.0 * prev_delta[2] - prev_prev[2]
         if np.any(y_e <= 0) or np.any(y_p <= 0):
             y_e = np.full(idx.size, e0)
             y_p = np.full(idx.size, p0)
@@ -1025,14 +1030,14 @@ def simulate_engine(engine: Engine | EngineParams, inputs: EngineInputs, t_end: 
             inv_w = 1.0 / w
             if sweep < 2:
                 # slope of the manifold equation in P_man (quasi-Newton: kept after sweep 1;
-                # the fixed point does not depend on it)
+                # the fixed point does not depend on it), and its integrating factor
                 dpp = rel_step * y_p
                 r1 = airpath.manifold_pressure_rate(thr, y_p + dpp, w, params.intake,
                                                     params.displacement)
-                slope = (r1 - r0) / dpp
-            b = slope * inv_w
+                b = (r1 - r0) / dpp * inv_w
+                phi = np.exp(_cumint(b, h))
             a = r0 * inv_w - b * y_p
-            p_new = _linear_solve(a, b, p0, h)
+            p_new = phi * (p0 + _cumint(a / phi, h))
             tau = params.crank_side_torque(inputs, y_t, w)
             gas = forcing.gas_term(seg, p_new)
             e_new = e0 + _cumint(gas + tau, h)
@@ -1083,6 +1088,7 @@ def simulate_engine(engine: Engine | EngineParams, inputs: EngineInputs, t_end: 
             rec["ti"].append(ti[keep]); rec["tp"].append(tp[keep])
         if done:
             break
+        prev_prev = prev_delta
         prev_delta = (y_t - y_t[0], y_p - y_p[0], y_e - y_e[0])
         t0, p0, e0, m0 = y_t[-1], y_p[-1], y_e[-1], y_m[-1]
         i0 += seg_n
@@ -1141,15 +1147,12 @@ def _cycle_imep(engine, params, grid, idx, t, pressure):
     rows, times = [], []
     for b in range(engine.n_cylinders):
         starts = np.nonzero(np.diff(k[:, b]) != 0)[0] + 1   # first node of each cycle
-        vals, tt = [], []
-        for s, e in zip(starts[:-1], starts[1:]):
-            vals.append((cum[e, b] - cum[s, b]) / swept[b])
-            tt.append(np.interp(phi[b] + _FOUR_PI * k[s, b], theta, t))
-        rows.append(vals)
-        times.append(tt)
-    kmax = min(len(r) for r in rows)
-    imep = np.array([r[:kmax] for r in rows]).T.reshape(kmax, engine.n_cylinders)
-    tim = np.array([r[:kmax] for r in times]).T.reshape(kmax, engine.n_cylinders)
+        s, e = starts[:-1], starts[1:]
+        rows.append((cum[e, b] - cum[s, b]) / swept[b])
+        times.append(np.interp(phi[b] + _FOUR_PI * k[s, b], theta, t))
+    kmax = min(r.size for r in rows)
+    imep = np.stack([r[:kmax] for r in rows], axis=1)
+    tim = np.stack([r[:kmax] for r in times], axis=1)
     return imep, tim
 
 
