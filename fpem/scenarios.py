@@ -295,13 +295,16 @@ def _fluctuation(engine: Engine, folder: Path, progress: bool) -> dict:
     reac = _reactions_at(r, idx)
     pos = r.piston_position[sel]
 
-    fig, axes = plt.subplots(5, 1, figsize=(8, 10), sharex=True)
+    fig, axes = plt.subplots(5, 1, figsize=(8, 11))
     axes[0].plot(x, r.speed[sel], "k-", lw=1.0)
     axes[0].set_ylabel("crank speed (rad/s)")
     axes[0].set_title("a) speed fluctuation; dashed: firing TDC, labelled by cylinder")
-    axes[1].plot(x, np.degrees(np.mod(r.crank_angle[sel], _FOUR_PI)), "k-", lw=1.0)
+    t_ms = (r.time[sel] - r.time[sel][0]) * 1e3
+    axes[1].plot(t_ms, np.degrees(np.mod(r.crank_angle[sel] - theta0, _FOUR_PI)), "k-",
+                 lw=1.0)
     axes[1].set_ylabel("crank angle mod 720 (deg CA)")
-    axes[1].set_title("b) crank angle position")
+    axes[1].set_xlabel("time after the first TDC of the window (ms)")
+    axes[1].set_title("b) crank angle position against time")
     axes[2].plot(x, reac.rod_tension[:, 0] / 1e3, "tab:blue", lw=1.0,
                  label="translational tension, rod 1")
     axes[2].plot(x, reac.rod_axial_force[:, 0] / 1e3, "tab:orange", lw=0.8, ls="--",
@@ -316,10 +319,13 @@ def _fluctuation(engine: Engine, folder: Path, progress: bool) -> dict:
         ax.set_title(f"{tag}) distance of piston pins {i + 1} and {j + 1} from the crank axis "
                      "(eq. 3.28)")
         ax.legend(loc="upper right")
-    axes[4].set_xlabel("crank angle after cylinder 1 firing TDC (deg CA)")
-    for ax in axes:
+    for ax in (axes[0], axes[2], axes[3], axes[4]):
         ax.set_xlim(0, 1440)
         ax.axvline(720, color="k", lw=1.2)
+        ax.set_xlabel("crank angle after cylinder 1 firing TDC (deg CA)")
+    axes[1].set_xlim(0, t_ms[-1])
+    axes[1].axvline(float(np.interp(theta0 + _FOUR_PI, r.crank_angle, r.time)
+                          - r.time[sel][0]) * 1e3, color="k", lw=1.2)
     fig.canvas.draw()
     _mark_firings(axes[0], r, theta0, theta1)
     fig.suptitle(f"Two cycles at {r.mean_speed(1.0):.0f} rad/s (thesis Figures 4.9, 4.10; "
