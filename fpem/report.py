@@ -330,9 +330,11 @@ def _fig_pointwise(result):
 
 def _fig_trajectories(result):
     import matplotlib.pyplot as plt
-    rows = [(k, t) for k, t in (("zero_input", "1 s at 3000 rpm, no input"),
-                                ("gas_force", "driven by the synthetic gas force"))
-            if result.plots.get(k)]
+    sz = result.sizes
+    rows = [(k, t) for k, t in (
+        ("zero_input", f"{sz.zero_input_duration:g} s from 3000 rpm, no input"),
+        ("gas_force", f"{sz.gas_duration:g} s from 3000 rpm, synthetic gas force and load"))
+        if result.plots.get(k)]
     if not rows:
         return None
     fig, axes = plt.subplots(len(rows), 2, figsize=(11, 3.3 * len(rows)), squeeze=False)
@@ -344,9 +346,12 @@ def _fig_trajectories(result):
         for name, tr in d["references"].items():
             ax_w.plot(tr.time, tr.omega * 60 / (2 * np.pi), color=COLOURS.get(name),
                       lw=0.9, ls="--", label=name)
+        shown = min(float(fp.time[-1]), 0.1)
+        ax_w.set_xlim(0.0, shown)
         ax_w.set_xlabel("time (s)")
         ax_w.set_ylabel("crank speed (rpm)")
-        ax_w.set_title(title, fontsize=9, loc="left")
+        ax_w.set_title(title + (f" (first {shown:g} s)" if shown < fp.time[-1] else ""),
+                       fontsize=9, loc="left")
         ax_w.legend(fontsize=7, loc="best")
         ax_w.grid(alpha=0.3)
         tolerances = {}
@@ -485,7 +490,7 @@ body{font-family:-apple-system,Segoe UI,Helvetica,Arial,sans-serif;max-width:110
 margin:2em auto;padding:0 1em;color:#222;line-height:1.45}
 h1{font-size:1.6em;margin-bottom:.2em}h2{margin-top:1.6em;border-bottom:1px solid #ddd}
 .banner{padding:.7em 1em;border-radius:6px;font-size:1.15em;margin:1em 0}
-.pass{background:#e3f4e1;border:1px solid #8cc084}.fail{background:#fbe3e3;border:1px solid #d98c8c}
+.banner.pass{background:#e3f4e1;border:1px solid #8cc084}.banner.fail{background:#fbe3e3;border:1px solid #d98c8c}
 table{border-collapse:collapse;width:100%;font-size:.85em;margin:.6em 0}
 th,td{border:1px solid #ddd;padding:.3em .5em;vertical-align:top}
 th{background:#f4f4f4;text-align:left}td.num{text-align:right;font-family:monospace;white-space:nowrap}
@@ -578,7 +583,7 @@ def html_report(result, figs: list[tuple[str, str, bytes]] | None = None) -> str
     if result.render_png:
         b64 = base64.b64encode(result.render_png).decode()
         parts.append("<figure><img alt='MuJoCo rendering of the engine' "
-                     f"src='data:image/png;base64,{b64}' style='max-width:480px'>"
+                     f"src='data:image/png;base64,{b64}' style='max-width:400px'>"
                      "<figcaption>The engine as MuJoCo builds it from the generated MJCF "
                      "(crank webs, pins, rods, pistons in their liners).</figcaption></figure>")
     else:

@@ -912,6 +912,7 @@ class _Run:
         except Exception as exc:  # noqa: BLE001
             self.add(_failed("engine-cross-validation", "fpem.engine_model", "-",
                              "whole-engine checks are required", exc), t0)
+            self.log(f"  engine-cross-validation raised {type(exc).__name__}: {exc}")
             return
         for c in checks:
             self.add(c, t0)
