@@ -115,7 +115,17 @@ _TWO_PI = 2.0 * math.pi
 
 
 class EngineStallError(RuntimeError):
-    """The crank speed fell to (nearly) zero: the engine stalled."""
+    """The crank speed fell to (nearly) zero: the engine stalled.
+
+    Attributes
+    ----------
+    time : float
+        Time of the first node below the speed limit, s.
+    """
+
+    def __init__(self, message: str, time: float = math.nan):
+        super().__init__(message)
+        self.time = float(time)
 
 
 # --------------------------------------------------------------------------- inputs
@@ -601,10 +611,19 @@ def steady_state(params: EngineParams, inputs: EngineInputs, throttle_deg: float
         f = lambda p: float(airpath.throttle_mass_flow(throttle_deg, p, params.intake)
                             - airpath.port_mass_flow(p, omega, params.intake,
                                                      params.displacement))
-        return brentq(f, 1e-3 * p_amb, p_amb, xtol=1e-10, rtol=1e-14)
+        # above ambient the throttle passes only the idle air (no reverse flow), so the
+        # balance may lie above P_amb at low speed: widen the bracket up to 8 P_amb
+        top = p_amb
+        while f(top) > 0.0:
+            top *= 2.0
+            if top > 8.0 * p_amb:
+                return math.nan
+        return brentq(f, 1e-3 * p_amb, top, xtol=1e-10, rtol=1e-14)
 
     def balance(omega):
         p = p_of(omega)
+        if not math.isfinite(p):
+            return math.nan
         ti, tp = params.indicated_torques(inputs, p, fired)
         return float(ti - tp + params.crank_side_torque(inputs, 0.0, omega))
 
@@ -612,13 +631,14 @@ def steady_state(params: EngineParams, inputs: EngineInputs, throttle_deg: float
     hi = params.intake.max_speed if hi is None else hi
     grid = np.linspace(lo, hi, 64)
     vals = np.array([balance(w) for w in grid])
-    change = np.nonzero(np.sign(vals[:-1]) != np.sign(vals[1:]))[0]
     # the stable equilibrium: net torque falls through zero as speed rises
-    stable = [k for k in change if vals[k] > 0 > vals[k + 1]]
+    stable = [k for k in range(grid.size - 1) if vals[k] > 0 > vals[k + 1]]
     if not stable:
+        ok = vals[np.isfinite(vals)]
+        span = f"net torque {ok.min():.3g}..{ok.max():.3g} N m" if ok.size else \
+            "no manifold balance"
         raise ValueError(f"throttle_deg: no running equilibrium at {throttle_deg:g} deg between "
-                         f"{lo:g} and {hi:g} rad/s (net torque {vals.min():.3g}.."
-                         f"{vals.max():.3g} N m)")
+                         f"{lo:g} and {hi:g} rad/s ({span})")
     k = stable[0]
     omega = brentq(balance, grid[k], grid[k + 1], xtol=1e-12, rtol=1e-14)
     p = p_of(omega)
@@ -1041,10 +1061,15 @@ def simulate_engine(engine: Engine | EngineParams, inputs: EngineInputs, t_end: 
             tau = params.crank_side_torque(inputs, y_t, w)
             gas = forcing.gas_term(seg, p_new)
             e_new = e0 + _cumint(gas + tau, h)
-            if np.any(e_new <= 0.5 * inertia * min_speed ** 2):
-                k = int(np.argmax(e_new <= 0.5 * inertia * min_speed ** 2))
-                raise EngineStallError(f"the engine stalled: speed below {min_speed} rad/s at "
-                                       f"t = {y_t[k]:.4f} s, theta = {theta[k]:.2f} rad")
+            e_min = 0.5 * inertia * min_speed ** 2
+            low = e_new <= e_min
+            if np.any(low):
+                k = int(np.argmax(low))
+                if y_t[k] <= t_end:
+                    raise EngineStallError(f"the engine stalled: speed below {min_speed} rad/s "
+                                           f"at t = {y_t[k]:.4f} s, theta = {theta[k]:.2f} rad",
+                                           time=float(y_t[k]))
+                e_new = np.maximum(e_new, e_min)       # past t_end: discarded below
             w_new = np.sqrt(2.0 * e_new / inertia)
             t_new = t0 + _cumint(1.0 / w_new, h)
             err = max(float(np.max(np.abs(w_new - w) / w_new)),
@@ -1295,13 +1320,18 @@ class PressureForceLaw:
 
 def simulate_law(engine: Engine, law, theta0: float, omega0: float, t_end: float, *,
                  step_deg: float = 0.25, segment_deg: float = 720.0, rtol: float = 1e-12,
-                 max_sweeps: int = 60) -> Trajectory:
+                 max_sweeps: int = 60, min_speed: float = 2.0) -> Trajectory:
     """The FPEM mechanism driven by a force law, with the crank-angle integrator.
 
     The same scheme as :func:`simulate_engine` with the states ``[t, E]`` only:
     ``dE/dtheta = tau(t, theta, omega) - sum_b F_b(t, theta, omega) s_b'(theta)``.  The law
     must accept arrays (``PressureForceLaw`` does).  Returns a
     :class:`fpem.trajectory.Trajectory` at the grid nodes (``loop_gap`` 0).
+
+    Raises
+    ------
+    EngineStallError
+        The speed fell below ``min_speed`` (its ``time`` says when).
     """
     wall0 = _time.perf_counter()
     grid = _Grid(engine, theta0, step_deg)
@@ -1327,8 +1357,14 @@ def simulate_law(engine: Engine, law, theta0: float, omega0: float, t_end: float
             f = np.asarray(law.piston_forces(y_t, theta, w), dtype=float)
             tau = np.asarray(law.crank_torque(y_t, theta, w), dtype=float)
             e_new = e0 + _cumint(tau - (f * s1).sum(1), h)
-            if np.any(e_new <= 0):
-                raise EngineStallError(f"the mechanism stopped near t = {y_t[-1]:.4f} s")
+            e_min = 0.5 * inertia * min_speed ** 2
+            low = e_new <= e_min
+            if np.any(low):
+                k = int(np.argmax(low))
+                if y_t[k] <= t_end:
+                    raise EngineStallError(f"the mechanism stalled: speed below {min_speed} "
+                                           f"rad/s near t = {y_t[k]:.4f} s", time=float(y_t[k]))
+                e_new = np.maximum(e_new, e_min)       # past t_end: discarded below
             w_new = np.sqrt(2.0 * e_new / inertia)
             t_new = t0 + _cumint(1.0 / w_new, h)
             err = max(float(np.max(np.abs(w_new - w) / w_new)),
@@ -1441,7 +1477,11 @@ def engine_cross_validation(engine: Engine, references, *, cycles: int = 10,
 
     from .checks import CheckResult
 
+    if not cycles > misfire[1] + 1:
+        raise ValueError(f"cycles: {cycles} runs would not reach the misfire in cycle "
+                         f"{misfire[1]} and the cycle after it")
     params = EngineParams.from_engine(engine, "b")
+    MisfirePattern.single(*misfire).check(engine)
     results = []
     for label, target in speeds:
         base = EngineInputs(throttle=0.0)
@@ -1454,9 +1494,21 @@ def engine_cross_validation(engine: Engine, references, *, cycles: int = 10,
                               ("misfire", MisfirePattern.single(*misfire))):
             inputs = EngineInputs(throttle=thr, misfire=pattern)
             law = PressureForceLaw(params, inputs, ss.manifold_pressure)
-            fine = simulate_law(engine, law, 0.0, ss.speed, t_end + 0.01,
-                                step_deg=fpem_step_deg)
-            coarse = simulate_law(engine, law, 0.0, ss.speed, t_end + 0.01,
+            steps_case, stall_note = n_steps, ""
+            try:
+                fine = simulate_law(engine, law, 0.0, ss.speed, t_end + 0.01,
+                                    step_deg=fpem_step_deg)
+            except EngineStallError as exc:
+                # e.g. a single cylinder with a light flywheel after a missed burn: compare
+                # up to 80 % of the time to the stall (while the speed is well above zero)
+                steps_case = int(0.8 * exc.time / dt)
+                if steps_case < n_short + 1:
+                    raise
+                stall_note = (f"; the engine stalls at t = {exc.time:.3f} s, compared up to "
+                              f"{steps_case * dt:.3f} s")
+                fine = simulate_law(engine, law, 0.0, ss.speed, 0.9 * exc.time,
+                                    step_deg=fpem_step_deg)
+            coarse = simulate_law(engine, law, 0.0, ss.speed, fine.time[-1],
                                   step_deg=2 * fpem_step_deg)
             e_fpem = float(np.max(np.abs(
                 np.interp(coarse.theta, fine.theta, fine.omega) - coarse.omega)))
@@ -1464,9 +1516,9 @@ def engine_cross_validation(engine: Engine, references, *, cycles: int = 10,
                 name = f"engine-{label}-{case}"
                 if progress:
                     print(f"  {name} vs {ref.name}: {cycles} cycles at {ss.speed:.1f} rad/s, "
-                          f"dt = {dt:g} s ({n_steps} steps)", file=sys.stderr, flush=True)
+                          f"dt = {dt:g} s ({steps_case} steps)", file=sys.stderr, flush=True)
                 wall = _time.perf_counter()
-                tr = ref.simulate(law, 0.0, ss.speed, t_end, dt=dt)
+                tr = ref.simulate(law, 0.0, ss.speed, steps_case * dt, dt=dt)
                 wall = _time.perf_counter() - wall
                 half = ref.simulate(law, 0.0, ss.speed, n_short * dt, dt=dt / 2)
                 # half-step run sampled at the full steps (every second sample)
@@ -1498,8 +1550,8 @@ def engine_cross_validation(engine: Engine, references, *, cycles: int = 10,
                             f"P_man held at {ss.manifold_pressure / 1e3:.2f} kPa), "
                             f"{'single misfire of cylinder %d in cycle %d' % misfire if case == 'misfire' else 'all cylinders firing'}; "
                             f"speed range {span:.2f} rad/s; max time error at equal angle "
-                            f"{err_t:.2e} s"),
-                    extra=dict(dt=dt, steps=n_steps, cycles=cycles, throttle_deg=thr,
+                            f"{err_t:.2e} s{stall_note}"),
+                    extra=dict(dt=dt, steps=steps_case, cycles=cycles, throttle_deg=thr,
                                manifold_pressure=ss.manifold_pressure, mean_speed=mean,
                                speed_range=span, e_fpem=e_fpem, e_ref=e_ref, floor=floor,
                                max_time_error=err_t, reference_wall_time=wall,

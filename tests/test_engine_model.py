@@ -248,3 +248,32 @@ def test_pressure_force_law(params, throttles):
                                atol=1e-9)
     assert law.crank_torque(0.0, 1.0, 120.0) == pytest.approx(
         float(params.crank_side_torque(inp, 0.0, 120.0)), rel=1e-12)
+
+
+def test_stall_is_reported(params):
+    """A single cylinder with its light flywheel stalls after one missed burn at idle (a
+    tight solve_ivp run of the same rhs goes through zero speed as well)."""
+    eng = fpem.load_engine(ROOT / "models" / "engines" / "single_offset.toml")
+    p = em.EngineParams.from_engine(eng)
+    thr = em.throttle_for_speed(p, em.EngineInputs(throttle=0.0), 75.0)
+    inp = em.EngineInputs(throttle=thr, misfire=em.MisfirePattern.single(1, 3))
+    with pytest.raises(em.EngineStallError) as info:
+        em.simulate_engine(p, inp, 1.0)
+    assert 0.3 < info.value.time < 1.0
+    # the healthy engine runs
+    assert em.simulate_engine(p, em.EngineInputs(throttle=thr), 0.5).speed.min() > 20.0
+
+
+def test_engine_cross_validation_short(params):
+    """Two cycles at 150 rad/s against Pinocchio, healthy and with a misfire in cycle 0."""
+    from reference_sims import PinocchioEngine
+    eng = params.engine
+    with pytest.raises(ValueError, match="cycles"):
+        em.engine_cross_validation(eng, [], cycles=3, misfire=(1, 3))
+    res = em.engine_cross_validation(eng, [PinocchioEngine(eng)], cycles=2,
+                                     speeds=(("150", 150.0),), misfire=(1, 0), progress=False)
+    assert [r.name for r in res] == ["engine-150-healthy", "engine-150-misfire"]
+    for r in res:
+        assert r.passed and r.unit == "rad/s" and r.reference == "pinocchio-urdf"
+        assert r.max_abs_error < 1e-4 and "RK4" in r.tolerance_reason
+    assert res[1].extra["speed_range"] > res[0].extra["speed_range"]
