@@ -73,7 +73,7 @@ import sys
 import time as _time
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import Any, Callable, Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -837,7 +837,6 @@ class _Forcing:
     def __init__(self, params: EngineParams, inputs: EngineInputs, grid: _Grid,
                  mode: str = "table"):
         self.params, self.inputs, self.grid = params, inputs, grid
-        eng = params.engine
         self.healthy = inputs.misfire.is_healthy
         real = params.realization
         self.direct = False

@@ -581,9 +581,11 @@ def run_scenario(name: str, engine: Engine | str | Path | None = None,
         engine = load_engine(engine)
     out = Path(out_dir) if out_dir is not None else default_out_dir(name)
     scenario = SCENARIOS[name]
+    missing = [d for d in [out.parent, *out.parent.parents] if not d.exists()]
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
     wall = _time.perf_counter()
+    ok = False
     try:
         summary = scenario.run(engine, tmp, progress)
         summary = dict(scenario=name, title=scenario.title, thesis_figures=scenario.figures,
@@ -599,9 +601,16 @@ def run_scenario(name: str, engine: Engine | str | Path | None = None,
             shutil.rmtree(old, ignore_errors=True)
         else:
             tmp.rename(out)
+        ok = True
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
+        if not ok:
+            for d in missing:                   # folders this call created, innermost first
+                try:
+                    d.rmdir()
+                except OSError:
+                    break
     return summary
 
 

@@ -49,7 +49,7 @@ def test_engine_that_cannot_reach_the_speeds_writes_nothing(tmp_path, capsys):
     bad = tmp_path / "small_throttle.toml"
     bad.write_text(text.replace("throttle_max_deg = 90.0", "throttle_max_deg = 3.0"),
                    encoding="utf-8")
-    out = tmp_path / "out"
+    out = tmp_path / "reports" / "simulate" / "out"
     assert cli.main(["simulate", "--scenario", "misfire-single", "--engine", str(bad),
                      "--out", str(out)]) == 2
     err = capsys.readouterr().err
