@@ -42,6 +42,8 @@ __all__ = [
 #: Colours of the references in every figure.
 COLOURS = {"fpem": "#222222", "pinocchio-urdf": "#1f77b4", "pinocchio-mjcf": "#17becf",
            "mujoco-soft": "#d62728", "mujoco-exact": "#ff7f0e"}
+#: References drawn in the rod-force figure (one per simulator family) and their markers.
+ROD_FORCE_MARKERS = {"pinocchio-urdf": "o", "mujoco-soft": "s"}
 
 INTRO = """\
 The FPEM reduces the crank-rod-piston mechanism to one ODE in the crank angle, solved in
@@ -122,6 +124,16 @@ def _ratio(c: CheckResult) -> float:
     if c.tolerance == 0:
         return 0.0 if c.max_abs_error == 0 else math.inf
     return c.max_abs_error / c.tolerance
+
+
+def _short(text: str, limit: int = 320) -> str:
+    """The first ``limit`` characters of a diagnosis, cut at a clause end."""
+    text = " ".join(text.split())
+    if len(text) <= limit:
+        return text
+    cut = text.rfind("; ", 0, limit)
+    cut = cut + 1 if cut > limit // 3 else limit
+    return text[:cut].rstrip() + " … (full diagnosis in report.html and metrics.json)"
 
 
 def _reasons(checks: Iterable[CheckResult]) -> dict[str, int]:
@@ -274,7 +286,7 @@ def markdown_report(result) -> str:
                   "| Expression | Verdict | Max rel. error | Diagnosis |",
                   "|---|:---:|---:|---|"]
         for row in result.published:
-            diag = str(row.get("diagnosis", "")).replace("|", "\\|").replace("\n", " ")
+            diag = _short(str(row.get("diagnosis", ""))).replace("|", "\\|")
             lines.append(f"| {row.get('name')} | {row.get('verdict')} | "
                          f"{_fmt(row.get('max_rel_error'))} | {diag} |")
     else:
@@ -422,24 +434,24 @@ def _fig_rod_forces(result):
             ax.plot(deg, d[key][:, i], color=cmap(i),
                     lw=1.3, label=f"cyl {i + 1}")
         for name, rr in d["references"].items():
-            if key in rr:
+            if key in rr and name in ROD_FORCE_MARKERS:
                 vals = np.asarray(rr[key])
                 for i in range(n):
-                    ax.plot(np.degrees(rr["theta"]), vals[:, i], "o", mfc="none", ms=4,
-                            color=COLOURS.get(name),
+                    ax.plot(np.degrees(rr["theta"]), vals[:, i], ROD_FORCE_MARKERS[name],
+                            mfc="none", ms=4, color=COLOURS.get(name),
                             label=name if i == 0 else None)
         if key == "piston_pin_axial":
             for i in range(n):
                 ax.plot(deg, d["rod_axial_force"][:, i], color=cmap(i), lw=0.8, ls=":",
                         label="rod axial force (FPEM)" if i == 0 else None)
-            ax.legend(fontsize=7, loc="upper right")
+            ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
         ax.set_ylabel(label, fontsize=8)
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7, ncol=min(n + 2, 6), loc="upper right")
+    axes[0].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
     axes[-1].set_xlabel("crank angle θ (deg CA), 3000 rpm, synthetic gas force")
     axes[-1].set_xticks(np.arange(0, 721, 90))
     axes[-1].set_xlim(0, 720)
-    fig.suptitle("Rod forces against crank angle (lines: FPEM; circles: references)",
+    fig.suptitle("Rod forces against crank angle (lines: FPEM; markers: references)",
                  fontsize=11)
     fig.tight_layout()
     return _png(fig)
@@ -467,7 +479,7 @@ def figures(result) -> list[tuple[str, str, bytes]]:
          "inline four."),
         (_fig_rod_forces, "Rod forces against crank angle",
          "FPEM joint reactions over a 720 deg cycle at 3000 rpm with the synthetic gas "
-         "force; circles are the references at every 10 deg.  The thesis's 'translational "
+         "force; markers are the references at every 10 deg (circles Pinocchio, squares MuJoCo soft).  The thesis's 'translational "
          "tension' is the magnitude of the net force on the rod (m_rod |a_CoM|), not the "
          "load the rod carries: that is the rod axial force (dotted, > 0 in compression), "
          "close to the piston-pin force along the cylinder axis."),
@@ -612,10 +624,15 @@ def html_report(result, figs: list[tuple[str, str, bytes]] | None = None) -> str
                      "<th>Diagnosis</th></tr>")
         for row in result.published:
             v = "pass" if row.get("verdict") == "agrees" else "info"
+            diag = str(row.get("diagnosis"))
+            short = _short(diag)
+            cell = html.escape(diag) if short == diag else (
+                f"<details><summary>{html.escape(short)}</summary>{html.escape(diag)}"
+                "</details>")
             parts.append(f"<tr><td>{html.escape(str(row.get('name')))}</td>"
                          f"<td><span class='{v}'>{html.escape(str(row.get('verdict')))}</span>"
                          f"</td><td class='num'>{_fmt(row.get('max_rel_error'))}</td>"
-                         f"<td class='reason'>{html.escape(str(row.get('diagnosis')))}</td></tr>")
+                         f"<td class='reason'>{cell}</td></tr>")
         parts.append("</table>")
     else:
         parts.append(f"<p>None: {html.escape(result.published_note or 'none')}.</p>")
