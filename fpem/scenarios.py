@@ -378,9 +378,9 @@ def _design_variation(engine: Engine, folder: Path, progress: bool) -> dict:
     axes[0].plot(r1.time, r1.speed, "tab:red", lw=0.6, label=lab1)
     axes[0].set_xlabel("time (s)")
     axes[0].set_ylabel("crank speed (rad/s)")
-    axes[0].legend(loc="lower right")
+    axes[0].legend(loc="upper left")
     axes[0].set_title("Same throttle input (square wave), speed profiles")
-    t_zoom = 3.5
+    t_zoom = 7.5
     for r, style, lab in ((r0, "k-", "baseline"), (r1, "tab:red", "changed")):
         th0 = float(np.interp(t_zoom, r.time, r.crank_angle))
         th0 = r.firing_angles[0] + _FOUR_PI * math.ceil((th0 - r.firing_angles[0]) / _FOUR_PI)
