@@ -215,8 +215,9 @@ def _three_panel(plt, runs, title, path, zoom=None):
     axes[2].set_xlabel("time (s)")
     axes[2].axhspan(IDLE_SPEED, HIGH_SPEED, color="tab:green", alpha=0.06,
                     label="thesis range 75-150 rad/s")
-    for ax in axes:
-        ax.legend(loc="upper right")
+    axes[2].legend(loc="center right", framealpha=0.9)
+    if len(runs) > 1:
+        axes[0].legend(loc="upper right")
     fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path)
