@@ -415,6 +415,7 @@ def gas_force_law(engine: Engine, step_deg: float = 0.01) -> TabulatedGasForce:
                                 * _piston_ratio(engine, th)).sum(axis=-1)))
     law.torque = -indicated
     law.indicated_torque = indicated
+    law.pulse_width = float(analytic.width)
     return law
 
 
@@ -790,9 +791,9 @@ class _Run:
                 travel = float(fp.theta[-1] - fp.theta[0])
                 gap = float(np.max(np.abs(tr.loop_gap))) if len(tr.loop_gap) else 0.0
                 # speed tolerance: Bernstein's bound |e'| <= Omega max|e| for an error
-                # band-limited to the engine's excitation (harmonics up to the firing
-                # order times the gas-pulse bandwidth), taken as 2 pi / (pulse width).
-                om_band = 2 * np.pi / np.radians(20.0) * omega_max
+                # band-limited to the excitation; the narrowest feature is the gas pulse
+                # (Gaussian of width w in crank angle), so Omega = omega_max 2 pi / w.
+                om_band = 2 * np.pi / law.pulse_width * omega_max
                 om_tol = spec.theta_abs * om_band
                 return [
                     CheckResult.from_errors(
@@ -811,7 +812,8 @@ class _Run:
                         tolerance_reason=(
                             "from the crank-angle tolerance: an error band-limited to "
                             "Omega has |e'| <= Omega max|e| (Bernstein); Omega = "
-                            f"omega_max x 360/20 (the 20 deg gas pulse) = {om_band:.0f} rad/s"),
+                            f"omega_max x 2 pi / (gas-pulse width "
+                            f"{np.degrees(law.pulse_width):.0f} deg) = {om_band:.0f} rad/s"),
                         detail=f"max |omega_ref - omega_fpem|, same RK4 steps; {setting}"),
                     CheckResult.from_errors(
                         "loop-gap-gas-force", spec.name, gap, engine.crankshaft.radius,
@@ -1077,11 +1079,14 @@ def run_validation(paths: list[Path], out_dir: Path, sizes: Sizes | None = None,
                     rows.append(_worker(str(p), str(tmp / p.stem), sizes))
             else:
                 import multiprocessing as mp
+                # heaviest first (whole-engine runs, then more cylinders) for a balanced pool
+                order = sorted(range(len(paths)), key=lambda i: (
+                    -bool(engines[i].sections.get("combustion")), -engines[i].n_cylinders))
                 with ProcessPoolExecutor(max_workers=jobs,
                                          mp_context=mp.get_context("spawn")) as pool:
-                    futs = [pool.submit(_worker, str(p), str(tmp / p.stem), sizes)
-                            for p in paths]
-                    rows = [f.result() for f in futs]
+                    futs = {i: pool.submit(_worker, str(paths[i]), str(tmp / paths[i].stem),
+                                           sizes) for i in order}
+                    rows = [futs[i].result() for i in range(len(paths))]
             wall = time.perf_counter() - t0
             report.write_summary(rows, tmp, wall_time_s=wall, jobs=jobs)
             passed = all(r["passed"] for r in rows)

@@ -194,3 +194,23 @@ def test_invalid_engine_file_exits_2(tmp_path):
     out = tmp_path / "out"
     assert cli_main(["validate", "--engine", str(bad), "--out", str(out)]) == 2
     assert not out.exists()
+
+
+def test_several_engines_give_one_folder_each_and_a_summary(tmp_path):
+    paths = [SMALL, ENGINES_DIR / "thesis_lumped.toml"]
+    sizes = validation.Sizes(n_states=100, n_reaction_states=10, zero_input_duration=0.01,
+                             gas_duration=0.01, render=False, whole_engine=False)
+    out = tmp_path / "all"
+    assert validation.run_cli(paths, out, sizes=sizes, jobs=1) == 0
+    assert sorted(p.name for p in out.iterdir()) == sorted(
+        list(FILES) + ["single_offset", "thesis_lumped"])
+    for stem in ("single_offset", "thesis_lumped"):
+        assert sorted(p.name for p in (out / stem).iterdir()) == sorted(FILES)
+    m = _metrics(out)
+    assert m["passed"] is True
+    assert [e["engine"] for e in m["engines"]] == ["single-offset", "thesis-lumped"]
+    assert all(CHECK_KEYS <= set(c) for e in m["engines"] for c in e["checks"])
+    root = ET.parse(out / "junit.xml").getroot()
+    assert len(root.findall("testsuite")) == 2
+    md = (out / "report.md").read_text(encoding="utf-8")
+    assert "single_offset/report.md" in md and "**PASS**" in md
