@@ -966,11 +966,22 @@ def export(engine: Engine, fmt: str = "text", simplify: bool | None = None) -> s
     special = lambda e: d._specialise(e).xreplace(subs)
     chapter = g.layout.thesis_chapter
     lines: list[str] = []
-    out = lines.append
+
+    def prose(text):
+        """Plain words, escaped for LaTeX text mode when needed."""
+        if not latex:
+            return text
+        for char, escaped in (("\\", r"\textbackslash{}"), ("_", r"\_"), ("^", r"\^{}"),
+                              ("&", r"\&"), ("%", r"\%"), ("#", r"\#")):
+            text = text.replace(char, escaped)
+        return text
+
+    def out(text):
+        lines.append(text)
 
     def heading(text):
         if latex:
-            out(f"\\subsection*{{{text}}}")
+            out(f"\\subsection*{{{prose(text)}}}")
         else:
             out("")
             out(text)
@@ -980,7 +991,7 @@ def export(engine: Engine, fmt: str = "text", simplify: bool | None = None) -> s
         """rows: (lhs, rhs, tag)"""
         if latex:
             out("\\begin{align*}")
-            body = [f"{lhs} &= {rhs} && \\text{{{tag}}}" if tag else f"{lhs} &= {rhs}"
+            body = [f"{lhs} &= {rhs} && \\text{{{prose(tag)}}}" if tag else f"{lhs} &= {rhs}"
                     for lhs, rhs, tag in rows]
             out(" \\\\\n".join(body))
             out("\\end{align*}")
@@ -993,18 +1004,19 @@ def export(engine: Engine, fmt: str = "text", simplify: bool | None = None) -> s
              None: "a generalisation of chapters 3 and 4 (equation numbers marked cf.)"}[chapter]
     title = f"FPEM symbolic derivation: {engine.name} ({engine.title})"
     if latex:
-        out(f"\\section*{{{title}}}")
+        out(f"\\section*{{{prose(title)}}}")
     else:
         out(title)
         out("=" * len(title))
-    out(f"{engine.n_cylinders} cylinder(s); crank centre of mass "
+    out(prose(f"{engine.n_cylinders} cylinder(s); crank centre of mass "
         f"{'off' if g.layout.crank_moves else 'on'} the axis: "
         f"{g.layout.n_coordinates} generalized coordinates, {g.layout.n_constraints} "
-        f"constraints, one degree of freedom. Thesis counterpart: {where}.")
+        f"constraints, one degree of freedom. Thesis counterpart: {where}."))
     out("")
-    out("Sign convention: thesis eq. 3.1/4.1, d/dt dT/dq' - dT/dq + sum_j lambda_j dphi_j/dq "
-        "= e_q. The thesis's piston force f_in acts along +x_s (toward the head); fpem's "
-        "F_b > 0 pushes the piston toward the crank, so f_in,b = -F_b and g_b multiplies F_b.")
+    out(prose("Sign convention: thesis eq. 3.1/4.1, d/dt dT/dq' - dT/dq + sum_j lambda_j "
+              "dphi_j/dq = e_q. The thesis's piston force f_in acts along +x_s (toward the "
+              "head); fpem's F_b > 0 pushes the piston toward the crank, so f_in,b = -F_b "
+              "and g_b multiplies F_b."))
 
     heading("Parameters")
     described = _describe_parameters(g)
@@ -1012,24 +1024,27 @@ def export(engine: Engine, fmt: str = "text", simplify: bool | None = None) -> s
     for sym, value in d.parameters.items():
         desc, unit = described[sym]
         shown = subs.get(sym)
-        note = f" (written as {show(shown)})" if shown is not None and shown != sym else ""
-        if sym in d.phases:
-            value_text = show(d.phases[sym])
+        written = shown is not None and shown != sym
+        if latex:
+            note = f" (written as ${show(shown)}$)" if written else ""
+            value_text = (f"${show(d.phases[sym])}$" if sym in d.phases
+                          else f"${value:.6g}$ {prose(unit)}")
+            rows.append((f"${show(sym)}$", value_text, prose(desc) + note))
         else:
-            value_text = f"{value:.6g} {unit}"
-        rows.append((show(sym), value_text, desc + note))
+            note = f" (written as {show(shown)})" if written else ""
+            value_text = show(d.phases[sym]) if sym in d.phases else f"{value:.6g} {unit}"
+            rows.append((show(sym), value_text, desc + note))
     if latex:
         out("\\begin{tabular}{lll}")
         for a, b, c in rows:
-            out(f"${a}$ & ${b}$ & {c} \\\\".replace(" kg m^2$", "$ kg m$^2$")
-                .replace(" rad$", "$ rad").replace(" m$", "$ m").replace(" kg$", "$ kg"))
+            out(f"{a} & {b} & {c} \\\\")
         out("\\end{tabular}")
     else:
         for a, b, c in rows:
             out(f"  {a:<8} = {b:<16} {c}")
     if notes:
         out("")
-        out("Written in the thesis's form: " + "; ".join(notes) + ".")
+        out(prose("Written in the thesis's form: " + "; ".join(notes) + "."))
 
     heading("Generalized coordinates and efforts (Table 3.1/3.2, 4.1/4.2)")
     rows = []
@@ -1065,7 +1080,7 @@ def export(engine: Engine, fmt: str = "text", simplify: bool | None = None) -> s
     equation_block(rows)
     out("")
     order = ", ".join(f"{vsprint(s.unknown)} from eq. {s.label}" for s in g.steps)
-    out(f"Elimination order (each equation solved for its one unknown): {order}.")
+    out(prose(f"Elimination order (each equation solved for its one unknown): {order}."))
 
     heading("Reduced dynamics (eqs. 3.16, 4.17)")
     form = reduced_form(engine, simplify)
@@ -1086,8 +1101,8 @@ def export(engine: Engine, fmt: str = "text", simplify: bool | None = None) -> s
     equation_block(rows)
     if form.subexpressions:
         out("")
-        out("where" if not latex else "where")
+        out("where")
         equation_block([(show(sym), show(expr), "") for sym, expr in form.subexpressions])
     out("")
-    out(f"Derivation time for this layout: {g.seconds:.2f} s (cached per layout).")
+    out(prose(f"Derivation time for this layout: {g.seconds:.2f} s (cached per layout)."))
     return "\n".join(lines) + "\n"
