@@ -45,7 +45,7 @@ import time
 from dataclasses import dataclass, field
 from fractions import Fraction
 from functools import cached_property, lru_cache
-from typing import Callable, Sequence
+from typing import Callable
 
 import numpy as np
 import sympy as sp
@@ -251,6 +251,10 @@ class GenericDerivation:
         Gain of each ``F_b`` (1/(kg m)), CONVENTIONS sign (``F_b > 0`` toward the crank).
     parameters : tuple of sympy.Symbol
         Argument order of the lambdified functions after the state and inputs.
+    forces : tuple of sympy.Symbol
+        ``F_1 ... F_N``, N, > 0 toward the crank.
+    cylinders : tuple
+        The symbols of each cylinder (parameters, coordinates, force).
     seconds : float
         Wall time the derivation took, s.
     """
@@ -367,7 +371,8 @@ def derive_layout(layout: Layout) -> GenericDerivation:
     for c in cyl:
         x, y, phi = c.rod_x(t), c.rod_y(t), c.rod_angle(t)
         coords += [(x, f"rod {c.index} centre of mass, along cylinder {c.index}'s axis", sp.S.Zero),
-                   (y, f"rod {c.index} centre of mass, across cylinder {c.index}'s axis", sp.S.Zero),
+                   (y, f"rod {c.index} centre of mass, across cylinder {c.index}'s axis",
+                    sp.S.Zero),
                    (phi, f"rod {c.index} angle from cylinder {c.index}'s axis", sp.S.Zero)]
         labels += [rod_label(k, c.index) for k in range(3)]
         kinetic += (c.rod_mass * (d(x) ** 2 + d(y) ** 2) + c.rod_inertia * d(phi) ** 2) / 2
@@ -612,8 +617,7 @@ class NumericDerivation:
         The crank acceleration is solved first, then the algebraic expressions of eq. 3.17d
         are evaluated (the thesis, after eq. 3.26: "evaluation of these Lagrange multipliers
         needs evaluation of algebraic expressions once speed dynamics are solved").
-        Units: N for the translational constraints, N for the pin constraints (they are
-        lengths), N m never (no angular constraint).
+        Every constraint is a length, so every multiplier is a force, N.
         """
         shape, th, om, tau, forces = self._split(theta, omega, crank_torque, piston_forces)
         alpha = self.crank_acceleration(th, om, tau, np.stack(forces, axis=-1))
@@ -1071,7 +1075,8 @@ def export(engine: Engine, fmt: str = "text", simplify: bool | None = None) -> s
         terms += [special(lam * sp.diff(eq, lam)) for lam in lambdas]
         terms = [term for term in terms if term != 0]
         lhs = " + ".join(show(term) for term in terms).replace("+ -", "- ")
-        rows.append((lhs, show(special(c.effort)), f"eq. {label}, coordinate {vsprint(c.function)}"))
+        rows.append((lhs, show(special(c.effort)),
+                     f"eq. {label}, coordinate {vsprint(c.function)}"))
     equation_block(rows)
 
     heading("Dependent coordinates from the constraints (steps 1a-1f)")
@@ -1091,7 +1096,8 @@ def export(engine: Engine, fmt: str = "text", simplify: bool | None = None) -> s
     rows = [(acc, f"f + g_\\tau \\tau_N + {forces}" if latex else f"f + g_tau tau_N + {forces}",
              "eq. 4.17" if chapter != 3 else "eq. 3.16"),
             ("J", show(inertia), "effective inertia, kg m^2"),
-            ("f", f"N_f / J, \\quad N_f = {show(drift)}" if latex else f"N_f / J,  N_f = {show(drift)}",
+            ("f", f"N_f / J, \\quad N_f = {show(drift)}" if latex
+             else f"N_f / J,  N_f = {show(drift)}",
              "rad/s^2; N_f in N m"),
             ("g_\\tau" if latex else "g_tau", "1 / J", "1/(kg m^2)")]
     for c, gain in zip(g.cylinders, gains):

@@ -136,7 +136,8 @@ def test_control_affine_matches_the_closed_form(engine):
     assert _relative(sym.f, closed.f) <= RELATIVE
     assert _relative(sym.g_tau, closed.g_tau) <= RELATIVE
     assert _relative(sym.g_b, closed.g_b) <= RELATIVE
-    assert _relative(num.effective_inertia(theta), fpem.effective_inertia(engine, theta)) <= RELATIVE
+    inertia = fpem.effective_inertia(engine, theta)
+    assert _relative(num.effective_inertia(theta), inertia) <= RELATIVE
 
 
 def test_multipliers_give_the_joint_reactions(engine):
@@ -223,13 +224,15 @@ def _appendix_c(theta, omega, lc, l1, m1, ms1, jc):
     s2, c2 = np.sin(2 * theta), np.cos(2 * theta)
     dd = (l1 ** 2 - lc ** 2 * s ** 2) ** 2
     w2 = omega ** 2
-    f = (2 * m1 * lc ** 6 * w2 * s ** 5 * c / (jc * dd) + l1 ** 4 * m1 * lc ** 2 * w2 * s * c / (jc * dd)
+    f = (2 * m1 * lc ** 6 * w2 * s ** 5 * c / (jc * dd)
+         + l1 ** 4 * m1 * lc ** 2 * w2 * s * c / (jc * dd)
          + 2 * l1 ** 2 * m1 * lc ** 4 * w2 * s * c * c2 / (jc * dd)
          - l1 ** 2 * m1 * lc ** 4 * w2 * s * c / (jc * dd) + 2 * m1 * lc ** 2 * w2 * s * c / jc
          + 4 * l1 ** 2 * lc ** 4 * ms1 * w2 * s * c * c2 / (jc * dd)
          + 4 * lc ** 6 * ms1 * w2 * s ** 5 * c / (jc * dd) + 4 * lc ** 2 * ms1 * w2 * s * c / jc)
     k = (-4 * lc ** 2 * ms1 * s ** 2 / jc - 2 * l1 ** 2 * lc ** 4 * ms1 * s * s2 * c / (jc * dd)
-         + 2 * lc ** 6 * ms1 * s ** 3 * s2 * c / (jc * dd) + m1 * lc ** 6 * s ** 3 * s2 * c / (jc * dd)
+         + 2 * lc ** 6 * ms1 * s ** 3 * s2 * c / (jc * dd)
+         + m1 * lc ** 6 * s ** 3 * s2 * c / (jc * dd)
          - 2 * m1 * lc ** 2 * c ** 2 / jc - 4 * m1 * lc ** 2 * s ** 2 / jc
          + l1 ** 4 * m1 * lc ** 2 * c ** 2 / (jc * dd)
          - 3 * l1 ** 2 * m1 * lc ** 4 * s * s2 * c / (2 * jc * dd))
