@@ -629,7 +629,7 @@ def steady_state(params: EngineParams, inputs: EngineInputs, throttle_deg: float
 
     lo, hi = speed_bounds
     hi = params.intake.max_speed if hi is None else hi
-    grid = np.linspace(lo, hi, 64)
+    grid = np.linspace(lo, hi, 40)
     vals = np.array([balance(w) for w in grid])
     # the stable equilibrium: net torque falls through zero as speed rises
     stable = [k for k in range(grid.size - 1) if vals[k] > 0 > vals[k + 1]]
@@ -1409,11 +1409,11 @@ def throttle_for_speed(params: EngineParams, inputs: EngineInputs, speed: float)
             return steady_state(params, inputs, thr).speed - speed
         except ValueError:
             return -speed if thr < 0.5 * (lo + hi) else params.intake.max_speed
-    grid = np.linspace(lo + 1e-3 * (hi - lo), hi, 40)
+    grid = np.linspace(lo + 1e-3 * (hi - lo), hi, 13)
     vals = [miss(g) for g in grid]
     for k in range(len(grid) - 1):
         if vals[k] <= 0.0 <= vals[k + 1]:
-            return float(brentq(miss, grid[k], grid[k + 1], xtol=1e-9))
+            return float(brentq(miss, grid[k], grid[k + 1], xtol=1e-8))
     raise ValueError(f"speed: no throttle in [{lo:g}, {hi:g}] deg gives a steady "
                      f"{speed:g} rad/s")
 
