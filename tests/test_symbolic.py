@@ -22,8 +22,6 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import fpem
-import fpem.airpath  # noqa: F401  (registers [intake] ... used by the shipped files)
-import fpem.combustion  # noqa: F401  (registers [combustion])
 from fpem import symbolic
 
 ROOT = Path(__file__).resolve().parent.parent
