@@ -259,6 +259,50 @@ def test_appendix_c_reproduced_with_its_misprints_corrected(i4):
     assert _relative(f / k, ours.f) > 1.0               # as printed: not even the same size
 
 
+def _appendix_b(theta, omega, l1, l2, m1, m2, m3, k1):
+    """Appendix B exactly as printed: returns the torque gain -n_1/D, the f_in gain -n_2/D and
+    f = -4 n_3 l_1^2 omega^2 / D, with D = d_o (d_2 l_1^2 + d_1)."""
+    s, c = np.sin(theta), np.cos(theta)
+    s2, c2, s3 = np.sin(2 * theta), np.cos(2 * theta), np.sin(3 * theta)
+    root = np.sqrt(l2 ** 2 - l1 ** 2 * s ** 2)
+    n1 = 8 * k1 * root ** 5
+    n2 = 8 * l1 * s * root ** 4 * (root + l1 * c)
+    n3 = (l2 ** 4 * (4 * m3 - 3 * m2) * s2 * root + l1 * l2 ** 4 * (m2 - 2 * m3) * (s - 3 * s3)
+          - 4 * l1 ** 5 * (m2 - 2 * m3) * s ** 5 * c2
+          + 2 * l1 ** 3 * l2 ** 2 * (m2 - 2 * m3) * s ** 3 * (5 * c2 + 1)
+          - l1 ** 2 * l2 ** 2 * s2 * root * (m2 * (4 * c2 - 3) + 4 * m3 * (1 - 2 * c2))
+          - 8 * l1 ** 4 * (m2 - 2 * m3) * s ** 5 * c * root)
+    d_o = 2 * l2 ** 2 - 2 * l1 ** 2 * s ** 2
+    d1 = -16 * k1 * root ** 3
+    d2 = (-8 * l1 * l2 ** 2 * (m2 - 2 * m3) * s2 * s + 16 * l1 ** 3 * (m2 - 2 * m3) * s ** 4 * c
+          + 4 * l1 ** 2 * s ** 2 * root * (4 * m2 * s ** 2 + 4 * m3 * c2 + m1)
+          - 2 * l2 ** 2 * root * (-8 * m3 * s ** 2 + m2 * (5 - 3 * c2) + 2 * m1))
+    den = d_o * (d2 * l1 ** 2 + d1)
+    return -n1 / den, -n2 / den, -4 * n3 * l1 ** 2 * omega ** 2 / den
+
+
+def test_appendix_b_is_this_derivation_with_the_piston_equation_negated(lumped):
+    """Appendix B (lumped cylinder, k_1 = J_1 about the crank's CoM, l_1/2 CoM radius) is
+    reproduced for J_2 = 0 when m_3 enters with the opposite sign, as if eq. 3.15g had been
+    entered as -m_3 x_3'' - lambda_5 = F (which flips m_3 and f_in), and with n_1, n_2
+    four times too small (n_1 also carrying a spurious k_1): D = -32 R^5 J exactly."""
+    engine = lumped.with_changes(rod={"inertia": 1e-30})   # Appendix B has no J_2 term
+    num = symbolic.derive(engine).numeric()
+    theta = np.linspace(0.0, 2 * math.pi, 181)
+    omega = 117.0
+    rod, pis, crank = engine.cylinders[0].rod, engine.cylinders[0].piston, engine.crankshaft
+    k1 = crank.inertia_about_com
+    ours = num.control_affine(theta, omega)
+    torque_gain, fin_gain, f = _appendix_b(theta, omega, crank.radius, rod.length, crank.mass,
+                                           rod.mass, -pis.mass, k1)
+    assert _relative(f, ours.f) <= RELATIVE
+    assert _relative(4.0 * fin_gain, ours.g_b[:, 0]) <= RELATIVE   # = -(f_in gain), flipped
+    assert _relative(4.0 / k1 * torque_gain, ours.g_tau) <= RELATIVE
+    _, _, f_printed = _appendix_b(theta, omega, crank.radius, rod.length, crank.mass,
+                                  rod.mass, pis.mass, k1)
+    assert _relative(f_printed, ours.f) > 0.5                    # as printed it is not f
+
+
 # --------------------------------------------------------------------------- export
 
 def test_export_text_and_latex(i4):
