@@ -1109,6 +1109,4 @@ def export(engine: Engine, fmt: str = "text", simplify: bool | None = None) -> s
         out("")
         out("where")
         equation_block([(show(sym), show(expr), "") for sym, expr in form.subexpressions])
-    out("")
-    out(prose(f"Derivation time for this layout: {g.seconds:.2f} s (cached per layout)."))
     return "\n".join(lines) + "\n"
