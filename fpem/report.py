@@ -697,6 +697,14 @@ def summary_row(result, folder: str) -> dict[str, Any]:
     }
 
 
+def _worst_text(w) -> str:
+    if not w:
+        return "-"
+    ratio = w["error_over_tolerance"]
+    figure = "could not run" if ratio is None else _fmt(ratio, 2)
+    return f"{w['name']} ({w['reference']}): {figure}"
+
+
 def write_summary(rows: list[dict], folder: Path, wall_time_s: float, jobs: int = 1) -> None:
     """Top-level report.md, report.html, metrics.json, junit.xml of a multi-engine run.
 
@@ -730,9 +738,7 @@ def write_summary(rows: list[dict], folder: Path, wall_time_s: float, jobs: int 
           "| Time | Report |",
           "|---|:---:|---:|---|---|---:|---|"]
     for r in rows:
-        w = r["worst"]
-        worst = f"{w['name']} ({w['reference']}): {_fmt(w['error_over_tolerance'], 2)}" \
-            if w else "-"
+        worst = _worst_text(r["worst"])
         pub = ", ".join(f"{k}: {v}" for k, v in r["published"].items()) or "-"
         res = "pass" if r["passed"] else "**FAIL**"
         md.append(f"| {r['engine']} | {res} | {r['n_required_passed']}/{r['n_required']} | "
@@ -754,9 +760,7 @@ def write_summary(rows: list[dict], folder: Path, wall_time_s: float, jobs: int 
             "<table><tr><th>Engine</th><th>Title</th><th>Result</th><th>Required checks</th>"
             "<th>Worst (error / tol)</th><th>Published</th><th>Time</th></tr>"]
     for r in rows:
-        w = r["worst"]
-        worst = f"{w['name']} ({w['reference']}): {_fmt(w['error_over_tolerance'], 2)}" \
-            if w else "-"
+        worst = _worst_text(r["worst"])
         v = "pass" if r["passed"] else "FAIL"
         pub = ", ".join(f"{k}: {v_}" for k, v_ in r["published"].items()) or "-"
         body.append(f"<tr class='{v}'><td><a href='{html.escape(r['folder'])}/report.html'>"

@@ -675,7 +675,7 @@ class _Run:
                 return [
                     CheckResult.from_errors(
                         "fluctuation-count", spec.name, float(abs(n_ref - count)),
-                        float(count), 0.0, "count",
+                        float(max(count, 1)), 0.0, "count",
                         tolerance_reason="speed maxima per 4 pi counted by the same rule as "
                                          "for the FPEM; a count is exact",
                         detail=f"reference {n_ref}, FPEM {count}; {setting}",
