@@ -1334,25 +1334,28 @@ def simulate_law(engine: Engine, law, theta0: float, omega0: float, t_end: float
     """
     wall0 = _time.perf_counter()
     grid = _Grid(engine, theta0, step_deg)
-    seg_n = int(round(segment_deg / step_deg))
+    seg_full = int(round(segment_deg / step_deg))
+    seg_min = max(4, int(round(5.0 / step_deg)))     # shortest segment tried: ~5 deg CA
     h = grid.h
-    idx_local = np.arange(seg_n + 1)
     t0, e0, i0 = 0.0, 0.5 * grid.inertia[0] * omega0 ** 2, 0
     out_t, out_th, out_w, out_e = [], [], [], []
     prev = None
+    seg_n, halvings = seg_full, 0
     while True:
-        idx = i0 + idx_local
+        idx = i0 + np.arange(seg_n + 1)
         theta = grid.theta(idx)
         jj = idx % grid.n
         inertia = grid.inertia[jj]
         s1 = grid.ratio[jj]
-        if prev is None:
+        if prev is None or prev[0].size != seg_n + 1:
             y_e = e0 * inertia / inertia[0]
-            y_t = t0 + (theta - theta[0]) / omega0
+            y_t = t0 + (theta - theta[0]) * np.sqrt(inertia / (2.0 * e0))
         else:
             y_t, y_e = t0 + prev[0], e0 + prev[1]
+        converged = False
         for sweep in range(max_sweeps):
-            w = np.sqrt(2.0 * y_e / inertia)
+            # an extrapolated first guess may dip below zero energy: floor it at min_speed
+            w = np.sqrt(np.maximum(2.0 * y_e / inertia, min_speed ** 2))
             f = np.asarray(law.piston_forces(y_t, theta, w), dtype=float)
             tau = np.asarray(law.crank_torque(y_t, theta, w), dtype=float)
             e_new = e0 + _cumint(tau - (f * s1).sum(1), h)
@@ -1360,19 +1363,28 @@ def simulate_law(engine: Engine, law, theta0: float, omega0: float, t_end: float
             low = e_new <= e_min
             if np.any(low):
                 k = int(np.argmax(low))
-                if y_t[k] <= t_end:
+                if y_t[k] <= t_end and seg_n <= seg_min:
                     raise EngineStallError(f"the mechanism stalled: speed below {min_speed} "
                                            f"rad/s near t = {y_t[k]:.4f} s", time=float(y_t[k]))
-                e_new = np.maximum(e_new, e_min)       # past t_end: discarded below
+                e_new = np.maximum(e_new, e_min)       # past t_end, or retried shorter below
             w_new = np.sqrt(2.0 * e_new / inertia)
             t_new = t0 + _cumint(1.0 / w_new, h)
             err = max(float(np.max(np.abs(w_new - w) / w_new)),
                       float(np.max(np.abs(t_new - y_t))) / (t_new[-1] - t0))
             y_t, y_e = t_new, e_new
-            if err < rtol:
+            if err < rtol and not np.any(low & (y_t <= t_end)):
+                converged = True
                 break
-        else:
-            raise RuntimeError(f"simulate_law: no convergence at t = {t0:.4f} s")
+        if not converged:
+            # the sweeps contract by about (d tau/d omega) * segment / (J omega): slow speeds
+            # (a light engine after a misfire) need shorter segments; halve and retry
+            if seg_n <= seg_min:
+                raise RuntimeError(f"simulate_law: no convergence at t = {t0:.4f} s even on "
+                                   f"{seg_n * step_deg:g} deg CA segments")
+            seg_n = max(seg_min, seg_n // 2)
+            halvings += 1
+            prev = None
+            continue
         done = y_t[-1] >= t_end
         keep = slice(0, int(np.searchsorted(y_t, t_end, side="right"))) if done \
             else slice(0, seg_n)
@@ -1383,11 +1395,14 @@ def simulate_law(engine: Engine, law, theta0: float, omega0: float, t_end: float
         prev = (y_t - y_t[0], y_e - y_e[0])
         t0, e0 = y_t[-1], y_e[-1]
         i0 += seg_n
+        if seg_n < seg_full:                       # try longer segments again
+            seg_n = min(seg_full, 2 * seg_n)
     cat = lambda v: np.concatenate(v)
     return Trajectory(time=cat(out_t), theta=cat(out_th), omega=cat(out_w),
                       loop_gap=np.zeros(sum(a.size for a in out_t)), energy=cat(out_e),
                       info=dict(integrator="fpem crank-angle segments", step_deg=step_deg,
-                                rtol=rtol, wall_time=_time.perf_counter() - wall0))
+                                rtol=rtol, segment_halvings=halvings,
+                                wall_time_s=_time.perf_counter() - wall0))
 
 
 # --------------------------------------------------------------------------- cross-validation

@@ -277,3 +277,27 @@ def test_engine_cross_validation_short(params):
         assert r.passed and r.unit == "rad/s" and r.reference == "pinocchio-urdf"
         assert r.max_abs_error < 1e-4 and "RK4" in r.tolerance_reason
     assert res[1].extra["speed_range"] > res[0].extra["speed_range"]
+
+
+@pytest.mark.parametrize("name", ["flat_twin", "thesis_lumped"])
+def test_simulate_law_survives_a_misfire_at_idle_on_light_engines(name):
+    """Regression: the 720 deg sweeps stopped converging after a misfire at idle on light
+    engines (the sweep contraction grows as the speed falls); segments now halve."""
+    from fpem.engine_model import (EngineInputs, EngineParams, MisfirePattern,
+                                   PressureForceLaw, simulate_law, steady_state,
+                                   throttle_for_speed)
+    engine = fpem.load_engine(f"models/engines/{name}.toml")
+    params = EngineParams.from_engine(engine, "b")
+    thr = throttle_for_speed(params, EngineInputs(throttle=0.0), 75.0)
+    ss = steady_state(params, EngineInputs(throttle=0.0), thr)
+    law = PressureForceLaw(params, EngineInputs(throttle=thr, misfire=MisfirePattern.single(1, 3)),
+                           ss.manifold_pressure)
+    t_end = 10 * 4 * np.pi / ss.speed
+    traj = simulate_law(engine, law, 0.0, ss.speed, t_end)
+    assert traj.time[-1] == pytest.approx(t_end, rel=1e-3)
+    assert np.all(np.isfinite(traj.omega)) and traj.omega.min() > 10.0
+    # the misfire slows the engine: its lowest speed is well below the healthy run's
+    healthy = simulate_law(engine, PressureForceLaw(params, EngineInputs(throttle=thr),
+                                                    ss.manifold_pressure),
+                           0.0, ss.speed, t_end)
+    assert traj.omega.min() < healthy.omega.min() - 5.0
