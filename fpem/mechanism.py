@@ -50,7 +50,7 @@ __all__ = [
     "piston_position",
 ]
 
-_CHUNK = 4096   # states per block: keeps the temporaries in cache
+_CHUNK = 8192   # states per block: keeps the temporaries in cache (measured best of 1024-16384)
 _SCALARS = (float, int, np.floating, np.integer)
 
 
@@ -79,6 +79,13 @@ class _Groups:
     unit_piston_mass: np.ndarray | None = None   # one cylinder's values (all equal in a group)
     unit_rod_mass: np.ndarray | None = None
     unit_rod_inertia: np.ndarray | None = None
+
+    def __post_init__(self):
+        # constants of the hot loop, folded once
+        object.__setattr__(self, "r_cos_phase", self.radius * self.cos_phase)
+        object.__setattr__(self, "r_sin_phase", self.radius * self.sin_phase)
+        object.__setattr__(self, "com_rest", 1.0 - self.com)
+        object.__setattr__(self, "has_offset", bool(np.any(self.offset != 0.0)))
 
 
 def _per_engine(build):
@@ -131,28 +138,29 @@ def _ratios(g: _Groups, ct: np.ndarray, st: np.ndarray):
     """Velocity ratios and their derivatives per group; ct, st = cos, sin theta, shape (n,).
 
     Returns ``s', s'', phi', phi'', Gx', Gx'', Gy', Gy''`` (derivatives with respect to the
-    crank angle) and ``u, c, sin a, cos a``, each of shape (n_groups, n).
+    crank angle) and ``u, c, 1/c``, each of shape (n_groups, n).  With ``a`` the crank-pin
+    angle from the cylinder axis: ``u = e - r sin a``, ``u' = -r cos a``, ``u'' = r sin a``,
+    ``c = sqrt(l^2 - u^2)``, ``c' = -u u'/c``, ``c'' = -(u'^2 + u u'' + c'^2)/c``,
+    ``s = r cos a + c``, ``phi = asin(u/l)``, ``phi' = u'/c``, ``phi'' = (u'' - phi' c')/c``,
+    CoM ``G = (r cos a + k c, r sin a + k u)`` with ``k = com_from_big_end / l``.
     """
-    r = g.radius
-    ca = ct * g.cos_phase - st * g.sin_phase
-    sa = st * g.cos_phase + ct * g.sin_phase
-    u = g.offset - r * sa
+    rca = ct * g.r_cos_phase - st * g.r_sin_phase       # r cos a = -u'
+    rsa = st * g.r_cos_phase + ct * g.r_sin_phase       # r sin a = u''
+    u = g.offset - rsa if g.has_offset else -rsa
     c = np.sqrt(g.length_sq - u * u)
     inv_c = 1.0 / c
-    u1 = -r * ca                       # du/da
-    u2 = r * sa                        # d2u/da2
-    c1 = -u * u1 * inv_c               # dc/da
-    c2 = -(u1 * u1 + u * u2 + c1 * c1) * inv_c
-    s1 = -r * sa + c1
-    s2 = -r * ca + c2
-    p1 = u1 * inv_c                    # dphi/da
-    p2 = (u2 - p1 * c1) * inv_c
+    p1 = -rca * inv_c                  # dphi/da = u'/c
+    c1 = -u * p1                       # dc/da = -u u'/c
+    c2 = -(rca * rca + u * rsa + c1 * c1) * inv_c
+    p2 = (rsa - p1 * c1) * inv_c
+    s1 = c1 - rsa
+    s2 = c2 - rca
     k = g.com
-    gx1 = -r * sa + k * c1
-    gx2 = -r * ca + k * c2
-    gy1 = (1.0 - k) * r * ca
-    gy2 = -(1.0 - k) * r * sa
-    return s1, s2, p1, p2, gx1, gx2, gy1, gy2, u, c, sa, ca
+    gx1 = k * c1 - rsa
+    gx2 = k * c2 - rca
+    gy1 = g.com_rest * rca
+    gy2 = -g.com_rest * rsa
+    return s1, s2, p1, p2, gx1, gx2, gy1, gy2, u, c, inv_c
 
 
 def _inertia_terms(engine: Engine, g: _Groups, ct, st):
@@ -376,7 +384,7 @@ def kinematics(engine: Engine, theta, omega=0.0, alpha=0.0) -> Kinematics:
                 piston_mass=col(a.piston_mass), rod_mass=col(a.rod_mass),
                 rod_inertia=col(a.rod_inertia), incidence=np.eye(engine.n_cylinders),
                 index=np.arange(engine.n_cylinders))
-    s1, s2, p1, p2, gx1, gx2, gy1, gy2, u, c, _, _ = (
+    s1, s2, p1, p2, gx1, gx2, gy1, gy2, u, c, _ = (
         x.T for x in _ratios(g, np.cos(t[:, 0]), np.sin(t[:, 0])))
     k = a.rod_com
     s = r * ca + c
@@ -464,6 +472,7 @@ def joint_reactions(engine: Engine, theta, omega, crank_torque, piston_forces) -
     # outputs in (component, cylinder, state) layout, long axis innermost; transposed at the end
     pin = np.empty((2, n, size))
     cpin = np.empty((2, n, size))
+    side = np.empty((n, size))
     tension = np.empty((n, size))
     axial = np.empty((n, size))
     bearing = np.empty((2, size))
@@ -479,7 +488,7 @@ def joint_reactions(engine: Engine, theta, omega, crank_torque, piston_forces) -
     for b in _blocks(size):
         t = th[b]
         cosw, sinw = np.cos(t), np.sin(t)
-        s1, s2, p1, p2, gx1, gx2, gy1, gy2, u, c, _, _ = _ratios(g, cosw, sinw)
+        s1, s2, p1, p2, gx1, gx2, gy1, gy2, u, c, inv_c = _ratios(g, cosw, sinw)
         j = crank.inertia + (g.piston_mass * s1 * s1 + g.rod_mass * (gx1 * gx1 + gy1 * gy1)
                              + g.rod_inertia * p1 * p1).sum(0)
         half_dj = (g.piston_mass * s1 * s2 + g.rod_mass * (gx1 * gx2 + gy1 * gy2)
@@ -490,7 +499,6 @@ def joint_reactions(engine: Engine, theta, omega, crank_torque, piston_forces) -
         axx = gx1 * alpha + gx2 * w2
         ayy = gy1 * alpha + gy2 * w2
         rx0 = mp * (s1 * alpha + s2 * w2)
-        inv_c = 1.0 / c
         ry0 = (u * rx0 - ir * (p1 * alpha + p2 * w2) - k * mr * (c * ayy - u * axx)) * inv_c
         f = forces_t[:, b]
         # per cylinder: the group's inertial part plus the piston force's linear part,
@@ -499,21 +507,26 @@ def joint_reactions(engine: Engine, theta, omega, crank_torque, piston_forces) -
         np.add(rx0[idx], f, out=rx)
         np.multiply((u * inv_c)[idx], f, out=ry)      # d(ry)/dF = u / c
         ry += ry0[idx]
+        np.negative(ry, out=side[:, b])
         np.add((mr * axx)[idx], rx, out=cx)
         np.add((mr * ayy)[idx], ry, out=cy)
         np.take(mr * np.sqrt(axx * axx + ayy * ayy), idx, axis=0, out=tension[:, b])
         ax = axial[:, b]
         np.multiply((length * inv_c)[idx], f, out=ax)
         ax += ((c * rx0 + u * ry0) / length)[idx]
-        bearing[0, b] = m_c * (-alpha * sinw - w2 * cosw) + cb @ cx - sb @ cy
-        bearing[1, b] = m_c * (alpha * cosw - w2 * sinw) + sb @ cx + cb @ cy
+        bx, by = bearing[0, b], bearing[1, b]
+        np.subtract(cb @ cx, sb @ cy, out=bx)
+        np.add(sb @ cx, cb @ cy, out=by)
+        if m_c:                                        # crank CoM off the axis
+            bx += m_c * (-alpha * sinw - w2 * cosw)
+            by += m_c * (alpha * cosw - w2 * sinw)
         alpha_out[b] = alpha
     per_cyl = lambda x: x.T.reshape(shape + (n,))
     vec = lambda x: np.moveaxis(x, 0, -1).transpose(1, 0, 2).reshape(shape + (n, 2))
     return JointReactions(
         piston_pin=vec(pin),
         crank_pin=vec(cpin),
-        side_thrust=-per_cyl(pin[1]),
+        side_thrust=per_cyl(side),
         rod_tension=per_cyl(tension),
         rod_axial_force=per_cyl(axial),
         main_bearing=bearing.T.reshape(shape + (2,)),
