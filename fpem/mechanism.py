@@ -165,7 +165,12 @@ def _ratios(g: _Groups, ct: np.ndarray, st: np.ndarray):
 
 def _inertia_terms(engine: Engine, g: _Groups, ct, st):
     """``J`` and ``J'/2`` per state (shape (n,)) plus the piston ratios per group."""
-    s1, s2, p1, p2, gx1, gx2, gy1, gy2, *_ = _ratios(g, ct, st)
+    return _inertia_from(engine, g, _ratios(g, ct, st))
+
+
+def _inertia_from(engine: Engine, g: _Groups, ratios):
+    """``J``, ``J'/2`` (shape (n,)) and ``s'`` per group from the ratios of :func:`_ratios`."""
+    s1, s2, p1, p2, gx1, gx2, gy1, gy2 = ratios[:8]
     mp, mr, ir = g.piston_mass, g.rod_mass, g.rod_inertia
     j = engine.crankshaft.inertia + (mp * s1 * s1 + mr * (gx1 * gx1 + gy1 * gy1)
                                      + ir * p1 * p1).sum(axis=0)
@@ -210,7 +215,12 @@ def _scalar_groups(engine: Engine):
 
 
 def _acceleration_one(engine: Engine, theta: float, omega: float, tau: float, forces) -> float:
-    """Same as :func:`crank_acceleration` for one state, in plain floats (no array overhead)."""
+    """Same as :func:`crank_acceleration` for one state, in plain floats (no array overhead).
+
+    The formulas of :func:`_ratios` and :func:`_inertia_from`, written out for floats on
+    purpose: an ODE right-hand side calls this once per stage, where numpy's per-call cost
+    (about 1 us per operation on tiny arrays) would be ten times the arithmetic.
+    """
     r, j, rows, members = _scalar_groups(engine)
     ct, st = math.cos(theta), math.sin(theta)
     half_dj = 0.0
@@ -488,11 +498,9 @@ def joint_reactions(engine: Engine, theta, omega, crank_torque, piston_forces) -
     for b in _blocks(size):
         t = th[b]
         cosw, sinw = np.cos(t), np.sin(t)
-        s1, s2, p1, p2, gx1, gx2, gy1, gy2, u, c, inv_c = _ratios(g, cosw, sinw)
-        j = crank.inertia + (g.piston_mass * s1 * s1 + g.rod_mass * (gx1 * gx1 + gy1 * gy1)
-                             + g.rod_inertia * p1 * p1).sum(0)
-        half_dj = (g.piston_mass * s1 * s2 + g.rod_mass * (gx1 * gx2 + gy1 * gy2)
-                   + g.rod_inertia * p1 * p2).sum(0)
+        ratios = _ratios(g, cosw, sinw)
+        s1, s2, p1, p2, gx1, gx2, gy1, gy2, u, c, inv_c = ratios
+        j, half_dj, _ = _inertia_from(engine, g, ratios)
         w2 = om[b] * om[b]
         alpha = (tau[b] - (s1 * fg_all[:, b]).sum(0) - half_dj * w2) / j
         # inertial parts per group (n_groups, n); the piston force enters linearly below
