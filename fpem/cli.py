@@ -7,18 +7,16 @@ argument prints one line naming the file and key and exits 2, without a tracebac
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
 from .definition import EngineDefinitionError
+from .errors import UsageError   # one class, also when this module runs as __main__
 
 __all__ = ["main", "default_engine_path", "engines_dir", "UsageError"]
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
-
-
-class UsageError(Exception):
-    """Bad command-line input: printed as ``fpem: error: ...`` with exit status 2."""
 
 
 def repo_root() -> Path:
@@ -118,6 +116,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("fpem: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:          # output piped into `head` and the like
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_OK
 
 
 if __name__ == "__main__":  # pragma: no cover

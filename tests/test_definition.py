@@ -283,3 +283,17 @@ def test_to_dict_round_trips_every_shipped_engine():
         again = fpem.engine_from_dict(engine.to_dict(), source=engine.source)
         assert again == engine
         assert dict(again.sections) == dict(engine.sections)
+
+
+def test_python_dash_m_reports_usage_errors_without_traceback():
+    """``python -m fpem.cli`` runs cli.py as __main__: the UsageError a sub-command raises
+    must still be the class main() catches."""
+    import subprocess
+    import sys
+    root = ENGINES_DIR.parent.parent
+    for module in ("fpem", "fpem.cli"):
+        done = subprocess.run([sys.executable, "-m", module, "simulate", "--scenario", "nope"],
+                              cwd=root, capture_output=True, text=True, timeout=120)
+        assert done.returncode == 2, done.stderr
+        assert done.stderr.startswith("fpem: error: unknown scenario 'nope'")
+        assert "Traceback" not in done.stderr
