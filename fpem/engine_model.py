@@ -52,8 +52,8 @@ Integration (:func:`simulate_engine`): crank angle is the independent variable. 
 ``E = J(theta) omega^2 / 2`` the mechanism equation becomes exactly
 ``dE/dtheta = tau_N - sum_b F_b s_b'(theta)`` (the work identity of eq. 4.17), and
 ``dt/dtheta = 1/omega``, ``dP/dtheta = P_dot/omega``, ``dm_ff/dtheta = m_ff_dot/omega``.
-The angle axis is cut into segments (default one 720 deg cycle) of a fixed crank-angle grid
-(default 1 deg CA).  On each segment the states are found by a vectorized fixed-point
+The angle axis is cut into segments (default 2880 deg CA, four cycles) of a fixed crank-angle
+grid (default 2 deg CA).  On each segment the states are found by a vectorized fixed-point
 (Picard / Gauss-Seidel waveform) iteration: every sweep evaluates all right-hand sides on
 the whole segment at once and integrates them with a fourth-order cumulative quadrature;
 the manifold equation is quasi-linearised in ``P_man`` and solved with an integrating factor
@@ -68,6 +68,7 @@ nodes are the model's exact values.  Accuracy is shown against a tight ``solve_i
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import sys
 import time as _time
@@ -81,7 +82,7 @@ from . import airpath
 from .combustion import CylinderPressureModel
 from .definition import Engine
 from .mechanism import control_affine, crank_acceleration, joint_reactions, kinematics
-from .phasing import firing_angles
+from .phasing import FOUR_PI, firing_angles
 from .trajectory import Trajectory
 
 __all__ = [
@@ -110,7 +111,6 @@ STATE_NAMES = ("manifold_pressure", "crank_angle", "speed", "fuel_film")
 #: Realizations of the torque production (module docstring).
 REALIZATIONS = ("b", "a", "mvem")
 
-_FOUR_PI = 4.0 * math.pi
 _TWO_PI = 2.0 * math.pi
 
 
@@ -290,7 +290,7 @@ def cycle_index(engine: Engine, theta) -> np.ndarray:
     Cycle ``k`` of cylinder ``b`` is ``phi_b + 4 pi k - 2 pi <= theta < phi_b + 4 pi k + 2 pi``.
     """
     theta = np.asarray(theta, dtype=float)[..., None]
-    q = (theta - firing_angles(engine) + _TWO_PI) / _FOUR_PI
+    q = (theta - firing_angles(engine) + _TWO_PI) / FOUR_PI
     return np.floor(q + 1e-12).astype(int)
 
 
@@ -343,7 +343,7 @@ class _AffineMap:
         return np.where(fired, self.fired0 + self.fired1 * p, self.misfired0 + self.misfired1 * p)
 
 
-def _affine_fit(fun, p_values=(0.3e5, 0.9e5, 0.6e5), what="quantity"):
+def _affine_fit(fun, p_values=(0.3e5, 0.9e5, 0.6e5)):
     """``c0, c1`` with ``fun(P) = c0 + c1 P``; checked at a third pressure.
 
     Returns ``None`` when ``fun`` is not affine in P to 1e-9 of its magnitude.
@@ -356,6 +356,11 @@ def _affine_fit(fun, p_values=(0.3e5, 0.9e5, 0.6e5), what="quantity"):
     if float(np.max(np.abs(c0 + c1 * p3 - f3))) > 1e-9 * scale:
         return None
     return c0, c1
+
+
+def _check_realization(realization: str) -> None:
+    if realization not in REALIZATIONS:
+        raise ValueError(f"realization: {realization!r} is not one of {', '.join(REALIZATIONS)}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -399,9 +404,7 @@ class EngineParams:
         ValueError
             Unknown realization.
         """
-        if realization not in REALIZATIONS:
-            raise ValueError(f"realization: {realization!r} is not one of "
-                             f"{', '.join(REALIZATIONS)}")
+        _check_realization(realization)
         intake = airpath.IntakeParameters.from_engine(engine)
         model = CylinderPressureModel(engine)
         theta = np.linspace(0.0, _TWO_PI, 720, endpoint=False)
@@ -415,11 +418,8 @@ class EngineParams:
 
     def with_realization(self, realization: str) -> "EngineParams":
         """The same parameters with another realization."""
-        if realization not in REALIZATIONS:
-            raise ValueError(f"realization: {realization!r} is not one of "
-                             f"{', '.join(REALIZATIONS)}")
-        return EngineParams(**{**{k: getattr(self, k) for k in self.__dataclass_fields__},
-                               "realization": realization})
+        _check_realization(realization)
+        return dataclasses.replace(self, realization=realization)
 
     # ----------------------------------------------------------------- helpers
 
@@ -485,7 +485,7 @@ class EngineParams:
         gross, net = self.indicated_work_map(inputs)
         wg = gross.value(p_man, fired).sum(axis=-1)
         wn = net.value(p_man, fired).sum(axis=-1)
-        return wg / _FOUR_PI, (wg - wn) / _FOUR_PI
+        return wg / FOUR_PI, (wg - wn) / FOUR_PI
 
     def piston_forces(self, inputs: EngineInputs, theta, p_man, fired):
         """Gas forces from the pressure model, N, shape (..., N)."""
@@ -528,20 +528,17 @@ def rhs(t, x, inputs: EngineInputs, params: EngineParams) -> np.ndarray:
     p_man, theta, omega, m_ff = x[0], x[1], x[2], x[3]
     dp, dm, _, _ = params.air_and_fuel(inputs, t, p_man, omega, m_ff)
     tau = params.crank_side_torque(inputs, t, omega)
-    n = params.engine.n_cylinders
-    if params.realization == "mvem":
-        fired = inputs.misfire.fired(params.engine, theta)
-        ti, tp = params.indicated_torques(inputs, p_man, fired)
-        alpha = (ti - tp + tau) / params.mean_inertia
-    elif params.realization == "a":
-        fired = inputs.misfire.fired(params.engine, theta)
-        ti, tp = params.indicated_torques(inputs, p_man, fired)
-        alpha = crank_acceleration(params.engine, theta, omega, ti - tp + tau,
-                                   np.zeros(np.shape(theta) + (n,)))
-    else:
-        fired = inputs.misfire.fired(params.engine, theta)
+    fired = inputs.misfire.fired(params.engine, theta)
+    if params.realization == "b":
         forces = params.piston_forces(inputs, theta, p_man, fired)
         alpha = crank_acceleration(params.engine, theta, omega, tau, forces)
+    else:
+        ti, tp = params.indicated_torques(inputs, p_man, fired)
+        if params.realization == "mvem":
+            alpha = (ti - tp + tau) / params.mean_inertia
+        else:
+            alpha = crank_acceleration(params.engine, theta, omega, ti - tp + tau,
+                                       np.zeros(np.shape(theta) + (params.engine.n_cylinders,)))
     return np.stack([np.broadcast_to(dp, np.shape(theta)), np.asarray(omega, float),
                      np.asarray(alpha, float), np.broadcast_to(dm, np.shape(theta))])
 
@@ -673,11 +670,14 @@ def _cumint(f: np.ndarray, h: float) -> np.ndarray:
     return out
 
 
-def _linear_solve(a: np.ndarray, b: np.ndarray, y0: float, h: float) -> np.ndarray:
-    """Solution on the grid of ``dy/dx = a(x) + b(x) y``, ``y(x_0) = y0``, by the
-    integrating factor ``exp(int b)`` and :func:`_cumint`."""
-    lg = _cumint(b, h)
-    phi = np.exp(lg)
+def _integrating_factor(b: np.ndarray, h: float) -> np.ndarray:
+    """``exp(int b)`` from the first node, for :func:`_linear_solve`."""
+    return np.exp(_cumint(b, h))
+
+
+def _linear_solve(a: np.ndarray, phi: np.ndarray, y0: float, h: float) -> np.ndarray:
+    """Solution on the grid of ``dy/dx = a(x) + b(x) y``, ``y(x_0) = y0``, given the
+    integrating factor ``phi = exp(int b)`` (:func:`_integrating_factor`)."""
     return phi * (y0 + _cumint(a / phi, h))
 
 
@@ -797,8 +797,8 @@ class EngineResult:
         times, cyls, burnt = [], [], []
         fired_fn = self.info.get("misfire", MisfirePattern())
         for b, p in enumerate(phi):
-            k = np.arange(math.ceil((th0 - p) / _FOUR_PI), math.floor((th1 - p) / _FOUR_PI) + 1)
-            ang = p + _FOUR_PI * k
+            k = np.arange(math.ceil((th0 - p) / FOUR_PI), math.floor((th1 - p) / FOUR_PI) + 1)
+            ang = p + FOUR_PI * k
             times.append(np.interp(ang, self.crank_angle, self.time))
             cyls.append(np.full(k.size, b + 1))
             burnt.append(fired_fn.fired(self.engine, ang)[:, b] if k.size else
@@ -818,7 +818,7 @@ class _Grid:
         if n < 8 or abs(n * step_deg - 720.0) > 1e-9:
             raise ValueError(f"step_deg: {step_deg} must divide 720 deg into at least 8 steps")
         self.n = n
-        self.h = _FOUR_PI / n
+        self.h = FOUR_PI / n
         self.theta0 = float(theta0)
         theta = self.theta0 + self.h * np.arange(n)
         ca = control_affine(engine, theta, 0.0)
@@ -869,9 +869,7 @@ class _Forcing:
                 self.m1 = -bm * area * s1
                 self.f0sum, self.f1sum = self.f0.sum(1), self.f1.sum(1)
         else:
-            gross, net = params.indicated_work_map(inputs)
-            self.work = net
-            self.gross = gross
+            self.work = params.indicated_work_map(inputs)[1]
 
     def segment(self, idx: np.ndarray, theta: np.ndarray):
         """Per-segment data: fired pattern and the affine coefficients (or None)."""
@@ -894,8 +892,8 @@ class _Forcing:
             return dict(j=j, fired=fired, c0=c0, c1=c1, theta=theta)
         f = np.ones((theta.size, eng.n_cylinders), bool) if fired is None else fired
         w = self.work
-        c0 = np.where(f, w.fired0, w.misfired0).sum(1) / _FOUR_PI
-        c1 = np.where(f, w.fired1, w.misfired1).sum(1) / _FOUR_PI
+        c0 = np.where(f, w.fired0, w.misfired0).sum(1) / FOUR_PI
+        c1 = np.where(f, w.fired1, w.misfired1).sum(1) / FOUR_PI
         return dict(j=j, fired=fired, c0=c0, c1=c1, theta=theta)
 
     def gas_term(self, seg: dict, p_man: np.ndarray) -> np.ndarray:
@@ -1011,8 +1009,8 @@ def simulate_engine(engine: Engine | EngineParams, inputs: EngineInputs, t_end: 
     i0 = 0
     j0 = grid.inertia[0] if not mvem else params.mean_inertia
     e0 = 0.5 * j0 * x0[2] ** 2
-    rec = {k: [] for k in ("t", "idx", "p", "w", "m", "tau", "gas", "pres", "fired", "mao",
-                           "mfo", "ti", "tp")}
+    rec = {k: [] for k in ("t", "idx", "p", "w", "m", "tau", "pres", "fired", "mao", "mfo",
+                           "ti", "tp")}
     prev_delta = prev_prev = None
     sweeps_total, n_seg = 0, 0
     last_report = wall0
@@ -1023,6 +1021,7 @@ def simulate_engine(engine: Engine | EngineParams, inputs: EngineInputs, t_end: 
         seg = forcing.segment(idx, theta)
         jj = seg["j"]
         inertia = np.full(idx.size, params.mean_inertia) if mvem else grid.inertia[jj]
+        e_min = 0.5 * inertia * min_speed ** 2
         # initial guess: the previous segment's increments, else constant speed
         if prev_delta is None:
             w_g = np.sqrt(2.0 * e0 / inertia)
@@ -1054,13 +1053,11 @@ def simulate_engine(engine: Engine | EngineParams, inputs: EngineInputs, t_end: 
                 r1 = airpath.manifold_pressure_rate(thr, y_p + dpp, w, params.intake,
                                                     params.displacement)
                 b = (r1 - r0) / dpp * inv_w
-                phi = np.exp(_cumint(b, h))
-            a = r0 * inv_w - b * y_p
-            p_new = phi * (p0 + _cumint(a / phi, h))
+                phi = _integrating_factor(b, h)
+            p_new = _linear_solve(r0 * inv_w - b * y_p, phi, p0, h)
             tau = params.crank_side_torque(inputs, y_t, w)
             gas = forcing.gas_term(seg, p_new)
             e_new = e0 + _cumint(gas + tau, h)
-            e_min = 0.5 * inertia * min_speed ** 2
             low = e_new <= e_min
             if np.any(low):
                 k = int(np.argmax(low))
@@ -1091,7 +1088,8 @@ def simulate_engine(engine: Engine | EngineParams, inputs: EngineInputs, t_end: 
         m_fi = airpath.injected_fuel_for_air(m_ao, params.fuel)
         dm0 = airpath.fuel_film_rate(0.0, m_fi, params.fuel)
         dm1 = airpath.fuel_film_rate(1.0, m_fi, params.fuel)
-        y_m = _linear_solve(dm0 * (1.0 / w), (dm1 - dm0) * (1.0 / w), m0, h)
+        inv_w = 1.0 / w
+        y_m = _linear_solve(dm0 * inv_w, _integrating_factor((dm1 - dm0) * inv_w, h), m0, h)
         m_fo = airpath.fuel_into_cylinders(y_m, m_fi, params.fuel)
         keep = slice(0, seg_n)
         done = y_t[-1] >= t_end
@@ -1173,7 +1171,7 @@ def _cycle_imep(engine, params, grid, idx, t, pressure):
         starts = np.nonzero(np.diff(k[:, b]) != 0)[0] + 1   # first node of each cycle
         s, e = starts[:-1], starts[1:]
         rows.append((cum[e, b] - cum[s, b]) / swept[b])
-        times.append(np.interp(phi[b] + _FOUR_PI * k[s, b], theta, t))
+        times.append(np.interp(phi[b] + FOUR_PI * k[s, b], theta, t))
     kmax = min(r.size for r in rows)
     imep = np.stack([r[:kmax] for r in rows], axis=1)
     tim = np.stack([r[:kmax] for r in times], axis=1)
@@ -1181,6 +1179,14 @@ def _cycle_imep(engine, params, grid, idx, t, pressure):
 
 
 # --------------------------------------------------------------------------- force law
+
+def _hermite_weights(u):
+    """Cubic Hermite basis at ``u`` in [0, 1]: weights of (value, h slope) at the left node
+    and (value, h slope) at the right node."""
+    u2 = u * u
+    u3 = u2 * u
+    return 2 * u3 - 3 * u2 + 1, u3 - 2 * u2 + u, -2 * u3 + 3 * u2, u3 - u2
+
 
 class PressureForceLaw:
     """The engine's gas forces and crank torques as a :class:`fpem.forcelaw.ForceLaw`.
@@ -1216,7 +1222,7 @@ class PressureForceLaw:
         if abs(n * table_step_deg - 720.0) > 1e-9:
             raise ValueError(f"table_step_deg: {table_step_deg} must divide 720")
         self._n = n
-        self._h = _FOUR_PI / n
+        self._h = FOUR_PI / n
         th = self._h * np.arange(n)
         tables = []
         for fired in (True, False):
@@ -1231,7 +1237,7 @@ class PressureForceLaw:
         self._fired_table, self._misfired_table = tables
         self._healthy = inputs.misfire.is_healthy
         # measured interpolation error, off the nodes
-        probe = np.random.default_rng(0).uniform(0.0, _FOUR_PI, 4000)
+        probe = np.random.default_rng(0).uniform(0.0, FOUR_PI, 4000)
         fired = inputs.misfire.fired(self.engine, probe) if not self._healthy else True
         exact = params.piston_forces(inputs, probe, np.full(probe.size, self.manifold_pressure),
                                      fired)
@@ -1251,7 +1257,7 @@ class PressureForceLaw:
         elif inputs.load_torque is not None and not callable(inputs.load_torque):
             load_const = float(inputs.load_torque)
         if load_const is not None:
-            scale = params.displacement / _FOUR_PI
+            scale = params.displacement / FOUR_PI
             poly = [scale * c for c in params.friction.coefficients]
             poly[0] += load_const
             speeds = np.linspace(1.0, params.friction.max_speed, 50)
@@ -1267,20 +1273,16 @@ class PressureForceLaw:
             if (b + 1) in self._misfire_persistent:
                 out.append(False)
                 continue
-            k = math.floor((theta - phi + _TWO_PI) / _FOUR_PI + 1e-12)
+            k = math.floor((theta - phi + _TWO_PI) / FOUR_PI + 1e-12)
             out.append((b + 1, k) not in self._misfire_events)
         return out
 
     def forces_at(self, theta) -> np.ndarray:
         """Interpolated gas forces, N, shape (..., N) (``theta`` any shape)."""
         theta = np.asarray(theta, dtype=float)
-        x = np.mod(theta, _FOUR_PI) / self._h
+        x = np.mod(theta, FOUR_PI) / self._h
         i = np.minimum(x.astype(int), self._n - 1)
-        u = x - i
-        u2 = u * u
-        u3 = u2 * u
-        wts = np.stack([2 * u3 - 3 * u2 + 1, u3 - 2 * u2 + u, -2 * u3 + 3 * u2, u3 - u2],
-                       axis=-1)                                   # (..., 4)
+        wts = np.stack(_hermite_weights(x - i), axis=-1)          # (..., 4)
         val = np.einsum("...k,...kn->...n", wts, self._fired_table[i])
         if self._healthy:
             return val
@@ -1290,12 +1292,9 @@ class PressureForceLaw:
     def piston_forces(self, t, theta, omega):
         """Gas force on each piston, N, shape (N,) (or (..., N) for array ``theta``)."""
         if np.ndim(theta) == 0:
-            x = (float(theta) % _FOUR_PI) / self._h
+            x = (float(theta) % FOUR_PI) / self._h
             i = min(int(x), self._n - 1)
-            u = x - i
-            u2 = u * u
-            u3 = u2 * u
-            w = np.array([2 * u3 - 3 * u2 + 1, u3 - 2 * u2 + u, -2 * u3 + 3 * u2, u3 - u2])
+            w = np.array(_hermite_weights(x - i))
             val = w @ self._fired_table[i]
             if self._healthy:
                 return val
@@ -1347,6 +1346,7 @@ def simulate_law(engine: Engine, law, theta0: float, omega0: float, t_end: float
         jj = idx % grid.n
         inertia = grid.inertia[jj]
         s1 = grid.ratio[jj]
+        e_min = 0.5 * inertia * min_speed ** 2
         if prev is None or prev[0].size != seg_n + 1:
             y_e = e0 * inertia / inertia[0]
             y_t = t0 + (theta - theta[0]) * np.sqrt(inertia / (2.0 * e0))
@@ -1359,7 +1359,6 @@ def simulate_law(engine: Engine, law, theta0: float, omega0: float, t_end: float
             f = np.asarray(law.piston_forces(y_t, theta, w), dtype=float)
             tau = np.asarray(law.crank_torque(y_t, theta, w), dtype=float)
             e_new = e0 + _cumint(tau - (f * s1).sum(1), h)
-            e_min = 0.5 * inertia * min_speed ** 2
             low = e_new <= e_min
             if np.any(low):
                 k = int(np.argmax(low))
@@ -1496,14 +1495,14 @@ def engine_cross_validation(engine: Engine, references, *, cycles: int = 10,
                          f"{misfire[1]} and the cycle after it")
     params = EngineParams.from_engine(engine, "b")
     MisfirePattern.single(*misfire).check(engine)
+    base = EngineInputs(throttle=0.0)
     results = []
     for label, target in speeds:
-        base = EngineInputs(throttle=0.0)
         thr = throttle_for_speed(params, base, target)
         ss = steady_state(params, base, thr)
-        n_steps = int(round(cycles * _FOUR_PI / ss.speed / dt))
+        n_steps = int(round(cycles * FOUR_PI / ss.speed / dt))
         t_end = n_steps * dt
-        n_short = int(round(_FOUR_PI / ss.speed / dt))
+        n_short = int(round(FOUR_PI / ss.speed / dt))
         for case, pattern in (("healthy", MisfirePattern()),
                               ("misfire", MisfirePattern.single(*misfire))):
             inputs = EngineInputs(throttle=thr, misfire=pattern)
@@ -1550,7 +1549,7 @@ def engine_cross_validation(engine: Engine, references, *, cycles: int = 10,
                 soft = ref.name.startswith("mujoco") and "exact" not in ref.name
                 floor = MUJOCO_SOFT_FLOOR * span if soft else 1e-12 * mean
                 tol = 5.0 * (e_fpem + e_ref) + floor
-                floor_text = (f"MuJoCo soft-constraint floor 1.1e-4 x speed range {span:.3g}"
+                floor_text = (f"MuJoCo soft-constraint floor {MUJOCO_SOFT_FLOOR:.1e} x speed range {span:.3g}"
                               if soft else "constraint-solver floor 1e-12 x mean speed")
                 results.append(CheckResult(
                     name=name, reference=ref.name, passed=bool(err <= tol),
