@@ -34,6 +34,8 @@ __all__ = [
     "ModelFileError",
     "BodyLayout",
     "body_layout",
+    "JointCoordinates",
+    "joint_coordinates",
     "build_urdf_string",
     "build_mjcf_string",
     "generate",
@@ -231,6 +233,62 @@ def body_layout(engine: Engine) -> list[BodyLayout]:
             angle=_round(cyl.bank), joint_type="prismatic", mass=_round(piston.mass),
             com=(0.0, 0.0, 0.0), inertia=tuple(_vec((axial, transverse, transverse)))))
     return bodies
+
+
+@dataclass(frozen=True)
+class JointCoordinates:
+    """Joint positions and velocities of the generated models at consistent states.
+
+    The q mapping of docs/models.md: every joint at 0 is the assembled pose (``theta = 0``).
+
+    Attributes
+    ----------
+    crank : ndarray, shape (...)
+        ``q_crank = theta``, rad.
+    rod : ndarray, shape (..., N)
+        ``q_rod_i = phi_i(theta) - phi_i(0) - theta``, rad (the rod relative to the crank).
+    piston : ndarray, shape (..., N)
+        ``q_piston_i = s_i(theta) - s_i(0)``, m.
+    crank_velocity : ndarray, shape (...)
+        ``omega``, rad/s.
+    rod_velocity : ndarray, shape (..., N)
+        ``phi_i' - omega``, rad/s.
+    piston_velocity : ndarray, shape (..., N)
+        ``s_i'``, m/s.
+    """
+
+    crank: np.ndarray
+    rod: np.ndarray
+    piston: np.ndarray
+    crank_velocity: np.ndarray
+    rod_velocity: np.ndarray
+    piston_velocity: np.ndarray
+
+
+def joint_coordinates(engine: Engine, theta, omega=0.0) -> JointCoordinates:
+    """The joint state of the closed mechanism at crank angle and speed (docs/models.md).
+
+    Parameters
+    ----------
+    engine : Engine
+    theta, omega : array_like, shape (...)
+        Crank angle (rad) and speed (rad/s), broadcast together.
+
+    Returns
+    -------
+    JointCoordinates
+    """
+    from .mechanism import kinematics
+
+    theta, omega = np.broadcast_arrays(np.asarray(theta, float), np.asarray(omega, float))
+    now, start = kinematics(engine, theta, omega), kinematics(engine, 0.0)
+    return JointCoordinates(
+        crank=theta.copy(),
+        rod=now.rod_angle - start.rod_angle - theta[..., None],
+        piston=now.piston_position - start.piston_position,
+        crank_velocity=omega.copy(),
+        rod_velocity=now.rod_angular_velocity - omega[..., None],
+        piston_velocity=now.piston_velocity)
 
 
 def _crank_visuals(engine: Engine) -> list[_Visual]:

@@ -138,17 +138,15 @@ def assembled_qpos(engine: Engine, model, theta: float) -> np.ndarray:
         ``q_crank = theta``, ``q_rod_i = phi_i(theta) - phi_i(0) - theta``,
         ``q_piston_i = s_i(theta) - s_i(0)``.
     """
-    from .mechanism import kinematics
+    from .modelfiles import joint_coordinates
 
-    now, start = kinematics(engine, theta), kinematics(engine, 0.0)
+    joints = joint_coordinates(engine, theta)
     qpos = np.zeros(model.nq)
     qpos[model.joint("crank").qposadr[0]] = theta
     for k, cyl in enumerate(engine.cylinders):
         i = cyl.index
-        qpos[model.joint(f"rod_{i}").qposadr[0]] = \
-            now.rod_angle[k] - start.rod_angle[k] - theta
-        qpos[model.joint(f"piston_{i}").qposadr[0]] = \
-            now.piston_position[k] - start.piston_position[k]
+        qpos[model.joint(f"rod_{i}").qposadr[0]] = joints.rod[k]
+        qpos[model.joint(f"piston_{i}").qposadr[0]] = joints.piston[k]
     return qpos
 
 

@@ -298,6 +298,35 @@ def test_loops_close_in_pinocchio(engine, source, theta):
         assert np.allclose(piston_pin[:2], kin.piston_pin_world[k], atol=GAP)
 
 
+def test_joint_coordinates_follow_docs_models(engine):
+    """fpem.modelfiles.joint_coordinates (the mapping the references and the renderer use) is
+    docs/models.md's q(theta), broadcasts, and its velocities are omega dq/dtheta."""
+    theta = np.array([[0.0, 1.1], [-2.6, 4.0]])
+    omega = 250.0
+    joints = modelfiles.joint_coordinates(engine, theta, omega)
+    n = engine.n_cylinders
+    assert joints.crank.shape == joints.crank_velocity.shape == (2, 2)
+    assert joints.rod.shape == joints.piston.shape == joints.rod_velocity.shape == (2, 2, n)
+    for index in np.ndindex(theta.shape):
+        q = _docs_q(engine, float(theta[index]))
+        assert joints.crank[index] == q["crank"]
+        for k, c in enumerate(engine.cylinders):
+            assert joints.rod[index][k] == pytest.approx(q[f"rod_{c.index}"], abs=1e-15)
+            assert joints.piston[index][k] == pytest.approx(q[f"piston_{c.index}"], abs=1e-15)
+    assert np.all(modelfiles.joint_coordinates(engine, 0.0).rod == 0.0)
+    assert np.all(modelfiles.joint_coordinates(engine, 0.0).piston == 0.0)
+    # central difference, step 1e-6 rad: truncation ~1e-12, round-off ~1e-10 of q
+    h = 1e-6
+    up = modelfiles.joint_coordinates(engine, theta + h)
+    down = modelfiles.joint_coordinates(engine, theta - h)
+    assert np.all(joints.crank_velocity == omega)
+    np.testing.assert_allclose(joints.rod_velocity, omega * (up.rod - down.rod) / (2 * h),
+                               rtol=0, atol=1e-7 * omega)
+    np.testing.assert_allclose(joints.piston_velocity,
+                               omega * (up.piston - down.piston) / (2 * h),
+                               rtol=0, atol=1e-8 * omega)
+
+
 @pytest.mark.parametrize("source", ["urdf", "mjcf"])
 def test_files_reproduce_the_reduced_dynamics(engine, source):
     """Pinocchio on the files gives fpem's crank acceleration (masses, lengths, signs).
