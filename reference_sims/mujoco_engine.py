@@ -58,10 +58,9 @@ import numpy as np
 
 from fpem.definition import Engine
 from fpem.forcelaw import ForceLaw
-from fpem.mechanism import kinematics
 from fpem.trajectory import Trajectory
 
-from .base import ReferenceEngine, ReferenceError, ReferenceReactions
+from .base import ReferenceEngine, ReferenceError, ReferenceReactions, committed_model_file
 
 __all__ = ["MujocoEngine", "default_mjcf_path", "STATE_GAP_TOL", "SIM_GAP_LIMIT"]
 
@@ -92,11 +91,7 @@ def default_mjcf_path(engine: Engine) -> Path:
     ReferenceError
         The file is missing or stale (the message of :class:`fpem.modelfiles.ModelFileError`).
     """
-    from fpem.modelfiles import ModelFileError, mjcf_path
-    try:
-        return Path(mjcf_path(engine))
-    except ModelFileError as err:
-        raise ReferenceError(str(err)) from err
+    return committed_model_file(engine, "mjcf")
 
 
 def _warnings(data, messages=()) -> str:
@@ -243,12 +238,6 @@ class MujocoEngine(ReferenceEngine):
         self._m_rod = m.body_mass[self._rod_body].copy()
         self._m_pis = m.body_mass[self._pis_body].copy()
         self._m_crank = float(m.body_mass[self._crank_body])
-        a = self.engine.arrays
-        self._cb = np.asarray(a.cos_bank, float)
-        self._sb = np.asarray(a.sin_bank, float)
-        k0 = kinematics(self.engine, 0.0)
-        self._phi0 = np.asarray(k0.rod_angle, float).copy()
-        self._s0 = np.asarray(k0.piston_position, float).copy()
         self._length_scale = float(self.engine.crankshaft.radius)
 
     def _check_assembled_pose(self):
@@ -284,18 +273,16 @@ class MujocoEngine(ReferenceEngine):
             order, by the mapping of docs/models.md: ``q_crank = theta``,
             ``q_rod_i = phi_i - phi_i(0) - theta``, ``q_piston_i = s_i - s_i(0)``.
         """
-        theta, omega = np.broadcast_arrays(np.asarray(theta, float), np.asarray(omega, float))
-        th = theta.reshape(-1)
-        om = omega.reshape(-1)
-        k = kinematics(self.engine, th, om)
-        qpos = np.zeros((th.size, self.model.nq))
-        qvel = np.zeros((th.size, self.model.nv))
-        qpos[:, self._crank_qpos] = th
-        qpos[:, self._rod_qpos] = k.rod_angle - self._phi0 - th[:, None]
-        qpos[:, self._pis_qpos] = k.piston_position - self._s0
-        qvel[:, self._crank_dof] = om
-        qvel[:, self._rod_dof] = k.rod_angular_velocity - om[:, None]
-        qvel[:, self._pis_dof] = k.piston_velocity
+        joints = self._joints(theta, omega)
+        size = joints.crank.size
+        qpos = np.zeros((size, self.model.nq))
+        qvel = np.zeros((size, self.model.nv))
+        qpos[:, self._crank_qpos] = joints.crank
+        qpos[:, self._rod_qpos] = joints.rod
+        qpos[:, self._pis_qpos] = joints.piston
+        qvel[:, self._crank_dof] = joints.crank_velocity
+        qvel[:, self._rod_dof] = joints.rod_velocity
+        qvel[:, self._pis_dof] = joints.piston_velocity
         return qpos, qvel
 
     def loop_gaps(self, qpos, qvel=None):
@@ -441,9 +428,7 @@ class MujocoEngine(ReferenceEngine):
         a_rod, a_pis, a_crank = acc[:n], acc[n:2 * n], acc[2 * n]
         pin_w = -loop_force                                  # rod on piston, world
         cpin_w = self._m_rod[:, None] * a_rod - loop_force   # crank on rod (Newton on rod)
-        cb, sb = self._cb, self._sb
-        to_cyl = lambda v: np.stack([cb * v[:, 0] + sb * v[:, 1],
-                                     -sb * v[:, 0] + cb * v[:, 1]], axis=-1)
+        to_cyl = self._to_cylinder
         pin = to_cyl(pin_w)
         a_pis_c = to_cyl(a_pis)
         side = self._m_pis * a_pis_c[:, 1] - pin[:, 1]       # Newton on the piston, y
@@ -451,26 +436,9 @@ class MujocoEngine(ReferenceEngine):
         bearing = self._m_crank * a_crank + cpin_w.sum(axis=0)
         return pin, to_cyl(cpin_w), side, tension, bearing
 
-    # ------------------------------------------------------------------ broadcasting
-
     def _states(self, theta, omega, crank_torque, piston_forces):
-        theta = np.asarray(theta, dtype=float)
-        omega = np.asarray(omega, dtype=float)
-        tau = np.asarray(crank_torque, dtype=float)
-        forces = np.asarray(piston_forces, dtype=float)
-        n = self.engine.n_cylinders
-        if forces.ndim == 0 or forces.shape[-1] != n:
-            raise ValueError(f"piston_forces must have a trailing axis of length "
-                             f"n_cylinders = {n}, got shape {forces.shape}")
-        shape = np.broadcast_shapes(theta.shape, omega.shape, tau.shape, forces.shape[:-1])
-        size = int(np.prod(shape))
-        flat = lambda x: np.broadcast_to(x, shape).reshape(size)
-        th, om, tq = flat(theta), flat(omega), flat(tau)
-        fo = np.broadcast_to(forces, shape + (n,)).reshape(size, n)
-        for name, x in (("theta", th), ("omega", om), ("crank_torque", tq),
-                        ("piston_forces", fo)):
-            if not np.all(np.isfinite(x)):
-                raise ReferenceError(f"non-finite {name} given to {self.name}")
+        """Checked, flattened inputs (:meth:`ReferenceEngine._inputs`) and their joint states."""
+        shape, th, om, tq, fo = self._inputs(theta, omega, crank_torque, piston_forces)
         qpos, qvel = self.state(th, om)
         return shape, qpos, qvel, tq, fo
 
@@ -607,7 +575,6 @@ class MujocoEngine(ReferenceEngine):
         if gap0 > STATE_GAP_TOL * self._length_scale:
             raise ReferenceError(f"initial state not closed: loop gap {gap0:.3e} m")
 
-        n = self.engine.n_cylinders
         cq, cd = self._crank_qpos, self._crank_dof
         act_tau, act_f = self._act_tau, self._act_f
         address = d._address
@@ -623,14 +590,7 @@ class MujocoEngine(ReferenceEngine):
                 return
             try:
                 t, th, om = float(data.time), float(data.qpos[cq]), float(data.qvel[cd])
-                forces = np.asarray(law.piston_forces(t, th, om), dtype=float)
-                tau = float(law.crank_torque(t, th, om))
-                if forces.shape != (n,):
-                    raise ReferenceError(f"force law returned piston forces of shape "
-                                         f"{forces.shape}, expected ({n},)")
-                if not (np.isfinite(tau) and np.all(np.isfinite(forces))):
-                    raise ReferenceError(f"force law returned non-finite inputs at t={t!r}: "
-                                         f"tau={tau!r}, forces={forces!r}")
+                tau, forces = self._law_inputs(law, t, th, om)
                 data.ctrl[act_tau] = tau
                 data.ctrl[act_f] = forces
             except BaseException as err:   # never let an exception cross MuJoCo's C stack

@@ -9,10 +9,10 @@ the small end of ``rod_i`` and the pin of ``piston_i`` (``CONTACT_3D``,
 ``constraintDynamics`` with explicit proximal settings (REFERENCE_NOTES.md: the defaults give
 NaN because the z rows of a planar point constraint vanish).
 
-fpem is used only for geometry: :func:`fpem.kinematics` turns ``(theta, omega)`` into a
-consistent tree state ``(q, v)`` through the q mapping of docs/models.md, and that state's
-loop residual is checked in Pinocchio before it is used.  Every answer (accelerations,
-constraint and joint forces) is Pinocchio's.
+fpem is used only for geometry: :func:`fpem.modelfiles.joint_coordinates` turns
+``(theta, omega)`` into a consistent tree state ``(q, v)`` (the q mapping of docs/models.md),
+and that state's loop residual is checked in Pinocchio before it is used.  Every answer
+(accelerations, constraint and joint forces) is Pinocchio's.
 
 Inputs: the crank torque is the joint torque of ``crank``; a piston force ``F`` (> 0 toward
 the crank) is the joint force ``-F`` of the prismatic ``piston_i``, whose axis points toward
@@ -29,16 +29,13 @@ import numpy as np
 
 from fpem.definition import Engine
 from fpem.forcelaw import ForceLaw
-from fpem.mechanism import kinematics
 from fpem.trajectory import Trajectory
 
-from .base import ReferenceEngine, ReferenceError, ReferenceReactions
+from .base import ReferenceEngine, ReferenceError, ReferenceReactions, committed_model_file
 
 __all__ = ["PinocchioEngine", "DEFAULT_PROXIMAL", "STATE_GAP_TOLERANCE",
            "STATE_VELOCITY_TOLERANCE", "SIMULATION_GAP_TOLERANCE", "RNEA_CONSISTENCY_TOLERANCE",
            "BAUMGARTE_KP", "BAUMGARTE_KD"]
-
-_ROOT = Path(__file__).resolve().parent.parent
 
 #: ``(absolute_accuracy, relative_accuracy, mu, max_iter)`` of ``pin.ProximalSettings``.
 #: mu = 1e-10 with 3 iterations.  Measured (200 random states, thesis_lumped and thesis_i4,
@@ -72,27 +69,6 @@ RNEA_CONSISTENCY_TOLERANCE = 1e-10
 #: Baumgarte gains of the loop closures during simulation (REFERENCE_NOTES.md).
 BAUMGARTE_KP = 1e4
 BAUMGARTE_KD = 2e2
-
-
-def _default_model_path(engine: Engine, source: str) -> Path:
-    """The generated model file of ``engine``: :mod:`fpem.modelfiles` when present, else
-    ``models/<urdf|mjcf>/<stem of the engine file>.<urdf|xml>``."""
-    try:
-        from fpem import modelfiles  # noqa: PLC0415 - optional until it lands
-    except ImportError:
-        modelfiles = None
-    if modelfiles is not None:
-        try:
-            return Path(modelfiles.urdf_path(engine) if source == "urdf"
-                        else modelfiles.mjcf_path(engine))
-        except Exception as err:   # ModelFileError: missing or stale file
-            raise ReferenceError(f"pinocchio-{source}: {err}") from err
-    if engine.source.startswith("<"):
-        raise ReferenceError(f"engine {engine.name!r} was not loaded from a file; "
-                             "pass model_path to PinocchioEngine")
-    stem = Path(engine.source.split(" ")[0]).stem
-    return _ROOT / "models" / (source if source == "urdf" else "mjcf") / \
-        (f"{stem}.urdf" if source == "urdf" else f"{stem}.xml")
 
 
 class PinocchioEngine(ReferenceEngine):
@@ -137,7 +113,8 @@ class PinocchioEngine(ReferenceEngine):
             raise ValueError(f"source must be 'urdf' or 'mjcf', got {source!r}")
         self.source = source
         self.name = f"pinocchio-{source}"
-        path = Path(model_path) if model_path is not None else _default_model_path(engine, source)
+        path = Path(model_path) if model_path is not None \
+            else committed_model_file(engine, source, self.name)
         if not path.is_file():
             raise ReferenceError(f"{self.name}: model file {path} does not exist")
         self.model_path = path
@@ -230,13 +207,6 @@ class PinocchioEngine(ReferenceEngine):
                 ends.append((jid, skew, sign))
             self._loop_ends.append(ends)
         self._v_index = np.array([self._crank.idx_v] + [j.idx_v for j in self._pistons])
-
-        a = engine.arrays
-        # world -> cylinder frame: rotate by -bank about z
-        self._cb = np.array(a.cos_bank)
-        self._sb = np.array(a.sin_bank)
-        self._phi0 = np.array(kinematics(engine, 0.0).rod_angle)
-        self._s0 = np.array(kinematics(engine, 0.0).piston_position)
         self._check_assembled_pose()
 
     # ------------------------------------------------------------------ model helpers
@@ -287,11 +257,8 @@ class PinocchioEngine(ReferenceEngine):
         v : ndarray, shape (n, nv)
             ``n`` is the number of broadcast states (flattened).
         """
-        theta, omega = np.broadcast_arrays(np.asarray(theta, float), np.asarray(omega, float))
-        th = theta.reshape(-1)
-        om = omega.reshape(-1)
-        kin = kinematics(self.engine, th, om)
-        size = th.size
+        joints = self._joints(theta, omega)
+        size = joints.crank.size
         q = np.zeros((size, self.model.nq))
         v = np.zeros((size, self.model.nv))
 
@@ -302,13 +269,13 @@ class PinocchioEngine(ReferenceEngine):
                 q[:, joint.idx_q] = np.cos(angle)
                 q[:, joint.idx_q + 1] = np.sin(angle)
 
-        put_angle(self._crank, th)
-        v[:, self._crank.idx_v] = om
+        put_angle(self._crank, joints.crank)
+        v[:, self._crank.idx_v] = joints.crank_velocity
         for i in range(self.engine.n_cylinders):
-            put_angle(self._rods[i], kin.rod_angle[:, i] - self._phi0[i] - th)
-            v[:, self._rods[i].idx_v] = kin.rod_angular_velocity[:, i] - om
-            q[:, self._pistons[i].idx_q] = kin.piston_position[:, i] - self._s0[i]
-            v[:, self._pistons[i].idx_v] = kin.piston_velocity[:, i]
+            put_angle(self._rods[i], joints.rod[:, i])
+            v[:, self._rods[i].idx_v] = joints.rod_velocity[:, i]
+            q[:, self._pistons[i].idx_q] = joints.piston[:, i]
+            v[:, self._pistons[i].idx_v] = joints.piston_velocity[:, i]
         return q, v
 
     def loop_gaps(self, q, v=None):
@@ -357,18 +324,9 @@ class PinocchioEngine(ReferenceEngine):
             vel2 = max(vel2, w @ w)
         return math.sqrt(gap2), math.sqrt(vel2)
 
-    def _solved_gap(self):
-        """Largest loop gap (m) at the state of the last ``constraintDynamics`` call."""
-        gap2 = 0.0
-        for cd in self._cd_list:
-            p = cd.contact_placement_error.linear
-            gap2 = max(gap2, p @ p)
-        return math.sqrt(gap2)
-
-    def _check_solved(self, theta):
-        """Raise unless the state of the last solve closes every loop (it was built from
-        ``theta`` by the q mapping of docs/models.md)."""
-        gap, vgap = self._solved_residual()
+    def _check_closed(self, gap: float, vgap: float, theta) -> None:
+        """Raise unless a state built from ``theta`` by the q mapping of docs/models.md closes
+        every loop: largest gap ``gap`` (m), largest relative speed ``vgap`` (m/s)."""
         if not (gap <= STATE_GAP_TOLERANCE and vgap <= STATE_VELOCITY_TOLERANCE):
             raise ReferenceError(
                 f"{self.name}: state built from theta = {theta!r} rad does not close the loops "
@@ -376,37 +334,16 @@ class PinocchioEngine(ReferenceEngine):
                 f" velocity gap {vgap:.3e} m/s (tolerance {STATE_VELOCITY_TOLERANCE}); "
                 "the model file disagrees with docs/models.md")
 
+    def _check_solved(self, theta):
+        """Raise unless the state of the last solve closes every loop."""
+        self._check_closed(*self._solved_residual(), theta)
+
     def _check_state(self, q, v, theta):
         """Raise unless (q, v) closes every loop (Pinocchio forward kinematics)."""
         gap, vgap = self.loop_gaps(q, v)
-        if not (gap.max() <= STATE_GAP_TOLERANCE and vgap.max() <= STATE_VELOCITY_TOLERANCE):
-            raise ReferenceError(
-                f"{self.name}: state built from theta = {theta!r} rad does not close the loops "
-                f"of {self.model_path}: gap {gap.max():.3e} m (tolerance {STATE_GAP_TOLERANCE}),"
-                f" velocity gap {vgap.max():.3e} m/s (tolerance {STATE_VELOCITY_TOLERANCE}); "
-                "the model file disagrees with docs/models.md")
+        self._check_closed(gap.max(), vgap.max(), theta)
 
     # ------------------------------------------------------------------ inputs
-
-    def _prepare(self, theta, omega, crank_torque, piston_forces):
-        n = self.engine.n_cylinders
-        theta = np.asarray(theta, float)
-        omega = np.asarray(omega, float)
-        tau = np.asarray(crank_torque, float)
-        forces = np.asarray(piston_forces, float)
-        if forces.ndim == 0 or forces.shape[-1] != n:
-            raise ValueError(f"piston_forces must have a trailing axis of length n_cylinders = "
-                             f"{n}, got shape {forces.shape}")
-        shape = np.broadcast_shapes(theta.shape, omega.shape, tau.shape, forces.shape[:-1])
-        size = math.prod(shape)
-        flat = lambda x: np.broadcast_to(x, shape).reshape(size)
-        th, om, tq = flat(theta), flat(omega), flat(tau)
-        fo = np.broadcast_to(forces, shape + (n,)).reshape(size, n)
-        for label, x in (("theta", th), ("omega", om), ("crank_torque", tq),
-                         ("piston_forces", fo)):
-            if not np.all(np.isfinite(x)):
-                raise ReferenceError(f"{self.name}: {label} is not finite")
-        return shape, th, om, tq, fo
 
     def _tau(self, crank_torque, forces):
         """Generalized forces: crank torque on ``crank``, ``-F_i`` on ``piston_i``.
@@ -463,7 +400,7 @@ class PinocchioEngine(ReferenceEngine):
         ReferenceError
             A non-finite input, a state whose loops do not close, or a NaN from Pinocchio.
         """
-        shape, th, om, tq, fo = self._prepare(theta, omega, crank_torque, piston_forces)
+        shape, th, om, tq, fo = self._inputs(theta, omega, crank_torque, piston_forces)
         q, v = self.state(th, om)
         tau = self._tau(tq, fo)
         out = np.empty(th.size)
@@ -475,7 +412,7 @@ class PinocchioEngine(ReferenceEngine):
         return out.reshape(shape)
 
     def _reactions_one(self, q, v, tau, theta):
-        """Pin forces (world, on the rod), Pinocchio RNEA joint forces and rod CoM
+        """Loop forces (world, on the rod), Pinocchio RNEA joint forces (world) and rod CoM
         accelerations at one state."""
         pin = self._pin
         model = self.model
@@ -508,7 +445,7 @@ class PinocchioEngine(ReferenceEngine):
         a_com = np.array([pin.getFrameClassicalAcceleration(
             model, rd, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED).linear
             for fid in self._rod_com_frames])
-        return ddq, lam, f_joint, a_com
+        return lam, f_joint, a_com
 
     def joint_reactions(self, theta, omega, crank_torque, piston_forces) -> ReferenceReactions:
         """Joint reactions at consistent states, from Pinocchio's constraint and joint forces.
@@ -529,7 +466,7 @@ class PinocchioEngine(ReferenceEngine):
         -------
         ReferenceReactions
         """
-        shape, th, om, tq, fo = self._prepare(theta, omega, crank_torque, piston_forces)
+        shape, th, om, tq, fo = self._inputs(theta, omega, crank_torque, piston_forces)
         n = self.engine.n_cylinders
         q, v = self.state(th, om)
         size = th.size
@@ -540,15 +477,14 @@ class PinocchioEngine(ReferenceEngine):
         bearing = np.empty((size, 2))
         tau = self._tau(tq, fo)
         for k in range(size):
-            _, lam, f_joint, a_com = self._reactions_one(q[k], v[k], tau[k], th[k])
+            lam, f_joint, a_com = self._reactions_one(q[k], v[k], tau[k], th[k])
             for i in range(n):
                 pin_w[k, i] = -lam[i][:2]
                 crank_w[k, i] = f_joint[self._rods[i].id][:2]
                 wall_w[k, i] = f_joint[self._pistons[i].id][:2]
             tension[k] = self._rod_mass * np.linalg.norm(a_com, axis=1)
             bearing[k] = f_joint[self._crank.id][:2]
-        to_cyl = lambda w: np.stack([self._cb * w[..., 0] + self._sb * w[..., 1],
-                                     -self._sb * w[..., 0] + self._cb * w[..., 1]], axis=-1)
+        to_cyl = self._to_cylinder
         return ReferenceReactions(
             piston_pin=to_cyl(pin_w).reshape(shape + (n, 2)),
             crank_pin=to_cyl(crank_w).reshape(shape + (n, 2)),
@@ -604,7 +540,6 @@ class PinocchioEngine(ReferenceEngine):
         ic = self._crank.idx_v
         nv = model.nv
         i_crank, i_pistons = self._v_index[0], self._v_index[1:]
-        n = self.engine.n_cylinders
         q_all, v_all = self.state(theta0, omega0)
         q, v = q_all[0].copy(), v_all[0].copy()
         self._check_state(q, v, theta0)
@@ -617,14 +552,7 @@ class PinocchioEngine(ReferenceEngine):
             cm.setBaumgarteCorrectorParameters(gains)
 
         def inputs(t, theta, omega):
-            forces = np.asarray(law.piston_forces(t, theta, omega), float)
-            torque = float(law.crank_torque(t, theta, omega))
-            if forces.shape != (n,):
-                raise ReferenceError(f"{self.name}: the force law returned piston forces of "
-                                     f"shape {forces.shape}, expected ({n},)")
-            if not math.isfinite(forces.sum() + torque):
-                raise ReferenceError(f"{self.name}: the force law returned a non-finite input "
-                                     f"at t = {t}, theta = {theta}")
+            torque, forces = self._law_inputs(law, t, theta, omega)
             tau = np.zeros(nv)
             tau[i_crank] = torque
             tau[i_pistons] = -forces
@@ -662,7 +590,7 @@ class PinocchioEngine(ReferenceEngine):
             for step in range(n_steps):
                 t = step * dt
                 a1 = rhs(t, q, v, theta)
-                gap = self._solved_gap()    # loop gap of the current state, from Pinocchio
+                gap = self._solved_residual()[0]    # loop gap of the current state (Pinocchio)
                 if not gap <= SIMULATION_GAP_TOLERANCE:
                     raise ReferenceError(f"{self.name}: loop gap {gap:.3e} m at t = {t} s "
                                          f"exceeds {SIMULATION_GAP_TOLERANCE} m")
