@@ -8,7 +8,6 @@ import pytest
 
 import fpem
 from fpem import combustion as C
-from fpem import airpath  # noqa: F401  (registers [intake], ... for the shipped engines)
 from fpem.definition import EngineDefinitionError, engine_from_dict
 
 from conftest import ENGINE_FILES, ENGINES_DIR

@@ -33,10 +33,6 @@ import numpy as np
 import pytest
 
 import fpem
-# The shipped engine files carry [combustion], [intake], ... sections, which these modules
-# register on import; plain ``import fpem`` does not import them (reported to the lead).
-import fpem.airpath  # noqa: F401
-import fpem.combustion  # noqa: F401
 from fpem.forcelaw import CallableLaw, ConstantInputs, SyntheticGasForce
 from fpem.phasing import firing_angles, tdc_angles
 from fpem.simulation import simulate_mechanism
