@@ -38,6 +38,7 @@ import time
 import traceback
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 from pathlib import Path
 from typing import Any, Callable
 
@@ -49,6 +50,7 @@ from .forcelaw import ConstantInputs, SyntheticGasForce
 from .mechanism import control_affine, crank_acceleration, joint_reactions, kinetic_energy
 from .phasing import FOUR_PI, cycle_angle
 from .simulation import simulate_mechanism, simulate_mechanism_rk4
+from .trajectory import Trajectory
 
 __all__ = [
     "Sizes",
@@ -66,7 +68,8 @@ __all__ = [
     "run_cli",
 ]
 
-EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+#: Exit status of a run (status 2, bad input, is :mod:`fpem.cli`'s).
+EXIT_OK, EXIT_FAILED = 0, 1
 
 #: References the whole-engine checks run on (one per simulator family).
 WHOLE_ENGINE_REFERENCES = ("pinocchio-urdf", "mujoco-soft")
@@ -76,20 +79,6 @@ FREE_SPIN_OMEGA = 117.0
 OMEGA_3000_RPM = 3000.0 * 2.0 * math.pi / 60.0
 #: Sampling ranges of the pointwise checks (issue 3).
 OMEGA_RANGE, TORQUE_RANGE = 400.0, 200.0
-
-
-#: Modules that register optional engine-file sections (``[combustion]``, ``[intake]``,
-#: ...) with :func:`fpem.definition.register_section`; imported before any engine file is
-#: loaded, so that a file with those sections validates.
-SECTION_MODULES = ("fpem.combustion", "fpem.airpath")
-
-
-def _register_sections() -> None:
-    for name in SECTION_MODULES:
-        try:
-            importlib.import_module(name)
-        except ImportError:
-            pass
 
 
 # --------------------------------------------------------------------------- settings
@@ -460,17 +449,20 @@ def fluctuation_count(theta, omega, window: float = FOUR_PI, prominence: float =
 
 # --------------------------------------------------------------------------- the run
 
-class _Progress:
-    """One line per check on stderr with the elapsed time."""
+def _to_stderr(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
 
-    def __init__(self, label: str, stream=None):
+
+class _Progress:
+    """One line per check with the elapsed time, to ``sink`` (default: stderr)."""
+
+    def __init__(self, label: str, sink: Callable[[str], None] | None = None):
         self.label = label
-        self.stream = stream or sys.stderr
+        self.sink = sink or _to_stderr
         self.t0 = time.perf_counter()
 
     def __call__(self, msg: str) -> None:
-        print(f"[{self.label} {time.perf_counter() - self.t0:7.1f} s] {msg}",
-              file=self.stream, flush=True)
+        self.sink(f"[{self.label} {time.perf_counter() - self.t0:7.1f} s] {msg.rstrip()}")
 
     def check(self, c: CheckResult, wall: float) -> None:
         verdict = "pass" if c.passed else ("FAIL" if c.required else "info")
@@ -503,6 +495,30 @@ def _vector_error(ref, fpem_value):
     return diff, mag
 
 
+@dataclass(frozen=True)
+class _Comparison:
+    """A reference trajectory against the FPEM's on the same times (rad, rad/s, m)."""
+
+    trajectory: Trajectory
+    fpem: Trajectory
+    max_theta_error: float
+    max_omega_error: float
+    travel: float
+    loop_gap: float
+
+    def theta_check(self, name: str, spec: ReferenceSpec, reason: str,
+                    setting: str) -> CheckResult:
+        """The crank-angle check against the tight FPEM: tolerance ``spec.theta_abs``."""
+        return CheckResult.from_errors(
+            name, spec.name, self.max_theta_error, self.travel, spec.theta_abs / self.travel,
+            "rad", tolerance_reason=reason,
+            detail=f"max |theta_ref - theta_fpem| against DOP853 rtol = atol = 1e-12; "
+                   f"max |d omega| {self.max_omega_error:.3e} rad/s; loop gap <= "
+                   f"{self.loop_gap:.2e} m; {setting}",
+            extra={"max_omega_error": self.max_omega_error, "max_loop_gap": self.loop_gap,
+                   "wall_time_s_reference": self.trajectory.info.get("wall_time_s")})
+
+
 class _Run:
     """State of one engine's validation while it runs."""
 
@@ -515,6 +531,16 @@ class _Run:
         self.sim_specs = [s for s in references if s.simulate]
         self.refs: dict[str, Any] = {}
         self.ref_errors: dict[str, BaseException] = {}
+
+    @cached_property
+    def peak_force(self) -> float:
+        """Peak synthetic gas force, N: the piston-force range of the pointwise checks."""
+        return SyntheticGasForce(self.engine).peak_force()
+
+    @cached_property
+    def gas_law(self) -> TabulatedGasForce:
+        """The law of the gas-force run and the rod-force plot (:func:`gas_force_law`)."""
+        return gas_force_law(self.engine)
 
     # ---------------------------------------------------------------- helpers
     def add(self, check: CheckResult, t0: float) -> None:
@@ -556,7 +582,7 @@ class _Run:
     # ---------------------------------------------------------------- pointwise
     def pointwise(self) -> None:
         engine, sizes = self.engine, self.sizes
-        peak = SyntheticGasForce(engine).peak_force()
+        peak = self.peak_force
         th, om, tau, F = sample_states(engine, sizes.n_states, peak, sizes.seed)
         fp = crank_acceleration(engine, th, om, tau, F)
         self.result.plots["pointwise"] = {"theta": th, "errors": {}, "scale": {}}
@@ -592,7 +618,7 @@ class _Run:
 
     def reactions(self) -> None:
         engine, sizes = self.engine, self.sizes
-        peak = SyntheticGasForce(engine).peak_force()
+        peak = self.peak_force
         th, om, tau, F = sample_states(engine, sizes.n_reaction_states, peak, sizes.seed + 1)
         fp = joint_reactions(engine, th, om, tau, F)
         for spec in self.specs:
@@ -617,18 +643,42 @@ class _Run:
             self.guarded("reaction-piston-pin", spec.name, "N", spec.force_reason, run)
 
     # ---------------------------------------------------------------- trajectories
-    def _simulate(self, spec, law, theta0, omega0, t_end):
-        traj = self.ref(spec).simulate(law, theta0, omega0, t_end, dt=self.sizes.dt,
-                                       record_every=self.sizes.record_every)
-        for k in ("time", "theta", "omega"):
-            v = np.asarray(getattr(traj, k), float)
-            if not np.all(np.isfinite(v)):
-                raise ValueError(f"non-finite {k} in the reference trajectory")
-        return traj
+    # every run starts at theta = 0; the references record every record_every-th RK4 step
+    def _record_times(self, duration: float) -> np.ndarray:
+        """The times a reference records in a run of ``duration`` s."""
+        sizes = self.sizes
+        n_rec = int(round(duration / sizes.dt)) // sizes.record_every
+        return np.arange(n_rec + 1) * sizes.dt * sizes.record_every
 
-    def _tight(self, law, theta0, omega0, t_end, times, max_step=np.inf):
-        return simulate_mechanism(self.engine, law, theta0, omega0, t_end, t_eval=times,
-                                  rtol=1e-12, atol=1e-12, max_step=max_step)
+    def _tight(self, law, omega0: float, times) -> Trajectory:
+        """The tight FPEM (DOP853, rtol = atol = 1e-12) from theta = 0 sampled at ``times``."""
+        return simulate_mechanism(self.engine, law, 0.0, omega0, float(times[-1]),
+                                  t_eval=times, rtol=1e-12, atol=1e-12)
+
+    def _compare(self, spec: ReferenceSpec, law, omega0: float, fp, plot: dict,
+                 regrid: bool = True) -> _Comparison:
+        """Simulate ``spec`` over ``fp``'s times and compare with the FPEM trajectory ``fp``.
+
+        The reference's trajectory and crank-angle difference go into ``plot``.  When the
+        reference records other times than ``fp``, the tight FPEM is integrated again on
+        them (``regrid``), or the comparison raises.
+        """
+        tr = self.ref(spec).simulate(law, 0.0, omega0, float(fp.time[-1]), dt=self.sizes.dt,
+                                     record_every=self.sizes.record_every)
+        for k in ("time", "theta", "omega"):
+            if not np.all(np.isfinite(np.asarray(getattr(tr, k), float))):
+                raise ValueError(f"non-finite {k} in the reference trajectory")
+        if not _same_grid(tr.time, fp.time):
+            if not regrid:
+                raise ValueError("the reference recorded other times than "
+                                 "k * dt * record_every")
+            fp = self._tight(law, omega0, tr.time)
+        dtheta = np.abs(tr.theta - fp.theta)
+        plot["references"][spec.name] = TrajectoryRecord.of(tr)
+        plot["dtheta"][spec.name] = _decimated(tr.time, dtheta)
+        gap = float(np.max(np.abs(tr.loop_gap))) if len(tr.loop_gap) else 0.0
+        return _Comparison(tr, fp, float(dtheta.max()), float(np.abs(tr.omega - fp.omega).max()),
+                           float(fp.theta[-1] - fp.theta[0]), gap)
 
     def free_spin(self) -> None:
         """Thesis Figure 4.3: free spin from theta = 0, omega = 117 rad/s."""
@@ -637,11 +687,9 @@ class _Run:
         torque = 0.01 * e0 / FOUR_PI
         law = ConstantInputs(engine.n_cylinders, torque=torque)
         revs = sizes.free_spin_revolutions
-        t_end = revs * 2 * np.pi / FREE_SPIN_OMEGA
-        n_rec = int(round(t_end / sizes.dt)) // sizes.record_every
-        grid = np.arange(n_rec + 1) * sizes.dt * sizes.record_every
         t0 = time.perf_counter()
-        fp = self._tight(law, 0.0, FREE_SPIN_OMEGA, grid[-1], grid)
+        fp = self._tight(law, FREE_SPIN_OMEGA,
+                         self._record_times(revs * 2 * np.pi / FREE_SPIN_OMEGA))
         count, start, maxima = fluctuation_count(fp.theta, fp.omega)
         plots = self.result.plots.setdefault("free_spin", {})
         plots.update(fpem=TrajectoryRecord.of(fp), count=count, start=start, maxima=maxima,
@@ -660,18 +708,9 @@ class _Run:
                 extra={"fpem_count": count, "published_count": 4}), t0)
         for spec in self.sim_specs:
             def run(spec=spec):
-                tr = self._simulate(spec, law, 0.0, FREE_SPIN_OMEGA, grid[-1])
-                ref_fp = fp if _same_grid(tr.time, fp.time) else \
-                    self._tight(law, 0.0, FREE_SPIN_OMEGA, float(tr.time[-1]), tr.time)
-                n_ref, _, _ = fluctuation_count(tr.theta, tr.omega)
-                plots["references"][spec.name] = TrajectoryRecord.of(tr)
+                c = self._compare(spec, law, FREE_SPIN_OMEGA, fp, plots)
+                n_ref, _, _ = fluctuation_count(c.trajectory.theta, c.trajectory.omega)
                 plots["counts"][spec.name] = n_ref
-                plots["dtheta"][spec.name] = _decimated(tr.time,
-                                                         np.abs(tr.theta - ref_fp.theta))
-                dth = float(np.abs(tr.theta - ref_fp.theta).max())
-                dom = float(np.abs(tr.omega - ref_fp.omega).max())
-                travel = float(ref_fp.theta[-1] - ref_fp.theta[0])
-                gap = float(np.max(np.abs(tr.loop_gap))) if len(tr.loop_gap) else 0.0
                 return [
                     CheckResult.from_errors(
                         "fluctuation-count", spec.name, float(abs(n_ref - count)),
@@ -680,15 +719,8 @@ class _Run:
                                          "for the FPEM; a count is exact",
                         detail=f"reference {n_ref}, FPEM {count}; {setting}",
                         extra={"reference_count": n_ref, "fpem_count": count}),
-                    CheckResult.from_errors(
-                        "trajectory-free-spin", spec.name, dth, travel,
-                        spec.theta_abs / travel, "rad",
-                        tolerance_reason=spec.theta_reason + "; this run is shorter than 1 s",
-                        detail=f"max |theta_ref - theta_fpem| against DOP853 rtol = atol = "
-                               f"1e-12; max |d omega| {dom:.3e} rad/s; loop gap <= "
-                               f"{gap:.2e} m; {setting}",
-                        extra={"max_omega_error": dom, "max_loop_gap": gap,
-                               "wall_time_s_reference": _wall(tr)}),
+                    c.theta_check("trajectory-free-spin", spec,
+                                  spec.theta_reason + "; this run is shorter than 1 s", setting),
                 ]
             self.guarded("trajectory-free-spin", spec.name, "rad", spec.theta_reason, run)
 
@@ -697,10 +729,8 @@ class _Run:
         engine, sizes = self.engine, self.sizes
         law = ConstantInputs(engine.n_cylinders)
         T = sizes.zero_input_duration
-        n_rec = int(round(T / sizes.dt)) // sizes.record_every
-        grid = np.arange(n_rec + 1) * sizes.dt * sizes.record_every
         t0 = time.perf_counter()
-        fp = self._tight(law, 0.0, OMEGA_3000_RPM, grid[-1], grid)
+        fp = self._tight(law, OMEGA_3000_RPM, self._record_times(T))
         e0 = float(kinetic_energy(engine, 0.0, OMEGA_3000_RPM))
         fp_drift = float(np.abs(fp.energy - e0).max() / e0)
         plots = self.result.plots.setdefault("zero_input", {})
@@ -711,29 +741,13 @@ class _Run:
         setting = f"{T:g} s from theta = 0 at 3000 rpm, no torque, no piston force"
         for spec in self.sim_specs:
             def run(spec=spec):
-                tr = self._simulate(spec, law, 0.0, OMEGA_3000_RPM, grid[-1])
-                ref_fp = fp if _same_grid(tr.time, fp.time) else \
-                    self._tight(law, 0.0, OMEGA_3000_RPM, float(tr.time[-1]), tr.time)
-                plots["references"][spec.name] = TrajectoryRecord.of(tr)
-                plots["dtheta"][spec.name] = _decimated(tr.time,
-                                                         np.abs(tr.theta - ref_fp.theta))
-                dth = float(np.abs(tr.theta - ref_fp.theta).max())
-                dom = float(np.abs(tr.omega - ref_fp.omega).max())
-                travel = float(ref_fp.theta[-1] - ref_fp.theta[0])
-                energy = np.asarray(tr.energy, float)
+                c = self._compare(spec, law, OMEGA_3000_RPM, fp, plots)
+                energy = np.asarray(c.trajectory.energy, float)
                 e_ref0 = float(energy[0])
                 drift = float(np.abs(energy - e_ref0).max())
                 e_rel_tol = 4.0 * spec.theta_abs / (OMEGA_3000_RPM * T)
-                gap = float(np.max(np.abs(tr.loop_gap))) if len(tr.loop_gap) else 0.0
                 return [
-                    CheckResult.from_errors(
-                        "trajectory-zero-input", spec.name, dth, travel,
-                        spec.theta_abs / travel, "rad", tolerance_reason=spec.theta_reason,
-                        detail=f"max |theta_ref - theta_fpem| against DOP853 rtol = atol = "
-                               f"1e-12; max |d omega| {dom:.3e} rad/s; loop gap <= "
-                               f"{gap:.2e} m; {setting}",
-                        extra={"max_omega_error": dom, "max_loop_gap": gap,
-                               "wall_time_s_reference": _wall(tr)}),
+                    c.theta_check("trajectory-zero-input", spec, spec.theta_reason, setting),
                     CheckResult.from_errors(
                         "energy-drift-zero-input", spec.name, drift, e_ref0, e_rel_tol, "J",
                         tolerance_reason=(
@@ -750,18 +764,15 @@ class _Run:
     def gas_force(self) -> None:
         """1 s driven by the synthetic gas force against a matching load."""
         engine, sizes = self.engine, self.sizes
-        law = gas_force_law(engine)
+        law = self.gas_law
         T = sizes.gas_duration
-        n = int(round(T / sizes.dt))
-        n_rec = n // sizes.record_every
-        grid = np.arange(n_rec + 1) * sizes.dt * sizes.record_every
         t0 = time.perf_counter()
-        fp_rk4 = simulate_mechanism_rk4(engine, law, 0.0, OMEGA_3000_RPM, n * sizes.dt,
-                                        dt=sizes.dt, record_every=sizes.record_every)
+        fp_rk4 = simulate_mechanism_rk4(engine, law, 0.0, OMEGA_3000_RPM,
+                                        int(round(T / sizes.dt)) * sizes.dt, dt=sizes.dt,
+                                        record_every=sizes.record_every)
         self.log(f"gas force FPEM RK4 ({time.perf_counter() - t0:.1f} s)")
         t1 = time.perf_counter()
-        # the table has a kink every 0.01 deg: keep DOP853's steps inside a few of them
-        fp = self._tight(law, 0.0, OMEGA_3000_RPM, grid[-1], grid)
+        fp = self._tight(law, OMEGA_3000_RPM, fp_rk4.time)
         self.log(f"gas force FPEM DOP853 ({time.perf_counter() - t1:.1f} s, "
                  f"{fp.info.get('evaluations')} evaluations)")
         rk4_vs_tight = float(np.abs(fp_rk4.theta - fp.theta).max())
@@ -776,38 +787,31 @@ class _Run:
                    f"{law.step_deg:g} deg CA), load {law.torque:.2f} N m = -mean indicated "
                    "torque")
         omega_max = float(np.abs(fp.omega).max())
+        travel = float(fp.theta[-1] - fp.theta[0])
+        # speed tolerance: Bernstein's bound |e'| <= Omega max|e| for an error band-limited
+        # to the excitation; the narrowest feature is the gas pulse (Gaussian of width w in
+        # crank angle), so Omega = omega_max 2 pi / w.
+        om_band = 2 * np.pi / law.pulse_width * omega_max
         for spec in self.sim_specs:
             def run(spec=spec):
-                tr = self._simulate(spec, law, 0.0, OMEGA_3000_RPM, grid[-1])
-                same = _same_grid(tr.time, fp_rk4.time)
-                if not same:
-                    raise ValueError("the reference recorded other times than "
-                                     "k * dt * record_every")
-                plots["references"][spec.name] = TrajectoryRecord.of(tr)
-                dth_rk4 = np.abs(tr.theta - fp_rk4.theta)
-                plots["dtheta"][spec.name] = _decimated(tr.time, dth_rk4)
-                dom_rk4 = np.abs(tr.omega - fp_rk4.omega)
-                dth_tight = float(np.abs(tr.theta - fp.theta).max())
-                travel = float(fp.theta[-1] - fp.theta[0])
-                gap = float(np.max(np.abs(tr.loop_gap))) if len(tr.loop_gap) else 0.0
-                # speed tolerance: Bernstein's bound |e'| <= Omega max|e| for an error
-                # band-limited to the excitation; the narrowest feature is the gas pulse
-                # (Gaussian of width w in crank angle), so Omega = omega_max 2 pi / w.
-                om_band = 2 * np.pi / law.pulse_width * omega_max
+                # against the FPEM under the same RK4 on the same steps
+                c = self._compare(spec, law, OMEGA_3000_RPM, fp_rk4, plots, regrid=False)
+                dth_tight = float(np.abs(c.trajectory.theta - fp.theta).max())
                 om_tol = spec.theta_abs * om_band
                 return [
                     CheckResult.from_errors(
-                        "trajectory-gas-force", spec.name, float(dth_rk4.max()), travel,
+                        "trajectory-gas-force", spec.name, c.max_theta_error, travel,
                         spec.theta_abs / travel, "rad",
                         tolerance_reason=spec.theta_reason + "; compared with the FPEM "
                         "under the same RK4 on the same steps, so RK4's truncation cancels",
                         detail=f"{setting}; against the tight DOP853 FPEM "
                                f"{dth_tight:.2e} rad (FPEM RK4 vs DOP853 "
-                               f"{rk4_vs_tight:.2e} rad); loop gap <= {gap:.2e} m",
-                        extra={"max_theta_error_vs_dop853": dth_tight, "max_loop_gap": gap,
-                               "wall_time_s_reference": _wall(tr)}),
+                               f"{rk4_vs_tight:.2e} rad); loop gap <= {c.loop_gap:.2e} m",
+                        extra={"max_theta_error_vs_dop853": dth_tight,
+                               "max_loop_gap": c.loop_gap,
+                               "wall_time_s_reference": c.trajectory.info.get("wall_time_s")}),
                     CheckResult.from_errors(
-                        "trajectory-gas-force-speed", spec.name, float(dom_rk4.max()),
+                        "trajectory-gas-force-speed", spec.name, c.max_omega_error,
                         omega_max, om_tol / omega_max, "rad/s",
                         tolerance_reason=(
                             "from the crank-angle tolerance: an error band-limited to "
@@ -816,7 +820,7 @@ class _Run:
                             f"{np.degrees(law.pulse_width):.0f} deg) = {om_band:.0f} rad/s"),
                         detail=f"max |omega_ref - omega_fpem|, same RK4 steps; {setting}"),
                     CheckResult.from_errors(
-                        "loop-gap-gas-force", spec.name, gap, engine.crankshaft.radius,
+                        "loop-gap-gas-force", spec.name, c.loop_gap, engine.crankshaft.radius,
                         spec.theta_abs, "m", required=False,
                         tolerance_reason="informational: a gap g shifts the piston by about "
                         "g, i.e. the crank by g/r; tol_theta x r",
@@ -828,7 +832,7 @@ class _Run:
     def rod_forces(self) -> None:
         """FPEM rod forces over 720 deg at 3000 rpm under the gas force; reference markers."""
         engine = self.engine
-        law = gas_force_law(engine)
+        law = self.gas_law
         th = np.radians(np.linspace(0.0, 720.0, 1441))
         F = law.piston_forces(0.0, th, 0.0)
         r = joint_reactions(engine, th, OMEGA_3000_RPM, law.torque, F)
@@ -903,22 +907,16 @@ class _Run:
                                        "checks did not run")
             self.log(self.result.engine_note)
             return
-        t0 = time.perf_counter()
-        try:
+
+        def run():
             # one reference per simulator family: the whole-engine runs are long, and the
             # second path of each family adds nothing the mechanism checks do not cover
             refs = [self.refs[n] for n in WHOLE_ENGINE_REFERENCES if n in self.refs]
             if not refs:
                 raise RuntimeError("no reference to run the whole-engine checks on")
-            checks = em.engine_cross_validation(self.engine, refs)
-        except Exception as exc:  # noqa: BLE001
-            self.add(_failed("engine-cross-validation", "fpem.engine_model", "-",
-                             "whole-engine checks are required", exc), t0)
-            self.log(f"  engine-cross-validation raised {type(exc).__name__}: {exc}")
-            return
-        for c in checks:
-            self.add(c, t0)
-            t0 = time.perf_counter()
+            return em.engine_cross_validation(self.engine, refs)
+        self.guarded("engine-cross-validation", "fpem.engine_model", "-",
+                     "whole-engine checks are required", run)
 
     def render(self) -> None:
         if not self.sizes.render:
@@ -945,14 +943,6 @@ def _decimated(t, y, max_points: int = 4000):
     if step == 1 or n == 0:
         return t.copy(), y.copy()
     return t[:n:step].copy(), y[:n].reshape(-1, step).max(axis=1)
-
-
-def _wall(traj):
-    """A trajectory's wall time, s (the references name the key differently)."""
-    for key in ("wall_time_s", "wall_time"):
-        if key in traj.info:
-            return float(traj.info[key])
-    return None
 
 
 def _same_grid(a, b) -> bool:
@@ -984,10 +974,8 @@ def validate_engine(engine: Engine, sizes: Sizes | None = None, source: str = ""
         itself does not raise.
     """
     sizes = sizes or Sizes()
-    log = _Progress(engine.name)
-    if progress is not None:
-        log.stream = _CallableStream(progress)
-    run = _Run(engine, source or str(engine.source), sizes, references, log)
+    run = _Run(engine, source or str(engine.source), sizes, references,
+               _Progress(engine.name, progress))
     t0 = time.perf_counter()
     run.build_references()
     for step in (run.pointwise, run.reactions, run.free_spin, run.zero_input, run.gas_force,
@@ -1006,24 +994,11 @@ def validate_engine(engine: Engine, sizes: Sizes | None = None, source: str = ""
     return run.result
 
 
-class _CallableStream:
-    def __init__(self, fn):
-        self.fn = fn
-
-    def write(self, text):
-        if text.strip():
-            self.fn(text.rstrip("\n"))
-
-    def flush(self):
-        pass
-
-
 # --------------------------------------------------------------------------- CLI driver
 
 def _worker(path: str, folder: str, sizes: Sizes) -> dict:
     """Validate one engine file and write its reports into ``folder`` (a process task)."""
     from . import report
-    _register_sections()
     engine = load_engine(path)
     result = validate_engine(engine, sizes, source=path)
     report.write_engine_reports(result, Path(folder))
@@ -1051,7 +1026,6 @@ def run_validation(paths: list[Path], out_dir: Path, sizes: Sizes | None = None,
         0 when every required check of every engine passed, else 1.
     """
     from . import report
-    _register_sections()
     sizes = sizes or Sizes()
     paths = [Path(p) for p in paths]
     engines = []

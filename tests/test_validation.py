@@ -103,13 +103,8 @@ def test_markdown_and_html_read_as_reports(quick_run):
     assert "<script src" not in page and "<link" not in page
 
 
-def _load(path):
-    validation._register_sections()      # thesis_i4.toml has a [combustion] section
-    return fpem.load_engine(path)
-
-
 def test_sample_states_hit_every_dead_centre_exactly():
-    engine = _load(ENGINES_DIR / "thesis_i4.toml")
+    engine = fpem.load_engine(ENGINES_DIR / "thesis_i4.toml")
     th, om, tau, F = validation.sample_states(engine, 1000, 1e4, seed=1)
     dc = validation.dead_centre_angles(engine)
     for angle in dc:
@@ -128,7 +123,7 @@ def test_fluctuation_count_of_the_inline_four_is_four():
     """Thesis Figure 4.3 through the FPEM alone: four speed maxima per 720 deg."""
     from fpem.forcelaw import ConstantInputs
     from fpem.simulation import simulate_mechanism
-    engine = _load(ENGINES_DIR / "thesis_i4.toml")
+    engine = fpem.load_engine(ENGINES_DIR / "thesis_i4.toml")
     t_end = 2.5 * 2 * np.pi / 117.0
     tr = simulate_mechanism(engine, ConstantInputs(4, torque=0.5), 0.0, 117.0, t_end,
                             t_eval=np.linspace(0, t_end, 3001))
