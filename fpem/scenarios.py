@@ -29,6 +29,8 @@ import numpy as np
 
 from . import engine_model as em
 from .definition import Engine, load_engine
+from .mechanism import joint_reactions
+from .phasing import FOUR_PI
 
 __all__ = ["Scenario", "SCENARIOS", "run_scenario", "run_cli", "default_out_dir",
            "IDLE_SPEED", "HIGH_SPEED", "MAX_CSV_ROWS"]
@@ -38,8 +40,6 @@ IDLE_SPEED, HIGH_SPEED = 75.0, 150.0
 #: A CSV holds at most this many rows; longer runs are written at every k-th node
 #: (the stride is in ``summary.json``).
 MAX_CSV_ROWS = 20000
-
-_FOUR_PI = 4.0 * math.pi
 
 
 @dataclass(frozen=True)
@@ -139,25 +139,24 @@ def _write_csv(path: Path, r: em.EngineResult) -> int:
 
 
 def _reactions_at(r: em.EngineResult, idx):
-    from .mechanism import joint_reactions
+    """Joint reactions at the nodes ``idx`` only (``r.reactions`` computes all nodes)."""
     return joint_reactions(r.engine, r.crank_angle[idx], r.speed[idx], r.crank_torque[idx],
                            r.piston_force[idx])
 
 
-def _deg_after(r: em.EngineResult, theta0: float, theta):
+def _deg_after(theta0: float, theta):
     """Crank angle after ``theta0``, deg CA."""
     return np.degrees(np.asarray(theta) - theta0)
 
 
-def _mark_firings(ax, r: em.EngineResult, theta0: float, theta1: float, *, y_text=None,
-                  unit="deg"):
+def _mark_firings(ax, r: em.EngineResult, theta0: float, theta1: float):
     """Vertical lines at every firing TDC in [theta0, theta1], labelled by cylinder; a
     misfire in red."""
     t, cyl, burnt = r.firing_events()
     th = np.interp(t, r.time, r.crank_angle)
     sel = (th >= theta0) & (th <= theta1)
     ymin, ymax = ax.get_ylim()
-    y = ymax - 0.06 * (ymax - ymin) if y_text is None else y_text
+    y = ymax - 0.06 * (ymax - ymin)
     for a, c, b in zip(th[sel], cyl[sel], burnt[sel]):
         x = np.degrees(a - theta0)
         ax.axvline(x, color="tab:gray" if b else "tab:red", lw=0.8, ls="--" if b else "-",
@@ -174,15 +173,30 @@ def _firing_changes(r: em.EngineResult):
     return t[:-1], cyl[:-1], burnt[:-1], np.diff(w)
 
 
-def _plateau_means(r: em.EngineResult, switch_times, t_end, settle=0.6):
-    """Mean speed over the last 40 % of every constant-throttle interval, rad/s."""
-    edges = [0.0] + list(switch_times) + [t_end]
+def _plateau_means(r: em.EngineResult, throttle: em.ThrottleProfile, t_end):
+    """Mean speed over the last 40 % of every interval between the switching times of a
+    :meth:`~fpem.engine_model.ThrottleProfile.steps` profile (each ramp's start), rad/s."""
+    edges = [0.0] + list(throttle.times[1::2]) + [t_end]
     out = []
     for a, b in zip(edges[:-1], edges[1:]):
-        lo = a + max(settle, 0.6) * (b - a)
+        lo = a + 0.6 * (b - a)
         if b - lo > 0.05:
             out.append(round(r.mean_speed(lo, min(b, r.time[-1])), 3))
     return out
+
+
+def _cylinder1_tdc_after(r: em.EngineResult, t: float) -> float:
+    """Crank angle of the first firing TDC of cylinder 1 at or after time ``t``, rad."""
+    phi1 = r.firing_angles[0]
+    theta = float(np.interp(t, r.time, r.crank_angle))
+    return phi1 + FOUR_PI * math.ceil((theta - phi1) / FOUR_PI)
+
+
+def _idle_high_square_wave(params: em.EngineParams, t_end: float, period: float = 8.0):
+    """``(lo, hi, profile)``: the throttles for idle and 150 rad/s and a square wave between
+    them (0.1 s ramps) up to ``t_end``."""
+    lo, hi = _throttles(params, IDLE_SPEED, HIGH_SPEED)
+    return lo, hi, em.ThrottleProfile.square_wave(lo, hi, period, t_end, ramp=0.1)
 
 
 def _summary_run(r: em.EngineResult) -> dict:
@@ -194,8 +208,7 @@ def _summary_run(r: em.EngineResult) -> dict:
                real_time_factor=float(r.time[-1] / r.info["wall_time"]),
                mean_sweeps=float(r.info["mean_sweeps"]), step_deg=r.info["step_deg"])
     if r.cylinder_pressure is not None:
-        k = np.unravel_index(np.argmax(r.cylinder_pressure), r.cylinder_pressure.shape)
-        out["peak_pressure"] = float(r.cylinder_pressure[k])
+        out["peak_pressure"] = float(r.cylinder_pressure.max())
         if r.cycle_imep is not None and r.cycle_imep.size:
             out["imep_min"] = float(r.cycle_imep.min())
             out["imep_max"] = float(r.cycle_imep.max())
@@ -229,54 +242,33 @@ def _three_panel(plt, runs, title, path, zoom=None):
 def _square_wave(engine: Engine, folder: Path, progress: bool) -> dict:
     plt = _plt()
     params = _params(engine)
-    lo, hi = _throttles(params, IDLE_SPEED, HIGH_SPEED)
-    period, t_end = 8.0, 20.0
-    thr = em.ThrottleProfile.square_wave(lo, hi, period, t_end, ramp=0.1)
+    t_end = 20.0
+    lo, hi, thr = _idle_high_square_wave(params, t_end)
     r = _simulate(params, em.EngineInputs(throttle=thr), t_end, progress, "square-wave")
     _three_panel(plt, [("FPEM (realization b)", r, "-")],
                  "Square-wave throttle (thesis Figures 3.11-3.13, 4.7)",
                  folder / "square_wave.png")
     stride = _write_csv(folder / "traces.csv", r)
-    switches = [0.5 * period * k for k in range(1, int(t_end / (0.5 * period)) + 1)
-                if 0.5 * period * k < t_end]
-    return dict(throttle_deg=[lo, hi], plateau_mean_speeds=_plateau_means(r, switches, t_end),
+    return dict(throttle_deg=[lo, hi], plateau_mean_speeds=_plateau_means(r, thr, t_end),
                 csv_stride=stride, run=_summary_run(r))
 
 
-def _staircase(engine: Engine, folder: Path, progress: bool) -> dict:
-    plt = _plt()
-    params = _params(engine)
-    targets = [75.0, 95.0, 115.0, 135.0, 150.0, 135.0, 115.0, 95.0, 75.0]
-    levels = _throttles(params, *targets)
-    dwell = 3.0
-    thr = em.ThrottleProfile.staircase(levels, dwell, ramp=0.1)
-    t_end = dwell * len(levels)
-    r = _simulate(params, em.EngineInputs(throttle=thr), t_end, progress, "staircase")
-    _three_panel(plt, [("FPEM (realization b)", r, "-")],
-                 "Staircase throttle up and down (thesis Figure 4.8)", folder / "staircase.png")
-    stride = _write_csv(folder / "traces.csv", r)
-    return dict(throttle_deg=levels, target_speeds=targets,
-                plateau_mean_speeds=_plateau_means(r, [dwell * k for k in range(1, len(levels))],
-                                                   t_end),
-                csv_stride=stride, run=_summary_run(r))
-
-
-def _large_steps(engine: Engine, folder: Path, progress: bool) -> dict:
-    plt = _plt()
-    params = _params(engine)
-    targets = [75.0, 250.0, 75.0, 300.0, 75.0]
-    levels = _throttles(params, *targets)
-    dwell = 4.0
-    thr = em.ThrottleProfile.staircase(levels, dwell, ramp=0.1)
-    t_end = dwell * len(levels)
-    r = _simulate(params, em.EngineInputs(throttle=thr), t_end, progress, "large-steps")
-    _three_panel(plt, [("FPEM (realization b)", r, "-")],
-                 "Large throttle steps (thesis Figure 4.11)", folder / "large_steps.png")
-    stride = _write_csv(folder / "traces.csv", r)
-    return dict(throttle_deg=levels, target_speeds=targets,
-                plateau_mean_speeds=_plateau_means(r, [dwell * k for k in range(1, len(levels))],
-                                                   t_end),
-                csv_stride=stride, run=_summary_run(r))
+def _throttle_steps(name: str, targets: tuple[float, ...], dwell: float, title: str,
+                    png: str):
+    """A scenario holding the throttle of each target speed (rad/s) for ``dwell`` s."""
+    def run(engine: Engine, folder: Path, progress: bool) -> dict:
+        plt = _plt()
+        params = _params(engine)
+        levels = _throttles(params, *targets)
+        thr = em.ThrottleProfile.staircase(levels, dwell, ramp=0.1)
+        t_end = dwell * len(levels)
+        r = _simulate(params, em.EngineInputs(throttle=thr), t_end, progress, name)
+        _three_panel(plt, [("FPEM (realization b)", r, "-")], title, folder / png)
+        stride = _write_csv(folder / "traces.csv", r)
+        return dict(throttle_deg=levels, target_speeds=list(targets),
+                    plateau_mean_speeds=_plateau_means(r, thr, t_end),
+                    csv_stride=stride, run=_summary_run(r))
+    return run
 
 
 def _fluctuation(engine: Engine, folder: Path, progress: bool) -> dict:
@@ -286,12 +278,10 @@ def _fluctuation(engine: Engine, folder: Path, progress: bool) -> dict:
     inputs = em.EngineInputs(throttle=thr)
     r = _simulate(params, inputs, 1.2, progress, "fluctuation", step_deg=0.5)
     # two cycles from the first firing TDC of cylinder 1 after 1 s
-    phi1 = r.firing_angles[0]
-    th_start = float(np.interp(1.0, r.time, r.crank_angle))
-    theta0 = phi1 + _FOUR_PI * math.ceil((th_start - phi1) / _FOUR_PI)
-    theta1 = theta0 + 2 * _FOUR_PI
+    theta0 = _cylinder1_tdc_after(r, 1.0)
+    theta1 = theta0 + 2 * FOUR_PI
     sel = (r.crank_angle >= theta0) & (r.crank_angle <= theta1)
-    x = _deg_after(r, theta0, r.crank_angle[sel])
+    x = _deg_after(theta0, r.crank_angle[sel])
     idx = np.nonzero(sel)[0]
     reac = _reactions_at(r, idx)
     pos = r.piston_position[sel]
@@ -301,7 +291,7 @@ def _fluctuation(engine: Engine, folder: Path, progress: bool) -> dict:
     axes[0].set_ylabel("crank speed (rad/s)")
     axes[0].set_title("a) speed fluctuation; dashed: firing TDC, labelled by cylinder")
     t_ms = (r.time[sel] - r.time[sel][0]) * 1e3
-    axes[1].plot(t_ms, np.degrees(np.mod(r.crank_angle[sel] - theta0, _FOUR_PI)), "k-",
+    axes[1].plot(t_ms, np.degrees(np.mod(r.crank_angle[sel] - theta0, FOUR_PI)), "k-",
                  lw=1.0)
     axes[1].set_ylabel("crank angle mod 720 (deg CA)")
     axes[1].set_xlabel("time after the first TDC of the window (ms)")
@@ -325,7 +315,7 @@ def _fluctuation(engine: Engine, folder: Path, progress: bool) -> dict:
         ax.axvline(720, color="k", lw=1.2)
         ax.set_xlabel("crank angle after cylinder 1 firing TDC (deg CA)")
     axes[1].set_xlim(0, t_ms[-1])
-    axes[1].axvline(float(np.interp(theta0 + _FOUR_PI, r.crank_angle, r.time)
+    axes[1].axvline(float(np.interp(theta0 + FOUR_PI, r.crank_angle, r.time)
                           - r.time[sel][0]) * 1e3, color="k", lw=1.2)
     fig.canvas.draw()
     _mark_firings(axes[0], r, theta0, theta1)
@@ -365,9 +355,8 @@ def _design_variation(engine: Engine, folder: Path, progress: bool) -> dict:
     changed = engine.with_changes(rod={"length": round(1.15 * rod, 6)},
                                   crankshaft={"radius": round(0.9 * radius, 6)})
     params_c = _params(changed)
-    lo, hi = _throttles(params, IDLE_SPEED, HIGH_SPEED)
     t_end = 12.0
-    thr = em.ThrottleProfile.square_wave(lo, hi, 8.0, t_end, ramp=0.1)
+    lo, hi, thr = _idle_high_square_wave(params, t_end)
     inputs = em.EngineInputs(throttle=thr)
     r0 = _simulate(params, inputs, t_end, progress, "design-variation (baseline)")
     r1 = _simulate(params_c, inputs, t_end, progress, "design-variation (changed)")
@@ -383,10 +372,9 @@ def _design_variation(engine: Engine, folder: Path, progress: bool) -> dict:
     axes[0].set_title("Same throttle input (square wave), speed profiles")
     t_zoom = 7.5
     for r, style, lab in ((r0, "k-", "baseline"), (r1, "tab:red", "changed")):
-        th0 = float(np.interp(t_zoom, r.time, r.crank_angle))
-        th0 = r.firing_angles[0] + _FOUR_PI * math.ceil((th0 - r.firing_angles[0]) / _FOUR_PI)
-        sel = (r.crank_angle >= th0) & (r.crank_angle <= th0 + _FOUR_PI)
-        axes[1].plot(_deg_after(r, th0, r.crank_angle[sel]), r.speed[sel], style, lw=1.0,
+        th0 = _cylinder1_tdc_after(r, t_zoom)
+        sel = (r.crank_angle >= th0) & (r.crank_angle <= th0 + FOUR_PI)
+        axes[1].plot(_deg_after(th0, r.crank_angle[sel]), r.speed[sel], style, lw=1.0,
                      label=f"{lab} ({r.mean_speed(t_zoom - 0.5, t_zoom + 0.5):.1f} rad/s mean)")
     axes[1].set_xlabel("crank angle after cylinder 1 firing TDC (deg CA)")
     axes[1].set_ylabel("crank speed (rad/s)")
@@ -401,8 +389,8 @@ def _design_variation(engine: Engine, folder: Path, progress: bool) -> dict:
     s1 = _write_csv(folder / "traces_changed.csv", r1)
     return dict(throttle_deg=[lo, hi], rod_length=[rod, 1.15 * rod],
                 crank_radius=[radius, 0.9 * radius],
-                plateau_mean_speeds_baseline=_plateau_means(r0, [4.0, 8.0], t_end),
-                plateau_mean_speeds_changed=_plateau_means(r1, [4.0, 8.0], t_end),
+                plateau_mean_speeds_baseline=_plateau_means(r0, thr, t_end),
+                plateau_mean_speeds_changed=_plateau_means(r1, thr, t_end),
                 csv_stride=[s0, s1], baseline=_summary_run(r0), changed=_summary_run(r1))
 
 
@@ -425,11 +413,11 @@ def _misfire(kind: str):
                       f"misfire-{kind}", step_deg=1.0)
         # window: 6 cycles starting 2 cycles before cycle 8 of cylinder 1
         phi1 = r.firing_angles[0]
-        theta0 = phi1 + _FOUR_PI * 5.5
-        theta1 = min(theta0 + 6 * _FOUR_PI, r.crank_angle[-1])
+        theta0 = phi1 + FOUR_PI * 5.5
+        theta1 = min(theta0 + 6 * FOUR_PI, r.crank_angle[-1])
         sel = (r.crank_angle >= theta0) & (r.crank_angle <= theta1)
         fig, axes = plt.subplots(2, 1, figsize=(9, 6.5))
-        axes[0].plot(_deg_after(r, theta0, r.crank_angle[sel]), r.speed[sel], "k-", lw=0.9)
+        axes[0].plot(_deg_after(theta0, r.crank_angle[sel]), r.speed[sel], "k-", lw=0.9)
         axes[0].set_xlabel(f"crank angle (deg CA) after {np.degrees(theta0):.0f} deg")
         axes[0].set_ylabel("crank speed (rad/s)")
         axes[0].set_xlim(0, np.degrees(theta1 - theta0))
@@ -445,7 +433,7 @@ def _misfire(kind: str):
         axes[1].set_xticks(pos, [f"{c}" for c in cyl[ws]])
         axes[1].set_xlabel("firing in order (label: cylinder; red: misfire)")
         axes[1].set_ylabel("speed change to next TDC (rad/s)")
-        axes[1].set_title("speed change over each 180 deg CA firing interval")
+        axes[1].set_title("speed change over each firing interval (firing TDC to the next)")
         fig.suptitle(f"{title}, {r.mean_speed(0.2, 0.8):.0f} rad/s")
         fig.tight_layout()
         fig.savefig(folder / f"misfire_{kind}.png")
@@ -463,9 +451,8 @@ def _misfire(kind: str):
 def _fpem_vs_mvem(engine: Engine, folder: Path, progress: bool) -> dict:
     plt = _plt()
     params = _params(engine)
-    lo, hi = _throttles(params, IDLE_SPEED, HIGH_SPEED)
     t_end = 12.0
-    thr = em.ThrottleProfile.square_wave(lo, hi, 8.0, t_end, ramp=0.1)
+    lo, hi, thr = _idle_high_square_wave(params, t_end)
     inputs = em.EngineInputs(throttle=thr)
     runs = {real: _simulate(params.with_realization(real), inputs, t_end, progress,
                             f"fpem-vs-mvem ({real})") for real in ("b", "a", "mvem")}
@@ -486,11 +473,10 @@ def _fpem_vs_mvem(engine: Engine, folder: Path, progress: bool) -> dict:
     axes[1].legend(loc="lower right")
     t_zoom = 3.5
     rb = runs["b"]
-    th0 = float(np.interp(t_zoom, rb.time, rb.crank_angle))
-    th0 = rb.firing_angles[0] + _FOUR_PI * math.ceil((th0 - rb.firing_angles[0]) / _FOUR_PI)
+    th0 = _cylinder1_tdc_after(rb, t_zoom)
     for real, r in runs.items():
-        sel = (r.crank_angle >= th0) & (r.crank_angle <= th0 + _FOUR_PI)
-        axes[2].plot(_deg_after(r, th0, r.crank_angle[sel]), r.speed[sel], styles[real],
+        sel = (r.crank_angle >= th0) & (r.crank_angle <= th0 + FOUR_PI)
+        axes[2].plot(_deg_after(th0, r.crank_angle[sel]), r.speed[sel], styles[real],
                      lw=1.0, label=labels[real])
     axes[2].set_xlim(0, 720)
     axes[2].set_xlabel(f"crank angle after a cylinder 1 firing TDC near t = {t_zoom:g} s "
@@ -498,7 +484,7 @@ def _fpem_vs_mvem(engine: Engine, folder: Path, progress: bool) -> dict:
     axes[2].set_ylabel("crank speed (rad/s)")
     axes[2].legend(loc="lower right")
     fig.canvas.draw()
-    _mark_firings(axes[2], rb, th0, th0 + _FOUR_PI)
+    _mark_firings(axes[2], rb, th0, th0 + FOUR_PI)
     fig.suptitle("FPEM against the mean-value model on the same throttle input")
     fig.tight_layout()
     fig.savefig(folder / "fpem_vs_mvem.png")
@@ -507,7 +493,7 @@ def _fpem_vs_mvem(engine: Engine, folder: Path, progress: bool) -> dict:
     out = dict(throttle_deg=[lo, hi], csv_stride=strides)
     for real, r in runs.items():
         out[real] = dict(_summary_run(r),
-                         plateau_mean_speeds=_plateau_means(r, [4.0, 8.0], t_end))
+                         plateau_mean_speeds=_plateau_means(r, thr, t_end))
     return out
 
 
@@ -517,9 +503,15 @@ SCENARIOS: dict[str, Scenario] = {s.name: s for s in [
              "throttle, manifold pressure and crank speed for a square-wave throttle that "
              "moves the speed between 75 and 150 rad/s", _square_wave),
     Scenario("staircase", "Staircase throttle up and down", "3.14, 4.8",
-             "throttle steps through 75, 95, 115, 135, 150 rad/s and back", _staircase),
+             "throttle steps through 75, 95, 115, 135, 150 rad/s and back",
+             _throttle_steps("staircase", (75.0, 95.0, 115.0, 135.0, 150.0, 135.0, 115.0,
+                                           95.0, 75.0), 3.0,
+                             "Staircase throttle up and down (thesis Figure 4.8)",
+                             "staircase.png")),
     Scenario("large-steps", "Large throttle steps", "3.15, 4.11",
-             "steps from idle to 250 and 300 rad/s and back", _large_steps),
+             "steps from idle to 250 and 300 rad/s and back",
+             _throttle_steps("large-steps", (75.0, 250.0, 75.0, 300.0, 75.0), 4.0,
+                             "Large throttle steps (thesis Figure 4.11)", "large_steps.png")),
     Scenario("fluctuation", "Speed fluctuation over two cycles", "3.17, 4.9, 4.10",
              "magnified speed with the firing TDCs marked, crank angle, rod 1 tension, "
              "piston positions; cylinder pressures", _fluctuation),
@@ -598,7 +590,11 @@ def run_scenario(name: str, engine: Engine | str | Path | None = None,
         if out.exists():
             old = out.parent / f".{out.name}.old-{tmp.name}"
             out.rename(old)
-            tmp.rename(out)
+            try:
+                tmp.rename(out)
+            except OSError:
+                old.rename(out)                 # the old folder back, whole
+                raise
             shutil.rmtree(old, ignore_errors=True)
         else:
             tmp.rename(out)

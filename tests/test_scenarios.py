@@ -102,3 +102,25 @@ def test_scenario_end_to_end(tmp_path, capsys):
 def test_run_scenario_unknown_name():
     with pytest.raises(KeyError, match="valid"):
         scenarios.run_scenario("nope")
+
+
+def test_failed_replace_puts_the_old_folder_back(tmp_path, monkeypatch):
+    """Regression: when the new folder could not take the old one's place, the old one was
+    left renamed to a hidden name and ``DIR`` was gone; now it is put back whole."""
+    fake = scenarios.Scenario("fake", "t", "-", "d", lambda engine, folder, progress: {})
+    monkeypatch.setitem(scenarios.SCENARIOS, "fake", fake)
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "old.txt").write_text("x")
+    real_rename = Path.rename
+
+    def rename(self, target):
+        if self.name.endswith(".tmp") and ".old-" not in self.name:   # the new folder
+            raise OSError("simulated failure")
+        return real_rename(self, target)
+
+    monkeypatch.setattr(Path, "rename", rename)
+    with pytest.raises(OSError, match="simulated"):
+        scenarios.run_scenario("fake", I4, out, progress=False)
+    assert sorted(p.name for p in out.iterdir()) == ["old.txt"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
