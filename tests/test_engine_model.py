@@ -8,6 +8,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 import fpem
+from fpem import airpath
 from fpem import engine_model as em
 from fpem.phasing import firing_angles
 
@@ -42,7 +43,6 @@ def test_rhs_components(params, throttles):
     assert dx.shape == (4,)
     assert dx[1] == x[2]                                   # dtheta/dt = omega
     # manifold equation from the air path, eq. 4.22a
-    from fpem import airpath
     assert dx[0] == pytest.approx(float(airpath.manifold_pressure_rate(
         throttles[150.0], x[0], x[2], params.intake, params.displacement)), rel=1e-14)
     # speed equation: the mechanism driven by the pressure model (realization b)
@@ -283,21 +283,19 @@ def test_engine_cross_validation_short(params):
 def test_simulate_law_survives_a_misfire_at_idle_on_light_engines(name):
     """Regression: the 720 deg sweeps stopped converging after a misfire at idle on light
     engines (the sweep contraction grows as the speed falls); segments now halve."""
-    from fpem.engine_model import (EngineInputs, EngineParams, MisfirePattern,
-                                   PressureForceLaw, simulate_law, steady_state,
-                                   throttle_for_speed)
-    engine = fpem.load_engine(f"models/engines/{name}.toml")
-    params = EngineParams.from_engine(engine, "b")
-    thr = throttle_for_speed(params, EngineInputs(throttle=0.0), 75.0)
-    ss = steady_state(params, EngineInputs(throttle=0.0), thr)
-    law = PressureForceLaw(params, EngineInputs(throttle=thr, misfire=MisfirePattern.single(1, 3)),
-                           ss.manifold_pressure)
+    engine = fpem.load_engine(ROOT / "models" / "engines" / f"{name}.toml")
+    params = em.EngineParams.from_engine(engine, "b")
+    thr = em.throttle_for_speed(params, em.EngineInputs(throttle=0.0), 75.0)
+    ss = em.steady_state(params, em.EngineInputs(throttle=0.0), thr)
+    law = em.PressureForceLaw(params, em.EngineInputs(throttle=thr,
+                                                      misfire=em.MisfirePattern.single(1, 3)),
+                              ss.manifold_pressure)
     t_end = 10 * 4 * np.pi / ss.speed
-    traj = simulate_law(engine, law, 0.0, ss.speed, t_end)
+    traj = em.simulate_law(engine, law, 0.0, ss.speed, t_end)
     assert traj.time[-1] == pytest.approx(t_end, rel=1e-3)
     assert np.all(np.isfinite(traj.omega)) and traj.omega.min() > 10.0
     # the misfire slows the engine: its lowest speed is well below the healthy run's
-    healthy = simulate_law(engine, PressureForceLaw(params, EngineInputs(throttle=thr),
-                                                    ss.manifold_pressure),
-                           0.0, ss.speed, t_end)
+    healthy = em.simulate_law(engine, em.PressureForceLaw(params, em.EngineInputs(throttle=thr),
+                                                          ss.manifold_pressure),
+                              0.0, ss.speed, t_end)
     assert traj.omega.min() < healthy.omega.min() - 5.0
