@@ -602,16 +602,22 @@ def _compare(name: str, printed: np.ndarray, reference: np.ndarray,
         err = float(np.max(diff)) / scale
     else:
         err = 0.0 if float(np.max(diff)) == 0.0 else float("inf")
-    mask = np.abs(reference) > 1e-6 * scale if scale > 0 else np.zeros(reference.shape, bool)
-    mask &= np.isfinite(printed)
-    if np.any(mask):
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ratio = printed[mask] / reference[mask]
+    ratio = _ratio_profile(printed, reference)
+    ratio = ratio[np.isfinite(printed) & ~np.isnan(ratio)]
+    if ratio.size:
         rmin, rmax = float(np.min(ratio)), float(np.max(ratio))
     else:
         rmin = rmax = float("nan")
     return CoefficientComparison(coefficient=name, max_rel_error=err, ratio_min=rmin,
                                  ratio_max=rmax, agrees=bool(err <= tolerance))
+
+
+def _per_cylinder(label: str, printed: np.ndarray, reference: np.ndarray,
+                  tolerance: float) -> tuple[tuple[CoefficientComparison, ...], float]:
+    """:func:`_compare` of every column ``label[i]`` of (n, N) arrays, and the largest error."""
+    comps = tuple(_compare(f"{label}[{i + 1}]", printed[:, i], reference[:, i], tolerance)
+                  for i in range(reference.shape[-1]))
+    return comps, max(c.max_rel_error for c in comps)
 
 
 def _ratio_profile(printed: np.ndarray, reference: np.ndarray) -> np.ndarray:
@@ -740,6 +746,16 @@ def _summarise(readings: list[ReadingResult], notes: Sequence[str]) -> str:
     return " ".join(parts)
 
 
+def _appendix_check(name: str, equation: str, readings: list[ReadingResult],
+                    notes: Sequence[str], tolerance: float) -> PublishedCheck:
+    """The verdict of the literal reading (``readings[0]``) with the diagnosis of them all."""
+    literal = readings[0]
+    return PublishedCheck(
+        name=name, equation=equation, verdict="agrees" if literal.agrees else "disagrees",
+        max_rel_error=literal.max_rel_error, tolerance=tolerance,
+        diagnosis=_summarise(readings, notes), readings=tuple(readings))
+
+
 # =========================================================================== Appendix B check
 
 def _b_repaired_inputs(theta, omega, p: AppendixBParameters, force_sign: float) -> ControlAffine:
@@ -797,14 +813,8 @@ def _check_appendix_b(engine, reference, variant_reference, theta, omega, tolera
     if cyl.piston.pin_offset != 0.0:
         notes.append("Engine departs from eq. 3.6f: pin offset is not zero.")
     notes.append(f"k1 read as J_1 = {p.k1:.6g} kg m^2 (crank inertia about its CoM, eq. 3.3b).")
-    literal = readings[0]
-    return PublishedCheck(
-        name="appendix-B-lumped",
-        equation="Appendix B (detailed form of eqs. 3.16b / 3.24c)",
-        verdict="agrees" if literal.agrees else "disagrees",
-        max_rel_error=literal.max_rel_error, tolerance=tolerance,
-        diagnosis=_summarise(readings, notes),
-        readings=tuple(readings))
+    return _appendix_check("appendix-B-lumped", "Appendix B (detailed form of eqs. 3.16b / 3.24c)",
+                           readings, notes, tolerance)
 
 
 # =========================================================================== Appendix C check
@@ -870,14 +880,8 @@ def _check_appendix_c(engine, reference, variant_reference, theta, omega, tolera
         notes.append("J_c about the axis and about the CoM coincide for this engine.")
     if any(c.piston.pin_offset != 0.0 for c in engine.cylinders):
         notes.append("Engine departs from eq. 4.7d: pin offset is not zero.")
-    literal = readings[0]
-    return PublishedCheck(
-        name="appendix-C-i4",
-        equation="Appendix C (detailed form of eq. 4.17)",
-        verdict="agrees" if literal.agrees else "disagrees",
-        max_rel_error=literal.max_rel_error, tolerance=tolerance,
-        diagnosis=_summarise(readings, notes),
-        readings=tuple(readings))
+    return _appendix_check("appendix-C-i4", "Appendix C (detailed form of eq. 4.17)", readings,
+                           notes, tolerance)
 
 
 # ====================================================================== eqs. 3.28, 3.27, 4.25
@@ -888,12 +892,10 @@ def _check_piston_position(engine, reference_piston_position, theta, tolerance):
                                                 a.rod_length[i])
                         for i in range(engine.n_cylinders)], axis=-1)
     refpos = np.asarray(reference_piston_position(theta), float)
-    comps = [_compare(f"s[{i + 1}]", printed[:, i], refpos[:, i], tolerance)
-             for i in range(engine.n_cylinders)]
-    err = max(c.max_rel_error for c in comps)
+    comps, err = _per_cylinder("s", printed, refpos, tolerance)
     agrees = err <= tolerance
     reading = ReadingResult("as printed, theta_1 = crank-pin angle from each cylinder axis",
-                            "literal", err, bool(agrees), tuple(comps))
+                            "literal", err, bool(agrees), comps)
     if agrees:
         diag = f"x_3 of eq. 3.28 equals the reference piston position for every cylinder " \
                f"(max rel {err:.1e})."
@@ -926,9 +928,7 @@ def _check_tensions(engine, reference, reference_tension, theta, omega, toleranc
     ref_t = np.asarray(reference_tension(theta, omega, tau, forces), float)
     out = []
     t327 = eq_3_27_translational_tension(lam_a, lam_b)
-    comps = [_compare(f"T_trans[{i + 1}]", t327[:, i], ref_t[:, i], tolerance)
-             for i in range(engine.n_cylinders)]
-    err = max(c.max_rel_error for c in comps)
+    comps, err = _per_cylinder("T_trans", t327, ref_t, tolerance)
     ok = err <= tolerance
     diag = (f"sqrt(lambda_a^2 + lambda_b^2) with lambda = -m_rod a_CoM (eqs. 3.15d-e) at the "
             f"reference acceleration equals the reference rod_tension (max rel {err:.1e}); "
@@ -937,12 +937,10 @@ def _check_tensions(engine, reference, reference_tension, theta, omega, toleranc
     out.append(PublishedCheck(
         name="eq-3.27-translational-tension", equation="eq. 3.27", verdict="agrees" if ok
         else "disagrees", max_rel_error=err, tolerance=tolerance, diagnosis=diag,
-        readings=(ReadingResult("as printed", "literal", err, bool(ok), tuple(comps)),)))
+        readings=(ReadingResult("as printed", "literal", err, bool(ok), comps),)))
 
     t425 = eq_4_25_translational_tension(lam_a, lam_b)
-    comps = [_compare(f"T_trans[{i + 1}]", t425[:, i], ref_t[:, i], tolerance)
-             for i in range(engine.n_cylinders)]
-    err = max(c.max_rel_error for c in comps)
+    comps, err = _per_cylinder("T_trans", t425, ref_t, tolerance)
     ok = err <= tolerance
     nan_frac = float(np.mean(~np.isfinite(t425)))
     finite = np.isfinite(t425) & (ref_t > 0)
@@ -961,7 +959,7 @@ def _check_tensions(engine, reference, reference_tension, theta, omega, toleranc
     out.append(PublishedCheck(
         name="eq-4.25-translational-tension", equation="eq. 4.25a-d", verdict="agrees" if ok
         else "disagrees", max_rel_error=err, tolerance=tolerance, diagnosis=diag,
-        readings=(ReadingResult("as printed", "literal", err, bool(ok), tuple(comps)),
+        readings=(ReadingResult("as printed", "literal", err, bool(ok), comps),
                   ReadingResult("squares restored (eq. 3.27)", "repair",
                                 repaired.max_rel_error, repaired.agrees, (repaired,)))))
     return out

@@ -22,7 +22,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import fpem
-from fpem import symbolic
+from fpem import published, symbolic
 
 ROOT = Path(__file__).resolve().parent.parent
 RELATIVE = 1e-12          # of max|value|: see the module docstring
@@ -217,26 +217,11 @@ def test_random_geometries_match_the_closed_form(engine, seed):
 # --------------------------------------------------------------------------- thesis, Appendix C
 
 def _appendix_c(theta, omega, lc, l1, m1, ms1, jc):
-    """f and k of Appendix C exactly as printed (all four cylinders share l_1, m_1, m_s1)."""
-    s, c = np.sin(theta), np.cos(theta)
-    s2, c2 = np.sin(2 * theta), np.cos(2 * theta)
-    dd = (l1 ** 2 - lc ** 2 * s ** 2) ** 2
-    w2 = omega ** 2
-    f = (2 * m1 * lc ** 6 * w2 * s ** 5 * c / (jc * dd)
-         + l1 ** 4 * m1 * lc ** 2 * w2 * s * c / (jc * dd)
-         + 2 * l1 ** 2 * m1 * lc ** 4 * w2 * s * c * c2 / (jc * dd)
-         - l1 ** 2 * m1 * lc ** 4 * w2 * s * c / (jc * dd) + 2 * m1 * lc ** 2 * w2 * s * c / jc
-         + 4 * l1 ** 2 * lc ** 4 * ms1 * w2 * s * c * c2 / (jc * dd)
-         + 4 * lc ** 6 * ms1 * w2 * s ** 5 * c / (jc * dd) + 4 * lc ** 2 * ms1 * w2 * s * c / jc)
-    k = (-4 * lc ** 2 * ms1 * s ** 2 / jc - 2 * l1 ** 2 * lc ** 4 * ms1 * s * s2 * c / (jc * dd)
-         + 2 * lc ** 6 * ms1 * s ** 3 * s2 * c / (jc * dd)
-         + m1 * lc ** 6 * s ** 3 * s2 * c / (jc * dd)
-         - 2 * m1 * lc ** 2 * c ** 2 / jc - 4 * m1 * lc ** 2 * s ** 2 / jc
-         + l1 ** 4 * m1 * lc ** 2 * c ** 2 / (jc * dd)
-         - 3 * l1 ** 2 * m1 * lc ** 4 * s * s2 * c / (2 * jc * dd))
-    g1 = lc * s / jc
-    g2 = lc ** 2 * s * c / (jc * np.sqrt(l1 ** 2 - lc ** 2 * s ** 2))
-    return f, k, g1, g2
+    """f, k, g_1, g_2 of Appendix C exactly as printed (all four cylinders share l_1, m_1,
+    m_s1): the transcription of :mod:`fpem.published`."""
+    parameters = published.AppendixCParameters(lc, l1, m1, ms1, jc)
+    t = published.appendix_c_terms(theta, omega, parameters)
+    return t.f, t.k, t.g_1, t.g_2
 
 
 def test_appendix_c_reproduced_with_its_misprints_corrected(i4):
@@ -260,25 +245,12 @@ def test_appendix_c_reproduced_with_its_misprints_corrected(i4):
 
 
 def _appendix_b(theta, omega, l1, l2, m1, m2, m3, k1):
-    """Appendix B exactly as printed: returns the torque gain -n_1/D, the f_in gain -n_2/D and
-    f = -4 n_3 l_1^2 omega^2 / D, with D = d_o (d_2 l_1^2 + d_1)."""
-    s, c = np.sin(theta), np.cos(theta)
-    s2, c2, s3 = np.sin(2 * theta), np.cos(2 * theta), np.sin(3 * theta)
-    root = np.sqrt(l2 ** 2 - l1 ** 2 * s ** 2)
-    n1 = 8 * k1 * root ** 5
-    n2 = 8 * l1 * s * root ** 4 * (root + l1 * c)
-    n3 = (l2 ** 4 * (4 * m3 - 3 * m2) * s2 * root + l1 * l2 ** 4 * (m2 - 2 * m3) * (s - 3 * s3)
-          - 4 * l1 ** 5 * (m2 - 2 * m3) * s ** 5 * c2
-          + 2 * l1 ** 3 * l2 ** 2 * (m2 - 2 * m3) * s ** 3 * (5 * c2 + 1)
-          - l1 ** 2 * l2 ** 2 * s2 * root * (m2 * (4 * c2 - 3) + 4 * m3 * (1 - 2 * c2))
-          - 8 * l1 ** 4 * (m2 - 2 * m3) * s ** 5 * c * root)
-    d_o = 2 * l2 ** 2 - 2 * l1 ** 2 * s ** 2
-    d1 = -16 * k1 * root ** 3
-    d2 = (-8 * l1 * l2 ** 2 * (m2 - 2 * m3) * s2 * s + 16 * l1 ** 3 * (m2 - 2 * m3) * s ** 4 * c
-          + 4 * l1 ** 2 * s ** 2 * root * (4 * m2 * s ** 2 + 4 * m3 * c2 + m1)
-          - 2 * l2 ** 2 * root * (-8 * m3 * s ** 2 + m2 * (5 - 3 * c2) + 2 * m1))
-    den = d_o * (d2 * l1 ** 2 + d1)
-    return -n1 / den, -n2 / den, -4 * n3 * l1 ** 2 * omega ** 2 / den
+    """Appendix B exactly as printed (the transcription of :mod:`fpem.published`): returns the
+    torque gain -n_1/D, the f_in gain -n_2/D and f = -4 n_3 l_1^2 omega^2 / D, with
+    D = d_o (d_2 l_1^2 + d_1)."""
+    ca = published.appendix_b_control_affine(
+        theta, omega, published.AppendixBParameters(l1, l2, m1, m2, m3, k1))
+    return ca.g_tau, ca.g_b[..., 0], ca.f
 
 
 def test_appendix_b_is_this_derivation_with_the_piston_equation_negated(lumped):
