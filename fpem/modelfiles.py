@@ -398,9 +398,7 @@ def source_label(engine: Engine) -> str:
     try:
         if source.is_file():
             return source.resolve().relative_to(_ROOT).as_posix()
-    except ValueError:
-        pass
-    except OSError:
+    except (ValueError, OSError):    # outside this checkout, or not a usable path
         pass
     return source.name or engine.source
 

@@ -14,6 +14,7 @@ import os
 import platform
 import threading
 from contextlib import contextmanager
+from io import BytesIO
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -217,7 +218,6 @@ def render_png(engine: Engine, path, width: int = 640, height: int = 480,
         pixels = renderer.render()
     finally:
         renderer.close()
-    from io import BytesIO
     buffer = BytesIO()
     mpimage.imsave(buffer, pixels, format="png")
     _write_atomic_bytes(path, buffer.getvalue())
