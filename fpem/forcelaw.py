@@ -98,8 +98,8 @@ class SyntheticGasForce:
                  torque: float = 0.0):
         self.engine = engine
         a = engine.arrays
-        stroke_max = piston_position(engine, np.linspace(0, 2 * np.pi, 721)).max(axis=0)
-        stroke_min = piston_position(engine, np.linspace(0, 2 * np.pi, 721)).min(axis=0)
+        stroke = piston_position(engine, np.linspace(0, 2 * np.pi, 721))
+        stroke_max, stroke_min = stroke.max(axis=0), stroke.min(axis=0)
         self.area = a.piston_area
         swept = self.area * (stroke_max - stroke_min)
         self.clearance = swept / (compression_ratio - 1.0)
@@ -123,8 +123,7 @@ class SyntheticGasForce:
         poly = self.p_in * (self.v_max / vol) ** self.kappa
         burn = 1.0 + self.bump * np.exp(-((psi - self.psi_peak) / self.width) ** 2)
         closed = np.abs(psi) < np.pi
-        p = np.where(closed, poly * burn, np.where(psi >= np.pi, self.p_exh, self.p_in))
-        return p
+        return np.where(closed, poly * burn, np.where(psi >= np.pi, self.p_exh, self.p_in))
 
     def piston_forces(self, t, theta, omega):
         return (self.pressure(theta) - self.p_ck) * self.area
@@ -135,4 +134,4 @@ class SyntheticGasForce:
     def peak_force(self) -> float:
         """Largest piston force over a cycle, N."""
         th = np.linspace(0, 4 * np.pi, 2881)
-        return float(np.abs((self.pressure(th) - self.p_ck) * self.area).max())
+        return float(np.abs(self.piston_forces(0.0, th, 0.0)).max())

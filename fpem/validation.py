@@ -48,7 +48,7 @@ from .checks import CheckResult
 from .definition import Engine, EngineDefinitionError, load_engine
 from .forcelaw import ConstantInputs, SyntheticGasForce
 from .mechanism import control_affine, crank_acceleration, joint_reactions, kinetic_energy
-from .phasing import FOUR_PI, cycle_angle
+from .phasing import FOUR_PI, cycle_angle, tdc_angles
 from .simulation import simulate_mechanism, simulate_mechanism_rk4
 from .trajectory import Trajectory
 
@@ -287,10 +287,9 @@ def dead_centre_angles(engine: Engine) -> np.ndarray:
     ``a = theta + throw - bank``.
     """
     a = engine.arrays
-    tdc = np.arcsin(a.pin_offset / (a.rod_length + a.radius))
-    bdc = np.pi + np.arcsin(a.pin_offset / (a.rod_length - a.radius))
-    out = np.mod(np.concatenate([tdc, bdc]) - np.concatenate([a.pin_phase, a.pin_phase]),
+    bdc = np.mod(np.pi + np.arcsin(a.pin_offset / (a.rod_length - a.radius)) - a.pin_phase,
                  2 * np.pi)
+    out = np.concatenate([tdc_angles(engine), bdc])
     return np.where(np.isclose(out, 2 * np.pi, rtol=0, atol=1e-15), 0.0, out)
 
 
@@ -298,9 +297,9 @@ def sample_states(engine: Engine, n: int, peak_force: float, seed: int = 0):
     """Consistent-state inputs for the pointwise checks.
 
     Every dead centre (:func:`dead_centre_angles`) appears exactly, eight times with
-    different inputs (among them omega = +-400 rad/s and 0); the remaining angles lie on
-    the uniform grid ``2 pi k / m`` (which contains theta = 0, pi/2, pi, ...).  Speeds are
-    uniform in +-400 rad/s, crank torques in +-200 N m, piston forces uniform in
+    different inputs (three of them at omega = +400, -400 and 0 rad/s); the remaining
+    angles lie on the uniform grid ``2 pi k / m`` (which contains theta = 0, pi/2, pi, ...).
+    Speeds are uniform in +-400 rad/s, crank torques in +-200 N m, piston forces uniform in
     ``+-peak_force`` independently per cylinder.
 
     Returns
@@ -314,9 +313,10 @@ def sample_states(engine: Engine, n: int, peak_force: float, seed: int = 0):
     m = n - len(dc)
     theta = np.concatenate([dc, 2 * np.pi * np.arange(m) / max(m, 1)])
     omega = rng.uniform(-OMEGA_RANGE, OMEGA_RANGE, n)
-    omega[:min(n, 3)] = np.array([OMEGA_RANGE, -OMEGA_RANGE, 0.0])[:min(n, 3)]
-    if len(dc) >= 3:
-        omega[len(dc) - 3:len(dc)] = [OMEGA_RANGE, -OMEGA_RANGE, 0.0]
+    # the first three of each dead centre's eight copies at omega = +400, -400 and 0 rad/s
+    copy = np.arange(len(dc)) % 8
+    extreme = np.flatnonzero(copy < 3)
+    omega[extreme] = np.array([OMEGA_RANGE, -OMEGA_RANGE, 0.0])[copy[extreme]]
     tau = rng.uniform(-TORQUE_RANGE, TORQUE_RANGE, n)
     forces = rng.uniform(-peak_force, peak_force, (n, engine.n_cylinders))
     return theta, omega, tau, forces
@@ -350,8 +350,7 @@ class TabulatedGasForce:
         self._h = FOUR_PI / self._n
         grid = np.arange(self._n + 1) * self._h
         self._table = np.ascontiguousarray(law.piston_forces(0.0, grid, 0.0))
-        self._slope = np.vstack([np.diff(self._table, axis=0),
-                                 np.zeros((1, self.n_cylinders))])
+        self._slope = np.diff(self._table, axis=0)        # interval i: table[i] .. table[i+1]
         mid = grid[:-1] + self._h / 2
         dev = np.abs(law.piston_forces(0.0, mid, 0.0)
                      - 0.5 * (self._table[:-1] + self._table[1:]))
@@ -1028,14 +1027,18 @@ def run_validation(paths: list[Path], out_dir: Path, sizes: Sizes | None = None,
     from . import report
     sizes = sizes or Sizes()
     paths = [Path(p) for p in paths]
+    if not paths:
+        raise EngineDefinitionError("fpem validate", "", "no engine files to validate")
     engines = []
     for p in paths:
         if not p.is_file():
             raise EngineDefinitionError(str(p), "", "no such engine file")
         engines.append(load_engine(p))          # raises before anything is written
     stems = [p.stem for p in paths]
-    if len(set(stems)) != len(stems):
-        raise EngineDefinitionError(str(paths[0]), "", "two engine files share a name")
+    for i, stem in enumerate(stems):
+        if stem in stems[:i]:
+            raise EngineDefinitionError(str(paths[i]), "", f"another engine file is also named "
+                                        f"{stem!r}: their report folders would collide")
     out_dir = Path(out_dir)
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))
@@ -1077,12 +1080,9 @@ def _move_into_place(tmp: Path, out_dir: Path) -> None:
     out_dir.mkdir(parents=True, exist_ok=True)
     for item in sorted(tmp.iterdir()):
         dest = out_dir / item.name
-        if item.is_dir():
-            if dest.exists():
-                shutil.rmtree(dest)
-            os.replace(item, dest)
-        else:
-            os.replace(item, dest)
+        if dest.is_dir() and not dest.is_symlink():
+            shutil.rmtree(dest)
+        os.replace(item, dest)
 
 
 def run_cli(paths: list[Path], out_dir: Path, sizes: Sizes | None = None,

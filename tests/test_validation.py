@@ -119,6 +119,25 @@ def test_sample_states_hit_every_dead_centre_exactly():
         assert abs(validation._piston_ratio(single, angle)[0]) < 1e-15
 
 
+def test_every_dead_centre_is_sampled_at_both_extreme_speeds_and_at_rest():
+    engine = fpem.load_engine(ENGINES_DIR / "thesis_i4.toml")
+    th, om, _, _ = validation.sample_states(engine, 1000, 1e4, seed=1)
+    for angle in validation.dead_centre_angles(engine):
+        speeds = set(om[th == angle])
+        assert {400.0, -400.0, 0.0} <= speeds, (angle, speeds)
+
+
+def test_duplicate_file_names_and_no_files_are_bad_input(tmp_path):
+    twin = tmp_path / "single_offset.toml"
+    twin.write_text(SMALL.read_text(encoding="utf-8"), encoding="utf-8")
+    out = tmp_path / "out"
+    with pytest.raises(EngineDefinitionError, match="single_offset"):
+        validation.run_cli([SMALL, twin], out)
+    with pytest.raises(EngineDefinitionError):
+        validation.run_cli([], out)
+    assert not out.exists()
+
+
 def test_fluctuation_count_of_the_inline_four_is_four():
     """Thesis Figure 4.3 through the FPEM alone: four speed maxima per 720 deg."""
     from fpem.forcelaw import ConstantInputs
