@@ -421,14 +421,14 @@ class CylinderPressureModel:
         self.volume_ivc = self._volume_psi(self._ivc)
         self.volume_combustion = self._volume_psi(self._theta_c)
         self.volume_evo = self._volume_psi(self._evo)
-        self._volume_blowdown_end = self._volume_psi(self._evo + self._blowdown)
+        self._closed_end = self._evo + self._blowdown      # end of blow-down, rad
+        self._volume_blowdown_end = self._volume_psi(self._closed_end)
         self._compression_at_c = (self.volume_ivc / self.volume_combustion) ** self._kc
         # per-cylinder constants as Python floats for the scalar fast path
         self._scalar = tuple(zip(*(np.asarray(x, dtype=float).tolist() for x in (
             self._firing, self._a_tdc, self.clearance_volume, self.piston_area, self._s_top,
             self._length_sq, self._offset, self.volume_ivc, self.volume_combustion,
             self._compression_at_c))))
-        self._closed_end = self._evo + self._blowdown
 
     # ----------------------------------------------------------------- geometry
 
@@ -626,7 +626,7 @@ class CylinderPressureModel:
 
         ivc, evo = self._ivc, self._evo
         u = ivc + np.mod(psi - ivc, _FOUR_PI)              # unwrapped: [ivc, ivc + 4 pi)
-        closed_region = u <= evo + self._blowdown        # here u == psi
+        closed_region = u <= self._closed_end            # here u == psi
         vol = self._volume_psi(u)
 
         ratio_c = self.volume_ivc / vol
@@ -661,7 +661,7 @@ class CylinderPressureModel:
         v_end = self._volume_blowdown_end
         p_e_end = p3 * (self.volume_combustion / v_end) ** ke
         p_c_end = p_man * (self.volume_ivc / v_end) ** kc
-        x_end = np.maximum(self._evo + self._blowdown - soc, 0.0) / self._wiebe_total
+        x_end = np.maximum(self._closed_end - soc, 0.0) / self._wiebe_total
         xb_end = np.where(fired, -np.expm1(-self._wiebe_a * x_end ** (self._wiebe_m + 1.0)), 1.0)
         p_closed_end = p_c_end + xb_end * (p_e_end - p_c_end)
         t_closed_end = (t_ivc * (self.volume_ivc / v_end) ** (kc - 1.0)) * (1.0 - xb_end) \
@@ -775,7 +775,6 @@ class CylinderPressureModel:
         fired_arr = np.broadcast_to(np.asarray(fired, dtype=bool), (self.n_cylinders,))
         eta = combustion_efficiency(lam, par.combustion_efficiency)
         heat = np.where(fired_arr, fuel * par.heating_value * eta, 0.0)
-        heat = np.broadcast_to(heat, (self.n_cylinders,))
 
         p_man = float(manifold_pressure)
         t_ivc = float(self._ivc_temperature(manifold_temperature))

@@ -109,10 +109,6 @@ def _vec(values) -> list[float]:
     return [_round(v) for v in values]
 
 
-def _fmt_vec(values) -> str:
-    return " ".join(_fmt(v) for v in values)
-
-
 # --------------------------------------------------------------------------- layout
 
 @dataclass(frozen=True)

@@ -53,6 +53,7 @@ from sympy.physics.mechanics import dynamicsymbols
 from sympy.physics.vector.printing import vlatex, vsprint
 
 from .definition import Engine
+from .mechanism import ControlAffine
 
 __all__ = [
     "Layout",
@@ -580,7 +581,6 @@ class NumericDerivation:
 
     def control_affine(self, theta, omega):
         """``(f, g_tau, g_b)`` as :class:`fpem.mechanism.ControlAffine`."""
-        from .mechanism import ControlAffine
         theta, omega = np.broadcast_arrays(np.asarray(theta, float), np.asarray(omega, float))
         out = self._functions["control_affine"](theta, omega, *self._parameters)
         shape = theta.shape
@@ -966,7 +966,7 @@ def export(engine: Engine, fmt: str = "text", simplify: bool | None = None) -> s
     g = d.generic
     subs, notes = thesis_form(d)
     latex = fmt == "latex"
-    show = (lambda e: vlatex(e)) if latex else (lambda e: vsprint(e))
+    show = vlatex if latex else vsprint
     special = lambda e: d._specialise(e).xreplace(subs)
     chapter = g.layout.thesis_chapter
     lines: list[str] = []

@@ -367,20 +367,6 @@ class PinocchioEngine(ReferenceEngine):
                                  f"v = {v} (settings {self.proximal})")
         return ddq
 
-    def acceleration(self, q, v, tau):
-        """Pinocchio's constrained joint accelerations at a tree state, rad/s^2 and m/s^2.
-
-        Parameters
-        ----------
-        q : ndarray, shape (nq,)
-        v, tau : ndarray, shape (nv,)
-
-        Returns
-        -------
-        ndarray, shape (nv,)
-        """
-        return self._forward(np.asarray(q, float), np.asarray(v, float), np.asarray(tau, float))
-
     def crank_acceleration(self, theta, omega, crank_torque, piston_forces) -> np.ndarray:
         """Crank acceleration at consistent states built from (theta, omega), rad/s^2.
 
