@@ -576,6 +576,35 @@ class SteadyState:
         return np.array([self.manifold_pressure, theta, self.speed, self.fuel_film])
 
 
+def _balanced_manifold_pressure(params: EngineParams, throttle_deg: float,
+                                omega: float) -> float:
+    """``P_man`` where the throttle passes the port air flow at ``omega``, Pa (nan: none)."""
+    from scipy.optimize import brentq
+
+    p_amb = params.intake.ambient_pressure
+    f = lambda p: float(airpath.throttle_mass_flow(throttle_deg, p, params.intake)
+                        - airpath.port_mass_flow(p, omega, params.intake, params.displacement))
+    # above ambient the throttle passes only the idle air (no reverse flow), so the
+    # balance may lie above P_amb at low speed: widen the bracket up to 8 P_amb
+    top = p_amb
+    while f(top) > 0.0:
+        top *= 2.0
+        if top > 8.0 * p_amb:
+            return math.nan
+    return brentq(f, 1e-3 * p_amb, top, xtol=1e-10, rtol=1e-14)
+
+
+def _mean_net_torque(params: EngineParams, inputs: EngineInputs, throttle_deg: float,
+                     omega: float) -> float:
+    """Cycle-mean ``tau_i - tau_p - tau_fr - tau_L`` at ``omega`` with the manifold balanced,
+    every cylinder firing, N m (nan: no manifold balance)."""
+    p = _balanced_manifold_pressure(params, throttle_deg, omega)
+    if not math.isfinite(p):
+        return math.nan
+    ti, tp = params.indicated_torques(inputs, p, np.ones(params.engine.n_cylinders, dtype=bool))
+    return float(ti - tp + params.crank_side_torque(inputs, 0.0, omega))
+
+
 def steady_state(params: EngineParams, inputs: EngineInputs, throttle_deg: float | None = None,
                  *, speed_bounds: tuple[float, float] = (5.0, None)) -> SteadyState:
     """The mean-value equilibrium (air flow and cycle-mean torque balanced) at a throttle.
@@ -600,30 +629,7 @@ def steady_state(params: EngineParams, inputs: EngineInputs, throttle_deg: float
     if throttle_deg is None:
         throttle_deg = float(inputs.throttle_deg(0.0))
     airpath.throttle_area(throttle_deg, params.intake)          # range check
-    p_amb = params.intake.ambient_pressure
-    n = params.engine.n_cylinders
-    fired = np.ones(n, dtype=bool)
-
-    def p_of(omega):
-        f = lambda p: float(airpath.throttle_mass_flow(throttle_deg, p, params.intake)
-                            - airpath.port_mass_flow(p, omega, params.intake,
-                                                     params.displacement))
-        # above ambient the throttle passes only the idle air (no reverse flow), so the
-        # balance may lie above P_amb at low speed: widen the bracket up to 8 P_amb
-        top = p_amb
-        while f(top) > 0.0:
-            top *= 2.0
-            if top > 8.0 * p_amb:
-                return math.nan
-        return brentq(f, 1e-3 * p_amb, top, xtol=1e-10, rtol=1e-14)
-
-    def balance(omega):
-        p = p_of(omega)
-        if not math.isfinite(p):
-            return math.nan
-        ti, tp = params.indicated_torques(inputs, p, fired)
-        return float(ti - tp + params.crank_side_torque(inputs, 0.0, omega))
-
+    balance = lambda omega: _mean_net_torque(params, inputs, throttle_deg, omega)
     lo, hi = speed_bounds
     hi = params.intake.max_speed if hi is None else hi
     grid = np.linspace(lo, hi, 40)
@@ -638,8 +644,8 @@ def steady_state(params: EngineParams, inputs: EngineInputs, throttle_deg: float
                          f"{lo:g} and {hi:g} rad/s ({span})")
     k = stable[0]
     omega = brentq(balance, grid[k], grid[k + 1], xtol=1e-12, rtol=1e-14)
-    p = p_of(omega)
-    ti, tp = params.indicated_torques(inputs, p, fired)
+    p = _balanced_manifold_pressure(params, throttle_deg, omega)
+    ti, tp = params.indicated_torques(inputs, p, np.ones(params.engine.n_cylinders, dtype=bool))
     m_ao = float(airpath.port_mass_flow(p, omega, params.intake, params.displacement))
     m_fi = float(airpath.injected_fuel_for_air(m_ao, params.fuel))
     film = params.fuel.film_fraction * m_fi * params.fuel.film_time_constant
@@ -1422,12 +1428,18 @@ def throttle_for_speed(params: EngineParams, inputs: EngineInputs, speed: float)
         try:
             return steady_state(params, inputs, thr).speed - speed
         except ValueError:
-            return -speed if thr < 0.5 * (lo + hi) else params.intake.max_speed
+            # no equilibrium: the engine runs away (net torque > 0 at the target speed) or
+            # cannot run at all
+            run_away = _mean_net_torque(params, inputs, thr, speed) > 0.0
+            return params.intake.max_speed if run_away else -speed
     grid = np.linspace(lo + 1e-3 * (hi - lo), hi, 13)
     vals = [miss(g) for g in grid]
     for k in range(len(grid) - 1):
         if vals[k] <= 0.0 <= vals[k + 1]:
-            return float(brentq(miss, grid[k], grid[k + 1], xtol=1e-8))
+            thr = float(brentq(miss, grid[k], grid[k + 1], xtol=1e-8))
+            # a bracket across a jump of the steady speed closes on the jump, not on a root
+            if abs(miss(thr)) <= 1e-3 * speed:
+                return thr
     raise ValueError(f"speed: no throttle in [{lo:g}, {hi:g}] deg gives a steady "
                      f"{speed:g} rad/s")
 

@@ -299,3 +299,15 @@ def test_simulate_law_survives_a_misfire_at_idle_on_light_engines(name):
                                                           ss.manifold_pressure),
                               0.0, ss.speed, t_end)
     assert traj.omega.min() < healthy.omega.min() - 5.0
+
+
+def test_throttle_for_speed_returns_only_a_throttle_that_runs_at_that_speed(params):
+    """Regression: where a throttle has no equilibrium, the search guessed the side from the
+    throttle's position in its range (not from the engine), so a bracket closed on that
+    guess's jump at mid-range: 45 deg, a throttle without any steady state, came back for
+    600 rad/s (reached at 31.5 deg) and for 8 rad/s (below the lowest steady speed)."""
+    base = em.EngineInputs(throttle=0.0)
+    thr = em.throttle_for_speed(params, base, 600.0)
+    assert em.steady_state(params, base, thr).speed == pytest.approx(600.0, rel=1e-6)
+    with pytest.raises(ValueError, match="speed"):
+        em.throttle_for_speed(params, base, 8.0)
