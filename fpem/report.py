@@ -19,6 +19,7 @@ import io
 import json
 import math
 import os
+import re
 import xml.etree.ElementTree as ET
 from dataclasses import asdict
 from pathlib import Path
@@ -71,6 +72,11 @@ largest value of the reference (max|theta''|, max|force|, crank angle travelled)
 
 # --------------------------------------------------------------------------- helpers
 
+#: Characters XML 1.0 does not allow (C0 controls but tab and newlines, lone surrogates,
+#: U+FFFE/U+FFFF): ElementTree writes them as they are, which no parser reads back.
+_XML_INVALID = re.compile("[^\t\n\r\x20-\ud7ff\ue000-\ufffd\U00010000-\U0010ffff]")
+
+
 def _num(x) -> float | None:
     """A JSON-safe number: non-finite values become ``None``."""
     if x is None:
@@ -101,9 +107,9 @@ def _jsonable(obj):
 
 
 def _fmt(x, digits: int = 3) -> str:
-    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+    x = _num(x)
+    if x is None:
         return "n/a"
-    x = float(x)
     if x == 0.0:
         return "0"
     if 1e-3 <= abs(x) < 1e4:
@@ -157,11 +163,10 @@ def _atomic_write(path: Path, data: str | bytes) -> None:
 # --------------------------------------------------------------------------- metrics.json
 
 def _check_dict(c: CheckResult) -> dict[str, Any]:
-    d = asdict(c)
-    for k in ("max_abs_error", "max_rel_error", "tolerance", "scale"):
-        d[k] = _num(d[k])
-    d["passed"] = bool(c.passed)
-    d["extra"] = _jsonable(d["extra"])
+    """A check as metrics.json writes it: unmeasured figures (NaN, inf) become ``null``."""
+    d = _jsonable(c.to_dict())
+    d.update({k: _num(getattr(c, k))
+              for k in ("max_abs_error", "max_rel_error", "tolerance", "scale")})
     return d
 
 
@@ -170,7 +175,7 @@ def metrics_dict(result) -> dict[str, Any]:
     e = result.engine
     return {
         "engine": e.name,
-        "title": e.title if hasattr(e, "title") else "",
+        "title": e.title,
         "source": str(result.source),
         "passed": bool(result.passed),
         "n_required": len(result.required),
@@ -181,7 +186,7 @@ def metrics_dict(result) -> dict[str, Any]:
         "published": [_jsonable(row) for row in result.published],
         "published_note": result.published_note,
         "render": "embedded in report.html" if result.render_png else result.render_note,
-        "engine_note": getattr(result, "engine_note", ""),
+        "engine_note": result.engine_note,
     }
 
 
@@ -236,8 +241,8 @@ def _junit_document(suites: list[ET.Element], wall: float) -> str:
     root.set("time", f"{wall:.3f}")
     root.extend(suites)
     ET.indent(root)
-    return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode") \
-        + "\n"
+    text = _XML_INVALID.sub("\ufffd", ET.tostring(root, encoding="unicode"))
+    return f'<?xml version="1.0" encoding="UTF-8"?>\n{text}\n'
 
 
 # --------------------------------------------------------------------------- report.md
@@ -254,7 +259,7 @@ def _verdict_line(result) -> str:
 def markdown_report(result) -> str:
     """report.md: verdict line, check table, published verdicts (fits a CI job summary)."""
     lines = [f"## fpem validate: {result.engine.name}", "", _verdict_line(result), "",
-             f"Engine file `{result.source}`: {getattr(result.engine, 'title', '')}.", ""]
+             f"Engine file `{result.source}`: {result.engine.title}.", ""]
     failed = [c for c in result.required if not c.passed]
     if failed:
         lines += ["**Failed checks:** " + ", ".join(f"`{c.name}` ({c.reference})"
@@ -277,7 +282,7 @@ def markdown_report(result) -> str:
     if broken:
         lines += ["", "Checks that could not run:", ""]
         lines += [f"- `{c.name}` ({c.reference}): {c.detail}" for c in broken]
-    if getattr(result, "engine_note", ""):
+    if result.engine_note:
         lines += ["", f"Whole-engine checks: {result.engine_note}."]
     lines += ["", "### Published expressions (informational, never fail the run)", ""]
     if result.published:
@@ -581,7 +586,7 @@ def html_report(result, figs: list[tuple[str, str, bytes]] | None = None) -> str
         "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>",
         f"<title>fpem validate: {html.escape(e.name)}</title><style>{_CSS}</style></head><body>",
         f"<h1>FPEM cross-validation: {html.escape(e.name)}</h1>",
-        f"<p>{html.escape(getattr(e, 'title', ''))} — <code>{html.escape(str(result.source))}"
+        f"<p>{html.escape(e.title)} — <code>{html.escape(str(result.source))}"
         f"</code>, {e.n_cylinders} cylinder(s).</p>",
         f"<div class='banner {'pass' if ok else 'fail'}'><b>{'PASS' if ok else 'FAIL'}</b>: "
         f"{n_ok} of {len(req)} required checks passed "
@@ -603,7 +608,7 @@ def html_report(result, figs: list[tuple[str, str, bytes]] | None = None) -> str
     parts += ["<h2>Checks</h2>",
               "<p>Error / tol is the error in units of the tolerance (a check passes at "
               "&le; 1).  <i>info</i> rows never fail the run.</p>", _check_rows(result)]
-    if getattr(result, "engine_note", ""):
+    if result.engine_note:
         parts.append(f"<p><b>Whole-engine checks:</b> {html.escape(result.engine_note)}.</p>")
     parts.append("<h2>Figures</h2>")
     for title, caption, png in figs:
@@ -682,7 +687,7 @@ def summary_row(result, folder: str) -> dict[str, Any]:
     worst = max(req, key=_ratio, default=None)
     return {
         "engine": result.engine.name,
-        "title": getattr(result.engine, "title", ""),
+        "title": result.engine.title,
         "source": str(result.source),
         "folder": folder,
         "passed": bool(result.passed),
@@ -731,7 +736,7 @@ def write_summary(rows: list[dict], folder: Path, wall_time_s: float, jobs: int 
     word = "PASS" if passed else "FAIL"
     icon = ":white_check_mark:" if passed else ":x:"
     n_ok = sum(r["passed"] for r in rows)
-    md = [f"## fpem validate --all", "",
+    md = ["## fpem validate --all", "",
           f"{icon} **{word}**: {n_ok}/{len(rows)} engines pass every required check "
           f"({wall_time_s:.0f} s on {jobs} process(es))", "",
           "| Engine | Result | Required checks | Worst (error / tol) | Published verdicts "

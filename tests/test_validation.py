@@ -228,3 +228,28 @@ def test_several_engines_give_one_folder_each_and_a_summary(tmp_path):
     assert len(root.findall("testsuite")) == 2
     md = (out / "report.md").read_text(encoding="utf-8")
     assert "single_offset/report.md" in md and "**PASS**" in md
+
+
+def test_unmeasured_figures_and_control_characters_still_give_valid_files(tmp_path):
+    """A check that could not run (NaN figures, an error message with terminal colour codes
+    and a NUL) must still give strict JSON and well-formed junit XML."""
+    from fpem import report
+    from fpem.checks import CheckResult
+    engine = fpem.load_engine(SMALL)
+    broken = validation._failed("crank-acceleration", "mujoco-soft", "rad/s^2", "floor",
+                                RuntimeError("\x1b[31mboom\x1b[0m\x00 in the solver"))
+    informational = CheckResult.from_errors("loop-gap", "mujoco-soft", float("inf"), 1.0,
+                                            1e-9, "m", required=False)
+    result = validation.ValidationResult(
+        engine=engine, source=str(SMALL), checks=[broken, informational],
+        published=[{"name": "appendix-B", "verdict": "disagrees", "max_rel_error": None,
+                    "diagnosis": "NaN in the printed expression"}],
+        sizes=validation.Sizes.quick())
+    report.write_engine_reports(result, tmp_path)
+    m = json.loads((tmp_path / "metrics.json").read_text(encoding="utf-8"),
+                   parse_constant=lambda name: pytest.fail(f"{name} in metrics.json"))
+    assert m["passed"] is False
+    assert m["checks"][0]["max_abs_error"] is None and m["checks"][1]["max_abs_error"] is None
+    root = ET.parse(tmp_path / "junit.xml").getroot()
+    assert root.get("failures") == "1"
+    assert "boom" in (tmp_path / "report.md").read_text(encoding="utf-8")
