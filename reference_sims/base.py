@@ -44,6 +44,8 @@ def committed_model_file(engine: Engine, kind: str, label: str = "") -> Path:
         The file is missing or stale (the message of :class:`fpem.modelfiles.ModelFileError`,
         after ``label``).
     """
+    if kind not in ("urdf", "mjcf"):
+        raise ValueError(f"kind must be 'urdf' or 'mjcf', got {kind!r}")
     try:
         return Path(urdf_path(engine) if kind == "urdf" else mjcf_path(engine))
     except ModelFileError as err:
@@ -142,6 +144,16 @@ class ReferenceEngine(abc.ABC):
         cb, sb = a.cos_bank, a.sin_bank
         x, y = world[..., 0], world[..., 1]
         return np.stack([cb * x + sb * y, -sb * x + cb * y], axis=-1)
+
+    @abc.abstractmethod
+    def state(self, theta, omega) -> tuple[np.ndarray, np.ndarray]:
+        """The simulator's joint positions and velocities at (theta, omega), broadcast
+        together and flattened: shapes (n, nq) and (n, nv) (docs/models.md q mapping)."""
+
+    @abc.abstractmethod
+    def loop_gaps(self, q, v=None) -> tuple[np.ndarray, np.ndarray | None]:
+        """Distance (m) and, when ``v`` is given, relative speed (m/s) of the two ends of
+        every loop at one joint state, each shape (n_cylinders,) (None without ``v``)."""
 
     @abc.abstractmethod
     def crank_acceleration(self, theta, omega, crank_torque, piston_forces) -> np.ndarray:
