@@ -417,9 +417,14 @@ class EngineParams:
                    manifold_temperature=intake.manifold_temperature, mean_inertia=j_mean)
 
     def with_realization(self, realization: str) -> "EngineParams":
-        """The same parameters with another realization."""
+        """The same parameters with another realization (sharing the cycle-work cache,
+        which does not depend on it)."""
         _check_realization(realization)
-        return dataclasses.replace(self, realization=realization)
+        if realization == self.realization:
+            return self
+        other = dataclasses.replace(self, realization=realization)
+        other.__dict__["_cache"] = self.__dict__.setdefault("_cache", {})
+        return other
 
     # ----------------------------------------------------------------- helpers
 
