@@ -7,7 +7,8 @@ every RK stage; MuJoCo through ``mjcb_control`` at every RK stage.
 
 Until the cylinder-pressure model of :mod:`fpem.combustion` drives a law,
 :class:`SyntheticGasForce` gives a four-stroke-shaped pressure trace per cylinder, phased
-by the firing order.
+by the firing order; :class:`TabulatedGasForce` is the same law tabulated over the cycle,
+fast enough for the RK stages of the reference simulators.
 """
 
 from __future__ import annotations
@@ -19,9 +20,10 @@ import numpy as np
 
 from .definition import Engine
 from .mechanism import piston_position
-from .phasing import cycle_angle
+from .phasing import FOUR_PI, cycle_angle
 
-__all__ = ["ForceLaw", "ConstantInputs", "SyntheticGasForce", "CallableLaw"]
+__all__ = ["ForceLaw", "ConstantInputs", "SyntheticGasForce", "TabulatedGasForce",
+           "CallableLaw"]
 
 
 class ForceLaw(Protocol):
@@ -135,3 +137,66 @@ class SyntheticGasForce:
         """Largest piston force over a cycle, N."""
         th = np.linspace(0, 4 * np.pi, 2881)
         return float(np.abs(self.piston_forces(0.0, th, 0.0)).max())
+
+
+class TabulatedGasForce:
+    """:class:`SyntheticGasForce` tabulated over the 720 deg cycle.
+
+    The analytic law costs ~0.2 ms per call in Python, which would make the 1e5-step
+    reference integrations take minutes each.  The table holds the forces every
+    ``step_deg`` of crank angle and interpolates linearly (~5 us per call).  The FPEM and
+    every reference integrate this same law, so the comparison stays like for like; the
+    table's largest deviation from the analytic law at the mid-points, away from the law's
+    jumps at the ends of the strokes (which the table spreads over one interval), is
+    :attr:`table_error` (N).  :attr:`pulse_width` is the width of the law's combustion
+    bump, rad.
+
+    Parameters
+    ----------
+    engine : Engine
+    law : SyntheticGasForce
+    torque : float
+        Constant crank torque, N m (a load is negative).
+    step_deg : float
+        Table spacing, deg CA.
+    """
+
+    def __init__(self, engine: Engine, law: SyntheticGasForce, torque: float = 0.0,
+                 step_deg: float = 0.01):
+        self.n_cylinders = engine.n_cylinders
+        self._n = int(round(720.0 / step_deg))
+        self._h = FOUR_PI / self._n
+        grid = np.arange(self._n + 1) * self._h
+        self._table = np.ascontiguousarray(law.piston_forces(0.0, grid, 0.0))
+        self._slope = np.diff(self._table, axis=0)        # interval i: table[i] .. table[i+1]
+        mid = grid[:-1] + self._h / 2
+        dev = np.abs(law.piston_forces(0.0, mid, 0.0)
+                     - 0.5 * (self._table[:-1] + self._table[1:]))
+        # the analytic law jumps where a stroke ends (intake/exhaust pressure): those
+        # intervals are smeared over 0.01 deg and are left out of the interpolation error
+        stroke = np.digitize(cycle_angle(engine, grid), [-np.pi, np.pi])
+        smooth = stroke[:-1] == stroke[1:]
+        self.table_error = float(dev[smooth].max())
+        self.torque = float(torque)
+        self.step_deg = step_deg
+        self.pulse_width = float(law.width)
+
+    def piston_forces(self, t, theta, omega):
+        """Forces on the pistons, N, shape ``theta.shape + (n_cylinders,)``."""
+        if np.ndim(theta) == 0:
+            x = (float(theta) % FOUR_PI) / self._h
+            i = int(x)
+            if i >= self._n:
+                i = self._n - 1
+            return self._table[i] + (x - i) * self._slope[i]
+        x = np.mod(np.asarray(theta, float), FOUR_PI) / self._h
+        i = np.minimum(x.astype(int), self._n - 1)
+        return self._table[i] + (x - i)[..., None] * self._slope[i]
+
+    def crank_torque(self, t, theta, omega):
+        """The constant crank torque, N m."""
+        return self.torque
+
+    def peak_force(self) -> float:
+        """Largest |force| of the table, N."""
+        return float(np.abs(self._table).max())

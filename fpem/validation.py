@@ -46,9 +46,9 @@ import numpy as np
 
 from .checks import CheckResult
 from .definition import Engine, EngineDefinitionError, load_engine
-from .forcelaw import ConstantInputs, SyntheticGasForce
+from .forcelaw import ConstantInputs, SyntheticGasForce, TabulatedGasForce
 from .mechanism import control_affine, crank_acceleration, joint_reactions, kinetic_energy
-from .phasing import FOUR_PI, cycle_angle, tdc_angles
+from .phasing import FOUR_PI, tdc_angles
 from .simulation import simulate_mechanism, simulate_mechanism_rk4
 from .trajectory import Trajectory
 
@@ -322,67 +322,6 @@ def sample_states(engine: Engine, n: int, peak_force: float, seed: int = 0):
     return theta, omega, tau, forces
 
 
-class TabulatedGasForce:
-    """:class:`fpem.forcelaw.SyntheticGasForce` tabulated over the 720 deg cycle.
-
-    The analytic law costs ~0.2 ms per call in Python, which would make the 1e5-step
-    reference integrations take minutes each.  The table holds the forces every
-    ``step_deg`` of crank angle and interpolates linearly (~5 us per call).  The FPEM and
-    every reference integrate this same law, so the comparison stays like for like; the
-    table's largest deviation from the analytic law at the mid-points, away from the law's
-    jumps at the ends of the strokes (which the table spreads over one interval), is
-    :attr:`table_error` (N).
-
-    Parameters
-    ----------
-    engine : Engine
-    law : SyntheticGasForce
-    torque : float
-        Constant crank torque, N m (a load is negative).
-    step_deg : float
-        Table spacing, deg CA.
-    """
-
-    def __init__(self, engine: Engine, law: SyntheticGasForce, torque: float = 0.0,
-                 step_deg: float = 0.01):
-        self.n_cylinders = engine.n_cylinders
-        self._n = int(round(720.0 / step_deg))
-        self._h = FOUR_PI / self._n
-        grid = np.arange(self._n + 1) * self._h
-        self._table = np.ascontiguousarray(law.piston_forces(0.0, grid, 0.0))
-        self._slope = np.diff(self._table, axis=0)        # interval i: table[i] .. table[i+1]
-        mid = grid[:-1] + self._h / 2
-        dev = np.abs(law.piston_forces(0.0, mid, 0.0)
-                     - 0.5 * (self._table[:-1] + self._table[1:]))
-        # the analytic law jumps where a stroke ends (intake/exhaust pressure): those
-        # intervals are smeared over 0.01 deg and are left out of the interpolation error
-        stroke = np.digitize(cycle_angle(engine, grid), [-np.pi, np.pi])
-        smooth = stroke[:-1] == stroke[1:]
-        self.table_error = float(dev[smooth].max())
-        self.torque = float(torque)
-        self.step_deg = step_deg
-
-    def piston_forces(self, t, theta, omega):
-        """Forces on the pistons, N, shape ``theta.shape + (n_cylinders,)``."""
-        if np.ndim(theta) == 0:
-            x = (float(theta) % FOUR_PI) / self._h
-            i = int(x)
-            if i >= self._n:
-                i = self._n - 1
-            return self._table[i] + (x - i) * self._slope[i]
-        x = np.mod(np.asarray(theta, float), FOUR_PI) / self._h
-        i = np.minimum(x.astype(int), self._n - 1)
-        return self._table[i] + (x - i)[..., None] * self._slope[i]
-
-    def crank_torque(self, t, theta, omega):
-        """The constant crank torque, N m."""
-        return self.torque
-
-    def peak_force(self) -> float:
-        """Largest |force| of the table, N."""
-        return float(np.abs(self._table).max())
-
-
 def _piston_ratio(engine: Engine, theta) -> np.ndarray:
     """``s'(theta)`` per cylinder, m/rad, from the control-affine gains (s' = -g_b / g_tau)."""
     ca = control_affine(engine, theta, 0.0)
@@ -394,16 +333,15 @@ def gas_force_law(engine: Engine, step_deg: float = 0.01) -> TabulatedGasForce:
 
     The load torque is minus the mean indicated torque over the 720 deg cycle,
     ``tau_load = mean(sum_b F_b s_b')``, so the mean speed neither runs away nor stalls
-    (the inertia terms do no net work over a cycle).
+    (the inertia terms do no net work over a cycle).  The law carries that mean indicated
+    torque as ``indicated_torque`` (N m).
     """
-    analytic = SyntheticGasForce(engine)
-    law = TabulatedGasForce(engine, analytic, 0.0, step_deg)
+    law = TabulatedGasForce(engine, SyntheticGasForce(engine), step_deg=step_deg)
     th = np.arange(72_000) * FOUR_PI / 72_000
     indicated = float(np.mean(-(law.piston_forces(0.0, th, 0.0)
                                 * _piston_ratio(engine, th)).sum(axis=-1)))
     law.torque = -indicated
     law.indicated_torque = indicated
-    law.pulse_width = float(analytic.width)
     return law
 
 
@@ -1085,11 +1023,6 @@ def _move_into_place(tmp: Path, out_dir: Path) -> None:
         os.replace(item, dest)
 
 
-def run_cli(paths: list[Path], out_dir: Path, sizes: Sizes | None = None,
-            jobs: int | None = None) -> int:
-    """Entry point of ``fpem validate`` (see :func:`run_validation`); exit status 0/1.
-
-    Bad input raises :class:`EngineDefinitionError`, which :mod:`fpem.cli` turns into
-    exit status 2.
-    """
-    return run_validation(paths, out_dir, sizes=sizes, jobs=jobs)
+#: Entry point of ``fpem validate``: exit status 0/1; bad input raises
+#: :class:`EngineDefinitionError`, which :mod:`fpem.cli` turns into exit status 2.
+run_cli = run_validation
