@@ -616,6 +616,20 @@ def _set_inertial(body, mass, com, inertia) -> None:
     body.inertia = _vec(inertia)
 
 
+def _mjcf_body(parent, body: BodyLayout):
+    """Add ``body`` under ``parent`` with its inertia and joint (hinge about z or slide
+    along x)."""
+    import mujoco
+
+    child = parent.add_body(name=body.name, pos=list(body.position), quat=_quat_z(body.angle))
+    _set_inertial(child, body.mass, body.com, body.inertia)
+    if body.joint_type == "revolute":
+        child.add_joint(name=body.joint, type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0.0, 0.0, 1.0])
+    else:
+        child.add_joint(name=body.joint, type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[1.0, 0.0, 0.0])
+    return child
+
+
 def _mjcf_spec(engine: Engine):
     """The ``mujoco.MjSpec`` of an engine (docs/models.md)."""
     import mujoco
@@ -638,21 +652,13 @@ def _mjcf_spec(engine: Engine):
     for visual in _liner_visuals(engine):
         _mjcf_geom(root, visual)
 
-    crank_layout = layout["crankshaft"]
-    crank = root.add_body(name="crankshaft", pos=list(crank_layout.position),
-                          quat=_quat_z(crank_layout.angle))
-    _set_inertial(crank, crank_layout.mass, crank_layout.com, crank_layout.inertia)
-    crank.add_joint(name="crank", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0.0, 0.0, 1.0])
+    crank = _mjcf_body(root, layout["crankshaft"])
     for visual in _crank_visuals(engine):
         _mjcf_geom(crank, visual)
 
     for cyl in engine.cylinders:
         i = cyl.index
-        rod_layout = layout[f"rod_{i}"]
-        rod = crank.add_body(name=f"rod_{i}", pos=list(rod_layout.position),
-                             quat=_quat_z(rod_layout.angle))
-        _set_inertial(rod, rod_layout.mass, rod_layout.com, rod_layout.inertia)
-        rod.add_joint(name=f"rod_{i}", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0.0, 0.0, 1.0])
+        rod = _mjcf_body(crank, layout[f"rod_{i}"])
         rod.add_site(name=f"rod_{i}_small_end", pos=_vec((cyl.rod.length, 0.0, 0.0)),
                      size=[_round(0.05 * cyl.piston.bore), 0.0, 0.0], group=3)
         for visual in _rod_visuals(engine, i):
@@ -660,12 +666,7 @@ def _mjcf_spec(engine: Engine):
 
     for cyl in engine.cylinders:
         i = cyl.index
-        piston_layout = layout[f"piston_{i}"]
-        piston = root.add_body(name=f"piston_{i}", pos=list(piston_layout.position),
-                               quat=_quat_z(piston_layout.angle))
-        _set_inertial(piston, piston_layout.mass, piston_layout.com, piston_layout.inertia)
-        piston.add_joint(name=f"piston_{i}", type=mujoco.mjtJoint.mjJNT_SLIDE,
-                         axis=[1.0, 0.0, 0.0])
+        piston = _mjcf_body(root, layout[f"piston_{i}"])
         piston.add_site(name=f"piston_{i}_pin", pos=[0.0, 0.0, 0.0],
                         size=[_round(0.05 * cyl.piston.bore), 0.0, 0.0], group=3)
         for visual in _piston_visuals(engine, i):
