@@ -54,6 +54,14 @@ class CheckResult:
     detail: str = ""
     extra: dict[str, Any] = field(default_factory=dict)
 
+    @property
+    def verdict(self) -> str:
+        """``"pass"``, ``"FAIL"`` (a required check failed) or ``"info"`` (an informational
+        one is out of its band)."""
+        if self.passed:
+            return "pass"
+        return "FAIL" if self.required else "info"
+
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 

@@ -117,10 +117,9 @@ def _fmt(x, digits: int = 3) -> str:
     return f"{x:.{digits - 1}e}"
 
 
-def _verdict(c: CheckResult) -> str:
-    if c.passed:
-        return "pass"
-    return "FAIL" if c.required else "info"
+def _label(c: CheckResult) -> str:
+    """The Result column: the verdict, ``pass (info)`` for a passing informational check."""
+    return "pass (info)" if c.passed and not c.required else c.verdict
 
 
 def _ratio(c: CheckResult) -> float:
@@ -269,9 +268,7 @@ def markdown_report(result) -> str:
               "Error / tol | Result | Reason |",
               "|---|---|---:|---:|---:|---:|:---:|:---:|"]
     for c in result.checks:
-        res = {"pass": "pass", "FAIL": "**FAIL**", "info": "info"}[_verdict(c)]
-        if not c.required and c.passed:
-            res = "pass (info)"
+        res = "**FAIL**" if c.verdict == "FAIL" else _label(c)
         lines.append(f"| {c.name} | {c.reference} | {_fmt(c.max_abs_error)} {c.unit} | "
                      f"{_fmt(c.tolerance)} {c.unit} | {_fmt(c.max_rel_error)} | "
                      f"{_fmt(_ratio(c), 2)} | {res} | [{reasons.get(c.tolerance_reason, '')}]"
@@ -558,15 +555,14 @@ def _check_rows(result) -> str:
     reasons = _reasons(result.checks)
     rows = []
     for c in result.checks:
-        v = _verdict(c)
-        label = v if c.required else ("pass (info)" if c.passed else "info")
+        v = c.verdict
         rows.append(
             f"<tr class='{v}'><td>{html.escape(c.name)}</td><td>{html.escape(c.reference)}</td>"
             f"<td class='num'>{_fmt(c.max_abs_error)} {html.escape(c.unit)}</td>"
             f"<td class='num'>{_fmt(c.tolerance)} {html.escape(c.unit)}</td>"
             f"<td class='num'>{_fmt(c.max_rel_error)}</td>"
             f"<td class='num'>{_fmt(_ratio(c), 2)}</td>"
-            f"<td><span class='{v}'>{label}</span></td>"
+            f"<td><span class='{v}'>{_label(c)}</span></td>"
             f"<td class='reason'>[{reasons.get(c.tolerance_reason, '')}]</td></tr>")
     head = ("<tr><th>Check</th><th>Reference</th><th>Max error</th><th>Tolerance</th>"
             "<th>Relative error</th><th>Error / tol</th><th>Result</th><th>Reason</th></tr>")

@@ -402,9 +402,8 @@ class _Progress:
         self.sink(f"[{self.label} {time.perf_counter() - self.t0:7.1f} s] {msg.rstrip()}")
 
     def check(self, c: CheckResult, wall: float) -> None:
-        verdict = "pass" if c.passed else ("FAIL" if c.required else "info")
         self(f"{c.name:<34} {c.reference:<16} {c.max_abs_error:10.3e} {c.unit:<8} "
-             f"tol {c.tolerance:9.3e}  {verdict}  ({wall:.1f} s)")
+             f"tol {c.tolerance:9.3e}  {c.verdict}  ({wall:.1f} s)")
 
 
 def _failed(name: str, reference: str, unit: str, reason: str, exc: BaseException,
