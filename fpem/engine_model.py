@@ -611,7 +611,7 @@ def _mean_net_torque(params: EngineParams, inputs: EngineInputs, throttle_deg: f
 
 
 def steady_state(params: EngineParams, inputs: EngineInputs, throttle_deg: float | None = None,
-                 *, speed_bounds: tuple[float, float] = (5.0, None)) -> SteadyState:
+                 *, speed_bounds: tuple[float, float | None] = (5.0, None)) -> SteadyState:
     """The mean-value equilibrium (air flow and cycle-mean torque balanced) at a throttle.
 
     Parameters
@@ -1111,13 +1111,13 @@ def simulate_engine(engine: Engine | EngineParams, inputs: EngineInputs, t_end: 
         rec["w"].append(w[keep]); rec["m"].append(y_m[keep]); rec["tau"].append(tau[keep])
         rec["mao"].append(m_ao[keep]); rec["mfo"].append(m_fo[keep])
         fired = seg["fired"]
-        rec["fired"].append(np.ones((idx.size, eng.n_cylinders), bool)[keep] if fired is None
-                            else fired[keep])
+        if fired is None:
+            fired = np.ones((idx.size, eng.n_cylinders), bool)
+        rec["fired"].append(fired[keep])
         if params.realization == "b":
             rec["pres"].append(forcing.pressures(seg, y_p)[keep])
         else:
-            f = np.ones((idx.size, eng.n_cylinders), bool) if fired is None else fired
-            ti, tp = params.indicated_torques(inputs, y_p, f)
+            ti, tp = params.indicated_torques(inputs, y_p, fired)
             rec["ti"].append(ti[keep]); rec["tp"].append(tp[keep])
         if done:
             break
@@ -1174,15 +1174,17 @@ def _cycle_imep(engine, params, grid, idx, t, pressure):
     work_density = -pressure * area * s1
     cum = _cumint(work_density.T, grid.h).T             # (n_nodes, N)
     theta = grid.theta(idx)
-    k = cycle_index(engine, theta)                         # (n_nodes, N)
+    # cycle of each node, with the node before the run first: a cycle that begins at the
+    # run's first node counts as well
+    k = cycle_index(engine, np.concatenate([grid.theta(idx[:1] - 1), theta]))  # (1 + nodes, N)
     swept = params.pressure_model.swept_volume
     phi = firing_angles(engine)
     rows, times = [], []
     for b in range(engine.n_cylinders):
-        starts = np.nonzero(np.diff(k[:, b]) != 0)[0] + 1   # first node of each cycle
+        starts = np.nonzero(np.diff(k[:, b]) != 0)[0]     # first node of each cycle
         s, e = starts[:-1], starts[1:]
         rows.append((cum[e, b] - cum[s, b]) / swept[b])
-        times.append(np.interp(phi[b] + FOUR_PI * k[s, b], theta, t))
+        times.append(np.interp(phi[b] + FOUR_PI * k[s + 1, b], theta, t))
     kmax = min(r.size for r in rows)
     imep = np.stack([r[:kmax] for r in rows], axis=1)
     tim = np.stack([r[:kmax] for r in times], axis=1)

@@ -311,3 +311,15 @@ def test_throttle_for_speed_returns_only_a_throttle_that_runs_at_that_speed(para
     assert em.steady_state(params, base, thr).speed == pytest.approx(600.0, rel=1e-6)
     with pytest.raises(ValueError, match="speed"):
         em.throttle_for_speed(params, base, 8.0)
+
+
+def test_cycle_imep_starts_with_each_cylinders_first_complete_cycle(params, throttles):
+    """Regression: a cycle that began exactly at the run's first node was not counted
+    (cylinder 4 of the inline four from theta = 0, whose cycle 0 spans 0..720 deg CA)."""
+    r = em.simulate_engine(params, em.EngineInputs(throttle=throttles[150.0]), 0.3)
+    phi = firing_angles(params.engine)
+    # the first cycle k beginning at or after the first node: phi - 2 pi + 4 pi k >= theta_0
+    k_first = np.ceil((r.crank_angle[0] - phi + 2 * np.pi) / (4 * np.pi) - 1e-12)
+    expect = np.interp(phi + 4 * np.pi * k_first, r.crank_angle, r.time)
+    np.testing.assert_allclose(r.cycle_firing_time[0], expect, rtol=0, atol=1e-12)
+    assert k_first[3] == 0
