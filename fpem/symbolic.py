@@ -624,6 +624,13 @@ class NumericDerivation:
         out = self._functions["multipliers"](th, om, alpha, *forces, *self._parameters)
         return self._stack(out, shape)
 
+    def _cylinder_multipliers(self, theta, omega, crank_torque, piston_forces):
+        """All multipliers and, per cylinder, ``lambda_a .. lambda_d`` of its four
+        constraints (rod CoM x, y; piston pin x, y), each shape (..., n_cylinders)."""
+        lam = self.multipliers(theta, omega, crank_torque, piston_forces)
+        base = 2 if self.generic.layout.crank_moves else 0
+        return lam, tuple(lam[..., base + m::4] for m in range(4))
+
     def rod_tension(self, theta, omega, crank_torque, piston_forces):
         """The thesis's translational tension ``sqrt(lambda_a^2 + lambda_b^2)`` per rod, N.
 
@@ -631,10 +638,7 @@ class NumericDerivation:
         (eq. 3.27 with lambda_3, lambda_4; eq. 4.25 with the squares the print lacks).
         Shape (..., n_cylinders).
         """
-        lam = self.multipliers(theta, omega, crank_torque, piston_forces)
-        base = 2 if self.generic.layout.crank_moves else 0
-        a = lam[..., base::4]
-        b = lam[..., base + 1::4]
+        _, (a, b, _, _) = self._cylinder_multipliers(theta, omega, crank_torque, piston_forces)
         return np.sqrt(a * a + b * b)
 
     def joint_reactions(self, theta, omega, crank_torque, piston_forces):
@@ -647,14 +651,13 @@ class NumericDerivation:
         ``-(lambda_1, lambda_2)`` of a moving crank plus the crank-pin forces rotated by
         each bank; ``rod_tension`` (..., N).
         """
-        lam = self.multipliers(theta, omega, crank_torque, piston_forces)
-        base = 2 if self.generic.layout.crank_moves else 0
-        la, lb, lc, ld = (lam[..., base + m::4] for m in range(4))
+        lam, (la, lb, lc, ld) = self._cylinder_multipliers(theta, omega, crank_torque,
+                                                           piston_forces)
         a = self.engine.arrays
         cx, cy = lc - la, ld - lb
         bearing_x = (a.cos_bank * cx - a.sin_bank * cy).sum(-1)
         bearing_y = (a.sin_bank * cx + a.cos_bank * cy).sum(-1)
-        if base:
+        if self.generic.layout.crank_moves:
             bearing_x = bearing_x - lam[..., 0]
             bearing_y = bearing_y - lam[..., 1]
         return {
