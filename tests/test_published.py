@@ -363,7 +363,6 @@ def test_default_tolerance_is_stated():
 
 def test_checker_takes_a_simulator_reference(i4, tmp_path):
     """Any callable will do: Pinocchio's, with its own variant models, sees what fpem sees."""
-    pytest.importorskip("pinocchio")
     from fpem.modelfiles import generate
     from reference_sims.pinocchio_engine import PinocchioEngine
 
