@@ -850,7 +850,10 @@ class _Run:
             refs = [self.refs[n] for n in WHOLE_ENGINE_REFERENCES if n in self.refs]
             if not refs:
                 raise RuntimeError("no reference to run the whole-engine checks on")
-            return em.engine_cross_validation(self.engine, refs)
+            checks = em.engine_cross_validation(self.engine, refs)
+            if not checks:   # required checks that silently vanish must not pass the run
+                raise RuntimeError("engine_cross_validation returned no checks")
+            return checks
         self.guarded("engine-cross-validation", "fpem.engine_model", "-",
                      "whole-engine checks are required", run)
 
@@ -987,10 +990,8 @@ def run_validation(paths: list[Path], out_dir: Path, sizes: Sizes | None = None,
             passed = result.passed
         else:
             jobs = jobs or min(2, os.cpu_count() or 1)
-            rows = []
             if jobs <= 1:
-                for p in paths:
-                    rows.append(_worker(str(p), str(tmp / p.stem), sizes))
+                rows = [_worker(str(p), str(tmp / p.stem), sizes) for p in paths]
             else:
                 import multiprocessing as mp
                 # heaviest first (whole-engine runs, then more cylinders) for a balanced pool
@@ -1000,7 +1001,12 @@ def run_validation(paths: list[Path], out_dir: Path, sizes: Sizes | None = None,
                                          mp_context=mp.get_context("spawn")) as pool:
                     futs = {i: pool.submit(_worker, str(paths[i]), str(tmp / paths[i].stem),
                                            sizes) for i in order}
-                    rows = [futs[i].result() for i in range(len(paths))]
+                    try:
+                        rows = [futs[i].result() for i in range(len(paths))]
+                    except BaseException:
+                        # nothing will be written: do not start the engines still queued
+                        pool.shutdown(cancel_futures=True)
+                        raise
             wall = time.perf_counter() - t0
             report.write_summary(rows, tmp, wall_time_s=wall, jobs=jobs)
             passed = all(r["passed"] for r in rows)

@@ -253,3 +253,18 @@ def test_unmeasured_figures_and_control_characters_still_give_valid_files(tmp_pa
     root = ET.parse(tmp_path / "junit.xml").getroot()
     assert root.get("failures") == "1"
     assert "boom" in (tmp_path / "report.md").read_text(encoding="utf-8")
+
+
+def test_whole_engine_checks_that_come_back_empty_fail_the_run(monkeypatch):
+    from dataclasses import replace
+    from fpem import engine_model
+    engine = fpem.load_engine(ENGINES_DIR / "thesis_i4.toml")
+    assert engine.sections.get("combustion")
+    monkeypatch.setattr(engine_model, "engine_cross_validation", lambda e, refs: [])
+    run = validation._Run(engine, "thesis_i4.toml",
+                          replace(validation.Sizes.quick(), whole_engine=True), (),
+                          validation._Progress(engine.name, lambda line: None))
+    run.refs["pinocchio-urdf"] = object()
+    run.whole_engine()
+    assert [c.name for c in run.result.checks] == ["engine-cross-validation"]
+    assert not run.result.passed
