@@ -290,8 +290,13 @@ def cycle_index(engine: Engine, theta) -> np.ndarray:
     Cycle ``k`` of cylinder ``b`` is ``phi_b + 4 pi k - 2 pi <= theta < phi_b + 4 pi k + 2 pi``.
     """
     theta = np.asarray(theta, dtype=float)[..., None]
-    q = (theta - firing_angles(engine) + _TWO_PI) / FOUR_PI
-    return np.floor(q + 1e-12).astype(int)
+    return np.floor(_cycle_coordinate(theta, firing_angles(engine))).astype(int)
+
+
+def _cycle_coordinate(theta, phi):
+    """``(theta - phi + 2 pi) / (4 pi)``, nudged by 1e-12 so that a cycle's first angle
+    counts to it: its floor is the cycle index (also for plain floats)."""
+    return (theta - phi + _TWO_PI) / FOUR_PI + 1e-12
 
 
 @dataclass(frozen=True)
@@ -1286,7 +1291,7 @@ class PressureForceLaw:
             if (b + 1) in self._misfire_persistent:
                 out.append(False)
                 continue
-            k = math.floor((theta - phi + _TWO_PI) / FOUR_PI + 1e-12)
+            k = math.floor(_cycle_coordinate(theta, phi))
             out.append((b + 1, k) not in self._misfire_events)
         return out
 
@@ -1401,7 +1406,7 @@ def simulate_law(engine: Engine, law, theta0: float, omega0: float, t_end: float
         keep = slice(0, int(np.searchsorted(y_t, t_end, side="right"))) if done \
             else slice(0, seg_n)
         out_t.append(y_t[keep]); out_th.append(theta[keep])
-        out_w.append(np.sqrt(2.0 * y_e / inertia)[keep]); out_e.append(y_e[keep])
+        out_w.append(w_new[keep]); out_e.append(y_e[keep])
         if done:
             break
         prev = (y_t - y_t[0], y_e - y_e[0])
