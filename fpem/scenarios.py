@@ -215,7 +215,7 @@ def _summary_run(r: em.EngineResult) -> dict:
     return out
 
 
-def _three_panel(plt, runs, title, path, zoom=None):
+def _three_panel(plt, runs, title, path):
     """Throttle, manifold pressure and speed against time for one or more runs."""
     fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
     for label, r, style in runs:

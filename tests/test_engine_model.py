@@ -250,7 +250,7 @@ def test_pressure_force_law(params, throttles):
         float(params.crank_side_torque(inp, 0.0, 120.0)), rel=1e-12)
 
 
-def test_stall_is_reported(params):
+def test_stall_is_reported():
     """A single cylinder with its light flywheel stalls after one missed burn at idle (a
     tight solve_ivp run of the same rhs goes through zero speed as well)."""
     eng = fpem.load_engine(ROOT / "models" / "engines" / "single_offset.toml")
