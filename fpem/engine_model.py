@@ -1570,7 +1570,8 @@ def engine_cross_validation(engine: Engine, references, *, cycles: int = 10,
                 err_t = float(np.max(np.abs(tr.time - t_fpem)))
                 span = float(tr.omega.max() - tr.omega.min())
                 mean = float(np.mean(tr.omega))
-                soft = ref.name.startswith("mujoco") and "exact" not in ref.name
+                # MujocoEngine.simulate integrates MuJoCo's soft dynamics on either path
+                soft = ref.name.startswith("mujoco")
                 floor = MUJOCO_SOFT_FLOOR * span if soft else 1e-12 * mean
                 tol = 5.0 * (e_fpem + e_ref) + floor
                 floor_text = (f"MuJoCo soft-constraint floor {MUJOCO_SOFT_FLOOR:.1e} x speed range {span:.3g}"

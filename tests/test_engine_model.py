@@ -323,3 +323,19 @@ def test_cycle_imep_starts_with_each_cylinders_first_complete_cycle(params, thro
     expect = np.interp(phi + 4 * np.pi * k_first, r.crank_angle, r.time)
     np.testing.assert_allclose(r.cycle_firing_time[0], expect, rtol=0, atol=1e-12)
     assert k_first[3] == 0
+
+
+def test_engine_cross_validation_gives_both_mujoco_paths_the_soft_floor(params):
+    """Regression: ``mujoco-exact`` got the hard-constraint floor (1e-12 of the mean speed),
+    but MujocoEngine.simulate integrates the soft dynamics on either path, so its trace
+    is the soft one and carries the soft floor."""
+    from reference_sims import MujocoEngine
+    eng = params.engine
+    res = em.engine_cross_validation(eng, [MujocoEngine(eng, "exact"), MujocoEngine(eng, "soft")],
+                                     cycles=2, speeds=(("150", 150.0),), misfire=(1, 0),
+                                     progress=False)
+    exact, soft = res[0], res[1]
+    assert (exact.reference, soft.reference) == ("mujoco-exact", "mujoco-soft")
+    assert exact.max_abs_error == soft.max_abs_error          # the same simulation
+    assert exact.extra["floor"] == soft.extra["floor"] == pytest.approx(
+        em.MUJOCO_SOFT_FLOOR * soft.extra["speed_range"], rel=1e-12)
