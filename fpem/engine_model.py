@@ -846,6 +846,14 @@ class _Grid:
         return self.theta0 + self.h * idx
 
 
+def _segment_steps(segment_deg: float, step_deg: float) -> int:
+    """Grid steps of one iteration segment; ValueError unless a multiple (>= 4) of the step."""
+    n = int(round(segment_deg / step_deg))
+    if n < 4 or abs(n * step_deg - segment_deg) > 1e-9:
+        raise ValueError(f"segment_deg: {segment_deg} must be a multiple (>= 4) of step_deg")
+    return n
+
+
 class _Forcing:
     """``dE/dtheta`` from the gas side: ``c0(theta) + c1(theta) P_man`` per node (tables), or
     by direct evaluation of the pressure model."""
@@ -1011,9 +1019,7 @@ def simulate_engine(engine: Engine | EngineParams, inputs: EngineInputs, t_end: 
         raise ValueError(f"x0: [P_man, theta, omega, m_ff] of finite numbers, got {x0!r}")
     if not (x0[0] > 0 and x0[2] > min_speed and x0[3] >= 0):
         raise ValueError(f"x0: needs P_man > 0, omega > {min_speed} rad/s, m_ff >= 0, got {x0}")
-    seg_n = int(round(segment_deg / step_deg))
-    if seg_n < 4 or abs(seg_n * step_deg - segment_deg) > 1e-9:
-        raise ValueError(f"segment_deg: {segment_deg} must be a multiple (>= 4) of step_deg")
+    seg_n = _segment_steps(segment_deg, step_deg)
 
     grid = _Grid(eng, x0[1], step_deg)
     forcing = _Forcing(params, inputs, grid, forces)
@@ -1351,7 +1357,7 @@ def simulate_law(engine: Engine, law, theta0: float, omega0: float, t_end: float
     """
     wall0 = _time.perf_counter()
     grid = _Grid(engine, theta0, step_deg)
-    seg_full = int(round(segment_deg / step_deg))
+    seg_full = _segment_steps(segment_deg, step_deg)
     seg_min = max(4, int(round(5.0 / step_deg)))     # shortest segment tried: ~5 deg CA
     h = grid.h
     t0, e0, i0 = 0.0, 0.5 * grid.inertia[0] * omega0 ** 2, 0

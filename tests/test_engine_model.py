@@ -339,3 +339,11 @@ def test_engine_cross_validation_gives_both_mujoco_paths_the_soft_floor(params):
     assert exact.max_abs_error == soft.max_abs_error          # the same simulation
     assert exact.extra["floor"] == soft.extra["floor"] == pytest.approx(
         em.MUJOCO_SOFT_FLOOR * soft.extra["speed_range"], rel=1e-12)
+
+
+def test_simulate_law_rejects_a_segment_shorter_than_four_steps(params, throttles):
+    """Regression: ``simulate_law`` took any ``segment_deg``; below one step it failed deep
+    in the quadrature (a one-node segment) instead of naming the argument."""
+    law = em.PressureForceLaw(params, em.EngineInputs(throttle=throttles[150.0]), 3.0e4)
+    with pytest.raises(ValueError, match="segment_deg"):
+        em.simulate_law(params.engine, law, 0.0, 150.0, 0.01, segment_deg=0.1)
