@@ -410,8 +410,9 @@ def _fig_fluctuation(result):
                 ms=7, label="counted maxima")
     ax.set_xlabel("crank angle θ (deg CA)")
     ax.set_ylabel("crank speed ω (rad/s)")
-    ax.set_title(f"Free spin from ω = 117 rad/s, constant torque {d['torque']:.3g} N m "
-                 "(analogue of thesis Figure 4.3)", fontsize=10, loc="left")
+    ax.set_title(f"Free spin from ω = {d['omega0']:g} rad/s, constant torque "
+                 f"{d['torque']:.3g} N m (analogue of thesis Figure 4.3)", fontsize=10,
+                 loc="left")
     ax.set_xticks(np.arange(0, deg[-1] + 1, 90))
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="best")
@@ -481,8 +482,8 @@ def figures(result) -> list[tuple[str, str, bytes]]:
          "inline four."),
         (_fig_rod_forces, "Rod forces against crank angle",
          "FPEM joint reactions over a 720 deg cycle at 3000 rpm with the synthetic gas "
-         "force; markers are the references at every 10 deg (circles Pinocchio, squares MuJoCo soft).  The thesis's 'translational "
-         "tension' is the magnitude of the net force on the rod (m_rod |a_CoM|), not the "
+         "force; markers are the references at every 10 deg (circles Pinocchio, squares "
+         "MuJoCo soft).  The thesis's 'translational tension' is the magnitude of the net force on the rod (m_rod |a_CoM|), not the "
          "load the rod carries: that is the rod axial force (dotted, > 0 in compression), "
          "close to the piston-pin force along the cylinder axis."),
     )

@@ -629,7 +629,8 @@ class _Run:
         count, start, maxima = fluctuation_count(fp.theta, fp.omega)
         plots = self.result.plots.setdefault("free_spin", {})
         plots.update(fpem=TrajectoryRecord.of(fp), count=count, start=start, maxima=maxima,
-                     torque=torque, references={}, counts={}, dtheta={})
+                     torque=torque, omega0=FREE_SPIN_OMEGA, references={}, counts={},
+                     dtheta={})
         self.log(f"free spin FPEM: {count} speed maxima per 4 pi "
                  f"({time.perf_counter() - t0:.1f} s)")
         setting = (f"{revs:g} rev from theta = 0, omega = {FREE_SPIN_OMEGA:g} rad/s, constant "
