@@ -958,7 +958,9 @@ def run_validation(paths: list[Path], out_dir: Path, sizes: Sizes | None = None,
     Raises
     ------
     EngineDefinitionError
-        A file is missing or invalid; nothing is written.
+        A file is missing or invalid, or no file is given; nothing is written.
+    NotADirectoryError
+        ``out_dir`` is a file; nothing is written.
 
     Returns
     -------
@@ -981,6 +983,8 @@ def run_validation(paths: list[Path], out_dir: Path, sizes: Sizes | None = None,
             raise EngineDefinitionError(str(paths[i]), "", f"another engine file is also named "
                                         f"{stem!r}: their report folders would collide")
     out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():   # fail now, not after the run
+        raise NotADirectoryError(f"{out_dir}: the report folder is a file")
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))
     t0 = time.perf_counter()

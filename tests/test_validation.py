@@ -136,6 +136,10 @@ def test_duplicate_file_names_and_no_files_are_bad_input(tmp_path):
     with pytest.raises(EngineDefinitionError):
         validation.run_cli([], out)
     assert not out.exists()
+    out.write_text("not a folder", encoding="utf-8")
+    with pytest.raises(NotADirectoryError):       # at once, not after the run
+        validation.run_cli([SMALL], out)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out", "single_offset.toml"]
 
 
 def test_fluctuation_count_of_the_inline_four_is_four():
