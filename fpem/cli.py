@@ -113,6 +113,11 @@ def main(argv: list[str] | None = None) -> int:
     except (EngineDefinitionError, UsageError) as exc:
         print(f"fpem: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except (NotADirectoryError, IsADirectoryError, FileExistsError, PermissionError) as exc:
+        # an --out or FILE argument that names the wrong kind of thing: bad input as well
+        text = f"{exc.filename}: {exc.strerror}" if exc.filename and exc.strerror else exc
+        print(f"fpem: error: {text}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print("fpem: interrupted", file=sys.stderr)
         return 130

@@ -22,7 +22,13 @@ def tdc_angles(engine: Engine) -> np.ndarray:
     """Crank angle in [0, 2 pi) of each cylinder's TDC, rad, shape (n_cylinders,)."""
     a = engine.arrays
     a_tdc = np.arcsin(a.pin_offset / (a.rod_length + a.radius))
-    return np.mod(a_tdc - a.pin_phase, 2 * np.pi)
+    return _wrap(a_tdc - a.pin_phase, 2 * np.pi)
+
+
+def _wrap(x, period):
+    """``x mod period`` in [0, period): np.mod(-1e-16, p) rounds to p itself."""
+    x = np.mod(x, period)
+    return np.where(x >= period, x - period, x)
 
 
 def firing_angles(engine: Engine) -> np.ndarray:
@@ -46,7 +52,7 @@ def firing_angles(engine: Engine) -> np.ndarray:
     if out.max() - out.min() >= FOUR_PI - 1e-9:
         raise ValueError(f"{engine.source}: firing_order: the firings do not fit in one 720 deg "
                          "cycle")
-    return np.mod(out, FOUR_PI)
+    return _wrap(out, FOUR_PI)
 
 
 def cycle_angle(engine: Engine, theta) -> np.ndarray:

@@ -4,6 +4,7 @@ import copy
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import fpem
@@ -297,3 +298,22 @@ def test_python_dash_m_reports_usage_errors_without_traceback():
         assert done.returncode == 2, done.stderr
         assert done.stderr.startswith("fpem: error: unknown scenario 'nope'")
         assert "Traceback" not in done.stderr
+
+
+def test_out_that_is_a_file_is_bad_input(tmp_path, capsys):
+    target = tmp_path / "a_file"
+    target.write_text("keep me")
+    code = cli_main(["validate", "--engine", str(ENGINES_DIR / "single_offset.toml"),
+                     "--out", str(target)])
+    err = capsys.readouterr().err
+    assert code == 2 and err.startswith("fpem: error: ") and "Traceback" not in err
+    assert target.read_text() == "keep me"
+
+
+def test_tdc_and_firing_angles_stay_in_their_ranges(engine):
+    from fpem.phasing import firing_angles, tdc_angles
+    tdc, fire = tdc_angles(engine), firing_angles(engine)
+    assert np.all((tdc >= 0) & (tdc < 2 * np.pi))
+    assert np.all((fire >= 0) & (fire < 4 * np.pi))
+    # each firing angle is one of the cylinder's two TDCs
+    assert np.allclose(np.mod(fire - tdc + 1e-9, 2 * np.pi), 1e-9, atol=1e-9)
