@@ -1160,7 +1160,7 @@ def simulate_engine(engine: Engine | EngineParams, inputs: EngineInputs, t_end: 
             force = np.zeros((theta_all.size, n_cyl))
     info = dict(step_deg=step_deg, segment_deg=segment_deg, rtol=rtol, segments=n_seg,
                 sweeps=sweeps_total, mean_sweeps=sweeps_total / max(n_seg, 1),
-                wall_time=wall, forces="direct" if forcing.direct else "table",
+                wall_time_s=wall, forces="direct" if forcing.direct else "table",
                 misfire=inputs.misfire, x0=x0.tolist(),
                 integrator="crank-angle segments, fixed-point sweeps, 4th-order quadrature")
     return EngineResult(

@@ -88,8 +88,8 @@ def _simulate(params, inputs, t_end, progress, label, **kw) -> em.EngineResult:
         print(f"  {label}: {t_end:g} s of engine time ...", file=sys.stderr, flush=True)
     r = em.simulate_engine(params, inputs, t_end, progress=progress, **kw)
     if progress:
-        print(f"  {label}: {r.info['wall_time']:.2f} s wall "
-              f"({t_end / r.info['wall_time']:.0f}x real time)", file=sys.stderr, flush=True)
+        print(f"  {label}: {r.info['wall_time_s']:.2f} s wall "
+              f"({t_end / r.info['wall_time_s']:.0f}x real time)", file=sys.stderr, flush=True)
     return r
 
 
@@ -204,8 +204,8 @@ def _summary_run(r: em.EngineResult) -> dict:
                speed_min=float(r.speed.min()), speed_max=float(r.speed.max()),
                manifold_pressure_min=float(r.manifold_pressure.min()),
                manifold_pressure_max=float(r.manifold_pressure.max()),
-               wall_time=float(r.info["wall_time"]),
-               real_time_factor=float(r.time[-1] / r.info["wall_time"]),
+               wall_time_s=float(r.info["wall_time_s"]),
+               real_time_factor=float(r.time[-1] / r.info["wall_time_s"]),
                mean_sweeps=float(r.info["mean_sweeps"]), step_deg=r.info["step_deg"])
     if r.cylinder_pressure is not None:
         out["peak_pressure"] = float(r.cylinder_pressure.max())
@@ -583,7 +583,7 @@ def run_scenario(name: str, engine: Engine | str | Path | None = None,
         summary = scenario.run(engine, tmp, progress)
         summary = dict(scenario=name, title=scenario.title, thesis_figures=scenario.figures,
                        engine=engine.name, engine_source=str(engine.source),
-                       wall_time=_time.perf_counter() - wall, **summary)
+                       wall_time_s=_time.perf_counter() - wall, **summary)
         summary["files"] = sorted(p.name for p in tmp.iterdir()) + ["summary.json"]
         (tmp / "summary.json").write_text(json.dumps(summary, indent=2, default=_json),
                                           encoding="utf-8")
