@@ -494,7 +494,7 @@ def joint_reactions(engine: Engine, theta, omega, crank_torque, piston_forces) -
     crank = engine.crankshaft
     m_c = (crank.mass or 0.0) * crank.com_radius
     fg_all = g.incidence.T @ forces.T                  # (n_groups, size)
-    forces_t = forces.T                                # (n, size)
+    forces_t = np.ascontiguousarray(forces.T)          # (n, size): rows read contiguously
     for b in _blocks(size):
         t = th[b]
         cosw, sinw = np.cos(t), np.sin(t)
