@@ -60,6 +60,19 @@ def main() -> None:
         verdict = "meets" if us <= TARGET_US else "misses"
         print(f"{name:20s} {us:8.4f} us/state  ({t:.3f} s total; {verdict} the "
               f"{TARGET_US} us target, x{TARGET_US / us:.2f})")
+    # what merely allocating and writing joint_reactions' outputs costs (first touch of fresh
+    # pages), measured the same way: the part of its figure no formulation can remove
+    n_out = 6 * engine.n_cylinders + 3          # pin, crank pin (x2 each), side, tension, axial
+    out_bytes = 8 * n_out                       # + bearing (2) + acceleration (1), per state
+
+    def write_outputs():
+        for shape in ((2, engine.n_cylinders, n), (2, engine.n_cylinders, n),
+                      (engine.n_cylinders, n), (engine.n_cylinders, n),
+                      (engine.n_cylinders, n), (2, n), (n,)):
+            np.empty(shape).fill(1.0)
+    t_out = best_time(write_outputs, args.repeat)
+    print(f"{'  of which outputs':20s} {t_out / n * 1e6:8.4f} us/state  (allocating and "
+          f"writing {out_bytes} bytes per state)")
 
 
 if __name__ == "__main__":
