@@ -33,6 +33,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .definition import Engine, EngineDefinitionError, Key, register_section
+from .definition import float_key as _f
+from .mechanism import dead_centre_positions
 
 __all__ = [
     "INTAKE_KEYS", "FUEL_KEYS", "FRICTION_KEYS", "LOAD_KEYS",
@@ -44,10 +46,6 @@ __all__ = [
 ]
 
 _FOUR_PI = 4.0 * math.pi
-
-
-def _f(doc, default=None, **kw) -> Key:
-    return Key("float", default=default, doc=doc, **kw)
 
 
 def _gamma_check(value):
@@ -340,11 +338,8 @@ def displacement(engine: Engine) -> float:
     With pin offset ``e`` the piston travel is
     ``sqrt((l + r)^2 - e^2) - sqrt((l - r)^2 - e^2)`` (2 r without offset).
     """
-    a = engine.arrays
-    e2 = np.asarray(a.pin_offset) ** 2
-    travel = (np.sqrt((a.rod_length + a.radius) ** 2 - e2)
-              - np.sqrt((a.rod_length - a.radius) ** 2 - e2))
-    return float(np.sum(a.piston_area * travel))
+    s_top, s_bottom = dead_centre_positions(engine)
+    return float(np.sum(engine.arrays.piston_area * (s_top - s_bottom)))
 
 
 # --------------------------------------------------------------------------- throttle

@@ -46,6 +46,8 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from .definition import Engine, EngineDefinitionError, Key, register_section
+from .definition import float_key as _f
+from .mechanism import dead_centre_positions
 from .phasing import firing_angles, tdc_angles
 
 __all__ = [
@@ -89,10 +91,6 @@ def _efficiency(value):
     if not 0.0 < value <= 1.0:
         return f"must lie in (0, 1] (an efficiency), got {value:g}"
     return None
-
-
-def _f(doc: str, default=None, **kw) -> Key:
-    return Key("float", default=default, doc=doc, **kw)
 
 
 #: Keys of the ``[combustion]`` section: name -> :class:`fpem.definition.Key`.
@@ -393,9 +391,7 @@ class CylinderPressureModel:
         self._pin_phase = np.asarray(a.pin_phase, dtype=float)
         #: piston crown area A_p per cylinder, m^2, shape (N,)
         self.piston_area = np.asarray(a.piston_area, dtype=float)
-        rl = np.asarray(a.rod_length)
-        s_top = np.sqrt((rl + a.radius) ** 2 - self._offset ** 2)
-        s_bottom = np.sqrt((rl - a.radius) ** 2 - self._offset ** 2)
+        s_top, s_bottom = dead_centre_positions(engine)
         self._s_top = s_top
         #: swept volume per cylinder, m^3, shape (N,)
         self.swept_volume = self.piston_area * (s_top - s_bottom)

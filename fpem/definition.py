@@ -35,6 +35,8 @@ __all__ = [
     "engine_from_dict",
     "register_section",
     "SCHEMA",
+    "Key",
+    "float_key",
 ]
 
 SCHEMA_VERSION = 1
@@ -66,8 +68,12 @@ class Key:
     check: Callable[[Any], str | None] | None = None   # returns a problem or None
 
 
-def _f(doc: str, **kw) -> Key:
-    return Key("float", doc=doc, **kw)
+def float_key(doc: str, default: Any = None, **kw) -> Key:
+    """A number key of the format (``Key("float", ...)``), for sections to register."""
+    return Key("float", default=default, doc=doc, **kw)
+
+
+_f = float_key
 
 
 _ROD_KEYS = {

@@ -48,6 +48,7 @@ __all__ = [
     "kinetic_energy",
     "joint_reactions",
     "piston_position",
+    "dead_centre_positions",
 ]
 
 _CHUNK = 8192   # states per block: keeps the temporaries in cache (measured best of 1024-16384)
@@ -339,6 +340,18 @@ def kinetic_energy(engine: Engine, theta, omega):
     """Kinetic energy of the whole mechanism, J."""
     theta, omega = np.broadcast_arrays(np.asarray(theta, float), np.asarray(omega, float))
     return 0.5 * effective_inertia(engine, theta) * omega ** 2
+
+
+def dead_centre_positions(engine: Engine):
+    """Piston position at top and bottom dead centre, m, two arrays of shape (N,).
+
+    The rod and crank line up: ``s_TDC = sqrt((l + r)^2 - e^2)``,
+    ``s_BDC = sqrt((l - r)^2 - e^2)``; the stroke ``s_TDC - s_BDC`` is ``2 r`` when e = 0.
+    """
+    a = engine.arrays
+    e2 = a.pin_offset ** 2
+    return (np.sqrt((a.rod_length + a.radius) ** 2 - e2),
+            np.sqrt((a.rod_length - a.radius) ** 2 - e2))
 
 
 def piston_position(engine: Engine, theta):
