@@ -33,7 +33,8 @@ from fpem.modelfiles.mjcf import build_mjcf_string
 from fpem.modelfiles.urdf import build_urdf_string
 
 __all__ = ["ReferenceEngine", "ReferenceReactions", "Trajectory", "ReferenceError",
-           "ModelSource", "model_source", "check_model_inertias", "INERTIA_TOLERANCE"]
+           "ModelSource", "model_source", "check_model_inertias", "INERTIA_TOLERANCE",
+           "axial_component"]
 
 
 class ReferenceError(RuntimeError):
@@ -142,6 +143,18 @@ class ReferenceReactions:
     side_thrust: np.ndarray     # (..., N)
     rod_tension: np.ndarray     # (..., N) thesis translational tension, m_rod |a_CoM|
     main_bearing: np.ndarray | None = None   # (..., 2) world, when the reference gives it
+    #: (..., N) force along the rod, tension > 0: the force of the piston on the rod along
+    #: the rod's own direction (crank pin to small end) in the simulator's solved pose
+    rod_axial_force: np.ndarray | None = None
+
+
+def axial_component(force_on_rod, crank_pin, small_end) -> np.ndarray:
+    """Component of ``force_on_rod`` (force of the piston on the rod, world) along the unit
+    vector from ``crank_pin`` to ``small_end`` (world positions): the rod's axial force,
+    > 0 in tension.  Arrays of shape (..., 2) or (..., 3); returns shape (...)."""
+    axis = np.asarray(small_end, float) - np.asarray(crank_pin, float)
+    axis = axis / np.linalg.norm(axis, axis=-1, keepdims=True)
+    return (np.asarray(force_on_rod, float) * axis).sum(-1)
 
 
 class ReferenceEngine(abc.ABC):

@@ -33,7 +33,9 @@ centres of mass ``p``:
   ``m_piston a_piston,y - (piston pin)_y`` (the gas force acts along the axis);
 - rod tension (the thesis's "translational tension", eq. 3.27) ``m_rod |a_rod|``;
 - main bearing (bearings on the crank, world x, y) from Newton on the crankshaft:
-  ``m_crank a_crank + sum_i (crank pin force)_i``.
+  ``m_crank a_crank + sum_i (crank pin force)_i``;
+- rod axial force (tension > 0): the loop force on the rod along the rod, from the rod
+  joint's anchor (crank pin, ``xanchor``) to the small-end site, as MuJoCo places them.
 
 :meth:`MujocoEngine.simulate` always integrates MuJoCo's own (soft) dynamics with
 ``mj_step`` and RK4, for either path; the force law is evaluated at every RK stage through
@@ -188,7 +190,8 @@ class MujocoEngine(_MujocoModel, _MujocoExact, _MujocoSimulate, ReferenceEngine)
         -------
         ReferenceReactions
             ``piston_pin`` and ``crank_pin`` (..., N, 2) in the cylinder frames,
-            ``side_thrust`` and ``rod_tension`` (..., N), ``main_bearing`` (..., 2) world.
+            ``side_thrust``, ``rod_tension`` and ``rod_axial_force`` (..., N),
+            ``main_bearing`` (..., 2) world.
         """
         shape, qpos, qvel, tau, forces = self._states(theta, omega, crank_torque, piston_forces)
         n = self.engine.n_cylinders
@@ -198,6 +201,7 @@ class MujocoEngine(_MujocoModel, _MujocoExact, _MujocoSimulate, ReferenceEngine)
         side = np.empty((size, n))
         tension = np.empty((size, n))
         bearing = np.empty((size, 2))
+        axial = np.empty((size, n))
         with _captured_warnings() as messages:
             for k in range(size):
                 d = self._forward(qpos[k], qvel[k], tau[k], forces[k], messages)
@@ -205,7 +209,7 @@ class MujocoEngine(_MujocoModel, _MujocoExact, _MujocoSimulate, ReferenceEngine)
                     qacc, loop = d.qacc.copy(), self._soft_loop_forces(d)
                 else:
                     qacc, loop = self._exact_solution(d)
-                pin[k], cpin[k], side[k], tension[k], bearing[k] = \
+                pin[k], cpin[k], side[k], tension[k], bearing[k], axial[k] = \
                     self._reactions_one(d, qacc, loop)
         return ReferenceReactions(
             piston_pin=pin.reshape(shape + (n, 2)),
@@ -213,6 +217,7 @@ class MujocoEngine(_MujocoModel, _MujocoExact, _MujocoSimulate, ReferenceEngine)
             side_thrust=side.reshape(shape + (n,)),
             rod_tension=tension.reshape(shape + (n,)),
             main_bearing=bearing.reshape(shape + (2,)),
+            rod_axial_force=axial.reshape(shape + (n,)),
         )
 
     def simulate(self, law: ForceLaw, theta0: float, omega0: float, t_end: float,

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .base import ReferenceError
+from .base import ReferenceError, axial_component
 
 __all__: list[str] = []
 
@@ -98,4 +98,6 @@ class _MujocoExact:
         side = self._m_pis * a_pis_c[:, 1] - pin[:, 1]       # Newton on the piston, y
         tension = self._m_rod * np.sqrt((a_rod * a_rod).sum(axis=1))
         bearing = self._m_crank * a_crank + cpin_w.sum(axis=0)
-        return pin, to_cyl(cpin_w), side, tension, bearing
+        axial = axial_component(loop_force, d.xanchor[self._rod_jnt, :2],
+                                d.site_xpos[self._site1, :2])
+        return pin, to_cyl(cpin_w), side, tension, bearing, axial

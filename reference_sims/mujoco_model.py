@@ -116,6 +116,7 @@ class _MujocoModel:
         if m.nv != 1 + 2 * n or m.nq != m.nv:
             raise ReferenceError(f"{self.model_source.label}: expected {1 + 2 * n} degrees of freedom, "
                                  f"got nq={m.nq}, nv={m.nv}")
+        self._rod_jnt = np.array(rod_j)
         self._rod_qpos = np.array([m.jnt_qposadr[j] for j in rod_j])
         self._rod_dof = np.array([m.jnt_dofadr[j] for j in rod_j])
         self._pis_qpos = np.array([m.jnt_qposadr[j] for j in pis_j])

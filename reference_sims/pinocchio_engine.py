@@ -34,7 +34,8 @@ from fpem.definition import Engine
 from fpem.interfaces import ForceLaw
 from fpem.interfaces import Trajectory
 
-from .base import ReferenceEngine, ReferenceError, ReferenceReactions, model_source
+from .base import ReferenceEngine, ReferenceError, ReferenceReactions, axial_component, \
+    model_source
 from .pinocchio_model import BAUMGARTE_KD, BAUMGARTE_KP, DEFAULT_PROXIMAL, \
     RNEA_CONSISTENCY_TOLERANCE, SIMULATION_GAP_TOLERANCE, STATE_GAP_TOLERANCE, \
     STATE_VELOCITY_TOLERANCE, _PinocchioModel
@@ -158,8 +159,8 @@ class PinocchioEngine(_PinocchioModel, _PinocchioSimulate, ReferenceEngine):
         return out.reshape(shape)
 
     def _reactions_one(self, q, v, tau, theta):
-        """Loop forces (world, on the rod), Pinocchio RNEA joint forces (world) and rod CoM
-        accelerations at one state."""
+        """Loop forces (world, on the rod), Pinocchio RNEA joint forces (world), rod CoM
+        accelerations and each rod's axial force (tension > 0) at one state."""
         pin = self._pin
         model = self.model
         ddq = self._forward(q, v, tau)
@@ -191,7 +192,11 @@ class PinocchioEngine(_PinocchioModel, _PinocchioSimulate, ReferenceEngine):
         a_com = np.array([pin.getFrameClassicalAcceleration(
             model, rd, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED).linear
             for fid in self._rod_com_frames])
-        return lam, f_joint, a_com
+        # the rod's own direction in Pinocchio's pose: rod joint (crank pin) to small end
+        axial = np.array([axial_component(f_rod, rd.oMi[j.id].translation,
+                                          rd.oMf[ends[0]].translation)
+                          for f_rod, j, ends in zip(lam, self._rods, self._end_frames)])
+        return lam, f_joint, a_com, axial
 
     def joint_reactions(self, theta, omega, crank_torque, piston_forces) -> ReferenceReactions:
         """Joint reactions at consistent states, from Pinocchio's constraint and joint forces.
@@ -204,7 +209,10 @@ class PinocchioEngine(_PinocchioModel, _PinocchioSimulate, ReferenceEngine):
           joint from the same RNEA (the wall's constraint force on the piston);
         - rod tension: rod mass times the classical acceleration of the rod CoM computed by
           Pinocchio (``getFrameClassicalAcceleration`` at the file's CoM);
-        - main bearing: ``data.f`` of the crank joint (world frame).
+        - main bearing: ``data.f`` of the crank joint (world frame);
+        - rod axial force (tension > 0): the loop-closure force on the rod along the rod,
+          from the rod joint's origin (crank pin) to the small-end frame, both as Pinocchio
+          places them.
 
         Arguments as for :meth:`crank_acceleration`.
 
@@ -221,9 +229,10 @@ class PinocchioEngine(_PinocchioModel, _PinocchioSimulate, ReferenceEngine):
         wall_w = np.empty((size, n, 2))
         tension = np.empty((size, n))
         bearing = np.empty((size, 2))
+        axial = np.empty((size, n))
         tau = self._tau(tq, fo)
         for k in range(size):
-            lam, f_joint, a_com = self._reactions_one(q[k], v[k], tau[k], th[k])
+            lam, f_joint, a_com, axial[k] = self._reactions_one(q[k], v[k], tau[k], th[k])
             for i in range(n):
                 pin_w[k, i] = -lam[i][:2]
                 crank_w[k, i] = f_joint[self._rods[i].id][:2]
@@ -237,6 +246,7 @@ class PinocchioEngine(_PinocchioModel, _PinocchioSimulate, ReferenceEngine):
             side_thrust=to_cyl(wall_w)[..., 1].reshape(shape + (n,)),
             rod_tension=tension.reshape(shape + (n,)),
             main_bearing=bearing.reshape(shape + (2,)),
+            rod_axial_force=axial.reshape(shape + (n,)),
         )
 
     # ------------------------------------------------------------------ simulation

@@ -11,7 +11,7 @@ Variables (FMI names, SI units):
   ``load_torque`` (N m, > 0 brakes; replaces the engine's ``[load]`` section);
 * outputs ``crank_speed`` (rad/s), ``manifold_pressure`` (Pa), ``crank_angle`` (rad,
   unwrapped), ``fuel_film`` (kg), ``cylinder_pressure[i]`` (Pa) and ``rod_force[i]`` (N,
-  force along rod i, > 0 in compression as
+  force along rod i, > 0 in tension as
   :attr:`fpem.mechanism.closed_form.JointReactions.rod_axial_force`) for every cylinder ``i``;
 * parameters: every number of the engine definition, named by its dotted key
   (``crankshaft.inertia``, ``rod.length``, ``intake.throttle_diameter``,
@@ -107,7 +107,7 @@ class FpemEngine(Fmi2Slave):
         for i in range(n):
             self.register_variable(Real(
                 f"rod_force[{i + 1}]", causality=Fmi2Causality.output,
-                description=f"force along connecting rod {i + 1} (> 0 compression), N",
+                description=f"force along connecting rod {i + 1} (> 0 tension), N",
                 getter=lambda i=i: float(self._rod[i])), nested=False)
         for name in self._parameters:
             self.register_variable(Real(

@@ -323,8 +323,10 @@ class JointReactions:
         the vector sum of the two pin forces, not the axial load the rod carries.  The axial
         load is :attr:`rod_axial_force`.
     rod_axial_force : ndarray, shape (..., n_cylinders)
-        Component along the rod (crank pin to piston pin) of the force of the rod on the
-        piston: > 0 when the rod is in compression (pushes the piston toward the head).
+        Force along the rod, > 0 in tension: the component along the rod, from the piston
+        pin toward the crank pin, of the force of the rod on the piston.  A rod in tension
+        pulls the piston toward the crank (< 0 when it pushes the piston toward the head,
+        in compression).
     main_bearing : ndarray, shape (..., 2)
         Total force of the main bearings on the crank, world frame (x, y).
     crank_acceleration : ndarray, shape (...)
@@ -395,9 +397,9 @@ def joint_reactions(engine: Engine, theta, omega, crank_torque, piston_forces) -
         np.add((mr * axx)[idx], rx, out=cx)
         np.add((mr * ayy)[idx], ry, out=cy)
         np.take(mr * np.sqrt(axx * axx + ayy * ayy), idx, axis=0, out=tension[:, b])
-        ax = axial[:, b]
-        np.multiply((length * inv_c)[idx], f, out=ax)
-        ax += ((c * rx0 + u * ry0) / length)[idx]
+        ax = axial[:, b]                                # tension > 0: minus the component
+        np.multiply((-length * inv_c)[idx], f, out=ax)  # along crank pin -> piston pin
+        ax -= ((c * rx0 + u * ry0) / length)[idx]
         bx, by = bearing[0, b], bearing[1, b]
         np.subtract(cb @ cx, sb @ cy, out=bx)
         np.add(sb @ cx, cb @ cy, out=by)

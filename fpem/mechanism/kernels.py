@@ -295,7 +295,7 @@ def reactions(theta, omega, tau, forces, G, U, index, bank, m_c,
                 gbuf[2, i] = mr * axx
                 gbuf[3, i] = mr * ayy
                 gbuf[4, i] = u * inv_c
-                gbuf[5, i] = length * inv_c
+                gbuf[5, i] = -length * inv_c            # axial: tension > 0
                 gbuf[6, i] = (c * rx0 + u * ry0) / length
                 gbuf[7, i] = mr * math.sqrt(axx * axx + ayy * ayy)
             for b in range(ncyl):
@@ -315,7 +315,7 @@ def reactions(theta, omega, tau, forces, G, U, index, bank, m_c,
                     cpin[0, b, q] = cx
                     cpin[1, b, q] = cy
                     tension[b, q] = gbuf[7, i]
-                    axial[b, q] = gbuf[5, i] * f + gbuf[6, i]
+                    axial[b, q] = gbuf[5, i] * f - gbuf[6, i]
                     bearing[0, q] += cb * cx - sb * cy
                     bearing[1, q] += sb * cx + cb * cy
         if m_c != 0.0:                     # crank CoM off the axis

@@ -188,9 +188,10 @@ def _fig_rod_forces(result):
         return None
     deg = np.degrees(d["theta"])
     n = d["rod_tension"].shape[-1]
-    fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
+    fig, axes = plt.subplots(4, 1, figsize=(9, 10), sharex=True)
     cmap = plt.get_cmap("viridis", max(n, 2))
     panels = (("rod_tension", "thesis rod tension (N)\nm_rod |a_CoM|, eq. 3.27"),
+              ("rod_axial_force", "rod axial force (N)\ntension > 0"),
               ("piston_pin_axial", "piston-pin force along\nthe cylinder axis (N)"),
               ("side_thrust", "side thrust (N)\nwall on piston, y"))
     for ax, (key, label) in zip(axes, panels):
@@ -206,10 +207,6 @@ def _fig_rod_forces(result):
                     ax.plot(np.degrees(rr["theta"]), vals[:, i], ROD_FORCE_MARKERS[name],
                             mfc="none", ms=4, color=COLOURS.get(name),
                             label=name if i == 0 else None)
-        if key == "piston_pin_axial":
-            for i in range(n):
-                ax.plot(deg, d["rod_axial_force"][:, i], color=cmap(i), lw=0.8, ls=":",
-                        label="rod axial force (FPEM)" if i == 0 else None)
         ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
         ax.set_ylabel(label, fontsize=8)
         ax.grid(alpha=0.3)
@@ -245,9 +242,10 @@ def figures(result) -> list[tuple[str, str, bytes]]:
         (_fig_rod_forces, "Rod forces against crank angle",
          "FPEM joint reactions over a 720 deg cycle at 3000 rpm with the synthetic gas "
          "force; markers are the references at every 10 deg (circles Pinocchio, squares "
-         "MuJoCo soft).  The thesis's 'translational tension' is the magnitude of the net force on the rod (m_rod |a_CoM|), not the "
-         "load the rod carries: that is the rod axial force (dotted, > 0 in compression), "
-         "close to the piston-pin force along the cylinder axis."),
+         "MuJoCo soft).  The thesis's 'translational tension' is the magnitude of the net "
+         "force on the rod (m_rod |a_CoM|), not the load the rod carries: that is the rod "
+         "axial force (second panel, > 0 in tension, < 0 in compression), close to minus "
+         "the piston-pin force along the cylinder axis."),
     )
     for fn, title, caption in specs:
         try:

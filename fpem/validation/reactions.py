@@ -1,6 +1,6 @@
 """Joint-reaction check family and the rod-force plot data.
 
-Piston pin, crank pin, side thrust, rod tension and main bearing of
+Piston pin, crank pin, side thrust, rod tension, rod axial force and main bearing of
 :func:`fpem.mechanism.closed_form.joint_reactions` against each reference.
 """
 
@@ -37,6 +37,7 @@ def _vector_error(ref, fpem_value):
 QUANTITIES = (("piston_pin", "reaction-piston-pin"), ("crank_pin", "reaction-crank-pin"),
               ("side_thrust", "reaction-side-thrust"),
               ("rod_tension", "reaction-rod-tension"),
+              ("rod_axial_force", "reaction-rod-axial-force"),
               ("main_bearing", "reaction-main-bearing"))
 
 
@@ -114,6 +115,9 @@ def rod_force_plot(run: RunState) -> None:
                 "theta": ths, "rod_tension": np.asarray(rr.rod_tension),
                 "piston_pin_axial": np.asarray(rr.piston_pin)[..., 0],
                 "side_thrust": np.asarray(rr.side_thrust)}
+            if rr.rod_axial_force is not None:
+                data["references"][spec.name]["rod_axial_force"] = \
+                    np.asarray(rr.rod_axial_force)
         except Exception as exc:  # noqa: BLE001 - a plot only
             run.log(f"rod-force plot: {spec.name} failed: {exc}")
     run.result.plots["rod_forces"] = data

@@ -215,7 +215,33 @@ def test_reactions_newton_on_each_body(engine):
 def test_rod_axial_force_is_the_component_along_the_rod(i4):
     theta = np.array([0.0, np.pi])      # dead centres: rod along the axis
     r = fpem.joint_reactions(i4, theta, 0.0, 0.0, np.full((2, 4), 1e4))
-    np.testing.assert_allclose(r.rod_axial_force, r.piston_pin[..., 0], rtol=1e-12)
+    # the rod pushes the piston toward the head (+x): compression, so tension > 0 is -R_x
+    np.testing.assert_allclose(r.rod_axial_force, -r.piston_pin[..., 0], rtol=1e-12)
+
+
+def tdc_axial_force_by_hand(engine, omega, gas_force):
+    """Axial force (tension > 0) in rod 1 at cylinder 1's TDC, by hand: with no pin offset
+    the rod lies on the axis and ``s' = 0``, so the piston's acceleration is
+    ``s'' omega^2 = -r omega^2 (1 + r/l)`` (toward the crank) whatever the crank
+    acceleration; Newton on the piston along x, ``m_p a = R_x - F``, gives the rod's push
+    ``R_x``, and the tension is ``-R_x = m_p r omega^2 (1 + r/l) - F``."""
+    r, l = engine.crankshaft.radius, engine.cylinders[0].rod.length
+    return engine.cylinders[0].piston.mass * r * omega ** 2 * (1.0 + r / l) - gas_force
+
+
+@pytest.mark.parametrize("gas_force,sign", [(0.0, 1.0), (2.0e4, -1.0)])
+def test_rod_axial_force_sign_at_tdc(i4, gas_force, sign):
+    """Contract: rod_axial_force > 0 in tension.  At TDC at 3000 rpm with no gas force the
+    piston's inertia pulls on the rod (tension, 3402 N); 20 kN of gas force on top puts it
+    in compression (-16 598 N)."""
+    assert i4.cylinders[0].piston.pin_offset == 0.0
+    omega = 100.0 * np.pi
+    forces = np.array([gas_force, 0.0, 0.0, 0.0])
+    r = fpem.joint_reactions(i4, 0.0, omega, 0.0, forces)
+    want = tdc_axial_force_by_hand(i4, omega, gas_force)
+    assert np.sign(r.rod_axial_force[0]) == sign == np.sign(want)
+    # the hand formula has 4 operations, the reduced model some 50: 1e-12 is round-off
+    assert r.rod_axial_force[0] == pytest.approx(want, rel=1e-12)
 
 
 @settings(max_examples=40, deadline=None)

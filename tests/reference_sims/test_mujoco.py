@@ -234,6 +234,7 @@ def _reaction_errors(got: ReferenceReactions, expected: fpem.JointReactions):
         "side_thrust": np.abs(got.side_thrust - expected.side_thrust).max(),
         "rod_tension": np.abs(got.rod_tension - expected.rod_tension).max(),
         "main_bearing": np.abs(got.main_bearing - expected.main_bearing).max(),
+        "rod_axial_force": np.abs(got.rod_axial_force - expected.rod_axial_force).max(),
     }
 
 
@@ -291,6 +292,20 @@ def test_reactions_agree_with_mujoco_rne(stem):
         assert np.abs(side - got.side_thrust[k]).max() <= 1e-9 * f_max
 
 
+@pytest.mark.parametrize("path,tol", [("exact", EXACT_FORCE_TOL), ("soft", SOFT_TOL)])
+def test_rod_axial_force_sign_at_tdc(path, tol):
+    """Tension > 0 in MuJoCo too: at cylinder 1's TDC at 3000 rpm rod 1 of the thesis I4 is
+    in tension with no gas force and in compression under 20 kN (the values
+    tests/mechanism/test_closed_form.py pins by hand)."""
+    engine = _engine("thesis_i4")
+    forces = np.array([[0.0, 0.0, 0.0, 0.0], [2.0e4, 0.0, 0.0, 0.0]])
+    got = _reference("thesis_i4", path).joint_reactions(0.0, 100.0 * np.pi, 0.0, forces)
+    want = fpem.joint_reactions(engine, 0.0, 100.0 * np.pi, 0.0, forces)
+    axial = got.rod_axial_force[:, 0]
+    assert axial[0] > 3000.0 and axial[1] < -16000.0
+    assert np.abs(axial - want.rod_axial_force[:, 0]).max() <= tol * _loop_force_max(want)
+
+
 @pytest.mark.parametrize("stem", ["single_offset", "flat_twin"])
 def test_static_equilibrium_reactions(stem):
     """Physics, not fpem: at rest (omega = 0) under piston forces and the crank torque that
@@ -321,6 +336,9 @@ def test_static_equilibrium_reactions(stem):
         assert np.allclose(r.crank_pin, r.piston_pin, rtol=0, atol=1e-9 * f_max)
         assert np.allclose(r.side_thrust, -r.piston_pin[:, 1], rtol=0, atol=1e-9 * f_max)
         assert np.allclose(r.rod_tension, 0.0, rtol=0, atol=1e-9 * f_max)
+        # a two-force member pushed by the gas: compression, the full |R| along the rod
+        assert np.allclose(r.rod_axial_force, -np.hypot(forces, forces * u / c), rtol=0,
+                           atol=1e-9 * f_max)
         cb, sb = np.asarray(a.cos_bank), np.asarray(a.sin_bank)
         world = np.stack([cb * r.crank_pin[:, 0] - sb * r.crank_pin[:, 1],
                           sb * r.crank_pin[:, 0] + cb * r.crank_pin[:, 1]], axis=-1)

@@ -75,9 +75,23 @@ def test_joint_reactions_match_fpem(engine, source):
     th, om, tq, fo = random_states(engine, seed=1)
     got = ref.joint_reactions(th, om, tq, fo)
     want = fpem.joint_reactions(engine, th, om, tq, fo)
-    for name in ("piston_pin", "crank_pin", "side_thrust", "rod_tension", "main_bearing"):
+    for name in ("piston_pin", "crank_pin", "side_thrust", "rod_tension", "main_bearing",
+                 "rod_axial_force"):
         err = rel_err(getattr(got, name), getattr(want, name))
         assert err <= REL_TOL, f"{name}: relative error {err:.3e}"
+
+
+@pytest.mark.parametrize("source", SOURCES)
+def test_rod_axial_force_sign_at_tdc(i4, source):
+    """Tension > 0 in Pinocchio too: at cylinder 1's TDC at 3000 rpm rod 1 is in tension
+    with no gas force and in compression under 20 kN (the values
+    tests/mechanism/test_closed_form.py pins by hand)."""
+    ref = reference(i4, source)
+    forces = np.array([[0.0, 0.0, 0.0, 0.0], [2.0e4, 0.0, 0.0, 0.0]])
+    got = ref.joint_reactions(0.0, 100.0 * np.pi, 0.0, forces).rod_axial_force[:, 0]
+    want = fpem.joint_reactions(i4, 0.0, 100.0 * np.pi, 0.0, forces).rod_axial_force[:, 0]
+    assert got[0] > 3000.0 and got[1] < -16000.0
+    assert rel_err(got, want) <= REL_TOL
 
 
 def test_broadcasting_and_scalars(i4):

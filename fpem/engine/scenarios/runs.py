@@ -90,7 +90,7 @@ def _fluctuation(engine: Engine, folder: Path, progress: bool) -> dict:
     axes[2].plot(x, reac.rod_tension[:, 0] / 1e3, "tab:blue", lw=1.0,
                  label="translational tension, rod 1")
     axes[2].plot(x, reac.rod_axial_force[:, 0] / 1e3, "tab:orange", lw=0.8, ls="--",
-                 label="axial force in rod 1 (> 0 compression)")
+                 label="axial force in rod 1 (> 0 tension)")
     axes[2].set_ylabel("force (kN)")
     axes[2].set_title("c) rod 1: thesis translational tension (eq. 3.27) and axial load")
     _legend_outside(axes[2])
