@@ -101,15 +101,30 @@ class Rod:
     mass : float
         kg (thesis ``m_2``; ``m_i``).
     com_from_big_end : float
-        Distance of the centre of mass from the big end, m.
+        Distance of the centre of mass from the big end, m (default ``length / 2``).
     inertia : float
-        Moment of inertia about the centre of mass, about z, kg m^2 (thesis ``J_2``; ``J_i``).
+        Moment of inertia about the centre of mass, about z, kg m^2 (thesis ``J_2``; ``J_i``;
+        default ``mass * length^2 / 12``).
+    derived : frozenset of str
+        Which of ``com_from_big_end`` and ``inertia`` the file did not give (so they are
+        the defaults above); :meth:`Engine.to_dict` leaves them out, so that a changed
+        length or mass derives them again.  Not part of equality.
     """
 
     length: float
     mass: float
     com_from_big_end: float
     inertia: float
+    derived: frozenset = field(default=frozenset(), compare=False)
+
+    def given(self) -> dict[str, float]:
+        """The values the file gave (the derived ones left out)."""
+        return {k: getattr(self, k) for k in _ROD_FIELDS if k not in self.derived}
+
+
+#: the numbers of a rod, in file order; _ROD_DERIVED: those with a default from the others
+_ROD_FIELDS = ("length", "mass", "com_from_big_end", "inertia")
+_ROD_DERIVED = ("com_from_big_end", "inertia")
 
 
 @dataclass(frozen=True)
@@ -264,32 +279,58 @@ class Engine:
         """A copy with crankshaft, rod or piston values changed, validated again.
 
         ``engine.with_changes(rod={"length": 0.16}, crankshaft={"radius": 0.045})``
-        changes the defaults and every cylinder's value alike.
+        changes the defaults and every cylinder's value of those keys alike; a cylinder's
+        own values of other keys stay, and values the file did not give are derived again
+        (a rod's ``com_from_big_end`` and ``inertia``, :meth:`to_dict`).
         """
         data = self.to_dict()
         for section, values in changes.items():
             if section in ("rod", "piston"):
                 data[section].update(values)
                 for c in data["cylinder"]:
-                    c.pop(section, None)
+                    own = c.get(section, {})
+                    for key in values:
+                        own.pop(key, None)
+                    if not own:
+                        c.pop(section, None)
             elif isinstance(values, Mapping):
                 data.setdefault(section, {}).update(values)
             else:
                 data[section] = values
         return engine_from_dict(data, source=f"{self.source} (modified)")
 
-    def to_dict(self) -> dict[str, Any]:
-        """The definition as a mapping of the file format (per-cylinder values explicit)."""
-        c0 = self.cylinders[0]
+    def to_dict(self, derived: bool = False) -> dict[str, Any]:
+        """The definition as a mapping of the file format.
+
+        Parameters
+        ----------
+        derived : bool
+            False (default): what the file gave.  A rod's ``com_from_big_end`` and
+            ``inertia`` that the file left to their defaults are left out, so a changed
+            ``rod.length`` or ``rod.mass`` derives them again; ``[rod]`` and ``[piston]``
+            hold the values every cylinder shares and each ``[[cylinder]]`` only its own
+            (its overrides).  True: every value, derived ones too, and every cylinder's
+            rod and piston in full (for listing or perturbing every number).
+        """
+        cyl = self.cylinders
+        if derived:
+            rods = [{k: getattr(c.rod, k) for k in _ROD_FIELDS} for c in cyl]
+        else:
+            rods = [c.rod.given() for c in cyl]
+        pistons = [dict(vars(c.piston)) for c in cyl]
+        rod, rod_own = _shared(rods, explicit=derived)
+        piston, piston_own = _shared(pistons, explicit=derived)
         out: dict[str, Any] = {
             "schema": SCHEMA_VERSION, "name": self.name, "title": self.title,
             "crankshaft": {k: v for k, v in vars(self.crankshaft).items() if v is not None},
-            "rod": dict(vars(c0.rod)), "piston": dict(vars(c0.piston)),
-            "cylinder": [],
+            "rod": rod, "piston": piston, "cylinder": [],
         }
-        for c in self.cylinders:
-            entry: dict[str, Any] = {"throw_deg": c.throw_deg, "bank_deg": c.bank_deg,
-                                     "rod": dict(vars(c.rod)), "piston": dict(vars(c.piston))}
+        for c, r, p in zip(cyl, rod_own, piston_own):
+            entry: dict[str, Any] = {"throw_deg": c.throw_deg, "bank_deg": c.bank_deg}
+            if r:
+                entry["rod"] = r
+            if p:
+                entry["piston"] = p
             if c.axial_position is not None:
                 entry["axial_position"] = c.axial_position
             out["cylinder"].append(entry)
@@ -301,6 +342,21 @@ class Engine:
             # keys left at a None default were absent from the file: leave them out again
             out[name] = {k: _thaw(v) for k, v in values.items() if v is not None}
         return out
+
+
+def _shared(tables: list[dict], explicit: bool) -> tuple[dict, list[dict]]:
+    """``([rod]-style default table, per-cylinder tables)`` of the cylinders' ``tables``.
+
+    The default holds the keys every cylinder has, at cylinder 1's value; a cylinder's own
+    table the keys the default lacks and the values that differ from it (all of its keys
+    when ``explicit``).
+    """
+    first = tables[0]
+    shared = {k: v for k, v in first.items() if all(k in t for t in tables)}
+    if explicit:
+        return shared, [dict(t) for t in tables]
+    return shared, [{k: v for k, v in t.items() if k not in shared or shared[k] != v}
+                    for t in tables]
 
 
 def _thaw(value):
@@ -452,7 +508,8 @@ def _cylinder(v: _Validator, i: int, c: Mapping[str, Any], crank: Crankshaft,
         v.fail(f"{where_rod}.com_from_big_end",
                f"{com:g} m lies beyond the rod (length {length:g} m)")
     rod = Rod(length=length, mass=rod_vals["mass"], com_from_big_end=com,
-              inertia=rod_vals.get("inertia", rod_vals["mass"] * length ** 2 / 12.0))
+              inertia=rod_vals.get("inertia", rod_vals["mass"] * length ** 2 / 12.0),
+              derived=frozenset(k for k in _ROD_DERIVED if k not in rod_vals))
     piston = Piston(mass=pis_vals["mass"], bore=pis_vals["bore"],
                     pin_offset=pis_vals.get("pin_offset", 0.0))
     return Cylinder(index=i, throw_deg=cv["throw_deg"], bank_deg=cv["bank_deg"],

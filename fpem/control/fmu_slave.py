@@ -83,7 +83,8 @@ class FpemEngine(Fmi2Slave):
         self._data = tomllib.loads(self._path.read_text(encoding="utf-8"))
         self._engine = engine_from_dict(self._data, source=str(self._path))
         self.description = f"fpem: {self._engine.title}"
-        self._parameters = _numbers(self._engine.to_dict())
+        self._parameters = _numbers(self._engine.to_dict(derived=True))
+        self._start_parameters = dict(self._parameters)
         n = self._engine.n_cylinders
         self.throttle_deg, self.spark_advance_deg, self.load_torque = self._start_inputs()
         self.crank_speed = self.manifold_pressure = self.crank_angle = self.fuel_film = 0.0
@@ -158,7 +159,10 @@ class FpemEngine(Fmi2Slave):
     def exit_initialization_mode(self):
         from fpem.definition import engine_from_dict
         from fpem.control.systems import engine_params
-        data = _apply(self._engine.to_dict(), self._parameters)
+        # only the changed values: the others stay as the file gave them, or derived
+        changed = {k: v for k, v in self._parameters.items()
+                   if v != self._start_parameters[k]}
+        data = _apply(self._engine.to_dict(), changed)
         self._engine = engine_from_dict(data, source=f"{self._path} (FMU parameters)")
         self._params = engine_params(self._engine, "b")
         self._x = self._steady_state()

@@ -66,8 +66,9 @@ class Perturbation:
         return engine.n_cylinders >= self.min_cylinders
 
     def apply(self, engine: Engine) -> Engine:
-        """The perturbed engine (validated again)."""
-        data = engine.to_dict()
+        """The perturbed engine (validated again); every value explicit, so a perturbed
+        length moves nothing else (a partial derivative)."""
+        data = engine.to_dict(derived=True)
         self.change(data)
         return engine_from_dict(data, source=f"{engine.source} ({self.name})")
 

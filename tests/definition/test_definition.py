@@ -115,6 +115,51 @@ def test_with_changes_revalidates():
         e.with_changes(crankshaft={"radius": 0.16})
 
 
+def test_a_changed_rod_length_derives_the_values_the_file_did_not_give():
+    """BASE gives no rod CoM or inertia: a longer rod moves its CoM to the new middle and
+    has the new m l^2 / 12 (tests/sweep checks the same through the sweep's to_dict)."""
+    e = fpem.engine_from_dict(BASE)
+    assert e.cylinders[0].rod.derived == {"com_from_big_end", "inertia"}
+    assert "inertia" not in e.to_dict()["rod"] and "com_from_big_end" not in e.to_dict()["rod"]
+    rod = e.with_changes(rod={"length": 0.2}).cylinders[0].rod
+    assert rod.com_from_big_end == 0.1
+    assert rod.inertia == pytest.approx(0.6 * 0.2 ** 2 / 12, rel=1e-15)
+    assert rod.derived == e.cylinders[0].rod.derived
+    heavier = e.with_changes(rod={"mass": 0.9}).cylinders[0].rod
+    assert heavier.inertia == pytest.approx(0.9 * 0.15 ** 2 / 12, rel=1e-15)
+    # a value the file gives stays as given
+    given = fpem.engine_from_dict(variant(rod__inertia=2e-3)).with_changes(rod={"length": 0.2})
+    assert given.cylinders[0].rod.inertia == 2e-3
+    assert given.cylinders[0].rod.com_from_big_end == 0.1
+    # every value, derived ones too, when asked for
+    full = e.to_dict(derived=True)
+    assert full["rod"]["inertia"] == e.cylinders[0].rod.inertia
+    assert full["cylinder"][0]["rod"]["com_from_big_end"] == 0.075
+
+
+def test_with_changes_keeps_the_other_per_cylinder_overrides():
+    """A change of rod.length applies to every cylinder; cylinder 2's own rod mass and
+    piston bore, and cylinder 3's own inertia, survive it (and round-trip through to_dict)."""
+    data = variant(cylinder=[{"throw_deg": 0.0}, {"throw_deg": 180.0, "rod": {"mass": 0.7},
+                                                   "piston": {"bore": 0.081}},
+                             {"throw_deg": 90.0, "rod": {"length": 0.16, "inertia": 1.5e-3}}])
+    e = fpem.engine_from_dict(data)
+    again = fpem.engine_from_dict(e.to_dict())
+    assert again == e and [c.rod.derived for c in again.cylinders] == \
+        [c.rod.derived for c in e.cylinders]
+    changed = e.with_changes(rod={"length": 0.17})
+    rods = [c.rod for c in changed.cylinders]
+    assert [r.length for r in rods] == [0.17] * 3
+    assert [r.mass for r in rods] == [0.6, 0.7, 0.6]
+    assert [r.com_from_big_end for r in rods] == [0.085] * 3
+    assert rods[1].inertia == pytest.approx(0.7 * 0.17 ** 2 / 12, rel=1e-15)
+    assert rods[2].inertia == 1.5e-3
+    assert [c.piston.bore for c in changed.cylinders] == [0.08, 0.081, 0.08]
+    bigger = e.with_changes(piston={"bore": 0.09})
+    assert [c.piston.bore for c in bigger.cylinders] == [0.09] * 3
+    assert [c.rod.mass for c in bigger.cylinders] == [0.6, 0.7, 0.6]
+
+
 # ------------------------------------------------------------------ every validation rule
 
 @pytest.mark.parametrize("data, key, message", [

@@ -533,7 +533,7 @@ def test_any_engine_works_without_a_model_file():
     data = _engine("single_offset").to_dict()
     data["name"], data["rod"]["length"] = "from-a-dict", 0.11
     for c in data["cylinder"]:
-        c.pop("rod")
+        c.pop("rod", None)
     engine = fpem.engine_from_dict(data)
     theta, omega, torque, forces = _states(engine, n=20, seed=4)
     want = fpem.crank_acceleration(engine, theta, omega, torque, forces)

@@ -7,6 +7,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
+import fpem
 from fpem.cli import main
 from fpem.errors import UsageError
 from fpem.sweep.design import Design, ParamRange, apply_variant, check_keys, parse_param
@@ -50,6 +51,18 @@ def test_apply_variant_sets_defaults_and_every_cylinder(i4):
     with pytest.raises(UsageError, match="rod.lenght"):
         check_keys(i4, Design.grid([ParamRange("rod.lenght", 0.1, 0.2, 2)]))
     check_keys(i4, Design.grid([ParamRange("rod.length", 0.1, 0.2, 2)]))
+
+
+def test_a_swept_rod_length_derives_what_the_file_does_not_give(i4):
+    """flat_twin gives no rod CoM: sweeping rod.length puts it at the new middle; the
+    I4 gives its rod inertia, which stays.  (The sweep's tasks carry engine.to_dict().)"""
+    twin = fpem.load_engine(ENGINES_DIR / "flat_twin.toml")
+    assert twin.cylinders[0].rod.derived == {"com_from_big_end"}
+    e = apply_variant(twin.to_dict(), {"rod.length": 0.14})
+    assert [c.rod.com_from_big_end for c in e.cylinders] == [0.07, 0.07]
+    assert [c.rod.inertia for c in e.cylinders] == [c.rod.inertia for c in twin.cylinders]
+    longer = apply_variant(i4.to_dict(), {"rod.length": 0.16})
+    assert all(c.rod.inertia == i4.cylinders[0].rod.inertia for c in longer.cylinders)
 
 
 def _strip(rows):
