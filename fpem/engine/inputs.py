@@ -24,6 +24,7 @@ from fpem.engine import airpath
 from fpem.mechanism.phasing import FOUR_PI, firing_angles
 
 __all__ = [
+    "checked_breakpoints",
     "EngineStallError",
     "ThrottleProfile",
     "MisfirePattern",
@@ -49,6 +50,40 @@ class EngineStallError(RuntimeError):
         self.time = float(time)
 
 
+def checked_breakpoints(name: str, times, values, values_name: str):
+    """The breakpoints of a piecewise-linear input profile, checked.
+
+    Parameters
+    ----------
+    name : str
+        The input, first in every message (``"throttle"``, ``"spark_advance_deg profile"``).
+    times, values : array_like
+        Breakpoint times, s, and the values there.
+    values_name : str
+        What the values are called in the messages (``"angles_deg"``).
+
+    Returns
+    -------
+    times, values : tuple of float
+
+    Raises
+    ------
+    ValueError
+        ``times`` and ``values`` not 1-D of one non-zero length, not finite, or ``times``
+        decreasing somewhere.
+    """
+    t = np.asarray(times, dtype=float)
+    v = np.asarray(values, dtype=float)
+    if t.ndim != 1 or t.shape != v.shape or t.size == 0:
+        raise ValueError(f"{name}: times and {values_name} must be 1-D of the same, non-zero "
+                         f"length, got {t.shape} and {v.shape}")
+    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(v))):
+        raise ValueError(f"{name}: times and {values_name} must be finite")
+    if np.any(np.diff(t) < 0):
+        raise ValueError(f"{name}: times must not decrease")
+    return tuple(float(x) for x in t), tuple(float(x) for x in v)
+
+
 @dataclass(frozen=True)
 class ThrottleProfile:
     """Throttle angle as a piecewise-linear function of time, deg.
@@ -70,17 +105,10 @@ class ThrottleProfile:
     angles_deg: tuple[float, ...]
 
     def __post_init__(self):
-        t = np.asarray(self.times, dtype=float)
-        a = np.asarray(self.angles_deg, dtype=float)
-        if t.ndim != 1 or t.shape != a.shape or t.size == 0:
-            raise ValueError("throttle: times and angles_deg must be 1-D of the same, non-zero "
-                             f"length, got {t.shape} and {a.shape}")
-        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(a))):
-            raise ValueError("throttle: times and angles_deg must be finite")
-        if np.any(np.diff(t) < 0):
-            raise ValueError("throttle: times must not decrease")
-        object.__setattr__(self, "times", tuple(float(x) for x in t))
-        object.__setattr__(self, "angles_deg", tuple(float(x) for x in a))
+        times, angles = checked_breakpoints("throttle", self.times, self.angles_deg,
+                                            "angles_deg")
+        object.__setattr__(self, "times", times)
+        object.__setattr__(self, "angles_deg", angles)
 
     def __call__(self, t):
         """Throttle angle at time(s) ``t``, deg (array of the shape of ``t``)."""

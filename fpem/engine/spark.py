@@ -27,6 +27,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from fpem.definition import Engine, EngineDefinitionError, Key, register_section
+from fpem.engine.inputs import checked_breakpoints
 
 __all__ = ["SPARK_KEYS", "SparkProfile", "SparkMap", "SparkSchedule"]
 
@@ -78,17 +79,10 @@ class SparkProfile:
     advance_deg: tuple[float, ...]
 
     def __post_init__(self):
-        t = np.asarray(self.times, dtype=float)
-        a = np.asarray(self.advance_deg, dtype=float)
-        if t.ndim != 1 or t.shape != a.shape or t.size == 0:
-            raise ValueError("spark_advance_deg: a profile needs times and advance_deg of the "
-                             f"same, non-zero length, got {t.shape} and {a.shape}")
-        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(a))):
-            raise ValueError("spark_advance_deg: profile times and advances must be finite")
-        if np.any(np.diff(t) < 0):
-            raise ValueError("spark_advance_deg: profile times must not decrease")
-        object.__setattr__(self, "times", tuple(float(x) for x in t))
-        object.__setattr__(self, "advance_deg", tuple(float(x) for x in a))
+        times, advance = checked_breakpoints("spark_advance_deg profile", self.times,
+                                             self.advance_deg, "advance_deg")
+        object.__setattr__(self, "times", times)
+        object.__setattr__(self, "advance_deg", advance)
 
     def __call__(self, t, omega=None, manifold_pressure=None):
         """Advance at time(s) ``t``, deg (speed and load are not used)."""
