@@ -24,6 +24,21 @@ __all__ = ["main", "build_parser"]
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 
 
+def _engine_arg(args) -> str | None:
+    """``args.engine`` (an engine file or a shipped engine's name) made the path of its file,
+    in place, and returned; left None when not given (the command's own default)."""
+    if args.engine is not None:
+        args.engine = str(resolve_engine(args.engine))
+    return args.engine
+
+
+def _load(name: str):
+    """``(path, Engine)`` of an engine file or a shipped engine's name."""
+    from fpem.definition import load_engine
+    path = resolve_engine(name)
+    return path, load_engine(path)
+
+
 def _cmd_validate(args) -> int:
     from fpem.validation import runner as validation
     from fpem.validation.state import Sizes
@@ -42,9 +57,7 @@ def _cmd_validate(args) -> int:
 
 def _cmd_generate(args) -> int:
     from fpem.modelfiles import files as modelfiles
-    from fpem.definition import load_engine
-    path = resolve_engine(args.file)
-    engine = load_engine(path)
+    path, engine = _load(args.file)
     out = check_writable(args.out) if args.out else None   # default ./models/{urdf,mjcf}
     try:
         written = modelfiles.generate(engine, out_dir=out, stem=path.stem, models_root="models")
@@ -61,41 +74,37 @@ def _cmd_simulate(args) -> int:
     from fpem.measurements.simulated import scenario_writer
     if args.out:
         check_writable(args.out)
-    if args.engine:
-        args.engine = str(resolve_engine(args.engine))
+    _engine_arg(args)
     return scenarios.run_cli(args, after_run=scenario_writer(noise=args.logger_noise))
 
 
 def _cmd_misfire(args) -> int:
     from fpem.measurements.commands import run_misfire
     check_writable(args.out)
-    if args.engine:
-        args.engine = str(resolve_engine(args.engine))
+    _engine_arg(args)
     return run_misfire(args)
 
 
 def _cmd_identify(args) -> int:
     from fpem.measurements.commands import run_identify
     check_writable(args.out)
-    if args.engine:
-        args.engine = str(resolve_engine(args.engine))
+    _engine_arg(args)
     return run_identify(args)
 
 
 def _cmd_fmu(args) -> int:
     from fpem.control import fmu
-    args.engine = str(resolve_engine(args.engine))
+    _engine_arg(args)
     return fmu.run_cli(args)
 
 
 def _cmd_derive(args) -> int:
     from fpem.mechanism.symbolic.printing import export
-    from fpem.definition import load_engine
     if args.standalone and args.format != "latex":
         raise UsageError("--standalone makes a LaTeX document: give --format latex")
     if args.out:
         check_writable(args.out, folder=False)
-    engine = load_engine(resolve_engine(args.file))
+    _, engine = _load(args.file)
     text = export(engine, fmt=args.format, standalone=args.standalone)
     if args.out:
         write_atomic(args.out, text)
@@ -107,7 +116,7 @@ def _cmd_derive(args) -> int:
 
 def _cmd_sweep(args) -> int:
     from fpem.sweep import runner as sweep
-    args.engine = str(resolve_engine(args.engine))
+    _engine_arg(args)
     return sweep.run_cli(args)
 
 
@@ -119,9 +128,10 @@ def _cmd_engines(args) -> int:
         print(f"{name:<{width}}  {where if args.paths else title}")
     return EXIT_OK
 
+
 def _cmd_steady(args) -> int:
     from fpem.engine.operating_point import run_steady
-    return run_steady(args.engine, args.speed, load_torque=args.load,
+    return run_steady(_engine_arg(args), args.speed, load_torque=args.load,
                       spark_advance_deg=args.spark_advance_deg, table=args.table)
 
 
@@ -239,7 +249,8 @@ def _parser_identify(sub) -> None:
 def _parser_steady(sub) -> None:
     """The `fpem steady` sub-command."""
     st = sub.add_parser("steady", help="the steady operating point at a crank speed (JSON)")
-    st.add_argument("--engine", metavar="FILE", required=True, help="engine definition")
+    st.add_argument("--engine", metavar="FILE", required=True,
+                    help="engine definition or a shipped engine's name (fpem engines)")
     st.add_argument("--speed", metavar="W", type=float, nargs="+", required=True,
                     help="crank speed, rad/s (several with --table)")
     st.add_argument("--load", metavar="N_M", type=float,

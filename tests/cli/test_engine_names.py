@@ -66,6 +66,7 @@ def test_a_file_named_like_an_engine_wins(tmp_path, monkeypatch):
     ["misfire", "--engine", "thesis_i5", "--edges", "e.csv", "--wheel", "12-1", "--gap-deg", "0"],
     ["identify", "--engine", "thesis_i5", "--log", "tuning.csv"],
     ["sweep", "--engine", "thesis_i5", "--param", "rod.length=0.14:0.15:2", "--steady", "150"],
+    ["steady", "--engine", "thesis_i5", "--speed", "150"],
 ])
 def test_unknown_engine_name_exits_2_with_a_suggestion(argv, tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
@@ -74,6 +75,17 @@ def test_unknown_engine_name_exits_2_with_a_suggestion(argv, tmp_path, monkeypat
     assert err.startswith("fpem: error: thesis_i5: no such engine file")
     assert "did you mean 'thesis_i4'?" in err and "v6_60" in err
     assert not any(tmp_path.iterdir())          # nothing written
+
+
+def test_steady_takes_a_shipped_name(tmp_path, monkeypatch, capsys):
+    """``fpem steady`` resolves engine names as every other command does (it used to read
+    the name as a file name)."""
+    import json
+    monkeypatch.chdir(tmp_path)
+    assert main(["steady", "--engine", "thesis_i4", "--speed", "150"]) == 0
+    by_name = json.loads(capsys.readouterr().out)
+    assert main(["steady", "--engine", str(ENGINES_DIR / "thesis_i4.toml"), "--speed", "150"]) == 0
+    assert json.loads(capsys.readouterr().out) == by_name
 
 
 def test_generate_into_a_file_is_bad_input(tmp_path, capsys):
