@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from fpem.errors import UsageError
+from fpem.measurements.csv_columns import check_increasing, number_column, read_rows
 
 __all__ = ["CHANNELS", "UNITS", "EngineLog", "read_log", "write_log_csv", "write_log_mdf",
            "align", "PLAUSIBLE"]
@@ -93,11 +94,7 @@ def _fail(source, where, problem):
 def _check_channel(source, name, t, v, rows=None):
     """Strictly increasing time stamps, plausible values (rows: file row of each sample)."""
     rows = np.arange(t.size) + 2 if rows is None else rows
-    bad = np.nonzero(np.diff(t) <= 0)[0]
-    if bad.size:
-        k = bad[0] + 1
-        _fail(source, f"row {rows[k]}, channel {name}",
-              f"time stamps must increase ({t[k]:.9g} s after {t[k - 1]:.9g} s)")
+    check_increasing(source, t, rows, f"channel {name}")
     lo, hi = PLAUSIBLE[name]
     out = np.nonzero((v < lo) | (v > hi))[0]
     if out.size:
@@ -129,32 +126,10 @@ def _canonical(name: str) -> tuple[str, float] | None:
 
 
 def _read_csv(path: Path) -> dict:
-    try:
-        fh = open(path, newline="", encoding="utf-8")
-    except OSError as exc:
-        raise UsageError(f"{path}: cannot read the log ({exc.strerror})") from exc
-    with fh:
-        rows = list(csv.reader(fh))
-    if not rows:
-        raise UsageError(f"{path}: empty log (need a header row)")
-    head = [h.strip() for h in rows[0]]
-    body = rows[1:]
+    head, body = read_rows(path, "log", "a header row")
 
-    def column(j, label):
-        vals, lines = [], []
-        for k, row in enumerate(body):
-            cell = row[j].strip() if j < len(row) else ""
-            if cell == "":
-                continue
-            try:
-                x = float(cell)
-            except ValueError:
-                _fail(path, f"row {k + 2}, column {label}", f"not a number: {cell!r}")
-            if not math.isfinite(x):
-                _fail(path, f"row {k + 2}, column {label}", f"not a finite number: {cell!r}")
-            vals.append(x)
-            lines.append(k + 2)
-        return np.array(vals), np.array(lines, dtype=int)
+    def column(j, label):          # per-channel columns may end early: empty cells skipped
+        return number_column(path, body, j, label, skip_empty=True)
 
     samples = {}
     shared = "t" in head

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from fpem.errors import UsageError
+from fpem.measurements.csv_columns import check_increasing, number_column, read_rows
 from fpem.mechanism.phasing import FOUR_PI
 
 __all__ = ["Wheel", "Edges", "SynchronisedEdges", "tooth_edges", "read_edges", "write_edges",
@@ -218,38 +219,18 @@ def read_edges(path: str | Path) -> Edges:
     a missing column, a value that is not a number, a cam level other than 0/1 or time
     stamps that do not increase."""
     path = Path(path)
-    try:
-        fh = open(path, newline="", encoding="utf-8")
-    except OSError as exc:
-        raise UsageError(f"{path}: cannot read the edge file ({exc.strerror})") from exc
-    with fh:
-        rows = list(csv.reader(fh))
-    if not rows:
-        raise UsageError(f"{path}: empty edge file (need a header row 't,cam')")
-    head = [h.strip() for h in rows[0]]
+    head, body = read_rows(path, "edge file", "a header row 't,cam'")
     for col in ("t", "cam"):
         if col not in head:
             raise UsageError(f"{path}: missing column {col!r} (header: {','.join(head)})")
-    it, ic = head.index("t"), head.index("cam")
-    t = np.empty(len(rows) - 1)
-    cam = np.empty(len(rows) - 1, dtype=int)
-    for k, row in enumerate(rows[1:]):
-        line = k + 2
-        try:
-            t[k] = float(row[it])
-            c = float(row[ic])
-        except (ValueError, IndexError):
-            raise UsageError(f"{path}: row {line}: 't' and 'cam' must be numbers, got "
-                             f"{row!r}") from None
-        if not math.isfinite(t[k]):
-            raise UsageError(f"{path}: row {line}, column 't': not a finite number")
-        if c not in (0.0, 1.0):
-            raise UsageError(f"{path}: row {line}, column 'cam': must be 0 or 1, got {row[ic]}")
-        cam[k] = int(c)
-    bad = np.nonzero(np.diff(t) <= 0)[0]
-    if bad.size:
-        raise UsageError(f"{path}: row {bad[0] + 3}, column 't': time stamps must increase "
-                         f"({t[bad[0] + 1]:.9g} after {t[bad[0]]:.9g})")
+    t, rows = number_column(path, body, head.index("t"), "'t'")
+    levels, _ = number_column(path, body, head.index("cam"), "'cam'")
+    off = np.nonzero((levels != 0.0) & (levels != 1.0))[0]
+    if off.size:
+        raise UsageError(f"{path}: row {rows[off[0]]}, column 'cam': must be 0 or 1, got "
+                         f"{levels[off[0]]:g}")
+    cam = levels.astype(int)
+    check_increasing(path, t, rows, "column 't'")
     if t.size < 8:
         raise UsageError(f"{path}: {t.size} edges; need at least two turns of the wheel")
     return Edges(time=t, cam=cam, source=str(path))
