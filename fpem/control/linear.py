@@ -212,11 +212,19 @@ def rhs_jacobian(params: EngineParams, x, u, *, misfire: MisfirePattern | None =
                          f"{params.realization!r}")
     p_man, theta, omega, _ = (float(v) for v in x)
     thr, spark, load = (float(v) for v in u)
-    eng, intake, fuel, fr = params.engine, params.intake, params.fuel, params.friction
-    vd = params.displacement
     misfire = MisfirePattern() if misfire is None else misfire
     A, B = np.zeros((4, 4)), np.zeros((4, 3))
+    _air_and_fuel_rows(params, p_man, omega, thr, A, B)
+    A[1, 2] = 1.0                                      # d(theta)/dt = omega
+    _crank_row(params, p_man, theta, omega, spark, load, misfire, air_fuel_ratio, A, B)
+    return A, B
 
+
+def _air_and_fuel_rows(params: EngineParams, p_man: float, omega: float, thr: float,
+                       A: np.ndarray, B: np.ndarray) -> None:
+    """Rows 0 (manifold pressure) and 3 (fuel film) of the Jacobian, written into A and B."""
+    intake, fuel = params.intake, params.fuel
+    vd = params.displacement
     # air path: dP/dt = k (m_ai - m_ao)
     k_m = intake.ambient_temperature * intake.heat_capacity_ratio * intake.gas_constant \
         / intake.manifold_volume
@@ -247,9 +255,15 @@ def rhs_jacobian(params: EngineParams, x, u, *, misfire: MisfirePattern | None =
     # fuel film: dm/dt = eps m_ao / (A/F) - m / tau_f
     eps = fuel.film_fraction / fuel.air_fuel_ratio
     A[3, 0], A[3, 2], A[3, 3] = eps * dmao_dp, eps * dmao_dw, -1.0 / fuel.film_time_constant
-    A[1, 2] = 1.0
 
-    # mechanism
+
+def _crank_row(params: EngineParams, p_man: float, theta: float, omega: float, spark: float,
+               load: float, misfire: MisfirePattern, air_fuel_ratio, A: np.ndarray,
+               B: np.ndarray) -> None:
+    """Row 2 (crank acceleration, eq. 4.17 with the cylinder pressures) of the Jacobian,
+    written into A and B."""
+    eng, fr = params.engine, params.friction
+    vd = params.displacement
     j, j1, j2, s1, s2 = kinematic_derivatives(eng, theta)
     fired = misfire.fired(eng, theta)
     model = params.pressure_model
@@ -271,7 +285,6 @@ def rhs_jacobian(params: EngineParams, x, u, *, misfire: MisfirePattern | None =
     A[2, 2] = (-dfric - j1 * omega - float(np.sum(area * dp_w * s1))) / j
     B[2, 1] = -float(np.sum(area * dp_sp * s1)) / j
     B[2, 2] = -1.0 / j
-    return A, B
 
 
 def _rise_derivatives(params: EngineParams, p_man: float, omega: float, spark: float,
