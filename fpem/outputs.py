@@ -10,13 +10,14 @@ can, before any work is done.
 from __future__ import annotations
 
 import os
+import shutil
 import tempfile
 import threading
 from pathlib import Path
 
 from fpem.errors import UsageError
 
-__all__ = ["user_mode", "make_temp_dir", "write_atomic", "check_writable"]
+__all__ = ["user_mode", "make_temp_dir", "replace_folder", "write_atomic", "check_writable"]
 
 _UMASK_LOCK = threading.Lock()
 
@@ -43,6 +44,23 @@ def make_temp_dir(parent: str | Path, prefix: str, suffix: str = "") -> Path:
     folder = Path(tempfile.mkdtemp(prefix=prefix, suffix=suffix, dir=parent))
     os.chmod(folder, user_mode(directory=True))
     return folder
+
+
+def replace_folder(tmp: Path, out: Path) -> None:
+    """Move the finished folder ``tmp`` (from :func:`make_temp_dir` beside ``out``) to
+    ``out``, replacing an old ``out`` whole: the old folder is renamed aside first, put back
+    when the move fails, and removed after it."""
+    if not out.exists():
+        tmp.rename(out)
+        return
+    old = out.parent / f".{out.name}.old-{tmp.name}"
+    out.rename(old)
+    try:
+        tmp.rename(out)
+    except OSError:
+        old.rename(out)                 # the old folder back, whole
+        raise
+    shutil.rmtree(old, ignore_errors=True)
 
 
 def write_atomic(path: str | Path, content: str | bytes) -> Path:

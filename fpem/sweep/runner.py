@@ -16,7 +16,6 @@ import multiprocessing
 import os
 import shutil
 import sys
-import tempfile
 import time as _time
 import uuid
 from pathlib import Path
@@ -25,6 +24,7 @@ import numpy as np
 
 from fpem.definition import Engine
 from fpem.errors import UsageError
+from fpem.outputs import make_temp_dir, replace_folder
 from fpem.sweep.design import Design, check_keys
 from fpem.sweep.outputs import OUTPUTS, SweepTask, evaluate_variant
 
@@ -245,17 +245,10 @@ def run_sweep(engine: Engine, design: Design, task: SweepTask, out: str | Path, 
     wall0 = _time.perf_counter()
     rows = execute(task, design, scheduler=scheduler, workers=workers, progress=progress)
     wall = _time.perf_counter() - wall0
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
+    tmp = make_temp_dir(out.parent, f".{out.name}.", ".tmp")      # the umask's permissions
     try:
         files = write_outputs(tmp, engine, design, task, rows, executor, wall)
-        if out.exists():
-            old = out.parent / f".{out.name}.old-{tmp.name}"
-            out.rename(old)
-            tmp.rename(out)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            tmp.rename(out)
+        replace_folder(tmp, out)
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)

@@ -4,11 +4,13 @@ bad input (exit 2, one line), and files are written with the user's umask."""
 import argparse
 import os
 import stat
+from pathlib import Path
 
 import pytest
 
 from fpem.cli import build_parser, main
-from fpem.outputs import check_writable, make_temp_dir, user_mode, write_atomic
+from fpem.outputs import check_writable, make_temp_dir, replace_folder, user_mode, \
+    write_atomic
 from fpem.errors import UsageError
 
 from shipped_paths import ENGINES_DIR
@@ -90,6 +92,31 @@ def test_outputs_follow_the_umask(tmp_path, umask):
             assert stat.S_IMODE(written.stat().st_mode) == 0o666 & ~umask, written
     finally:
         os.umask(old)
+
+
+def test_replace_folder_swaps_whole_folders(tmp_path, monkeypatch):
+    """A new folder replaces the old one whole; when the move fails the old one is back."""
+    out = tmp_path / "out"
+    first = make_temp_dir(tmp_path, ".out.")
+    (first / "a.txt").write_text("1")
+    replace_folder(first, out)
+    assert [p.name for p in out.iterdir()] == ["a.txt"] and not first.exists()
+    second = make_temp_dir(tmp_path, ".out.")
+    (second / "b.txt").write_text("2")
+    replace_folder(second, out)
+    assert [p.name for p in out.iterdir()] == ["b.txt"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]       # nothing left aside
+    third = make_temp_dir(tmp_path, ".out.")
+    real = Path.rename
+
+    def refuse(self, target):
+        if self == third:
+            raise OSError("disk says no")
+        return real(self, target)
+    monkeypatch.setattr(Path, "rename", refuse)
+    with pytest.raises(OSError, match="disk says no"):
+        replace_folder(third, out)
+    assert [p.name for p in out.iterdir()] == ["b.txt"]
 
 
 def test_help_reads_as_plain_text(capsys):

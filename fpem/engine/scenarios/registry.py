@@ -26,7 +26,7 @@ import numpy as np
 
 from fpem.definition import Engine, load_engine
 from fpem.engine.scenarios.common import _RUNS
-from fpem.outputs import make_temp_dir
+from fpem.outputs import make_temp_dir, replace_folder
 from fpem.engine.scenarios.runs import (_design_variation, _fluctuation, _fpem_vs_mvem,
                                         _misfire, _square_wave, _throttle_steps)
 
@@ -143,37 +143,12 @@ def run_scenario(name: str, engine: Engine | str | Path | None = None,
     if not isinstance(engine, Engine):
         engine = load_engine(engine)
     out = Path(out_dir) if out_dir is not None else default_out_dir(name)
-    scenario = SCENARIOS[name]
     missing = [d for d in [out.parent, *out.parent.parents] if not d.exists()]
     tmp = make_temp_dir(out.parent, f".{out.name}.", ".tmp")      # the umask's permissions
-    wall = _time.perf_counter()
     ok = False
     try:
-        runs: list = []
-        token = _RUNS.set(runs)
-        try:
-            summary = scenario.run(engine, tmp, progress)
-        finally:
-            _RUNS.reset(token)
-        if after_run is not None:
-            after_run(tmp, runs)
-        summary = dict(scenario=name, title=scenario.title, thesis_figures=scenario.figures,
-                       engine=engine.name, engine_source=str(engine.source),
-                       wall_time_s=_time.perf_counter() - wall, **summary)
-        summary["files"] = sorted(p.name for p in tmp.iterdir()) + ["summary.json"]
-        (tmp / "summary.json").write_text(json.dumps(summary, indent=2, default=_json),
-                                          encoding="utf-8")
-        if out.exists():
-            old = out.parent / f".{out.name}.old-{tmp.name}"
-            out.rename(old)
-            try:
-                tmp.rename(out)
-            except OSError:
-                old.rename(out)                 # the old folder back, whole
-                raise
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            tmp.rename(out)
+        summary = _run_into(tmp, name, engine, progress, after_run)
+        replace_folder(tmp, out)
         ok = True
     finally:
         if tmp.exists():
@@ -184,6 +159,29 @@ def run_scenario(name: str, engine: Engine | str | Path | None = None,
                     d.rmdir()
                 except OSError:
                     break
+    return summary
+
+
+def _run_into(tmp: Path, name: str, engine: Engine, progress: bool,
+              after_run: Callable[[Path, list], None] | None) -> dict:
+    """Run scenario ``name`` with its files written into ``tmp``, then ``after_run``'s,
+    then ``summary.json``; returns the summary."""
+    scenario = SCENARIOS[name]
+    wall = _time.perf_counter()
+    runs: list = []
+    token = _RUNS.set(runs)
+    try:
+        summary = scenario.run(engine, tmp, progress)
+    finally:
+        _RUNS.reset(token)
+    if after_run is not None:
+        after_run(tmp, runs)
+    summary = dict(scenario=name, title=scenario.title, thesis_figures=scenario.figures,
+                   engine=engine.name, engine_source=str(engine.source),
+                   wall_time_s=_time.perf_counter() - wall, **summary)
+    summary["files"] = sorted(p.name for p in tmp.iterdir()) + ["summary.json"]
+    (tmp / "summary.json").write_text(json.dumps(summary, indent=2, default=_json),
+                                      encoding="utf-8")
     return summary
 
 

@@ -77,6 +77,23 @@ def _fluctuation(engine: Engine, folder: Path, progress: bool) -> dict:
     reac = _reactions_at(r, idx)
     pos = r.piston_position[sel]
 
+    _fluctuation_figure(plt, r, sel, x, reac, pos, theta0, theta1, folder)
+    _pressure_figure(plt, r, sel, x, folder)
+    stride = _write_csv(folder / "traces.csv", r)
+    w = r.speed[sel]
+    return dict(throttle_deg=thr, mean_speed=r.mean_speed(1.0),
+                speed_fluctuation_peak_to_peak=float(w.max() - w.min()),
+                rod1_tension_max=float(reac.rod_tension[:, 0].max()),
+                rod1_axial_force_range=[float(reac.rod_axial_force[:, 0].min()),
+                                        float(reac.rod_axial_force[:, 0].max())],
+                piston_position_range=[float(pos.min()), float(pos.max())],
+                csv_stride=stride, run=_summary_run(r))
+
+
+def _fluctuation_figure(plt, r, sel, x, reac, pos, theta0: float, theta1: float,
+                        folder: Path) -> None:
+    """fluctuation.png: speed, crank angle against time, rod 1's forces and the piston
+    positions over the two cycles ``sel`` (``x`` deg CA from ``theta0``)."""
     fig, axes = plt.subplots(4, 1, figsize=(10, 10))
     axes[0].plot(x, r.speed[sel], "k-", lw=1.0)
     axes[0].set_ylabel("crank speed (rad/s)")
@@ -118,6 +135,9 @@ def _fluctuation(engine: Engine, folder: Path, progress: bool) -> dict:
     fig.savefig(folder / "fluctuation.png")
     plt.close(fig)
 
+
+def _pressure_figure(plt, r, sel, x, folder: Path) -> None:
+    """cylinder_pressure.png: every cylinder's pressure over the two cycles ``sel``."""
     fig, ax = plt.subplots(figsize=(8, 4))
     pressure = r.cylinder_pressure[sel] / 1e5
     for g in coincident_groups(pressure, 1e-9 * float(np.max(np.abs(pressure)))):
@@ -130,15 +150,6 @@ def _fluctuation(engine: Engine, folder: Path, progress: bool) -> dict:
     fig.tight_layout()
     fig.savefig(folder / "cylinder_pressure.png")
     plt.close(fig)
-    stride = _write_csv(folder / "traces.csv", r)
-    w = r.speed[sel]
-    return dict(throttle_deg=thr, mean_speed=r.mean_speed(1.0),
-                speed_fluctuation_peak_to_peak=float(w.max() - w.min()),
-                rod1_tension_max=float(reac.rod_tension[:, 0].max()),
-                rod1_axial_force_range=[float(reac.rod_axial_force[:, 0].min()),
-                                        float(reac.rod_axial_force[:, 0].max())],
-                piston_position_range=[float(pos.min()), float(pos.max())],
-                csv_stride=stride, run=_summary_run(r))
 
 
 def _design_variation(engine: Engine, folder: Path, progress: bool) -> dict:
