@@ -37,6 +37,10 @@ __all__ = ["ReferenceEngine", "ReferenceReactions", "Trajectory", "ReferenceErro
            "axial_component"]
 
 
+#: How far ``t_end / dt`` may be from a whole number of steps (:meth:`ReferenceEngine.simulate`).
+STEP_TOLERANCE = 1e-6
+
+
 class ReferenceError(RuntimeError):
     """A reference simulation failed: NaN, a loop gap above tolerance, a solver warning."""
 
@@ -204,6 +208,43 @@ class ReferenceEngine(abc.ABC):
                 raise ReferenceError(f"{self.name}: non-finite {label}")
         return shape, th, om, tq, fo
 
+    def _run_length(self, theta0, omega0, t_end, dt, record_every) -> tuple[int, int]:
+        """The checked arguments of :meth:`simulate`, alike for every reference.
+
+        Returns
+        -------
+        n_steps, record_every : int
+            ``t_end / dt`` steps; ``record_every`` as an int.
+
+        Raises
+        ------
+        ReferenceError
+            A non-finite ``theta0`` or ``omega0`` (no state to start from).
+        ValueError
+            ``t_end`` or ``dt`` not positive and finite, ``t_end`` not a whole number of
+            steps (the message gives the nearest ``t_end`` that is), or ``record_every`` not
+            a whole number >= 1.
+        """
+        for label, x in (("theta0", theta0), ("omega0", omega0)):
+            if not math.isfinite(x):
+                raise ReferenceError(f"{self.name}: non-finite {label} = {x!r}")
+        if not (math.isfinite(t_end) and math.isfinite(dt) and t_end > 0 and dt > 0):
+            raise ValueError(f"{self.name}: t_end and dt must be positive and finite, got "
+                             f"t_end = {t_end!r} s, dt = {dt!r} s")
+        steps = t_end / dt
+        n_steps = round(steps)
+        # a millionth of a step: far above the round-off of t_end / dt (2e-16 n for n
+        # steps), far below any fraction of a step meant
+        if n_steps < 1 or abs(steps - n_steps) > STEP_TOLERANCE:
+            nearest = max(n_steps, 1) * dt
+            raise ValueError(f"{self.name}: t_end = {t_end!r} s is not a whole number of steps "
+                             f"dt = {dt!r} s ({steps:.6g} steps); give t_end = {nearest:.12g} s")
+        if isinstance(record_every, bool) or not float(record_every).is_integer() \
+                or record_every < 1:
+            raise ValueError(f"{self.name}: record_every must be a whole number >= 1, got "
+                             f"{record_every!r}")
+        return int(n_steps), int(record_every)
+
     def _joints(self, theta, omega) -> JointCoordinates:
         """Joint coordinates of the closed mechanism at (theta, omega), flattened to
         ``(size,)`` and ``(size, n_cylinders)`` (docs/models.md q mapping)."""
@@ -262,4 +303,7 @@ class ReferenceEngine(abc.ABC):
     def simulate(self, law: ForceLaw, theta0: float, omega0: float, t_end: float,
                  dt: float = 1e-5, record_every: int = 1) -> Trajectory:
         """Integrate from (theta0, omega0) for ``t_end`` seconds with the force law
-        evaluated at every integration stage."""
+        evaluated at every integration stage.
+
+        ``t_end`` must be a whole number of steps ``dt`` and ``record_every`` a whole number
+        >= 1; every reference checks its arguments alike (:meth:`_run_length`)."""

@@ -68,7 +68,7 @@ from .base import ReferenceEngine, ReferenceError, ReferenceReactions, model_sou
 from .mujoco_exact import _MujocoExact
 from .mujoco_model import SIM_GAP_LIMIT, STATE_GAP_TOL, STATE_VELOCITY_TOL, _LOCK, \
     _captured_warnings, _MujocoModel
-from .mujoco_simulate import _MujocoSimulate, _run_length, _run_steps
+from .mujoco_simulate import _MujocoSimulate, _run_steps
 
 __all__ = ["MujocoEngine", "STATE_GAP_TOL", "STATE_VELOCITY_TOL", "SIM_GAP_LIMIT"]
 
@@ -233,7 +233,7 @@ class MujocoEngine(_MujocoModel, _MujocoExact, _MujocoSimulate, ReferenceEngine)
         theta0, omega0 : float
             Initial crank angle (rad) and speed (rad/s).
         t_end : float
-            Duration, s; the run takes ``round(t_end / dt)`` steps.
+            Duration, s: a whole number of steps ``dt``.
         dt : float
             Step, s.
         record_every : int
@@ -260,7 +260,7 @@ class MujocoEngine(_MujocoModel, _MujocoExact, _MujocoSimulate, ReferenceEngine)
             radius.
         """
         import mujoco
-        n_steps, record_every = _run_length(theta0, omega0, t_end, dt, record_every)
+        n_steps, record_every = self._run_length(theta0, omega0, t_end, dt, record_every)
         if timeconst is not None and not (np.isfinite(timeconst) and timeconst >= 2 * dt):
             raise ValueError(f"timeconst must be at least 2 dt = {2 * dt!r} s (MuJoCo raises "
                              f"a shorter one), got {timeconst!r}")

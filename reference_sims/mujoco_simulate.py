@@ -115,22 +115,6 @@ class _MujocoSimulate:
         )
 
 
-def _run_length(theta0, omega0, t_end, dt, record_every) -> tuple[int, int]:
-    """Checked run arguments: the number of steps and ``record_every`` as an int."""
-    for name, x in (("theta0", theta0), ("omega0", omega0), ("t_end", t_end), ("dt", dt)):
-        if not np.isfinite(x):
-            raise ReferenceError(f"non-finite {name} = {x!r}")
-    if dt <= 0 or t_end <= 0:
-        raise ValueError(f"dt and t_end must be positive, got dt={dt!r}, t_end={t_end!r}")
-    record_every = int(record_every)
-    if record_every < 1:
-        raise ValueError(f"record_every must be >= 1, got {record_every}")
-    n_steps = int(round(t_end / dt))
-    if n_steps < 1:
-        raise ValueError(f"t_end={t_end!r} is shorter than one step dt={dt!r}")
-    return n_steps, record_every
-
-
 def _run_steps(m, d, n_steps: int, record_every: int, dt: float, errors: list, messages,
                record, cq: int, cd: int) -> int:
     """``n_steps`` RK4 steps with the checks after each; returns the number of rows recorded."""

@@ -39,7 +39,7 @@ from .base import ReferenceEngine, ReferenceError, ReferenceReactions, axial_com
 from .pinocchio_model import BAUMGARTE_KD, BAUMGARTE_KP, DEFAULT_PROXIMAL, \
     RNEA_CONSISTENCY_TOLERANCE, SIMULATION_GAP_TOLERANCE, STATE_GAP_TOLERANCE, \
     STATE_VELOCITY_TOLERANCE, _PinocchioModel
-from .pinocchio_simulate import _PinocchioSimulate, _run_length
+from .pinocchio_simulate import _PinocchioSimulate
 
 __all__ = ["PinocchioEngine", "DEFAULT_PROXIMAL", "STATE_GAP_TOLERANCE",
            "STATE_VELOCITY_TOLERANCE", "SIMULATION_GAP_TOLERANCE", "RNEA_CONSISTENCY_TOLERANCE",
@@ -266,7 +266,7 @@ class PinocchioEngine(_PinocchioModel, _PinocchioSimulate, ReferenceEngine):
             Initial crank angle (rad) and speed (rad/s); the initial tree state is built
             from them by the q mapping of docs/models.md and checked.
         t_end : float
-            s, > 0.
+            s, > 0: a whole number of steps ``dt``.
         dt : float
             Fixed step, s.
         record_every : int
@@ -284,7 +284,7 @@ class PinocchioEngine(_PinocchioModel, _PinocchioSimulate, ReferenceEngine):
         ReferenceError
             NaN anywhere, or a loop gap above :data:`SIMULATION_GAP_TOLERANCE`.
         """
-        n_steps = _run_length(t_end, dt, record_every)
+        n_steps, record_every = self._run_length(theta0, omega0, t_end, dt, record_every)
         q_all, v_all = self.state(theta0, omega0)
         q, v = q_all[0].copy(), v_all[0].copy()
         self._check_state(q, v, theta0)

@@ -129,15 +129,3 @@ class _PinocchioSimulate:
                   "max_loop_gap": float(max(rec_gap[:slot].max(), worst_gap)),
                   "wall_time_s": wall, "wall_time_per_step_s": wall / max(n_steps, 1)},
         )
-
-
-def _run_length(t_end: float, dt: float, record_every: int) -> int:
-    """The number of steps of a run, after checking its arguments."""
-    if not (dt > 0 and t_end > 0 and math.isfinite(dt) and math.isfinite(t_end)):
-        raise ValueError(f"dt and t_end must be positive and finite, got {dt}, {t_end}")
-    if record_every < 1:
-        raise ValueError(f"record_every must be >= 1, got {record_every}")
-    n_steps = int(round(t_end / dt))
-    if abs(n_steps * dt - t_end) > 1e-9 * max(t_end, dt):
-        raise ValueError(f"t_end = {t_end} is not a whole number of steps dt = {dt}")
-    return n_steps

@@ -88,7 +88,9 @@ def main(argv=None) -> int:
                 else:
                     law = PressureForceLaw(params, EngineInputs(throttle=thr, misfire=pat),
                                            ss.manifold_pressure)
-                    tr = mj.simulate(law, 0.0, ss.speed, cyc * FOUR_PI / ss.speed, dt=1e-4)
+                    # a whole number of 1e-4 s steps covering the cycles
+                    t_end = math.ceil(cyc * FOUR_PI / ss.speed / 1e-4) * 1e-4
+                    tr = mj.simulate(law, 0.0, ss.speed, t_end, dt=1e-4)
                     time, theta = tr.time, tr.theta
                 for wname, gap in WHEELS.items():
                     wheel = Wheel.parse(wname, gap)
