@@ -119,7 +119,7 @@ def main() -> None:
           f"(target >= {TARGET_MJ_RATIO:.0f}x: {'meets' if ratio >= TARGET_MJ_RATIO else 'MISSES'})")
     # what merely allocating and writing joint_reactions' outputs costs (first touch of fresh
     # pages), measured the same way: the part of its figure no formulation can remove
-    n_out = 6 * engine.n_cylinders + 3          # pin, crank pin (x2 each), side, tension, axial
+    n_out = 7 * engine.n_cylinders + 3          # pin, crank pin (x2 each), side, tension, axial
     out_bytes = 8 * n_out                       # + bearing (2) + acceleration (1), per state
 
     def write_outputs():
