@@ -94,8 +94,8 @@ def test_detection_on_mujoco_edges(params, i4_module, speed, pattern):
     ss = steady_state(params, EngineInputs(throttle=0.0), thr)
     law = PressureForceLaw(params, EngineInputs(throttle=thr, misfire=pattern),
                            ss.manifold_pressure)
-    tr = reference_sims.MujocoEngine(i4_module).simulate(law, 0.0, ss.speed,
-                                                         7 * FOUR_PI / ss.speed, dt=1e-4)
+    t_end = math.ceil(7 * FOUR_PI / ss.speed / 1e-4) * 1e-4     # whole steps over 7 cycles
+    tr = reference_sims.MujocoEngine(i4_module).simulate(law, 0.0, ss.speed, t_end, dt=1e-4)
     for name, gap in WHEELS.items():
         wheel = Wheel.parse(name, gap)
         edges = tooth_edges(wheel, tr.time, tr.theta, jitter=JITTER,
