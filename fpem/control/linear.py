@@ -232,7 +232,11 @@ def _air_and_fuel_rows(params: EngineParams, p_man: float, omega: float, thr: fl
     scale = (intake.discharge_coefficient * intake.ambient_pressure
              * math.sqrt(2.0 * g / (g - 1.0))
              / math.sqrt(intake.gas_constant * intake.ambient_temperature))
-    beta1 = float(airpath.throttle_area(thr, intake))
+    # the plate angle: the input, or the throttle positioner's angle at omega when larger
+    plate = float(airpath.plate_angle(thr, omega, intake))
+    dplate_dw = float(airpath.positioner_slope(thr, omega, intake))
+    held = plate > thr
+    beta1 = float(airpath.throttle_area(plate, intake))
     pr = p_man / intake.ambient_pressure
     beta2 = float(airpath.pressure_ratio_function(pr, g))
     if airpath.critical_pressure_ratio(g) < pr < 1.0:
@@ -241,8 +245,9 @@ def _air_and_fuel_rows(params: EngineParams, p_man: float, omega: float, thr: fl
     else:
         dbeta2 = 0.0                                   # choked, or no flow above ambient
     dmai_dp = scale * beta1 * dbeta2 / intake.ambient_pressure
-    dmai_dthr = scale * beta2 * 0.25 * math.pi * intake.throttle_diameter ** 2 \
-        * math.sin(thr * _DEG) * _DEG
+    dmai_dplate = scale * beta2 * 0.25 * math.pi * intake.throttle_diameter ** 2 \
+        * math.sin(plate * _DEG) * _DEG
+    dmai_dthr = 0.0 if held else dmai_dplate
     b = intake.volumetric_efficiency
     eta = b[0] + b[1] * omega + b[2] * omega ** 2 + b[3] * omega ** 3
     deta = b[1] + 2 * b[2] * omega + 3 * b[3] * omega ** 2
@@ -250,7 +255,7 @@ def _air_and_fuel_rows(params: EngineParams, p_man: float, omega: float, thr: fl
     dmao_dp = eta * omega * port
     dmao_dw = (deta * omega + eta) * port * p_man
     A[0, 0] = k_m * (dmai_dp - dmao_dp)
-    A[0, 2] = -k_m * dmao_dw
+    A[0, 2] = k_m * (dmai_dplate * dplate_dw - dmao_dw)
     B[0, 0] = k_m * dmai_dthr
     # fuel film: dm/dt = eps m_ao / (A/F) - m / tau_f
     eps = fuel.film_fraction / fuel.air_fuel_ratio

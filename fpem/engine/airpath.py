@@ -11,6 +11,11 @@ Thesis sections 3.3.1 and 4.3 (the Hendricks mean value model, thesis refs. [1],
   ``sqrt((gamma-1)/(gamma+1)) (2/(gamma+1))^(1/(gamma-1))``.  (The thesis prints the choked
   constant as ``sqrt((1/gamma') (2/(gamma+1))^((gamma+1)/(gamma-1)))``, which is smaller by
   ``sqrt(gamma)`` and makes the flow jump at the critical ratio; see docs/engine_sections.md.)
+* throttle positioner (not in the thesis; the engine controller's overrun "dashpot"): the
+  plate angle the air path sees is ``max(alpha, alpha_pos(omega))``, ``alpha`` the input
+  (pedal) angle and ``alpha_pos`` a table over crank speed in ``[intake]``
+  (``positioner_speed_points``, ``positioner_throttle_deg``; linear between the points,
+  constant beyond, no positioner when absent) -- see :func:`plate_angle`;
 * isothermal manifold (eqs. 3.22, 4.22a) ``dP_man/dt = (T_amb gamma R / V_man)(m_ai - m_ao)``,
   ``T_man = T_amb``;
 * port flow (eq. 3.23) ``m_ao = eta_v V_d omega P_man / (R T_man 4 pi)``, ``eta_v`` the cubic
@@ -39,7 +44,8 @@ from fpem.mechanism.closed_form import dead_centre_positions
 __all__ = [
     "INTAKE_KEYS", "FUEL_KEYS", "FRICTION_KEYS", "LOAD_KEYS", "FRICTION_SIGN_SPEED",
     "IntakeParameters", "FuelParameters", "FrictionParameters", "LoadParameters",
-    "displacement", "critical_pressure_ratio", "throttle_area", "pressure_ratio_function",
+    "displacement", "critical_pressure_ratio", "plate_angle", "positioner_slope",
+    "throttle_area", "pressure_ratio_function",
     "throttle_mass_flow", "volumetric_efficiency", "port_mass_flow", "manifold_pressure_rate",
     "fuel_film_rate", "fuel_into_cylinders", "injected_fuel_for_air",
     "friction_mean_effective_pressure", "friction_torque", "load_torque",
@@ -92,6 +98,13 @@ INTAKE_KEYS: dict[str, Key] = {
                     "on [0, max_speed]", 650.0, positive=True),
     "throttle_min_deg": _f("deg, throttle angle alpha when closed (beta_1 = 0 at 0 deg)", 0.0),
     "throttle_max_deg": _f("deg, throttle angle alpha wide open", 90.0),
+    "positioner_speed_points": Key("float_list", default=(), nonnegative=True,
+                                   doc="rad/s, strictly increasing crank speeds of the throttle "
+                                       "positioner (overrun dashpot) table"),
+    "positioner_throttle_deg": Key("float_list", default=(),
+                                   doc="deg, least plate angle the engine controller holds at "
+                                       "positioner_speed_points (linear between, constant "
+                                       "beyond); the plate is max(input, this)"),
 }
 
 #: ``[fuel]``: port-injection wall film (thesis ref. [9]).
@@ -142,6 +155,7 @@ def _validate_intake(source, v):
         fail("throttle_max_deg", f"{hi:g} deg: beyond 180 deg beta_1 decreases again")
     if not lo < hi:
         fail("throttle_max_deg", f"{hi:g} deg must exceed throttle_min_deg = {lo:g} deg")
+    _validate_positioner(fail, v)
     w = np.linspace(0.0, v["max_speed"], 401)
     eta = _poly(v["volumetric_efficiency"], w)
     if not (np.all(eta > 0.0) and np.all(eta <= 1.5)):
@@ -149,6 +163,28 @@ def _validate_intake(source, v):
         fail("volumetric_efficiency",
              f"eta_v({bad:.0f} rad/s) = {_poly(v['volumetric_efficiency'], bad):.3g} is outside "
              f"(0, 1.5] on [0, max_speed = {v['max_speed']:g} rad/s]")
+
+
+def _validate_positioner(fail, v):
+    speeds, angles = v["positioner_speed_points"], v["positioner_throttle_deg"]
+    if bool(len(speeds)) != bool(len(angles)):
+        fail("positioner_speed_points" if not len(speeds) else "positioner_throttle_deg",
+             "a throttle positioner needs both positioner_speed_points and "
+             "positioner_throttle_deg")
+    if not len(speeds):
+        return
+    if len(speeds) < 2 or len(speeds) != len(angles):
+        fail("positioner_throttle_deg", f"needs as many angles as positioner_speed_points (at "
+                                        f"least 2); got {len(angles)} angles for {len(speeds)} "
+                                        "speeds")
+    if np.any(np.diff(speeds) <= 0.0):
+        fail("positioner_speed_points", f"must increase strictly, got {list(speeds)}")
+    lo, hi = v["throttle_min_deg"], v["throttle_max_deg"]
+    bad = [a for a in angles if not lo <= a <= hi]
+    if bad:
+        fail("positioner_throttle_deg", f"{bad[0]:g} deg lies outside the throttle range "
+                                        f"[throttle_min_deg, throttle_max_deg] = [{lo:g}, "
+                                        f"{hi:g}] deg")
 
 
 def _validate_friction(source, v):
@@ -226,6 +262,8 @@ class IntakeParameters:
         rad/s.
     throttle_min_deg, throttle_max_deg : float
         Range of the throttle angle ``alpha``, deg.
+    positioner_speed_points, positioner_throttle_deg : tuple of float
+        Throttle positioner table (rad/s -> deg), empty without one (:func:`plate_angle`).
     source : str
         Engine file, for error messages.
     """
@@ -242,13 +280,17 @@ class IntakeParameters:
     max_speed: float
     throttle_min_deg: float
     throttle_max_deg: float
+    positioner_speed_points: tuple[float, ...] = ()
+    positioner_throttle_deg: tuple[float, ...] = ()
     source: str = "<parameters>"
 
     @classmethod
     def from_engine(cls, engine: Engine) -> "IntakeParameters":
         """Read ``[intake]``; :class:`EngineDefinitionError` when the section is missing."""
         v = _section_or_defaults(engine, "intake", INTAKE_KEYS)
-        v["volumetric_efficiency"] = tuple(float(b) for b in v["volumetric_efficiency"])
+        for key in ("volumetric_efficiency", "positioner_speed_points",
+                    "positioner_throttle_deg"):
+            v[key] = tuple(float(b) for b in v[key])
         return cls(source=engine.source, **v)
 
     @property
@@ -366,6 +408,44 @@ def throttle_area(throttle_deg, intake: IntakeParameters):
     return 0.25 * math.pi * intake.throttle_diameter ** 2 * (1.0 - np.cos(np.radians(alpha)))
 
 
+def plate_angle(throttle_deg, omega, intake: IntakeParameters):
+    """Plate angle the air path sees, deg: ``max(alpha, alpha_pos(omega))``.
+
+    ``alpha`` is the input (pedal) angle; ``alpha_pos`` the throttle positioner of the engine
+    controller, linear in ``[intake]``'s ``positioner_throttle_deg`` over
+    ``positioner_speed_points`` and constant beyond.  On overrun (pedal at the idle stop at
+    a high speed) it holds the plate open so the manifold is not pumped down far below the
+    15-20 kPa of a real engine, and closes it as the speed falls back to idle -- the
+    "dashpot" or "throttle positioner" of a production engine (docs/plausibility.md).
+    Without a table the plate angle is the input.  Broadcasts ``throttle_deg`` against
+    ``omega``.
+    """
+    alpha = np.asarray(throttle_deg, dtype=float)
+    if not intake.positioner_speed_points:
+        return alpha if alpha.ndim else float(alpha)
+    held = np.interp(np.asarray(omega, dtype=float), intake.positioner_speed_points,
+                     intake.positioner_throttle_deg)
+    out = np.maximum(alpha, held)
+    return out if np.ndim(out) else float(out)
+
+
+def positioner_slope(throttle_deg, omega, intake: IntakeParameters):
+    """``d(plate angle)/d omega``, deg s/rad: the positioner table's slope where it holds the
+    plate (``alpha_pos(omega) > alpha``), else 0 (for the analytic Jacobian)."""
+    alpha = np.asarray(throttle_deg, dtype=float)
+    omega = np.asarray(omega, dtype=float)
+    sp, th = intake.positioner_speed_points, intake.positioner_throttle_deg
+    if not sp:
+        return np.zeros(np.broadcast(alpha, omega).shape) if np.ndim(alpha + omega) else 0.0
+    sp, th = np.asarray(sp), np.asarray(th)
+    k = np.clip(np.searchsorted(sp, omega, side="right") - 1, 0, sp.size - 2)
+    slope = (th[k + 1] - th[k]) / (sp[k + 1] - sp[k])
+    slope = np.where((omega < sp[0]) | (omega >= sp[-1]), 0.0, slope)
+    held = np.interp(omega, sp, th) > alpha
+    out = np.where(held, slope, 0.0)
+    return out if np.ndim(out) else float(out)
+
+
 def pressure_ratio_function(pressure_ratio, gamma: float):
     """``beta_2(P_r)`` of eq. 3.21c, continuous at the critical ratio (see module docstring).
 
@@ -440,10 +520,15 @@ def port_mass_flow(manifold_pressure, omega, intake: IntakeParameters, displacem
 
 def manifold_pressure_rate(throttle_deg, manifold_pressure, omega, intake: IntakeParameters,
                            displacement: float):
-    """``dP_man/dt = (T_amb gamma R / V_man)(m_ai - m_ao)``, Pa/s (eqs. 3.22a, 4.22a)."""
+    """``dP_man/dt = (T_amb gamma R / V_man)(m_ai - m_ao)``, Pa/s (eqs. 3.22a, 4.22a).
+
+    ``throttle_deg`` is the input angle; the throttle flow ``m_ai`` is that of the plate
+    angle :func:`plate_angle` (the input, or the positioner's angle at ``omega`` when that is
+    larger)."""
     k = (intake.ambient_temperature * intake.heat_capacity_ratio * intake.gas_constant
          / intake.manifold_volume)
-    return k * (throttle_mass_flow(throttle_deg, manifold_pressure, intake)
+    plate = plate_angle(throttle_deg, omega, intake)
+    return k * (throttle_mass_flow(plate, manifold_pressure, intake)
                 - port_mass_flow(manifold_pressure, omega, intake, displacement))
 
 

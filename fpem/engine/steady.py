@@ -53,7 +53,8 @@ def _balanced_manifold_pressure(params: EngineParams, throttle_deg: float,
     from scipy.optimize import brentq
 
     p_amb = params.intake.ambient_pressure
-    f = lambda p: float(airpath.throttle_mass_flow(throttle_deg, p, params.intake)
+    plate = airpath.plate_angle(throttle_deg, omega, params.intake)     # the positioner's
+    f = lambda p: float(airpath.throttle_mass_flow(plate, p, params.intake)
                         - airpath.port_mass_flow(p, omega, params.intake, params.displacement))
     # above ambient the throttle passes only the idle air (no reverse flow), so the
     # balance may lie above P_amb at low speed: widen the bracket up to 8 P_amb

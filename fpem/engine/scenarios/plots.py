@@ -69,11 +69,23 @@ def group_label(noun: str, group: list[int]) -> str:
     return f"{noun}s {listed} (lines coincide)"
 
 
-def _three_panel(plt, runs, title, path):
-    """Throttle, manifold pressure and speed against time for one or more runs."""
+def _three_panel(plt, runs, title, path, intake=None):
+    """Throttle, manifold pressure and speed against time for one or more runs.
+
+    With ``intake`` (IntakeParameters) the plate angle of its throttle positioner is drawn
+    too (dashed) wherever it holds the plate above the input angle."""
+    from fpem.engine.airpath import plate_angle
     fig, axes = plt.subplots(3, 1, figsize=(10, 7), sharex=True)
+    held_any = False
     for label, r, style in runs:
         axes[0].plot(r.time, r.throttle_deg, style, lw=1.0, label=label)
+        if intake is not None:
+            plate = plate_angle(r.throttle_deg, r.speed, intake)
+            held = plate > r.throttle_deg
+            if np.any(held):
+                held_any = True
+                axes[0].plot(r.time, np.where(held, plate, np.nan), "--", color="tab:orange",
+                             lw=1.0, label="plate held by the overrun positioner")
         axes[1].plot(r.time, r.manifold_pressure / 1e3, style, lw=1.0, label=label)
         axes[2].plot(r.time, r.speed, style, lw=0.6, label=label)
     axes[0].set_ylabel("throttle angle (deg)")
@@ -83,7 +95,7 @@ def _three_panel(plt, runs, title, path):
     axes[2].axhspan(IDLE_SPEED, HIGH_SPEED, color="tab:green", alpha=0.06,
                     label="thesis range 75-150 rad/s")
     _legend_outside(axes[2])
-    if len(runs) > 1:
+    if len(runs) > 1 or held_any:
         _legend_outside(axes[0])
     fig.suptitle(title)
     fig.tight_layout()

@@ -32,7 +32,7 @@ def _square_wave(engine: Engine, folder: Path, progress: bool) -> dict:
     r = _simulate(params, EngineInputs(throttle=thr), t_end, progress, "square-wave")
     _three_panel(plt, [("FPEM (realization b)", r, "-")],
                  "Square-wave throttle (thesis Figures 3.11-3.13, 4.7)",
-                 folder / "square_wave.png")
+                 folder / "square_wave.png", params.intake)
     stride = _write_csv(folder / "traces.csv", r)
     return dict(throttle_deg=[lo, hi], plateau_mean_speeds=_plateau_means(r, thr, t_end),
                 csv_stride=stride, run=_summary_run(r))
@@ -48,7 +48,8 @@ def _throttle_steps(name: str, targets: tuple[float, ...], dwell: float, title: 
         thr = ThrottleProfile.staircase(levels, dwell, ramp=0.1)
         t_end = dwell * len(levels)
         r = _simulate(params, EngineInputs(throttle=thr), t_end, progress, name)
-        _three_panel(plt, [("FPEM (realization b)", r, "-")], title, folder / png)
+        _three_panel(plt, [("FPEM (realization b)", r, "-")], title, folder / png,
+                     params.intake)
         stride = _write_csv(folder / "traces.csv", r)
         return dict(throttle_deg=levels, target_speeds=list(targets),
                     plateau_mean_speeds=_plateau_means(r, thr, t_end),
