@@ -21,12 +21,19 @@ Rizzoni, "Onboard diagnosis of engine misfires", SAE 901768, 1990):
    Energy, not speed, makes the index independent of speed (a speed drop scales as 1/omega).
 4. Judged against its neighbours (as OBD monitors do): the median of ``dE`` over the
    ``n_cyl`` firings on either side is subtracted (acceleration and deceleration trends
-   cancel), and the result is divided by the work one firing interval must deliver at that
-   speed, ``W_k = (tau_fr(omega) + tau_L(omega)) dphi_k`` (friction of ``[friction]``, load of
-   ``[load]``).  A misfire gives an index near or above 1 (its lost gross work exceeds the
-   net work a firing supplies, by the pumping work at part load: measured 2.2-2.8 on the
-   thesis engine), a healthy firing near 0: ``threshold`` = 1.0 by default, the least a
-   complete misfire in steady running gives.
+   cancel), and the result is divided by the friction work of one firing interval at that
+   speed, ``W_k = tau_fr(omega) dphi_k`` (``[friction]``; plus a load torque only when the
+   caller knows it, ``load_torque_nm``).  The load is left out by default because the
+   detector cannot see it: the engine's ``[load]`` is what the model assumes, not what a
+   logged engine carried, and a reference that assumed the shipped accessory load made the
+   index of a complete misfire at zero load 0.6-0.7, below any threshold that keeps the
+   healthy firings out.  A complete misfire loses the cylinder's gross indicated work, which
+   is at least the friction work plus the pumping work at any load >= 0, so its index stays
+   above 1 at every load: measured (``scripts/misfire_detection_rates.py``, thesis_i4, 12-1
+   and 60-2 wheels, 2 and 10 us jitter) 2.1-2.4 at zero load and 4.3-4.5 with the shipped
+   accessory load, against healthy firings up to 0.66 (150 rad/s, 10 us jitter; the
+   energy noise of the edge jitter grows with speed).  ``threshold`` = 1.0 by default lies
+   between the two (1.5 times the largest healthy index, half the least misfire index).
 5. Counts per cylinder are reported as OBD-II regulations use them: misfires per 200
    crankshaft revolutions (catalyst-damage window) and per 1000 revolutions (emissions
    window); the largest count in any window of that length and the observed rate scaled to
@@ -43,8 +50,7 @@ from pathlib import Path
 import numpy as np
 
 from fpem.definition import Engine
-from fpem.engine.airpath import (FrictionParameters, LoadParameters, displacement,
-                                 friction_torque, load_torque)
+from fpem.engine.airpath import FrictionParameters, displacement, friction_torque
 from fpem.mechanism.closed_form import effective_inertia
 from fpem.mechanism.phasing import FOUR_PI, firing_angles
 from fpem.outputs import make_temp_dir
@@ -152,12 +158,13 @@ def misfire_index(engine: Engine, sync: SynchronisedEdges, *,
     Parameters
     ----------
     engine : Engine
-        Firing order, inertia, ``[friction]`` and ``[load]``.
+        Firing order, inertia and ``[friction]``.
     sync : SynchronisedEdges
     window_deg : float, optional
         Speed window around each firing TDC, deg CA (default :func:`default_window_deg`).
     load_torque_nm : float, optional
-        Load torque, N m, for the work reference; default the engine's ``[load]``.
+        Load torque the engine carried, N m, added to the friction in the work reference
+        when it is known; default none (friction work alone: module docstring, step 4).
     """
     window_deg = default_window_deg(engine) if window_deg is None else float(window_deg)
     if not 0 < window_deg < 720.0 / engine.n_cylinders:
@@ -176,10 +183,7 @@ def misfire_index(engine: Engine, sync: SynchronisedEdges, *,
     dphi = np.diff(tdc)
     mean_speed = dphi / np.diff(t_tdc)
     friction = FrictionParameters.from_engine(engine)
-    if load_torque_nm is None:
-        tau_l = load_torque(t_tdc[:-1], mean_speed, LoadParameters.from_engine(engine))
-    else:
-        tau_l = np.full(mean_speed.shape, float(load_torque_nm))
+    tau_l = np.full(mean_speed.shape, 0.0 if load_torque_nm is None else float(load_torque_nm))
     work = (friction_torque(mean_speed, friction, displacement(engine)) + tau_l) * dphi
     work = np.maximum(work, 1e-6 * np.max(np.abs(work)) + 1e-12)
     index = (loss - _neighbour_median(loss, engine.n_cylinders)) / work
@@ -216,7 +220,8 @@ def detect_misfires(engine: Engine, sync: SynchronisedEdges, *,
     counts = _obd_counts(cyl, mis, rev, engine.n_cylinders, revolutions)
     info = dict(method="energy loss over each firing interval from segment times around "
                        "firing TDC, neighbour median removed, divided by the firing's "
-                       "friction and load work (SAE 900232, SAE 901768)",
+                       "friction work (plus a given load's; SAE 900232, SAE 901768)",
+                load_torque_nm=load_torque_nm,
                 wheel=sync.wheel.name, gap_deg=sync.wheel.gap_deg,
                 window_deg=default_window_deg(engine) if window_deg is None else window_deg,
                 engine=engine.name, edges=sync.source, firings=int(t.size))

@@ -152,3 +152,26 @@ def test_fpem_misfire_command(tmp_path, params, i4_module, capsys):
         err = capsys.readouterr().err
         assert err.startswith("fpem: error: ") and err.count("\n") == 1
         assert not bad.exists()
+
+
+@pytest.mark.parametrize("speed", [75.0, 150.0], ids=["idle", "150"])
+def test_detection_at_zero_load(params, i4_module, speed):
+    """The engine carries no load (the detector is not told): a single and two consecutive
+    misfires are found on both wheels, no false alarm, and the index of a complete misfire
+    stays above 1 (it loses at least the friction and pumping work; measured 2.1-2.4)."""
+    for pattern in (MisfirePattern.single(1, 6), MisfirePattern.consecutive(3, 6, 2)):
+        base = EngineInputs(throttle=0.0, load_torque=0.0)
+        thr = throttle_for_speed(params, base, speed)
+        r = simulate_engine(params, EngineInputs(throttle=thr, load_torque=0.0, misfire=pattern),
+                            2.4, step_deg=1.0)
+        for name, gap in WHEELS.items():
+            wheel = Wheel.parse(name, gap)
+            edges = tooth_edges(wheel, r.time, r.crank_angle, jitter=JITTER,
+                                rng=np.random.default_rng(7))
+            res = detect_misfires(i4_module, synchronise(edges, wheel))
+            assert score(i4_module, res, r.time, r.crank_angle, pattern) == \
+                (len(pattern.events), 0, 0), name
+            assert np.all(res.index[res.misfire] > 1.5)
+            # told the (zero) load, the result is the same
+            told = detect_misfires(i4_module, synchronise(edges, wheel), load_torque_nm=0.0)
+            np.testing.assert_array_equal(told.index, res.index)

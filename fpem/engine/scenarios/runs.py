@@ -206,11 +206,22 @@ def _design_variation(engine: Engine, folder: Path, progress: bool) -> dict:
                 csv_stride=[s0, s1], baseline=_summary_run(r0), changed=_summary_run(r1))
 
 
+#: rad/s whose healthy throttle the ``misfire-persistent`` scenario holds (see ``_misfire``).
+PERSISTENT_MISFIRE_SPEED = 95.0
+
+
 def _misfire(kind: str):
     def run(engine: Engine, folder: Path, progress: bool) -> dict:
         plt = _plt()
         params = _params(engine)
-        (thr,) = _throttles(params, IDLE_SPEED)
+        if kind == "persistent" and engine.n_cylinders == 1:
+            raise ValueError(f"misfire-persistent: {engine.source} has one cylinder; with it "
+                             "misfiring in every cycle nothing burns and the engine stops")
+        # a dead cylinder at idle stalls an engine carrying its accessory load at the healthy
+        # idle throttle (there is no idle controller here): it gets the throttle of
+        # PERSISTENT_MISFIRE_SPEED, the air an idle controller would add
+        (thr,) = _throttles(params, PERSISTENT_MISFIRE_SPEED if kind == "persistent"
+                            else IDLE_SPEED)
         if kind == "persistent":
             pattern = MisfirePattern.persistent_in(1)
             title = "Cylinder 1 misfiring in every cycle (thesis Figure 4.12)"
