@@ -6,13 +6,17 @@ Edges come from FPEM whole-engine runs (realization b, step 1 deg CA) and from t
 reference driven by the pressure-force law at the held steady manifold pressure (10
 cycles per run), for healthy, single, consecutive, persistent and random misfires (MuJoCo: the first
 three; with the manifold pressure held, a persistent misfire stalls the idle), at idle
-(75 rad/s) and 150 rad/s, on the 12-1 and 60-2 wheels.  A detection is a hit when it names
+(75 rad/s) and 150 rad/s, on the 12-1 and 60-2 wheels, with the engine's accessory load
+(``[load]``) and with no load (the detector is told neither).  A dead cylinder at idle with
+the accessory load gets the throttle of 95 rad/s (at the healthy idle throttle it stalls,
+there being no idle controller).  A detection is a hit when it names
 the right cylinder within 1 ms of that cylinder's misfired firing TDC.
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import math
 import sys
 from pathlib import Path
@@ -31,6 +35,8 @@ from fpem.measurements.misfire import detect_misfires  # noqa: E402
 from fpem.measurements.sensor import Wheel, synchronise, tooth_edges  # noqa: E402
 
 WHEELS = {"12-1": 90.0, "60-2": 84.0}
+#: the engine's [load] (None) and no load
+LOADS = (("shipped", None), ("zero", 0.0))
 
 
 def truth(engine, time, theta, pattern):
@@ -69,12 +75,13 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     eng = fpem.load_engine(ROOT / "models/engines/thesis_i4.toml")
     params = EngineParams.from_engine(eng)
-    base = EngineInputs(throttle=0.0)
     mj = reference_sims.MujocoEngine(eng)
     rows = []
-    for speed in (75.0, 150.0):
+    for (load_name, load), speed in itertools.product(LOADS, (75.0, 150.0)):
+        base = EngineInputs(throttle=0.0, load_torque=load)
         thr = throttle_for_speed(params, base, speed)
         ss = steady_state(params, base, thr)
+        thr_dead = throttle_for_speed(params, base, 95.0) if speed == 75.0 else thr
         cycles_fpem = int(args.seconds * speed / FOUR_PI)
         for source in ("fpem", "mujoco"):
             cyc = cycles_fpem if source == "fpem" else 10
@@ -82,11 +89,14 @@ def main(argv=None) -> int:
                 if source == "mujoco" and kind in ("persistent", "random"):
                     continue   # held manifold pressure: a persistent misfire stalls the idle
                 if source == "fpem":
-                    r = simulate_engine(params, EngineInputs(throttle=thr, misfire=pat),
+                    a = thr_dead if (kind == "persistent" and load is None) else thr
+                    r = simulate_engine(params, EngineInputs(throttle=a, misfire=pat,
+                                                             load_torque=load),
                                         args.seconds, step_deg=1.0)
                     time, theta = r.time, r.crank_angle
                 else:
-                    law = PressureForceLaw(params, EngineInputs(throttle=thr, misfire=pat),
+                    law = PressureForceLaw(params, EngineInputs(throttle=thr, misfire=pat,
+                                                                load_torque=load),
                                            ss.manifold_pressure)
                     # a whole number of 1e-4 s steps covering the cycles
                     t_end = math.ceil(cyc * FOUR_PI / ss.speed / 1e-4) * 1e-4
@@ -102,22 +112,28 @@ def main(argv=None) -> int:
                             if np.any(~res.misfire) else math.nan
                         mis_min = float(np.min(res.index[res.misfire])) \
                             if np.any(res.misfire) else math.nan
-                        rows.append((source, wname, speed, jit, kind,
+                        rows.append((source, wname, speed, jit, kind + f" ({load_name} load)",
                                      *score(eng, res, time, theta, pat), healthy_max, mis_min))
-                print(f"  {source} {speed:g} rad/s {kind} done", file=sys.stderr, flush=True)
+                print(f"  {load_name} load {source} {speed:g} rad/s {kind} done",
+                      file=sys.stderr, flush=True)
     print("| source | wheel | speed (rad/s) | jitter (us) | pattern | firings | misfires | hits "
           "| misses | false alarms | max healthy index | min misfire index |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r[0]} | {r[1]} | {r[2]:g} | {r[3] * 1e6:g} | {r[4]} | {r[5]} | {r[6]} | {r[7]} "
               f"| {r[8]} | {r[9]} | {r[10]:.3f} | {r[11]:.2f} |")
-    print("\ntotals per wheel, speed and jitter (hits/misfires, false alarms/firings):")
-    keys = sorted({(r[1], r[2], r[3]) for r in rows})
+    print("\ntotals per load, wheel, speed and jitter (hits/misfires, false alarms/firings, "
+          "largest healthy index, least misfire index):")
+    load_of = lambda r: r[4].split("(")[1].split()[0]
+    keys = sorted({(load_of(r), r[1], r[2], r[3]) for r in rows})
     for k in keys:
-        sel = [r for r in rows if (r[1], r[2], r[3]) == k]
-        print(f"  {k[0]} {k[1]:g} rad/s jitter {k[2] * 1e6:g} us: hits {sum(r[7] for r in sel)}"
+        sel = [r for r in rows if (load_of(r), r[1], r[2], r[3]) == k]
+        print(f"  {k[0]} load {k[1]} {k[2]:g} rad/s jitter {k[3] * 1e6:g} us: hits "
+              f"{sum(r[7] for r in sel)}"
               f"/{sum(r[6] for r in sel)}, misses {sum(r[8] for r in sel)}, false alarms "
-              f"{sum(r[9] for r in sel)}/{sum(r[5] for r in sel)} firings")
+              f"{sum(r[9] for r in sel)}/{sum(r[5] for r in sel)} firings, healthy <= "
+              f"{np.nanmax([r[10] for r in sel]):.2f}, misfires >= "
+              f"{np.nanmin([r[11] for r in sel]):.2f}")
     return 0
 
 
