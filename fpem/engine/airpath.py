@@ -40,6 +40,7 @@ import numpy as np
 from fpem.definition import Engine, EngineDefinitionError, Key, register_section
 from fpem.definition import float_key as _f
 from fpem.mechanism.closed_form import dead_centre_positions
+from fpem.engine.positioner import plate_angle, positioner_slope, validate_positioner
 
 __all__ = [
     "INTAKE_KEYS", "FUEL_KEYS", "FRICTION_KEYS", "LOAD_KEYS", "FRICTION_SIGN_SPEED",
@@ -155,7 +156,7 @@ def _validate_intake(source, v):
         fail("throttle_max_deg", f"{hi:g} deg: beyond 180 deg beta_1 decreases again")
     if not lo < hi:
         fail("throttle_max_deg", f"{hi:g} deg must exceed throttle_min_deg = {lo:g} deg")
-    _validate_positioner(fail, v)
+    validate_positioner(fail, v)
     w = np.linspace(0.0, v["max_speed"], 401)
     eta = _poly(v["volumetric_efficiency"], w)
     if not (np.all(eta > 0.0) and np.all(eta <= 1.5)):
@@ -163,28 +164,6 @@ def _validate_intake(source, v):
         fail("volumetric_efficiency",
              f"eta_v({bad:.0f} rad/s) = {_poly(v['volumetric_efficiency'], bad):.3g} is outside "
              f"(0, 1.5] on [0, max_speed = {v['max_speed']:g} rad/s]")
-
-
-def _validate_positioner(fail, v):
-    speeds, angles = v["positioner_speed_points"], v["positioner_throttle_deg"]
-    if bool(len(speeds)) != bool(len(angles)):
-        fail("positioner_speed_points" if not len(speeds) else "positioner_throttle_deg",
-             "a throttle positioner needs both positioner_speed_points and "
-             "positioner_throttle_deg")
-    if not len(speeds):
-        return
-    if len(speeds) < 2 or len(speeds) != len(angles):
-        fail("positioner_throttle_deg", f"needs as many angles as positioner_speed_points (at "
-                                        f"least 2); got {len(angles)} angles for {len(speeds)} "
-                                        "speeds")
-    if np.any(np.diff(speeds) <= 0.0):
-        fail("positioner_speed_points", f"must increase strictly, got {list(speeds)}")
-    lo, hi = v["throttle_min_deg"], v["throttle_max_deg"]
-    bad = [a for a in angles if not lo <= a <= hi]
-    if bad:
-        fail("positioner_throttle_deg", f"{bad[0]:g} deg lies outside the throttle range "
-                                        f"[throttle_min_deg, throttle_max_deg] = [{lo:g}, "
-                                        f"{hi:g}] deg")
 
 
 def _validate_friction(source, v):
@@ -406,44 +385,6 @@ def throttle_area(throttle_deg, intake: IntakeParameters):
         raise ValueError(f"throttle_deg: {throttle_deg!r} lies outside the throttle range "
                          f"[{lo:g}, {hi:g}] deg of {intake.source}: intake")
     return 0.25 * math.pi * intake.throttle_diameter ** 2 * (1.0 - np.cos(np.radians(alpha)))
-
-
-def plate_angle(throttle_deg, omega, intake: IntakeParameters):
-    """Plate angle the air path sees, deg: ``max(alpha, alpha_pos(omega))``.
-
-    ``alpha`` is the input (pedal) angle; ``alpha_pos`` the throttle positioner of the engine
-    controller, linear in ``[intake]``'s ``positioner_throttle_deg`` over
-    ``positioner_speed_points`` and constant beyond.  On overrun (pedal at the idle stop at
-    a high speed) it holds the plate open so the manifold is not pumped down far below the
-    15-20 kPa of a real engine, and closes it as the speed falls back to idle -- the
-    "dashpot" or "throttle positioner" of a production engine (docs/plausibility.md).
-    Without a table the plate angle is the input.  Broadcasts ``throttle_deg`` against
-    ``omega``.
-    """
-    alpha = np.asarray(throttle_deg, dtype=float)
-    if not intake.positioner_speed_points:
-        return alpha if alpha.ndim else float(alpha)
-    held = np.interp(np.asarray(omega, dtype=float), intake.positioner_speed_points,
-                     intake.positioner_throttle_deg)
-    out = np.maximum(alpha, held)
-    return out if np.ndim(out) else float(out)
-
-
-def positioner_slope(throttle_deg, omega, intake: IntakeParameters):
-    """``d(plate angle)/d omega``, deg s/rad: the positioner table's slope where it holds the
-    plate (``alpha_pos(omega) > alpha``), else 0 (for the analytic Jacobian)."""
-    alpha = np.asarray(throttle_deg, dtype=float)
-    omega = np.asarray(omega, dtype=float)
-    sp, th = intake.positioner_speed_points, intake.positioner_throttle_deg
-    if not sp:
-        return np.zeros(np.broadcast(alpha, omega).shape) if np.ndim(alpha + omega) else 0.0
-    sp, th = np.asarray(sp), np.asarray(th)
-    k = np.clip(np.searchsorted(sp, omega, side="right") - 1, 0, sp.size - 2)
-    slope = (th[k + 1] - th[k]) / (sp[k + 1] - sp[k])
-    slope = np.where((omega < sp[0]) | (omega >= sp[-1]), 0.0, slope)
-    held = np.interp(omega, sp, th) > alpha
-    out = np.where(held, slope, 0.0)
-    return out if np.ndim(out) else float(out)
 
 
 def pressure_ratio_function(pressure_ratio, gamma: float):
