@@ -20,7 +20,7 @@
       <inertial pos="0 0 0" mass="1e-06" diaginertia="1e-09 1e-09 1e-09"/>
       <geom name="liner_1" size="0.06608836 0.1018372" pos="0.1577093 0 0" quat="0.707106781187 0 0.707106781187 0" type="cylinder" contype="0" conaffinity="0" group="1" rgba="0.546875 0.703125 0.84375 0.1875" mass="0"/>
       <body name="crankshaft">
-        <inertial pos="0.0255 0 0" mass="11" diaginertia="0.09284725 0.09284725 0.09284725"/>
+        <inertial pos="0.0255 0 0" mass="11" diaginertia="0.39284725 0.39284725 0.39284725"/>
         <joint name="crank"/>
         <geom name="main_journal" size="0.02142 0.065071616" type="cylinder" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
         <geom name="crank_pin_1" size="0.01836 0.03050232" pos="0.051 0 0" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>

@@ -9,7 +9,7 @@
     <inertial>
       <origin xyz="0.0255 0 0" rpy="0 0 0"/>
       <mass value="11"/>
-      <inertia ixx="0.09284725" ixy="0" ixz="0" iyy="0.09284725" iyz="0" izz="0.09284725"/>
+      <inertia ixx="0.39284725" ixy="0" ixz="0" iyy="0.39284725" iyz="0" izz="0.39284725"/>
     </inertial>
     <visual name="main_journal">
       <geometry>
