@@ -59,6 +59,10 @@ def test_engine_that_cannot_reach_the_speeds_writes_nothing(tmp_path, capsys):
     text = I4.read_text(encoding="utf-8")
     assert "throttle_max_deg = 90.0" in text
     bad = tmp_path / "small_throttle.toml"
+    # without the overrun positioner, whose angles would not fit the 3 deg range (an error
+    # of its own, tested in test_positioner.py)
+    text = "\n".join(line for line in text.splitlines()
+                     if "positioner_" not in line)
     bad.write_text(text.replace("throttle_max_deg = 90.0", "throttle_max_deg = 3.0"),
                    encoding="utf-8")
     out = tmp_path / "reports" / "simulate" / "out"
