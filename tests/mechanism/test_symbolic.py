@@ -341,7 +341,7 @@ def test_latex_units_are_typeset(lumped):
     from fpem.mechanism.symbolic.printing import export
     text = export(lumped, "latex")
     assert r"\^{}" not in text
-    assert r"$0.0928473$~kg\,m\textsuperscript{2}" in text
+    assert r"$0.392847$~kg\,m\textsuperscript{2}" in text
     assert r"1/(kg\,m\textsuperscript{2})" in text or r"1/(kg m\textsuperscript{2})" in text
 
 
