@@ -27,7 +27,7 @@ import numpy as np
 
 from fpem.engine import airpath
 from fpem.engine.crank_grid import CrankGrid, cumint
-from fpem.engine.inputs import EngineInputs, cycle_index
+from fpem.engine.inputs import EngineInputs, cycle_coordinate, cycle_index
 from fpem.engine.params import EngineParams
 from fpem.mechanism.phasing import FOUR_PI, firing_angles
 
@@ -98,9 +98,11 @@ class GasForcing:
         self.g0_cycle = (wr_all * (self.tables[True][0] - self.p_ck)).sum(1)
         self.g1_cycle = (wr_all * self.tables[True][1]).sum(1)
         self.phi = firing_angles(eng)
+        self.phi_list = self.phi.tolist()
         self.ivc = math.radians(pm.parameters.ivc_deg)
         # state of the conserved charge: events passed (latched), port mass at the last one
         self.latched = {}           # (cylinder, cycle) -> (X, Y, soc, air, theta, t, x_r, eta)
+        self._rows_cache = {}       # (first row, rows) -> table rows of healthy segments
         self._init_start(x0)
 
     # ----------------------------------------------------------------- start
@@ -113,12 +115,13 @@ class GasForcing:
         m_ao = float(airpath.port_mass_flow(p0, w0, par.intake, par.displacement))
         # the last IVC event of each cylinder at or before the start (one cycle back too)
         events = []
-        for b in range(self.n):
-            k = math.floor((th0 - self.phi[b] - self.ivc) / FOUR_PI)
+        for b, phi in enumerate(self.phi_list):
+            k = math.floor((th0 - phi - self.ivc) / FOUR_PI)
             for kk in (k - 1, k):
-                events.append((self.phi[b] + FOUR_PI * kk + self.ivc, b, kk))
+                events.append((phi + FOUR_PI * kk + self.ivc, b, kk))
         events.sort()
         prev = None
+        airs = []
         for theta_e, b, k in events:
             # trapped air: the port mass of the interval since the event before, at the
             # steady flow of x0 (the first one: the steady charge)
@@ -127,17 +130,26 @@ class GasForcing:
             else:
                 air = m_ao * (theta_e - prev) / w0
             prev = theta_e
-            self._latch(b, k, theta_e, (theta_e - th0) / w0, p0, w0, air)
+            airs.append(air)
+        self._latch_start(events, airs, th0, p0, w0)
         self.last_event = (prev, m_ao * (prev - th0) / w0)      # (theta, M) of the last event
 
-    def _latch(self, b, k, theta_e, t_e, p_e, w_e, air):
+    def _latch_start(self, events, airs, th0, p0, w0):
+        """Latch the start's events (all at the state of x0), vectorized over the events."""
         ch = self.charge_model
-        adv = self.sched.events(np.array([t_e]), np.array([w_e]), np.array([p_e]),
-                                np.array([b]))[0]
-        soc = -math.radians(float(adv))
-        eta = float(np.asarray(ch.heat_release_efficiency(p_e, w_e, soc))[b])
-        y = float(np.asarray(ch.pressure_rise(air, self.lam, eta))[b])
-        self.latched[(b, k)] = (p_e, y, soc, air, theta_e, t_e, None, eta)
+        theta_e = np.array([e[0] for e in events])
+        cyl = np.array([e[1] for e in events])
+        t_e = (theta_e - th0) / w0
+        ones = np.ones(len(events))
+        adv = self.sched.events(t_e, w0 * ones, p0 * ones, cyl)
+        soc = -np.radians(adv)
+        rows = np.arange(len(events))
+        eta = np.asarray(ch.heat_release_efficiency(p0, w0, soc[:, None]))[rows, cyl]
+        air = np.array(airs)
+        y = np.asarray(ch.pressure_rise(air[:, None], self.lam, eta[:, None]))[rows, cyl]
+        for i, (th, b, k) in enumerate(events):
+            self.latched[(b, k)] = (p0, float(y[i]), float(soc[i]), airs[i], th,
+                                    float(t_e[i]), None, float(eta[i]))
 
     # ----------------------------------------------------------------- segments
 
@@ -151,6 +163,23 @@ class GasForcing:
             if fired.all():
                 fired = None
         seg = dict(j=j, fired=fired, theta=theta)
+        if fired is None:
+            # healthy segments of the same grid rows share their table rows (segments of
+            # whole cycles: all of them)
+            key = (int(j[0]), j.size)
+            rows = self._rows_cache.get(key)
+            if rows is None:
+                rows = self._rows_cache[key] = self._table_rows(j, None)
+            seg.update(rows)
+        else:
+            seg.update(self._table_rows(j, fired))
+        if self.mode == "conserved":
+            self._segment_events(seg, theta)
+        return seg
+
+    def _table_rows(self, j, fired) -> dict:
+        """The rows ``j`` of the shape tables for the fired pattern (None: all fired)."""
+        seg = {}
         fa, fb, fc, fd = self.tables[True]
         wr = self.work_ratio[j]
         if fired is None:
@@ -163,8 +192,10 @@ class GasForcing:
             seg["g0"] = (wr * (a - self.p_ck)).sum(1)
             seg["g1"] = (wr * b).sum(1)
         if self.varying:
-            seg["burn_nodes"] = np.nonzero(self.burn_window[j])
+            seg["burn_window"] = self.burn_window[j]
+            seg["burn_nodes"] = np.nonzero(seg["burn_window"])
             seg["burnt_after"] = self.burnt_after[j].astype(float)
+            seg["u_cycle"] = self.u_cycle[j]
             cu, cg, db = self.c_unburnt[j], self.c_gain[j], self.d_burnt[j]
             if fired is not None:
                 mc, md = self.tables[False][2:]
@@ -184,18 +215,19 @@ class GasForcing:
                 c, d = np.where(fired, c, mc[j]), np.where(fired, d, md[j])
             seg["cd"] = (c, d)
             seg["gc"], seg["gd"] = wr * c, wr * d
-        if self.mode == "conserved":
-            self._segment_events(seg, theta)
         return seg
 
     def _segment_events(self, seg, theta):
         """Events (IVC) inside the segment and the node -> cycle map."""
-        kk = cycle_index(self.params.engine, theta)                 # (m, N)
+        # cycle_index(engine, theta) with the run's firing angles
+        kk = np.floor(cycle_coordinate(theta[:, None], self.phi)).astype(int)   # (m, N)
+        k_lo, k_hi = kk.min(0).tolist(), kk.max(0).tolist()
+        th_first, th_last = float(theta[0]), float(theta[-1])
         ev = []
-        for b in range(self.n):
-            for k in range(int(kk[:, b].min()), int(kk[:, b].max()) + 1):
-                th_e = self.phi[b] + FOUR_PI * k + self.ivc
-                if theta[0] < th_e <= theta[-1] and (b, k) not in self.latched:
+        for b, phi in enumerate(self.phi_list):
+            for k in range(k_lo[b], k_hi[b] + 1):
+                th_e = phi + FOUR_PI * k + self.ivc
+                if th_first < th_e <= th_last and (b, k) not in self.latched:
                     ev.append((th_e, b, k))
         ev.sort()
         seg["events"] = ev
@@ -204,10 +236,8 @@ class GasForcing:
         # lies after the segment (only their open part, which needs no charge, is here)
         slot_of = {(b, k): i for i, (_, b, k) in enumerate(ev)}
         base = [(0.0, 0.0, 0.0)] * len(ev)
-        slot_map = np.empty(kk.shape, dtype=np.intp)
         for b in range(self.n):
-            col = kk[:, b]
-            for k in range(int(col.min()), int(col.max()) + 1):
+            for k in range(k_lo[b], k_hi[b] + 1):
                 key = (b, k)
                 if key not in slot_of:
                     lat = self.latched.get(key)
@@ -217,11 +247,14 @@ class GasForcing:
                     base.append(tuple(lat[:3]))
         empty = len(base)
         base.append((0.0, 0.0, 0.0))
-        for b in range(self.n):
-            col = kk[:, b]
-            ks = np.arange(int(col.min()), int(col.max()) + 1)
-            lut = np.array([slot_of.get((b, int(k)), empty) for k in ks], dtype=np.intp)
-            slot_map[:, b] = lut[col - ks[0]]
+        # one lookup table over (cylinder, cycle - first cycle of the segment)
+        k0 = min(k_lo)
+        width = max(k_hi) - k0 + 1
+        lut = np.full(self.n * width, empty, dtype=np.intp)
+        for (b, k), i in slot_of.items():
+            if k_lo[b] <= k <= k_hi[b]:
+                lut[b * width + k - k0] = i
+        slot_map = lut[(kk - k0) + width * np.arange(self.n)]
         seg["slots"] = (np.array(base, dtype=float).T.copy(), slot_map)
         # node positions of the events: interval q, fraction s
         if ev:
@@ -277,7 +310,7 @@ class GasForcing:
             rows, cols = seg["burn_nodes"]
             x_b = seg["burnt_after"].copy()
             x_b[rows, cols] = self.charge_model.burn_fraction(
-                self.u_cycle[seg["j"][rows], cols], socn[rows, cols])
+                seg["u_cycle"][rows, cols], socn[rows, cols])
             seg["x_b"] = x_b
             w_cu, w_cg, w_d = seg["wr_parts"]
             gas = w_cu * xn + x_b * (w_cg * xn + w_d * yn)
@@ -288,6 +321,9 @@ class GasForcing:
     def pressures(self, seg: dict, p_man) -> np.ndarray:
         """Cylinder pressures at the nodes, Pa, (m, N), of the last sweep's charges."""
         a, b = seg["ab"]
+        if seg.get("compiled"):
+            from fpem.engine.segment_sweep import pressures
+            return pressures(self, seg, a, b, p_man)
         if self.varying:
             cu, cg, db = seg["cd_parts"]
             c, d = cu + seg["x_b"] * cg, seg["x_b"] * db
@@ -303,10 +339,11 @@ class GasForcing:
             return
         evs = seg.get("last")
         if evs is not None:
+            x, y, soc, air, t, eta = (evs[k].tolist() for k in ("x", "y", "soc", "air", "t",
+                                                                 "eta"))
             for i, (th_e, b, k) in enumerate(seg["events"]):
-                self.latched[(b, k)] = (evs["x"][i], evs["y"][i], evs["soc"][i],
-                                        evs["air"][i], th_e, evs["t"][i], None, evs["eta"][i])
-                self.last_event = (th_e, evs["m"][i])
+                self.latched[(b, k)] = (x[i], y[i], soc[i], air[i], th_e, t[i], None, eta[i])
+            self.last_event = (seg["events"][-1][0], float(evs["m"][-1]))
         self.port_mass0 = float(seg["port"][1][-1])
 
     def cycle_table(self):

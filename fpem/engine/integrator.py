@@ -29,7 +29,7 @@ import time as _time
 import numpy as np
 
 from fpem.definition import Engine
-from fpem.engine import airpath
+from fpem.engine import airpath, segment_sweep
 from fpem.engine.crank_grid import (CrankGrid, cumint, integrating_factor, linear_solve,
                                    segment_steps)
 from fpem.engine.inputs import EngineInputs, EngineStallError, ThrottleProfile, cycle_index
@@ -140,6 +140,8 @@ def simulate_engine(engine: Engine | EngineParams, inputs: EngineInputs, t_end: 
     else:
         forcing = _MeanForcing(params, inputs, grid)
     run = _Run(params, inputs, grid, forcing, t_end, rtol, max_sweeps, min_speed)
+    if isinstance(forcing, GasForcing):
+        run.compiled = segment_sweep.sweep_data(params, inputs, forcing)
     n_seg, sweeps_total = _sweep_segments(run, x0, seg_n, progress, wall0)
     wall = _time.perf_counter() - wall0
     info = dict(step_deg=step_deg, segment_deg=segment_deg, rtol=rtol, segments=n_seg,
@@ -147,7 +149,8 @@ def simulate_engine(engine: Engine | EngineParams, inputs: EngineInputs, t_end: 
                 wall_time_s=wall, forces="direct" if forcing.direct else "table",
                 charge=charge if params.realization == "b" else "quasi-steady",
                 misfire=inputs.misfire, x0=x0.tolist(),
-                integrator="crank-angle segments, fixed-point sweeps, 4th-order quadrature")
+                integrator="crank-angle segments, fixed-point sweeps, 4th-order quadrature",
+                sweeps_compiled=run.compiled is not None)
     return _assemble_result(run, info)
 
 
@@ -189,6 +192,9 @@ class _Run:
 
     #: relative step of ``P_man`` for the slope of the manifold equation
     rel_step = 1e-6
+    #: the compiled sweeps' per-run data (:mod:`fpem.engine.segment_sweep`), or None: the
+    #: numpy sweeps of :meth:`converge`
+    compiled = None
 
     def __init__(self, params: EngineParams, inputs: EngineInputs, grid: CrankGrid,
                  forcing: _Forcing, t_end: float, rtol: float, max_sweeps: int,
@@ -228,6 +234,13 @@ class _Run:
             y_e = np.full(theta.size, e0)
             y_p = np.full(theta.size, p0)
         return y_t, y_p, y_e
+
+    def solve(self, seg: dict, theta, inertia, start, guess):
+        """:meth:`converge`, compiled when the run allows (:mod:`fpem.engine.segment_sweep`)."""
+        if self.compiled is not None:
+            return segment_sweep.converge(self, self.compiled, seg, theta, inertia, start,
+                                          guess)
+        return self.converge(seg, theta, inertia, start, guess)
 
     def converge(self, seg: dict, theta, inertia, start, guess):
         """Fixed-point sweeps on one segment from ``guess = (t, P_man, E)``.
@@ -281,6 +294,8 @@ class _Run:
         """Fuel film on the converged states (linear in ``m_ff``, solved exactly; it does not
         feed back: :mod:`fpem.engine.params`): ``(m_ff, m_ao, m_fo)`` at the nodes."""
         params, h = self.params, self.grid.h
+        if self.compiled is not None:
+            return segment_sweep.fuel_film(self.compiled, y_p, w, m0, h)
         m_ao = airpath.port_mass_flow(y_p, w, params.intake, params.displacement)
         m_fi = airpath.injected_fuel_for_air(m_ao, params.fuel)
         dm0 = airpath.fuel_film_rate(0.0, m_fi, params.fuel)
@@ -330,14 +345,14 @@ def _sweep_segments(run: _Run, x0: np.ndarray, seg_n: int, progress: bool,
         start = (t0, p0, e0)
         guess = run.first_guess(theta, inertia, start, prev_delta, prev_prev)
         try:
-            y_t, y_p, y_e, w, tau, sweeps = run.converge(seg, theta, inertia, start, guess)
+            y_t, y_p, y_e, w, tau, sweeps = run.solve(seg, theta, inertia, start, guess)
         except (EngineStallError, RuntimeError):
             if prev_delta is None:
                 raise
             # the extrapolated guess can lie far off after a sharp speed reversal and lead the
             # sweeps astray; a true stall or failure shows again from the constant-speed guess
             guess = run.first_guess(theta, inertia, start, None, None)
-            y_t, y_p, y_e, w, tau, sweeps = run.converge(seg, theta, inertia, start, guess)
+            y_t, y_p, y_e, w, tau, sweeps = run.solve(seg, theta, inertia, start, guess)
         run.forcing.commit(seg)
         sweeps_total += sweeps
         n_seg += 1

@@ -1,0 +1,373 @@
+"""Compiled fixed-point sweeps of one crank-angle segment (realization b, conserved charge).
+
+:func:`converge` is :meth:`fpem.engine.integrator._Run.converge` with the gas term of
+:meth:`fpem.engine.cycle_forcing.GasForcing.gas_term` (``charge="conserved"``) as one numba
+kernel: throttle and port flow (:mod:`fpem.engine.airpath`), friction and load, the
+integrating-factor solve of the manifold equation, the per-cycle events at IVC (port mass by
+cubic Hermite interpolation, the spark of the schedule, the heat-release efficiency of the
+tabulated Woschni integral), the burnt fraction in the burn window and the sums over the
+cylinders.  Every expression is the numpy path's in its order of operations (no
+``fastmath``: IEEE semantics, no reassociation, no fused multiply-add); the numbers differ
+only where libm's ``pow``, ``exp``, ``log``, ``cos``, ``tanh`` round differently from numpy's
+loops (at most an ulp an operation).  The parameters come in as arrays built from the
+run's :class:`fpem.engine.params.EngineParams` and inputs at each run (:class:`SweepData`),
+never as constants here.
+
+Status codes of :func:`converge`: 0 converged, 1 not converged in ``max_sweeps``, 2 stalled
+(``info`` holds the node), 3 a manifold pressure <= 0 (the numpy path raises ValueError in
+the throttle flow there).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+__all__ = ["converge", "CACHED"]
+
+CACHED = True
+
+
+def _jit(fn):
+    """``numba.njit(cache=True)``, or without the disk cache when no location is writable."""
+    global CACHED
+    try:
+        return numba.njit(cache=True, nogil=True, error_model="numpy")(fn)
+    except RuntimeError:          # numba: "cannot cache function ...: no locator available"
+        CACHED = False
+        return numba.njit(cache=False, nogil=True, error_model="numpy")(fn)
+
+
+@_jit
+def _cumint(f, h, out):
+    """:func:`fpem.engine.crank_grid.cumint` of one row (same order of operations)."""
+    m = f.size - 1
+    acc = 0.0
+    out[0] = 0.0
+    for k in range(1, m + 1):
+        if k == 1:
+            inc = 9.0 * f[0] + 19.0 * f[1] - 5.0 * f[2] + f[3]
+        elif k == m:
+            inc = f[m - 3] - 5.0 * f[m - 2] + 19.0 * f[m - 1] + 9.0 * f[m]
+        else:
+            inc = 13.0 * (f[k - 1] + f[k]) - (f[k - 2] + f[k + 1])
+        acc += inc
+        out[k] = acc
+    scale = h / 24.0
+    for k in range(m + 1):
+        out[k] *= scale
+
+
+@_jit
+def _interp(x, xp, fp):
+    """``np.interp(x, xp, fp)`` for one value (numpy's formula and end rules)."""
+    n = xp.size
+    if n == 1:
+        return fp[0]
+    if x > xp[n - 1]:
+        return fp[n - 1]
+    if x < xp[0]:
+        return fp[0]
+    j = np.searchsorted(xp, x, side="right") - 1
+    if j >= n - 1:
+        return fp[n - 1]
+    if xp[j] == x:
+        return fp[j]
+    slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
+    r = slope * (x - xp[j]) + fp[j]
+    if math.isnan(r):
+        r = slope * (x - xp[j + 1]) + fp[j + 1]
+        if math.isnan(r) and fp[j] == fp[j + 1]:
+            r = fp[j]
+    return r
+
+
+@_jit
+def _poly(c, x):
+    """``airpath._poly``: Horner from 0, coefficients lowest order first."""
+    out = 0.0
+    for i in range(c.size - 1, -1, -1):
+        out = out * x + c[i]
+    return out
+
+
+# air path scalars (SweepData.air): indices
+_K_MAN, _SCALE, _AREA, _EXP1, _EXP2, _CRIT, _P_AMB, _IDLE, _VD, _DEN, _REL, _FSIGN, _CHOKED = \
+    range(13)
+
+
+@_jit
+def _throttle_area(thr, air):
+    """``airpath.throttle_area``, m^2."""
+    return air[_AREA] * (1.0 - math.cos(thr * (math.pi / 180.0)))
+
+
+@_jit
+def _manifold_rate(beta1, p, w, air, eta_v):
+    """``airpath.manifold_pressure_rate`` at one node (``beta1``: the throttle area)."""
+    pr = min(max(p / air[_P_AMB], 0.0), 1.0)
+    if pr <= air[_CRIT]:
+        beta2 = air[_CHOKED]        # the same formula at the critical ratio, once per run
+    else:
+        beta2 = math.sqrt(max(pr ** air[_EXP1] - pr ** air[_EXP2], 0.0))
+    m_ai = air[_SCALE] * beta1 * beta2 + air[_IDLE]
+    m_ao = _poly(eta_v, w) * air[_VD] * w * p / air[_DEN]
+    return air[_K_MAN] * (m_ai - m_ao)
+
+
+@_jit
+def _spark_map(w, p, s, ld, a):
+    """``SparkMap.__call__`` for one event, deg."""
+    w = min(max(w, s[0]), s[s.size - 1])
+    p = min(max(p, ld[0]), ld[ld.size - 1])
+    i = min(max(np.searchsorted(s, w, side="right") - 1, 0), s.size - 2)
+    j = min(max(np.searchsorted(ld, p, side="right") - 1, 0), ld.size - 2)
+    u = (w - s[i]) / (s[i + 1] - s[i])
+    v = (p - ld[j]) / (ld[j + 1] - ld[j])
+    return ((1 - u) * (1 - v) * a[i, j] + u * (1 - v) * a[i + 1, j]
+            + (1 - u) * v * a[i, j + 1] + u * v * a[i + 1, j + 1])
+
+
+@_jit
+def _axis(val, lo, step, n):
+    pos = (min(max(val, lo), lo + step * (n - 1)) - lo) / step
+    k = min(int(pos), n - 2)
+    return k, pos - k
+
+
+@_jit
+def _heat_release(x, w, soc, cyl, axes, sizes, flat, offsets):
+    """``ChargeModel.heat_release_efficiency`` of one event (the tabulated Woschni
+    integral: linear in ln X and ln omega, Catmull-Rom in the spark)."""
+    i, u = _axis(math.log(x), axes[0, 0], axes[0, 1], int(axes[0, 2]))
+    j, v = _axis(math.log(w), axes[1, 0], axes[1, 1], int(axes[1, 2]))
+    k, t = _axis(soc, axes[2, 0], axes[2, 1], int(axes[2, 2]))
+    nx, nw, ns = sizes[0], sizes[1], sizes[2]
+    base = ((cyl * nx + i) * nw + j) * ns + k
+    t2 = t * t
+    t3 = t2 * t
+    ws = (0.5 * (-t3 + 2 * t2 - t), 0.5 * (3 * t3 - 5 * t2 + 2),
+          0.5 * (-3 * t3 + 4 * t2 + t), 0.5 * (t3 - t2))
+    wxw = ((1 - u) * (1 - v), (1 - u) * v, u * (1 - v), u * v)
+    terms = np.empty(16)
+    for a in range(4):
+        for c in range(4):
+            terms[4 * a + c] = flat[base + offsets[4 * a + c]] * (wxw[a] * ws[c])
+    # numpy's add.reduce of 16 contiguous values: the first, then the pairwise sum of the
+    # other 15 (eight partial sums combined as a tree, the remaining seven in order)
+    r = ((terms[1] + terms[2]) + (terms[3] + terms[4])) \
+        + ((terms[5] + terms[6]) + (terms[7] + terms[8]))
+    for q in range(9, 16):
+        r += terms[q]
+    return terms[0] + r
+
+
+@_jit
+def _events(ev_q, ev_s, ev_b, y_t, p, w, f, mass, last_m, h, spark_kind, spark_const,
+            spark_s, spark_l, spark_a, heat_on, axes, sizes, flat, offsets, rise_per_air,
+            out):
+    """``GasForcing._event_values``: rows of ``out`` air, X, Y, soc, t, omega, M, eta."""
+    prev = last_m
+    for e in range(ev_q.size):
+        q, s, b = ev_q[e], ev_s[e], ev_b[e]
+        u2 = s * s
+        u3 = s * s * s
+        h00 = 2 * u3 - 3 * u2 + 1
+        h10 = u3 - 2 * u2 + s
+        h01 = -2 * u3 + 3 * u2
+        h11 = u3 - u2
+        m_e = h00 * mass[q] + h10 * h * f[q] + h01 * mass[q + 1] + h11 * h * f[q + 1]
+        p_e = p[q] + s * (p[q + 1] - p[q])
+        w_e = w[q] + s * (w[q + 1] - w[q])
+        t_e = y_t[q] + s * (y_t[q + 1] - y_t[q])
+        air = m_e - prev
+        prev = m_e
+        if spark_kind == 0:
+            adv = spark_const[b] + 0.0 * t_e
+        elif spark_kind == 1:
+            adv = _spark_map(w_e, p_e, spark_s, spark_l, spark_a)
+        else:
+            adv = _interp(t_e, spark_s, spark_l)
+        soc = -(adv * (math.pi / 180.0))
+        eta = _heat_release(p_e, w_e, soc, b, axes, sizes, flat, offsets) if heat_on else 1.0
+        out[0, e], out[1, e], out[2, e], out[3, e] = air, p_e, air * rise_per_air[b] * eta, soc
+        out[4, e], out[5, e], out[6, e], out[7, e] = t_e, w_e, m_e, eta
+
+
+@_jit
+def converge(t0, p0, e0, y_t, y_p, y_e, inertia, h, e_min, t_end, rtol, max_sweeps,
+             air, eta_v, fmep, thr_kind, thr_t, thr_a, load_kind, load_s, load_t,
+             g0, g1, varying, wa, wb, wc, burn, burnt_after, u_cyc, wiebe,
+             slot_base, slot_map, ev_q, ev_s, ev_b, port_mass0, last_m,
+             spark_kind, spark_const, spark_s, spark_l, spark_a,
+             heat_on, axes, sizes, flat, offsets, rise_per_air,
+             w_out, tau, f, mass, xn, yn, x_b, ev_out, info):
+    """The sweeps of one segment; ``y_t, y_p, y_e`` (guess in, result out) and the output
+    arrays are written in place.  ``info[0]``: the last relative change, ``info[1]``: the
+    node of a stall.  Returns ``(status, sweeps)``.
+
+    ``varying``: ``wa, wb, wc`` are the work ratios of ``C_unburnt, C_gain, D_burnt`` and the
+    burnt fraction is computed in the ``burn`` window (else ``burnt_after``); otherwise
+    ``wa, wb`` multiply X and Y directly.
+    """
+    m = y_t.size
+    n_cyl = slot_map.shape[1]
+    thr = np.empty(m)                # the throttle area at the nodes
+    r0 = np.empty(m)
+    inv_w = np.empty(m)
+    b = np.empty(m)
+    phi = np.empty(m)
+    work = np.empty(m)
+    cum = np.empty(m)
+    p_new = np.empty(m)
+    e_new = np.empty(m)
+    w_new = np.empty(m)
+    t_new = np.empty(m)
+    base = slot_base.copy()
+    n_ev = ev_q.size
+    err = np.inf
+    beta1_c = _throttle_area(thr_a[0], air)
+    for sweep in range(max_sweeps):
+        for i in range(m):
+            w_out[i] = math.sqrt(2.0 * y_e[i] / inertia[i])
+            thr[i] = beta1_c if thr_kind == 0 else _throttle_area(_interp(y_t[i], thr_t, thr_a),
+                                                                  air)
+            r0[i] = _manifold_rate(thr[i], y_p[i], w_out[i], air, eta_v)
+            inv_w[i] = 1.0 / w_out[i]
+        if sweep < 2:
+            for i in range(m):
+                dpp = air[_REL] * y_p[i]
+                r1 = _manifold_rate(thr[i], y_p[i] + dpp, w_out[i], air, eta_v)
+                b[i] = (r1 - r0[i]) / dpp * inv_w[i]
+            _cumint(b, h, cum)
+            for i in range(m):
+                phi[i] = math.exp(cum[i])
+        for i in range(m):
+            work[i] = (r0[i] * inv_w[i] - b[i] * y_p[i]) / phi[i]
+        _cumint(work, h, cum)
+        for i in range(m):
+            p_new[i] = phi[i] * (p0 + cum[i])
+            if not p_new[i] > 0.0:
+                info[1] = i
+                return 3, sweep + 1
+        # crank-side torque: -tau_fr - tau_L
+        for i in range(m):
+            wi = w_out[i]
+            # tanh(20) is 1.0 in double precision (a test checks it): the same sign, no call
+            sign = 1.0 if wi > 20.0 * air[_FSIGN] else math.tanh(wi / air[_FSIGN])
+            fr = sign * air[_VD] * _poly(fmep, abs(wi)) / (4.0 * math.pi)
+            if load_kind == 0:
+                ld = load_t[0]
+            else:
+                ld = _interp(wi, load_s, load_t)
+            tau[i] = -fr - ld
+        # gas term: port mass, events, node values
+        for i in range(m):
+            wi = w_out[i]
+            f[i] = _poly(eta_v, wi) * air[_VD] * wi * p_new[i] / air[_DEN] / wi
+        _cumint(f, h, cum)
+        for i in range(m):
+            mass[i] = port_mass0 + cum[i]
+        if n_ev:
+            _events(ev_q, ev_s, ev_b, y_t, p_new, w_out, f, mass, last_m, h, spark_kind,
+                    spark_const, spark_s, spark_l, spark_a, heat_on, axes, sizes, flat,
+                    offsets, rise_per_air, ev_out)
+            for e in range(n_ev):
+                base[0, e], base[1, e], base[2, e] = ev_out[1, e], ev_out[2, e], ev_out[3, e]
+        for i in range(m):
+            gsum = 0.0
+            for c in range(n_cyl):
+                sl = slot_map[i, c]
+                x, y = base[0, sl], base[1, sl]
+                xn[i, c], yn[i, c] = x, y
+                if varying:
+                    if burn[i, c]:
+                        z = max(u_cyc[i, c] - base[2, sl], 0.0) / wiebe[1]
+                        xb = -math.expm1(-wiebe[0] * z ** wiebe[2])
+                    else:
+                        xb = burnt_after[i, c]
+                    x_b[i, c] = xb
+                    term = wa[i, c] * x + xb * (wb[i, c] * x + wc[i, c] * y)
+                else:
+                    term = wa[i, c] * x + wb[i, c] * y
+                gsum = term if c == 0 else gsum + term
+            work[i] = g0[i] + g1[i] * p_new[i] + gsum + tau[i]
+        _cumint(work, h, cum)
+        stall = -1
+        for i in range(m):
+            e_new[i] = e0 + cum[i]
+            if stall < 0 and e_new[i] <= e_min[i]:
+                stall = i
+        if stall >= 0:
+            if y_t[stall] <= t_end:
+                info[1] = stall
+                return 2, sweep + 1
+            for i in range(m):
+                e_new[i] = max(e_new[i], e_min[i])
+        for i in range(m):
+            w_new[i] = math.sqrt(2.0 * e_new[i] / inertia[i])
+            work[i] = 1.0 / w_new[i]
+        _cumint(work, h, cum)
+        for i in range(m):
+            t_new[i] = t0 + cum[i]
+        e_w = 0.0
+        e_p = 0.0
+        e_t = 0.0
+        for i in range(m):
+            e_w = max(e_w, abs(w_new[i] - w_out[i]) / w_new[i])
+            e_p = max(e_p, abs(p_new[i] - y_p[i]) / p_new[i])
+            e_t = max(e_t, abs(t_new[i] - y_t[i]))
+        err = max(e_w, e_p, e_t / max(t_new[m - 1] - t0, 1e-300))
+        for i in range(m):
+            y_t[i], y_p[i], y_e[i] = t_new[i], p_new[i], e_new[i]
+        info[0] = err
+        if err < rtol:
+            for i in range(m):
+                w_out[i] = w_new[i]
+            return 0, sweep + 1
+    return 1, max_sweeps
+
+
+@_jit
+def fuel_film(y_p, w, m0, h, air, eta_v, fuel, y_m, m_ao, m_fo):
+    """:meth:`fpem.engine.integrator._Run.fuel_film` (``fuel``: A/F, film fraction, film
+    time constant): ``y_m, m_ao, m_fo`` written in place."""
+    m = y_p.size
+    afr, eps, tau_f = fuel[0], fuel[1], fuel[2]
+    m_fi = np.empty(m)
+    a = np.empty(m)
+    cum = np.empty(m)
+    phi = np.empty(m)
+    for i in range(m):
+        m_ao[i] = _poly(eta_v, w[i]) * air[_VD] * w[i] * y_p[i] / air[_DEN]
+        m_fi[i] = m_ao[i] / afr
+        dm0 = eps * m_fi[i] - 0.0 / tau_f
+        dm1 = eps * m_fi[i] - 1.0 / tau_f
+        inv_w = 1.0 / w[i]
+        a[i] = (dm1 - dm0) * inv_w
+        phi[i] = dm0 * inv_w            # kept until the factor is known
+    _cumint(a, h, cum)
+    for i in range(m):
+        f = math.exp(cum[i])
+        a[i] = phi[i] / f
+        phi[i] = f
+    _cumint(a, h, cum)
+    for i in range(m):
+        y_m[i] = phi[i] * (m0 + cum[i])
+        m_fo[i] = (1.0 - eps) * m_fi[i] + y_m[i] / tau_f
+
+
+@_jit
+def pressures(a, b, cu, cg, db, x_b, xn, yn, p_man, varying, out):
+    """``GasForcing.pressures``: ``a + b P_man + c X + d Y`` (varying spark:
+    ``c = cu + x_b cg``, ``d = x_b db``; else ``cu, db`` are ``c, d``), Pa, (m, N)."""
+    for i in range(out.shape[0]):
+        for k in range(out.shape[1]):
+            if varying:
+                c = cu[i, k] + x_b[i, k] * cg[i, k]
+                d = x_b[i, k] * db[i, k]
+            else:
+                c, d = cu[i, k], db[i, k]
+            out[i, k] = a[i, k] + b[i, k] * p_man[i] + c * xn[i, k] + d * yn[i, k]

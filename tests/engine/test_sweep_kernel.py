@@ -1,0 +1,110 @@
+"""fpem.engine.sweep_kernel: the compiled segment sweeps give the numpy sweeps' trajectories.
+
+Both paths evaluate the same expressions in the same order; they differ where libm's
+``pow``/``exp``/``log``/``cos``/``tanh`` round differently from numpy's loops (an ulp an
+operation), and the fixed-point sweeps carry such differences along a run without growing
+them (the iteration contracts).  The tolerance 1e-11 relative to each field's largest value
+is four decades above the differences measured on these runs (<= 2e-13 on cycle IMEP, the
+smallest quantity: a difference of large pressure integrals) and six below the sweeps'
+convergence tolerance (rtol 1e-7), so a formula that differs by more than rounding fails.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from fpem.engine.inputs import EngineInputs, MisfirePattern, ThrottleProfile
+from fpem.engine.integrator import simulate_engine
+from fpem.engine.spark import SparkProfile
+from fpem.engine.steady import steady_state
+from fpem.mechanism.tables import numpy_path
+
+FIELDS = ("time", "speed", "manifold_pressure", "fuel_film", "cylinder_pressure",
+          "crank_torque", "cycle_imep", "delivered_air_fuel_ratio")
+RTOL = 1e-11
+
+
+def _close(got, ref):
+    for name in FIELDS:
+        a, b = getattr(got, name), getattr(ref, name)
+        assert a.shape == b.shape, name
+        scale = max(float(np.max(np.abs(b))), 1e-300)
+        assert float(np.max(np.abs(a - b))) <= RTOL * scale, name
+    for key in ("trapped_air", "pressure_rise", "spark_advance_deg",
+                "heat_release_efficiency"):
+        a, b = got.cycles[key], ref.cycles[key]
+        assert float(np.max(np.abs(a - b))) <= RTOL * float(np.max(np.abs(b))), key
+    assert got.info["sweeps"] == ref.info["sweeps"]
+
+
+CASES = {
+    "spark map": dict(),
+    "constant spark": dict(spark_advance_deg=18.0),
+    "spark profile": dict(spark_advance_deg=SparkProfile((0.0, 0.3, 0.31), (10.0, 10.0, 25.0))),
+    "misfire": dict(misfire=MisfirePattern.persistent_in(3)),
+    "single misfire, constant load": dict(misfire=MisfirePattern.single(2, 3),
+                                          load_torque=6.0),
+}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_compiled_sweeps_equal_numpy_sweeps(params, throttles, case):
+    kw = CASES[case]
+    inputs = EngineInputs(throttle=throttles[150.0], **kw)
+    x0 = steady_state(params, inputs).state(0.1)
+    got = simulate_engine(params, inputs, 0.6, x0=x0)
+    assert got.info["sweeps_compiled"]
+    with numpy_path():
+        ref = simulate_engine(params, inputs, 0.6, x0=x0)
+    assert not ref.info["sweeps_compiled"]
+    _close(got, ref)
+
+
+def test_throttle_step_and_idle(params, throttles):
+    """A throttle profile through a step, from idle: unchoked and choked nodes both."""
+    thr = ThrottleProfile.steps([0.25], [throttles[75.0], 25.0], 0.01)
+    inputs = EngineInputs(throttle=thr)
+    x0 = steady_state(params, EngineInputs(throttle=throttles[75.0])).state(0.0)
+    got = simulate_engine(params, inputs, 0.7, x0=x0)
+    assert got.info["sweeps_compiled"]
+    with numpy_path():
+        ref = simulate_engine(params, inputs, 0.7, x0=x0)
+    _close(got, ref)
+    # the run crossed the critical pressure ratio (both branches of the throttle flow ran)
+    crit = (2.0 / 2.4) ** (1.4 / 0.4)
+    pr = got.manifold_pressure / params.intake.ambient_pressure
+    assert pr.min() < crit < pr.max()
+
+
+def test_callables_run_the_numpy_sweeps(params, throttles):
+    thr = throttles[150.0]
+    inputs = EngineInputs(throttle=lambda t: thr + 0.0 * np.asarray(t))
+    got = simulate_engine(params, inputs, 0.2)
+    assert not got.info["sweeps_compiled"]
+    same = simulate_engine(params, EngineInputs(throttle=thr), 0.2)
+    assert same.info["sweeps_compiled"]
+    np.testing.assert_allclose(got.speed, same.speed, rtol=RTOL)
+
+
+def test_kernel_shortcuts_are_exact(params):
+    """The kernel's shortcuts give the bits of the formulas they replace: tanh is 1.0 from
+    20 rad/s (the friction sign), and the heat-release lookup's sum of 16 terms is numpy's."""
+    from fpem.engine import segment_sweep, sweep_kernel
+    assert math.tanh(20.0) == 1.0 and np.tanh(20.0) == 1.0
+    ch = params.charge
+    lk = ch._heat_lookup
+    axes = np.array(lk["axes"], float)
+    sizes = np.array(lk["sizes"], np.int64)
+    offsets = np.asarray(lk["offsets"], np.int64)
+    rng = np.random.default_rng(1)
+    x = rng.uniform(1e4, 1e5, 200)
+    w = rng.uniform(50.0, 600.0, 200)
+    soc = np.radians(rng.uniform(-50.0, 30.0, 200))
+    cyl = rng.integers(0, params.engine.n_cylinders, 200)
+    ref = ch.heat_release_efficiency(x, w, soc, cylinder=cyl)
+    got = np.array([sweep_kernel._heat_release(x[i], w[i], soc[i], cyl[i], axes, sizes,
+                                               lk["flat"], offsets) for i in range(200)])
+    assert np.max(np.abs(got - ref)) <= 4e-16
+    assert segment_sweep.sweep_data(params, EngineInputs(throttle=lambda t: 10.0),
+                                    None) is None
