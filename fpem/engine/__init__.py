@@ -6,7 +6,8 @@ fpem.definition, fpem.interfaces and fpem.mechanism; never fpem.modelfiles or ab
 # keys with the definition format on import
 from fpem.engine import airpath, combustion_params  # noqa: F401
 from fpem.engine.batch import BatchMember, simulate_batch
-from fpem.engine.inputs import EngineInputs, EngineStallError, MisfirePattern, ThrottleProfile
+from fpem.engine.inputs import (EngineInputs, EngineStallError, LoadProfile, MisfirePattern,
+                               ThrottleProfile)
 from fpem.engine.integrator import simulate_engine
 from fpem.engine.params import REALIZATIONS, EngineParams
 from fpem.engine.pressure_law import PressureForceLaw, simulate_law
@@ -18,6 +19,6 @@ __all__ = [
     "BatchMember", "simulate_batch",
     "REALIZATIONS", "STATE_NAMES", "EngineInputs", "EngineParams", "EngineResult",
     "EngineStallError", "MisfirePattern", "PressureForceLaw", "SteadyState",
-    "ThrottleProfile", "rhs", "simulate_engine", "simulate_law", "steady_state",
+    "ThrottleProfile", "LoadProfile", "rhs", "simulate_engine", "simulate_law", "steady_state",
     "throttle_for_speed",
 ]

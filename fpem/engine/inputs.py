@@ -27,6 +27,7 @@ __all__ = [
     "checked_breakpoints",
     "EngineStallError",
     "ThrottleProfile",
+    "LoadProfile",
     "MisfirePattern",
     "EngineInputs",
     "cycle_index",
@@ -165,6 +166,41 @@ class ThrottleProfile:
                   ramp: float = 0.05) -> "ThrottleProfile":
         """Hold each level for ``dwell`` seconds, in the given order."""
         return cls.steps([dwell * k for k in range(1, len(levels_deg))], levels_deg, ramp)
+
+
+@dataclass(frozen=True)
+class LoadProfile:
+    """Load torque as a piecewise-linear function of time, N m (> 0 brakes), held before the
+    first and after the last breakpoint; a form of ``EngineInputs.load_torque`` that the
+    compiled sweeps evaluate (:mod:`fpem.engine.segment_sweep`), e.g. a logged load.
+
+    Parameters
+    ----------
+    times : sequence of float
+        s, non-decreasing.
+    torques : sequence of float
+        N m at each breakpoint.
+    """
+
+    times: tuple[float, ...]
+    torques: tuple[float, ...]
+
+    def __post_init__(self):
+        t = np.asarray(self.times, dtype=float)
+        v = np.asarray(self.torques, dtype=float)
+        if t.ndim != 1 or t.shape != v.shape or t.size == 0:
+            raise ValueError("load_torque: a profile needs times and torques of the same, "
+                             f"non-zero length, got {t.shape} and {v.shape}")
+        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(v))):
+            raise ValueError("load_torque: profile times and torques must be finite")
+        if np.any(np.diff(t) < 0):
+            raise ValueError("load_torque: profile times must not decrease")
+        object.__setattr__(self, "times", tuple(float(x) for x in t))
+        object.__setattr__(self, "torques", tuple(float(x) for x in v))
+
+    def __call__(self, t, omega):
+        """Load at time(s) ``t`` (broadcast with ``omega``, which it does not use), N m."""
+        return np.interp(t, self.times, self.torques) + 0.0 * np.asarray(omega)
 
 
 @dataclass(frozen=True)

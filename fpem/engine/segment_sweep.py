@@ -10,10 +10,10 @@ recording and the latching are the same code on both paths.
 
 The compiled path covers realization b with the conserved charge, healthy or misfiring,
 with a constant or piecewise-linear (:class:`ThrottleProfile`) throttle, the spark constant,
-a :class:`SparkProfile` or a :class:`SparkMap`, and the load of the engine file or a
-constant; everything else (callables for throttle, spark or load, the quasi-steady charge,
-realizations a and MVEM) runs the numpy sweeps.  ``FPEM_COMPILED=0`` or
-:func:`fpem.mechanism.tables.numpy_path` select the numpy sweeps for every run.
+a :class:`SparkProfile` or a :class:`SparkMap`, and the load of the engine file, a constant
+or a :class:`LoadProfile`; everything else (callables for throttle, spark or load, the
+quasi-steady charge, realizations a and MVEM) runs the numpy sweeps.  ``FPEM_COMPILED=0``
+or :func:`fpem.mechanism.tables.numpy_path` select the numpy sweeps for every run.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fpem.engine import airpath
-from fpem.engine.inputs import EngineStallError, ThrottleProfile
+from fpem.engine.inputs import EngineStallError, LoadProfile, ThrottleProfile
 from fpem.engine.spark import SparkMap, SparkProfile
 from fpem.mechanism import tables
 
@@ -69,6 +69,8 @@ def sweep_data(params, inputs, forcing) -> SweepData | None:
         ld = params.load
         load = (0, np.zeros(1), _as_array([ld.torque])) if ld.speed_points is None else \
             (1, _as_array(ld.speed_points), _as_array(ld.torque_points))
+    elif isinstance(lt, LoadProfile):
+        load = (2, _as_array(lt.times), _as_array(lt.torques))
     elif callable(lt):
         return None
     else:

@@ -260,8 +260,10 @@ def converge(t0, p0, e0, y_t, y_p, y_e, inertia, h, e_min, t_end, rtol, max_swee
             fr = sign * air[_VD] * _poly(fmep, abs(wi)) / (4.0 * math.pi)
             if load_kind == 0:
                 ld = load_t[0]
-            else:
+            elif load_kind == 1:                 # the engine file's table over the speed
                 ld = _interp(wi, load_s, load_t)
+            else:                                # LoadProfile: over the time
+                ld = _interp(y_t[i], load_s, load_t) + 0.0 * wi
             tau[i] = -fr - ld
         # gas term: port mass, events, node values
         for i in range(m):

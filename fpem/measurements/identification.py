@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fpem.definition import Engine, EngineDefinitionError, engine_from_dict
-from fpem.engine.inputs import EngineInputs, EngineStallError, ThrottleProfile
+from fpem.engine.inputs import EngineInputs, EngineStallError, LoadProfile, ThrottleProfile
 from fpem.engine.integrator import simulate_engine
 from fpem.engine.params import EngineParams
 from fpem.engine.airpath import (displacement, injected_fuel_for_air, manifold_pressure_rate,
@@ -192,9 +192,7 @@ def log_inputs(log: EngineLog) -> EngineInputs:
     load = None
     if "load_torque" in log.channels:
         tl, lv = log.samples.get("load_torque", (log.time, log["load_torque"]))
-        tl = np.asarray(tl) - t0
-        lv = np.asarray(lv)
-        load = lambda t, omega: np.interp(t, tl, lv) + 0.0 * np.asarray(omega)
+        load = LoadProfile(tuple(np.asarray(tl) - t0), tuple(np.asarray(lv)))
     return EngineInputs(throttle=throttle, spark_advance_deg=spark, load_torque=load)
 
 

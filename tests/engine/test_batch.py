@@ -39,7 +39,7 @@ def members(request):
 
 def test_batch_equals_members_alone(members):
     t_end = 0.8
-    batch = simulate_batch(members, t_end, chunk=4)
+    batch = simulate_batch(members, t_end)
     for m, got in zip(members, batch):
         alone = simulate_engine(m.engine, m.inputs, t_end, x0=m.x0)
         for name in FIELDS:
@@ -47,9 +47,9 @@ def test_batch_equals_members_alone(members):
                                           err_msg=name)
         assert got.info["sweeps"] == alone.info["sweeps"]
         assert got.info["segments"] == alone.info["segments"]
-        # since issue 9 (per-cycle charges, no affine force tables) every member runs alone:
-        # no lockstep group is formed (fpem/engine/batch.py)
-        assert "batch" not in got.info
+        # realization b members run the compiled sweeps, as alone (fpem/engine/batch.py);
+        # the member with a callable throttle runs the numpy sweeps
+        assert got.info["sweeps_compiled"] == (not callable(m.inputs.throttle))
     assert np.ptp([r.mean_speed() for r in batch]) > 5.0        # the members do differ
 
 
@@ -73,4 +73,4 @@ def test_other_realizations_run_alone(members):
     got = simulate_batch([mvem, m], 0.3)
     alone = simulate_engine(mvem.engine, m.inputs, 0.3, x0=m.x0)
     np.testing.assert_array_equal(got[0].speed, alone.speed)
-    assert "batch" not in got[0].info and "batch" not in got[1].info     # issue 9: alone
+    assert not got[0].info["sweeps_compiled"] and got[1].info["sweeps_compiled"]

@@ -14,7 +14,7 @@ import math
 import numpy as np
 import pytest
 
-from fpem.engine.inputs import EngineInputs, MisfirePattern, ThrottleProfile
+from fpem.engine.inputs import EngineInputs, LoadProfile, MisfirePattern, ThrottleProfile
 from fpem.engine.integrator import simulate_engine
 from fpem.engine.spark import SparkProfile
 from fpem.engine.steady import steady_state
@@ -45,6 +45,7 @@ CASES = {
     "misfire": dict(misfire=MisfirePattern.persistent_in(3)),
     "single misfire, constant load": dict(misfire=MisfirePattern.single(2, 3),
                                           load_torque=6.0),
+    "load profile": dict(load_torque=LoadProfile((0.0, 0.2, 0.25), (2.0, 2.0, 12.0))),
 }
 
 
