@@ -321,9 +321,6 @@ class GasForcing:
     def pressures(self, seg: dict, p_man) -> np.ndarray:
         """Cylinder pressures at the nodes, Pa, (m, N), of the last sweep's charges."""
         a, b = seg["ab"]
-        if seg.get("compiled"):
-            from fpem.engine.segment_sweep import pressures
-            return pressures(self, seg, a, b, p_man)
         if self.varying:
             cu, cg, db = seg["cd_parts"]
             c, d = cu + seg["x_b"] * cg, seg["x_b"] * db

@@ -186,17 +186,9 @@ class LoadProfile:
     torques: tuple[float, ...]
 
     def __post_init__(self):
-        t = np.asarray(self.times, dtype=float)
-        v = np.asarray(self.torques, dtype=float)
-        if t.ndim != 1 or t.shape != v.shape or t.size == 0:
-            raise ValueError("load_torque: a profile needs times and torques of the same, "
-                             f"non-zero length, got {t.shape} and {v.shape}")
-        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(v))):
-            raise ValueError("load_torque: profile times and torques must be finite")
-        if np.any(np.diff(t) < 0):
-            raise ValueError("load_torque: profile times must not decrease")
-        object.__setattr__(self, "times", tuple(float(x) for x in t))
-        object.__setattr__(self, "torques", tuple(float(x) for x in v))
+        t, v = checked_breakpoints("load_torque", self.times, self.torques, "torques")
+        object.__setattr__(self, "times", t)
+        object.__setattr__(self, "torques", v)
 
     def __call__(self, t, omega):
         """Load at time(s) ``t`` (broadcast with ``omega``, which it does not use), N m."""

@@ -141,7 +141,7 @@ def simulate_engine(engine: Engine | EngineParams, inputs: EngineInputs, t_end: 
         forcing = _MeanForcing(params, inputs, grid)
     run = _Run(params, inputs, grid, forcing, t_end, rtol, max_sweeps, min_speed)
     if isinstance(forcing, GasForcing):
-        run.compiled = segment_sweep.sweep_data(params, inputs, forcing)
+        run.compiled = segment_sweep.sweep_data(params, inputs, forcing, run.rel_step)
     n_seg, sweeps_total = _sweep_segments(run, x0, seg_n, progress, wall0)
     wall = _time.perf_counter() - wall0
     info = dict(step_deg=step_deg, segment_deg=segment_deg, rtol=rtol, segments=n_seg,
@@ -316,7 +316,9 @@ class _Run:
             fired = np.ones((idx.size, params.engine.n_cylinders), bool)
         rec["fired"].append(fired[keep])
         if params.realization == "b":
-            rec["pres"].append(self.forcing.pressures(seg, y_p)[keep])
+            pres = segment_sweep.pressures(self.forcing, seg, y_p) if seg.get("compiled") \
+                else self.forcing.pressures(seg, y_p)
+            rec["pres"].append(pres[keep])
         else:
             ti, tp = params.indicated_torques(self.inputs, y_p, fired, w, y_t)
             rec["ti"].append(ti[keep]); rec["tp"].append(tp[keep])

@@ -51,8 +51,9 @@ def _as_array(values) -> np.ndarray:
     return np.ascontiguousarray(np.asarray(values, dtype=float).reshape(-1))
 
 
-def sweep_data(params, inputs, forcing) -> SweepData | None:
-    """The kernel's arguments for this run, or None when the numpy sweeps must run."""
+def sweep_data(params, inputs, forcing, rel_step: float) -> SweepData | None:
+    """The kernel's arguments for this run, or None when the numpy sweeps must run
+    (``rel_step``: the relative step of ``P_man`` for the manifold equation's slope)."""
     if not tables.compiled_enabled() or params.realization != "b" \
             or getattr(forcing, "mode", None) != "conserved":
         return None
@@ -107,7 +108,7 @@ def sweep_data(params, inputs, forcing) -> SweepData | None:
         2.0 / g, (g + 1.0) / g, airpath.critical_pressure_ratio(g), intake.ambient_pressure,
         intake.idle_air_mass_flow, params.displacement,
         intake.gas_constant * intake.manifold_temperature * (4.0 * math.pi),
-        _rel_step(), airpath.FRICTION_SIGN_SPEED,
+        rel_step, airpath.FRICTION_SIGN_SPEED,
         float(airpath.pressure_ratio_function(airpath.critical_pressure_ratio(g), g))])
     pm = ch.model
     return SweepData(air=air, eta_v=_as_array(intake.volumetric_efficiency),
@@ -117,11 +118,6 @@ def sweep_data(params, inputs, forcing) -> SweepData | None:
                      wiebe=np.array([pm._wiebe_a, pm._wiebe_total, pm._wiebe_m + 1.0]),
                      fuel=np.array([params.fuel.air_fuel_ratio, params.fuel.film_fraction,
                                     params.fuel.film_time_constant], dtype=float))
-
-
-def _rel_step() -> float:
-    from fpem.engine.integrator import _Run
-    return _Run.rel_step
 
 
 _EMPTY_I = np.zeros(0, np.int64)
@@ -199,9 +195,10 @@ def fuel_film(data: SweepData, y_p, w, m0, h):
     return y_m, m_ao, m_fo
 
 
-def pressures(forcing, seg: dict, a, b, p_man) -> np.ndarray:
+def pressures(forcing, seg: dict, p_man) -> np.ndarray:
     """``GasForcing.pressures`` of a compiled segment, Pa, (m, N)."""
     from fpem.engine import sweep_kernel
+    a, b = seg["ab"]
     xn, yn = seg["xy"]
     if forcing.varying:
         cu, cg, db = seg["cd_parts"]

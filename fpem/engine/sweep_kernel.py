@@ -22,22 +22,13 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 
-__all__ = ["converge", "CACHED"]
+# numba.njit(cache=True, nogil=True, error_model="numpy"), in memory when no cache location
+# is writable (fpem.mechanism.kernels.CACHED then says so)
+from fpem.mechanism.kernels import _jit
 
-CACHED = True
-
-
-def _jit(fn):
-    """``numba.njit(cache=True)``, or without the disk cache when no location is writable."""
-    global CACHED
-    try:
-        return numba.njit(cache=True, nogil=True, error_model="numpy")(fn)
-    except RuntimeError:          # numba: "cannot cache function ...: no locator available"
-        CACHED = False
-        return numba.njit(cache=False, nogil=True, error_model="numpy")(fn)
+__all__ = ["converge", "fuel_film", "pressures"]
 
 
 @_jit

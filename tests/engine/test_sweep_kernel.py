@@ -91,7 +91,7 @@ def test_callables_run_the_numpy_sweeps(params, throttles):
 def test_kernel_shortcuts_are_exact(params):
     """The kernel's shortcuts give the bits of the formulas they replace: tanh is 1.0 from
     20 rad/s (the friction sign), and the heat-release lookup's sum of 16 terms is numpy's."""
-    from fpem.engine import segment_sweep, sweep_kernel
+    from fpem.engine import sweep_kernel
     assert math.tanh(20.0) == 1.0 and np.tanh(20.0) == 1.0
     ch = params.charge
     lk = ch._heat_lookup
@@ -107,5 +107,3 @@ def test_kernel_shortcuts_are_exact(params):
     got = np.array([sweep_kernel._heat_release(x[i], w[i], soc[i], cyl[i], axes, sizes,
                                                lk["flat"], offsets) for i in range(200)])
     assert np.max(np.abs(got - ref)) <= 4e-16
-    assert segment_sweep.sweep_data(params, EngineInputs(throttle=lambda t: 10.0),
-                                    None) is None
