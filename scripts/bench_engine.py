@@ -7,6 +7,7 @@ Measures, in one run on one core:
    b) of ``thesis_i4`` for 10 s of engine time at the throttle whose steady state runs at
    150 rad/s, with :func:`fpem.engine.integrator.simulate_engine` at its defaults; best of
    ``--repeat`` runs; the steady-state initial condition is computed once before timing;
+   and the same on the numpy sweeps (:func:`fpem.mechanism.tables.numpy_path`);
 2. the same with the joint reactions (rod tensions, pin forces) evaluated at every node;
 3. Pinocchio and MuJoCo driven by the same pressure-force law
    (:class:`fpem.engine.pressure_law.PressureForceLaw`, manifold pressure held at the steady value)
@@ -19,9 +20,9 @@ Measures, in one run on one core:
    issue 11: >= 20x);
 5. ``--batch K`` (default 256) variants of the engine (crank inertia, rod length and
    throttle drawn at random around the base) for ``--t-end`` s with
-   :func:`fpem.engine.batch.simulate_batch`: the aggregate real-time factor (engine seconds
-   per wall second; target of issue 11: >= 5000x on one core), and the same members one by
-   one with ``simulate_engine`` over a sample of them.
+   :func:`fpem.engine.batch.simulate_batch` (each member through ``simulate_engine`` in
+   turn): the aggregate real-time factor (engine seconds per wall second; target of issue
+   11: >= 5000x on one core), and the same members one by one over a sample of them.
 
 The last line of the output reads exactly ``real-time factor: <number>`` (item 1).
 """
@@ -108,6 +109,14 @@ def main(argv=None) -> int:
           f"{r.speed.max():.1f} rad/s; CPU time {CPU['fpem']:.3f} s "
           f"({args.t_end / CPU['fpem']:.0f}x real time on CPU time; machine load "
           f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
+    from fpem.mechanism.tables import numpy_path
+    with numpy_path():
+        w_np, _ = best_of(args.repeat, lambda: simulate_engine(params, inputs, args.t_end,
+                                                               x0=x0), key="numpy")
+    print(f"  the same on the numpy sweeps (FPEM_COMPILED=0): {w_np:.3f} s wall, CPU time "
+          f"{CPU['numpy']:.3f} s ({args.t_end / CPU['numpy']:.0f}x real time on CPU time); "
+          f"compiled sweeps (info sweeps_compiled={r.info['sweeps_compiled']}) "
+          f"{CPU['numpy'] / CPU['fpem']:.1f}x less CPU")
     wall_r, _ = best_of(args.repeat, lambda: simulate_engine(
         params, inputs, args.t_end, x0=x0).rod_tension)
     print(f"  with joint reactions at every node: {wall_r:.3f} s wall "

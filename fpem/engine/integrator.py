@@ -17,7 +17,10 @@ the tables are built; otherwise the model is evaluated directly at every sweep),
 forces at the grid nodes are the model's exact values.  The fuel film is linear in ``m_ff``
 and solved exactly on each converged segment (it does not feed back:
 :mod:`fpem.engine.params`).  Accuracy is shown against a tight ``solve_ivp`` run of
-:func:`fpem.engine.equations.rhs` in the tests and in docs/scenarios.md.
+:func:`fpem.engine.equations.rhs` in the tests and in docs/scenarios.md.  For realization b
+with the conserved charge each segment's sweeps run as one compiled kernel
+(:mod:`fpem.engine.segment_sweep`, :mod:`fpem.engine.sweep_kernel`): the same expressions in
+the same order, the same trajectories to rounding.
 """
 
 from __future__ import annotations
