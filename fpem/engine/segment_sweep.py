@@ -38,7 +38,7 @@ class SweepData:
     air: np.ndarray
     eta_v: np.ndarray
     fmep: np.ndarray
-    throttle: tuple
+    throttle: tuple                  # (kind, times, angles, positioner speeds, angles)
     load: tuple
     spark: tuple
     heat: tuple
@@ -112,7 +112,10 @@ def sweep_data(params, inputs, forcing, rel_step: float) -> SweepData | None:
         float(airpath.pressure_ratio_function(airpath.critical_pressure_ratio(g), g))])
     pm = ch.model
     return SweepData(air=air, eta_v=_as_array(intake.volumetric_efficiency),
-                     fmep=_as_array(fric.coefficients), throttle=throttle, load=load,
+                     fmep=_as_array(fric.coefficients),
+                     throttle=throttle + (_as_array(intake.positioner_speed_points),
+                                          _as_array(intake.positioner_throttle_deg)),
+                     load=load,
                      spark=spark, heat=heat,
                      rise_per_air=_as_array(forcing._rise_per_air),
                      wiebe=np.array([pm._wiebe_a, pm._wiebe_total, pm._wiebe_m + 1.0]),
@@ -157,7 +160,7 @@ def converge(run, data: SweepData, seg: dict, theta, inertia, start, guess):
         float(t0), float(p0), float(e0), y_t, y_p, y_e, np.ascontiguousarray(inertia, float),
         h, e_min, float(run.t_end), float(run.rtol), int(run.max_sweeps), data.air, data.eta_v,
         data.fmep,
-        th[0], th[1], th[2], ld[0], ld[1], ld[2],
+        th[0], th[1], th[2], th[3], th[4], ld[0], ld[1], ld[2],
         seg["g0"], seg["g1"], forcing.varying, wa, wb, wc, burn, burnt_after, u_cyc,
         data.wiebe, slot_base, slot_map,
         ev_q, ev_s, ev_b, float(forcing.port_mass0), float(forcing.last_event[1]),

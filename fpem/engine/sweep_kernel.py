@@ -189,7 +189,7 @@ def _events(ev_q, ev_s, ev_b, y_t, p, w, f, mass, last_m, h, spark_kind, spark_c
 
 @_jit
 def converge(t0, p0, e0, y_t, y_p, y_e, inertia, h, e_min, t_end, rtol, max_sweeps,
-             air, eta_v, fmep, thr_kind, thr_t, thr_a, load_kind, load_s, load_t,
+             air, eta_v, fmep, thr_kind, thr_t, thr_a, pos_s, pos_a, load_kind, load_s, load_t,
              g0, g1, varying, wa, wb, wc, burn, burnt_after, u_cyc, wiebe,
              slot_base, slot_map, ev_q, ev_s, ev_b, port_mass0, last_m,
              spark_kind, spark_const, spark_s, spark_l, spark_a,
@@ -223,8 +223,15 @@ def converge(t0, p0, e0, y_t, y_p, y_e, inertia, h, e_min, t_end, rtol, max_swee
     for sweep in range(max_sweeps):
         for i in range(m):
             w_out[i] = math.sqrt(2.0 * y_e[i] / inertia[i])
-            thr[i] = beta1_c if thr_kind == 0 else _throttle_area(_interp(y_t[i], thr_t, thr_a),
-                                                                  air)
+            if pos_s.size:
+                # the throttle positioner (fpem.engine.positioner.plate_angle): the plate
+                # angle is max(input, table over the speed)
+                ang = thr_a[0] if thr_kind == 0 else _interp(y_t[i], thr_t, thr_a)
+                thr[i] = _throttle_area(max(ang, _interp(w_out[i], pos_s, pos_a)), air)
+            elif thr_kind == 0:
+                thr[i] = beta1_c
+            else:
+                thr[i] = _throttle_area(_interp(y_t[i], thr_t, thr_a), air)
             r0[i] = _manifold_rate(thr[i], y_p[i], w_out[i], air, eta_v)
             inv_w[i] = 1.0 / w_out[i]
         if sweep < 2:

@@ -78,6 +78,24 @@ def test_throttle_step_and_idle(params, throttles):
     assert pr.min() < crit < pr.max()
 
 
+def test_overrun_under_the_throttle_positioner(params, throttles):
+    """Overrun from 250 rad/s at the idle throttle: the positioner holds the plate open
+    (fpem.engine.positioner) and the compiled sweeps carry it like the numpy ones."""
+    from fpem.engine.positioner import plate_angle
+    assert params.intake.positioner_speed_points        # the shipped engine has one
+    inputs = EngineInputs(throttle=throttles[75.0])
+    from fpem.engine.steady import throttle_for_speed
+    high = throttle_for_speed(params, EngineInputs(throttle=0.0), 250.0)
+    x0 = steady_state(params, EngineInputs(throttle=high)).state(0.0)
+    got = simulate_engine(params, inputs, 0.5, x0=x0)
+    assert got.info["sweeps_compiled"]
+    plate = plate_angle(throttles[75.0], got.speed, params.intake)
+    assert np.all(plate > throttles[75.0])             # the positioner held it on every node
+    with numpy_path():
+        ref = simulate_engine(params, inputs, 0.5, x0=x0)
+    _close(got, ref)
+
+
 def test_callables_run_the_numpy_sweeps(params, throttles):
     thr = throttles[150.0]
     inputs = EngineInputs(throttle=lambda t: thr + 0.0 * np.asarray(t))
