@@ -260,12 +260,14 @@ class ReferenceEngine(abc.ABC):
             Piston forces of the wrong shape, or a non-finite input.
         """
         n = self.engine.n_cylinders
-        forces = np.asarray(law.piston_forces(t, theta, omega), float)
+        forces = law.piston_forces(t, theta, omega)
+        if type(forces) is not np.ndarray or forces.dtype != np.float64:
+            forces = np.asarray(forces, float)
         torque = float(law.crank_torque(t, theta, omega))
         if forces.shape != (n,):
             raise ReferenceError(f"{self.name}: the force law returned piston forces of shape "
                                  f"{forces.shape}, expected ({n},)")
-        if not (math.isfinite(torque) and np.all(np.isfinite(forces))):
+        if not (math.isfinite(torque) and all(map(math.isfinite, forces.tolist()))):
             raise ReferenceError(f"{self.name}: the force law returned non-finite inputs at "
                                  f"t = {t!r}, theta = {theta!r}: crank torque {torque!r}, "
                                  f"piston forces {forces!r}")

@@ -5,6 +5,8 @@
 
 from __future__ import annotations
 
+import array
+import bisect
 import math
 import time as _time
 
@@ -87,6 +89,10 @@ class PressureForceLaw:
             # rows: value, h*slope at node i; value, h*slope at node i+1 -> (n, 4, N)
             tables.append(np.stack([f, self._h * d, nxt, self._h * dn], axis=1))
         self._fired_table, self._misfired_table = tables
+        # flat node-major copies, (n, N, 4) as plain doubles, for the one-state path
+        self._fired_flat, self._misfired_flat = (
+            array.array("d", t.transpose(0, 2, 1).ravel().tolist()) for t in tables)
+        self._n_cyl = self.engine.n_cylinders
         self._healthy = inputs.misfire.is_healthy
         # measured interpolation error, off the nodes
         probe = np.random.default_rng(0).uniform(0.0, FOUR_PI, 4000)
@@ -102,22 +108,46 @@ class PressureForceLaw:
         self._phi = [float(x) for x in firing_angles(self.engine)]
         self._misfire_events = set(inputs.misfire.events)
         self._misfire_persistent = set(inputs.misfire.persistent)
-        self._torque_poly = None
-        load_const = None
-        if inputs.load_torque is None and params.load.speed_points is None:
-            load_const = float(params.load.torque)
-        elif inputs.load_torque is not None and not callable(inputs.load_torque):
-            load_const = float(inputs.load_torque)
-        if load_const is not None:
-            scale = params.displacement / FOUR_PI
-            poly = [scale * c for c in params.friction.coefficients]
-            poly[0] += load_const
-            speeds = np.linspace(1.0, params.friction.max_speed, 50)
-            vec = -(airpath.friction_torque(speeds, params.friction, params.displacement)
-                    + load_const)
-            fast = -np.polyval(poly[::-1], speeds)
-            if np.max(np.abs(fast - vec)) <= 1e-12 * max(1.0, float(np.max(np.abs(vec)))):
-                self._torque_poly = tuple(poly[::-1])
+        self._scalar_torque = self._scalar_torque_terms(params, inputs)
+
+    @staticmethod
+    def _scalar_torque_terms(params: EngineParams, inputs: EngineInputs):
+        """The terms of :meth:`crank_torque`'s scalar path, or None when the load is a
+        callable of the inputs (then the vectorized function is called).
+
+        ``(scale, fmep, xp, fp)``: friction ``tanh(omega / omega_s) scale fmep(|omega|)``
+        with ``scale = V_d / (4 pi)`` and the fmep polynomial highest order first; the load
+        a table ``(xp, fp)`` in speed (constant beyond it; one point for a constant load).
+        Checked on construction against :meth:`EngineParams.crank_side_torque` over
+        +-1.2 x the friction speed range (1e-12 relative; None if they differ).
+        """
+        if inputs.load_torque is not None and callable(inputs.load_torque):
+            return None
+        if inputs.load_torque is not None:
+            xp, fp = (0.0,), (float(inputs.load_torque),)
+        elif params.load.speed_points is None:
+            xp, fp = (0.0,), (float(params.load.torque),)
+        else:
+            xp = tuple(float(x) for x in params.load.speed_points)
+            fp = tuple(float(x) for x in params.load.torque_points)
+        terms = (params.displacement / FOUR_PI,
+                 tuple(float(c) for c in params.friction.coefficients[::-1]), xp, fp)
+        top = 1.2 * params.friction.max_speed
+        w = np.concatenate([np.linspace(-top, top, 401), np.asarray(xp), [0.0, 1e-3, -1e-3]])
+        exact = params.crank_side_torque(inputs, 0.0, w)
+        fast = np.array([_torque_from_terms(terms, float(x)) for x in w])
+        if np.max(np.abs(fast - exact)) > 1e-12 * max(1.0, float(np.max(np.abs(exact)))):
+            return None
+        return terms
+
+    def _row_sums(self, flat, i: int, w0: float, w1: float, w2: float, w3: float) -> list:
+        """``sum_k w_k table[i, k, c]`` for each cylinder ``c`` from a flat node-major table."""
+        out = []
+        j = 4 * self._n_cyl * i
+        for _ in range(self._n_cyl):
+            out.append(w0 * flat[j] + w1 * flat[j + 1] + w2 * flat[j + 2] + w3 * flat[j + 3])
+            j += 4
+        return out
 
     def _fired_scalar(self, theta: float) -> list[bool]:
         out = []
@@ -143,17 +173,19 @@ class PressureForceLaw:
 
     def piston_forces(self, t, theta, omega):
         """Gas force on each piston, N, shape (N,) (or (..., N) for array ``theta``)."""
-        if np.ndim(theta) == 0:
+        if isinstance(theta, float) or np.ndim(theta) == 0:
+            # one state (every RK stage of a reference): the same Hermite sum as forces_at
+            # in plain floats (numpy's per-call overhead on 4 x N numbers dominates)
             x = (float(theta) % FOUR_PI) / self._h
             i = min(int(x), self._n - 1)
-            w = np.array(_hermite_weights(x - i))
-            val = w @ self._fired_table[i]
-            if self._healthy:
-                return val
-            fired = self._fired_scalar(float(theta))
-            if all(fired):
-                return val
-            return np.where(fired, val, w @ self._misfired_table[i])
+            w0, w1, w2, w3 = _hermite_weights(x - i)
+            val = self._row_sums(self._fired_flat, i, w0, w1, w2, w3)
+            if not self._healthy:
+                fired = self._fired_scalar(float(theta))
+                if not all(fired):
+                    mis = self._row_sums(self._misfired_flat, i, w0, w1, w2, w3)
+                    val = [v if f else m for v, m, f in zip(val, mis, fired)]
+            return np.array(val)
         return self.forces_at(theta)
 
     def cycle_table(self):
@@ -186,14 +218,30 @@ class PressureForceLaw:
 
     def crank_torque(self, t, theta, omega):
         """``-tau_fr(omega) - tau_L(t, omega)``, N m."""
-        if self._torque_poly is not None and np.ndim(omega) == 0:
-            w = abs(float(omega))
-            acc = 0.0
-            for c in self._torque_poly:
-                acc = acc * w + c
-            return -acc
+        if self._scalar_torque is not None and (isinstance(omega, float)
+                                                or np.ndim(omega) == 0):
+            return _torque_from_terms(self._scalar_torque, float(omega))
         val = self.params.crank_side_torque(self.inputs, t, omega)
         return float(val) if np.ndim(val) == 0 else val
+
+
+def _torque_from_terms(terms, w: float) -> float:
+    """``-tau_fr(w) - tau_L(w)`` at one speed from :meth:`PressureForceLaw._scalar_torque_terms`
+    (eq. 4.23b-c; the load interpolated like :func:`numpy.interp`)."""
+    scale, poly, xp, fp = terms
+    a = abs(w)
+    fmep = 0.0
+    for c in poly:
+        fmep = fmep * a + c
+    friction = math.tanh(w / airpath.FRICTION_SIGN_SPEED) * scale * fmep
+    if w <= xp[0]:
+        load = fp[0]
+    elif w >= xp[-1]:
+        load = fp[-1]
+    else:
+        j = bisect.bisect_right(xp, w) - 1
+        load = fp[j] + (w - xp[j]) * (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
+    return -friction - load
 
 
 def simulate_law(engine: Engine, law, theta0: float, omega0: float, t_end: float, *,

@@ -26,6 +26,28 @@ def test_pressure_force_law(params, throttles):
         float(params.crank_side_torque(inp, 0.0, 120.0)), rel=1e-12)
 
 
+@pytest.mark.parametrize("load", ["shipped table", "constant", "callable"])
+def test_one_state_paths_equal_the_vectorized_law(params, throttles, load):
+    """The plain-float paths the references call at every RK stage (a speed-table load,
+    a constant, healthy and misfiring forces) give the vectorized law's values; a callable
+    load takes the vectorized path."""
+    assert params.load.speed_points is not None      # the shipped load is a speed table
+    extra = {"shipped table": {}, "constant": {"load_torque": 7.5},
+             "callable": {"load_torque": lambda t, w: 0.01 * w + t}}[load]
+    for pattern in (MisfirePattern(), MisfirePattern.single(2, 1)):
+        inp = EngineInputs(throttle=throttles[150.0], misfire=pattern, **extra)
+        law = PressureForceLaw(params, inp, 3.0e4, 150.0)
+        assert (law._scalar_torque is None) == (load == "callable")
+        w = np.concatenate([np.linspace(-450.0, 450.0, 181), params.load.speed_points,
+                            [0.0, 1e-4]])
+        one = np.array([law.crank_torque(0.3, 0.0, float(x)) for x in w])
+        np.testing.assert_allclose(one, params.crank_side_torque(inp, 0.3, w), rtol=1e-13,
+                                   atol=1e-12)
+        th = np.random.default_rng(5).uniform(0, 12 * np.pi, 200)
+        one = np.array([law.piston_forces(0.0, float(x), 150.0) for x in th])
+        np.testing.assert_allclose(one, law.forces_at(th), rtol=1e-13, atol=1e-9)
+
+
 @pytest.mark.parametrize("name", ["flat_twin", "thesis_lumped"])
 def test_simulate_law_survives_a_misfire_at_idle_on_light_engines(name):
     """Regression: the 720 deg sweeps stopped converging after a misfire at idle on light
