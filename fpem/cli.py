@@ -48,11 +48,21 @@ def _cmd_validate(args) -> int:
         [resolve_engine(args.engine) if args.engine else default_engine_path()]
     if not paths:
         raise UsageError(f"no engine definitions in {engines_dir()}")
-    if args.quick and args.sensitivity:
+    if args.quick and args.sensitivity is not None:
         raise UsageError("--quick and --sensitivity exclude each other")
-    sizes = Sizes.quick() if args.quick else Sizes(sensitivity=True) if args.sensitivity \
-        else None
-    return validation.run_cli(paths, check_writable(args.out), sizes=sizes)
+    sizes = Sizes.quick() if args.quick else None
+    selected = None
+    if args.sensitivity == []:          # the flag alone: every engine of the run
+        sizes = Sizes(sensitivity=True)
+    elif args.sensitivity:
+        selected = [resolve_engine(name) for name in args.sensitivity]
+        validated = {p.resolve() for p in paths}
+        for name, path in zip(args.sensitivity, selected):
+            if path.resolve() not in validated:
+                raise UsageError(f"--sensitivity {name}: {path} is not validated in this run "
+                                 "(give it with --engine, or use --all)")
+    return validation.run_cli(paths, check_writable(args.out), sizes=sizes,
+                              sensitivity_for=selected)
 
 
 def _cmd_generate(args) -> int:
@@ -163,9 +173,11 @@ def _parser_validate(sub) -> None:
                    help="every shipped engine (fpem engines), one report folder each")
     v.add_argument("--out", metavar="DIR", default="reports/validation",
                    help="report folder, replaced whole at the end (default: reports/validation)")
-    v.add_argument("--sensitivity", action="store_true",
+    v.add_argument("--sensitivity", nargs="*", metavar="ENGINE",
                    help="also rerun the checks with the FPEM given known small errors and "
-                        "report which each check detects (docs/validation.md)")
+                        "report which each check detects (docs/validation.md); on every "
+                        "engine of the run, or only on the ENGINEs named (e.g. --all "
+                        "--sensitivity thesis_i4)")
     v.add_argument("--quick", action="store_true", help="a few-second smoke run (e.g. of an "
                    "installation): fewer states, 50 ms trajectories, no whole-engine checks "
                    "and no rendering; not the validation")

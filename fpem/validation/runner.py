@@ -35,6 +35,7 @@ tolerance reasons in :mod:`fpem.validation.references`.
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import os
 import shutil
@@ -300,18 +301,21 @@ def _checked_engines(paths: list[Path]) -> list[Engine]:
     return engines
 
 
-def _run_several(paths: list[Path], engines: list[Engine], tmp: Path, sizes: Sizes,
-                 jobs: int | None) -> tuple[list[dict], int]:
-    """Each engine into ``tmp/<stem>/`` (in ``jobs`` processes); the summary rows."""
+def _run_several(paths: list[Path], engines: list[Engine], tmp: Path,
+                 sizes_of: list[Sizes], jobs: int | None) -> tuple[list[dict], int]:
+    """Each engine into ``tmp/<stem>/`` (in ``jobs`` processes) with its own sizes; the
+    summary rows."""
     jobs = jobs or min(2, os.cpu_count() or 1)
     if jobs <= 1:
-        return [_worker(str(p), str(tmp / p.stem), sizes) for p in paths], jobs
+        return [_worker(str(p), str(tmp / p.stem), z) for p, z in zip(paths, sizes_of)], jobs
     import multiprocessing as mp
-    # heaviest first (whole-engine runs, then more cylinders) for a balanced pool
+    # heaviest first (the sensitivity self-test, whole-engine runs, then more cylinders)
+    # for a balanced pool
     order = sorted(range(len(paths)), key=lambda i: (
-        -bool(engines[i].sections.get("combustion")), -engines[i].n_cylinders))
+        -sizes_of[i].sensitivity, -bool(engines[i].sections.get("combustion")),
+        -engines[i].n_cylinders))
     with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as pool:
-        futs = {i: pool.submit(_worker, str(paths[i]), str(tmp / paths[i].stem), sizes)
+        futs = {i: pool.submit(_worker, str(paths[i]), str(tmp / paths[i].stem), sizes_of[i])
                 for i in order}
         try:
             return [futs[i].result() for i in range(len(paths))], jobs
@@ -322,7 +326,7 @@ def _run_several(paths: list[Path], engines: list[Engine], tmp: Path, sizes: Siz
 
 
 def run_validation(paths: list[Path], out_dir: Path, sizes: Sizes | None = None,
-                   jobs: int | None = None) -> int:
+                   jobs: int | None = None, sensitivity_for=None) -> int:
     """Validate the engines of ``paths`` and write the reports into ``out_dir``.
 
     With one path the four files go straight into ``out_dir``; with several, each engine
@@ -352,6 +356,16 @@ def run_validation(paths: list[Path], out_dir: Path, sizes: Sizes | None = None,
     sizes = sizes or Sizes()
     paths = [Path(p) for p in paths]
     engines = _checked_engines(paths)
+    sizes_of = [sizes] * len(paths)
+    if sensitivity_for is not None:
+        wanted = {Path(p).resolve() for p in sensitivity_for}
+        missing = wanted - {p.resolve() for p in paths}
+        if missing:
+            raise EngineDefinitionError(str(sorted(missing)[0]), "", "the sensitivity "
+                                        "self-test is asked for an engine not validated in "
+                                        "this run")
+        sizes_of = [dataclasses.replace(sizes, sensitivity=p.resolve() in wanted)
+                    for p in paths]
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():   # fail now, not after the run
         raise NotADirectoryError(f"{out_dir}: the report folder is a file")
@@ -359,9 +373,9 @@ def run_validation(paths: list[Path], out_dir: Path, sizes: Sizes | None = None,
     t0 = time.perf_counter()
     try:
         if len(paths) == 1:
-            passed = _validate_into(str(paths[0]), str(tmp), sizes).passed
+            passed = _validate_into(str(paths[0]), str(tmp), sizes_of[0]).passed
         else:
-            rows, jobs = _run_several(paths, engines, tmp, sizes, jobs)
+            rows, jobs = _run_several(paths, engines, tmp, sizes_of, jobs)
             wall = time.perf_counter() - t0
             report.write_summary(rows, tmp, wall_time_s=wall, jobs=jobs)
             passed = all(r["passed"] for r in rows)

@@ -3,11 +3,15 @@ rule, the table and the run's verdict."""
 
 from __future__ import annotations
 
+import dataclasses
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 import fpem
 from fpem.cli import main as cli_main
+from fpem.definition import EngineDefinitionError
 from fpem.validation import runner, sensitivity, state
 from fpem.validation.checks import CheckResult
 from metrics_schema import validate_metrics_file
@@ -98,14 +102,50 @@ def test_quick_sensitivity_run(tmp_path, capsys):
     assert "### Sensitivity self-test" in md and "| crank-acceleration | mujoco-soft |" in md
 
 
-def test_cli_flag(monkeypatch, tmp_path):
+def test_cli_flag(monkeypatch, tmp_path, capsys):
     seen = {}
 
-    def fake(paths, out, sizes=None, jobs=None):
-        seen["sizes"] = sizes
+    def fake(paths, out, sizes=None, jobs=None, sensitivity_for=None):
+        seen.update(paths=paths, sizes=sizes, only=sensitivity_for)
         return 0
     monkeypatch.setattr(runner, "run_cli", fake)
     assert cli_main(["validate", "--sensitivity", "--out", str(tmp_path / "o")]) == 0
-    assert seen["sizes"].sensitivity
+    assert seen["sizes"].sensitivity and seen["only"] is None
     assert cli_main(["validate", "--out", str(tmp_path / "o")]) == 0
-    assert seen["sizes"] is None
+    assert seen["sizes"] is None and seen["only"] is None
+    # --all with the self-test on one engine: every engine validated, the self-test on i4
+    assert cli_main(["validate", "--all", "--sensitivity", "thesis_i4",
+                     "--out", str(tmp_path / "o")]) == 0
+    assert len(seen["paths"]) > 1 and seen["sizes"] is None
+    assert [p.resolve() for p in seen["only"]] == [Path(I4).resolve()]
+    # an engine the run does not validate: a usage error naming it, nothing run
+    seen.clear()
+    assert cli_main(["validate", "--engine", "single_offset", "--sensitivity", "thesis_i4",
+                     "--out", str(tmp_path / "o")]) == 2
+    assert not seen and "--sensitivity thesis_i4" in capsys.readouterr().err
+
+
+def test_sensitivity_for_one_engine_of_several(tmp_path, monkeypatch):
+    """run_validation's ``sensitivity_for``: the self-test is switched on for the named
+    engine's run only (test_quick_sensitivity_run runs a real one); a path outside the run is
+    refused before anything is written."""
+    from fpem.validation import report
+    i4_copy = tmp_path / "i4_copy.toml"
+    i4_copy.write_bytes(I4.read_bytes())
+    other = ENGINES_DIR / "single_offset.toml"
+    out = tmp_path / "out"
+    with pytest.raises(EngineDefinitionError, match="not validated in this run"):
+        runner.run_cli([other], out, sizes=state.Sizes.quick(), sensitivity_for=[i4_copy])
+    assert not out.exists()
+    seen = {}
+
+    def worker(path, folder, sizes):
+        seen[Path(path).name] = sizes
+        return {"passed": True}
+    monkeypatch.setattr(runner, "_worker", worker)
+    monkeypatch.setattr(report, "write_summary", lambda *a, **k: None)
+    quick = state.Sizes.quick()
+    assert runner.run_cli([i4_copy, other], out, sizes=quick, jobs=1,
+                          sensitivity_for=[i4_copy]) == 0
+    assert seen["i4_copy.toml"] == dataclasses.replace(quick, sensitivity=True)
+    assert seen["single_offset.toml"] == quick
