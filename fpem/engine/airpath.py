@@ -40,6 +40,7 @@ import numpy as np
 from fpem.definition import Engine, EngineDefinitionError, Key, register_section
 from fpem.definition import float_key as _f
 from fpem.mechanism.closed_form import dead_centre_positions
+from fpem.engine.fuel_cutoff import CUTOFF_KEYS, FuelCutoff, validate_cutoff
 from fpem.engine.positioner import plate_angle, positioner_slope, validate_positioner
 
 __all__ = [
@@ -115,6 +116,7 @@ FUEL_KEYS: dict[str, Key] = {
     "film_time_constant": _f("s, tau_f, evaporation time constant of the film", 0.3,
                              positive=True),
     "air_fuel_ratio": _f("A/F target of the injection controller", 14.67, positive=True),
+    **CUTOFF_KEYS,                   # overrun fuel cut-off (fpem.engine.fuel_cutoff)
 }
 
 #: ``[friction]``: fmep polynomial (eq. 4.23a; Table 4.3 for the I4, Table 3.4 lumped).
@@ -197,7 +199,7 @@ def _validate_load(source, v):
 
 
 register_section("intake", INTAKE_KEYS, _validate_intake)
-register_section("fuel", FUEL_KEYS)
+register_section("fuel", FUEL_KEYS, validate_cutoff)
 register_section("friction", FRICTION_KEYS, _validate_friction)
 register_section("load", LOAD_KEYS, _validate_load)
 
@@ -290,16 +292,23 @@ class FuelParameters:
         ``tau_f``, s.
     air_fuel_ratio : float
         A/F target.
+    cutoff : FuelCutoff
+        The overrun fuel cut-off (:mod:`fpem.engine.fuel_cutoff`; disabled by default).
     """
 
     film_fraction: float
     film_time_constant: float
     air_fuel_ratio: float
+    cutoff: FuelCutoff = FuelCutoff()
 
     @classmethod
     def from_engine(cls, engine: Engine) -> "FuelParameters":
         """Read ``[fuel]`` (defaults when the section is missing)."""
-        return cls(**_section_or_defaults(engine, "fuel", FUEL_KEYS))
+        v = _section_or_defaults(engine, "fuel", FUEL_KEYS)
+        cutoff = FuelCutoff.from_section(v)
+        for k in CUTOFF_KEYS:
+            v.pop(k, None)
+        return cls(cutoff=cutoff, **v)
 
 
 @dataclass(frozen=True)

@@ -14,8 +14,9 @@ interpolation (values and slopes ``m_ao / omega`` at the grid nodes); the air a 
 is ``M(theta_ivc) - M(theta_ivc of the event before it)``, so that the port flow is shared
 out without loss (the induction intervals partition the crank angle).  The event also
 latches ``X = P_man(theta_ivc)``, the spark at ``(t, omega, P_man)`` of IVC and the
-heat-release efficiency; events before the segment keep the values of the sweep that
-converged.  With ``charge="quasi-steady"`` the charge is the one the current state traps at
+heat-release efficiency, and the overrun fuel cut-off decides there whether the cycle gets
+fuel (:mod:`fpem.engine.fuel_cutoff`: a cut cycle does not burn, its nodes take the misfire's
+pressure shape); events before the segment keep the values of the sweep that converged.  With ``charge="quasi-steady"`` the charge is the one the current state traps at
 steady state (the charge of :func:`fpem.engine.equations.rhs`).
 """
 
@@ -27,6 +28,7 @@ import numpy as np
 
 from fpem.engine import airpath
 from fpem.engine.crank_grid import CrankGrid, cumint
+from fpem.engine.fuel_cutoff import decide
 from fpem.engine.inputs import EngineInputs, cycle_coordinate, cycle_index
 from fpem.engine.params import EngineParams
 from fpem.mechanism.phasing import FOUR_PI, firing_angles
@@ -100,6 +102,10 @@ class GasForcing:
         self.phi = firing_angles(eng)
         self.phi_list = self.phi.tolist()
         self.ivc = math.radians(pm.parameters.ivc_deg)
+        # the overrun fuel cut-off (conserved charge only: it is decided at the IVC events)
+        self.cutoff = params.fuel.cutoff
+        self.dfco = self.cutoff.enabled and charge == "conserved"
+        self.last_cut = False       # the controller's state after the last latched event
         # state of the conserved charge: events passed (latched), port mass at the last one
         self.latched = {}           # (cylinder, cycle) -> (X, Y, soc, air, theta, t, x_r, eta)
         self._rows_cache = {}       # (first row, rows) -> table rows of healthy segments
@@ -147,9 +153,22 @@ class GasForcing:
         eta = np.asarray(ch.heat_release_efficiency(p0, w0, soc[:, None]))[rows, cyl]
         air = np.array(airs)
         y = np.asarray(ch.pressure_rise(air[:, None], self.lam, eta[:, None]))[rows, cyl]
+        cuts = self._decide(self.inputs.throttle_deg(t_e), w0 * ones, False)
+        y = np.where(cuts, 0.0, y)
         for i, (th, b, k) in enumerate(events):
             self.latched[(b, k)] = (p0, float(y[i]), float(soc[i]), airs[i], th,
-                                    float(t_e[i]), None, float(eta[i]))
+                                    float(t_e[i]), None, float(eta[i]), bool(cuts[i]))
+        self.last_cut = bool(cuts[-1])
+
+    def _decide(self, throttle_deg, omega, cut_before: bool) -> np.ndarray:
+        """The cut-off decisions of consecutive events (bool, one per event)."""
+        out = np.zeros(np.size(omega), bool)
+        if self.dfco:
+            cut = cut_before
+            for e, (a, w) in enumerate(zip(np.asarray(throttle_deg).tolist(),
+                                           np.asarray(omega).tolist())):
+                out[e] = cut = decide(cut, a, w, self.cutoff)
+        return out
 
     # ----------------------------------------------------------------- segments
 
@@ -185,12 +204,17 @@ class GasForcing:
         if fired is None:
             seg["g0"], seg["g1"] = self.g0_cycle[j], self.g1_cycle[j]
             seg["ab"] = (fa[j], fb[j])
+            mc = self.tables[False][2][j]
         else:
             ma, mb, mc, md = self.tables[False]
             a, b = np.where(fired, fa[j], ma[j]), np.where(fired, fb[j], mb[j])
             seg["ab"] = (a, b)
             seg["g0"] = (wr * (a - self.p_ck)).sum(1)
             seg["g1"] = (wr * b).sum(1)
+            mc = self.tables[False][2][j]
+        if self.dfco:
+            # a cut cycle: the misfire's C (no burn), no D
+            seg["cm"], seg["wm"] = mc, wr * mc
         if self.varying:
             seg["burn_window"] = self.burn_window[j]
             seg["burn_nodes"] = np.nonzero(seg["burn_window"])
@@ -235,7 +259,7 @@ class GasForcing:
         # segment's events (filled at every sweep) and one empty slot for cycles whose IVC
         # lies after the segment (only their open part, which needs no charge, is here)
         slot_of = {(b, k): i for i, (_, b, k) in enumerate(ev)}
-        base = [(0.0, 0.0, 0.0)] * len(ev)
+        base = [(0.0, 0.0, 0.0, 0.0)] * len(ev)
         for b in range(self.n):
             for k in range(k_lo[b], k_hi[b] + 1):
                 key = (b, k)
@@ -244,9 +268,9 @@ class GasForcing:
                     if lat is None:
                         continue
                     slot_of[key] = len(base)
-                    base.append(tuple(lat[:3]))
+                    base.append(tuple(lat[:3]) + (float(lat[8]),))
         empty = len(base)
-        base.append((0.0, 0.0, 0.0))
+        base.append((0.0, 0.0, 0.0, 0.0))
         # one lookup table over (cylinder, cycle - first cycle of the segment)
         k0 = min(k_lo)
         width = max(k_hi) - k0 + 1
@@ -281,16 +305,28 @@ class GasForcing:
         soc = -np.radians(self.sched.events(t_e, w_e, p_e, b))
         eta = ch.heat_release_efficiency(p_e, w_e, soc, cylinder=b)
         y = air * self._rise_per_air[b] * eta
-        return dict(air=air, x=p_e, y=y, soc=soc, t=t_e, w=w_e, m=m_e, eta=eta)
+        cut = self._decide(self.inputs.throttle_deg(t_e), w_e, self.last_cut)
+        if self.dfco:
+            y = np.where(cut, 0.0, y)
+        return dict(air=air, x=p_e, y=y, soc=soc, t=t_e, w=w_e, m=m_e, eta=eta, cut=cut)
 
     def _node_values(self, seg, evs):
-        """X, Y, soc at the nodes (m, N) from the latched and the segment's events."""
+        """X, Y, soc at the nodes (m, N) from the latched and the segment's events; the
+        cut-off's node mask in ``seg["cutn"]`` (None: no node of a cut cycle)."""
         base, slot_map = seg["slots"]
         if evs is not None:
             base = base.copy()
             n_ev = evs["x"].size
             base[0, :n_ev], base[1, :n_ev], base[2, :n_ev] = evs["x"], evs["y"], evs["soc"]
+            base[3, :n_ev] = evs["cut"]
+        seg["cutn"] = self.node_cuts(base, slot_map)
         return base[0][slot_map], base[1][slot_map], base[2][slot_map]
+
+    def node_cuts(self, base, slot_map):
+        """The nodes (m, N) that belong to cut cycles, or None when none does."""
+        if not self.dfco or not base[3].any():
+            return None
+        return base[3][slot_map] != 0.0
 
     def gas_term(self, seg: dict, p_man, omega, t) -> np.ndarray:
         """``dE/dtheta`` from the gas side at the nodes, N m (stores the sweep's charges)."""
@@ -316,6 +352,8 @@ class GasForcing:
             gas = w_cu * xn + x_b * (w_cg * xn + w_d * yn)
         else:
             gas = seg["gc"] * xn + seg["gd"] * yn
+        if seg.get("cutn") is not None:
+            gas = np.where(seg["cutn"], seg["wm"] * xn, gas)
         return seg["g0"] + seg["g1"] * p_man + gas.sum(1)
 
     def pressures(self, seg: dict, p_man) -> np.ndarray:
@@ -326,6 +364,8 @@ class GasForcing:
             c, d = cu + seg["x_b"] * cg, seg["x_b"] * db
         else:
             c, d = seg["cd"]
+        if seg.get("cutn") is not None:
+            c = np.where(seg["cutn"], seg["cm"], c)
         xn, yn = seg["xy"]
         return a + b * p_man[:, None] + c * xn + d * yn
 
@@ -335,23 +375,37 @@ class GasForcing:
         if self.mode != "conserved":
             return
         evs = seg.get("last")
+        seg["inject"] = None
         if evs is not None:
             x, y, soc, air, t, eta = (evs[k].tolist() for k in ("x", "y", "soc", "air", "t",
                                                                  "eta"))
+            cut = np.asarray(evs["cut"], bool)
             for i, (th_e, b, k) in enumerate(seg["events"]):
-                self.latched[(b, k)] = (x[i], y[i], soc[i], air[i], th_e, t[i], None, eta[i])
+                self.latched[(b, k)] = (x[i], y[i], soc[i], air[i], th_e, t[i], None, eta[i],
+                                        bool(cut[i]))
             self.last_event = (seg["events"][-1][0], float(evs["m"][-1]))
+            if self.last_cut or cut.any():
+                # the injector follows the controller's state: from each event to the next
+                state = np.concatenate([[self.last_cut], cut])
+                pos = seg["ev_q"] + seg["ev_s"]
+                k = np.searchsorted(pos, np.arange(seg["theta"].size), side="right")
+                seg["inject"] = ~state[k]
+            self.last_cut = bool(cut[-1])
+        elif self.last_cut:
+            seg["inject"] = np.zeros(seg["theta"].size, bool)
         self.port_mass0 = float(seg["port"][1][-1])
 
     def cycle_table(self):
         """The latched cycles as arrays sorted by IVC angle: dict of ``cylinder`` (1-based),
         ``cycle``, ``ivc_angle`` (rad), ``ivc_time`` (s), ``trapped_air`` (kg),
         ``ivc_pressure`` (Pa), ``pressure_rise`` (Pa), ``spark_advance_deg``,
-        ``heat_release_efficiency``."""
+        ``heat_release_efficiency``, ``fuel_cut`` (bool: the overrun fuel cut-off left the
+        cycle without fuel)."""
         rows = sorted(((v[4], b, k, v) for (b, k), v in self.latched.items()))
         col = lambda i: np.array([r[3][i] for r in rows], dtype=float)
         return dict(cylinder=np.array([r[1] + 1 for r in rows], dtype=int),
                     cycle=np.array([r[2] for r in rows], dtype=int), ivc_angle=col(4),
                     ivc_time=col(5), trapped_air=col(3), ivc_pressure=col(0),
                     pressure_rise=col(1), spark_advance_deg=-np.degrees(col(2)),
-                    heat_release_efficiency=col(7))
+                    heat_release_efficiency=col(7),
+                    fuel_cut=np.array([bool(r[3][8]) for r in rows], dtype=bool))

@@ -293,14 +293,18 @@ class _Run:
                            f"sweeps (last relative change {err:.2e}); try a smaller "
                            "segment_deg")
 
-    def fuel_film(self, y_p, w, m0):
+    def fuel_film(self, y_p, w, m0, inject=None):
         """Fuel film on the converged states (linear in ``m_ff``, solved exactly; it does not
-        feed back: :mod:`fpem.engine.params`): ``(m_ff, m_ao, m_fo)`` at the nodes."""
+        feed back: :mod:`fpem.engine.params`): ``(m_ff, m_ao, m_fo)`` at the nodes.
+        ``inject``: the nodes where the injector is on (None: all; the overrun fuel
+        cut-off turns it off, :mod:`fpem.engine.fuel_cutoff`)."""
         params, h = self.params, self.grid.h
         if self.compiled is not None:
-            return segment_sweep.fuel_film(self.compiled, y_p, w, m0, h)
+            return segment_sweep.fuel_film(self.compiled, y_p, w, m0, h, inject)
         m_ao = airpath.port_mass_flow(y_p, w, params.intake, params.displacement)
         m_fi = airpath.injected_fuel_for_air(m_ao, params.fuel)
+        if inject is not None:
+            m_fi = np.where(inject, m_fi, 0.0)
         dm0 = airpath.fuel_film_rate(0.0, m_fi, params.fuel)
         dm1 = airpath.fuel_film_rate(1.0, m_fi, params.fuel)
         inv_w = 1.0 / w
@@ -317,6 +321,8 @@ class _Run:
         fired = seg["fired"]
         if fired is None:
             fired = np.ones((idx.size, params.engine.n_cylinders), bool)
+        if seg.get("cutn") is not None:
+            fired = fired & ~seg["cutn"]          # cycles the overrun fuel cut-off left unfuelled
         rec["fired"].append(fired[keep])
         if params.realization == "b":
             pres = segment_sweep.pressures(self.forcing, seg, y_p) if seg.get("compiled") \
@@ -341,43 +347,66 @@ def _sweep_segments(run: _Run, x0: np.ndarray, seg_n: int, progress: bool,
     prev_delta = prev_prev = None
     sweeps_total, n_seg = 0, 0
     last_report = wall0
-    idx_local = np.arange(seg_n + 1)
     while True:
-        idx = i0 + idx_local
-        theta = grid.theta(idx)
-        seg = run.forcing.segment(idx, theta)
-        inertia = run.inertia(seg["j"])
-        start = (t0, p0, e0)
-        guess = run.first_guess(theta, inertia, start, prev_delta, prev_prev)
-        try:
-            y_t, y_p, y_e, w, tau, sweeps = run.solve(seg, theta, inertia, start, guess)
-        except (EngineStallError, RuntimeError):
-            if prev_delta is None:
-                raise
-            # the extrapolated guess can lie far off after a sharp speed reversal and lead the
-            # sweeps astray; a true stall or failure shows again from the constant-speed guess
-            guess = run.first_guess(theta, inertia, start, None, None)
-            y_t, y_p, y_e, w, tau, sweeps = run.solve(seg, theta, inertia, start, guess)
+        n, seg, out, sweeps = _solve_segment(run, i0, seg_n, (t0, p0, e0), prev_delta,
+                                             prev_prev)
+        y_t, y_p, y_e, w, tau = out
         run.forcing.commit(seg)
         sweeps_total += sweeps
         n_seg += 1
-        y_m, m_ao, m_fo = run.fuel_film(y_p, w, m0)
-        keep = slice(0, seg_n)
+        y_m, m_ao, m_fo = run.fuel_film(y_p, w, m0, seg.get("inject"))
+        keep = slice(0, n)
         done = y_t[-1] >= t_end
         if done:
             last = int(np.searchsorted(y_t, t_end, side="right"))
             keep = slice(0, max(last, 1))
-        run.record(seg, idx, keep, y_t, y_p, w, y_m, tau, m_ao, m_fo)
+        run.record(seg, seg["idx"], keep, y_t, y_p, w, y_m, tau, m_ao, m_fo)
         if done:
             return n_seg, sweeps_total
-        prev_prev = prev_delta
-        prev_delta = (y_t - y_t[0], y_p - y_p[0], y_e - y_e[0])
+        if n == seg_n:
+            prev_prev = prev_delta
+            prev_delta = (y_t - y_t[0], y_p - y_p[0], y_e - y_e[0])
+        else:
+            prev_delta = prev_prev = None     # a shortened segment: no increments to reuse
         t0, p0, e0, m0 = y_t[-1], y_p[-1], y_e[-1], y_m[-1]
-        i0 += seg_n
+        i0 += n
         if progress and _time.perf_counter() - last_report > 2.0:
             last_report = _time.perf_counter()
             print(f"  simulate_engine[{run.params.realization}]: t = {t0:.2f} / {t_end:g} s, "
                   f"omega = {w[-1]:.1f} rad/s", file=sys.stderr, flush=True)
+
+
+def _solve_segment(run: _Run, i0: int, n: int, start, prev_delta, prev_prev):
+    """Converge the segment of ``n`` steps from node ``i0``: ``(n, seg, (t, P_man, E,
+    omega, tau), sweeps)``.
+
+    The extrapolated guess can lie far off after a sharp speed reversal and lead the sweeps
+    astray; a true stall or failure shows again from the constant-speed guess.  When that
+    fails too, the segment is tried in halves down to one cycle (a long segment on overrun
+    can see the sweeps' early speeds cut the fuel of every cycle, :mod:`fpem.engine.
+    fuel_cutoff`, and stall before the later sweeps resume it); a true stall shows there
+    again.
+    """
+    grid = run.grid
+    min_n = max(int(round(720.0 / math.degrees(grid.h))), 4)
+    while True:
+        idx = i0 + np.arange(n + 1)
+        theta = grid.theta(idx)
+        seg = run.forcing.segment(idx, theta)
+        seg["idx"] = idx
+        inertia = run.inertia(seg["j"])
+        guesses = [(prev_delta, prev_prev)] if prev_delta is not None else []
+        guesses.append((None, None))
+        for k, (d1, d2) in enumerate(guesses):
+            guess = run.first_guess(theta, inertia, start, d1, d2)
+            try:
+                *out, sweeps = run.solve(seg, theta, inertia, start, guess)
+                return n, seg, out, sweeps
+            except (EngineStallError, RuntimeError):
+                if k == len(guesses) - 1 and n // 2 < min_n:
+                    raise
+        n //= 2
+        prev_delta = prev_prev = None
 
 
 def _assemble_result(run: _Run, info: dict) -> EngineResult:

@@ -147,6 +147,14 @@ def operating_point(params: EngineParams, speed: float, *, load_torque: float | 
         thr = throttle_for_speed(params, inputs, speed)
     except ValueError as exc:
         raise NoOperatingPoint(f"no steady state at {speed:g} rad/s: {exc}") from None
+    cut = params.fuel.cutoff
+    if cut.enabled and thr <= cut.cutoff_throttle_deg and speed > cut.cutoff_speed:
+        # fpem.engine.fuel_cutoff: a closed throttle above the cut-off speed gets no fuel
+        raise NoOperatingPoint(
+            f"no steady state at {speed:g} rad/s: its throttle, {thr:.2f} deg, is closed for "
+            f"the overrun fuel cut-off (fuel.cutoff_throttle_deg = "
+            f"{cut.cutoff_throttle_deg:g} deg) above fuel.cutoff_speed = "
+            f"{cut.cutoff_speed:g} rad/s, so the engine gets no fuel there")
     inputs = EngineInputs(throttle=thr, spark_advance_deg=spark_advance_deg,
                           load_torque=load_torque)
     ss = steady_state(params, inputs, thr)

@@ -49,7 +49,8 @@ class EngineResult:
     piston_force : ndarray, shape (n, N) or None
         N, > 0 toward the crank (b: gas forces; a: zeros; MVEM: None).
     fired : ndarray of bool, shape (n, N)
-        Burn state of each cylinder's current cycle.
+        Burn state of each cylinder's current cycle (False in a misfire and in a cycle the
+        overrun fuel cut-off left without fuel).
     firing_angles : ndarray, shape (N,)
         ``phi_b``, rad: cylinder b fires at ``phi_b + 4 pi k``.
     cycle_imep : ndarray, shape (K, N) or None
@@ -66,7 +67,8 @@ class EngineResult:
         closed, by IVC angle (:meth:`fpem.engine.cycle_forcing.GasForcing.cycle_table`):
         ``cylinder``, ``cycle``, ``ivc_angle``, ``ivc_time``, ``trapped_air`` (kg),
         ``ivc_pressure``, ``pressure_rise`` (Pa), ``spark_advance_deg``,
-        ``heat_release_efficiency``.
+        ``heat_release_efficiency``, ``fuel_cut`` (bool: the overrun fuel cut-off,
+        :mod:`fpem.engine.fuel_cutoff`, gave the cycle no fuel).
 
     Properties computed on first access (vectorized over all nodes): ``piston_position``
     (n, N) m; ``reactions`` (:class:`fpem.JointReactions`); ``rod_tension`` (n, N) N, the

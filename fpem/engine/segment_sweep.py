@@ -45,6 +45,7 @@ class SweepData:
     rise_per_air: np.ndarray
     wiebe: np.ndarray
     fuel: np.ndarray
+    cutoff: np.ndarray               # fpem.engine.fuel_cutoff.FuelCutoff.as_array()
 
 
 def _as_array(values) -> np.ndarray:
@@ -120,13 +121,15 @@ def sweep_data(params, inputs, forcing, rel_step: float) -> SweepData | None:
                      rise_per_air=_as_array(forcing._rise_per_air),
                      wiebe=np.array([pm._wiebe_a, pm._wiebe_total, pm._wiebe_m + 1.0]),
                      fuel=np.array([params.fuel.air_fuel_ratio, params.fuel.film_fraction,
-                                    params.fuel.film_time_constant], dtype=float))
+                                    params.fuel.film_time_constant], dtype=float),
+                     cutoff=params.fuel.cutoff.as_array())
 
 
 _EMPTY_I = np.zeros(0, np.int64)
 _EMPTY_F = np.zeros(0)
 _EMPTY_2 = np.zeros((1, 1))
 _EMPTY_B = np.zeros((1, 1), bool)
+_EMPTY_BOOL = np.zeros(1, bool)
 
 
 def converge(run, data: SweepData, seg: dict, theta, inertia, start, guess):
@@ -145,6 +148,7 @@ def converge(run, data: SweepData, seg: dict, theta, inertia, start, guess):
         wa, wb = seg["gc"], seg["gd"]
         wc = burnt_after = u_cyc = _EMPTY_2
         burn = _EMPTY_B
+    wm = seg["wm"] if forcing.dfco else _EMPTY_2
     slot_base, slot_map = seg["slots"]
     if seg["events"]:
         ev_q, ev_s, ev_b = seg["ev_q"], seg["ev_s"], seg["ev_b"]
@@ -153,7 +157,7 @@ def converge(run, data: SweepData, seg: dict, theta, inertia, start, guess):
     e_min = 0.5 * inertia * run.min_speed ** 2
     w, tau, f, mass = (np.empty(m) for _ in range(4))
     xn, yn, x_b = (np.empty((m, n)) for _ in range(3))
-    ev_out = np.empty((8, ev_q.size))
+    ev_out = np.empty((9, ev_q.size))
     info = np.zeros(2)
     th, ld, sp, ht = data.throttle, data.load, data.spark, data.heat
     status, sweeps = sweep_kernel.converge(
@@ -165,7 +169,8 @@ def converge(run, data: SweepData, seg: dict, theta, inertia, start, guess):
         data.wiebe, slot_base, slot_map,
         ev_q, ev_s, ev_b, float(forcing.port_mass0), float(forcing.last_event[1]),
         sp[0], sp[1], sp[2], sp[3], sp[4], ht[0], ht[1], ht[2], ht[3], ht[4],
-        data.rise_per_air, w, tau, f, mass, xn, yn, x_b, ev_out, info)
+        data.rise_per_air, data.cutoff, float(forcing.last_cut), wm,
+        w, tau, f, mass, xn, yn, x_b, ev_out, info)
     if status == 2:
         k = int(info[1])
         raise EngineStallError(f"the engine stalled: speed below {run.min_speed} rad/s at "
@@ -180,7 +185,12 @@ def converge(run, data: SweepData, seg: dict, theta, inertia, start, guess):
                            "segment_deg")
     seg["port"] = (f, mass)
     seg["last"] = dict(air=ev_out[0], x=ev_out[1], y=ev_out[2], soc=ev_out[3], t=ev_out[4],
-                       w=ev_out[5], m=ev_out[6], eta=ev_out[7]) if ev_q.size else None
+                       w=ev_out[5], m=ev_out[6], eta=ev_out[7],
+                       cut=ev_out[8] != 0.0) if ev_q.size else None
+    if forcing.dfco:
+        base = slot_base.copy()
+        base[3, :ev_q.size] = ev_out[8]
+        seg["cutn"] = forcing.node_cuts(base, slot_map)
     seg["xy"] = (xn, yn)
     seg["compiled"] = True
     if forcing.varying:
@@ -188,13 +198,14 @@ def converge(run, data: SweepData, seg: dict, theta, inertia, start, guess):
     return y_t, y_p, y_e, w, tau, int(sweeps)
 
 
-def fuel_film(data: SweepData, y_p, w, m0, h):
+def fuel_film(data: SweepData, y_p, w, m0, h, inject=None):
     """:meth:`fpem.engine.integrator._Run.fuel_film` compiled: ``(m_ff, m_ao, m_fo)``."""
     from fpem.engine import sweep_kernel
     m = y_p.size
     y_m, m_ao, m_fo = np.empty(m), np.empty(m), np.empty(m)
-    sweep_kernel.fuel_film(y_p, w, float(m0), h, data.air, data.eta_v, data.fuel, y_m, m_ao,
-                           m_fo)
+    sweep_kernel.fuel_film(y_p, w, float(m0), h, data.air, data.eta_v, data.fuel,
+                           inject is not None, _EMPTY_BOOL if inject is None else inject,
+                           y_m, m_ao, m_fo)
     return y_m, m_ao, m_fo
 
 
@@ -209,6 +220,9 @@ def pressures(forcing, seg: dict, p_man) -> np.ndarray:
     else:
         (cu, db), cg, x_b = seg["cd"], _EMPTY_2, _EMPTY_2
     out = np.empty(xn.shape)
+    cutn = seg.get("cutn")
+    cut_on = cutn is not None
     sweep_kernel.pressures(a, b, cu, cg, db, x_b, xn, yn, np.ascontiguousarray(p_man, float),
-                           forcing.varying, out)
+                           forcing.varying, cut_on, cutn if cut_on else _EMPTY_B,
+                           seg["cm"] if cut_on else _EMPTY_2, out)
     return out

@@ -158,9 +158,12 @@ def _heat_release(x, w, soc, cyl, axes, sizes, flat, offsets):
 @_jit
 def _events(ev_q, ev_s, ev_b, y_t, p, w, f, mass, last_m, h, spark_kind, spark_const,
             spark_s, spark_l, spark_a, heat_on, axes, sizes, flat, offsets, rise_per_air,
-            out):
-    """``GasForcing._event_values``: rows of ``out`` air, X, Y, soc, t, omega, M, eta."""
+            cutoff, last_cut, thr_kind, thr_t, thr_a, out):
+    """``GasForcing._event_values``: rows of ``out`` air, X, Y, soc, t, omega, M, eta, cut
+    (the overrun fuel cut-off of :mod:`fpem.engine.fuel_cutoff`, ``cutoff``: its
+    ``as_array()``)."""
     prev = last_m
+    cut = last_cut != 0.0
     for e in range(ev_q.size):
         q, s, b = ev_q[e], ev_s[e], ev_b[e]
         u2 = s * s
@@ -183,8 +186,23 @@ def _events(ev_q, ev_s, ev_b, y_t, p, w, f, mass, last_m, h, spark_kind, spark_c
             adv = _interp(t_e, spark_s, spark_l)
         soc = -(adv * (math.pi / 180.0))
         eta = _heat_release(p_e, w_e, soc, b, axes, sizes, flat, offsets) if heat_on else 1.0
-        out[0, e], out[1, e], out[2, e], out[3, e] = air, p_e, air * rise_per_air[b] * eta, soc
+        y = air * rise_per_air[b] * eta
+        if cutoff[0] != 0.0:
+            # fuel_cutoff.decide on the input throttle (not the positioner's plate)
+            ang = thr_a[0] if thr_kind == 0 else _interp(t_e, thr_t, thr_a)
+            if not ang <= cutoff[3]:
+                cut = False
+            elif w_e > cutoff[1]:
+                cut = True
+            else:
+                cut = cut and w_e >= cutoff[2]
+            if cut:
+                y = 0.0
+        else:
+            cut = False
+        out[0, e], out[1, e], out[2, e], out[3, e] = air, p_e, y, soc
         out[4, e], out[5, e], out[6, e], out[7, e] = t_e, w_e, m_e, eta
+        out[8, e] = 1.0 if cut else 0.0
 
 
 @_jit
@@ -193,7 +211,7 @@ def converge(t0, p0, e0, y_t, y_p, y_e, inertia, h, e_min, t_end, rtol, max_swee
              g0, g1, varying, wa, wb, wc, burn, burnt_after, u_cyc, wiebe,
              slot_base, slot_map, ev_q, ev_s, ev_b, port_mass0, last_m,
              spark_kind, spark_const, spark_s, spark_l, spark_a,
-             heat_on, axes, sizes, flat, offsets, rise_per_air,
+             heat_on, axes, sizes, flat, offsets, rise_per_air, cutoff, last_cut, wm,
              w_out, tau, f, mass, xn, yn, x_b, ev_out, info):
     """The sweeps of one segment; ``y_t, y_p, y_e`` (guess in, result out) and the output
     arrays are written in place.  ``info[0]``: the last relative change, ``info[1]``: the
@@ -201,7 +219,8 @@ def converge(t0, p0, e0, y_t, y_p, y_e, inertia, h, e_min, t_end, rtol, max_swee
 
     ``varying``: ``wa, wb, wc`` are the work ratios of ``C_unburnt, C_gain, D_burnt`` and the
     burnt fraction is computed in the ``burn`` window (else ``burnt_after``); otherwise
-    ``wa, wb`` multiply X and Y directly.
+    ``wa, wb`` multiply X and Y directly.  A node of a cycle the fuel cut-off left without
+    fuel (slot row 3) takes ``wm`` X, the misfire's shape.
     """
     m = y_t.size
     n_cyl = slot_map.shape[1]
@@ -273,9 +292,10 @@ def converge(t0, p0, e0, y_t, y_p, y_e, inertia, h, e_min, t_end, rtol, max_swee
         if n_ev:
             _events(ev_q, ev_s, ev_b, y_t, p_new, w_out, f, mass, last_m, h, spark_kind,
                     spark_const, spark_s, spark_l, spark_a, heat_on, axes, sizes, flat,
-                    offsets, rise_per_air, ev_out)
+                    offsets, rise_per_air, cutoff, last_cut, thr_kind, thr_t, thr_a, ev_out)
             for e in range(n_ev):
                 base[0, e], base[1, e], base[2, e] = ev_out[1, e], ev_out[2, e], ev_out[3, e]
+                base[3, e] = ev_out[8, e]
         for i in range(m):
             gsum = 0.0
             for c in range(n_cyl):
@@ -292,6 +312,8 @@ def converge(t0, p0, e0, y_t, y_p, y_e, inertia, h, e_min, t_end, rtol, max_swee
                     term = wa[i, c] * x + xb * (wb[i, c] * x + wc[i, c] * y)
                 else:
                     term = wa[i, c] * x + wb[i, c] * y
+                if base[3, sl] != 0.0:
+                    term = wm[i, c] * x
                 gsum = term if c == 0 else gsum + term
             work[i] = g0[i] + g1[i] * p_new[i] + gsum + tau[i]
         _cumint(work, h, cum)
@@ -331,9 +353,10 @@ def converge(t0, p0, e0, y_t, y_p, y_e, inertia, h, e_min, t_end, rtol, max_swee
 
 
 @_jit
-def fuel_film(y_p, w, m0, h, air, eta_v, fuel, y_m, m_ao, m_fo):
+def fuel_film(y_p, w, m0, h, air, eta_v, fuel, masked, inject, y_m, m_ao, m_fo):
     """:meth:`fpem.engine.integrator._Run.fuel_film` (``fuel``: A/F, film fraction, film
-    time constant): ``y_m, m_ao, m_fo`` written in place."""
+    time constant; ``masked``: the injector is off where ``inject`` is False):
+    ``y_m, m_ao, m_fo`` written in place."""
     m = y_p.size
     afr, eps, tau_f = fuel[0], fuel[1], fuel[2]
     m_fi = np.empty(m)
@@ -343,6 +366,8 @@ def fuel_film(y_p, w, m0, h, air, eta_v, fuel, y_m, m_ao, m_fo):
     for i in range(m):
         m_ao[i] = _poly(eta_v, w[i]) * air[_VD] * w[i] * y_p[i] / air[_DEN]
         m_fi[i] = m_ao[i] / afr
+        if masked and not inject[i]:
+            m_fi[i] = 0.0
         dm0 = eps * m_fi[i] - 0.0 / tau_f
         dm1 = eps * m_fi[i] - 1.0 / tau_f
         inv_w = 1.0 / w[i]
@@ -360,9 +385,10 @@ def fuel_film(y_p, w, m0, h, air, eta_v, fuel, y_m, m_ao, m_fo):
 
 
 @_jit
-def pressures(a, b, cu, cg, db, x_b, xn, yn, p_man, varying, out):
+def pressures(a, b, cu, cg, db, x_b, xn, yn, p_man, varying, cut_on, cutn, cm, out):
     """``GasForcing.pressures``: ``a + b P_man + c X + d Y`` (varying spark:
-    ``c = cu + x_b cg``, ``d = x_b db``; else ``cu, db`` are ``c, d``), Pa, (m, N)."""
+    ``c = cu + x_b cg``, ``d = x_b db``; else ``cu, db`` are ``c, d``; ``c = cm`` on the
+    nodes ``cutn`` of cycles without fuel), Pa, (m, N)."""
     for i in range(out.shape[0]):
         for k in range(out.shape[1]):
             if varying:
@@ -370,4 +396,6 @@ def pressures(a, b, cu, cg, db, x_b, xn, yn, p_man, varying, out):
                 d = x_b[i, k] * db[i, k]
             else:
                 c, d = cu[i, k], db[i, k]
+            if cut_on and cutn[i, k]:
+                c = cm[i, k]
             out[i, k] = a[i, k] + b[i, k] * p_man[i] + c * xn[i, k] + d * yn[i, k]

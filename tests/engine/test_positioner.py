@@ -12,7 +12,8 @@ from fpem.engine import airpath as A
 from fpem.engine.inputs import ThrottleProfile
 from fpem.engine.integrator import simulate_engine
 from fpem.engine.params import EngineParams
-from fpem.engine.steady import _mean_net_torque, steady_state, throttle_for_speed
+from fpem.engine.steady import (_balanced_manifold_pressure, _mean_net_torque, steady_state,
+                                throttle_for_speed)
 from shipped_paths import ENGINES_DIR
 
 KEYS = ("positioner_speed_points", "positioner_throttle_deg")
@@ -77,11 +78,24 @@ def test_bad_positioner_tables_name_file_and_key(edit, key):
 @pytest.mark.parametrize("name", ["thesis_i4", "thesis_lumped"])
 def test_the_positioner_never_holds_the_engine_above_idle(name):
     """Held by the positioner alone (pedal closed), the shipped engines decelerate at every
-    speed from 100 to 650 rad/s even with no load: the net torque is negative."""
+    speed from 100 to 650 rad/s even with no load: the net torque is negative, fuelled up to
+    the overrun fuel cut-off speed and without fuel above it (a closed throttle gets none
+    there, fpem.engine.fuel_cutoff; thesis_lumped's positioner holds more air than its
+    unloaded, fuelled engine needs above 162 rad/s)."""
     p = EngineParams.from_engine(fpem.load_engine(ENGINES_DIR / f"{name}.toml"))
+    cut = p.fuel.cutoff
+    assert cut.enabled and 0.0 <= cut.cutoff_throttle_deg
     inputs = EngineInputs(throttle=0.0, load_torque=0.0)
+    unfuelled = np.zeros(p.engine.n_cylinders, bool)
     for w in np.linspace(100.0, 650.0, 23):
-        assert _mean_net_torque(p, inputs, 0.0, w) < 0.0, w
+        if w <= cut.cutoff_speed:
+            assert _mean_net_torque(p, inputs, 0.0, w) < 0.0, w
+        else:
+            pm = _balanced_manifold_pressure(p, 0.0, w)
+            ti, tp = p.indicated_torques(inputs, pm, unfuelled, w)
+            assert ti - tp + p.crank_side_torque(inputs, 0.0, w) < 0.0, w
+    w = np.linspace(100.0, cut.cutoff_speed, 12)
+    assert all(_mean_net_torque(p, inputs, 0.0, x) < 0.0 for x in w)
     # and the idle operating points are untouched: the positioner holds nothing there
     for load in (None, 0.0):
         inp = EngineInputs(throttle=0.0, load_torque=load)

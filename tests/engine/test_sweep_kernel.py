@@ -35,6 +35,8 @@ def _close(got, ref):
                 "heat_release_efficiency"):
         a, b = got.cycles[key], ref.cycles[key]
         assert float(np.max(np.abs(a - b))) <= RTOL * float(np.max(np.abs(b))), key
+    np.testing.assert_array_equal(got.cycles["fuel_cut"], ref.cycles["fuel_cut"])
+    np.testing.assert_array_equal(got.fired, ref.fired)
     assert got.info["sweeps"] == ref.info["sweeps"]
 
 
@@ -80,7 +82,8 @@ def test_throttle_step_and_idle(params, throttles):
 
 def test_overrun_under_the_throttle_positioner(params, throttles):
     """Overrun from 250 rad/s at the idle throttle: the positioner holds the plate open
-    (fpem.engine.positioner) and the compiled sweeps carry it like the numpy ones."""
+    (fpem.engine.positioner), the fuel is cut (fpem.engine.fuel_cutoff), and the compiled
+    sweeps carry both like the numpy ones."""
     from fpem.engine.positioner import plate_angle
     assert params.intake.positioner_speed_points        # the shipped engine has one
     inputs = EngineInputs(throttle=throttles[75.0])
@@ -90,7 +93,10 @@ def test_overrun_under_the_throttle_positioner(params, throttles):
     got = simulate_engine(params, inputs, 0.5, x0=x0)
     assert got.info["sweeps_compiled"]
     plate = plate_angle(throttles[75.0], got.speed, params.intake)
-    assert np.all(plate > throttles[75.0])             # the positioner held it on every node
+    fast = got.speed > 160.0
+    assert fast.sum() > 100 and np.all(plate[fast] > throttles[75.0])   # the positioner held it
+    cut = got.cycles["fuel_cut"]
+    assert cut.sum() >= 8 and not cut[-1]        # the controller cut the fuel, and resumed it
     with numpy_path():
         ref = simulate_engine(params, inputs, 0.5, x0=x0)
     _close(got, ref)

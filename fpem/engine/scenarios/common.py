@@ -111,6 +111,19 @@ def _idle_high_square_wave(params: EngineParams, t_end: float, period: float = 8
     return lo, hi, ThrottleProfile.square_wave(lo, hi, period, t_end, ramp=0.1)
 
 
+def _fuel_cut_summary(cycles: dict) -> dict:
+    """``fuel_cut_cycles`` (how many cylinder cycles the overrun fuel cut-off left without
+    fuel) and ``fuel_cut_intervals``: ``[first, last]`` IVC times of each run of consecutive
+    cut cycles, s."""
+    cut = np.asarray(cycles["fuel_cut"], bool)
+    t = np.asarray(cycles["ivc_time"], float)
+    edges = np.diff(np.concatenate([[0], cut.astype(int), [0]]))
+    starts, ends = np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0] - 1
+    return dict(fuel_cut_cycles=int(cut.sum()),
+                fuel_cut_intervals=[[round(float(t[a]), 4), round(float(t[b]), 4)]
+                                    for a, b in zip(starts, ends)])
+
+
 def _summary_run(r: EngineResult) -> dict:
     out = dict(realization=r.realization, t_end=float(r.time[-1]),
                speed_min=float(r.speed.min()), speed_max=float(r.speed.max()),
@@ -119,6 +132,8 @@ def _summary_run(r: EngineResult) -> dict:
                wall_time_s=float(r.info["wall_time_s"]),
                real_time_factor=float(r.time[-1] / r.info["wall_time_s"]),
                mean_sweeps=float(r.info["mean_sweeps"]), step_deg=r.info["step_deg"])
+    if r.cycles is not None:
+        out.update(_fuel_cut_summary(r.cycles))
     if r.cylinder_pressure is not None:
         out["peak_pressure"] = float(r.cylinder_pressure.max())
         if r.cycle_imep is not None and r.cycle_imep.size:

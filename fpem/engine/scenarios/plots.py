@@ -69,6 +69,19 @@ def group_label(noun: str, group: list[int]) -> str:
     return f"{noun}s {listed} (lines coincide)"
 
 
+def _cut_spans(r):
+    """``(start, end)`` times where no cylinder fired because of the overrun fuel cut-off
+    (``r.cycles["fuel_cut"]``; a span runs from the first cut IVC to the end of the last cut
+    cycle, about one cycle after its IVC)."""
+    cyc = r.cycles
+    if cyc is None or not np.any(cyc.get("fuel_cut", ())):
+        return []
+    unfired = ~r.fired.any(axis=1)
+    edges = np.diff(np.concatenate([[0], unfired.astype(int), [0]]))
+    starts, ends = np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0] - 1
+    return [(r.time[a], r.time[b]) for a, b in zip(starts, ends) if b > a]
+
+
 def _three_panel(plt, runs, title, path, intake=None):
     """Throttle, manifold pressure and speed against time for one or more runs.
 
@@ -88,6 +101,10 @@ def _three_panel(plt, runs, title, path, intake=None):
                              lw=1.0, label="plate held by the overrun positioner")
         axes[1].plot(r.time, r.manifold_pressure / 1e3, style, lw=1.0, label=label)
         axes[2].plot(r.time, r.speed, style, lw=0.6, label=label)
+        cut_label = "overrun fuel cut-off (no cylinder fired)"
+        for t0, t1 in _cut_spans(r):
+            axes[2].axvspan(t0, t1, color="tab:red", alpha=0.12, lw=0, label=cut_label)
+            cut_label = None
     axes[0].set_ylabel("throttle angle (deg)")
     axes[1].set_ylabel("manifold pressure (kPa)")
     axes[2].set_ylabel("crank speed (rad/s)")
