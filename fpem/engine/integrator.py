@@ -9,7 +9,8 @@ grid (default 2 deg CA, :mod:`fpem.engine.crank_grid`).  On each segment the sta
 by a vectorized fixed-point (Picard / Gauss-Seidel waveform) iteration: every sweep evaluates
 all right-hand sides on the whole segment at once and integrates them with a fourth-order
 cumulative quadrature; the manifold equation is quasi-linearised in ``P_man`` and solved with
-an integrating factor (so its own stiffness does not slow the iteration).  Because the grid
+an integrating factor (so its own stiffness does not slow the iteration); a segment whose
+sweeps fail from both first guesses is tried in halves, down to one cycle.  Because the grid
 is fixed in crank angle, the geometry (``J``, ``s'``) and the gas pressures at the grid's
 cycle angles are computed once per run: the pressure model is affine in ``P_man`` at fixed
 spark, A/F and manifold temperature (``p = A(psi) + P_man B(psi)``, checked numerically when
