@@ -58,17 +58,18 @@ CPU = {}
 
 
 def best_of(n, fn, key=None):
-    """Best wall time of ``n`` calls (and the CPU time of that call in ``CPU[key]``)."""
+    """Best wall time of ``n`` calls (and the best CPU time of the ``n`` in ``CPU[key]``:
+    on a loaded machine the two minima need not come from the same call)."""
     best, out = float("inf"), None
     for _ in range(n):
         c = time.process_time()
         t = time.perf_counter()
         out = fn()
         wall = time.perf_counter() - t
-        if wall < best:
-            best = wall
-            if key:
-                CPU[key] = time.process_time() - c
+        cpu = time.process_time() - c
+        best = min(best, wall)
+        if key:
+            CPU[key] = min(CPU.get(key, float("inf")), cpu)
     return best, out
 
 
@@ -77,7 +78,7 @@ def main(argv=None) -> int:
     ap.add_argument("--engine", default=str(ROOT / "models" / "engines" / "thesis_i4.toml"))
     ap.add_argument("--speed", type=float, default=150.0, help="target speed, rad/s")
     ap.add_argument("--t-end", type=float, default=10.0, help="engine time, s")
-    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--ref-span", type=float, default=0.05,
                     help="engine time the references are timed over, s (scaled to --t-end)")
     ap.add_argument("--no-references", action="store_true")

@@ -109,6 +109,8 @@ class GasForcing:
         # state of the conserved charge: events passed (latched), port mass at the last one
         self.latched = {}           # (cylinder, cycle) -> (X, Y, soc, air, theta, t, x_r, eta)
         self._rows_cache = {}       # (first row, rows) -> table rows of healthy segments
+        self._events_cache = {}     # (first row, rows) -> event structure of segments
+        self.theta_ref = float(grid.theta0)
         self._init_start(x0)
 
     # ----------------------------------------------------------------- start
@@ -242,7 +244,49 @@ class GasForcing:
         return seg
 
     def _segment_events(self, seg, theta):
-        """Events (IVC) inside the segment and the node -> cycle map."""
+        """Events (IVC) inside the segment and the node -> cycle map.
+
+        Segments that start on the same grid row with the same length have the same
+        structure shifted by whole cycles (which cycles are events, which are latched, the
+        node -> slot map): it is kept per ``(row, length)`` once the start's cycles are
+        latched, and only the angles and latched values are filled in for each segment."""
+        key = (int(seg["j"][0]), theta.size)
+        shape = self._events_cache.get(key)
+        if shape is not None and self._fill_events(seg, theta, shape):
+            return
+        self._segment_events_direct(seg, theta, key)
+
+    def _fill_events(self, seg, theta, shape) -> bool:
+        """Fill ``seg`` from a cached structure; False when it does not apply (a cycle it
+        takes as latched is not, or an event is already latched)."""
+        ev_b, ev_dk, lat_b, lat_dk, slot_map, cyc0 = shape
+        k0 = int(math.floor((float(theta[0]) - self.theta_ref) / FOUR_PI + 1e-9)) - cyc0
+        latched = self.latched
+        base = []
+        for b, dk in zip(lat_b, lat_dk):
+            lat = latched.get((b, k0 + dk))
+            if lat is None:
+                return False
+            base.append(lat[:3] + (float(lat[8]),))
+        ev_k = [k0 + dk for dk in ev_dk]
+        if any((b, k) in latched for b, k in zip(ev_b, ev_k)):
+            return False
+        th_e = self.phi[ev_b] + FOUR_PI * np.array(ev_k, dtype=float) + self.ivc
+        seg["events"] = list(zip(th_e.tolist(), ev_b.tolist(), ev_k))
+        n_ev = len(ev_k)
+        arr = np.zeros((4, n_ev + len(base) + 1))
+        if base:
+            arr[:, n_ev:n_ev + len(base)] = np.array(base, dtype=float).T
+        seg["slots"] = (arr, slot_map)
+        if n_ev:
+            x = (th_e - theta[0]) / self.grid.h
+            q = np.minimum(x.astype(int), theta.size - 2)
+            seg["ev_q"], seg["ev_s"] = q, x - q
+            seg["ev_b"] = ev_b
+        return True
+
+    def _segment_events_direct(self, seg, theta, key):
+        """:meth:`_segment_events` from the angles (and the structure kept for ``key``)."""
         # cycle_index(engine, theta) with the run's firing angles
         kk = np.floor(cycle_coordinate(theta[:, None], self.phi)).astype(int)   # (m, N)
         k_lo, k_hi = kk.min(0).tolist(), kk.max(0).tolist()
@@ -262,12 +306,12 @@ class GasForcing:
         base = [(0.0, 0.0, 0.0, 0.0)] * len(ev)
         for b in range(self.n):
             for k in range(k_lo[b], k_hi[b] + 1):
-                key = (b, k)
-                if key not in slot_of:
-                    lat = self.latched.get(key)
+                bk = (b, k)
+                if bk not in slot_of:
+                    lat = self.latched.get(bk)
                     if lat is None:
                         continue
-                    slot_of[key] = len(base)
+                    slot_of[bk] = len(base)
                     base.append(tuple(lat[:3]) + (float(lat[8]),))
         empty = len(base)
         base.append((0.0, 0.0, 0.0, 0.0))
@@ -287,6 +331,17 @@ class GasForcing:
             q = np.minimum(x.astype(int), theta.size - 2)
             seg["ev_q"], seg["ev_s"] = q, x - q
             seg["ev_b"] = np.array([e[1] for e in ev])
+        # the structure, relative to the segment's cycle (every slot but the events latched)
+        # (kept only when every cycle here whose IVC lies in or before the segment has its
+        # slot: not at the run's start, where earlier cycles may be missing)
+        lat_keys = sorted(((i, bk) for bk, i in slot_of.items() if i >= len(ev)))
+        if all((b, k) in slot_of for b, phi in enumerate(self.phi_list)
+               for k in range(k_lo[b], k_hi[b] + 1) if phi + FOUR_PI * k + self.ivc <= th_last):
+            cyc = int(math.floor((float(theta[0]) - self.theta_ref) / FOUR_PI + 1e-9))
+            self._events_cache[key] = (
+                np.array([e[1] for e in ev], dtype=np.intp), [e[2] - cyc for e in ev],
+                [bk[0] for _, bk in lat_keys], [bk[1] - cyc for _, bk in lat_keys],
+                slot_map, 0)
 
     def _event_values(self, seg, y_t, p, w):
         """Trapped air, X, Y, soc and the latched extras of the segment's events."""

@@ -153,3 +153,27 @@ def test_cycle_imep_starts_with_each_cylinders_first_complete_cycle(params, thro
     expect = np.interp(phi + 4 * np.pi * k_first, r.crank_angle, r.time)
     np.testing.assert_allclose(r.cycle_firing_time[0], expect, rtol=0, atol=1e-12)
     assert k_first[3] == 0
+
+
+def test_kept_segment_structure_gives_the_same_run(params, throttles, monkeypatch):
+    """GasForcing keeps each segment's event structure per (grid row, length) and fills in
+    only the angles and latched values: bit for bit the run that derives it every time
+    (overrun with the fuel cut-off and a misfire, so events, latched and cut cycles all
+    occur)."""
+    from fpem.engine import cycle_forcing
+    high = throttle_for_speed(params, EngineInputs(throttle=0.0), 250.0)
+    thr = ThrottleProfile((0.0, 0.2, 0.21), (high, high, throttles[75.0]))
+    inputs = EngineInputs(throttle=thr, misfire=MisfirePattern.single(2, 4))
+    x0 = steady_state(params, EngineInputs(throttle=high)).state(0.0)
+    used = []
+    fill = cycle_forcing.GasForcing._fill_events
+    monkeypatch.setattr(cycle_forcing.GasForcing, "_fill_events",
+                        lambda self, *a: used.append(fill(self, *a)) or used[-1])
+    kept = simulate_engine(params, inputs, 1.2, x0=x0)
+    assert sum(used) >= 3 and kept.cycles["fuel_cut"].any()
+    monkeypatch.setattr(cycle_forcing.GasForcing, "_fill_events", lambda self, *a: False)
+    direct = simulate_engine(params, inputs, 1.2, x0=x0)
+    for f in ("time", "speed", "manifold_pressure", "cylinder_pressure", "fuel_film", "fired"):
+        np.testing.assert_array_equal(getattr(kept, f), getattr(direct, f), err_msg=f)
+    for k, v in direct.cycles.items():
+        np.testing.assert_array_equal(kept.cycles[k], v, err_msg=k)
