@@ -8,17 +8,27 @@ from typing import Protocol
 
 import numpy as np
 
-__all__ = ["ForceLaw", "Trajectory"]
+__all__ = ["ForceLaw", "Trajectory", "is_state_independent"]
 
 
 class ForceLaw(Protocol):
-    """Inputs of the mechanism as functions of time and state."""
+    """Inputs of the mechanism as functions of time and state.
+
+    A law whose inputs depend on none of ``(t, theta, omega)`` may say so with a class
+    attribute ``state_independent = True`` (:func:`is_state_independent`); a simulator may
+    then evaluate it once instead of at every stage, with the same result.
+    """
 
     def piston_forces(self, t: float, theta: float, omega: float) -> np.ndarray:
         """Force on each piston, N, shape (n_cylinders,) (> 0 pushes toward the crank)."""
 
     def crank_torque(self, t: float, theta: float, omega: float) -> float:
         """Torque on the crank, N m (> 0 accelerates it)."""
+
+
+def is_state_independent(law) -> bool:
+    """Whether ``law`` declares inputs independent of time and state (:class:`ForceLaw`)."""
+    return getattr(type(law), "state_independent", False) is True
 
 
 @dataclass(frozen=True)

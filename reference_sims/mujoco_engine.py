@@ -61,7 +61,7 @@ from typing import Any
 import numpy as np
 
 from fpem.definition import Engine
-from fpem.interfaces import ForceLaw
+from fpem.interfaces import ForceLaw, is_state_independent
 from fpem.interfaces import Trajectory
 
 from .base import ReferenceEngine, ReferenceError, ReferenceReactions, model_source
@@ -229,7 +229,9 @@ class MujocoEngine(_MujocoModel, _MujocoExact, _MujocoSimulate, ReferenceEngine)
         ----------
         law : ForceLaw
             Evaluated at every RK stage (``mjcb_control``) at that stage's time, crank angle
-            and speed.
+            and speed; a law that declares itself independent of them
+            (:func:`fpem.interfaces.is_state_independent`) once, into ``ctrl``, with the
+            steps between records taken by one ``mj_step`` call.
         theta0, omega0 : float
             Initial crank angle (rad) and speed (rad/s).
         t_end : float
@@ -267,7 +269,17 @@ class MujocoEngine(_MujocoModel, _MujocoExact, _MujocoSimulate, ReferenceEngine)
         m, d = self._run_data(theta0, omega0, dt, timeconst)
         errors: list[BaseException] = []
         chain: dict[str, Any] = {"previous": None}    # the callback this run displaces
-        control = self._control_callback(law, d._address, errors, chain)
+        constant = is_state_independent(law)
+        if constant:
+            # inputs that depend on nothing: set once, and MuJoCo's RK4 runs the steps
+            # between records in C (the callback would return the same values at every
+            # stage: the same arithmetic, without a Python call per stage)
+            tau, forces = self._law_inputs(law, 0.0, float(theta0), float(omega0))
+            d.ctrl[self._act_tau] = tau
+            d.ctrl[self._act_f] = forces
+            control = None
+        else:
+            control = self._control_callback(law, d._address, errors, chain)
         n_rec = 1 + n_steps // record_every + (1 if n_steps % record_every else 0)
         record, rows = self._recorder(m, d, dt, n_rec)
         with _LOCK, _captured_warnings() as messages:
@@ -276,7 +288,7 @@ class MujocoEngine(_MujocoModel, _MujocoExact, _MujocoSimulate, ReferenceEngine)
             mujoco.set_mjcb_control(control)
             try:
                 i = _run_steps(m, d, n_steps, record_every, dt, errors, messages, record,
-                               self._crank_qpos, self._crank_dof)
+                               self._crank_qpos, self._crank_dof, batched=constant)
             finally:
                 mujoco.set_mjcb_control(previous)
             wall = _time.perf_counter() - start

@@ -116,14 +116,26 @@ class _MujocoSimulate:
 
 
 def _run_steps(m, d, n_steps: int, record_every: int, dt: float, errors: list, messages,
-               record, cq: int, cd: int) -> int:
-    """``n_steps`` RK4 steps with the checks after each; returns the number of rows recorded."""
+               record, cq: int, cd: int, batched: bool = False) -> int:
+    """``n_steps`` RK4 steps with the checks after each; returns the number of rows recorded.
+
+    ``batched``: no control callback (constant ``ctrl``), so the steps up to the next record
+    are one ``mj_step(m, d, nstep)`` call and the checks run after it (a warning or a
+    non-finite state within the batch is still seen: MuJoCo keeps its warning counts, and
+    a non-finite state stays non-finite).
+    """
     import mujoco
     warning_numbers = d.warning.number          # a view into the MjData
     record(0, 0)
     i = 1
-    for step in range(1, n_steps + 1):
-        mujoco.mj_step(m, d)
+    step = 0
+    while step < n_steps:
+        todo = min(record_every - step % record_every, n_steps - step) if batched else 1
+        if todo == 1:
+            mujoco.mj_step(m, d)
+        else:
+            mujoco.mj_step(m, d, todo)
+        step += todo
         if errors:
             err = errors[0]
             if isinstance(err, (ReferenceError, KeyboardInterrupt, SystemExit)):

@@ -9,7 +9,7 @@ from contextlib import contextmanager
 
 import numpy as np
 
-from fpem.interfaces import ForceLaw
+from fpem.interfaces import ForceLaw, is_state_independent
 from fpem.interfaces import Trajectory
 
 from .base import ReferenceError
@@ -50,6 +50,13 @@ class _PinocchioSimulate:
             tau[i_crank] = torque
             tau[i_pistons] = -forces
             return tau
+
+        if is_state_independent(law):      # the same inputs at every stage: build them once
+            fixed = inputs(0.0, 0.0, 0.0)
+
+            def rhs(t, qq, vv, theta):
+                return self._forward(qq, vv, fixed)
+            return rhs
 
         def rhs(t, qq, vv, theta):
             return self._forward(qq, vv, inputs(t, theta, vv[ic]))

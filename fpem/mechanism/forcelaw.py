@@ -19,7 +19,7 @@ inside its loop instead of calling back into Python at every stage.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, ClassVar
 
 import numpy as np
 
@@ -69,6 +69,9 @@ class CycleTable:
 @dataclass(frozen=True)
 class ConstantInputs:
     """Constant crank torque and piston forces (zero by default)."""
+
+    #: the inputs depend on none of (t, theta, omega) (fpem.interfaces.ForceLaw)
+    state_independent: ClassVar[bool] = True
 
     n_cylinders: int
     torque: float = 0.0

@@ -33,6 +33,7 @@ import numpy as np
 import pytest
 
 import fpem
+from fpem.interfaces import is_state_independent
 from fpem.mechanism.forcelaw import CallableLaw, ConstantInputs, SyntheticGasForce
 from fpem.mechanism.phasing import firing_angles, tdc_angles
 from fpem.mechanism.simulation import simulate_mechanism
@@ -447,6 +448,22 @@ def test_previous_callback_restored_and_delegated():
     finally:
         mujoco.set_mjcb_control(previous)
     assert mujoco.get_mjcb_control() is previous
+
+
+def test_constant_inputs_set_once_give_the_callback_run():
+    """A state-independent law (ConstantInputs) is written into ctrl once and the steps
+    between records are one mj_step call; the same law through the callback at every stage
+    gives the same run to the last bit (records every 7 steps, a tail of 2)."""
+    ref = _reference("thesis_i4", "soft")
+    law = ConstantInputs(4, torque=3.0, forces=(100.0, -50.0, 20.0, 0.0))
+    assert is_state_independent(law)
+    staged = CallableLaw(lambda t, th, om: np.array(law.forces), lambda t, th, om: law.torque)
+    assert not is_state_independent(staged)
+    fast = ref.simulate(law, 0.3, 200.0, 100 * 1e-5, dt=1e-5, record_every=7)
+    slow = ref.simulate(staged, 0.3, 200.0, 100 * 1e-5, dt=1e-5, record_every=7)
+    assert fast.omega.size == 1 + 14 + 1
+    for key in ("time", "theta", "omega", "loop_gap", "energy"):
+        np.testing.assert_array_equal(getattr(fast, key), getattr(slow, key))
 
 
 def test_nested_simulations_restore_in_order():

@@ -176,6 +176,18 @@ def tight_fpem(engine, law, theta0, omega0, t_eval):
     return sol.y
 
 
+def test_constant_inputs_built_once_give_the_staged_run():
+    """A state-independent law's generalized forces are built once; the same law evaluated
+    at every RK stage gives the same run to the last bit."""
+    ref = PinocchioEngine(fpem.load_engine(ROOT / "models" / "engines" / "thesis_i4.toml"), source="urdf")
+    law = ConstantInputs(4, torque=3.0, forces=(100.0, -50.0, 20.0, 0.0))
+    staged = CallableLaw(lambda t, th, om: np.array(law.forces), lambda t, th, om: law.torque)
+    fast = ref.simulate(law, 0.3, 200.0, 30 * 1e-5, dt=1e-5, record_every=4)
+    slow = ref.simulate(staged, 0.3, 200.0, 30 * 1e-5, dt=1e-5, record_every=4)
+    for key in ("time", "theta", "omega", "loop_gap", "energy"):
+        np.testing.assert_array_equal(getattr(fast, key), getattr(slow, key))
+
+
 @pytest.mark.parametrize("stem,source", [("thesis_lumped", "urdf"), ("thesis_i4", "mjcf")])
 def test_free_spin_conserves_energy_and_matches_fpem(stem, source):
     """0.05 s at 3000 rpm, no input: RK4 at dt = 1e-5 has a local error ~(omega dt)^5 ~ 1e-12
