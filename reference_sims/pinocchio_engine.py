@@ -123,7 +123,9 @@ class PinocchioEngine(_PinocchioModel, _PinocchioSimulate, ReferenceEngine):
         ddq = self._pin.constraintDynamics(self.model, self._data, q, v, tau, self._cms,
                                            self._cds, self._settings)
         ddq = np.array(ddq)
-        if not math.isfinite(ddq.sum()):       # a NaN or inf anywhere makes the sum non-finite
+        # a NaN or inf anywhere makes the sum non-finite (a Python sum: a numpy reduction
+        # costs more than the rest of this check on ~20 numbers)
+        if not math.isfinite(sum(ddq.tolist())):
             raise ReferenceError(f"{self.name}: constraintDynamics returned NaN at q = {q}, "
                                  f"v = {v} (settings {self.proximal})")
         return ddq

@@ -278,8 +278,9 @@ class _PinocchioModel:
         gap = np.empty(n)
         vgap = np.empty(n) if v is not None else None
         lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+        placements = data.oMf              # one binding lookup, not two per cylinder
         for i, (f1, f2) in enumerate(self._end_frames):
-            d = data.oMf[f1].translation - data.oMf[f2].translation
+            d = placements[f1].translation - placements[f2].translation
             gap[i] = math.sqrt(d @ d)
             if v is not None:
                 dv = (pin.getFrameVelocity(model, data, f1, lwa).linear
@@ -318,10 +319,10 @@ class _PinocchioModel:
         last ``constraintDynamics`` call, from Pinocchio's own constraint data."""
         gap2 = vel2 = 0.0
         for cd in self._cd_list:
-            p = cd.contact_placement_error.linear
-            w = cd.contact_velocity_error.linear
-            gap2 = max(gap2, p @ p)
-            vel2 = max(vel2, w @ w)
+            p = cd.contact_placement_error.linear.tolist()
+            w = cd.contact_velocity_error.linear.tolist()
+            gap2 = max(gap2, p[0] * p[0] + p[1] * p[1] + p[2] * p[2])
+            vel2 = max(vel2, w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
         return math.sqrt(gap2), math.sqrt(vel2)
 
     def _check_closed(self, gap: float, vgap: float, theta) -> None:

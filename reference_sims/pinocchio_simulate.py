@@ -85,7 +85,7 @@ class _PinocchioSimulate:
     def _rk4_steps(self, rhs, record, q, v, theta: float, n_steps: int, dt: float,
                    record_every: int) -> tuple[int, float]:
         """Classical RK4 on (q, v) with ``pin.integrate``; returns the rows recorded and the
-        largest loop gap Pinocchio solved for."""
+        largest loop gap Pinocchio solved for at the recorded states."""
         model = self.model
         ic = self._crank.idx_v
         worst_gap = 0.0
@@ -96,11 +96,15 @@ class _PinocchioSimulate:
         for step in range(n_steps):
             t = step * dt
             a1 = rhs(t, q, v, theta)
-            gap = self._solved_residual()[0]    # loop gap of the current state (Pinocchio)
-            if not gap <= SIMULATION_GAP_TOLERANCE:
-                raise ReferenceError(f"{self.name}: loop gap {gap:.3e} m at t = {t} s "
-                                     f"exceeds {SIMULATION_GAP_TOLERANCE} m")
-            worst_gap = max(worst_gap, gap)
+            if step % record_every == 0:
+                # loop gap of the current (recorded) state as Pinocchio solved it; reading
+                # it back costs about one constraint solve, so only at the recorded states
+                # (record() checks them by forward kinematics too)
+                gap = self._solved_residual()[0]
+                if not gap <= SIMULATION_GAP_TOLERANCE:
+                    raise ReferenceError(f"{self.name}: loop gap {gap:.3e} m at t = {t} s "
+                                         f"exceeds {SIMULATION_GAP_TOLERANCE} m")
+                worst_gap = max(worst_gap, gap)
             v2 = v + h * a1
             a2 = rhs(t + h, integ(model, q, h * v), v2, theta + h * v[ic])
             v3 = v + h * a2
@@ -111,7 +115,7 @@ class _PinocchioSimulate:
             q = np.array(integ(model, q, dq))
             v = v + (dt / 6.0) * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
             theta += dq[ic]
-            if not math.isfinite(q.sum() + v.sum()):
+            if not math.isfinite(sum(q.tolist()) + sum(v.tolist())):
                 raise ReferenceError(f"{self.name}: NaN in the state at t = {t + dt} s")
             if (step + 1) % record_every == 0 or step + 1 == n_steps:
                 record(slot, (step + 1) * dt, theta, q, v)
