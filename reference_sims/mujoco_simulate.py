@@ -131,10 +131,7 @@ def _run_steps(m, d, n_steps: int, record_every: int, dt: float, errors: list, m
     step = 0
     while step < n_steps:
         todo = min(record_every - step % record_every, n_steps - step) if batched else 1
-        if todo == 1:
-            mujoco.mj_step(m, d)
-        else:
-            mujoco.mj_step(m, d, todo)
+        mujoco.mj_step(m, d, todo)
         step += todo
         if errors:
             err = errors[0]

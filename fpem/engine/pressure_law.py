@@ -197,16 +197,12 @@ class PressureForceLaw:
         :meth:`EngineParams.crank_side_torque` over the speed range (None if they differ).
         """
         params, inputs = self.params, self.inputs
-        if not self._healthy:
+        terms = self._scalar_torque
+        # a misfire pattern, a callable load or a load table (more than one point) rule it out
+        if not self._healthy or terms is None or len(terms[2]) != 1:
             return None
-        if inputs.load_torque is None and params.load.speed_points is None:
-            load = float(params.load.torque)
-        elif inputs.load_torque is not None and not callable(inputs.load_torque):
-            load = float(inputs.load_torque)
-        else:
-            return None
-        scale = params.displacement / FOUR_PI
-        poly = np.array([scale * c for c in params.friction.coefficients][::-1])
+        scale, fmep_poly, _, (load,) = terms
+        poly = np.array([scale * c for c in fmep_poly])
         law = CycleTable(self._fired_table, poly, load=load,
                          sign_speed=float(airpath.FRICTION_SIGN_SPEED))
         w = np.linspace(-params.friction.max_speed, params.friction.max_speed, 201)
