@@ -12,8 +12,14 @@ from dataclasses import dataclass
 from fpem.definition import Engine
 
 __all__ = [
-    "ReferenceSpec", "REFERENCES", "SOFT_IMPEDANCE_DEFICIT",
+    "ReferenceSpec", "REFERENCES", "SOFT_IMPEDANCE_DEFICIT", "HARD_CONSTRAINT_FLOOR",
 ]
+
+
+#: Relative floor (of the mean speed, or of the crank angle travelled) of a hard-constraint
+#: reference's trajectory: the proximal solver's bias is O(mu) with mu = 1e-10 and its
+#: pointwise floor ~1e-15 of max|theta''|; 1e-12 of the scale bounds both over a run.
+HARD_CONSTRAINT_FLOOR = 1e-12
 
 
 @dataclass(frozen=True)
@@ -33,7 +39,8 @@ class ReferenceSpec:
     force_rel, force_reason : float, str
         Tolerance of the joint reactions, relative to max|force| of each quantity.
     theta_abs, theta_reason : float, str
-        Crank-angle tolerance of a 1 s RK4 run at dt = 1e-5 s against the tight FPEM, rad.
+        Crank-angle tolerance of a 1 s RK4 run at dt = 1e-5 s against the tight FPEM, rad
+        (NaN for ``soft_loops``: derived for every run instead).
     simulate : bool
         Whether the trajectory checks run on this reference.  ``mujoco-exact`` is a
         pointwise path only: MuJoCo's ``simulate`` integrates its soft dynamics for both
@@ -51,6 +58,15 @@ class ReferenceSpec:
         ``force_rel``; the floor itself must stay below ``floor_limit`` (relative).
     floor_limit : float
         Largest relative floor accepted (``floor_from`` only).
+    soft_loops : bool
+        The loops are soft with a time constant that ``simulate(timeconst=)`` sets
+        (MuJoCo): the trajectory tolerances are derived for every run from the run at
+        dt / 2 with that time constant held and the run with it doubled
+        (:mod:`fpem.validation.trajectory_tolerance`) instead of ``theta_abs``.
+    derived_tolerances : bool
+        Whether the trajectory checks derive tolerance terms for this reference (False for
+        the FPEM in a reference's place in the sensitivity self-test: only its error, the
+        FPEM's move, is used).
     """
 
     name: str
@@ -67,6 +83,8 @@ class ReferenceSpec:
     whole_engine: bool = False
     floor_from: str = ""
     floor_limit: float = 0.0
+    soft_loops: bool = False
+    derived_tolerances: bool = True
 
     @property
     def model_kind(self) -> str:
@@ -112,9 +130,9 @@ _MJ_SOFT_FORCE = ("MuJoCo soft constraints: tolerance = max|soft - exact| of thi
                   "1e-9 x max|force|, as for the acceleration")
 
 
-_MJ_SOFT_THETA = ("MuJoCo RK4, dt = 1e-5 s, 1 s at 3000 rpm: measured 4.1e-7 rad on thesis_i4; "
-                  "the soft loops follow the manifold up to a gap of ~3e-9 m (their bias does "
-                  "not accumulate); 1e-5 leaves a factor of ~25")
+_MJ_SOFT_THETA = ("MuJoCo RK4, dt = 1e-5 s, soft loops: derived for this run, e_fpem + 2 e_step "
+                  "+ e_model (the FPEM's own error; MuJoCo at dt/2 with the loops' time "
+                  "constant held; the time constant doubled, plus both runs' step errors)")
 
 
 _MJ_EXACT_ACCEL = ("KKT system from MuJoCo's own mass matrix, bias and Jacobians: floor "
@@ -138,8 +156,8 @@ REFERENCES: tuple[ReferenceSpec, ...] = (
                   {"source": "mjcf"}, 1e-9, _PIN_ACCEL, 1e-9, _PIN_FORCE, 1e-8, _PIN_THETA),
     ReferenceSpec("mujoco-soft", "reference_sims.mujoco_engine", "MujocoEngine",
                   {"path": "soft"}, float("nan"), _MJ_SOFT_ACCEL, float("nan"), _MJ_SOFT_FORCE,
-                  1e-5, _MJ_SOFT_THETA, whole_engine=True, floor_from="mujoco-exact",
-                  floor_limit=10 * SOFT_IMPEDANCE_DEFICIT),
+                  float("nan"), _MJ_SOFT_THETA, whole_engine=True, floor_from="mujoco-exact",
+                  floor_limit=10 * SOFT_IMPEDANCE_DEFICIT, soft_loops=True),
     ReferenceSpec("mujoco-exact", "reference_sims.mujoco_engine", "MujocoEngine",
                   {"path": "exact"}, 1e-10, _MJ_EXACT_ACCEL, 1e-9, _MJ_EXACT_FORCE, 1e-5,
                   _MJ_EXACT_THETA, simulate=False),

@@ -147,7 +147,7 @@ class FpemReference:
 FPEM_TRUE = ReferenceSpec("fpem-true", __name__, "FpemReference", {}, 0.0,
                           "the FPEM of the true engine", 0.0, "the FPEM of the true engine",
                           0.0, "the FPEM of the true engine", simulate=True,
-                          whole_engine=True)
+                          whole_engine=True, derived_tolerances=False)
 
 
 def _key(c: CheckResult) -> tuple[str, str]:

@@ -20,6 +20,8 @@ from fpem.engine.pressure_law import PressureForceLaw, simulate_law
 from fpem.engine.steady import steady_state, throttle_for_speed
 from fpem.mechanism.phasing import FOUR_PI
 from fpem.validation.checks import CheckResult
+# the relative floor of a hard-constraint trace (shared with the trajectory checks)
+from fpem.validation.references import HARD_CONSTRAINT_FLOOR
 
 __all__ = ["engine_cross_validation", "engine_air_balance", "HARD_CONSTRAINT_FLOOR",
            "AIR_BALANCE_TOLERANCE"]
@@ -27,12 +29,6 @@ __all__ = ["engine_cross_validation", "engine_air_balance", "HARD_CONSTRAINT_FLO
 #: Relative tolerance of the air balance (issue 9); the spline-against-quadrature floor of
 #: :func:`fpem.engine.air_balance.air_balance` is about 1e-10.
 AIR_BALANCE_TOLERANCE = 1e-6
-
-
-#: Relative floor (of the mean speed) of a hard-constraint reference's speed trace: the
-#: proximal solver's bias is O(mu) with mu = 1e-10 and its pointwise floor ~1e-15 of
-#: max|theta''|; 1e-12 of the mean speed bounds both over a run.
-HARD_CONSTRAINT_FLOOR = 1e-12
 
 
 def engine_cross_validation(engine: Engine, references, *, cycles: int = 10,
