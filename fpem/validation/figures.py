@@ -235,10 +235,10 @@ def figures(result) -> list[tuple[str, str, bytes]]:
          "Right: crank-angle difference over time on a log scale with each reference's "
          "tolerance (dotted)."),
         (_fig_fluctuation, "Speed fluctuation over 720 deg CA (thesis Figure 4.3 analogue)",
-         "The crank speed of a free spin against crank angle.  The count of speed maxima in "
-         "one 720 deg window (starting at the first speed minimum) is a check of its own: "
-         "each reference must count what the FPEM counts; the thesis shows four for its "
-         "inline four."),
+         "The crank speed of a free spin against crank angle.  Its peak-to-peak amplitude in "
+         "one 720 deg window (starting at the first speed minimum) is a check of its own "
+         "against each reference; the count of speed maxima there is informational (no "
+         "0.1 % error changes it), and the thesis shows four for its inline four."),
         (_fig_rod_forces, "Rod forces against crank angle",
          "FPEM joint reactions over a 720 deg cycle at 3000 rpm with the synthetic gas "
          "force; markers are the references at every 10 deg (circles Pinocchio, squares "

@@ -27,8 +27,10 @@ constraints, and an exact KKT solve from MuJoCo's mass matrix and Jacobians).
 * **Joint reactions**: piston-pin, crank-pin and main-bearing forces, side thrust and the
   thesis's rod "translational tension" (eq. 3.27, the magnitude of the net force on the rod).
 * **Trajectories**: a free spin (thesis Figure 4.3, whose inline four shows four speed
-  fluctuations per 720 deg), 1 s at 3000 rpm with no input (crank angle and energy
-  conservation) and 1 s driven by a synthetic gas force against a load.
+  fluctuations per 720 deg: crank angle and the fluctuation's amplitude), 1 s at 3000 rpm
+  with no input (crank angle and energy conservation) and 1 s driven by a synthetic gas
+  force against a load.  MuJoCo's tolerances are derived for each run from the run itself
+  (its step error at half the step, its soft-loop model from the doubled time constant).
 * **Published expressions** of the thesis appendices, transcribed as printed: verdicts
   and diagnoses.  They inform; they never fail the run.
 

@@ -10,8 +10,9 @@ with four rigid-body references built from the generated model files
 2. **joint reactions** (piston pin, crank pin, side thrust, rod tension, main bearing) at
    ``Sizes.n_reaction_states`` such states;
 3. **trajectories**: a free spin of two and a half revolutions from theta = 0,
-   omega = 117 rad/s under a small constant torque (the speed fluctuations per 4 pi are
-   counted, thesis Figure 4.3), 1 s at 3000 rpm with zero input (crank angle against the
+   omega = 117 rad/s under a small constant torque (crank angle and the amplitude of the
+   speed fluctuation; the fluctuations per 4 pi are counted, thesis Figure 4.3, for
+   information), 1 s at 3000 rpm with zero input (crank angle against the
    tight FPEM integration, energy drift), and 1 s driven by the synthetic gas force with a
    load torque equal to the mean indicated torque (crank angle and speed, loop gaps);
 4. **published expressions** of the thesis appendices (:mod:`fpem.mechanism.published`):

@@ -72,9 +72,28 @@ def test_metrics_follow_the_schema(quick_run):
         assert ("crank-acceleration", ref) in names
         assert ("reaction-piston-pin", ref) in names
     for ref in ("pinocchio-urdf", "pinocchio-mjcf", "mujoco-soft"):
-        for check in ("fluctuation-count", "trajectory-free-spin", "trajectory-zero-input",
-                      "energy-drift-zero-input", "trajectory-gas-force"):
+        for check in ("fluctuation-count", "fluctuation-amplitude", "trajectory-free-spin",
+                      "trajectory-zero-input", "energy-drift-zero-input",
+                      "trajectory-gas-force"):
             assert (check, ref) in names, (check, ref)
+    # the count is informational (no 0.1 % error changes it); the amplitude is required
+    by_name = {(c["name"], c["reference"]): c for c in m["checks"]}
+    assert not by_name[("fluctuation-count", "mujoco-soft")]["required"]
+    assert by_name[("fluctuation-amplitude", "mujoco-soft")]["required"]
+    # MuJoCo's trajectory tolerances are derived for the run: the sum of their terms
+    for check in ("trajectory-free-spin", "trajectory-zero-input", "trajectory-gas-force"):
+        x = by_name[(check, "mujoco-soft")]["extra"]
+        assert by_name[(check, "mujoco-soft")]["tolerance"] == pytest.approx(
+            x["theta_e_fpem"] + 6 * x["theta_e_step"] + x["theta_e_wide"], rel=1e-12)
+    x = by_name[("trajectory-gas-force-speed", "mujoco-soft")]["extra"]
+    assert x["theta_e_fpem"] == 0.0            # the FPEM runs the same RK4 steps
+    assert by_name[("trajectory-gas-force-speed", "mujoco-soft")]["tolerance"] == \
+        pytest.approx(6 * x["omega_e_step"] + x["omega_e_wide"], rel=1e-12)
+    for ref in ("pinocchio-urdf", "mujoco-soft"):
+        x = by_name[("fluctuation-amplitude", ref)]
+        assert x["tolerance"] == pytest.approx(x["extra"]["amplitude_tolerance_derived"],
+                                               rel=1e-12)
+        assert x["tolerance"] > x["max_abs_error"]
     # tolerances are the documented floors times the reference's own scale; MuJoCo soft's
     # is its floor measured against mujoco-exact at the same states plus exact's tolerance
     by = {(c["name"], c["reference"]): c for c in m["checks"]}

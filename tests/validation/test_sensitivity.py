@@ -94,10 +94,21 @@ def test_quick_sensitivity_run(tmp_path, capsys):
                         for r in rows)
     assert {r["perturbation"] for r in rows} == {p.name for p in sensitivity.PERTURBATIONS}
     assert not [r for r in rows if r["claimed"] and not r["detected"]]
-    blind = {"fluctuation-count", "fluctuation-count-figure-4.3"} | set(sensitivity.REFERENCE_ONLY)
+    # the fluctuation count is informational (it never changes for these errors); the
+    # thesis's count of Figure 4.3 claims nothing
+    assert "fluctuation-count" not in {r["check"] for r in rows}
+    blind = {"fluctuation-count-figure-4.3"} | set(sensitivity.REFERENCE_ONLY)
     for r in rows:
         if r["reference"] in ("pinocchio-urdf", "mujoco-exact") and r["check"] not in blind:
             assert r["detected"] and r["claimed"], r
+    # MuJoCo's soft loops: the derived trajectory tolerances (and the fluctuation
+    # amplitude) see every perturbation of these short runs
+    trajectory = {"trajectory-free-spin", "fluctuation-amplitude", "trajectory-zero-input",
+                  "trajectory-gas-force", "trajectory-gas-force-speed"}
+    soft = [r for r in rows if r["reference"] == "mujoco-soft" and r["check"] in trajectory]
+    assert len(soft) == len(trajectory) * len(sensitivity.PERTURBATIONS)
+    assert all(r["detected"] and r["claimed"] for r in soft), \
+        [(r["check"], r["perturbation"]) for r in soft if not r["claimed"]]
     md = (out / "report.md").read_text(encoding="utf-8")
     assert "### Sensitivity self-test" in md and "| crank-acceleration | mujoco-soft |" in md
 
