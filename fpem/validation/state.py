@@ -217,6 +217,9 @@ class RunState:
         self.cache: dict = {} if cache is None else cache
         #: no progress lines of its own (a :meth:`perturbed` run)
         self.quiet = False
+        #: compute the figures no verdict depends on (the gas-force run's DOP853 FPEM);
+        #: off in a :meth:`perturbed` run, whose checks are rows of the self-test
+        self.informational = True
 
     def cached(self, key, compute: Callable[[], Any]):
         """``compute()`` once per ``key`` (a reference's output for one check): the
@@ -237,6 +240,7 @@ class RunState:
                        Progress(label or self.engine.name, lambda line: None),
                        self.model_files, fpem_engine=fpem_engine, cache=self.cache)
         sub.quiet = True
+        sub.informational = False
         sub.refs = dict(self.refs)
         sub.ref_errors = dict(self.ref_errors)
         if extra_spec is not None:

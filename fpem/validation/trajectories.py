@@ -329,26 +329,29 @@ def gas_force_checks(run: RunState) -> None:
     # the same at dt/2 on the same record times: the step error of a same-step comparison
     fp_half = _rk4(run, law, sizes.dt / 2, 2 * sizes.record_every)
     run.log(f"gas force FPEM RK4 at dt and dt/2 ({time.perf_counter() - t0:.1f} s)")
-    t1 = time.perf_counter()
-    # informational (the check compares the same RK4 steps); the law's table has kinks,
-    # which make DOP853 below 1e-12 cost minutes
-    fp = _tight(run, law, OMEGA_3000_RPM, fp_rk4.time, rtol=1e-12)
-    run.log(f"gas force FPEM DOP853 ({time.perf_counter() - t1:.1f} s, "
-            f"{fp.info.get('evaluations')} evaluations)")
-    rk4_vs_tight = float(np.abs(fp_rk4.theta - fp.theta).max())
     rk4_step = float(np.abs(fp_rk4.theta - fp_half.theta).max())
+    fp, rk4_vs_tight = None, float("nan")
+    if run.informational:
+        # informational (the check compares the same RK4 steps; a self-test rerun skips
+        # it); the law's table has kinks, which make DOP853 below 1e-12 cost minutes
+        t1 = time.perf_counter()
+        fp = _tight(run, law, OMEGA_3000_RPM, fp_rk4.time, rtol=1e-12)
+        rk4_vs_tight = float(np.abs(fp_rk4.theta - fp.theta).max())
+        run.log(f"gas force FPEM DOP853 ({time.perf_counter() - t1:.1f} s, "
+                f"{fp.info.get('evaluations')} evaluations)")
     plots = run.result.plots.setdefault("gas_force", {})
-    plots.update(fpem=TrajectoryRecord.of(fp), references={},
+    plots.update(fpem=TrajectoryRecord.of(fp if fp is not None else fp_rk4), references={},
                  load_torque=law.torque, table_error=law.table_error,
                  rk4_vs_tight=rk4_vs_tight, dtheta={})
     run.log(f"gas force: braking load torque {-law.torque:.2f} N m (balances the mean "
             f"indicated torque of the gas force), FPEM RK4 against DOP853 {rk4_vs_tight:.2e} "
-            f"rad, speed {fp.omega.min():.0f} to {fp.omega.max():.0f} rad/s")
+            f"rad, RK4 dt against dt/2 {rk4_step:.2e} rad, speed {fp_rk4.omega.min():.0f} to "
+            f"{fp_rk4.omega.max():.0f} rad/s")
     setting = (f"{T:g} s from theta = 0 at 3000 rpm, synthetic gas force (tabulated every "
                f"{law.step_deg:g} deg CA) against a braking load torque of "
                f"{-law.torque:.2f} N m, the mean indicated torque")
-    omega_max = float(np.abs(fp.omega).max())
-    travel = float(fp.theta[-1] - fp.theta[0])
+    omega_max = float(np.abs(fp_rk4.omega).max())
+    travel = float(fp_rk4.theta[-1] - fp_rk4.theta[0])
     # Pinocchio's speed tolerance: Bernstein's bound |e'| <= Omega max|e| for an error
     # band-limited to the excitation; the narrowest feature is the gas pulse (Gaussian of
     # width w in crank angle), so Omega = omega_max 2 pi / w.  MuJoCo's is derived.
@@ -363,7 +366,8 @@ def gas_force_checks(run: RunState) -> None:
                          regrid=False)
             tol = _tolerance(run, "gas-force", spec, law, OMEGA_3000_RPM, c,
                              fpem_half=fp_half)
-            dth_tight = float(np.abs(c.trajectory.theta - fp.theta).max())
+            dth_tight = (float(np.abs(c.trajectory.theta - fp.theta).max())
+                         if fp is not None else float("nan"))
             if spec.soft_loops:
                 om_tol, om_text = tol.of("omega")
                 om_reason = f"derived for this run: {om_text}"
