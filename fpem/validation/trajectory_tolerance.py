@@ -21,7 +21,11 @@ In each measure (crank angle, rad; crank speed, rad/s)::
   held fixed (MuJoCo: ``tau`` stays the run's own, ``simulate(timeconst=tau)``; by default
   MuJoCo raises it to ``2 h`` of each run, and halving would compare two models).  For a
   step error ``C h^p`` of order ``p >= 1`` the run at ``h`` errs by
-  ``e_step 2^p / (2^p - 1) <= 2 e_step``.
+  ``e_step 2^p / (2^p - 1) <= 2 e_step``.  Hard constraints (Pinocchio, whose Baumgarte
+  gains do not depend on the step) take the run at ``2 h`` instead, a quarter of the cost:
+  ``|X(2h) - X(h)| = (2^p - 1) |S(h)|``, so the run at ``h`` errs by at most that
+  ``e_step`` (factor 1).  MuJoCo cannot: it raises ``tau`` to ``2`` steps, so at ``2 h``
+  the run's own ``tau = 2 h`` cannot be held.
 * ``e_model``, the reference's constraint model against rigid loops.  Hard constraints
   (Pinocchio): :data:`HARD_CONSTRAINT_FLOOR` times the scale (the crank angle travelled,
   the mean speed).  Soft loops (MuJoCo): from the run with ``tau`` doubled at the same
@@ -55,11 +59,16 @@ from fpem.interfaces import Trajectory
 from fpem.validation.references import HARD_CONSTRAINT_FLOOR, ReferenceSpec
 
 __all__ = ["Terms", "DerivedTolerance", "derive_tolerance", "WIDE_STEP_FACTOR",
-           "BASIC_MEASURES"]
+           "STEP_FACTORS", "BASIC_MEASURES"]
 
 #: Multiple of ``e_step`` in the soft model term: ``|S(h, tau)| + |S(h, 2 tau)|`` with each
 #: bounded by ``2 e_step`` (module docstring).
 WIDE_STEP_FACTOR = 4.0
+
+#: Multiple of ``e_step`` bounding the step error of the run at ``h``, by the step of the
+#: second run: ``h / 2`` (``e_step 2^p / (2^p - 1) <= 2 e_step``) or ``2 h``
+#: (``|X(2h) - X(h)| = (2^p - 1) |S(h)|``, so ``|S(h)| <= e_step`` for ``p >= 1``).
+STEP_FACTORS = {"half": 2.0, "double": 1.0}
 
 
 @dataclass(frozen=True)
@@ -72,6 +81,9 @@ class Terms:
     e_step: float
     e_wide: float | None
     floor: float = 0.0
+    #: multiple of ``e_step`` that bounds the run's step error: 2 when ``e_step`` halves
+    #: the step, 1 when it doubles it (:data:`STEP_FACTORS`)
+    step_factor: float = 2.0
 
     @property
     def e_model(self) -> float:
@@ -81,7 +93,7 @@ class Terms:
 
     @property
     def tolerance(self) -> float:
-        return self.e_fpem + 2.0 * self.e_step + self.e_model
+        return self.e_fpem + self.step_factor * self.e_step + self.e_model
 
     def text(self, unit: str) -> str:
         """The sum with its figures, one clause per term."""
@@ -90,8 +102,13 @@ class Terms:
         model = (f"hard-constraint floor {self.floor:.2e}" if self.e_wide is None else
                  f"soft-loop model {self.e_model:.2e} [e_wide {self.e_wide:.2e}, time "
                  f"constant doubled, + 4 e_step: both runs' step errors]")
-        return (f"{fpem} + 2 x step error {self.e_step:.2e} [h vs h/2, constraint model "
-                f"held; 2 bounds 2^p/(2^p-1), p >= 1] + {model} = {self.tolerance:.2e} {unit}")
+        if self.step_factor == 1.0:
+            step = (f"step error {self.e_step:.2e} [h vs 2h; bounds the run's, "
+                    f"e_step/(2^p-1), p >= 1]")
+        else:
+            step = (f"2 x step error {self.e_step:.2e} [h vs h/2, constraint model held; 2 "
+                    f"bounds 2^p/(2^p-1), p >= 1]")
+        return f"{fpem} + {step} + {model} = {self.tolerance:.2e} {unit}"
 
     def as_dict(self, prefix: str) -> dict:
         return {f"{prefix}_e_fpem": self.e_fpem, f"{prefix}_e_step": self.e_step,
@@ -152,8 +169,9 @@ def derive_tolerance(run, kind: str, spec: ReferenceSpec, law, omega0: float,
     Parameters
     ----------
     run : fpem.validation.state.RunState
-        Its cache holds the reference's extra runs (``(kind, spec.name, "half")`` and
-        ``"wide"``), computed once and reused by the sensitivity self-test.
+        Its cache holds the reference's extra runs (``(kind, spec.name, "half")`` or
+        ``"double"``, and ``"wide"``), computed once and reused by the sensitivity
+        self-test.
     kind : str
         The run's name (``"free-spin"``, ...).
     spec : ReferenceSpec
@@ -184,20 +202,30 @@ def derive_tolerance(run, kind: str, spec: ReferenceSpec, law, omega0: float,
     ref = run.ref(spec)
     tau = None
     if spec.soft_loops:
+        # MuJoCo keeps tau >= 2 x step: with tau = 2 h held, only a smaller step is possible
         tau = float(base.info["constraint_timeconst_s"])
-        half = run.cached((kind, spec.name, "half"), lambda: ref.simulate(
+        step_run = "half"
+        second = run.cached((kind, spec.name, "half"), lambda: ref.simulate(
             law, 0.0, omega0, t_end, dt=dt / 2, record_every=2 * rec, timeconst=tau))
         wide = run.cached((kind, spec.name, "wide"), lambda: ref.simulate(
             law, 0.0, omega0, t_end, dt=dt, record_every=rec, timeconst=2 * tau))
+    elif fpem_half is None and rec % 2 == 0:
+        # hard constraints have no time constant tied to the step (Pinocchio's Baumgarte
+        # gains are fixed): the run at 2 h costs a quarter of the run at h / 2
+        step_run = "double"
+        second = run.cached((kind, spec.name, "double"), lambda: ref.simulate(
+            law, 0.0, omega0, t_end, dt=2 * dt, record_every=rec // 2))
+        wide = None
     else:
-        half = run.cached((kind, spec.name, "half"), lambda: ref.simulate(
+        step_run = "half"
+        second = run.cached((kind, spec.name, "half"), lambda: ref.simulate(
             law, 0.0, omega0, t_end, dt=dt / 2, record_every=2 * rec))
         wide = None
-    if not np.allclose(half.time, base.time, rtol=0, atol=1e-12):
-        raise ValueError("the half-step run recorded other times than the run at dt")
+    if not np.allclose(second.time, base.time, rtol=0, atol=1e-12):
+        raise ValueError(f"the {step_run}-step run recorded other times than the run at dt")
     terms = {}
     for name, m in {**BASIC_MEASURES, **(measures or {})}.items():
-        x, xh, f = m(base), m(half), m(fpem)
+        x, xh, f = m(base), m(second), m(fpem)
         if fpem_half is not None:
             e_step = _max_diff(np.subtract(x, f), np.subtract(xh, m(fpem_half)))
         else:
@@ -208,5 +236,6 @@ def derive_tolerance(run, kind: str, spec: ReferenceSpec, law, omega0: float,
             scale = float(fpem.theta[-1] - fpem.theta[0])
         else:
             scale = float(np.max(np.abs(f)))
-        terms[name] = Terms(e_fpem, e_step, e_wide, HARD_CONSTRAINT_FLOOR * scale)
+        terms[name] = Terms(e_fpem, e_step, e_wide, HARD_CONSTRAINT_FLOOR * scale,
+                            STEP_FACTORS[step_run])
     return DerivedTolerance(terms, tau)

@@ -126,3 +126,32 @@ def test_fluctuation_amplitude_moves_no_more_than_the_speed():
         a = fluctuation_amplitudes(fp, fp.omega + e)[1]
         assert abs(a - a0) <= np.ptp(e) and abs(a - a0) > 0
         assert fluctuation_amplitudes(fp, fp.omega + 3.0)[1] == pytest.approx(a0, abs=1e-12)
+
+
+def test_hard_constraints_double_the_step():
+    """Pinocchio (Baumgarte gains fixed, no time constant tied to the step): e_step from the
+    run at 2 h, factor 1; the run at h errs by no more than that against a run at h / 4
+    the derivation does not use."""
+    hard = next(s for s in REFERENCES if s.name == "pinocchio-urdf")
+    engine = fpem.load_engine(ENGINES_DIR / "thesis_i4.toml")
+    sizes = state.Sizes.quick()
+    run = state.RunState(engine, "", sizes, (hard,), state.Progress("t", lambda line: None))
+    run.build_references()
+    law = ConstantInputs(engine.n_cylinders)
+    ref = run.ref(hard)
+    base = ref.simulate(law, 0.0, OMEGA_3000_RPM, T, dt=sizes.dt,
+                        record_every=sizes.record_every)
+    fp = simulate_mechanism(engine, law, 0.0, OMEGA_3000_RPM, float(base.time[-1]),
+                            rtol=3e-14, atol=3e-14, t_eval=base.time)
+    d = derive_tolerance(run, "test", hard, law, OMEGA_3000_RPM, base, fp)
+    double = run.cache[("test", hard.name, "double")]
+    assert double.info["dt"] == 2 * sizes.dt and ("test", hard.name, "half") not in run.cache
+    quarter = ref.simulate(law, 0.0, OMEGA_3000_RPM, T, dt=sizes.dt / 4,
+                           record_every=4 * sizes.record_every)
+    for k in ("theta", "omega"):
+        t = d.terms[k]
+        assert t.step_factor == 1.0 and t.e_wide is None
+        assert t.e_step == _diff(base, double, k) > 0
+        assert t.tolerance == pytest.approx(t.e_step + t.floor, rel=1e-12)
+        assert _diff(base, quarter, k) <= t.e_step
+        assert _diff(base, fp, k) <= t.tolerance
