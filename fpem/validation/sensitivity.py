@@ -125,6 +125,9 @@ class FpemReference:
     """
 
     name = "fpem-true"
+    #: its tolerance is never used (only its error, the FPEM's move): the whole-engine
+    #: checks run no step-halving runs for it
+    tolerance_runs = False
 
     def __init__(self, engine: Engine):
         self.engine = engine

@@ -22,6 +22,8 @@ from fpem.mechanism.phasing import FOUR_PI
 from fpem.validation.checks import CheckResult
 # the relative floor of a hard-constraint trace (shared with the trajectory checks)
 from fpem.validation.references import HARD_CONSTRAINT_FLOOR
+# the soft model term's allowance for the two runs' step errors (the same argument)
+from fpem.validation.trajectory_tolerance import WIDE_STEP_FACTOR
 
 __all__ = ["engine_cross_validation", "engine_air_balance", "HARD_CONSTRAINT_FLOOR",
            "AIR_BALANCE_TOLERANCE"]
@@ -59,11 +61,16 @@ def engine_cross_validation(engine: Engine, references, *, cycles: int = 10,
     (MuJoCo: the loops' time constant stays at ``2 dt``; by default MuJoCo would raise it
     to ``2 dt`` of each run and halving would compare two models); the run at ``dt`` errs
     by ``e_step 2^p / (2^p - 1) <= 2 e_step`` for any order ``p >= 1``.  ``e_model``: the
-    reference's constraint model against rigid loops.  MuJoCo (soft loops): the run with
-    the time constant doubled to ``4 dt`` at the same ``dt``, ``max|omega_2dt - omega_4dt|``;
-    the soft model's departure grows with the time constant (the loop gap as its square,
-    measured), so for an order ``q >= 1`` the difference bounds the departure at ``2 dt``.
-    Hard constraints (Pinocchio): :data:`HARD_CONSTRAINT_FLOOR` x mean speed.
+    reference's constraint model against rigid loops.  MuJoCo (soft loops):
+    ``e_model = e_wide + 4 e_step`` with ``e_wide = max|omega(dt, 4 dt) - omega(dt, 2 dt)|``,
+    the run with the time constant doubled at the same ``dt``.  The soft model's departure
+    ``D`` grows with the time constant (the loop gap as its square, measured), so for an
+    order ``q >= 1``, ``|D(2 dt)| <= |D(4 dt) - D(2 dt)|``; that difference is ``e_wide``
+    less the two runs' step errors, each at most ``2 e_step`` (the looser loops are
+    resolved better: their step error is no larger, which
+    ``tests/validation/test_whole_engine.py`` measures), the argument of
+    :mod:`fpem.validation.trajectory_tolerance`.  Hard constraints (Pinocchio):
+    :data:`HARD_CONSTRAINT_FLOOR` x mean speed.
 
     Parameters
     ----------
@@ -177,7 +184,9 @@ def _reference_runs(name: str, ref, cache: dict, *, law, speed: float, steps: in
                     dt: float, **_) -> dict:
     """The reference's runs of one check (from ``cache`` when there): ``full`` at ``dt``,
     ``half`` at ``dt / 2`` with the same constraint model, and for soft loops ``wide`` at
-    ``dt`` with the loops' time constant doubled.  Also the wall time of ``full``."""
+    ``dt`` with the loops' time constant doubled.  Also the wall time of ``full``.  A
+    reference with ``tolerance_runs = False`` (the sensitivity self-test's FPEM of the true
+    engine, whose error alone is used) runs ``full`` only."""
     key = (ref.name, name, steps, dt)
     if key in cache:
         return cache[key]
@@ -187,6 +196,11 @@ def _reference_runs(name: str, ref, cache: dict, *, law, speed: float, steps: in
     wall = _time.perf_counter()
     runs = {"full": ref.simulate(law, 0.0, speed, t_end, dt=dt, **kw)}
     runs["wall"] = _time.perf_counter() - wall
+    if not getattr(ref, "tolerance_runs", True):
+        # the FPEM in a reference's place (sensitivity self-test): only its error, the
+        # FPEM's move, is used; its tolerance needs no runs
+        cache[key] = runs
+        return runs
     runs["half"] = ref.simulate(law, 0.0, speed, t_end, dt=dt / 2, **kw)
     if soft:
         runs["wide"] = ref.simulate(law, 0.0, speed, t_end, dt=dt, timeconst=4 * dt)
@@ -199,10 +213,12 @@ def _compare(name: str, ref, runs: dict, *, law, fine, e_fpem: float, speed: flo
              fpem_step_deg: float, setting: str, stall_note: str) -> CheckResult:
     """One reference's runs under ``law`` against the FPEM's ``fine`` run, in crank speed."""
     from scipy.interpolate import CubicSpline
-    tr, half = runs["full"], runs["half"]
-    n = min(tr.omega.size, half.omega[::2].size)
-    # the half-step run sampled at the full steps (every second sample)
-    e_step = float(np.max(np.abs(half.omega[::2][:n] - tr.omega[:n])))
+    tr, half = runs["full"], runs.get("half")
+    e_step = 0.0       # no half-step run: a reference without a tolerance (tolerance_runs)
+    if half is not None:
+        n = min(tr.omega.size, half.omega[::2].size)
+        # the half-step run sampled at the full steps (every second sample)
+        e_step = float(np.max(np.abs(half.omega[::2][:n] - tr.omega[:n])))
     # compare at the reference's samples, the FPEM interpolated by cubic splines
     # in crank angle (interpolation error ~h^4, far below the tolerance)
     w_fpem = CubicSpline(fine.theta, fine.omega)(tr.theta)
@@ -211,10 +227,14 @@ def _compare(name: str, ref, runs: dict, *, law, fine, e_fpem: float, speed: flo
     err_t = float(np.max(np.abs(tr.time - t_fpem)))
     span = float(tr.omega.max() - tr.omega.min())
     mean = float(np.mean(tr.omega))
+    e_wide = None
     if "wide" in runs:
-        e_model = float(np.max(np.abs(runs["wide"].omega - tr.omega)))
-        model_text = (f"soft-loop bias {e_model:.2e} [time constant 2 dt vs 4 dt at dt = "
-                      f"{dt:g} s; the departure from rigid loops grows with it]")
+        e_wide = float(np.max(np.abs(runs["wide"].omega - tr.omega)))
+        # the two runs' step errors, each <= 2 e_step (trajectory_tolerance's argument)
+        e_model = e_wide + WIDE_STEP_FACTOR * e_step
+        model_text = (f"soft-loop model {e_model:.2e} [e_wide {e_wide:.2e}, time constant "
+                      f"2 dt vs 4 dt at dt = {dt:g} s, the departure from rigid loops grows "
+                      f"with it; + {WIDE_STEP_FACTOR:g} e_step: both runs' step errors]")
     else:
         e_model = HARD_CONSTRAINT_FLOOR * mean
         model_text = f"constraint-solver floor {HARD_CONSTRAINT_FLOOR:g} x mean speed"
@@ -235,6 +255,7 @@ def _compare(name: str, ref, runs: dict, *, law, fine, e_fpem: float, speed: flo
         extra=dict(dt=dt, steps=steps, cycles=cycles, throttle_deg=throttle,
                    manifold_pressure=manifold_pressure, mean_speed=mean,
                    speed_range=span, e_fpem=e_fpem, e_step=e_step, e_model=e_model,
+                   e_wide=e_wide,
                    max_time_error=err_t, reference_wall_time=runs["wall"],
                    law_interpolation_error=law.interpolation_error,
                    law_peak_force=law.peak_force, max_loop_gap=float(np.max(tr.loop_gap))))
