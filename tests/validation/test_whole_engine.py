@@ -19,10 +19,11 @@ class _Counting:
     """A reference that counts its simulations."""
 
     def __init__(self, ref):
-        self.ref, self.name, self.calls = ref, ref.name, 0
+        self.ref, self.name, self.calls, self.args = ref, ref.name, 0, []
 
     def simulate(self, *args, **kw):
         self.calls += 1
+        self.args.append((args, kw))
         return self.ref.simulate(*args, **kw)
 
 
@@ -72,6 +73,18 @@ def test_mujoco_step_halving_holds_the_constraint_model(params):
     assert runs["wide"].info["constraint_timeconst_s"] == pytest.approx(4 * dt)
     assert soft.passed and soft.tolerance == pytest.approx(
         soft.extra["e_fpem"] + 2 * soft.extra["e_step"] + soft.extra["e_model"], rel=1e-12)
+    # the soft model term carries both runs' step errors: e_wide + 4 e_step
+    assert soft.extra["e_model"] == pytest.approx(
+        soft.extra["e_wide"] + 4 * soft.extra["e_step"], rel=1e-12)
+    # its premise: with the time constant doubled (4 dt) the step error is no larger than
+    # at 2 dt (the loops' fast mode is resolved better); a run the derivation does not use
+    wide = runs["wide"]
+    args, kw = next((a, k) for a, k in refs[1].args if k.get("timeconst") == 4 * dt)
+    wide_half = refs[1].ref.simulate(*args, **{**kw, "dt": dt / 2})
+    n = min(wide.omega.size, wide_half.omega[::2].size)
+    step_wide = float(abs(wide_half.omega[::2][:n] - wide.omega[:n]).max())
+    print(f"step error at 4 dt {step_wide:.3e}, at 2 dt e_step {soft.extra['e_step']:.3e}")
+    assert 0 < step_wide <= soft.extra["e_step"]
     calls = [r.calls for r in refs]
     assert calls == [6, 6]                     # 2 cases x (full, half, wide)
     again = whole_engine.engine_cross_validation(eng, refs, cache=cache, **SHORT)
