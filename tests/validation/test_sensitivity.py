@@ -80,13 +80,37 @@ def test_claim_rule():
     assert not result.passed and result.missed == [missed]
 
 
-def test_quick_sensitivity_run(tmp_path, capsys):
+def test_quick_sensitivity_run(tmp_path, capsys, monkeypatch):
     """thesis_i4 with quick sizes through the CLI path: every cell written to metrics.json
     with the issue's keys, each tolerance-claimed detection made (Pinocchio and the exact
-    path see every perturbation in every FPEM-comparing family), the table in report.md."""
+    path see every perturbation in every FPEM-comparing family), the table in report.md.
+    The references keep the true engine: each of their runs (at dt, dt/2 or 2 dt, the
+    doubled time constant) is computed once, in the ordinary run, and the five perturbed
+    reruns compute only the true engine's FPEM in a reference's place."""
+    computed: list[tuple[str, tuple]] = []
+    phase = ["ordinary"]
+    cached = state.RunState.cached
+
+    def counting(self, key, compute):
+        if key not in self.cache:
+            computed.append((phase[0], key))
+        return cached(self, key, compute)
+    rows_of = sensitivity.sensitivity_rows
+
+    def rerun(*args, **kw):
+        phase[0] = "sensitivity"
+        return rows_of(*args, **kw)
+    monkeypatch.setattr(state.RunState, "cached", counting)
+    monkeypatch.setattr(sensitivity, "sensitivity_rows", rerun)
     out = tmp_path / "sens"
     sizes = state.Sizes(**{**state.Sizes.quick().__dict__, "sensitivity": True})
     code = runner.run_cli([I4], out, sizes=sizes)
+    keys = [k for _, k in computed]
+    assert len(keys) == len(set(keys))
+    assert ("zero-input", "mujoco-soft", "half") in keys
+    assert ("free-spin", "pinocchio-urdf", "double") in keys
+    again = [k for p, k in computed if p == "sensitivity"]
+    assert again and all(sensitivity.FPEM_TRUE.name in k for k in again), again
     m = validate_metrics_file(out / "metrics.json")        # docs/metrics.schema.json
     rows = m["sensitivity"]
     assert code == 0 and m["passed"]
