@@ -61,7 +61,18 @@ def _interp(x, xp, fp):
         return fp[n - 1]
     if x < xp[0]:
         return fp[0]
-    j = np.searchsorted(xp, x, side="right") - 1
+    # np.searchsorted(xp, x, side="right") - 1 (bisection; NaN sorts last)
+    if math.isnan(x):
+        j = n - 1
+    else:
+        lo, hi = 0, n
+        while lo < hi:
+            mid = (lo + hi) >> 1
+            if xp[mid] <= x:
+                lo = mid + 1
+            else:
+                hi = mid
+        j = lo - 1
     if j >= n - 1:
         return fp[n - 1]
     if xp[j] == x:
@@ -96,15 +107,16 @@ def _throttle_area(thr, air):
 
 
 @_jit
-def _manifold_rate(beta1, p, w, air, eta_v):
-    """``airpath.manifold_pressure_rate`` at one node (``beta1``: the throttle area)."""
+def _manifold_rate(beta1, p, w, air, eta_w):
+    """``airpath.manifold_pressure_rate`` at one node (``beta1``: the throttle area,
+    ``eta_w``: the volumetric efficiency at ``w``)."""
     pr = min(max(p / air[_P_AMB], 0.0), 1.0)
     if pr <= air[_CRIT]:
         beta2 = air[_CHOKED]        # the same formula at the critical ratio, once per run
     else:
         beta2 = math.sqrt(max(pr ** air[_EXP1] - pr ** air[_EXP2], 0.0))
     m_ai = air[_SCALE] * beta1 * beta2 + air[_IDLE]
-    m_ao = _poly(eta_v, w) * air[_VD] * w * p / air[_DEN]
+    m_ao = eta_w * air[_VD] * w * p / air[_DEN]
     return air[_K_MAN] * (m_ai - m_ao)
 
 
@@ -237,26 +249,33 @@ def converge(t0, p0, e0, y_t, y_p, y_e, inertia, h, e_min, t_end, rtol, max_swee
     t_new = np.empty(m)
     base = slot_base.copy()
     n_ev = ev_q.size
+    # the burnt fraction's z beyond which a z^(m+1) >= 50 (> 56 ln 2, where libm's expm1
+    # returns -1 exactly; the margin covers the rounding of this root)
+    z_full = (50.0 / wiebe[0]) ** (1.0 / wiebe[2]) if wiebe[0] > 0.0 else np.inf
     err = np.inf
-    beta1_c = _throttle_area(thr_a[0], air)
+    eta_w = np.empty(m)              # the volumetric efficiency at the nodes' speeds
+    # the throttle area of the last plate angle (the same angle: the same area, no cosine)
+    ang_last = thr_a[0]
+    area_last = _throttle_area(ang_last, air)
     for sweep in range(max_sweeps):
         for i in range(m):
             w_out[i] = math.sqrt(2.0 * y_e[i] / inertia[i])
+            ang = thr_a[0] if thr_kind == 0 else _interp(y_t[i], thr_t, thr_a)
             if pos_s.size:
                 # the throttle positioner (fpem.engine.positioner.plate_angle): the plate
                 # angle is max(input, table over the speed)
-                ang = thr_a[0] if thr_kind == 0 else _interp(y_t[i], thr_t, thr_a)
-                thr[i] = _throttle_area(max(ang, _interp(w_out[i], pos_s, pos_a)), air)
-            elif thr_kind == 0:
-                thr[i] = beta1_c
-            else:
-                thr[i] = _throttle_area(_interp(y_t[i], thr_t, thr_a), air)
-            r0[i] = _manifold_rate(thr[i], y_p[i], w_out[i], air, eta_v)
+                ang = max(ang, _interp(w_out[i], pos_s, pos_a))
+            if ang != ang_last:
+                ang_last = ang
+                area_last = _throttle_area(ang, air)
+            thr[i] = area_last
+            eta_w[i] = _poly(eta_v, w_out[i])
+            r0[i] = _manifold_rate(thr[i], y_p[i], w_out[i], air, eta_w[i])
             inv_w[i] = 1.0 / w_out[i]
         if sweep < 2:
             for i in range(m):
                 dpp = air[_REL] * y_p[i]
-                r1 = _manifold_rate(thr[i], y_p[i] + dpp, w_out[i], air, eta_v)
+                r1 = _manifold_rate(thr[i], y_p[i] + dpp, w_out[i], air, eta_w[i])
                 b[i] = (r1 - r0[i]) / dpp * inv_w[i]
             _cumint(b, h, cum)
             for i in range(m):
@@ -285,7 +304,7 @@ def converge(t0, p0, e0, y_t, y_p, y_e, inertia, h, e_min, t_end, rtol, max_swee
         # gas term: port mass, events, node values
         for i in range(m):
             wi = w_out[i]
-            f[i] = _poly(eta_v, wi) * air[_VD] * wi * p_new[i] / air[_DEN] / wi
+            f[i] = eta_w[i] * air[_VD] * wi * p_new[i] / air[_DEN] / wi
         _cumint(f, h, cum)
         for i in range(m):
             mass[i] = port_mass0 + cum[i]
@@ -305,7 +324,12 @@ def converge(t0, p0, e0, y_t, y_p, y_e, inertia, h, e_min, t_end, rtol, max_swee
                 if varying:
                     if burn[i, c]:
                         z = max(u_cyc[i, c] - base[2, sl], 0.0) / wiebe[1]
-                        xb = -math.expm1(-wiebe[0] * z ** wiebe[2])
+                        if z == 0.0:
+                            xb = 0.0         # -expm1(-a 0^(m+1)) = -expm1(-0.0)
+                        elif z >= z_full:
+                            xb = 1.0         # expm1 of an argument below -38.9: -1 exactly
+                        else:
+                            xb = -math.expm1(-wiebe[0] * z ** wiebe[2])
                     else:
                         xb = burnt_after[i, c]
                     x_b[i, c] = xb
