@@ -36,11 +36,13 @@ from fpem.definition import Engine
 from fpem.engine import airpath, segment_sweep
 from fpem.engine.crank_grid import (CrankGrid, cumint, integrating_factor, linear_solve,
                                    segment_steps)
-from fpem.engine.inputs import EngineInputs, EngineStallError, ThrottleProfile, cycle_index
+from fpem.engine.inputs import (_TWO_PI, EngineInputs, EngineStallError, ThrottleProfile,
+                                cycle_index)
 from fpem.engine.cycle_forcing import CHARGE_MODES, GasForcing
 from fpem.engine.params import EngineParams
 from fpem.engine.result import EngineResult
 from fpem.engine.steady import steady_state
+from fpem.mechanism import tables
 from fpem.mechanism.phasing import FOUR_PI, firing_angles
 
 __all__ = ["simulate_engine"]
@@ -448,6 +450,8 @@ def _cycle_imep(engine, params, grid, idx, t, pressure):
     n = grid.n
     if idx.size < n + 4:
         return np.zeros((0, engine.n_cylinders)), np.zeros((0, engine.n_cylinders))
+    if tables.compiled_enabled():
+        return _cycle_imep_compiled(engine, params, grid, idx, t, pressure)
     area = params.pressure_model.piston_area
     s1 = grid.ratio[idx % n]
     # dV/dtheta = -A_p s'
@@ -465,6 +469,36 @@ def _cycle_imep(engine, params, grid, idx, t, pressure):
         s, e = starts[:-1], starts[1:]
         rows.append((cum[e, b] - cum[s, b]) / swept[b])
         times.append(np.interp(phi[b] + FOUR_PI * k[s + 1, b], theta, t))
+    kmax = min(r.size for r in rows)
+    imep = np.stack([r[:kmax] for r in rows], axis=1)
+    tim = np.stack([r[:kmax] for r in times], axis=1)
+    return imep, tim
+
+
+def _cycle_imep_compiled(engine, params, grid, idx, t, pressure):
+    """:func:`_cycle_imep` with the work integral and the cycle starts compiled
+    (:func:`fpem.engine.sweep_kernel.cycle_work`: the same numbers)."""
+    from fpem.engine import sweep_kernel
+    n_nodes, n_cyl = pressure.shape
+    theta = grid.theta(idx)
+    phi = firing_angles(engine)
+    cum = np.empty((n_cyl, n_nodes))
+    width = n_nodes // grid.n + 3                       # cycles a cylinder can start
+    starts = np.empty((n_cyl, width), np.int64)
+    k_start = np.empty((n_cyl, width), np.int64)
+    counts = np.empty(n_cyl, np.int64)
+    sweep_kernel.cycle_work(np.ascontiguousarray(pressure, float), grid.ratio,
+                            np.ascontiguousarray(idx, np.int64),
+                            params.pressure_model.piston_area, grid.h, theta,
+                            float(grid.theta(idx[0] - 1)), phi, _TWO_PI, FOUR_PI, cum,
+                            starts, k_start, counts)
+    swept = params.pressure_model.swept_volume
+    rows, times = [], []
+    for b in range(n_cyl):
+        st = starts[b, :counts[b]]
+        s, e = st[:-1], st[1:]
+        rows.append((cum[b, e] - cum[b, s]) / swept[b])
+        times.append(np.interp(phi[b] + FOUR_PI * k_start[b, :counts[b] - 1], theta, t))
     kmax = min(r.size for r in rows)
     imep = np.stack([r[:kmax] for r in rows], axis=1)
     tim = np.stack([r[:kmax] for r in times], axis=1)

@@ -28,7 +28,7 @@ import numpy as np
 # is writable (fpem.mechanism.kernels.CACHED then says so)
 from fpem.mechanism.kernels import _jit
 
-__all__ = ["converge", "fuel_film", "pressures"]
+__all__ = ["converge", "fuel_film", "pressures", "cycle_work"]
 
 
 @_jit
@@ -423,3 +423,36 @@ def pressures(a, b, cu, cg, db, x_b, xn, yn, p_man, varying, cut_on, cutn, cm, o
             if cut_on and cutn[i, k]:
                 c = cm[i, k]
             out[i, k] = a[i, k] + b[i, k] * p_man[i] + c * xn[i, k] + d * yn[i, k]
+
+
+@_jit
+def cycle_work(pressure, ratio, idx, area, h, theta, theta_before, phi, two_pi, four_pi,
+               cum, starts, k_start, counts):
+    """The cumulative indicated work and the cycle starts of :func:`fpem.engine.integrator.
+    _cycle_imep` (the same expressions in their order).
+
+    ``pressure`` (M, N) at the grid nodes ``idx`` (angles ``theta``; ``theta_before``: the
+    node before the first), ``ratio`` the grid's ``s'`` (n, N), ``area`` the piston areas.
+    Writes ``cum[b]``: ``int -p A s' dtheta`` from the first node (fourth-order rule), and
+    for each cylinder the nodes where its cycle index ``floor((theta - phi_b + 2 pi) /
+    (4 pi) + 1e-12)`` changes (``starts[b, :counts[b]]``, the new index in ``k_start``)."""
+    m, n_cyl = pressure.shape
+    n_grid = ratio.shape[0]
+    wd = np.empty(m)
+    row = np.empty(m)
+    for b in range(n_cyl):
+        for i in range(m):
+            wd[i] = -pressure[i, b] * area[b] * ratio[idx[i] % n_grid, b]
+        _cumint(wd, h, row)
+        for i in range(m):
+            cum[b, i] = row[i]
+        k_prev = math.floor((theta_before - phi[b] + two_pi) / four_pi + 1e-12)
+        c = 0
+        for i in range(m):
+            k = math.floor((theta[i] - phi[b] + two_pi) / four_pi + 1e-12)
+            if k != k_prev:
+                starts[b, c] = i
+                k_start[b, c] = k
+                c += 1
+            k_prev = k
+        counts[b] = c

@@ -177,3 +177,24 @@ def test_kept_segment_structure_gives_the_same_run(params, throttles, monkeypatc
         np.testing.assert_array_equal(getattr(kept, f), getattr(direct, f), err_msg=f)
     for k, v in direct.cycles.items():
         np.testing.assert_array_equal(kept.cycles[k], v, err_msg=k)
+
+
+def test_compiled_cycle_imep_is_the_numpy_one(params, throttles):
+    """The cycle IMEP of a result (work integral and cycle starts compiled) is the numpy
+    formula's, bit for bit: a run from a start mid-cycle, with a misfiring cylinder."""
+    from fpem.engine import integrator
+    from fpem.engine.crank_grid import CrankGrid
+    from fpem.mechanism.tables import numpy_path
+    inputs = EngineInputs(throttle=throttles[150.0], misfire=MisfirePattern.persistent_in(2))
+    x0 = steady_state(params, inputs).state(1.3)
+    res = simulate_engine(params, inputs, 0.7, x0=x0)
+    grid = CrankGrid(params.engine, x0[1], 2.0)
+    idx = np.arange(res.time.size)
+    args = (params.engine, params, grid, idx, res.time, res.cylinder_pressure)
+    imep, times = integrator._cycle_imep(*args)
+    with numpy_path():
+        imep_np, times_np = integrator._cycle_imep(*args)
+    assert imep.shape == imep_np.shape and imep.shape[0] >= 5
+    np.testing.assert_array_equal(imep, imep_np)
+    np.testing.assert_array_equal(times, times_np)
+    np.testing.assert_array_equal(imep, res.cycle_imep)
