@@ -76,11 +76,12 @@ class GasForcing:
             soc = -np.radians(self.sched.constant)
             self.tables = {f: ch.shape(self.psi_cycle, soc, f) for f in (True, False)}
         else:
-            self.tables = {f: ch.shape(self.psi_cycle, 0.0, f) for f in (True, False)}
             # the spark enters only through the burnt fraction x_b: C = C_c + x_b (C_e - C_c),
-            # D = x_b D_e on the grid's nodes (fired cycles)
-            _, _, c_unburnt, _ = ch.shape(self.psi_cycle, 10.0, True)       # x_b = 0
+            # D = x_b D_e on the grid's nodes (fired cycles); A and B do not depend on it
+            a_f, b_f, c_unburnt, _ = ch.shape(self.psi_cycle, 10.0, True)   # x_b = 0
             _, _, c_burnt, d_burnt = ch.shape(self.psi_cycle, -10.0, True)  # x_b = 1
+            self.tables = {True: (a_f, b_f, None, None),
+                           False: ch.shape(self.psi_cycle, 0.0, False)}
             self.c_unburnt, self.c_gain, self.d_burnt = c_unburnt, c_burnt - c_unburnt, d_burnt
             self.u_cycle = pm._ivc + np.mod(self.psi_cycle - pm._ivc, 4.0 * math.pi)
             # the burn window: nodes where 0 < x_b < 1 in double precision for any spark the
@@ -174,9 +175,11 @@ class GasForcing:
 
     # ----------------------------------------------------------------- segments
 
-    def segment(self, idx: np.ndarray, theta: np.ndarray) -> dict:
-        """Per-segment data: fired pattern, table rows, the events of the segment."""
-        j = idx % self.grid.n
+    def segment(self, idx: np.ndarray, theta: np.ndarray, j=None) -> dict:
+        """Per-segment data: fired pattern, table rows, the events of the segment (``j``:
+        the grid rows of the nodes, ``idx % n``, if known)."""
+        if j is None:
+            j = idx % self.grid.n
         eng = self.params.engine
         fired = None
         if not self.healthy:
@@ -259,7 +262,7 @@ class GasForcing:
     def _fill_events(self, seg, theta, shape) -> bool:
         """Fill ``seg`` from a cached structure; False when it does not apply (a cycle it
         takes as latched is not, or an event is already latched)."""
-        ev_b, ev_dk, lat_b, lat_dk, slot_map, cyc0 = shape
+        ev_b, ev_b_list, ev_dk, phi_ev, lat_b, lat_dk, slot_map, cyc0 = shape
         k0 = int(math.floor((float(theta[0]) - self.theta_ref) / FOUR_PI + 1e-9)) - cyc0
         latched = self.latched
         base = []
@@ -269,10 +272,11 @@ class GasForcing:
                 return False
             base.append(lat[:3] + (float(lat[8]),))
         ev_k = [k0 + dk for dk in ev_dk]
-        if any((b, k) in latched for b, k in zip(ev_b, ev_k)):
-            return False
-        th_e = self.phi[ev_b] + FOUR_PI * np.array(ev_k, dtype=float) + self.ivc
-        seg["events"] = list(zip(th_e.tolist(), ev_b.tolist(), ev_k))
+        for bk in zip(ev_b_list, ev_k):
+            if bk in latched:
+                return False
+        th_e = phi_ev + FOUR_PI * np.array(ev_k, dtype=float) + self.ivc
+        seg["events"] = list(zip(th_e.tolist(), ev_b_list, ev_k))
         n_ev = len(ev_k)
         arr = np.zeros((4, n_ev + len(base) + 1))
         if base:
@@ -338,8 +342,9 @@ class GasForcing:
         if all((b, k) in slot_of for b, phi in enumerate(self.phi_list)
                for k in range(k_lo[b], k_hi[b] + 1) if phi + FOUR_PI * k + self.ivc <= th_last):
             cyc = int(math.floor((float(theta[0]) - self.theta_ref) / FOUR_PI + 1e-9))
+            ev_b = np.array([e[1] for e in ev], dtype=np.intp)
             self._events_cache[key] = (
-                np.array([e[1] for e in ev], dtype=np.intp), [e[2] - cyc for e in ev],
+                ev_b, ev_b.tolist(), [e[2] - cyc for e in ev], self.phi[ev_b],
                 [bk[0] for _, bk in lat_keys], [bk[1] - cyc for _, bk in lat_keys],
                 slot_map, 0)
 
@@ -456,11 +461,16 @@ class GasForcing:
         ``ivc_pressure`` (Pa), ``pressure_rise`` (Pa), ``spark_advance_deg``,
         ``heat_release_efficiency``, ``fuel_cut`` (bool: the overrun fuel cut-off left the
         cycle without fuel)."""
-        rows = sorted(((v[4], b, k, v) for (b, k), v in self.latched.items()))
-        col = lambda i: np.array([r[3][i] for r in rows], dtype=float)
-        return dict(cylinder=np.array([r[1] + 1 for r in rows], dtype=int),
-                    cycle=np.array([r[2] for r in rows], dtype=int), ivc_angle=col(4),
+        keys = list(self.latched)
+        vals = list(self.latched.values())
+        cyl = np.array([bk[0] for bk in keys], dtype=int)
+        cycle = np.array([bk[1] for bk in keys], dtype=int)
+        raw = lambda i: np.array([v[i] for v in vals], dtype=float)
+        angle = raw(4)
+        order = np.lexsort((cycle, cyl, angle))        # by angle, then cylinder and cycle
+        col = lambda i: raw(i)[order]
+        return dict(cylinder=cyl[order] + 1, cycle=cycle[order], ivc_angle=angle[order],
                     ivc_time=col(5), trapped_air=col(3), ivc_pressure=col(0),
                     pressure_rise=col(1), spark_advance_deg=-np.degrees(col(2)),
                     heat_release_efficiency=col(7),
-                    fuel_cut=np.array([bool(r[3][8]) for r in rows], dtype=bool))
+                    fuel_cut=np.array([bool(v[8]) for v in vals], dtype=bool)[order])

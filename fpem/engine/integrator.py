@@ -58,13 +58,13 @@ class _MeanForcing:
         self.params, self.inputs, self.grid = params, inputs, grid
         self.healthy = inputs.misfire.is_healthy
 
-    def segment(self, idx: np.ndarray, theta: np.ndarray) -> dict:
+    def segment(self, idx: np.ndarray, theta: np.ndarray, j=None) -> dict:
         fired = None
         if not self.healthy:
             fired = self.inputs.misfire.fired(self.params.engine, theta)
             if fired.all():
                 fired = None
-        return dict(j=idx % self.grid.n, fired=fired, theta=theta)
+        return dict(j=idx % self.grid.n if j is None else j, fired=fired, theta=theta)
 
     def gas_term(self, seg: dict, p_man, omega, t) -> np.ndarray:
         fired = np.ones((p_man.size, self.params.engine.n_cylinders), bool) \
@@ -210,6 +210,20 @@ class _Run:
         self.mvem = params.realization == "mvem"
         self.rec = {k: [] for k in ("t", "idx", "p", "w", "m", "tau", "pres", "fired", "mao",
                                     "mfo", "ti", "tp")}
+        self._rows = {}             # (first grid row, nodes) -> (rows, J, E at min_speed)
+        self._all_fired = {}        # nodes -> all-True (nodes, N) pattern
+
+    def rows(self, i0: int, nodes: int):
+        """Grid rows ``j`` of the nodes ``i0 ..`` of a segment, ``J`` there and the energy
+        at ``min_speed`` (kept per first row and length: segments of whole cycles share
+        them)."""
+        key = (i0 % self.grid.n, nodes)
+        out = self._rows.get(key)
+        if out is None:
+            j = (i0 + np.arange(nodes)) % self.grid.n
+            inertia = self.inertia(j)
+            out = self._rows[key] = (j, inertia, 0.5 * inertia * self.min_speed ** 2)
+        return out
 
     def inertia(self, jj: np.ndarray) -> np.ndarray:
         """``J`` at the grid nodes ``jj`` of one cycle (the MVEM: ``J_mean``), kg m^2."""
@@ -323,7 +337,10 @@ class _Run:
         rec["mao"].append(m_ao[keep]); rec["mfo"].append(m_fo[keep])
         fired = seg["fired"]
         if fired is None:
-            fired = np.ones((idx.size, params.engine.n_cylinders), bool)
+            fired = self._all_fired.get(idx.size)
+            if fired is None:
+                fired = self._all_fired[idx.size] = np.ones(
+                    (idx.size, params.engine.n_cylinders), bool)
         if seg.get("cutn") is not None:
             fired = fired & ~seg["cutn"]          # cycles the overrun fuel cut-off left unfuelled
         rec["fired"].append(fired[keep])
@@ -395,9 +412,9 @@ def _solve_segment(run: _Run, i0: int, n: int, start, prev_delta, prev_prev):
     while True:
         idx = i0 + np.arange(n + 1)
         theta = grid.theta(idx)
-        seg = run.forcing.segment(idx, theta)
-        seg["idx"] = idx
-        inertia = run.inertia(seg["j"])
+        j, inertia, e_min = run.rows(i0, n + 1)
+        seg = run.forcing.segment(idx, theta, j)
+        seg["idx"], seg["e_min"] = idx, e_min
         guesses = [(prev_delta, prev_prev)] if prev_delta is not None else []
         guesses.append((None, None))
         for k, (d1, d2) in enumerate(guesses):

@@ -138,7 +138,8 @@ def converge(run, data: SweepData, seg: dict, theta, inertia, start, guess):
     from fpem.engine import sweep_kernel
     forcing, h = run.forcing, run.grid.h
     t0, p0, e0 = start
-    y_t, y_p, y_e = (np.array(v, dtype=float) for v in guess)
+    # the guess is this call's own (written in place; a failed call's guess is not reused)
+    y_t, y_p, y_e = (np.ascontiguousarray(v, dtype=float) for v in guess)
     m = y_t.size
     n = forcing.n
     if forcing.varying:
@@ -154,7 +155,9 @@ def converge(run, data: SweepData, seg: dict, theta, inertia, start, guess):
         ev_q, ev_s, ev_b = seg["ev_q"], seg["ev_s"], seg["ev_b"]
     else:
         ev_q, ev_s, ev_b = _EMPTY_I, _EMPTY_F, _EMPTY_I
-    e_min = 0.5 * inertia * run.min_speed ** 2
+    e_min = seg.get("e_min")
+    if e_min is None:
+        e_min = 0.5 * inertia * run.min_speed ** 2
     w, tau, f, mass = (np.empty(m) for _ in range(4))
     xn, yn, x_b = (np.empty((m, n)) for _ in range(3))
     ev_out = np.empty((9, ev_q.size))
