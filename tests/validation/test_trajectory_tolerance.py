@@ -21,18 +21,25 @@ T = 0.03                      # s at 3000 rpm: 3000 steps of 1e-5 s
 SOFT = next(s for s in REFERENCES if s.soft_loops)
 
 
+def _zero_input_run(spec):
+    """thesis_i4 with no input: the engine, the quick sizes, a run state holding only the
+    reference ``spec``, the law, the reference and its run at the quick step."""
+    engine = fpem.load_engine(ENGINES_DIR / "thesis_i4.toml")
+    sizes = state.Sizes.quick()
+    run = state.RunState(engine, "", sizes, (spec,), state.Progress("t", lambda line: None))
+    run.build_references()
+    law = ConstantInputs(engine.n_cylinders)
+    ref = run.ref(spec)
+    base = ref.simulate(law, 0.0, OMEGA_3000_RPM, T, dt=sizes.dt,
+                        record_every=sizes.record_every)
+    return engine, sizes, run, law, ref, base
+
+
 @pytest.fixture(scope="module")
 def setting():
     """thesis_i4 with no input: the run state, the law, MuJoCo's run at dt and the tight
     FPEM with its loose twin on the same times."""
-    engine = fpem.load_engine(ENGINES_DIR / "thesis_i4.toml")
-    sizes = state.Sizes.quick()
-    run = state.RunState(engine, "", sizes, (SOFT,), state.Progress("t", lambda line: None))
-    run.build_references()
-    law = ConstantInputs(engine.n_cylinders)
-    ref = run.ref(SOFT)
-    base = ref.simulate(law, 0.0, OMEGA_3000_RPM, T, dt=sizes.dt,
-                        record_every=sizes.record_every)
+    engine, sizes, run, law, ref, base = _zero_input_run(SOFT)
     kw = dict(t_eval=base.time)
     t_end = float(base.time[-1])
     fp = simulate_mechanism(engine, law, 0.0, OMEGA_3000_RPM, t_end, rtol=3e-14, atol=3e-14,
@@ -133,14 +140,7 @@ def test_hard_constraints_double_the_step():
     run at 2 h, factor 1; the run at h errs by no more than that against a run at h / 4
     the derivation does not use."""
     hard = next(s for s in REFERENCES if s.name == "pinocchio-urdf")
-    engine = fpem.load_engine(ENGINES_DIR / "thesis_i4.toml")
-    sizes = state.Sizes.quick()
-    run = state.RunState(engine, "", sizes, (hard,), state.Progress("t", lambda line: None))
-    run.build_references()
-    law = ConstantInputs(engine.n_cylinders)
-    ref = run.ref(hard)
-    base = ref.simulate(law, 0.0, OMEGA_3000_RPM, T, dt=sizes.dt,
-                        record_every=sizes.record_every)
+    engine, sizes, run, law, ref, base = _zero_input_run(hard)
     fp = simulate_mechanism(engine, law, 0.0, OMEGA_3000_RPM, float(base.time[-1]),
                             rtol=3e-14, atol=3e-14, t_eval=base.time)
     d = derive_tolerance(run, "test", hard, law, OMEGA_3000_RPM, base, fp)
