@@ -5,13 +5,14 @@ import numpy as np
 import pytest
 
 import fpem
-from fpem.definition import EngineDefinitionError, engine_from_dict
+from fpem.definition import engine_from_dict
 from fpem.engine.fuel_cutoff import CUTOFF_KEYS, FuelCutoff, decide
 from fpem.engine.inputs import EngineInputs, ThrottleProfile
 from fpem.engine.integrator import simulate_engine
 from fpem.engine.operating_point import NoOperatingPoint, operating_point
 from fpem.engine.params import EngineParams
 from fpem.engine.steady import steady_state, throttle_for_speed
+from bad_input import assert_edit_rejected
 from shipped_paths import ENGINES_DIR
 
 
@@ -35,14 +36,7 @@ def _without_cutoff():
     (lambda s: s.update(cutoff_throttle_deg=-1.0), "fuel.cutoff_throttle_deg"),
 ])
 def test_bad_cutoff_keys_name_file_and_key(edit, key):
-    d = _dict()
-    edit(d["fuel"])
-    for k in CUTOFF_KEYS:
-        if k not in d["fuel"]:
-            d["assumptions"].pop(f"fuel.{k}")
-    with pytest.raises(EngineDefinitionError, match=key.replace(".", r"\.")) as err:
-        engine_from_dict(d, source="bad.toml")
-    assert "bad.toml" in str(err.value)
+    assert_edit_rejected(_dict(), "fuel", CUTOFF_KEYS, edit, key)
 
 
 def test_the_rule_and_its_hysteresis():

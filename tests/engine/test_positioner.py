@@ -6,7 +6,7 @@ import pytest
 
 import fpem
 from fpem.control.linear import rhs_jacobian
-from fpem.definition import EngineDefinitionError, engine_from_dict
+from fpem.definition import engine_from_dict
 from fpem.engine import EngineInputs, rhs
 from fpem.engine import airpath as A
 from fpem.engine.inputs import ThrottleProfile
@@ -14,6 +14,7 @@ from fpem.engine.integrator import simulate_engine
 from fpem.engine.params import EngineParams
 from fpem.engine.steady import (_balanced_manifold_pressure, _mean_net_torque, steady_state,
                                 throttle_for_speed)
+from bad_input import assert_edit_rejected
 from shipped_paths import ENGINES_DIR
 
 KEYS = ("positioner_speed_points", "positioner_throttle_deg")
@@ -65,14 +66,7 @@ def test_plate_angle_is_the_larger_of_input_and_table(params):
      "intake.positioner_throttle_deg"),
 ])
 def test_bad_positioner_tables_name_file_and_key(edit, key):
-    d = _dict()
-    edit(d["intake"])
-    for k in KEYS:
-        if k not in d["intake"]:
-            d["assumptions"].pop(f"intake.{k}")
-    with pytest.raises(EngineDefinitionError, match=key.replace(".", r"\.")) as err:
-        engine_from_dict(d, source="bad.toml")
-    assert "bad.toml" in str(err.value)
+    assert_edit_rejected(_dict(), "intake", KEYS, edit, key)
 
 
 @pytest.mark.parametrize("name", ["thesis_i4", "thesis_lumped"])
