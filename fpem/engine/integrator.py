@@ -231,25 +231,27 @@ class _Run:
             return np.full(jj.size, self.params.mean_inertia)
         return self.grid.inertia[jj]
 
-    @staticmethod
-    def first_guess(theta, inertia, start, prev_delta, prev_prev):
-        """Initial ``(t, P_man, E)`` on a segment: the previous segment's increments, else
-        constant speed; ``start = (t0, p0, e0)``."""
+    def first_guess(self, theta, inertia, start, prev, prev_prev):
+        """Initial ``(t, P_man, E)`` on a segment: the increments of the previous segment
+        ``prev = (t, P_man, E)`` (with those of the one before, ``prev_prev``, extrapolated
+        linearly), else constant speed; ``start = (t0, p0, e0)``."""
         t0, p0, e0 = start
-        if prev_delta is None:
+        if self.compiled is not None:
+            return segment_sweep.first_guess(theta, inertia, start, prev, prev_prev)
+        if prev is None:
             w_g = np.sqrt(2.0 * e0 / inertia)
             y_t = t0 + (theta - theta[0]) / w_g
             y_p = np.full(theta.size, p0)
             y_e = np.full(theta.size, e0) * inertia / inertia[0]
         elif prev_prev is None:
-            y_t = t0 + prev_delta[0]
-            y_p = p0 + prev_delta[1]
-            y_e = e0 + prev_delta[2]
+            y_t = t0 + (prev[0] - prev[0][0])
+            y_p = p0 + (prev[1] - prev[1][0])
+            y_e = e0 + (prev[2] - prev[2][0])
         else:
             # the increments of the last two segments, extrapolated linearly
-            y_t = t0 + 2.0 * prev_delta[0] - prev_prev[0]
-            y_p = p0 + 2.0 * prev_delta[1] - prev_prev[1]
-            y_e = e0 + 2.0 * prev_delta[2] - prev_prev[2]
+            y_t = t0 + 2.0 * (prev[0] - prev[0][0]) - (prev_prev[0] - prev_prev[0][0])
+            y_p = p0 + 2.0 * (prev[1] - prev[1][0]) - (prev_prev[1] - prev_prev[1][0])
+            y_e = e0 + 2.0 * (prev[2] - prev[2][0]) - (prev_prev[2] - prev_prev[2][0])
         if np.any(y_e <= 0) or np.any(y_p <= 0):
             y_e = np.full(theta.size, e0)
             y_p = np.full(theta.size, p0)
@@ -364,12 +366,11 @@ def _sweep_segments(run: _Run, x0: np.ndarray, seg_n: int, progress: bool,
     i0 = 0
     j0 = grid.inertia[0] if not run.mvem else run.params.mean_inertia
     e0 = 0.5 * j0 * x0[2] ** 2
-    prev_delta = prev_prev = None
+    prev = prev_prev = None          # the last two segments' (t, P_man, E)
     sweeps_total, n_seg = 0, 0
     last_report = wall0
     while True:
-        n, seg, out, sweeps = _solve_segment(run, i0, seg_n, (t0, p0, e0), prev_delta,
-                                             prev_prev)
+        n, seg, out, sweeps = _solve_segment(run, i0, seg_n, (t0, p0, e0), prev, prev_prev)
         y_t, y_p, y_e, w, tau = out
         run.forcing.commit(seg)
         sweeps_total += sweeps
@@ -384,10 +385,9 @@ def _sweep_segments(run: _Run, x0: np.ndarray, seg_n: int, progress: bool,
         if done:
             return n_seg, sweeps_total
         if n == seg_n:
-            prev_prev = prev_delta
-            prev_delta = (y_t - y_t[0], y_p - y_p[0], y_e - y_e[0])
+            prev_prev, prev = prev, (y_t, y_p, y_e)
         else:
-            prev_delta = prev_prev = None     # a shortened segment: no increments to reuse
+            prev = prev_prev = None           # a shortened segment: no increments to reuse
         t0, p0, e0, m0 = y_t[-1], y_p[-1], y_e[-1], y_m[-1]
         i0 += n
         if progress and _time.perf_counter() - last_report > 2.0:
@@ -396,7 +396,7 @@ def _sweep_segments(run: _Run, x0: np.ndarray, seg_n: int, progress: bool,
                   f"omega = {w[-1]:.1f} rad/s", file=sys.stderr, flush=True)
 
 
-def _solve_segment(run: _Run, i0: int, n: int, start, prev_delta, prev_prev):
+def _solve_segment(run: _Run, i0: int, n: int, start, prev, prev_prev):
     """Converge the segment of ``n`` steps from node ``i0``: ``(n, seg, (t, P_man, E,
     omega, tau), sweeps)``.
 
@@ -415,7 +415,7 @@ def _solve_segment(run: _Run, i0: int, n: int, start, prev_delta, prev_prev):
         j, inertia, e_min = run.rows(i0, n + 1)
         seg = run.forcing.segment(idx, theta, j)
         seg["idx"], seg["e_min"] = idx, e_min
-        guesses = [(prev_delta, prev_prev)] if prev_delta is not None else []
+        guesses = [(prev, prev_prev)] if prev is not None else []
         guesses.append((None, None))
         for k, (d1, d2) in enumerate(guesses):
             guess = run.first_guess(theta, inertia, start, d1, d2)
@@ -426,7 +426,7 @@ def _solve_segment(run: _Run, i0: int, n: int, start, prev_delta, prev_prev):
                 if k == len(guesses) - 1 and n // 2 < min_n:
                     raise
         n //= 2
-        prev_delta = prev_prev = None
+        prev = prev_prev = None
 
 
 def _assemble_result(run: _Run, info: dict) -> EngineResult:

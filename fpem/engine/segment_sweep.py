@@ -28,7 +28,7 @@ from fpem.engine.inputs import EngineStallError, LoadProfile, ThrottleProfile
 from fpem.engine.spark import SparkMap, SparkProfile
 from fpem.mechanism import tables
 
-__all__ = ["SweepData", "sweep_data", "converge", "fuel_film", "pressures"]
+__all__ = ["SweepData", "sweep_data", "converge", "first_guess", "fuel_film", "pressures"]
 
 
 @dataclass
@@ -199,6 +199,20 @@ def converge(run, data: SweepData, seg: dict, theta, inertia, start, guess):
     if forcing.varying:
         seg["x_b"] = x_b
     return y_t, y_p, y_e, w, tau, int(sweeps)
+
+
+def first_guess(theta, inertia, start, prev, prev_prev):
+    """:meth:`fpem.engine.integrator._Run.first_guess` compiled: ``(t, P_man, E)``."""
+    from fpem.engine import sweep_kernel
+    m = theta.size
+    y_t, y_p, y_e = np.empty(m), np.empty(m), np.empty(m)
+    mode = 0 if prev is None else 1 if prev_prev is None else 2
+    a = prev if prev is not None else (_EMPTY_F,) * 3
+    b = prev_prev if prev_prev is not None else (_EMPTY_F,) * 3
+    sweep_kernel.first_guess(theta, inertia, float(start[0]), float(start[1]),
+                             float(start[2]), mode, a[0], a[1], a[2], b[0], b[1], b[2],
+                             y_t, y_p, y_e)
+    return y_t, y_p, y_e
 
 
 def fuel_film(data: SweepData, y_p, w, m0, h, inject=None):

@@ -28,7 +28,7 @@ import numpy as np
 # is writable (fpem.mechanism.kernels.CACHED then says so)
 from fpem.mechanism.kernels import _jit
 
-__all__ = ["converge", "fuel_film", "pressures", "cycle_work"]
+__all__ = ["converge", "fuel_film", "pressures", "cycle_work", "first_guess"]
 
 
 @_jit
@@ -456,3 +456,32 @@ def cycle_work(pressure, ratio, idx, area, h, theta, theta_before, phi, two_pi, 
                 c += 1
             k_prev = k
         counts[b] = c
+
+
+@_jit
+def first_guess(theta, inertia, t0, p0, e0, mode, a_t, a_p, a_e, b_t, b_p, b_e, y_t, y_p, y_e):
+    """:meth:`fpem.engine.integrator._Run.first_guess` (the same expressions): ``mode`` 0
+    constant speed, 1 the increments of the last segment ``a``, 2 those of ``a`` and ``b``
+    extrapolated linearly; written into ``y_t, y_p, y_e``."""
+    m = theta.size
+    bad = False
+    for i in range(m):
+        if mode == 0:
+            w_g = math.sqrt(2.0 * e0 / inertia[i])
+            y_t[i] = t0 + (theta[i] - theta[0]) / w_g
+            y_p[i] = p0
+            y_e[i] = e0 * inertia[i] / inertia[0]
+        elif mode == 1:
+            y_t[i] = t0 + (a_t[i] - a_t[0])
+            y_p[i] = p0 + (a_p[i] - a_p[0])
+            y_e[i] = e0 + (a_e[i] - a_e[0])
+        else:
+            y_t[i] = t0 + 2.0 * (a_t[i] - a_t[0]) - (b_t[i] - b_t[0])
+            y_p[i] = p0 + 2.0 * (a_p[i] - a_p[0]) - (b_p[i] - b_p[0])
+            y_e[i] = e0 + 2.0 * (a_e[i] - a_e[0]) - (b_e[i] - b_e[0])
+        if y_e[i] <= 0.0 or y_p[i] <= 0.0:
+            bad = True
+    if bad:
+        for i in range(m):
+            y_e[i] = e0
+            y_p[i] = p0
