@@ -87,6 +87,17 @@ def _interp(x, xp, fp):
 
 
 @_jit
+def _poly_nodes(c, x, out):
+    """``out[i] = _poly(c, x[i])`` (the same Horner steps, coefficient by coefficient)."""
+    for i in range(x.size):
+        out[i] = 0.0
+    for k in range(c.size - 1, -1, -1):
+        ck = c[k]
+        for i in range(x.size):
+            out[i] = out[i] * x[i] + ck
+
+
+@_jit
 def _poly(c, x):
     """``airpath._poly``: Horner from 0, coefficients lowest order first."""
     out = 0.0
@@ -254,12 +265,17 @@ def converge(t0, p0, e0, y_t, y_p, y_e, inertia, h, e_min, t_end, rtol, max_swee
     z_full = (50.0 / wiebe[0]) ** (1.0 / wiebe[2]) if wiebe[0] > 0.0 else np.inf
     err = np.inf
     eta_w = np.empty(m)              # the volumetric efficiency at the nodes' speeds
+    r1n = np.empty(m)                # the friction polynomial at the nodes' speeds
     # the throttle area of the last plate angle (the same angle: the same area, no cosine)
     ang_last = thr_a[0]
     area_last = _throttle_area(ang_last, air)
     for sweep in range(max_sweeps):
+        # the arithmetic alone first (loops the compiler vectorizes; the same operations)
         for i in range(m):
             w_out[i] = math.sqrt(2.0 * y_e[i] / inertia[i])
+            inv_w[i] = 1.0 / w_out[i]
+        _poly_nodes(eta_v, w_out, eta_w)
+        for i in range(m):
             ang = thr_a[0] if thr_kind == 0 else _interp(y_t[i], thr_t, thr_a)
             if pos_s.size:
                 # the throttle positioner (fpem.engine.positioner.plate_angle): the plate
@@ -269,9 +285,7 @@ def converge(t0, p0, e0, y_t, y_p, y_e, inertia, h, e_min, t_end, rtol, max_swee
                 ang_last = ang
                 area_last = _throttle_area(ang, air)
             thr[i] = area_last
-            eta_w[i] = _poly(eta_v, w_out[i])
             r0[i] = _manifold_rate(thr[i], y_p[i], w_out[i], air, eta_w[i])
-            inv_w[i] = 1.0 / w_out[i]
         if sweep < 2:
             for i in range(m):
                 dpp = air[_REL] * y_p[i]
@@ -290,10 +304,13 @@ def converge(t0, p0, e0, y_t, y_p, y_e, inertia, h, e_min, t_end, rtol, max_swee
                 return 3, sweep + 1
         # crank-side torque: -tau_fr - tau_L
         for i in range(m):
+            cum[i] = abs(w_out[i])
+        _poly_nodes(fmep, cum, r1n)             # the fmep polynomial at |omega|
+        for i in range(m):
             wi = w_out[i]
             # tanh(20) is 1.0 in double precision (a test checks it): the same sign, no call
             sign = 1.0 if wi > 20.0 * air[_FSIGN] else math.tanh(wi / air[_FSIGN])
-            fr = sign * air[_VD] * _poly(fmep, abs(wi)) / (4.0 * math.pi)
+            fr = sign * air[_VD] * r1n[i] / (4.0 * math.pi)
             if load_kind == 0:
                 ld = load_t[0]
             elif load_kind == 1:                 # the engine file's table over the speed
@@ -320,7 +337,6 @@ def converge(t0, p0, e0, y_t, y_p, y_e, inertia, h, e_min, t_end, rtol, max_swee
             for c in range(n_cyl):
                 sl = slot_map[i, c]
                 x, y = base[0, sl], base[1, sl]
-                xn[i, c], yn[i, c] = x, y
                 if varying:
                     if burn[i, c]:
                         z = max(u_cyc[i, c] - base[2, sl], 0.0) / wiebe[1]
@@ -372,6 +388,10 @@ def converge(t0, p0, e0, y_t, y_p, y_e, inertia, h, e_min, t_end, rtol, max_swee
         if err < rtol:
             for i in range(m):
                 w_out[i] = w_new[i]
+                for c in range(n_cyl):
+                    # the charges of the nodes' cycles in the converged sweep
+                    sl = slot_map[i, c]
+                    xn[i, c], yn[i, c] = base[0, sl], base[1, sl]
             return 0, sweep + 1
     return 1, max_sweeps
 
