@@ -460,9 +460,16 @@ def cycle_work(pressure, ratio, idx, area, h, theta, theta_before, phi, two_pi, 
     n_grid = ratio.shape[0]
     wd = np.empty(m)
     row = np.empty(m)
+    rows = np.empty(m, np.int64)          # idx % n_grid, counted on along consecutive nodes
+    for i in range(m):
+        if i > 0 and idx[i] == idx[i - 1] + 1:
+            j = rows[i - 1] + 1
+            rows[i] = 0 if j == n_grid else j
+        else:
+            rows[i] = idx[i] % n_grid
     for b in range(n_cyl):
         for i in range(m):
-            wd[i] = -pressure[i, b] * area[b] * ratio[idx[i] % n_grid, b]
+            wd[i] = -pressure[i, b] * area[b] * ratio[rows[i], b]
         _cumint(wd, h, row)
         for i in range(m):
             cum[b, i] = row[i]
