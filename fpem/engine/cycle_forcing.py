@@ -465,12 +465,12 @@ class GasForcing:
         vals = list(self.latched.values())
         cyl = np.array([bk[0] for bk in keys], dtype=int)
         cycle = np.array([bk[1] for bk in keys], dtype=int)
-        raw = lambda i: np.array([v[i] for v in vals], dtype=float)
-        angle = raw(4)
-        order = np.lexsort((cycle, cyl, angle))        # by angle, then cylinder and cycle
-        col = lambda i: raw(i)[order]
-        return dict(cylinder=cyl[order] + 1, cycle=cycle[order], ivc_angle=angle[order],
-                    ivc_time=col(5), trapped_air=col(3), ivc_pressure=col(0),
-                    pressure_rise=col(1), spark_advance_deg=-np.degrees(col(2)),
-                    heat_release_efficiency=col(7),
-                    fuel_cut=np.array([bool(v[8]) for v in vals], dtype=bool)[order])
+        # columns X, Y, soc, air, theta, t, eta, cut of the latched values
+        raw = np.array([(v[0], v[1], v[2], v[3], v[4], v[5], v[7], v[8]) for v in vals],
+                       dtype=float).reshape(-1, 8).T
+        order = np.lexsort((cycle, cyl, raw[4]))       # by angle, then cylinder and cycle
+        col = raw[:, order]
+        return dict(cylinder=cyl[order] + 1, cycle=cycle[order], ivc_angle=col[4],
+                    ivc_time=col[5], trapped_air=col[3], ivc_pressure=col[0],
+                    pressure_rise=col[1], spark_advance_deg=-np.degrees(col[2]),
+                    heat_release_efficiency=col[6], fuel_cut=col[7] != 0.0)
