@@ -138,9 +138,27 @@ def simulate_engine(engine: Engine | EngineParams, inputs: EngineInputs, t_end: 
     if segment_deg is None:
         segment_deg = 720.0 if charge == "quasi-steady" else 2880.0
     seg_n = segment_steps(segment_deg, step_deg)
-    grid = CrankGrid(params.engine, x0[1], step_deg)
     if charge not in CHARGE_MODES:
         raise ValueError(f"charge: one of {', '.join(CHARGE_MODES)}, got {charge!r}")
+    run = _make_run(params, inputs, x0, step_deg, charge, forces, t_end, rtol, max_sweeps,
+                    min_speed)
+    n_seg, sweeps_total = _sweep_segments(run, x0, seg_n, progress, wall0)
+    wall = _time.perf_counter() - wall0
+    info = dict(step_deg=step_deg, segment_deg=segment_deg, rtol=rtol, segments=n_seg,
+                sweeps=sweeps_total, mean_sweeps=sweeps_total / max(n_seg, 1),
+                wall_time_s=wall, forces="direct" if run.forcing.direct else "table",
+                charge=charge if params.realization == "b" else "quasi-steady",
+                misfire=inputs.misfire, x0=x0.tolist(),
+                integrator="crank-angle segments, fixed-point sweeps, 4th-order quadrature",
+                sweeps_compiled=run.compiled is not None)
+    return _assemble_result(run, info)
+
+
+def _make_run(params, inputs, x0, step_deg, charge, forces, t_end, rtol, max_sweeps,
+              min_speed) -> "_Run":
+    """The run's grid, forcing (gas forces of realization b, else the cycle-mean torques)
+    and, when the run allows, the compiled sweeps' data."""
+    grid = CrankGrid(params.engine, x0[1], step_deg)
     if params.realization == "b":
         forcing = GasForcing(params, inputs, grid, charge, x0, direct=forces == "direct")
     else:
@@ -148,16 +166,7 @@ def simulate_engine(engine: Engine | EngineParams, inputs: EngineInputs, t_end: 
     run = _Run(params, inputs, grid, forcing, t_end, rtol, max_sweeps, min_speed)
     if isinstance(forcing, GasForcing):
         run.compiled = segment_sweep.sweep_data(params, inputs, forcing, run.rel_step)
-    n_seg, sweeps_total = _sweep_segments(run, x0, seg_n, progress, wall0)
-    wall = _time.perf_counter() - wall0
-    info = dict(step_deg=step_deg, segment_deg=segment_deg, rtol=rtol, segments=n_seg,
-                sweeps=sweeps_total, mean_sweeps=sweeps_total / max(n_seg, 1),
-                wall_time_s=wall, forces="direct" if forcing.direct else "table",
-                charge=charge if params.realization == "b" else "quasi-steady",
-                misfire=inputs.misfire, x0=x0.tolist(),
-                integrator="crank-angle segments, fixed-point sweeps, 4th-order quadrature",
-                sweeps_compiled=run.compiled is not None)
-    return _assemble_result(run, info)
+    return run
 
 
 def _engine_params(engine: Engine | EngineParams, realization: str | None) -> EngineParams:

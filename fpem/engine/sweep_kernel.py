@@ -229,6 +229,148 @@ def _events(ev_q, ev_s, ev_b, y_t, p, w, f, mass, last_m, h, spark_kind, spark_c
 
 
 @_jit
+def _throttle_rates(y_t, y_p, w, eta_w, air, thr_kind, thr_t, thr_a, pos_s, pos_a, ang_last,
+                    area_last, thr, r0):
+    """The throttle area ``thr`` and the manifold equation's rate ``r0`` at the nodes;
+    ``(ang_last, area_last)``: the last plate angle and its area (the same angle: the same
+    area, no cosine), returned updated."""
+    for i in range(y_t.size):
+        ang = thr_a[0] if thr_kind == 0 else _interp(y_t[i], thr_t, thr_a)
+        if pos_s.size:
+            # the throttle positioner (fpem.engine.positioner.plate_angle): the plate
+            # angle is max(input, table over the speed)
+            ang = max(ang, _interp(w[i], pos_s, pos_a))
+        if ang != ang_last:
+            ang_last = ang
+            area_last = _throttle_area(ang, air)
+        thr[i] = area_last
+        r0[i] = _manifold_rate(thr[i], y_p[i], w[i], air, eta_w[i])
+    return ang_last, area_last
+
+
+@_jit
+def _crank_torque(y_t, w, air, fmep, load_kind, load_s, load_t, tmp, fpoly, tau):
+    """The crank-side torque ``-tau_fr - tau_L`` at the nodes (``tmp``, ``fpoly``: work
+    arrays)."""
+    m = w.size
+    for i in range(m):
+        tmp[i] = abs(w[i])
+    _poly_nodes(fmep, tmp, fpoly)             # the fmep polynomial at |omega|
+    for i in range(m):
+        wi = w[i]
+        # tanh(20) is 1.0 in double precision (a test checks it): the same sign, no call
+        sign = 1.0 if wi > 20.0 * air[_FSIGN] else math.tanh(wi / air[_FSIGN])
+        fr = sign * air[_VD] * fpoly[i] / (4.0 * math.pi)
+        if load_kind == 0:
+            ld = load_t[0]
+        elif load_kind == 1:                 # the engine file's table over the speed
+            ld = _interp(wi, load_s, load_t)
+        else:                                # LoadProfile: over the time
+            ld = _interp(y_t[i], load_s, load_t) + 0.0 * wi
+        tau[i] = -fr - ld
+
+
+@_jit
+def _gas_nodes(slot_map, base, varying, burn, u_cyc, wiebe, z_full, burnt_after, wa, wb, wc,
+               wm, g0, g1, p_new, tau, x_b, work):
+    """``dE/dtheta`` at the nodes into ``work``: the gas term of every cylinder from its
+    cycle's slot in ``base`` (X, Y, soc, cut), plus ``g0 + g1 P_man`` and the crank-side
+    torque; the burnt fractions into ``x_b`` (varying spark)."""
+    m, n_cyl = slot_map.shape
+    for i in range(m):
+        gsum = 0.0
+        for c in range(n_cyl):
+            sl = slot_map[i, c]
+            x, y = base[0, sl], base[1, sl]
+            if varying:
+                if burn[i, c]:
+                    z = max(u_cyc[i, c] - base[2, sl], 0.0) / wiebe[1]
+                    if z == 0.0:
+                        xb = 0.0         # -expm1(-a 0^(m+1)) = -expm1(-0.0)
+                    elif z >= z_full:
+                        xb = 1.0         # expm1 of an argument below -38.9: -1 exactly
+                    else:
+                        xb = -math.expm1(-wiebe[0] * z ** wiebe[2])
+                else:
+                    xb = burnt_after[i, c]
+                x_b[i, c] = xb
+                term = wa[i, c] * x + xb * (wb[i, c] * x + wc[i, c] * y)
+            else:
+                term = wa[i, c] * x + wb[i, c] * y
+            if base[3, sl] != 0.0:
+                term = wm[i, c] * x
+            gsum = term if c == 0 else gsum + term
+        work[i] = g0[i] + g1[i] * p_new[i] + gsum + tau[i]
+
+
+@_jit
+def _change(w_new, w, p_new, p, t_new, t, t0):
+    """The sweep's largest relative change of speed and manifold pressure, and of time
+    relative to the segment's duration."""
+    m = w.size
+    e_w = 0.0
+    e_p = 0.0
+    e_t = 0.0
+    for i in range(m):
+        e_w = max(e_w, abs(w_new[i] - w[i]) / w_new[i])
+        e_p = max(e_p, abs(p_new[i] - p[i]) / p_new[i])
+        e_t = max(e_t, abs(t_new[i] - t[i]))
+    return max(e_w, e_p, e_t / max(t_new[m - 1] - t0, 1e-300))
+
+
+@_jit
+def _manifold_solve(new_slope, y_p, w, eta_w, inv_w, thr, r0, air, h, p0, b, phi, work, cum,
+                    p_new):
+    """The manifold equation on the segment by its integrating factor: ``p_new``.  With
+    ``new_slope`` the slope ``b`` in ``P_man`` and its factor ``phi`` first (quasi-Newton:
+    kept after sweep 1; the fixed point does not depend on it).  Returns the first node
+    with ``p_new <= 0``, else -1."""
+    m = y_p.size
+    if new_slope:
+        for i in range(m):
+            dpp = air[_REL] * y_p[i]
+            r1 = _manifold_rate(thr[i], y_p[i] + dpp, w[i], air, eta_w[i])
+            b[i] = (r1 - r0[i]) / dpp * inv_w[i]
+        _cumint(b, h, cum)
+        for i in range(m):
+            phi[i] = math.exp(cum[i])
+    for i in range(m):
+        work[i] = (r0[i] * inv_w[i] - b[i] * y_p[i]) / phi[i]
+    _cumint(work, h, cum)
+    for i in range(m):
+        p_new[i] = phi[i] * (p0 + cum[i])
+        if not p_new[i] > 0.0:
+            return i
+    return -1
+
+
+@_jit
+def _advance(de, h, e0, e_min, t0, y_t, t_end, inertia, cum, e_new, w_new, t_new):
+    """``E``, omega and t on the segment from ``dE/dtheta`` (``de``, overwritten).  Returns
+    the node where the energy first falls to ``e_min`` at or before ``t_end`` (a stall),
+    else -1 (past ``t_end`` the energy is held at ``e_min``: those nodes are discarded)."""
+    m = de.size
+    _cumint(de, h, cum)
+    stall = -1
+    for i in range(m):
+        e_new[i] = e0 + cum[i]
+        if stall < 0 and e_new[i] <= e_min[i]:
+            stall = i
+    if stall >= 0:
+        if y_t[stall] <= t_end:
+            return stall
+        for i in range(m):
+            e_new[i] = max(e_new[i], e_min[i])
+    for i in range(m):
+        w_new[i] = math.sqrt(2.0 * e_new[i] / inertia[i])
+        de[i] = 1.0 / w_new[i]
+    _cumint(de, h, cum)
+    for i in range(m):
+        t_new[i] = t0 + cum[i]
+    return -1
+
+
+@_jit
 def converge(t0, p0, e0, y_t, y_p, y_e, inertia, h, e_min, t_end, rtol, max_sweeps,
              air, eta_v, fmep, thr_kind, thr_t, thr_a, pos_s, pos_a, load_kind, load_s, load_t,
              g0, g1, varying, wa, wb, wc, burn, burnt_after, u_cyc, wiebe,
@@ -275,49 +417,16 @@ def converge(t0, p0, e0, y_t, y_p, y_e, inertia, h, e_min, t_end, rtol, max_swee
             w_out[i] = math.sqrt(2.0 * y_e[i] / inertia[i])
             inv_w[i] = 1.0 / w_out[i]
         _poly_nodes(eta_v, w_out, eta_w)
-        for i in range(m):
-            ang = thr_a[0] if thr_kind == 0 else _interp(y_t[i], thr_t, thr_a)
-            if pos_s.size:
-                # the throttle positioner (fpem.engine.positioner.plate_angle): the plate
-                # angle is max(input, table over the speed)
-                ang = max(ang, _interp(w_out[i], pos_s, pos_a))
-            if ang != ang_last:
-                ang_last = ang
-                area_last = _throttle_area(ang, air)
-            thr[i] = area_last
-            r0[i] = _manifold_rate(thr[i], y_p[i], w_out[i], air, eta_w[i])
-        if sweep < 2:
-            for i in range(m):
-                dpp = air[_REL] * y_p[i]
-                r1 = _manifold_rate(thr[i], y_p[i] + dpp, w_out[i], air, eta_w[i])
-                b[i] = (r1 - r0[i]) / dpp * inv_w[i]
-            _cumint(b, h, cum)
-            for i in range(m):
-                phi[i] = math.exp(cum[i])
-        for i in range(m):
-            work[i] = (r0[i] * inv_w[i] - b[i] * y_p[i]) / phi[i]
-        _cumint(work, h, cum)
-        for i in range(m):
-            p_new[i] = phi[i] * (p0 + cum[i])
-            if not p_new[i] > 0.0:
-                info[1] = i
-                return 3, sweep + 1
+        ang_last, area_last = _throttle_rates(y_t, y_p, w_out, eta_w, air, thr_kind, thr_t,
+                                              thr_a, pos_s, pos_a, ang_last, area_last, thr,
+                                              r0)
+        bad = _manifold_solve(sweep < 2, y_p, w_out, eta_w, inv_w, thr, r0, air, h, p0, b,
+                              phi, work, cum, p_new)
+        if bad >= 0:
+            info[1] = bad
+            return 3, sweep + 1
         # crank-side torque: -tau_fr - tau_L
-        for i in range(m):
-            cum[i] = abs(w_out[i])
-        _poly_nodes(fmep, cum, r1n)             # the fmep polynomial at |omega|
-        for i in range(m):
-            wi = w_out[i]
-            # tanh(20) is 1.0 in double precision (a test checks it): the same sign, no call
-            sign = 1.0 if wi > 20.0 * air[_FSIGN] else math.tanh(wi / air[_FSIGN])
-            fr = sign * air[_VD] * r1n[i] / (4.0 * math.pi)
-            if load_kind == 0:
-                ld = load_t[0]
-            elif load_kind == 1:                 # the engine file's table over the speed
-                ld = _interp(wi, load_s, load_t)
-            else:                                # LoadProfile: over the time
-                ld = _interp(y_t[i], load_s, load_t) + 0.0 * wi
-            tau[i] = -fr - ld
+        _crank_torque(y_t, w_out, air, fmep, load_kind, load_s, load_t, cum, r1n, tau)
         # gas term: port mass, events, node values
         for i in range(m):
             wi = w_out[i]
@@ -332,56 +441,14 @@ def converge(t0, p0, e0, y_t, y_p, y_e, inertia, h, e_min, t_end, rtol, max_swee
             for e in range(n_ev):
                 base[0, e], base[1, e], base[2, e] = ev_out[1, e], ev_out[2, e], ev_out[3, e]
                 base[3, e] = ev_out[8, e]
-        for i in range(m):
-            gsum = 0.0
-            for c in range(n_cyl):
-                sl = slot_map[i, c]
-                x, y = base[0, sl], base[1, sl]
-                if varying:
-                    if burn[i, c]:
-                        z = max(u_cyc[i, c] - base[2, sl], 0.0) / wiebe[1]
-                        if z == 0.0:
-                            xb = 0.0         # -expm1(-a 0^(m+1)) = -expm1(-0.0)
-                        elif z >= z_full:
-                            xb = 1.0         # expm1 of an argument below -38.9: -1 exactly
-                        else:
-                            xb = -math.expm1(-wiebe[0] * z ** wiebe[2])
-                    else:
-                        xb = burnt_after[i, c]
-                    x_b[i, c] = xb
-                    term = wa[i, c] * x + xb * (wb[i, c] * x + wc[i, c] * y)
-                else:
-                    term = wa[i, c] * x + wb[i, c] * y
-                if base[3, sl] != 0.0:
-                    term = wm[i, c] * x
-                gsum = term if c == 0 else gsum + term
-            work[i] = g0[i] + g1[i] * p_new[i] + gsum + tau[i]
-        _cumint(work, h, cum)
-        stall = -1
-        for i in range(m):
-            e_new[i] = e0 + cum[i]
-            if stall < 0 and e_new[i] <= e_min[i]:
-                stall = i
+        _gas_nodes(slot_map, base, varying, burn, u_cyc, wiebe, z_full, burnt_after, wa, wb,
+                   wc, wm, g0, g1, p_new, tau, x_b, work)
+        stall = _advance(work, h, e0, e_min, t0, y_t, t_end, inertia, cum, e_new, w_new,
+                         t_new)
         if stall >= 0:
-            if y_t[stall] <= t_end:
-                info[1] = stall
-                return 2, sweep + 1
-            for i in range(m):
-                e_new[i] = max(e_new[i], e_min[i])
-        for i in range(m):
-            w_new[i] = math.sqrt(2.0 * e_new[i] / inertia[i])
-            work[i] = 1.0 / w_new[i]
-        _cumint(work, h, cum)
-        for i in range(m):
-            t_new[i] = t0 + cum[i]
-        e_w = 0.0
-        e_p = 0.0
-        e_t = 0.0
-        for i in range(m):
-            e_w = max(e_w, abs(w_new[i] - w_out[i]) / w_new[i])
-            e_p = max(e_p, abs(p_new[i] - y_p[i]) / p_new[i])
-            e_t = max(e_t, abs(t_new[i] - y_t[i]))
-        err = max(e_w, e_p, e_t / max(t_new[m - 1] - t0, 1e-300))
+            info[1] = stall
+            return 2, sweep + 1
+        err = _change(w_new, w_out, p_new, y_p, t_new, y_t, t0)
         for i in range(m):
             y_t[i], y_p[i], y_e[i] = t_new[i], p_new[i], e_new[i]
         info[0] = err
