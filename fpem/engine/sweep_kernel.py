@@ -271,6 +271,19 @@ def _crank_torque(y_t, w, air, fmep, load_kind, load_s, load_t, tmp, fpoly, tau)
 
 
 @_jit
+def _burnt_fraction(u, soc, wiebe, z_full):
+    """``ChargeModel.burn_fraction`` (Wiebe: ``wiebe`` = a, duration, m + 1) at cycle angle
+    ``u`` for the spark ``soc``; exactly 0 and 1 without ``pow``/``expm1`` where the formula
+    gives them (``z_full``: the z from which ``a z^(m+1) >= 50``)."""
+    z = max(u - soc, 0.0) / wiebe[1]
+    if z == 0.0:
+        return 0.0               # -expm1(-a 0^(m+1)) = -expm1(-0.0)
+    if z >= z_full:
+        return 1.0               # expm1 of an argument below -38.9 (56 ln 2): -1 exactly
+    return -math.expm1(-wiebe[0] * z ** wiebe[2])
+
+
+@_jit
 def _gas_nodes(slot_map, base, varying, burn, u_cyc, wiebe, z_full, burnt_after, wa, wb, wc,
                wm, g0, g1, p_new, tau, x_b, work):
     """``dE/dtheta`` at the nodes into ``work``: the gas term of every cylinder from its
@@ -284,13 +297,7 @@ def _gas_nodes(slot_map, base, varying, burn, u_cyc, wiebe, z_full, burnt_after,
             x, y = base[0, sl], base[1, sl]
             if varying:
                 if burn[i, c]:
-                    z = max(u_cyc[i, c] - base[2, sl], 0.0) / wiebe[1]
-                    if z == 0.0:
-                        xb = 0.0         # -expm1(-a 0^(m+1)) = -expm1(-0.0)
-                    elif z >= z_full:
-                        xb = 1.0         # expm1 of an argument below -38.9: -1 exactly
-                    else:
-                        xb = -math.expm1(-wiebe[0] * z ** wiebe[2])
+                    xb = _burnt_fraction(u_cyc[i, c], base[2, sl], wiebe, z_full)
                 else:
                     xb = burnt_after[i, c]
                 x_b[i, c] = xb

@@ -131,3 +131,23 @@ def test_kernel_shortcuts_are_exact(params):
     got = np.array([sweep_kernel._heat_release(x[i], w[i], soc[i], cyl[i], axes, sizes,
                                                lk["flat"], offsets) for i in range(200)])
     assert np.max(np.abs(got - ref)) <= 4e-16
+
+
+def test_burnt_fraction_shortcuts_are_exact(params):
+    """The kernel's burnt fraction skips pow and expm1 where the formula gives exactly 0
+    (before the spark) or exactly 1 (a z^(m+1) >= 50): the numpy formula of
+    ChargeModel.burn_fraction gives the same bits on both sides of the thresholds."""
+    from fpem.engine import sweep_kernel
+    pm = params.charge.model
+    a, total, q = pm._wiebe_a, pm._wiebe_total, pm._wiebe_m + 1.0
+    z_full = (50.0 / a) ** (1.0 / q)
+    assert a * z_full ** q >= 50.0 * (1.0 - 1e-15) > 56.0 * math.log(2.0)
+    u = np.linspace(-1.0, 6.0, 20001)
+    soc = -0.3
+    ref = params.charge.burn_fraction(u, soc)
+    wiebe = np.array([a, total, q])
+    got = np.array([sweep_kernel._burnt_fraction(ui, soc, wiebe, z_full) for ui in u])
+    np.testing.assert_array_equal(got, ref)
+    z = np.maximum(u - soc, 0.0) / total
+    assert (z == 0.0).sum() > 100 and (z >= z_full).sum() > 100
+    assert ((z > 0.0) & (z < z_full)).sum() > 100
