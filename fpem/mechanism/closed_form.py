@@ -74,22 +74,22 @@ def crank_acceleration(engine: Engine, theta, omega, crank_torque, piston_forces
     ndarray, shape (...)
         ``f + g_tau tau + sum_b g_b F_b``; all arguments broadcast over leading dimensions.
     """
-    if _t.COMPILED and type(theta) is float and type(omega) is float \
-            and type(crank_torque) is float:
-        # one state in plain floats (ODE right-hand sides): the compiled kernel at once
+    if type(theta) is float and type(omega) is float and type(crank_torque) is float \
+            and _t.COMPILED:
+        # one state in plain floats (ODE right-hand sides): the compiled kernel at once,
+        # its forces converted by the kernel's own entry point (float() of each; a
+        # TypeError sends bad input to the general path below, which names it)
         one = engine.__dict__.get("_cache_one_state") or _t.one_state(engine)
         kind = type(piston_forces)
         if kind is list or kind is tuple:
             if len(piston_forces) == one[2]:
                 try:
-                    forces = tuple(map(float, piston_forces))
-                except (TypeError, ValueError):
-                    forces = None
-                if forces is not None:
-                    return one[0](theta, omega, crank_torque, forces, one[1])
+                    return one[0](theta, omega, crank_torque, tuple(piston_forces), one[1])
+                except TypeError:
+                    pass
         elif kind is np.ndarray and piston_forces.dtype is _t.F64 \
-                and piston_forces.shape == one[3]:
-            return one[0](theta, omega, crank_torque, piston_forces, one[1])
+                and piston_forces.shape == one[3] and piston_forces.flags.carray:
+            return one[4](theta, omega, crank_torque, piston_forces, one[1])
     if isinstance(theta, _t.SCALARS) and isinstance(omega, _t.SCALARS) \
             and isinstance(crank_torque, _t.SCALARS):
         # one state (ODE right-hand sides): no array machinery
@@ -128,19 +128,20 @@ def _acceleration_one_compiled(engine: Engine, theta, omega, tau, piston_forces)
     forces = piston_forces
     kind = type(forces)
     if kind is np.ndarray:
-        if forces.dtype is not _t.F64 or forces.shape != (engine.n_cylinders,):
-            if forces.ndim != 1 or forces.size != engine.n_cylinders \
-                    or not np.issubdtype(forces.dtype, np.number):
-                return None
-            forces = np.ascontiguousarray(forces, dtype=float)
-    elif kind is list or kind is tuple:
+        if forces.ndim != 1 or forces.size != engine.n_cylinders \
+                or not np.issubdtype(forces.dtype, np.number):
+            return None
+        # the array entry point takes an aligned, writeable, C-contiguous float64 array
+        forces = np.array(forces, dtype=float) if not forces.flags.carray \
+            or forces.dtype is not _t.F64 else forces
+        return one[4](float(theta), float(omega), float(tau), forces, one[1])
+    if kind is list or kind is tuple:
         if len(forces) != engine.n_cylinders \
                 or not all(isinstance(f, _t.SCALARS) for f in forces):
             return None
-        forces = tuple(map(float, forces))
-    else:
-        return None
-    return one[0](float(theta), float(omega), float(tau), forces, one[1])
+        return one[0](float(theta), float(omega), float(tau), tuple(map(float, forces)),
+                      one[1])
+    return None
 
 
 @dataclass(frozen=True)

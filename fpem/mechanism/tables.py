@@ -296,9 +296,32 @@ def contiguous(*arrays):
 
 @per_engine
 def one_state(engine: Engine):
-    """(kernel, group table, n_cylinders, forces shape) of the one-state fast path."""
+    """(tuple kernel, group table, n_cylinders, forces shape, array kernel) of the one-state
+    fast path of ``closed_form.crank_acceleration``.
+
+    The kernels are the compiled entry points of ``kernels.acceleration_one`` for forces
+    as a tuple of n float64 and as a 1-d float64 array: calling them skips numba's type
+    dispatch (about half of a dispatched call).  Each converts its arguments as the
+    dispatcher's compiled overload does (``float()`` of every force; a TypeError for
+    anything else); when numba offers no entry point the dispatcher itself is used.
+    """
     c = compiled_tables(engine)
-    return c["one"], c["table"], engine.n_cylinders, (engine.n_cylinders,)
+    n = engine.n_cylinders
+    disp = c["one"]
+    return (_entry_point(disp, (0.0, 1.0, 0.0, (0.0,) * n, c["table"])), c["table"], n,
+            (n,), _entry_point(disp, (0.0, 1.0, 0.0, np.zeros(n), c["table"])))
+
+
+def _entry_point(dispatcher, args):
+    """The compiled overload of ``dispatcher`` for ``args`` (compiled or loaded from the
+    disk cache now), as a callable without type dispatch; the dispatcher if there is none."""
+    dispatcher(*args)
+    try:
+        import numba
+        sig = tuple(numba.typeof(a) for a in args)
+        return dispatcher.overloads[sig].entry_point
+    except (AttributeError, KeyError, TypeError):      # another numba's internals
+        return dispatcher
 
 
 @per_engine

@@ -12,6 +12,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 from hypothesis import given, settings, strategies as st
 
 import fpem
@@ -96,6 +97,36 @@ def test_broadcast_and_empty_inputs_match(i4):
     empty = fpem.crank_acceleration(i4, np.zeros(0), 0.0, 0.0, np.zeros((0, 4)))
     assert empty.shape == (0,)
     assert isinstance(fpem.crank_acceleration(i4, 0.3, 117.0, 0.0, [0] * 4), float)
+
+
+def test_one_state_forms_of_the_forces(i4):
+    """Every form of one state's forces gives the numpy path's value (the compiled entry
+    points take only n floats, or an aligned, writeable, C-contiguous float64 array: a
+    strided view or a read-only array must be copied, not misread); bad input raises
+    the numpy path's errors."""
+    from fpem.mechanism import tables
+    forces = [1e3, -2e3, 4.5e3, 0.0]
+    with numpy_path():
+        want = fpem.crank_acceleration(i4, 0.3, 117.0, 2.0, forces)
+    strided = np.repeat(np.array(forces), 2)[::2]
+    readonly = np.array(forces)
+    readonly.flags.writeable = False
+    for form in (forces, tuple(forces), [1000, -2000, 4500, 0], np.array(forces),
+                 [np.float64(f) for f in forces], strided, readonly,
+                 np.array(forces, dtype=np.float32), np.array(forces, dtype=np.int64)):
+        got = fpem.crank_acceleration(i4, 0.3, 117.0, 2.0, form)
+        assert isinstance(got, float)
+        close(got, want, abs(want))
+    for bad in ([0.0] * 3, np.zeros(5), ["x", 0, 0, 0], "abcd"):
+        with numpy_path():
+            with pytest.raises(ValueError) as expected:
+                fpem.crank_acceleration(i4, 0.3, 117.0, 0.0, bad)
+        with pytest.raises(ValueError) as raised:
+            fpem.crank_acceleration(i4, 0.3, 117.0, 0.0, bad)
+        assert str(raised.value) == str(expected.value)
+    # without numba's entry points the dispatcher itself serves
+    plain = lambda *args: sum(args[3])
+    assert tables._entry_point(plain, (0.0, 1.0, 0.0, (1.0, 2.0), None)) is plain
 
 
 def test_sincos_within_one_ulp_of_libm():
