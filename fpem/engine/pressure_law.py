@@ -190,25 +190,33 @@ class PressureForceLaw:
 
     def cycle_table(self):
         """The law as a :class:`fpem.mechanism.forcelaw.CycleTable` (the compiled RK4), or
-        None when a misfire pattern or a speed- or time-dependent load rules that out.
+        None when the load is a callable of the inputs.
 
-        Friction ``tanh(omega / omega_s) V_d fmep(|omega|) / (4 pi)`` (eq. 4.23b) as the
-        table's polynomial and sign speed, the constant load as its load; checked against
-        :meth:`EngineParams.crank_side_torque` over the speed range (None if they differ).
+        The fired table, and with a misfire pattern the motored one with the firing angles
+        and the pattern; friction ``tanh(omega / omega_s) V_d fmep(|omega|) / (4 pi)``
+        (eq. 4.23b) as the table's polynomial, scale and sign speed; the load constant or
+        its speed table.  The terms are those of the one-state :meth:`crank_torque`, in its
+        order of operations; the table's torque is checked against
+        :meth:`EngineParams.crank_side_torque` over +-1.2 x the friction speed range and at
+        the load table's points (None if they differ by more than 1e-12 relative).
         """
         params, inputs = self.params, self.inputs
         terms = self._scalar_torque
-        # a misfire pattern, a callable load or a load table (more than one point) rule it out
-        if not self._healthy or terms is None or len(terms[2]) != 1:
+        if terms is None:
             return None
-        scale, fmep_poly, _, (load,) = terms
-        poly = np.array([scale * c for c in fmep_poly])
-        law = CycleTable(self._fired_table, poly, load=load,
-                         sign_speed=float(airpath.FRICTION_SIGN_SPEED))
-        w = np.linspace(-params.friction.max_speed, params.friction.max_speed, 201)
-        fast = -(np.tanh(w / law.sign_speed) * np.polyval(poly, np.abs(w)) + load)
+        scale, fmep_poly, xp, fp = terms
+        load = dict(load=fp[0]) if len(xp) == 1 else \
+            dict(load_speeds=np.array(xp), load_torques=np.array(fp))
+        misfire = {} if self._healthy else dict(
+            motored_table=self._misfired_table, firing_angles=np.array(self._phi),
+            never_fires=tuple(sorted(self._misfire_persistent)),
+            misfire_events=tuple(sorted(self._misfire_events)))
+        law = CycleTable(self._fired_table, np.array(fmep_poly), torque_scale=scale,
+                         sign_speed=float(airpath.FRICTION_SIGN_SPEED), **load, **misfire)
+        top = 1.2 * params.friction.max_speed
+        w = np.concatenate([np.linspace(-top, top, 401), np.asarray(xp), [0.0, 1e-3, -1e-3]])
         exact = params.crank_side_torque(inputs, 0.0, w)
-        if np.max(np.abs(fast - exact)) > 1e-12 * max(1.0, float(np.max(np.abs(exact)))):
+        if np.max(np.abs(law.torque(w) - exact)) > 1e-12 * max(1.0, float(np.max(np.abs(exact)))):
             return None
         return law
 

@@ -34,7 +34,8 @@ __all__ = ["ForceLaw", "ConstantInputs", "SyntheticGasForce", "TabulatedGasForce
 
 @dataclass(frozen=True)
 class CycleTable:
-    """A force law as data: piston forces tabulated over the 720 deg cycle, torque a polynomial.
+    """A force law as data: piston forces tabulated over the 720 deg cycle, torque a polynomial
+    in the speed and a load constant or tabulated over the speed.
 
     Attributes
     ----------
@@ -44,18 +45,81 @@ class CycleTable:
         force at the right node and ``h`` times the slope there (cubic Hermite), N.
     torque_poly : ndarray, shape (m,)
         Speed-dependent braking torque ``P(|omega|) = c_0 |omega|^(m-1) + ... + c_(m-1)``,
-        N m, highest power first (Horner order).
+        highest power first (Horner order), N m (divided by ``torque_scale``).
     load : float
-        Constant braking torque, N m.
+        Constant braking torque, N m (when there is no load table).
     sign_speed : float
-        When > 0, ``P`` acts against the motion through ``tanh(omega / sign_speed)``.
-        The crank torque is ``-(s P(|omega|) + load)`` with ``s`` that factor (or 1).
+        When > 0, ``P`` acts against the motion through ``s = tanh(omega / sign_speed)``
+        (else ``s = 1``).  The crank torque is ``-(s * torque_scale * P(|omega|)) - L(omega)``,
+        evaluated in that order, with ``L`` the load.
+    torque_scale : float
+        Factor of ``P`` (a displacement over 4 pi turning a mean effective pressure into a
+        torque, say).
+    load_speeds, load_torques : ndarray, shape (k,), optional
+        A braking torque tabulated over the (signed) speed, rad/s -> N m: linear between
+        the points, constant beyond the ends (as :func:`numpy.interp`); ``load`` must then
+        be 0.  Speeds strictly increasing.
+    motored_table : ndarray, shape (n, 4, n_cylinders), optional
+        The forces of a cylinder whose current cycle does not burn; with it, cylinder ``b``
+        (1-based) burns in its cycle ``k = floor((theta - phi_b + 2 pi) / (4 pi) + 1e-12)``
+        unless ``b`` is in ``never_fires`` or ``(b, k)`` in ``misfire_events``
+        (:class:`fpem.engine.inputs.MisfirePattern`).
+    firing_angles : ndarray, shape (n_cylinders,), optional
+        ``phi_b``, rad (required with ``motored_table``).
+    never_fires : tuple of int
+    misfire_events : tuple of (int, int)
     """
 
     table: np.ndarray
     torque_poly: np.ndarray
     load: float = 0.0
     sign_speed: float = 0.0
+    torque_scale: float = 1.0
+    load_speeds: np.ndarray | None = None
+    load_torques: np.ndarray | None = None
+    motored_table: np.ndarray | None = None
+    firing_angles: np.ndarray | None = None
+    never_fires: tuple[int, ...] = ()
+    misfire_events: tuple[tuple[int, int], ...] = ()
+
+    def __post_init__(self):
+        put = lambda k, v: object.__setattr__(self, k, v)
+        table = np.ascontiguousarray(self.table, dtype=float)
+        if table.ndim != 3 or table.shape[1] != 4 or table.shape[0] < 1:
+            raise ValueError(f"CycleTable: table must have shape (n, 4, n_cylinders), got "
+                             f"{table.shape}")
+        put("table", table)
+        put("torque_poly", np.ascontiguousarray(self.torque_poly, dtype=float).ravel())
+        if (self.load_speeds is None) != (self.load_torques is None):
+            raise ValueError("CycleTable: load_speeds and load_torques go together")
+        if self.load_speeds is not None:
+            xp = np.ascontiguousarray(self.load_speeds, dtype=float)
+            fp = np.ascontiguousarray(self.load_torques, dtype=float)
+            if xp.ndim != 1 or xp.shape != fp.shape or xp.size < 1 \
+                    or np.any(np.diff(xp) <= 0):
+                raise ValueError("CycleTable: load_speeds must be strictly increasing and as "
+                                 "long as load_torques (1-d)")
+            if self.load != 0.0:
+                raise ValueError("CycleTable: a load table and a constant load exclude "
+                                 "each other")
+            put("load_speeds", xp)
+            put("load_torques", fp)
+        if self.motored_table is not None:
+            motored = np.ascontiguousarray(self.motored_table, dtype=float)
+            if motored.shape != table.shape:
+                raise ValueError(f"CycleTable: motored_table must have the table's shape "
+                                 f"{table.shape}, got {motored.shape}")
+            phi = np.ascontiguousarray(self.firing_angles, dtype=float) \
+                if self.firing_angles is not None else None
+            if phi is None or phi.shape != (table.shape[2],):
+                raise ValueError(f"CycleTable: firing_angles must have shape "
+                                 f"({table.shape[2]},) with a motored_table")
+            put("motored_table", motored)
+            put("firing_angles", phi)
+        put("never_fires", tuple(int(c) for c in self.never_fires))
+        put("misfire_events", tuple((int(c), int(k)) for c, k in self.misfire_events))
+        if (self.never_fires or self.misfire_events) and self.motored_table is None:
+            raise ValueError("CycleTable: a misfire pattern needs the motored_table")
 
     @classmethod
     def linear(cls, nodes: np.ndarray, torque: float) -> "CycleTable":
@@ -64,6 +128,14 @@ class CycleTable:
         step = np.diff(nodes, axis=0)
         table = np.stack([nodes[:-1], step, nodes[1:], step], axis=1)
         return cls(np.ascontiguousarray(table), np.array([0.0]), load=-float(torque))
+
+    def torque(self, omega):
+        """The crank torque at speeds ``omega`` (rad/s), N m (numpy; the kernel's formula)."""
+        w = np.asarray(omega, dtype=float)
+        s = np.tanh(w / self.sign_speed) if self.sign_speed > 0 else 1.0
+        load = self.load if self.load_speeds is None \
+            else np.interp(w, self.load_speeds, self.load_torques)
+        return -(s * self.torque_scale * np.polyval(self.torque_poly, np.abs(w))) - load
 
 
 @dataclass(frozen=True)

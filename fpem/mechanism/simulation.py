@@ -131,18 +131,32 @@ def simulate_mechanism_rk4(engine: Engine, law: ForceLaw, theta0: float, omega0:
                             "steps": n, "loop": "python"})
 
 
-def _rk4_compiled(engine: Engine, law_table, theta0, omega0, n, dt, record_every):
+def _rk4_compiled(engine: Engine, law: "CycleTable", theta0, omega0, n, dt, record_every):
     from fpem.mechanism import kernels
-    table = np.ascontiguousarray(law_table.table, dtype=float)
-    if table.ndim != 3 or table.shape[1:] != (4, engine.n_cylinders):
-        raise ValueError(f"cycle_table: table must have shape (n, 4, {engine.n_cylinders}), "
-                         f"got {table.shape}")
-    poly = np.ascontiguousarray(law_table.torque_poly, dtype=float)
+    n_cyl = engine.n_cylinders
+    if law.table.shape[2] != n_cyl:
+        raise ValueError(f"cycle_table: table must have shape (n, 4, {n_cyl}), "
+                         f"got {law.table.shape}")
+    for c in law.never_fires + tuple(c for c, _ in law.misfire_events):
+        if not 1 <= c <= n_cyl:
+            raise ValueError(f"cycle_table: misfire of cylinder {c}: the engine has "
+                             f"cylinders 1..{n_cyl}")
+    misfire = law.motored_table is not None
+    never = np.zeros(n_cyl, dtype=np.int64)
+    never[[c - 1 for c in law.never_fires]] = 1
+    events = np.array([(c - 1, k) for c, k in law.misfire_events], dtype=np.int64)
+    law_f = (law.table, law.motored_table if misfire else np.empty((0, 4, n_cyl)),
+             law.firing_angles if misfire else np.zeros(n_cyl))
+    law_i = (never, events.reshape(-1, 2))
+    none = np.empty(0)
+    law_t = (law.torque_poly, float(law.torque_scale), float(law.sign_speed),
+             float(law.load), none if law.load_speeds is None else law.load_speeds,
+             none if law.load_torques is None else law.load_torques)
     out = np.empty((3, n // record_every + 2))
     start = _time.perf_counter()
     rows = kernels.rk4_table(float(theta0), float(omega0), n, float(dt), int(record_every),
-                             tables.compiled_tables(engine)["table"], table, poly,
-                             float(law_table.load), float(law_table.sign_speed), out)
+                             tables.compiled_tables(engine)["table"], law_f, law_i, law_t,
+                             out)
     wall = _time.perf_counter() - start
     if rows < 0:
         raise RuntimeError(f"FPEM RK4 integration diverged at t = {-rows * dt:g} s")

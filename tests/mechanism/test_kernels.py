@@ -162,40 +162,113 @@ def test_kernels_compile_without_a_writable_cache(tmp_path):
     assert abs(float(value) - want) <= 1e-14 * abs(want)
 
 
+def _rk4_pair(engine, law, omega0, t_end):
+    from fpem.mechanism.simulation import simulate_mechanism_rk4
+    a = simulate_mechanism_rk4(engine, law, 0.1, omega0, t_end, dt=1e-5, record_every=70)
+    b = simulate_mechanism_rk4(engine, law, 0.1, omega0, t_end, dt=1e-5, record_every=70,
+                               compiled=False)
+    assert a.info["loop"] == "compiled" and b.info["loop"] == "python"
+    np.testing.assert_array_equal(a.time, b.time)
+    return a, b
+
+
+def _same_trajectory(a, b):
+    """The compiled loop evaluates the Python loop's expressions in its order (the law's
+    Hermite sums, the torque's terms, the one-state kernel), so the two agree to rounding:
+    1e-13 relative leaves a few hundred roundings of headroom (on x86-64 they are equal
+    bit for bit)."""
+    np.testing.assert_allclose(a.theta, b.theta, rtol=1e-13, atol=0)
+    np.testing.assert_allclose(a.omega, b.omega, rtol=1e-13, atol=0)
+
+
 def test_compiled_rk4_equals_the_python_loop(i4):
     """Same stages, same updates, same law: the compiled RK4 reproduces the Python loop."""
     from fpem.engine.inputs import EngineInputs
     from fpem.engine.params import EngineParams
     from fpem.engine.pressure_law import PressureForceLaw
     from fpem.mechanism.forcelaw import ConstantInputs, SyntheticGasForce, TabulatedGasForce
-    from fpem.mechanism.simulation import simulate_mechanism_rk4
     params = EngineParams.from_engine(i4)
     laws = [ConstantInputs(4, torque=3.0, forces=(10.0, 0.0, -5.0, 2e3)),
             TabulatedGasForce(i4, SyntheticGasForce(i4, torque=-20.0), step_deg=0.5),
-            # a constant load: the shipped accessory load is a table over speed (issue 9),
-            # which the compiled loop's CycleTable does not take
             PressureForceLaw(params, EngineInputs(throttle=20.0, load_torque=15.0), 0.6e5)]
     for law in laws:
-        a = simulate_mechanism_rk4(i4, law, 0.1, 150.0, 0.02, dt=1e-5, record_every=70)
-        b = simulate_mechanism_rk4(i4, law, 0.1, 150.0, 0.02, dt=1e-5, record_every=70,
-                                   compiled=False)
-        assert a.info["loop"] == "compiled" and b.info["loop"] == "python"
-        np.testing.assert_array_equal(a.time, b.time)
-        # one rounding of the law's Hermite sum may differ (numpy's matmul order); over
-        # 2000 steps that stays at the 1e-13 level of the angle travelled (3 rad)
-        np.testing.assert_allclose(a.theta, b.theta, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(a.omega, b.omega, rtol=0, atol=1e-10)
+        a, b = _rk4_pair(i4, law, 150.0, 0.02)
+        _same_trajectory(a, b)
         assert np.ptp(a.omega) > 0.1 or isinstance(law, ConstantInputs)
 
 
-def test_law_without_table_runs_in_python(i4):
+def test_compiled_rk4_takes_the_speed_table_load(i4):
+    """The shipped load is a table over speed (15, 15, 18, 21, 25 N m at 0, 75, 150, 300,
+    650 rad/s): the compiled loop interpolates it as the one-state law does.  From 140
+    rad/s the run crosses the node at 150 into the next slope, so a kernel that ignored the
+    slope (or took the wrong interval) would be off by the load's change over the run,
+    about 0.3 N m: far beyond rounding, which the last lines show."""
+    import dataclasses
+    from fpem.engine.inputs import EngineInputs
+    from fpem.engine.params import EngineParams
+    from fpem.engine.pressure_law import PressureForceLaw
+    from fpem.mechanism.simulation import _rk4_compiled
+    params = EngineParams.from_engine(i4)
+    law = PressureForceLaw(params, EngineInputs(throttle=20.0), 0.6e5)
+    table = law.cycle_table()
+    assert table is not None and table.load_speeds is not None
+    a, b = _rk4_pair(i4, law, 140.0, 0.05)
+    assert a.omega.min() < 150.0 < a.omega.max()
+    _same_trajectory(a, b)
+    # the load held at its start value instead of its table: a different trajectory
+    held = dataclasses.replace(table, load_speeds=None, load_torques=None,
+                               load=float(np.interp(140.0, table.load_speeds,
+                                                    table.load_torques)))
+    c = _rk4_compiled(i4, held, 0.1, 140.0, a.info["steps"], 1e-5, 70)
+    assert np.max(np.abs(c.omega - b.omega)) > 1e-6 * np.max(np.abs(b.omega))
+
+
+def test_compiled_rk4_takes_a_misfire_pattern(i4):
+    """A persistent misfire and intermittent ones: the table carries the motored forces
+    and the pattern, cycle by cycle, and the compiled loop equals the Python loop."""
     from fpem.engine.inputs import EngineInputs, MisfirePattern
+    from fpem.engine.params import EngineParams
+    from fpem.engine.pressure_law import PressureForceLaw
+    params = EngineParams.from_engine(i4)
+    healthy = _rk4_pair(i4, PressureForceLaw(params, EngineInputs(throttle=20.0), 0.6e5),
+                        150.0, 0.1)[0]
+    for pattern in (MisfirePattern.persistent_in(2), MisfirePattern(events=((1, 0), (3, 1)))):
+        law = PressureForceLaw(params, EngineInputs(throttle=20.0, misfire=pattern), 0.6e5)
+        assert law.cycle_table().motored_table is not None
+        a, b = _rk4_pair(i4, law, 150.0, 0.1)
+        _same_trajectory(a, b)
+        # the misfires matter over the run (0.1 s: 15 rad, both patterns' cycles burn in it)
+        assert np.max(np.abs(a.omega - healthy.omega)) > 0.1
+
+
+def test_cycle_table_checks_its_parts():
+    from fpem.mechanism.forcelaw import CycleTable
+    table = np.zeros((8, 4, 2))
+    for kwargs in (dict(load_speeds=[0.0, 1.0]),
+                   dict(load_speeds=[0.0, 0.0], load_torques=[1.0, 2.0]),
+                   dict(load_speeds=[0.0, 1.0], load_torques=[1.0, 2.0], load=3.0),
+                   dict(motored_table=np.zeros((8, 4, 3)), firing_angles=[0.0, 1.0]),
+                   dict(motored_table=table, firing_angles=[0.0]),
+                   dict(never_fires=(1,))):
+        with pytest.raises(ValueError, match="CycleTable"):
+            CycleTable(table, [0.0], **kwargs)
+    with pytest.raises(ValueError, match="shape"):
+        CycleTable(np.zeros((8, 3, 2)), [0.0])
+    law = CycleTable(table, [2.0, 1.0], torque_scale=0.5, sign_speed=1.0,
+                     load_speeds=[0.0, 10.0], load_torques=[1.0, 3.0])
+    w = np.array([-1.0, 5.0, 20.0])
+    np.testing.assert_allclose(law.torque(w), -np.tanh(w) * 0.5 * (2 * np.abs(w) + 1)
+                               - np.array([1.0, 2.0, 3.0]), rtol=1e-15)
+
+
+def test_law_without_table_runs_in_python(i4):
+    from fpem.engine.inputs import EngineInputs
     from fpem.engine.params import EngineParams
     from fpem.engine.pressure_law import PressureForceLaw
     from fpem.mechanism.simulation import simulate_mechanism_rk4
     law = PressureForceLaw(EngineParams.from_engine(i4),
-                           EngineInputs(throttle=20.0, misfire=MisfirePattern.persistent_in(2)),
+                           EngineInputs(throttle=20.0, load_torque=lambda t, w: 0.1 * w),
                            0.6e5)
-    assert law.cycle_table() is None
+    assert law.cycle_table() is None          # a callable load
     r = simulate_mechanism_rk4(i4, law, 0.0, 150.0, 0.002, dt=1e-5)
     assert r.info["loop"] == "python"
