@@ -12,12 +12,13 @@ Measures, in one run on one core:
 3. Pinocchio and MuJoCo driven by the same pressure-force law
    (:class:`fpem.engine.pressure_law.PressureForceLaw`, manifold pressure held at the steady value)
    at their accurate settings, RK4 with dt = 1e-5 s, timed over ``--ref-span`` seconds of
-   engine time and scaled to 10 s (their cost per step is constant);
+   engine time (best wall and CPU time of ``--ref-repeat`` runs) and scaled to 10 s (their
+   cost per step is constant);
 4. the FPEM mechanism alone driven by that law (:func:`fpem.engine.pressure_law.simulate_law`),
    and with the same classical RK4 at the same dt = 1e-5 s as the references
    (:func:`fpem.mechanism.simulation.simulate_mechanism_rk4`, compiled loop; the law's own
-   cycle table): the like-for-like figure, with its ratio to MuJoCo's RK4 (target of
-   issue 11: >= 20x);
+   cycle table, the speed-table load included): the like-for-like figure, with its ratio
+   to MuJoCo's RK4 per step on CPU and wall time (target of issue 11: >= 20x);
 5. ``--batch K`` (default 256) variants of the engine (crank inertia, rod length and
    throttle drawn at random around the base) for ``--t-end`` s with
    :func:`fpem.engine.batch.simulate_batch` (each member through ``simulate_engine`` in
@@ -81,6 +82,8 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--ref-span", type=float, default=0.05,
                     help="engine time the references are timed over, s (scaled to --t-end)")
+    ap.add_argument("--ref-repeat", type=int, default=3,
+                    help="runs of each reference (best CPU and wall time)")
     ap.add_argument("--no-references", action="store_true")
     ap.add_argument("--batch", type=int, default=256, help="members of the batch (0: skip)")
     args = ap.parse_args(argv)
@@ -137,31 +140,37 @@ def main(argv=None) -> int:
     law_rk4_span = min(args.t_end, 1.0)
     simulate_mechanism_rk4(engine, law, 0.0, ss.speed, 0.01, dt=dt, record_every=100)
     w_rk4, tr4 = best_of(args.repeat, lambda: simulate_mechanism_rk4(
-        engine, law, 0.0, ss.speed, law_rk4_span, dt=dt, record_every=100))
-    w_rk4 *= args.t_end / law_rk4_span
-    print(f"FPEM mechanism, same law, classical RK4 dt = {dt:g} s ({tr4.info['loop']} loop): "
-          f"{w_rk4 / (args.t_end / dt) * 1e6:.3f} us per step, {args.t_end / w_rk4:.1f}x "
-          f"real time")
+        engine, law, 0.0, ss.speed, law_rk4_span, dt=dt, record_every=100), key="rk4")
+    rk4_steps = law_rk4_span / dt
+    rk4_us, rk4_cpu_us = w_rk4 / rk4_steps * 1e6, CPU["rk4"] / rk4_steps * 1e6
+    print(f"FPEM mechanism, same law, classical RK4 dt = {dt:g} s ({tr4.info['loop']} loop, "
+          f"best of {args.repeat}): {rk4_us:.3f} us per step wall, {rk4_cpu_us:.3f} us CPU, "
+          f"{dt * 1e6 / rk4_us:.1f}x real time")
 
     if not args.no_references:
         from reference_sims import MujocoEngine, PinocchioEngine
+        ref_steps = args.ref_span / dt
         for ref in (PinocchioEngine(engine), MujocoEngine(engine)):
-            log(f"{ref.name}: RK4 dt = {dt:g} s over {args.ref_span:g} s ...")
-            t = time.perf_counter()
-            traj = ref.simulate(law, 0.0, ss.speed, args.ref_span, dt=dt, record_every=100)
-            w = time.perf_counter() - t
+            log(f"{ref.name}: RK4 dt = {dt:g} s over {args.ref_span:g} s, best of "
+                f"{args.ref_repeat} ...")
+            key = f"ref {ref.name}"
+            w, traj = best_of(args.ref_repeat, lambda: ref.simulate(
+                law, 0.0, ss.speed, args.ref_span, dt=dt, record_every=100), key=key)
             scaled = w * args.t_end / args.ref_span
             dev = float(np.max(np.abs(np.interp(traj.theta, tr.theta, tr.omega)
                                       - traj.omega)))
+            us, cpu_us = w / ref_steps * 1e6, CPU[key] / ref_steps * 1e6
             print(f"{ref.name} (same law, RK4 dt = {dt:g} s): {w:.2f} s wall for "
-                  f"{args.ref_span:g} s ({w / (args.ref_span / dt) * 1e6:.0f} us per step), "
+                  f"{args.ref_span:g} s ({us:.0f} us per step wall, {cpu_us:.0f} us CPU), "
                   f"scaled to {args.t_end:g} s: {scaled:.1f} s = {args.t_end / scaled:.3f}x "
                   f"real time; FPEM full model is {scaled / wall:.0f}x faster, FPEM with the "
                   f"same law {scaled / w_law:.0f}x faster; speed difference to the FPEM "
                   f"{dev:.1e} rad/s")
-            ratio = scaled / w_rk4
-            print(f"  FPEM with the same law, RK4 and dt is {ratio:.0f}x faster than "
-                  f"{ref.name}'s RK4 (target >= 20x: {'meets' if ratio >= 20 else 'MISSES'})")
+            ratio, ratio_cpu = us / rk4_us, cpu_us / rk4_cpu_us
+            print(f"  FPEM with the same law, RK4 and dt is {ratio_cpu:.0f}x faster than "
+                  f"{ref.name}'s RK4 on CPU time ({ratio:.0f}x wall; target >= 20x: "
+                  f"{'meets' if min(ratio, ratio_cpu) >= 20 else 'MISSES'}; load "
+                  f"{os.getloadavg()[0]:.1f})")
     if args.batch:
         batch_figures(engine, thr, args)
     print(f"real-time factor: {rtf:.1f}")

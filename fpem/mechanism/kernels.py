@@ -89,20 +89,26 @@ def _sincos(x):
 
 
 @numba.njit(inline="always")
-def _sincos_block(theta, start, m, ct, st):
+def _sincos_view(x, m, ct, st):
+    """sin and cos of ``x[:m]`` (a block's view) into ``st``, ``ct``."""
     big = 0
     for i in range(m):
-        x = theta[start + i]
-        s, c = _sincos(x)
+        xi = x[i]
+        s, c = _sincos(xi)
         st[i] = s
         ct[i] = c
-        big += not (abs(x) <= LIMIT)
+        big += not (abs(xi) <= LIMIT)
     if big:                       # rare: very large angles (and NaN) through libm
         for i in range(m):
-            x = theta[start + i]
-            if not (abs(x) <= LIMIT):
-                st[i] = math.sin(x)
-                ct[i] = math.cos(x)
+            xi = x[i]
+            if not (abs(xi) <= LIMIT):
+                st[i] = math.sin(xi)
+                ct[i] = math.cos(xi)
+
+
+@numba.njit(inline="always")
+def _sincos_block(theta, start, m, ct, st):
+    _sincos_view(theta[start:start + m], m, ct, st)
 
 
 @_jit
@@ -247,6 +253,25 @@ def inertia_terms(theta, G, index, j, half_dj, s1_cyl):
                 s1_cyl[start + i, b] = s1g[index[b], i]
 
 
+@numba.njit(inline="always")
+def _ratios_from(ct, st, rcp, rsp, k, kr, u, c, inv_c):
+    """:func:`_ratios` with ``u``, ``c`` and ``1/c`` given (from an earlier pass): the same
+    expressions for the rest."""
+    rca = ct * rcp - st * rsp
+    rsa = st * rcp + ct * rsp
+    p1 = -rca * inv_c
+    c1 = -u * p1
+    c2 = -(rca * rca + u * rsa + c1 * c1) * inv_c
+    p2 = (rsa - p1 * c1) * inv_c
+    s1 = c1 - rsa
+    s2 = c2 - rca
+    gx1 = k * c1 - rsa
+    gx2 = k * c2 - rca
+    gy1 = kr * rca
+    gy2 = -kr * rsa
+    return s1, s2, p1, p2, gx1, gx2, gy1, gy2, u, c, inv_c
+
+
 @_jit
 def reactions(theta, omega, tau, forces, G, U, index, bank, m_c,
               pin, cpin, side, tension, axial, bearing, alpha_out):
@@ -257,33 +282,75 @@ def reactions(theta, omega, tau, forces, G, U, index, bank, m_c,
     its CoM radius.  Outputs in (component, cylinder, state) layout, the long axis innermost:
     pin, cpin (2, n, size), side, tension, axial (n, size), bearing (2, size), alpha_out
     (size,).
+
+    Per block of states: the sums of the crank acceleration (keeping each group's ``u``,
+    ``c``, ``1/c``: the square root and the division), the acceleration, then per group
+    its inertial parts and per cylinder the outputs.  Every loop indexes block views from
+    0 and writes at most three output rows, so that the compiler vectorizes it (a loop
+    over ``start + i``, or storing nine rows at once, stays scalar).
     """
     n = theta.size
     ncyl = index.size
+    ng = G.shape[0]
     ct, st, js, hs = np.empty(BLOCK), np.empty(BLOCK), np.empty(BLOCK), np.empty(BLOCK)
     wk, fg, alpha, w2 = np.empty(BLOCK), np.empty(BLOCK), np.empty(BLOCK), np.empty(BLOCK)
     gbuf = np.empty((8, BLOCK))
+    ft = np.empty((ncyl, BLOCK))
+    bx, by = np.empty(BLOCK), np.empty(BLOCK)
+    ub, cb_, ib = np.empty((ng, BLOCK)), np.empty((ng, BLOCK)), np.empty((ng, BLOCK))
     inertia = G[0, CRANK_INERTIA]
     for start in range(0, n, BLOCK):
         m = min(BLOCK, n - start)
-        _block_sums(theta, forces, G, start, m, ct, st, js, hs, wk, fg)
+        stop = start + m
+        _sincos_view(theta[start:stop], m, ct, st)
+        fb = forces[start:stop]
         for i in range(m):
-            w = omega[start + i]
-            ww = w * w
-            a = (tau[start + i] - wk[i] - hs[i] * ww) / (inertia + js[i])
-            alpha[i] = a
-            w2[i] = ww
-            alpha_out[start + i] = a
-            bearing[0, start + i] = 0.0
-            bearing[1, start + i] = 0.0
-        for g in range(G.shape[0]):
-            # the group's inertial parts once per state (cylinders of a group share them)
+            for b in range(ncyl):
+                ft[b, i] = fb[i, b]
+        for i in range(m):
+            js[i] = 0.0
+            hs[i] = 0.0
+            wk[i] = 0.0
+        for g in range(ng):
+            for i in range(m):
+                fg[i] = 0.0
+            for b in range(ncyl):
+                if G[g, NCOL + b] != 0.0:
+                    fr = ft[b]
+                    for i in range(m):
+                        fg[i] += fr[i]
             rcp, rsp, l2, e = G[g, R_COS], G[g, R_SIN], G[g, LENGTH_SQ], G[g, OFFSET]
             k, kr = G[g, COM], G[g, COM_REST]
-            mp, mr, ir, length = U[g, 0], U[g, 1], U[g, 2], U[g, 3]
+            mp, mr, ir = G[g, PISTON_MASS], G[g, ROD_MASS], G[g, ROD_INERTIA]
+            ug, cg, ig = ub[g], cb_[g], ib[g]
             for i in range(m):
                 s1, s2, p1, p2, gx1, gx2, gy1, gy2, u, c, inv_c = _ratios(
                     ct[i], st[i], rcp, rsp, l2, e, k, kr)
+                ug[i] = u
+                cg[i] = c
+                ig[i] = inv_c
+                js[i] += mp * s1 * s1 + mr * (gx1 * gx1 + gy1 * gy1) + ir * p1 * p1
+                hs[i] += mp * s1 * s2 + mr * (gx1 * gx2 + gy1 * gy2) + ir * p1 * p2
+                wk[i] += s1 * fg[i]
+        om, ta, ao = omega[start:stop], tau[start:stop], alpha_out[start:stop]
+        for i in range(m):
+            w = om[i]
+            ww = w * w
+            a = (ta[i] - wk[i] - hs[i] * ww) / (inertia + js[i])
+            alpha[i] = a
+            w2[i] = ww
+            ao[i] = a
+            bx[i] = 0.0
+            by[i] = 0.0
+        for g in range(ng):
+            # the group's inertial parts once per state (cylinders of a group share them)
+            rcp, rsp = G[g, R_COS], G[g, R_SIN]
+            k, kr = G[g, COM], G[g, COM_REST]
+            mp, mr, ir, length = U[g, 0], U[g, 1], U[g, 2], U[g, 3]
+            ug, cg, ig = ub[g], cb_[g], ib[g]
+            for i in range(m):
+                s1, s2, p1, p2, gx1, gx2, gy1, gy2, u, c, inv_c = _ratios_from(
+                    ct[i], st[i], rcp, rsp, k, kr, ug[i], cg[i], ig[i])
                 a = alpha[i]
                 ww = w2[i]
                 axx = gx1 * a + gx2 * ww
@@ -298,32 +365,43 @@ def reactions(theta, omega, tau, forces, G, U, index, bank, m_c,
                 gbuf[5, i] = -length * inv_c            # axial: tension > 0
                 gbuf[6, i] = (c * rx0 + u * ry0) / length
                 gbuf[7, i] = mr * math.sqrt(axx * axx + ayy * ayy)
+            g0, g1, g2, g3 = gbuf[0], gbuf[1], gbuf[2], gbuf[3]
+            g4, g5, g6, g7 = gbuf[4], gbuf[5], gbuf[6], gbuf[7]
             for b in range(ncyl):
                 if index[b] != g:
                     continue
                 cb, sb = bank[0, b], bank[1, b]
+                f = ft[b]
+                rx, ry = pin[0, b, start:stop], pin[1, b, start:stop]
+                cx, cy = cpin[0, b, start:stop], cpin[1, b, start:stop]
+                sd, te, ax = side[b, start:stop], tension[b, start:stop], axial[b, start:stop]
                 for i in range(m):
-                    q = start + i
-                    f = forces[q, b]
-                    rx = gbuf[0, i] + f
-                    ry = gbuf[4, i] * f + gbuf[1, i]
-                    cx = gbuf[2, i] + rx
-                    cy = gbuf[3, i] + ry
-                    pin[0, b, q] = rx
-                    pin[1, b, q] = ry
-                    side[b, q] = -ry
-                    cpin[0, b, q] = cx
-                    cpin[1, b, q] = cy
-                    tension[b, q] = gbuf[7, i]
-                    axial[b, q] = gbuf[5, i] * f - gbuf[6, i]
-                    bearing[0, q] += cb * cx - sb * cy
-                    bearing[1, q] += sb * cx + cb * cy
+                    x = g0[i] + f[i]
+                    y = g4[i] * f[i] + g1[i]
+                    rx[i] = x
+                    ry[i] = y
+                    sd[i] = -y
+                for i in range(m):
+                    cx[i] = g2[i] + rx[i]
+                    cy[i] = g3[i] + ry[i]
+                for i in range(m):
+                    te[i] = g7[i]
+                    ax[i] = g5[i] * f[i] - g6[i]
+                for i in range(m):
+                    x = cx[i]
+                    y = cy[i]
+                    bx[i] += cb * x - sb * y
+                    by[i] += sb * x + cb * y
         if m_c != 0.0:                     # crank CoM off the axis
             for i in range(m):
                 a = alpha[i]
                 ww = w2[i]
-                bearing[0, start + i] += m_c * (-a * st[i] - ww * ct[i])
-                bearing[1, start + i] += m_c * (a * ct[i] - ww * st[i])
+                bx[i] += m_c * (-a * st[i] - ww * ct[i])
+                by[i] += m_c * (a * ct[i] - ww * st[i])
+        b0, b1 = bearing[0, start:stop], bearing[1, start:stop]
+        for i in range(m):
+            b0[i] = bx[i]
+            b1[i] = by[i]
 
 
 @_jit
