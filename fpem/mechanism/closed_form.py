@@ -74,8 +74,7 @@ def crank_acceleration(engine: Engine, theta, omega, crank_torque, piston_forces
     ndarray, shape (...)
         ``f + g_tau tau + sum_b g_b F_b``; all arguments broadcast over leading dimensions.
     """
-    if type(theta) is float and type(omega) is float and type(crank_torque) is float \
-            and _t.COMPILED:
+    if type(theta) is type(omega) is type(crank_torque) is float and _t.COMPILED:
         # one state in plain floats (ODE right-hand sides): the compiled kernel at once,
         # its forces converted by the kernel's own entry point (float() of each; a
         # TypeError sends bad input to the general path below, which names it)
