@@ -272,6 +272,96 @@ def _ratios_from(ct, st, rcp, rsp, k, kr, u, c, inv_c):
     return s1, s2, p1, p2, gx1, gx2, gy1, gy2, u, c, inv_c
 
 
+@numba.njit(inline="always")
+def _reaction_sums(th, fb, G, m, ct, st, js, hs, wk, fg, ft, ub, cb_, ib):
+    """:func:`_block_sums` on a block's views ``th`` (m,), ``fb`` (m, n), keeping the forces
+    transposed in ``ft`` (n, BLOCK) and each group's ``u``, ``c``, ``1/c`` in ``ub``,
+    ``cb_``, ``ib`` (n_groups, BLOCK)."""
+    ncyl = fb.shape[1]
+    _sincos_view(th, m, ct, st)
+    for i in range(m):
+        for b in range(ncyl):
+            ft[b, i] = fb[i, b]
+    for i in range(m):
+        js[i] = 0.0
+        hs[i] = 0.0
+        wk[i] = 0.0
+    for g in range(G.shape[0]):
+        for i in range(m):
+            fg[i] = 0.0
+        for b in range(ncyl):
+            if G[g, NCOL + b] != 0.0:
+                fr = ft[b]
+                for i in range(m):
+                    fg[i] += fr[i]
+        rcp, rsp, l2, e = G[g, R_COS], G[g, R_SIN], G[g, LENGTH_SQ], G[g, OFFSET]
+        k, kr = G[g, COM], G[g, COM_REST]
+        mp, mr, ir = G[g, PISTON_MASS], G[g, ROD_MASS], G[g, ROD_INERTIA]
+        ug, cg, ig = ub[g], cb_[g], ib[g]
+        for i in range(m):
+            s1, s2, p1, p2, gx1, gx2, gy1, gy2, u, c, inv_c = _ratios(
+                ct[i], st[i], rcp, rsp, l2, e, k, kr)
+            ug[i] = u
+            cg[i] = c
+            ig[i] = inv_c
+            js[i] += mp * s1 * s1 + mr * (gx1 * gx1 + gy1 * gy1) + ir * p1 * p1
+            hs[i] += mp * s1 * s2 + mr * (gx1 * gx2 + gy1 * gy2) + ir * p1 * p2
+            wk[i] += s1 * fg[i]
+
+
+@numba.njit(inline="always")
+def _group_parts(G, U, g, m, ct, st, alpha, w2, ug, cg, ig, gbuf):
+    """Group ``g``'s inertial parts of the reactions (cylinders of a group share them) into
+    ``gbuf`` (8, BLOCK): rx0, ry0, m_r a_x, m_r a_y, u/c, -l/c, (c rx0 + u ry0)/l and the
+    rod's m_r |a_CoM|."""
+    rcp, rsp = G[g, R_COS], G[g, R_SIN]
+    k, kr = G[g, COM], G[g, COM_REST]
+    mp, mr, ir, length = U[g, 0], U[g, 1], U[g, 2], U[g, 3]
+    for i in range(m):
+        s1, s2, p1, p2, gx1, gx2, gy1, gy2, u, c, inv_c = _ratios_from(
+            ct[i], st[i], rcp, rsp, k, kr, ug[i], cg[i], ig[i])
+        a = alpha[i]
+        ww = w2[i]
+        axx = gx1 * a + gx2 * ww
+        ayy = gy1 * a + gy2 * ww
+        rx0 = mp * (s1 * a + s2 * ww)
+        ry0 = (u * rx0 - ir * (p1 * a + p2 * ww) - k * mr * (c * ayy - u * axx)) * inv_c
+        gbuf[0, i] = rx0
+        gbuf[1, i] = ry0
+        gbuf[2, i] = mr * axx
+        gbuf[3, i] = mr * ayy
+        gbuf[4, i] = u * inv_c
+        gbuf[5, i] = -length * inv_c            # axial: tension > 0
+        gbuf[6, i] = (c * rx0 + u * ry0) / length
+        gbuf[7, i] = mr * math.sqrt(axx * axx + ayy * ayy)
+
+
+@numba.njit(inline="always")
+def _cylinder_outputs(m, f, gbuf, cb, sb, rx, ry, cx, cy, sd, te, ax, bx, by):
+    """One cylinder's outputs of a block from its group's parts and its force ``f``; its
+    crank-pin force rotated by the bank (cos ``cb``, sin ``sb``) added to ``bx``, ``by``.
+    Loops of at most three output rows, which the compiler vectorizes."""
+    g0, g1, g2, g3 = gbuf[0], gbuf[1], gbuf[2], gbuf[3]
+    g4, g5, g6, g7 = gbuf[4], gbuf[5], gbuf[6], gbuf[7]
+    for i in range(m):
+        x = g0[i] + f[i]
+        y = g4[i] * f[i] + g1[i]
+        rx[i] = x
+        ry[i] = y
+        sd[i] = -y
+    for i in range(m):
+        cx[i] = g2[i] + rx[i]
+        cy[i] = g3[i] + ry[i]
+    for i in range(m):
+        te[i] = g7[i]
+        ax[i] = g5[i] * f[i] - g6[i]
+    for i in range(m):
+        x = cx[i]
+        y = cy[i]
+        bx[i] += cb * x - sb * y
+        by[i] += sb * x + cb * y
+
+
 @_jit
 def reactions(theta, omega, tau, forces, G, U, index, bank, m_c,
               pin, cpin, side, tension, axial, bearing, alpha_out):
@@ -283,55 +373,26 @@ def reactions(theta, omega, tau, forces, G, U, index, bank, m_c,
     pin, cpin (2, n, size), side, tension, axial (n, size), bearing (2, size), alpha_out
     (size,).
 
-    Per block of states: the sums of the crank acceleration (keeping each group's ``u``,
-    ``c``, ``1/c``: the square root and the division), the acceleration, then per group
-    its inertial parts and per cylinder the outputs.  Every loop indexes block views from
-    0 and writes at most three output rows, so that the compiler vectorizes it (a loop
-    over ``start + i``, or storing nine rows at once, stays scalar).
+    Per block of states: the sums of the crank acceleration (:func:`_reaction_sums`), the
+    acceleration, then per group its inertial parts (:func:`_group_parts`) and per cylinder
+    the outputs (:func:`_cylinder_outputs`).  Every loop indexes block views from 0 and
+    writes few rows, so that the compiler vectorizes it (a loop over ``start + i``, or
+    storing nine rows at once, stays scalar).
     """
     n = theta.size
     ncyl = index.size
     ng = G.shape[0]
     ct, st, js, hs = np.empty(BLOCK), np.empty(BLOCK), np.empty(BLOCK), np.empty(BLOCK)
     wk, fg, alpha, w2 = np.empty(BLOCK), np.empty(BLOCK), np.empty(BLOCK), np.empty(BLOCK)
-    gbuf = np.empty((8, BLOCK))
-    ft = np.empty((ncyl, BLOCK))
+    gbuf, ft = np.empty((8, BLOCK)), np.empty((ncyl, BLOCK))
     bx, by = np.empty(BLOCK), np.empty(BLOCK)
     ub, cb_, ib = np.empty((ng, BLOCK)), np.empty((ng, BLOCK)), np.empty((ng, BLOCK))
     inertia = G[0, CRANK_INERTIA]
     for start in range(0, n, BLOCK):
         m = min(BLOCK, n - start)
         stop = start + m
-        _sincos_view(theta[start:stop], m, ct, st)
-        fb = forces[start:stop]
-        for i in range(m):
-            for b in range(ncyl):
-                ft[b, i] = fb[i, b]
-        for i in range(m):
-            js[i] = 0.0
-            hs[i] = 0.0
-            wk[i] = 0.0
-        for g in range(ng):
-            for i in range(m):
-                fg[i] = 0.0
-            for b in range(ncyl):
-                if G[g, NCOL + b] != 0.0:
-                    fr = ft[b]
-                    for i in range(m):
-                        fg[i] += fr[i]
-            rcp, rsp, l2, e = G[g, R_COS], G[g, R_SIN], G[g, LENGTH_SQ], G[g, OFFSET]
-            k, kr = G[g, COM], G[g, COM_REST]
-            mp, mr, ir = G[g, PISTON_MASS], G[g, ROD_MASS], G[g, ROD_INERTIA]
-            ug, cg, ig = ub[g], cb_[g], ib[g]
-            for i in range(m):
-                s1, s2, p1, p2, gx1, gx2, gy1, gy2, u, c, inv_c = _ratios(
-                    ct[i], st[i], rcp, rsp, l2, e, k, kr)
-                ug[i] = u
-                cg[i] = c
-                ig[i] = inv_c
-                js[i] += mp * s1 * s1 + mr * (gx1 * gx1 + gy1 * gy1) + ir * p1 * p1
-                hs[i] += mp * s1 * s2 + mr * (gx1 * gx2 + gy1 * gy2) + ir * p1 * p2
-                wk[i] += s1 * fg[i]
+        _reaction_sums(theta[start:stop], forces[start:stop], G, m, ct, st, js, hs, wk, fg,
+                       ft, ub, cb_, ib)
         om, ta, ao = omega[start:stop], tau[start:stop], alpha_out[start:stop]
         for i in range(m):
             w = om[i]
@@ -343,55 +404,15 @@ def reactions(theta, omega, tau, forces, G, U, index, bank, m_c,
             bx[i] = 0.0
             by[i] = 0.0
         for g in range(ng):
-            # the group's inertial parts once per state (cylinders of a group share them)
-            rcp, rsp = G[g, R_COS], G[g, R_SIN]
-            k, kr = G[g, COM], G[g, COM_REST]
-            mp, mr, ir, length = U[g, 0], U[g, 1], U[g, 2], U[g, 3]
-            ug, cg, ig = ub[g], cb_[g], ib[g]
-            for i in range(m):
-                s1, s2, p1, p2, gx1, gx2, gy1, gy2, u, c, inv_c = _ratios_from(
-                    ct[i], st[i], rcp, rsp, k, kr, ug[i], cg[i], ig[i])
-                a = alpha[i]
-                ww = w2[i]
-                axx = gx1 * a + gx2 * ww
-                ayy = gy1 * a + gy2 * ww
-                rx0 = mp * (s1 * a + s2 * ww)
-                ry0 = (u * rx0 - ir * (p1 * a + p2 * ww) - k * mr * (c * ayy - u * axx)) * inv_c
-                gbuf[0, i] = rx0
-                gbuf[1, i] = ry0
-                gbuf[2, i] = mr * axx
-                gbuf[3, i] = mr * ayy
-                gbuf[4, i] = u * inv_c
-                gbuf[5, i] = -length * inv_c            # axial: tension > 0
-                gbuf[6, i] = (c * rx0 + u * ry0) / length
-                gbuf[7, i] = mr * math.sqrt(axx * axx + ayy * ayy)
-            g0, g1, g2, g3 = gbuf[0], gbuf[1], gbuf[2], gbuf[3]
-            g4, g5, g6, g7 = gbuf[4], gbuf[5], gbuf[6], gbuf[7]
+            _group_parts(G, U, g, m, ct, st, alpha, w2, ub[g], cb_[g], ib[g], gbuf)
             for b in range(ncyl):
-                if index[b] != g:
-                    continue
-                cb, sb = bank[0, b], bank[1, b]
-                f = ft[b]
-                rx, ry = pin[0, b, start:stop], pin[1, b, start:stop]
-                cx, cy = cpin[0, b, start:stop], cpin[1, b, start:stop]
-                sd, te, ax = side[b, start:stop], tension[b, start:stop], axial[b, start:stop]
-                for i in range(m):
-                    x = g0[i] + f[i]
-                    y = g4[i] * f[i] + g1[i]
-                    rx[i] = x
-                    ry[i] = y
-                    sd[i] = -y
-                for i in range(m):
-                    cx[i] = g2[i] + rx[i]
-                    cy[i] = g3[i] + ry[i]
-                for i in range(m):
-                    te[i] = g7[i]
-                    ax[i] = g5[i] * f[i] - g6[i]
-                for i in range(m):
-                    x = cx[i]
-                    y = cy[i]
-                    bx[i] += cb * x - sb * y
-                    by[i] += sb * x + cb * y
+                if index[b] == g:
+                    _cylinder_outputs(
+                        m, ft[b], gbuf, bank[0, b], bank[1, b],
+                        pin[0, b, start:stop], pin[1, b, start:stop],
+                        cpin[0, b, start:stop], cpin[1, b, start:stop],
+                        side[b, start:stop], tension[b, start:stop], axial[b, start:stop],
+                        bx, by)
         if m_c != 0.0:                     # crank CoM off the axis
             for i in range(m):
                 a = alpha[i]
@@ -430,125 +451,6 @@ def cylinder_ratios(theta, C, phase, out):
                     sa, ca = math.sin(theta[q] + phase[b]), math.cos(theta[q] + phase[b])
                 out[11, q, b] = ca
                 out[12, q, b] = sa
-
-
-# --------------------------------------------------------------------------- RK4
-
-_TWO_PI = 2.0 * math.pi
-_FOUR_PI = 4.0 * math.pi
-
-
-@numba.njit(inline="always")
-def _law_forces(theta, table, motored, phi, never, events, forces):
-    """Forces of a cycle table (cubic Hermite rows) into ``forces``, a cylinder whose cycle
-    does not burn from ``motored`` (when ``motored`` has rows).
-
-    The expressions of ``PressureForceLaw.piston_forces`` (its one-state path):
-    ``x = (theta mod 4 pi) / h``, interval ``i = min(int(x), n - 1)``, weights of (value,
-    h slope) at both ends; cylinder ``b`` burns unless ``never[b]`` or ``(b, k)`` is a row
-    of ``events`` (0-based cylinder), ``k = floor((theta - phi_b + 2 pi) / (4 pi) + 1e-12)``
-    as ``fpem.engine.inputs.cycle_coordinate``.
-    """
-    n = table.shape[0]
-    h = _FOUR_PI / n
-    x = (theta % _FOUR_PI) / h
-    i = min(int(x), n - 1)
-    u = x - i
-    u2 = u * u
-    u3 = u2 * u
-    w0, w1, w2, w3 = 2 * u3 - 3 * u2 + 1, u3 - 2 * u2 + u, -2 * u3 + 3 * u2, u3 - u2
-    for b in range(forces.size):
-        forces[b] = (w0 * table[i, 0, b] + w1 * table[i, 1, b]) + w2 * table[i, 2, b] \
-            + w3 * table[i, 3, b]
-    if motored.shape[0] > 0:
-        for b in range(forces.size):
-            fired = never[b] == 0
-            if fired:
-                k = math.floor((theta - phi[b] + _TWO_PI) / _FOUR_PI + 1e-12)
-                for e in range(events.shape[0]):
-                    if events[e, 0] == b and events[e, 1] == k:
-                        fired = False
-            if not fired:
-                forces[b] = (w0 * motored[i, 0, b] + w1 * motored[i, 1, b]) \
-                    + w2 * motored[i, 2, b] + w3 * motored[i, 3, b]
-
-
-@numba.njit(inline="always")
-def _law_torque(omega, poly, scale, sign_speed, load, load_x, load_y):
-    """``-(s scale poly(|omega|)) - L(omega)``, ``s = tanh(omega / sign_speed)`` (1 when
-    sign_speed = 0), ``L`` the constant ``load`` or, when ``load_x`` has points, the load
-    table interpolated as ``pressure_law._torque_from_terms`` does (numpy.interp's
-    values: linear inside, the end values beyond)."""
-    acc = 0.0
-    a = abs(omega)
-    for c in poly:
-        acc = acc * a + c
-    if sign_speed > 0.0:
-        fr = math.tanh(omega / sign_speed) * scale * acc
-    else:
-        fr = scale * acc
-    m = load_x.size
-    if m == 0:
-        ld = load
-    elif omega <= load_x[0]:
-        ld = load_y[0]
-    elif omega >= load_x[m - 1]:
-        ld = load_y[m - 1]
-    else:
-        j = 0                               # bisect_right(load_x, omega) - 1
-        while load_x[j + 1] <= omega:
-            j += 1
-        ld = load_y[j] + (omega - load_x[j]) * (load_y[j + 1] - load_y[j]) \
-            / (load_x[j + 1] - load_x[j])
-    return -fr - ld
-
-
-@numba.njit(inline="always")
-def _alpha_law(theta, omega, G, law_f, law_i, law_t, forces):
-    table, motored, phi = law_f
-    never, events = law_i
-    poly, scale, sign_speed, load, load_x, load_y = law_t
-    tau = _law_torque(omega, poly, scale, sign_speed, load, load_x, load_y)
-    _law_forces(theta, table, motored, phi, never, events, forces)
-    return acceleration_one(theta, omega, tau, forces, G)
-
-
-@_jit
-def rk4_table(theta0, omega0, n_steps, dt, record_every, G, law_f, law_i, law_t, out):
-    """Classical RK4 of ``theta'' = crank_acceleration`` under a tabulated cycle law.
-
-    The scheme of ``simulation.simulate_mechanism_rk4`` (same stages, same updates); the
-    law (a ``fpem.mechanism.forcelaw.CycleTable``) as :func:`_law_forces` and
-    :func:`_law_torque`: ``law_f = (table, motored, phi)`` float arrays (n, 4, N),
-    (n or 0, 4, N), (N,); ``law_i = (never, events)`` int arrays (N,), (m, 2);
-    ``law_t = (poly, scale, sign_speed, load, load_x, load_y)``.  ``out`` (3, rows):
-    time, theta, omega at step 0, every ``record_every`` steps and the last step.
-    Returns the number of rows written, or ``-k`` when the state turned non-finite at
-    step ``k``.
-    """
-    forces = np.empty(law_f[0].shape[2])
-    th, w = theta0, omega0
-    out[0, 0], out[1, 0], out[2, 0] = 0.0, th, w
-    row = 1
-    t = 0.0
-    h2, h6 = dt / 2.0, dt / 6.0
-    for k in range(1, n_steps + 1):
-        a1 = _alpha_law(th, w, G, law_f, law_i, law_t, forces)
-        w2 = w + h2 * a1
-        a2 = _alpha_law(th + h2 * w, w2, G, law_f, law_i, law_t, forces)
-        w3 = w + h2 * a2
-        a3 = _alpha_law(th + h2 * w2, w3, G, law_f, law_i, law_t, forces)
-        w4 = w + dt * a3
-        a4 = _alpha_law(th + dt * w3, w4, G, law_f, law_i, law_t, forces)
-        th += h6 * (w + 2.0 * w2 + 2.0 * w3 + w4)
-        w += h6 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
-        t = k * dt
-        if not (math.isfinite(th) and math.isfinite(w)):
-            return -k
-        if k % record_every == 0 or k == n_steps:
-            out[0, row], out[1, row], out[2, row] = t, th, w
-            row += 1
-    return row
 
 
 # --------------------------------------------------------------------------- quadrature

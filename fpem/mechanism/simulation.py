@@ -84,7 +84,7 @@ def simulate_mechanism_rk4(engine: Engine, law: ForceLaw, theta0: float, omega0:
     """Integrate the reduced mechanism with classical RK4 at a fixed step ``dt`` (s).
 
     When the law offers ``cycle_table()`` (:class:`fpem.mechanism.forcelaw.CycleTable`) the
-    whole loop runs compiled (:func:`fpem.mechanism.kernels.rk4_table`, the same stages and
+    whole loop runs compiled (:func:`fpem.mechanism.rk4_kernel.rk4_table`, the same stages and
     updates, the law evaluated from its table); otherwise, or with ``compiled=False``, in
     Python with the one-state :func:`crank_acceleration` and the law's methods.
     ``info["loop"]`` says which ran.
@@ -132,7 +132,7 @@ def simulate_mechanism_rk4(engine: Engine, law: ForceLaw, theta0: float, omega0:
 
 
 def _rk4_compiled(engine: Engine, law: "CycleTable", theta0, omega0, n, dt, record_every):
-    from fpem.mechanism import kernels
+    from fpem.mechanism import rk4_kernel
     n_cyl = engine.n_cylinders
     if law.table.shape[2] != n_cyl:
         raise ValueError(f"cycle_table: table must have shape (n, 4, {n_cyl}), "
@@ -154,7 +154,7 @@ def _rk4_compiled(engine: Engine, law: "CycleTable", theta0, omega0, n, dt, reco
              none if law.load_torques is None else law.load_torques)
     out = np.empty((3, n // record_every + 2))
     start = _time.perf_counter()
-    rows = kernels.rk4_table(float(theta0), float(omega0), n, float(dt), int(record_every),
+    rows = rk4_kernel.rk4_table(float(theta0), float(omega0), n, float(dt), int(record_every),
                              tables.compiled_tables(engine)["table"], law_f, law_i, law_t,
                              out)
     wall = _time.perf_counter() - start
