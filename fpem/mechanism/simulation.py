@@ -154,9 +154,9 @@ def _rk4_compiled(engine: Engine, law: "CycleTable", theta0, omega0, n, dt, reco
              none if law.load_torques is None else law.load_torques)
     out = np.empty((3, n // record_every + 2))
     start = _time.perf_counter()
-    rows = rk4_kernel.rk4_table(float(theta0), float(omega0), n, float(dt), int(record_every),
-                             tables.compiled_tables(engine)["table"], law_f, law_i, law_t,
-                             out)
+    rows = rk4_kernel.rk4_table(float(theta0), float(omega0), n, float(dt),
+                                int(record_every), tables.compiled_tables(engine)["table"],
+                                law_f, law_i, law_t, out)
     wall = _time.perf_counter() - start
     if rows < 0:
         raise RuntimeError(f"FPEM RK4 integration diverged at t = {-rows * dt:g} s")
