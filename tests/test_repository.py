@@ -109,8 +109,8 @@ def test_readme_and_ci_agree_on_the_tests():
 
 
 #: What a clone from a public host does not have.
-_OUTSIDE = ("CONVENTIONS" + ".md", "REFERENCE" + "_NOTES", "../" + "shared", "/work/" + "shared",
-            "/work/" + "prompts")
+_OUTSIDE = ("CONVENTIONS" + ".md", "REFERENCE" + "_NOTES", "STYLE" + ".md", "../" + "shared",
+            "/work/" + "shared", "/work/" + "prompts")
 
 
 def test_no_project_file_refers_outside_the_repository():

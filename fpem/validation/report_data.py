@@ -92,7 +92,7 @@ def _label(c: CheckResult) -> str:
 
 
 def _ratio(c: CheckResult) -> float:
-    """Error in tolerance units (STYLE.md), inf when not measured."""
+    """Error in tolerance units (a check passes at <= 1), inf when not measured."""
     if not (math.isfinite(c.max_abs_error) and math.isfinite(c.tolerance)):
         return math.inf
     if c.tolerance == 0:

@@ -106,7 +106,7 @@ def test_lagrange_equations_of_the_inline_four(i4):
 # --------------------------------------------------------------------------- kinematics
 
 def test_solved_coordinates_satisfy_the_constraints(engine):
-    """Golden check first (STYLE 7): the coordinates the derivation solves are consistent."""
+    """Golden check first: the coordinates the derivation solves are consistent."""
     num = symbolic_numeric.derive(engine).numeric()
     theta = _states(engine)[0]
     residual = num.constraint_residuals(theta)
