@@ -283,7 +283,7 @@ class _Run:
         params, inputs, h = self.params, self.inputs, self.grid.h
         t0, p0, e0 = start
         y_t, y_p, y_e = guess
-        e_min = 0.5 * inertia * self.min_speed ** 2
+        e_min = seg["e_min"]                   # rows(): 0.5 J min_speed^2 at the nodes
         for sweep in range(self.max_sweeps):
             w = np.sqrt(2.0 * y_e / inertia)
             thr = inputs.throttle_deg(y_t)
@@ -495,10 +495,7 @@ def _cycle_imep(engine, params, grid, idx, t, pressure):
         s, e = starts[:-1], starts[1:]
         rows.append((cum[e, b] - cum[s, b]) / swept[b])
         times.append(np.interp(phi[b] + FOUR_PI * k[s + 1, b], theta, t))
-    kmax = min(r.size for r in rows)
-    imep = np.stack([r[:kmax] for r in rows], axis=1)
-    tim = np.stack([r[:kmax] for r in times], axis=1)
-    return imep, tim
+    return _stack_cycles(rows, times)
 
 
 def _cycle_imep_compiled(engine, params, grid, idx, t, pressure):
@@ -525,7 +522,12 @@ def _cycle_imep_compiled(engine, params, grid, idx, t, pressure):
         s, e = st[:-1], st[1:]
         rows.append((cum[b, e] - cum[b, s]) / swept[b])
         times.append(np.interp(phi[b] + FOUR_PI * k_start[b, :counts[b] - 1], theta, t))
+    return _stack_cycles(rows, times)
+
+
+def _stack_cycles(rows, times):
+    """Each cylinder's cycle IMEPs and times, ``(cycles, N)``: the cycles all cylinders
+    completed."""
     kmax = min(r.size for r in rows)
-    imep = np.stack([r[:kmax] for r in rows], axis=1)
-    tim = np.stack([r[:kmax] for r in times], axis=1)
-    return imep, tim
+    return (np.stack([r[:kmax] for r in rows], axis=1),
+            np.stack([r[:kmax] for r in times], axis=1))

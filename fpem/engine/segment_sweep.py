@@ -155,9 +155,7 @@ def converge(run, data: SweepData, seg: dict, theta, inertia, start, guess):
         ev_q, ev_s, ev_b = seg["ev_q"], seg["ev_s"], seg["ev_b"]
     else:
         ev_q, ev_s, ev_b = _EMPTY_I, _EMPTY_F, _EMPTY_I
-    e_min = seg.get("e_min")
-    if e_min is None:
-        e_min = 0.5 * inertia * run.min_speed ** 2
+    e_min = seg["e_min"]                   # the run's rows(): 0.5 J min_speed^2
     w, tau, f, mass = (np.empty(m) for _ in range(4))
     xn, yn, x_b = (np.empty((m, n)) for _ in range(3))
     ev_out = np.empty((9, ev_q.size))

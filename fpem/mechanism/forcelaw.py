@@ -120,6 +120,11 @@ class CycleTable:
         put("misfire_events", tuple((int(c), int(k)) for c, k in self.misfire_events))
         if (self.never_fires or self.misfire_events) and self.motored_table is None:
             raise ValueError("CycleTable: a misfire pattern needs the motored_table")
+        n_cyl = table.shape[2]
+        for c in self.never_fires + tuple(c for c, _ in self.misfire_events):
+            if not 1 <= c <= n_cyl:
+                raise ValueError(f"CycleTable: misfire of cylinder {c}: the table has "
+                                 f"cylinders 1..{n_cyl}")
 
     @classmethod
     def linear(cls, nodes: np.ndarray, torque: float) -> "CycleTable":

@@ -137,10 +137,6 @@ def _rk4_compiled(engine: Engine, law: "CycleTable", theta0, omega0, n, dt, reco
     if law.table.shape[2] != n_cyl:
         raise ValueError(f"cycle_table: table must have shape (n, 4, {n_cyl}), "
                          f"got {law.table.shape}")
-    for c in law.never_fires + tuple(c for c, _ in law.misfire_events):
-        if not 1 <= c <= n_cyl:
-            raise ValueError(f"cycle_table: misfire of cylinder {c}: the engine has "
-                             f"cylinders 1..{n_cyl}")
     misfire = law.motored_table is not None
     never = np.zeros(n_cyl, dtype=np.int64)
     never[[c - 1 for c in law.never_fires]] = 1
