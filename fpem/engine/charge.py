@@ -42,6 +42,7 @@ import numpy as np
 from fpem.engine.heat_transfer import (END_OF_BURN, chamber_area, mean_piston_speed,
                                        woschni_coefficient)
 from fpem.engine.residual_gas import fox_cheng_heywood
+from fpem.mechanism import tables
 
 __all__ = ["ChargeSettings", "ChargeModel", "SteadyCycle", "RESIDUAL_MODELS",
            "HEAT_TRANSFER_MODELS"]
@@ -346,6 +347,8 @@ class ChargeModel:
         shape = np.broadcast_shapes(np.shape(x), np.shape(omega), np.shape(soc), tail)
         if self.settings.heat_transfer == "none":
             return np.ones(shape)
+        if cylinder is None and tables.compiled_enabled():
+            return self._heat_release_compiled(x, omega, soc, shape)
         lookup = self._heat_lookup
         vals = []
         for val, (lo, step, n) in zip((np.log(np.asarray(x, dtype=float)),
@@ -369,6 +372,26 @@ class ChargeModel:
         w_xw = np.stack([(1 - u) * (1 - v), (1 - u) * v, u * (1 - v), u * v], axis=-1)
         wts = (w_xw[..., :, None] * w_s[..., None, :]).reshape(shape + (16,))
         return (lookup["flat"][base[..., None] + lookup["offsets"]] * wts).sum(-1)
+
+    def _heat_release_compiled(self, x, omega, soc, shape):
+        """:meth:`heat_release_efficiency` (``cylinder=None``) on the compiled kernel of
+        :mod:`fpem.engine.charge_kernel`: the same expressions value by value."""
+        from fpem.engine import charge_kernel
+        flat = lambda v: np.ascontiguousarray(
+            np.broadcast_to(np.asarray(v, dtype=float), shape)).reshape(-1)
+        out = np.empty(shape)
+        axes, sizes, table, offsets = self._heat_arrays
+        charge_kernel.heat_release_rows(flat(x), flat(omega), flat(soc), self.n_cylinders,
+                                        axes, sizes, table, offsets, out.reshape(-1))
+        return out
+
+    @cached_property
+    def _heat_arrays(self):
+        """:attr:`_heat_lookup` as the compiled kernel's arrays: axes (3, 3), sizes, the flat
+        table, the 16 corner offsets."""
+        lk = self._heat_lookup
+        return (np.array(lk["axes"], dtype=float), np.array(lk["sizes"], np.int64),
+                np.ascontiguousarray(lk["flat"], float), np.asarray(lk["offsets"], np.int64))
 
     @cached_property
     def _heat_lookup(self):
@@ -450,6 +473,11 @@ class ChargeModel:
             fired[:, 1, q] = steps.sum(0)
         return soc, fired, self._work_coefficients(np.zeros(self.n_cylinders), False)
 
+    @cached_property
+    def _work_table(self):
+        """The fired coefficients of :attr:`_work_grid`, contiguous, for the kernel."""
+        return np.ascontiguousarray(self._work_grid[1])
+
     def work_coefficients(self, soc, fired=True, exact=True):
         """``oint (A, B, C, D) dV`` (gross, net), shape (..., 2, 4, N), for a spark ``soc``
         (rad after firing TDC) per cylinder, shape (..., N).  ``exact``: for one spark per
@@ -464,6 +492,13 @@ class ChargeModel:
             np.full(self.n_cylinders, float(soc))
         if not fired:
             return np.broadcast_to(miss, soc.shape[:-1] + miss.shape)
+        if tables.compiled_enabled():
+            from fpem.engine import charge_kernel
+            rows = np.ascontiguousarray(soc).reshape(-1, self.n_cylinders)
+            out = np.empty((rows.shape[0],) + table.shape[1:])
+            charge_kernel.work_rows(rows, float(grid[0]), float(grid[1] - grid[0]),
+                                    grid.size - 1.000001, self._work_table, out)
+            return out.reshape(soc.shape[:-1] + table.shape[1:])
         x = np.clip((soc - grid[0]) / (grid[1] - grid[0]), 0.0, grid.size - 1.000001)
         k = x.astype(int)
         u = x - k

@@ -50,6 +50,7 @@ from fpem.engine.charge import ChargeModel, ChargeSettings
 from fpem.engine.combustion import CylinderPressureModel
 from fpem.engine.spark import SparkSchedule
 from fpem.engine.inputs import EngineInputs
+from fpem.mechanism import tables
 from fpem.mechanism.closed_form import control_affine
 from fpem.mechanism.phasing import FOUR_PI
 
@@ -225,6 +226,21 @@ class EngineParams:
         y = self.quasi_steady_rise(inputs, p, omega, soc)
         cf = self._fired_work_coefficients(inputs, soc)
         cm = self.charge.work_coefficients(np.zeros(self.engine.n_cylinders), False)
+        n = self.engine.n_cylinders
+        if tables.compiled_enabled() and n < 8:
+            # the sums below on the compiled kernel (numpy sums fewer than 8 values in order)
+            from fpem.engine import charge_kernel
+            shape = np.broadcast_shapes(p.shape, np.shape(fired)[:-1], y.shape[:-1])
+            rows = int(np.prod(shape))
+            flat = lambda v, tail: np.ascontiguousarray(
+                np.broadcast_to(v, shape + tail)).reshape((rows,) + tail)
+            cf_rows = cf.reshape(1, 2, 4, n) if cf.ndim == 3 else flat(cf, (2, 4, n))
+            wg, wn = np.empty(rows), np.empty(rows)
+            charge_kernel.mean_works(cf_rows, np.ascontiguousarray(cm), flat(p, ()),
+                                     flat(y, (n,)), flat(np.asarray(fired, dtype=bool), (n,)),
+                                     wg, wn)
+            wg, wn = wg.reshape(shape), wn.reshape(shape)
+            return wg / FOUR_PI, (wg - wn) / FOUR_PI
         pp = p[..., None]
 
         def works(c, rise):
