@@ -16,11 +16,10 @@ simulated crank speed is averaged over the last firing interval as the logger's
 (:func:`fpem.measurements.simulated.mean_speed_at`).
 
 Parameters are optimised in scaled units ``u = x / scale`` within bounds
-(:func:`parameter_spec`): Nelder-Mead (the thesis's method, ``scipy.optimize.minimize``,
-initial simplex 0.05 in ``u`` along each axis) or bounded least squares
-(``scipy.optimize.least_squares``, trust-region reflective, finite-difference Jacobian with
-step 1e-3 in ``u``: the simulations converge to 1e-7, so a smaller step would difference
-solver noise).
+(:func:`parameter_spec`) by :func:`fpem.measurements.optimise.optimise`: Nelder-Mead (the
+thesis's method) or bounded least squares, whose finite-difference Jacobian and the
+standard errors run step 2's whole-engine simulations as one
+:func:`fpem.engine.simulate_batch` call each.
 """
 
 from __future__ import annotations
@@ -28,19 +27,20 @@ from __future__ import annotations
 import dataclasses
 import math
 import sys
-import time as _time
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from fpem.definition import Engine, EngineDefinitionError, engine_from_dict
 from fpem.engine.inputs import EngineInputs, EngineStallError, LoadProfile, ThrottleProfile
+from fpem.engine.batch import BatchMember, simulate_batch
 from fpem.engine.integrator import simulate_engine
 from fpem.engine.params import EngineParams
 from fpem.engine.airpath import (displacement, injected_fuel_for_air, manifold_pressure_rate,
                                  port_mass_flow, throttle_mass_flow)
 from fpem.errors import UsageError
 from fpem.measurements.logs import EngineLog
+from fpem.measurements.optimise import FAILED_COST, FAILURES, StepResult, optimise
 from fpem.measurements.simulated import mean_speed_at
 
 __all__ = ["ParameterSpec", "parameter_spec", "engine_with", "simulate_manifold",
@@ -52,8 +52,6 @@ STEP1_DEFAULT = ("intake.discharge_coefficient", "intake.idle_air_mass_flow")
 STEP2_DEFAULT = ("friction.a0", "friction.a1", "friction.a2", "friction.a3", "friction.a4")
 #: Channels the whole-engine fit compares.
 FIT_CHANNELS = ("crank_speed", "manifold_pressure")
-#: Cost returned for a parameter set whose run stalls or fails (far above any fit).
-FAILED_COST = 1.0e3
 #: Manifold integration step, s (trapezoidal, 2nd order: the manifold time constant is
 #: 70-150 ms on the thesis engine, so the step error is ~1e-5 of P_man).
 MANIFOLD_DT = 2e-3
@@ -240,107 +238,44 @@ def _residuals(channels: dict) -> np.ndarray:
     return np.concatenate(parts)
 
 
+def _log_residuals_many(base: Engine, names, xs, log: EngineLog, step_deg: float) -> list:
+    """Step 2's residuals of the parameter sets ``xs`` (values of ``names`` in ``base``),
+    their whole-engine runs of the log as one :func:`simulate_batch` call: each the run
+    :func:`simulate_log` gives alone.  ``None`` for a set that fails (one of
+    :data:`fpem.measurements.optimise.FAILURES`); any other error is raised."""
+    out: list = [None] * len(xs)
+    members, index = [], []
+    inputs = log_inputs(log)
+    for k, x in enumerate(xs):
+        try:
+            params = EngineParams.from_engine(engine_with(base, dict(zip(names, x))))
+            members.append(BatchMember(params, inputs, _initial_state(params, log)))
+        except FAILURES:
+            continue
+        index.append(k)
+    try:
+        runs = simulate_batch(members, log.duration, step_deg=step_deg, errors="return")
+    except FAILURES:                   # a bad grid: every set fails, as each run alone would
+        return out
+    for k, member, res in zip(index, members, runs):
+        if isinstance(res, BaseException):
+            if not isinstance(res, FAILURES):
+                raise res
+            continue
+        try:
+            out[k] = _residuals(_simulated_channels(member.engine, log, res))
+        except FAILURES:
+            pass
+    return out
+
+
 def _manifold_channels(params, log) -> dict:
     t, p = simulate_manifold(params, log)
     ts, meas = log.samples.get("manifold_pressure", (log.time, log["manifold_pressure"]))
     return {"manifold_pressure": (np.asarray(ts), np.asarray(meas), np.interp(ts, t, p))}
 
 
-# --------------------------------------------------------------------------- optimisation
-
-@dataclass
-class StepResult:
-    """One identification step."""
-
-    name: str
-    parameters: list
-    initial: np.ndarray
-    identified: np.ndarray
-    initial_cost: float
-    cost: float
-    evaluations: int
-    history: list
-    wall_time_s: float
-    message: str
-    standard_error: np.ndarray | None = None     # Gauss-Newton, SI units (same order)
-
-
-def _optimise(step: str, specs, residual_fn, method: str, max_evaluations: int,
-              progress: bool) -> StepResult:
-    from scipy.optimize import least_squares, minimize
-
-    scale = np.array([s.scale for s in specs])
-    lo = np.array([s.lower for s in specs]) / scale
-    hi = np.array([s.upper for s in specs]) / scale
-    u0 = np.clip(np.array([s.initial for s in specs]) / scale, lo, hi)
-    n_res = [0]
-    history: list[float] = []
-    wall0 = _time.perf_counter()
-    last = [wall0]
-
-    def resid(u):
-        try:
-            r = residual_fn(np.clip(u, lo, hi) * scale)
-        except (EngineStallError, RuntimeError, ValueError, EngineDefinitionError):
-            r = None
-        if r is None:
-            r = np.full(n_res[0] or 1, math.sqrt(FAILED_COST / max(n_res[0], 1)))
-        n_res[0] = n_res[0] or r.size
-        history.append(float(r @ r))
-        if progress and _time.perf_counter() - last[0] > 2.0:
-            last[0] = _time.perf_counter()
-            print(f"  {step}: {len(history)} evaluations, cost {min(history):.4e}",
-                  file=sys.stderr, flush=True)
-        return r
-
-    r0 = resid(u0)
-    initial_cost = float(r0 @ r0)
-    if method == "nelder-mead":
-        simplex = np.vstack([u0] + [u0 + 0.05 * np.eye(u0.size)[i] * np.where(
-            u0[i] + 0.05 > hi[i], -1.0, 1.0) for i in range(u0.size)])
-        res = minimize(lambda u: float(np.sum(resid(u) ** 2)), u0, method="Nelder-Mead",
-                       bounds=list(zip(lo, hi)),
-                       options=dict(initial_simplex=simplex, maxfev=max_evaluations,
-                                    xatol=1e-4, fatol=1e-12 + 1e-6 * initial_cost))
-        u_best, message = res.x, str(res.message)
-    elif method == "least-squares":
-        res = least_squares(resid, u0, bounds=(lo, hi), diff_step=1e-3, method="trf",
-                            max_nfev=max(1, max_evaluations // (u0.size + 1)),
-                            xtol=1e-6, ftol=1e-8)
-        u_best, message = res.x, str(res.message)
-    else:
-        raise UsageError(f"--method: {method!r} is not nelder-mead or least-squares")
-    u_best = np.clip(u_best, lo, hi)
-    r = resid(u_best)
-    best = u_best * scale
-    return StepResult(name=step, parameters=[s.name for s in specs],
-                      initial=np.array([s.initial for s in specs]), identified=best,
-                      initial_cost=initial_cost, cost=float(r @ r), evaluations=len(history),
-                      history=history, wall_time_s=_time.perf_counter() - wall0,
-                      message=message,
-                      standard_error=_standard_errors(resid, u_best, r, lo, hi) * scale)
-
-
-def _standard_errors(resid, u, r, lo, hi, step: float = 1e-3) -> np.ndarray:
-    """Gauss-Newton standard errors at the optimum, in u: ``s^2 (J^T J)^-1`` with
-    ``s^2 = r.r / (n - p)`` (the residual variance, each channel weighted by its nrmse
-    scale) and ``J`` by one-sided differences of ``step`` (away from a bound).  NaN when
-    ``J^T J`` is singular (a parameter the log does not determine)."""
-    cols = []
-    for i in range(u.size):
-        h = step if u[i] + step <= hi[i] else -step
-        du = np.zeros_like(u)
-        du[i] = h
-        cols.append((resid(u + du) - r) / h)
-    jac = np.stack(cols, axis=1)
-    dof = max(r.size - u.size, 1)
-    s2 = float(r @ r) / dof
-    try:
-        cov = s2 * np.linalg.inv(jac.T @ jac)
-    except np.linalg.LinAlgError:
-        return np.full(u.size, np.nan)
-    return np.sqrt(np.maximum(np.diag(cov), 0.0))
-
+# --------------------------------------------------------------------------- identification
 
 @dataclass
 class Identification:
@@ -420,7 +355,7 @@ def identify(engine: Engine, log: EngineLog, *, validation_log: EngineLog | None
         def r1(x):
             params = EngineParams.from_engine(engine_with(current, dict(zip(step1, x))))
             return _residuals(_manifold_channels(params, log))
-        s1 = _optimise("step 1", specs1, r1, method, max_evaluations, progress)
+        s1 = optimise("step 1", specs1, r1, method, max_evaluations, progress)
         steps.append(s1)
         current = engine_with(current, dict(zip(step1, s1.identified)))
     if specs2:
@@ -434,7 +369,9 @@ def identify(engine: Engine, log: EngineLog, *, validation_log: EngineLog | None
             params = EngineParams.from_engine(engine_with(base, dict(zip(step2, x))))
             res = simulate_log(params, log, step_deg)
             return _residuals(_simulated_channels(params, log, res))
-        s2 = _optimise("step 2", specs2, r2, method, max_evaluations, progress)
+        s2 = optimise("step 2", specs2, r2, method, max_evaluations, progress,
+                      residual_many=lambda xs: _log_residuals_many(base, step2, xs, log,
+                                                                   step_deg))
         steps.append(s2)
         current = engine_with(current, dict(zip(step2, s2.identified)))
     out = Identification(engine=engine, identified=current, method=method, steps=steps)
