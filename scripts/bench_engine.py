@@ -23,7 +23,12 @@ Measures, in one run on one core:
    throttle drawn at random around the base) for ``--t-end`` s with
    :func:`fpem.engine.batch.simulate_batch` (each member through ``simulate_engine`` in
    turn): the aggregate real-time factor (engine seconds per wall second; target of issue
-   11: >= 5000x on one core), and the same members one by one over a sample of them.
+   11: >= 5000x on one core), and the same members one by one over a sample of them; then
+   K members of the base engine's own parameters (one EngineParams, the throttle drawn at
+   random), which share the grid and the gas tables kept on the parameters.
+
+``--step-deg`` sets the crank-angle grid of items 1, 2 and 5 (default 2, the integrator's
+default; it must divide 720): docs/performance.md tabulates accuracy and speed against it.
 
 The last line of the output reads exactly ``real-time factor: <number>`` (item 1).
 """
@@ -86,6 +91,9 @@ def main(argv=None) -> int:
                     help="runs of each reference (best CPU and wall time)")
     ap.add_argument("--no-references", action="store_true")
     ap.add_argument("--batch", type=int, default=256, help="members of the batch (0: skip)")
+    ap.add_argument("--step-deg", type=float, default=2.0,
+                    help="crank-angle grid of the full model and the batch, deg CA "
+                         "(must divide 720; default 2)")
     args = ap.parse_args(argv)
 
     engine = fpem.load_engine(args.engine)
@@ -100,10 +108,12 @@ def main(argv=None) -> int:
     log(f"engine {engine.name}: throttle {thr:.3f} deg for {args.speed:g} rad/s "
         f"(steady state in {setup * 1e3:.0f} ms)")
 
-    simulate_engine(params, inputs, 0.2, x0=x0)                       # warm-up
+    step = args.step_deg
+    simulate_engine(params, inputs, 0.2, x0=x0, step_deg=step)        # warm-up
     log(f"FPEM full model, {args.t_end:g} s, best of {args.repeat} ...")
     wall, r = best_of(args.repeat, lambda: simulate_engine(params, inputs, args.t_end,
-                                                                x0=x0), key="fpem")
+                                                                x0=x0, step_deg=step),
+                      key="fpem")
     rtf = args.t_end / wall
     print(f"FPEM full model (realization b, {r.info['step_deg']:g} deg CA grid, "
           f"{r.info['segment_deg']:g} deg segments, rtol {r.info['rtol']:g}): "
@@ -116,13 +126,14 @@ def main(argv=None) -> int:
     from fpem.mechanism.tables import numpy_path
     with numpy_path():
         w_np, _ = best_of(args.repeat, lambda: simulate_engine(params, inputs, args.t_end,
-                                                               x0=x0), key="numpy")
+                                                               x0=x0, step_deg=step),
+                          key="numpy")
     print(f"  the same on the numpy sweeps (FPEM_COMPILED=0): {w_np:.3f} s wall, CPU time "
           f"{CPU['numpy']:.3f} s ({args.t_end / CPU['numpy']:.0f}x real time on CPU time); "
           f"compiled sweeps (info sweeps_compiled={r.info['sweeps_compiled']}) "
           f"{CPU['numpy'] / CPU['fpem']:.1f}x less CPU")
     wall_r, _ = best_of(args.repeat, lambda: simulate_engine(
-        params, inputs, args.t_end, x0=x0).rod_tension)
+        params, inputs, args.t_end, x0=x0, step_deg=step).rod_tension)
     print(f"  with joint reactions at every node: {wall_r:.3f} s wall "
           f"({args.t_end / wall_r:.0f}x real time)")
     for real in ("a", "mvem"):
@@ -189,20 +200,36 @@ def batch_figures(engine, throttle, args) -> None:
         p = EngineParams.from_engine(variant, "b")
         inputs = EngineInputs(throttle=throttle * float(rng.uniform(0.97, 1.03)))
         members.append(BatchMember(p, inputs, steady_state(p, inputs).state(0.0)))
-    simulate_batch(members[:2], 0.2)                                    # warm-up
+    step = args.step_deg
+    simulate_batch(members[:2], 0.2, step_deg=step)                     # warm-up
     log(f"simulate_batch: {args.batch} members x {args.t_end:g} s, best of {args.repeat} ...")
-    wall, res = best_of(args.repeat, lambda: simulate_batch(members, args.t_end), key="batch")
+    wall, res = best_of(args.repeat, lambda: simulate_batch(members, args.t_end,
+                                                            step_deg=step), key="batch")
     sample = members[:: max(1, args.batch // 16)]
-    w_alone, _ = best_of(1, lambda: [simulate_engine(m.engine, m.inputs, args.t_end, x0=m.x0)
-                                     for m in sample])
+    w_alone, _ = best_of(1, lambda: [simulate_engine(m.engine, m.inputs, args.t_end, x0=m.x0,
+                                                     step_deg=step) for m in sample])
     agg = args.batch * args.t_end / wall
     alone = len(sample) * args.t_end / w_alone
     speeds = [r.mean_speed(args.t_end / 2) for r in res]
-    print(f"simulate_batch: {args.batch} variants x {args.t_end:g} s in {wall:.2f} s wall "
-          f"(CPU {CPU['batch']:.2f} s): aggregate {agg:.0f}x real time (target >= 5000x: "
-          f"{'meets' if agg >= 5000 else 'MISSES'}); the same members one by one: "
+    print(f"simulate_batch: {args.batch} variants x {args.t_end:g} s on the {step:g} deg CA "
+          f"grid in {wall:.2f} s wall (CPU {CPU['batch']:.2f} s): aggregate {agg:.0f}x real "
+          f"time on wall time, {args.batch * args.t_end / CPU['batch']:.0f}x on CPU time "
+          f"(target >= 5000x: {'meets' if agg >= 5000 else 'MISSES'}; load "
+          f"{os.getloadavg()[0]:.1f}); the same members one by one: "
           f"{alone:.0f}x real time (x{agg / alone:.2f}); mean speeds "
           f"{min(speeds):.1f}..{max(speeds):.1f} rad/s")
+    base = EngineParams.from_engine(engine, "b")
+    shared = []
+    for _ in range(args.batch):
+        inputs = EngineInputs(throttle=throttle * float(rng.uniform(0.97, 1.03)))
+        shared.append(BatchMember(base, inputs, steady_state(base, inputs).state(0.0)))
+    wall_s, _ = best_of(args.repeat, lambda: simulate_batch(shared, args.t_end, step_deg=step),
+                        key="shared")
+    print(f"simulate_batch, {args.batch} members sharing one EngineParams (throttles "
+          f"+-3 %): {wall_s:.2f} s wall (CPU {CPU['shared']:.2f} s): aggregate "
+          f"{args.batch * args.t_end / wall_s:.0f}x on wall time, "
+          f"{args.batch * args.t_end / CPU['shared']:.0f}x on CPU time (load "
+          f"{os.getloadavg()[0]:.1f})")
 
 
 if __name__ == "__main__":

@@ -23,6 +23,7 @@ steady state (the charge of :func:`fpem.engine.equations.rhs`).
 from __future__ import annotations
 
 import math
+from operator import itemgetter
 
 import numpy as np
 
@@ -31,11 +32,21 @@ from fpem.engine.crank_grid import CrankGrid, cumint
 from fpem.engine.fuel_cutoff import decide
 from fpem.engine.inputs import EngineInputs, cycle_coordinate, cycle_index
 from fpem.engine.params import EngineParams
+from fpem.mechanism import tables
 from fpem.mechanism.phasing import FOUR_PI, firing_angles
 
 __all__ = ["GasForcing", "CHARGE_MODES"]
 
 CHARGE_MODES = ("conserved", "quasi-steady")
+
+#: run tables kept per EngineParams (grids x spark schedules x A/F x charge modes): a few
+#: hundred kB each at the 2 deg grid, so a long identification with a new spark at every
+#: run does not pile them up
+_SHARED_TABLES = 8
+
+#: the columns of a latched cycle that its cycle table gives (X, Y, soc, air, theta, t,
+#: eta, cut)
+_TABLE_COLUMNS = itemgetter(0, 1, 2, 3, 4, 5, 7, 8)
 
 
 class GasForcing:
@@ -67,23 +78,60 @@ class GasForcing:
         pm = params.pressure_model
         self.area = pm.piston_area
         self.p_ck = pm.parameters.crankcase_pressure
-        self.psi_cycle = pm.cycle_angle(grid.theta_cycle)            # (n, N)
-        self.work_ratio = -self.area * grid.ratio                    # dE/dtheta per Pa, (n, N)
         self.varying = self.direct or not self.sched.is_constant
+        # the overrun fuel cut-off (conserved charge only: it is decided at the IVC events)
+        self.cutoff = params.fuel.cutoff
+        self.dfco = self.cutoff.enabled and charge == "conserved"
+        self.__dict__.update(self._run_tables(params, grid))
+        self.phi = firing_angles(eng)
+        self.phi_list = self.phi.tolist()
+        self.ivc = math.radians(pm.parameters.ivc_deg)
+        self.last_cut = False       # the controller's state after the last latched event
+        # state of the conserved charge: events passed (latched), port mass at the last one
+        self.latched = {}           # (cylinder, cycle) -> (X, Y, soc, air, theta, t, x_r, eta)
+        self.theta_ref = float(grid.theta0)
+        self._init_start(x0)
+
+    def _run_tables(self, params, grid) -> dict:
+        """The run's tables on the grid's cycle (shape tables, work ratios, burn window)
+        and the caches of segment rows and event structures: they depend only on the
+        parameters, the grid, the spark schedule, the A/F and the charge mode, so runs
+        that share these (members of a batch with the same parameters and start angle)
+        share them, kept on the parameters.  Nothing writes into them."""
+        store = params.__dict__.setdefault("_cache", {}).setdefault("gas tables", {})
+        key = (id(grid), id(self.sched), self.mode, self.direct, self.lam,
+               tables.compiled_enabled())
+        hit = store.get(key)
+        if hit is not None and hit[0] is grid and hit[1] is self.sched:
+            return hit[2]
+        out = self._build_run_tables(params, grid)
+        # the rows of healthy segments and the event structures, per (first row, rows)
+        out["_rows_cache"], out["_events_cache"] = {}, {}
+        if len(store) >= _SHARED_TABLES:
+            del store[next(iter(store))]              # the oldest
+        store[key] = (grid, self.sched, out)          # the objects whose ids are in the key
+        return out
+
+    def _build_run_tables(self, params, grid) -> dict:
+        """:meth:`_run_tables` computed (a dict of the attributes)."""
+        ch, pm = self.charge_model, params.pressure_model
+        t = {}
+        t["psi_cycle"] = pm.cycle_angle(grid.theta_cycle)            # (n, N)
+        t["work_ratio"] = -self.area * grid.ratio                    # dE/dtheta per Pa, (n, N)
         # Y per kg of trapped air at eta_hr = 1, Pa/kg, (N,)
-        self._rise_per_air = np.asarray(ch.pressure_rise(np.ones(self.n), self.lam, 1.0))
+        t["_rise_per_air"] = np.asarray(ch.pressure_rise(np.ones(self.n), self.lam, 1.0))
         if not self.varying:
             soc = -np.radians(self.sched.constant)
-            self.tables = {f: ch.shape(self.psi_cycle, soc, f) for f in (True, False)}
+            t["tables"] = {f: ch.shape(t["psi_cycle"], soc, f) for f in (True, False)}
         else:
             # the spark enters only through the burnt fraction x_b: C = C_c + x_b (C_e - C_c),
             # D = x_b D_e on the grid's nodes (fired cycles); A and B do not depend on it
-            a_f, b_f, c_unburnt, _ = ch.shape(self.psi_cycle, 10.0, True)   # x_b = 0
-            _, _, c_burnt, d_burnt = ch.shape(self.psi_cycle, -10.0, True)  # x_b = 1
-            self.tables = {True: (a_f, b_f, None, None),
-                           False: ch.shape(self.psi_cycle, 0.0, False)}
-            self.c_unburnt, self.c_gain, self.d_burnt = c_unburnt, c_burnt - c_unburnt, d_burnt
-            self.u_cycle = pm._ivc + np.mod(self.psi_cycle - pm._ivc, 4.0 * math.pi)
+            a_f, b_f, c_unburnt, _ = ch.shape(t["psi_cycle"], 10.0, True)   # x_b = 0
+            _, _, c_burnt, d_burnt = ch.shape(t["psi_cycle"], -10.0, True)  # x_b = 1
+            t["tables"] = {True: (a_f, b_f, None, None),
+                           False: ch.shape(t["psi_cycle"], 0.0, False)}
+            t["c_unburnt"], t["c_gain"], t["d_burnt"] = c_unburnt, c_burnt - c_unburnt, d_burnt
+            t["u_cycle"] = pm._ivc + np.mod(t["psi_cycle"] - pm._ivc, 4.0 * math.pi)
             # the burn window: nodes where 0 < x_b < 1 in double precision for any spark the
             # schedule can give; before it x_b = 0, after it x_b = 1 (a x^(m+1) > 40)
             rng = self.sched.constant if self.sched.is_constant else \
@@ -91,28 +139,16 @@ class GasForcing:
             lo, hi = (-90.0, 90.0) if rng is None else (float(np.min(rng)), float(np.max(rng)))
             soc_lo, soc_hi = -math.radians(hi), -math.radians(lo)
             full = pm._wiebe_total * (40.0 / pm._wiebe_a) ** (1.0 / (pm._wiebe_m + 1.0))
-            closed = (self.c_gain != 0.0) | (self.d_burnt != 0.0)
-            self.burn_window = closed & (self.u_cycle > soc_lo) & (self.u_cycle < soc_hi + full)
-            self.burnt_after = closed & (self.u_cycle >= soc_hi + full)
+            closed = (t["c_gain"] != 0.0) | (t["d_burnt"] != 0.0)
+            t["burn_window"] = closed & (t["u_cycle"] > soc_lo) & (t["u_cycle"] < soc_hi + full)
+            t["burnt_after"] = closed & (t["u_cycle"] >= soc_hi + full)
             # dE/dtheta per Pa of X and Y on the grid's nodes (healthy cycles)
-            self.wr_parts = (self.work_ratio * self.c_unburnt, self.work_ratio * self.c_gain,
-                             self.work_ratio * self.d_burnt)
-        wr_all = self.work_ratio
-        self.g0_cycle = (wr_all * (self.tables[True][0] - self.p_ck)).sum(1)
-        self.g1_cycle = (wr_all * self.tables[True][1]).sum(1)
-        self.phi = firing_angles(eng)
-        self.phi_list = self.phi.tolist()
-        self.ivc = math.radians(pm.parameters.ivc_deg)
-        # the overrun fuel cut-off (conserved charge only: it is decided at the IVC events)
-        self.cutoff = params.fuel.cutoff
-        self.dfco = self.cutoff.enabled and charge == "conserved"
-        self.last_cut = False       # the controller's state after the last latched event
-        # state of the conserved charge: events passed (latched), port mass at the last one
-        self.latched = {}           # (cylinder, cycle) -> (X, Y, soc, air, theta, t, x_r, eta)
-        self._rows_cache = {}       # (first row, rows) -> table rows of healthy segments
-        self._events_cache = {}     # (first row, rows) -> event structure of segments
-        self.theta_ref = float(grid.theta0)
-        self._init_start(x0)
+            t["wr_parts"] = (t["work_ratio"] * t["c_unburnt"], t["work_ratio"] * t["c_gain"],
+                             t["work_ratio"] * t["d_burnt"])
+        wr_all = t["work_ratio"]
+        t["g0_cycle"] = (wr_all * (t["tables"][True][0] - self.p_ck)).sum(1)
+        t["g1_cycle"] = (wr_all * t["tables"][True][1]).sum(1)
+        return t
 
     # ----------------------------------------------------------------- start
 
@@ -461,12 +497,10 @@ class GasForcing:
         ``ivc_pressure`` (Pa), ``pressure_rise`` (Pa), ``spark_advance_deg``,
         ``heat_release_efficiency``, ``fuel_cut`` (bool: the overrun fuel cut-off left the
         cycle without fuel)."""
-        keys = list(self.latched)
-        vals = list(self.latched.values())
-        cyl = np.array([bk[0] for bk in keys], dtype=int)
-        cycle = np.array([bk[1] for bk in keys], dtype=int)
+        bk = np.array(list(self.latched), dtype=int).reshape(-1, 2)
+        cyl, cycle = bk[:, 0], bk[:, 1]
         # columns X, Y, soc, air, theta, t, eta, cut of the latched values
-        raw = np.array([(v[0], v[1], v[2], v[3], v[4], v[5], v[7], v[8]) for v in vals],
+        raw = np.array(list(map(_TABLE_COLUMNS, self.latched.values())),
                        dtype=float).reshape(-1, 8).T
         order = np.lexsort((cycle, cyl, raw[4]))       # by angle, then cylinder and cycle
         col = raw[:, order]

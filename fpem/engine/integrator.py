@@ -158,7 +158,7 @@ def _make_run(params, inputs, x0, step_deg, charge, forces, t_end, rtol, max_swe
               min_speed) -> "_Run":
     """The run's grid, forcing (gas forces of realization b, else the cycle-mean torques)
     and, when the run allows, the compiled sweeps' data."""
-    grid = CrankGrid(params.engine, x0[1], step_deg)
+    grid = _grid(params, float(x0[1]), step_deg)
     if params.realization == "b":
         forcing = GasForcing(params, inputs, grid, charge, x0, direct=forces == "direct")
     else:
@@ -167,6 +167,22 @@ def _make_run(params, inputs, x0, step_deg, charge, forces, t_end, rtol, max_swe
     if isinstance(forcing, GasForcing):
         run.compiled = segment_sweep.sweep_data(params, inputs, forcing, run.rel_step)
     return run
+
+
+def _grid(params: EngineParams, theta0: float, step_deg: float) -> CrankGrid:
+    """The run's crank-angle grid, kept on the parameters per start angle and step (runs
+    from the same angle share it, and with it the gas forcing's tables: nothing writes
+    into it); at most a few grids per parameters.  The compiled and the numpy path keep
+    their own (their tables agree to rounding, not bit for bit)."""
+    store = params.__dict__.setdefault("_cache", {}).setdefault("grids", {})
+    key = (theta0, float(step_deg), tables.compiled_enabled())
+    grid = store.get(key)
+    if grid is None:
+        grid = CrankGrid(params.engine, theta0, step_deg)
+        if len(store) >= 8:
+            del store[next(iter(store))]          # the oldest
+        store[key] = grid
+    return grid
 
 
 def _engine_params(engine: Engine | EngineParams, realization: str | None) -> EngineParams:

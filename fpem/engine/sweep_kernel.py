@@ -54,15 +54,29 @@ def _cumint(f, h, out):
 @_jit
 def _interp(x, xp, fp):
     """``np.interp(x, xp, fp)`` for one value (numpy's formula and end rules)."""
+    return _interp_from(x, xp, fp, -1)[0]
+
+
+@_jit
+def _interp_from(x, xp, fp, hint):
+    """``np.interp(x, xp, fp)`` for one value and the interval it found: ``(value, j)``.
+
+    ``hint``: the interval of the previous call (-1: none).  Along a sweep's nodes the
+    speed and the time move little from node to node, so the interval is nearly always the
+    last one; it is taken when ``xp[hint] <= x < xp[hint + 1]``, which makes it the largest
+    ``j`` with ``xp[j] <= x`` (``xp`` sorted), the bisection's own answer: the same
+    value, without the bisection's unpredictable branches."""
     n = xp.size
     if n == 1:
-        return fp[0]
+        return fp[0], hint
     if x > xp[n - 1]:
-        return fp[n - 1]
+        return fp[n - 1], hint
     if x < xp[0]:
-        return fp[0]
-    # np.searchsorted(xp, x, side="right") - 1 (bisection; NaN sorts last)
-    if math.isnan(x):
+        return fp[0], hint
+    if 0 <= hint < n - 1 and xp[hint] <= x < xp[hint + 1]:
+        j = hint
+    elif math.isnan(x):
+        # np.searchsorted(xp, x, side="right") - 1 (bisection; NaN sorts last)
         j = n - 1
     else:
         lo, hi = 0, n
@@ -74,16 +88,16 @@ def _interp(x, xp, fp):
                 hi = mid
         j = lo - 1
     if j >= n - 1:
-        return fp[n - 1]
+        return fp[n - 1], j
     if xp[j] == x:
-        return fp[j]
+        return fp[j], j
     slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
     r = slope * (x - xp[j]) + fp[j]
     if math.isnan(r):
         r = slope * (x - xp[j + 1]) + fp[j + 1]
         if math.isnan(r) and fp[j] == fp[j + 1]:
             r = fp[j]
-    return r
+    return r, j
 
 
 @_jit
@@ -234,12 +248,17 @@ def _throttle_rates(y_t, y_p, w, eta_w, air, thr_kind, thr_t, thr_a, pos_s, pos_
     """The throttle area ``thr`` and the manifold equation's rate ``r0`` at the nodes;
     ``(ang_last, area_last)``: the last plate angle and its area (the same angle: the same
     area, no cosine), returned updated."""
+    j_t = j_w = -1                   # the tables' intervals at the node before
     for i in range(y_t.size):
-        ang = thr_a[0] if thr_kind == 0 else _interp(y_t[i], thr_t, thr_a)
+        if thr_kind == 0:
+            ang = thr_a[0]
+        else:
+            ang, j_t = _interp_from(y_t[i], thr_t, thr_a, j_t)
         if pos_s.size:
             # the throttle positioner (fpem.engine.positioner.plate_angle): the plate
             # angle is max(input, table over the speed)
-            ang = max(ang, _interp(w[i], pos_s, pos_a))
+            pos, j_w = _interp_from(w[i], pos_s, pos_a, j_w)
+            ang = max(ang, pos)
         if ang != ang_last:
             ang_last = ang
             area_last = _throttle_area(ang, air)
@@ -256,6 +275,7 @@ def _crank_torque(y_t, w, air, fmep, load_kind, load_s, load_t, tmp, fpoly, tau)
     for i in range(m):
         tmp[i] = abs(w[i])
     _poly_nodes(fmep, tmp, fpoly)             # the fmep polynomial at |omega|
+    j = -1                                    # the load table's interval at the node before
     for i in range(m):
         wi = w[i]
         # tanh(20) is 1.0 in double precision (a test checks it): the same sign, no call
@@ -264,9 +284,10 @@ def _crank_torque(y_t, w, air, fmep, load_kind, load_s, load_t, tmp, fpoly, tau)
         if load_kind == 0:
             ld = load_t[0]
         elif load_kind == 1:                 # the engine file's table over the speed
-            ld = _interp(wi, load_s, load_t)
+            ld, j = _interp_from(wi, load_s, load_t, j)
         else:                                # LoadProfile: over the time
-            ld = _interp(y_t[i], load_s, load_t) + 0.0 * wi
+            ld, j = _interp_from(y_t[i], load_s, load_t, j)
+            ld = ld + 0.0 * wi
         tau[i] = -fr - ld
 
 

@@ -74,3 +74,32 @@ def test_other_realizations_run_alone(members):
     alone = simulate_engine(mvem.engine, m.inputs, 0.3, x0=m.x0)
     np.testing.assert_array_equal(got[0].speed, alone.speed)
     assert not got[0].info["sweeps_compiled"] and got[1].info["sweeps_compiled"]
+
+
+def test_members_sharing_parameters_equal_fresh_runs(members):
+    """Members with one EngineParams share its grid and gas tables (kept on the
+    parameters, fpem/engine/cycle_forcing.py); each result is still exactly the one a
+    fresh copy of the parameters gives: healthy, misfiring, a constant spark, another
+    start angle and an overrun with the fuel cut-off, in an order that reuses the tables."""
+    p = EngineParams.from_engine(members[-1].engine)          # the shipped thesis_i4
+    thr = throttle_for_speed(p, EngineInputs(throttle=0.0), 150.0)
+    high = throttle_for_speed(p, EngineInputs(throttle=0.0), 250.0)
+    cases = [EngineInputs(throttle=thr), EngineInputs(throttle=thr, misfire=MisfirePattern
+                                                      .persistent_in(3)),
+             EngineInputs(throttle=thr, spark_advance_deg=18.0), EngineInputs(throttle=thr)]
+    starts = [0.0, 0.0, 0.0, 1.0]
+    shared = [BatchMember(p, inp, steady_state(p, inp).state(th))
+              for inp, th in zip(cases, starts)]
+    idle = throttle_for_speed(p, EngineInputs(throttle=0.0), 75.0)
+    shared.append(BatchMember(p, EngineInputs(throttle=idle),
+                              steady_state(p, EngineInputs(throttle=high)).state(0.0)))
+    got = simulate_batch(shared + shared[:1], 0.5)
+    assert got[-1].cycles["fuel_cut"].sum() == 0 and got[4].cycles["fuel_cut"].any()
+    for m, res in zip(shared + shared[:1], got):
+        fresh = EngineParams.from_engine(p.engine)
+        alone = simulate_engine(fresh, m.inputs, 0.5, x0=m.x0)
+        for name in FIELDS:
+            np.testing.assert_array_equal(getattr(res, name), getattr(alone, name),
+                                          err_msg=name)
+        for key, value in alone.cycles.items():
+            np.testing.assert_array_equal(res.cycles[key], value, err_msg=key)
