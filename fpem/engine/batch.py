@@ -12,9 +12,14 @@ There is no lockstep path.  Marching the members' numpy sweeps together as rows 
 (members, nodes) arrays gained 1.2-1.6x over running them one by one (it removed only the
 Python overhead between array passes) and needed the affine force tables that the
 conserved charge of issue 9 replaced; the compiled sweeps are faster than that lockstep was
-for every member, and members share no work a batch could do once (each has its own
-mechanism tables, charges and convergence).  docs/performance.md gives the measured
-aggregate and where its time goes.
+for every member.  What members can share, they share through their parameters: members
+with the same :class:`EngineParams` object (members given as the same ``Engine`` object get
+one, built once; and the same start angle, spark schedule, A/F) use the
+same crank-angle grid and gas-forcing tables, built by the first of them and kept on the
+parameters (:func:`fpem.engine.integrator._grid`,
+:meth:`fpem.engine.cycle_forcing.GasForcing._run_tables`), with the same numbers bit for
+bit.  docs/performance.md gives the measured aggregate, where its time goes, and what a
+coarser grid (``step_deg``) gives up in accuracy for speed.
 """
 
 from __future__ import annotations
@@ -27,6 +32,7 @@ from typing import Any, Sequence
 from fpem.engine.crank_grid import segment_steps
 from fpem.engine.inputs import EngineInputs
 from fpem.engine.integrator import _checked_start, _engine_params, simulate_engine
+from fpem.engine.params import EngineParams
 
 __all__ = ["BatchMember", "simulate_batch"]
 
@@ -78,9 +84,17 @@ def simulate_batch(members: Sequence[BatchMember], t_end: float, *, step_deg: fl
     settings = dict(step_deg=step_deg, segment_deg=segment_deg, rtol=rtol,
                     max_sweeps=max_sweeps, min_speed=min_speed)
     prepared: list = []
+    # id(Engine) -> its EngineParams: members given the same Engine share one (and the
+    # tables kept on it); ``members`` keeps the engines alive, so their ids stay unique
+    built: dict = {}
     for m in members:
         try:
-            params = _engine_params(m.engine, None)
+            if isinstance(m.engine, EngineParams):
+                params = m.engine
+            else:
+                params = built.get(id(m.engine))
+                if params is None:
+                    params = built[id(m.engine)] = _engine_params(m.engine, None)
             prepared.append((params, _checked_start(params, m.inputs, t_end, m.x0, "table",
                                                     min_speed)))
         except Exception as exc:                       # bad member: its own error

@@ -58,6 +58,12 @@ def _interp(x, xp, fp):
 
 
 @_jit
+def _slope(xp, fp, j):
+    """The slope of interval ``j`` of ``np.interp``'s table."""
+    return (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
+
+
+@_jit
 def _interp_from(x, xp, fp, hint):
     """``np.interp(x, xp, fp)`` for one value and the interval it found: ``(value, j)``.
 
@@ -91,7 +97,7 @@ def _interp_from(x, xp, fp, hint):
         return fp[n - 1], j
     if xp[j] == x:
         return fp[j], j
-    slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
+    slope = _slope(xp, fp, j)
     r = slope * (x - xp[j]) + fp[j]
     if math.isnan(r):
         r = slope * (x - xp[j + 1]) + fp[j + 1]
@@ -243,18 +249,37 @@ def _events(ev_q, ev_s, ev_b, y_t, p, w, f, mass, last_m, h, spark_kind, spark_c
 
 
 @_jit
+def _positioner_free(ang, pos_s, pos_a):
+    """The speed up to which the throttle positioner's table stays below the plate angle
+    ``ang``: the table's last speed ``pos_s[j]`` such that every angle ``pos_a[:j + 1]`` is
+    below ``ang`` by more than 1e-9 of it (-inf: none).  Up to it ``max(ang, table(w))`` is
+    ``ang`` exactly: a linear interpolation between two angles exceeds the larger by a few
+    ulps at most, far less than the margin."""
+    free = -np.inf
+    below = ang - 1e-9 * abs(ang) - 1e-300
+    for j in range(pos_s.size):
+        if not pos_a[j] < below:
+            break
+        free = pos_s[j]
+    return free
+
+
+@_jit
 def _throttle_rates(y_t, y_p, w, eta_w, air, thr_kind, thr_t, thr_a, pos_s, pos_a, ang_last,
                     area_last, thr, r0):
     """The throttle area ``thr`` and the manifold equation's rate ``r0`` at the nodes;
     ``(ang_last, area_last)``: the last plate angle and its area (the same angle: the same
     area, no cosine), returned updated."""
     j_t = j_w = -1                   # the tables' intervals at the node before
+    # a constant throttle: the speeds at which the positioner cannot open the plate wider
+    free = _positioner_free(thr_a[0], pos_s, pos_a) if thr_kind == 0 and pos_s.size \
+        else -np.inf
     for i in range(y_t.size):
         if thr_kind == 0:
             ang = thr_a[0]
         else:
             ang, j_t = _interp_from(y_t[i], thr_t, thr_a, j_t)
-        if pos_s.size:
+        if pos_s.size and not w[i] <= free:
             # the throttle positioner (fpem.engine.positioner.plate_angle): the plate
             # angle is max(input, table over the speed)
             pos, j_w = _interp_from(w[i], pos_s, pos_a, j_w)

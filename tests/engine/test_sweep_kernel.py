@@ -151,3 +151,30 @@ def test_burnt_fraction_shortcuts_are_exact(params):
     z = np.maximum(u - soc, 0.0) / total
     assert (z == 0.0).sum() > 100 and (z >= z_full).sum() > 100
     assert ((z > 0.0) & (z < z_full)).sum() > 100
+
+
+def test_table_lookup_shortcuts_are_exact(params):
+    """The kernel's lookups start from the interval of the node before (any hint gives
+    the bisection's bits, np.interp's, also off the table and on its knots), and a constant
+    throttle skips the positioner's table up to the speed where it stays below the plate
+    angle (there max(angle, table) is the angle itself, at every speed up to that one)."""
+    from fpem.engine import sweep_kernel
+    xp = np.asarray(params.intake.positioner_speed_points, float)
+    fp = np.asarray(params.intake.positioner_throttle_deg, float)
+    rng = np.random.default_rng(3)
+    x = np.concatenate([rng.uniform(50.0, 450.0, 300), xp, [1e300, -1e300]])
+    ref = np.interp(x, xp, fp)
+    for hint in range(-1, xp.size + 1):
+        got = np.array([sweep_kernel._interp_from(v, xp, fp, hint)[0] for v in x])
+        np.testing.assert_array_equal(got, ref)
+        assert sweep_kernel._interp_from(np.nan, xp, fp, hint)[0] == \
+            sweep_kernel._interp(np.nan, xp, fp)
+    for ang in (0.0, 5.0, fp[2], fp[2] + 1e-12, 18.3434, fp[-1], 40.0):
+        free = sweep_kernel._positioner_free(ang, xp, fp)
+        if free == -np.inf:
+            assert not fp[0] < ang - 1e-9 * abs(ang)
+            continue
+        w = np.concatenate([np.linspace(0.0, free, 20001), xp[xp <= free]])
+        assert np.all(np.maximum(ang, np.interp(w, xp, fp)) == ang)
+        nxt = xp[xp > free]                  # the next knot is at or above the angle's margin
+        assert nxt.size == 0 or fp[xp.size - nxt.size] >= ang - 1e-9 * abs(ang)
