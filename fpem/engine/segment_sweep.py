@@ -201,15 +201,15 @@ def converge(run, data: SweepData, seg: dict, theta, inertia, start, guess):
 
 def first_guess(theta, inertia, start, prev, prev_prev):
     """:meth:`fpem.engine.integrator._Run.first_guess` compiled: ``(t, P_man, E)``."""
-    from fpem.engine import sweep_kernel
+    from fpem.engine import segment_kernels
     m = theta.size
     y_t, y_p, y_e = np.empty(m), np.empty(m), np.empty(m)
     mode = 0 if prev is None else 1 if prev_prev is None else 2
     a = prev if prev is not None else (_EMPTY_F,) * 3
     b = prev_prev if prev_prev is not None else (_EMPTY_F,) * 3
-    sweep_kernel.first_guess(theta, inertia, float(start[0]), float(start[1]),
-                             float(start[2]), mode, a[0], a[1], a[2], b[0], b[1], b[2],
-                             y_t, y_p, y_e)
+    segment_kernels.first_guess(theta, inertia, float(start[0]), float(start[1]),
+                                float(start[2]), mode, a[0], a[1], a[2], b[0], b[1], b[2],
+                                y_t, y_p, y_e)
     return y_t, y_p, y_e
 
 
@@ -226,7 +226,7 @@ def fuel_film(data: SweepData, y_p, w, m0, h, inject=None):
 
 def pressures(forcing, seg: dict, p_man) -> np.ndarray:
     """``GasForcing.pressures`` of a compiled segment, Pa, (m, N)."""
-    from fpem.engine import sweep_kernel
+    from fpem.engine import segment_kernels
     a, b = seg["ab"]
     xn, yn = seg["xy"]
     if forcing.varying:
@@ -237,7 +237,8 @@ def pressures(forcing, seg: dict, p_man) -> np.ndarray:
     out = np.empty(xn.shape)
     cutn = seg.get("cutn")
     cut_on = cutn is not None
-    sweep_kernel.pressures(a, b, cu, cg, db, x_b, xn, yn, np.ascontiguousarray(p_man, float),
-                           forcing.varying, cut_on, cutn if cut_on else _EMPTY_B,
-                           seg["cm"] if cut_on else _EMPTY_2, out)
+    segment_kernels.pressures(a, b, cu, cg, db, x_b, xn, yn,
+                              np.ascontiguousarray(p_man, float), forcing.varying, cut_on,
+                              cutn if cut_on else _EMPTY_B, seg["cm"] if cut_on else _EMPTY_2,
+                              out)
     return out
