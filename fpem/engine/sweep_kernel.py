@@ -27,6 +27,8 @@ import math
 
 import numpy as np
 
+# the heat-release lookup of one event, in numpy's order of operations
+from fpem.engine.charge_kernel import heat_release
 # numba.njit(cache=True, nogil=True, error_model="numpy"), in memory when no cache location
 # is writable (fpem.mechanism.kernels.CACHED then says so)
 from fpem.mechanism.kernels import _jit
@@ -168,40 +170,6 @@ def _spark_map(w, p, s, ld, a):
 
 
 @_jit
-def _axis(val, lo, step, n):
-    pos = (min(max(val, lo), lo + step * (n - 1)) - lo) / step
-    k = min(int(pos), n - 2)
-    return k, pos - k
-
-
-@_jit
-def _heat_release(x, w, soc, cyl, axes, sizes, flat, offsets):
-    """``ChargeModel.heat_release_efficiency`` of one event (the tabulated Woschni
-    integral: linear in ln X and ln omega, Catmull-Rom in the spark)."""
-    i, u = _axis(math.log(x), axes[0, 0], axes[0, 1], int(axes[0, 2]))
-    j, v = _axis(math.log(w), axes[1, 0], axes[1, 1], int(axes[1, 2]))
-    k, t = _axis(soc, axes[2, 0], axes[2, 1], int(axes[2, 2]))
-    nx, nw, ns = sizes[0], sizes[1], sizes[2]
-    base = ((cyl * nx + i) * nw + j) * ns + k
-    t2 = t * t
-    t3 = t2 * t
-    ws = (0.5 * (-t3 + 2 * t2 - t), 0.5 * (3 * t3 - 5 * t2 + 2),
-          0.5 * (-3 * t3 + 4 * t2 + t), 0.5 * (t3 - t2))
-    wxw = ((1 - u) * (1 - v), (1 - u) * v, u * (1 - v), u * v)
-    terms = np.empty(16)
-    for a in range(4):
-        for c in range(4):
-            terms[4 * a + c] = flat[base + offsets[4 * a + c]] * (wxw[a] * ws[c])
-    # numpy's add.reduce of 16 contiguous values: the first, then the pairwise sum of the
-    # other 15 (eight partial sums combined as a tree, the remaining seven in order)
-    r = ((terms[1] + terms[2]) + (terms[3] + terms[4])) \
-        + ((terms[5] + terms[6]) + (terms[7] + terms[8]))
-    for q in range(9, 16):
-        r += terms[q]
-    return terms[0] + r
-
-
-@_jit
 def _events(ev_q, ev_s, ev_b, y_t, p, w, f, mass, last_m, h, spark_kind, spark_const,
             spark_s, spark_l, spark_a, heat_on, axes, sizes, flat, offsets, rise_per_air,
             cutoff, last_cut, thr_kind, thr_t, thr_a, out):
@@ -231,7 +199,7 @@ def _events(ev_q, ev_s, ev_b, y_t, p, w, f, mass, last_m, h, spark_kind, spark_c
         else:
             adv = _interp(t_e, spark_s, spark_l)
         soc = -(adv * (math.pi / 180.0))
-        eta = _heat_release(p_e, w_e, soc, b, axes, sizes, flat, offsets) if heat_on else 1.0
+        eta = heat_release(p_e, w_e, soc, b, axes, sizes, flat, offsets) if heat_on else 1.0
         y = air * rise_per_air[b] * eta
         if cutoff[0] != 0.0:
             # fuel_cutoff.decide on the input throttle (not the positioner's plate)

@@ -114,23 +114,26 @@ def test_callables_run_the_numpy_sweeps(params, throttles):
 
 def test_kernel_shortcuts_are_exact(params):
     """The kernel's shortcuts give the bits of the formulas they replace: tanh is 1.0 from
-    20 rad/s (the friction sign), and the heat-release lookup's sum of 16 terms is numpy's."""
+    20 rad/s (the friction sign), and the heat-release lookup of an event is numpy's
+    (its sum of 16 terms in the order of numpy's pairwise summation), bit for bit when
+    libm's and numpy's logarithms agree on the sample, else to an ulp of the logarithm."""
     from fpem.engine import sweep_kernel
     assert math.tanh(20.0) == 1.0 and np.tanh(20.0) == 1.0
     ch = params.charge
-    lk = ch._heat_lookup
-    axes = np.array(lk["axes"], float)
-    sizes = np.array(lk["sizes"], np.int64)
-    offsets = np.asarray(lk["offsets"], np.int64)
+    axes, sizes, flat, offsets = ch._heat_arrays
     rng = np.random.default_rng(1)
     x = rng.uniform(1e4, 1e5, 200)
     w = rng.uniform(50.0, 600.0, 200)
     soc = np.radians(rng.uniform(-50.0, 30.0, 200))
     cyl = rng.integers(0, params.engine.n_cylinders, 200)
-    ref = ch.heat_release_efficiency(x, w, soc, cylinder=cyl)
-    got = np.array([sweep_kernel._heat_release(x[i], w[i], soc[i], cyl[i], axes, sizes,
-                                               lk["flat"], offsets) for i in range(200)])
-    assert np.max(np.abs(got - ref)) <= 4e-16
+    ref = ch.heat_release_efficiency(x, w, soc, cylinder=cyl)      # the numpy lookup
+    got = np.array([sweep_kernel.heat_release(x[i], w[i], soc[i], cyl[i], axes, sizes,
+                                              flat, offsets) for i in range(200)])
+    logs_agree = all(np.log(v) == math.log(v) for v in np.concatenate([x, w]))
+    if logs_agree:
+        np.testing.assert_array_equal(got, ref)
+    else:
+        np.testing.assert_allclose(got, ref, rtol=1e-14, atol=0)
 
 
 def test_burnt_fraction_shortcuts_are_exact(params):
