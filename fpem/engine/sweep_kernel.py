@@ -87,8 +87,7 @@ def _interp_from(x, xp, fp, hint):
     if 0 <= hint < n - 1 and xp[hint] <= x < xp[hint + 1]:
         j = hint
     elif math.isnan(x):
-        # np.searchsorted(xp, x, side="right") - 1 (bisection; NaN sorts last)
-        j = n - 1
+        return x, hint              # np.interp: NaN (a table of one value: that value)
     else:
         lo, hi = 0, n
         while lo < hi:

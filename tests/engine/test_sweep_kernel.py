@@ -136,6 +136,23 @@ def test_kernel_shortcuts_are_exact(params):
         np.testing.assert_allclose(got, ref, rtol=1e-14, atol=0)
 
 
+def test_interp_is_numpys():
+    """The kernel's one-value interpolation is ``np.interp``: inside, on the points, past
+    both ends, NaN, tables of one and two points, with and without the previous interval."""
+    from fpem.engine import sweep_kernel
+    rng = np.random.default_rng(4)
+    for xp in (np.array([3.0]), np.array([0.0, 2.0]), np.sort(rng.uniform(0, 10, 9))):
+        fp = rng.uniform(-5, 5, xp.size)
+        xs = np.concatenate([rng.uniform(-2, 12, 200), xp, [np.nan, -np.inf, np.inf]])
+        hint = -1
+        for x in xs:
+            ref = np.interp(x, xp, fp)
+            got, hint = sweep_kernel._interp_from(x, xp, fp, hint)
+            assert got == ref or (math.isnan(got) and math.isnan(ref)), (x, xp.size)
+            alone = sweep_kernel._interp(x, xp, fp)
+            assert alone == ref or (math.isnan(alone) and math.isnan(ref)), (x, xp.size)
+
+
 def test_burnt_fraction_shortcuts_are_exact(params):
     """The kernel's burnt fraction skips pow and expm1 where the formula gives exactly 0
     (before the spark) or exactly 1 (a z^(m+1) >= 50): the numpy formula of
@@ -170,8 +187,7 @@ def test_table_lookup_shortcuts_are_exact(params):
     for hint in range(-1, xp.size + 1):
         got = np.array([sweep_kernel._interp_from(v, xp, fp, hint)[0] for v in x])
         np.testing.assert_array_equal(got, ref)
-        assert sweep_kernel._interp_from(np.nan, xp, fp, hint)[0] == \
-            sweep_kernel._interp(np.nan, xp, fp)
+        assert math.isnan(sweep_kernel._interp_from(np.nan, xp, fp, hint)[0])   # as numpy
     for ang in (0.0, 5.0, fp[2], fp[2] + 1e-12, 18.3434, fp[-1], 40.0):
         free = sweep_kernel._positioner_free(ang, xp, fp)
         if free == -np.inf:
