@@ -473,11 +473,6 @@ class ChargeModel:
             fired[:, 1, q] = steps.sum(0)
         return soc, fired, self._work_coefficients(np.zeros(self.n_cylinders), False)
 
-    @cached_property
-    def _work_table(self):
-        """The fired coefficients of :attr:`_work_grid`, contiguous, for the kernel."""
-        return np.ascontiguousarray(self._work_grid[1])
-
     def work_coefficients(self, soc, fired=True, exact=True):
         """``oint (A, B, C, D) dV`` (gross, net), shape (..., 2, 4, N), for a spark ``soc``
         (rad after firing TDC) per cylinder, shape (..., N).  ``exact``: for one spark per
@@ -497,7 +492,7 @@ class ChargeModel:
             rows = np.ascontiguousarray(soc).reshape(-1, self.n_cylinders)
             out = np.empty((rows.shape[0],) + table.shape[1:])
             charge_kernel.work_rows(rows, float(grid[0]), float(grid[1] - grid[0]),
-                                    grid.size - 1.000001, self._work_table, out)
+                                    grid.size - 1.000001, table, out)
             return out.reshape(soc.shape[:-1] + table.shape[1:])
         x = np.clip((soc - grid[0]) / (grid[1] - grid[0]), 0.0, grid.size - 1.000001)
         k = x.astype(int)

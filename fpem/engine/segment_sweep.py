@@ -94,9 +94,7 @@ def sweep_data(params, inputs, forcing, rel_step: float) -> SweepData | None:
         heat = (False, np.zeros((3, 3)), np.zeros(3, np.int64), np.zeros(1),
                 np.zeros(16, np.int64))
     else:
-        lk = ch._heat_lookup
-        heat = (True, np.array(lk["axes"], dtype=float), np.array(lk["sizes"], np.int64),
-                np.ascontiguousarray(lk["flat"], float), np.asarray(lk["offsets"], np.int64))
+        heat = (True,) + ch._heat_arrays
     g = intake.heat_capacity_ratio
     g_prime = 2.0 * g / (g - 1.0)
     # the scalars of airpath's formulas, each computed as there

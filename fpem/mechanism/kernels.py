@@ -135,13 +135,12 @@ NCOL = 10
 
 
 @numba.njit(inline="always")
-def _ratios(ct, st, rcp, rsp, l2, e, k, kr):
-    """tables.ratios for one state and one group (same expressions, same order)."""
+def _ratios_from(ct, st, rcp, rsp, k, kr, u, c, inv_c):
+    """tables.ratios for one state and one group with ``u``, ``c`` and ``1/c`` given (by
+    :func:`_ratios`, or an earlier pass of the reactions): the same expressions for the
+    rest, in the same order."""
     rca = ct * rcp - st * rsp
     rsa = st * rcp + ct * rsp
-    u = e - rsa
-    c = math.sqrt(l2 - u * u)
-    inv_c = 1.0 / c
     p1 = -rca * inv_c
     c1 = -u * p1
     c2 = -(rca * rca + u * rsa + c1 * c1) * inv_c
@@ -153,6 +152,15 @@ def _ratios(ct, st, rcp, rsp, l2, e, k, kr):
     gy1 = kr * rca
     gy2 = -kr * rsa
     return s1, s2, p1, p2, gx1, gx2, gy1, gy2, u, c, inv_c
+
+
+@numba.njit(inline="always")
+def _ratios(ct, st, rcp, rsp, l2, e, k, kr):
+    """tables.ratios for one state and one group (same expressions, same order)."""
+    rsa = st * rcp + ct * rsp
+    u = e - rsa
+    c = math.sqrt(l2 - u * u)
+    return _ratios_from(ct, st, rcp, rsp, k, kr, u, c, 1.0 / c)
 
 
 @numba.njit(inline="always")
@@ -251,25 +259,6 @@ def inertia_terms(theta, G, index, j, half_dj, s1_cyl):
             j[start + i] = inertia + j[start + i]
             for b in range(ncyl):
                 s1_cyl[start + i, b] = s1g[index[b], i]
-
-
-@numba.njit(inline="always")
-def _ratios_from(ct, st, rcp, rsp, k, kr, u, c, inv_c):
-    """:func:`_ratios` with ``u``, ``c`` and ``1/c`` given (from an earlier pass): the same
-    expressions for the rest."""
-    rca = ct * rcp - st * rsp
-    rsa = st * rcp + ct * rsp
-    p1 = -rca * inv_c
-    c1 = -u * p1
-    c2 = -(rca * rca + u * rsa + c1 * c1) * inv_c
-    p2 = (rsa - p1 * c1) * inv_c
-    s1 = c1 - rsa
-    s2 = c2 - rca
-    gx1 = k * c1 - rsa
-    gx2 = k * c2 - rca
-    gy1 = kr * rca
-    gy2 = -kr * rsa
-    return s1, s2, p1, p2, gx1, gx2, gy1, gy2, u, c, inv_c
 
 
 @numba.njit(inline="always")
