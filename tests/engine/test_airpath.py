@@ -178,10 +178,15 @@ def test_friction_table_4_3(i4):
     fmep = 5.5e4 + 350.41e-5 * w + 520e-3 * w ** 2 + 6.6e-6 * w ** 3 + 4.3e-9 * w ** 4
     assert float(A.friction_mean_effective_pressure(w, fr)) == pytest.approx(fmep, rel=1e-14)
     assert float(A.friction_torque(w, fr, vd)) == pytest.approx(vd * fmep / (4 * math.pi))
-    # the thesis's torque, to the last bit, at every running speed
+    # the thesis's torque at every running speed: tanh(omega / 1 rad/s) from 19 rad/s is
+    # 1 - 6e-17 at most, under half an ulp of 1, so a correctly rounded tanh gives 1.0 and
+    # the torque is eq. 4.23b to the bit; numpy's tanh loops differ by machine (baseline,
+    # AVX2, AVX-512) and may be an ulp low, so the bound is 2 ulp of the product (4.4e-16)
     speeds = np.linspace(19.0, 700.0, 50)
-    assert np.array_equal(A.friction_torque(speeds, fr, vd),
-                          vd * A.friction_mean_effective_pressure(speeds, fr) / (4 * math.pi))
+    np.testing.assert_allclose(
+        A.friction_torque(speeds, fr, vd),
+        vd * A.friction_mean_effective_pressure(speeds, fr) / (4 * math.pi),
+        rtol=4.5e-16, atol=0)
 
 
 def test_friction_opposes_the_motion_and_is_smooth_through_zero(i4):

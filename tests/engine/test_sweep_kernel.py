@@ -118,7 +118,11 @@ def test_kernel_shortcuts_are_exact(params):
     (its sum of 16 terms in the order of numpy's pairwise summation), bit for bit when
     libm's and numpy's logarithms agree on the sample, else to an ulp of the logarithm."""
     from fpem.engine import sweep_kernel
-    assert math.tanh(20.0) == 1.0 and np.tanh(20.0) == 1.0
+    # tanh(20) = 1 - 8.5e-18, under half an ulp of 1 (5.6e-17): a correctly rounded tanh
+    # gives 1.0; any libm within one ulp (numpy's SIMD loops differ by machine) gives 1.0
+    # or the double just below it, which is what the kernel's shortcut may differ by
+    for tanh20 in (math.tanh(20.0), float(np.tanh(20.0))):
+        assert 1.0 - np.spacing(0.5) <= tanh20 <= 1.0
     ch = params.charge
     axes, sizes, flat, offsets = ch._heat_arrays
     rng = np.random.default_rng(1)
@@ -155,8 +159,12 @@ def test_interp_is_numpys():
 
 def test_burnt_fraction_shortcuts_are_exact(params):
     """The kernel's burnt fraction skips pow and expm1 where the formula gives exactly 0
-    (before the spark) or exactly 1 (a z^(m+1) >= 50): the numpy formula of
-    ChargeModel.burn_fraction gives the same bits on both sides of the thresholds."""
+    (before the spark) or exactly 1 (a z^(m+1) >= 50): there the numpy formula of
+    ChargeModel.burn_fraction gives the same 0.0 and 1.0 on any machine (expm1(-0.0) is
+    -0.0 and expm1 of an argument below -38.9 is -1 in every libm).  Between them the two
+    sides call two different libraries' pow and expm1 (LLVM's libm calls against numpy's
+    SIMD loops, which differ by machine: AVX-512 takes other kernels than AVX2), so they
+    agree to rounding, not to the bit."""
     from fpem.engine import sweep_kernel
     pm = params.charge.model
     a, total, q = pm._wiebe_a, pm._wiebe_total, pm._wiebe_m + 1.0
@@ -167,10 +175,19 @@ def test_burnt_fraction_shortcuts_are_exact(params):
     ref = params.charge.burn_fraction(u, soc)
     wiebe = np.array([a, total, q])
     got = np.array([sweep_kernel._burnt_fraction(ui, soc, wiebe, z_full) for ui in u])
-    np.testing.assert_array_equal(got, ref)
     z = np.maximum(u - soc, 0.0) / total
-    assert (z == 0.0).sum() > 100 and (z >= z_full).sum() > 100
-    assert ((z > 0.0) & (z < z_full)).sum() > 100
+    before, after = z == 0.0, z >= z_full
+    between = ~before & ~after
+    assert before.sum() > 100 and after.sum() > 100 and between.sum() > 100
+    # the shortcuts: the same exact values on both sides, whatever the libm
+    assert np.all(got[before] == 0.0) and np.all(ref[before] == 0.0)
+    assert np.all(got[after] == 1.0) and np.all(ref[after] == 1.0)
+    # the formula itself: with y = a z^q, x_b = -expm1(-y) carries y's relative error times
+    # y e^-y / (1 - e^-y) <= 1, plus expm1's own: a few ulp (pow, the product, expm1) in
+    # any libm within an ulp or two, i.e. <= 1e-15 relative; 1e-14 leaves a factor 10 for
+    # SIMD loops that are a few ulp off, while a wrong exponent, or a shortcut to 1 taken
+    # at y < 30 (where 1 - x_b > 1e-13), fails
+    np.testing.assert_allclose(got[between], ref[between], rtol=1e-14, atol=0)
 
 
 def test_table_lookup_shortcuts_are_exact(params):
