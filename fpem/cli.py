@@ -17,7 +17,8 @@ from fpem.definition import EngineDefinitionError
 from fpem.errors import UsageError   # one class, also when this module runs as __main__
 from fpem.outputs import check_writable, write_atomic
 from fpem._version import __version__
-from fpem.shipped import default_engine_path, engine_titles, engines_dir, resolve_engine
+from fpem.shipped import (default_engine_path, engine_titles, engines_dir,
+                          repository_label, resolve_engine)
 
 __all__ = ["main", "build_parser"]
 
@@ -131,6 +132,17 @@ def _cmd_sweep(args) -> int:
 
 
 def _cmd_engines(args) -> int:
+    from fpem.definition import load_engine
+    from fpem.mechanism.phasing import describe_firing
+    if args.engine is not None or args.details:
+        paths = [resolve_engine(args.engine)] if args.engine is not None else \
+            [engines_dir() / f"{name}.toml" for name in engine_titles()]
+        for k, path in enumerate(paths):
+            engine = load_engine(path)
+            print(("\n" if k else "") + f"{path.stem}: {engine.title} "
+                  f"({repository_label(path) or path})")
+            print(describe_firing(engine))
+        return EXIT_OK
     titles = engine_titles()
     width = max(map(len, titles), default=0)
     for name, title in titles.items():
@@ -246,7 +258,7 @@ def _parser_identify(sub) -> None:
                    help="optimiser (default nelder-mead, the thesis's)")
     i.add_argument("--parameters", metavar="A,B,C",
                    help="free section.key names (default: step 1 intake.discharge_coefficient,"
-                        "intake.idle_air_mass_flow; step 2 friction.a0..a4)")
+                        "intake.idle_air_mass_flow; step 2 friction.a0, friction.a2)")
     i.add_argument("--volumetric-efficiency", action="store_true",
                    help="fit the eta_v cubic (eq. A.1) from the log's steady points instead")
     i.add_argument("--step-deg", type=float, default=4.0,
@@ -315,6 +327,11 @@ def _parser_sweep(sub) -> None:
 def _parser_engines(sub) -> None:
     """The `fpem engines` sub-command."""
     e = sub.add_parser("engines", help="list the shipped engines (names usable as FILE)")
+    e.add_argument("engine", nargs="?", metavar="NAME|FILE",
+                   help="one engine (a shipped name or any file): its cylinders' throws, "
+                        "banks, TDCs, firing angles and firing intervals")
+    e.add_argument("--details", action="store_true",
+                   help="the same table for every shipped engine")
     e.add_argument("--paths", action="store_true", help="print each definition's path "
                    "instead of its title")
     e.set_defaults(func=_cmd_engines)

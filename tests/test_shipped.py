@@ -9,6 +9,8 @@ from pathlib import Path
 
 import pytest
 
+import fpem
+
 from fpem import shipped
 from fpem.errors import UsageError
 from shipped_paths import ENGINE_FILES, ENGINES_DIR, ROOT
@@ -74,3 +76,29 @@ def test_repository_label():
         "models/engines/flat_twin.toml"
     assert shipped.repository_label(ROOT / "tests" / "conftest.py") == "tests/conftest.py"
     assert shipped.repository_label(Path("/")) is None
+
+
+#: Idle speed of each shipped engine, rad/s: 75 (716 rpm) for all but the 250 cc single,
+#: whose 0.012 kg m^2 flywheel stalls below ~90 rad/s in the full model (a real single of
+#: that size idles at 1000-1500 rpm).
+IDLE = {"single_offset": 100.0}
+
+
+def _with_combustion():
+    import tomllib
+    return [p for p in ENGINE_FILES if "combustion" in tomllib.loads(p.read_text("utf-8"))]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("path", _with_combustion(), ids=lambda p: p.stem)
+def test_every_shipped_engine_idles_plausibly(path):
+    """At its idle speed and with its own load and spark, every shipped engine with a
+    cylinder-pressure model idles where real spark-ignition engines do: manifold pressure
+    28-45 kPa, gross indicated efficiency 20-38 % (Heywood; docs/plausibility.md).  Before
+    the plausible defaults the illustrative engines idled at 13 kPa and 42 %."""
+    from fpem.engine.operating_point import operating_point
+    from fpem.engine.params import EngineParams
+    engine = fpem.load_engine(path)
+    op = operating_point(EngineParams.from_engine(engine), IDLE.get(path.stem, 75.0))
+    assert 28e3 <= op.manifold_pressure <= 45e3, op
+    assert 0.20 <= op.indicated_efficiency <= 0.38, op

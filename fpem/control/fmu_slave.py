@@ -119,13 +119,17 @@ class FpemEngine(Fmi2Slave):
                 nested=False)
 
     def _start_inputs(self):
-        """Idle of the definition as start values: the throttle of 75 rad/s at zero load."""
-        from fpem.control.systems import operating_point
+        """Idle of the definition as start values: the throttle of 75 rad/s at zero load and
+        the engine's own spark there (its ``[spark]`` map at that point, as ``fpem steady``);
+        an engine without such an idle starts at 10 deg throttle and its spark at 75 rad/s
+        and half the ambient pressure."""
+        from fpem.control.systems import engine_params, engine_spark, operating_point
         try:
             op = operating_point(self._engine, 75.0, 0.0)
             return float(op.inputs[0]), float(op.inputs[1]), 0.0
         except ValueError:
-            spark = float(self._engine.section("combustion").get("spark_advance_deg", 20.0))
+            params = engine_params(self._engine, "b")
+            spark, _ = engine_spark(params, 75.0, 0.5 * params.intake.ambient_pressure)
             return 10.0, spark, 0.0
 
     def to_xml(self, model_options=None):

@@ -48,7 +48,8 @@ import math
 
 import numpy as np
 
-from fpem.control.systems import INPUT_NAMES, engine_params, engine_system, operating_point
+from fpem.control.systems import (INPUT_NAMES, engine_params, engine_spark, engine_system,
+                                  operating_point)
 from fpem.engine import airpath
 from fpem.engine.combustion_params import combustion_efficiency, wiebe_parameters
 from fpem.engine.inputs import EngineInputs, MisfirePattern
@@ -337,6 +338,10 @@ class LinearModel:
         Cycle duration ``T0``, s (``4 pi / speed`` for the MVEM).
     cycle_map : control.StateSpace or None
         FPEM only: the per-cycle discrete model (``dt = period``).
+    spark_source : str
+        Which spark the operating point runs at: the engine's ``[spark]`` map there (the
+        default, as ``fpem steady``), its constant ``combustion.spark_advance_deg``, or the
+        caller's.
     """
 
     system: object
@@ -348,6 +353,7 @@ class LinearModel:
     manifold_pressure: float
     period: float
     cycle_map: object = None
+    spark_source: str = "given"
 
     def poles(self) -> np.ndarray:
         return np.sort_complex(np.linalg.eigvals(self.system.A))
@@ -378,7 +384,8 @@ def _mvem_model(engine, speed, load, spark) -> LinearModel:
     ss = control.ss(a, b, c, np.zeros((2, 3)), name=f"mvem-{speed:g}", **_names())
     return LinearModel(system=ss, model="mvem", speed=float(op.state[2]), load=float(load),
                        throttle_deg=op.throttle_deg, spark_advance_deg=float(op.inputs[1]),
-                       manifold_pressure=float(op.state[0]), period=FOUR_PI / op.state[2])
+                       manifold_pressure=float(op.state[0]), period=FOUR_PI / op.state[2],
+                       spark_source=op.spark_source)
 
 
 class _CycleMap:
@@ -462,8 +469,14 @@ def _fpem_model(engine, speed, load, spark) -> LinearModel:
     u = op.inputs.copy()
     m_ff = float(op.state[3])
     y = op.state[[0, 2]].copy()
+    source = op.spark_source
     for _ in range(8):                  # throttle until the orbit's mean speed is `speed`
         y, mean, period = _periodic_orbit(cmap, y, u, m_ff)
+        if spark is None:               # the engine's map at the orbit's cycle means
+            mapped, source = engine_spark(cmap.params, mean[0], mean[1])
+            if abs(mapped - u[1]) > 1e-6:
+                u[1] = mapped
+                continue
         if abs(mean[0] - speed) <= 1e-7 * speed:
             break
         phi, gam, cd, dd = _jacobians(cmap, y, u, m_ff)
@@ -488,7 +501,8 @@ def _fpem_model(engine, speed, load, spark) -> LinearModel:
     cycle = control.ss(phi, gam, cd, dd, dt=period, name=f"fpem-cycle-{speed:g}", **_names())
     return LinearModel(system=ss, model="fpem", speed=float(mean[0]), load=float(load),
                        throttle_deg=float(u[0]), spark_advance_deg=float(u[1]),
-                       manifold_pressure=float(mean[1]), period=period, cycle_map=cycle)
+                       manifold_pressure=float(mean[1]), period=period, cycle_map=cycle,
+                       spark_source=source)
 
 
 def linear_model(engine, speed: float, load: float = 0.0, *, model: str = "mvem",
@@ -506,7 +520,10 @@ def linear_model(engine, speed: float, load: float = 0.0, *, model: str = "mvem"
         The mean-value model by ``control.linearize``, or the FPEM by the cycle-mean
         linearisation of the module docstring.
     spark_advance_deg : float, optional
-        Default the ``[combustion]`` section's.
+        Default the engine's own spark, as ``fpem steady`` runs it: its ``[spark]`` map at
+        the operating point (for ``"fpem"`` at the periodic orbit's cycle-mean speed and
+        manifold pressure), else ``combustion.spark_advance_deg``.  The model's
+        ``spark_source`` says which was used.
 
     Raises
     ------

@@ -233,7 +233,8 @@ def _run(engine: Engine, folder: Path, progress: bool) -> dict:
                      for k, o in enumerate(("crank_speed", "manifold_pressure"))
                      for j, i in enumerate(INPUT_NAMES)},
             throttle_deg=lm.throttle_deg, manifold_pressure=lm.manifold_pressure,
-            period=lm.period)
+            period=lm.period, spark_advance_deg=lm.spark_advance_deg,
+            spark=lm.spark_source)
     return dict(
         linear_models=lin,
         controller=dict(gain_deg_per_rad_s=ctrl.gain, integral_time=ctrl.integral_time,
@@ -248,7 +249,8 @@ def _run(engine: Engine, folder: Path, progress: bool) -> dict:
         throttle_range_deg=[float(run.throttle_deg.min()), float(run.throttle_deg.max())],
         open_loop=(dict(stalled_at=stall) if open_loop is None else
                    dict(final_mean_speed=open_loop.mean_speed(T_END - 0.5))),
-        settling_band=SETTLING_BAND, wall_time_closed_loop_s=run.wall_time_s)
+        settling_band=SETTLING_BAND, wall_time_closed_loop_s=run.wall_time_s,
+        spark=("held at the plant's operating point, " + ctrl.plant.spark_source))
 
 
 IDLE_SCENARIO = Scenario(

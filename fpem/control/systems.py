@@ -42,7 +42,7 @@ from fpem.engine.params import REALIZATIONS, EngineParams
 from fpem.engine.steady import steady_state, throttle_for_speed
 
 __all__ = ["INPUT_NAMES", "OUTPUT_NAMES", "engine_system", "operating_point", "engine_params",
-           "SparkLatticeParams", "OperatingPoint"]
+           "engine_spark", "SparkLatticeParams", "OperatingPoint"]
 
 #: Input signals of :func:`engine_system`, in order.
 INPUT_NAMES = ("throttle_deg", "spark_advance_deg", "load_torque")
@@ -174,10 +174,14 @@ class OperatingPoint:
         ``[P_man (Pa), theta (rad), omega (rad/s), m_ff (kg)]``, theta = 0.
     inputs : ndarray, shape (3,)
         ``[throttle_deg, spark_advance_deg, load_torque]``.
+    spark_source : str
+        Where the spark came from: the engine's ``[spark]`` map at this point, its constant
+        ``combustion.spark_advance_deg``, or the caller.
     """
 
     state: np.ndarray
     inputs: np.ndarray
+    spark_source: str = "given"
 
     @property
     def speed(self) -> float:
@@ -188,11 +192,41 @@ class OperatingPoint:
         return float(self.inputs[0])
 
 
+def engine_spark(params: EngineParams, speed: float, manifold_pressure: float
+                 ) -> tuple[float, str]:
+    """The engine's own spark advance at ``(speed, manifold_pressure)``, deg, and where it
+    came from: the ``[spark]`` map evaluated there when the file has one, else the
+    constant ``combustion.spark_advance_deg`` (one value for all cylinders).
+
+    Raises
+    ------
+    ValueError
+        The engine's spark differs between cylinders (the control interfaces take one
+        spark for all of them: give ``spark_advance_deg``).
+    """
+    sched = params.spark_schedule(EngineInputs(throttle=0.0))
+    adv = np.asarray(sched.advance_deg(0.0, float(speed), float(manifold_pressure)), float)
+    if np.ptp(adv) != 0.0:
+        raise ValueError(f"spark_advance_deg: the engine's spark differs between cylinders "
+                         f"({sched.description}); the linear models take one value for all "
+                         f"of them: give spark_advance_deg")
+    value = float(adv[0])
+    where = (f"{sched.description} at {speed:.4g} rad/s and {manifold_pressure / 1e3:.4g} kPa"
+             if not sched.is_constant else sched.description)
+    return value, f"{value:.4g} deg: {where}"
+
+
 def operating_point(engine, speed: float, load: float = 0.0,
                     spark_advance_deg: float | None = None) -> OperatingPoint:
     """The mean-value (MVEM) equilibrium at ``speed`` (rad/s) under a load torque ``load``
     (N m): the throttle of :func:`fpem.engine.throttle_for_speed` and the state of
     :func:`fpem.engine.steady_state`.
+
+    ``spark_advance_deg`` None (the default) takes the engine's own spark, as ``fpem
+    steady`` and the scenarios do: its ``[spark]`` map at the equilibrium's speed and
+    manifold pressure (:func:`engine_spark`), else ``combustion.spark_advance_deg``.  The
+    point is then the equilibrium at that spark held constant, which is the map's own
+    equilibrium (``OperatingPoint.spark_source`` says which spark was used).
 
     Raises
     ------
@@ -200,9 +234,16 @@ def operating_point(engine, speed: float, load: float = 0.0,
         No throttle in the intake's range gives that speed at that load.
     """
     params = engine_params(engine, "b")
-    spark = params.pressure_model.parameters.spark_advance_deg if spark_advance_deg is None \
-        else float(spark_advance_deg)
+    source = "given"
+    if spark_advance_deg is None:
+        mapped = EngineInputs(throttle=0.0, load_torque=float(load))
+        thr = throttle_for_speed(params, mapped, float(speed))
+        ss = steady_state(params, dataclasses.replace(mapped, throttle=thr), thr)
+        spark, source = engine_spark(params, ss.speed, ss.manifold_pressure)
+    else:
+        spark = float(spark_advance_deg)
     base = EngineInputs(throttle=0.0, spark_advance_deg=spark, load_torque=float(load))
     thr = throttle_for_speed(params, base, float(speed))
     ss = steady_state(params, dataclasses.replace(base, throttle=thr), thr)
-    return OperatingPoint(state=ss.state(0.0), inputs=np.array([thr, spark, float(load)]))
+    return OperatingPoint(state=ss.state(0.0), inputs=np.array([thr, spark, float(load)]),
+                          spark_source=source)

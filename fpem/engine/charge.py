@@ -69,9 +69,9 @@ class ChargeSettings:
         ``C_w``.
     """
 
-    residual_model: str = "fixed"
+    residual_model: str = "fox-cheng-heywood"
     residual_overlap_coefficient: float = 0.0
-    heat_transfer: str = "none"
+    heat_transfer: str = "woschni"
     wall_temperature: float = 400.0
     woschni_multiplier: float = 1.0
 

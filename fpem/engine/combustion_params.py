@@ -102,14 +102,16 @@ COMBUSTION_KEYS: dict[str, Key] = {
                          positive=True, bounds=(0.1, 180.0)),
     "burn_duration_deg": _f("deg, rapid burn 10-85 % burnt, Delta theta_b", 25.0, positive=True,
                             bounds=(0.1, 360.0)),
-    "residual_model": Key("str", default="fixed", check=_one_of(("fixed", "fox-cheng-heywood")),
-                          doc="x_r: 'fixed' (residual_fraction) or 'fox-cheng-heywood' "
-                              "(fpem/engine/residual_gas.py)"),
+    "residual_model": Key("str", default="fox-cheng-heywood",
+                          check=_one_of(("fixed", "fox-cheng-heywood")),
+                          doc="x_r: 'fox-cheng-heywood' (default; fpem/engine/residual_gas.py) "
+                              "or 'fixed' (residual_fraction)"),
     "residual_overlap_coefficient": _f("rad s^-1 Pa^-1/2, K_ov of the Fox-Cheng-Heywood "
-                                       "back-flow term", 0.0, nonnegative=True,
-                                       bounds=(0.0, 1.0)),
-    "heat_transfer": Key("str", default="none", check=_one_of(("none", "woschni")),
-                         doc="wall heat loss of the burn: 'none' or 'woschni' "
+                                       "back-flow term (default: x_r about 20 % at idle, "
+                                       "7 % at full load, Heywood section 6.4)", 0.004,
+                                       nonnegative=True, bounds=(0.0, 1.0)),
+    "heat_transfer": Key("str", default="woschni", check=_one_of(("none", "woschni")),
+                         doc="wall heat loss of the burn: 'woschni' (default) or 'none' "
                              "(fpem/engine/heat_transfer.py)"),
     "wall_temperature": _f("K, T_wall of the Woschni heat loss", 400.0, positive=True,
                            bounds=(200.0, 1500.0)),

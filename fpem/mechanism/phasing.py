@@ -13,7 +13,8 @@ import numpy as np
 
 from fpem.definition import Engine, EngineDefinitionError, register_engine_check
 
-__all__ = ["tdc_angles", "firing_angles", "cycle_angle", "FOUR_PI"]
+__all__ = ["tdc_angles", "firing_angles", "cycle_angle", "firing_table", "describe_firing",
+           "FOUR_PI"]
 
 FOUR_PI = 4.0 * np.pi
 
@@ -89,3 +90,45 @@ def cycle_angle(engine: Engine, theta) -> np.ndarray:
     """
     theta = np.asarray(theta, dtype=float)[..., None]
     return np.mod(theta - firing_angles(engine) + 2 * np.pi, FOUR_PI) - 2 * np.pi
+
+
+def firing_table(engine: Engine) -> list[dict]:
+    """One row per cylinder, in firing order: ``cylinder``, ``throw_deg``, ``bank_deg``,
+    ``tdc_deg`` (its two TDCs in the 720 deg cycle, deg of theta), ``firing_deg`` (the one
+    it fires at) and ``interval_deg`` (to the next firing, wrapping to the first).
+
+    Raises
+    ------
+    ValueError
+        The firing order does not fit in one cycle (:func:`firing_order_problem`).
+    """
+    fire = np.degrees(firing_angles(engine))
+    tdc = np.degrees(tdc_angles(engine))
+    order = list(engine.firing_order or range(1, engine.n_cylinders + 1))
+    rows = []
+    for k, cyl in enumerate(order):
+        nxt = fire[order[(k + 1) % len(order)] - 1]
+        gap = (nxt - fire[cyl - 1]) % 720.0 or 720.0
+        c = engine.cylinders[cyl - 1]
+        rows.append(dict(cylinder=cyl, throw_deg=float(c.throw_deg), bank_deg=float(c.bank_deg),
+                         tdc_deg=[float(tdc[cyl - 1]), float(tdc[cyl - 1] + 360.0)],
+                         firing_deg=float(fire[cyl - 1]), interval_deg=float(gap)))
+    return rows
+
+
+def describe_firing(engine: Engine) -> str:
+    """:func:`firing_table` as text: a line per cylinder in firing order and the intervals."""
+    rows = firing_table(engine)
+    out = [f"{'cylinder':>8}  {'throw_deg':>9}  {'bank_deg':>8}  {'TDCs, deg of theta':>18}"
+           f"  {'fires at':>8}  {'next after':>10}"]
+    for r in rows:
+        t1, t2 = r["tdc_deg"]
+        out.append(f"{r['cylinder']:>8}  {r['throw_deg']:>9.4g}  {r['bank_deg']:>8.4g}  "
+                   f"{t1:>8.4g} / {t2:<7.4g}  {r['firing_deg']:>8.4g}  "
+                   f"{r['interval_deg']:>10.4g}")
+    order = "-".join(str(r["cylinder"]) for r in rows)
+    gaps = " / ".join(f"{r['interval_deg']:.4g}" for r in rows)
+    even = len({round(r["interval_deg"], 6) for r in rows}) == 1
+    out.append(f"firing order {order}; intervals {gaps} deg CA"
+               f" ({'even' if even else 'uneven'})")
+    return "\n".join(out)

@@ -7,8 +7,9 @@ returned as the row's ``status = "failed"`` with the error, and the sweep goes o
 Steady mode (``--steady SPEED``): the throttle whose mean-value steady state runs at SPEED
 (:func:`fpem.engine.steady.throttle_for_speed`), that steady state, then the full model
 (:func:`fpem.engine.integrator.simulate_engine`, realization b) from it for
-:attr:`SweepTask.cycles` cycles; the crank-resolved outputs are taken over the second half
-of that run (the FPEM settles within a few cycles from the mean-value state).  The outputs
+:attr:`SweepTask.cycles` cycles, its throttle corrected until its own mean speed over the
+settled mean speed is SPEED (:func:`steady_run`); the crank-resolved outputs are taken
+over a last run of that many cycles.  The outputs
 are the entries of :data:`OUTPUTS`, each a function of the run: add an entry there to add
 a column (a richer steady operating point can add its own entries the same way).
 
@@ -20,6 +21,7 @@ times are left out so that the table does not depend on the machine that ran it.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import tempfile
 import time as _time
@@ -73,6 +75,7 @@ class SteadyRun:
     steady: Any
     result: Any
     t_from: float           # start of the window the outputs are taken over, s
+    target: float = math.nan   # the requested mean speed, rad/s
 
     @property
     def window(self) -> np.ndarray:
@@ -86,6 +89,11 @@ class Output:
     unit: str
     description: str
     compute: Callable[[SteadyRun], float] = field(repr=False)
+
+
+def _time_mean(run: "SteadyRun", values: np.ndarray) -> float:
+    t, w = run.result.time, run.window
+    return float(np.trapezoid(values[w], t[w]) / (t[w][-1] - t[w][0]))
 
 
 def _max_norm(x: np.ndarray) -> float:
@@ -106,12 +114,15 @@ def _reaction(name: str, vector: bool):
 
 #: The outputs of the steady mode, in column order.
 OUTPUTS: dict[str, Output] = {
-    "throttle_deg": Output("deg", "throttle of the mean-value steady state at the speed",
+    "throttle_deg": Output("deg", "throttle at which the full model runs at the speed",
                            lambda r: float(r.steady.throttle_deg)),
-    "manifold_pressure": Output("Pa", "manifold pressure of that steady state",
-                                lambda r: float(r.steady.manifold_pressure)),
+    "manifold_pressure": Output("Pa", "time-mean manifold pressure of the full model "
+                                "(window)", lambda r: _time_mean(r, r.result.manifold_pressure)),
     "mean_speed": Output("rad/s", "time-mean crank speed of the full model (window)",
                          lambda r: r.result.mean_speed(r.t_from)),
+    "speed_error": Output("rad/s", "mean_speed minus the requested speed (the throttle is "
+                          "corrected until the settled speed is within 1e-4 of it)",
+                          lambda r: r.result.mean_speed(r.t_from) - r.target),
     "speed_fluctuation": Output("rad/s", "max - min crank speed in the window",
                                 lambda r: float(np.ptp(r.result.speed[r.window]))),
     "peak_pressure": Output("Pa", "largest cylinder pressure in the window",
@@ -132,15 +143,56 @@ OUTPUTS: dict[str, Output] = {
 }
 
 
+#: Relative tolerance on the full model's mean speed in the steady mode: the throttle is
+#: corrected until the settled full model's mean speed is within it of the requested one.
+SPEED_TOLERANCE = 1e-4
+#: Throttle corrections at most (each one more settling run).
+MAX_CORRECTIONS = 4
+#: Engine time each settling run lasts, s: five time constants of the slowest mean-value
+#: pole of the shipped engines (-1.5 1/s at 150 rad/s on thesis_i4, docs/control.md), so a
+#: throttle change has settled to e^-5 = 0.7 % of its effect.
+SETTLE_TIME = 3.3
+
+
+def _mvem_gain(params: EngineParams, throttle: float) -> float:
+    """d(speed)/d(throttle) of the mean-value steady state at ``throttle``, (rad/s)/deg."""
+    h = 1e-3 * max(abs(throttle), 1.0)
+    w = [steady_state(params, EngineInputs(throttle=throttle + d)).speed for d in (-h, h)]
+    return (w[1] - w[0]) / (2.0 * h)
+
+
+def _cycle_mean(result, speed: float, cycles: int = 2) -> float:
+    """Mean speed over the last ``cycles`` 720 deg cycles of a run, rad/s."""
+    return result.mean_speed(float(result.time[-1]) - cycles * FOUR_PI / speed)
+
+
 def steady_run(engine, speed: float, cycles: int = 8) -> SteadyRun:
-    """The steady-mode run of one engine at ``speed`` (rad/s)."""
+    """The steady-mode run of one engine at ``speed`` (rad/s).
+
+    The mean-value throttle for ``speed`` and its steady state start the full model, whose
+    cycle-resolved mean speed settles a few tenths of a rad/s away (the speed ripple's
+    effect on the pumping, friction and charge terms).  The throttle is corrected by the
+    mean-value gain after each settling run of :data:`SETTLE_TIME` s, each run starting
+    where the last ended, until the settled mean speed is within :data:`SPEED_TOLERANCE`
+    of ``speed``; the outputs come from a last run of ``cycles`` cycles at that throttle
+    (the ``speed_error`` column says how close its mean came).
+    """
     params = EngineParams.from_engine(engine, "b")
     throttle = throttle_for_speed(params, EngineInputs(throttle=0.0), speed)
-    inputs = EngineInputs(throttle=throttle)
-    ss = steady_state(params, inputs)
+    ss = steady_state(params, EngineInputs(throttle=throttle))
+    gain = _mvem_gain(params, throttle)
+    x0 = ss.state(0.0)
+    for _ in range(MAX_CORRECTIONS + 1):
+        settle = simulate_engine(params, EngineInputs(throttle=throttle), SETTLE_TIME, x0=x0)
+        x0 = settle.state[:, -1]
+        miss = speed - _cycle_mean(settle, speed)
+        if abs(miss) <= SPEED_TOLERANCE * speed:
+            break
+        throttle += miss / gain
     t_end = cycles * FOUR_PI / speed
-    result = simulate_engine(params, inputs, t_end, x0=ss.state(0.0))
-    return SteadyRun(ss, result, t_from=0.5 * t_end)
+    result = simulate_engine(params, EngineInputs(throttle=throttle), t_end, x0=x0)
+    return SteadyRun(dataclasses.replace(ss, throttle_deg=throttle), result,
+                     t_from=0.0, target=float(speed))
 
 
 def _flatten(prefix: str, value, out: dict) -> None:

@@ -94,3 +94,21 @@ def test_generate_into_a_file_is_bad_input(tmp_path, capsys):
     assert main(["generate", "thesis_i4", "--out", str(blocker)]) == 2
     err = capsys.readouterr().err
     assert err.startswith("fpem: error: ") and str(blocker) in err and err.count("\n") == 1
+
+
+def test_engines_name_prints_the_firing_table(capsys):
+    """``fpem engines NAME``: each cylinder's throw, bank, TDCs, firing angle and interval."""
+    assert main(["engines", "v6_60"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("v6_60: ")
+    assert "firing order 1-2-3-4-5-6; intervals 120 / 120 / 120 / 120 / 120 / 120 deg CA " \
+           "(even)" in out
+    lines = [line.split() for line in out.splitlines()[2:8]]
+    assert [row[0] for row in lines] == ["1", "2", "3", "4", "5", "6"]
+    assert [float(row[-2]) for row in lines] == [0, 120, 240, 360, 480, 600]   # fires at
+
+
+def test_engines_details_covers_every_shipped_engine(capsys):
+    assert main(["engines", "--details"]) == 0
+    out = capsys.readouterr().out
+    assert out.count("firing order ") == len(ENGINE_FILES)

@@ -104,3 +104,33 @@ def test_fpem_dc_gain_against_a_nonlinear_step(i4, idle_models):
     # the response at 3-4 s has settled to e^-(3.76 * 3) of its step (poles -3.76 +- 2j);
     # the 0.1 deg step leaves a second-order term of about 1 %
     assert abs(gain - lm.dc_gain()[0, 0]) < 2e-2 * lm.dc_gain()[0, 0]
+
+
+def test_the_linear_models_run_the_engines_own_spark(i4, idle_models):
+    """Without a spark given, the linear models sit at the spark ``fpem steady`` runs (the
+    engine's [spark] map at the operating point), say so, and their speed/spark gain has
+    the sign and size of finite differences of the steady solver around that spark (at
+    25 deg, past MBT, the old default gave -0.49 (rad/s)/deg against the map's +0.46)."""
+    from fpem.engine.operating_point import operating_point as steady_point
+    from fpem.engine.steady import steady_state
+    params = engine_params(i4, "b")
+    steady = steady_point(params, 75.0, load_torque=0.0)
+    for lm in idle_models.values():
+        # the same map at the same point; the FPEM's orbit means differ from the MVEM's
+        # equilibrium by a few Pa, which moves the map's value by < 1e-4 deg
+        assert abs(lm.spark_advance_deg - steady.spark_advance_deg) < 1e-3
+        assert "map of" in lm.spark_source and "thesis_i4.toml" in lm.spark_source
+    lm = idle_models["mvem"]
+    h = 0.25
+    speeds = [steady_state(params, EngineInputs(throttle=lm.throttle_deg, load_torque=0.0,
+                                                spark_advance_deg=lm.spark_advance_deg + d)
+                           ).speed for d in (-h, h)]
+    fd = (speeds[1] - speeds[0]) / (2 * h)
+    gain = lm.dc_gain()[0, 1]
+    assert fd > 0.2 and gain > 0.2            # below MBT: more advance, more torque, more speed
+    # the MVEM's DC gain is the derivative of its own equilibrium: central differences of
+    # +-0.25 deg agree to their truncation (the speed's curvature in spark, < 1 % here) and
+    # the brentq tolerance of the steady solver
+    assert abs(gain - fd) <= 1e-2 * abs(fd)
+    given = linear_model(i4, 75.0, 0.0, model="mvem", spark_advance_deg=20.0)
+    assert given.spark_advance_deg == 20.0 and given.spark_source == "given"

@@ -26,7 +26,9 @@ def i4():
 
 @pytest.fixture(scope="module")
 def idle(i4):
-    return operating_point(i4, 75.0)
+    # at 25 deg, the spark these tests' tolerances were measured at (a node of the MVEM's
+    # spark lattice); the default is the engine's map (test_operating_point_default_spark)
+    return operating_point(i4, 75.0, spark_advance_deg=25.0)
 
 
 def test_signal_names(i4):
@@ -98,8 +100,23 @@ def test_spark_acts_per_call_in_the_fpem(i4, idle):
         sys._rhs(0.0, x, u)
 
 
-def test_operating_point_is_an_mvem_equilibrium(i4):
+def test_operating_point_default_spark_is_the_engines_map(i4):
+    """Without a spark, the operating point runs the engine's [spark] map there (as fpem
+    steady does) and is an equilibrium of the MVEM system at that spark.  The MVEM system
+    interpolates the cycle work between the 0.5 deg nodes of its spark lattice (<= 1e-7 of
+    the torque, test_spark_lattice_interpolation...), so off a node d(omega)/dt is bounded
+    by 1e-7 x 30 N m / 0.12 kg m^2 = 2.5e-5 rad/s^2; measured 1.6e-7."""
+    from fpem.engine.operating_point import operating_point as steady_point
     op = operating_point(i4, 100.0, load=4.0)
+    assert "map of" in op.spark_source
+    steady = steady_point(engine_params(i4, "b"), 100.0, load_torque=4.0)
+    assert abs(op.inputs[1] - steady.spark_advance_deg) < 1e-3
+    d = engine_system(i4, "mvem")._rhs(0.0, op.state, op.inputs)
+    assert abs(d[0]) < 1e-6 * op.state[0] and abs(d[2]) < 2.5e-5
+
+
+def test_operating_point_is_an_mvem_equilibrium(i4):
+    op = operating_point(i4, 100.0, load=4.0, spark_advance_deg=25.0)
     sys = engine_system(i4, "mvem")
     d = sys._rhs(0.0, op.state, op.inputs)
     assert abs(op.speed - 100.0) < 1e-6

@@ -133,3 +133,32 @@ def test_cli_bad_input_exits_2(tmp_path, capsys, argv, message):
     assert code == 2
     assert message in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+
+
+def test_a_sweep_row_is_its_variant_run_directly(i4):
+    """An independent recomputation of a row: the variant built by Engine.with_changes (not
+    the sweep's dict path), run directly for 40 cycles at the row's throttle.  The row's
+    speed is the requested one (the steady mode corrects the throttle on the full model),
+    and every output agrees with the direct run within what the two windows' settling
+    allows: a worker that evaluated 1.05x (or a wrong variant) fails every line."""
+    from fpem.engine import EngineInputs, EngineParams, simulate_engine
+    from fpem.mechanism.phasing import FOUR_PI
+    task = SweepTask(i4.to_dict(), I4, "steady", speed=150.0, cycles=4)
+    row = evaluate_variant(task, 0, {"rod.length": 0.15})
+    assert row["status"] == "ok", row["error"]
+    # the settling runs leave e^-5 of a throttle correction: 0.02 rad/s measured
+    assert abs(row["speed_error"]) < 0.05 and abs(row["mean_speed"] - 150.0) < 0.05
+    params = EngineParams.from_engine(i4.with_changes(rod={"length": 0.15}), "b")
+    r = simulate_engine(params, EngineInputs(throttle=row["throttle_deg"]), 40 * FOUR_PI / 150)
+    t0 = r.time[-1] - 4 * FOUR_PI / 150
+    w = r.time >= t0
+    # the direct run has settled (40 cycles, 3.4 s, five slow time constants): its mean
+    # speed is the row's within the row's own settling error
+    assert abs(r.mean_speed(t0) - row["mean_speed"]) < 0.05
+    p_mean = np.trapezoid(r.manifold_pressure[w], r.time[w]) / (r.time[-1] - t0)
+    # cycle means at the same throttle and speed: 1e-3 is 30x the measured 4 Pa / 32 kPa
+    assert row["manifold_pressure"] == pytest.approx(p_mean, rel=1e-3)
+    assert row["imep"] == pytest.approx(np.mean(r.cycle_imep[-8:]), rel=1e-3)
+    # the largest pressure of four cycles moves 0.3 % with the cycle-to-cycle charge
+    assert row["peak_pressure"] == pytest.approx(r.cylinder_pressure[w].max(), rel=1e-2)
+    assert row["speed_fluctuation"] == pytest.approx(np.ptp(r.speed[w]), rel=2e-2)
