@@ -5,10 +5,12 @@ and ``intake.idle_air_mass_flow``): the manifold equation alone,
 ``dP_man/dt = (T_amb gamma R / V_man)(m_ai(alpha, P_man) - m_ao(P_man, omega))``, driven by
 the *logged* throttle and the *logged* crank speed, against the logged manifold pressure.
 
-Step 2 (Figure A.5) tunes the torque production (default ``friction.a0`` ... ``a4``) with
-step 1's values fixed: the whole engine (:func:`fpem.engine.simulate_engine`) driven by the
-logged throttle, spark advance (its mean: spark is constant per run in the model) and load
-torque, against the logged crank speed and manifold pressure.
+Step 2 (Figure A.5) tunes the torque production (default ``friction.a0`` and ``a2``, the
+terms that a log of running speeds determines) with step 1's values fixed: the whole engine
+(:func:`fpem.engine.simulate_engine`) over the log's span (:func:`log_span`), driven by the
+logged throttle, spark advance (as logged, piecewise linear between its samples; without a
+spark channel the engine's own spark map) and load torque, against the logged crank speed
+and manifold pressure.
 
 Cost of a step: ``sum over channels of (rmse / (max - min of the measured channel))^2``,
 i.e. the squared nrmse, the simulation compared at the channel's own time stamps; the
@@ -36,6 +38,7 @@ from fpem.engine.inputs import EngineInputs, EngineStallError, LoadProfile, Thro
 from fpem.engine.batch import BatchMember, simulate_batch
 from fpem.engine.integrator import simulate_engine
 from fpem.engine.params import EngineParams
+from fpem.engine.spark import SparkProfile
 from fpem.engine.airpath import (displacement, injected_fuel_for_air, manifold_pressure_rate,
                                  port_mass_flow, throttle_mass_flow)
 from fpem.errors import UsageError
@@ -49,7 +52,12 @@ __all__ = ["ParameterSpec", "parameter_spec", "engine_with", "simulate_manifold"
            "steady_points"]
 
 STEP1_DEFAULT = ("intake.discharge_coefficient", "intake.idle_air_mass_flow")
-STEP2_DEFAULT = ("friction.a0", "friction.a1", "friction.a2", "friction.a3", "friction.a4")
+#: Step 2's default: the friction terms a log of running speeds determines.  Over idle to
+#: 150 rad/s a1 omega, a3 omega^3 and a4 omega^4 are below 0.5, 22 and 2.2 Pa of an fmep of
+#: 55-67 kPa (Table 4.3), so a 1 % change of any of them moves the fmep by < 0.3 Pa (5e-6):
+#: no log determines them, and freed they wander along the cost's valley with a0 and a2
+#: (docs/measurements.md).  Free them with ``parameters`` for a log that spans more speeds.
+STEP2_DEFAULT = ("friction.a0", "friction.a2")
 #: Channels the whole-engine fit compares.
 FIT_CHANNELS = ("crank_speed", "manifold_pressure")
 #: Manifold integration step, s (trapezoidal, 2nd order: the manifold time constant is
@@ -168,53 +176,95 @@ def simulate_manifold(params: EngineParams, log: EngineLog, dt: float = MANIFOLD
     return t, p
 
 
+def _channel(log: EngineLog, name: str):
+    """``(times, values)`` of a channel as logged (its own time stamps)."""
+    t, v = log.samples.get(name, (log.time, log[name]))
+    return np.asarray(t, float), np.asarray(v, float)
+
+
+def log_span(log: EngineLog) -> tuple[float, float]:
+    """``(t0, t1)``: the first and the last time stamp of any channel step 2 uses.
+
+    The whole-engine run of a log starts at ``t0`` (the logger's first sample of any
+    channel, not the first time all channels have one) and ends at ``t1``, so every
+    logged sample is compared with the model at its own time, none with a clipped end.
+    """
+    names = [c for c in ("throttle_deg", *FIT_CHANNELS, "spark_advance_deg", "load_torque")
+             if c in log.channels]
+    times = [_channel(log, c)[0] for c in names]
+    return float(min(t[0] for t in times)), float(max(t[-1] for t in times))
+
+
 def _initial_state(params: EngineParams, log: EngineLog) -> np.ndarray:
-    t0 = log.time[0]
-    p0 = float(log.at("manifold_pressure", t0))
-    w0 = float(log.at("crank_speed", t0))
+    """The state of ``start="log"``: the first logged manifold pressure and crank speed."""
+    t0 = log_span(log)[0]
+    p0 = float(np.interp(t0, *_channel(log, "manifold_pressure")))
+    w0 = float(np.interp(t0, *_channel(log, "crank_speed")))
     m_ao = float(port_mass_flow(p0, w0, params.intake, params.displacement))
     film = params.fuel.film_fraction * params.fuel.film_time_constant * float(
         injected_fuel_for_air(m_ao, params.fuel))
     return np.array([p0, 0.0, w0, film])
 
 
+def _start(params: EngineParams, log: EngineLog, start: str):
+    """``x0`` of a log's run: None (the engine's own steady state at the logged inputs at
+    ``t0``, :func:`fpem.engine.simulate_engine`'s default) or the logged state."""
+    if start == "steady":
+        return None
+    if start == "log":
+        return _initial_state(params, log)
+    raise ValueError(f"start: 'steady' or 'log', got {start!r}")
+
+
 def log_inputs(log: EngineLog) -> EngineInputs:
-    """Throttle profile, mean spark advance and load torque of a log (time from its start)."""
-    t0 = log.time[0]
-    tt, aa = log.samples.get("throttle_deg", (log.time, log["throttle_deg"]))
-    throttle = ThrottleProfile(tuple(np.asarray(tt) - t0), tuple(aa))
+    """Throttle, spark advance and load torque of a log as profiles in time from its start
+    (``log_span(log)[0]``).
+
+    The spark is the logged spark as logged (piecewise linear between its samples) when the
+    log has ``spark_advance_deg``; without it, None: the engine's own spark (its ``[spark]``
+    map, else ``combustion.spark_advance_deg``), as the engine ran when it wrote the log.
+    The load likewise: the logged ``load_torque``, else the engine's ``[load]``.
+    """
+    t0 = log_span(log)[0]
+    tt, aa = _channel(log, "throttle_deg")
+    throttle = ThrottleProfile(tuple(tt - t0), tuple(aa))
     spark = None
     if "spark_advance_deg" in log.channels:
-        spark = float(np.mean(log.samples.get("spark_advance_deg",
-                                              (None, log["spark_advance_deg"]))[1]))
+        ts, sv = _channel(log, "spark_advance_deg")
+        spark = SparkProfile(tuple(ts - t0), tuple(sv))
     load = None
     if "load_torque" in log.channels:
-        tl, lv = log.samples.get("load_torque", (log.time, log["load_torque"]))
-        load = LoadProfile(tuple(np.asarray(tl) - t0), tuple(np.asarray(lv)))
+        tl, lv = _channel(log, "load_torque")
+        load = LoadProfile(tuple(tl - t0), tuple(lv))
     return EngineInputs(throttle=throttle, spark_advance_deg=spark, load_torque=load)
 
 
-def simulate_log(params: EngineParams, log: EngineLog, step_deg: float = 4.0):
-    """The whole engine driven by a log's throttle, spark and load from its first sample
-    (step 2, Figure A.5).  Returns the :class:`fpem.engine.EngineResult` (time from the
-    log's start)."""
-    return simulate_engine(params, log_inputs(log), log.duration, x0=_initial_state(params, log),
+def simulate_log(params: EngineParams, log: EngineLog, step_deg: float = 4.0,
+                 start: str = "steady"):
+    """The whole engine driven by a log's throttle, spark and load over
+    :func:`log_span` (step 2, Figure A.5).  ``start``: ``"steady"`` (default) begins at
+    the engine's steady state of the logged inputs at ``t0`` (a log that starts in steady
+    running, as OBD logs from idle do; the model's own start, so a log the model wrote is
+    replayed exactly), ``"log"`` at the first logged manifold pressure and crank speed.
+    Returns the :class:`fpem.engine.EngineResult` (time from ``t0``)."""
+    t0, t1 = log_span(log)
+    return simulate_engine(params, log_inputs(log), t1 - t0, x0=_start(params, log, start),
                            step_deg=step_deg)
 
 
 def _simulated_channels(params, log, result) -> dict:
     """The fit channels of a whole-engine run at each channel's own log time stamps."""
     n_cyl = params.engine.n_cylinders
-    t0 = log.time[0]
+    t0 = log_span(log)[0]
     out = {}
     for ch in FIT_CHANNELS:
-        ts, meas = log.samples.get(ch, (log.time, log[ch]))
-        tr = np.clip(np.asarray(ts) - t0, 0.0, result.time[-1])
+        ts, meas = _channel(log, ch)
+        tr = np.clip(ts - t0, 0.0, result.time[-1])     # clips only a run that stalled
         if ch == "crank_speed":
             sim = mean_speed_at(result.time, result.crank_angle, tr, 4.0 * math.pi / n_cyl)
         else:
             sim = np.interp(tr, result.time, result.manifold_pressure)
-        out[ch] = (np.asarray(ts), np.asarray(meas), sim)
+        out[ch] = (ts, meas, sim)
     return out
 
 
@@ -238,7 +288,8 @@ def _residuals(channels: dict) -> np.ndarray:
     return np.concatenate(parts)
 
 
-def _log_residuals_many(base: Engine, names, xs, log: EngineLog, step_deg: float) -> list:
+def _log_residuals_many(base: Engine, names, xs, log: EngineLog, step_deg: float,
+                        start: str = "steady") -> list:
     """Step 2's residuals of the parameter sets ``xs`` (values of ``names`` in ``base``),
     their whole-engine runs of the log as one :func:`simulate_batch` call: each the run
     :func:`simulate_log` gives alone.  ``None`` for a set that fails (one of
@@ -246,15 +297,16 @@ def _log_residuals_many(base: Engine, names, xs, log: EngineLog, step_deg: float
     out: list = [None] * len(xs)
     members, index = [], []
     inputs = log_inputs(log)
+    t0, t1 = log_span(log)
     for k, x in enumerate(xs):
         try:
             params = EngineParams.from_engine(engine_with(base, dict(zip(names, x))))
-            members.append(BatchMember(params, inputs, _initial_state(params, log)))
+            members.append(BatchMember(params, inputs, _start(params, log, start)))
         except FAILURES:
             continue
         index.append(k)
     try:
-        runs = simulate_batch(members, log.duration, step_deg=step_deg, errors="return")
+        runs = simulate_batch(members, t1 - t0, step_deg=step_deg, errors="return")
     except FAILURES:                   # a bad grid: every set fails, as each run alone would
         return out
     for k, member, res in zip(index, members, runs):
@@ -299,9 +351,10 @@ class Identification:
 
     def parameter_table(self) -> dict:
         out = {}
-        for s in self.steps:
+        for s in self.steps:          # the first step's initial, the last step's result
             for name, a, b in zip(s.parameters, s.initial, s.identified):
-                out[name] = {"initial": float(a), "identified": float(b)}
+                out.setdefault(name, {"initial": float(a)})["identified"] = float(b)
+                out[name].pop("standard_error", None)
             if s.standard_error is not None:
                 for name, e in zip(s.parameters, s.standard_error):
                     out[name]["standard_error"] = float(e)
@@ -317,7 +370,8 @@ def split_parameters(names) -> tuple[list, list]:
 
 def identify(engine: Engine, log: EngineLog, *, validation_log: EngineLog | None = None,
              parameters=None, method: str = "nelder-mead", step_deg: float = 4.0,
-             max_evaluations: int = 400, progress: bool = False) -> Identification:
+             max_evaluations: int = 400, progress: bool = False,
+             start: str = "steady") -> Identification:
     """Two-step identification (module docstring) and the fits on tuning and validation log.
 
     Parameters
@@ -337,7 +391,10 @@ def identify(engine: Engine, log: EngineLog, *, validation_log: EngineLog | None
     max_evaluations : int
         Per step.
     progress : bool
+    start : {"steady", "log"}
+        Start of step 2's whole-engine runs (:func:`simulate_log`).
     """
+    _start(EngineParams.from_engine(engine), log, start)          # ValueError for a bad one
     names = list(STEP1_DEFAULT + STEP2_DEFAULT) if parameters is None else list(parameters)
     step1, step2 = split_parameters(names)
     if not step1 and not step2:
@@ -367,11 +424,11 @@ def identify(engine: Engine, log: EngineLog, *, validation_log: EngineLog | None
 
         def r2(x):
             params = EngineParams.from_engine(engine_with(base, dict(zip(step2, x))))
-            res = simulate_log(params, log, step_deg)
+            res = simulate_log(params, log, step_deg, start)
             return _residuals(_simulated_channels(params, log, res))
         s2 = optimise("step 2", specs2, r2, method, max_evaluations, progress,
                       residual_many=lambda xs: _log_residuals_many(base, step2, xs, log,
-                                                                   step_deg))
+                                                                   step_deg, start))
         steps.append(s2)
         current = engine_with(current, dict(zip(step2, s2.identified)))
     out = Identification(engine=engine, identified=current, method=method, steps=steps)
@@ -382,7 +439,7 @@ def identify(engine: Engine, log: EngineLog, *, validation_log: EngineLog | None
         for which, eng in (("initial", engine), ("identified", current)):
             params = EngineParams.from_engine(eng)
             try:
-                res = simulate_log(params, lg, step_deg)
+                res = simulate_log(params, lg, step_deg, start)
                 traces[which] = _simulated_channels(params, lg, res)
             except (EngineStallError, RuntimeError) as exc:
                 traces[which] = None

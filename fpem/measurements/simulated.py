@@ -4,7 +4,9 @@
 variables are polled in turn, each with its own time stamp, ``period`` seconds per round,
 and the crank speed is the engine controller's mean over one firing interval (the
 tooth-time average an ECU reports), not the instantaneous speed
-(:func:`mean_speed_at`).  With ``noise`` on, each
+(:func:`mean_speed_at`); the load torque likewise its mean over that interval
+(:func:`window_mean_at`), and the spark advance the controller's last commanded value (the
+spark of the latest cycle whose IVC has passed).  With ``noise`` on, each
 value gets Gaussian noise and is quantised to the resolution of its OBD-II PID (SAE J1979
 mode 01: throttle PID 0x11 in 100/255 % steps of 90 deg, MAP PID 0x0B in 1 kPa, engine speed
 PID 0x0C in 0.25 rpm, timing advance PID 0x0E in 0.5 deg; load torque in 1 N m), and the
@@ -29,7 +31,7 @@ from fpem.measurements.logs import CHANNELS, write_log_csv
 from fpem.measurements.sensor import (THESIS_GAP_DEG, THESIS_WHEEL, Wheel, tooth_edges,
                                       write_edges)
 
-__all__ = ["obd_samples", "mean_speed_at", "NOISE", "RESOLUTION", "scenario_writer",
+__all__ = ["obd_samples", "mean_speed_at", "window_mean_at", "NOISE", "RESOLUTION", "scenario_writer",
            "EDGE_JITTER"]
 
 #: Standard deviation of the logger noise per channel (SI units), with ``noise`` on.
@@ -61,6 +63,23 @@ def mean_speed_at(time, theta, t_samples, window: float) -> np.ndarray:
     inst = np.interp(t_samples, time, np.gradient(theta, time))
     ok = dt > 1e-9
     return np.where(ok, (th_b - th_a) / np.where(ok, dt, 1.0), inst)
+
+
+def window_mean_at(time, theta, values, t_samples, window: float) -> np.ndarray:
+    """Time mean of ``values`` (given at the run's nodes) over the same centred crank-angle
+    ``window`` as :func:`mean_speed_at`: the logger's ``load_torque``, the controller's
+    torque estimate over one firing interval (a sample of the instantaneous load would
+    alias the firing ripple of a speed-dependent load into the log)."""
+    time, theta = np.asarray(time, float), np.asarray(theta, float)
+    values = np.asarray(values, float)
+    area = np.concatenate([[0.0], np.cumsum(0.5 * (values[1:] + values[:-1]) * np.diff(time))])
+    th_s = np.interp(t_samples, time, theta)
+    t_a = np.interp(np.maximum(th_s - 0.5 * window, theta[0]), theta, time)
+    t_b = np.interp(np.minimum(th_s + 0.5 * window, theta[-1]), theta, time)
+    ok = t_b - t_a > 1e-9
+    mean = (np.interp(t_b, time, area) - np.interp(t_a, time, area)) / np.where(ok, t_b - t_a,
+                                                                                 1.0)
+    return np.where(ok, mean, np.interp(t_samples, time, values))
 
 
 def obd_samples(result, params, inputs, *, period: float = 0.1, noise: bool = False,
@@ -97,12 +116,12 @@ def obd_samples(result, params, inputs, *, period: float = 0.1, noise: bool = Fa
         elif name == "crank_speed":
             v = mean_speed_at(result.time, result.crank_angle, t, 4.0 * math.pi / n_cyl)
         elif name == "load_torque":
-            w = np.interp(t, result.time, result.speed)
-            v = np.asarray(params.load_torque(inputs, t, w), float)
+            tau = np.broadcast_to(np.asarray(params.load_torque(inputs, result.time,
+                                                                result.speed), float),
+                                  result.time.shape)
+            v = window_mean_at(result.time, result.crank_angle, tau, t, 4.0 * math.pi / n_cyl)
         else:
-            w = np.interp(t, result.time, result.speed)
-            pm = np.interp(t, result.time, result.manifold_pressure)
-            v = np.asarray(schedule.advance_deg(t, w, pm), float).mean(axis=-1)
+            v = _commanded_spark(result, schedule, t)
         if noise:
             v = v + rng.normal(0.0, NOISE[name], t.size)
             v = np.round(v / RESOLUTION[name]) * RESOLUTION[name] + 0.0   # no -0
@@ -110,6 +129,25 @@ def obd_samples(result, params, inputs, *, period: float = 0.1, noise: bool = Fa
             v = np.clip(v, params.intake.throttle_min_deg, params.intake.throttle_max_deg)
         out[name] = (t, v)
     return out
+
+
+def _commanded_spark(result, schedule, t) -> np.ndarray:
+    """The advance the engine controller last commanded at the times ``t``, deg: the spark
+    of the latest cylinder cycle whose IVC has passed (the model latches each cycle's spark
+    at its IVC, from the speed and pressure there, :mod:`fpem.engine.cycle_forcing`), as
+    the timing-advance PID reports the controller's current value.  Before the run's first
+    IVC, the first cycle's; a run without a cycle table, the schedule at each sample's
+    speed and pressure."""
+    cyc = getattr(result, "cycles", None) or {}
+    times = np.asarray(cyc.get("ivc_time", []), float)
+    if times.size == 0:
+        w = np.interp(t, result.time, result.speed)
+        pm = np.interp(t, result.time, result.manifold_pressure)
+        return np.asarray(schedule.advance_deg(t, w, pm), float).mean(axis=-1)
+    order = np.argsort(times, kind="stable")
+    times, spark = times[order], np.asarray(cyc["spark_advance_deg"], float)[order]
+    k = np.searchsorted(times, t, side="right") - 1
+    return spark[np.maximum(k, 0)]
 
 
 def _edges_for(result, folder: Path, name: str) -> None:

@@ -4,12 +4,14 @@ The logs come from an engine whose parameters were changed (the truth), sampled 
 logger does (10 Hz per channel, staggered stamps) with noise, quantisation and stamp
 jitter on (:mod:`fpem.measurements.simulated`).
 
-Tolerance of a recovered parameter: ``4 sigma + 4 %``.  ``sigma`` is the Gauss-Newton
+Tolerance of a recovered parameter: ``4 sigma + 2.5 %``.  ``sigma`` is the Gauss-Newton
 standard error the identification reports (from the residual variance: the logger noise);
-4 % is the method's floor without noise (the 10 Hz sampling of the throttle and the
-logger's speed average; measured 3.4 % for ``friction.a2`` with the calibration of issue 9,
-1.1 % for ``idle_air_mass_flow`` and at most 0.5 % for the others before it:
-:func:`test_noise_free_log_recovers_within_the_floor`).
+2.5 % is the method's floor without noise, measured 1.64 % for ``friction.a2`` and 1.19 %
+for ``idle_air_mass_flow`` (at most 0.2 % for the others): step 1's manifold equation alone,
+driven by the logged firing-interval speed at 10 Hz, is the mean-value manifold, and step 2
+takes its idle-air difference into a2 (:func:`test_noise_free_log_recovers_within_the_floor`).
+Before the logged spark was replayed as logged and the run spanned the log from its first
+sample, the floor was 3.4 % (a2).
 """
 
 import math
@@ -24,10 +26,17 @@ from fpem.measurements.identification import (engine_with, fit_volumetric_effici
                                               identify, simulate_manifold)
 from fpem.measurements.logs import read_log, write_log_csv
 from fpem.measurements.simulated import obd_samples
+from shipped_paths import ENGINES_DIR as ENGINES
 
 TRUE = {"intake.discharge_coefficient": 0.35, "intake.idle_air_mass_flow": 1.4e-4,
         "friction.a0": 6.0e4, "friction.a2": 0.6}
-FLOOR = 0.04      # measured 3.4 % for friction.a2 noise-free since issue 9's calibration
+FLOOR = 0.025     # measured noise-free: 1.64 % for friction.a2, 1.19 % for idle air
+#: The validation fit within the logger noise: MAP 1 kPa steps + 300 Pa noise ~ 420 Pa rms
+#: (twice that), speed 0.3 rad/s noise plus the idle fluctuation the logger's average
+#: leaves (measured 1.05 rad/s since issue 9).  docs/measurements.md states these
+#: (tests/test_docs.py).
+PRESSURE_RMSE = 2.0 * 420.0
+SPEED_RMSE = 1.3
 
 
 def _log(engine, throttle, t_end, path, noise, seed):
@@ -79,11 +88,11 @@ def test_identification_recovers_the_true_parameters(logs):
     # identified on one log, validated on another: within the logger noise of both channels
     # (MAP: 1 kPa steps + 300 Pa noise ~ 420 Pa rms; speed 0.3 rad/s noise)
     val = res.fits["validation"]
-    assert val["manifold_pressure"]["rmse"] < 2.0 * 420.0
+    assert val["manifold_pressure"]["rmse"] < PRESSURE_RMSE
     # issue 9's calibration (conserved charge, wall heat loss) lets the idle speed fluctuate
     # more, which the logger's averaging leaves in the residual: measured 1.05 rad/s (was
     # below 1.0 before)
-    assert val["crank_speed"]["rmse"] < 1.3
+    assert val["crank_speed"]["rmse"] < SPEED_RMSE
     init = res.traces["validation"]["initial"]
     init_err = np.sqrt(np.mean((init["crank_speed"][2] - init["crank_speed"][1]) ** 2))
     assert val["crank_speed"]["rmse"] < 0.5 * init_err
@@ -164,3 +173,30 @@ def test_fpem_identify_command_outputs(tmp_path, logs, capsys):
         err = capsys.readouterr().err
         assert err.startswith("fpem: error: ") and err.count("\n") == 1, err
         assert not (tmp_path / "bad").exists()
+
+
+def test_a_noise_free_log_of_the_shipped_engine_gives_it_back(tmp_path):
+    """The README's workflow on the shipped engine as it runs by default (its spark map, its
+    accessory load): a noise-free 10 Hz log of a square wave between the idle and the
+    150 rad/s throttles, identified from the same engine with the default parameters.  The
+    log's spark is the controller's last commanded advance and the model replays it as
+    logged; the run spans the log from its first sample.  Floors measured on this log:
+    C_D +0.07 %, idle air -0.9 %, a0 +0.02 %, a2 +1.6 % (step 1's manifold equation alone,
+    driven by the logged firing-interval speed, is the mean-value manifold: its idle air
+    carries that model difference, which step 2 takes into a2); the bounds are 1 % for the
+    first three and 2.5 % for a2.  Before the spark and span fixes: a0 +12.6 %, a2 -> 0."""
+    from fpem.engine.scenarios.common import _idle_high_square_wave
+    i4 = fpem.load_engine(ENGINES / "thesis_i4.toml")
+    params = EngineParams.from_engine(i4)
+    _, _, thr = _idle_high_square_wave(params, 10.0, period=5.0)
+    inputs = EngineInputs(throttle=thr)
+    r = simulate_engine(params, inputs, 10.0)
+    write_log_csv(tmp_path / "log.csv", obd_samples(r, params, inputs))
+    res = identify(i4, read_log(tmp_path / "log.csv"))
+    table = res.parameter_table()
+    assert set(table) == {"intake.discharge_coefficient", "intake.idle_air_mass_flow",
+                          "friction.a0", "friction.a2"}
+    bound = {"friction.a2": 0.025}
+    for name, row in table.items():
+        assert row["identified"] == pytest.approx(row["initial"], rel=bound.get(name, 0.01)), \
+            (name, row)
