@@ -95,6 +95,39 @@ def _cmd_misfire(args) -> int:
     return run_misfire(args)
 
 
+# --- fpem wheel (issue 22) -------------------------------------------------------------
+def _cmd_wheel(args) -> int:
+    from fpem.measurements.wheel import command as wheel_command
+    if args.wheel_command == "list":
+        return wheel_command.run_wheel_list(args)
+    check_writable(args.out)
+    return wheel_command.run_wheel_decode(args)
+
+
+def _parser_wheel(sub) -> None:
+    """The `fpem wheel` sub-command: list the wheel presets, decode a crank capture."""
+    w = sub.add_parser("wheel", help="crank wheels: list the presets, decode a real capture")
+    ws = w.add_subparsers(dest="wheel_command", required=True)
+    ws.add_parser("list", help="the wheel presets, their teeth and sync windows")
+    d = ws.add_parser("decode", help="decode a logic-analyzer, tooth-logger or edge file")
+    d.add_argument("capture", metavar="CAPTURE", help="capture file (.csv, .teeth)")
+    d.add_argument("--wheel", required=True, metavar="WHEEL",
+                   help="N-M, a preset (fpem wheel list) or a TOML file with teeth_deg")
+    d.add_argument("--channel", metavar="NAME", help="crank channel by name or index "
+                   "(default: Primary, crank, Channel 0 or the first)")
+    d.add_argument("--cam-channel", metavar="NAME", help="cam channel (for the 720 deg phase)")
+    d.add_argument("--tdc-deg", metavar="DEG", type=float,
+                   help="wheel angle of cylinder 1's firing TDC, deg")
+    d.add_argument("--decoder", choices=["robust", "controller"], default="robust",
+                   help="whose teeth go to teeth.csv (both run; default robust)")
+    d.add_argument("--min-pulse-us", metavar="US", type=float, default=10.0,
+                   help="shorter pulses are glitches, us (default 10)")
+    d.add_argument("--out", metavar="DIR", default="reports/wheel",
+                   help="folder for decode.json, teeth.csv, speed.png (default reports/wheel)")
+    w.set_defaults(func=_cmd_wheel)
+# --- end fpem wheel ---------------------------------------------------------------------
+
+
 def _cmd_identify(args) -> int:
     from fpem.measurements.commands import run_identify
     check_writable(args.out)
@@ -160,6 +193,7 @@ def build_parser() -> argparse.ArgumentParser:
     _parser_derive(sub)
     _parser_sweep(sub)
     _parser_engines(sub)
+    _parser_wheel(sub)              # issue 22
     return p
 
 

@@ -1,0 +1,143 @@
+"""What a decoded capture says: the speed ripple over each 720 deg cycle, and the wheel's
+tooth-to-tooth angle errors learned and removed.
+
+Tooth errors: a real wheel's teeth are not exactly where the drawing puts them (machining,
+run-out, the sensor's response at the edge of a gap).  In steady running the speed over one
+revolution is nearly constant, so a tooth whose interval always reads fast or slow against
+the mean speed of the revolution around it is a tooth error, not the engine: OBD misfire
+monitors learn them so (in steady running or fuel cut-off) and correct the segment times.
+Here, for tooth k of the wheel, ``c_k`` is the mean over the learning revolutions of
+``w_i / W_i`` (``w_i`` the speed over the interval ending at the tooth, ``W_i`` the mean
+speed over the revolution centred on it); the interval's true angle is then
+``T_k / c_k`` (``T_k`` the drawing's), renormalised so the intervals sum to 360 deg, and
+``e_k = T_k / c_k - T_k`` is the learned error.  The learning uses the first half of the
+capture; the spread before and after is measured on the second half, which the learning has
+not seen.  An engine's own speed ripple at a whole order of the revolution (the firing
+frequency of an I4 is order 2) is learned as well: learn in fuel cut-off where one can.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fpem.measurements.wheel.decoded import Decoded
+
+__all__ = ["speed_table", "ripple", "learn_tooth_errors"]
+
+
+def speed_table(decoded: Decoded) -> dict:
+    """Speed over each interval between consecutive decoded teeth: ``time`` (end of the
+    interval, s), ``angle_deg`` (its end), ``tooth`` (0-based, the tooth ending it),
+    ``interval_deg``, ``dt`` (s), ``speed`` (rad/s)."""
+    ok = decoded.accepted
+    idx = np.nonzero(ok)[0]
+    if idx.size < 2:
+        z = np.zeros(0)
+        return {"time": z, "angle_deg": z, "tooth": z.astype(int), "interval_deg": z,
+                "dt": z, "speed": z}
+    nxt = np.diff(idx) == 1
+    i1 = idx[1:][nxt]
+    i0 = idx[:-1][nxt]
+    t = decoded.capture.time
+    a = decoded.angle_deg
+    dt = t[i1] - t[i0]
+    da = a[i1] - a[i0]
+    return {"time": t[i1], "angle_deg": a[i1], "tooth": decoded.tooth[i1], "interval_deg": da,
+            "dt": dt, "speed": np.radians(da) / dt}
+
+
+def _dips(speed: np.ndarray) -> int:
+    """Dips of a speed trace: the times it falls below ``mean - h`` (after having been above
+    ``mean + h``, or at the start), h = 10 % of the trace's range and at least 1 % of its
+    mean (a hysteresis against tooth noise)."""
+    mean = speed.mean()
+    h = max(0.1 * (speed.max() - speed.min()), 0.01 * mean)
+    state, count = None, 0
+    for w in speed:
+        if w < mean - h and state != "low":
+            count += 1
+            state = "low"
+        elif w > mean + h:
+            state = "high"
+    return count
+
+
+def ripple(decoded: Decoded, cycle_deg: float = 720.0) -> dict:
+    """Speed ripple per complete cycle of ``cycle_deg``: ``max/min`` of the tooth speed and
+    the number of dips (:func:`_dips`); the median over the cycles, and each cycle's."""
+    s = speed_table(decoded)
+    if s["speed"].size == 0:
+        return {"cycles": 0, "max_over_min": None, "dips": None, "per_cycle": []}
+    a = s["angle_deg"]
+    k = np.floor((a - a[0]) / cycle_deg).astype(int)
+    per = []
+    for c in np.unique(k):
+        sel = k == c
+        span = a[sel][-1] - a[sel][0]
+        contiguous = np.all(np.diff(s["time"][sel]) < 1.0)
+        if span < cycle_deg - 2 * np.max(s["interval_deg"]) or not contiguous:
+            continue
+        w = s["speed"][sel]
+        per.append({"start_deg": float(a[sel][0]), "max_over_min": float(w.max() / w.min()),
+                    "dips": _dips(w), "mean_speed": float(w.mean())})
+    if not per:
+        return {"cycles": 0, "max_over_min": None, "dips": None, "per_cycle": []}
+    return {"cycles": len(per),
+            "max_over_min": float(np.median([p["max_over_min"] for p in per])),
+            "dips": float(np.median([p["dips"] for p in per])), "per_cycle": per}
+
+
+def _relative_speed(s: dict) -> np.ndarray:
+    """``w_i / W_i``: each interval's speed over the mean speed of the revolution centred
+    on it (NaN where the record does not cover that revolution)."""
+    a, t = s["angle_deg"], s["time"]
+    inside = (a - 180.0 >= a[0]) & (a + 180.0 <= a[-1])
+    out = np.full(a.size, np.nan)
+    t_lo = np.interp(a[inside] - 180.0, a, t)
+    t_hi = np.interp(a[inside] + 180.0, a, t)
+    out[inside] = s["speed"][inside] / (np.radians(360.0) / (t_hi - t_lo))
+    return out
+
+
+def learn_tooth_errors(decoded: Decoded) -> dict:
+    """Learn the tooth errors on the first half of the capture, apply them to the second
+    (module docstring).
+
+    Returns
+    -------
+    dict
+        ``error_deg`` (per tooth, 0-based order of ``wheel.teeth_deg``), ``spread_before``
+        and ``spread_after`` (standard deviation of ``w_i / W_i - 1`` on the second half, in
+        per cent), ``error_range_deg`` (max - min of the learned errors), ``revolutions``
+        learned from and checked on.
+    """
+    s = speed_table(decoded)
+    n = decoded.wheel.n_teeth
+    if s["speed"].size < 4 * n:
+        raise ValueError(f"{decoded.capture.source}: {s['speed'].size} tooth intervals; "
+                         f"learning needs at least four revolutions ({4 * n})")
+    rel = _relative_speed(s)
+    ok = np.isfinite(rel)
+    half = np.nonzero(ok)[0]
+    split = half[half.size // 2]
+    learn = ok & (np.arange(rel.size) < split)
+    check = ok & (np.arange(rel.size) >= split)
+    c = np.ones(n)
+    for k in range(n):
+        sel = learn & (s["tooth"] == k)
+        if np.any(sel):
+            c[k] = np.mean(rel[sel])
+    nominal = decoded.wheel.intervals_deg()
+    true = nominal / c
+    true *= 360.0 / true.sum()
+    error = true - nominal
+    corrected = rel * (true / nominal)[s["tooth"]]
+    # the correction changes the revolution's mean as well: renormalise per revolution
+    before = rel[check] - 1.0
+    after = corrected[check] / np.mean(corrected[check]) - 1.0
+    return {"error_deg": [float(e) for e in error],
+            "error_range_deg": float(error.max() - error.min()),
+            "spread_before_percent": float(100 * np.std(before)),
+            "spread_after_percent": float(100 * np.std(after)),
+            "revolutions_learned": float(np.count_nonzero(learn) / n),
+            "revolutions_checked": float(np.count_nonzero(check) / n)}

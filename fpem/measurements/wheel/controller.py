@@ -1,0 +1,130 @@
+"""The engine controllers' decoder: tooth by tooth, synchronising on gap-ratio windows.
+
+What it does at each rising edge of the crank (as rusEFI's trigger decoder does, read in its
+``trigger_decoder.cpp`` and ``instant_rpm_calculator.cpp``):
+
+1. After a stop longer than 1 s the shaft counts as not synchronised.
+2. The edge is a *sync point* when the last intervals' ratios ``T(k - j) / T(k - j - 1)``
+   all lie inside the wheel's windows (:meth:`Wheel.sync_rule`, derived from the pattern).
+3. At a sync point the tooth counter restarts.  If the shaft was synchronised and the
+   revolution did not have the wheel's number of teeth, that is a decode error ("not enough
+   teeth") and synchronisation is lost until the next sync point; otherwise the shaft is
+   synchronised.
+4. Between sync points every edge is the next tooth; a synchronised shaft that sees more
+   teeth than the wheel has loses synchronisation with a decode error ("too many teeth").
+5. While synchronised each edge has its tooth and angle.  Its instant rpm is taken over the
+   angle back to the last tooth at least 90 deg earlier, counting back along the pattern
+   through the edges before it (also those before the first sync point, as the controller
+   keeps their time stamps for exactly this); the cycle rpm is 720 deg over the time between
+   every second sync point (120 / T).
+
+A controller cannot assign the teeth before its first sync point, nor those after a lost
+synchronisation until the next one: those edges stay undecoded.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fpem.measurements.wheel.decoded import Decoded, cycle_rpm, place_in_cycle
+from fpem.measurements.wheel.decoded import INSTANT_WINDOW_DEG
+from fpem.measurements.wheel.pattern import Wheel
+from fpem.measurements.wheel.readers import Capture
+
+__all__ = ["decode_controller", "STOP_S"]
+
+#: A gap between edges longer than this is a stopped engine (controllers use 1 s).
+STOP_S = 1.0
+
+
+def _instant(time, wheel: Wheel, tooth, synced, run_start) -> np.ndarray:
+    """Instant rpm of every synchronised edge, counting back along the pattern."""
+    gaps = wheel.intervals_deg()
+    n = wheel.n_teeth
+    out = np.full(time.size, np.nan)
+    for i in np.nonzero(synced)[0]:
+        a, j, k = 0.0, i, tooth[i]
+        while a < INSTANT_WINDOW_DEG - 1e-9 and j > run_start[i]:
+            a += gaps[k]
+            k = (k - 1) % n
+            j -= 1
+        if a >= INSTANT_WINDOW_DEG - 1e-9 and time[i] > time[j]:
+            out[i] = a / 360.0 * 60.0 / (time[i] - time[j])
+    return out
+
+
+def decode_controller(capture: Capture, wheel: Wheel, *, stop_s: float = STOP_S) -> Decoded:
+    """Decode a capture the engine controllers' way (module docstring).
+
+    Returns
+    -------
+    Decoded
+        ``info`` holds the sync rule (tooth and windows) and the sync points that failed the
+        tooth count.
+    """
+    rule = wheel.sync_rule()
+    lo, hi = np.array(rule.low), np.array(rule.high)
+    n_ratio = lo.size
+    n = wheel.n_teeth
+    t = capture.time
+    m = t.size
+    tooth = np.full(m, -1, dtype=int)
+    synced_at = np.zeros(m, bool)
+    run_start = np.zeros(m, dtype=int)
+    durations: list[float] = []
+    synced, index, start = False, 0, 0
+    syncs, errors, points, clean, sync_rev = [], [], [], [], []
+    rev = -1
+    rev_of = np.full(m, -1, dtype=int)
+    for i in range(m):
+        if i > 0:
+            dt = t[i] - t[i - 1]
+            if dt > stop_s:
+                synced, durations, start = False, [], i
+            else:
+                durations.insert(0, dt)
+                del durations[n_ratio + 1:]
+        run_start[i] = start
+        d = durations
+        is_sync = len(d) > n_ratio and all(lo[j] * d[j + 1] < d[j] < hi[j] * d[j + 1]
+                                           for j in range(n_ratio))
+        if is_sync:
+            points.append(i)
+            rev += 1
+            if synced and index + 1 != n:
+                errors.append({"row": int(capture.row[i]), "time": float(t[i]),
+                               "kind": "not enough teeth", "teeth": index + 1})
+                synced = False
+                clean.append(False)
+            else:
+                clean.append(synced)
+                synced = True
+                syncs.append({"row": int(capture.row[i]), "time": float(t[i])})
+            index = 0
+        else:
+            index += 1
+            if synced and index >= n:
+                errors.append({"row": int(capture.row[i]), "time": float(t[i]),
+                               "kind": "too many teeth", "teeth": index + 1})
+                synced = False
+        if synced:
+            tooth[i] = (rule.tooth + index) % n
+            synced_at[i] = True
+            rev_of[i] = rev
+    teeth = np.asarray(wheel.teeth_deg)
+    rel = np.mod(teeth[np.maximum(tooth, 0)] - teeth[rule.tooth], 360.0)
+    angle_wheel = np.where(synced_at, teeth[rule.tooth] + 360.0 * rev_of + rel, np.nan)
+    rpm = _instant(t, wheel, tooth, synced_at, run_start)
+    angle, phase, cam_bad = place_in_cycle(wheel, capture, angle_wheel, synced_at)
+    # clean[k]: the revolution that sync point k closed had the wheel's tooth count
+    cyc = cycle_rpm(t, points, clean)
+    for e in errors:
+        e["message"] = (f"row {e['row']}: {e['kind']} ({e['teeth']} edges since the sync "
+                        f"point, a {wheel.name} wheel has {n})")
+    info = {"sync_tooth": rule.tooth + 1,
+            "sync_windows": [[float(a), float(b)] for a, b in zip(rule.low, rule.high)],
+            "sync_points": [int(capture.row[i]) for i in points],
+            "cam_mismatch_rows": [int(capture.row[k]) for k in cam_bad]}
+    return Decoded(decoder="controller", wheel=wheel, capture=capture, tooth=tooth,
+                   angle_deg=angle, rpm_90=rpm, syncs=syncs, errors=errors, cycle_rpm=cyc,
+                   phase=phase, info=info)

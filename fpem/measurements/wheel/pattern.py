@@ -1,0 +1,260 @@
+"""Crank wheels as data: the rising-edge angles of the teeth, presets, TOML files, and the
+synchronisation rule derived from the tooth pattern.
+
+A wheel is the list of its teeth's rising-edge angles over one crank revolution, deg,
+increasing, in [0, 360); the first listed tooth is the wheel's angle 0 (a list that does not
+start at 0 is shifted so that it does).  ``tdc_deg`` (optional) is the wheel angle of
+cylinder 1's firing TDC; with it a decoded angle is the crank angle theta of the engine
+(theta = 0 at that TDC).
+
+The synchronisation is not written per wheel: :meth:`Wheel.sync_rule` finds it from the
+pattern.  For every tooth the ratios of the intervals before it, ``r_j = T(k - j) /
+T(k - j - 1)`` (``T(k)`` the interval that ends at tooth k), are what a decoder sees at
+constant speed.  The sync tooth is the tooth whose first L ratios no other tooth shares within
+the windows ``[(1 - d) r_j, (1 + d) r_j]`` (d = 0.25, the engine controllers' usual
+deviation), with the least L; among equals the one after the largest gap.  At least two
+ratios are checked (the second confirms that the gap follows a regular tooth, as controllers
+do for redundancy).  For a ``N-M`` wheel this gives the window ``(M + 1) (1 +- 0.25)`` and a
+regular tooth before it: rusEFI's 36-2-1, 36-2-1-1 and 8-1 windows exactly.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from fpem.errors import UsageError
+
+__all__ = ["Wheel", "SyncRule", "PRESETS", "resolve_wheel", "nm_teeth", "GAP_DEVIATION"]
+
+#: Relative half-width of the gap-ratio windows (rusEFI's TRIGGER_GAP_DEVIATION).
+GAP_DEVIATION = 0.25
+#: Least number of interval ratios the sync check uses (module docstring).
+MIN_RATIOS = 2
+
+
+@dataclass(frozen=True)
+class SyncRule:
+    """The gap-ratio windows of a wheel's sync tooth.
+
+    Attributes
+    ----------
+    tooth : int
+        Index (0-based, in :attr:`Wheel.teeth_deg`) of the tooth a decoder synchronises on.
+    low, high : tuple of float
+        Window of ratio j (``T(k - j) / T(k - j - 1)``), exclusive bounds.
+    nominal : tuple of float
+        The ratios at constant speed.
+    """
+
+    tooth: int
+    low: tuple
+    high: tuple
+    nominal: tuple
+
+
+def nm_teeth(positions: int, missing: int) -> list[float]:
+    """Tooth angles of an ``N-M`` wheel: N positions, M consecutive missing before tooth 1."""
+    pitch = 360.0 / positions
+    return [k * pitch for k in range(positions - missing)]
+
+
+@dataclass(frozen=True)
+class Wheel:
+    """A crank wheel.
+
+    Attributes
+    ----------
+    name : str
+    teeth_deg : tuple of float
+        Rising-edge angles over one revolution, deg, increasing, the first 0.
+    tdc_deg : float or None
+        Wheel angle of cylinder 1's firing TDC, deg (mod 360), if known.
+    title : str
+        One line for ``fpem wheel list``.
+    """
+
+    name: str
+    teeth_deg: tuple
+    tdc_deg: float | None = None
+    title: str = ""
+
+    def __post_init__(self):
+        a = np.asarray(self.teeth_deg, dtype=float)
+        if a.ndim != 1 or a.size < 2 or not np.all(np.isfinite(a)):
+            raise ValueError(f"wheel {self.name}: teeth_deg must list at least two finite angles")
+        if np.any(np.diff(a) <= 0) or a[-1] - a[0] >= 360.0:
+            raise ValueError(f"wheel {self.name}: teeth_deg must increase and span less than "
+                             "360 deg")
+        object.__setattr__(self, "teeth_deg", tuple(float(x) for x in a - a[0]))
+        if self.tdc_deg is not None:
+            if not math.isfinite(self.tdc_deg):
+                raise ValueError(f"wheel {self.name}: tdc_deg must be finite")
+            object.__setattr__(self, "tdc_deg", float(self.tdc_deg) % 360.0)
+
+    @property
+    def n_teeth(self) -> int:
+        return len(self.teeth_deg)
+
+    def intervals_deg(self) -> np.ndarray:
+        """``T[k]``: the angle from the tooth before tooth k to tooth k, deg, shape (n,)."""
+        a = np.asarray(self.teeth_deg)
+        return np.diff(np.concatenate([[a[-1] - 360.0], a]))
+
+    def ratios(self, k: int, count: int) -> np.ndarray:
+        """The first ``count`` interval ratios before tooth ``k`` at constant speed."""
+        t = self.intervals_deg()
+        n = t.size
+        return np.array([t[(k - j) % n] / t[(k - j - 1) % n] for j in range(count)])
+
+    def sync_rule(self, deviation: float = GAP_DEVIATION) -> SyncRule:
+        """The sync tooth and its windows (module docstring).
+
+        Raises
+        ------
+        ValueError
+            No tooth can be told from the others (an evenly spaced wheel, or one that repeats
+            within a revolution): such a wheel needs a cam signal.
+        """
+        if "_rule" in self.__dict__:
+            return self.__dict__["_rule"]
+        n = self.n_teeth
+        best = None
+        for s in range(n):
+            for count in range(1, n + 1):
+                r = self.ratios(s, count)
+                lo, hi = r * (1 - deviation), r * (1 + deviation)
+                if all(np.any((q <= lo) | (q >= hi))
+                       for q in (self.ratios(k, count) for k in range(n) if k != s)):
+                    key = (count, -r[0], s)
+                    if best is None or key < best[0]:
+                        best = (key, s, count)
+                    break
+        if best is None:
+            raise ValueError(f"wheel {self.name}: no tooth can be told from the others by its "
+                             "intervals (an even or repeating wheel needs a cam signal)")
+        _, s, count = best
+        r = self.ratios(s, max(count, MIN_RATIOS))
+        rule = SyncRule(tooth=s, low=tuple(r * (1 - deviation)), high=tuple(r * (1 + deviation)),
+                        nominal=tuple(r))
+        object.__setattr__(self, "_rule", rule)
+        return rule
+
+    def to_toml(self) -> str:
+        """The wheel as a TOML file :func:`resolve_wheel` reads back."""
+        teeth = ", ".join(f"{a:.10g}" for a in self.teeth_deg)
+        lines = [f'name = "{self.name}"', f"teeth_deg = [{teeth}]"]
+        if self.tdc_deg is not None:
+            lines.append(f"tdc_deg = {self.tdc_deg:.10g}")
+        return "\n".join(lines) + "\n"
+
+
+def _preset(name, teeth, title):
+    return Wheel(name=name, teeth_deg=tuple(teeth), title=title)
+
+
+def _groups(*spec) -> list[float]:
+    """Teeth every 10 deg: ``_groups(11, 1, 11, 1, 10, 2)`` = 11 teeth, 1 missing, ..."""
+    out, pos = [], 0
+    for k in range(0, len(spec), 2):
+        out += [10.0 * (pos + i) for i in range(spec[k])]
+        pos += spec[k] + spec[k + 1]
+    return out
+
+
+PRESETS = {w.name: w for w in [
+    _preset("12-1", nm_teeth(12, 1), "12 positions, 1 missing (the thesis engine's wheel)"),
+    _preset("36-1", nm_teeth(36, 1), "36 positions, 1 missing (Ford and many others)"),
+    _preset("36-2", nm_teeth(36, 2), "36 positions, 2 missing (Toyota, Mitsubishi)"),
+    _preset("60-2", nm_teeth(60, 2), "60 positions, 2 missing (Bosch: VW, BMW, GM, ...)"),
+    _preset("8-1", nm_teeth(8, 1), "8 positions, 1 missing (small engines: Kawasaki)"),
+    _preset("36-2-1", _groups(17, 1, 16, 2),
+            "Mitsubishi 4B11: a 30 deg gap, 17 teeth every 10 deg, a 20 deg gap, 16 teeth"),
+    _preset("36-2-1-1", _groups(11, 1, 11, 1, 10, 2),
+            "Mitsubishi 6G75: 11, 11 and 10 teeth every 10 deg, gaps of 20, 20 and 30 deg"),
+    _preset("36-2-2-2", _groups(13, 2, 16, 2, 1, 2),
+            "Subaru / Mazda / Nissan 36-2-2-2: 13 and 16 teeth every 10 deg, then one tooth "
+            "between two 30 deg gaps"),
+    _preset("nissan-hr", _groups(10, 2, 22, 2),
+            "Nissan HR 36-2-2: groups of 10 and 22 teeth every 10 deg, two 30 deg gaps"),
+    _preset("honda-k-12+1", [0.0] + [20.0 + 30.0 * k for k in range(12)],
+            "Honda K 12+1: 12 teeth every 30 deg and an extra tooth 20 deg before one"),
+]}
+#: Other names the presets go by.
+ALIASES = {"36-2-2": "nissan-hr", "nissan-hr-36-2-2": "nissan-hr", "honda-k": "honda-k-12+1",
+           "12+1": "honda-k-12+1"}
+
+_TOML_KEYS = {"name", "title", "teeth_deg", "tdc_deg"}
+
+
+def _read_toml(path: Path) -> Wheel:
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise UsageError(f"{path}: cannot read the wheel file ({exc.strerror})") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise UsageError(f"{path}: not a TOML file ({exc})") from exc
+    unknown = sorted(set(data) - _TOML_KEYS)
+    if unknown:
+        raise UsageError(f"{path}: unknown key {unknown[0]!r} (a wheel file has "
+                         f"{', '.join(sorted(_TOML_KEYS))})")
+    teeth = data.get("teeth_deg")
+    if not isinstance(teeth, list) or not all(isinstance(x, (int, float)) and
+                                              not isinstance(x, bool) for x in teeth):
+        raise UsageError(f"{path}: key 'teeth_deg': a list of numbers (the teeth's rising-edge "
+                         "angles, deg) is required")
+    tdc = data.get("tdc_deg")
+    if tdc is not None and (isinstance(tdc, bool) or not isinstance(tdc, (int, float))):
+        raise UsageError(f"{path}: key 'tdc_deg': must be a number (deg)")
+    try:
+        return Wheel(name=str(data.get("name", path.stem)), teeth_deg=tuple(teeth),
+                     tdc_deg=tdc, title=str(data.get("title", f"from {path.name}")))
+    except ValueError as exc:
+        raise UsageError(f"{path}: key 'teeth_deg': {exc}") from exc
+
+
+def resolve_wheel(spec: str, tdc_deg: float | None = None) -> Wheel:
+    """A wheel from ``N-M``, a preset name (:data:`PRESETS`) or a TOML file.
+
+    ``tdc_deg`` (wheel angle of cylinder 1's firing TDC) overrides the file's.
+
+    Raises
+    ------
+    fpem.errors.UsageError
+        Naming the spec (and the file and key for a TOML file).
+    """
+    spec = str(spec).strip()
+    key = ALIASES.get(spec.lower(), spec.lower())
+    wheel = None
+    if key in PRESETS:
+        wheel = PRESETS[key]
+    elif re.fullmatch(r"\d+\s*-\s*\d+", spec):
+        n, m = (int(x) for x in spec.split("-"))
+        if not (n > m >= 1 and n - m >= 2):
+            raise UsageError(f"--wheel {spec}: need N > M >= 1 and at least two teeth")
+        wheel = Wheel(name=f"{n}-{m}", teeth_deg=tuple(nm_teeth(n, m)),
+                      title=f"{n} positions, {m} missing")
+    elif spec.lower().endswith(".toml"):
+        path = Path(spec)
+        if not path.exists():
+            raise UsageError(f"--wheel {spec}: no such wheel file")
+        wheel = _read_toml(path)
+    else:
+        import difflib
+        near = difflib.get_close_matches(key, sorted(PRESETS) + sorted(ALIASES), n=1)
+        hint = f" (did you mean '{near[0]}'?)" if near else ""
+        raise UsageError(f"--wheel {spec}: not N-M, a preset (fpem wheel list) or a .toml "
+                         f"file{hint}")
+    if tdc_deg is not None:
+        wheel = Wheel(name=wheel.name, teeth_deg=wheel.teeth_deg, tdc_deg=tdc_deg,
+                      title=wheel.title)
+    try:
+        wheel.sync_rule()
+    except ValueError as exc:
+        raise UsageError(f"--wheel {spec}: {exc}") from exc
+    return wheel
