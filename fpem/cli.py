@@ -258,10 +258,16 @@ def _parser_misfire(sub) -> None:
     m = sub.add_parser("misfire", help="detect misfires from crank-wheel edge times")
     m.add_argument("--engine", metavar="FILE", help="engine definition or a shipped engine's name "
                    "(default: thesis_i4)")
-    m.add_argument("--edges", metavar="EDGES.csv", required=True, help="edge file (t, cam)")
-    m.add_argument("--wheel", metavar="N-M", required=True, help="crank wheel, e.g. 12-1, 60-2")
-    m.add_argument("--gap-deg", metavar="DEG", type=float, required=True,
-                   help="crank angle of the first tooth after the gap, deg")
+    m.add_argument("--edges", metavar="CAPTURE", required=True,
+                   help="edge file (t, cam) or a real capture (logic analyzer, tooth logger)")
+    m.add_argument("--wheel", metavar="WHEEL", required=True,
+                   help="crank wheel: N-M (e.g. 12-1, 60-2), a preset or a TOML file")
+    m.add_argument("--gap-deg", metavar="DEG", type=float,
+                   help="crank angle of the first tooth after the gap, deg (N-M wheels)")
+    m.add_argument("--tdc-deg", metavar="DEG", type=float,
+                   help="wheel angle of cylinder 1's firing TDC, deg (any wheel)")
+    m.add_argument("--channel", metavar="NAME", help="crank channel of a capture")
+    m.add_argument("--cam-channel", metavar="NAME", help="cam channel of a capture")
     m.add_argument("--threshold", type=float, default=None,
                    help="misfire index threshold (default 1.0)")
     m.add_argument("--out", metavar="DIR", default="reports/misfire",

@@ -23,20 +23,73 @@ def _out_dir(path: str) -> Path:
     return out
 
 
+def _edges_json_warning(edges_path: str, engine) -> str | None:
+    """The warning when ``edges.json`` beside the edge file records another engine."""
+    import json
+    meta = Path(edges_path).with_name("edges.json")
+    if not meta.exists():
+        return None
+    try:
+        recorded = json.loads(meta.read_text(encoding="utf-8")).get("engine")
+    except (OSError, ValueError, AttributeError):
+        return None
+    if recorded and recorded != engine.name:
+        return (f"fpem: warning: {meta} records the engine {recorded!r}, --engine gives "
+                f"{engine.name!r}: firing order and inertia differ, expect false misfires")
+    return None
+
+
+def _misfire_sync(args, engine):
+    """The synchronised teeth: an fpem edge file with an N-M wheel and --gap-deg the old way,
+    any other capture or wheel through the robust decoder."""
+    import re
+    from fpem.measurements.sensor import Wheel, from_decoded, read_edges, synchronise
+    nm = re.fullmatch(r"\s*\d+\s*-\s*\d+\s*", str(args.wheel)) is not None
+    header = ""
+    try:
+        with open(args.edges, encoding="utf-8") as fh:
+            header = fh.readline()
+    except OSError:
+        pass
+    is_edge_file = [h.strip() for h in header.split(",")][:2] == ["t", "cam"]
+    if nm and is_edge_file and getattr(args, "tdc_deg", None) is None:
+        if args.gap_deg is None:
+            raise UsageError("--gap-deg: the crank angle of tooth 1 is needed with an N-M wheel")
+        try:
+            wheel = Wheel.parse(args.wheel, args.gap_deg)
+        except ValueError as exc:
+            raise UsageError(f"--wheel/--gap-deg: {exc}") from exc
+        return synchronise(read_edges(args.edges), wheel), None
+    from fpem.measurements.wheel.command import decode_capture
+    tdc = args.tdc_deg
+    if tdc is None and args.gap_deg is not None:
+        tdc = (-args.gap_deg) % 360.0
+    _, robust = decode_capture(args.edges, args.wheel, channel=getattr(args, "channel", None),
+                               cam_channel=getattr(args, "cam_channel", None), tdc_deg=tdc)
+    if robust.wheel.tdc_deg is None:
+        raise UsageError(f"--tdc-deg: {robust.wheel.name} has no TDC angle; give the wheel "
+                         "angle of cylinder 1's firing TDC")
+    note = None
+    if robust.phase != "cam":
+        note = ("fpem: warning: no cam signal: the 720 deg phase is assumed, so cylinders "
+                "whose firing TDCs are 360 deg apart may be swapped")
+    return from_decoded(robust), note
+
+
 def run_misfire(args) -> int:
-    """``fpem misfire --engine FILE --edges EDGES.csv --wheel N-M --gap-deg DEG [--out DIR]``."""
+    """``fpem misfire --engine FILE --edges CAPTURE --wheel WHEEL [--gap-deg DEG | --tdc-deg
+    DEG] [--out DIR]``."""
     from fpem.measurements.misfire import DEFAULT_THRESHOLD, detect_misfires, write_misfires
-    from fpem.measurements.sensor import Wheel, read_edges, synchronise
     out = _out_dir(args.out)
     engine = load_engine(args.engine or default_engine_path())
-    try:
-        wheel = Wheel.parse(args.wheel, args.gap_deg)
-    except ValueError as exc:
-        raise UsageError(f"--wheel/--gap-deg: {exc}") from exc
     threshold = DEFAULT_THRESHOLD if args.threshold is None else args.threshold
     if not (math.isfinite(threshold) and threshold > 0):
         raise UsageError(f"--threshold: must be a positive number, got {threshold}")
-    sync = synchronise(read_edges(args.edges), wheel)
+    warning = _edges_json_warning(args.edges, engine)
+    sync, note = _misfire_sync(args, engine)
+    for line in (warning, note):
+        if line:
+            print(line, file=sys.stderr)
     try:
         result = detect_misfires(engine, sync, threshold=threshold)
     except ValueError as exc:
@@ -61,6 +114,7 @@ def run_identify(args) -> int:
     from fpem.engine.airpath import IntakeParameters
     intake = IntakeParameters.from_engine(engine)
     rng = (intake.throttle_min_deg, intake.throttle_max_deg)
+    top = intake.max_speed            # rad/s: above it a crank_speed column is really rpm
     steps = 720.0 / args.step_deg if args.step_deg > 0 else 0.0
     if not (steps >= 8 and abs(steps - round(steps)) < 1e-9):
         raise UsageError(f"--step-deg: {args.step_deg} must divide 720 deg into at least 8 "
@@ -69,7 +123,7 @@ def run_identify(args) -> int:
         raise UsageError(f"--max-evaluations: must be at least 1, got {args.max_evaluations}")
     if args.volumetric_efficiency:
         log = read_log(args.log, required=("throttle_deg", "manifold_pressure", "crank_speed"),
-                       throttle_range_deg=rng)
+                       throttle_range_deg=rng, max_speed=top)
         fit = ident.fit_volumetric_efficiency(engine, log)
         coef = [float(c) for c in fit.coefficients]
         try:
@@ -86,9 +140,10 @@ def run_identify(args) -> int:
               f" RMS {fit.rms:.5f} over {fit.speed.size} steady points")
         return 0
     # the fit runs the model from the log's first sample: it needs a few seconds of log
-    log = read_log(args.log, required=CHANNELS, min_duration=2.0, throttle_range_deg=rng)
+    log = read_log(args.log, required=CHANNELS, min_duration=2.0, throttle_range_deg=rng,
+                   max_speed=top)
     vlog = read_log(args.validation_log, required=CHANNELS, min_duration=2.0,
-                    throttle_range_deg=rng) if args.validation_log else None
+                    throttle_range_deg=rng, max_speed=top) if args.validation_log else None
     names = None
     if args.parameters:
         names = [n for n in args.parameters.split(",") if n.strip()]

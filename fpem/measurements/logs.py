@@ -118,6 +118,25 @@ def align(samples: dict, source: str = "<log>") -> tuple[np.ndarray, dict]:
     return base, {k: np.interp(base, t, v) for k, (t, v) in samples.items()}
 
 
+def _did_you_mean(path: Path, missing: list[str]) -> str:
+    """`` (did you mean ...)`` for a missing channel that a header of the file resembles."""
+    import difflib
+    if path.suffix.lower() != ".csv":
+        return ""
+    try:
+        head, _ = read_rows(path, "log", "a header row")
+    except UsageError:
+        return ""
+    unknown = [h for h in head if h and h != "t" and not h.startswith("t_")
+               and _canonical(h) is None]
+    hints = []
+    for name in missing:
+        near = difflib.get_close_matches(name, unknown, n=1, cutoff=0.6)
+        if near:
+            hints.append(f"'{near[0]}' for {name}")
+    return f"; did you mean {', '.join(hints)}?" if hints else ""
+
+
 def _canonical(name: str) -> tuple[str, float] | None:
     name = name.strip()
     if name in CHANNELS:
@@ -192,7 +211,8 @@ def _read_mdf(path: Path) -> dict:
 
 
 def read_log(path: str | Path, *, required=CHANNELS, min_duration: float | None = None,
-             throttle_range_deg: tuple[float, float] | None = None) -> EngineLog:
+             throttle_range_deg: tuple[float, float] | None = None,
+             max_speed: float | None = None) -> EngineLog:
     """Read and align a CSV or MDF 4 log.
 
     Parameters
@@ -205,6 +225,10 @@ def read_log(path: str | Path, *, required=CHANNELS, min_duration: float | None 
         s; a shorter log is an error (the fit needs that much).
     throttle_range_deg : (float, float), optional
         The engine's throttle range (``[intake]``); default the plausible 0..90 deg.
+    max_speed : float, optional
+        rad/s, the engine's highest plausible speed (``[intake] max_speed``): a
+        ``crank_speed`` above it is an rpm column named as rad/s (an idle of 750 rpm read as
+        rad/s lies below the generic 1200 rad/s bound but far above any engine's range).
 
     Raises
     ------
@@ -228,7 +252,7 @@ def read_log(path: str | Path, *, required=CHANNELS, min_duration: float | None 
     missing = [c for c in required if c not in samples]
     if missing:
         raise UsageError(f"{path}: missing channel(s) {', '.join(missing)} (found: "
-                         f"{', '.join(sorted(samples)) or 'none'})")
+                         f"{', '.join(sorted(samples)) or 'none'}){_did_you_mean(path, missing)}")
     out = {}
     for name, (t, v, rows) in samples.items():
         if t.size < 2:
@@ -243,6 +267,11 @@ def read_log(path: str | Path, *, required=CHANNELS, min_duration: float | None 
             if bad.size:
                 _fail(path, f"{row_word} {rows[bad[0]]}, channel throttle_deg",
                       f"{v[bad[0]]:g} deg outside the engine's throttle range [{lo:g}, {hi:g}]")
+        if name == "crank_speed" and max_speed is not None and np.any(v > max_speed):
+            k = int(np.argmax(v > max_speed))
+            _fail(path, f"{row_word} {rows[k]}, channel crank_speed",
+                  f"{v[k]:.6g} rad/s is above the engine's highest speed {max_speed:g} rad/s: "
+                  "is it an rpm column? (name it crank_speed_rpm)")
         out[name] = (t, v)
     time, aligned = align(out, str(path))
     log = EngineLog(time=time, channels=aligned, samples=out, source=str(path))

@@ -222,7 +222,8 @@ def detect_misfires(engine: Engine, sync: SynchronisedEdges, *,
                        "firing TDC, neighbour median removed, divided by the firing's "
                        "friction work (plus a given load's; SAE 900232, SAE 901768)",
                 load_torque_nm=load_torque_nm,
-                wheel=sync.wheel.name, gap_deg=sync.wheel.gap_deg,
+                wheel=sync.wheel.name, gap_deg=getattr(sync.wheel, "gap_deg", None),
+                tdc_deg=getattr(sync.wheel, "tdc_deg", None),
                 window_deg=default_window_deg(engine) if window_deg is None else window_deg,
                 engine=engine.name, edges=sync.source, firings=int(t.size))
     return MisfireResult(time=t, cylinder=cyl, index=index, energy_loss=loss, speed=omega,

@@ -26,7 +26,7 @@ from fpem.measurements.csv_columns import check_increasing, number_column, read_
 from fpem.mechanism.phasing import FOUR_PI
 
 __all__ = ["Wheel", "Edges", "SynchronisedEdges", "tooth_edges", "read_edges", "write_edges",
-           "synchronise", "tooth_speed", "THESIS_WHEEL", "THESIS_GAP_DEG"]
+           "synchronise", "tooth_speed", "pattern_wheel", "from_decoded", "THESIS_WHEEL", "THESIS_GAP_DEG"]
 
 _TWO_PI = 2.0 * math.pi
 
@@ -236,55 +236,96 @@ def read_edges(path: str | Path) -> Edges:
     return Edges(time=t, cam=cam, source=str(path))
 
 
+def pattern_wheel(wheel: Wheel):
+    """The ``N-M`` wheel as tooth-angle data (:mod:`fpem.measurements.wheel.pattern`): tooth 1
+    is the wheel's angle 0 and cylinder 1's firing TDC lies ``gap_deg`` before it."""
+    from fpem.measurements.wheel.pattern import Wheel as PatternWheel, nm_teeth
+    return PatternWheel(name=wheel.name, teeth_deg=tuple(nm_teeth(wheel.positions,
+                                                                  wheel.missing)),
+                        tdc_deg=(-wheel.gap_deg) % 360.0)
+
+
+def _gap_or_cam_error(edges: Edges, wheel: Wheel, decoded, bad_rows: list) -> UsageError:
+    """A wrong ``gap_deg`` shows as the cam signal changing level at the same tooth of every
+    revolution, but not where ``gap_deg`` puts crank angle 0: say so.  Otherwise name the
+    first edge whose cam level disagrees with its angle."""
+    ok = decoded.tooth >= 0
+    cam = edges.cam
+    flips = [int(decoded.tooth[i]) for i in range(1, cam.size)
+             if ok[i] and ok[i - 1] and cam[i] != cam[i - 1]]
+    if flips and len(set(flips)) == 1:
+        k, p = flips[0], 360.0 / wheel.positions
+        lo, hi = (360.0 - k * p) % 360.0, (360.0 - (k - 1) * p) % 360.0
+        return UsageError(f"{edges.source}: --gap-deg {wheel.gap_deg:g} does not fit the "
+                          f"edges: the cam signal changes level at tooth {k + 1} of the "
+                          f"{wheel.name} wheel, which puts tooth 1 between {lo:g} and "
+                          f"{hi if hi > lo else hi + 360:g} deg (is --gap-deg right?)")
+    k = bad_rows[0] - 1
+    angle = decoded.angle_deg[k] % 720.0
+    return UsageError(f"{edges.source}: row {k + 2}, column 'cam': {cam[k]} at crank "
+                      f"angle {angle:.1f} deg of the cycle (cam must be 1 on [0, 360) deg)")
+
+
 def synchronise(edges: Edges, wheel: Wheel) -> SynchronisedEdges:
     """Find the gap, number the teeth and place every edge in the 720 deg cycle.
 
-    The gap is the tooth interval at least ``1 + M/2`` times as long as both its neighbours
-    (it spans M + 1 pitches; healthy speed fluctuation changes neighbouring intervals by far
-    less).  The edge after it is tooth 1 at ``gap_deg``; between two gaps there must be
-    exactly N - M edges.  The cam level of tooth 1 decides the revolution of the cycle
-    (cam 1: [0, 360) deg), and every edge's cam level must agree with its angle.  Edges
-    before the first gap are dropped.
+    The edges go through the controller-style decoder of :mod:`fpem.measurements.wheel`
+    (one decoder for every wheel): sync points where the interval ratios fit the wheel's
+    windows (for ``N-M``: the gap ``(M + 1) (1 +- 0.25)`` times the interval before it, which
+    is a regular one), N - M teeth between sync points, tooth 1 at ``gap_deg``.  The cam
+    level decides the revolution of the cycle (cam 1: [0, 360) deg), and every edge's cam
+    level must agree with its angle.  Edges before the first sync point are dropped; any
+    decode error is bad input.
 
     Raises
     ------
     fpem.errors.UsageError
         Naming the source and the edge row (file row = index + 2): no gap, a tooth count
-        that does not match the wheel, a cam level against the angle.
+        that does not match the wheel, a ``gap_deg`` that does not fit the cam signal, a cam
+        level against the angle.
     """
+    from fpem.measurements.wheel.controller import decode_controller
+    from fpem.measurements.wheel.readers import Capture
     t = np.asarray(edges.time, dtype=float)
-    dt = np.diff(t)
-    ratio = 1.0 + 0.5 * wheel.missing
-    gap = np.zeros(dt.size, dtype=bool)
-    gap[1:-1] = (dt[1:-1] > ratio * dt[:-2]) & (dt[1:-1] > ratio * dt[2:])
-    idx = np.nonzero(gap)[0]
-    if idx.size == 0:
+    cap = Capture(time=t, row=np.arange(1, t.size + 1), cam=np.asarray(edges.cam, int),
+                  rejected_pulses=0, source=edges.source, channel="t", cam_channel="cam",
+                  kind="edge-file")
+    decoded = decode_controller(cap, pattern_wheel(wheel), stop_s=math.inf)
+    points = decoded.info["sync_points"]
+    if not points:
         raise UsageError(f"{edges.source}: no gap of a {wheel.name} wheel found in "
                          f"{t.size} edges (is the wheel right?)")
-    spacing = np.diff(idx)
+    spacing = np.diff(points)
     wrong = np.nonzero(spacing != wheel.teeth)[0]
-    if wrong.size:
-        k = idx[wrong[0]] + 1
-        raise UsageError(f"{edges.source}: row {k + 2}: {spacing[wrong[0]]} edges between two "
+    if wrong.size or decoded.errors:
+        j = wrong[0] if wrong.size else 0
+        count = spacing[j] if wrong.size else decoded.errors[0]["teeth"]
+        raise UsageError(f"{edges.source}: row {points[j] + 1}: {count} edges between two "
                          f"gaps, a {wheel.name} wheel has {wheel.teeth} (missing or extra "
                          "edges, or the wrong wheel)")
-    first = idx[0] + 1                       # tooth 1
-    n = t.size - first
-    rel = np.arange(n)
-    rev, tooth0 = rel // wheel.teeth, rel % wheel.teeth
-    a1 = math.radians(wheel.gap_deg) + (0.0 if edges.cam[first] == 1 else _TWO_PI)
-    angle = a1 + _TWO_PI * rev + wheel.pitch * tooth0
-    cam_expected = (np.mod(angle, FOUR_PI) < _TWO_PI).astype(int)
-    # an edge within 1e-9 rad of 0 or 360 deg may carry either level
-    edge_of_level = np.abs(np.mod(angle + math.pi, _TWO_PI) - math.pi) < 1e-9
-    bad = np.nonzero((cam_expected != edges.cam[first:]) & ~edge_of_level)[0]
-    if bad.size:
-        k = first + bad[0]
-        raise UsageError(f"{edges.source}: row {k + 2}, column 'cam': {edges.cam[k]} at crank "
-                         f"angle {math.degrees(angle[bad[0]] % FOUR_PI):.1f} deg of the cycle "
-                         "(cam must be 1 on [0, 360) deg)")
-    return SynchronisedEdges(time=t[first:], angle=angle, tooth=tooth0 + 1, wheel=wheel,
-                             source=edges.source)
+    bad = decoded.info["cam_mismatch_rows"]
+    if bad:
+        raise _gap_or_cam_error(edges, wheel, decoded, bad)
+    ok = decoded.tooth >= 0
+    return SynchronisedEdges(time=t[ok], angle=np.radians(decoded.angle_deg[ok]),
+                             tooth=decoded.tooth[ok] + 1, wheel=wheel, source=edges.source)
+
+
+def from_decoded(decoded) -> SynchronisedEdges:
+    """The longest run of consecutively decoded teeth of a :class:`~fpem.measurements.wheel.
+    decoded.Decoded` (any wheel), as the misfire monitor takes them (theta in rad)."""
+    ok = decoded.tooth >= 0
+    idx = np.nonzero(ok)[0]
+    if idx.size < 2:
+        raise UsageError(f"{decoded.capture.source}: no tooth decoded")
+    breaks = np.nonzero((np.diff(idx) != 1) | (np.diff(decoded.capture.time[idx]) > 1.0))[0]
+    bounds = np.concatenate([[0], breaks + 1, [idx.size]])
+    j = int(np.argmax(np.diff(bounds)))
+    sel = idx[bounds[j]:bounds[j + 1]]
+    return SynchronisedEdges(time=decoded.capture.time[sel],
+                             angle=np.radians(decoded.angle_deg[sel]),
+                             tooth=decoded.tooth[sel] + 1, wheel=decoded.wheel,
+                             source=decoded.capture.source)
 
 
 def tooth_speed(sync: SynchronisedEdges) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -154,7 +154,9 @@ def place_in_cycle(wheel: Wheel, capture: Capture, angle_wheel: np.ndarray,
             best = (shift, bad)
     shift, bad = best
     rows = np.nonzero(ok)[0][bad]
-    return theta + shift, "cam", [int(r) for r in rows]
+    theta = theta + shift
+    theta -= 720.0 * np.floor(theta[ok][0] / 720.0)     # the first decoded edge in [0, 720)
+    return theta, "cam", [int(r) for r in rows]
 
 
 def tooth_phase_breaks(time: np.ndarray, stop_s: float = 1.0) -> list[int]:

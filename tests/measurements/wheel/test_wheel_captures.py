@@ -1,0 +1,140 @@
+"""The six real captures (tests/data/crank-captures, from rusEFI's test suite, GPL-3.0): the
+controller-style decoder reproduces what rusEFI's own tests assert; the robust decoder
+decodes every capture, the Kawasaki with its plug in included."""
+
+import json
+
+import numpy as np
+import pytest
+
+from fpem.cli import main
+from fpem.measurements.wheel.analysis import learn_tooth_errors, ripple
+from fpem.measurements.wheel.command import decode_capture, disagreement
+
+from shipped_paths import ROOT
+
+DATA = ROOT / "tests" / "data" / "crank-captures"
+WHEELS = {"4b11-running.csv": "36-2-1", "cranking_honda_k24a2_no_plugs.csv": "honda-k-12+1",
+          "6g75-withsparkplugs-cranking.csv": "36-2-1-1",
+          "kawasaki-8-1-without-spark-plug-re_18.teeth": "8-1",
+          "kawasaki-8-1-with-spark-plug-re_11.teeth": "8-1",
+          "nissan-HR12DDR-with-spark-plugs.csv": "nissan-hr"}
+
+
+@pytest.fixture(scope="module")
+def decoded():
+    return {f: decode_capture(DATA / f, w) for f, w in WHEELS.items()}
+
+
+def test_4b11_first_rpm_at_row_30(decoded):
+    ctrl, robust = decoded["4b11-running.csv"]
+    # rusEFI: the first rpm at data row 30 (first tooth after the 30 deg gap), 1436.23 +- 0.1
+    # (its own tolerance: the test replays whole microseconds, we keep the file's times)
+    assert ctrl.first_rpm()[0] == 30
+    assert ctrl.first_rpm()[1] == pytest.approx(1436.23, abs=0.1)
+    assert ctrl.errors == [] and ctrl.capture.rejected_pulses == 0      # "no warnings"
+    assert disagreement(ctrl, robust)["different_tooth"] == 0
+
+
+def test_k24a2_final_rpm_rounds_to_188(decoded):
+    ctrl, robust = decoded["cranking_honda_k24a2_no_plugs.csv"]
+    assert round(ctrl.final_rpm()) == 188 and ctrl.errors == []
+    assert disagreement(ctrl, robust)["different_tooth"] == 0
+
+
+def test_6g75_final_rpm(decoded):
+    ctrl, _ = decoded["6g75-withsparkplugs-cranking.csv"]
+    # rusEFI: 143.40 +- 0.1 (its tolerance)
+    assert ctrl.final_rpm() == pytest.approx(143.40, abs=0.1)
+
+
+def test_kawasaki_without_plug_first_sync_row_12(decoded):
+    ctrl, robust = decoded["kawasaki-8-1-without-spark-plug-re_18.teeth"]
+    assert ctrl.syncs[0]["row"] == 12
+    # rusEFI: 285.71 +- 1 rpm there, its largest rpm between 250 and 400
+    assert ctrl.first_rpm() == (12, pytest.approx(285.71, abs=1.0))
+    assert 250 < np.nanmax(ctrl.rpm_90) < 400
+    assert disagreement(ctrl, robust)["different_tooth"] == 0
+
+
+def test_kawasaki_with_plug_controller_never_syncs_robust_decodes(decoded):
+    ctrl, robust = decoded["kawasaki-8-1-with-spark-plug-re_11.teeth"]
+    assert ctrl.syncs == [] and not ctrl.accepted.any()          # rusEFI's documented limit
+    assert robust.accepted.all() and robust.errors == []
+    # the phase is clear in every block (the next best phase is rougher by a factor > 1.5),
+    # and the gap ratio it found is the one that leaves the controller's window 1.5-2.5
+    assert robust.info["least_phase_margin"] > 1.5
+    t = robust.capture.time
+    gap = np.nonzero(robust.tooth[1:] == 0)[0]               # interval ending at tooth 1
+    ratio = np.diff(t)[gap[1:]] / np.diff(t)[gap[1:] - 1]
+    assert np.median(ratio) > 2.5
+
+
+def test_every_capture_decoded_by_the_robust_decoder(decoded):
+    for f, (ctrl, robust) in decoded.items():
+        assert robust.accepted.mean() > 0.99, f
+        assert disagreement(ctrl, robust)["different_tooth"] == 0, f
+
+
+def test_nissan_hr12ddr_hard_case(decoded):
+    ctrl, robust = decoded["nissan-HR12DDR-with-spark-plugs.csv"]
+    assert robust.capture.rejected_pulses == 2               # a 1.5 us glitch, one other
+    # rusEFI's final rpm rounds to 179 with its own wider hand-set windows; the windows
+    # derived from the pattern never sync on this start: the robust decoder gets 179
+    assert ctrl.syncs == []
+    assert round(robust.final_rpm()) == 179
+
+
+def test_tooth_errors_learned_on_the_4b11(decoded):
+    _, robust = decoded["4b11-running.csv"]
+    learned = learn_tooth_errors(robust)
+    # learned on the first half, checked on the second: the spread falls from 4.0 % to
+    # 0.55 % (measured); the errors sit at the teeth beside the gaps
+    assert learned["spread_before_percent"] > 3.0
+    assert learned["spread_after_percent"] < 0.25 * learned["spread_before_percent"]
+    err = np.abs(learned["error_deg"])
+    assert set(np.argsort(err)[-4:]) == {0, 1, 17, 18}       # the teeth around both gaps
+
+
+def test_ripple_with_and_without_plugs(decoded):
+    without = ripple(decoded["kawasaki-8-1-without-spark-plug-re_18.teeth"][1])
+    with_plug = ripple(decoded["kawasaki-8-1-with-spark-plug-re_11.teeth"][1])
+    # no compression: max/min 1.05 over 720 deg; with it: 2.2 (measured)
+    assert without["max_over_min"] < 1.1 and with_plug["max_over_min"] > 2.0
+
+
+def test_wheel_decode_command(tmp_path, capsys):
+    out = tmp_path / "k"
+    assert main(["wheel", "decode", str(DATA / "kawasaki-8-1-with-spark-plug-re_11.teeth"),
+                 "--wheel", "8-1", "--out", str(out)]) == 0
+    data = json.loads((out / "decode.json").read_text())
+    assert data["decoder"] == "robust" and data["rejected_pulses"] == 0
+    assert data["decoders"]["controller"]["sync_count"] == 0
+    assert {"row", "time"} <= set(data["syncs"][0]) and data["cycle_rpm"]
+    head = (out / "teeth.csv").read_text().splitlines()
+    assert head[0] == "row,time,tooth,angle_deg,speed,rpm_90" and len(head) == 157
+    assert (out / "speed.png").stat().st_size > 20000
+    # a wheel given only as a TOML file of tooth angles, on the 4B11
+    toml = tmp_path / "w.toml"
+    toml.write_text("teeth_deg = [" + ", ".join(str(10 * k) for k in list(range(17)) +
+                                                list(range(18, 34))) + "]\n")
+    assert main(["wheel", "decode", str(DATA / "4b11-running.csv"), "--wheel", str(toml),
+                 "--decoder", "controller", "--out", str(tmp_path / "b")]) == 0
+    data = json.loads((tmp_path / "b" / "decode.json").read_text())
+    assert data["syncs"][0]["row"] == 30
+    capsys.readouterr()
+    # bad input: one line, exit 2, nothing written
+    for argv in (["--wheel", "9-9"], ["--wheel", "nisan-hr"], ["--channel", "Channel 7"]):
+        bad = tmp_path / "bad"
+        assert main(["wheel", "decode", str(DATA / "4b11-running.csv"), "--wheel", "36-2-1",
+                     "--out", str(bad)] + argv) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("fpem: error: ") and err.count("\n") == 1 and not bad.exists()
+
+
+def test_wheel_list(capsys):
+    assert main(["wheel", "list"]) == 0
+    out = capsys.readouterr().out
+    for name in ("12-1", "36-1", "36-2", "60-2", "8-1", "36-2-1", "36-2-1-1", "36-2-2-2",
+                 "nissan-hr", "honda-k-12+1"):
+        assert f"\n{name} " in "\n" + out
