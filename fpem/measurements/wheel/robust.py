@@ -31,18 +31,28 @@ def roughness(dt: np.ndarray, angles: np.ndarray) -> float:
     return float(np.sum(np.diff(lw) ** 2))
 
 
-def _best_phase(wheel: Wheel, dt: np.ndarray) -> tuple[int, float]:
+#: A block's phase breaks with the block before it only when the continued phase is this
+#: much rougher than the best: on the six captures a wrong phase is rougher by 1.9 at least
+#: (the Kawasaki with compression) and a lost tooth makes the continued phase far rougher,
+#: while a block where the engine stops and rocks back can favour a wrong phase by less.
+JUMP_FACTOR = 1.5
+
+
+def _best_phase(wheel: Wheel, dt: np.ndarray, expected: int | None) -> tuple[int, float]:
     """First-tooth index of a block whose intervals are ``dt`` (the interval ending at each
-    tooth after the first), and how much better it is than the next best (cost ratio)."""
+    tooth after the first), and how much better it is than the next best (cost ratio).
+    The ``expected`` phase (continuing the block before) is kept unless another is smoother
+    by :data:`JUMP_FACTOR`."""
     gaps = wheel.intervals_deg()
     n = gaps.size
-    costs = []
-    for p in range(n):
-        ang = gaps[(p + 1 + np.arange(dt.size)) % n]
-        costs.append(roughness(dt, ang))
+    costs = np.array([roughness(dt, gaps[(p + 1 + np.arange(dt.size)) % n])
+                      for p in range(n)])
     order = np.argsort(costs)
     second = costs[order[1]] if n > 1 else np.inf
-    return int(order[0]), float(second / max(costs[order[0]], 1e-300))
+    margin = float(second / max(costs[order[0]], 1e-300))
+    if expected is not None and costs[expected] <= JUMP_FACTOR * costs[order[0]]:
+        return expected, margin
+    return int(order[0]), margin
 
 
 def decode_robust(capture: Capture, wheel: Wheel, *, stop_s: float = STOP_S) -> Decoded:
@@ -63,7 +73,7 @@ def decode_robust(capture: Capture, wheel: Wheel, *, stop_s: float = STOP_S) -> 
         bounds = edges + [b]
         expected = None
         for s, e in zip(bounds[:-1], bounds[1:]):
-            p, margin = _best_phase(wheel, np.diff(t[s:e]))
+            p, margin = _best_phase(wheel, np.diff(t[s:e]), expected)
             margins.append(margin)
             if expected is not None and p != expected:
                 errors.append({"row": int(capture.row[s]), "time": float(t[s]),
