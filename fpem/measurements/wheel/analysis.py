@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from fpem.measurements.wheel.controller import STOP_S
 from fpem.measurements.wheel.decoded import Decoded
 
 __all__ = ["speed_table", "ripple", "learn_tooth_errors"]
@@ -35,10 +36,11 @@ def speed_table(decoded: Decoded) -> dict:
         z = np.zeros(0)
         return {"time": z, "angle_deg": z, "tooth": z.astype(int), "interval_deg": z,
                 "dt": z, "speed": z}
-    nxt = np.diff(idx) == 1
+    t = decoded.capture.time
+    # consecutive decoded teeth, not across a stop (the engine stood still in between)
+    nxt = (np.diff(idx) == 1) & (np.diff(t[idx]) <= STOP_S)
     i1 = idx[1:][nxt]
     i0 = idx[:-1][nxt]
-    t = decoded.capture.time
     a = decoded.angle_deg
     dt = t[i1] - t[i0]
     da = a[i1] - a[i0]
@@ -91,11 +93,20 @@ def _relative_speed(s: dict) -> np.ndarray:
     """``w_i / W_i``: each interval's speed over the mean speed of the revolution centred
     on it (NaN where the record does not cover that revolution)."""
     a, t = s["angle_deg"], s["time"]
-    inside = (a - 180.0 >= a[0]) & (a + 180.0 <= a[-1])
     out = np.full(a.size, np.nan)
-    t_lo = np.interp(a[inside] - 180.0, a, t)
-    t_hi = np.interp(a[inside] + 180.0, a, t)
-    out[inside] = s["speed"][inside] / (np.radians(360.0) / (t_hi - t_lo))
+    # runs of intervals that follow each other (a stop or a lost sync starts a new one)
+    start = t - s["dt"]
+    new = np.concatenate([[True], np.abs(start[1:] - t[:-1]) > 1e-12])
+    run = np.cumsum(new)
+    for r in np.unique(run):
+        sel = np.nonzero(run == r)[0]
+        ar = np.concatenate([[a[sel[0]] - s["interval_deg"][sel[0]]], a[sel]])
+        tr = np.concatenate([[start[sel[0]]], t[sel]])
+        inside = (a[sel] - 180.0 >= ar[0]) & (a[sel] + 180.0 <= ar[-1])
+        k = sel[inside]
+        t_lo = np.interp(a[k] - 180.0, ar, tr)
+        t_hi = np.interp(a[k] + 180.0, ar, tr)
+        out[k] = s["speed"][k] / (np.radians(360.0) / (t_hi - t_lo))
     return out
 
 

@@ -60,6 +60,10 @@ def decode_json(chosen: Decoded, other: Decoded) -> dict:
         out["tooth_errors"] = learn_tooth_errors(chosen)
     except ValueError as exc:
         out["tooth_errors"] = {"not_learned": str(exc)}
+    # tooth errors mean something only in steady running (a cranking engine's own ripple is
+    # learned as well): steady = the cycle rpm within 2 % over the capture
+    rpm = [c["rpm"] for c in chosen.cycle_rpm]
+    out["tooth_errors"]["steady_running"] = bool(len(rpm) >= 2 and max(rpm) < 1.02 * min(rpm))
     return out
 
 

@@ -91,7 +91,7 @@ class Decoded:
         if t.size > 1:
             da, dt = np.diff(a), np.diff(t)
             # only between teeth that follow each other on the wheel (not across a lost sync)
-            next_ok = np.diff(np.nonzero(ok)[0]) == 1
+            next_ok = (np.diff(np.nonzero(ok)[0]) == 1) & (dt <= 1.0)   # not across a stop
             speed[1:] = np.where(next_ok & (dt > 0), np.radians(da) / np.where(dt > 0, dt, 1),
                                  np.nan)
         return {"row": self.capture.row[ok], "time": t, "tooth": self.tooth[ok] + 1,

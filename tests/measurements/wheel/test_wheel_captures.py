@@ -138,3 +138,20 @@ def test_wheel_list(capsys):
     for name in ("12-1", "36-1", "36-2", "60-2", "8-1", "36-2-1", "36-2-1-1", "36-2-2-2",
                  "nissan-hr", "honda-k-12+1"):
         assert f"\n{name} " in "\n" + out
+
+
+def test_misfire_on_a_real_capture(tmp_path, capsys):
+    """Item 6: the misfire monitor takes a real capture with any wheel and an engine."""
+    capture = str(DATA / "nissan-HR12DDR-with-spark-plugs.csv")
+    out = tmp_path / "m"
+    assert main(["misfire", "--engine", "inline3", "--edges", capture, "--wheel", "nissan-hr",
+                 "--tdc-deg", "0", "--out", str(out)]) == 0
+    captured = capsys.readouterr()
+    assert "no cam signal" in captured.err            # the 720 deg phase is assumed
+    data = json.loads((out / "misfires.json").read_text())
+    assert set(data["per_cylinder"]) == {"1", "2", "3"} and data["info"]["tdc_deg"] == 0.0
+    assert sum(v["firings"] for v in data["per_cylinder"].values()) == len(data["index"])
+    # a preset wheel without the TDC angle: bad input
+    assert main(["misfire", "--engine", "inline3", "--edges", capture, "--wheel", "nissan-hr",
+                 "--out", str(tmp_path / "n")]) == 2
+    assert "--tdc-deg" in capsys.readouterr().err
