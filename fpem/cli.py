@@ -268,6 +268,8 @@ def _parser_misfire(sub) -> None:
                    help="wheel angle of cylinder 1's firing TDC, deg (any wheel)")
     m.add_argument("--channel", metavar="NAME", help="crank channel of a capture")
     m.add_argument("--cam-channel", metavar="NAME", help="cam channel of a capture")
+    m.add_argument("--learn-tooth-errors", action="store_true",
+                   help="learn the wheel's tooth errors from the capture and correct them")
     m.add_argument("--threshold", type=float, default=None,
                    help="misfire index threshold (default 1.0)")
     m.add_argument("--out", metavar="DIR", default="reports/misfire",

@@ -69,11 +69,18 @@ def _misfire_sync(args, engine):
     if robust.wheel.tdc_deg is None:
         raise UsageError(f"--tdc-deg: {robust.wheel.name} has no TDC angle; give the wheel "
                          "angle of cylinder 1's firing TDC")
+    errors = None
+    if getattr(args, "learn_tooth_errors", False):
+        from fpem.measurements.wheel.analysis import learn_tooth_errors
+        try:
+            errors = learn_tooth_errors(robust)["error_deg"]
+        except ValueError as exc:
+            raise UsageError(f"--learn-tooth-errors: {exc}") from exc
     note = None
     if robust.phase != "cam":
         note = ("fpem: warning: no cam signal: the 720 deg phase is assumed, so cylinders "
                 "whose firing TDCs are 360 deg apart may be swapped")
-    return from_decoded(robust), note
+    return from_decoded(robust, tooth_error_deg=errors), note
 
 
 def run_misfire(args) -> int:

@@ -311,9 +311,12 @@ def synchronise(edges: Edges, wheel: Wheel) -> SynchronisedEdges:
                              tooth=decoded.tooth[ok] + 1, wheel=wheel, source=edges.source)
 
 
-def from_decoded(decoded) -> SynchronisedEdges:
+def from_decoded(decoded, tooth_error_deg=None) -> SynchronisedEdges:
     """The longest run of consecutively decoded teeth of a :class:`~fpem.measurements.wheel.
-    decoded.Decoded` (any wheel), as the misfire monitor takes them (theta in rad)."""
+    decoded.Decoded` (any wheel), as the misfire monitor takes them (theta in rad).
+
+    ``tooth_error_deg`` (per interval, as :func:`~fpem.measurements.wheel.analysis.
+    learn_tooth_errors` learns them) moves every tooth to where the learning found it."""
     ok = decoded.tooth >= 0
     idx = np.nonzero(ok)[0]
     if idx.size < 2:
@@ -322,8 +325,12 @@ def from_decoded(decoded) -> SynchronisedEdges:
     bounds = np.concatenate([[0], breaks + 1, [idx.size]])
     j = int(np.argmax(np.diff(bounds)))
     sel = idx[bounds[j]:bounds[j + 1]]
-    return SynchronisedEdges(time=decoded.capture.time[sel],
-                             angle=np.radians(decoded.angle_deg[sel]),
+    angle = decoded.angle_deg[sel]
+    if tooth_error_deg is not None:
+        err = np.asarray(tooth_error_deg, dtype=float)
+        position = np.concatenate([[0.0], np.cumsum(err[1:])])    # tooth k against tooth 1
+        angle = angle + position[decoded.tooth[sel]]
+    return SynchronisedEdges(time=decoded.capture.time[sel], angle=np.radians(angle),
                              tooth=decoded.tooth[sel] + 1, wheel=decoded.wheel,
                              source=decoded.capture.source)
 

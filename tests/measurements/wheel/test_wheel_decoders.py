@@ -92,3 +92,27 @@ def test_a_stop_drops_the_controllers_sync():
     edges[300:] += 2.0                         # the engine stands for 2 s
     ctrl = decode_controller(_capture(edges), wheel)
     assert not ctrl.accepted[300] and ctrl.accepted[-1] and ctrl.errors == []
+
+
+def test_learned_tooth_errors_are_the_wheels():
+    """Edges of a 60-2 wheel with known tooth errors at a steady speed: the learning finds
+    them, and moving the teeth by them restores the true angles."""
+    from fpem.measurements.sensor import Wheel as NMWheel, from_decoded, tooth_edges
+    from fpem.measurements.wheel.analysis import learn_tooth_errors
+    rng = np.random.default_rng(4)
+    position = np.concatenate([[0.0], rng.normal(0.0, 0.3, 57)])    # deg, tooth 1 fixed
+    nm = NMWheel(60, 2, 0.0)
+    theta = np.linspace(0.0, 20 * 2 * math.pi, 20001)
+    t = theta / 150.0                                               # 150 rad/s, steady
+    edges = tooth_edges(nm, t, theta, tooth_error_deg=position)
+    wheel = resolve_wheel("60-2", tdc_deg=0.0)
+    robust = decode_robust(_capture(edges.time), wheel)
+    learned = np.asarray(learn_tooth_errors(robust)["error_deg"])
+    true_interval = position - np.roll(position, 1)         # interval ending at each tooth
+    # 20 revolutions at constant speed: the learning's floor is the edge-time interpolation
+    # of the trace (1e-9 s on 70 us intervals) and the renormalisation: 1e-3 deg
+    assert np.max(np.abs(learned - true_interval)) < 1e-3
+    sync = from_decoded(robust, tooth_error_deg=learned)
+    true_theta = np.interp(sync.time, t, theta)
+    d = sync.angle - true_theta
+    assert np.max(np.abs(d - np.round(d / (4 * math.pi)) * 4 * math.pi)) < 1e-4   # rad
