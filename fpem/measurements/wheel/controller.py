@@ -53,6 +53,18 @@ def _instant(time, wheel: Wheel, tooth, synced, run_start) -> np.ndarray:
     return out
 
 
+def tooth_angle_error(time, angle_deg, rpm_90) -> np.ndarray:
+    """Angle of each tooth predicted from the tooth before it at that tooth's instant rpm,
+    minus the tooth's own angle, deg (NaN where the tooth before has no instant rpm): how a
+    controller checks that the teeth are where its pattern says (rusEFI asserts it stays
+    within 3 deg on the 4B11 capture)."""
+    out = np.full(time.size, np.nan)
+    i = np.nonzero(np.isfinite(rpm_90[:-1]) & np.isfinite(angle_deg[1:]))[0] + 1
+    predicted = angle_deg[i - 1] + 6.0 * rpm_90[i - 1] * (time[i] - time[i - 1])
+    out[i] = predicted - angle_deg[i]
+    return out
+
+
 def decode_controller(capture: Capture, wheel: Wheel, *, stop_s: float = STOP_S) -> Decoded:
     """Decode a capture the engine controllers' way (module docstring).
 
@@ -121,7 +133,10 @@ def decode_controller(capture: Capture, wheel: Wheel, *, stop_s: float = STOP_S)
     for e in errors:
         e["message"] = (f"row {e['row']}: {e['kind']} ({e['teeth']} edges since the sync "
                         f"point, a {wheel.name} wheel has {n})")
+    err = tooth_angle_error(t, angle_wheel, rpm)
     info = {"sync_tooth": rule.tooth + 1,
+            "max_tooth_angle_error_deg": float(np.nanmax(np.abs(err))) if np.any(
+                np.isfinite(err)) else None,
             "sync_windows": [[float(a), float(b)] for a, b in zip(rule.low, rule.high)],
             "sync_points": [int(capture.row[i]) for i in points],
             "cam_mismatch_rows": [int(capture.row[k]) for k in cam_bad]}

@@ -39,7 +39,6 @@ __all__ = ["Capture", "read_capture", "DEFAULT_MIN_PULSE"]
 DEFAULT_MIN_PULSE = 10e-6
 
 _CRANK_NAMES = ("primary", "crank", "channel 0")
-_CAM_NAMES = ("cam 1", "cam", "channel 1")
 
 
 @dataclass(frozen=True)
@@ -148,8 +147,7 @@ def _read_levels(path: Path, head, body, channel, cam_channel, min_pulse, kind) 
         if len(head) < 2:
             raise UsageError(f"{path}: no level column after the time column")
         j = 1
-    jc = _pick(head, cam_channel, _CAM_NAMES if cam_channel is None else (), "cam", path) \
-        if cam_channel is not None else None
+    jc = _pick(head, cam_channel, (), "cam", path) if cam_channel is not None else None
     t = _times(path, body, head[0])
     lv = _levels(path, body, j, head[j])
     rows = np.arange(1, len(body) + 1)

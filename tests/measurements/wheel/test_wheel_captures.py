@@ -33,7 +33,22 @@ def test_4b11_first_rpm_at_row_30(decoded):
     assert ctrl.first_rpm()[0] == 30
     assert ctrl.first_rpm()[1] == pytest.approx(1436.23, abs=0.1)
     assert ctrl.errors == [] and ctrl.capture.rejected_pulses == 0      # "no warnings"
+    # rusEFI: every tooth within 3 deg of where the speed before it puts it (measured 2.23)
+    assert ctrl.info["max_tooth_angle_error_deg"] < 3.0
     assert disagreement(ctrl, robust)["different_tooth"] == 0
+
+
+def test_4b11_group_order():
+    """The 4B11's wheel: 17 teeth after the 30 deg gap, then 16 after the 20 deg gap.  With
+    the groups the other way round the sync point and the rpm are the same, but a tooth
+    lands 10 deg from where the speed puts it."""
+    from fpem.measurements.wheel.pattern import Wheel
+    from fpem.measurements.wheel.controller import decode_controller
+    from fpem.measurements.wheel.readers import read_capture
+    swapped = Wheel("swapped", tuple(10.0 * k for k in list(range(16)) + list(range(17, 34))))
+    ctrl = decode_controller(read_capture(DATA / "4b11-running.csv"), swapped)
+    assert ctrl.first_rpm()[0] == 30
+    assert ctrl.info["max_tooth_angle_error_deg"] > 8.0
 
 
 def test_k24a2_final_rpm_rounds_to_188(decoded):
