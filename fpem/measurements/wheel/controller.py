@@ -65,81 +65,89 @@ def tooth_angle_error(time, angle_deg, rpm_90) -> np.ndarray:
     return out
 
 
+def _track(t: np.ndarray, rule, n: int, stop_s: float) -> dict:
+    """Steps 1-4 of the module docstring over the edge times ``t``.
+
+    Returns ``tooth`` (pattern index of each synchronised edge, else -1), ``rev`` (sync
+    points seen before it), ``run_start`` (first edge of its run since a stop), ``points``
+    (edge index of every sync point), ``clean`` (per sync point: the revolution it closed
+    was synchronised with the right tooth count), ``syncs`` and ``errors`` (edge indices).
+    """
+    lo, hi = np.array(rule.low), np.array(rule.high)
+    n_ratio = lo.size
+    m = t.size
+    tooth = np.full(m, -1, dtype=int)
+    rev_of = np.full(m, -1, dtype=int)
+    run_start = np.zeros(m, dtype=int)
+    d: list[float] = []                    # the latest intervals, newest first
+    synced, index, start, rev = False, 0, 0, -1
+    points, clean, syncs, errors = [], [], [], []
+    for i in range(m):
+        if i > 0:
+            if t[i] - t[i - 1] > stop_s:
+                synced, d, start = False, [], i
+            else:
+                d.insert(0, t[i] - t[i - 1])
+                del d[n_ratio + 1:]
+        run_start[i] = start
+        if len(d) > n_ratio and all(lo[j] * d[j + 1] < d[j] < hi[j] * d[j + 1]
+                                    for j in range(n_ratio)):
+            points.append(i)
+            rev += 1
+            if synced and index + 1 != n:
+                errors.append((i, "not enough teeth", index + 1))
+                synced = False
+                clean.append(False)
+            else:
+                clean.append(synced)
+                synced = True
+                syncs.append(i)
+            index = 0
+        else:
+            index += 1
+            if synced and index >= n:
+                errors.append((i, "too many teeth", index + 1))
+                synced = False
+        if synced:
+            tooth[i] = (rule.tooth + index) % n
+            rev_of[i] = rev
+    return {"tooth": tooth, "rev": rev_of, "run_start": run_start, "points": points,
+            "clean": clean, "syncs": syncs, "errors": errors}
+
+
 def decode_controller(capture: Capture, wheel: Wheel, *, stop_s: float = STOP_S) -> Decoded:
     """Decode a capture the engine controllers' way (module docstring).
 
     Returns
     -------
     Decoded
-        ``info`` holds the sync rule (tooth and windows) and the sync points that failed the
-        tooth count.
+        ``info`` holds the sync rule (tooth and windows), every sync point (data rows, also
+        those that failed the tooth count), the largest tooth angle error and the edges
+        whose cam level disagrees with the phase.
     """
     rule = wheel.sync_rule()
-    lo, hi = np.array(rule.low), np.array(rule.high)
-    n_ratio = lo.size
     n = wheel.n_teeth
-    t = capture.time
-    m = t.size
-    tooth = np.full(m, -1, dtype=int)
-    synced_at = np.zeros(m, bool)
-    run_start = np.zeros(m, dtype=int)
-    durations: list[float] = []
-    synced, index, start = False, 0, 0
-    syncs, errors, points, clean, sync_rev = [], [], [], [], []
-    rev = -1
-    rev_of = np.full(m, -1, dtype=int)
-    for i in range(m):
-        if i > 0:
-            dt = t[i] - t[i - 1]
-            if dt > stop_s:
-                synced, durations, start = False, [], i
-            else:
-                durations.insert(0, dt)
-                del durations[n_ratio + 1:]
-        run_start[i] = start
-        d = durations
-        is_sync = len(d) > n_ratio and all(lo[j] * d[j + 1] < d[j] < hi[j] * d[j + 1]
-                                           for j in range(n_ratio))
-        if is_sync:
-            points.append(i)
-            rev += 1
-            if synced and index + 1 != n:
-                errors.append({"row": int(capture.row[i]), "time": float(t[i]),
-                               "kind": "not enough teeth", "teeth": index + 1})
-                synced = False
-                clean.append(False)
-            else:
-                clean.append(synced)
-                synced = True
-                syncs.append({"row": int(capture.row[i]), "time": float(t[i])})
-            index = 0
-        else:
-            index += 1
-            if synced and index >= n:
-                errors.append({"row": int(capture.row[i]), "time": float(t[i]),
-                               "kind": "too many teeth", "teeth": index + 1})
-                synced = False
-        if synced:
-            tooth[i] = (rule.tooth + index) % n
-            synced_at[i] = True
-            rev_of[i] = rev
+    t, row = capture.time, capture.row
+    tr = _track(t, rule, n, stop_s)
+    tooth = tr["tooth"]
+    synced_at = tooth >= 0
     teeth = np.asarray(wheel.teeth_deg)
     rel = np.mod(teeth[np.maximum(tooth, 0)] - teeth[rule.tooth], 360.0)
-    angle_wheel = np.where(synced_at, teeth[rule.tooth] + 360.0 * rev_of + rel, np.nan)
-    rpm = _instant(t, wheel, tooth, synced_at, run_start)
+    angle_wheel = np.where(synced_at, teeth[rule.tooth] + 360.0 * tr["rev"] + rel, np.nan)
+    rpm = _instant(t, wheel, tooth, synced_at, tr["run_start"])
     angle, phase, cam_bad = place_in_cycle(wheel, capture, angle_wheel, synced_at)
-    # clean[k]: the revolution that sync point k closed had the wheel's tooth count
-    cyc = cycle_rpm(t, points, clean)
-    for e in errors:
-        e["message"] = (f"row {e['row']}: {e['kind']} ({e['teeth']} edges since the sync "
-                        f"point, a {wheel.name} wheel has {n})")
+    errors = [{"row": int(row[i]), "time": float(t[i]), "kind": kind, "teeth": count,
+               "message": f"row {row[i]}: {kind} ({count} edges since the sync point, a "
+                          f"{wheel.name} wheel has {n})"} for i, kind, count in tr["errors"]]
     err = tooth_angle_error(t, angle_wheel, rpm)
     info = {"sync_tooth": rule.tooth + 1,
             "max_tooth_angle_error_deg": float(np.nanmax(np.abs(err))) if np.any(
                 np.isfinite(err)) else None,
             "sync_windows": [[float(a), float(b)] for a, b in zip(rule.low, rule.high)],
-            "sync_points": [int(capture.row[i]) for i in points],
-            "cam_mismatch_rows": [int(capture.row[k]) for k in cam_bad]}
+            "sync_points": [int(row[i]) for i in tr["points"]],
+            "cam_mismatch_rows": [int(row[k]) for k in cam_bad]}
     return Decoded(decoder="controller", wheel=wheel, capture=capture, tooth=tooth,
-                   angle_deg=angle, rpm_90=rpm, syncs=syncs, errors=errors, cycle_rpm=cyc,
+                   angle_deg=angle, rpm_90=rpm,
+                   syncs=[{"row": int(row[i]), "time": float(t[i])} for i in tr["syncs"]],
+                   errors=errors, cycle_rpm=cycle_rpm(t, tr["points"], tr["clean"]),
                    phase=phase, info=info)
