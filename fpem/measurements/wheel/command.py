@@ -18,7 +18,7 @@ import numpy as np
 
 from fpem.measurements.wheel.analysis import learn_tooth_errors, ripple
 from fpem.measurements.wheel.controller import decode_controller
-from fpem.measurements.wheel.decoded import Decoded
+from fpem.measurements.wheel.decoded import Decoded, cam_changes
 from fpem.measurements.wheel.pattern import PRESETS, resolve_wheel
 from fpem.measurements.wheel.readers import DEFAULT_MIN_PULSE, read_capture
 from fpem.measurements.wheel.robust import decode_robust
@@ -55,7 +55,8 @@ def decode_json(chosen: Decoded, other: Decoded) -> dict:
            "syncs": chosen.syncs, "cycle_rpm": chosen.cycle_rpm, "errors": chosen.errors,
            "rejected_pulses": cap.rejected_pulses, "phase": chosen.phase,
            "decoders": {d.decoder: d.summary() for d in (chosen, other)},
-           "disagreement": disagreement(chosen, other), "ripple": ripple(chosen)}
+           "disagreement": disagreement(chosen, other), "ripple": ripple(chosen),
+           "cam_changes_deg": cam_changes(chosen.angle_deg, cap, chosen.accepted)}
     try:
         out["tooth_errors"] = learn_tooth_errors(chosen)
     except ValueError as exc:

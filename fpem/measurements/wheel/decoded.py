@@ -133,30 +133,55 @@ def cycle_rpm(time: np.ndarray, sync_index: list[int], clean: list[bool]) -> lis
     return out
 
 
+def _cam_model(wheel: Wheel, capture: Capture) -> Wheel | None:
+    """The cam definition that decides the revolution: the wheel's ``cam_deg``; for fpem's
+    edge files (cam 1 on theta in [0, 360)) the one ``tdc_deg`` implies."""
+    if wheel.cam_deg is not None:
+        return wheel
+    if capture.kind == "edge-file" and wheel.tdc_deg is not None:
+        return Wheel(name=wheel.name, teeth_deg=wheel.teeth_deg,
+                     cam_deg=(wheel.tdc_deg, wheel.tdc_deg + 360.0))
+    return None
+
+
 def place_in_cycle(wheel: Wheel, capture: Capture, angle_wheel: np.ndarray,
                    ok: np.ndarray) -> tuple[np.ndarray, str, list]:
-    """Crank angle of each decoded edge from its unwrapped wheel angle: theta = wheel angle
-    - ``tdc_deg`` plus the revolution of the 720 deg cycle the cam level says (cam 1 on
-    theta in [0, 360), fpem's edge files).  Returns ``(angle, phase, mismatches)``;
-    mismatches are the edges whose cam level disagrees with the chosen phase."""
-    if wheel.tdc_deg is None:
-        return angle_wheel, "unknown", []
-    theta = angle_wheel - wheel.tdc_deg
-    if capture.cam is None or not np.any(ok):
-        return theta, "unknown", []
+    """Crank angle of each decoded edge from its unwrapped wheel angle: the revolution of the
+    720 deg cycle that the cam levels say (:func:`_cam_model`), less ``tdc_deg`` (theta:
+    0 at cylinder 1's firing TDC).  Returns ``(angle, phase, mismatches)``: phase ``"cam"``
+    or ``"unknown"``; mismatches are the edges whose cam level disagrees with the chosen
+    revolution.  The first decoded edge lands in [0, 720)."""
+    tdc = 0.0 if wheel.tdc_deg is None else wheel.tdc_deg
+    model = _cam_model(wheel, capture)
+    if capture.cam is None or model is None or not np.any(ok):
+        angle = angle_wheel - tdc if wheel.tdc_deg is not None else angle_wheel
+        return angle, "unknown", []
     best = None
     for shift in (0.0, 360.0):
-        expected = (np.mod(theta[ok] + shift, 720.0) < 360.0).astype(int)
+        cycle = angle_wheel[ok] + shift
         # an edge within 1e-6 deg of a cam change may carry either level
-        border = np.abs(np.mod(theta[ok] + shift + 180.0, 360.0) - 180.0) < 1e-6
-        bad = np.nonzero((expected != capture.cam[ok]) & ~border)[0]
+        bad = np.nonzero((model.cam_level(cycle) != capture.cam[ok])
+                         & ~model.cam_edges_near(cycle))[0]
         if best is None or bad.size < best[1].size:
             best = (shift, bad)
     shift, bad = best
-    rows = np.nonzero(ok)[0][bad]
-    theta = theta + shift
-    theta -= 720.0 * np.floor(theta[ok][0] / 720.0)     # the first decoded edge in [0, 720)
-    return theta, "cam", [int(r) for r in rows]
+    theta = angle_wheel + shift - tdc
+    theta -= 720.0 * np.floor(theta[ok][0] / 720.0)
+    return theta, "cam", [int(r) for r in np.nonzero(ok)[0][bad]]
+
+
+def cam_changes(decoded_angle_wheel: np.ndarray, capture: Capture, ok: np.ndarray) -> list:
+    """Where the cam level changes, as ``[cycle angle mod 720, new level]`` of the first
+    tooth after each change (angles of the decoded phase), distinct values to 0.1 deg: what
+    a wheel file's ``cam_deg`` is read from."""
+    if capture.cam is None:
+        return []
+    idx = np.nonzero(ok)[0]
+    out = set()
+    for i0, i1 in zip(idx[:-1], idx[1:]):
+        if i1 == i0 + 1 and capture.cam[i1] != capture.cam[i0]:
+            out.add((round(float(decoded_angle_wheel[i1] % 720.0), 1), int(capture.cam[i1])))
+    return [list(x) for x in sorted(out)]
 
 
 def tooth_phase_breaks(time: np.ndarray, stop_s: float = 1.0) -> list[int]:

@@ -74,7 +74,12 @@ class Wheel:
     teeth_deg : tuple of float
         Rising-edge angles over one revolution, deg, increasing, the first 0.
     tdc_deg : float or None
-        Wheel angle of cylinder 1's firing TDC, deg (mod 360), if known.
+        Wheel angle of cylinder 1's firing TDC, deg, if known: mod 360 without a cam
+        definition, mod 720 (in the cam's cycle) with one.
+    cam_deg : tuple of float or None
+        A cam signal over the 720 deg cycle: the wheel-cycle angles (0 = tooth 1 of the
+        cycle's first revolution) where it rises and falls, alternately, starting with a
+        rise.  It decides which revolution of the cycle each tooth is in.
     title : str
         One line for ``fpem wheel list``.
     """
@@ -83,6 +88,7 @@ class Wheel:
     teeth_deg: tuple
     tdc_deg: float | None = None
     title: str = ""
+    cam_deg: tuple | None = None
 
     def __post_init__(self):
         a = np.asarray(self.teeth_deg, dtype=float)
@@ -92,14 +98,36 @@ class Wheel:
             raise ValueError(f"wheel {self.name}: teeth_deg must increase and span less than "
                              "360 deg")
         object.__setattr__(self, "teeth_deg", tuple(float(x) for x in a - a[0]))
+        if self.cam_deg is not None:
+            c = np.asarray(self.cam_deg, dtype=float)
+            if (c.ndim != 1 or c.size < 2 or c.size % 2 or not np.all(np.isfinite(c))
+                    or np.any(np.diff(c) <= 0) or c[0] < 0 or c[-1] - c[0] >= 720.0):
+                raise ValueError(f"wheel {self.name}: cam_deg must list rise, fall, ... "
+                                 "angles, increasing, within 720 deg")
+            object.__setattr__(self, "cam_deg", tuple(float(x) for x in c))
         if self.tdc_deg is not None:
             if not math.isfinite(self.tdc_deg):
                 raise ValueError(f"wheel {self.name}: tdc_deg must be finite")
-            object.__setattr__(self, "tdc_deg", float(self.tdc_deg) % 360.0)
+            period = 360.0 if self.cam_deg is None else 720.0
+            object.__setattr__(self, "tdc_deg", float(self.tdc_deg) % period)
 
     @property
     def n_teeth(self) -> int:
         return len(self.teeth_deg)
+
+    def cam_level(self, cycle_deg) -> np.ndarray:
+        """The cam level (0/1) at wheel-cycle angles ``cycle_deg`` (any, taken mod 720)."""
+        edges = np.asarray(self.cam_deg)
+        # from just before the first rise (level 0) the level is the parity of the edges
+        # passed within one cycle
+        x = edges[0] + np.mod(np.asarray(cycle_deg, dtype=float) - edges[0], 720.0)
+        return (np.searchsorted(edges, x, side="right") % 2).astype(int)
+
+    def cam_edges_near(self, cycle_deg, tol: float = 1e-6) -> np.ndarray:
+        """True where ``cycle_deg`` lies within ``tol`` deg of a cam edge."""
+        c = np.mod(np.asarray(cycle_deg, dtype=float), 720.0)[..., None]
+        e = np.mod(np.asarray(self.cam_deg), 720.0)[None, :]
+        return np.any(np.abs((c - e + 360.0) % 720.0 - 360.0) < tol, axis=-1)
 
     def intervals_deg(self) -> np.ndarray:
         """``T[k]``: the angle from the tooth before tooth k to tooth k, deg, shape (n,)."""
@@ -151,6 +179,8 @@ class Wheel:
         lines = [f'name = "{self.name}"', f"teeth_deg = [{teeth}]"]
         if self.tdc_deg is not None:
             lines.append(f"tdc_deg = {self.tdc_deg:.10g}")
+        if self.cam_deg is not None:
+            lines.append("cam_deg = [" + ", ".join(f"{a:.10g}" for a in self.cam_deg) + "]")
         return "\n".join(lines) + "\n"
 
 
@@ -189,7 +219,7 @@ PRESETS = {w.name: w for w in [
 ALIASES = {"36-2-2": "nissan-hr", "nissan-hr-36-2-2": "nissan-hr", "honda-k": "honda-k-12+1",
            "12+1": "honda-k-12+1"}
 
-_TOML_KEYS = {"name", "title", "teeth_deg", "tdc_deg"}
+_TOML_KEYS = {"name", "title", "teeth_deg", "tdc_deg", "cam_deg"}
 
 
 def _read_toml(path: Path) -> Wheel:
@@ -211,11 +241,17 @@ def _read_toml(path: Path) -> Wheel:
     tdc = data.get("tdc_deg")
     if tdc is not None and (isinstance(tdc, bool) or not isinstance(tdc, (int, float))):
         raise UsageError(f"{path}: key 'tdc_deg': must be a number (deg)")
+    cam = data.get("cam_deg")
+    if cam is not None and (not isinstance(cam, list) or not all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) for x in cam)):
+        raise UsageError(f"{path}: key 'cam_deg': a list of numbers (deg) is required")
     try:
         return Wheel(name=str(data.get("name", path.stem)), teeth_deg=tuple(teeth),
-                     tdc_deg=tdc, title=str(data.get("title", f"from {path.name}")))
+                     tdc_deg=tdc, title=str(data.get("title", f"from {path.name}")),
+                     cam_deg=None if cam is None else tuple(cam))
     except ValueError as exc:
-        raise UsageError(f"{path}: key 'teeth_deg': {exc}") from exc
+        key = "cam_deg" if "cam_deg" in str(exc) else "teeth_deg"
+        raise UsageError(f"{path}: key '{key}': {exc}") from exc
 
 
 def resolve_wheel(spec: str, tdc_deg: float | None = None) -> Wheel:
@@ -252,7 +288,7 @@ def resolve_wheel(spec: str, tdc_deg: float | None = None) -> Wheel:
                          f"file{hint}")
     if tdc_deg is not None:
         wheel = Wheel(name=wheel.name, teeth_deg=wheel.teeth_deg, tdc_deg=tdc_deg,
-                      title=wheel.title)
+                      title=wheel.title, cam_deg=wheel.cam_deg)
     try:
         wheel.sync_rule()
     except ValueError as exc:

@@ -170,3 +170,34 @@ def test_misfire_on_a_real_capture(tmp_path, capsys):
     assert main(["misfire", "--engine", "inline3", "--edges", capture, "--wheel", "nissan-hr",
                  "--out", str(tmp_path / "n")]) == 2
     assert "--tdc-deg" in capsys.readouterr().err
+
+
+def test_4b11_cam_gives_the_cycle_phase(tmp_path):
+    """The 4B11's Channel 1 is a half-moon cam: high for 360 deg of the 720 deg cycle.  With
+    it in the wheel file the revolution of every tooth is fixed: a capture cut one
+    revolution later decodes to the same cycle angles (without the cam, 360 deg off)."""
+    from fpem.measurements.wheel.command import cam_changes
+    from fpem.measurements.wheel.pattern import PRESETS
+    from fpem.measurements.wheel.readers import Capture, read_capture
+    from fpem.measurements.wheel.robust import decode_robust
+    cap = read_capture(DATA / "4b11-running.csv", cam_channel="Channel 1")
+    plain = decode_robust(cap, PRESETS["36-2-1"])
+    # observed: the cam falls at cycle angle 250 and rises at 610 (of the decoded phase)
+    assert cam_changes(plain.angle_deg, cap, plain.accepted) == [[250.0, 0], [610.0, 1]]
+    f = tmp_path / "4b11.toml"
+    f.write_text(PRESETS["36-2-1"].to_toml() + "cam_deg = [610, 970]\n")
+    from fpem.measurements.wheel.pattern import resolve_wheel
+    wheel = resolve_wheel(str(f))
+    full = decode_robust(cap, wheel)
+    assert full.phase == "cam" and full.info["cam_mismatch_rows"] == []
+    k = 40                                        # more than one revolution (33 teeth) later
+    cut = Capture(time=cap.time[k:], row=cap.row[k:], cam=cap.cam[k:], rejected_pulses=0,
+                  source="cut", channel=cap.channel, cam_channel=cap.cam_channel)
+    later = decode_robust(cut, wheel)
+    # angles are sums of whole multiples of 10 deg: any difference would be 360 deg
+    np.testing.assert_allclose(np.mod(later.angle_deg, 720.0), np.mod(full.angle_deg[k:], 720.0),
+                               atol=1e-9)
+    blind = decode_robust(Capture(time=cut.time, row=cut.row, cam=None, rejected_pulses=0,
+                                  source="cut", channel=cap.channel), wheel)
+    d = np.mod(blind.angle_deg - full.angle_deg[k:], 720.0)
+    np.testing.assert_allclose(d, 360.0, atol=1e-9)   # same wheel angle, other revolution
