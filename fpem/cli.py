@@ -107,7 +107,8 @@ def _cmd_wheel(args) -> int:
 def _parser_wheel(sub) -> None:
     """The `fpem wheel` sub-command: list the wheel presets, decode a crank capture."""
     w = sub.add_parser("wheel", help="crank wheels: list the presets, decode a real capture")
-    ws = w.add_subparsers(dest="wheel_command", required=True)
+    ws = w.add_subparsers(dest="wheel_command", required=True, metavar="{list,decode}",
+                          help="list: the presets; decode: decode a capture")
     ws.add_parser("list", help="the wheel presets, their teeth and sync windows")
     d = ws.add_parser("decode", help="decode a logic-analyzer, tooth-logger or edge file")
     d.add_argument("capture", metavar="CAPTURE", help="capture file (.csv, .teeth)")
