@@ -10,5 +10,6 @@ from setuptools import find_packages, setup
 setup(
     packages=find_packages(include=["fpem", "fpem.*", "reference_sims", "reference_sims.*"])
     + ["fpem._models"],
+    py_modules=["fpem_entry"],         # the console script (Ctrl-C before fpem is imported)
     package_dir={"fpem._models": "models"},
 )

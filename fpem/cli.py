@@ -14,7 +14,8 @@ import sys
 from pathlib import Path
 
 from fpem.definition import EngineDefinitionError
-from fpem.errors import UsageError   # one class, also when this module runs as __main__
+from fpem.errors import RunError, UsageError   # one class, also when run as __main__
+from fpem.interrupts import EXIT_INTERRUPTED, guard
 from fpem.outputs import check_writable, write_atomic
 from fpem._version import __version__
 from fpem.shipped import (default_engine_path, engine_titles, engines_dir,
@@ -321,6 +322,9 @@ def _parser_sweep(sub) -> None:
                    help="local processes (default: one per CPU; 1 runs serially)")
     w.add_argument("--out", metavar="DIR", default="reports/sweep",
                    help="output folder (default: reports/sweep)")
+    w.add_argument("--force", action="store_true",
+                   help="start a sweep that needs more memory than is free or more than a "
+                        "day (the command states the size and refuses it otherwise)")
     w.set_defaults(func=_cmd_sweep)
 
 
@@ -338,25 +342,81 @@ def _parser_engines(sub) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one command; returns its exit status (0 done, 1 failed, 2 bad input, 130
+    interrupted).  Ctrl-C at any moment stops the run with ``fpem: interrupted`` and leaves
+    the previous outputs as they were (:mod:`fpem.interrupts`)."""
+    with guard() as state:
+        try:
+            code = _run(argv)
+            if state.interrupted:           # swallowed on the way: stop all the same
+                raise KeyboardInterrupt
+            return code
+        except BaseException as exc:
+            # the interrupt, or what an interrupted import or library made of it
+            if state.interrupted or isinstance(exc, KeyboardInterrupt):
+                print("fpem: interrupted", file=sys.stderr)
+                return EXIT_INTERRUPTED
+            raise
+
+
+def _run(argv: list[str] | None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    stdout = sys.stdout = _WatchedStdout(sys.stdout)
     try:
-        return args.func(args)
+        code = args.func(args)
+        sys.stdout.flush()                  # a full disk is reported here, not at exit
+        return code
     except (EngineDefinitionError, UsageError) as exc:
         print(f"fpem: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except RunError as exc:                 # the input was fine, the run could not finish
+        print(f"fpem: error: {exc}", file=sys.stderr)
+        return EXIT_FAILED
     except (FileNotFoundError, NotADirectoryError, IsADirectoryError, FileExistsError,
             PermissionError) as exc:
         # an --out or FILE argument that names the wrong kind of thing: bad input as well
         text = f"{exc.filename}: {exc.strerror}" if exc.filename and exc.strerror else exc
         print(f"fpem: error: {text}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    except KeyboardInterrupt:
-        print("fpem: interrupted", file=sys.stderr)
-        return 130
     except BrokenPipeError:          # output piped into `head` and the like
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return EXIT_OK
+    except OSError as exc:
+        if not stdout.failed:
+            raise
+        # standard output on a full disk (`> /dev/full`) or a device that fails
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        print(f"fpem: error: cannot write to standard output: {exc.strerror or exc}",
+              file=sys.stderr)
+        return EXIT_FAILED
+    finally:
+        sys.stdout = stdout._stream
+
+
+class _WatchedStdout:
+    """Standard output that remembers a failed write (a full disk, ``> /dev/full``), so that
+    the error is reported as standard output's and not taken for a file's."""
+
+    def __init__(self, stream):
+        self._stream, self.failed = stream, False
+
+    def write(self, text):
+        try:
+            return self._stream.write(text)
+        except OSError:
+            self.failed = True
+            raise
+
+    def flush(self):
+        try:
+            return self._stream.flush()
+        except OSError:
+            self.failed = True
+            raise
+
+    def __getattr__(self, name):
+        return getattr(self._stream, name)
 
 
 if __name__ == "__main__":  # pragma: no cover

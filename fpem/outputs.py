@@ -9,6 +9,8 @@ can, before any work is done.
 
 from __future__ import annotations
 
+import json
+import math
 import os
 import shutil
 import tempfile
@@ -16,8 +18,15 @@ import threading
 from pathlib import Path
 
 from fpem.errors import UsageError
+from fpem.interrupts import committing
 
-__all__ = ["user_mode", "make_temp_dir", "replace_folder", "write_atomic", "check_writable"]
+__all__ = ["user_mode", "make_temp_dir", "replace_folder", "move_into", "write_atomic",
+           "check_writable", "json_text", "JSON_DIGITS"]
+
+#: Significant digits of the floats in every JSON file fpem writes: the 13th-17th digits
+#: of a computed figure are rounding noise (``15.000000000000194`` for a load of 15 N m),
+#: and 12 keep a relative resolution of 1e-12, far below any tolerance of the project.
+JSON_DIGITS = 12
 
 _UMASK_LOCK = threading.Lock()
 
@@ -50,17 +59,34 @@ def replace_folder(tmp: Path, out: Path) -> None:
     """Move the finished folder ``tmp`` (from :func:`make_temp_dir` beside ``out``) to
     ``out``, replacing an old ``out`` whole: the old folder is renamed aside first, put back
     when the move fails, and removed after it."""
-    if not out.exists():
-        tmp.rename(out)
-        return
-    old = out.parent / f".{out.name}.old-{tmp.name}"
-    out.rename(old)
-    try:
-        tmp.rename(out)
-    except OSError:
-        old.rename(out)                 # the old folder back, whole
-        raise
+    with committing():                  # not after a Ctrl-C; one during the move waits
+        if not out.exists():
+            tmp.rename(out)
+            return
+        old = out.parent / f".{out.name}.old-{tmp.name}"
+        out.rename(old)
+        try:
+            tmp.rename(out)
+        except OSError:
+            old.rename(out)             # the old folder back, whole
+            raise
     shutil.rmtree(old, ignore_errors=True)
+
+
+def move_into(tmp: Path, out: Path) -> list[Path]:
+    """Move every file and folder of the finished folder ``tmp`` into ``out`` (created if
+    missing), replacing same-named entries and keeping the others; returns the new paths.
+    Not begun after a Ctrl-C (:func:`fpem.interrupts.committing`)."""
+    written = []
+    with committing():
+        out.mkdir(parents=True, exist_ok=True)
+        for item in sorted(tmp.iterdir()):
+            dest = out / item.name
+            if dest.is_dir() and not dest.is_symlink():
+                shutil.rmtree(dest)
+            os.replace(item, dest)
+            written.append(dest)
+    return written
 
 
 def write_atomic(path: str | Path, content: str | bytes) -> Path:
@@ -76,7 +102,8 @@ def write_atomic(path: str | Path, content: str | bytes) -> Path:
         with os.fdopen(handle, "wb") as stream:
             stream.write(data)
         os.chmod(temporary, user_mode())
-        os.replace(temporary, path)
+        with committing():
+            os.replace(temporary, path)
     except BaseException:
         try:
             os.unlink(temporary)
@@ -121,3 +148,45 @@ def check_writable(path: str | Path, option: str = "--out", folder: bool = True)
         raise UsageError(f"{option} {path}: cannot write in {anchor}: "
                          f"{exc.strerror or exc}") from None
     return path
+
+
+def _rounded(x):
+    """``x`` with every float rounded to :data:`JSON_DIGITS` significant digits."""
+    if isinstance(x, float) or type(x).__name__ in ("float64", "float32", "float16"):
+        x = float(x)
+        return float(f"{x:.{JSON_DIGITS}g}") if math.isfinite(x) else x
+    if isinstance(x, dict):
+        return {k: _rounded(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_rounded(v) for v in x]
+    return x
+
+
+def json_text(data, **kw) -> str:
+    """``json.dumps(data, **kw)`` with the floats rounded to :data:`JSON_DIGITS` significant
+    digits: the one place where fpem's JSON outputs (metrics, summaries, sweep and
+    steady-state figures) are formatted.  ``default`` converts what JSON lacks (numpy arrays
+    and scalars become lists and numbers by default)."""
+    kw.setdefault("default", _json_default)
+    return json.dumps(_rounded(_plain(data, kw["default"])), **kw)
+
+
+def _json_default(x):
+    tolist = getattr(x, "tolist", None)      # numpy arrays and scalars
+    if tolist is not None:
+        return tolist()
+    raise TypeError(f"{type(x).__name__} is not JSON serialisable")
+
+
+def _plain(x, default):
+    """Numpy scalars and arrays made Python numbers and lists before the rounding."""
+    if isinstance(x, dict):
+        return {k: _plain(v, default) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v, default) for v in x]
+    if isinstance(x, (str, int, float, bool)) or x is None:
+        return x
+    try:
+        return _plain(default(x), default)
+    except TypeError:
+        return x

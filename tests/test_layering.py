@@ -25,7 +25,7 @@ import pytest
 from shipped_paths import ROOT
 
 BASE = {"fpem.errors", "fpem.schema", "fpem.definition", "fpem.interfaces", "fpem.shipped",
-        "fpem.outputs", "fpem._version"}
+        "fpem.outputs", "fpem.interrupts", "fpem._version"}
 
 #: What each layer may import (besides itself and the standard / third-party libraries).
 ALLOWED = {

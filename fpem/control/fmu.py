@@ -15,6 +15,7 @@ from pathlib import Path
 
 from fpem.definition import load_engine
 from fpem.errors import UsageError
+from fpem.interrupts import committing
 
 __all__ = ["build_fmu", "run_cli", "MODEL_IDENTIFIER"]
 
@@ -62,7 +63,8 @@ def build_fmu(engine_path: str | Path, out: str | Path, *, progress: bool = Fals
         built = Path(built)
         staged = out.parent / f".{out.name}.tmp"
         shutil.move(str(built), staged)
-        staged.replace(out)
+        with committing():                 # not after a Ctrl-C
+            staged.replace(out)
     # the builder imports the script as a top-level module: do not keep it around
     sys.modules.pop(script.stem, None)
     sys.path[:] = [p for p in sys.path if p != str(script.parent)]
@@ -70,10 +72,15 @@ def build_fmu(engine_path: str | Path, out: str | Path, *, progress: bool = Fals
 
 
 def run_cli(args) -> int:
-    """``fpem fmu --engine FILE --out ENGINE.fmu``."""
-    if not args.engine:
-        raise UsageError("give --engine FILE")
-    out = Path(args.out) if args.out else Path(Path(args.engine).stem + ".fmu")
-    path = build_fmu(args.engine, out, progress=True)
+    """``fpem fmu [--engine NAME|FILE] [--out ENGINE.fmu]`` (default thesis_i4, written to
+    ``thesis_i4.fmu`` here)."""
+    from fpem.outputs import check_writable
+    from fpem.shipped import default_engine_path
+    engine = args.engine or str(default_engine_path())
+    out = Path(args.out) if args.out else Path(Path(engine).stem + ".fmu")
+    if out.suffix != ".fmu":
+        raise UsageError(f"--out {out}: must be a file name ending in .fmu")
+    check_writable(out, folder=False)             # before the build, naming --out
+    path = build_fmu(engine, out, progress=True)
     print(f"wrote {path}")
     return 0

@@ -44,11 +44,14 @@ class EngineStallError(RuntimeError):
     ----------
     time : float
         Time of the first node below the speed limit, s.
+    min_speed : float
+        The speed limit, rad/s (nan: not given).
     """
 
-    def __init__(self, message: str, time: float = math.nan):
+    def __init__(self, message: str, time: float = math.nan, min_speed: float = math.nan):
         super().__init__(message)
         self.time = float(time)
+        self.min_speed = float(min_speed)
 
 
 def checked_breakpoints(name: str, times, values, values_name: str):

@@ -323,7 +323,8 @@ class _Run:
                 if y_t[k] <= self.t_end:
                     raise EngineStallError(f"the engine stalled: speed below {self.min_speed} "
                                            f"rad/s at t = {y_t[k]:.4f} s, theta = "
-                                           f"{theta[k]:.2f} rad", time=float(y_t[k]))
+                                           f"{theta[k]:.2f} rad", time=float(y_t[k]),
+                                           min_speed=self.min_speed)
                 e_new = np.maximum(e_new, e_min)       # past t_end: discarded below
             w_new = np.sqrt(2.0 * e_new / inertia)
             t_new = t0 + cumint(1.0 / w_new, h)

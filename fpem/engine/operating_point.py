@@ -221,11 +221,11 @@ def run_steady(engine_file, speeds, *, load_torque=None, spark_advance_deg=None,
         Bad arguments (exit 2 in the CLI); :class:`fpem.definition.EngineDefinitionError` for
         a bad engine file.
     """
-    import json
     import sys
 
     from fpem.definition import load_engine
     from fpem.errors import UsageError
+    from fpem.outputs import json_text
 
     out = sys.stdout if out is None else out
     err = sys.stderr if err is None else err
@@ -256,7 +256,7 @@ def run_steady(engine_file, speeds, *, load_torque=None, spark_advance_deg=None,
             print(f"fpem steady: {exc}", file=err, flush=True)
     if not table:
         if rows[0] is not None:
-            print(json.dumps(rows[0].as_dict(), indent=2), file=out)
+            print(json_text(rows[0].as_dict(), indent=2), file=out)
     else:
         head = [c[1] for c in TABLE_COLUMNS]
         cells = [[c[3].format(getattr(r, c[0]) * c[2]) for c in TABLE_COLUMNS] if r is not None

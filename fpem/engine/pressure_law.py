@@ -339,7 +339,8 @@ def _law_sweeps(law, theta, inertia, s1, start, guess, h, t_end, rtol, max_sweep
             k = int(np.argmax(low))
             if y_t[k] <= t_end and may_stall:
                 raise EngineStallError(f"the mechanism stalled: speed below {min_speed} "
-                                       f"rad/s near t = {y_t[k]:.4f} s", time=float(y_t[k]))
+                                       f"rad/s near t = {y_t[k]:.4f} s", time=float(y_t[k]),
+                                       min_speed=min_speed)
             e_new = np.maximum(e_new, e_min)       # past t_end, or retried shorter
         w_new = np.sqrt(2.0 * e_new / inertia)
         t_new = t0 + cumint(1.0 / w_new, h)

@@ -174,7 +174,7 @@ def converge(run, data: SweepData, seg: dict, theta, inertia, start, guess):
         k = int(info[1])
         raise EngineStallError(f"the engine stalled: speed below {run.min_speed} rad/s at "
                                f"t = {y_t[k]:.4f} s, theta = {theta[k]:.2f} rad",
-                               time=float(y_t[k]))
+                               time=float(y_t[k]), min_speed=run.min_speed)
     if status == 3:
         raise ValueError(f"manifold_pressure: must be positive, got {y_p!r} (the sweeps of "
                          f"the segment at t = {t0:.4f} s)")

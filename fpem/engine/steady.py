@@ -63,6 +63,10 @@ def _balanced_manifold_pressure(params: EngineParams, throttle_deg: float,
         top *= 2.0
         if top > 8.0 * p_amb:
             return math.nan
+    if not f(1e-3 * p_amb) > 0.0:
+        # the cylinders draw more than the throttle passes even from a near-empty manifold
+        # (a speed far above the engine's range, a displacement the throttle cannot feed)
+        return math.nan
     return brentq(f, 1e-3 * p_amb, top, xtol=1e-10, rtol=1e-14)
 
 
@@ -159,4 +163,40 @@ def throttle_for_speed(params: EngineParams, inputs: EngineInputs, speed: float)
             if abs(miss(thr)) <= 1e-3 * speed:
                 return thr
     raise ValueError(f"speed: no throttle in [{lo:g}, {hi:g}] deg gives a steady "
-                     f"{speed:g} rad/s")
+                     f"{speed:g} rad/s: {_reach(params, inputs, speed)}")
+
+
+def _reach(params: EngineParams, inputs: EngineInputs, speed: float) -> str:
+    """Why ``speed`` is out of reach: the speeds the engine holds at the throttle's ends."""
+    lo, hi = params.intake.throttle_min_deg, params.intake.throttle_max_deg
+    top = params.intake.max_speed
+    ends = {}
+    for name, thr in (("wide open", hi), ("closed", lo + 1e-3 * (hi - lo))):
+        try:
+            ends[name] = (thr, steady_state(params, inputs, thr).speed)
+        except ValueError:
+            ends[name] = (thr, None)
+    t_hi, w_hi = ends["wide open"]
+    t_lo, w_lo = ends["closed"]
+    runs_away = w_hi is None and _mean_net_torque(params, inputs, t_hi, top) > 0.0
+    at_wot = (f"at wide-open throttle ({t_hi:g} deg) it would run past {top:g} rad/s"
+              if runs_away else f"at wide-open throttle ({t_hi:g} deg) it runs at "
+              f"{w_hi:.1f} rad/s" if w_hi is not None else None)
+    if speed > top:
+        return (f"that is above intake.max_speed = {top:g} rad/s, the highest speed the model "
+                "covers (its volumetric-efficiency and friction fits end there)"
+                + (f"; {at_wot}" if at_wot else ""))
+    if w_hi is not None and speed > w_hi:
+        return (f"it reaches at most {w_hi:.1f} rad/s, its steady speed at wide-open throttle "
+                f"({t_hi:g} deg): faster, the friction, pumping and load take more torque "
+                "than the cylinders give")
+    if w_lo is not None and speed < w_lo:
+        return (f"it runs at least {w_lo:.1f} rad/s with the throttle closed ({t_lo:.3g} deg: "
+                "the idle air and the leak past the plate); a lower speed needs more load "
+                "or less idle air (intake.idle_air_mass_flow)")
+    if w_hi is None and w_lo is None and not runs_away:
+        return (f"the engine holds no steady speed between 5 and {top:g} rad/s at either end "
+                "of the throttle (its torque does not balance the friction and the load)")
+    got = "; ".join(x for x in (at_wot, f"closed ({t_lo:.3g} deg) it runs at {w_lo:.1f} rad/s"
+                                if w_lo is not None else None) if x)
+    return f"the steady speed jumps over it between the throttle's ends ({got})"

@@ -67,6 +67,10 @@ def run_identify(args) -> int:
                          "steps")
     if args.max_evaluations < 1:
         raise UsageError(f"--max-evaluations: must be at least 1, got {args.max_evaluations}")
+    names = None
+    if args.parameters:
+        names = [n.strip() for n in args.parameters.split(",") if n.strip()]
+        ident.check_parameters(engine, names)          # before the log is read
     if args.volumetric_efficiency:
         log = read_log(args.log, required=("throttle_deg", "manifold_pressure", "crank_speed"),
                        throttle_range_deg=rng)
@@ -89,9 +93,6 @@ def run_identify(args) -> int:
     log = read_log(args.log, required=CHANNELS, min_duration=2.0, throttle_range_deg=rng)
     vlog = read_log(args.validation_log, required=CHANNELS, min_duration=2.0,
                     throttle_range_deg=rng) if args.validation_log else None
-    names = None
-    if args.parameters:
-        names = [n for n in args.parameters.split(",") if n.strip()]
     try:
         result = ident.identify(engine, log, validation_log=vlog, parameters=names,
                                 method=args.method, step_deg=args.step_deg,

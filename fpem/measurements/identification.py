@@ -43,7 +43,7 @@ from fpem.measurements.logs import EngineLog
 from fpem.measurements.optimise import FAILED_COST, FAILURES, StepResult, optimise
 from fpem.measurements.simulated import mean_speed_at
 
-__all__ = ["ParameterSpec", "parameter_spec", "engine_with", "simulate_manifold",
+__all__ = ["ParameterSpec", "parameter_spec", "identifiable", "check_parameters", "engine_with", "simulate_manifold",
            "simulate_log", "fit_errors", "StepResult", "Identification", "identify",
            "STEP1_DEFAULT", "STEP2_DEFAULT", "FIT_CHANNELS", "EtaFit", "fit_volumetric_efficiency",
            "steady_points"]
@@ -70,15 +70,43 @@ class ParameterSpec:
     scale: float
 
 
+def identifiable(engine: Engine) -> list[str]:
+    """The ``section.key`` names :func:`identify` can fit on ``engine``: every number of its
+    model sections (``[intake]``, ``[fuel]``, ``[friction]``, ``[load]``, ``[combustion]``,
+    ...).  The mechanism (``[crankshaft]``, ``[rod]``, ``[piston]``, ``[[cylinder]]``) is
+    measured, not fitted to a log."""
+    return [f"{sec}.{key}" for sec, values in engine.sections.items()
+            if sec != "identification" for key, v in values.items()
+            if isinstance(v, (int, float)) and not isinstance(v, bool)]
+
+
+def check_parameters(engine: Engine, names) -> None:
+    """UsageError (listing what can be identified) unless every name is a number of one of
+    ``engine``'s model sections."""
+    for name in names:
+        _value(engine, name)
+
+
 def _value(engine: Engine, name: str) -> float:
     sec, _, key = name.partition(".")
     values = engine.section(sec)
     if not key or sec not in engine.sections or key not in values:
-        raise UsageError(f"--parameters: {name!r} is not a key of {engine.source} "
-                         "(give section.key, e.g. friction.a0)")
+        import difflib
+        names = identifiable(engine)
+        near = difflib.get_close_matches(name, names, n=1, cutoff=0.8)
+        hint = f" (did you mean {near[0]}?)" if near else ""
+        kind = ("the mechanism's geometry and masses are measured, not fitted"
+                if sec in ("crankshaft", "rod", "piston", "cylinder", "world") else
+                f"{engine.source} has no such number")
+        listed = "; ".join(
+            f"{s}.{{{', '.join(n.split('.', 1)[1] for n in names if n.startswith(s + '.'))}}}"
+            for s in dict.fromkeys(n.split(".", 1)[0] for n in names))
+        raise UsageError(f"--parameters: {name!r} cannot be identified{hint}: {kind}; "
+                         f"the numbers that can be: {listed}")
     val = values[key]
     if isinstance(val, bool) or not isinstance(val, (int, float)):
-        raise UsageError(f"--parameters: {name} is not a number in {engine.source}")
+        raise UsageError(f"--parameters: {name} is not a number in {engine.source} ({val!r}): "
+                         "only numbers can be identified")
     return float(val)
 
 

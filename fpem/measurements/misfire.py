@@ -42,7 +42,6 @@ Rizzoni, "Onboard diagnosis of engine misfires", SAE 901768, 1990):
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -53,7 +52,7 @@ from fpem.definition import Engine
 from fpem.engine.airpath import FrictionParameters, displacement, friction_torque
 from fpem.mechanism.closed_form import effective_inertia
 from fpem.mechanism.phasing import FOUR_PI, firing_angles
-from fpem.outputs import make_temp_dir
+from fpem.outputs import json_text, make_temp_dir, move_into
 from fpem.measurements.sensor import SynchronisedEdges
 
 __all__ = ["MisfireResult", "misfire_index", "detect_misfires", "write_misfires",
@@ -266,14 +265,9 @@ def write_misfires(result: MisfireResult, out_dir: str | Path) -> list[Path]:
     tmp = make_temp_dir(out.parent, f".{out.name}.", ".tmp")
     try:
         # every figure is finite (increasing edge times, a positive work reference)
-        (tmp / "misfires.json").write_text(json.dumps(result.to_json(), indent=1,
+        (tmp / "misfires.json").write_text(json_text(result.to_json(), indent=1,
                                                       allow_nan=False), encoding="utf-8")
         plot_index(result, tmp / "misfire_index.png")
-        out.mkdir(exist_ok=True)
-        written = []
-        for f in sorted(tmp.iterdir()):
-            f.replace(out / f.name)
-            written.append(out / f.name)
-        return written
+        return move_into(tmp, out)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from fpem.definition import Engine, load_engine
-from fpem.outputs import make_temp_dir
+from fpem.outputs import json_text, make_temp_dir, move_into
 
 __all__ = ["to_toml", "write_identification", "write_eta_fit", "provenance"]
 
@@ -98,7 +98,7 @@ def _json_text(data) -> str:
         if isinstance(x, np.integer):
             return int(x)
         return x
-    return json.dumps(clean(data), indent=1, allow_nan=False)
+    return json_text(clean(data), indent=1, allow_nan=False)
 
 
 def _engine_file(engine: Engine, table: dict, note: str) -> str:
@@ -184,12 +184,7 @@ def _atomic(out_dir: Path, files: dict) -> list[Path]:
                 path.write_bytes(content)
             else:
                 path.write_text(content, encoding="utf-8")
-        out.mkdir(exist_ok=True)
-        written = []
-        for name in files:
-            (tmp / name).replace(out / name)
-            written.append(out / name)
-        return written
+        return move_into(tmp, out)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 

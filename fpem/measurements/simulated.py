@@ -18,13 +18,13 @@ first run (and ``log_<k>.csv`` of further runs), and for misfire scenarios ``edg
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
 import numpy as np
 
 from fpem.mechanism.phasing import firing_angles
+from fpem.outputs import json_text
 from fpem.measurements.logs import CHANNELS, write_log_csv
 from fpem.measurements.sensor import (THESIS_GAP_DEG, THESIS_WHEEL, Wheel, tooth_edges,
                                       write_edges)
@@ -118,7 +118,7 @@ def _edges_for(result, folder: Path, name: str) -> None:
                         first_cylinder_angle=float(firing_angles(result.engine)[0]),
                         source=name)
     write_edges(folder / "edges.csv", edges)
-    (folder / "edges.json").write_text(json.dumps(
+    (folder / "edges.json").write_text(json_text(
         {"wheel": wheel.name, "gap_deg": wheel.gap_deg, "jitter_s": EDGE_JITTER,
          "engine": result.engine.name, "run": name,
          "command": f"fpem misfire --engine {result.engine.source} --edges edges.csv "

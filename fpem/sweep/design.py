@@ -25,7 +25,7 @@ import numpy as np
 from fpem.definition import Engine, EngineDefinitionError, engine_from_dict
 from fpem.errors import UsageError
 
-__all__ = ["ParamRange", "Design", "parse_param", "apply_variant", "check_keys"]
+__all__ = ["ParamRange", "Design", "parse_param", "apply_variant", "check_keys", "design_size"]
 
 
 @dataclass(frozen=True)
@@ -109,6 +109,14 @@ class Design:
 
     def __len__(self) -> int:
         return len(self.points)
+
+
+def design_size(params, random_count: int | None = None) -> int:
+    """Number of variants of the design, without making it: ``random_count`` for a random
+    design, else the product of the ranges' counts (an exact Python integer)."""
+    if random_count is not None:
+        return int(random_count)
+    return math.prod(int(p.count) for p in params)
 
 
 def _no_duplicates(params) -> None:

@@ -15,6 +15,7 @@ import math
 import multiprocessing
 import os
 import shutil
+import signal
 import sys
 import time as _time
 import uuid
@@ -24,11 +25,75 @@ import numpy as np
 
 from fpem.definition import Engine
 from fpem.errors import UsageError
-from fpem.outputs import make_temp_dir, replace_folder
+from fpem.outputs import json_text, make_temp_dir, replace_folder
 from fpem.sweep.design import Design, check_keys
 from fpem.sweep.outputs import OUTPUTS, SweepTask, evaluate_variant
 
-__all__ = ["run_sweep", "execute", "table_columns", "write_outputs"]
+__all__ = ["run_sweep", "execute", "table_columns", "write_outputs", "estimate", "check_size"]
+
+#: Memory a variant takes in this process, bytes: its point (about 0.2 kB), its row as it
+#: comes back from a worker (17 outputs: about 1.1 kB), its future and the table's columns;
+#: measured 0.2 + 1.1 kB with tracemalloc, rounded up to cover the rest.
+BYTES_PER_VARIANT = 4096
+#: CPU seconds of one variant: ``--steady`` measured 3.4-4.3 s (thesis_i4, 150 rad/s, on a
+#: loaded 2-core machine); a scenario 3-20 s once the kernels are compiled.
+SECONDS_PER_VARIANT = {"steady": 3.0, "scenario": 10.0}
+#: The longest sweep started without ``--force``, s.
+MAX_SECONDS = 24 * 3600.0
+
+
+def _available_memory() -> int | None:
+    """Bytes the system can give without swapping (MemAvailable), None when unknown."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def _size_text(n: float) -> str:
+    for unit, scale in (("TB", 1e12), ("GB", 1e9), ("MB", 1e6), ("kB", 1e3)):
+        if n >= scale:
+            return f"{n / scale:.3g} {unit}"
+    return f"{n:.0f} B"
+
+
+def _time_text(s: float) -> str:
+    for unit, scale in (("years", 365.25 * 86400), ("days", 86400), ("h", 3600),
+                        ("min", 60)):
+        if s >= scale:
+            return f"{s / scale:.3g} {unit}"
+    return f"{s:.0f} s"
+
+
+def estimate(n: int, mode: str, workers: int) -> tuple[float, float]:
+    """``(bytes, seconds)`` a sweep of ``n`` variants takes in ``mode`` on ``workers``
+    processes (rough: :data:`BYTES_PER_VARIANT`, :data:`SECONDS_PER_VARIANT`)."""
+    return (float(n) * BYTES_PER_VARIANT,
+            float(n) * SECONDS_PER_VARIANT[mode] / max(1, min(workers, n)))
+
+
+def check_size(n: int, mode: str, workers: int, force: bool = False) -> str:
+    """The line that states the sweep's size; UsageError when it cannot fit (more memory than
+    the machine has free, or longer than :data:`MAX_SECONDS`) and ``force`` is false."""
+    need, seconds = estimate(n, mode, workers)
+    line = (f"{n} variant{'s' if n != 1 else ''}, about {_size_text(need)} of memory and "
+            f"{_time_text(seconds)} on {min(workers, n)} process"
+            f"{'es' if min(workers, n) != 1 else ''}")
+    free = _available_memory()
+    too_big = free is not None and need > free
+    if (too_big or seconds > MAX_SECONDS) and not force:
+        why = (f"more memory than the {_size_text(free)} free" if too_big
+               else f"longer than {_time_text(MAX_SECONDS)}")
+        raise UsageError(f"sweep: {line}: {why}; use fewer values per --param (or a "
+                         "--random design), or --force to start it anyway")
+    return line
 
 
 def _log(msg: str) -> None:
@@ -86,7 +151,12 @@ def execute(task: SweepTask, design: Design, *, scheduler: str | None = None,
             prog.update(rows[i])
         return rows
     ctx = multiprocessing.get_context("spawn")     # no fork of a process with threads
-    with cf.ProcessPoolExecutor(max_workers=min(workers, len(points)), mp_context=ctx) as pool:
+    # the workers leave Ctrl-C to this process (no traceback from each of them), which
+    # cancels what has not started and stops them
+    pool = cf.ProcessPoolExecutor(max_workers=min(workers, len(points)), mp_context=ctx,
+                                  initializer=signal.signal,
+                                  initargs=(signal.SIGINT, signal.SIG_IGN))
+    try:
         futures = {pool.submit(evaluate_variant, task, i, values): i
                    for i, values in enumerate(points)}
         for fut in cf.as_completed(futures):
@@ -96,6 +166,12 @@ def execute(task: SweepTask, design: Design, *, scheduler: str | None = None,
             except Exception as exc:                # a worker died: the variant is recorded
                 rows[i] = _failed(i, points[i], exc)
             prog.update(rows[i])
+    except BaseException:
+        pool.shutdown(wait=False, cancel_futures=True)
+        for proc in list(getattr(pool, "_processes", {}).values()):
+            proc.terminate()                        # the variants under way
+        raise
+    pool.shutdown()
     return rows
 
 
@@ -185,7 +261,7 @@ def write_outputs(folder: Path, engine: Engine, design: Design, task: SweepTask,
         "mean_eval_time_s": float(np.mean(times)) if times else None,
         "files": sorted(files + ["sweep.json"]),
     }
-    (folder / "sweep.json").write_text(json.dumps(info, indent=2), encoding="utf-8")
+    (folder / "sweep.json").write_text(json_text(info, indent=2), encoding="utf-8")
     return info["files"]
 
 
@@ -259,11 +335,21 @@ def run_cli(args) -> int:
     """``fpem sweep``: exit 0 when at least one variant ran, 1 when every one failed."""
     from fpem.definition import load_engine
     from fpem.engine.scenarios.registry import SCENARIOS
-    from fpem.sweep.design import parse_param
+    from fpem.outputs import check_writable
+    from fpem.sweep.design import design_size, parse_param
+    check_writable(args.out)                      # before any work, naming --out
     engine = load_engine(args.engine)
     if not args.param:
         raise UsageError("give at least one --param KEY=START:STOP:N")
     params = [parse_param(p, need_count=args.random is None) for p in args.param]
+    if args.random is not None and args.random < 1:
+        raise UsageError(f"--random {args.random}: must be at least 1")
+    if args.workers is not None and args.workers < 1:
+        raise UsageError(f"--workers {args.workers}: must be at least 1")
+    mode = "steady" if args.steady is not None else "scenario"
+    n = design_size(params, args.random)
+    workers = args.workers or os.cpu_count() or 1     # a cluster's: not known before it runs
+    size = check_size(n, mode, workers, force=args.force)    # before the design is made
     if args.random is not None:
         design = Design.random(params, args.random, args.seed)
     else:
@@ -278,10 +364,8 @@ def run_cli(args) -> int:
                              f"{', '.join(SCENARIOS)}")
         task = SweepTask(engine.to_dict(), str(engine.source), "scenario",
                          scenario=args.scenario)
-    if args.workers is not None and args.workers < 1:
-        raise UsageError(f"--workers {args.workers}: must be at least 1")
-    _log(f"sweep: {len(design)} variants of {engine.name} ({design.kind} design over "
-         f"{', '.join(design.keys)}), {task.mode} mode")
+    _log(f"sweep: {engine.name}, {design.kind} design over {', '.join(design.keys)}, "
+         f"{task.mode} mode: {size}")
     rows, files = run_sweep(engine, design, task, args.out, scheduler=args.scheduler,
                             workers=args.workers)
     n_fail = sum(r["status"] != "ok" for r in rows)

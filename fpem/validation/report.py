@@ -19,6 +19,7 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 from typing import Any
 
+from fpem.outputs import json_text
 from fpem.validation.report_data import (
     METRICS_SCHEMA, _atomic_write, _fmt, _jsonable, _junit_document, _num, _ratio, junit_suite,
     metrics_dict,
@@ -44,7 +45,7 @@ def write_engine_reports(result, folder: Path) -> list[Path]:
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     files = {
-        "metrics.json": json.dumps(metrics_dict(result), indent=2, allow_nan=False) + "\n",
+        "metrics.json": json_text(metrics_dict(result), indent=2, allow_nan=False) + "\n",
         "junit.xml": _junit_document([junit_suite(result)], result.wall_time_s),
         "report.md": markdown_report(result),
         "report.html": html_report(result),
@@ -107,7 +108,7 @@ def write_summary(rows: list[dict], folder: Path, wall_time_s: float, jobs: int 
     metrics = {"schema": METRICS_SCHEMA, "passed": passed, "wall_time_s": wall_time_s,
                "jobs": jobs, "engines": engines}
     _atomic_write(folder / "metrics.json",
-                  json.dumps(_jsonable(metrics), indent=2, allow_nan=False) + "\n")
+                  json_text(_jsonable(metrics), indent=2, allow_nan=False) + "\n")
     _atomic_write(folder / "junit.xml", _junit_document(suites, wall_time_s))
 
     word = "PASS" if passed else "FAIL"

@@ -50,7 +50,7 @@ from typing import Callable
 
 from fpem.definition import Engine, EngineDefinitionError, load_engine
 from fpem.mechanism.phasing import firing_order_problem
-from fpem.outputs import make_temp_dir
+from fpem.outputs import make_temp_dir, move_into
 from fpem.validation.pointwise import pointwise_checks
 from fpem.validation.published_checks import published_checks
 from fpem.validation.reactions import reaction_checks, rod_force_plot
@@ -389,13 +389,9 @@ def run_validation(paths: list[Path], out_dir: Path, sizes: Sizes | None = None,
 
 
 def _move_into_place(tmp: Path, out_dir: Path) -> None:
-    """Move every file and folder of ``tmp`` into ``out_dir``, replacing what was there."""
-    out_dir.mkdir(parents=True, exist_ok=True)
-    for item in sorted(tmp.iterdir()):
-        dest = out_dir / item.name
-        if dest.is_dir() and not dest.is_symlink():
-            shutil.rmtree(dest)
-        os.replace(item, dest)
+    """Move every file and folder of ``tmp`` into ``out_dir``, replacing what was there
+    (not begun after a Ctrl-C: :func:`fpem.outputs.move_into`)."""
+    move_into(tmp, out_dir)
 
 
 #: Entry point of ``fpem validate``: exit status 0/1; bad input raises

@@ -15,7 +15,6 @@ thesis's speed range is Appendix A's 75 (idle) to about 150 rad/s.  See docs/sce
 from __future__ import annotations
 
 import difflib
-import json
 import shutil
 import time as _time
 from dataclasses import dataclass
@@ -25,8 +24,9 @@ from typing import Callable
 import numpy as np
 
 from fpem.definition import Engine, load_engine
+from fpem.engine.inputs import EngineStallError
 from fpem.engine.scenarios.common import _RUNS
-from fpem.outputs import make_temp_dir, replace_folder
+from fpem.outputs import json_text, make_temp_dir, replace_folder
 from fpem.engine.scenarios.runs import (_design_variation, _fluctuation, _fpem_vs_mvem,
                                         _misfire, _square_wave, _throttle_steps)
 
@@ -47,6 +47,18 @@ class Scenario:
     figures: str
     description: str
     run: Callable[[Engine, Path, bool], dict]
+    #: What to change when the engine stalls in this scenario (``fpem simulate`` says it).
+    stall_advice: str = ("its torque could not carry the friction and the load: give it "
+                         "less load ([load] torque), less friction ([friction]) or more "
+                         "crank inertia ([crankshaft] inertia)")
+
+
+#: The advice of the misfire scenarios: a cylinder that does not burn.
+_MISFIRE_STALL = ("with cylinder 1 not burning, the cylinders that still fire could not "
+                  "keep the crank turning against the friction and the load: give the "
+                  "engine more crank inertia ([crankshaft] inertia) to ride through the "
+                  "missing firings, or less load ([load]), or run the scenario on an engine "
+                  "with more cylinders")
 
 
 SCENARIOS: dict[str, Scenario] = {s.name: s for s in [
@@ -71,11 +83,14 @@ SCENARIOS: dict[str, Scenario] = {s.name: s for s in [
              "speed profiles of the baseline and a modified slider-crank, same throttle",
              _design_variation),
     Scenario("misfire-persistent", "One cylinder misfiring in every cycle", "4.12",
-             "cylinder 1 never burns; speed and speed change per firing", _misfire("persistent")),
+             "cylinder 1 never burns; speed and speed change per firing", _misfire("persistent"),
+             _MISFIRE_STALL),
     Scenario("misfire-single", "A single intermittent misfire", "3.19, 4.13a",
-             "cylinder 1 misses one burn", _misfire("single")),
+             "cylinder 1 misses one burn, and the engine recovers", _misfire("single"),
+             _MISFIRE_STALL),
     Scenario("misfire-consecutive", "Two consecutive misfires", "4.13b",
-             "cylinder 1 misses two burns in a row", _misfire("consecutive")),
+             "cylinder 1 misses two burns in a row", _misfire("consecutive"),
+             _MISFIRE_STALL),
     Scenario("fpem-vs-mvem", "FPEM (b and a) against the MVEM", "Tables 3.5, 4.4",
              "the three realizations on the same square-wave throttle", _fpem_vs_mvem),
 ]}
@@ -180,7 +195,7 @@ def _run_into(tmp: Path, name: str, engine: Engine, progress: bool,
                    engine=engine.name, engine_source=str(engine.source),
                    wall_time_s=_time.perf_counter() - wall, **summary)
     summary["files"] = sorted(p.name for p in tmp.iterdir()) + ["summary.json"]
-    (tmp / "summary.json").write_text(json.dumps(summary, indent=2, default=_json),
+    (tmp / "summary.json").write_text(json_text(summary, indent=2, default=_json),
                                       encoding="utf-8")
     return summary
 
@@ -191,6 +206,16 @@ def _json(x):
     if isinstance(x, np.ndarray):
         return x.tolist()
     return str(x)
+
+
+def _now(engine: Engine | None) -> str:
+    """``now: crank inertia 0.05 kg m^2, load 0 N m`` (the values the stall advice names)."""
+    from fpem.shipped import default_engine_path
+    engine = engine if engine is not None else load_engine(default_engine_path())
+    load = engine.section("load")
+    torque = (f"{min(load['torque_points']):g}-{max(load['torque_points']):g} N m over speed"
+              if load.get("torque_points") else f"{load.get('torque', 0.0):g} N m")
+    return f"now: crank inertia {engine.crankshaft.inertia:g} kg m^2, load {torque}"
 
 
 def _did_you_mean(name: str) -> str:
@@ -225,6 +250,14 @@ def run_cli(args, after_run: Callable[[Path, list], None] | None = None) -> int:
         raise UsageError(f"--out {out}: exists and is not a folder")
     try:
         summary = run_scenario(args.scenario, engine, out, after_run=after_run)
+    except EngineStallError as exc:
+        from fpem.errors import RunError
+        name = engine.name if engine is not None else "thesis-i4"
+        kept = f"{out} is unchanged" if out.exists() else f"nothing was written to {out}"
+        raise RunError(f"{args.scenario}: {name} stalled at t = {exc.time:.3f} s (the crank "
+                       f"speed fell below {exc.min_speed:g} rad/s); "
+                       f"{SCENARIOS[args.scenario].stall_advice} ({_now(engine)}); "
+                       f"{kept}") from None
     except ValueError as exc:
         raise UsageError(str(exc)) from exc
     for f in summary["files"]:
