@@ -39,7 +39,8 @@ ALLOWED = {
                         "reference_sims"},
     "fpem.control": {"base", "fpem.mechanism", "fpem.engine"},
     "fpem.measurements": {"base", "fpem.mechanism", "fpem.engine"},
-    "fpem.cli": {"base", "fpem.mechanism", "fpem.modelfiles", "fpem.engine",
+    "fpem.cli_parser": {"base"},
+    "fpem.cli": {"base", "fpem.cli_parser", "fpem.mechanism", "fpem.modelfiles", "fpem.engine",
                  "reference_sims", "fpem.validation", "fpem.control", "fpem.measurements",
                  "fpem.sweep"},
 }
@@ -115,6 +116,10 @@ def test_imports_point_down_the_layers(module, path):
 def test_nothing_imports_the_cli():
     users = [(m, line) for m, p in ALL for t, line in _imports(m, p)
              if t == "fpem.cli" and m not in ("fpem.__main__", "fpem.cli")]
+    assert not users
+    # its parser is the command line's alone
+    users = [(m, line) for m, p in ALL for t, line in _imports(m, p)
+             if t == "fpem.cli_parser" and m != "fpem.cli"]
     assert not users
 
 

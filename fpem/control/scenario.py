@@ -255,7 +255,7 @@ def _run(engine: Engine, folder: Path, progress: bool) -> dict:
 
 IDLE_SCENARIO = Scenario(
     "idle-speed-control", "Idle-speed control: PI on throttle, load step and misfire",
-    "none (a worked example beyond the thesis)",
+    "",                         # no figure of the thesis: a worked example beyond it
     "linear models (MVEM and FPEM cycle-mean), a PI designed on them, run on the FPEM "
     "through an accessory-load step and a single misfire", _run)
 register_scenario(IDLE_SCENARIO)

@@ -289,7 +289,8 @@ def engine_air_balance(engine: Engine, *, progress: bool = True) -> CheckResult:
         name="engine-air-balance", reference="fpem port flow (cubic spline in crank angle)",
         passed=bool(err <= AIR_BALANCE_TOLERANCE), max_abs_error=err * scale,
         max_rel_error=err, tolerance=AIR_BALANCE_TOLERANCE * scale, unit="kg", scale=scale,
-        tolerance_reason="1e-6 relative (issue 9); the floor of two fourth-order quadratures "
+        tolerance_reason="1e-6 relative, the accuracy asked of the air path; the floor of two "
+                         "fourth-order quadratures "
                          "of the same nodes is about 1e-10",
         detail=(f"{bal['port'].size} cycles from {thr:.2f} deg, throttle step to {hi:.2f} deg "
                 f"at 0.2 s: trapped air {bal['trapped'].min() * 1e6:.1f}.."

@@ -21,7 +21,9 @@ def test_registry():
                      "misfire-consecutive", "fpem-vs-mvem"):
         assert expected in names
     for s in scenarios.SCENARIOS.values():
-        assert s.title and s.figures and s.description and callable(s.run)
+        assert s.title and s.description and callable(s.run)
+        # a scenario beyond the thesis (idle-speed-control) names no figure, only then
+        assert s.figures or s.name == "idle-speed-control"
 
 
 def test_list_prints_each_scenario_with_a_one_line_description(capsys):
@@ -30,6 +32,7 @@ def test_list_prints_each_scenario_with_a_one_line_description(capsys):
     assert [line.split()[0] for line in out] == list(scenarios.SCENARIOS)
     for line, s in zip(out, scenarios.SCENARIOS.values()):
         assert s.title in line and s.figures in line and "thesis" in line
+        assert "none" not in line and "(thesis )" not in line
 
 
 @pytest.mark.parametrize("typo, meant", [("misfire_single", "misfire-single"),

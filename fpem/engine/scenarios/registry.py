@@ -236,8 +236,9 @@ def run_cli(args, after_run: Callable[[Path, list], None] | None = None) -> int:
         width = max(len(name) for name in SCENARIOS)
         for name, s in SCENARIOS.items():
             plural = "s" if ("," in s.figures or "-" in s.figures) else ""
-            where = f"Figure{plural} {s.figures}" if s.figures[0].isdigit() else s.figures
-            print(f"{name:<{width}}  {s.title} (thesis {where})")
+            where = (f"thesis Figure{plural} {s.figures}" if s.figures[:1].isdigit() else
+                     f"thesis {s.figures}" if s.figures else "beyond the thesis")
+            print(f"{name:<{width}}  {s.title} ({where})")
         return 0
     if not args.scenario:
         raise UsageError("give --scenario NAME (or --list for the names)")
