@@ -199,9 +199,11 @@ def main(argv: list[str] | None = None) -> int:
 def _run(argv: list[str] | None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    from fpem.mechanism.kernels import compile_notice
     stdout = sys.stdout = _WatchedStdout(sys.stdout)
     try:
-        code = args.func(args)
+        with compile_notice(sys.stderr):        # a line when the kernels compile (cold cache)
+            code = args.func(args)
         sys.stdout.flush()                  # a full disk is reported here, not at exit
         return code
     except (EngineDefinitionError, UsageError) as exc:

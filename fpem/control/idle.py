@@ -206,14 +206,31 @@ def run_idle_loop(engine, ctrl: IdleController, *, t_end: float = 5.0, load_step
         print(f"  idle loop: {t_end:g} s of engine time with python-control ...",
               file=sys.stderr, flush=True)
     wall = _time.perf_counter()
-    r = control.input_output_response(closed, times, [spark, load], x0,
-                                      solve_ivp_kwargs=dict(SOLVER, atol=_ATOL))
+    kw = dict(SOLVER, atol=_ATOL)
+    if progress:                # solve_ivp calls an event function after every step
+        kw["events"] = _progress_event(t_end, wall)
+    r = control.input_output_response(closed, times, [spark, load], x0, solve_ivp_kwargs=kw)
     wall = _time.perf_counter() - wall
     if progress:
         print(f"  idle loop: {wall:.1f} s wall", file=sys.stderr, flush=True)
     y, x = r.outputs, r.states
     return IdleRun(time=r.time, speed=y[0], crank_angle=y[2], manifold_pressure=y[1],
                    throttle_deg=y[3], load_torque=load, speed_filtered=x[4], wall_time_s=wall)
+
+
+def _progress_event(t_end: float, wall0: float, every: float = 5.0):
+    """A ``solve_ivp`` event that never fires and prints ``  idle loop: 1.2 of 5 s ...``
+    on stderr at most every ``every`` s of wall time."""
+    last = [wall0]
+
+    def tick(t, x):
+        now = _time.perf_counter()
+        if now - last[0] >= every:
+            last[0] = now
+            print(f"  idle loop: {t:.2f} of {t_end:g} s of engine time, {now - wall0:.0f} s "
+                  "wall", file=sys.stderr, flush=True)
+        return 1.0
+    return tick
 
 
 def _steady_film(engine, lm: LinearModel) -> float:

@@ -12,6 +12,9 @@ from __future__ import annotations
 
 import csv
 import math
+import sys
+import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -203,23 +206,39 @@ def _closed_loop_plot(plt, run: IdleRun, open_loop, stall_time, ctrl, misfire_ti
     plt.close(fig)
 
 
+@contextmanager
+def _step(progress: bool, label: str):
+    """``  label ...`` on stderr before a step and ``  label: 1.2 s`` after it."""
+    wall = time.perf_counter()
+    if progress:
+        print(f"  {label} ...", file=sys.stderr, flush=True)
+    yield
+    if progress:
+        print(f"  {label}: {time.perf_counter() - wall:.1f} s", file=sys.stderr, flush=True)
+
+
 def _run(engine: Engine, folder: Path, progress: bool) -> dict:
     plt = _plt()
-    models = {(m, w): linear_model(engine, w, 0.0, model=m)
-              for w in (IDLE_SPEED, HIGH_SPEED) for m in ("mvem", "fpem")}
-    _bode(plt, models, folder / "bode.png")
-    ctrl = design_idle_controller(engine, IDLE_SPEED, 0.0, bandwidth=BANDWIDTH,
-                                  phase_margin=PHASE_MARGIN)
-    linear = _loop(plt, ctrl, folder / "loop.png")
-    run = run_idle_loop(engine, ctrl, t_end=T_END, load_step=LOAD_STEP, t_load=T_LOAD,
-                        misfire_cycle=MISFIRE_CYCLE, progress=progress)
+    with _step(progress, f"linear models (MVEM and FPEM cycle-mean) at {IDLE_SPEED:g} and "
+                         f"{HIGH_SPEED:g} rad/s"):
+        models = {(m, w): linear_model(engine, w, 0.0, model=m)
+                  for w in (IDLE_SPEED, HIGH_SPEED) for m in ("mvem", "fpem")}
+        _bode(plt, models, folder / "bode.png")
+    with _step(progress, f"PI design at {IDLE_SPEED:g} rad/s"):
+        ctrl = design_idle_controller(engine, IDLE_SPEED, 0.0, bandwidth=BANDWIDTH,
+                                      phase_margin=PHASE_MARGIN)
+        linear = _loop(plt, ctrl, folder / "loop.png")
+    with _step(progress, f"closed loop on the FPEM, {T_END:g} s of engine time"):
+        run = run_idle_loop(engine, ctrl, t_end=T_END, load_step=LOAD_STEP, t_load=T_LOAD,
+                            misfire_cycle=MISFIRE_CYCLE, progress=progress)
     misfire_time = float(np.interp(4 * np.pi * MISFIRE_CYCLE, run.crank_angle, run.time))
     # the closed-loop run for fpem simulate's OBD-like log.csv (throttle and load as logged)
     record_run("closed loop", engine_params(engine, "b"), EngineInputs(
         throttle=lambda t: np.interp(t, run.time, run.throttle_deg),
         spark_advance_deg=ctrl.plant.spark_advance_deg,
         load_torque=lambda t, w: np.interp(t, run.time, run.load_torque)), run)
-    open_loop, stall = _open_loop(engine, ctrl, T_END)
+    with _step(progress, f"the same with the throttle held, {T_END:g} s of engine time"):
+        open_loop, stall = _open_loop(engine, ctrl, T_END)
     _closed_loop_plot(plt, run, open_loop, stall, ctrl, misfire_time,
                       folder / "idle_speed_control.png")
     _write_csv(folder / "traces.csv", run)

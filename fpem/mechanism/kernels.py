@@ -29,10 +29,12 @@ from __future__ import annotations
 import math
 
 import numba
+import numba.core.event
 import numpy as np
 
 __all__ = ["BLOCK", "CACHED", "LIMIT", "sincos", "acceleration", "acceleration_one",
-           "inertia_terms", "reactions", "cylinder_ratios"]
+           "inertia_terms", "reactions", "cylinder_ratios", "compile_notice",
+           "COMPILE_NOTICE"]
 
 #: States per block: the block's buffers stay in the L1/L2 cache (measured flat from 128 to
 #: 4096 on the I4).
@@ -49,6 +51,49 @@ def _jit(fn):
     except RuntimeError:          # numba: "cannot cache function ...: no locator available"
         CACHED = False
         return numba.njit(cache=False, nogil=True, error_model="numpy")(fn)
+
+
+#: The line :func:`compile_notice` prints: the kernels compile on a first run (measured
+#: 15.6 s for ``fpem steady``, 18.7 s CPU on a loaded 2-core machine) and load from the disk cache after.
+COMPILE_NOTICE = "fpem: compiling the engine kernels (first run only, 15-20 s) ..."
+
+
+class _CompileNotice(numba.core.event.Listener):
+    """Prints :data:`COMPILE_NOTICE` once, at the first real compilation of an fpem kernel.
+
+    numba sends ``numba:compile`` only when it compiles: a kernel found in the disk cache
+    is loaded without the event (``Dispatcher.compile``), so the line appears exactly when
+    the cache is cold (first run, a new numba, changed sources) and never otherwise.
+    """
+
+    def __init__(self, stream):
+        self.stream, self.said = stream, False
+
+    def on_start(self, event):
+        disp = (event.data or {}).get("dispatcher")
+        module = getattr(getattr(disp, "py_func", None), "__module__", "") or ""
+        if not self.said and module.startswith("fpem."):
+            self.said = True
+            print(COMPILE_NOTICE, file=self.stream, flush=True)
+
+    def on_end(self, event):
+        pass
+
+
+class compile_notice:
+    """``with compile_notice(sys.stderr): ...``: :data:`COMPILE_NOTICE` on ``stream`` when
+    fpem's kernels compile inside the block (the command line wraps every command)."""
+
+    def __init__(self, stream):
+        self.listener = _CompileNotice(stream)
+
+    def __enter__(self):
+        numba.core.event.register("numba:compile", self.listener)
+        return self.listener
+
+    def __exit__(self, *exc):
+        numba.core.event.unregister("numba:compile", self.listener)
+        return False
 
 
 # --------------------------------------------------------------------------- sin, cos

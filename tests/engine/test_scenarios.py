@@ -111,8 +111,19 @@ def test_scenario_end_to_end(tmp_path, capsys):
         assert col in head
     data = np.array(rows[1:], dtype=float)
     t = data[:, head.index("time_s")]
-    assert np.all(np.diff(t) > 0) and t[-1] == pytest.approx(2.4, abs=0.01)
+    assert np.all(np.diff(t) > 0) and t[-1] == pytest.approx(5.0, abs=0.01)
     assert np.count_nonzero(np.diff(data[:, head.index("fired_1")]) != 0) == 2
+    # the run goes on until the engine has recovered: the summary says when, and the traces
+    # agree: the speed averaged over the last 720 deg of the run is back at its level before
+    # the misfire (within the band, 0.5 rad/s), and the run goes on past the recovery
+    back, before = summary["recovered_at"], summary["speed_before"]
+    assert back is not None and summary["misfire_time"] < back < t[-1] - 0.3
+    theta = data[:, head.index("crank_angle_rad")]
+    t_cycle = np.interp(theta[-1] - 4 * np.pi, theta, t)
+    last_mean = 4 * np.pi / (t[-1] - t_cycle)
+    # the band of the recovery, plus the CSV's 9 significant digits (far below it)
+    assert abs(last_mean - before) < summary["recovery_band"]
+    assert summary["cycle_mean_dip"] > 3.0 * summary["recovery_band"]   # a real dip first
     # a second run replaces the folder whole
     (out / "stale.txt").write_text("x")
     assert cli.main(["simulate", "--scenario", "misfire-single", "--out", str(out)]) == 0

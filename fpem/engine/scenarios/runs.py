@@ -208,6 +208,50 @@ def _design_variation(engine: Engine, folder: Path, progress: bool) -> dict:
 
 #: rad/s whose healthy throttle the ``misfire-persistent`` scenario holds (see ``_misfire``).
 PERSISTENT_MISFIRE_SPEED = 95.0
+#: rad/s: the engine has recovered from a misfire once its 720 deg mean speed stays this
+#: close to its level before the misfire (the shipped engines: back by 2.2-3.3 s, 1-2 s
+#: after the misfire, with a 1.5-6.7 rad/s overshoot on the way).
+RECOVERY_BAND = 0.5
+#: s of engine time of the misfire scenarios: persistent (a level, no recovery), and the
+#: single and consecutive misfires at 1.3 s with the recovery after them.
+MISFIRE_T_END = {"persistent": 2.4, "single": 5.0, "consecutive": 5.0}
+
+
+def _cycle_means(r, phi1: float):
+    """``(t, mean speed)`` per 720 deg cycle of cylinder 1 (``t`` its end), rad/s."""
+    n = int((r.crank_angle[-1] - phi1) // FOUR_PI)
+    tk = np.interp(phi1 + FOUR_PI * np.arange(n + 1), r.crank_angle, r.time)
+    return tk[1:], FOUR_PI / np.diff(tk)
+
+
+def _recovery(t_cyc, w_cyc, t_misfire: float, ref: float) -> float | None:
+    """End of the last cycle after ``t_misfire`` whose mean is outside ``ref`` +-
+    :data:`RECOVERY_BAND` (None: still outside at the end of the run)."""
+    after = t_cyc > t_misfire
+    out = np.nonzero(after & (np.abs(w_cyc - ref) > RECOVERY_BAND))[0]
+    if not out.size:
+        return float(t_misfire)
+    k = int(out[-1])
+    return float(t_cyc[k + 1]) if k + 1 < t_cyc.size else None
+
+
+def _recovery_axes(ax, r, phi1: float, t_misfire: float, ref: float, recovered) -> None:
+    """The whole run's 720 deg mean speed, the misfire and the recovery marked."""
+    t_cyc, w_cyc = _cycle_means(r, phi1)
+    ax.plot(t_cyc, w_cyc, "k.-", lw=0.9, ms=4, label="mean speed of each 720 deg cycle")
+    ax.axhspan(ref - RECOVERY_BAND, ref + RECOVERY_BAND, color="tab:green", alpha=0.15,
+               label=f"level before the misfire +- {RECOVERY_BAND:g} rad/s")
+    ax.axvline(t_misfire, color="tab:red", lw=1.0, label="misfire")
+    if recovered is not None:
+        ax.axvline(recovered, color="tab:green", lw=1.0, ls="--",
+                   label=f"recovered at {recovered:.2f} s")
+    ax.set_xlim(0.0, float(r.time[-1]))
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("cycle-mean speed (rad/s)")
+    ax.set_title("recovery: " + (f"back within {RECOVERY_BAND:g} rad/s {recovered - t_misfire:.2f}"
+                                 " s after the misfire" if recovered is not None else
+                                 f"not back within {RECOVERY_BAND:g} rad/s by the end"))
+    ax.legend(loc="lower right", fontsize=8, framealpha=0.9)
 
 
 def _misfire(kind: str):
@@ -231,7 +275,7 @@ def _misfire(kind: str):
         else:
             pattern = MisfirePattern.consecutive(1, 8, 2)
             title = "Two consecutive misfires of cylinder 1 (thesis Figure 4.13b)"
-        t_end = 2.4
+        t_end = MISFIRE_T_END[kind]
         r = _simulate(params, EngineInputs(throttle=thr, misfire=pattern), t_end, progress,
                       f"misfire-{kind}", step_deg=1.0)
         # window: 6 cycles from cylinder 1's firing TDC of cycle 6, two cycles before the
@@ -240,7 +284,9 @@ def _misfire(kind: str):
         theta0 = phi1 + FOUR_PI * 6
         theta1 = min(theta0 + 6 * FOUR_PI, r.crank_angle[-1])
         sel = (r.crank_angle >= theta0) & (r.crank_angle <= theta1)
-        fig, axes = plt.subplots(2, 1, figsize=(9, 6.5))
+        recovers = kind != "persistent"
+        fig, axes = plt.subplots(3 if recovers else 2, 1,
+                                 figsize=(9, 9.5 if recovers else 6.5))
         axes[0].plot(_deg_after(theta0, r.crank_angle[sel]), r.speed[sel], "k-", lw=0.9)
         axes[0].set_xlabel("crank angle from cylinder 1's firing TDC two cycles before the "
                            "misfire (deg CA)")
@@ -259,13 +305,25 @@ def _misfire(kind: str):
         axes[1].set_xlabel("firing in order (label: cylinder; red: misfire)")
         axes[1].set_ylabel("speed change to next TDC (rad/s)")
         axes[1].set_title("speed change over each firing interval (firing TDC to the next)")
+        extra = {}
+        if recovers:
+            t_mis = float(t[~burnt][0])
+            t_cyc, w_cyc = _cycle_means(r, phi1)
+            ref = float(w_cyc[(t_cyc > t_mis - 2 * FOUR_PI / w_cyc[0]) & (t_cyc <= t_mis)][-1])
+            back = _recovery(t_cyc, w_cyc, t_mis, ref)
+            _recovery_axes(axes[2], r, phi1, t_mis, ref, back)
+            extra = dict(misfire_time=t_mis, speed_before=ref, recovered_at=back,
+                         recovery_time=None if back is None else back - t_mis,
+                         recovery_band=RECOVERY_BAND,
+                         overshoot=float(np.max(w_cyc[t_cyc > t_mis]) - ref),
+                         cycle_mean_dip=float(ref - np.min(w_cyc[t_cyc > t_mis])))
         fig.suptitle(f"{title}, {r.mean_speed(0.2, 0.8):.0f} rad/s")
         fig.tight_layout()
         fig.savefig(folder / f"misfire_{kind}.png")
         plt.close(fig)
         stride = _write_csv(folder / "traces.csv", r)
         mis = ~burnt
-        return dict(throttle_deg=thr, misfire_events=int(np.count_nonzero(mis)),
+        return dict(throttle_deg=thr, misfire_events=int(np.count_nonzero(mis)), **extra,
                     speed_drop_per_misfire=[float(-x) for x in dw[mis]],
                     largest_other_change=float(np.max(np.abs(dw[~mis]))) if np.any(~mis)
                     else None,
