@@ -142,7 +142,8 @@ def _parser_simulate(sub):
 def _parser_fmu(sub):
     f = _command(sub, "fmu", "Write an FMI 2.0 co-simulation FMU of an engine (inputs "
                  "throttle, spark and load; outputs crank speed, manifold pressure, crank angle, "
-                 "cylinder pressures and rod forces). The FMU runs fpem in the Python of the machine that imports it.",
+                 "cylinder pressures and rod forces). The FMU runs fpem in the Python of the "
+                 "machine that imports it.",
                  ["fpem fmu", "fpem fmu --engine inline3 --out build/inline3.fmu"])
     _engine_option(f)
     f.add_argument("--out", metavar="ENGINE.fmu",

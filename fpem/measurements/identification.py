@@ -43,7 +43,8 @@ from fpem.measurements.logs import EngineLog
 from fpem.measurements.optimise import FAILED_COST, FAILURES, StepResult, optimise
 from fpem.measurements.simulated import mean_speed_at
 
-__all__ = ["ParameterSpec", "parameter_spec", "identifiable", "check_parameters", "engine_with", "simulate_manifold",
+__all__ = ["ParameterSpec", "parameter_spec", "identifiable", "check_parameters",
+           "engine_with", "simulate_manifold",
            "simulate_log", "fit_errors", "StepResult", "Identification", "identify",
            "STEP1_DEFAULT", "STEP2_DEFAULT", "FIT_CHANNELS", "EtaFit", "fit_volumetric_efficiency",
            "steady_points"]

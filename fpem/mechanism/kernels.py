@@ -54,7 +54,8 @@ def _jit(fn):
 
 
 #: The line :func:`compile_notice` prints: the kernels compile on a first run (measured
-#: 15.6 s for ``fpem steady``, 18.7 s CPU on a loaded 2-core machine) and load from the disk cache after.
+#: 15.6 s for ``fpem steady``, 18.7 s CPU on a loaded 2-core machine) and load from the
+#: disk cache after.
 COMPILE_NOTICE = "fpem: compiling the engine kernels (first run only, 15-20 s) ..."
 
 

@@ -90,7 +90,7 @@ def check_size(n: int, mode: str, workers: int, force: bool = False) -> str:
     too_big = free is not None and need > free
     if (too_big or seconds > MAX_SECONDS) and not force:
         why = (f"more memory than the {_size_text(free)} free" if too_big
-               else f"longer than {_time_text(MAX_SECONDS)}")
+               else f"longer than {MAX_SECONDS / 3600:g} h")
         raise UsageError(f"sweep: {line}: {why}; use fewer values per --param (or a "
                          "--random design), or --force to start it anyway")
     return line

@@ -235,22 +235,25 @@ def _recovery(t_cyc, w_cyc, t_misfire: float, ref: float) -> float | None:
     return float(t_cyc[k + 1]) if k + 1 < t_cyc.size else None
 
 
-def _recovery_axes(ax, r, phi1: float, t_misfire: float, ref: float, recovered) -> None:
-    """The whole run's 720 deg mean speed, the misfire and the recovery marked."""
+def _recovery_axes(ax, r, phi1: float, t_misfire: float, ref: float, recovered,
+                   what: str = "misfire") -> None:
+    """The whole run's 720 deg mean speed, the (first) misfire and the recovery marked."""
     t_cyc, w_cyc = _cycle_means(r, phi1)
     ax.plot(t_cyc, w_cyc, "k.-", lw=0.9, ms=4, label="mean speed of each 720 deg cycle")
     ax.axhspan(ref - RECOVERY_BAND, ref + RECOVERY_BAND, color="tab:green", alpha=0.15,
                label=f"level before the misfire +- {RECOVERY_BAND:g} rad/s")
-    ax.axvline(t_misfire, color="tab:red", lw=1.0, label="misfire")
+    ax.axvline(t_misfire, color="tab:red", lw=1.0, label=what)
     if recovered is not None:
         ax.axvline(recovered, color="tab:green", lw=1.0, ls="--",
                    label=f"recovered at {recovered:.2f} s")
     ax.set_xlim(0.0, float(r.time[-1]))
     ax.set_xlabel("time (s)")
     ax.set_ylabel("cycle-mean speed (rad/s)")
-    ax.set_title("recovery: " + (f"back within {RECOVERY_BAND:g} rad/s {recovered - t_misfire:.2f}"
-                                 " s after the misfire" if recovered is not None else
-                                 f"not back within {RECOVERY_BAND:g} rad/s by the end"))
+    if recovered is not None:
+        ax.set_title(f"recovery: back within {RECOVERY_BAND:g} rad/s "
+                     f"{recovered - t_misfire:.2f} s after the {what}")
+    else:
+        ax.set_title(f"recovery: not back within {RECOVERY_BAND:g} rad/s by the end")
     ax.legend(loc="lower right", fontsize=8, framealpha=0.9)
 
 
@@ -311,7 +314,8 @@ def _misfire(kind: str):
             t_cyc, w_cyc = _cycle_means(r, phi1)
             ref = float(w_cyc[(t_cyc > t_mis - 2 * FOUR_PI / w_cyc[0]) & (t_cyc <= t_mis)][-1])
             back = _recovery(t_cyc, w_cyc, t_mis, ref)
-            _recovery_axes(axes[2], r, phi1, t_mis, ref, back)
+            _recovery_axes(axes[2], r, phi1, t_mis, ref, back,
+                           "misfire" if kind == "single" else "first misfire")
             extra = dict(misfire_time=t_mis, speed_before=ref, recovered_at=back,
                          recovery_time=None if back is None else back - t_mis,
                          recovery_band=RECOVERY_BAND,

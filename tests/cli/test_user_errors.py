@@ -1,0 +1,203 @@
+"""What a new user trips on, checked the way the user met it: a stalled engine, a speed out
+of reach, an --out that cannot be written, Ctrl-C at any moment, a full disk on standard
+output, a key that cannot be identified, a sweep too large to run: one line, the right exit
+status, no traceback, the previous outputs intact."""
+
+import os
+import resource
+import signal
+import subprocess
+import sys
+import time
+import tracemalloc
+from pathlib import Path
+
+import pytest
+
+from fpem.cli import main
+from fpem.errors import UsageError
+from fpem.sweep import runner as sweep_runner
+
+from shipped_paths import ENGINES_DIR, ROOT
+
+I4 = str(ENGINES_DIR / "thesis_i4.toml")
+#: The console script as pip writes it (``[project.scripts] fpem = "fpem_entry:main"``).
+CONSOLE_SCRIPT = "import sys; from fpem_entry import main; sys.exit(main())"
+
+
+def _fpem(*argv, **kw):
+    """``fpem ARGV`` as a user runs it: a new process through the console script."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    return subprocess.Popen([sys.executable, "-c", CONSOLE_SCRIPT, *argv], env=env,
+                            stderr=subprocess.PIPE, text=True, **kw)
+
+
+def _one_line(err: str) -> str:
+    assert "Traceback" not in err, err
+    lines = [line for line in err.splitlines() if line.startswith("fpem: error:")]
+    assert len(lines) == 1, err
+    return lines[0]
+
+
+# --------------------------------------------------------------------------- Ctrl-C
+
+def test_ctrl_c_at_any_moment_stops_with_130_and_keeps_the_report(tmp_path):
+    """SIGINT at 0.1-4 s into ``fpem validate --quick`` (the imports, numba's, the checks):
+    before, 0.2 s gave a KeyboardInterrupt traceback and 0.5 s was swallowed, the run went
+    on and replaced the report."""
+    out = tmp_path / "report"
+    out.mkdir()
+    (out / "report.md").write_text("the previous report\n")
+    for delay in (0.1, 0.5, 1.0, 2.0, 4.0):
+        proc = _fpem("validate", "--quick", "--out", str(out), stdout=subprocess.DEVNULL)
+        time.sleep(delay)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+        assert proc.returncode == 130, (delay, err)
+        assert err.splitlines()[-1] == "fpem: interrupted", (delay, err)
+        assert "Traceback" not in err and "Error" not in err, (delay, err)
+        assert (out / "report.md").read_text() == "the previous report\n", delay
+        assert sorted(p.name for p in out.iterdir()) == ["report.md"], delay
+        # no temporary folder left beside it
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["report"], delay
+
+
+def test_an_interrupt_swallowed_on_the_way_still_stops_the_run(tmp_path, capsys, monkeypatch):
+    """A library that catches the KeyboardInterrupt (what happened at 0.5 s): the report is
+    not replaced and the command exits 130 all the same."""
+    from fpem.engine.scenarios import registry
+
+    def swallowing(engine, folder, progress):
+        try:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.5)          # the handler runs here and raises
+        except KeyboardInterrupt:
+            pass                      # ... and the library swallows it
+        (folder / "new.txt").write_text("x")
+        return {}
+    monkeypatch.setitem(registry.SCENARIOS, "swallow", registry.Scenario(
+        "swallow", "t", "1", "d", swallowing))
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "old.txt").write_text("old")
+    assert main(["simulate", "--scenario", "swallow", "--out", str(out)]) == 130
+    assert capsys.readouterr().err.splitlines()[-1] == "fpem: interrupted"
+    assert sorted(p.name for p in out.iterdir()) == ["old.txt"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+
+
+# --------------------------------------------------------------------------- runs
+
+def test_a_stalling_engine_says_when_and_what_to_change(tmp_path, capsys):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "kept.txt").write_text("x")
+    code = main(["simulate", "--scenario", "misfire-persistent", "--engine", "flat_twin",
+                 "--out", str(out)])
+    line = _one_line(capsys.readouterr().err)
+    assert code == 1                       # the input was fine; the run could not finish
+    assert "misfire-persistent: flat-twin stalled at t = 0.7" in line, line
+    assert "[crankshaft] inertia" in line and "crank inertia 0.05 kg m^2" in line, line
+    assert f"{out} is unchanged" in line
+    assert sorted(p.name for p in out.iterdir()) == ["kept.txt"]
+
+
+def test_a_speed_out_of_reach_says_what_can_be_reached(tmp_path, capsys):
+    assert main(["steady", "--speed", "1e6"]) == 1
+    err = capsys.readouterr().err
+    assert "f(a) and f(b)" not in err and "Traceback" not in err
+    assert "above intake.max_speed = 650 rad/s" in err and "wide-open throttle" in err, err
+    # a 2 m bore: the throttle cannot feed it; the speed it reaches is stated
+    text = Path(I4).read_text().replace("bore = 0.0635466 ", "bore = 2.0 ")
+    assert text != Path(I4).read_text()
+    big = tmp_path / "big_bore.toml"
+    big.write_text(text)
+    assert main(["steady", "--engine", str(big), "--speed", "100"]) == 1
+    err = capsys.readouterr().err
+    assert "f(a) and f(b)" not in err
+    assert "it reaches at most" in err and "at wide-open throttle (90 deg)" in err, err
+
+
+def test_standard_output_on_a_full_disk_is_one_line(tmp_path):
+    for argv in (["engines"], ["steady", "--speed", "100", "150", "--table"]):
+        with open("/dev/full", "w") as full:
+            proc = _fpem(*argv, stdout=full)
+            _, err = proc.communicate(timeout=300)
+        line = _one_line(err)
+        assert proc.returncode == 1, err
+        assert line == "fpem: error: cannot write to standard output: No space left on device"
+
+
+@pytest.mark.parametrize("command", [
+    ["sweep", "--param", "rod.length=0.13:0.16:2", "--steady", "150", "--workers", "1"],
+    ["fmu", "--engine", "thesis_i4"],
+])
+def test_sweep_and_fmu_check_out_before_the_work(tmp_path, capsys, command):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("x")
+    target = blocker / ("x.fmu" if command[0] == "fmu" else "sweep")
+    wall = time.perf_counter()
+    code = main([*command, "--out", str(target)])
+    err = capsys.readouterr().err
+    line = _one_line(err)
+    assert code == 2
+    assert line == f"fpem: error: --out {target}: {blocker} is not a folder", line
+    assert "variants done" not in err and "building" not in err      # nothing ran
+    assert time.perf_counter() - wall < 5.0     # a variant alone takes 3-4 s here
+
+
+def test_identify_lists_what_can_be_identified(capsys):
+    code = main(["identify", "--log", "no-such-log.csv", "--parameters", "rod.length"])
+    line = _one_line(capsys.readouterr().err)
+    assert code == 2
+    assert "is not a key" not in line
+    assert "'rod.length' cannot be identified" in line and "measured, not fitted" in line
+    for name in ("intake.{", "discharge_coefficient", "friction.{a0, a1, a2, a3, a4",
+                 "combustion.{"):
+        assert name in line, line
+    main(["identify", "--log", "no-such-log.csv", "--parameters", "friction.a9"])
+    assert "did you mean friction.a4?" in capsys.readouterr().err
+
+
+def test_a_sweep_too_large_is_refused_before_anything_is_made(tmp_path, capsys):
+    """``--param rod.length=0.13:0.16:100000000`` reached 10 GB in 32 s, saying nothing."""
+    tracemalloc.start()
+    wall = time.perf_counter()
+    code = main(["sweep", "--param", "rod.length=0.13:0.16:100000000", "--steady", "150",
+                 "--out", str(tmp_path / "sweep")])
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    line = _one_line(capsys.readouterr().err)
+    assert code == 2
+    assert line.startswith("fpem: error: sweep: 100000000 variants, about 410 GB of memory "
+                           "and "), line
+    assert "--force" in line
+    assert peak < 50e6 and time.perf_counter() - wall < 10.0     # nothing was allocated
+    assert not (tmp_path / "sweep").exists()
+
+
+def test_the_sweep_size_is_stated_and_force_lets_it_start():
+    line = sweep_runner.check_size(12, "steady", 2)
+    assert line == "12 variants, about 49.2 kB of memory and 18 s on 2 processes"
+    with pytest.raises(UsageError, match="longer than 24 h"):
+        sweep_runner.check_size(100_000, "steady", 2)         # 42 h, 410 MB
+    assert "1.74 days" in sweep_runner.check_size(100_000, "steady", 2, force=True)
+
+
+def test_json_numbers_carry_no_float_noise(capsys):
+    """``"load_torque": 15.000000000000194`` became 15.0; every float keeps 12 digits."""
+    import json
+    import re
+
+    from fpem.outputs import json_text
+    assert json_text({"a": 15.000000000000194, "b": [0.1 + 0.2], "c": float("nan")},
+                     allow_nan=True) == '{"a": 15.0, "b": [0.3], "c": NaN}'
+    import numpy as np
+    assert json.loads(json_text({"x": np.float64(1 / 3), "y": np.arange(2)})) == \
+        {"x": 0.333333333333, "y": [0, 1]}
+    assert main(["steady", "--speed", "100"]) == 0
+    text = capsys.readouterr().out
+    assert json.loads(text)["load_torque"] == 16.0
+    digits = [len(re.sub(r"[-.]|e.*", "", m).lstrip("0")) for m in
+              re.findall(r"-?\d+\.\d+(?:e[-+]?\d+)?", text)]
+    assert digits and max(digits) <= 12, text
