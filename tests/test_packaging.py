@@ -36,8 +36,9 @@ def _shipped_files() -> list[str]:
 
 
 def _code_files() -> list[str]:
-    return sorted(p.relative_to(ROOT).as_posix() for top in ("fpem", "reference_sims")
-                  for p in (ROOT / top).rglob("*.py") if "__pycache__" not in p.parts)
+    return sorted([p.relative_to(ROOT).as_posix() for top in ("fpem", "reference_sims")
+                   for p in (ROOT / top).rglob("*.py") if "__pycache__" not in p.parts]
+                  + ["fpem_entry.py"])       # the console script's module (Ctrl-C at import)
 
 
 def _clean_env(**extra: str) -> dict:
@@ -96,7 +97,8 @@ def test_wheel_holds_every_shipped_file_and_module(built):
     assert not missing, f"{built.wheel.name} lacks {missing}"
     # nothing of the checkout besides the packages (no tests, no top-level models/)
     tops = {n.split("/")[0] for n in names}
-    assert tops == {"fpem", "reference_sims", f"fpem-{__version__}.dist-info"}, tops
+    assert tops == {"fpem", "reference_sims", "fpem_entry.py",
+                    f"fpem-{__version__}.dist-info"}, tops
 
 
 def test_wheel_metadata(built):
@@ -108,7 +110,7 @@ def test_wheel_metadata(built):
     assert headers["Version"] == __version__
     assert headers["License-Expression"] == "MIT"
     assert "Copyright (c) 2026 fpem developers" in wheel.read(f"{info}/licenses/LICENSE").decode()
-    assert "fpem = fpem.cli:main" in wheel.read(f"{info}/entry_points.txt").decode()
+    assert "fpem = fpem_entry:main" in wheel.read(f"{info}/entry_points.txt").decode()
 
 
 def test_sdist_holds_models_license_and_tests(built):

@@ -201,3 +201,9 @@ def test_json_numbers_carry_no_float_noise(capsys):
     digits = [len(re.sub(r"[-.]|e.*", "", m).lstrip("0")) for m in
               re.findall(r"-?\d+\.\d+(?:e[-+]?\d+)?", text)]
     assert digits and max(digits) <= 12, text
+
+
+def test_the_console_script_is_the_one_these_tests_run():
+    import tomllib
+    config = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))
+    assert config["project"]["scripts"]["fpem"] == "fpem_entry:main"
