@@ -73,8 +73,7 @@ def whole_engine_checks(run: RunState) -> None:
     if not run.engine.sections.get("combustion"):
         return
     if not run.sizes.whole_engine:
-        run.result.engine_note = ("not run this time (fpem validate --quick leaves the "
-                                  "whole-engine checks out)")
+        run.result.engine_note = "fpem validate --quick leaves the whole-engine checks out"
         return
     from fpem.validation import whole_engine
 

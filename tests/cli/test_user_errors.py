@@ -32,6 +32,21 @@ def _fpem(*argv, **kw):
                             stderr=subprocess.PIPE, text=True, **kw)
 
 
+def _importing(proc, timeout: float = 60.0) -> None:
+    """Wait until ``proc`` maps numpy: fpem's imports are under way, the console script's
+    handler installed.  (An interrupt in the interpreter's own start, before any code of
+    fpem runs, is Python's: ``Fatal Python error: init_import_site``.)"""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        try:
+            if "numpy" in Path(f"/proc/{proc.pid}/maps").read_text():
+                return
+        except OSError:
+            pass
+        time.sleep(0.005)
+    raise AssertionError("the command did not start importing")
+
+
 def _one_line(err: str) -> str:
     assert "Traceback" not in err, err
     lines = [line for line in err.splitlines() if line.startswith("fpem: error:")]
@@ -42,14 +57,15 @@ def _one_line(err: str) -> str:
 # --------------------------------------------------------------------------- Ctrl-C
 
 def test_ctrl_c_at_any_moment_stops_with_130_and_keeps_the_report(tmp_path):
-    """SIGINT at 0.1-4 s into ``fpem validate --quick`` (the imports, numba's, the checks):
-    before, 0.2 s gave a KeyboardInterrupt traceback and 0.5 s was swallowed, the run went
-    on and replaced the report."""
+    """SIGINT 0-4 s after ``fpem validate --quick`` began importing numpy (fpem's imports,
+    numba's, the checks): before, 0.2 s gave a KeyboardInterrupt traceback and 0.5 s was
+    swallowed, the run went on and replaced the report."""
     out = tmp_path / "report"
     out.mkdir()
     (out / "report.md").write_text("the previous report\n")
-    for delay in (0.1, 0.5, 1.0, 2.0, 4.0):
+    for delay in (0.0, 0.3, 1.0, 2.0, 4.0):
         proc = _fpem("validate", "--quick", "--out", str(out), stdout=subprocess.DEVNULL)
+        _importing(proc)
         time.sleep(delay)
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=120)

@@ -26,8 +26,11 @@ def test_steady_prints_one_json_object(capsys):
     assert 0.20 <= out["indicated_efficiency"] <= 0.30
     assert 10e5 <= out["peak_pressure"] <= 20e5
     assert out["speed_min_deg"] < 30.0 and 40.0 <= out["speed_max_deg"] <= 90.0
-    assert out["fuel_mass_flow"] == pytest.approx(out["air_mass_flow"] / 14.67, rel=1e-12)
-    assert out["pmep"] == pytest.approx(out["imep_gross"] - out["imep_net"], rel=1e-12)
+    # the JSON keeps 12 significant digits (fpem.outputs.JSON_DIGITS): each value is off by
+    # at most 5e-13 of itself, so the identities hold to the sum of those roundings (x 2)
+    assert out["fuel_mass_flow"] == pytest.approx(out["air_mass_flow"] / 14.67, rel=2e-12)
+    assert out["pmep"] == pytest.approx(out["imep_gross"] - out["imep_net"], abs=1e-12 * (
+        out["imep_gross"] + out["imep_net"] + out["pmep"]))
 
 
 def test_steady_table(capsys):

@@ -270,10 +270,13 @@ def test_the_check_families_say_what_ran_and_what_was_skipped(quick_run):
     for name in ("crank-acceleration", "joint-reactions", "trajectories"):
         assert fams[name]["ran"] and fams[name]["n_checks"] > 0 and not fams[name]["reason"]
     # the quick sizes switch the whole-engine checks and the picture off: said so
-    assert not fams["whole-engine"]["ran"] and "switched off" in fams["whole-engine"]["reason"]
+    reason = fams["whole-engine"]["reason"]
+    assert not fams["whole-engine"]["ran"] and "--quick leaves the whole-engine checks out" \
+        in reason and "Sizes." not in reason
     assert not fams["render"]["ran"] and fams["render"]["reason"]
     md = (out / "report.md").read_text()
-    assert "- whole-engine: skipped (switched off" in md and "- trajectories: ran," in md
+    assert ("- whole-engine: skipped (fpem validate --quick leaves the whole-engine checks "
+            "out)") in md and "- trajectories: ran," in md
 
 
 def test_an_engine_without_combustion_says_why_there_are_no_whole_engine_checks():
