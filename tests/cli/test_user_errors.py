@@ -4,7 +4,7 @@ output, a key that cannot be identified, a sweep too large to run: one line, the
 status, no traceback, the previous outputs intact."""
 
 import os
-import resource
+import re
 import signal
 import subprocess
 import sys
@@ -112,7 +112,8 @@ def test_a_stalling_engine_says_when_and_what_to_change(tmp_path, capsys):
                  "--out", str(out)])
     line = _one_line(capsys.readouterr().err)
     assert code == 1                       # the input was fine; the run could not finish
-    assert "misfire-persistent: flat-twin stalled at t = 0.7" in line, line
+    assert re.search(r"misfire-persistent: flat-twin stalled at t = \d\.\d{3} s \(the crank "
+                     r"speed fell below 2 rad/s\)", line), line
     assert "[crankshaft] inertia" in line and "crank inertia 0.05 kg m^2" in line, line
     assert f"{out} is unchanged" in line
     assert sorted(p.name for p in out.iterdir()) == ["kept.txt"]

@@ -54,8 +54,8 @@ class Scenario:
 
 
 #: The advice of the misfire scenarios: a cylinder that does not burn.
-_MISFIRE_STALL = ("with cylinder 1 not burning, the cylinders that still fire could not "
-                  "keep the crank turning against the friction and the load: give the "
+_MISFIRE_STALL = ("with cylinder 1 not burning, the engine could not keep the crank "
+                  "turning against the friction and the load: give the "
                   "engine more crank inertia ([crankshaft] inertia) to ride through the "
                   "missing firings, or less load ([load]), or run the scenario on an engine "
                   "with more cylinders")

@@ -209,8 +209,8 @@ def _design_variation(engine: Engine, folder: Path, progress: bool) -> dict:
 #: rad/s whose healthy throttle the ``misfire-persistent`` scenario holds (see ``_misfire``).
 PERSISTENT_MISFIRE_SPEED = 95.0
 #: rad/s: the engine has recovered from a misfire once its 720 deg mean speed stays this
-#: close to its level before the misfire (the shipped engines: back by 2.2-3.3 s, 1-2 s
-#: after the misfire, with a 1.5-6.7 rad/s overshoot on the way).
+#: close to its level before the misfire (thesis_i4, inline3, v6_60: back by 3.2-3.9 s,
+#: 1.9-2.6 s after the misfire at 1.3 s, thesis_i4 with a 3.9 rad/s overshoot on the way).
 RECOVERY_BAND = 0.5
 #: s of engine time of the misfire scenarios: persistent (a level, no recovery), and the
 #: single and consecutive misfires at 1.3 s with the recovery after them.
