@@ -46,12 +46,18 @@ def test_every_command_has_a_description_and_examples_that_parse(name):
         assert args.func is not None
 
 
+#: Commands that take no engine, and why: the others all take ``--engine`` alike.
+NO_ENGINE = {"engines": "it lists the engines",
+             "wheel": "a capture is decoded by its wheel alone (fpem misfire adds the engine)"}
+
+
 @pytest.mark.parametrize("name", list(COMMANDS))
 def test_every_command_takes_the_engine_the_same_way(name):
-    engine = next(a for a in COMMANDS[name]._actions if "--engine" in a.option_strings) \
-        if name != "engines" else None
-    if name == "engines":           # lists the engines: it takes none
+    options = [a for a in COMMANDS[name]._actions if "--engine" in a.option_strings]
+    if name in NO_ENGINE:
+        assert not options, f"{name} takes no engine: {NO_ENGINE[name]}"
         return
+    engine = options[0]
     assert engine.metavar == "NAME|FILE" and engine.default is None
     assert "default: thesis_i4" in engine.help and "fpem engines" in engine.help
     assert not engine.required, name
