@@ -55,6 +55,7 @@ from fpem.validation.pointwise import pointwise_checks
 from fpem.validation.published_checks import published_checks
 from fpem.validation.reactions import reaction_checks, rod_force_plot
 from fpem.validation.references import REFERENCES, ReferenceSpec
+from fpem.validation.cylinder import cylinder_checks
 from fpem.validation.state import Progress, RunState, Sizes, ValidationResult, failed_check
 from fpem.validation.trajectories import free_spin_checks, gas_force_checks, zero_input_checks
 
@@ -123,11 +124,12 @@ STEPS = (("pointwise", pointwise_checks, "crank-acceleration"),
          ("rod-forces", rod_force_plot, "rod-forces"),
          ("published", published_checks, "published"),
          ("whole-engine", whole_engine_checks, "whole-engine"),
+         ("cylinder", cylinder_checks, "cylinder"),
          ("render", render_engine, "render"))
 
 #: The check families of a run, in report order (metrics.json ``"families"``).
 FAMILIES = ("crank-acceleration", "joint-reactions", "trajectories", "rod-forces",
-            "published", "whole-engine", "render")
+            "published", "whole-engine", "cylinder", "render")
 
 
 def _families(result, counts: dict[str, int]) -> list[dict]:
@@ -141,6 +143,8 @@ def _families(result, counts: dict[str, int]) -> list[dict]:
         "the rod-force figure could not be computed",
     }
     if not result.engine.sections.get("combustion"):
+        skipped["cylinder"] = ("the engine file has no [combustion] section: no cylinder "
+                               "pressure to check")
         skipped["whole-engine"] = ("the engine file has no [combustion] section: the "
                                    "whole-engine model (cylinder pressure, air path) needs it")
     out = []
