@@ -25,7 +25,7 @@ from fpem.validation.references import HARD_CONSTRAINT_FLOOR
 # the soft model term's allowance for the two runs' step errors (the same argument)
 from fpem.validation.trajectory_tolerance import WIDE_STEP_FACTOR
 
-__all__ = ["engine_cross_validation", "engine_air_balance", "HARD_CONSTRAINT_FLOOR",
+__all__ = ["engine_cross_validation", "engine_air_balance", "engine_manifold_balance", "HARD_CONSTRAINT_FLOOR",
            "AIR_BALANCE_TOLERANCE"]
 
 #: Relative tolerance of the air balance (issue 9); the spline-against-quadrature floor of
@@ -131,7 +131,11 @@ def engine_cross_validation(engine: Engine, references, *, cycles: int = 10,
                        stall_note=stall_note)
             results += [_reference_check(name, ref, progress, cache, **run)
                         for ref in references]
-    results.append(engine_air_balance(engine, progress=progress))
+    # the air path of the model users run (simulate_engine on the FPEM side's engine):
+    # its charge against its port flow, its manifold against the definition's balance
+    air_run = _air_path_run(fpem_engine)
+    results.append(engine_air_balance(fpem_engine, progress=progress, run=air_run))
+    results.append(engine_manifold_balance(engine, air_run, progress=progress))
     return results
 
 
@@ -261,14 +265,10 @@ def _compare(name: str, ref, runs: dict, *, law, fine, e_fpem: float, speed: flo
                    law_peak_force=law.peak_force, max_loop_gap=float(np.max(tr.loop_gap))))
 
 
-def engine_air_balance(engine: Engine, *, progress: bool = True) -> CheckResult:
-    """``engine-air-balance``: the air every cycle traps equals the port flow of its
-    induction interval, at idle and through a throttle step (+6 deg after 0.2 s, 0.8 s run).
-
-    The FPEM against itself by an independent quadrature
-    (:func:`fpem.engine.air_balance.air_balance`); tolerance 1e-6 relative.
-    """
-    from fpem.engine.air_balance import air_balance
+def _air_path_run(engine: Engine):
+    """``simulate_engine`` (realization b, conserved charge, its defaults) at idle and
+    through a throttle step (+6 deg after 0.2 s, 0.8 s run): ``(result, throttle, step to,
+    wall time)``."""
     from fpem.engine.inputs import ThrottleProfile
     from fpem.engine.integrator import simulate_engine
 
@@ -279,12 +279,56 @@ def engine_air_balance(engine: Engine, *, progress: bool = True) -> CheckResult:
     inputs = EngineInputs(throttle=ThrottleProfile.steps([0.2], [thr, hi], ramp=0.05))
     wall = _time.perf_counter()
     r = simulate_engine(params, inputs, 0.8)
+    return r, thr, hi, _time.perf_counter() - wall
+
+
+def engine_manifold_balance(engine: Engine, air_run, *, progress: bool = True) -> CheckResult:
+    """``engine-manifold-balance``: the run's manifold pressure against the manifold mass
+    balance of ``engine``'s definition integrated on its own from the flows the run reports
+    (:mod:`fpem.validation.manifold_balance`, which derives the tolerance)."""
+    from fpem.validation.manifold_balance import manifold_balance
+    r, thr, hi, _ = air_run
+    bal = manifold_balance(r, engine)
+    rtol, segments = float(r.info["rtol"]), int(r.info["segments"])
+    sweep = rtol * float(np.max(r.manifold_pressure)) * segments
+    tol = bal["quadrature"] + sweep
+    if progress:
+        print(f"  engine-manifold-balance: {bal['nodes']} nodes, max |P - balance| "
+              f"{bal['error']:.2e} Pa (tolerance {tol:.2e})", file=sys.stderr, flush=True)
+    return CheckResult(
+        name="engine-manifold-balance", reference="definition manifold balance",
+        passed=bool(bal["error"] <= tol), max_abs_error=bal["error"],
+        max_rel_error=bal["error"] / bal["swing"], tolerance=tol, unit="Pa",
+        scale=bal["swing"],
+        tolerance_reason=(f"quadrature bound {bal['quadrature']:.2e} Pa (the spline integral "
+                          f"on every second node) + the sweeps' convergence {sweep:.2e} Pa "
+                          f"(rtol {rtol:g} x max P_man x {segments} segments)"),
+        detail=(f"simulate_engine from {thr:.2f} deg, throttle step to {hi:.2f} deg at 0.2 s: "
+                f"P_man swings {bal['swing'] / 1e3:.2f} kPa; dP/dtheta = (T_amb gamma R / "
+                "V_man)(m_ai - m_ao)/omega with the definition's V_man, the reported port "
+                "flow and the throttle flow at the reported state"),
+        extra=dict(quadrature=bal["quadrature"], sweep=sweep, swing=bal["swing"],
+                   nodes=bal["nodes"]))
+
+
+def engine_air_balance(engine: Engine, *, progress: bool = True,
+                       run=None) -> CheckResult:
+    """``engine-air-balance``: the air every cycle traps equals the port flow of its
+    induction interval, at idle and through a throttle step (+6 deg after 0.2 s, 0.8 s run;
+    ``run`` from :func:`_air_path_run`, made when not given).
+
+    The FPEM against itself by an independent quadrature
+    (:func:`fpem.engine.air_balance.air_balance`); tolerance 1e-6 relative.
+    """
+    from fpem.engine.air_balance import air_balance
+
+    r, thr, hi, elapsed = run if run is not None else _air_path_run(engine)
     bal = air_balance(r)
     err = float(np.max(np.abs(bal["relative_error"])))
     scale = float(np.max(bal["port"]))
     if progress:
         print(f"  engine-air-balance: {bal['port'].size} cycles, max relative error "
-              f"{err:.1e} ({_time.perf_counter() - wall:.1f} s)", file=sys.stderr, flush=True)
+              f"{err:.1e} ({elapsed:.1f} s)", file=sys.stderr, flush=True)
     return CheckResult(
         name="engine-air-balance", reference="fpem port flow (cubic spline in crank angle)",
         passed=bool(err <= AIR_BALANCE_TOLERANCE), max_abs_error=err * scale,

@@ -36,7 +36,11 @@ def test_engine_cross_validation_short(params):
         whole_engine.engine_cross_validation(eng, [], cycles=3, misfire=(1, 3))
     res = whole_engine.engine_cross_validation(eng, [PinocchioEngine(eng)], **SHORT)
     assert [r.name for r in res] == ["engine-150-healthy", "engine-150-misfire",
-                                     "engine-air-balance"]
+                                     "engine-air-balance", "engine-manifold-balance"]
+    manifold = res.pop()
+    assert manifold.passed and manifold.unit == "Pa"
+    # the throttle step swings the manifold by kilopascals; the balance holds it to a Pa
+    assert manifold.scale > 5e3 and manifold.tolerance < 5.0
     air = res.pop()
     assert air.passed and air.unit == "kg" and air.max_rel_error < 1e-6
     assert air.extra["cycles"] >= 20
@@ -103,3 +107,18 @@ def test_a_wrong_piston_mass_fails_against_both_families(params):
         cycles=2, speeds=(("150", 150.0),), misfire=(1, 0), progress=False)
     assert {r.reference for r in res if not r.passed} == {"pinocchio-urdf", "mujoco-soft"}
     assert all(r.max_abs_error > r.tolerance for r in res if r.name.endswith("healthy"))
+
+
+def test_manifold_balance_catches_a_wrong_manifold(params):
+    """The FPEM's manifold 1 % larger than the definition's (as the sensitivity self-test
+    gives it) moves its pressure through the throttle step by some 100 Pa, hundreds of
+    tolerances; ten times larger (the bug of issue 25) fails by far more."""
+    from fpem.definition import engine_from_dict
+    eng = params.engine
+    for factor, at_least in ((1.01, 100.0), (10.0, 1e4)):
+        data = eng.to_dict()
+        data["intake"]["manifold_volume"] *= factor
+        run = whole_engine._air_path_run(engine_from_dict(data))
+        c = whole_engine.engine_manifold_balance(eng, run, progress=False)
+        assert not c.passed
+        assert c.max_abs_error > at_least * c.tolerance / 100.0 and c.max_abs_error > 10.0
