@@ -25,7 +25,8 @@ from fpem.validation.references import HARD_CONSTRAINT_FLOOR
 # the soft model term's allowance for the two runs' step errors (the same argument)
 from fpem.validation.trajectory_tolerance import WIDE_STEP_FACTOR
 
-__all__ = ["engine_cross_validation", "engine_air_balance", "engine_manifold_balance", "HARD_CONSTRAINT_FLOOR",
+__all__ = ["engine_cross_validation", "engine_air_balance", "engine_manifold_balance",
+           "engine_run_forces", "HARD_CONSTRAINT_FLOOR",
            "AIR_BALANCE_TOLERANCE"]
 
 #: Relative tolerance of the air balance (issue 9); the spline-against-quadrature floor of
@@ -136,7 +137,26 @@ def engine_cross_validation(engine: Engine, references, *, cycles: int = 10,
     air_run = _air_path_run(fpem_engine)
     results.append(engine_air_balance(fpem_engine, progress=progress, run=air_run))
     results.append(engine_manifold_balance(engine, air_run, progress=progress))
+    results += engine_run_forces(fpem_engine, air_run, references, progress=progress)
     return results
+
+
+def engine_run_forces(fpem_engine: Engine, air_run, references, *,
+                      progress: bool = True) -> list:
+    """``engine-run-forces`` of :mod:`fpem.validation.run_forces`: the references with hard
+    constraints (and the sensitivity self-test's FPEM of the true engine) driven by the
+    forces of the air-path run (``air_run`` of :func:`_air_path_run`) along its trajectory;
+    the run on half its grid gives the FPEM's grid error."""
+    from fpem.engine.integrator import simulate_engine
+    from fpem.validation.run_forces import run_force_check
+    hard = [r for r in references if not _soft(r)]
+    if not hard:
+        return []
+    r = air_run[0]
+    params = EngineParams.from_engine(fpem_engine, "b")
+    half = simulate_engine(params, air_run[4], float(r.time[-1]),
+                           step_deg=0.5 * float(r.info["step_deg"]))
+    return [run_force_check(r, half, ref, progress=progress) for ref in hard]
 
 
 def _fpem_runs(engine: Engine, law, speed: float, n_steps: int, n_short: int, dt: float,
@@ -279,7 +299,7 @@ def _air_path_run(engine: Engine):
     inputs = EngineInputs(throttle=ThrottleProfile.steps([0.2], [thr, hi], ramp=0.05))
     wall = _time.perf_counter()
     r = simulate_engine(params, inputs, 0.8)
-    return r, thr, hi, _time.perf_counter() - wall
+    return r, thr, hi, _time.perf_counter() - wall, inputs
 
 
 def engine_manifold_balance(engine: Engine, air_run, *, progress: bool = True) -> CheckResult:
@@ -287,7 +307,7 @@ def engine_manifold_balance(engine: Engine, air_run, *, progress: bool = True) -
     balance of ``engine``'s definition integrated on its own from the flows the run reports
     (:mod:`fpem.validation.manifold_balance`, which derives the tolerance)."""
     from fpem.validation.manifold_balance import manifold_balance
-    r, thr, hi, _ = air_run
+    r, thr, hi = air_run[:3]
     bal = manifold_balance(r, engine)
     rtol, segments = float(r.info["rtol"]), int(r.info["segments"])
     sweep = rtol * float(np.max(r.manifold_pressure)) * segments
@@ -322,7 +342,7 @@ def engine_air_balance(engine: Engine, *, progress: bool = True,
     """
     from fpem.engine.air_balance import air_balance
 
-    r, thr, hi, elapsed = run if run is not None else _air_path_run(engine)
+    r, thr, hi, elapsed = (run if run is not None else _air_path_run(engine))[:4]
     bal = air_balance(r)
     err = float(np.max(np.abs(bal["relative_error"])))
     scale = float(np.max(bal["port"]))

@@ -36,7 +36,13 @@ def test_engine_cross_validation_short(params):
         whole_engine.engine_cross_validation(eng, [], cycles=3, misfire=(1, 3))
     res = whole_engine.engine_cross_validation(eng, [PinocchioEngine(eng)], **SHORT)
     assert [r.name for r in res] == ["engine-150-healthy", "engine-150-misfire",
-                                     "engine-air-balance", "engine-manifold-balance"]
+                                     "engine-air-balance", "engine-manifold-balance",
+                                     "engine-run-forces"]
+    forces = res.pop()
+    x = forces.extra
+    assert forces.passed and forces.reference == "pinocchio-urdf"
+    assert forces.tolerance == pytest.approx(2 * x["e_fpem"] + 2 * x["e_step"] + x["e_law"]
+                                             + x["floor"], rel=1e-12)
     manifold = res.pop()
     assert manifold.passed and manifold.unit == "Pa"
     # the throttle step swings the manifold by kilopascals; the balance holds it to a Pa
@@ -122,3 +128,19 @@ def test_manifold_balance_catches_a_wrong_manifold(params):
         c = whole_engine.engine_manifold_balance(eng, run, progress=False)
         assert not c.passed
         assert c.max_abs_error > at_least * c.tolerance / 100.0 and c.max_abs_error > 10.0
+
+
+@pytest.mark.slow
+def test_run_forces_catch_a_wrong_crank_inertia(params):
+    """The FPEM's crank inertia x 1.001 (the reference keeps the true one): driven by the
+    run's own forces the reference's speed parts from the run's by 0.057 rad/s, 26 times
+    the tolerance (measured)."""
+    from fpem.definition import engine_from_dict
+    from reference_sims import PinocchioEngine
+    eng = params.engine
+    data = eng.to_dict()
+    data["crankshaft"]["inertia"] *= 1.001
+    wrong = engine_from_dict(data)
+    run = whole_engine._air_path_run(wrong)
+    c, = whole_engine.engine_run_forces(wrong, run, [PinocchioEngine(eng)], progress=False)
+    assert not c.passed and c.max_abs_error > 10 * c.tolerance
