@@ -168,6 +168,10 @@ def run_identify(args) -> int:
     for label, fit in result.fits.items():
         print(f"  {label}: " + ", ".join(f"{ch} nrmse {e['nrmse']:.4f}"
                                          for ch, e in fit.items()))
+    if result.adequacy and not result.adequacy["adequate"]:
+        # the fit ran (exit status 0), but its parameters cannot be trusted
+        print("fpem identify: the fit is not adequate (the model cannot explain the log): "
+              + "; ".join(result.adequacy["why"]), file=sys.stderr)
     failed = not result.fits.get("tuning") or any(s.cost >= ident.FAILED_COST
                                                    for s in result.steps)
     if failed:

@@ -340,6 +340,8 @@ class Identification:
     fits: dict = field(default_factory=dict)         # "tuning"/"validation" -> fit_errors
     traces: dict = field(default_factory=dict)       # same keys -> {"initial", "identified"}
     manifold_fit: dict = field(default_factory=dict)
+    #: :func:`fpem.measurements.adequacy.assess`: can the model explain the log?
+    adequacy: dict = field(default_factory=dict)
 
     @property
     def evaluations(self) -> int:
@@ -450,6 +452,8 @@ def identify(engine: Engine, log: EngineLog, *, validation_log: EngineLog | None
             out.fits[label] = fit_errors(traces["identified"])
         p_id = EngineParams.from_engine(current)
         out.manifold_fit[label] = fit_errors(_manifold_channels(p_id, lg))
+    from fpem.measurements.adequacy import assess
+    out.adequacy = assess(out, log, validation_log, step1_names=step1 if specs1 else ())
     return out
 
 

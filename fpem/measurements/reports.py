@@ -251,8 +251,13 @@ def write_identification(result, out_dir: str | Path, *, log_path: str,
     toml_text = _engine_file(result.identified, prov,
                              f"{result.identified.name}: identified by fpem identify from "
                              f"{log_path} ({result.method})")
-    metrics = {"engine": result.engine.name, "parameters": table,
-               "fit": {k: v for k, v in result.fits.items()},
+    adequacy = getattr(result, "adequacy", None) or {}
+    fit = {k: v for k, v in result.fits.items()}
+    if adequacy:
+        fit["adequate"] = bool(adequacy["adequate"])
+        fit["why"] = list(adequacy["why"])
+    metrics = {"engine": result.engine.name, "parameters": table, "fit": fit,
+               "adequacy": adequacy.get("diagnostics"),
                "manifold_fit": result.manifold_fit,
                "method": result.method, "evaluations": result.evaluations,
                "steps": [{"name": s.name, "parameters": s.parameters, "initial_cost":
@@ -265,14 +270,20 @@ def write_identification(result, out_dir: str | Path, *, log_path: str,
           f"Tuning log `{log_path}`" + (f", validation log `{validation_path}`"
                                        if validation_path else "") +
           f"; method {result.method}; {result.evaluations} model evaluations.", "",
-          "## Parameters (initial -> identified)", "",
-          "| parameter | initial | identified | standard error | change | determined by the log |",
-          "|---|---|---|---|---|---|"]
+          "## Parameters (initial -> identified)", ""]
+    verdict = ("adequate" if adequacy.get("adequate", True) else "**not adequate**") \
+        if adequacy else "not assessed"
+    md += [f"Model adequacy: {verdict}" + ("" if not adequacy.get("why") else
+                                           ": " + "; ".join(adequacy["why"])) + ".", "",
+           "| parameter | initial | identified | standard error (assumes a correct model) "
+           "| change | determined by the log |", "|---|---|---|---|---|---|"]
     for n, v in table.items():
         ch = (v["identified"] - v["initial"]) / v["initial"] if v["initial"] else math.nan
         se = v.get("standard_error", math.nan)
         # a standard error above the value itself: the log does not pin the parameter down
         determined = "yes" if math.isfinite(se) and se < abs(v["identified"]) else "no"
+        if adequacy and not adequacy.get("adequate", True):
+            determined += " (fit not adequate: the model cannot explain the log)"
         md.append(f"| {n} | {_fmt(v['initial'])} | {_fmt(v['identified'])} | "
                   f"{_fmt(se)} | {ch:+.2%} | {determined} |")
     md += ["", "## Steps", "", "| step | parameters | initial cost | final cost | evaluations "
@@ -293,7 +304,9 @@ def write_identification(result, out_dir: str | Path, *, log_path: str,
                   f"{e['rmse']:.4g} Pa | {e['nrmse']:.4f} |")
     md += ["", "nrmse = rmse / (max - min of the measured channel). Standard errors: "
            "Gauss-Newton at the optimum from the residual variance (noise only; step 2's "
-           "do not include step 1's uncertainty)."]
+           "do not include step 1's uncertainty); they assume the model is right and do not "
+           "cover model error: the adequacy line above (fpem/measurements/adequacy.py) "
+           "tests that assumption."]
     images = [(f"{label} log: measured and simulated", _trace_figure(label, tr))
               for label, tr in result.traces.items()
               if any(v is not None for v in tr.values())]

@@ -122,12 +122,15 @@ SOFT_IMPEDANCE_DEFICIT = 1e-4
 _MJ_SOFT_ACCEL = ("MuJoCo soft constraints: tolerance = the soft floor measured at these very "
                   "states against mujoco-exact (the hard KKT system of the same file) + "
                   "mujoco-exact's 1e-10 x max|theta''|; by the triangle inequality a correct "
-                  "FPEM cannot fail it, and an FPEM error above twice the floor cannot pass")
+                  "FPEM cannot fail it, and an FPEM error above twice the floor cannot pass; "
+                  "error / tolerance therefore sits at 1.0 by construction (the error is the "
+                  "same floor), so this row adds no power of its own to mujoco-exact's")
 
 
 _MJ_SOFT_FORCE = ("MuJoCo soft constraints: tolerance = max|soft - exact| of this quantity at "
                   "these states (the floor measured against mujoco-exact) + mujoco-exact's "
-                  "1e-9 x max|force|, as for the acceleration")
+                  "1e-9 x max|force|, as for the acceleration; at 1.0 by construction, no "
+                  "power of its own beyond mujoco-exact's")
 
 
 _MJ_SOFT_THETA = ("MuJoCo RK4, dt = 1e-5 s, soft loops: derived for this run, e_fpem + 2 e_step "

@@ -32,7 +32,7 @@ from fpem.validation.state import RunState
 
 __all__ = ["Perturbation", "PERTURBATIONS", "FpemReference", "FPEM_TRUE", "REFERENCE_ONLY",
            "sensitivity_rows", "sensitivity_passed", "sensitivity_table", "detection_summary",
-           "TABLE_LEGEND"]
+           "TABLE_LEGEND", "PINNED_CLAIMS"]
 
 #: Checks that measure a reference alone (the FPEM does not enter): they cannot detect a
 #: wrong FPEM and claim nothing.
@@ -55,15 +55,19 @@ class Perturbation:
         Edits the engine mapping (:meth:`fpem.definition.Engine.to_dict`) in place.
     min_cylinders : int
         Engines with fewer cylinders do not get this perturbation.
+    section : str
+        Engines without this section do not get it (the engine half's perturbations).
     """
 
     name: str
     description: str
     change: Callable[[dict], None]
     min_cylinders: int = 1
+    section: str = ""
 
     def applies_to(self, engine: Engine) -> bool:
-        return engine.n_cylinders >= self.min_cylinders
+        return engine.n_cylinders >= self.min_cylinders and (
+            not self.section or bool(engine.sections.get(self.section)))
 
     def apply(self, engine: Engine) -> Engine:
         """The perturbed engine (validated again); every value explicit, so a perturbed
@@ -96,6 +100,13 @@ def _crank_inertia(data: dict) -> None:
     data["crankshaft"]["inertia"] *= 1.001
 
 
+def _section_scale(section: str, key: str, factor: float) -> Callable[[dict], None]:
+    """``data[section][key] *= factor``."""
+    def change(data: dict) -> None:
+        data[section][key] = data[section][key] * factor
+    return change
+
+
 def _throw_2(data: dict) -> None:
     data["cylinder"][1]["throw_deg"] += 0.01
 
@@ -112,6 +123,17 @@ PERTURBATIONS: tuple[Perturbation, ...] = (
                  "0.1 % of the rod length", _per_cylinder("rod", _shift_com)),
     Perturbation("throw-2+0.01deg", "cylinder 2's throw + 0.01 deg", _throw_2,
                  min_cylinders=2),
+    # the engine half (issue 25)
+    Perturbation("manifold-volume-x1.01", "the intake manifold's volume x 1.01",
+                 _section_scale("intake", "manifold_volume", 1.01), section="intake"),
+    Perturbation("discharge-coefficient-x1.01", "the throttle's discharge coefficient x 1.01",
+                 _section_scale("intake", "discharge_coefficient", 1.01), section="intake"),
+    Perturbation("compression-exponent+0.5%", "the compression polytrope's exponent k_c "
+                 "x 1.005", _section_scale("combustion", "polytropic_compression", 1.005),
+                 section="combustion"),
+    Perturbation("compression-ratio+0.5%", "the compression ratio x 1.005",
+                 _section_scale("combustion", "compression_ratio", 1.005),
+                 section="combustion"),
 )
 
 
@@ -153,6 +175,77 @@ FPEM_TRUE = ReferenceSpec("fpem-true", __name__, "FpemReference", {}, 0.0,
                           whole_engine=True, derived_tolerances=False)
 
 
+_MECH = ("piston-mass-x1.001", "rod-inertia-x1.01", "crank-inertia-x1.001", "rod-com+0.1%",
+         "throw-2+0.01deg")
+_TIGHT = ("pinocchio-urdf", "pinocchio-mjcf", "mujoco-exact")
+_PIN = ("pinocchio-urdf", "pinocchio-mjcf")
+_REACTIONS = tuple(f"reaction-{q}" for q in ("piston-pin", "crank-pin", "side-thrust",
+                                             "rod-tension", "rod-axial-force",
+                                             "main-bearing"))
+
+#: The claims the self-test must make, per engine: ``(checks, references, perturbations,
+#: least margin)``; each cell must be claimed with ``move / tolerance`` at least the margin.
+#: Without pins a loosened tolerance simply claims less (every trajectory tolerance x 30
+#: passed); with them it fails.  The margins are a tenth of the least margin measured on
+#: the engine (``fpem validate --engine models/engines/thesis_i4.toml --sensitivity``,
+#: 23 Dec 2026, docs/validation.md), a tenfold headroom for other machines and versions;
+#: cells measured below a margin of 20 (MuJoCo-soft's engine checks, 2.1-2.9) are not
+#: pinned.
+PINNED_CLAIMS: dict[str, tuple] = {
+    "thesis-i4": (
+        (("crank-acceleration",), _PIN, _MECH, 1e4),
+        (("crank-acceleration",), ("mujoco-exact",), _MECH, 1e5),
+        (_REACTIONS, _TIGHT, _MECH, 300.0),
+        (("trajectory-free-spin", "trajectory-zero-input"), _PIN, _MECH, 20.0),
+        (("trajectory-free-spin",), ("mujoco-soft",), _MECH, 8.0),
+        (("trajectory-zero-input",), ("mujoco-soft",), _MECH[:4], 100.0),
+        (("trajectory-gas-force",), _PIN, _MECH, 3e4),
+        (("trajectory-gas-force",), ("mujoco-soft",), _MECH, 30.0),
+        (("trajectory-gas-force-speed",), _PIN, _MECH, 80.0),
+        (("trajectory-gas-force-speed",), ("mujoco-soft",), _MECH, 6.0),
+        (("fluctuation-amplitude",), _PIN, _MECH, 1e6),
+        (("fluctuation-amplitude",), ("mujoco-soft",), _MECH, 30.0),
+        (("engine-idle-healthy",), ("pinocchio-urdf",), _MECH, 5.0),
+        (("engine-idle-misfire",), ("pinocchio-urdf",), _MECH, 4.0),
+        (("engine-150-healthy",), ("pinocchio-urdf",), _MECH, 10.0),
+        (("engine-150-misfire",), ("pinocchio-urdf",), _MECH, 20.0),
+        (("engine-manifold-balance",), ("definition manifold balance",),
+         ("manifold-volume-x1.01",), 40.0),
+        (("engine-manifold-balance",), ("definition manifold balance",),
+         ("discharge-coefficient-x1.01",), 600.0),
+    ),
+}
+
+
+def _apply_pins(engine_name: str, rows: list[dict], perturbations) -> None:
+    """Mark the pinned cells of :data:`PINNED_CLAIMS` that are not claimed with their
+    margin (``failed_rule``), and add a failing row for a pinned cell that is missing."""
+    ran = {p.name for p in perturbations}
+    cells = {(r["check"], r["reference"], r["perturbation"]): r for r in rows}
+    for checks, refs, perts, margin in PINNED_CLAIMS.get(engine_name, ()):
+        for c in checks:
+            for ref in refs:
+                for p in perts:
+                    if p not in ran:
+                        continue
+                    r = cells.get((c, ref, p))
+                    if r is None:
+                        rows.append({"check": c, "reference": ref, "perturbation": p,
+                                     "detected": False, "claimed": False, "error": None,
+                                     "tolerance": None, "error_over_tolerance": None,
+                                     "move": None, "unit": "", "baseline_passed": None,
+                                     "claim_basis": "pinned claim",
+                                     "failed_rule": "a pinned claim's check did not run"})
+                        continue
+                    tol, move = r["tolerance"], r["move"]
+                    got = move / tol if (move is not None and tol) else 0.0
+                    r["pinned_margin"] = margin
+                    if not (got >= margin):
+                        r["failed_rule"] = (f"pinned claim: the move is {got:.3g} tolerances, "
+                                            f"below the pinned {margin:g} (a loosened "
+                                            "tolerance?)")
+
+
 def _key(c: CheckResult) -> tuple[str, str]:
     return c.name, c.reference
 
@@ -171,6 +264,8 @@ def _row(check: CheckResult, base: CheckResult | None, move: float | None,
     else:
         claimed = bool(move > CLAIM_FACTOR * tol)
         basis = "move of the FPEM in the check's measure (fpem-true)"
+    # a move that cannot be measured claims nothing and would hide the check: it fails
+    unmeasured = move is None or move != move
     ratio = check.max_abs_error / tol if tol > 0 else (0.0 if check.max_abs_error == 0
                                                        else float("inf"))
     return {"check": check.name, "reference": check.reference,
@@ -178,7 +273,10 @@ def _row(check: CheckResult, base: CheckResult | None, move: float | None,
             "claimed": bool(claimed), "error": check.max_abs_error, "tolerance": tol,
             "error_over_tolerance": ratio, "move": move, "unit": check.unit,
             "baseline_passed": bool(base.passed) if base is not None else None,
-            "claim_basis": basis}
+            "claim_basis": basis,
+            "failed_rule": ("the move of the FPEM cannot be measured (NaN): the check "
+                            "would claim nothing unseen" if unmeasured and
+                            check.name not in REFERENCE_ONLY else "")}
 
 
 def sensitivity_rows(run: RunState, steps, run_steps) -> list[dict]:
@@ -203,12 +301,14 @@ def sensitivity_rows(run: RunState, steps, run_steps) -> list[dict]:
     base = {_key(c): c for c in run.result.required}
     truth = FpemReference(engine)
     rows: list[dict] = []
+    done = []
     for p in PERTURBATIONS:
         if not p.applies_to(engine):
             run.log(f"sensitivity: {p.name} does not apply to a "
                     f"{engine.n_cylinders}-cylinder engine")
             continue
         t0 = time.perf_counter()
+        done.append(p)
         sub = run.perturbed(p.apply(engine), extra_spec=FPEM_TRUE, extra_ref=truth,
                             label=f"{engine.name} {p.name}")
         run_steps(sub, steps)
@@ -223,12 +323,15 @@ def sensitivity_rows(run: RunState, steps, run_steps) -> list[dict]:
                 move = float("nan")
             rows.append(_row(c, base.get(_key(c)), move, p))
         run.log(f"sensitivity: {p.name} ({time.perf_counter() - t0:.1f} s)")
+    _apply_pins(engine.name, rows, done)
     return rows
 
 
 def sensitivity_passed(rows: list[dict]) -> bool:
-    """True when every claimed detection happened."""
-    return all(r["detected"] or not r["claimed"] for r in rows)
+    """True when every claimed detection happened and no row broke a rule of the
+    self-test (an unmeasurable move, a pinned claim not made: ``failed_rule``)."""
+    return all((r["detected"] or not r["claimed"]) and not r.get("failed_rule")
+               for r in rows)
 
 
 #: Legend of :func:`sensitivity_table` (the reports print it under the table).
@@ -236,8 +339,9 @@ TABLE_LEGEND = (
     "yes / no: the check failed / passed with the perturbed FPEM (the references keep the true "
     "engine); the number is error / tolerance; * the check's tolerance claims the detection "
     "(the perturbation moves the FPEM by more than twice the tolerance in the check's own "
-    "measure); MISSED: claimed but not detected, which fails the run; - : the check measures "
-    "the reference alone.")
+    "measure); MISSED: claimed but not detected, which fails the run; RULE: the cell breaks a "
+    "rule of the self-test (its move cannot be measured, or a pinned claim is not made with "
+    "its margin), which fails the run; - : the check measures the reference alone.")
 
 
 def sensitivity_table(rows: list[dict]) -> tuple[list[str], list[list[str]]]:
@@ -258,6 +362,8 @@ def sensitivity_table(rows: list[dict]) -> tuple[list[str], list[list[str]]]:
             num = f"{ratio:.2g}" if ratio is not None and ratio == ratio else "?"
             if check in REFERENCE_ONLY:
                 word = "-"
+            elif r.get("failed_rule"):
+                word = "RULE"
             elif r["claimed"] and not r["detected"]:
                 word = "MISSED"
             else:

@@ -134,8 +134,11 @@ class ValidationResult:
 
     @property
     def missed(self) -> list[dict]:
-        """Sensitivity rows whose tolerance claims a detection that did not happen."""
-        return [r for r in self.sensitivity if r["claimed"] and not r["detected"]]
+        """Sensitivity rows whose tolerance claims a detection that did not happen, or that
+        break a rule of the self-test (``failed_rule``: an unmeasurable move, a pinned
+        claim not made; :mod:`fpem.validation.sensitivity`)."""
+        return [r for r in self.sensitivity
+                if (r["claimed"] and not r["detected"]) or r.get("failed_rule")]
 
     @property
     def passed(self) -> bool:

@@ -156,7 +156,8 @@ def engine_run_forces(fpem_engine: Engine, air_run, references, *,
     params = EngineParams.from_engine(fpem_engine, "b")
     half = simulate_engine(params, air_run[4], float(r.time[-1]),
                            step_deg=0.5 * float(r.info["step_deg"]))
-    return [run_force_check(r, half, ref, progress=progress) for ref in hard]
+    # 0.5 s: the throttle step at 0.2 s and its transient
+    return [run_force_check(r, half, ref, duration=0.5, progress=progress) for ref in hard]
 
 
 def _fpem_runs(engine: Engine, law, speed: float, n_steps: int, n_short: int, dt: float,

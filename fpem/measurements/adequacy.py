@@ -1,0 +1,224 @@
+"""Can the model explain the log?  Diagnostics of an identification's residuals.
+
+A least-squares fit always returns parameters, and its standard errors (Gauss-Newton, from
+the residual variance) assume that the model is right and the residual is noise.  When the
+model's structure is wrong -- a manifold volume that is not the engine's, a load the log
+does not record -- the fit bends the free parameters to absorb the error: the cost looks
+good, the standard errors small, and the parameters are wrong.  These diagnostics look for
+the traces such an error leaves; the fit is **adequate** when none of the decisive ones
+fires.
+
+Decisive (each a reason in ``why``):
+
+* **The manifold residual against the model's own filling rate.**  Step 1's residual (the
+  manifold alone with the identified parameters, driven by the logged throttle and speed)
+  is correlated with that model's ``dP_man/dt`` at the log's stamps.  A manifold that fills
+  faster or slower than the model's (its volume, the flows into it) leaves a residual
+  proportional to it; for a correct model the two are unrelated.  Both series are slow
+  (lag-1 autocorrelations 0.3-0.9 at 10 Hz), so the z-score counts the effective samples
+  of two AR(1) series, ``n (1 - r_1 q_1) / (1 + r_1 q_1)`` (Bartlett): N(0, 1) under a
+  correct model, ``|z| > 3`` fails (0.3 %).
+* **Parameter drift with the fit window.**  Step 1 is fitted again on the first and on the
+  second half of the tuning log (disjoint: independent estimates under a correct model),
+  each from the identified values; ``z = (x_1 - x_2) / (f sqrt(s_1^2 + s_2^2))`` with the
+  Gauss-Newton errors inflated by ``f = sqrt((1 + r_1) / (1 - r_1))`` for the residual's
+  lag-1 autocorrelation ``r_1`` (the errors assume white residuals); ``|z| > 3`` fails.
+* **Tuning against validation.**  With a validation log, the identified model's rmse on it
+  against its rmse on the tuning log, per channel.  For a correct model both are the logger
+  noise plus the model's floor: an rmse from ``n`` samples has a relative standard error
+  ``1/sqrt(2n)`` (9 % for 60 samples, 13 % for the ratio of two), and the floor measured
+  on the simulated logs of ``tests/measurements/test_adequacy.py`` moves the ratio over
+  0.9-1.2.  A ratio above 2 (more than five standard errors beyond 1.2) says the
+  parameters fit the tuning log and not the engine.
+
+Measured on simulated OBD logs of the thesis engine (``docs/measurements.md``): a correct
+model gives correlation z -0.8..0.7 on 24 s logs (six throttle steps) and -2.1..2.0 on
+8 s logs (two steps), drift z within +-1.6; a manifold 1.5 times the model's gives
+correlation z 3.4-3.5 on 24 s logs (not adequate) but only 2.1-2.7 on 8 s logs, where it
+goes unseen: two throttle steps are too few to tell a 50 % manifold error from the noise.
+
+Informational (in ``diagnostics``, never decisive): the runs test (Wald-Wolfowitz) and the
+lag-1 autocorrelation of each channel's residual, and its correlation with the logged
+throttle, each as a z-score.  At the logger's 10 Hz the residuals of a *correct* model are
+not white (its floor, the logger's speed average over a firing interval, is correlated:
+runs z about -7 and lag-1 z about 7 on the speed of the simulated logs), so whiteness alone
+cannot tell a wrong model from the floor.
+
+Not covered: step 2's parameters are not refitted per window (it would double the
+identification's time); a constant unlogged load is, in speed and manifold pressure, the
+same as a change of ``friction.a0`` (``Delta a0 = 4 pi tau / V_d``), so on one log alone
+no diagnostic can see it -- the tuning-against-validation test sees it when the
+validation log was recorded without it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+__all__ = ["assess", "DRIFT_Z", "CORRELATION_Z", "VALIDATION_RATIO", "runs_z", "lag1_z",
+           "effective_correlation_z"]
+
+#: ``|z|`` of a parameter's drift between the halves of the log that fails the fit.
+DRIFT_Z = 3.0
+#: ``|z|`` of the manifold residual's correlation with the model's own ``dP_man/dt`` that
+#: fails the fit.
+CORRELATION_Z = 3.0
+#: Validation rmse over tuning rmse (per channel) that fails the fit.
+VALIDATION_RATIO = 2.0
+
+
+def runs_z(residual) -> float:
+    """Wald-Wolfowitz runs test on the signs of ``residual``: ``(R - mu) / sigma`` (few
+    runs, a residual that stays on one side, give a negative z)."""
+    s = np.asarray(residual) > 0
+    n1, n2 = int(s.sum()), int((~s).sum())
+    n = n1 + n2
+    if n1 == 0 or n2 == 0 or n < 3:
+        return -math.inf
+    runs = 1 + int(np.count_nonzero(s[1:] != s[:-1]))
+    mu = 2.0 * n1 * n2 / n + 1.0
+    var = (mu - 1.0) * (mu - 2.0) / (n - 1.0)
+    return float((runs - mu) / math.sqrt(var)) if var > 0 else 0.0
+
+
+def lag1_z(residual) -> float:
+    """Lag-1 autocorrelation of ``residual`` times ``sqrt(n)`` (N(0, 1) for white noise)."""
+    r = np.asarray(residual, dtype=float)
+    r = r - r.mean()
+    den = float(r @ r)
+    return float(r[1:] @ r[:-1] / den * math.sqrt(r.size)) if den > 0 else 0.0
+
+
+def _lag1(x) -> float:
+    x = np.asarray(x, dtype=float)
+    x = x - x.mean()
+    den = float(x @ x)
+    return float(x[1:] @ x[:-1] / den) if den > 0 else 0.0
+
+
+def effective_correlation_z(residual, regressor) -> tuple[float, float]:
+    """Correlation of ``residual`` with ``regressor`` as a z-score on the effective number
+    of samples of two AR(1) series, ``n (1 - r_1 q_1) / (1 + r_1 q_1)`` (Bartlett; ``r_1``,
+    ``q_1`` their lag-1 autocorrelations): N(0, 1) when they are unrelated, however slowly
+    each varies.  Returns ``(z, n_eff)``."""
+    r = np.asarray(residual, dtype=float)
+    x = np.asarray(regressor, dtype=float)
+    if np.ptp(r) == 0 or np.ptp(x) == 0:
+        return 0.0, float(r.size)
+    c = float(np.corrcoef(r, x)[0, 1])
+    a = _lag1(r) * _lag1(x)
+    n_eff = r.size * (1.0 - a) / (1.0 + a)
+    return c * math.sqrt(max(n_eff, 1.0)), float(n_eff)
+
+
+def _residual_diagnostics(traces, log) -> dict:
+    out = {}
+    for ch, (t, meas, sim) in traces.items():
+        r = np.asarray(sim) - np.asarray(meas)
+        thr = log.at("throttle_deg", np.asarray(t))
+        c = np.corrcoef(r, thr)[0, 1] if np.ptp(thr) > 0 and np.ptp(r) > 0 else 0.0
+        out[ch] = {"runs_z": runs_z(r), "lag1_z": lag1_z(r),
+                   "throttle_correlation_z": float(c * math.sqrt(r.size)),
+                   "rmse": float(np.sqrt(np.mean(r * r)))}
+    return out
+
+
+def _step1_drift(ident, log, step1_names, method) -> dict | None:
+    """Step 1 refitted on each half of ``log`` from the identified values (module
+    docstring); ``None`` when step 1 did not run."""
+    from fpem.engine.params import EngineParams
+    from fpem.measurements.identification import (_manifold_channels, _residuals, _value,
+                                                  engine_with, parameter_spec)
+    from fpem.measurements.optimise import optimise
+    if not step1_names:
+        return None
+    base = ident.identified
+    w_ref = float(np.max(log["crank_speed"]))
+    specs = [dataclasses.replace(parameter_spec(ident.engine, n, w_ref),
+                                 initial=_value(base, n)) for n in step1_names]
+    ts = np.asarray(log.samples.get("manifold_pressure", (log.time, None))[0])
+    mid = ts[0] + 0.5 * (ts[-1] - ts[0])
+    halves = {}
+    for label, mask in (("first", ts < mid), ("second", ts >= mid)):
+        def residual(x, mask=mask):
+            params = EngineParams.from_engine(engine_with(base, dict(zip(step1_names, x))))
+            t, m, s = _manifold_channels(params, log)["manifold_pressure"]
+            return _residuals({"manifold_pressure": (t[mask], m[mask], s[mask])})
+        s = optimise(f"step 1, {label} half", specs, residual, method, 200, False)
+        halves[label] = (np.asarray(s.identified, float),
+                         np.asarray(s.standard_error if s.standard_error is not None
+                                    else np.full(len(specs), np.nan), float))
+    (a, sa), (b, sb) = halves["first"], halves["second"]
+    # the Gauss-Newton errors assume white residuals; the manifold residual is correlated
+    # (lag-1 r_1), which inflates the variance of a mean-like estimate by (1 + r_1)/(1 - r_1)
+    t, m, s_ = _manifold_channels(EngineParams.from_engine(base), log)["manifold_pressure"]
+    r1 = min(max(_lag1(s_ - m), 0.0), 0.95)
+    inflate = math.sqrt((1.0 + r1) / (1.0 - r1))
+    z = (a - b) / (inflate * np.sqrt(sa ** 2 + sb ** 2))
+    return {n: {"first": float(x), "second": float(y), "z": float(zz),
+                "error_inflation": inflate}
+            for n, x, y, zz in zip(step1_names, a, b, z)}
+
+
+def _manifold_correlation(ident, log) -> dict | None:
+    """The step-1 residual (manifold alone, identified parameters) against the model's own
+    ``dP_man/dt`` at the log's stamps: a manifold that fills too fast or too slow leaves a
+    residual proportional to it."""
+    from fpem.engine.params import EngineParams
+    from fpem.measurements.identification import _manifold_channels
+    t, m, s = _manifold_channels(EngineParams.from_engine(ident.identified),
+                                 log)["manifold_pressure"]
+    t = np.asarray(t, dtype=float)
+    if t.size < 10:
+        return None
+    z, n_eff = effective_correlation_z(s - m, np.gradient(s, t))
+    return {"z": z, "effective_samples": n_eff, "samples": int(t.size)}
+
+
+def assess(ident, log, validation_log=None, *, step1_names=(), method="least-squares"):
+    """``{"adequate": bool, "why": [str], "diagnostics": {...}}`` of an
+    :class:`~fpem.measurements.identification.Identification` (module docstring)."""
+    why = []
+    diag = {"assumption": "standard errors assume the model is right (the residual is "
+                          "noise); these diagnostics test that assumption"}
+    drift = _step1_drift(ident, log, list(step1_names), method)
+    diag["step1_drift"] = drift
+    for name, d in (drift or {}).items():
+        if not math.isfinite(d["z"]):
+            why.append(f"{name}: the halves of the log give no standard error (drift "
+                       "cannot be measured)")
+        elif abs(d["z"]) > DRIFT_Z:
+            why.append(f"{name} drifts with the fit window: {d['first']:.4g} on the first "
+                       f"half of the log, {d['second']:.4g} on the second (z = {d['z']:.1f}, "
+                       f"beyond {DRIFT_Z:g}): the model absorbs something that differs "
+                       "between them")
+    corr = _manifold_correlation(ident, log) if step1_names else None
+    diag["manifold_residual_vs_rate"] = corr
+    if corr is not None and abs(corr["z"]) > CORRELATION_Z:
+        why.append(f"manifold pressure: the residual of the manifold model follows its own "
+                   f"dP/dt (z = {corr['z']:.1f} on {corr['effective_samples']:.0f} effective "
+                   f"samples, beyond {CORRELATION_Z:g}): the manifold fills at another rate "
+                   "than the model's (its volume, or the flows into it)")
+    fits = ident.fits
+    if "validation" in fits and "tuning" in fits:
+        ratios = {}
+        for ch, e in fits["validation"].items():
+            tun = fits["tuning"].get(ch, {}).get("rmse")
+            if tun:
+                ratios[ch] = e["rmse"] / tun
+                if ratios[ch] > VALIDATION_RATIO:
+                    why.append(f"{ch}: the identified model misses the validation log by "
+                               f"{ratios[ch]:.1f} times its tuning rmse (beyond "
+                               f"{VALIDATION_RATIO:g}): the parameters fit the tuning log, "
+                               "not the engine")
+        diag["validation_over_tuning_rmse"] = ratios
+    else:
+        diag["validation_over_tuning_rmse"] = None
+    for label, lg in (("tuning", log), ("validation", validation_log)):
+        tr = ident.traces.get(label, {}).get("identified")
+        if tr is not None and lg is not None:
+            diag[f"residuals_{label}"] = _residual_diagnostics(tr, lg)
+    return {"adequate": not why, "why": why, "diagnostics": diag}

@@ -1,0 +1,134 @@
+"""Identification that notices a wrong model (fpem/measurements/adequacy.py).
+
+Logs simulated as in test_identification.py (OBD-like, noise, quantisation, stamp jitter)
+from three engines: the truth, the truth with a manifold 1.5 times larger than the
+identifying model's, and the truth under an unlogged 1.5 N m load on the tuning log (the
+validation log recorded without it).  The identifying model is the shipped thesis_i4.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+import fpem
+from fpem.engine import EngineInputs, EngineParams, ThrottleProfile, simulate_engine
+from fpem.measurements.adequacy import (CORRELATION_Z, DRIFT_Z, VALIDATION_RATIO,
+                                       effective_correlation_z, lag1_z, runs_z)
+from fpem.measurements.identification import engine_with, identify
+from fpem.measurements.logs import read_log, write_log_csv
+from fpem.measurements.simulated import obd_samples
+from shipped_paths import ENGINES_DIR
+
+TRUE = {"intake.discharge_coefficient": 0.35, "intake.idle_air_mass_flow": 1.4e-4,
+        "friction.a0": 6.0e4, "friction.a2": 0.6}
+FLOOR = 0.04      # the method's floor without noise (test_identification.py)
+
+
+def test_runs_and_lag1_statistics():
+    """White noise: both z-scores N(0, 1) (|z| < 4: a 6e-5 chance each to fail); a slow
+    sine stays on one side for long stretches: few runs, strong lag-1 correlation."""
+    rng = np.random.default_rng(5)
+    white = rng.normal(size=400)
+    assert abs(runs_z(white)) < 4 and abs(lag1_z(white)) < 4
+    slow = np.sin(np.linspace(0.0, 6 * math.pi, 400))
+    assert runs_z(slow) < -15 and lag1_z(slow) > 15
+
+
+def test_effective_correlation_counts_slow_series():
+    """Two unrelated slow AR(1) series (coefficient 0.9): their plain correlation z is
+    overdispersed (its spread over 200 draws about 3), the effective-sample z about N(0, 1)
+    (spread below 1.5: the sampling error of a spread from 200 draws is ~5 %, the Bartlett
+    formula's own approximation a few per cent more)."""
+    rng = np.random.default_rng(7)
+
+    def ar1(n):
+        x = np.empty(n)
+        x[0] = rng.normal()
+        for k in range(1, n):
+            x[k] = 0.9 * x[k - 1] + rng.normal()
+        return x
+
+    plain, eff = [], []
+    for _ in range(200):
+        a, b = ar1(240), ar1(240)
+        plain.append(np.corrcoef(a, b)[0, 1] * math.sqrt(240))
+        eff.append(effective_correlation_z(a, b)[0])
+    assert np.std(plain) > 2.0
+    assert np.std(eff) < 1.5
+    # and a residual that is the regressor plus noise is seen
+    x = ar1(240)
+    assert effective_correlation_z(x + rng.normal(size=240), x)[0] > 5
+
+
+def _log(engine, throttle, t_end, path, seed, hidden_load=0.0):
+    params = EngineParams.from_engine(engine)
+    inputs = EngineInputs(throttle=throttle, load_torque=hidden_load, spark_advance_deg=25.0)
+    r = simulate_engine(params, inputs, t_end, step_deg=1.0)
+    samples = obd_samples(r, params, inputs, noise=True, rng=np.random.default_rng(seed))
+    if hidden_load:            # the logger does not see the load
+        t, v = samples["load_torque"]
+        samples["load_torque"] = (t, 0.0 * v)
+    write_log_csv(path, samples)
+    return read_log(path)
+
+
+@pytest.fixture(scope="module")
+def engines():
+    i4 = fpem.load_engine(ENGINES_DIR / "thesis_i4.toml")
+    true = engine_with(i4, TRUE)
+    big = engine_with(true, {"intake.manifold_volume":
+                             1.5 * true.section("intake")["manifold_volume"]})
+    return i4, true, big
+
+
+TUNING = ThrottleProfile.square_wave(7.7, 11.2, 4.0, 8.0, ramp=0.5)
+#: six throttle steps: two (TUNING) are too few to see a 50 % manifold error (adequacy.py)
+LONG_TUNING = ThrottleProfile.square_wave(7.7, 11.2, 4.0, 24.0, ramp=0.5)
+VALIDATION = ThrottleProfile.staircase([8.5, 10.5, 9.5, 7.9], 1.5, ramp=0.5)
+
+
+@pytest.mark.slow
+def test_same_engine_is_adequate(engines, tmp_path):
+    """A log of the engine the model describes: adequate, and every parameter within its
+    stated uncertainty (4 sigma + the method's floor, as test_identification.py)."""
+    i4, true, _ = engines
+    res = identify(i4, _log(true, TUNING, 8.0, tmp_path / "t.csv", 1),
+                   validation_log=_log(true, VALIDATION, 6.0, tmp_path / "v.csv", 2),
+                   parameters=list(TRUE))
+    assert res.adequacy["adequate"], res.adequacy["why"]
+    for name, v in res.parameter_table().items():
+        assert abs(v["identified"] - TRUE[name]) <= 4 * v["standard_error"] \
+            + FLOOR * TRUE[name], name
+    drift = res.adequacy["diagnostics"]["step1_drift"]
+    # measured z 0.05 and -0.13 on this log
+    assert all(abs(d["z"]) < DRIFT_Z for d in drift.values())
+
+
+@pytest.mark.slow
+def test_wrong_manifold_is_not_adequate(engines, tmp_path):
+    """The engine's manifold 1.5 x the model's, a 24 s log: the fit bends the idle air and
+    a2, and the manifold residual follows the model's own dP/dt (measured z 3.4-3.5 over
+    three noise seeds; a correct model -0.8..0.7)."""
+    i4, _, big = engines
+    res = identify(i4, _log(big, LONG_TUNING, 24.0, tmp_path / "t.csv", 30),
+                   validation_log=_log(big, VALIDATION, 6.0, tmp_path / "v.csv", 2),
+                   parameters=list(TRUE))
+    assert not res.adequacy["adequate"]
+    corr = res.adequacy["diagnostics"]["manifold_residual_vs_rate"]
+    assert corr["z"] > CORRELATION_Z
+    assert any("dP/dt" in w for w in res.adequacy["why"])
+
+
+@pytest.mark.slow
+def test_unlogged_load_is_not_adequate(engines, tmp_path):
+    """An unlogged 1.5 N m load on the tuning log is a0 + 4 pi tau / V_d to the model: a0
+    fits 22-26 % off at a small standard error; the validation log without the load is
+    missed by 5.5 (speed) and 3.3 (pressure) times the tuning rmse (measured)."""
+    i4, true, _ = engines
+    res = identify(i4, _log(true, TUNING, 8.0, tmp_path / "t.csv", 1, hidden_load=1.5),
+                   validation_log=_log(true, VALIDATION, 6.0, tmp_path / "v.csv", 2),
+                   parameters=list(TRUE))
+    assert not res.adequacy["adequate"]
+    ratios = res.adequacy["diagnostics"]["validation_over_tuning_rmse"]
+    assert max(ratios.values()) > VALIDATION_RATIO
