@@ -269,33 +269,51 @@ class CanteraCylinder:
         end_of_burn = spark + (-math.log(1.0 - 0.99) / self._wiebe_k) ** (1.0 / self._wiebe_n)
         tg = _T_GRID
 
+        t0_grid, dt_grid, n_grid = float(tg[0]), float(tg[1] - tg[0]), tg.size
+        cols = [list(map(float, a)) for a in (cv_u, cv_b, u_b - u_u)]
+        r_, l_, e_, a_tdc = self.radius, self.rod_length, self.pin_offset, self._a_tdc
+        v_c, s_top = self.clearance_volume, self._s_top
+
         def props(temp, xb):
-            """R, c_v and u_b - u_u of the zone at ``xb`` burnt (of the fresh part)."""
-            cu = np.interp(temp, tg, cv_u)
-            cb = np.interp(temp, tg, cv_b)
-            du = np.interp(temp, tg, u_b) - np.interp(temp, tg, u_u)
+            """R, c_v and u_b - u_u of the zone at ``xb`` burnt (of the fresh part): the
+            tables linear between their 2 K points."""
+            pos = min(max((temp - t0_grid) / dt_grid, 0.0), n_grid - 1.000001)
+            k = int(pos)
+            f = pos - k
+            cu, cb, du = (c_[k] + f * (c_[k + 1] - c_[k]) for c_ in cols)
             # the residual is burnt gas already: the burn turns the fresh part only
             xb_all = x_r + (1.0 - x_r) * xb
             return ((1.0 - xb_all) * r_u + xb_all * r_b, (1.0 - xb_all) * cu + xb_all * cb,
                     (1.0 - x_r) * du)
 
+        def geometry(angle):
+            """Volume and dV/dtheta at ``angle`` (the formulas of :meth:`volume`)."""
+            a = a_tdc + angle
+            sa, ca = math.sin(a), math.cos(a)
+            w = e_ - r_ * sa
+            root = math.sqrt(l_ * l_ - w * w)
+            s_ = r_ * ca + root
+            ds = -r_ * sa + w * r_ * ca / root
+            return v_c + area_p * (s_top - s_), -area_p * ds
+
+        wk, wn = self._wiebe_k, self._wiebe_n
+
         def rhs(angle, temp, p_motored):
-            vol = float(self.volume(angle))
-            dvol = (float(self.volume(angle + 1e-6)) - float(self.volume(angle - 1e-6))) / 2e-6
-            if op.fired:
-                xb = float(self.burnt_fraction(angle, spark))
-                x = max(angle - spark, 0.0)
-                dxb = (self._wiebe_k * self._wiebe_n * x ** (self._wiebe_n - 1.0)
-                       * math.exp(-self._wiebe_k * x ** self._wiebe_n)) if x > 0 else 0.0
+            vol, dvol = geometry(angle)
+            x = angle - spark
+            if op.fired and x > 0.0:
+                ex = math.exp(-wk * x ** wn)
+                xb = 1.0 - ex
+                dxb = wk * wn * x ** (wn - 1.0) * ex
             else:
                 xb = dxb = 0.0
             r_mix, cv, du = props(temp, xb)
             p = mass * r_mix * temp / vol
+            if burn_lossless and spark < angle < end_of_burn:
+                return ((q_fuel * dxb - p * dvol - mass * du * dxb) / (mass * cv), p, 0.0, xb)
             w = 2.28 * sp
             if op.fired and angle > spark:
                 w += gas_term * max(p - p_motored, 0.0)
-            if burn_lossless and spark < angle < end_of_burn:
-                return ((q_fuel * dxb - p * dvol - mass * du * dxb) / (mass * cv), p, 0.0, xb)
             hc = c_w * 3.26 * bore ** -0.2 * (p * 1e-3) ** 0.8 * temp ** -0.55 * w ** 0.8
             wall = hc * (2.0 * area_p + 4.0 * vol / bore) * (temp - t_wall) / omega
             dtemp = (q_fuel * dxb - p * dvol - wall - mass * du * dxb) / (mass * cv)

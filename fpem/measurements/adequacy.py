@@ -31,11 +31,13 @@ Decisive (each a reason in ``why``):
   0.9-1.2.  A ratio above 2 (more than five standard errors beyond 1.2) says the
   parameters fit the tuning log and not the engine.
 
-Measured on simulated OBD logs of the thesis engine (``docs/measurements.md``): a correct
-model gives correlation z -0.8..0.7 on 24 s logs (six throttle steps) and -2.1..2.0 on
-8 s logs (two steps), drift z within +-1.6; a manifold 1.5 times the model's gives
-correlation z 3.4-3.5 on 24 s logs (not adequate) but only 2.1-2.7 on 8 s logs, where it
-goes unseen: two throttle steps are too few to tell a 50 % manifold error from the noise.
+Measured on simulated OBD logs of the thesis engine (six noise seeds each,
+``docs/measurements.md``): a correct model gives correlation z -0.8..1.0 on 24 s logs
+(six throttle steps) and -0.6..1.1 on 8 s logs (two steps), drift z within +-2.7; a
+manifold 1.5 times the model's gives correlation z 2.9-3.5 on 24 s logs (not adequate in
+5 of 6 seeds) and 2.1-2.6 on 8 s logs, where it goes unseen: two throttle steps are too
+few to tell a 50 % manifold error from the noise.  Without the inflation the drift z of a
+correct model reached 3.9 (2 false alarms in 12 seeds).
 
 Informational (in ``diagnostics``, never decisive): the runs test (Wald-Wolfowitz) and the
 lag-1 autocorrelation of each channel's residual, and its correlation with the logged

@@ -88,11 +88,12 @@ def _charge(engine, p_man, omega):
         float(ch.intake.manifold_temperature)
 
 
-def _fpem_trace(engine, p_man, omega, spark_deg, angle_deg, overrides=None, fired=True):
+def _fpem_trace(engine, p_man, omega, spark_deg, angle_deg, overrides=None, fired=True,
+                charge=None):
     """The FPEM's cylinder-1 pressure on ``angle_deg`` (deg after firing TDC), with
-    ``overrides`` of the combustion parameters (the box corners)."""
-    params = EngineParams.from_engine(engine, "b")
-    ch = params.charge
+    ``overrides`` of the combustion parameters (the box corners); ``charge``: the engine's
+    :class:`ChargeModel` when already built."""
+    ch = charge if charge is not None else EngineParams.from_engine(engine, "b").charge
     if overrides:
         par = dataclasses.replace(ch.parameters, **overrides)
         model = CylinderPressureModel(engine, parameters=par)
@@ -158,8 +159,9 @@ def compare_point(ref_engine, fpem_engine, label, p_man, omega, cylinder_ref=Non
     r_file = fpem_engine.section("combustion")["gas_constant"]
     cv_box = (float(cv_over_r.min()) * r_file, float(cv_over_r.max()) * r_file)
 
-    p_f, _ = _fpem_trace(fpem_engine, p_man, omega, spark, ang)
-    p_m, _ = _fpem_trace(fpem_engine, p_man, omega, spark, ang, fired=False)
+    charge = EngineParams.from_engine(fpem_engine, "b").charge
+    p_f, _ = _fpem_trace(fpem_engine, p_man, omega, spark, ang, charge=charge)
+    p_m, _ = _fpem_trace(fpem_engine, p_man, omega, spark, ang, fired=False, charge=charge)
     i_tdc = int(np.argmin(np.abs(ang)))
     k_c = float(np.log(p_m[i_tdc] / p_m[i_ivc]) / np.log(vol[i_ivc] / vol[i_tdc]))
     i_eob = int(np.argmin(np.abs(ang - eob)))
@@ -174,7 +176,7 @@ def compare_point(ref_engine, fpem_engine, label, p_man, omega, cylinder_ref=Non
     nominal = figures(p_f)
     corners = [figures(_fpem_trace(fpem_engine, p_man, omega, spark, ang,
                                    dict(polytropic_compression=kc, polytropic_expansion=ke,
-                                        cv=cv))[0])
+                                        cv=cv), charge=charge)[0])
                for kc in (c_lo, c_hi) for ke in (e_lo, e_hi) for cv in cv_box]
     reference = figures(fir.pressure)
     return dict(label=label, manifold_pressure=p_man, omega=omega, spark_advance_deg=spark,

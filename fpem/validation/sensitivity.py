@@ -19,6 +19,7 @@ perturbation.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 from typing import Callable
@@ -28,7 +29,7 @@ from fpem.mechanism.closed_form import crank_acceleration, joint_reactions
 from fpem.mechanism.simulation import simulate_mechanism_rk4
 from fpem.validation.checks import CheckResult
 from fpem.validation.references import ReferenceSpec
-from fpem.validation.state import RunState
+from fpem.validation.state import RunState, Sizes
 
 __all__ = ["Perturbation", "PERTURBATIONS", "FpemReference", "FPEM_TRUE", "REFERENCE_ONLY",
            "sensitivity_rows", "sensitivity_passed", "sensitivity_table", "detection_summary",
@@ -323,7 +324,10 @@ def sensitivity_rows(run: RunState, steps, run_steps) -> list[dict]:
                 move = float("nan")
             rows.append(_row(c, base.get(_key(c)), move, p))
         run.log(f"sensitivity: {p.name} ({time.perf_counter() - t0:.1f} s)")
-    _apply_pins(engine.name, rows, done)
+    # the margins were measured at the full specification: smaller runs are not pinned
+    full = dataclasses.replace(run.sizes, sensitivity=False, render=True) == Sizes()
+    if full:
+        _apply_pins(engine.name, rows, done)
     return rows
 
 

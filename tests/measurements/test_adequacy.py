@@ -108,8 +108,8 @@ def test_same_engine_is_adequate(engines, tmp_path):
 @pytest.mark.slow
 def test_wrong_manifold_is_not_adequate(engines, tmp_path):
     """The engine's manifold 1.5 x the model's, a 24 s log: the fit bends the idle air and
-    a2, and the manifold residual follows the model's own dP/dt (measured z 3.4-3.5 over
-    three noise seeds; a correct model -0.8..0.7)."""
+    a2, and the manifold residual follows the model's own dP/dt (measured z 2.9-3.5 over
+    six noise seeds, 5 of 6 beyond 3; this seed 3.46; a correct model -0.8..1.0)."""
     i4, _, big = engines
     res = identify(i4, _log(big, LONG_TUNING, 24.0, tmp_path / "t.csv", 30),
                    validation_log=_log(big, VALIDATION, 6.0, tmp_path / "v.csv", 2),
@@ -123,7 +123,7 @@ def test_wrong_manifold_is_not_adequate(engines, tmp_path):
 @pytest.mark.slow
 def test_unlogged_load_is_not_adequate(engines, tmp_path):
     """An unlogged 1.5 N m load on the tuning log is a0 + 4 pi tau / V_d to the model: a0
-    fits 22-26 % off at a small standard error; the validation log without the load is
+    fits 24 % off at a 0.6 % standard error; the validation log without the load is
     missed by 5.5 (speed) and 3.3 (pressure) times the tuning rmse (measured)."""
     i4, true, _ = engines
     res = identify(i4, _log(true, TUNING, 8.0, tmp_path / "t.csv", 1, hidden_load=1.5),

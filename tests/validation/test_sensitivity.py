@@ -26,8 +26,8 @@ def i4():
 
 
 def test_perturbations_change_what_they_say(i4):
-    by = {p.name: p.apply(i4) for p in sensitivity.PERTURBATIONS}
-    assert len(by) == 5
+    by = {p.name: p.apply(i4) for p in sensitivity.PERTURBATIONS[:5]}
+    assert len(sensitivity.PERTURBATIONS) == 9
     a, b = i4.arrays, {k: e.arrays for k, e in by.items()}
     np.testing.assert_allclose(b["piston-mass-x1.001"].piston_mass, 1.001 * a.piston_mass)
     np.testing.assert_allclose(b["rod-inertia-x1.01"].rod_inertia, 1.01 * a.rod_inertia)
@@ -49,6 +49,22 @@ def test_perturbations_change_what_they_say(i4):
     single = fpem.load_engine(ENGINES_DIR / "single_offset.toml")
     assert not [p for p in sensitivity.PERTURBATIONS if p.name.startswith("throw")][0] \
         .applies_to(single)
+    # the engine half: each scales one key of its section and nothing else
+    half = {"manifold-volume-x1.01": ("intake", "manifold_volume", 1.01),
+            "discharge-coefficient-x1.01": ("intake", "discharge_coefficient", 1.01),
+            "compression-exponent+0.5%": ("combustion", "polytropic_compression", 1.005),
+            "compression-ratio+0.5%": ("combustion", "compression_ratio", 1.005)}
+    for p in sensitivity.PERTURBATIONS[5:]:
+        section, key, factor = half[p.name]
+        e = p.apply(i4)
+        assert e.section(section)[key] == pytest.approx(factor * i4.section(section)[key],
+                                                        rel=1e-15)
+        assert {k for k in i4.section(section) if e.section(section)[k] !=
+                i4.section(section)[k]} == {key}
+        assert e.crankshaft == i4.crankshaft and e.cylinders == i4.cylinders
+    bare = fpem.load_engine(ENGINES_DIR / "thesis_lumped.toml")
+    assert all(p.applies_to(bare) == bool(bare.sections.get(p.section))
+               for p in sensitivity.PERTURBATIONS[5:])
 
 
 def _check(name, reference, err, tol):
@@ -78,6 +94,49 @@ def test_claim_rule():
     assert result.passed
     result.sensitivity = [row, missed]
     assert not result.passed and result.missed == [missed]
+
+
+def test_an_unmeasurable_move_fails():
+    """A move that cannot be measured (NaN) used to claim nothing silently; now the cell
+    breaks a rule and the run fails."""
+    p = sensitivity.PERTURBATIONS[0]
+    base = _check("crank-acceleration", "pinocchio-urdf", 0.1, 1.0)
+    row = sensitivity._row(_check("crank-acceleration", "pinocchio-urdf", 0.5, 1.0), base,
+                           float("nan"), p)
+    assert not row["claimed"] and row["failed_rule"]
+    assert not sensitivity.sensitivity_passed([row])
+    assert sensitivity.sensitivity_table([row])[1][0][2].startswith("RULE")
+    result = state.ValidationResult(engine=None, source="", checks=[base])
+    result.sensitivity = [row]
+    assert not result.passed and result.missed == [row]
+
+
+def test_pinned_claims_fail_a_loosened_tolerance():
+    """thesis_i4's pinned cells: claimed with their margin they pass; the same move against
+    a tolerance 30 times looser (still claimed: 205 / 30 > 2) breaks the pin; a pinned
+    check that did not run adds a failing row."""
+    p = next(q for q in sensitivity.PERTURBATIONS if q.name == "throw-2+0.01deg")
+    base = _check("trajectory-free-spin", "pinocchio-urdf", 0.1, 1.0)
+    ok = sensitivity._row(_check("trajectory-free-spin", "pinocchio-urdf", 205.0, 1.0),
+                          base, 205.0, p)
+    loose = sensitivity._row(_check("trajectory-free-spin", "pinocchio-urdf", 205.0 / 30,
+                                    1.0), base, 205.0 / 30, p)
+    assert ok["claimed"] and loose["claimed"]
+    rows = [ok]
+    sensitivity._apply_pins("thesis-i4", rows, [p])
+    assert not rows[0].get("failed_rule")
+    # every other pinned cell of this perturbation did not run here: each adds a failing row
+    assert all(r["failed_rule"] == "a pinned claim's check did not run" for r in rows[1:])
+    assert len(rows) > 10
+    rows = [loose]
+    sensitivity._apply_pins("thesis-i4", rows, [p])
+    assert "pinned claim" in rows[0]["failed_rule"]
+    assert not sensitivity.sensitivity_passed(rows)
+    # another engine has no pins
+    rows = [dict(loose)]
+    rows[0].pop("failed_rule", None)
+    sensitivity._apply_pins("v6-60", rows, [p])
+    assert rows == [loose] or not rows[0].get("failed_rule")
 
 
 def test_quick_sensitivity_run(tmp_path, capsys, monkeypatch):
@@ -122,15 +181,22 @@ def test_quick_sensitivity_run(tmp_path, capsys, monkeypatch):
     # thesis's count of Figure 4.3 claims nothing
     assert "fluctuation-count" not in {r["check"] for r in rows}
     blind = {"fluctuation-count-figure-4.3"} | set(sensitivity.REFERENCE_ONLY)
+    mechanism = {p.name for p in sensitivity.PERTURBATIONS[:5]}
     for r in rows:
-        if r["reference"] in ("pinocchio-urdf", "mujoco-exact") and r["check"] not in blind:
+        if r["reference"] in ("pinocchio-urdf", "mujoco-exact") and r["check"] not in blind \
+                and r["perturbation"] in mechanism:
             assert r["detected"] and r["claimed"], r
+        # the engine half does not move the mechanism: nothing here claims or sees it (the
+        # whole-engine checks that do are off at these sizes)
+        if r["perturbation"] not in mechanism:
+            assert not r["claimed"] and not r["detected"], r
     # MuJoCo's soft loops: the derived trajectory tolerances (and the fluctuation
     # amplitude) see every perturbation of these short runs
     trajectory = {"trajectory-free-spin", "fluctuation-amplitude", "trajectory-zero-input",
                   "trajectory-gas-force", "trajectory-gas-force-speed"}
-    soft = [r for r in rows if r["reference"] == "mujoco-soft" and r["check"] in trajectory]
-    assert len(soft) == len(trajectory) * len(sensitivity.PERTURBATIONS)
+    soft = [r for r in rows if r["reference"] == "mujoco-soft" and r["check"] in trajectory
+            and r["perturbation"] in mechanism]
+    assert len(soft) == len(trajectory) * len(mechanism)
     assert all(r["detected"] and r["claimed"] for r in soft), \
         [(r["check"], r["perturbation"]) for r in soft if not r["claimed"]]
     md = (out / "report.md").read_text(encoding="utf-8")
