@@ -244,116 +244,120 @@ class CanteraCylinder:
         if op.fired and motored is None:
             motored = self.run(_motored(op))
         c = self.combustion
-        r_u, r_b, u_u, u_b, cv_u, cv_b, s_b = _mixtures(self.lam * c["stoichiometric_afr"])
+        r_u, r_b, *_ = _mixtures(self.lam * c["stoichiometric_afr"])
         x_r = op.residual_fraction
         ivc, evo = math.radians(c["ivc_deg"]), math.radians(c["evo_deg"])
         n = int(math.ceil((c["evo_deg"] - c["ivc_deg"]) / self.step_deg))
         grid = np.linspace(ivc, evo, n + 1)
-        h = grid[1] - grid[0]
-        spark = -math.radians(op.spark_advance_deg)
         v_ivc = float(self.volume(ivc))
         # unburnt = fresh mixture and residual: R and the tables blended by mass
-        r_unb = (1.0 - x_r) * r_u + x_r * r_b
-        mass = op.manifold_pressure * v_ivc / (r_unb * op.ivc_temperature)
+        mass = op.manifold_pressure * v_ivc / (((1.0 - x_r) * r_u + x_r * r_b)
+                                               * op.ivc_temperature)
         q_fuel = self.fuel_heat(op.trapped_fuel) if op.fired else 0.0
-        omega = op.omega
-        sp = 2.0 * self.stroke * omega / (2.0 * math.pi)
+        if motored is not None and motored.pressure.size != n + 1:
+            raise ValueError("the motored run is on another grid")
+        rhs = self._rhs(op, mass, q_fuel, v_ivc)
+        temps, press, xbs, q_wall = _rk4(rhs, grid, op.ivc_temperature,
+                                         None if motored is None else motored.pressure)
+        vols = self.volume(grid)
+        work = float(np.sum(0.5 * (press[1:] + press[:-1]) * np.diff(vols)))
+        x_r_ref, t_exh = self._clearance_residual(temps[-1], press[-1], xbs[-1], x_r, mass)
+        return CylinderRun(
+            angle_deg=np.degrees(grid), pressure=press, temperature=temps, volume=vols,
+            burnt_fraction=xbs, heat_to_wall=float(q_wall), heat_released=q_fuel, work=work,
+            residual_fraction=x_r_ref, exhaust_temperature=t_exh, mass=float(mass))
+
+    def _clearance_residual(self, t_evo, p_evo, xb_evo, x_r, mass):
+        """Blow-down: the burnt gas expands isentropically (Cantera's entropy) from the EVO
+        state to the exhaust pressure; the clearance volume holds ``p_exh V_c / (R T)``.
+        Returns ``(residual fraction, T_exh)``."""
+        r_u, r_b, *_, s_b = _mixtures(self.lam * self.combustion["stoichiometric_afr"])
+        p_exh = self.combustion["exhaust_pressure"]
+        xb_end = x_r + (1.0 - x_r) * xb_evo
+        r_end = (1.0 - xb_end) * r_u + xb_end * r_b
+        s_evo = np.interp(t_evo, _T_GRID, s_b) - r_b * math.log(p_evo / 101325.0)
+        t_exh = float(np.interp(s_evo, s_b - r_b * math.log(p_exh / 101325.0), _T_GRID))
+        m_res = p_exh * self.clearance_volume / (r_end * t_exh)
+        return float(m_res / (m_res + (1.0 - x_r) * mass)), t_exh
+
+    def _rhs(self, op: OperatingPoint, mass: float, q_fuel: float, v_ivc: float):
+        """``rhs(angle, T, p_motored) -> (dT/dtheta, p, dQ_wall/dtheta, x_b)`` of the first
+        law of the module docstring at ``op`` (pure Python on the hot path)."""
+        c = self.combustion
+        r_u, r_b, u_u, u_b, cv_u, cv_b, _ = _mixtures(self.lam * c["stoichiometric_afr"])
+        x_r, omega = op.residual_fraction, op.omega
+        spark = -math.radians(op.spark_advance_deg)
+        sp = self.stroke * omega / math.pi                     # mean piston speed
         t_wall, c_w = c["wall_temperature"], c["woschni_multiplier"]
         bore, area_p = self.bore, self.piston_area
         gas_term = 3.24e-3 * self.swept_volume * op.ivc_temperature / (
             op.manifold_pressure * v_ivc)
-        p_mot = None if motored is None else motored
         # the definition's burn loses heat to the walls only with heat_transfer = "woschni";
         # its polytropes stand for the loss on compression and expansion either way
         burn_lossless = op.fired and c["heat_transfer"] == "none"
-        end_of_burn = spark + (-math.log(1.0 - 0.99) / self._wiebe_k) ** (1.0 / self._wiebe_n)
-        tg = _T_GRID
-
-        t0_grid, dt_grid, n_grid = float(tg[0]), float(tg[1] - tg[0]), tg.size
+        wk, wn = self._wiebe_k, self._wiebe_n
+        end_of_burn = spark + (-math.log(1.0 - 0.99) / wk) ** (1.0 / wn)
+        t0_grid, dt_grid, n_grid = float(_T_GRID[0]), float(_T_GRID[1] - _T_GRID[0]), \
+            _T_GRID.size
         cols = [list(map(float, a)) for a in (cv_u, cv_b, u_b - u_u)]
         r_, l_, e_, a_tdc = self.radius, self.rod_length, self.pin_offset, self._a_tdc
         v_c, s_top = self.clearance_volume, self._s_top
+        fired = op.fired
 
-        def props(temp, xb):
-            """R, c_v and u_b - u_u of the zone at ``xb`` burnt (of the fresh part): the
-            tables linear between their 2 K points."""
+        def rhs(angle, temp, p_motored):
+            a = a_tdc + angle                          # geometry: volume and dV/dtheta
+            sa, ca = math.sin(a), math.cos(a)
+            w_ = e_ - r_ * sa
+            root = math.sqrt(l_ * l_ - w_ * w_)
+            vol = v_c + area_p * (s_top - r_ * ca - root)
+            dvol = -area_p * (-r_ * sa + w_ * r_ * ca / root)
+            x = angle - spark                          # Wiebe fraction and its rate
+            if fired and x > 0.0:
+                ex = math.exp(-wk * x ** wn)
+                xb, dxb = 1.0 - ex, wk * wn * x ** (wn - 1.0) * ex
+            else:
+                xb = dxb = 0.0
+            # tables linear between their 2 K points; the residual is burnt gas already,
+            # the burn turns the fresh part only
             pos = min(max((temp - t0_grid) / dt_grid, 0.0), n_grid - 1.000001)
             k = int(pos)
             f = pos - k
-            cu, cb, du = (c_[k] + f * (c_[k + 1] - c_[k]) for c_ in cols)
-            # the residual is burnt gas already: the burn turns the fresh part only
+            cu, cb, du = (col[k] + f * (col[k + 1] - col[k]) for col in cols)
             xb_all = x_r + (1.0 - x_r) * xb
-            return ((1.0 - xb_all) * r_u + xb_all * r_b, (1.0 - xb_all) * cu + xb_all * cb,
-                    (1.0 - x_r) * du)
-
-        def geometry(angle):
-            """Volume and dV/dtheta at ``angle`` (the formulas of :meth:`volume`)."""
-            a = a_tdc + angle
-            sa, ca = math.sin(a), math.cos(a)
-            w = e_ - r_ * sa
-            root = math.sqrt(l_ * l_ - w * w)
-            s_ = r_ * ca + root
-            ds = -r_ * sa + w * r_ * ca / root
-            return v_c + area_p * (s_top - s_), -area_p * ds
-
-        wk, wn = self._wiebe_k, self._wiebe_n
-
-        def rhs(angle, temp, p_motored):
-            vol, dvol = geometry(angle)
-            x = angle - spark
-            if op.fired and x > 0.0:
-                ex = math.exp(-wk * x ** wn)
-                xb = 1.0 - ex
-                dxb = wk * wn * x ** (wn - 1.0) * ex
-            else:
-                xb = dxb = 0.0
-            r_mix, cv, du = props(temp, xb)
-            p = mass * r_mix * temp / vol
+            cv = (1.0 - xb_all) * cu + xb_all * cb
+            p = mass * ((1.0 - xb_all) * r_u + xb_all * r_b) * temp / vol
+            release = (q_fuel - mass * (1.0 - x_r) * du) * dxb
             if burn_lossless and spark < angle < end_of_burn:
-                return ((q_fuel * dxb - p * dvol - mass * du * dxb) / (mass * cv), p, 0.0, xb)
-            w = 2.28 * sp
-            if op.fired and angle > spark:
-                w += gas_term * max(p - p_motored, 0.0)
+                return (release - p * dvol) / (mass * cv), p, 0.0, xb
+            w = 2.28 * sp + (gas_term * max(p - p_motored, 0.0)
+                             if fired and angle > spark else 0.0)
             hc = c_w * 3.26 * bore ** -0.2 * (p * 1e-3) ** 0.8 * temp ** -0.55 * w ** 0.8
             wall = hc * (2.0 * area_p + 4.0 * vol / bore) * (temp - t_wall) / omega
-            dtemp = (q_fuel * dxb - p * dvol - wall - mass * du * dxb) / (mass * cv)
-            return dtemp, p, wall, xb
+            return (release - p * dvol - wall) / (mass * cv), p, wall, xb
+        return rhs
 
-        temps = np.empty(n + 1)
-        press = np.empty(n + 1)
-        xbs = np.empty(n + 1)
-        temps[0] = op.ivc_temperature
-        q_wall = 0.0
-        pm = (lambda i: 0.0) if p_mot is None else (lambda i: float(p_mot.pressure[i]))
-        pm_half = (lambda i: 0.0) if p_mot is None else (
-            lambda i: 0.5 * float(p_mot.pressure[i] + p_mot.pressure[i + 1]))
-        if p_mot is not None and p_mot.pressure.size != n + 1:
-            raise ValueError("the motored run is on another grid")
-        for i in range(n):
-            a, t = grid[i], temps[i]
-            k1, press[i], w1, xbs[i] = rhs(a, t, pm(i))
-            k2, _, w2, _ = rhs(a + h / 2, t + h / 2 * k1, pm_half(i))
-            k3, _, w3, _ = rhs(a + h / 2, t + h / 2 * k2, pm_half(i))
-            k4, _, w4, _ = rhs(a + h, t + h * k3, pm(i + 1))
-            temps[i + 1] = t + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-            q_wall += h / 6 * (w1 + 2 * w2 + 2 * w3 + w4)
-        _, press[n], _, xbs[n] = rhs(grid[n], temps[n], pm(n))
-        vols = self.volume(grid)
-        work = float(np.sum(0.5 * (press[1:] + press[:-1]) * np.diff(vols)))
-        # blow-down: isentropic expansion of the burnt gas from EVO to the exhaust pressure
-        p_exh = c["exhaust_pressure"]
-        xb_end = x_r + (1.0 - x_r) * xbs[n]
-        r_end = (1.0 - xb_end) * r_u + xb_end * r_b
-        s_evo = np.interp(temps[n], tg, s_b) - r_b * math.log(press[n] / 101325.0)
-        s_line = s_b - r_b * math.log(p_exh / 101325.0)
-        t_exh = float(np.interp(s_evo, s_line, tg))
-        m_res = p_exh * self.clearance_volume / (r_end * t_exh)
-        fresh = (1.0 - x_r) * mass
-        return CylinderRun(
-            angle_deg=np.degrees(grid), pressure=press, temperature=temps, volume=vols,
-            burnt_fraction=xbs, heat_to_wall=float(q_wall), heat_released=q_fuel, work=work,
-            residual_fraction=float(m_res / (m_res + fresh)), exhaust_temperature=t_exh,
-            mass=float(mass))
+
+def _rk4(rhs, grid, t_start, p_motored):
+    """Classical RK4 of ``rhs`` over ``grid`` from ``T = t_start``; the motored pressure
+    (``None``: zero) at the nodes and, for the half steps, the mean of its two nodes.
+    Returns ``(T, p, x_b, Q_wall)``."""
+    n = grid.size - 1
+    h = grid[1] - grid[0]
+    temps, press, xbs = np.empty(n + 1), np.empty(n + 1), np.empty(n + 1)
+    temps[0] = t_start
+    pm = np.zeros(n + 1) if p_motored is None else np.asarray(p_motored, dtype=float)
+    q_wall = 0.0
+    for i in range(n):
+        a, t = grid[i], temps[i]
+        mid = 0.5 * (pm[i] + pm[i + 1])
+        k1, press[i], w1, xbs[i] = rhs(a, t, pm[i])
+        k2, _, w2, _ = rhs(a + h / 2, t + h / 2 * k1, mid)
+        k3, _, w3, _ = rhs(a + h / 2, t + h / 2 * k2, mid)
+        k4, _, w4, _ = rhs(a + h, t + h * k3, pm[i + 1])
+        temps[i + 1] = t + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        q_wall += h / 6 * (w1 + 2 * w2 + 2 * w3 + w4)
+    _, press[n], _, xbs[n] = rhs(grid[n], temps[n], pm[n])
+    return temps, press, xbs, q_wall
 
 
 def _motored(op: OperatingPoint) -> OperatingPoint:

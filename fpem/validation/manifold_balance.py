@@ -34,8 +34,9 @@ __all__ = ["manifold_balance"]
 
 
 def _integral(theta, rate):
+    """``int rate dtheta`` from the first node to each node (cubic spline, exact)."""
     from scipy.interpolate import CubicSpline
-    return CubicSpline(theta, rate).antiderivative()(theta) - 0.0
+    return CubicSpline(theta, rate).antiderivative()(theta)
 
 
 def manifold_balance(result, engine) -> dict:

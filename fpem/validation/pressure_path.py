@@ -22,7 +22,6 @@ the physics (a compression exponent moved by 1e-6 moves the TDC pressure by ~2e-
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 
@@ -61,7 +60,7 @@ def pressure_path_errors(engine, manifold_pressures=(35e3, 90e3), sparks_deg=Non
     for p_man in manifold_pressures:
         _, _, fuel = model.trapped_mass(p_man, t_man)
         y = (par.gas_constant * fuel * par.heating_value
-             * float(combustion_efficiency_of(par, lam)) / (par.cv * model.volume_combustion))
+             * float(_eta_f(par, lam)) / (par.cv * model.volume_combustion))
         x = np.full(nc, p_man)
         for spark in sparks_deg:
             for fired in (True, False):
@@ -79,7 +78,7 @@ def pressure_path_errors(engine, manifold_pressures=(35e3, 90e3), sparks_deg=Non
     return dict(vector=err_v, scalar=err_s, scale=scale, cases=cases)
 
 
-def combustion_efficiency_of(par, lam):
+def _eta_f(par, lam):
     """``eta_f`` of the section (the stand-alone model's formula)."""
     from fpem.engine.combustion_params import combustion_efficiency
     return combustion_efficiency(lam, par.combustion_efficiency)
@@ -90,7 +89,6 @@ def pressure_path_check(run) -> None:
     ``[combustion]``)."""
     if not run.engine.sections.get("combustion"):
         return
-    t0 = time.perf_counter()
 
     def rows():
         e = pressure_path_errors(run.fpem_engine)
@@ -107,4 +105,3 @@ def pressure_path_check(run) -> None:
             extra=e)]
     run.guarded("cylinder-pressure-path", "fpem-combustion", "Pa",
                 "the pressure path check is required", rows)
-    del t0
