@@ -55,7 +55,6 @@ validation log was recorded without it.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np
@@ -128,35 +127,19 @@ def _residual_diagnostics(traces, log) -> dict:
     return out
 
 
-def _step1_drift(ident, log, step1_names, method) -> dict | None:
-    """Step 1 refitted on each half of ``log`` from the identified values (module
-    docstring); ``None`` when step 1 did not run."""
-    from fpem.engine.params import EngineParams
-    from fpem.measurements.identification import (_manifold_channels, _residuals, _value,
-                                                  engine_with, parameter_spec)
-    from fpem.measurements.optimise import optimise
+def _step1_drift(ident, log, step1_names, refit, manifold_trace) -> dict | None:
+    """Step 1 refitted on each half of ``log`` (``refit(mask) -> (values, standard
+    errors)``, from the identified values; module docstring); ``None`` when step 1 did not
+    run."""
     if not step1_names:
         return None
-    base = ident.identified
-    w_ref = float(np.max(log["crank_speed"]))
-    specs = [dataclasses.replace(parameter_spec(ident.engine, n, w_ref),
-                                 initial=_value(base, n)) for n in step1_names]
     ts = np.asarray(log.samples.get("manifold_pressure", (log.time, None))[0])
     mid = ts[0] + 0.5 * (ts[-1] - ts[0])
-    halves = {}
-    for label, mask in (("first", ts < mid), ("second", ts >= mid)):
-        def residual(x, mask=mask):
-            params = EngineParams.from_engine(engine_with(base, dict(zip(step1_names, x))))
-            t, m, s = _manifold_channels(params, log)["manifold_pressure"]
-            return _residuals({"manifold_pressure": (t[mask], m[mask], s[mask])})
-        s = optimise(f"step 1, {label} half", specs, residual, method, 200, False)
-        halves[label] = (np.asarray(s.identified, float),
-                         np.asarray(s.standard_error if s.standard_error is not None
-                                    else np.full(len(specs), np.nan), float))
-    (a, sa), (b, sb) = halves["first"], halves["second"]
+    (a, sa), (b, sb) = (tuple(np.asarray(v, dtype=float) for v in refit(mask))
+                        for mask in (ts < mid, ts >= mid))
     # the Gauss-Newton errors assume white residuals; the manifold residual is correlated
     # (lag-1 r_1), which inflates the variance of a mean-like estimate by (1 + r_1)/(1 - r_1)
-    t, m, s_ = _manifold_channels(EngineParams.from_engine(base), log)["manifold_pressure"]
+    _, m, s_ = manifold_trace
     r1 = min(max(_lag1(s_ - m), 0.0), 0.95)
     inflate = math.sqrt((1.0 + r1) / (1.0 - r1))
     z = (a - b) / (inflate * np.sqrt(sa ** 2 + sb ** 2))
@@ -165,28 +148,38 @@ def _step1_drift(ident, log, step1_names, method) -> dict | None:
             for n, x, y, zz in zip(step1_names, a, b, z)}
 
 
-def _manifold_correlation(ident, log) -> dict | None:
+def _manifold_correlation(manifold_trace) -> dict | None:
     """The step-1 residual (manifold alone, identified parameters) against the model's own
     ``dP_man/dt`` at the log's stamps: a manifold that fills too fast or too slow leaves a
     residual proportional to it."""
-    from fpem.engine.params import EngineParams
-    from fpem.measurements.identification import _manifold_channels
-    t, m, s = _manifold_channels(EngineParams.from_engine(ident.identified),
-                                 log)["manifold_pressure"]
-    t = np.asarray(t, dtype=float)
+    t, m, s = (np.asarray(v, dtype=float) for v in manifold_trace)
     if t.size < 10:
         return None
     z, n_eff = effective_correlation_z(s - m, np.gradient(s, t))
     return {"z": z, "effective_samples": n_eff, "samples": int(t.size)}
 
 
-def assess(ident, log, validation_log=None, *, step1_names=(), method="least-squares"):
+def assess(ident, log, validation_log=None, *, step1_names=(), refit=None,
+           manifold_trace=None):
     """``{"adequate": bool, "why": [str], "diagnostics": {...}}`` of an
-    :class:`~fpem.measurements.identification.Identification` (module docstring)."""
+    :class:`~fpem.measurements.identification.Identification` (module docstring).
+
+    Parameters
+    ----------
+    step1_names : sequence of str
+        Step 1's free parameters (empty: step 1 did not run, its tests are skipped).
+    refit : callable
+        ``refit(mask) -> (values, standard errors)``: step 1 on the manifold samples of
+        ``log`` selected by ``mask``, from the identified values.
+    manifold_trace : (t, measured, simulated)
+        Step 1's model with the identified parameters on ``log``'s manifold samples.
+    """
     why = []
     diag = {"assumption": "standard errors assume the model is right (the residual is "
                           "noise); these diagnostics test that assumption"}
-    drift = _step1_drift(ident, log, list(step1_names), method)
+    step1_names = list(step1_names)
+    drift = _step1_drift(ident, log, step1_names, refit, manifold_trace) \
+        if step1_names else None
     diag["step1_drift"] = drift
     for name, d in (drift or {}).items():
         if not math.isfinite(d["z"]):
@@ -197,7 +190,7 @@ def assess(ident, log, validation_log=None, *, step1_names=(), method="least-squ
                        f"half of the log, {d['second']:.4g} on the second (z = {d['z']:.1f}, "
                        f"beyond {DRIFT_Z:g}): the model absorbs something that differs "
                        "between them")
-    corr = _manifold_correlation(ident, log) if step1_names else None
+    corr = _manifold_correlation(manifold_trace) if step1_names else None
     diag["manifold_residual_vs_rate"] = corr
     if corr is not None and abs(corr["z"]) > CORRELATION_Z:
         why.append(f"manifold pressure: the residual of the manifold model follows its own "

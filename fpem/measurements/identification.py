@@ -452,9 +452,34 @@ def identify(engine: Engine, log: EngineLog, *, validation_log: EngineLog | None
             out.fits[label] = fit_errors(traces["identified"])
         p_id = EngineParams.from_engine(current)
         out.manifold_fit[label] = fit_errors(_manifold_channels(p_id, lg))
-    from fpem.measurements.adequacy import assess
-    out.adequacy = assess(out, log, validation_log, step1_names=step1 if specs1 else ())
+    out.adequacy = _assess(out, log, validation_log, step1 if specs1 else [])
     return out
+
+
+def _assess(ident: Identification, log: EngineLog, validation_log, step1: list) -> dict:
+    """:func:`fpem.measurements.adequacy.assess` with step 1's refit on parts of the log
+    (least squares from the identified values) and its trace at the identified values."""
+    from fpem.measurements.adequacy import assess
+    if not step1:
+        return assess(ident, log, validation_log)
+    base = ident.identified
+    w_ref = float(np.max(log["crank_speed"]))
+    specs = [dataclasses.replace(parameter_spec(ident.engine, n, w_ref),
+                                 initial=_value(base, n)) for n in step1]
+
+    def refit(mask):
+        def residual(x):
+            params = EngineParams.from_engine(engine_with(base, dict(zip(step1, x))))
+            t, m, s = _manifold_channels(params, log)["manifold_pressure"]
+            return _residuals({"manifold_pressure": (t[mask], m[mask], s[mask])})
+        s = optimise("step 1 on part of the log", specs, residual, "least-squares", 200,
+                     False)
+        se = s.standard_error if s.standard_error is not None else np.full(len(specs),
+                                                                            np.nan)
+        return s.identified, se
+    trace = _manifold_channels(EngineParams.from_engine(base), log)["manifold_pressure"]
+    return assess(ident, log, validation_log, step1_names=step1, refit=refit,
+                  manifold_trace=trace)
 
 
 # --------------------------------------------------------------------------- eta_v (A.1)

@@ -151,11 +151,18 @@ def test_fpem_identify_command_outputs(tmp_path, logs, capsys):
             "--parameters", "intake.discharge_coefficient,friction.a0", "--max-evaluations",
             "30", "--out", str(out)]
     assert main(argv) == 0
+    err = capsys.readouterr().err
     metrics = json.loads((out / "metrics.json").read_text())
     assert set(metrics["parameters"]) == {"intake.discharge_coefficient", "friction.a0"}
     assert {"initial", "identified"} <= set(metrics["parameters"]["friction.a0"])
-    assert set(metrics["fit"]) == {"tuning", "validation"}
+    assert set(metrics["fit"]) == {"tuning", "validation", "adequate", "why"}
     assert set(metrics["fit"]["tuning"]["crank_speed"]) == {"rmse", "nrmse"}
+    # the adequacy verdict (fpem/measurements/adequacy.py): in the report, and on stderr
+    # exactly when the fit is not adequate (the exit status stays 0)
+    md = (out / "report.md").read_text()
+    assert "Model adequacy:" in md and "assumes a correct model" in md
+    assert ("the fit is not adequate" in err) == (not metrics["fit"]["adequate"])
+    assert bool(metrics["fit"]["why"]) == (not metrics["fit"]["adequate"])
     assert metrics["method"] == "nelder-mead" and metrics["evaluations"] > 10
     eng = fpem.load_engine(out / "identified.toml")
     assert eng.section("friction")["a0"] == pytest.approx(
