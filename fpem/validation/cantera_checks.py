@@ -199,7 +199,7 @@ def _cv_over_r(ref, run, sel, x_r):
 #: Whether the exponent and figure rows fail the run.  Not yet: with the derived tolerances
 #: they fail on the shipped engines, whose ``k_c = 1.25`` lies below the range the
 #: first-law cylinder with the engines' own Woschni loss traverses (1.28-1.34), and whose
-#: ``k_e = 1.30`` below its expansion range at idle (1.40-1.44): a finding about the
+#: ``k_e = 1.30`` below its expansion range at idle (1.36-1.44): a finding about the
 #: engine files' exponents, not about the code, for the engine files to resolve; the
 #: tolerances are not widened to pass (docs/validation.md, "Cantera cylinder").
 REQUIRED = False
