@@ -76,18 +76,43 @@ class Crankshaft:
         Mass, kg; only needed for model files and bearing forces.
     com_radius : float
         Distance of the centre of mass from the axis along cylinder 1's crank pin, m
-        (chapter 3, eq. 3.4: ``radius/2``).
+        (chapter 3, eq. 3.4: ``radius/2``); the shorthand of ``com_offset = (com_radius, 0)``.
+    com_offset : tuple of float or None
+        The centre of mass in the crank frame (the engine frame at ``theta = 0``), m, when
+        the file gives it; None when it gives ``com_radius`` (or neither).  :attr:`com` is
+        the centre of mass either way.
     """
 
     radius: float
     inertia: float
     mass: float | None = None
     com_radius: float = 0.0
+    com_offset: tuple[float, float] | None = None
+
+    @property
+    def com(self) -> tuple[float, float]:
+        """The centre of mass ``(x, y)`` in the crank frame, m: ``com_offset``, or
+        ``(com_radius, 0)``."""
+        if self.com_offset is not None:
+            return (float(self.com_offset[0]), float(self.com_offset[1]))
+        return (float(self.com_radius), 0.0)
+
+    @property
+    def com_distance(self) -> float:
+        """Distance of the centre of mass from the axis, m."""
+        return math.hypot(*self.com)
+
+    @property
+    def mass_moment(self) -> tuple[float, float]:
+        """``mass * com`` in the crank frame, kg m (0 without a mass)."""
+        m = self.mass or 0.0
+        x, y = self.com
+        return (m * x, m * y)
 
     @property
     def inertia_about_com(self) -> float:
         """Moment of inertia about the centre of mass, kg m^2 (thesis ``J_1`` of eq. 3.3b)."""
-        return self.inertia - (self.mass or 0.0) * self.com_radius ** 2
+        return self.inertia - (self.mass or 0.0) * self.com_distance ** 2
 
 
 @dataclass(frozen=True)
@@ -231,6 +256,9 @@ class Engine:
         Validated optional sections (``combustion``, ``intake``, ...), defaults filled in.
     source : str
         File the definition came from (or ``"<dict>"``).
+    gravity : tuple of float
+        ``[world] gravity``, m/s^2, ``(gx, gy, gz)`` in the engine frame (docs/conventions.md);
+        ``(0, 0, 0)``, the thesis's model, when the file has no ``[world]``.
     """
 
     name: str
@@ -241,10 +269,16 @@ class Engine:
     assumptions: Mapping[str, str] = field(default_factory=dict, hash=False)
     sections: Mapping[str, Mapping[str, Any]] = field(default_factory=dict, hash=False)
     source: str = "<dict>"
+    gravity: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     @property
     def n_cylinders(self) -> int:
         return len(self.cylinders)
+
+    @property
+    def has_gravity(self) -> bool:
+        """Whether gravity has a component in the plane of the mechanism (x-y)."""
+        return self.gravity[0] != 0.0 or self.gravity[1] != 0.0
 
     @cached_property
     def arrays(self) -> CylinderArrays:
@@ -322,7 +356,7 @@ class Engine:
         piston, piston_own = _shared(pistons, explicit=derived)
         out: dict[str, Any] = {
             "schema": SCHEMA_VERSION, "name": self.name, "title": self.title,
-            "crankshaft": {k: v for k, v in vars(self.crankshaft).items() if v is not None},
+            "crankshaft": _crank_dict(self.crankshaft),
             "rod": rod, "piston": piston, "cylinder": [],
         }
         for c, r, p in zip(cyl, rod_own, piston_own):
@@ -336,12 +370,23 @@ class Engine:
             out["cylinder"].append(entry)
         if self.firing_order is not None:
             out["firing_order"] = list(self.firing_order)
+        if self.gravity != (0.0, 0.0, 0.0):
+            out["world"] = {"gravity": list(self.gravity)}
         if self.assumptions:
             out["assumptions"] = dict(self.assumptions)
         for name, values in self.sections.items():
             # keys left at a None default were absent from the file: leave them out again
             out[name] = {k: _thaw(v) for k, v in values.items() if v is not None}
         return out
+
+
+def _crank_dict(crank: Crankshaft) -> dict[str, Any]:
+    """``[crankshaft]`` as the file gives it: ``com_offset`` or ``com_radius``, not both."""
+    out = {k: v for k, v in vars(crank).items() if v is not None}
+    if crank.com_offset is not None:
+        out.pop("com_radius", None)
+        out["com_offset"] = list(crank.com_offset)
+    return out
 
 
 def _shared(tables: list[dict], explicit: bool) -> tuple[dict, list[dict]]:
@@ -430,10 +475,14 @@ def engine_from_dict(mapping: Mapping[str, Any], source: str = "<dict>") -> Engi
     firing = _firing_order(v, top, len(cylinders))
     assumptions = _assumptions(v, mapping)
     sections = _engine_sections(v, mapping, source)
+    gravity = _world(v, mapping)
     engine = Engine(name=top["name"], title=top["title"], crankshaft=crank,
                     cylinders=tuple(cylinders), firing_order=firing,
                     assumptions=MappingProxyType(dict(assumptions)),
-                    sections=MappingProxyType(sections), source=source)
+                    sections=MappingProxyType(sections), source=source, gravity=gravity)
+    if engine.has_gravity and crank.mass is None:
+        v.fail("crankshaft.mass", "required with [world] gravity (the crank's weight loads "
+                                  "the main bearing)")
     for check in _CORE_ENGINE_CHECKS:
         check(engine)
     for name in sections:     # rules of a section that involve the rest of the engine
@@ -442,16 +491,33 @@ def engine_from_dict(mapping: Mapping[str, Any], source: str = "<dict>") -> Engi
     return engine
 
 
+def _world(v: _Validator, mapping: Mapping[str, Any]) -> tuple[float, float, float]:
+    """``[world] gravity`` (default no gravity)."""
+    if "world" not in mapping:
+        return (0.0, 0.0, 0.0)
+    vals = v.table(v.sub(mapping, "world"), "world", SCHEMA["world"])
+    return tuple(float(x) for x in vals["gravity"])
+
+
 def _crankshaft(v: _Validator, mapping: Mapping[str, Any]) -> Crankshaft:
     """The ``[crankshaft]`` table, with its mass required when its centre of mass is off axis."""
-    crank_vals = v.table(v.sub(mapping, "crankshaft"), "crankshaft", SCHEMA["crankshaft"])
+    raw = v.sub(mapping, "crankshaft")
+    crank_vals = v.table(raw, "crankshaft", SCHEMA["crankshaft"])
+    if "com_offset" in raw and "com_radius" in raw:
+        v.fail("crankshaft.com_offset", "give com_offset or com_radius, not both "
+                                        "(com_radius = r is com_offset = [r, 0])")
+    if crank_vals.get("com_offset") is not None:
+        crank_vals["com_offset"] = tuple(crank_vals["com_offset"])
     crank = Crankshaft(**crank_vals)
-    if crank.com_radius > 0 and crank.mass is None:
-        v.fail("crankshaft.mass", "required when crankshaft.com_radius > 0")
-    if crank.mass is not None and crank.inertia < crank.mass * crank.com_radius ** 2:
+    key = "com_offset" if crank.com_offset is not None else "com_radius"
+    if crank.com_distance > 0 and crank.mass is None:
+        v.fail("crankshaft.mass", f"required when crankshaft.{key} puts the centre of mass "
+                                  "off the axis")
+    if crank.mass is not None and crank.inertia < crank.mass * crank.com_distance ** 2:
         v.fail("crankshaft.inertia",
-               f"{crank.inertia:g} kg m^2 is below mass * com_radius^2 = "
-               f"{crank.mass * crank.com_radius ** 2:g} kg m^2 (inertia is about the crank axis)")
+               f"{crank.inertia:g} kg m^2 is below mass * "
+               f"{'com_radius^2' if key == 'com_radius' else '|com_offset|^2'} = "
+               f"{crank.mass * crank.com_distance ** 2:g} kg m^2 (inertia is about the crank axis)")
     return crank
 
 

@@ -42,7 +42,8 @@ class Trajectory:
     loop_gap : ndarray, shape (n,)
         Largest loop-closure gap over the cylinders at each sample, m (0 for the FPEM).
     energy : ndarray, shape (n,)
-        Kinetic energy of the mechanism, J.
+        Mechanical energy of the mechanism, J: kinetic, plus the potential energy of its
+        weights with ``[world] gravity`` (``fpem.mechanism.potential_energy``).
     info : dict
         Integrator, step, settings, wall time.
     """

@@ -108,6 +108,16 @@ SCHEMA: dict[str | None, dict[str, Key]] = {
                    bounds=_MASS),
         "com_radius": _f("m, CoM distance from the axis (chapter 3: radius/2)",
                          default=0.0, nonnegative=True, bounds=(0.0, 5.0)),
+        "com_offset": Key("float_list", doc="m, [x, y]: CoM in the crank frame (the engine "
+                          "frame at theta = 0); [com_radius, 0] is the same; not both",
+                          bounds=_OFFSET, check=lambda v: None if len(v) == 2 else
+                          f"must have 2 components [x, y], got {len(v)}"),
+    },
+    "world": {
+        "gravity": Key("float_list", default=[0.0, 0.0, 0.0],
+                       doc="m/s^2, [gx, gy, gz] in the engine frame; default none (the thesis)",
+                       bounds=(-1000.0, 1000.0), check=lambda v: None if len(v) == 3 else
+                       f"must have 3 components [gx, gy, gz], got {len(v)}"),
     },
     "rod": dict(_ROD_KEYS),
     "piston": dict(_PISTON_KEYS),
@@ -120,7 +130,7 @@ _CYLINDER_KEYS = {
                    bounds=_ANGLE),
     "axial_position": _f("m along z (model files only)", default=None, bounds=(-100.0, 100.0)),
 }
-_CORE_SECTIONS = {"crankshaft", "rod", "piston", "cylinder", "assumptions"}
+_CORE_SECTIONS = {"crankshaft", "rod", "piston", "cylinder", "assumptions", "world"}
 _SECTION_VALIDATORS: dict[str, Callable[[str, Mapping[str, Any]], None]] = {}
 _ENGINE_CHECKS: dict[str, Callable[["Engine"], None]] = {}
 _CORE_ENGINE_CHECKS: list[Callable[["Engine"], None]] = []

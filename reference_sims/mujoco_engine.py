@@ -251,7 +251,7 @@ class MujocoEngine(_MujocoModel, _MujocoExact, _MujocoSimulate, ReferenceEngine)
         -------
         Trajectory
             ``time``, ``theta``, ``omega``, ``loop_gap`` (largest over the cylinders, m),
-            ``energy`` (kinetic, ``mj_energyVel``, J); ``info`` holds the integrator, step,
+            ``energy`` (kinetic plus the weights' potential, ``mj_energyVel`` + ``mj_energyPos``, J); ``info`` holds the integrator, step,
             equality settings and wall time.
 
         Raises

@@ -90,14 +90,16 @@ class _MujocoExact:
         jac, jdot = self._point_jacobians(d, pts, bodies)
         acc = (jac @ qacc + jdot @ d.qvel)[:, :2]          # CoM accelerations, world x, y
         a_rod, a_pis, a_crank = acc[:n], acc[n:2 * n], acc[2 * n]
+        grav = np.asarray(self.model.opt.gravity[:2], dtype=float)   # the file's own gravity
         pin_w = -loop_force                                  # rod on piston, world
-        cpin_w = self._m_rod[:, None] * a_rod - loop_force   # crank on rod (Newton on rod)
+        # crank on rod (Newton on the rod: m a = crank pin + loop force + m g)
+        cpin_w = self._m_rod[:, None] * (a_rod - grav) - loop_force
         to_cyl = self._to_cylinder
         pin = to_cyl(pin_w)
-        a_pis_c = to_cyl(a_pis)
+        a_pis_c = to_cyl(a_pis - grav)
         side = self._m_pis * a_pis_c[:, 1] - pin[:, 1]       # Newton on the piston, y
         tension = self._m_rod * np.sqrt((a_rod * a_rod).sum(axis=1))
-        bearing = self._m_crank * a_crank + cpin_w.sum(axis=0)
+        bearing = self._m_crank * (a_crank - grav) + cpin_w.sum(axis=0)
         axial = axial_component(loop_force, d.xanchor[self._rod_jnt, :2],
                                 d.site_xpos[self._site1, :2])
         return pin, to_cyl(cpin_w), side, tension, bearing, axial

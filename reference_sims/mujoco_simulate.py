@@ -78,12 +78,13 @@ class _MujocoSimulate:
 
         def record(i, step):
             mujoco.mj_fwdPosition(m, d)
+            mujoco.mj_energyPos(m, d)          # the weights' potential (0 without gravity)
             mujoco.mj_energyVel(m, d)
             time_[i] = step * dt                # d.time accumulates rounding; same to ~1e-16 s
             theta[i] = d.qpos[cq]
             omega[i] = d.qvel[cd]
             gap[i] = self._gap(d)
-            energy[i] = d.energy[1]
+            energy[i] = d.energy[0] + d.energy[1]
             if gap[i] > limit:
                 raise ReferenceError(f"{self.name}: loop gap {gap[i]:.3e} m at "
                                      f"t={step * dt:.6g} s exceeds {limit:.3e} m: diverged")

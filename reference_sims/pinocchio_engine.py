@@ -278,7 +278,7 @@ class PinocchioEngine(_PinocchioModel, _PinocchioSimulate, ReferenceEngine):
         -------
         Trajectory
             ``loop_gap`` is the largest loop gap over the cylinders (m), ``energy`` the kinetic
-            energy from ``pin.computeKineticEnergy`` (J); ``info`` holds the integrator, dt,
+            plus potential energy (``pin.computeKineticEnergy`` + ``computePotentialEnergy``, J); ``info`` holds the integrator, dt,
             proximal settings, Baumgarte gains, largest gap of the run and wall time.
 
         Raises

@@ -59,7 +59,9 @@ class _PinocchioModel:
     (a mixin: needs ``engine``, ``name``, ``source``, ``model_source`` and ``_pin``)."""
 
     def _load(self, path):
-        """The model of ``path`` without gravity, and the MJCF's loop closures (None for URDF)."""
+        """The model of ``path`` with the engine's ``[world] gravity`` (a URDF has none of its
+        own; Pinocchio's MJCF parser does not read the option), and the MJCF's loop closures
+        (None for URDF)."""
         pin = self._pin
         src = self.model_source
         try:
@@ -77,6 +79,7 @@ class _PinocchioModel:
         except Exception as err:  # the parsers raise bare RuntimeError/ValueError
             raise ReferenceError(f"{self.name}: cannot load {path}: {err}") from err
         model.gravity.setZero()
+        model.gravity.linear = np.array(self.engine.gravity, dtype=float)
         return model, loaded
 
     def _find_joints(self, n: int) -> None:

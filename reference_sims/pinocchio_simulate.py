@@ -76,7 +76,8 @@ class _PinocchioSimulate:
             rec_th[slot] = theta
             rec_om[slot] = vv[ic]
             rec_gap[slot] = gap.max()
-            rec_e[slot] = pin.computeKineticEnergy(model, self._rnea_data, qq, vv)
+            rec_e[slot] = pin.computeKineticEnergy(model, self._rnea_data, qq, vv) \
+                + pin.computePotentialEnergy(model, self._rnea_data, qq)   # the weights' (model.gravity)
             if not gap.max() <= SIMULATION_GAP_TOLERANCE:
                 raise ReferenceError(f"{self.name}: loop gap {gap.max():.3e} m at t = {t} s "
                                      f"exceeds {SIMULATION_GAP_TOLERANCE} m")

@@ -30,6 +30,9 @@ class CrankGrid:
         self.inertia = 1.0 / ca.g_tau                     # J, (n,)
         self.ratio = -ca.g_b / ca.g_tau[:, None]          # s'_b, (n, N)
         self.theta_cycle = theta
+        # [world] gravity: the weights' generalized force on theta (f J at omega = 0), a
+        # term of dE/dtheta at every node; None without gravity (the thesis's model)
+        self.gravity_torque = ca.f * self.inertia if engine.has_gravity else None
 
     def theta(self, idx):
         return self.theta0 + self.h * idx

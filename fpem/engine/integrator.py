@@ -2,7 +2,8 @@
 
 Crank angle is the independent variable.  With ``E = J(theta) omega^2 / 2`` the mechanism
 equation becomes exactly ``dE/dtheta = tau_N - sum_b F_b s_b'(theta)`` (the work identity of
-eq. 4.17), and ``dt/dtheta = 1/omega``, ``dP/dtheta = P_dot/omega``,
+eq. 4.17; with ``[world] gravity`` plus the weights' generalized force, the grid's
+``gravity_torque``), and ``dt/dtheta = 1/omega``, ``dP/dtheta = P_dot/omega``,
 ``dm_ff/dtheta = m_ff_dot/omega`` (state layout in :mod:`fpem.engine.equations`).
 The angle axis is cut into segments (default 2880 deg CA, four cycles) of a fixed crank-angle
 grid (default 2 deg CA, :mod:`fpem.engine.crank_grid`).  On each segment the states are found
@@ -70,6 +71,8 @@ class _MeanForcing:
         fired = np.ones((p_man.size, self.params.engine.n_cylinders), bool) \
             if seg["fired"] is None else seg["fired"]
         ti, tp = self.params.indicated_torques(self.inputs, p_man, fired, omega, t)
+        if self.grid.gravity_torque is not None:       # [world] gravity: the weights' work
+            return ti - tp + self.grid.gravity_torque[seg["j"]]
         return ti - tp
 
     def commit(self, seg: dict) -> None:
@@ -440,6 +443,10 @@ def _solve_segment(run: _Run, i0: int, n: int, start, prev, prev_prev):
         j, inertia, e_min = run.rows(i0, n + 1)
         seg = run.forcing.segment(idx, theta, j)
         seg["idx"], seg["e_min"] = idx, e_min
+        if grid.gravity_torque is not None and "g0" in seg:
+            # [world] gravity: the weights' work per angle joins the gas forcing's constant
+            # term of dE/dtheta (both sweeps read it; a new array: the rows are shared)
+            seg["g0"] = seg["g0"] + grid.gravity_torque[j]
         guesses = [(prev, prev_prev)] if prev is not None else []
         guesses.append((None, None))
         for k, (d1, d2) in enumerate(guesses):

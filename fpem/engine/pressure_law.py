@@ -284,7 +284,9 @@ def simulate_law(engine: Engine, law, theta0: float, omega0: float, t_end: float
         else:
             y_t, y_e = t0 + prev[0], e0 + prev[1]
         swept = _law_sweeps(law, theta, inertia, s1, (t0, e0), (y_t, y_e), h, t_end, rtol,
-                            max_sweeps, min_speed, may_stall=seg_n <= seg_min)
+                            max_sweeps, min_speed, may_stall=seg_n <= seg_min,
+                            gravity=None if grid.gravity_torque is None
+                            else grid.gravity_torque[jj])
         if swept is None:
             # the sweeps contract by about (d tau/d omega) * segment / (J omega): slow speeds
             # (a light engine after a misfire) need shorter segments; halve and retry
@@ -317,13 +319,14 @@ def simulate_law(engine: Engine, law, theta0: float, omega0: float, t_end: float
 
 
 def _law_sweeps(law, theta, inertia, s1, start, guess, h, t_end, rtol, max_sweeps, min_speed,
-                may_stall):
+                may_stall, gravity=None):
     """Fixed-point sweeps of :func:`simulate_law` on one segment.
 
     ``start = (t0, E0)``, ``guess = (t, E)`` at the nodes.  Returns the converged
     ``(t, E, omega)``, or None when the sweeps do not converge (or the speed falls below
     ``min_speed`` before ``t_end`` and ``may_stall`` is false: the caller retries shorter).
-    Raises EngineStallError when it does and ``may_stall`` is true.
+    Raises EngineStallError when it does and ``may_stall`` is true.  ``gravity``: the
+    weights' generalized force at the nodes (``CrankGrid.gravity_torque``), or None.
     """
     t0, e0 = start
     y_t, y_e = guess
@@ -333,6 +336,8 @@ def _law_sweeps(law, theta, inertia, s1, start, guess, h, t_end, rtol, max_sweep
         w = np.sqrt(np.maximum(2.0 * y_e / inertia, min_speed ** 2))
         f = np.asarray(law.piston_forces(y_t, theta, w), dtype=float)
         tau = np.asarray(law.crank_torque(y_t, theta, w), dtype=float)
+        if gravity is not None:
+            tau = tau + gravity
         e_new = e0 + cumint(tau - (f * s1).sum(1), h)
         low = e_new <= e_min
         if np.any(low):

@@ -49,6 +49,7 @@ __all__ = [
     "control_affine",
     "effective_inertia",
     "kinetic_energy",
+    "potential_energy",
     "joint_reactions",
     "piston_position",
     "dead_centre_positions",
@@ -111,13 +112,18 @@ def crank_acceleration(engine: Engine, theta, omega, crank_torque, piston_forces
         _t.kernels().acceleration(*_t.contiguous(th, om, tau, forces), c["table"], out)
         return out.reshape(shape)
     g = _t.groups(engine)
+    grav = _t.gravity(engine)
+    if grav.on:                                        # tables.Gravity: exact
+        forces = forces + grav.force_shift
     fg = g.incidence.T @ forces.T                      # group force sums, (n_groups, size)
     out = np.empty(th.shape)
     for b in _t.blocks(th.size):
         t = th[b]
-        j, half_dj, s1 = _t.inertia_terms(engine, g, np.cos(t), np.sin(t))
+        ct, st = np.cos(t), np.sin(t)
+        j, half_dj, s1 = _t.inertia_terms(engine, g, ct, st)
         w = om[b]
-        out[b] = (tau[b] - (s1 * fg[:, b]).sum(axis=0) - half_dj * w * w) / j
+        tq = tau[b] + (grav.torque_cos * ct + grav.torque_sin * st) if grav.on else tau[b]
+        out[b] = (tq - (s1 * fg[:, b]).sum(axis=0) - half_dj * w * w) / j
     return out.reshape(shape)
 
 
@@ -150,7 +156,8 @@ class ControlAffine:
     Attributes
     ----------
     f : ndarray, shape (...)
-        Drift, rad/s^2.
+        Drift, rad/s^2 (with ``[world] gravity``, its generalized force
+        ``tau_g(theta) - sum_b shift_b s_b'`` over ``J``: :class:`fpem.mechanism.tables.Gravity`).
     g_tau : ndarray, shape (...)
         Gain of the crank torque, 1/(kg m^2).
     g_b : ndarray, shape (..., n_cylinders)
@@ -168,8 +175,12 @@ def control_affine(engine: Engine, theta, omega) -> ControlAffine:
     shape = theta.shape
     j, half_dj, s1 = _full_inertia(engine, theta.ravel())
     w = omega.ravel()
+    drift = -half_dj * w * w
+    grav = _t.gravity(engine)
+    if grav.on:
+        drift = drift + grav.torque(theta.ravel()) - s1 @ grav.force_shift
     return ControlAffine(
-        f=(-half_dj * w * w / j).reshape(shape),
+        f=(drift / j).reshape(shape),
         g_tau=(1.0 / j).reshape(shape),
         g_b=(-s1 / j[:, None]).reshape(shape + (engine.n_cylinders,)),
     )
@@ -199,6 +210,20 @@ def kinetic_energy(engine: Engine, theta, omega):
     """Kinetic energy of the whole mechanism, J."""
     theta, omega = np.broadcast_arrays(np.asarray(theta, float), np.asarray(omega, float))
     return 0.5 * effective_inertia(engine, theta) * omega ** 2
+
+
+def potential_energy(engine: Engine, theta):
+    """Potential energy of the mechanism's weights under ``[world] gravity``, J (0 without).
+
+    ``V(theta) = -sum_b (m_piston + k m_rod) g_b s_b - g . R(theta) M``
+    (:class:`fpem.mechanism.tables.Gravity`), up to a constant; ``T + V`` is conserved
+    with no crank torque and no piston forces.
+    """
+    theta = np.asarray(theta, float)
+    grav = _t.gravity(engine)
+    if not grav.on:
+        return np.zeros(theta.shape)
+    return grav.potential(engine, theta)
 
 
 def dead_centre_positions(engine: Engine):
@@ -370,8 +395,10 @@ def joint_reactions(engine: Engine, theta, omega, crank_torque, piston_forces) -
     length = np.sqrt(g.length_sq)
     cb, sb = a.cos_bank, a.sin_bank
     crank = engine.crankshaft
-    m_c = (crank.mass or 0.0) * crank.com_radius
-    fg_all = g.incidence.T @ forces.T                  # (n_groups, size)
+    mcx, mcy = crank.mass_moment
+    grav = _t.gravity(engine)
+    f_eff = forces + grav.force_shift if grav.on else forces
+    fg_all = g.incidence.T @ f_eff.T                   # (n_groups, size)
     forces_t = np.ascontiguousarray(forces.T)          # (n, size): rows read contiguously
     for b in _t.blocks(size):
         t = th[b]
@@ -380,7 +407,8 @@ def joint_reactions(engine: Engine, theta, omega, crank_torque, piston_forces) -
         s1, s2, p1, p2, gx1, gx2, gy1, gy2, u, c, inv_c = ratios
         j, half_dj, _ = _t.inertia_from(engine, g, ratios)
         w2 = om[b] * om[b]
-        alpha = (tau[b] - (s1 * fg_all[:, b]).sum(0) - half_dj * w2) / j
+        tq = tau[b] + (grav.torque_cos * cosw + grav.torque_sin * sinw) if grav.on else tau[b]
+        alpha = (tq - (s1 * fg_all[:, b]).sum(0) - half_dj * w2) / j
         # inertial parts per group (n_groups, n); the piston force enters linearly below
         axx = gx1 * alpha + gx2 * w2
         ayy = gy1 * alpha + gy2 * w2
@@ -400,14 +428,42 @@ def joint_reactions(engine: Engine, theta, omega, crank_torque, piston_forces) -
         ax = axial[:, b]                                # tension > 0: minus the component
         np.multiply((-length * inv_c)[idx], f, out=ax)  # along crank pin -> piston pin
         ax -= ((c * rx0 + u * ry0) / length)[idx]
+        if grav.on:
+            _gravity_reactions(g, grav, rx, ry, cx, cy, side[:, b], ax, (u * inv_c)[idx],
+                               (-length * inv_c)[idx])
         bx, by = bearing[0, b], bearing[1, b]
         np.subtract(cb @ cx, sb @ cy, out=bx)
         np.add(sb @ cx, cb @ cy, out=by)
-        if m_c:                                        # crank CoM off the axis
-            bx += m_c * (-alpha * sinw - w2 * cosw)
-            by += m_c * (alpha * cosw - w2 * sinw)
+        if mcx or mcy:                                 # crank CoM off the axis
+            px = mcx * cosw - mcy * sinw               # R(theta) (m c), world
+            py = mcx * sinw + mcy * cosw
+            bx += -alpha * py - w2 * px
+            by += alpha * px - w2 * py
+        if grav.on:                                    # the crank's own weight
+            bx -= grav.crank_weight[0]
+            by -= grav.crank_weight[1]
         alpha_out[b] = alpha
     return _reactions_result(shape, pin, cpin, side, tension, axial, bearing, alpha_out)
+
+
+def _gravity_reactions(g, grav, rx, ry, cx, cy, side, ax, u_over_c, minus_l_over_c):
+    """Add the weights to one block's per-cylinder reactions (n, m) in place: every Newton
+    equation with ``a - g`` for ``a`` (the piston's, the rod's), the rod's moment equation
+    unchanged (the kernels' ``_cylinder_gravity``, the same expressions).  ``u_over_c``,
+    ``minus_l_over_c`` (n, m): each cylinder's ``u / c`` and ``-l / c``."""
+    idx = g.index
+    mp, mr, k = g.unit_piston_mass[idx], g.unit_rod_mass[idx], g.com[idx]
+    gx, gy = grav.along[:, None], grav.across[:, None]
+    drx = -mp * gx
+    dry = -(mp + k * mr) * gx * u_over_c + k * mr * gy
+    rx += drx
+    ry += dry
+    side -= dry + mp * gy
+    dcx = drx - mr * gx
+    dcy = dry - mr * gy
+    cx += dcx
+    cy += dcy
+    ax += (drx + u_over_c * dry) / minus_l_over_c      # -(c drx + u dry) / l
 
 
 def _joint_reactions_compiled(engine: Engine, shape, th, om, tau, forces) -> JointReactions:
@@ -419,7 +475,7 @@ def _joint_reactions_compiled(engine: Engine, shape, th, om, tau, forces) -> Joi
     side, tension, axial = np.empty((n, size)), np.empty((n, size)), np.empty((n, size))
     bearing, alpha = np.empty((2, size)), np.empty(size)
     _t.kernels().reactions(*_t.contiguous(th, om, tau, forces), c["table"], c["unit"],
-                         c["index"], c["bank"], c["m_c"],
+                         c["index"], c["bank"], c["m_c"], c["grav"], c["weight"], c["grav_on"],
                          pin, cpin, side, tension, axial, bearing, alpha)
     return _reactions_result(shape, pin, cpin, side, tension, axial, bearing, alpha)
 

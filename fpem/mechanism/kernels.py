@@ -127,11 +127,13 @@ def sincos(x, c, s):
 # --------------------------------------------------------------------------- ratios
 
 # columns of the group table G, shape (n_groups, _NCOL + n_cylinders); per-group values,
-# masses summed over the group; the last columns are the incidence (1 when a cylinder
-# belongs to the group), as tables.Groups.incidence.T
+# masses summed over the group; FORCE_SHIFT the group's summed gravity force shift and
+# GRAVITY_COS/SIN the gravity torque's coefficients (tables.Gravity; 0 without gravity);
+# the last columns are the incidence (1 when a cylinder belongs to the group), as
+# tables.Groups.incidence.T
 R_COS, R_SIN, LENGTH_SQ, OFFSET, COM, COM_REST, PISTON_MASS, ROD_MASS, ROD_INERTIA, \
-    CRANK_INERTIA = range(10)
-NCOL = 10
+    CRANK_INERTIA, FORCE_SHIFT, GRAVITY_COS, GRAVITY_SIN = range(13)
+NCOL = 13
 
 
 @numba.njit(inline="always")
@@ -173,8 +175,9 @@ def _block_sums(theta, forces, G, start, m, ct, st, js, hs, wk, fg):
         hs[i] = 0.0
         wk[i] = 0.0
     for g in range(G.shape[0]):
+        shift = G[g, FORCE_SHIFT]            # gravity (0.0 without: the same sums)
         for i in range(m):
-            fg[i] = 0.0
+            fg[i] = shift
         for b in range(ncyl):
             if G[g, NCOL + b] != 0.0:
                 for i in range(m):
@@ -199,12 +202,20 @@ def acceleration(theta, omega, tau, forces, G, out):
     ct, st, js, hs = np.empty(BLOCK), np.empty(BLOCK), np.empty(BLOCK), np.empty(BLOCK)
     wk, fg = np.empty(BLOCK), np.empty(BLOCK)
     inertia = G[0, CRANK_INERTIA]
+    tc, ts = G[0, GRAVITY_COS], G[0, GRAVITY_SIN]
+    grav = tc != 0.0 or ts != 0.0
     for start in range(0, n, BLOCK):
         m = min(BLOCK, n - start)
         _block_sums(theta, forces, G, start, m, ct, st, js, hs, wk, fg)
-        for i in range(m):
-            w = omega[start + i]
-            out[start + i] = (tau[start + i] - wk[i] - hs[i] * w * w) / (inertia + js[i])
+        if grav:
+            for i in range(m):
+                w = omega[start + i]
+                out[start + i] = (tau[start + i] + (tc * ct[i] + ts * st[i]) - wk[i]
+                                  - hs[i] * w * w) / (inertia + js[i])
+        else:
+            for i in range(m):
+                w = omega[start + i]
+                out[start + i] = (tau[start + i] - wk[i] - hs[i] * w * w) / (inertia + js[i])
 
 
 @_jit
@@ -216,8 +227,11 @@ def acceleration_one(theta, omega, tau, forces, G):
     js = 0.0
     hs = 0.0
     wk = 0.0
+    tc, ts = G[0, GRAVITY_COS], G[0, GRAVITY_SIN]
+    if tc != 0.0 or ts != 0.0:
+        tau = tau + (tc * c0 + ts * s0)
     for g in range(G.shape[0]):
-        fg = 0.0
+        fg = G[g, FORCE_SHIFT]
         for b in range(len(forces)):
             fg += G[g, NCOL + b] * forces[b]
         s1, s2, p1, p2, gx1, gx2, gy1, gy2, u, c, inv_c = _ratios(
@@ -276,8 +290,9 @@ def _reaction_sums(th, fb, G, m, ct, st, js, hs, wk, fg, ft, ub, cb_, ib):
         hs[i] = 0.0
         wk[i] = 0.0
     for g in range(G.shape[0]):
+        shift = G[g, FORCE_SHIFT]
         for i in range(m):
-            fg[i] = 0.0
+            fg[i] = shift
         for b in range(ncyl):
             if G[g, NCOL + b] != 0.0:
                 fr = ft[b]
@@ -351,14 +366,38 @@ def _cylinder_outputs(m, f, gbuf, cb, sb, rx, ry, cx, cy, sd, te, ax, bx, by):
         by[i] += sb * x + cb * y
 
 
+@numba.njit(inline="always")
+def _cylinder_gravity(m, gbuf, gx, gy, mp, mr, k, cb, sb, rx, ry, cx, cy, sd, ax, bx, by):
+    """The weights' part of one cylinder's outputs (``gx``, ``gy``: gravity along and
+    across its axis): every Newton equation with ``a - g`` for ``a`` (the piston's, the
+    rod's), the rod's moment equation unchanged; added to what :func:`_cylinder_outputs`
+    wrote, its crank-pin part rotated into ``bx``, ``by``."""
+    g4, g5 = gbuf[4], gbuf[5]
+    drx = -mp * gx
+    for i in range(m):
+        dry = -(mp + k * mr) * gx * g4[i] + k * mr * gy
+        rx[i] += drx
+        ry[i] += dry
+        sd[i] -= dry + mp * gy
+        dcx = drx - mr * gx
+        dcy = dry - mr * gy
+        cx[i] += dcx
+        cy[i] += dcy
+        ax[i] += (drx + g4[i] * dry) / g5[i]     # -(c drx + u dry)/l
+        bx[i] += cb * dcx - sb * dcy
+        by[i] += sb * dcx + cb * dcy
+
+
 @_jit
-def reactions(theta, omega, tau, forces, G, U, index, bank, m_c,
+def reactions(theta, omega, tau, forces, G, U, index, bank, m_c, grav, weight, grav_on,
               pin, cpin, side, tension, axial, bearing, alpha_out):
     """Joint reactions of ``size`` states (closed_form.joint_reactions, state-major outputs).
 
     ``U`` (n_groups, 4): one cylinder's piston mass, rod mass and rod inertia, and the rod
     length; ``bank`` (2, n): cos and sin of each bank angle; ``m_c`` the crank's mass times
-    its CoM radius.  Outputs in (component, cylinder, state) layout, the long axis innermost:
+    its CoM radius.  ``grav`` (2, n): gravity along and across each cylinder's axis;
+    ``weight`` (2,): the crank's weight, world; ``grav_on``: whether there is gravity
+    (``m_c`` (2,) is the crank's mass moment, crank frame).  Outputs in (component, cylinder, state) layout, the long axis innermost:
     pin, cpin (2, n, size), side, tension, axial (n, size), bearing (2, size), alpha_out
     (size,).
 
@@ -377,6 +416,8 @@ def reactions(theta, omega, tau, forces, G, U, index, bank, m_c,
     bx, by = np.empty(BLOCK), np.empty(BLOCK)
     ub, cb_, ib = np.empty((ng, BLOCK)), np.empty((ng, BLOCK)), np.empty((ng, BLOCK))
     inertia = G[0, CRANK_INERTIA]
+    tc, ts = G[0, GRAVITY_COS], G[0, GRAVITY_SIN]
+    mcx, mcy = m_c[0], m_c[1]
     for start in range(0, n, BLOCK):
         m = min(BLOCK, n - start)
         stop = start + m
@@ -386,7 +427,10 @@ def reactions(theta, omega, tau, forces, G, U, index, bank, m_c,
         for i in range(m):
             w = om[i]
             ww = w * w
-            a = (ta[i] - wk[i] - hs[i] * ww) / (inertia + js[i])
+            if grav_on:
+                a = (ta[i] + (tc * ct[i] + ts * st[i]) - wk[i] - hs[i] * ww) / (inertia + js[i])
+            else:
+                a = (ta[i] - wk[i] - hs[i] * ww) / (inertia + js[i])
             alpha[i] = a
             w2[i] = ww
             ao[i] = a
@@ -402,12 +446,25 @@ def reactions(theta, omega, tau, forces, G, U, index, bank, m_c,
                         cpin[0, b, start:stop], cpin[1, b, start:stop],
                         side[b, start:stop], tension[b, start:stop], axial[b, start:stop],
                         bx, by)
-        if m_c != 0.0:                     # crank CoM off the axis
+                    if grav_on:
+                        _cylinder_gravity(
+                            m, gbuf, grav[0, b], grav[1, b], U[g, 0], U[g, 1], G[g, COM],
+                            bank[0, b], bank[1, b],
+                            pin[0, b, start:stop], pin[1, b, start:stop],
+                            cpin[0, b, start:stop], cpin[1, b, start:stop],
+                            side[b, start:stop], axial[b, start:stop], bx, by)
+        if mcx != 0.0 or mcy != 0.0:       # crank CoM off the axis: m_c (a of R(theta) com)
             for i in range(m):
                 a = alpha[i]
                 ww = w2[i]
-                bx[i] += m_c * (-a * st[i] - ww * ct[i])
-                by[i] += m_c * (a * ct[i] - ww * st[i])
+                px = mcx * ct[i] - mcy * st[i]          # R(theta) (m c), world
+                py = mcx * st[i] + mcy * ct[i]
+                bx[i] += -a * py - ww * px
+                by[i] += a * px - ww * py
+        if grav_on:                        # the crank's own weight
+            for i in range(m):
+                bx[i] -= weight[0]
+                by[i] -= weight[1]
         b0, b1 = bearing[0, start:stop], bearing[1, start:stop]
         for i in range(m):
             b0[i] = bx[i]

@@ -22,7 +22,7 @@ from scipy.integrate import solve_ivp
 from fpem.definition import Engine
 from fpem.interfaces import ForceLaw
 from fpem.mechanism import tables
-from fpem.mechanism.closed_form import crank_acceleration, kinetic_energy
+from fpem.mechanism.closed_form import crank_acceleration, kinetic_energy, potential_energy
 from fpem.interfaces import Trajectory
 
 __all__ = ["simulate_mechanism", "simulate_mechanism_rk4", "mechanism_rhs"]
@@ -73,7 +73,7 @@ def simulate_mechanism(engine: Engine, law: ForceLaw, theta0: float, omega0: flo
         raise RuntimeError(f"FPEM integration failed: {sol.message}")
     theta, omega = sol.y
     return Trajectory(time=sol.t, theta=theta, omega=omega, loop_gap=np.zeros_like(theta),
-                      energy=kinetic_energy(engine, theta, omega),
+                      energy=kinetic_energy(engine, theta, omega) + potential_energy(engine, theta),
                       info={"integrator": method, "rtol": rtol, "atol": atol,
                             "evaluations": int(sol.nfev), "wall_time_s": wall})
 
@@ -126,7 +126,7 @@ def simulate_mechanism_rk4(engine: Engine, law: ForceLaw, theta0: float, omega0:
     theta, omega = np.array(thetas), np.array(omegas)
     return Trajectory(time=np.array(times), theta=theta, omega=omega,
                       loop_gap=np.zeros_like(theta),
-                      energy=kinetic_energy(engine, theta, omega),
+                      energy=kinetic_energy(engine, theta, omega) + potential_energy(engine, theta),
                       info={"integrator": "RK4", "dt": dt, "wall_time_s": wall,
                             "steps": n, "loop": "python"})
 
@@ -158,6 +158,6 @@ def _rk4_compiled(engine: Engine, law: "CycleTable", theta0, omega0, n, dt, reco
         raise RuntimeError(f"FPEM RK4 integration diverged at t = {-rows * dt:g} s")
     t, theta, omega = (np.array(x[:rows]) for x in out)
     return Trajectory(time=t, theta=theta, omega=omega, loop_gap=np.zeros_like(theta),
-                      energy=kinetic_energy(engine, theta, omega),
+                      energy=kinetic_energy(engine, theta, omega) + potential_energy(engine, theta),
                       info={"integrator": "RK4", "dt": dt, "wall_time_s": wall,
                             "steps": n, "loop": "compiled"})

@@ -144,11 +144,103 @@ def groups(engine: Engine) -> Groups:
     )
 
 
-def group_table(g: Groups, inertia: float, incidence: np.ndarray) -> np.ndarray:
-    """The group table of fpem.mechanism.kernels (columns kernels.R_COS ... CRANK_INERTIA,
-    then the incidence), C-contiguous float64."""
+@dataclass(frozen=True)
+class Gravity:
+    """Gravity of ``[world] gravity`` as the reduced mechanism sees it.
+
+    The potential energy of the mechanism is ``V(theta) = -sum_b w_b s_b(theta) -
+    g . R(theta) M`` (plus a constant): a rod's centre of mass at ``k = com_from_big_end /
+    length`` is ``k`` times the piston pin plus ``1 - k`` times the crank pin, so the
+    weight of each piston and the share ``k`` of its rod act along the cylinder axis like a
+    constant piston force, and the rest turns with the crank like a mass moment at the pin.
+    Hence, exactly, gravity is
+
+    * ``force_shift[b] = -(m_piston + k m_rod) g_along[b]`` added to each piston force
+      (``F > 0`` toward the crank; ``g_along`` the component along cylinder b's axis), and
+    * ``tau_g = torque_cos cos(theta) + torque_sin sin(theta)`` added to the crank torque,
+      the moment about the axis of the weight of the crank's mass moment ``M = m_c com +
+      sum_b (1 - k_b) m_rod,b r (cos throw_b, sin throw_b)`` (``R(theta) M x g``).
+
+    Attributes
+    ----------
+    on : bool
+        Whether the engine has gravity in the plane.
+    force_shift : ndarray, shape (n,)
+        N.
+    torque_cos, torque_sin : float
+        N m.
+    along, across : ndarray, shape (n,)
+        Gravity in each cylinder's frame (x along the axis, y across), m/s^2.
+    world : ndarray, shape (2,)
+        Gravity in the engine frame (x, y), m/s^2.
+    crank_weight : ndarray, shape (2,)
+        ``m_crank (gx, gy)``, N (0 without a crank mass).
+    mass_moment : ndarray, shape (2,)
+        ``M`` above, crank frame, kg m.
+    """
+
+    on: bool
+    force_shift: np.ndarray
+    torque_cos: float
+    torque_sin: float
+    along: np.ndarray
+    across: np.ndarray
+    world: np.ndarray
+    crank_weight: np.ndarray
+    mass_moment: np.ndarray
+
+    def torque(self, theta):
+        """``tau_g(theta)``, N m (broadcasts)."""
+        return self.torque_cos * np.cos(theta) + self.torque_sin * np.sin(theta)
+
+    def potential(self, engine: Engine, theta):
+        """``V(theta)``, J, with ``V = 0`` where every piston pin and the mass moment sit at
+        the origin (only differences matter)."""
+        from fpem.mechanism.closed_form import piston_position
+        theta = np.asarray(theta, float)
+        s = piston_position(engine, theta)
+        mx, my = self.mass_moment
+        c, sn = np.cos(theta), np.sin(theta)
+        gx, gy = self.world
+        w = -self.force_shift                      # (m_p + k m_r) g_along
+        return -(s * w).sum(axis=-1) - ((c * mx - sn * my) * gx + (sn * mx + c * my) * gy)
+
+
+@per_engine
+def gravity(engine: Engine) -> Gravity:
+    """The engine's :class:`Gravity` (cached on the engine)."""
+    a = engine.arrays
+    gx, gy = float(engine.gravity[0]), float(engine.gravity[1])
+    along = a.cos_bank * gx + a.sin_bank * gy
+    across = -a.sin_bank * gx + a.cos_bank * gy
+    k = a.rod_com
+    shift = -(a.piston_mass + k * a.rod_mass) * along
+    crank = engine.crankshaft
+    mcx, mcy = crank.mass_moment
+    rest = (1.0 - k) * a.rod_mass * a.radius
+    mx = mcx + float(np.sum(rest * np.cos(a.throw)))
+    my = mcy + float(np.sum(rest * np.sin(a.throw)))
+    m = crank.mass or 0.0
+    return Gravity(on=engine.has_gravity, force_shift=shift,
+                   torque_cos=mx * gy - my * gx, torque_sin=-(mx * gx + my * gy),
+                   along=along, across=across, world=np.array([gx, gy]),
+                   crank_weight=np.array([m * gx, m * gy]), mass_moment=np.array([mx, my]))
+
+
+def group_table(g: Groups, inertia: float, incidence: np.ndarray,
+                grav: Gravity | None = None) -> np.ndarray:
+    """The group table of fpem.mechanism.kernels (columns kernels.R_COS ... GRAVITY_SIN,
+    then the incidence), C-contiguous float64.  ``grav``: each group's summed force shift
+    and the gravity torque's two coefficients (every row), zero without it."""
+    if grav is None:
+        shift = np.zeros(g.com.shape)
+        tc = ts = 0.0
+    else:
+        shift = (incidence @ grav.force_shift)[:, None]
+        tc, ts = grav.torque_cos, grav.torque_sin
     cols = [g.r_cos_phase, g.r_sin_phase, g.length_sq, g.offset, g.com, g.com_rest,
-            g.piston_mass, g.rod_mass, g.rod_inertia, np.full_like(g.com, inertia)]
+            g.piston_mass, g.rod_mass, g.rod_inertia, np.full_like(g.com, inertia),
+            shift, np.full_like(g.com, tc), np.full_like(g.com, ts)]
     return np.ascontiguousarray(np.hstack([np.broadcast_to(c, g.com.shape) for c in cols]
                                           + [incidence]), dtype=float)
 
@@ -161,14 +253,17 @@ def compiled_tables(engine: Engine):
     g = groups(engine)
     a = engine.arrays
     crank = engine.crankshaft
-    table = group_table(g, crank.inertia, g.incidence.T)
+    grav = gravity(engine)
+    table = group_table(g, crank.inertia, g.incidence.T, grav)
     unit = np.ascontiguousarray(np.hstack([g.unit_piston_mass, g.unit_rod_mass,
                                            g.unit_rod_inertia, np.sqrt(g.length_sq)]))
     per_cyl = cylinder_groups(engine)
     return dict(
         table=table, unit=unit, index=np.ascontiguousarray(g.index, dtype=np.int64),
         bank=np.ascontiguousarray(np.stack([a.cos_bank, a.sin_bank])),
-        m_c=float((crank.mass or 0.0) * crank.com_radius),
+        m_c=np.ascontiguousarray(crank.mass_moment, dtype=float),
+        grav=np.ascontiguousarray(np.stack([grav.along, grav.across]), dtype=float),
+        weight=np.ascontiguousarray(grav.crank_weight, dtype=float), grav_on=grav.on,
         cylinders=group_table(per_cyl, crank.inertia, np.eye(engine.n_cylinders)),
         phase=np.ascontiguousarray(a.pin_phase, dtype=float),
         one=kernels().acceleration_one,
@@ -266,6 +361,11 @@ def acceleration_one(engine: Engine, theta: float, omega: float, tau: float, for
     ct, st = math.cos(theta), math.sin(theta)
     half_dj = 0.0
     work = 0.0
+    grav = gravity(engine)
+    if grav.on:
+        tau = tau + (grav.torque_cos * ct + grav.torque_sin * st)
+        shift = grav.force_shift.tolist()
+        forces = [f + d for f, d in zip(forces, shift)]
     for (cp, sp, l2, e, k, mp, mr, ir), mem in zip(rows, members):
         ca = ct * cp - st * sp
         sa = st * cp + ct * sp

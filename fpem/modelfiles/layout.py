@@ -174,11 +174,11 @@ def body_layout(engine: Engine) -> list[BodyLayout]:
     crank = engine.crankshaft
     radius = crank.radius
     crank_mass = crank.mass if crank.mass is not None else _DEFAULT_CRANK_MASS
-    crank_izz = crank.inertia_about_com     # com_radius is 0 when the mass is not given
+    crank_izz = crank.inertia_about_com     # the CoM is on the axis when the mass is not given
     bodies = [BodyLayout(
         name="crankshaft", joint="crank", parent="world", position=(0.0, 0.0, 0.0), angle=0.0,
         joint_type="revolute", mass=_round(crank_mass),
-        com=tuple(_vec((crank.com_radius, 0.0, 0.0))),
+        com=tuple(_vec((*crank.com, 0.0))),
         inertia=tuple(_vec((crank_izz, crank_izz, crank_izz))))]
     heights = _axial_positions(engine)
     for k, cyl in enumerate(engine.cylinders):

@@ -132,7 +132,7 @@ def _mjcf_spec(engine: Engine):
     spec = mujoco.MjSpec()
     spec.modelname = engine.name
     spec.compiler.degree = False
-    spec.option.gravity = [0.0, 0.0, 0.0]
+    spec.option.gravity = [float(g) for g in engine.gravity]   # [world] gravity, engine frame
     spec.option.timestep = TIMESTEP
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_RK4
     spec.option.disableflags = int(mujoco.mjtDisableBit.mjDSBL_CONTACT)

@@ -22,7 +22,7 @@ import numpy as np
 
 from fpem.validation.checks import CheckResult
 from fpem.mechanism.forcelaw import ConstantInputs
-from fpem.mechanism.closed_form import kinetic_energy
+from fpem.mechanism.closed_form import kinetic_energy, potential_energy
 from fpem.mechanism.phasing import FOUR_PI
 from fpem.mechanism.simulation import simulate_mechanism, simulate_mechanism_rk4
 from fpem.interfaces import Trajectory
@@ -278,7 +278,8 @@ def zero_input_checks(run: RunState) -> None:
     t0 = time.perf_counter()
     fp = _tight(run, law, OMEGA_3000_RPM, _record_times(run, T))
     loose, own = _loose(run, law, OMEGA_3000_RPM, fp)
-    e0 = float(kinetic_energy(run.fpem_engine, 0.0, OMEGA_3000_RPM))
+    e0 = float(kinetic_energy(run.fpem_engine, 0.0, OMEGA_3000_RPM)
+               + potential_energy(run.fpem_engine, 0.0))      # T + V (V = 0 without gravity)
     fp_drift = float(np.abs(fp.energy - e0).max() / e0)
     plots = run.result.plots.setdefault("zero_input", {})
     plots.update(fpem=TrajectoryRecord.of(fp), references={}, fpem_energy_drift=fp_drift,
@@ -304,7 +305,8 @@ def zero_input_checks(run: RunState) -> None:
                         "linearly to d omega moves theta by d omega T/2 and the energy "
                         f"by 2 d omega/omega, so |dE|/E <= 4 tol_theta/(omega T) = "
                         f"{e_rel_tol:.2e}"),
-                    detail=f"max |E(t) - E(0)| of the reference's own kinetic energy; "
+                    detail=f"max |E(t) - E(0)| of the reference's own energy (kinetic, plus "
+                           f"the weights' potential with gravity); "
                            f"the tight FPEM drifts {fp_drift:.1e} (relative)",
                     extra={"fpem_relative_drift": fp_drift}),
             ]

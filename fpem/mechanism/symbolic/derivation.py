@@ -6,8 +6,9 @@ and for the inline four (section 4.1, eqs. 4.1-4.17, Appendix C):
 
 1. **Generalized coordinates** (Tables 3.1 and 4.1).  The crank has one coordinate, its
    angle ``theta_c``, when its centre of mass stays on the axis (chapter 4), and three,
-   ``(x_c, y_c, theta_c)``, when it does not (``crankshaft.com_radius > 0``, chapter 3,
-   eq. 3.4).  Each rod has three: its centre of mass ``(x_i, y_i)`` and its angle
+   ``(x_c, y_c, theta_c)``, when it does not (``crankshaft.com_radius > 0`` or a
+   ``com_offset``, chapter 3, eq. 3.4).  With ``[world] gravity`` every body's weight is an
+   effort on its centre-of-mass coordinates (the thesis has none, section 3.2).  Each rod has three: its centre of mass ``(x_i, y_i)`` and its angle
    ``theta_i``, written in its own cylinder frame (x along the cylinder axis toward the
    head); each piston one, ``x_si``, the distance of its pin from the crank axis.
 2. **Kinetic energy** (eqs. 3.3, 4.3-4.6): ``T = T_c + sum_i (T_i + T_si)``.
@@ -86,10 +87,21 @@ class Layout:
         True when the crank's centre of mass is off the axis (``crankshaft.com_radius > 0``):
         the crank then has three coordinates ``(x_c, y_c, theta_c)`` and two constraints
         (thesis eq. 3.6a-b); otherwise one coordinate ``theta_c`` (thesis eq. 4.4).
+    gravity : bool
+        True with ``[world] gravity`` in the plane: every body's weight is a generalized
+        effort on its centre-of-mass coordinates (``m g`` along them), with the gravity
+        components ``G_x, G_y`` (engine frame) and each cylinder's bank ``beta_i`` as
+        symbols.  False: the thesis's model (no potential energy).
+    crank_across : bool
+        True when the crank's centre of mass has a component across cylinder 1's crank pin
+        (``crankshaft.com_offset = [x, y]`` with ``y != 0``): its offset is then
+        ``(rho_c, rho_cy)`` in the crank frame, else ``(rho_c, 0)`` as in eq. 3.4.
     """
 
     n_cylinders: int
     crank_moves: bool
+    gravity: bool = False
+    crank_across: bool = False
 
     @property
     def n_coordinates(self) -> int:
@@ -113,7 +125,9 @@ class Layout:
 
 def layout_of(engine: Engine) -> Layout:
     """The :class:`Layout` of an engine definition."""
-    return Layout(engine.n_cylinders, engine.crankshaft.com_radius > 0.0)
+    com = engine.crankshaft.com
+    return Layout(engine.n_cylinders, engine.crankshaft.com_distance > 0.0,
+                  gravity=engine.has_gravity, crank_across=com[1] != 0.0)
 
 
 @dataclass(frozen=True)
@@ -128,6 +142,7 @@ class _CylinderSymbols:
     rod_inertia: sp.Symbol    # J_i, kg m^2 about the CoM
     piston_mass: sp.Symbol    # m_si, kg
     pin_offset: sp.Symbol     # e_i, m
+    bank: sp.Symbol           # beta_i, rad, direction of the cylinder axis (gravity only)
     force: sp.Symbol          # F_i, N, > 0 toward the crank (docs/conventions.md)
     rod_x: sp.Function        # x_i(t)
     rod_y: sp.Function        # y_i(t)
@@ -146,6 +161,7 @@ def _cylinder_symbols(i: int) -> _CylinderSymbols:
         rod_inertia=sp.Symbol(f"J_{i}", **pos),
         piston_mass=sp.Symbol(f"m_s{i}", **pos),
         pin_offset=sp.Symbol(f"e_{i}", real=True),
+        bank=sp.Symbol(f"beta_{i}", real=True),
         force=sp.Symbol(f"F_{i}", real=True),
         rod_x=sp.Function(f"x_{i}", real=True),
         rod_y=sp.Function(f"y_{i}", real=True),
@@ -164,7 +180,18 @@ CRANK_INERTIA = sp.Symbol("J_c", positive=True)
 CRANK_MASS = sp.Symbol("m_c", positive=True)
 
 
-CRANK_COM_RADIUS = sp.Symbol("rho_c", positive=True)
+CRANK_COM_RADIUS = sp.Symbol("rho_c", real=True)
+
+
+#: The crank's centre of mass across cylinder 1's crank pin (``Layout.crank_across``), m.
+CRANK_COM_ACROSS = sp.Symbol("rho_cy", real=True)
+
+
+#: Gravity in the engine frame (``Layout.gravity``), m/s^2.
+GRAVITY_X = sp.Symbol("G_x", real=True)
+
+
+GRAVITY_Y = sp.Symbol("G_y", real=True)
 
 
 _CRANK_ANGLE = sp.Function("theta_c", real=True)
@@ -353,8 +380,9 @@ def _coordinates_and_energy(layout: Layout, cyl, crank_label, rod_label, piston_
     labels: list[str] = []
     if layout.crank_moves:
         xc, yc = _CRANK_X(t), _CRANK_Y(t)
-        coords += [(xc, "crank centre of mass, x (world)", sp.S.Zero),
-                   (yc, "crank centre of mass, y (world)", sp.S.Zero)]
+        gx, gy = (GRAVITY_X, GRAVITY_Y) if layout.gravity else (sp.S.Zero, sp.S.Zero)
+        coords += [(xc, "crank centre of mass, x (world)", CRANK_MASS * gx),
+                   (yc, "crank centre of mass, y (world)", CRANK_MASS * gy)]
         labels += [crank_label["x"], crank_label["y"]]
         kinetic = (CRANK_MASS * (d(xc) ** 2 + d(yc) ** 2) + CRANK_INERTIA * d(theta_t) ** 2) / 2
     else:
@@ -363,19 +391,31 @@ def _coordinates_and_energy(layout: Layout, cyl, crank_label, rod_label, piston_
     labels.append(crank_label["theta"])
     for c in cyl:
         x, y, phi = c.rod_x(t), c.rod_y(t), c.rod_angle(t)
-        coords += [(x, f"rod {c.index} centre of mass, along cylinder {c.index}'s axis", sp.S.Zero),
+        g_along, g_across = _cylinder_gravity(layout, c)
+        coords += [(x, f"rod {c.index} centre of mass, along cylinder {c.index}'s axis",
+                    c.rod_mass * g_along),
                    (y, f"rod {c.index} centre of mass, across cylinder {c.index}'s axis",
-                    sp.S.Zero),
+                    c.rod_mass * g_across),
                    (phi, f"rod {c.index} angle from cylinder {c.index}'s axis", sp.S.Zero)]
         labels += [rod_label(k, c.index) for k in range(3)]
         kinetic += (c.rod_mass * (d(x) ** 2 + d(y) ** 2) + c.rod_inertia * d(phi) ** 2) / 2
     for c in cyl:
         s = c.piston(t)
         # thesis f_in acts along +x_s; docs/conventions.md's F > 0 pushes toward the crank: f_in = -F
-        coords.append((s, f"piston {c.index} pin, distance from the crank axis", -c.force))
+        coords.append((s, f"piston {c.index} pin, distance from the crank axis",
+                       -c.force + c.piston_mass * _cylinder_gravity(layout, c)[0]))
         labels.append(piston_label(c.index))
         kinetic += c.piston_mass * d(s) ** 2 / 2
     return coords, labels, kinetic
+
+
+def _cylinder_gravity(layout: Layout, c) -> tuple[sp.Expr, sp.Expr]:
+    """Gravity along and across cylinder ``c``'s axis (0, 0 without gravity): the engine
+    frame's ``(G_x, G_y)`` rotated by ``-beta_i``."""
+    if not layout.gravity:
+        return sp.S.Zero, sp.S.Zero
+    cb, sb = sp.cos(c.bank), sp.sin(c.bank)
+    return GRAVITY_X * cb + GRAVITY_Y * sb, -GRAVITY_X * sb + GRAVITY_Y * cb
 
 
 def _holonomic_constraints(layout: Layout, cyl, constraint_label):
@@ -386,11 +426,12 @@ def _holonomic_constraints(layout: Layout, cyl, constraint_label):
     constraints: list[tuple[sp.Expr, str, str]] = []
     if layout.crank_moves:
         xc, yc = _CRANK_X(t), _CRANK_Y(t)
+        across = CRANK_COM_ACROSS if layout.crank_across else sp.S.Zero
         constraints += [
-            (xc - CRANK_COM_RADIUS * sp.cos(theta_t), "crank CoM on its circle, x",
-             constraint_label(0, 0)),
-            (yc - CRANK_COM_RADIUS * sp.sin(theta_t), "crank CoM on its circle, y",
-             constraint_label(1, 0)),
+            (xc - (CRANK_COM_RADIUS * sp.cos(theta_t) - across * sp.sin(theta_t)),
+             "crank CoM on its circle, x", constraint_label(0, 0)),
+            (yc - (CRANK_COM_RADIUS * sp.sin(theta_t) + across * sp.cos(theta_t)),
+             "crank CoM on its circle, y", constraint_label(1, 0)),
         ]
     for c in cyl:
         a = theta_t + c.phase
@@ -508,9 +549,13 @@ def _parameter_symbols(layout: Layout, cyl) -> tuple[sp.Symbol, ...]:
     parameters: list[sp.Symbol] = [CRANK_RADIUS, CRANK_INERTIA]
     if layout.crank_moves:
         parameters += [CRANK_MASS, CRANK_COM_RADIUS]
+        if layout.crank_across:
+            parameters.append(CRANK_COM_ACROSS)
     for c in cyl:
         parameters += [c.phase, c.rod_length, c.rod_com, c.rod_mass, c.rod_inertia,
                        c.piston_mass, c.pin_offset]
+    if layout.gravity:
+        parameters += [GRAVITY_X, GRAVITY_Y] + [c.bank for c in cyl]
     return tuple(parameters)
 
 

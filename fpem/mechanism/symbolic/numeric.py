@@ -33,15 +33,22 @@ def parameter_values(engine: Engine) -> tuple[float, ...]:
 
     Crank: ``l_c`` (radius, m), ``J_c`` (inertia about its CoM, kg m^2), and when its CoM
     moves ``m_c`` (kg) and ``rho_c`` (m).  Per cylinder: ``delta_i`` (rad), ``l_i``,
-    ``l_gi`` (m), ``m_i`` (kg), ``J_i`` (kg m^2), ``m_si`` (kg), ``e_i`` (m).
+    ``l_gi`` (m), ``m_i`` (kg), ``J_i`` (kg m^2), ``m_si`` (kg), ``e_i`` (m); with
+    ``rho_cy`` after ``rho_c`` for a crank centre of mass across the pin, and ``G_x, G_y``
+    (m/s^2) and every ``beta_i`` (rad) last with gravity.
     """
     crank = engine.crankshaft
+    layout = layout_of(engine)
     values = [crank.radius, crank.inertia_about_com]
-    if layout_of(engine).crank_moves:
-        values += [crank.mass, crank.com_radius]
+    if layout.crank_moves:
+        values += [crank.mass, crank.com[0]]
+        if layout.crank_across:
+            values.append(crank.com[1])
     for c in engine.cylinders:
         values += [c.pin_phase, c.rod.length, c.rod.com_from_big_end, c.rod.mass,
                    c.rod.inertia, c.piston.mass, c.piston.pin_offset]
+    if layout.gravity:
+        values += [engine.gravity[0], engine.gravity[1]] + [c.bank for c in engine.cylinders]
     return tuple(float(v) for v in values)
 
 
@@ -169,19 +176,33 @@ class NumericDerivation:
         """
         lam, (la, lb, lc, ld) = self._cylinder_multipliers(theta, omega, crank_torque,
                                                            piston_forces)
-        a = self.engine.arrays
+        eng = self.engine
+        a = eng.arrays
         cx, cy = lc - la, ld - lb
         bearing_x = (a.cos_bank * cx - a.sin_bank * cy).sum(-1)
         bearing_y = (a.sin_bank * cx + a.cos_bank * cy).sum(-1)
         if self.generic.layout.crank_moves:
             bearing_x = bearing_x - lam[..., 0]
             bearing_y = bearing_y - lam[..., 1]
+        side, ta, tb = -ld, la, lb
+        if self.generic.layout.gravity:
+            # the weights: the piston's across its axis is not an effort of the reduced
+            # coordinates (the wall carries it); the rod multipliers are m (g - a), whose
+            # kinematic part is the tension; a crank on its axis carries its weight there
+            gx, gy = eng.gravity[0], eng.gravity[1]
+            along = a.cos_bank * gx + a.sin_bank * gy
+            across = -a.sin_bank * gx + a.cos_bank * gy
+            side = side - a.piston_mass * across
+            ta, tb = la - a.rod_mass * along, lb - a.rod_mass * across
+            if not self.generic.layout.crank_moves:
+                m = eng.crankshaft.mass or 0.0
+                bearing_x, bearing_y = bearing_x - m * gx, bearing_y - m * gy
         return {
             "piston_pin": np.stack([lc, ld], axis=-1),
             "crank_pin": np.stack([cx, cy], axis=-1),
-            "side_thrust": -ld,
+            "side_thrust": side,
             "main_bearing": np.stack([bearing_x, bearing_y], axis=-1),
-            "rod_tension": np.sqrt(la * la + lb * lb),
+            "rod_tension": np.sqrt(ta * ta + tb * tb),
         }
 
 
