@@ -328,6 +328,11 @@ class Engine:
                     if not own:
                         c.pop(section, None)
             elif isinstance(values, Mapping):
+                if section == "crankshaft":      # one of the two ways to give the CoM
+                    for key, other in (("com_radius", "com_offset"),
+                                       ("com_offset", "com_radius")):
+                        if key in values:
+                            data["crankshaft"].pop(other, None)
                 data.setdefault(section, {}).update(values)
             else:
                 data[section] = values

@@ -20,7 +20,7 @@ from pathlib import Path
 from fpem.errors import UsageError
 
 __all__ = ["DEFAULT_ENGINE", "repo_root", "checkout_root", "models_dir", "engines_dir",
-           "urdf_dir", "mjcf_dir", "default_engine_path", "engine_names", "engine_titles",
+           "urdf_dir", "mjcf_dir", "published_dir", "default_engine_path", "engine_names", "engine_titles",
            "engine_path", "resolve_engine", "repository_label"]
 
 #: Name (file stem) of the default engine of every command (the thesis's inline four).
@@ -72,6 +72,12 @@ def models_dir() -> Path:
 def engines_dir() -> Path:
     """The shipped engine definitions, ``models/engines/*.toml``."""
     return models_dir() / "engines"
+
+
+def published_dir() -> Path:
+    """Published reference results kept with their provenance and licences,
+    ``models/published/msl/<Model>/`` (the Modelica Standard Library's engine examples)."""
+    return models_dir() / "published" / "msl"
 
 
 def urdf_dir() -> Path:

@@ -14,10 +14,14 @@ from fpem.mechanism.closed_form import (
     kinematics,
     kinetic_energy,
     piston_position,
+    potential_energy,
 )
+
+# [gas_force2] and [drive] register their keys with the definition format on import
+from fpem.mechanism import drive  # noqa: E402,F401
 
 __all__ = [
     "ControlAffine", "JointReactions", "Kinematics", "control_affine", "crank_acceleration",
     "dead_centre_positions", "effective_inertia", "joint_reactions", "kinematics",
-    "kinetic_energy", "piston_position",
+    "kinetic_energy", "piston_position", "potential_energy",
 ]

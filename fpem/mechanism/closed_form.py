@@ -223,7 +223,12 @@ def potential_energy(engine: Engine, theta):
     grav = _t.gravity(engine)
     if not grav.on:
         return np.zeros(theta.shape)
-    return grav.potential(engine, theta)
+    s = piston_position(engine, theta)
+    mx, my = grav.mass_moment
+    c, sn = np.cos(theta), np.sin(theta)
+    gx, gy = grav.world
+    w = -grav.force_shift                      # (m_piston + k m_rod) g_along, N
+    return -(s * w).sum(axis=-1) - ((c * mx - sn * my) * gx + (sn * mx + c * my) * gy)
 
 
 def dead_centre_positions(engine: Engine):

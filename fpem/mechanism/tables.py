@@ -193,18 +193,6 @@ class Gravity:
         """``tau_g(theta)``, N m (broadcasts)."""
         return self.torque_cos * np.cos(theta) + self.torque_sin * np.sin(theta)
 
-    def potential(self, engine: Engine, theta):
-        """``V(theta)``, J, with ``V = 0`` where every piston pin and the mass moment sit at
-        the origin (only differences matter)."""
-        from fpem.mechanism.closed_form import piston_position
-        theta = np.asarray(theta, float)
-        s = piston_position(engine, theta)
-        mx, my = self.mass_moment
-        c, sn = np.cos(theta), np.sin(theta)
-        gx, gy = self.world
-        w = -self.force_shift                      # (m_p + k m_r) g_along
-        return -(s * w).sum(axis=-1) - ((c * mx - sn * my) * gx + (sn * mx + c * my) * gy)
-
 
 @per_engine
 def gravity(engine: Engine) -> Gravity:

@@ -120,6 +120,37 @@ def _fig_trajectories(result):
     return _png(fig)
 
 
+def _fig_published(result):
+    """Each published signal: the reference and fpem overlaid, and the error over time."""
+    import matplotlib.pyplot as plt
+    d = result.plots.get("published_results")
+    if not d or not d["signals"]:
+        return None
+    names = list(d["signals"])
+    fig, axes = plt.subplots(len(names), 2, figsize=(11, 3.2 * len(names)), squeeze=False)
+    t = d["time"]
+    for name, (ax_v, ax_e) in zip(names, axes):
+        s = d["signals"][name]
+        ax_v.plot(t, s["reference"], color="0.3", lw=2.5, label=f"MSL {d['model']} (Dymola)")
+        ax_v.plot(t, s["fpem"], color="tab:red", lw=1.0, ls="--", label="fpem")
+        ax_v.set_ylabel(f"{name} ({s['unit']})")
+        ax_v.set_xlabel("time (s)")
+        ax_v.grid(alpha=0.3)
+        ax_v.legend(fontsize=7, loc="upper left")
+        ax_e.semilogy(t, np.maximum(s["error"], 1e-16), color="tab:red", lw=0.8,
+                      label="|fpem − reference|")
+        ax_e.axhline(s["tolerance"], color="k", ls=":", lw=1,
+                     label="tolerance (reference's error + ours)")
+        ax_e.set_ylabel(f"error ({s['unit']})")
+        ax_e.set_xlabel("time (s)")
+        ax_e.grid(alpha=0.3)
+        ax_e.legend(fontsize=7, loc="lower right")
+    fig.suptitle(f"Published result {d['model']}: trajectories (left) and error (right)",
+                 fontsize=11)
+    fig.tight_layout()
+    return _png(fig)
+
+
 def _legend_beside(ax):
     """The legend right of the axes, where it cannot hide data."""
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
@@ -247,6 +278,12 @@ def figures(result) -> list[tuple[str, str, bytes]]:
          "axial force (second panel, > 0 in tension, < 0 in compression), close to minus "
          "the piston-pin force along the cylinder axis."),
     )
+    specs = specs + ((_fig_published, "Published result (Modelica Standard Library)",
+                      "Left: each compared signal of the published result (grey, Dymola's "
+                      "DASSL at its tolerance) with fpem's converged run (dashed) at the "
+                      "reference's time points.  Right: the absolute difference over time "
+                      "and the check's tolerance, the reference's own integration error "
+                      "(estimated with solvers of its kind at its tolerance) plus ours."),)
     for fn, title, caption in specs:
         try:
             png = fn(result)

@@ -34,12 +34,13 @@ __all__ = [
 # --------------------------------------------------------------------------- writing
 
 def write_engine_reports(result, folder: Path) -> list[Path]:
-    """Write report.md, report.html, metrics.json and junit.xml of one engine into ``folder``.
+    """Write report.md, report.html, metrics.json and junit.xml of one engine into ``folder``,
+    and ``published/<Model>.csv`` for each published result the run compared with.
 
     Returns
     -------
     list of Path
-        The four files.
+        The files written.
     """
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
@@ -49,8 +50,11 @@ def write_engine_reports(result, folder: Path) -> list[Path]:
         "report.md": markdown_report(result),
         "report.html": html_report(result),
     }
+    for model, text in getattr(result, "published_csv", {}).items():
+        files[f"published/{model}.csv"] = text      # the published result's own format
     out = []
     for name, text in files.items():
+        (folder / name).parent.mkdir(parents=True, exist_ok=True)
         _atomic_write(folder / name, text)
         out.append(folder / name)
     return out

@@ -53,6 +53,7 @@ from fpem.mechanism.phasing import firing_order_problem
 from fpem.outputs import make_temp_dir
 from fpem.validation.pointwise import pointwise_checks
 from fpem.validation.published_checks import published_checks
+from fpem.validation.published_results import published_result_checks
 from fpem.validation.reactions import reaction_checks, rod_force_plot
 from fpem.validation.references import REFERENCES, ReferenceSpec
 from fpem.validation.state import Progress, RunState, Sizes, ValidationResult, failed_check
@@ -122,12 +123,13 @@ STEPS = (("pointwise", pointwise_checks, "crank-acceleration"),
          ("gas-force", gas_force_checks, "trajectories"),
          ("rod-forces", rod_force_plot, "rod-forces"),
          ("published", published_checks, "published"),
+         ("published-results", published_result_checks, "published-results"),
          ("whole-engine", whole_engine_checks, "whole-engine"),
          ("render", render_engine, "render"))
 
 #: The check families of a run, in report order (metrics.json ``"families"``).
 FAMILIES = ("crank-acceleration", "joint-reactions", "trajectories", "rod-forces",
-            "published", "whole-engine", "render")
+            "published", "published-results", "whole-engine", "render")
 
 
 def _families(result, counts: dict[str, int]) -> list[dict]:
@@ -139,6 +141,8 @@ def _families(result, counts: dict[str, int]) -> list[dict]:
         "render": None if result.render_png else (result.render_note or "not rendered"),
         "rod-forces": None if "rod_forces" in result.plots else
         "the rod-force figure could not be computed",
+        "published-results": None if (result.engine.section("drive") or {}).get("reference")
+        else "the engine file names no published result ([drive] reference)",
     }
     if not result.engine.sections.get("combustion"):
         skipped["whole-engine"] = ("the engine file has no [combustion] section: the "

@@ -2,7 +2,8 @@
 
 The required check families run again with the FPEM given a slightly wrong engine
 (:data:`PERTURBATIONS`: piston mass x 1.001, rod inertia x 1.01, crank inertia x 1.001, rod
-centre of mass moved by 0.1 % of the rod length, cylinder 2's throw off by 0.01 deg) while
+centre of mass moved by 0.1 % of the rod length, cylinder 2's throw off by 0.01 deg, and on
+engines with ``[world] gravity`` the gravity x 1.01) while
 the references keep the true engine.  A check *detects* a perturbation when it fails with
 it.  It *claims* to detect it when the perturbation moves the FPEM, in the check's own
 measure, by more than twice the check's tolerance: a reference that passes is off by at most
@@ -55,15 +56,19 @@ class Perturbation:
         Edits the engine mapping (:meth:`fpem.definition.Engine.to_dict`) in place.
     min_cylinders : int
         Engines with fewer cylinders do not get this perturbation.
+    needs_gravity : bool
+        Only engines with ``[world] gravity`` get it.
     """
 
     name: str
     description: str
     change: Callable[[dict], None]
     min_cylinders: int = 1
+    needs_gravity: bool = False
 
     def applies_to(self, engine: Engine) -> bool:
-        return engine.n_cylinders >= self.min_cylinders
+        return engine.n_cylinders >= self.min_cylinders and \
+            (engine.has_gravity or not self.needs_gravity)
 
     def apply(self, engine: Engine) -> Engine:
         """The perturbed engine (validated again); every value explicit, so a perturbed
@@ -96,6 +101,10 @@ def _crank_inertia(data: dict) -> None:
     data["crankshaft"]["inertia"] *= 1.001
 
 
+def _gravity(data: dict) -> None:
+    data["world"]["gravity"] = [1.01 * g for g in data["world"]["gravity"]]
+
+
 def _throw_2(data: dict) -> None:
     data["cylinder"][1]["throw_deg"] += 0.01
 
@@ -112,6 +121,8 @@ PERTURBATIONS: tuple[Perturbation, ...] = (
                  "0.1 % of the rod length", _per_cylinder("rod", _shift_com)),
     Perturbation("throw-2+0.01deg", "cylinder 2's throw + 0.01 deg", _throw_2,
                  min_cylinders=2),
+    Perturbation("gravity-x1.01", "[world] gravity x 1.01 (engines with gravity)", _gravity,
+                 needs_gravity=True),
 )
 
 

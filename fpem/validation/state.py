@@ -91,6 +91,9 @@ class ValidationResult:
     published : list of dict
         :func:`fpem.mechanism.published.to_metrics` rows (``name``, ``verdict``, ``max_rel_error``,
         ``diagnosis``).
+    published_csv : dict of str to str
+        Model -> fpem's trajectory at a published result's time points in its CSV format
+        (:mod:`fpem.validation.published_results`), written to ``published/<Model>.csv``.
     published_note : str
         Why there are no published rows, when there are none.
     plots : dict
@@ -118,6 +121,7 @@ class ValidationResult:
     checks: list[CheckResult] = field(default_factory=list)
     published: list[dict] = field(default_factory=list)
     published_note: str = ""
+    published_csv: dict[str, str] = field(default_factory=dict)
     plots: dict[str, Any] = field(default_factory=dict)
     render_png: bytes | None = None
     render_note: str = ""
