@@ -333,6 +333,7 @@ class Engine:
                                        ("com_offset", "com_radius")):
                         if key in values:
                             data["crankshaft"].pop(other, None)
+                            data.get("assumptions", {}).pop(f"crankshaft.{other}", None)
                 data.setdefault(section, {}).update(values)
             else:
                 data[section] = values
