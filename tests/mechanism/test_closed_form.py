@@ -116,13 +116,16 @@ def test_control_affine_matches_crank_acceleration(engine):
 
 
 def test_drift_is_minus_half_dJ_omega_squared_over_J(engine):
-    """f = -J'(theta) omega^2 / (2 J): J' by central differences of the effective inertia."""
+    """f = (-J'(theta) omega^2 / 2 - V'(theta)) / J: J' and the weights' potential V'
+    (0 without [world] gravity) by central differences."""
+    from fpem.mechanism.closed_form import potential_energy
     theta = np.linspace(0.05, 2 * np.pi, 61)
     h = 1e-5
     dj = (fpem.effective_inertia(engine, theta + h) - fpem.effective_inertia(engine, theta - h)) \
         / (2 * h)
+    dv = (potential_energy(engine, theta + h) - potential_energy(engine, theta - h)) / (2 * h)
     f = fpem.control_affine(engine, theta, 300.0).f
-    expected = -dj * 300.0 ** 2 / (2 * fpem.effective_inertia(engine, theta))
+    expected = (-dj * 300.0 ** 2 / 2 - dv) / fpem.effective_inertia(engine, theta)
     np.testing.assert_allclose(f, expected, rtol=0, atol=1e-7 * np.abs(expected).max() + 1e-9)
 
 
@@ -173,7 +176,13 @@ def _crank_balance_residual(engine, theta, omega, torque, forces):
     k = fpem.kinematics(engine, theta)
     pin = k.crank_pin                                   # cylinder frame, like crank_pin force
     moment = -(pin[..., 0] * r.crank_pin[..., 1] - pin[..., 1] * r.crank_pin[..., 0]).sum(-1)
-    return engine.crankshaft.inertia * r.crank_acceleration - torque - moment, r
+    # the crank's own weight with [world] gravity: (R(theta) m com) x g
+    mcx, mcy = engine.crankshaft.mass_moment
+    gx, gy = engine.gravity[0], engine.gravity[1]
+    px = mcx * np.cos(theta) - mcy * np.sin(theta)
+    py = mcx * np.sin(theta) + mcy * np.cos(theta)
+    weight = px * gy - py * gx
+    return engine.crankshaft.inertia * r.crank_acceleration - torque - moment - weight, r
 
 
 def test_reactions_satisfy_the_crank_equation(engine):
@@ -186,26 +195,35 @@ def test_reactions_satisfy_the_crank_equation(engine):
 
 
 def test_reactions_newton_on_each_body(engine):
+    """Newton on the piston, the rod and the crank with every reaction; with [world]
+    gravity each body's weight enters (m a = forces + m g)."""
     theta, omega, torque, forces = random_states(engine)
     r = fpem.joint_reactions(engine, theta, omega, torque, forces)
     k = fpem.kinematics(engine, theta, omega, r.crank_acceleration)
     a = engine.arrays
-    # piston: m s'' = R_x - F; wall force balances R_y
-    np.testing.assert_allclose(a.piston_mass * k.piston_acceleration,
+    g = np.array(engine.gravity[:2])
+    g_cyl = np.stack([a.cos_bank * g[0] + a.sin_bank * g[1],
+                      -a.sin_bank * g[0] + a.cos_bank * g[1]], -1)       # (N, 2)
+    # piston: m (s'' - g_x) = R_x - F; the wall balances R_y and the weight across
+    np.testing.assert_allclose(a.piston_mass * (k.piston_acceleration - g_cyl[:, 0]),
                                r.piston_pin[..., 0] - forces, atol=1e-9 * np.abs(forces).max())
-    np.testing.assert_allclose(r.side_thrust, -r.piston_pin[..., 1], rtol=0, atol=0)
-    # rod: m a_G = C - R, so the thesis's tension m |a_G| = |C - R|
+    np.testing.assert_allclose(r.side_thrust, -r.piston_pin[..., 1] - a.piston_mass * g_cyl[:, 1],
+                               rtol=0, atol=1e-12 * np.abs(forces).max())
+    # rod: m (a_G - g) = C - R; the thesis's tension is the kinematic m |a_G|
     net = r.crank_pin - r.piston_pin
-    np.testing.assert_allclose(net, a.rod_mass[:, None] * k.rod_com_acceleration,
+    np.testing.assert_allclose(net, a.rod_mass[:, None] * (k.rod_com_acceleration - g_cyl),
                                atol=1e-9 * np.abs(forces).max())
-    np.testing.assert_allclose(r.rod_tension, np.hypot(net[..., 0], net[..., 1]),
+    kin = a.rod_mass[:, None] * k.rod_com_acceleration
+    np.testing.assert_allclose(r.rod_tension, np.hypot(kin[..., 0], kin[..., 1]),
                                atol=1e-9 * np.abs(forces).max())
-    # main bearing: crank Newton, CoM on cylinder 1's pin direction at com_radius
+    # main bearing: crank Newton, m (a_com - g) with the CoM at com (crank frame)
     c = engine.crankshaft
-    m_c = (c.mass or 0.0) * c.com_radius
+    mcx, mcy = c.mass_moment
     al, w = r.crank_acceleration, omega
-    acc = m_c * np.stack([-al * np.sin(theta) - w ** 2 * np.cos(theta),
-                          al * np.cos(theta) - w ** 2 * np.sin(theta)], -1)
+    px = mcx * np.cos(theta) - mcy * np.sin(theta)
+    py = mcx * np.sin(theta) + mcy * np.cos(theta)
+    acc = np.stack([-al * py - w ** 2 * px, al * px - w ** 2 * py], -1) \
+        - (c.mass or 0.0) * g
     cb, sb = a.cos_bank, a.sin_bank
     cx, cy = r.crank_pin[..., 0], r.crank_pin[..., 1]
     world = np.stack([(cb * cx - sb * cy).sum(-1), (sb * cx + cb * cy).sum(-1)], -1)

@@ -68,7 +68,7 @@ def test_coordinate_and_constraint_counts(i4, lumped):
 def test_counts_follow_the_layout(engine):
     layout = symbolic_derivation.layout_of(engine)
     d = symbolic_numeric.derive(engine)
-    crank = 3 if engine.crankshaft.com_radius > 0 else 1
+    crank = 3 if engine.crankshaft.com_distance > 0 else 1
     assert len(d.coordinates) == crank + 4 * engine.n_cylinders == layout.n_coordinates
     assert len(d.constraints) == crank - 1 + 4 * engine.n_cylinders == layout.n_constraints
     assert len(d.g_b) == engine.n_cylinders

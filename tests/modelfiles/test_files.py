@@ -138,7 +138,7 @@ def test_urdf_read_back_with_yourdfpy(engine):
     assert _close(joints["crank"].axis, [0, 0, 1])
     crank = links["crankshaft"].inertial
     assert _close(crank.mass, _crank_mass(engine))
-    assert _close(crank.origin[:3, 3], [engine.crankshaft.com_radius, 0, 0])
+    assert _close(crank.origin[:3, 3], [*engine.crankshaft.com, 0])
     assert _close(crank.inertia[2, 2], engine.crankshaft.inertia_about_com
                   if engine.crankshaft.mass is not None else engine.crankshaft.inertia)
     for c in engine.cylinders:
@@ -167,7 +167,7 @@ def _check_pinocchio_model(engine, model):
     assert model.joints[crank].shortname() == "JointModelRZ"
     inertia = model.inertias[crank]
     assert _close(inertia.mass, _crank_mass(engine))
-    assert _close(inertia.lever, [engine.crankshaft.com_radius, 0, 0])
+    assert _close(inertia.lever, [*engine.crankshaft.com, 0])
     assert _close(inertia.inertia[2, 2], engine.crankshaft.inertia_about_com
                   if engine.crankshaft.mass is not None else engine.crankshaft.inertia)
     start = fpem.kinematics(engine, 0.0)
@@ -203,7 +203,8 @@ def _check_pinocchio_model(engine, model):
 
 def test_mjcf_read_back_with_mujoco(engine):
     model = mujoco.MjModel.from_xml_path(str(model_files.mjcf_path(engine)))
-    assert np.all(model.opt.gravity == 0)
+    # [world] gravity, written with the files' 12 significant digits
+    np.testing.assert_allclose(model.opt.gravity, engine.gravity, rtol=1e-11, atol=0)
     assert model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4
     assert model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONTACT
     assert np.all(model.geom_contype == 0) and np.all(model.geom_conaffinity == 0)
@@ -212,7 +213,7 @@ def test_mjcf_read_back_with_mujoco(engine):
     # explicit inertials: the visual geoms add no mass
     crank = model.body("crankshaft")
     assert _close(crank.mass, _crank_mass(engine))
-    assert _close(crank.ipos, [engine.crankshaft.com_radius, 0, 0])
+    assert _close(crank.ipos, [*engine.crankshaft.com, 0])
     assert _close(crank.inertia[2], engine.crankshaft.inertia_about_com
                   if engine.crankshaft.mass is not None else engine.crankshaft.inertia)
     total = _crank_mass(engine) + sum(c.rod.mass + c.piston.mass for c in engine.cylinders)
@@ -374,6 +375,7 @@ def test_files_reproduce_the_reduced_dynamics(engine, source):
     else:
         model, _ = pin.buildModelAndLegacyConstraintsFromMJCF(str(model_files.mjcf_path(engine)))
     model.gravity.setZero()
+    model.gravity.linear = np.array(engine.gravity, dtype=float)   # [world] gravity
     data = model.createData()
     theta, omega, torque = 0.7, 150.0, 12.0
     forces = np.linspace(1000.0, 3000.0, engine.n_cylinders)

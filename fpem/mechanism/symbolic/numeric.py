@@ -158,11 +158,12 @@ class NumericDerivation:
         """The thesis's translational tension ``sqrt(lambda_a^2 + lambda_b^2)`` per rod, N.
 
         ``lambda_a, lambda_b`` are the multipliers of rod i's centre-of-mass constraints
-        (eq. 3.27 with lambda_3, lambda_4; eq. 4.25 with the squares the print lacks).
+        (eq. 3.27 with lambda_3, lambda_4; eq. 4.25 with the squares the print lacks); with
+        ``[world] gravity`` they carry the rod's weight too, which is taken out so that the
+        tension stays the kinematic ``m_rod |a_CoM|`` of docs/conventions.md.
         Shape (..., n_cylinders).
         """
-        _, (a, b, _, _) = self._cylinder_multipliers(theta, omega, crank_torque, piston_forces)
-        return np.sqrt(a * a + b * b)
+        return self.joint_reactions(theta, omega, crank_torque, piston_forces)["rod_tension"]
 
     def joint_reactions(self, theta, omega, crank_torque, piston_forces):
         """Pin and bearing forces from the multipliers, in docs/conventions.md's frames, N.
