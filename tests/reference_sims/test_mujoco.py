@@ -372,7 +372,10 @@ def test_simulation_with_gas_force_matches_tight_fpem(stem):
     assert traj.loop_gap[0] <= STATE_GAP_TOL * engine.crankshaft.radius
     assert traj.loop_gap.max() <= 1e-6 * engine.crankshaft.radius
     e0 = fpem.kinetic_energy(engine, theta0, omega0)
-    assert traj.energy[0] == pytest.approx(float(e0), rel=1e-9)
+    if not engine.has_gravity:
+        # with [world] gravity MuJoCo's energy adds its potential, whose zero is its own
+        # (mj_energyPos); T + V is checked for conservation in tests/mechanism/test_gravity.py
+        assert traj.energy[0] == pytest.approx(float(e0), rel=1e-9)
     assert traj.info["dt"] == 1e-5 and traj.info["integrator"].startswith("RK4")
 
 

@@ -26,8 +26,8 @@ def i4():
 
 
 def test_perturbations_change_what_they_say(i4):
-    by = {p.name: p.apply(i4) for p in sensitivity.PERTURBATIONS}
-    assert len(by) == 5
+    by = {p.name: p.apply(i4) for p in sensitivity.PERTURBATIONS if p.applies_to(i4)}
+    assert len(by) == 5                 # gravity-x1.01 needs an engine with gravity
     a, b = i4.arrays, {k: e.arrays for k, e in by.items()}
     np.testing.assert_allclose(b["piston-mass-x1.001"].piston_mass, 1.001 * a.piston_mass)
     np.testing.assert_allclose(b["rod-inertia-x1.01"].rod_inertia, 1.01 * a.rod_inertia)
@@ -116,7 +116,8 @@ def test_quick_sensitivity_run(tmp_path, capsys, monkeypatch):
     assert code == 0 and m["passed"]
     assert rows and all({"check", "reference", "perturbation", "detected"} <= set(r)
                         for r in rows)
-    assert {r["perturbation"] for r in rows} == {p.name for p in sensitivity.PERTURBATIONS}
+    applied = [p for p in sensitivity.PERTURBATIONS if p.applies_to(fpem.load_engine(I4))]
+    assert {r["perturbation"] for r in rows} == {p.name for p in applied}
     assert not [r for r in rows if r["claimed"] and not r["detected"]]
     # the fluctuation count is informational (it never changes for these errors); the
     # thesis's count of Figure 4.3 claims nothing
@@ -130,7 +131,7 @@ def test_quick_sensitivity_run(tmp_path, capsys, monkeypatch):
     trajectory = {"trajectory-free-spin", "fluctuation-amplitude", "trajectory-zero-input",
                   "trajectory-gas-force", "trajectory-gas-force-speed"}
     soft = [r for r in rows if r["reference"] == "mujoco-soft" and r["check"] in trajectory]
-    assert len(soft) == len(trajectory) * len(sensitivity.PERTURBATIONS)
+    assert len(soft) == len(trajectory) * len(applied)
     assert all(r["detected"] and r["claimed"] for r in soft), \
         [(r["check"], r["perturbation"]) for r in soft if not r["claimed"]]
     md = (out / "report.md").read_text(encoding="utf-8")
@@ -184,3 +185,11 @@ def test_sensitivity_for_one_engine_of_several(tmp_path, monkeypatch):
                           sensitivity_for=[i4_copy]) == 0
     assert seen["i4_copy.toml"] == dataclasses.replace(quick, sensitivity=True)
     assert seen["single_offset.toml"] == quick
+
+
+def test_gravity_perturbation_scales_gravity():
+    eng = fpem.load_engine(Path(__file__).resolve().parents[2] / "models" / "engines"
+                           / "msl_engine1b.toml")
+    p = next(p for p in sensitivity.PERTURBATIONS if p.name == "gravity-x1.01")
+    assert p.applies_to(eng)
+    assert p.apply(eng).gravity == pytest.approx(tuple(1.01 * g for g in eng.gravity))
