@@ -2,7 +2,8 @@
 
 The required check families run again with the FPEM given a slightly wrong engine
 (:data:`PERTURBATIONS`: piston mass x 1.001, rod inertia x 1.01, crank inertia x 1.001, rod
-centre of mass moved by 0.1 % of the rod length, cylinder 2's throw off by 0.01 deg) while
+centre of mass moved by 0.1 % of the rod length, cylinder 2's throw off by 0.01 deg, and on
+engines with ``[world] gravity`` the gravity x 1.01) while
 the references keep the true engine.  A check *detects* a perturbation when it fails with
 it.  It *claims* to detect it when the perturbation moves the FPEM, in the check's own
 measure, by more than twice the check's tolerance: a reference that passes is off by at most
@@ -58,6 +59,8 @@ class Perturbation:
         Engines with fewer cylinders do not get this perturbation.
     section : str
         Engines without this section do not get it (the engine half's perturbations).
+    needs_gravity : bool
+        Only engines with ``[world] gravity`` get it.
     """
 
     name: str
@@ -65,10 +68,12 @@ class Perturbation:
     change: Callable[[dict], None]
     min_cylinders: int = 1
     section: str = ""
+    needs_gravity: bool = False
 
     def applies_to(self, engine: Engine) -> bool:
         return engine.n_cylinders >= self.min_cylinders and (
-            not self.section or bool(engine.sections.get(self.section)))
+            not self.section or bool(engine.sections.get(self.section))) and \
+            (engine.has_gravity or not self.needs_gravity)
 
     def apply(self, engine: Engine) -> Engine:
         """The perturbed engine (validated again); every value explicit, so a perturbed
@@ -108,6 +113,10 @@ def _section_scale(section: str, key: str, factor: float) -> Callable[[dict], No
     return change
 
 
+def _gravity(data: dict) -> None:
+    data["world"]["gravity"] = [1.01 * g for g in data["world"]["gravity"]]
+
+
 def _throw_2(data: dict) -> None:
     data["cylinder"][1]["throw_deg"] += 0.01
 
@@ -135,6 +144,8 @@ PERTURBATIONS: tuple[Perturbation, ...] = (
     Perturbation("compression-ratio+0.5%", "the compression ratio x 1.005",
                  _section_scale("combustion", "compression_ratio", 1.005),
                  section="combustion"),
+    Perturbation("gravity-x1.01", "[world] gravity x 1.01 (engines with gravity)", _gravity,
+                 needs_gravity=True),
 )
 
 

@@ -27,7 +27,10 @@ def i4():
 
 def test_perturbations_change_what_they_say(i4):
     by = {p.name: p.apply(i4) for p in sensitivity.PERTURBATIONS[:5]}
-    assert len(sensitivity.PERTURBATIONS) == 9
+    # five of the mechanism, four of the engine half, gravity (engines with gravity only)
+    assert len(sensitivity.PERTURBATIONS) == 10
+    assert not [p for p in sensitivity.PERTURBATIONS if p.name == "gravity-x1.01"][0] \
+        .applies_to(i4)
     a, b = i4.arrays, {k: e.arrays for k, e in by.items()}
     np.testing.assert_allclose(b["piston-mass-x1.001"].piston_mass, 1.001 * a.piston_mass)
     np.testing.assert_allclose(b["rod-inertia-x1.01"].rod_inertia, 1.01 * a.rod_inertia)
@@ -175,7 +178,8 @@ def test_quick_sensitivity_run(tmp_path, capsys, monkeypatch):
     assert code == 0 and m["passed"]
     assert rows and all({"check", "reference", "perturbation", "detected"} <= set(r)
                         for r in rows)
-    assert {r["perturbation"] for r in rows} == {p.name for p in sensitivity.PERTURBATIONS}
+    applied = [p for p in sensitivity.PERTURBATIONS if p.applies_to(fpem.load_engine(I4))]
+    assert {r["perturbation"] for r in rows} == {p.name for p in applied}
     assert not [r for r in rows if r["claimed"] and not r["detected"]]
     # the fluctuation count is informational (it never changes for these errors); the
     # thesis's count of Figure 4.3 claims nothing
@@ -250,3 +254,11 @@ def test_sensitivity_for_one_engine_of_several(tmp_path, monkeypatch):
                           sensitivity_for=[i4_copy]) == 0
     assert seen["i4_copy.toml"] == dataclasses.replace(quick, sensitivity=True)
     assert seen["single_offset.toml"] == quick
+
+
+def test_gravity_perturbation_scales_gravity():
+    eng = fpem.load_engine(Path(__file__).resolve().parents[2] / "models" / "engines"
+                           / "msl_engine1b.toml")
+    p = next(p for p in sensitivity.PERTURBATIONS if p.name == "gravity-x1.01")
+    assert p.applies_to(eng)
+    assert p.apply(eng).gravity == pytest.approx(tuple(1.01 * g for g in eng.gravity))
