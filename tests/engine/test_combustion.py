@@ -423,7 +423,13 @@ def test_engine_round_trip(i4):
     assert changed.section("combustion")["ivc_deg"] == -120.0
 
 
-@pytest.mark.parametrize("path", ENGINE_FILES, ids=lambda p: p.stem)
+#: Shipped engines with a cylinder-pressure model (the MSL engines have a gas-force law of
+#: their own, [gas_force2], and no [combustion]).
+COMBUSTION_FILES = [p for p in ENGINE_FILES
+                    if "[combustion]" in p.read_text(encoding="utf-8")]
+
+
+@pytest.mark.parametrize("path", COMBUSTION_FILES, ids=lambda p: p.stem)
 def test_every_shipped_engine(path):
     """Each shipped engine file carries a [combustion] section the model accepts: WOT net
     IMEP 9-13 bar, peak 10-20 deg after each cylinder's firing TDC, the same for every

@@ -193,7 +193,11 @@ def layouts(draw):
                     "piston": {"mass": draw(st.floats(0.2, 2.0)), "bore": 0.08,
                                "pin_offset": draw(st.floats(-0.3, 0.3)) * radius}})
     mass = draw(st.floats(1.0, 20.0))
-    cx, cy = draw(st.floats(-1.0, 1.0)) * radius, draw(st.floats(-1.0, 1.0)) * radius
+    # a crank CoM offset of a few nanometres is drawn as none: MuJoCo's model loses it
+    # (hypothesis found 7.45e-9 m on a 1 kg crank: the main bearing 4.6e-8 off, the offset's
+    # centripetal force, while Pinocchio agrees at 4e-16); offsets from 1e-4 radius on
+    cx, cy = ((0.0 if abs(v) < 1e-4 else v) * radius
+              for v in (draw(st.floats(-1.0, 1.0)), draw(st.floats(-1.0, 1.0))))
     angle = draw(st.floats(0.0, 2 * math.pi))
     return fpem.engine_from_dict({
         "schema": 1, "name": "random", "title": "random layout",

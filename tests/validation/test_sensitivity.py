@@ -57,7 +57,7 @@ def test_perturbations_change_what_they_say(i4):
             "discharge-coefficient-x1.01": ("intake", "discharge_coefficient", 1.01),
             "compression-exponent+0.5%": ("combustion", "polytropic_compression", 1.005),
             "compression-ratio+0.5%": ("combustion", "compression_ratio", 1.005)}
-    for p in sensitivity.PERTURBATIONS[5:]:
+    for p in sensitivity.PERTURBATIONS[5:9]:         # gravity-x1.01 is tested on its own
         section, key, factor = half[p.name]
         e = p.apply(i4)
         assert e.section(section)[key] == pytest.approx(factor * i4.section(section)[key],
