@@ -99,3 +99,22 @@ def check_increasing(path, t: np.ndarray, rows: np.ndarray, label: str) -> None:
         k = bad[0] + 1
         raise UsageError(f"{path}: row {rows[k]}, {label}: time stamps must increase "
                          f"({t[k]:.9g} s after {t[k - 1]:.9g} s)")
+
+
+def edge_columns(path, head, body):
+    """``(t, cam levels, rows)`` of an fpem edge file (header ``t,cam``): the file, row and
+    column named for a missing column, a value that is not a number, a cam level other
+    than 0/1 or time stamps that do not increase (:class:`fpem.errors.UsageError`)."""
+    import numpy as np
+    from fpem.errors import UsageError
+    for col in ("t", "cam"):
+        if col not in head:
+            raise UsageError(f"{path}: missing column {col!r} (header: {','.join(head)})")
+    t, rows = number_column(path, body, head.index("t"), "'t'")
+    levels, _ = number_column(path, body, head.index("cam"), "'cam'")
+    off = np.nonzero((levels != 0.0) & (levels != 1.0))[0]
+    if off.size:
+        raise UsageError(f"{path}: row {rows[off[0]]}, column 'cam': must be 0 or 1, got "
+                         f"{levels[off[0]]:g}")
+    check_increasing(path, t, rows, "column 't'")
+    return t, levels, rows

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from fpem.errors import UsageError
-from fpem.measurements.csv_columns import check_increasing, number_column, read_rows
+from fpem.measurements.csv_columns import edge_columns, read_rows
 from fpem.mechanism.phasing import FOUR_PI
 
 __all__ = ["Wheel", "Edges", "SynchronisedEdges", "tooth_edges", "read_edges", "write_edges",
@@ -220,17 +220,8 @@ def read_edges(path: str | Path) -> Edges:
     stamps that do not increase."""
     path = Path(path)
     head, body = read_rows(path, "edge file", "a header row 't,cam'")
-    for col in ("t", "cam"):
-        if col not in head:
-            raise UsageError(f"{path}: missing column {col!r} (header: {','.join(head)})")
-    t, rows = number_column(path, body, head.index("t"), "'t'")
-    levels, _ = number_column(path, body, head.index("cam"), "'cam'")
-    off = np.nonzero((levels != 0.0) & (levels != 1.0))[0]
-    if off.size:
-        raise UsageError(f"{path}: row {rows[off[0]]}, column 'cam': must be 0 or 1, got "
-                         f"{levels[off[0]]:g}")
+    t, levels, _ = edge_columns(path, head, body)
     cam = levels.astype(int)
-    check_increasing(path, t, rows, "column 't'")
     if t.size < 8:
         raise UsageError(f"{path}: {t.size} edges; need at least two turns of the wheel")
     return Edges(time=t, cam=cam, source=str(path))

@@ -169,15 +169,8 @@ def _read_levels(path: Path, head, body, channel, cam_channel, min_pulse, kind) 
 
 
 def _read_edge_file(path: Path, head, body, min_pulse) -> Capture:
-    from fpem.measurements.csv_columns import number_column
-    t, rows = number_column(path, body, head.index("t"), "'t'")
-    levels, _ = number_column(path, body, head.index("cam"), "'cam'")
-    off = np.nonzero((levels != 0.0) & (levels != 1.0))[0]
-    if off.size:
-        raise UsageError(f"{path}: row {rows[off[0]]}, column 'cam': must be 0 or 1, got "
-                         f"{levels[off[0]]:g}")
-    from fpem.measurements.csv_columns import check_increasing
-    check_increasing(path, t, rows, "column 't'")
+    from fpem.measurements.csv_columns import edge_columns
+    t, levels, rows = edge_columns(path, head, body)
     keep = np.ones(t.size, bool)
     last = -np.inf
     for k in range(t.size):
