@@ -32,15 +32,19 @@ import numba
 import numba.core.event
 import numpy as np
 
+from fpem.mechanism.kernel_cache import KERNEL_MODULES, drop_stale_caches
+
 __all__ = ["BLOCK", "CACHED", "LIMIT", "sincos", "acceleration", "acceleration_one",
            "inertia_terms", "reactions", "cylinder_ratios", "compile_notice",
-           "COMPILE_NOTICE"]
+           "COMPILE_NOTICE", "KERNEL_MODULES", "drop_stale_caches"]
 
 #: States per block: the block's buffers stay in the L1/L2 cache (measured flat from 128 to
 #: 4096 on the I4).
 BLOCK = 512
 
 CACHED = True
+
+drop_stale_caches()               # before any kernel loads from the disk cache
 
 
 def _jit(fn):
