@@ -79,8 +79,8 @@ def test_repository_label():
 
 
 #: Idle speed of each shipped engine, rad/s: 75 (716 rpm) for all but the 250 cc single,
-#: whose 0.012 kg m^2 flywheel stalls below ~90 rad/s in the full model (a real single of
-#: that size idles at 1000-1500 rpm).
+#: 100 rad/s (955 rpm; a real single of that size idles at 1000-1500 rpm; its flywheel,
+#: 0.045 kg m^2, also holds 75 rad/s: 35.8 kPa, 28.5 %).
 IDLE = {"single_offset": 100.0}
 
 

@@ -20,7 +20,7 @@
       <inertial pos="0 0 0" mass="1e-06" diaginertia="1e-09 1e-09 1e-09"/>
       <geom name="liner_1" size="0.03952 0.0579" pos="0.112589285168 0.0015 0" quat="0.707106781187 0 0.707106781187 0" type="cylinder" contype="0" conaffinity="0" group="1" rgba="0.546875 0.703125 0.84375 0.1875" mass="0"/>
       <body name="crankshaft">
-        <inertial pos="0.004 0 0" mass="3.5" diaginertia="0.011944 0.011944 0.011944"/>
+        <inertial pos="0.004 0 0" mass="3.5" diaginertia="0.044944 0.044944 0.044944"/>
         <joint name="crank"/>
         <geom name="main_journal" size="0.01155 0.038912" type="cylinder" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
         <geom name="crank_pin_1" size="0.0099 0.01824" pos="0.0275 0 0" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>

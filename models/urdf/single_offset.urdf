@@ -9,7 +9,7 @@
     <inertial>
       <origin xyz="0.004 0 0" rpy="0 0 0"/>
       <mass value="3.5"/>
-      <inertia ixx="0.011944" ixy="0" ixz="0" iyy="0.011944" iyz="0" izz="0.011944"/>
+      <inertia ixx="0.044944" ixy="0" ixz="0" iyy="0.044944" iyz="0" izz="0.044944"/>
     </inertial>
     <visual name="main_journal">
       <geometry>
