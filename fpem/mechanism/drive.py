@@ -214,29 +214,26 @@ def dead_centre_angles(engine: Engine) -> np.ndarray:
     return angles[np.concatenate([[True], np.diff(angles) > 1e-9])]
 
 
-def _forces(engine: Engine, law: GasForce2, theta: float, compressing) -> list[float]:
+def _slider(engine: Engine, theta: float):
+    """Per cylinder ``(s, ds/dtheta)`` at ``theta`` (plain floats: the event loop's scalar
+    path), from ``u = e - r sin a``, ``c = sqrt(l^2 - u^2)``, ``s = r cos a + c``."""
     a = engine.arrays
     r = a.radius
-    out = []
-    for b in range(engine.n_cylinders):
-        ang = theta + a.pin_phase[b]
-        u = a.pin_offset[b] - r * math.sin(ang)
-        s = r * math.cos(ang) + math.sqrt(a.rod_length[b] ** 2 - u * u)
-        out.append(gas_force2_pressure(law.x(s), compressing[b]) * law.area)
-    return out
-
-
-def _branches(engine: Engine, theta: float) -> list[bool]:
-    """Compressing (piston toward the head, ``s' > 0`` at ``omega > 0``) per cylinder."""
-    a = engine.arrays
-    r = a.radius
-    out = []
     for b in range(engine.n_cylinders):
         ang = theta + a.pin_phase[b]
         u = a.pin_offset[b] - r * math.sin(ang)
         c = math.sqrt(a.rod_length[b] ** 2 - u * u)
-        out.append(-r * math.sin(ang) + u * r * math.cos(ang) / c > 0.0)   # ds/dtheta
-    return out
+        yield r * math.cos(ang) + c, -r * math.sin(ang) + u * r * math.cos(ang) / c
+
+
+def _forces(engine: Engine, law: GasForce2, theta: float, compressing) -> list[float]:
+    return [gas_force2_pressure(law.x(s), compressing[b]) * law.area
+            for b, (s, _) in enumerate(_slider(engine, theta))]
+
+
+def _branches(engine: Engine, theta: float) -> list[bool]:
+    """Compressing (piston toward the head, ``s' > 0`` at ``omega > 0``) per cylinder."""
+    return [ds > 0.0 for _, ds in _slider(engine, theta)]
 
 
 def simulate_drive(engine: Engine, t_eval, *, method: str = "DOP853", rtol: float = 1e-12,
