@@ -130,9 +130,11 @@ def test_two_consecutive_misfires(params, throttles):
 
 
 def test_stall_is_reported():
-    """A single cylinder with its light flywheel stalls after one missed burn at idle (a
-    tight solve_ivp run of the same rhs goes through zero speed as well)."""
-    eng = fpem.load_engine(ROOT / "models" / "engines" / "single_offset.toml")
+    """A single cylinder with a light flywheel (0.012 kg m^2, the shipped file's value before
+    it got 0.045) stalls after one missed burn at idle (a tight solve_ivp run of the same rhs
+    goes through zero speed as well)."""
+    eng = fpem.load_engine(ROOT / "models" / "engines" / "single_offset.toml").with_changes(
+        crankshaft={"inertia": 0.012})
     p = EngineParams.from_engine(eng)
     thr = throttle_for_speed(p, EngineInputs(throttle=0.0), 75.0)
     inp = EngineInputs(throttle=thr, misfire=MisfirePattern.single(1, 3))

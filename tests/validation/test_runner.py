@@ -20,6 +20,7 @@ from fpem.validation.runner import whole_engine_checks
 from fpem.cli import main as cli_main
 from fpem.definition import EngineDefinitionError
 from fpem.modelfiles.files import build_mjcf_string, build_urdf_string
+from fpem.outputs import JSON_DIGITS
 from metrics_schema import validate_metrics_file
 
 ENGINES_DIR = Path(__file__).resolve().parents[2] / "models" / "engines"
@@ -29,6 +30,10 @@ FILES = ("report.md", "report.html", "metrics.json", "junit.xml")
 CHECK_KEYS = {"name", "reference", "passed", "max_abs_error", "max_rel_error", "tolerance",
               "unit"}
 PUBLISHED_KEYS = {"name", "verdict", "max_rel_error", "diagnosis"}
+#: metrics.json holds each float to JSON_DIGITS significant digits (half a unit of the last
+#: digit, 5e-12 relative); a tolerance compared with a sum of its rounded terms differs by up to
+#: that for each side, so three of them.
+JSON_REL = 3 * 0.5 * 10.0 ** (1 - JSON_DIGITS)
 
 
 @pytest.fixture(scope="module")
@@ -84,15 +89,15 @@ def test_metrics_follow_the_schema(quick_run):
     for check in ("trajectory-free-spin", "trajectory-zero-input", "trajectory-gas-force"):
         x = by_name[(check, "mujoco-soft")]["extra"]
         assert by_name[(check, "mujoco-soft")]["tolerance"] == pytest.approx(
-            x["theta_e_fpem"] + 6 * x["theta_e_step"] + x["theta_e_wide"], rel=1e-12)
+            x["theta_e_fpem"] + 6 * x["theta_e_step"] + x["theta_e_wide"], rel=JSON_REL)
     x = by_name[("trajectory-gas-force-speed", "mujoco-soft")]["extra"]
     assert x["theta_e_fpem"] == 0.0            # the FPEM runs the same RK4 steps
     assert by_name[("trajectory-gas-force-speed", "mujoco-soft")]["tolerance"] == \
-        pytest.approx(6 * x["omega_e_step"] + x["omega_e_wide"], rel=1e-12)
+        pytest.approx(6 * x["omega_e_step"] + x["omega_e_wide"], rel=JSON_REL)
     for ref in ("pinocchio-urdf", "mujoco-soft"):
         x = by_name[("fluctuation-amplitude", ref)]
         assert x["tolerance"] == pytest.approx(x["extra"]["amplitude_tolerance_derived"],
-                                               rel=1e-12)
+                                               rel=JSON_REL)
         assert x["tolerance"] > x["max_abs_error"]
     # tolerances are the documented floors times the reference's own scale; MuJoCo soft's
     # is its floor measured against mujoco-exact at the same states plus exact's tolerance
@@ -104,10 +109,10 @@ def test_metrics_follow_the_schema(quick_run):
             if rel is None:
                 floor = c["extra"]["soft_floor"]
                 assert 3e-5 < floor / c["scale"] < 1e-3
-                assert c["tolerance"] == pytest.approx(floor + 1e-10 * c["scale"], rel=1e-12)
+                assert c["tolerance"] == pytest.approx(floor + 1e-10 * c["scale"], rel=JSON_REL)
                 assert by[("mujoco-soft-floor", "mujoco-soft")]["max_abs_error"] == floor
             else:
-                assert c["tolerance"] == pytest.approx(rel * c["scale"], rel=1e-12)
+                assert c["tolerance"] == pytest.approx(rel * c["scale"], rel=JSON_REL)
 
 
 def test_junit_parses_one_case_per_check(quick_run):
