@@ -5,23 +5,23 @@ Measures, in one run on one core:
 
 1. the full model (air path, fuel film, cylinder pressures, reduced mechanism; realization
    b) of ``thesis_i4`` for 10 s of engine time at the throttle whose steady state runs at
-   150 rad/s, with :func:`fpem.engine.integrator.simulate_engine` at its defaults; best of
+   150 rad/s, with :func:`fpem.engine.march.integrator.simulate_engine` at its defaults; best of
    ``--repeat`` runs; the steady-state initial condition is computed once before timing;
    and the same on the numpy sweeps (:func:`fpem.mechanism.tables.numpy_path`);
 2. the same with the joint reactions (rod tensions, pin forces) evaluated at every node;
 3. Pinocchio and MuJoCo driven by the same pressure-force law
-   (:class:`fpem.engine.pressure_law.PressureForceLaw`, manifold pressure held at the steady value)
+   (:class:`fpem.engine.march.pressure_law.PressureForceLaw`, manifold pressure held at the steady value)
    at their accurate settings, RK4 with dt = 1e-5 s, timed over ``--ref-span`` seconds of
    engine time (best wall and CPU time of ``--ref-repeat`` runs) and scaled to 10 s (their
    cost per step is constant);
-4. the FPEM mechanism alone driven by that law (:func:`fpem.engine.pressure_law.simulate_law`),
+4. the FPEM mechanism alone driven by that law (:func:`fpem.engine.march.pressure_law.simulate_law`),
    and with the same classical RK4 at the same dt = 1e-5 s as the references
    (:func:`fpem.mechanism.simulation.simulate_mechanism_rk4`, compiled loop; the law's own
    cycle table, the speed-table load included): the like-for-like figure, with its ratio
    to MuJoCo's RK4 per step on CPU and wall time (target of issue 11: >= 20x);
 5. ``--batch K`` (default 256) variants of the engine (crank inertia, rod length and
    throttle drawn at random around the base) for ``--t-end`` s with
-   :func:`fpem.engine.batch.simulate_batch` (each member through ``simulate_engine`` in
+   :func:`fpem.engine.march.batch.simulate_batch` (each member through ``simulate_engine`` in
    turn): the aggregate real-time factor (engine seconds per wall second; target of issue
    11: >= 5000x on one core), and the same members one by one over a sample of them; then
    K members of the base engine's own parameters (one EngineParams, the throttle drawn at
@@ -47,12 +47,12 @@ sys.path.insert(0, str(ROOT))
 import numpy as np  # noqa: E402
 
 import fpem  # noqa: E402
-from fpem.engine.inputs import EngineInputs  # noqa: E402
-from fpem.engine.integrator import simulate_engine  # noqa: E402
+from fpem.engine.commands.inputs import EngineInputs  # noqa: E402
+from fpem.engine.march.integrator import simulate_engine  # noqa: E402
 from fpem.engine.params import EngineParams  # noqa: E402
-from fpem.engine.pressure_law import PressureForceLaw, simulate_law  # noqa: E402
-from fpem.engine.steady import steady_state, throttle_for_speed  # noqa: E402
-from fpem.engine.batch import BatchMember, simulate_batch  # noqa: E402
+from fpem.engine.march.pressure_law import PressureForceLaw, simulate_law  # noqa: E402
+from fpem.engine.operating.steady import steady_state, throttle_for_speed  # noqa: E402
+from fpem.engine.march.batch import BatchMember, simulate_batch  # noqa: E402
 from fpem.mechanism.simulation import simulate_mechanism_rk4  # noqa: E402
 
 

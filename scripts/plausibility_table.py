@@ -20,11 +20,11 @@ sys.path.insert(0, str(ROOT))
 import numpy as np  # noqa: E402
 
 from fpem.definition import load_engine  # noqa: E402
-from fpem.engine.inputs import EngineInputs, EngineStallError, ThrottleProfile  # noqa: E402
-from fpem.engine.integrator import simulate_engine  # noqa: E402
+from fpem.engine.commands.inputs import EngineInputs, EngineStallError, ThrottleProfile  # noqa: E402
+from fpem.engine.march.integrator import simulate_engine  # noqa: E402
 from fpem.engine.operating_point import operating_point  # noqa: E402
 from fpem.engine.params import EngineParams  # noqa: E402
-from fpem.engine.steady import throttle_for_speed  # noqa: E402
+from fpem.engine.operating.steady import throttle_for_speed  # noqa: E402
 
 
 def overrun_pressure(params: EngineParams) -> str:

@@ -4,13 +4,13 @@
     python scripts/quasi_steady_air_balance.py [ENGINE ...]     (~1 min per engine)
 
 The conserved charge (realization b's default) traps the port flow integrated over each
-induction interval; the quasi-steady charge of ``fpem.engine.equations.rhs`` burns, at every
+induction interval; the quasi-steady charge of ``fpem.engine.march.equations.rhs`` burns, at every
 instant, the charge the *current* state would trap at steady state,
 ``eta_v(omega) V_d,i P_man / (R T_man)`` (``ChargeModel.steady_trapped_air``).  This script
 runs realization b with ``charge="quasi-steady"`` and compares, for every cylinder cycle, that
 charge at the cylinder's inlet-valve closing and at its firing TDC (where the burn reads it)
 with the port air of its induction interval (previous IVC of any cylinder to its own, the
-interval :mod:`fpem.engine.air_balance` uses; a cubic spline of ``m_ao / omega`` in crank
+interval :mod:`fpem.engine.air.air_balance` uses; a cubic spline of ``m_ao / omega`` in crank
 angle, integrated exactly).  Two runs per engine: steady idle (75 rad/s, 1 s, cycles after
 0.3 s; also realizations a and mvem, which use the same charge) and the throttle step of
 the ``engine-air-balance`` check (+6 deg after 0.2 s, 0.8 s).  Also the total air over each run: port flow against the sum of the charges.
@@ -32,8 +32,8 @@ from scipy.interpolate import CubicSpline  # noqa: E402
 
 import fpem  # noqa: E402
 from fpem.engine import EngineInputs, EngineParams, simulate_engine  # noqa: E402
-from fpem.engine.inputs import ThrottleProfile  # noqa: E402
-from fpem.engine.steady import throttle_for_speed  # noqa: E402
+from fpem.engine.commands.inputs import ThrottleProfile  # noqa: E402
+from fpem.engine.operating.steady import throttle_for_speed  # noqa: E402
 from fpem.mechanism.phasing import FOUR_PI  # noqa: E402
 
 

@@ -83,7 +83,7 @@ def _imports(module: str, path: Path) -> list[tuple[str, int]]:
             else:
                 target = node.module
             found.append((target, node.lineno))
-            # ``from fpem.engine import airpath`` imports the submodule fpem.engine.airpath
+            # ``from fpem.engine.air import airpath`` imports the submodule fpem.engine.air.airpath
             for a in node.names:
                 found.append((f"{target}.{a.name}", node.lineno))
     known = {name for name, _ in _sources()}
@@ -153,8 +153,49 @@ def test_the_checker_sees_a_violation(tmp_path):
     """The rule above can fail: a mechanism module that imports the engine layer is caught."""
     bad = ROOT / "fpem" / "mechanism" / "closed_form.py"
     probe = tmp_path / "probe.py"
-    probe.write_text("from fpem.engine.equations import rhs\nimport fpem.cli\n")
+    probe.write_text("from fpem.engine.march.equations import rhs\nimport fpem.cli\n")
     got = _imports("fpem.mechanism.probe", probe)
-    assert ("fpem.engine.equations", 1) in got and ("fpem.cli", 2) in got
-    assert _layer("fpem.engine.equations") not in ALLOWED[_layer("fpem.mechanism.closed_form")]
+    assert ("fpem.engine.march.equations", 1) in got and ("fpem.cli", 2) in got
+    assert (_layer("fpem.engine.march.equations")
+            not in ALLOWED[_layer("fpem.mechanism.closed_form")])
     assert bad.exists()
+
+
+#: The rooms of the engine layer, lowest first (fpem/engine/__init__.py): a room imports only
+#: the rooms before it.  ``operating_point`` runs the march for its periodic orbit; the march
+#: starts from the mean-value steady state of ``operating``.
+ENGINE_ROOMS = ("air", "commands", "cylinder", "params", "operating", "march",
+                "operating_point", "scenarios")
+
+
+def _engine_room(module: str) -> int | None:
+    parts = module.split(".")
+    if parts[:2] != ["fpem", "engine"] or len(parts) < 3:
+        return None
+    return ENGINE_ROOMS.index(parts[2]) if parts[2] in ENGINE_ROOMS else None
+
+
+def test_engine_rooms_are_each_a_subpackage_or_named_module():
+    """Every module of fpem/engine lives in one of the rooms (no flat hallway again)."""
+    stray = [m for m, _ in ALL if m.startswith("fpem.engine.") and _engine_room(m) is None]
+    assert not stray
+
+
+@pytest.mark.parametrize("module,path", [(m, p) for m, p in ALL if _engine_room(m) is not None],
+                         ids=[m for m, _ in ALL if _engine_room(m) is not None])
+def test_engine_rooms_import_down(module, path):
+    room = _engine_room(module)
+    wrong = [f"line {line}: {module} ({ENGINE_ROOMS[room]}) imports {target} "
+             f"({ENGINE_ROOMS[_engine_room(target)]})"
+             for target, line in _imports(module, path)
+             if _engine_room(target) is not None and _engine_room(target) > room]
+    assert not wrong, "\n".join(wrong)
+
+
+def test_the_room_checker_sees_a_climb(tmp_path):
+    """The room rule can fail: an air-path module importing the march is caught."""
+    probe = tmp_path / "probe.py"
+    probe.write_text("from fpem.engine.march import integrator\n")
+    got = _imports("fpem.engine.air.probe", probe)
+    assert ("fpem.engine.march.integrator", 1) in got
+    assert _engine_room("fpem.engine.march.integrator") > _engine_room("fpem.engine.air.probe")

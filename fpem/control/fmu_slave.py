@@ -173,19 +173,19 @@ class FpemEngine(Fmi2Slave):
         self._update_outputs()
 
     def _inputs(self):
-        from fpem.engine.inputs import EngineInputs
+        from fpem.engine.commands.inputs import EngineInputs
         return EngineInputs(throttle=float(self.throttle_deg),
                             spark_advance_deg=float(self.spark_advance_deg),
                             load_torque=float(self.load_torque))
 
     def _steady_state(self):
-        from fpem.engine.steady import steady_state
+        from fpem.engine.operating.steady import steady_state
         inputs = self._inputs()
         return steady_state(self._params, inputs, float(self.throttle_deg)).state(0.0)
 
     def do_step(self, current_time, step_size):
         from scipy.integrate import solve_ivp
-        from fpem.engine.equations import rhs
+        from fpem.engine.march.equations import rhs
         inputs = self._inputs()
         sol = solve_ivp(lambda t, x: rhs(t, x, inputs, self._params),
                         (current_time, current_time + step_size), self._x, method="DOP853",

@@ -31,7 +31,7 @@ import numpy as np
 
 from fpem.control.linear import LinearModel, linear_model
 from fpem.control.systems import engine_params, engine_system
-from fpem.engine.inputs import MisfirePattern
+from fpem.engine.commands.inputs import MisfirePattern
 from fpem.mechanism.phasing import FOUR_PI
 
 __all__ = ["IdleController", "design_idle_controller", "controller_system", "IdleRun",
@@ -234,7 +234,7 @@ def _progress_event(t_end: float, wall0: float, every: float = 5.0):
 
 
 def _steady_film(engine, lm: LinearModel) -> float:
-    from fpem.engine import airpath
+    from fpem.engine.air import airpath
     p = engine_params(engine, "b")
     m_ao = float(airpath.port_mass_flow(lm.manifold_pressure, lm.speed, p.intake,
                                         p.displacement))

@@ -7,7 +7,7 @@ right-hand side (:func:`fpem.engine.rhs`, realization ``"b"``) at any state, in 
   the effective inertia ``J`` of :mod:`fpem.mechanism.closed_form`), whose crank-angle
   derivative needs ``s_b''`` and ``J''``: the velocity ratios of the closed form are
   differentiated once more here (third derivatives of the crank-rod-piston kinematics);
-* the cylinder-pressure model (Eriksson-Andersson, :mod:`fpem.engine.combustion`)
+* the cylinder-pressure model (Eriksson-Andersson, :mod:`fpem.engine.cylinder.combustion`)
   differentiated in crank angle (polytropes ``d p/d theta = -k p V'/V``, Wiebe burn rate,
   raised-cosine blends), in ``P_man`` (the model is proportional to ``P_man`` in the closed
   part) and in spark advance (the Wiebe start);
@@ -50,10 +50,10 @@ import numpy as np
 
 from fpem.control.systems import (INPUT_NAMES, engine_params, engine_spark, engine_system,
                                   operating_point)
-from fpem.engine import airpath
-from fpem.engine.combustion_params import combustion_efficiency, wiebe_parameters
-from fpem.engine.inputs import EngineInputs, MisfirePattern
-from fpem.engine.integrator import simulate_engine
+from fpem.engine.air import airpath
+from fpem.engine.cylinder.combustion_params import combustion_efficiency, wiebe_parameters
+from fpem.engine.commands.inputs import EngineInputs, MisfirePattern
+from fpem.engine.march.integrator import simulate_engine
 from fpem.engine.params import EngineParams
 from fpem.mechanism.phasing import FOUR_PI
 
@@ -112,7 +112,7 @@ def pressure_derivatives(model, theta: float, manifold_pressure: float,
     """Cylinder pressure and its derivatives, each shape (N,).
 
     Returns ``p`` (Pa), ``dp/dtheta`` (Pa/rad), ``dp/dP_man`` (-) and
-    ``dp/dspark_advance_deg`` (Pa/deg) of :class:`fpem.engine.combustion.CylinderPressureModel`
+    ``dp/dspark_advance_deg`` (Pa/deg) of :class:`fpem.engine.cylinder.combustion.CylinderPressureModel`
     at one crank angle; ``s1`` is each piston's ``s'`` (so ``V' = -A_p s'``).
 
     With ``rise = (Y, dY/dP_man, dY/domega, dY/dspark_advance_deg)`` (each shape (N,)) the

@@ -23,8 +23,8 @@ from fpem.control.idle import IdleController, IdleRun, design_idle_controller, r
 from fpem.control.linear import LinearModel, linear_model
 from fpem.control.systems import INPUT_NAMES, engine_params
 from fpem.definition import Engine
-from fpem.engine.inputs import EngineInputs, EngineStallError, MisfirePattern
-from fpem.engine.integrator import simulate_engine
+from fpem.engine.commands.inputs import EngineInputs, EngineStallError, MisfirePattern
+from fpem.engine.march.integrator import simulate_engine
 from fpem.engine.scenarios.common import HIGH_SPEED, IDLE_SPEED, record_run
 from fpem.engine.scenarios.registry import Scenario, register_scenario
 

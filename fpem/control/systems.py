@@ -36,10 +36,10 @@ from pathlib import Path
 import numpy as np
 
 from fpem.definition import Engine, load_engine
-from fpem.engine.equations import STATE_NAMES, rhs
-from fpem.engine.inputs import EngineInputs, MisfirePattern
+from fpem.engine.march.equations import STATE_NAMES, rhs
+from fpem.engine.commands.inputs import EngineInputs, MisfirePattern
 from fpem.engine.params import REALIZATIONS, EngineParams
-from fpem.engine.steady import steady_state, throttle_for_speed
+from fpem.engine.operating.steady import steady_state, throttle_for_speed
 
 __all__ = ["INPUT_NAMES", "OUTPUT_NAMES", "engine_system", "operating_point", "engine_params",
            "engine_spark", "SparkLatticeParams", "OperatingPoint"]
@@ -55,7 +55,7 @@ class SparkLatticeParams(EngineParams):
     """:class:`EngineParams` whose cycle-work coefficients (realizations a and MVEM) are
     interpolated in spark advance between lattice nodes ``k * spark_step_deg``.
 
-    The coefficients of a node come from :meth:`fpem.engine.charge.ChargeModel.work_coefficients`
+    The coefficients of a node come from :meth:`fpem.engine.cylinder.charge.ChargeModel.work_coefficients`
     (cached there, one entry per node); between nodes they are interpolated by the cubic
     Lagrange polynomial through the four nearest nodes.  Only a scalar spark (one value for
     all cylinders) is interpolated; a per-cylinder spark or a schedule goes to

@@ -1,19 +1,36 @@
 """The whole engine: cylinder pressure, air path, fuel film, friction and load, its inputs,
 right-hand side, steady state, crank-angle integrator and scenarios. May import
-fpem.definition, fpem.interfaces and fpem.mechanism; never fpem.modelfiles or above."""
+fpem.definition, fpem.interfaces and fpem.mechanism; never fpem.modelfiles or above.
+
+Its rooms, one job each (imports point down this list; docs/architecture.md):
+
+- :mod:`fpem.engine.commands`: what drives the engine (throttle, load, misfire, spark,
+  the controller's fuel cut-off);
+- :mod:`fpem.engine.cylinder`: the thermodynamics of the charge (cylinder pressure, heat
+  release and wall heat, residual gas, the trapped charge and its compiled lookups);
+- :mod:`fpem.engine.air`: the mean-value air path, fuel film, friction and load, the
+  throttle positioner and the air balance;
+- :mod:`fpem.engine.params`: every section of the engine file turned into the arrays the
+  model runs on;
+- :mod:`fpem.engine.march`: the state, right-hand side and crank-angle integration of a run
+  or a batch, its compiled sweeps and its result;
+- :mod:`fpem.engine.operating`: steady states, operating points and the spark calibration;
+- :mod:`fpem.engine.scenarios`: the named runs behind ``fpem scenario``.
+"""
 
 # the engine sections ([combustion], [intake], [fuel], [friction], [load]) register their
 # keys with the definition format on import
-from fpem.engine import airpath, combustion_params  # noqa: F401
-from fpem.engine.batch import BatchMember, simulate_batch
-from fpem.engine.inputs import (EngineInputs, EngineStallError, LoadProfile, MisfirePattern,
-                               ThrottleProfile)
-from fpem.engine.integrator import simulate_engine
+from fpem.engine.air import airpath  # noqa: F401
+from fpem.engine.cylinder import combustion_params  # noqa: F401
+from fpem.engine.march.batch import BatchMember, simulate_batch
+from fpem.engine.commands.inputs import (EngineInputs, EngineStallError, LoadProfile,
+                                         MisfirePattern, ThrottleProfile)
+from fpem.engine.march.integrator import simulate_engine
 from fpem.engine.params import REALIZATIONS, EngineParams
-from fpem.engine.pressure_law import PressureForceLaw, simulate_law
-from fpem.engine.result import EngineResult
-from fpem.engine.equations import STATE_NAMES, rhs
-from fpem.engine.steady import SteadyState, steady_state, throttle_for_speed
+from fpem.engine.march.pressure_law import PressureForceLaw, simulate_law
+from fpem.engine.march.result import EngineResult
+from fpem.engine.march.equations import STATE_NAMES, rhs
+from fpem.engine.operating.steady import SteadyState, steady_state, throttle_for_speed
 
 __all__ = [
     "BatchMember", "simulate_batch",

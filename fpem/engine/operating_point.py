@@ -1,8 +1,8 @@
 """The steady operating point at a crank speed: what ``fpem steady`` prints.
 
 :func:`operating_point` finds the throttle whose mean-value equilibrium runs at the speed
-(:func:`fpem.engine.steady.throttle_for_speed`, load and spark as given), evaluates the
-cycle there (:meth:`fpem.engine.charge.ChargeModel.steady_cycle`: trapped air and fuel, work,
+(:func:`fpem.engine.operating.steady.throttle_for_speed`, load and spark as given), evaluates the
+cycle there (:meth:`fpem.engine.cylinder.charge.ChargeModel.steady_cycle`: trapped air and fuel, work,
 pumping, peak pressure), and runs the full model (realization b, conserved charge) from that
 equilibrium until the speed pattern repeats, to read where in the firing interval the crank
 is slowest and fastest.
@@ -15,10 +15,10 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from fpem.engine import airpath
-from fpem.engine.inputs import EngineInputs
+from fpem.engine.air import airpath
+from fpem.engine.commands.inputs import EngineInputs
 from fpem.engine.params import EngineParams
-from fpem.engine.steady import steady_state, throttle_for_speed
+from fpem.engine.operating.steady import steady_state, throttle_for_speed
 from fpem.mechanism.phasing import FOUR_PI, firing_angles
 
 __all__ = ["OperatingPoint", "NoOperatingPoint", "operating_point", "TABLE_COLUMNS"]
@@ -136,7 +136,7 @@ def operating_point(params: EngineParams, speed: float, *, load_torque: float | 
     NoOperatingPoint
         No throttle holds the engine at that speed (the reason is in the message).
     """
-    from fpem.engine.integrator import simulate_engine
+    from fpem.engine.march.integrator import simulate_engine
 
     if not (math.isfinite(speed) and speed > 0.0):
         raise ValueError(f"speed: must be a positive number of rad/s, got {speed!r}")
@@ -149,7 +149,7 @@ def operating_point(params: EngineParams, speed: float, *, load_torque: float | 
         raise NoOperatingPoint(f"no steady state at {speed:g} rad/s: {exc}") from None
     cut = params.fuel.cutoff
     if cut.enabled and thr <= cut.cutoff_throttle_deg and speed > cut.cutoff_speed:
-        # fpem.engine.fuel_cutoff: a closed throttle above the cut-off speed gets no fuel
+        # fpem.engine.air.fuel_cutoff: a closed throttle above the cut-off speed gets no fuel
         raise NoOperatingPoint(
             f"no steady state at {speed:g} rad/s: its throttle, {thr:.2f} deg, is closed for "
             f"the overrun fuel cut-off (fuel.cutoff_throttle_deg = "

@@ -1,9 +1,9 @@
 """Parameters of the engine model (:class:`EngineParams`) and its three realizations.
 
-Three realizations share the inputs (:mod:`fpem.engine.inputs`) and the air path:
+Three realizations share the inputs (:mod:`fpem.engine.commands.inputs`) and the air path:
 
 ``"b"`` (default; thesis section 3.3.3, second realization, Figure 3.9(b))
-    Piston forces from the cylinder-pressure model (:mod:`fpem.engine.combustion`) at each
+    Piston forces from the cylinder-pressure model (:mod:`fpem.engine.cylinder.combustion`) at each
     cylinder's cycle angle, crank torque ``tau_N = -tau_fr - tau_L`` (eq. 4.23c).
 ``"a"`` (first realization, Figure 3.9(a))
     No piston force; all inputs as torques on the crank,
@@ -17,15 +17,15 @@ Three realizations share the inputs (:mod:`fpem.engine.inputs`) and the air path
 
 Modelling choices (stated once, here):
 
-* The trapped charge (:mod:`fpem.engine.charge`): the integrator traps, per cylinder and
+* The trapped charge (:mod:`fpem.engine.cylinder.charge`): the integrator traps, per cylinder and
   cycle, the port air flow of that cylinder's induction interval (air is conserved between
   the manifold and the cylinders) and holds it, with the spark and the heat-release
   efficiency, from IVC to the end of the cycle.  The quasi-steady methods here
   (:meth:`EngineParams.piston_forces`, :meth:`EngineParams.indicated_torques`, used by
-  :func:`fpem.engine.equations.rhs`, the mean-value steady state and realizations a and
+  :func:`fpem.engine.march.equations.rhs`, the mean-value steady state and realizations a and
   MVEM) take the charge the *current* state would trap at steady state,
   ``eta_v V_d,i P_man / (R T_man)``, with ``X = P_man``; both agree at steady state.
-* Spark advance (:mod:`fpem.engine.spark`): a constant, a profile in time or a map over speed
+* Spark advance (:mod:`fpem.engine.commands.spark`): a constant, a profile in time or a map over speed
   and manifold pressure (default: the engine's ``[spark]`` map, else
   ``combustion.spark_advance_deg``).
 * As the thesis does (section 4.2.1: "for a given air-to-fuel ratio"), combustion runs at a
@@ -33,7 +33,7 @@ Modelling choices (stated once, here):
   film is integrated and the A/F it delivers, ``m_ao / m_fo``, is reported
   (``EngineResult.delivered_air_fuel_ratio``) but not fed back into the burn.
 * The injection is the steady-state one, ``m_fi = m_ao / (A/F)_target``
-  (:func:`fpem.engine.airpath.injected_fuel_for_air` without film compensation).
+  (:func:`fpem.engine.air.airpath.injected_fuel_for_air` without film compensation).
 """
 
 from __future__ import annotations
@@ -45,11 +45,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from fpem.definition import Engine
-from fpem.engine import airpath
-from fpem.engine.charge import ChargeModel, ChargeSettings
-from fpem.engine.combustion import CylinderPressureModel
-from fpem.engine.spark import SparkSchedule
-from fpem.engine.inputs import EngineInputs
+from fpem.engine.air import airpath
+from fpem.engine.cylinder.charge import ChargeModel, ChargeSettings
+from fpem.engine.cylinder.combustion import CylinderPressureModel
+from fpem.engine.commands.spark import SparkSchedule
+from fpem.engine.commands.inputs import EngineInputs
 from fpem.mechanism import tables
 from fpem.mechanism.closed_form import control_affine
 from fpem.mechanism.phasing import FOUR_PI
@@ -114,7 +114,7 @@ class EngineParams:
     mean_inertia : float
         Mean of ``J(theta)`` over a revolution, kg m^2 (the MVEM's ``J``).
     charge : ChargeModel
-        Trapped charge, residual gas, heat release (:mod:`fpem.engine.charge`).
+        Trapped charge, residual gas, heat release (:mod:`fpem.engine.cylinder.charge`).
     """
 
     engine: Engine
@@ -167,7 +167,7 @@ class EngineParams:
     # ----------------------------------------------------------------- helpers
 
     def spark_schedule(self, inputs: EngineInputs) -> SparkSchedule:
-        """The run's spark advance (:mod:`fpem.engine.spark`); ValueError naming
+        """The run's spark advance (:mod:`fpem.engine.commands.spark`); ValueError naming
         ``spark_advance_deg`` for a bad value or one outside the closed part of the cycle."""
         cache = self.__dict__.setdefault("_cache", {})
         key = ("spark", id(inputs.spark_advance_deg), _hashable(inputs.spark_advance_deg))
@@ -229,7 +229,7 @@ class EngineParams:
         n = self.engine.n_cylinders
         if tables.compiled_enabled() and n < 8:
             # the sums below on the compiled kernel (numpy sums fewer than 8 values in order)
-            from fpem.engine import charge_kernel
+            from fpem.engine.cylinder import charge_kernel
             shape = np.broadcast_shapes(p.shape, np.shape(fired)[:-1], y.shape[:-1])
             rows = int(np.prod(shape))
             flat = lambda v, tail: np.ascontiguousarray(
@@ -300,7 +300,7 @@ def _check_spark_map(engine: Engine, model: CylinderPressureModel) -> None:
     """The ``[spark]`` map's advances must put the spark inside IVC..EVO of ``[combustion]``
     (a rule across two sections): EngineDefinitionError naming ``spark.advance_deg``."""
     from fpem.definition import EngineDefinitionError
-    from fpem.engine.spark import SparkMap
+    from fpem.engine.commands.spark import SparkMap
     smap = SparkMap.from_engine(engine)
     if smap is None:
         return

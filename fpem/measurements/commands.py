@@ -118,7 +118,7 @@ def run_identify(args) -> int:
     from fpem.measurements.reports import write_eta_fit, write_identification
     out = _out_dir(args.out)
     engine = load_engine(args.engine or default_engine_path())
-    from fpem.engine.airpath import IntakeParameters
+    from fpem.engine.air.airpath import IntakeParameters
     intake = IntakeParameters.from_engine(engine)
     rng = (intake.throttle_min_deg, intake.throttle_max_deg)
     top = intake.max_speed            # rad/s: above it a crank_speed column is really rpm

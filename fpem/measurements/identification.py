@@ -34,12 +34,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fpem.definition import Engine, EngineDefinitionError, engine_from_dict
-from fpem.engine.inputs import EngineInputs, EngineStallError, LoadProfile, ThrottleProfile
-from fpem.engine.batch import BatchMember, simulate_batch
-from fpem.engine.integrator import simulate_engine
+from fpem.engine.commands.inputs import EngineInputs, EngineStallError, LoadProfile, ThrottleProfile
+from fpem.engine.march.batch import BatchMember, simulate_batch
+from fpem.engine.march.integrator import simulate_engine
 from fpem.engine.params import EngineParams
-from fpem.engine.spark import SparkProfile
-from fpem.engine.airpath import (displacement, injected_fuel_for_air, manifold_pressure_rate,
+from fpem.engine.commands.spark import SparkProfile
+from fpem.engine.air.airpath import (displacement, injected_fuel_for_air, manifold_pressure_rate,
                                  port_mass_flow, throttle_mass_flow)
 from fpem.errors import UsageError
 from fpem.measurements.logs import EngineLog

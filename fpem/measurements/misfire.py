@@ -49,7 +49,7 @@ from pathlib import Path
 import numpy as np
 
 from fpem.definition import Engine
-from fpem.engine.airpath import FrictionParameters, displacement, friction_torque
+from fpem.engine.air.airpath import FrictionParameters, displacement, friction_torque
 from fpem.mechanism.closed_form import effective_inertia
 from fpem.mechanism.phasing import FOUR_PI, firing_angles
 from fpem.outputs import json_text, make_temp_dir, move_into

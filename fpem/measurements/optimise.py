@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fpem.definition import EngineDefinitionError
-from fpem.engine.inputs import EngineStallError
+from fpem.engine.commands.inputs import EngineStallError
 from fpem.errors import UsageError
 
 __all__ = ["FAILED_COST", "FAILURES", "StepResult", "optimise"]

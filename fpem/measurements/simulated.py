@@ -134,7 +134,7 @@ def obd_samples(result, params, inputs, *, period: float = 0.1, noise: bool = Fa
 def _commanded_spark(result, schedule, t) -> np.ndarray:
     """The advance the engine controller last commanded at the times ``t``, deg: the spark
     of the latest cylinder cycle whose IVC has passed (the model latches each cycle's spark
-    at its IVC, from the speed and pressure there, :mod:`fpem.engine.cycle_forcing`), as
+    at its IVC, from the speed and pressure there, :mod:`fpem.engine.march.cycle_forcing`), as
     the timing-advance PID reports the controller's current value.  Before the run's first
     IVC, the first cycle's; a run without a cycle table, the schedule at each sample's
     speed and pressure."""

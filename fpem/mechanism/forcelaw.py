@@ -5,7 +5,7 @@ the crank torque ``tau(t, theta, omega)`` (N m).  The FPEM evaluates it inside i
 right-hand side; Pinocchio applies it as joint forces on the piston slides and the crank at
 every RK stage; MuJoCo through ``mjcb_control`` at every RK stage.
 
-Until the cylinder-pressure model of :mod:`fpem.engine.combustion` drives a law,
+Until the cylinder-pressure model of :mod:`fpem.engine.cylinder.combustion` drives a law,
 :class:`SyntheticGasForce` gives a four-stroke-shaped pressure trace per cylinder, phased
 by the firing order; :class:`TabulatedGasForce` is the same law tabulated over the cycle,
 fast enough for the RK stages of the reference simulators.
@@ -63,7 +63,7 @@ class CycleTable:
         The forces of a cylinder whose current cycle does not burn; with it, cylinder ``b``
         (1-based) burns in its cycle ``k = floor((theta - phi_b + 2 pi) / (4 pi) + 1e-12)``
         unless ``b`` is in ``never_fires`` or ``(b, k)`` in ``misfire_events``
-        (:class:`fpem.engine.inputs.MisfirePattern`).
+        (:class:`fpem.engine.commands.inputs.MisfirePattern`).
     firing_angles : ndarray, shape (n_cylinders,), optional
         ``phi_b``, rad (required with ``motored_table``).
     never_fires : tuple of int

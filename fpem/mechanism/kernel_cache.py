@@ -22,8 +22,8 @@ __all__ = ["KERNEL_MODULES", "drop_stale_caches"]
 #: machine code (seen after a merge: the compiled RK4 of the old gravity-free signature
 #: drove thesis_i4 from 314 to 265 rad/s while the Python loop held 303-314).
 KERNEL_MODULES = ("mechanism/kernels.py", "mechanism/rk4_kernel.py", "mechanism/tables.py",
-                  "engine/sweep_kernel.py", "engine/segment_kernels.py",
-                  "engine/charge_kernel.py")
+                  "engine/march/sweep_kernel.py", "engine/march/segment_kernels.py",
+                  "engine/cylinder/charge_kernel.py")
 _STAMP = "fpem-kernels.stamp"
 
 

@@ -555,7 +555,7 @@ def cylinder_ratios(theta, C, phase, out):
 def cumint_rows(f, h, out):
     """Fourth-order cumulative integral along the last axis of ``f`` (rows, m + 1 >= 4).
 
-    The rule of ``fpem.engine.crank_grid.cumint`` in its order of operations (interior
+    The rule of ``fpem.engine.march.crank_grid.cumint`` in its order of operations (interior
     ``13 (f_k + f_k+1) - (f_k-1 + f_k+2)``, one-sided ends ``9, 19, -5, 1``, a running
     sum, then ``* h / 24``), so the results are the same numbers.
     """

@@ -3,7 +3,7 @@
 ``fpem.mechanism.simulation.simulate_mechanism_rk4`` without a Python call per stage.
 
 The law is evaluated with the expressions of the one-state paths of
-``fpem.engine.pressure_law.PressureForceLaw`` in their order, and the acceleration by
+``fpem.engine.march.pressure_law.PressureForceLaw`` in their order, and the acceleration by
 :func:`fpem.mechanism.kernels.acceleration_one`, so the compiled and the Python loops
 give the same trajectory.  Cached on disk as the kernels of :mod:`fpem.mechanism.kernels`.
 """
@@ -32,7 +32,7 @@ def _law_forces(theta, table, motored, phi, never, events, forces):
     ``x = (theta mod 4 pi) / h``, interval ``i = min(int(x), n - 1)``, weights of (value,
     h slope) at both ends; cylinder ``b`` burns unless ``never[b]`` or ``(b, k)`` is a row
     of ``events`` (0-based cylinder), ``k = floor((theta - phi_b + 2 pi) / (4 pi) + 1e-12)``
-    as ``fpem.engine.inputs.cycle_coordinate``.
+    as ``fpem.engine.commands.inputs.cycle_coordinate``.
     """
     n = table.shape[0]
     h = _FOUR_PI / n

@@ -5,8 +5,8 @@ of picklable arguments, for process pools and Dask workers).  It never raises: a
 returned as the row's ``status = "failed"`` with the error, and the sweep goes on.
 
 Steady mode (``--steady SPEED``): the throttle whose mean-value steady state runs at SPEED
-(:func:`fpem.engine.steady.throttle_for_speed`), that steady state, then the full model
-(:func:`fpem.engine.integrator.simulate_engine`, realization b) from it for
+(:func:`fpem.engine.operating.steady.throttle_for_speed`), that steady state, then the full model
+(:func:`fpem.engine.march.integrator.simulate_engine`, realization b) from it for
 :attr:`SweepTask.cycles` cycles, its throttle corrected until its own mean speed over the
 settled mean speed is SPEED (:func:`steady_run`); the crank-resolved outputs are taken
 over a last run of that many cycles.  The outputs
@@ -31,10 +31,10 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
-from fpem.engine.inputs import EngineInputs
-from fpem.engine.integrator import simulate_engine
+from fpem.engine.commands.inputs import EngineInputs
+from fpem.engine.march.integrator import simulate_engine
 from fpem.engine.params import EngineParams
-from fpem.engine.steady import steady_state, throttle_for_speed
+from fpem.engine.operating.steady import steady_state, throttle_for_speed
 from fpem.mechanism.phasing import FOUR_PI
 from fpem.sweep.design import apply_variant
 

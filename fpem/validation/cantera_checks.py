@@ -2,7 +2,7 @@
 
 :class:`reference_sims.cantera_cylinder.CanteraCylinder` integrates the first law with
 Cantera's variable properties and Woschni's wall loss (its docstring).  The FPEM's cylinder
-(:class:`fpem.engine.charge.ChargeModel`, the path ``simulate_engine`` runs) replaces that
+(:class:`fpem.engine.cylinder.charge.ChargeModel`, the path ``simulate_engine`` runs) replaces that
 process by two polytropes of constant exponent ``k_c``, ``k_e`` and a constant-volume rise
 ``Y = R m_f q_HV eta_f eta_hr / (c_v V_3)`` with constant ``R`` and ``c_v``, blended by
 the Wiebe fraction.  Both run cylinder 1 at two operating points of every engine with
@@ -44,12 +44,12 @@ import time
 
 import numpy as np
 
-from fpem.engine.combustion import CylinderPressureModel
-from fpem.engine.charge import ChargeModel
-from fpem.engine.inputs import EngineInputs
+from fpem.engine.cylinder.combustion import CylinderPressureModel
+from fpem.engine.cylinder.charge import ChargeModel
+from fpem.engine.commands.inputs import EngineInputs
 from fpem.engine.params import EngineParams
-from fpem.engine.spark import SparkSchedule
-from fpem.engine.steady import steady_state, throttle_for_speed
+from fpem.engine.commands.spark import SparkSchedule
+from fpem.engine.operating.steady import steady_state, throttle_for_speed
 from fpem.validation.checks import CheckResult
 
 __all__ = ["cantera_checks", "cantera_rows", "operating_points", "compare_point"]

@@ -11,7 +11,7 @@ manifold is isothermal (thesis eqs. 3.22a, 4.22a)::
 with ``V_man``, ``T_amb``, ``gamma``, ``R`` read here from the *definition* (the true engine:
 the sensitivity self-test gives the FPEM a wrong one), ``m_ai`` the throttle flow of the
 plate angle at the reported throttle, manifold pressure and speed (eq. 3.21 of
-:func:`fpem.engine.airpath.throttle_mass_flow` with the definition's intake), and ``m_ao``
+:func:`fpem.engine.air.airpath.throttle_mass_flow` with the definition's intake), and ``m_ao``
 as the run reports it.  The rate at the nodes is interpolated by a cubic spline in crank
 angle and integrated exactly from the first node; the result must be the run's
 ``P_man`` at every node.
@@ -27,8 +27,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from fpem.engine.airpath import IntakeParameters, throttle_mass_flow
-from fpem.engine.positioner import plate_angle
+from fpem.engine.air.airpath import IntakeParameters, throttle_mass_flow
+from fpem.engine.air.positioner import plate_angle
 
 __all__ = ["manifold_balance"]
 
@@ -44,7 +44,7 @@ def manifold_balance(result, engine) -> dict:
 
     Parameters
     ----------
-    result : fpem.engine.result.EngineResult
+    result : fpem.engine.march.result.EngineResult
         Realization b (``port_air_mass_flow`` set).
     engine : Engine
         The definition whose manifold the balance integrates.

@@ -2,13 +2,13 @@
 model at round-off.
 
 Two classes compute the analytic cylinder pressure of Eriksson and Andersson:
-:class:`fpem.engine.charge.ChargeModel` (``p = A + B P_man + C X + D Y``, the path of
+:class:`fpem.engine.cylinder.charge.ChargeModel` (``p = A + B P_man + C X + D Y``, the path of
 ``simulate_engine``, the sweeps, identification and the FMU) and
-:class:`fpem.engine.combustion.CylinderPressureModel` (the trace of the stand-alone model,
+:class:`fpem.engine.cylinder.combustion.CylinderPressureModel` (the trace of the stand-alone model,
 vectorized and a scalar fast path).  They are the same physics when ``X`` is the manifold
 pressure and ``Y`` the constant-volume rise of the stand-alone model's own charge,
 ``Y = R m_f q_HV eta_f / (c_v V_3)`` with ``m_f`` of
-:meth:`~fpem.engine.combustion.CylinderPressureModel.trapped_mass` and no wall loss
+:meth:`~fpem.engine.cylinder.combustion.CylinderPressureModel.trapped_mass` and no wall loss
 (``eta_hr = 1``).  :func:`pressure_path_check` compares the three evaluations over the full
 720 deg of every cylinder, fired and misfired, at three sparks and two manifold pressures.
 
@@ -80,7 +80,7 @@ def pressure_path_errors(engine, manifold_pressures=(35e3, 90e3), sparks_deg=Non
 
 def _eta_f(par, lam):
     """``eta_f`` of the section (the stand-alone model's formula)."""
-    from fpem.engine.combustion_params import combustion_efficiency
+    from fpem.engine.cylinder.combustion_params import combustion_efficiency
     return combustion_efficiency(lam, par.combustion_efficiency)
 
 

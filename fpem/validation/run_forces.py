@@ -1,7 +1,7 @@
 """The mechanism of the model users run, against a reference driven by that run's forces.
 
 ``simulate_engine`` (realization b, conserved charge, its default 2 deg grid) integrates the
-crank under the gas forces of its own cylinders (:mod:`fpem.engine.cycle_forcing`), the
+crank under the gas forces of its own cylinders (:mod:`fpem.engine.march.cycle_forcing`), the
 friction and the load, with the air path and the fuel film moving.  Here a reference
 simulator integrates the rigid mechanism under *the forces that run produced along its own
 trajectory*: each piston force and the crank torque at the run's nodes, interpolated by a
@@ -37,7 +37,7 @@ __all__ = ["RunForceLaw", "run_force_check"]
 
 
 class RunForceLaw:
-    """The forces of an :class:`~fpem.engine.result.EngineResult` as a force law: cubic
+    """The forces of an :class:`~fpem.engine.march.result.EngineResult` as a force law: cubic
     splines in crank angle through the run's nodes (``every``-th node)."""
 
     def __init__(self, result, every: int = 1):

@@ -1,7 +1,7 @@
 """Whole-engine checks: the FPEM's crank-speed traces against the reference simulators.
 
-The cylinder-pressure force law of :mod:`fpem.engine.pressure_law` drives each reference's
-``simulate`` and the FPEM's :func:`fpem.engine.pressure_law.simulate_law` from the same steady
+The cylinder-pressure force law of :mod:`fpem.engine.march.pressure_law` drives each reference's
+``simulate`` and the FPEM's :func:`fpem.engine.march.pressure_law.simulate_law` from the same steady
 state; the traces are compared in crank speed.  This is validation, not engine modelling:
 it lives here, above the engine layer, and the engine layer never imports it.
 """
@@ -14,10 +14,10 @@ import time as _time
 import numpy as np
 
 from fpem.definition import Engine
-from fpem.engine.inputs import EngineInputs, EngineStallError, MisfirePattern
+from fpem.engine.commands.inputs import EngineInputs, EngineStallError, MisfirePattern
 from fpem.engine.params import EngineParams
-from fpem.engine.pressure_law import PressureForceLaw, simulate_law
-from fpem.engine.steady import steady_state, throttle_for_speed
+from fpem.engine.march.pressure_law import PressureForceLaw, simulate_law
+from fpem.engine.operating.steady import steady_state, throttle_for_speed
 from fpem.mechanism.phasing import FOUR_PI
 from fpem.validation.checks import CheckResult
 # the relative floor of a hard-constraint trace (shared with the trajectory checks)
@@ -30,7 +30,7 @@ __all__ = ["engine_cross_validation", "engine_air_balance", "engine_manifold_bal
            "AIR_BALANCE_TOLERANCE"]
 
 #: Relative tolerance of the air balance (issue 9); the spline-against-quadrature floor of
-#: :func:`fpem.engine.air_balance.air_balance` is about 1e-10.
+#: :func:`fpem.engine.air.air_balance.air_balance` is about 1e-10.
 AIR_BALANCE_TOLERANCE = 1e-6
 
 
@@ -147,7 +147,7 @@ def engine_run_forces(fpem_engine: Engine, air_run, references, *,
     constraints (and the sensitivity self-test's FPEM of the true engine) driven by the
     forces of the air-path run (``air_run`` of :func:`_air_path_run`) along its trajectory;
     the run on half its grid gives the FPEM's grid error."""
-    from fpem.engine.integrator import simulate_engine
+    from fpem.engine.march.integrator import simulate_engine
     from fpem.validation.run_forces import run_force_check
     hard = [r for r in references if not _soft(r)]
     if not hard:
@@ -290,8 +290,8 @@ def _air_path_run(engine: Engine):
     """``simulate_engine`` (realization b, conserved charge, its defaults) at idle and
     through a throttle step (+6 deg after 0.2 s, 0.8 s run): ``(result, throttle, step to,
     wall time)``."""
-    from fpem.engine.inputs import ThrottleProfile
-    from fpem.engine.integrator import simulate_engine
+    from fpem.engine.commands.inputs import ThrottleProfile
+    from fpem.engine.march.integrator import simulate_engine
 
     params = EngineParams.from_engine(engine, "b")
     base = EngineInputs(throttle=0.0)
@@ -339,9 +339,9 @@ def engine_air_balance(engine: Engine, *, progress: bool = True,
     ``run`` from :func:`_air_path_run`, made when not given).
 
     The FPEM against itself by an independent quadrature
-    (:func:`fpem.engine.air_balance.air_balance`); tolerance 1e-6 relative.
+    (:func:`fpem.engine.air.air_balance.air_balance`); tolerance 1e-6 relative.
     """
-    from fpem.engine.air_balance import air_balance
+    from fpem.engine.air.air_balance import air_balance
 
     r, thr, hi, elapsed = (run if run is not None else _air_path_run(engine))[:4]
     bal = air_balance(r)

@@ -112,7 +112,7 @@ def test_the_linear_models_run_the_engines_own_spark(i4, idle_models):
     the sign and size of finite differences of the steady solver around that spark (at
     25 deg, past MBT, the old default gave -0.49 (rad/s)/deg against the map's +0.46)."""
     from fpem.engine.operating_point import operating_point as steady_point
-    from fpem.engine.steady import steady_state
+    from fpem.engine.operating.steady import steady_state
     params = engine_params(i4, "b")
     steady = steady_point(params, 75.0, load_torque=0.0)
     for lm in idle_models.values():

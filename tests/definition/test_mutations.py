@@ -83,8 +83,8 @@ def _finite_mechanism(engine):
 
 def _finite_engine(engine):
     """The whole-engine right-hand side at part and full throttle, idle and high speed."""
-    from fpem.engine.equations import rhs
-    from fpem.engine.inputs import EngineInputs
+    from fpem.engine.march.equations import rhs
+    from fpem.engine.commands.inputs import EngineInputs
     from fpem.engine.params import EngineParams
     try:
         params = EngineParams.from_engine(engine)

@@ -4,9 +4,9 @@ two thesis speeds."""
 import pytest
 
 import fpem
-from fpem.engine.inputs import EngineInputs
+from fpem.engine.commands.inputs import EngineInputs
 from fpem.engine.params import EngineParams
-from fpem.engine.steady import throttle_for_speed
+from fpem.engine.operating.steady import throttle_for_speed
 from shipped_paths import ENGINES_DIR
 
 

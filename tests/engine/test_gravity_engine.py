@@ -7,11 +7,11 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 import fpem
-from fpem.engine.equations import rhs
-from fpem.engine.inputs import EngineInputs
-from fpem.engine.integrator import simulate_engine
+from fpem.engine.march.equations import rhs
+from fpem.engine.commands.inputs import EngineInputs
+from fpem.engine.march.integrator import simulate_engine
 from fpem.engine.params import EngineParams
-from fpem.engine.steady import steady_state, throttle_for_speed
+from fpem.engine.operating.steady import steady_state, throttle_for_speed
 
 from shipped_paths import ENGINES_DIR
 

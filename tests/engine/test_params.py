@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from fpem.engine.inputs import EngineInputs
+from fpem.engine.commands.inputs import EngineInputs
 
 
 def test_mean_indicated_torque_matches_the_pressure_trace(params):

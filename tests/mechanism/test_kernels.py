@@ -183,9 +183,9 @@ def _same_trajectory(a, b):
 
 def test_compiled_rk4_equals_the_python_loop(i4):
     """Same stages, same updates, same law: the compiled RK4 reproduces the Python loop."""
-    from fpem.engine.inputs import EngineInputs
+    from fpem.engine.commands.inputs import EngineInputs
     from fpem.engine.params import EngineParams
-    from fpem.engine.pressure_law import PressureForceLaw
+    from fpem.engine.march.pressure_law import PressureForceLaw
     from fpem.mechanism.forcelaw import ConstantInputs, SyntheticGasForce, TabulatedGasForce
     params = EngineParams.from_engine(i4)
     laws = [ConstantInputs(4, torque=3.0, forces=(10.0, 0.0, -5.0, 2e3)),
@@ -204,9 +204,9 @@ def test_compiled_rk4_takes_the_speed_table_load(i4):
     slope (or took the wrong interval) would be off by the load's change over the run,
     about 0.3 N m: far beyond rounding, which the last lines show."""
     import dataclasses
-    from fpem.engine.inputs import EngineInputs
+    from fpem.engine.commands.inputs import EngineInputs
     from fpem.engine.params import EngineParams
-    from fpem.engine.pressure_law import PressureForceLaw
+    from fpem.engine.march.pressure_law import PressureForceLaw
     from fpem.mechanism.simulation import _rk4_compiled
     params = EngineParams.from_engine(i4)
     law = PressureForceLaw(params, EngineInputs(throttle=20.0), 0.6e5)
@@ -226,9 +226,9 @@ def test_compiled_rk4_takes_the_speed_table_load(i4):
 def test_compiled_rk4_takes_a_misfire_pattern(i4):
     """A persistent misfire and intermittent ones: the table carries the motored forces
     and the pattern, cycle by cycle, and the compiled loop equals the Python loop."""
-    from fpem.engine.inputs import EngineInputs, MisfirePattern
+    from fpem.engine.commands.inputs import EngineInputs, MisfirePattern
     from fpem.engine.params import EngineParams
-    from fpem.engine.pressure_law import PressureForceLaw
+    from fpem.engine.march.pressure_law import PressureForceLaw
     params = EngineParams.from_engine(i4)
     healthy = _rk4_pair(i4, PressureForceLaw(params, EngineInputs(throttle=20.0), 0.6e5),
                         150.0, 0.1)[0]
@@ -262,9 +262,9 @@ def test_cycle_table_checks_its_parts():
 
 
 def test_law_without_table_runs_in_python(i4):
-    from fpem.engine.inputs import EngineInputs
+    from fpem.engine.commands.inputs import EngineInputs
     from fpem.engine.params import EngineParams
-    from fpem.engine.pressure_law import PressureForceLaw
+    from fpem.engine.march.pressure_law import PressureForceLaw
     from fpem.mechanism.simulation import simulate_mechanism_rk4
     law = PressureForceLaw(EngineParams.from_engine(i4),
                            EngineInputs(throttle=20.0, load_torque=lambda t, w: 0.1 * w),

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import fpem
-from fpem.engine.charge import ChargeModel
+from fpem.engine.cylinder.charge import ChargeModel
 from fpem.validation.pressure_path import PRESSURE_PATH_TOLERANCE, pressure_path_errors
 from shipped_paths import ENGINES_DIR
 

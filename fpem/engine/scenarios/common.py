@@ -11,11 +11,11 @@ import sys
 import numpy as np
 
 from fpem.definition import Engine
-from fpem.engine.inputs import EngineInputs, ThrottleProfile
-from fpem.engine.integrator import simulate_engine
+from fpem.engine.commands.inputs import EngineInputs, ThrottleProfile
+from fpem.engine.march.integrator import simulate_engine
 from fpem.engine.params import EngineParams
-from fpem.engine.result import EngineResult
-from fpem.engine.steady import throttle_for_speed
+from fpem.engine.march.result import EngineResult
+from fpem.engine.operating.steady import throttle_for_speed
 from fpem.mechanism.closed_form import joint_reactions
 from fpem.mechanism.phasing import FOUR_PI
 

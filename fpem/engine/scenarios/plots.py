@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from fpem.engine.result import EngineResult
+from fpem.engine.march.result import EngineResult
 from fpem.engine.scenarios.common import HIGH_SPEED, IDLE_SPEED
 
 __all__ = ["coincident_groups", "group_label"]
@@ -87,7 +87,7 @@ def _three_panel(plt, runs, title, path, intake=None):
 
     With ``intake`` (IntakeParameters) the plate angle of its throttle positioner is drawn
     too (dashed) wherever it holds the plate above the input angle."""
-    from fpem.engine.airpath import plate_angle
+    from fpem.engine.air.airpath import plate_angle
     fig, axes = plt.subplots(3, 1, figsize=(10, 7), sharex=True)
     held_any = False
     for label, r, style in runs:

@@ -7,7 +7,7 @@ run and ``summary.json`` (the figures the plots show, as numbers) into ``DIR`` (
 into a temporary folder beside it, which replaces ``DIR`` only when the run succeeded.
 
 Operating points are set by speed, not by throttle angle: the throttle whose mean-value
-steady state runs at a target speed (:func:`fpem.engine.steady.throttle_for_speed`) is
+steady state runs at a target speed (:func:`fpem.engine.operating.steady.throttle_for_speed`) is
 found for the engine at hand, so a scenario means the same on any engine definition.  The
 thesis's speed range is Appendix A's 75 (idle) to about 150 rad/s.  See docs/scenarios.md.
 """
@@ -24,7 +24,7 @@ from typing import Callable
 import numpy as np
 
 from fpem.definition import Engine, load_engine
-from fpem.engine.inputs import EngineStallError
+from fpem.engine.commands.inputs import EngineStallError
 from fpem.engine.scenarios.common import _RUNS
 from fpem.outputs import json_text, make_temp_dir, replace_folder
 from fpem.engine.scenarios.runs import (_design_variation, _fluctuation, _fpem_vs_mvem,

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from fpem.definition import Engine
-from fpem.engine.inputs import EngineInputs, MisfirePattern, ThrottleProfile
+from fpem.engine.commands.inputs import EngineInputs, MisfirePattern, ThrottleProfile
 from fpem.engine.scenarios.common import (HIGH_SPEED, IDLE_SPEED, _cylinder1_tdc_after,
                                           _deg_after, _firing_changes, _idle_high_square_wave,
                                           _params, _plateau_means, _reactions_at, _simulate,

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fpem.engine.result import EngineResult
+from fpem.engine.march.result import EngineResult
 from fpem.engine.scenarios.common import _reactions_at
 
 __all__ = ["MAX_CSV_ROWS"]

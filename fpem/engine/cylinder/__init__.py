@@ -1,0 +1,2 @@
+"""The thermodynamics of the charge: the analytic cylinder pressure, heat release and wall
+heat, residual gas, the trapped charge of each cylinder and cycle and its compiled lookups."""

@@ -1,0 +1,120 @@
+"""Engines in batches: K engine variants, inputs and misfire patterns in one call.
+
+:func:`simulate_batch` runs every member through the crank-angle integrator of
+:mod:`fpem.engine.march.integrator` (:func:`simulate_engine`, whose segment sweeps are the compiled
+kernel of :mod:`fpem.engine.march.sweep_kernel` for realization b), one member after the other on
+one core, so each result is exactly the one that member gives alone (the tests compare them
+array for array).  The call adds what running many variants needs: one error per member
+(raised after the others have run, or returned in its place), progress on stderr, and the
+members' parameters built and checked before any member runs.
+
+There is no lockstep path.  Marching the members' numpy sweeps together as rows of
+(members, nodes) arrays gained 1.2-1.6x over running them one by one (it removed only the
+Python overhead between array passes) and needed the affine force tables that the
+conserved charge of issue 9 replaced; the compiled sweeps are faster than that lockstep was
+for every member.  What members can share, they share through their parameters: members
+with the same :class:`EngineParams` object (members given as the same ``Engine`` object get
+one, built once; and the same start angle, spark schedule, A/F) use the
+same crank-angle grid and gas-forcing tables, built by the first of them and kept on the
+parameters (:func:`fpem.engine.march.integrator._grid`,
+:meth:`fpem.engine.march.cycle_forcing.GasForcing._run_tables`), with the same numbers bit for
+bit.  docs/performance.md gives the measured aggregate, where its time goes, and what a
+coarser grid (``step_deg``) gives up in accuracy for speed.
+"""
+
+from __future__ import annotations
+
+import sys
+import time as _time
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+from fpem.engine.march.crank_grid import segment_steps
+from fpem.engine.commands.inputs import EngineInputs
+from fpem.engine.march.integrator import _checked_start, _engine_params, simulate_engine
+from fpem.engine.params import EngineParams
+
+__all__ = ["BatchMember", "simulate_batch"]
+
+
+@dataclass(frozen=True)
+class BatchMember:
+    """One member of a batch: an engine (or its parameters), its inputs, its start.
+
+    Attributes
+    ----------
+    engine : Engine or EngineParams
+    inputs : EngineInputs
+    x0 : array_like, shape (4,), optional
+        ``[P_man, theta, omega, m_ff]``; default the steady state at the initial throttle,
+        as :func:`simulate_engine`.
+    """
+
+    engine: Any
+    inputs: EngineInputs
+    x0: Any = None
+
+
+def simulate_batch(members: Sequence[BatchMember], t_end: float, *, step_deg: float = 2.0,
+                   segment_deg: float = 2880.0, rtol: float = 1e-7, max_sweeps: int = 40,
+                   min_speed: float = 2.0, errors: str = "raise",
+                   progress: bool = False) -> list:
+    """Simulate every member for ``t_end`` seconds; one :class:`EngineResult` per member.
+
+    Parameters
+    ----------
+    members : sequence of BatchMember (or ``(engine, inputs[, x0])`` tuples)
+    t_end, step_deg, segment_deg, rtol, max_sweeps, min_speed
+        As :func:`fpem.engine.march.integrator.simulate_engine` (the same for every member).
+    errors : {"raise", "return"}
+        A member that fails (stall, no convergence, bad input) raises its exception
+        (``"raise"``, after the others have run) or is returned as the exception instance
+        in its place (``"return"``).
+    progress : bool
+        Progress lines on stderr (members done, every 2 s of wall time).
+
+    Returns
+    -------
+    list of EngineResult (or exception instances with ``errors="return"``), in member order.
+    """
+    if errors not in ("raise", "return"):
+        raise ValueError(f"errors: 'raise' or 'return', got {errors!r}")
+    members = [m if isinstance(m, BatchMember) else BatchMember(*m) for m in members]
+    segment_steps(segment_deg, step_deg)                 # bad grid: ValueError before any run
+    settings = dict(step_deg=step_deg, segment_deg=segment_deg, rtol=rtol,
+                    max_sweeps=max_sweeps, min_speed=min_speed)
+    prepared: list = []
+    # id(Engine) -> its EngineParams: members given the same Engine share one (and the
+    # tables kept on it); ``members`` keeps the engines alive, so their ids stay unique
+    built: dict = {}
+    for m in members:
+        try:
+            if isinstance(m.engine, EngineParams):
+                params = m.engine
+            else:
+                params = built.get(id(m.engine))
+                if params is None:
+                    params = built[id(m.engine)] = _engine_params(m.engine, None)
+            prepared.append((params, _checked_start(params, m.inputs, t_end, m.x0, "table",
+                                                    min_speed)))
+        except Exception as exc:                       # bad member: its own error
+            prepared.append(exc)
+    out: list = []
+    last = wall0 = _time.perf_counter()
+    for k, (m, prep) in enumerate(zip(members, prepared)):
+        if isinstance(prep, BaseException):
+            out.append(prep)
+        else:
+            try:
+                out.append(simulate_engine(prep[0], m.inputs, t_end, x0=prep[1], **settings))
+            except Exception as exc:
+                out.append(exc)
+        if progress and _time.perf_counter() - last > 2.0:
+            last = _time.perf_counter()
+            print(f"  simulate_batch: {k + 1} / {len(members)} members, "
+                  f"{last - wall0:.1f} s", file=sys.stderr, flush=True)
+    if errors == "raise":
+        for res in out:
+            if isinstance(res, BaseException):
+                raise res
+    return out

@@ -1,0 +1,510 @@
+"""The gas side of the crank-angle integrator (realization b): per-cycle charges on the grid.
+
+The pressure of every cylinder is ``A + B P_man + C X + D Y`` (:mod:`fpem.engine.cylinder.charge`).
+The shape tables ``A, B, C, D`` at the grid's cycle angles are built once per run when the
+spark does not vary; otherwise (or with ``forces="direct"``) ``C`` and ``D``, which depend on
+the spark only through the burnt fraction ``x_b`` (``C = C_0 + x_b (C_1 - C_0)``,
+``D = x_b D_1``), are evaluated at every sweep from each cycle's spark.
+
+With ``charge="conserved"`` (the default of :func:`fpem.engine.march.integrator.simulate_engine`)
+each cylinder cycle is an *event* at its IVC angle ``theta_ivc = phi_b + 4 pi k + ivc``.  At
+every sweep the port mass ``M(theta) = int m_ao dt`` (fourth-order quadrature of
+``m_ao / omega`` over the crank angle) is evaluated at the events by cubic Hermite
+interpolation (values and slopes ``m_ao / omega`` at the grid nodes); the air a cycle traps
+is ``M(theta_ivc) - M(theta_ivc of the event before it)``, so that the port flow is shared
+out without loss (the induction intervals partition the crank angle).  The event also
+latches ``X = P_man(theta_ivc)``, the spark at ``(t, omega, P_man)`` of IVC and the
+heat-release efficiency, and the overrun fuel cut-off decides there whether the cycle gets
+fuel (:mod:`fpem.engine.air.fuel_cutoff`: a cut cycle does not burn, its nodes take the misfire's
+pressure shape); events before the segment keep the values of the sweep that converged.  With ``charge="quasi-steady"`` the charge is the one the current state traps at
+steady state (the charge of :func:`fpem.engine.march.equations.rhs`).
+"""
+
+from __future__ import annotations
+
+import math
+from operator import itemgetter
+
+import numpy as np
+
+from fpem.engine.air import airpath
+from fpem.engine.march.crank_grid import CrankGrid, cumint
+from fpem.engine.air.fuel_cutoff import decide
+from fpem.engine.commands.inputs import EngineInputs, cycle_coordinate, cycle_index
+from fpem.engine.params import EngineParams
+from fpem.mechanism import tables
+from fpem.mechanism.phasing import FOUR_PI, firing_angles
+
+__all__ = ["GasForcing", "CHARGE_MODES"]
+
+CHARGE_MODES = ("conserved", "quasi-steady")
+
+#: run tables kept per EngineParams (grids x spark schedules x A/F x charge modes): a few
+#: hundred kB each at the 2 deg grid, so a long identification with a new spark at every
+#: run does not pile them up
+_SHARED_TABLES = 8
+
+#: the columns of a latched cycle that its cycle table gives (X, Y, soc, air, theta, t,
+#: eta, cut)
+_TABLE_COLUMNS = itemgetter(0, 1, 2, 3, 4, 5, 7, 8)
+
+
+class GasForcing:
+    """``dE/dtheta`` from the gas forces at the grid nodes, and the per-cycle charges.
+
+    Parameters
+    ----------
+    params : EngineParams
+    inputs : EngineInputs
+    grid : CrankGrid
+    charge : {"conserved", "quasi-steady"}
+    x0 : ndarray, shape (4,)
+        Initial state; the cycles whose IVC lies before the start trapped the steady charge
+        of ``x0`` (the run starts from a steady state or is taken to).
+    """
+
+    def __init__(self, params: EngineParams, inputs: EngineInputs, grid: CrankGrid,
+                 charge: str, x0: np.ndarray, direct: bool = False):
+        if charge not in CHARGE_MODES:
+            raise ValueError(f"charge: one of {', '.join(CHARGE_MODES)}, got {charge!r}")
+        self.params, self.inputs, self.grid, self.mode = params, inputs, grid, charge
+        self.direct = bool(direct)
+        eng = params.engine
+        self.n = eng.n_cylinders
+        self.healthy = inputs.misfire.is_healthy
+        self.charge_model = ch = params.charge
+        self.sched = params.spark_schedule(inputs)
+        self.lam = ch.lam(inputs.air_fuel_ratio)
+        pm = params.pressure_model
+        self.area = pm.piston_area
+        self.p_ck = pm.parameters.crankcase_pressure
+        self.varying = self.direct or not self.sched.is_constant
+        # the overrun fuel cut-off (conserved charge only: it is decided at the IVC events)
+        self.cutoff = params.fuel.cutoff
+        self.dfco = self.cutoff.enabled and charge == "conserved"
+        self.__dict__.update(self._run_tables(params, grid))
+        self.phi = firing_angles(eng)
+        self.phi_list = self.phi.tolist()
+        self.ivc = math.radians(pm.parameters.ivc_deg)
+        self.last_cut = False       # the controller's state after the last latched event
+        # state of the conserved charge: events passed (latched), port mass at the last one
+        self.latched = {}           # (cylinder, cycle) -> (X, Y, soc, air, theta, t, x_r, eta)
+        self.theta_ref = float(grid.theta0)
+        self._init_start(x0)
+
+    def _run_tables(self, params, grid) -> dict:
+        """The run's tables on the grid's cycle (shape tables, work ratios, burn window)
+        and the caches of segment rows and event structures: they depend only on the
+        parameters, the grid, the spark schedule, the A/F and the charge mode, so runs
+        that share these (members of a batch with the same parameters and start angle)
+        share them, kept on the parameters.  Nothing writes into them."""
+        store = params.__dict__.setdefault("_cache", {}).setdefault("gas tables", {})
+        key = (id(grid), id(self.sched), self.mode, self.direct, self.lam,
+               tables.compiled_enabled())
+        hit = store.get(key)
+        if hit is not None and hit[0] is grid and hit[1] is self.sched:
+            return hit[2]
+        out = self._build_run_tables(params, grid)
+        # the rows of healthy segments and the event structures, per (first row, rows)
+        out["_rows_cache"], out["_events_cache"] = {}, {}
+        if len(store) >= _SHARED_TABLES:
+            del store[next(iter(store))]              # the oldest
+        store[key] = (grid, self.sched, out)          # the objects whose ids are in the key
+        return out
+
+    def _build_run_tables(self, params, grid) -> dict:
+        """:meth:`_run_tables` computed (a dict of the attributes)."""
+        ch, pm = self.charge_model, params.pressure_model
+        t = {}
+        t["psi_cycle"] = pm.cycle_angle(grid.theta_cycle)            # (n, N)
+        t["work_ratio"] = -self.area * grid.ratio                    # dE/dtheta per Pa, (n, N)
+        # Y per kg of trapped air at eta_hr = 1, Pa/kg, (N,)
+        t["_rise_per_air"] = np.asarray(ch.pressure_rise(np.ones(self.n), self.lam, 1.0))
+        if not self.varying:
+            soc = -np.radians(self.sched.constant)
+            t["tables"] = {f: ch.shape(t["psi_cycle"], soc, f) for f in (True, False)}
+        else:
+            # the spark enters only through the burnt fraction x_b: C = C_c + x_b (C_e - C_c),
+            # D = x_b D_e on the grid's nodes (fired cycles); A and B do not depend on it
+            a_f, b_f, c_unburnt, _ = ch.shape(t["psi_cycle"], 10.0, True)   # x_b = 0
+            _, _, c_burnt, d_burnt = ch.shape(t["psi_cycle"], -10.0, True)  # x_b = 1
+            t["tables"] = {True: (a_f, b_f, None, None),
+                           False: ch.shape(t["psi_cycle"], 0.0, False)}
+            t["c_unburnt"], t["c_gain"], t["d_burnt"] = c_unburnt, c_burnt - c_unburnt, d_burnt
+            t["u_cycle"] = pm._ivc + np.mod(t["psi_cycle"] - pm._ivc, 4.0 * math.pi)
+            # the burn window: nodes where 0 < x_b < 1 in double precision for any spark the
+            # schedule can give; before it x_b = 0, after it x_b = 1 (a x^(m+1) > 40)
+            rng = self.sched.constant if self.sched.is_constant else \
+                getattr(self.sched._function, "range_deg", None)
+            lo, hi = (-90.0, 90.0) if rng is None else (float(np.min(rng)), float(np.max(rng)))
+            soc_lo, soc_hi = -math.radians(hi), -math.radians(lo)
+            full = pm._wiebe_total * (40.0 / pm._wiebe_a) ** (1.0 / (pm._wiebe_m + 1.0))
+            closed = (t["c_gain"] != 0.0) | (t["d_burnt"] != 0.0)
+            t["burn_window"] = closed & (t["u_cycle"] > soc_lo) & (t["u_cycle"] < soc_hi + full)
+            t["burnt_after"] = closed & (t["u_cycle"] >= soc_hi + full)
+            # dE/dtheta per Pa of X and Y on the grid's nodes (healthy cycles)
+            t["wr_parts"] = (t["work_ratio"] * t["c_unburnt"], t["work_ratio"] * t["c_gain"],
+                             t["work_ratio"] * t["d_burnt"])
+        wr_all = t["work_ratio"]
+        t["g0_cycle"] = (wr_all * (t["tables"][True][0] - self.p_ck)).sum(1)
+        t["g1_cycle"] = (wr_all * t["tables"][True][1]).sum(1)
+        return t
+
+    # ----------------------------------------------------------------- start
+
+    def _init_start(self, x0):
+        """Latch the cycles whose IVC lies before the start from the steady charge of x0."""
+        p0, th0, w0 = float(x0[0]), float(x0[1]), float(x0[2])
+        par = self.params
+        self.port_mass0 = 0.0           # M at the start node (reference of M)
+        m_ao = float(airpath.port_mass_flow(p0, w0, par.intake, par.displacement))
+        # the last IVC event of each cylinder at or before the start (one cycle back too)
+        events = []
+        for b, phi in enumerate(self.phi_list):
+            k = math.floor((th0 - phi - self.ivc) / FOUR_PI)
+            for kk in (k - 1, k):
+                events.append((phi + FOUR_PI * kk + self.ivc, b, kk))
+        events.sort()
+        prev = None
+        airs = []
+        for theta_e, b, k in events:
+            # trapped air: the port mass of the interval since the event before, at the
+            # steady flow of x0 (the first one: the steady charge)
+            if prev is None:
+                air = float(self.charge_model.steady_trapped_air(p0, w0)[b])
+            else:
+                air = m_ao * (theta_e - prev) / w0
+            prev = theta_e
+            airs.append(air)
+        self._latch_start(events, airs, th0, p0, w0)
+        self.last_event = (prev, m_ao * (prev - th0) / w0)      # (theta, M) of the last event
+
+    def _latch_start(self, events, airs, th0, p0, w0):
+        """Latch the start's events (all at the state of x0), vectorized over the events."""
+        ch = self.charge_model
+        theta_e = np.array([e[0] for e in events])
+        cyl = np.array([e[1] for e in events])
+        t_e = (theta_e - th0) / w0
+        ones = np.ones(len(events))
+        adv = self.sched.events(t_e, w0 * ones, p0 * ones, cyl)
+        soc = -np.radians(adv)
+        rows = np.arange(len(events))
+        eta = np.asarray(ch.heat_release_efficiency(p0, w0, soc[:, None]))[rows, cyl]
+        air = np.array(airs)
+        y = np.asarray(ch.pressure_rise(air[:, None], self.lam, eta[:, None]))[rows, cyl]
+        cuts = self._decide(self.inputs.throttle_deg(t_e), w0 * ones, False)
+        y = np.where(cuts, 0.0, y)
+        for i, (th, b, k) in enumerate(events):
+            self.latched[(b, k)] = (p0, float(y[i]), float(soc[i]), airs[i], th,
+                                    float(t_e[i]), None, float(eta[i]), bool(cuts[i]))
+        self.last_cut = bool(cuts[-1])
+
+    def _decide(self, throttle_deg, omega, cut_before: bool) -> np.ndarray:
+        """The cut-off decisions of consecutive events (bool, one per event)."""
+        out = np.zeros(np.size(omega), bool)
+        if self.dfco:
+            cut = cut_before
+            for e, (a, w) in enumerate(zip(np.asarray(throttle_deg).tolist(),
+                                           np.asarray(omega).tolist())):
+                out[e] = cut = decide(cut, a, w, self.cutoff)
+        return out
+
+    # ----------------------------------------------------------------- segments
+
+    def segment(self, idx: np.ndarray, theta: np.ndarray, j=None) -> dict:
+        """Per-segment data: fired pattern, table rows, the events of the segment (``j``:
+        the grid rows of the nodes, ``idx % n``, if known)."""
+        if j is None:
+            j = idx % self.grid.n
+        eng = self.params.engine
+        fired = None
+        if not self.healthy:
+            fired = self.inputs.misfire.fired(eng, theta)
+            if fired.all():
+                fired = None
+        seg = dict(j=j, fired=fired, theta=theta)
+        if fired is None:
+            # healthy segments of the same grid rows share their table rows (segments of
+            # whole cycles: all of them)
+            key = (int(j[0]), j.size)
+            rows = self._rows_cache.get(key)
+            if rows is None:
+                rows = self._rows_cache[key] = self._table_rows(j, None)
+            seg.update(rows)
+        else:
+            seg.update(self._table_rows(j, fired))
+        if self.mode == "conserved":
+            self._segment_events(seg, theta)
+        return seg
+
+    def _table_rows(self, j, fired) -> dict:
+        """The rows ``j`` of the shape tables for the fired pattern (None: all fired)."""
+        seg = {}
+        fa, fb, fc, fd = self.tables[True]
+        wr = self.work_ratio[j]
+        if fired is None:
+            seg["g0"], seg["g1"] = self.g0_cycle[j], self.g1_cycle[j]
+            seg["ab"] = (fa[j], fb[j])
+            mc = self.tables[False][2][j]
+        else:
+            ma, mb, mc, md = self.tables[False]
+            a, b = np.where(fired, fa[j], ma[j]), np.where(fired, fb[j], mb[j])
+            seg["ab"] = (a, b)
+            seg["g0"] = (wr * (a - self.p_ck)).sum(1)
+            seg["g1"] = (wr * b).sum(1)
+            mc = self.tables[False][2][j]
+        if self.dfco:
+            # a cut cycle: the misfire's C (no burn), no D
+            seg["cm"], seg["wm"] = mc, wr * mc
+        if self.varying:
+            seg["burn_window"] = self.burn_window[j]
+            seg["burn_nodes"] = np.nonzero(seg["burn_window"])
+            seg["burnt_after"] = self.burnt_after[j].astype(float)
+            seg["u_cycle"] = self.u_cycle[j]
+            cu, cg, db = self.c_unburnt[j], self.c_gain[j], self.d_burnt[j]
+            if fired is not None:
+                mc, md = self.tables[False][2:]
+                # a misfired cycle: its own C (no burn), no gain, no rise
+                cu = np.where(fired, cu, mc[j])
+                cg = np.where(fired, cg, 0.0)
+                db = np.where(fired, db, 0.0)
+            seg["cd_parts"] = (cu, cg, db)
+            if fired is None:
+                seg["wr_parts"] = tuple(x[j] for x in self.wr_parts)
+            else:
+                seg["wr_parts"] = (wr * cu, wr * cg, wr * db)
+        else:
+            c, d = fc[j], fd[j]
+            if fired is not None:
+                mc, md = self.tables[False][2:]
+                c, d = np.where(fired, c, mc[j]), np.where(fired, d, md[j])
+            seg["cd"] = (c, d)
+            seg["gc"], seg["gd"] = wr * c, wr * d
+        return seg
+
+    def _segment_events(self, seg, theta):
+        """Events (IVC) inside the segment and the node -> cycle map.
+
+        Segments that start on the same grid row with the same length have the same
+        structure shifted by whole cycles (which cycles are events, which are latched, the
+        node -> slot map): it is kept per ``(row, length)`` once the start's cycles are
+        latched, and only the angles and latched values are filled in for each segment."""
+        key = (int(seg["j"][0]), theta.size)
+        shape = self._events_cache.get(key)
+        if shape is not None and self._fill_events(seg, theta, shape):
+            return
+        self._segment_events_direct(seg, theta, key)
+
+    def _fill_events(self, seg, theta, shape) -> bool:
+        """Fill ``seg`` from a cached structure; False when it does not apply (a cycle it
+        takes as latched is not, or an event is already latched)."""
+        ev_b, ev_b_list, ev_dk, phi_ev, lat_b, lat_dk, slot_map, cyc0 = shape
+        k0 = int(math.floor((float(theta[0]) - self.theta_ref) / FOUR_PI + 1e-9)) - cyc0
+        latched = self.latched
+        base = []
+        for b, dk in zip(lat_b, lat_dk):
+            lat = latched.get((b, k0 + dk))
+            if lat is None:
+                return False
+            base.append(lat[:3] + (float(lat[8]),))
+        ev_k = [k0 + dk for dk in ev_dk]
+        for bk in zip(ev_b_list, ev_k):
+            if bk in latched:
+                return False
+        th_e = phi_ev + FOUR_PI * np.array(ev_k, dtype=float) + self.ivc
+        seg["events"] = list(zip(th_e.tolist(), ev_b_list, ev_k))
+        n_ev = len(ev_k)
+        arr = np.zeros((4, n_ev + len(base) + 1))
+        if base:
+            arr[:, n_ev:n_ev + len(base)] = np.array(base, dtype=float).T
+        seg["slots"] = (arr, slot_map)
+        if n_ev:
+            x = (th_e - theta[0]) / self.grid.h
+            q = np.minimum(x.astype(int), theta.size - 2)
+            seg["ev_q"], seg["ev_s"] = q, x - q
+            seg["ev_b"] = ev_b
+        return True
+
+    def _segment_events_direct(self, seg, theta, key):
+        """:meth:`_segment_events` from the angles (and the structure kept for ``key``)."""
+        # cycle_index(engine, theta) with the run's firing angles
+        kk = np.floor(cycle_coordinate(theta[:, None], self.phi)).astype(int)   # (m, N)
+        k_lo, k_hi = kk.min(0).tolist(), kk.max(0).tolist()
+        th_first, th_last = float(theta[0]), float(theta[-1])
+        ev = []
+        for b, phi in enumerate(self.phi_list):
+            for k in range(k_lo[b], k_hi[b] + 1):
+                th_e = phi + FOUR_PI * k + self.ivc
+                if th_first < th_e <= th_last and (b, k) not in self.latched:
+                    ev.append((th_e, b, k))
+        ev.sort()
+        seg["events"] = ev
+        # slots of the cycles present: the latched ones (values fixed for the segment), the
+        # segment's events (filled at every sweep) and one empty slot for cycles whose IVC
+        # lies after the segment (only their open part, which needs no charge, is here)
+        slot_of = {(b, k): i for i, (_, b, k) in enumerate(ev)}
+        base = [(0.0, 0.0, 0.0, 0.0)] * len(ev)
+        for b in range(self.n):
+            for k in range(k_lo[b], k_hi[b] + 1):
+                bk = (b, k)
+                if bk not in slot_of:
+                    lat = self.latched.get(bk)
+                    if lat is None:
+                        continue
+                    slot_of[bk] = len(base)
+                    base.append(tuple(lat[:3]) + (float(lat[8]),))
+        empty = len(base)
+        base.append((0.0, 0.0, 0.0, 0.0))
+        # one lookup table over (cylinder, cycle - first cycle of the segment)
+        k0 = min(k_lo)
+        width = max(k_hi) - k0 + 1
+        lut = np.full(self.n * width, empty, dtype=np.intp)
+        for (b, k), i in slot_of.items():
+            if k_lo[b] <= k <= k_hi[b]:
+                lut[b * width + k - k0] = i
+        slot_map = lut[(kk - k0) + width * np.arange(self.n)]
+        seg["slots"] = (np.array(base, dtype=float).T.copy(), slot_map)
+        # node positions of the events: interval q, fraction s
+        if ev:
+            th_e = np.array([e[0] for e in ev])
+            x = (th_e - theta[0]) / self.grid.h
+            q = np.minimum(x.astype(int), theta.size - 2)
+            seg["ev_q"], seg["ev_s"] = q, x - q
+            seg["ev_b"] = np.array([e[1] for e in ev])
+        # the structure, relative to the segment's cycle (every slot but the events latched)
+        # (kept only when every cycle here whose IVC lies in or before the segment has its
+        # slot: not at the run's start, where earlier cycles may be missing)
+        lat_keys = sorted(((i, bk) for bk, i in slot_of.items() if i >= len(ev)))
+        if all((b, k) in slot_of for b, phi in enumerate(self.phi_list)
+               for k in range(k_lo[b], k_hi[b] + 1) if phi + FOUR_PI * k + self.ivc <= th_last):
+            cyc = int(math.floor((float(theta[0]) - self.theta_ref) / FOUR_PI + 1e-9))
+            ev_b = np.array([e[1] for e in ev], dtype=np.intp)
+            self._events_cache[key] = (
+                ev_b, ev_b.tolist(), [e[2] - cyc for e in ev], self.phi[ev_b],
+                [bk[0] for _, bk in lat_keys], [bk[1] - cyc for _, bk in lat_keys],
+                slot_map, 0)
+
+    def _event_values(self, seg, y_t, p, w):
+        """Trapped air, X, Y, soc and the latched extras of the segment's events."""
+        h = self.grid.h
+        q, s = seg["ev_q"], seg["ev_s"]
+        f, mass = seg["port"]
+        u2, u3 = s * s, s * s * s
+        h00, h10, h01, h11 = 2 * u3 - 3 * u2 + 1, u3 - 2 * u2 + s, -2 * u3 + 3 * u2, u3 - u2
+        m_e = h00 * mass[q] + h10 * h * f[q] + h01 * mass[q + 1] + h11 * h * f[q + 1]
+        lin = lambda v: v[q] + s * (v[q + 1] - v[q])
+        p_e, w_e, t_e = lin(p), lin(w), lin(y_t)
+        prev_m = np.concatenate([[self.last_event[1]], m_e[:-1]])
+        air = m_e - prev_m
+        ch = self.charge_model
+        b = seg["ev_b"]
+        soc = -np.radians(self.sched.events(t_e, w_e, p_e, b))
+        eta = ch.heat_release_efficiency(p_e, w_e, soc, cylinder=b)
+        y = air * self._rise_per_air[b] * eta
+        cut = self._decide(self.inputs.throttle_deg(t_e), w_e, self.last_cut)
+        if self.dfco:
+            y = np.where(cut, 0.0, y)
+        return dict(air=air, x=p_e, y=y, soc=soc, t=t_e, w=w_e, m=m_e, eta=eta, cut=cut)
+
+    def _node_values(self, seg, evs):
+        """X, Y, soc at the nodes (m, N) from the latched and the segment's events; the
+        cut-off's node mask in ``seg["cutn"]`` (None: no node of a cut cycle)."""
+        base, slot_map = seg["slots"]
+        if evs is not None:
+            base = base.copy()
+            n_ev = evs["x"].size
+            base[0, :n_ev], base[1, :n_ev], base[2, :n_ev] = evs["x"], evs["y"], evs["soc"]
+            base[3, :n_ev] = evs["cut"]
+        seg["cutn"] = self.node_cuts(base, slot_map)
+        return base[0][slot_map], base[1][slot_map], base[2][slot_map]
+
+    def node_cuts(self, base, slot_map):
+        """The nodes (m, N) that belong to cut cycles, or None when none does."""
+        if not self.dfco or not base[3].any():
+            return None
+        return base[3][slot_map] != 0.0
+
+    def gas_term(self, seg: dict, p_man, omega, t) -> np.ndarray:
+        """``dE/dtheta`` from the gas side at the nodes, N m (stores the sweep's charges)."""
+        if self.mode == "conserved":
+            par = self.params
+            f = airpath.port_mass_flow(p_man, omega, par.intake, par.displacement) / omega
+            seg["port"] = (f, self.port_mass0 + cumint(f, self.grid.h))
+            evs = self._event_values(seg, t, p_man, omega) if seg["events"] else None
+            xn, yn, socn = self._node_values(seg, evs)
+            seg["last"] = evs
+        else:
+            xn = np.broadcast_to(p_man[:, None], (p_man.size, self.n))
+            socn = self.params._soc(self.inputs, t, omega, p_man)
+            yn = self.params.quasi_steady_rise(self.inputs, p_man, omega, socn)
+        seg["xy"] = (xn, yn)
+        if self.varying:
+            rows, cols = seg["burn_nodes"]
+            x_b = seg["burnt_after"].copy()
+            x_b[rows, cols] = self.charge_model.burn_fraction(
+                seg["u_cycle"][rows, cols], socn[rows, cols])
+            seg["x_b"] = x_b
+            w_cu, w_cg, w_d = seg["wr_parts"]
+            gas = w_cu * xn + x_b * (w_cg * xn + w_d * yn)
+        else:
+            gas = seg["gc"] * xn + seg["gd"] * yn
+        if seg.get("cutn") is not None:
+            gas = np.where(seg["cutn"], seg["wm"] * xn, gas)
+        return seg["g0"] + seg["g1"] * p_man + gas.sum(1)
+
+    def pressures(self, seg: dict, p_man) -> np.ndarray:
+        """Cylinder pressures at the nodes, Pa, (m, N), of the last sweep's charges."""
+        a, b = seg["ab"]
+        if self.varying:
+            cu, cg, db = seg["cd_parts"]
+            c, d = cu + seg["x_b"] * cg, seg["x_b"] * db
+        else:
+            c, d = seg["cd"]
+        if seg.get("cutn") is not None:
+            c = np.where(seg["cutn"], seg["cm"], c)
+        xn, yn = seg["xy"]
+        return a + b * p_man[:, None] + c * xn + d * yn
+
+    def commit(self, seg: dict) -> None:
+        """Latch the converged segment's events; the port mass at its last node becomes the
+        next segment's reference."""
+        if self.mode != "conserved":
+            return
+        evs = seg.get("last")
+        seg["inject"] = None
+        if evs is not None:
+            x, y, soc, air, t, eta = (evs[k].tolist() for k in ("x", "y", "soc", "air", "t",
+                                                                 "eta"))
+            cut = np.asarray(evs["cut"], bool)
+            for i, (th_e, b, k) in enumerate(seg["events"]):
+                self.latched[(b, k)] = (x[i], y[i], soc[i], air[i], th_e, t[i], None, eta[i],
+                                        bool(cut[i]))
+            self.last_event = (seg["events"][-1][0], float(evs["m"][-1]))
+            if self.last_cut or cut.any():
+                # the injector follows the controller's state: from each event to the next
+                state = np.concatenate([[self.last_cut], cut])
+                pos = seg["ev_q"] + seg["ev_s"]
+                k = np.searchsorted(pos, np.arange(seg["theta"].size), side="right")
+                seg["inject"] = ~state[k]
+            self.last_cut = bool(cut[-1])
+        elif self.last_cut:
+            seg["inject"] = np.zeros(seg["theta"].size, bool)
+        self.port_mass0 = float(seg["port"][1][-1])
+
+    def cycle_table(self):
+        """The latched cycles as arrays sorted by IVC angle: dict of ``cylinder`` (1-based),
+        ``cycle``, ``ivc_angle`` (rad), ``ivc_time`` (s), ``trapped_air`` (kg),
+        ``ivc_pressure`` (Pa), ``pressure_rise`` (Pa), ``spark_advance_deg``,
+        ``heat_release_efficiency``, ``fuel_cut`` (bool: the overrun fuel cut-off left the
+        cycle without fuel)."""
+        bk = np.array(list(self.latched), dtype=int).reshape(-1, 2)
+        cyl, cycle = bk[:, 0], bk[:, 1]
+        # columns X, Y, soc, air, theta, t, eta, cut of the latched values
+        raw = np.array(list(map(_TABLE_COLUMNS, self.latched.values())),
+                       dtype=float).reshape(-1, 8).T
+        order = np.lexsort((cycle, cyl, raw[4]))       # by angle, then cylinder and cycle
+        col = raw[:, order]
+        return dict(cylinder=cyl[order] + 1, cycle=cycle[order], ivc_angle=col[4],
+                    ivc_time=col[5], trapped_air=col[3], ivc_pressure=col[0],
+                    pressure_rise=col[1], spark_advance_deg=-np.degrees(col[2]),
+                    heat_release_efficiency=col[6], fuel_cut=col[7] != 0.0)

@@ -1,0 +1,558 @@
+"""The crank-angle integrator of the whole-engine model (:func:`simulate_engine`).
+
+Crank angle is the independent variable.  With ``E = J(theta) omega^2 / 2`` the mechanism
+equation becomes exactly ``dE/dtheta = tau_N - sum_b F_b s_b'(theta)`` (the work identity of
+eq. 4.17; with ``[world] gravity`` plus the weights' generalized force, the grid's
+``gravity_torque``), and ``dt/dtheta = 1/omega``, ``dP/dtheta = P_dot/omega``,
+``dm_ff/dtheta = m_ff_dot/omega`` (state layout in :mod:`fpem.engine.march.equations`).
+The angle axis is cut into segments (default 2880 deg CA, four cycles) of a fixed crank-angle
+grid (default 2 deg CA, :mod:`fpem.engine.march.crank_grid`).  On each segment the states are found
+by a vectorized fixed-point (Picard / Gauss-Seidel waveform) iteration: every sweep evaluates
+all right-hand sides on the whole segment at once and integrates them with a fourth-order
+cumulative quadrature; the manifold equation is quasi-linearised in ``P_man`` and solved with
+an integrating factor (so its own stiffness does not slow the iteration); a segment whose
+sweeps fail from both first guesses is tried in halves, down to one cycle.  Because the grid
+is fixed in crank angle, the geometry (``J``, ``s'``) and the gas pressures at the grid's
+cycle angles are computed once per run: the pressure model is affine in ``P_man`` at fixed
+spark, A/F and manifold temperature (``p = A(psi) + P_man B(psi)``, checked numerically when
+the tables are built; otherwise the model is evaluated directly at every sweep), so the
+forces at the grid nodes are the model's exact values.  The fuel film is linear in ``m_ff``
+and solved exactly on each converged segment (it does not feed back:
+:mod:`fpem.engine.params`).  Accuracy is shown against a tight ``solve_ivp`` run of
+:func:`fpem.engine.march.equations.rhs` in the tests and in docs/scenarios.md.  For realization b
+with the conserved charge each segment's sweeps run as one compiled kernel
+(:mod:`fpem.engine.march.segment_sweep`, :mod:`fpem.engine.march.sweep_kernel`): the same expressions in
+the same order, the same trajectories to rounding.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time as _time
+
+import numpy as np
+
+from fpem.definition import Engine
+from fpem.engine.air import airpath
+from fpem.engine.march import segment_sweep
+from fpem.engine.march.crank_grid import (CrankGrid, cumint, integrating_factor, linear_solve,
+                                   segment_steps)
+from fpem.engine.commands.inputs import (_TWO_PI, EngineInputs, EngineStallError, ThrottleProfile,
+                                cycle_index)
+from fpem.engine.march.cycle_forcing import CHARGE_MODES, GasForcing
+from fpem.engine.params import EngineParams
+from fpem.engine.march.result import EngineResult
+from fpem.engine.operating.steady import steady_state
+from fpem.mechanism import tables
+from fpem.mechanism.phasing import FOUR_PI, firing_angles
+
+__all__ = ["simulate_engine"]
+
+
+class _MeanForcing:
+    """``dE/dtheta`` of realizations a and MVEM: the cycle-mean ``tau_i - tau_p`` of the
+    quasi-steady charge at each node."""
+
+    direct = False
+
+    def __init__(self, params: EngineParams, inputs: EngineInputs, grid: CrankGrid):
+        self.params, self.inputs, self.grid = params, inputs, grid
+        self.healthy = inputs.misfire.is_healthy
+
+    def segment(self, idx: np.ndarray, theta: np.ndarray, j=None) -> dict:
+        fired = None
+        if not self.healthy:
+            fired = self.inputs.misfire.fired(self.params.engine, theta)
+            if fired.all():
+                fired = None
+        return dict(j=idx % self.grid.n if j is None else j, fired=fired, theta=theta)
+
+    def gas_term(self, seg: dict, p_man, omega, t) -> np.ndarray:
+        fired = np.ones((p_man.size, self.params.engine.n_cylinders), bool) \
+            if seg["fired"] is None else seg["fired"]
+        ti, tp = self.params.indicated_torques(self.inputs, p_man, fired, omega, t)
+        if self.grid.gravity_torque is not None:       # [world] gravity: the weights' work
+            return ti - tp + self.grid.gravity_torque[seg["j"]]
+        return ti - tp
+
+    def commit(self, seg: dict) -> None:
+        pass
+
+
+def simulate_engine(engine: Engine | EngineParams, inputs: EngineInputs, t_end: float, *,
+                    realization: str | None = None, x0=None, step_deg: float = 2.0,
+                    segment_deg: float | None = None, rtol: float = 1e-7, max_sweeps: int = 40,
+                    forces: str = "table", min_speed: float = 2.0,
+                    charge: str = "conserved", progress: bool = False) -> EngineResult:
+    """Simulate the whole engine from ``x0`` for ``t_end`` seconds.
+
+    Parameters
+    ----------
+    engine : Engine or EngineParams
+        An engine with ``[combustion]``, ``[intake]``, ``[friction]`` (``[fuel]``,
+        ``[load]`` optional), or parameters already built.
+    inputs : EngineInputs
+    t_end : float
+        s, > 0.
+    realization : {"b", "a", "mvem"}, optional
+        Default ``"b"`` (or the parameters' own).
+    x0 : array_like, shape (4,), optional
+        ``[P_man, theta, omega, m_ff]``; default the mean-value steady state at the initial
+        throttle (:func:`steady_state`) with ``theta = 0``.
+    step_deg : float
+        Crank-angle grid step, deg CA; must divide 720.
+    segment_deg : float, optional
+        Length of one iteration segment, deg CA (a multiple of ``step_deg``); default 2880
+        (four cycles), 720 with ``charge="quasi-steady"`` (its charge follows the speed at
+        every node, which slows the sweeps' contraction at idle).
+    rtol : float
+        Convergence of the fixed-point sweeps: largest relative change of speed and manifold
+        pressure (and of time, relative to the segment's duration).
+    max_sweeps : int
+    forces : {"table", "direct"}
+        ``"table"``: the pressure shapes at the grid nodes from per-run tables when the
+        spark does not vary; ``"direct"``: the shapes evaluated at every sweep (slower, same
+        values; always so for a varying spark).
+    charge : {"conserved", "quasi-steady"}
+        Realization b: each cylinder traps the port flow of its induction interval (air
+        conserved, :mod:`fpem.engine.march.cycle_forcing`), or the charge the current state traps
+        at steady state (the charge of :func:`fpem.engine.march.equations.rhs`).
+    min_speed : float
+        rad/s; below it the run stops with :class:`EngineStallError`.
+    progress : bool
+        Print progress to stderr.
+
+    Returns
+    -------
+    EngineResult
+
+    Raises
+    ------
+    ValueError
+        Bad arguments (throttle out of range, unknown realization, bad grid, ...).
+    EngineStallError
+        The speed fell below ``min_speed``.
+    RuntimeError
+        A segment did not converge in ``max_sweeps`` sweeps.
+    """
+    wall0 = _time.perf_counter()
+    params = _engine_params(engine, realization)
+    x0 = _checked_start(params, inputs, t_end, x0, forces, min_speed)
+    if segment_deg is None:
+        segment_deg = 720.0 if charge == "quasi-steady" else 2880.0
+    seg_n = segment_steps(segment_deg, step_deg)
+    if charge not in CHARGE_MODES:
+        raise ValueError(f"charge: one of {', '.join(CHARGE_MODES)}, got {charge!r}")
+    run = _make_run(params, inputs, x0, step_deg, charge, forces, t_end, rtol, max_sweeps,
+                    min_speed)
+    n_seg, sweeps_total = _sweep_segments(run, x0, seg_n, progress, wall0)
+    wall = _time.perf_counter() - wall0
+    info = dict(step_deg=step_deg, segment_deg=segment_deg, rtol=rtol, segments=n_seg,
+                sweeps=sweeps_total, mean_sweeps=sweeps_total / max(n_seg, 1),
+                wall_time_s=wall, forces="direct" if run.forcing.direct else "table",
+                charge=charge if params.realization == "b" else "quasi-steady",
+                misfire=inputs.misfire, x0=x0.tolist(),
+                integrator="crank-angle segments, fixed-point sweeps, 4th-order quadrature",
+                sweeps_compiled=run.compiled is not None)
+    return _assemble_result(run, info)
+
+
+def _make_run(params, inputs, x0, step_deg, charge, forces, t_end, rtol, max_sweeps,
+              min_speed) -> "_Run":
+    """The run's grid, forcing (gas forces of realization b, else the cycle-mean torques)
+    and, when the run allows, the compiled sweeps' data."""
+    grid = _grid(params, float(x0[1]), step_deg)
+    if params.realization == "b":
+        forcing = GasForcing(params, inputs, grid, charge, x0, direct=forces == "direct")
+    else:
+        forcing = _MeanForcing(params, inputs, grid)
+    run = _Run(params, inputs, grid, forcing, t_end, rtol, max_sweeps, min_speed)
+    if isinstance(forcing, GasForcing):
+        run.compiled = segment_sweep.sweep_data(params, inputs, forcing, run.rel_step)
+    return run
+
+
+def _grid(params: EngineParams, theta0: float, step_deg: float) -> CrankGrid:
+    """The run's crank-angle grid, kept on the parameters per start angle and step (runs
+    from the same angle share it, and with it the gas forcing's tables: nothing writes
+    into it); at most a few grids per parameters.  The compiled and the numpy path keep
+    their own (their tables agree to rounding, not bit for bit)."""
+    store = params.__dict__.setdefault("_cache", {}).setdefault("grids", {})
+    key = (theta0, float(step_deg), tables.compiled_enabled())
+    grid = store.get(key)
+    if grid is None:
+        grid = CrankGrid(params.engine, theta0, step_deg)
+        if len(store) >= 8:
+            del store[next(iter(store))]          # the oldest
+        store[key] = grid
+    return grid
+
+
+def _engine_params(engine: Engine | EngineParams, realization: str | None) -> EngineParams:
+    """The run's parameters: ``engine``'s own (with ``realization`` if given) or built."""
+    if isinstance(engine, EngineParams):
+        return engine if realization is None else engine.with_realization(realization)
+    return EngineParams.from_engine(engine, realization or "b")
+
+
+def _checked_start(params: EngineParams, inputs: EngineInputs, t_end: float, x0,
+                   forces: str, min_speed: float) -> np.ndarray:
+    """Check the run's arguments (ValueError naming the argument); the initial state x0,
+    shape (4,) (default: the steady state at the initial throttle, ``theta = 0``)."""
+    eng = params.engine
+    if not (t_end > 0 and math.isfinite(t_end)):
+        raise ValueError(f"t_end: must be positive and finite, got {t_end}")
+    if forces not in ("table", "direct"):
+        raise ValueError(f"forces: 'table' or 'direct', got {forces!r}")
+    if isinstance(inputs.throttle, ThrottleProfile):
+        inputs.throttle.check_range(params.intake)
+    else:
+        thr = inputs.throttle_deg(np.linspace(0.0, t_end, 1001))
+        airpath.throttle_area(thr, params.intake)
+    inputs.misfire.check(eng)
+    params.spark_schedule(inputs)
+    if x0 is None:
+        x0 = steady_state(params, inputs).state(0.0)
+    x0 = np.asarray(x0, dtype=float)
+    if x0.shape != (4,) or not np.all(np.isfinite(x0)):
+        raise ValueError(f"x0: [P_man, theta, omega, m_ff] of finite numbers, got {x0!r}")
+    if not (x0[0] > 0 and x0[2] > min_speed and x0[3] >= 0):
+        raise ValueError(f"x0: needs P_man > 0, omega > {min_speed} rad/s, m_ff >= 0, got {x0}")
+    return x0
+
+
+class _Run:
+    """One run of the integrator: its settings, forcing, and the nodes recorded so far."""
+
+    #: relative step of ``P_man`` for the slope of the manifold equation
+    rel_step = 1e-6
+    #: the compiled sweeps' per-run data (:mod:`fpem.engine.march.segment_sweep`), or None: the
+    #: numpy sweeps of :meth:`converge`
+    compiled = None
+
+    def __init__(self, params: EngineParams, inputs: EngineInputs, grid: CrankGrid,
+                 forcing: _Forcing, t_end: float, rtol: float, max_sweeps: int,
+                 min_speed: float):
+        self.params, self.inputs, self.grid, self.forcing = params, inputs, grid, forcing
+        self.t_end, self.rtol, self.max_sweeps, self.min_speed = t_end, rtol, max_sweeps, min_speed
+        self.mvem = params.realization == "mvem"
+        self.rec = {k: [] for k in ("t", "idx", "p", "w", "m", "tau", "pres", "fired", "mao",
+                                    "mfo", "ti", "tp")}
+        self._rows = {}             # (first grid row, nodes) -> (rows, J, E at min_speed)
+        self._all_fired = {}        # nodes -> all-True (nodes, N) pattern
+
+    def rows(self, i0: int, nodes: int):
+        """Grid rows ``j`` of the nodes ``i0 ..`` of a segment, ``J`` there and the energy
+        at ``min_speed`` (kept per first row and length: segments of whole cycles share
+        them)."""
+        key = (i0 % self.grid.n, nodes)
+        out = self._rows.get(key)
+        if out is None:
+            j = (i0 + np.arange(nodes)) % self.grid.n
+            inertia = self.inertia(j)
+            out = self._rows[key] = (j, inertia, 0.5 * inertia * self.min_speed ** 2)
+        return out
+
+    def inertia(self, jj: np.ndarray) -> np.ndarray:
+        """``J`` at the grid nodes ``jj`` of one cycle (the MVEM: ``J_mean``), kg m^2."""
+        if self.mvem:
+            return np.full(jj.size, self.params.mean_inertia)
+        return self.grid.inertia[jj]
+
+    def first_guess(self, theta, inertia, start, prev, prev_prev):
+        """Initial ``(t, P_man, E)`` on a segment: the increments of the previous segment
+        ``prev = (t, P_man, E)`` (with those of the one before, ``prev_prev``, extrapolated
+        linearly), else constant speed; ``start = (t0, p0, e0)``."""
+        t0, p0, e0 = start
+        if self.compiled is not None:
+            return segment_sweep.first_guess(theta, inertia, start, prev, prev_prev)
+        if prev is None:
+            w_g = np.sqrt(2.0 * e0 / inertia)
+            y_t = t0 + (theta - theta[0]) / w_g
+            y_p = np.full(theta.size, p0)
+            y_e = np.full(theta.size, e0) * inertia / inertia[0]
+        elif prev_prev is None:
+            y_t = t0 + (prev[0] - prev[0][0])
+            y_p = p0 + (prev[1] - prev[1][0])
+            y_e = e0 + (prev[2] - prev[2][0])
+        else:
+            # the increments of the last two segments, extrapolated linearly
+            y_t = t0 + 2.0 * (prev[0] - prev[0][0]) - (prev_prev[0] - prev_prev[0][0])
+            y_p = p0 + 2.0 * (prev[1] - prev[1][0]) - (prev_prev[1] - prev_prev[1][0])
+            y_e = e0 + 2.0 * (prev[2] - prev[2][0]) - (prev_prev[2] - prev_prev[2][0])
+        if np.any(y_e <= 0) or np.any(y_p <= 0):
+            y_e = np.full(theta.size, e0)
+            y_p = np.full(theta.size, p0)
+        return y_t, y_p, y_e
+
+    def solve(self, seg: dict, theta, inertia, start, guess):
+        """:meth:`converge`, compiled when the run allows (:mod:`fpem.engine.march.segment_sweep`)."""
+        if self.compiled is not None:
+            return segment_sweep.converge(self, self.compiled, seg, theta, inertia, start,
+                                          guess)
+        return self.converge(seg, theta, inertia, start, guess)
+
+    def converge(self, seg: dict, theta, inertia, start, guess):
+        """Fixed-point sweeps on one segment from ``guess = (t, P_man, E)``.
+
+        Returns ``(t, P_man, E, omega, tau, sweeps)`` at the nodes, ``tau`` the crank-side
+        torque of the last sweep.  Raises EngineStallError, or RuntimeError when the sweeps
+        do not converge.
+        """
+        params, inputs, h = self.params, self.inputs, self.grid.h
+        t0, p0, e0 = start
+        y_t, y_p, y_e = guess
+        e_min = seg["e_min"]                   # rows(): 0.5 J min_speed^2 at the nodes
+        for sweep in range(self.max_sweeps):
+            w = np.sqrt(2.0 * y_e / inertia)
+            thr = inputs.throttle_deg(y_t)
+            r0 = airpath.manifold_pressure_rate(thr, y_p, w, params.intake, params.displacement)
+            inv_w = 1.0 / w
+            if sweep < 2:
+                # slope of the manifold equation in P_man (quasi-Newton: kept after sweep 1;
+                # the fixed point does not depend on it), and its integrating factor
+                dpp = self.rel_step * y_p
+                r1 = airpath.manifold_pressure_rate(thr, y_p + dpp, w, params.intake,
+                                                    params.displacement)
+                b = (r1 - r0) / dpp * inv_w
+                phi = integrating_factor(b, h)
+            p_new = linear_solve(r0 * inv_w - b * y_p, phi, p0, h)
+            tau = params.crank_side_torque(inputs, y_t, w)
+            gas = self.forcing.gas_term(seg, p_new, w, y_t)
+            e_new = e0 + cumint(gas + tau, h)
+            low = e_new <= e_min
+            if np.any(low):
+                k = int(np.argmax(low))
+                if y_t[k] <= self.t_end:
+                    raise EngineStallError(f"the engine stalled: speed below {self.min_speed} "
+                                           f"rad/s at t = {y_t[k]:.4f} s, theta = "
+                                           f"{theta[k]:.2f} rad", time=float(y_t[k]),
+                                           min_speed=self.min_speed)
+                e_new = np.maximum(e_new, e_min)       # past t_end: discarded below
+            w_new = np.sqrt(2.0 * e_new / inertia)
+            t_new = t0 + cumint(1.0 / w_new, h)
+            err = max(float(np.max(np.abs(w_new - w) / w_new)),
+                      float(np.max(np.abs(p_new - y_p) / p_new)),
+                      float(np.max(np.abs(t_new - y_t))) / max(t_new[-1] - t0, 1e-300))
+            y_t, y_p, y_e = t_new, p_new, e_new
+            if err < self.rtol:
+                return y_t, y_p, y_e, w_new, tau, sweep + 1
+        raise RuntimeError(f"segment at t = {t0:.4f} s did not converge in {self.max_sweeps} "
+                           f"sweeps (last relative change {err:.2e}); try a smaller "
+                           "segment_deg")
+
+    def fuel_film(self, y_p, w, m0, inject=None):
+        """Fuel film on the converged states (linear in ``m_ff``, solved exactly; it does not
+        feed back: :mod:`fpem.engine.params`): ``(m_ff, m_ao, m_fo)`` at the nodes.
+        ``inject``: the nodes where the injector is on (None: all; the overrun fuel
+        cut-off turns it off, :mod:`fpem.engine.air.fuel_cutoff`)."""
+        params, h = self.params, self.grid.h
+        if self.compiled is not None:
+            return segment_sweep.fuel_film(self.compiled, y_p, w, m0, h, inject)
+        m_ao = airpath.port_mass_flow(y_p, w, params.intake, params.displacement)
+        m_fi = airpath.injected_fuel_for_air(m_ao, params.fuel)
+        if inject is not None:
+            m_fi = np.where(inject, m_fi, 0.0)
+        dm0 = airpath.fuel_film_rate(0.0, m_fi, params.fuel)
+        dm1 = airpath.fuel_film_rate(1.0, m_fi, params.fuel)
+        inv_w = 1.0 / w
+        y_m = linear_solve(dm0 * inv_w, integrating_factor((dm1 - dm0) * inv_w, h), m0, h)
+        m_fo = airpath.fuel_into_cylinders(y_m, m_fi, params.fuel)
+        return y_m, m_ao, m_fo
+
+    def record(self, seg: dict, idx, keep: slice, y_t, y_p, w, y_m, tau, m_ao, m_fo) -> None:
+        """Keep the nodes ``keep`` of a converged segment."""
+        rec, params = self.rec, self.params
+        rec["t"].append(y_t[keep]); rec["idx"].append(idx[keep]); rec["p"].append(y_p[keep])
+        rec["w"].append(w[keep]); rec["m"].append(y_m[keep]); rec["tau"].append(tau[keep])
+        rec["mao"].append(m_ao[keep]); rec["mfo"].append(m_fo[keep])
+        fired = seg["fired"]
+        if fired is None:
+            fired = self._all_fired.get(idx.size)
+            if fired is None:
+                fired = self._all_fired[idx.size] = np.ones(
+                    (idx.size, params.engine.n_cylinders), bool)
+        if seg.get("cutn") is not None:
+            fired = fired & ~seg["cutn"]          # cycles the overrun fuel cut-off left unfuelled
+        rec["fired"].append(fired[keep])
+        if params.realization == "b":
+            pres = segment_sweep.pressures(self.forcing, seg, y_p) if seg.get("compiled") \
+                else self.forcing.pressures(seg, y_p)
+            rec["pres"].append(pres[keep])
+        else:
+            ti, tp = params.indicated_torques(self.inputs, y_p, fired, w, y_t)
+            rec["ti"].append(ti[keep]); rec["tp"].append(tp[keep])
+
+
+def _sweep_segments(run: _Run, x0: np.ndarray, seg_n: int, progress: bool,
+                    wall0: float) -> tuple[int, int]:
+    """March segment by segment from ``x0`` to ``t_end``, recording into ``run.rec``.
+
+    Returns ``(segments, sweeps in total)``.
+    """
+    grid, t_end = run.grid, run.t_end
+    t0, p0, m0 = 0.0, x0[0], x0[3]
+    i0 = 0
+    j0 = grid.inertia[0] if not run.mvem else run.params.mean_inertia
+    e0 = 0.5 * j0 * x0[2] ** 2
+    prev = prev_prev = None          # the last two segments' (t, P_man, E)
+    sweeps_total, n_seg = 0, 0
+    last_report = wall0
+    while True:
+        n, seg, out, sweeps = _solve_segment(run, i0, seg_n, (t0, p0, e0), prev, prev_prev)
+        y_t, y_p, y_e, w, tau = out
+        run.forcing.commit(seg)
+        sweeps_total += sweeps
+        n_seg += 1
+        y_m, m_ao, m_fo = run.fuel_film(y_p, w, m0, seg.get("inject"))
+        keep = slice(0, n)
+        done = y_t[-1] >= t_end
+        if done:
+            last = int(np.searchsorted(y_t, t_end, side="right"))
+            keep = slice(0, max(last, 1))
+        run.record(seg, seg["idx"], keep, y_t, y_p, w, y_m, tau, m_ao, m_fo)
+        if done:
+            return n_seg, sweeps_total
+        if n == seg_n:
+            prev_prev, prev = prev, (y_t, y_p, y_e)
+        else:
+            prev = prev_prev = None           # a shortened segment: no increments to reuse
+        t0, p0, e0, m0 = y_t[-1], y_p[-1], y_e[-1], y_m[-1]
+        i0 += n
+        if progress and _time.perf_counter() - last_report > 2.0:
+            last_report = _time.perf_counter()
+            print(f"  simulate_engine[{run.params.realization}]: t = {t0:.2f} / {t_end:g} s, "
+                  f"omega = {w[-1]:.1f} rad/s", file=sys.stderr, flush=True)
+
+
+def _solve_segment(run: _Run, i0: int, n: int, start, prev, prev_prev):
+    """Converge the segment of ``n`` steps from node ``i0``: ``(n, seg, (t, P_man, E,
+    omega, tau), sweeps)``.
+
+    The extrapolated guess can lie far off after a sharp speed reversal and lead the sweeps
+    astray; a true stall or failure shows again from the constant-speed guess.  When that
+    fails too, the segment is tried in halves down to one cycle (a long segment on overrun
+    can see the sweeps' early speeds cut the fuel of every cycle, :mod:`fpem.engine.
+    fuel_cutoff`, and stall before the later sweeps resume it); a true stall shows there
+    again.
+    """
+    grid = run.grid
+    min_n = max(int(round(720.0 / math.degrees(grid.h))), 4)
+    while True:
+        idx = i0 + np.arange(n + 1)
+        theta = grid.theta(idx)
+        j, inertia, e_min = run.rows(i0, n + 1)
+        seg = run.forcing.segment(idx, theta, j)
+        seg["idx"], seg["e_min"] = idx, e_min
+        if grid.gravity_torque is not None and "g0" in seg:
+            # [world] gravity: the weights' work per angle joins the gas forcing's constant
+            # term of dE/dtheta (both sweeps read it; a new array: the rows are shared)
+            seg["g0"] = seg["g0"] + grid.gravity_torque[j]
+        guesses = [(prev, prev_prev)] if prev is not None else []
+        guesses.append((None, None))
+        for k, (d1, d2) in enumerate(guesses):
+            guess = run.first_guess(theta, inertia, start, d1, d2)
+            try:
+                *out, sweeps = run.solve(seg, theta, inertia, start, guess)
+                return n, seg, out, sweeps
+            except (EngineStallError, RuntimeError):
+                if k == len(guesses) - 1 and n // 2 < min_n:
+                    raise
+        n //= 2
+        prev = prev_prev = None
+
+
+def _assemble_result(run: _Run, info: dict) -> EngineResult:
+    """The :class:`EngineResult` of the recorded nodes."""
+    params, inputs, grid = run.params, run.inputs, run.grid
+    eng = params.engine
+    cat = {k: (np.concatenate(v) if v else None) for k, v in run.rec.items()}
+    theta_all = grid.theta(cat["idx"])
+    n_cyl = eng.n_cylinders
+    pressure = force = imep = imep_time = None
+    ti = tp = None
+    tau_n = cat["tau"]
+    if params.realization == "b":
+        pressure = cat["pres"]
+        force = (pressure - params.pressure_model.parameters.crankcase_pressure) \
+            * params.pressure_model.piston_area
+        imep, imep_time = _cycle_imep(eng, params, grid, cat["idx"], cat["t"], pressure)
+    else:
+        ti, tp = cat["ti"], cat["tp"]
+        tau_n = tau_n + ti - tp
+        if params.realization == "a":
+            force = np.zeros((theta_all.size, n_cyl))
+    return EngineResult(
+        realization=params.realization, engine=eng, time=cat["t"], crank_angle=theta_all,
+        speed=cat["w"], manifold_pressure=cat["p"], fuel_film=cat["m"],
+        throttle_deg=inputs.throttle_deg(cat["t"]),
+        delivered_air_fuel_ratio=cat["mao"] / np.maximum(cat["mfo"], 1e-300),
+        crank_torque=tau_n, indicated_torque=ti, pumping_torque=tp,
+        cylinder_pressure=pressure, piston_force=force, fired=cat["fired"],
+        firing_angles=firing_angles(eng), cycle_imep=imep, cycle_firing_time=imep_time,
+        info=info, port_air_mass_flow=cat["mao"],
+        cycles=run.forcing.cycle_table() if isinstance(run.forcing, GasForcing)
+        and run.forcing.mode == "conserved" else None)
+
+
+def _cycle_imep(engine, params, grid, idx, t, pressure):
+    """Net IMEP of each complete cycle of each cylinder from ``oint p dV`` on the grid."""
+    n = grid.n
+    if idx.size < n + 4:
+        return np.zeros((0, engine.n_cylinders)), np.zeros((0, engine.n_cylinders))
+    if tables.compiled_enabled():
+        return _cycle_imep_compiled(engine, params, grid, idx, t, pressure)
+    area = params.pressure_model.piston_area
+    s1 = grid.ratio[idx % n]
+    # dV/dtheta = -A_p s'
+    work_density = -pressure * area * s1
+    cum = cumint(work_density.T, grid.h).T             # (n_nodes, N)
+    theta = grid.theta(idx)
+    # cycle of each node, with the node before the run first: a cycle that begins at the
+    # run's first node counts as well
+    k = cycle_index(engine, np.concatenate([grid.theta(idx[:1] - 1), theta]))  # (1 + nodes, N)
+    swept = params.pressure_model.swept_volume
+    phi = firing_angles(engine)
+    rows, times = [], []
+    for b in range(engine.n_cylinders):
+        starts = np.nonzero(np.diff(k[:, b]) != 0)[0]     # first node of each cycle
+        s, e = starts[:-1], starts[1:]
+        rows.append((cum[e, b] - cum[s, b]) / swept[b])
+        times.append(np.interp(phi[b] + FOUR_PI * k[s + 1, b], theta, t))
+    return _stack_cycles(rows, times)
+
+
+def _cycle_imep_compiled(engine, params, grid, idx, t, pressure):
+    """:func:`_cycle_imep` with the work integral and the cycle starts compiled
+    (:func:`fpem.engine.march.sweep_kernel.cycle_work`: the same numbers)."""
+    from fpem.engine.march import sweep_kernel
+    n_nodes, n_cyl = pressure.shape
+    theta = grid.theta(idx)
+    phi = firing_angles(engine)
+    cum = np.empty((n_cyl, n_nodes))
+    width = n_nodes // grid.n + 3                       # cycles a cylinder can start
+    starts = np.empty((n_cyl, width), np.int64)
+    k_start = np.empty((n_cyl, width), np.int64)
+    counts = np.empty(n_cyl, np.int64)
+    sweep_kernel.cycle_work(np.ascontiguousarray(pressure, float), grid.ratio,
+                            np.ascontiguousarray(idx, np.int64),
+                            params.pressure_model.piston_area, grid.h, theta,
+                            float(grid.theta(idx[0] - 1)), phi, _TWO_PI, FOUR_PI, cum,
+                            starts, k_start, counts)
+    swept = params.pressure_model.swept_volume
+    rows, times = [], []
+    for b in range(n_cyl):
+        st = starts[b, :counts[b]]
+        s, e = st[:-1], st[1:]
+        rows.append((cum[b, e] - cum[b, s]) / swept[b])
+        times.append(np.interp(phi[b] + FOUR_PI * k_start[b, :counts[b] - 1], theta, t))
+    return _stack_cycles(rows, times)
+
+
+def _stack_cycles(rows, times):
+    """Each cylinder's cycle IMEPs and times, ``(cycles, N)``: the cycles all cylinders
+    completed."""
+    kmax = min(r.size for r in rows)
+    return (np.stack([r[:kmax] for r in rows], axis=1),
+            np.stack([r[:kmax] for r in times], axis=1))

@@ -1,0 +1,242 @@
+"""The compiled path of the segment sweeps (:mod:`fpem.engine.march.sweep_kernel`) and when it
+applies.
+
+:func:`sweep_data` packs what the kernel needs from a run's parameters and inputs (the air
+path, friction and load scalars, throttle, spark and heat-release tables), or returns None
+when the run has a part the kernel does not evaluate; :func:`converge` runs one segment's
+sweeps and leaves in the segment's dict what :class:`fpem.engine.march.cycle_forcing.GasForcing`
+keeps after a numpy sweep (port mass, event values, node charges, burnt fractions), so the
+recording and the latching are the same code on both paths.
+
+The compiled path covers realization b with the conserved charge, healthy or misfiring,
+with a constant or piecewise-linear (:class:`ThrottleProfile`) throttle, the spark constant,
+a :class:`SparkProfile` or a :class:`SparkMap`, and the load of the engine file, a constant
+or a :class:`LoadProfile`; everything else (callables for throttle, spark or load, the
+quasi-steady charge, realizations a and MVEM) runs the numpy sweeps.  ``FPEM_COMPILED=0``
+or :func:`fpem.mechanism.tables.numpy_path` select the numpy sweeps for every run.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from fpem.engine.air import airpath
+from fpem.engine.commands.inputs import EngineStallError, LoadProfile, ThrottleProfile
+from fpem.engine.commands.spark import SparkMap, SparkProfile
+from fpem.mechanism import tables
+
+__all__ = ["SweepData", "sweep_data", "converge", "first_guess", "fuel_film", "pressures"]
+
+
+@dataclass
+class SweepData:
+    """The per-run arguments of :func:`fpem.engine.march.sweep_kernel.converge`."""
+
+    air: np.ndarray
+    eta_v: np.ndarray
+    fmep: np.ndarray
+    throttle: tuple                  # (kind, times, angles, positioner speeds, angles)
+    load: tuple
+    spark: tuple
+    heat: tuple
+    rise_per_air: np.ndarray
+    wiebe: np.ndarray
+    fuel: np.ndarray
+    cutoff: np.ndarray               # fpem.engine.air.fuel_cutoff.FuelCutoff.as_array()
+
+
+def _as_array(values) -> np.ndarray:
+    return np.ascontiguousarray(np.asarray(values, dtype=float).reshape(-1))
+
+
+def sweep_data(params, inputs, forcing, rel_step: float) -> SweepData | None:
+    """The kernel's arguments for this run, or None when the numpy sweeps must run
+    (``rel_step``: the relative step of ``P_man`` for the manifold equation's slope)."""
+    if not tables.compiled_enabled() or params.realization != "b" \
+            or getattr(forcing, "mode", None) != "conserved":
+        return None
+    intake, fric = params.intake, params.friction
+    thr = inputs.throttle
+    if isinstance(thr, ThrottleProfile):
+        throttle = (1, _as_array(thr.times), _as_array(thr.angles_deg))
+    elif callable(thr):
+        return None
+    else:
+        throttle = (0, np.zeros(1), _as_array([float(thr)]))
+    lt = inputs.load_torque
+    if lt is None:
+        ld = params.load
+        load = (0, np.zeros(1), _as_array([ld.torque])) if ld.speed_points is None else \
+            (1, _as_array(ld.speed_points), _as_array(ld.torque_points))
+    elif isinstance(lt, LoadProfile):
+        load = (2, _as_array(lt.times), _as_array(lt.torques))
+    elif callable(lt):
+        return None
+    else:
+        load = (0, np.zeros(1), _as_array([float(lt)]))
+    sched = forcing.sched
+    dummy = np.zeros((2, 2))
+    if sched.is_constant:
+        spark = (0, _as_array(sched.constant), np.zeros(1), np.zeros(1), dummy)
+    elif isinstance(sched._function, SparkMap):
+        s, ld_, a = sched._function._arrays
+        spark = (1, np.zeros(1), _as_array(s), _as_array(ld_), np.ascontiguousarray(a, float))
+    elif isinstance(sched._function, SparkProfile):
+        fn = sched._function
+        spark = (2, np.zeros(1), _as_array(fn.times), _as_array(fn.advance_deg), dummy)
+    else:
+        return None
+    ch = forcing.charge_model
+    if ch.settings.heat_transfer == "none":
+        heat = (False, np.zeros((3, 3)), np.zeros(3, np.int64), np.zeros(1),
+                np.zeros(16, np.int64))
+    else:
+        heat = (True,) + ch._heat_arrays
+    g = intake.heat_capacity_ratio
+    g_prime = 2.0 * g / (g - 1.0)
+    # the scalars of airpath's formulas, each computed as there
+    air = np.array([
+        intake.ambient_temperature * intake.heat_capacity_ratio * intake.gas_constant
+        / intake.manifold_volume,
+        intake.discharge_coefficient * intake.ambient_pressure * math.sqrt(g_prime)
+        / math.sqrt(intake.gas_constant * intake.ambient_temperature),
+        0.25 * math.pi * intake.throttle_diameter ** 2,
+        2.0 / g, (g + 1.0) / g, airpath.critical_pressure_ratio(g), intake.ambient_pressure,
+        intake.idle_air_mass_flow, params.displacement,
+        intake.gas_constant * intake.manifold_temperature * (4.0 * math.pi),
+        rel_step, airpath.FRICTION_SIGN_SPEED,
+        float(airpath.pressure_ratio_function(airpath.critical_pressure_ratio(g), g))])
+    pm = ch.model
+    return SweepData(air=air, eta_v=_as_array(intake.volumetric_efficiency),
+                     fmep=_as_array(fric.coefficients),
+                     throttle=throttle + (_as_array(intake.positioner_speed_points),
+                                          _as_array(intake.positioner_throttle_deg)),
+                     load=load,
+                     spark=spark, heat=heat,
+                     rise_per_air=_as_array(forcing._rise_per_air),
+                     wiebe=np.array([pm._wiebe_a, pm._wiebe_total, pm._wiebe_m + 1.0]),
+                     fuel=np.array([params.fuel.air_fuel_ratio, params.fuel.film_fraction,
+                                    params.fuel.film_time_constant], dtype=float),
+                     cutoff=params.fuel.cutoff.as_array())
+
+
+_EMPTY_I = np.zeros(0, np.int64)
+_EMPTY_F = np.zeros(0)
+_EMPTY_2 = np.zeros((1, 1))
+_EMPTY_B = np.zeros((1, 1), bool)
+_EMPTY_BOOL = np.zeros(1, bool)
+
+
+def converge(run, data: SweepData, seg: dict, theta, inertia, start, guess):
+    """:meth:`fpem.engine.march.integrator._Run.converge` on the compiled kernel (same returns,
+    same errors)."""
+    from fpem.engine.march import sweep_kernel
+    forcing, h = run.forcing, run.grid.h
+    t0, p0, e0 = start
+    # the guess is this call's own (written in place; a failed call's guess is not reused)
+    y_t, y_p, y_e = (np.ascontiguousarray(v, dtype=float) for v in guess)
+    m = y_t.size
+    n = forcing.n
+    if forcing.varying:
+        wa, wb, wc = seg["wr_parts"]
+        burn, burnt_after, u_cyc = seg["burn_window"], seg["burnt_after"], seg["u_cycle"]
+    else:
+        wa, wb = seg["gc"], seg["gd"]
+        wc = burnt_after = u_cyc = _EMPTY_2
+        burn = _EMPTY_B
+    wm = seg["wm"] if forcing.dfco else _EMPTY_2
+    slot_base, slot_map = seg["slots"]
+    if seg["events"]:
+        ev_q, ev_s, ev_b = seg["ev_q"], seg["ev_s"], seg["ev_b"]
+    else:
+        ev_q, ev_s, ev_b = _EMPTY_I, _EMPTY_F, _EMPTY_I
+    e_min = seg["e_min"]                   # the run's rows(): 0.5 J min_speed^2
+    w, tau, f, mass = (np.empty(m) for _ in range(4))
+    xn, yn, x_b = (np.empty((m, n)) for _ in range(3))
+    ev_out = np.empty((9, ev_q.size))
+    info = np.zeros(2)
+    th, ld, sp, ht = data.throttle, data.load, data.spark, data.heat
+    status, sweeps = sweep_kernel.converge(
+        float(t0), float(p0), float(e0), y_t, y_p, y_e, np.ascontiguousarray(inertia, float),
+        h, e_min, float(run.t_end), float(run.rtol), int(run.max_sweeps), data.air, data.eta_v,
+        data.fmep,
+        th[0], th[1], th[2], th[3], th[4], ld[0], ld[1], ld[2],
+        seg["g0"], seg["g1"], forcing.varying, wa, wb, wc, burn, burnt_after, u_cyc,
+        data.wiebe, slot_base, slot_map,
+        ev_q, ev_s, ev_b, float(forcing.port_mass0), float(forcing.last_event[1]),
+        sp[0], sp[1], sp[2], sp[3], sp[4], ht[0], ht[1], ht[2], ht[3], ht[4],
+        data.rise_per_air, data.cutoff, float(forcing.last_cut), wm,
+        w, tau, f, mass, xn, yn, x_b, ev_out, info)
+    if status == 2:
+        k = int(info[1])
+        raise EngineStallError(f"the engine stalled: speed below {run.min_speed} rad/s at "
+                               f"t = {y_t[k]:.4f} s, theta = {theta[k]:.2f} rad",
+                               time=float(y_t[k]), min_speed=run.min_speed)
+    if status == 3:
+        raise ValueError(f"manifold_pressure: must be positive, got {y_p!r} (the sweeps of "
+                         f"the segment at t = {t0:.4f} s)")
+    if status == 1:
+        raise RuntimeError(f"segment at t = {t0:.4f} s did not converge in {run.max_sweeps} "
+                           f"sweeps (last relative change {info[0]:.2e}); try a smaller "
+                           "segment_deg")
+    seg["port"] = (f, mass)
+    seg["last"] = dict(air=ev_out[0], x=ev_out[1], y=ev_out[2], soc=ev_out[3], t=ev_out[4],
+                       w=ev_out[5], m=ev_out[6], eta=ev_out[7],
+                       cut=ev_out[8] != 0.0) if ev_q.size else None
+    if forcing.dfco:
+        base = slot_base.copy()
+        base[3, :ev_q.size] = ev_out[8]
+        seg["cutn"] = forcing.node_cuts(base, slot_map)
+    seg["xy"] = (xn, yn)
+    seg["compiled"] = True
+    if forcing.varying:
+        seg["x_b"] = x_b
+    return y_t, y_p, y_e, w, tau, int(sweeps)
+
+
+def first_guess(theta, inertia, start, prev, prev_prev):
+    """:meth:`fpem.engine.march.integrator._Run.first_guess` compiled: ``(t, P_man, E)``."""
+    from fpem.engine.march import segment_kernels
+    m = theta.size
+    y_t, y_p, y_e = np.empty(m), np.empty(m), np.empty(m)
+    mode = 0 if prev is None else 1 if prev_prev is None else 2
+    a = prev if prev is not None else (_EMPTY_F,) * 3
+    b = prev_prev if prev_prev is not None else (_EMPTY_F,) * 3
+    segment_kernels.first_guess(theta, inertia, float(start[0]), float(start[1]),
+                                float(start[2]), mode, a[0], a[1], a[2], b[0], b[1], b[2],
+                                y_t, y_p, y_e)
+    return y_t, y_p, y_e
+
+
+def fuel_film(data: SweepData, y_p, w, m0, h, inject=None):
+    """:meth:`fpem.engine.march.integrator._Run.fuel_film` compiled: ``(m_ff, m_ao, m_fo)``."""
+    from fpem.engine.march import sweep_kernel
+    m = y_p.size
+    y_m, m_ao, m_fo = np.empty(m), np.empty(m), np.empty(m)
+    sweep_kernel.fuel_film(y_p, w, float(m0), h, data.air, data.eta_v, data.fuel,
+                           inject is not None, _EMPTY_BOOL if inject is None else inject,
+                           y_m, m_ao, m_fo)
+    return y_m, m_ao, m_fo
+
+
+def pressures(forcing, seg: dict, p_man) -> np.ndarray:
+    """``GasForcing.pressures`` of a compiled segment, Pa, (m, N)."""
+    from fpem.engine.march import segment_kernels
+    a, b = seg["ab"]
+    xn, yn = seg["xy"]
+    if forcing.varying:
+        cu, cg, db = seg["cd_parts"]
+        x_b = seg["x_b"]
+    else:
+        (cu, db), cg, x_b = seg["cd"], _EMPTY_2, _EMPTY_2
+    out = np.empty(xn.shape)
+    cutn = seg.get("cutn")
+    cut_on = cutn is not None
+    segment_kernels.pressures(a, b, cu, cg, db, x_b, xn, yn,
+                              np.ascontiguousarray(p_man, float), forcing.varying, cut_on,
+                              cutn if cut_on else _EMPTY_B, seg["cm"] if cut_on else _EMPTY_2,
+                              out)
+    return out

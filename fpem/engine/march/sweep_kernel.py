@@ -1,0 +1,558 @@
+"""Compiled fixed-point sweeps of one crank-angle segment (realization b, conserved charge).
+
+:func:`converge` is :meth:`fpem.engine.march.integrator._Run.converge` with the gas term of
+:meth:`fpem.engine.march.cycle_forcing.GasForcing.gas_term` (``charge="conserved"``) as one numba
+kernel: throttle and port flow (:mod:`fpem.engine.air.airpath`), friction and load, the
+integrating-factor solve of the manifold equation, the per-cycle events at IVC (port mass by
+cubic Hermite interpolation, the spark of the schedule, the heat-release efficiency of the
+tabulated Woschni integral), the burnt fraction in the burn window and the sums over the
+cylinders.  Every expression is the numpy path's in its order of operations (no
+``fastmath``: IEEE semantics, no reassociation, no fused multiply-add); the numbers differ
+only where libm's ``pow``, ``exp``, ``log``, ``cos``, ``tanh`` round differently from numpy's
+loops (at most an ulp an operation).  The parameters come in as arrays built from the
+run's :class:`fpem.engine.params.EngineParams` and inputs at each run (:class:`SweepData`),
+never as constants here.
+
+The segment's first guess and its cylinder pressures are the compiled loops of
+:mod:`fpem.engine.march.segment_kernels`.
+
+Status codes of :func:`converge`: 0 converged, 1 not converged in ``max_sweeps``, 2 stalled
+(``info`` holds the node), 3 a manifold pressure <= 0 (the numpy path raises ValueError in
+the throttle flow there).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+# the heat-release lookup of one event, in numpy's order of operations
+from fpem.engine.cylinder.charge_kernel import heat_release
+# numba.njit(cache=True, nogil=True, error_model="numpy"), in memory when no cache location
+# is writable (fpem.mechanism.kernels.CACHED then says so)
+from fpem.mechanism.kernels import _jit
+
+__all__ = ["converge", "fuel_film", "cycle_work"]
+
+
+@_jit
+def _cumint(f, h, out):
+    """:func:`fpem.engine.march.crank_grid.cumint` of one row (same order of operations)."""
+    m = f.size - 1
+    acc = 0.0
+    out[0] = 0.0
+    for k in range(1, m + 1):
+        if k == 1:
+            inc = 9.0 * f[0] + 19.0 * f[1] - 5.0 * f[2] + f[3]
+        elif k == m:
+            inc = f[m - 3] - 5.0 * f[m - 2] + 19.0 * f[m - 1] + 9.0 * f[m]
+        else:
+            inc = 13.0 * (f[k - 1] + f[k]) - (f[k - 2] + f[k + 1])
+        acc += inc
+        out[k] = acc
+    scale = h / 24.0
+    for k in range(m + 1):
+        out[k] *= scale
+
+
+@_jit
+def _interp(x, xp, fp):
+    """``np.interp(x, xp, fp)`` for one value (numpy's formula and end rules)."""
+    return _interp_from(x, xp, fp, -1)[0]
+
+
+@_jit
+def _slope(xp, fp, j):
+    """The slope of interval ``j`` of ``np.interp``'s table."""
+    return (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
+
+
+@_jit
+def _interp_from(x, xp, fp, hint):
+    """``np.interp(x, xp, fp)`` for one value and the interval it found: ``(value, j)``.
+
+    ``hint``: the interval of the previous call (-1: none).  Along a sweep's nodes the
+    speed and the time move little from node to node, so the interval is nearly always the
+    last one; it is taken when ``xp[hint] <= x < xp[hint + 1]``, which makes it the largest
+    ``j`` with ``xp[j] <= x`` (``xp`` sorted), the bisection's own answer: the same
+    value, without the bisection's unpredictable branches."""
+    n = xp.size
+    if n == 1:
+        return fp[0], hint
+    if x > xp[n - 1]:
+        return fp[n - 1], hint
+    if x < xp[0]:
+        return fp[0], hint
+    if 0 <= hint < n - 1 and xp[hint] <= x < xp[hint + 1]:
+        j = hint
+    elif math.isnan(x):
+        return x, hint              # np.interp: NaN (a table of one value: that value)
+    else:
+        lo, hi = 0, n
+        while lo < hi:
+            mid = (lo + hi) >> 1
+            if xp[mid] <= x:
+                lo = mid + 1
+            else:
+                hi = mid
+        j = lo - 1
+    if j >= n - 1:
+        return fp[n - 1], j
+    if xp[j] == x:
+        return fp[j], j
+    slope = _slope(xp, fp, j)
+    r = slope * (x - xp[j]) + fp[j]
+    if math.isnan(r):
+        r = slope * (x - xp[j + 1]) + fp[j + 1]
+        if math.isnan(r) and fp[j] == fp[j + 1]:
+            r = fp[j]
+    return r, j
+
+
+@_jit
+def _poly_nodes(c, x, out):
+    """``out[i] = _poly(c, x[i])`` (the same Horner steps, coefficient by coefficient)."""
+    for i in range(x.size):
+        out[i] = 0.0
+    for k in range(c.size - 1, -1, -1):
+        ck = c[k]
+        for i in range(x.size):
+            out[i] = out[i] * x[i] + ck
+
+
+@_jit
+def _poly(c, x):
+    """``airpath._poly``: Horner from 0, coefficients lowest order first."""
+    out = 0.0
+    for i in range(c.size - 1, -1, -1):
+        out = out * x + c[i]
+    return out
+
+
+# air path scalars (SweepData.air): indices
+_K_MAN, _SCALE, _AREA, _EXP1, _EXP2, _CRIT, _P_AMB, _IDLE, _VD, _DEN, _REL, _FSIGN, _CHOKED = \
+    range(13)
+
+
+@_jit
+def _throttle_area(thr, air):
+    """``airpath.throttle_area``, m^2."""
+    return air[_AREA] * (1.0 - math.cos(thr * (math.pi / 180.0)))
+
+
+@_jit
+def _manifold_rate(beta1, p, w, air, eta_w):
+    """``airpath.manifold_pressure_rate`` at one node (``beta1``: the throttle area,
+    ``eta_w``: the volumetric efficiency at ``w``)."""
+    pr = min(max(p / air[_P_AMB], 0.0), 1.0)
+    if pr <= air[_CRIT]:
+        beta2 = air[_CHOKED]        # the same formula at the critical ratio, once per run
+    else:
+        beta2 = math.sqrt(max(pr ** air[_EXP1] - pr ** air[_EXP2], 0.0))
+    m_ai = air[_SCALE] * beta1 * beta2 + air[_IDLE]
+    m_ao = eta_w * air[_VD] * w * p / air[_DEN]
+    return air[_K_MAN] * (m_ai - m_ao)
+
+
+@_jit
+def _spark_map(w, p, s, ld, a):
+    """``SparkMap.__call__`` for one event, deg."""
+    w = min(max(w, s[0]), s[s.size - 1])
+    p = min(max(p, ld[0]), ld[ld.size - 1])
+    i = min(max(np.searchsorted(s, w, side="right") - 1, 0), s.size - 2)
+    j = min(max(np.searchsorted(ld, p, side="right") - 1, 0), ld.size - 2)
+    u = (w - s[i]) / (s[i + 1] - s[i])
+    v = (p - ld[j]) / (ld[j + 1] - ld[j])
+    return ((1 - u) * (1 - v) * a[i, j] + u * (1 - v) * a[i + 1, j]
+            + (1 - u) * v * a[i, j + 1] + u * v * a[i + 1, j + 1])
+
+
+@_jit
+def _events(ev_q, ev_s, ev_b, y_t, p, w, f, mass, last_m, h, spark_kind, spark_const,
+            spark_s, spark_l, spark_a, heat_on, axes, sizes, flat, offsets, rise_per_air,
+            cutoff, last_cut, thr_kind, thr_t, thr_a, out):
+    """``GasForcing._event_values``: rows of ``out`` air, X, Y, soc, t, omega, M, eta, cut
+    (the overrun fuel cut-off of :mod:`fpem.engine.air.fuel_cutoff`, ``cutoff``: its
+    ``as_array()``)."""
+    prev = last_m
+    cut = last_cut != 0.0
+    for e in range(ev_q.size):
+        q, s, b = ev_q[e], ev_s[e], ev_b[e]
+        u2 = s * s
+        u3 = s * s * s
+        h00 = 2 * u3 - 3 * u2 + 1
+        h10 = u3 - 2 * u2 + s
+        h01 = -2 * u3 + 3 * u2
+        h11 = u3 - u2
+        m_e = h00 * mass[q] + h10 * h * f[q] + h01 * mass[q + 1] + h11 * h * f[q + 1]
+        p_e = p[q] + s * (p[q + 1] - p[q])
+        w_e = w[q] + s * (w[q + 1] - w[q])
+        t_e = y_t[q] + s * (y_t[q + 1] - y_t[q])
+        air = m_e - prev
+        prev = m_e
+        if spark_kind == 0:
+            adv = spark_const[b] + 0.0 * t_e
+        elif spark_kind == 1:
+            adv = _spark_map(w_e, p_e, spark_s, spark_l, spark_a)
+        else:
+            adv = _interp(t_e, spark_s, spark_l)
+        soc = -(adv * (math.pi / 180.0))
+        eta = heat_release(p_e, w_e, soc, b, axes, sizes, flat, offsets) if heat_on else 1.0
+        y = air * rise_per_air[b] * eta
+        if cutoff[0] != 0.0:
+            # fuel_cutoff.decide on the input throttle (not the positioner's plate)
+            ang = thr_a[0] if thr_kind == 0 else _interp(t_e, thr_t, thr_a)
+            if not ang <= cutoff[3]:
+                cut = False
+            elif w_e > cutoff[1]:
+                cut = True
+            else:
+                cut = cut and w_e >= cutoff[2]
+            if cut:
+                y = 0.0
+        else:
+            cut = False
+        out[0, e], out[1, e], out[2, e], out[3, e] = air, p_e, y, soc
+        out[4, e], out[5, e], out[6, e], out[7, e] = t_e, w_e, m_e, eta
+        out[8, e] = 1.0 if cut else 0.0
+
+
+@_jit
+def _positioner_free(ang, pos_s, pos_a):
+    """The speed up to which the throttle positioner's table stays below the plate angle
+    ``ang``: the table's last speed ``pos_s[j]`` such that every angle ``pos_a[:j + 1]`` is
+    below ``ang`` by more than 1e-9 of it (-inf: none).  Up to it ``max(ang, table(w))`` is
+    ``ang`` exactly: a linear interpolation between two angles exceeds the larger by a few
+    ulps at most, far less than the margin."""
+    free = -np.inf
+    below = ang - 1e-9 * abs(ang) - 1e-300
+    for j in range(pos_s.size):
+        if not pos_a[j] < below:
+            break
+        free = pos_s[j]
+    return free
+
+
+@_jit
+def _throttle_rates(y_t, y_p, w, eta_w, air, thr_kind, thr_t, thr_a, pos_s, pos_a, ang_last,
+                    area_last, thr, r0):
+    """The throttle area ``thr`` and the manifold equation's rate ``r0`` at the nodes;
+    ``(ang_last, area_last)``: the last plate angle and its area (the same angle: the same
+    area, no cosine), returned updated."""
+    j_t = j_w = -1                   # the tables' intervals at the node before
+    # a constant throttle: the speeds at which the positioner cannot open the plate wider
+    free = _positioner_free(thr_a[0], pos_s, pos_a) if thr_kind == 0 and pos_s.size \
+        else -np.inf
+    for i in range(y_t.size):
+        if thr_kind == 0:
+            ang = thr_a[0]
+        else:
+            ang, j_t = _interp_from(y_t[i], thr_t, thr_a, j_t)
+        if pos_s.size and not w[i] <= free:
+            # the throttle positioner (fpem.engine.air.positioner.plate_angle): the plate
+            # angle is max(input, table over the speed)
+            pos, j_w = _interp_from(w[i], pos_s, pos_a, j_w)
+            ang = max(ang, pos)
+        if ang != ang_last:
+            ang_last = ang
+            area_last = _throttle_area(ang, air)
+        thr[i] = area_last
+        r0[i] = _manifold_rate(thr[i], y_p[i], w[i], air, eta_w[i])
+    return ang_last, area_last
+
+
+@_jit
+def _crank_torque(y_t, w, air, fmep, load_kind, load_s, load_t, tmp, fpoly, tau):
+    """The crank-side torque ``-tau_fr - tau_L`` at the nodes (``tmp``, ``fpoly``: work
+    arrays)."""
+    m = w.size
+    for i in range(m):
+        tmp[i] = abs(w[i])
+    _poly_nodes(fmep, tmp, fpoly)             # the fmep polynomial at |omega|
+    j = -1                                    # the load table's interval at the node before
+    for i in range(m):
+        wi = w[i]
+        # tanh(20) is 1.0 in double precision (a test checks it): the same sign, no call
+        sign = 1.0 if wi > 20.0 * air[_FSIGN] else math.tanh(wi / air[_FSIGN])
+        fr = sign * air[_VD] * fpoly[i] / (4.0 * math.pi)
+        if load_kind == 0:
+            ld = load_t[0]
+        elif load_kind == 1:                 # the engine file's table over the speed
+            ld, j = _interp_from(wi, load_s, load_t, j)
+        else:                                # LoadProfile: over the time
+            ld, j = _interp_from(y_t[i], load_s, load_t, j)
+            ld = ld + 0.0 * wi
+        tau[i] = -fr - ld
+
+
+@_jit
+def _burnt_fraction(u, soc, wiebe, z_full):
+    """``ChargeModel.burn_fraction`` (Wiebe: ``wiebe`` = a, duration, m + 1) at cycle angle
+    ``u`` for the spark ``soc``; exactly 0 and 1 without ``pow``/``expm1`` where the formula
+    gives them (``z_full``: the z from which ``a z^(m+1) >= 50``)."""
+    z = max(u - soc, 0.0) / wiebe[1]
+    if z == 0.0:
+        return 0.0               # -expm1(-a 0^(m+1)) = -expm1(-0.0)
+    if z >= z_full:
+        return 1.0               # expm1 of an argument below -38.9 (56 ln 2): -1 exactly
+    return -math.expm1(-wiebe[0] * z ** wiebe[2])
+
+
+@_jit
+def _gas_nodes(slot_map, base, varying, burn, u_cyc, wiebe, z_full, burnt_after, wa, wb, wc,
+               wm, g0, g1, p_new, tau, x_b, work):
+    """``dE/dtheta`` at the nodes into ``work``: the gas term of every cylinder from its
+    cycle's slot in ``base`` (X, Y, soc, cut), plus ``g0 + g1 P_man`` and the crank-side
+    torque; the burnt fractions into ``x_b`` (varying spark)."""
+    m, n_cyl = slot_map.shape
+    for i in range(m):
+        gsum = 0.0
+        for c in range(n_cyl):
+            sl = slot_map[i, c]
+            x, y = base[0, sl], base[1, sl]
+            if varying:
+                if burn[i, c]:
+                    xb = _burnt_fraction(u_cyc[i, c], base[2, sl], wiebe, z_full)
+                else:
+                    xb = burnt_after[i, c]
+                x_b[i, c] = xb
+                term = wa[i, c] * x + xb * (wb[i, c] * x + wc[i, c] * y)
+            else:
+                term = wa[i, c] * x + wb[i, c] * y
+            if base[3, sl] != 0.0:
+                term = wm[i, c] * x
+            gsum = term if c == 0 else gsum + term
+        work[i] = g0[i] + g1[i] * p_new[i] + gsum + tau[i]
+
+
+@_jit
+def _change(w_new, w, p_new, p, t_new, t, t0):
+    """The sweep's largest relative change of speed and manifold pressure, and of time
+    relative to the segment's duration."""
+    m = w.size
+    e_w = 0.0
+    e_p = 0.0
+    e_t = 0.0
+    for i in range(m):
+        e_w = max(e_w, abs(w_new[i] - w[i]) / w_new[i])
+        e_p = max(e_p, abs(p_new[i] - p[i]) / p_new[i])
+        e_t = max(e_t, abs(t_new[i] - t[i]))
+    return max(e_w, e_p, e_t / max(t_new[m - 1] - t0, 1e-300))
+
+
+@_jit
+def _manifold_solve(new_slope, y_p, w, eta_w, inv_w, thr, r0, air, h, p0, b, phi, work, cum,
+                    p_new):
+    """The manifold equation on the segment by its integrating factor: ``p_new``.  With
+    ``new_slope`` the slope ``b`` in ``P_man`` and its factor ``phi`` first (quasi-Newton:
+    kept after sweep 1; the fixed point does not depend on it).  Returns the first node
+    with ``p_new <= 0``, else -1."""
+    m = y_p.size
+    if new_slope:
+        for i in range(m):
+            dpp = air[_REL] * y_p[i]
+            r1 = _manifold_rate(thr[i], y_p[i] + dpp, w[i], air, eta_w[i])
+            b[i] = (r1 - r0[i]) / dpp * inv_w[i]
+        _cumint(b, h, cum)
+        for i in range(m):
+            phi[i] = math.exp(cum[i])
+    for i in range(m):
+        work[i] = (r0[i] * inv_w[i] - b[i] * y_p[i]) / phi[i]
+    _cumint(work, h, cum)
+    for i in range(m):
+        p_new[i] = phi[i] * (p0 + cum[i])
+        if not p_new[i] > 0.0:
+            return i
+    return -1
+
+
+@_jit
+def _advance(de, h, e0, e_min, t0, y_t, t_end, inertia, cum, e_new, w_new, t_new):
+    """``E``, omega and t on the segment from ``dE/dtheta`` (``de``, overwritten).  Returns
+    the node where the energy first falls to ``e_min`` at or before ``t_end`` (a stall),
+    else -1 (past ``t_end`` the energy is held at ``e_min``: those nodes are discarded)."""
+    m = de.size
+    _cumint(de, h, cum)
+    stall = -1
+    for i in range(m):
+        e_new[i] = e0 + cum[i]
+        if stall < 0 and e_new[i] <= e_min[i]:
+            stall = i
+    if stall >= 0:
+        if y_t[stall] <= t_end:
+            return stall
+        for i in range(m):
+            e_new[i] = max(e_new[i], e_min[i])
+    for i in range(m):
+        w_new[i] = math.sqrt(2.0 * e_new[i] / inertia[i])
+        de[i] = 1.0 / w_new[i]
+    _cumint(de, h, cum)
+    for i in range(m):
+        t_new[i] = t0 + cum[i]
+    return -1
+
+
+@_jit
+def converge(t0, p0, e0, y_t, y_p, y_e, inertia, h, e_min, t_end, rtol, max_sweeps,
+             air, eta_v, fmep, thr_kind, thr_t, thr_a, pos_s, pos_a, load_kind, load_s, load_t,
+             g0, g1, varying, wa, wb, wc, burn, burnt_after, u_cyc, wiebe,
+             slot_base, slot_map, ev_q, ev_s, ev_b, port_mass0, last_m,
+             spark_kind, spark_const, spark_s, spark_l, spark_a,
+             heat_on, axes, sizes, flat, offsets, rise_per_air, cutoff, last_cut, wm,
+             w_out, tau, f, mass, xn, yn, x_b, ev_out, info):
+    """The sweeps of one segment; ``y_t, y_p, y_e`` (guess in, result out) and the output
+    arrays are written in place.  ``info[0]``: the last relative change, ``info[1]``: the
+    node of a stall.  Returns ``(status, sweeps)``.
+
+    ``varying``: ``wa, wb, wc`` are the work ratios of ``C_unburnt, C_gain, D_burnt`` and the
+    burnt fraction is computed in the ``burn`` window (else ``burnt_after``); otherwise
+    ``wa, wb`` multiply X and Y directly.  A node of a cycle the fuel cut-off left without
+    fuel (slot row 3) takes ``wm`` X, the misfire's shape.
+    """
+    m = y_t.size
+    n_cyl = slot_map.shape[1]
+    thr = np.empty(m)                # the throttle area at the nodes
+    r0 = np.empty(m)
+    inv_w = np.empty(m)
+    b = np.empty(m)
+    phi = np.empty(m)
+    work = np.empty(m)
+    cum = np.empty(m)
+    p_new = np.empty(m)
+    e_new = np.empty(m)
+    w_new = np.empty(m)
+    t_new = np.empty(m)
+    base = slot_base.copy()
+    n_ev = ev_q.size
+    # the burnt fraction's z beyond which a z^(m+1) >= 50 (> 56 ln 2, where libm's expm1
+    # returns -1 exactly; the margin covers the rounding of this root)
+    z_full = (50.0 / wiebe[0]) ** (1.0 / wiebe[2]) if wiebe[0] > 0.0 else np.inf
+    err = np.inf
+    eta_w = np.empty(m)              # the volumetric efficiency at the nodes' speeds
+    r1n = np.empty(m)                # the friction polynomial at the nodes' speeds
+    # the throttle area of the last plate angle (the same angle: the same area, no cosine)
+    ang_last = thr_a[0]
+    area_last = _throttle_area(ang_last, air)
+    for sweep in range(max_sweeps):
+        # the arithmetic alone first (loops the compiler vectorizes; the same operations)
+        for i in range(m):
+            w_out[i] = math.sqrt(2.0 * y_e[i] / inertia[i])
+            inv_w[i] = 1.0 / w_out[i]
+        _poly_nodes(eta_v, w_out, eta_w)
+        ang_last, area_last = _throttle_rates(y_t, y_p, w_out, eta_w, air, thr_kind, thr_t,
+                                              thr_a, pos_s, pos_a, ang_last, area_last, thr,
+                                              r0)
+        bad = _manifold_solve(sweep < 2, y_p, w_out, eta_w, inv_w, thr, r0, air, h, p0, b,
+                              phi, work, cum, p_new)
+        if bad >= 0:
+            info[1] = bad
+            return 3, sweep + 1
+        # crank-side torque: -tau_fr - tau_L
+        _crank_torque(y_t, w_out, air, fmep, load_kind, load_s, load_t, cum, r1n, tau)
+        # gas term: port mass, events, node values
+        for i in range(m):
+            wi = w_out[i]
+            f[i] = eta_w[i] * air[_VD] * wi * p_new[i] / air[_DEN] / wi
+        _cumint(f, h, cum)
+        for i in range(m):
+            mass[i] = port_mass0 + cum[i]
+        if n_ev:
+            _events(ev_q, ev_s, ev_b, y_t, p_new, w_out, f, mass, last_m, h, spark_kind,
+                    spark_const, spark_s, spark_l, spark_a, heat_on, axes, sizes, flat,
+                    offsets, rise_per_air, cutoff, last_cut, thr_kind, thr_t, thr_a, ev_out)
+            for e in range(n_ev):
+                base[0, e], base[1, e], base[2, e] = ev_out[1, e], ev_out[2, e], ev_out[3, e]
+                base[3, e] = ev_out[8, e]
+        _gas_nodes(slot_map, base, varying, burn, u_cyc, wiebe, z_full, burnt_after, wa, wb,
+                   wc, wm, g0, g1, p_new, tau, x_b, work)
+        stall = _advance(work, h, e0, e_min, t0, y_t, t_end, inertia, cum, e_new, w_new,
+                         t_new)
+        if stall >= 0:
+            info[1] = stall
+            return 2, sweep + 1
+        err = _change(w_new, w_out, p_new, y_p, t_new, y_t, t0)
+        for i in range(m):
+            y_t[i], y_p[i], y_e[i] = t_new[i], p_new[i], e_new[i]
+        info[0] = err
+        if err < rtol:
+            for i in range(m):
+                w_out[i] = w_new[i]
+                for c in range(n_cyl):
+                    # the charges of the nodes' cycles in the converged sweep
+                    sl = slot_map[i, c]
+                    xn[i, c], yn[i, c] = base[0, sl], base[1, sl]
+            return 0, sweep + 1
+    return 1, max_sweeps
+
+
+@_jit
+def fuel_film(y_p, w, m0, h, air, eta_v, fuel, masked, inject, y_m, m_ao, m_fo):
+    """:meth:`fpem.engine.march.integrator._Run.fuel_film` (``fuel``: A/F, film fraction, film
+    time constant; ``masked``: the injector is off where ``inject`` is False):
+    ``y_m, m_ao, m_fo`` written in place."""
+    m = y_p.size
+    afr, eps, tau_f = fuel[0], fuel[1], fuel[2]
+    m_fi = np.empty(m)
+    a = np.empty(m)
+    cum = np.empty(m)
+    phi = np.empty(m)
+    for i in range(m):
+        m_ao[i] = _poly(eta_v, w[i]) * air[_VD] * w[i] * y_p[i] / air[_DEN]
+        m_fi[i] = m_ao[i] / afr
+        if masked and not inject[i]:
+            m_fi[i] = 0.0
+        dm0 = eps * m_fi[i] - 0.0 / tau_f
+        dm1 = eps * m_fi[i] - 1.0 / tau_f
+        inv_w = 1.0 / w[i]
+        a[i] = (dm1 - dm0) * inv_w
+        phi[i] = dm0 * inv_w            # kept until the factor is known
+    _cumint(a, h, cum)
+    for i in range(m):
+        f = math.exp(cum[i])
+        a[i] = phi[i] / f
+        phi[i] = f
+    _cumint(a, h, cum)
+    for i in range(m):
+        y_m[i] = phi[i] * (m0 + cum[i])
+        m_fo[i] = (1.0 - eps) * m_fi[i] + y_m[i] / tau_f
+
+
+@_jit
+def cycle_work(pressure, ratio, idx, area, h, theta, theta_before, phi, two_pi, four_pi,
+               cum, starts, k_start, counts):
+    """The cumulative indicated work and the cycle starts of :func:`fpem.engine.march.integrator.
+    _cycle_imep` (the same expressions in their order).
+
+    ``pressure`` (M, N) at the grid nodes ``idx`` (angles ``theta``; ``theta_before``: the
+    node before the first), ``ratio`` the grid's ``s'`` (n, N), ``area`` the piston areas.
+    Writes ``cum[b]``: ``int -p A s' dtheta`` from the first node (fourth-order rule), and
+    for each cylinder the nodes where its cycle index ``floor((theta - phi_b + 2 pi) /
+    (4 pi) + 1e-12)`` changes (``starts[b, :counts[b]]``, the new index in ``k_start``)."""
+    m, n_cyl = pressure.shape
+    n_grid = ratio.shape[0]
+    wd = np.empty(m)
+    row = np.empty(m)
+    rows = np.empty(m, np.int64)          # idx % n_grid, counted on along consecutive nodes
+    for i in range(m):
+        if i > 0 and idx[i] == idx[i - 1] + 1:
+            j = rows[i - 1] + 1
+            rows[i] = 0 if j == n_grid else j
+        else:
+            rows[i] = idx[i] % n_grid
+    for b in range(n_cyl):
+        for i in range(m):
+            wd[i] = -pressure[i, b] * area[b] * ratio[rows[i], b]
+        _cumint(wd, h, row)
+        for i in range(m):
+            cum[b, i] = row[i]
+        k_prev = math.floor((theta_before - phi[b] + two_pi) / four_pi + 1e-12)
+        c = 0
+        for i in range(m):
+            k = math.floor((theta[i] - phi[b] + two_pi) / four_pi + 1e-12)
+            if k != k_prev:
+                starts[b, c] = i
+                k_start[b, c] = k
+                c += 1
+            k_prev = k
+        counts[b] = c

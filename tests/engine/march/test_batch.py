@@ -1,0 +1,105 @@
+"""fpem.engine.march.batch: a batch equals its members simulated alone, exactly."""
+
+import numpy as np
+import pytest
+
+from fpem.engine.march.batch import BatchMember, simulate_batch
+from fpem.engine.commands.inputs import EngineInputs, EngineStallError, MisfirePattern
+from fpem.engine.march.integrator import simulate_engine
+from fpem.engine.params import EngineParams
+from fpem.engine.operating.steady import steady_state, throttle_for_speed
+
+FIELDS = ("time", "crank_angle", "speed", "manifold_pressure", "fuel_film",
+          "cylinder_pressure", "piston_force", "crank_torque", "cycle_imep", "fired",
+          "delivered_air_fuel_ratio")
+
+
+@pytest.fixture(scope="module")
+def members(request):
+    import fpem
+    from shipped_paths import ENGINES_DIR
+    i4 = fpem.load_engine(ENGINES_DIR / "thesis_i4.toml")
+    out = []
+    misfires = [MisfirePattern(), MisfirePattern(), MisfirePattern.persistent_in(2),
+                MisfirePattern.single(1, 2), MisfirePattern()]
+    for k, mis in enumerate(misfires):
+        e = i4.with_changes(crankshaft={"inertia": 0.08 + 0.01 * k},
+                            rod={"length": 0.14 + 0.003 * k})
+        p = EngineParams.from_engine(e)
+        thr = throttle_for_speed(p, EngineInputs(throttle=0.0), 120.0 + 10 * k)
+        inputs = EngineInputs(throttle=thr, misfire=mis,
+                              spark_advance_deg=None if k != 4 else 20.0)
+        out.append(BatchMember(p, inputs, steady_state(p, inputs).state(0.2 * k)))
+    # a member with a time-varying throttle and one given as an Engine with default x0
+    out.append(BatchMember(out[0].engine, EngineInputs(
+        throttle=lambda t: out[0].inputs.throttle + 2.0 * np.minimum(t, 0.5))))
+    out.append(BatchMember(i4, EngineInputs(throttle=out[1].inputs.throttle)))
+    return out
+
+
+def test_batch_equals_members_alone(members):
+    t_end = 0.8
+    batch = simulate_batch(members, t_end)
+    for m, got in zip(members, batch):
+        alone = simulate_engine(m.engine, m.inputs, t_end, x0=m.x0)
+        for name in FIELDS:
+            np.testing.assert_array_equal(getattr(got, name), getattr(alone, name),
+                                          err_msg=name)
+        assert got.info["sweeps"] == alone.info["sweeps"]
+        assert got.info["segments"] == alone.info["segments"]
+        # realization b members run the compiled sweeps, as alone (fpem/engine/march/batch.py);
+        # the member with a callable throttle runs the numpy sweeps
+        assert got.info["sweeps_compiled"] == (not callable(m.inputs.throttle))
+    assert np.ptp([r.mean_speed() for r in batch]) > 5.0        # the members do differ
+
+
+def test_failed_member_is_returned_or_raised(members):
+    m = members[0]
+    stall = BatchMember(m.engine, EngineInputs(throttle=m.inputs.throttle, load_torque=400.0),
+                        m.x0)
+    bad = BatchMember(m.engine, EngineInputs(throttle=500.0), m.x0)   # out of range
+    out = simulate_batch([stall, m, bad], 0.5, errors="return")
+    assert isinstance(out[0], EngineStallError)
+    assert isinstance(out[2], ValueError) and "throttle" in str(out[2])
+    alone = simulate_engine(m.engine, m.inputs, 0.5, x0=m.x0)
+    np.testing.assert_array_equal(out[1].speed, alone.speed)
+    with pytest.raises(EngineStallError):
+        simulate_batch([m, stall], 0.5)
+
+
+def test_other_realizations_run_alone(members):
+    m = members[0]
+    mvem = BatchMember(m.engine.with_realization("mvem"), m.inputs, m.x0)
+    got = simulate_batch([mvem, m], 0.3)
+    alone = simulate_engine(mvem.engine, m.inputs, 0.3, x0=m.x0)
+    np.testing.assert_array_equal(got[0].speed, alone.speed)
+    assert not got[0].info["sweeps_compiled"] and got[1].info["sweeps_compiled"]
+
+
+def test_members_sharing_parameters_equal_fresh_runs(members):
+    """Members with one EngineParams share its grid and gas tables (kept on the
+    parameters, fpem/engine/march/cycle_forcing.py); each result is still exactly the one a
+    fresh copy of the parameters gives: healthy, misfiring, a constant spark, another
+    start angle and an overrun with the fuel cut-off, in an order that reuses the tables."""
+    p = EngineParams.from_engine(members[-1].engine)          # the shipped thesis_i4
+    thr = throttle_for_speed(p, EngineInputs(throttle=0.0), 150.0)
+    high = throttle_for_speed(p, EngineInputs(throttle=0.0), 250.0)
+    cases = [EngineInputs(throttle=thr), EngineInputs(throttle=thr, misfire=MisfirePattern
+                                                      .persistent_in(3)),
+             EngineInputs(throttle=thr, spark_advance_deg=18.0), EngineInputs(throttle=thr)]
+    starts = [0.0, 0.0, 0.0, 1.0]
+    shared = [BatchMember(p, inp, steady_state(p, inp).state(th))
+              for inp, th in zip(cases, starts)]
+    idle = throttle_for_speed(p, EngineInputs(throttle=0.0), 75.0)
+    shared.append(BatchMember(p, EngineInputs(throttle=idle),
+                              steady_state(p, EngineInputs(throttle=high)).state(0.0)))
+    got = simulate_batch(shared + shared[:1], 0.5)
+    assert got[-1].cycles["fuel_cut"].sum() == 0 and got[4].cycles["fuel_cut"].any()
+    for m, res in zip(shared + shared[:1], got):
+        fresh = EngineParams.from_engine(p.engine)
+        alone = simulate_engine(fresh, m.inputs, 0.5, x0=m.x0)
+        for name in FIELDS:
+            np.testing.assert_array_equal(getattr(res, name), getattr(alone, name),
+                                          err_msg=name)
+        for key, value in alone.cycles.items():
+            np.testing.assert_array_equal(res.cycles[key], value, err_msg=key)

@@ -1,0 +1,203 @@
+"""The crank-angle integrator (fpem.engine.march.integrator): bad inputs, against a tight solve_ivp
+run, force tables, realizations a / b / MVEM, steady speeds, misfire, stall."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+import fpem
+from fpem.engine.march.equations import rhs
+from fpem.engine.commands.inputs import (EngineInputs, EngineStallError, MisfirePattern,
+                                         ThrottleProfile)
+from fpem.engine.march.integrator import simulate_engine
+from fpem.engine.params import EngineParams, REALIZATIONS
+from fpem.engine.operating.steady import steady_state, throttle_for_speed
+from fpem.mechanism.phasing import firing_angles
+
+from shipped_paths import ROOT
+
+
+def test_bad_inputs(params):
+    with pytest.raises(ValueError, match="realization"):
+        EngineParams.from_engine(params.engine, "c")
+    with pytest.raises(ValueError, match="throttle"):
+        simulate_engine(params, EngineInputs(throttle=ThrottleProfile.constant(95.0)),
+                           0.1)
+    with pytest.raises(ValueError, match="misfire"):
+        simulate_engine(params, EngineInputs(throttle=10.0,
+                                                   misfire=MisfirePattern.single(7, 1)), 0.1)
+    with pytest.raises(ValueError, match="step_deg"):
+        simulate_engine(params, EngineInputs(throttle=10.0), 0.1, step_deg=7.0)
+
+
+def test_integrator_matches_tight_solve_ivp(params, throttles):
+    """Speed, angle and manifold pressure against DOP853 at rtol 1e-10 through a throttle
+    step: the crank-angle scheme at its default 2 deg CA grid is within 1e-6 of the speed
+    (with the charge of the rhs, the quasi-steady one)."""
+    thr150 = throttles[150.0]
+    thr = ThrottleProfile.steps([0.02], [thr150, thr150 - 2.17], ramp=0.02)
+    inp = EngineInputs(throttle=thr)
+    x0 = steady_state(params, inp).state()
+    t_end = 0.12
+    sol = solve_ivp(lambda t, x: rhs(t, x, inp, params), (0, t_end), x0, method="DOP853",
+                    rtol=1e-10, atol=[1e-6, 1e-10, 1e-8, 1e-14], dense_output=True)
+    assert sol.success
+    r = simulate_engine(params, inp, t_end, x0=x0, charge="quasi-steady")
+    y = sol.sol(r.time)
+    assert np.max(np.abs(y[2] - r.speed)) < 1e-6 * 150.0          # measured 1.9e-5 rad/s
+    assert np.max(np.abs(y[1] - r.crank_angle)) < 1e-5              # measured 3e-7 rad
+    assert np.max(np.abs(y[0] - r.manifold_pressure)) < 0.1         # Pa; measured 0.011
+    # and it did change the operating point
+    assert r.speed[-1] < r.speed[0] - 1.0
+
+
+def test_force_tables_equal_direct_pressure_model(params, throttles):
+    """The per-run shape tables of a constant spark equal the per-sweep evaluation that a
+    varying spark uses (the burnt fraction at every node)."""
+    inp = EngineInputs(throttle=throttles[150.0], misfire=MisfirePattern.single(2, 1),
+                       spark_advance_deg=20.0)
+    a = simulate_engine(params, inp, 0.1, forces="table")
+    b = simulate_engine(params, inp, 0.1, forces="direct")
+    assert a.info["forces"] == "table" and b.info["forces"] == "direct"
+    np.testing.assert_allclose(a.speed, b.speed, rtol=1e-9)
+    np.testing.assert_allclose(a.cylinder_pressure, b.cylinder_pressure, rtol=1e-9)
+
+
+@pytest.mark.parametrize("target", [75.0, 150.0])
+def test_realizations_agree_on_mean_speed(params, throttles, target):
+    """a, b and the MVEM share the cycle work, so their steady mean speeds agree; they
+    differ only by the friction's nonlinearity over the speed fluctuation (< 0.5 %;
+    measured 0.1 % at 150 rad/s)."""
+    inp = EngineInputs(throttle=throttles[target])
+    means = {real: simulate_engine(params, inp, 3.0, realization=real).mean_speed(1.5)
+             for real in REALIZATIONS}
+    assert means["mvem"] == pytest.approx(target, rel=1e-6)
+    assert means["a"] == pytest.approx(means["mvem"], rel=5e-3)
+    assert means["b"] == pytest.approx(means["mvem"], rel=5e-3)
+
+
+def test_fluctuation_only_with_mechanism(params, throttles):
+    inp = EngineInputs(throttle=throttles[150.0])
+    span = {}
+    for real in REALIZATIONS:
+        r = simulate_engine(params, inp, 1.0, realization=real)
+        w = r.speed[r.time > 0.5]
+        span[real] = w.max() - w.min()
+    assert span["mvem"] < 1e-6
+    assert span["a"] > 1.0 and span["b"] > 1.0
+
+
+@pytest.mark.parametrize("target", [75.0, 150.0])
+def test_steady_speed_in_thesis_range(params, throttles, target):
+    """With the throttles of the square wave the FPEM settles inside Appendix A's
+    75-150 rad/s range (to the 0.5 % the realizations differ by)."""
+    r = simulate_engine(params, EngineInputs(throttle=throttles[target]), 2.0)
+    mean = r.mean_speed(1.0)
+    assert 75.0 * 0.995 <= mean <= 150.0 * 1.005
+    assert mean == pytest.approx(target, rel=5e-3)
+
+
+@pytest.mark.parametrize("target", [75.0, 150.0])
+def test_single_misfire_slows_one_firing(params, throttles, target):
+    """One missing burn: the speed change over the firing interval after that cylinder's
+    TDC is a clear drop, much larger than every other interval's change."""
+    inp = EngineInputs(throttle=throttles[target], misfire=MisfirePattern.single(1, 6))
+    r = simulate_engine(params, inp, 1.6 if target == 75.0 else 0.9)
+    t, cyl, burnt = r.firing_events()
+    assert np.count_nonzero(~burnt) == 1
+    k = int(np.nonzero(~burnt)[0][0])
+    assert cyl[k] == 1
+    w = np.interp(t, r.time, r.speed)
+    dw = np.diff(w)
+    others = np.delete(dw, k)
+    assert dw[k] < 0
+    assert -dw[k] > 5.0 * np.max(np.abs(others))        # measured factor 15 (75), 37 (150)
+
+
+def test_two_consecutive_misfires(params, throttles):
+    inp = EngineInputs(throttle=throttles[150.0],
+                          misfire=MisfirePattern.consecutive(3, 4, 2))
+    r = simulate_engine(params, inp, 1.0)
+    t, cyl, burnt = r.firing_events()
+    idx = np.nonzero(~burnt)[0]
+    assert list(cyl[idx]) == [3, 3] and idx[1] - idx[0] == 4
+    dw = np.diff(np.interp(t, r.time, r.speed))
+    others = np.delete(dw, idx)
+    assert np.all(-dw[idx] > 5.0 * np.max(np.abs(others)))
+    # the misfired cycles have a negative (motored) IMEP in the cycle table
+    assert np.count_nonzero(r.cycle_imep[:, 2] < 0) == 2
+
+
+def test_stall_is_reported():
+    """A single cylinder with a light flywheel (0.012 kg m^2, the shipped file's value before
+    it got 0.045) stalls after one missed burn at idle (a tight solve_ivp run of the same rhs
+    goes through zero speed as well)."""
+    eng = fpem.load_engine(ROOT / "models" / "engines" / "single_offset.toml").with_changes(
+        crankshaft={"inertia": 0.012})
+    p = EngineParams.from_engine(eng)
+    thr = throttle_for_speed(p, EngineInputs(throttle=0.0), 75.0)
+    inp = EngineInputs(throttle=thr, misfire=MisfirePattern.single(1, 3))
+    with pytest.raises(EngineStallError) as info:
+        simulate_engine(p, inp, 1.0)
+    assert 0.3 < info.value.time < 1.0
+    # the healthy engine runs
+    assert simulate_engine(p, EngineInputs(throttle=thr), 0.5).speed.min() > 20.0
+
+
+def test_cycle_imep_starts_with_each_cylinders_first_complete_cycle(params, throttles):
+    """Regression: a cycle that began exactly at the run's first node was not counted
+    (cylinder 4 of the inline four from theta = 0, whose cycle 0 spans 0..720 deg CA)."""
+    r = simulate_engine(params, EngineInputs(throttle=throttles[150.0]), 0.3)
+    phi = firing_angles(params.engine)
+    # the first cycle k beginning at or after the first node: phi - 2 pi + 4 pi k >= theta_0
+    k_first = np.ceil((r.crank_angle[0] - phi + 2 * np.pi) / (4 * np.pi) - 1e-12)
+    expect = np.interp(phi + 4 * np.pi * k_first, r.crank_angle, r.time)
+    np.testing.assert_allclose(r.cycle_firing_time[0], expect, rtol=0, atol=1e-12)
+    assert k_first[3] == 0
+
+
+def test_kept_segment_structure_gives_the_same_run(params, throttles, monkeypatch):
+    """GasForcing keeps each segment's event structure per (grid row, length) and fills in
+    only the angles and latched values: bit for bit the run that derives it every time
+    (overrun with the fuel cut-off and a misfire, so events, latched and cut cycles all
+    occur)."""
+    from fpem.engine.march import cycle_forcing
+    high = throttle_for_speed(params, EngineInputs(throttle=0.0), 250.0)
+    thr = ThrottleProfile((0.0, 0.2, 0.21), (high, high, throttles[75.0]))
+    inputs = EngineInputs(throttle=thr, misfire=MisfirePattern.single(2, 4))
+    x0 = steady_state(params, EngineInputs(throttle=high)).state(0.0)
+    used = []
+    fill = cycle_forcing.GasForcing._fill_events
+    monkeypatch.setattr(cycle_forcing.GasForcing, "_fill_events",
+                        lambda self, *a: used.append(fill(self, *a)) or used[-1])
+    kept = simulate_engine(params, inputs, 1.2, x0=x0)
+    assert sum(used) >= 3 and kept.cycles["fuel_cut"].any()
+    monkeypatch.setattr(cycle_forcing.GasForcing, "_fill_events", lambda self, *a: False)
+    direct = simulate_engine(params, inputs, 1.2, x0=x0)
+    for f in ("time", "speed", "manifold_pressure", "cylinder_pressure", "fuel_film", "fired"):
+        np.testing.assert_array_equal(getattr(kept, f), getattr(direct, f), err_msg=f)
+    for k, v in direct.cycles.items():
+        np.testing.assert_array_equal(kept.cycles[k], v, err_msg=k)
+
+
+def test_compiled_cycle_imep_is_the_numpy_one(params, throttles):
+    """The cycle IMEP of a result (work integral and cycle starts compiled) is the numpy
+    formula's, bit for bit: a run from a start mid-cycle, with a misfiring cylinder."""
+    from fpem.engine.march import integrator
+    from fpem.engine.march.crank_grid import CrankGrid
+    from fpem.mechanism.tables import numpy_path
+    inputs = EngineInputs(throttle=throttles[150.0], misfire=MisfirePattern.persistent_in(2))
+    x0 = steady_state(params, inputs).state(1.3)
+    res = simulate_engine(params, inputs, 0.7, x0=x0)
+    grid = CrankGrid(params.engine, x0[1], 2.0)
+    idx = np.arange(res.time.size)
+    args = (params.engine, params, grid, idx, res.time, res.cylinder_pressure)
+    imep, times = integrator._cycle_imep(*args)
+    with numpy_path():
+        imep_np, times_np = integrator._cycle_imep(*args)
+    assert imep.shape == imep_np.shape and imep.shape[0] >= 5
+    np.testing.assert_array_equal(imep, imep_np)
+    np.testing.assert_array_equal(times, times_np)
+    np.testing.assert_array_equal(imep, res.cycle_imep)
