@@ -3,7 +3,7 @@
     python scripts/mbt_spark_map.py ENGINE [--step-deg 0.5]
 
 MBT is the advance of the largest gross IMEP of the engine's own cylinder-pressure model at
-each speed and manifold pressure of the map (fpem/engine/operating/spark_calibration.py); below
+each speed and manifold pressure of the map (fpem/engine/cylinder/spark_calibration.py); below
 150 rad/s the idle retard of thesis_i4's map is taken off (8 deg at idle, 4 deg at
 100 rad/s).  Paste the output into the engine file; about 10 s per engine.
 """
@@ -15,7 +15,7 @@ import sys
 
 from fpem.definition import load_engine
 from fpem.engine.params import EngineParams
-from fpem.engine.operating.spark_calibration import mbt_spark_map, spark_section_toml
+from fpem.engine.cylinder.spark_calibration import mbt_spark_map, spark_section_toml
 from fpem.shipped import resolve_engine
 
 

@@ -2,20 +2,23 @@
 right-hand side, steady state, crank-angle integrator and scenarios. May import
 fpem.definition, fpem.interfaces and fpem.mechanism; never fpem.modelfiles or above.
 
-Its rooms, one job each (imports point down this list; docs/architecture.md):
+Its rooms, one job each, lowest first (a room imports only the rooms before it;
+``tests/test_layering.py``, docs/architecture.md):
 
-- :mod:`fpem.engine.commands`: what drives the engine (throttle, load, misfire, spark,
-  the controller's fuel cut-off);
+- :mod:`fpem.engine.air`: the mean-value air path, fuel film and its cut-off, friction and
+  load, the throttle positioner and the air balance;
+- :mod:`fpem.engine.commands`: what drives the engine (throttle, load, misfire, spark);
 - :mod:`fpem.engine.cylinder`: the thermodynamics of the charge (cylinder pressure, heat
-  release and wall heat, residual gas, the trapped charge and its compiled lookups);
-- :mod:`fpem.engine.air`: the mean-value air path, fuel film, friction and load, the
-  throttle positioner and the air balance;
+  release and wall heat, residual gas, the trapped charge and its compiled lookups, knock
+  and the spark map calibrated on the model);
 - :mod:`fpem.engine.params`: every section of the engine file turned into the arrays the
   model runs on;
+- :mod:`fpem.engine.operating`: the mean-value steady states (the march's default start);
 - :mod:`fpem.engine.march`: the state, right-hand side and crank-angle integration of a run
   or a batch, its compiled sweeps and its result;
-- :mod:`fpem.engine.operating`: steady states, operating points and the spark calibration;
-- :mod:`fpem.engine.scenarios`: the named runs behind ``fpem scenario``.
+- :mod:`fpem.engine.operating_point`: the operating point ``fpem steady`` prints, with its
+  periodic orbit;
+- :mod:`fpem.engine.scenarios`: the named runs behind ``fpem simulate --scenario``.
 """
 
 # the engine sections ([combustion], [intake], [fuel], [friction], [load]) register their

@@ -48,7 +48,7 @@ from fpem.definition import Engine
 from fpem.engine.air import airpath
 from fpem.engine.cylinder.charge import ChargeModel, ChargeSettings
 from fpem.engine.cylinder.combustion import CylinderPressureModel
-from fpem.engine.commands.spark import SparkSchedule
+from fpem.engine.commands.spark import SparkMap, SparkSchedule
 from fpem.engine.commands.inputs import EngineInputs
 from fpem.mechanism import tables
 from fpem.mechanism.closed_form import control_affine
@@ -173,8 +173,16 @@ class EngineParams:
         key = ("spark", id(inputs.spark_advance_deg), _hashable(inputs.spark_advance_deg))
         if key in cache:
             return cache[key][1]
-        sched = SparkSchedule.from_input(inputs.spark_advance_deg, self.engine,
+        value, calibrated = inputs.spark_advance_deg, False
+        if value is None and SparkMap.from_engine(self.engine) is None \
+                and not self.pressure_model.parameters.spark_given:
+            value, calibrated = calibrated_spark_map(self), True
+        sched = SparkSchedule.from_input(value, self.engine,
                                          self.pressure_model.parameters.spark_advance_deg)
+        if calibrated:
+            sched.description = (f"map calibrated on the model (MBT, knock limit; "
+                                 f"{self.engine.source} has no [spark] and no "
+                                 f"combustion.spark_advance_deg)")
         fn = sched.constant if sched.is_constant else None
         rng = getattr(sched._function, "range_deg", None)
         for value in ([fn] if fn is not None else []) + ([list(rng)] if rng else []):
@@ -294,6 +302,37 @@ def _hashable(value):
         return tuple(np.atleast_1d(np.asarray(value, dtype=float)).tolist())
     except (TypeError, ValueError):
         return None
+
+
+#: Calibrated spark maps by the thermodynamics they depend on (:func:`calibrated_spark_map`).
+_CALIBRATED_MAPS: dict = {}
+
+
+def _thermodynamic_key(engine: Engine) -> tuple:
+    """What the charge's steady cycle depends on: the ``[combustion]`` and ``[intake]``
+    sections and each cylinder's geometry (not masses, inertias, friction or load)."""
+    def frozen(section):
+        return tuple(sorted((k, repr(v)) for k, v in engine.section(section).items()))
+    geometry = (engine.crankshaft.radius,) + tuple(
+        (c.rod.length, c.piston.pin_offset, c.piston.bore) for c in engine.cylinders)
+    return frozen("combustion"), frozen("intake"), geometry
+
+
+def calibrated_spark_map(params: "EngineParams") -> SparkMap:
+    """The spark map of :func:`fpem.engine.cylinder.spark_calibration.mbt_spark_map` on the
+    engine's own model (MBT less the idle retard, held below the knock limit): the default
+    spark of an engine whose file gives neither ``[spark]`` nor
+    ``combustion.spark_advance_deg``.  About 1 s the first time; kept for every engine of
+    the same thermodynamics (a variant of the mechanism reuses it)."""
+    from fpem.engine.cylinder.spark_calibration import mbt_spark_map
+    key = _thermodynamic_key(params.engine)
+    if key not in _CALIBRATED_MAPS:
+        section = mbt_spark_map(params.charge)
+        n = len(section["load_points"])
+        adv = np.asarray(section["advance_deg"], dtype=float).reshape(-1, n)
+        _CALIBRATED_MAPS[key] = SparkMap(tuple(section["speed_points"]),
+                                         tuple(section["load_points"]), adv)
+    return _CALIBRATED_MAPS[key]
 
 
 def _check_spark_map(engine: Engine, model: CylinderPressureModel) -> None:

@@ -67,6 +67,11 @@ class ChargeSettings:
         ``T_wall``, K.
     woschni_multiplier : float
         ``C_w``.
+    octane_number : float
+        Of the fuel, for the knock limit of the calibrated spark map
+        (:mod:`fpem.engine.cylinder.knock`).
+    knock_margin_deg : float
+        The calibrated map's retard from the knock-limited advance, deg.
     """
 
     residual_model: str = "fox-cheng-heywood"
@@ -74,6 +79,8 @@ class ChargeSettings:
     heat_transfer: str = "woschni"
     wall_temperature: float = 400.0
     woschni_multiplier: float = 1.0
+    octane_number: float = 95.0
+    knock_margin_deg: float = 2.0
 
     @classmethod
     def from_engine(cls, engine) -> "ChargeSettings":
@@ -81,7 +88,8 @@ class ChargeSettings:
         v = engine.section("combustion") or {}
         out = {}
         for f in ("residual_model", "residual_overlap_coefficient", "heat_transfer",
-                  "wall_temperature", "woschni_multiplier"):
+                  "wall_temperature", "woschni_multiplier", "octane_number",
+                  "knock_margin_deg"):
             if v.get(f) is not None:
                 out[f] = v[f]
         return cls(**out)

@@ -28,6 +28,12 @@ __all__ = [
 
 # --------------------------------------------------------------------------- section
 
+#: The spark of a held operating point (:class:`fpem.engine.cylinder.combustion.
+#: CylinderPressureModel` called without one) when the file gives no
+#: ``combustion.spark_advance_deg``; runs take the calibrated map instead
+#: (:meth:`fpem.engine.params.EngineParams.spark_schedule`).
+DEFAULT_SPARK_DEG = 25.0
+
 def _gt(limit: float, what: str):
     def check(value):
         if not value > limit:
@@ -97,7 +103,15 @@ COMBUSTION_KEYS: dict[str, Key] = {
                   -350.0),
     "blowdown_deg": _f("deg, angle after EVO over which the pressure blends to exhaust_pressure",
                        40.0, positive=True),
-    "spark_advance_deg": _f("deg before firing TDC, default spark (start of combustion)", 25.0),
+    "spark_advance_deg": _f("deg before firing TDC, a constant default spark (start of "
+                            "combustion); without it and without a [spark] map, runs take the "
+                            "map calibrated on the model (MBT, knock limit: "
+                            "fpem/engine/cylinder/spark_calibration.py)", None),
+    "octane_number": _f("octane number of the fuel (Douaud-Eyzat knock limit of the calibrated "
+                        "spark map, fpem/engine/cylinder/knock.py)", 95.0, positive=True,
+                        bounds=(40.0, 130.0)),
+    "knock_margin_deg": _f("deg, the calibrated spark map's retard from the knock-limited "
+                           "advance", 2.0, nonnegative=True, bounds=(0.0, 30.0)),
     "burn_delay_deg": _f("deg, flame development 0-10 % burnt, Delta theta_d", 15.0,
                          positive=True, bounds=(0.1, 180.0)),
     "burn_duration_deg": _f("deg, rapid burn 10-85 % burnt, Delta theta_b", 25.0, positive=True,
@@ -133,8 +147,8 @@ def _validate_combustion(source: str, v) -> None:
         raise EngineDefinitionError(source, f"combustion.{key}", problem)
 
     ivc, evo = v["ivc_deg"], v["evo_deg"]
-    soc = -v["spark_advance_deg"]
-    if not ivc < soc < evo:
+    soc = -(DEFAULT_SPARK_DEG if v["spark_advance_deg"] is None else v["spark_advance_deg"])
+    if v["spark_advance_deg"] is not None and not ivc < soc < evo:
         fail("spark_advance_deg",
              f"{v['spark_advance_deg']:g} deg before TDC puts the spark at {soc:g} deg, outside "
              f"the closed part of the cycle between IVC ({ivc:g}) and EVO ({evo:g})")
@@ -217,7 +231,8 @@ class CombustionParameters:
     blowdown_deg : float
         Blow-down blend angle after EVO, deg.
     spark_advance_deg : float
-        Default spark advance, deg before firing TDC.
+        Default spark advance of a held operating point, deg before firing TDC
+        (:data:`DEFAULT_SPARK_DEG` when the file gives none).
     burn_delay_deg, burn_duration_deg : float
         Wiebe burn angles ``Delta theta_d`` (0-10 %) and ``Delta theta_b`` (10-85 %), deg.
     combustion_angle_deg : float
@@ -246,6 +261,8 @@ class CombustionParameters:
     burn_delay_deg: float
     burn_duration_deg: float
     combustion_angle_deg: float
+    #: ``combustion.spark_advance_deg`` was in the file (else runs take the calibrated map)
+    spark_given: bool = True
 
     @classmethod
     def from_engine(cls, engine: Engine) -> "CombustionParameters":
@@ -264,7 +281,11 @@ class CombustionParameters:
                                         "least combustion.compression_ratio")
         values = dict(section)
         values["air_fuel_ratio"] = values["relative_air_fuel_ratio"] * values["stoichiometric_afr"]
-        return cls(**{f.name: float(values[f.name]) for f in fields(cls)})
+        values["spark_given"] = values.get("spark_advance_deg") is not None
+        if not values["spark_given"]:
+            values["spark_advance_deg"] = DEFAULT_SPARK_DEG
+        return cls(**{f.name: (bool(values[f.name]) if f.name == "spark_given"
+                               else float(values[f.name])) for f in fields(cls)})
 
     @property
     def evc_unwrapped_deg(self) -> float:

@@ -1,2 +1,2 @@
-"""Steady states of the engine: the mean-value equilibrium, the operating point of
-``fpem steady`` and the spark map calibrated on the model."""
+"""Steady states of the engine: the mean-value equilibrium at a throttle and the throttle
+for a speed (the march's default start)."""

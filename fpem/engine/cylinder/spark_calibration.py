@@ -1,4 +1,5 @@
-"""A spark map calibrated on the model itself: MBT, and the idle retard of engine controllers.
+"""A spark map calibrated on the model itself: MBT, the knock limit, and the idle retard of
+engine controllers.
 
 MBT (minimum advance for best torque) at a steady operating point ``(P_man, omega)`` is the
 advance of the largest gross IMEP of the cylinder-pressure model there
@@ -7,23 +8,30 @@ minimisation to :data:`MBT_TOLERANCE_DEG`.  Production controllers run below MBT
 and low speed: the retard is their torque reserve (a spark advance step gives torque at
 once while the air path takes a manifold time constant) and keeps the idle calm.
 :data:`IDLE_RETARD_DEG` is the retard over speed that ``thesis_i4``'s map uses (8 deg at
-idle, 4 deg at 100 rad/s, none from 150 rad/s); a controller's knock limit (a retard at
-high load and low speed) needs a knock model this package does not have, so none is
-applied: a calibration for a real engine replaces the map.
+idle, 4 deg at 100 rad/s, none from 150 rad/s).  At high load and low speed the end gas
+would knock at MBT: the advance is held ``combustion.knock_margin_deg`` below the
+knock-limited advance of :mod:`fpem.engine.cylinder.knock` (Douaud and Eyzat's induction
+time for ``combustion.octane_number``).  The map's advance is
+
+    min(MBT - idle retard, KLSA - knock margin),
+
+a calibration for a real engine replaces it.
 
 :func:`mbt_spark_map` returns the ``[spark]`` section of the engine definition
 (``speed_points``, ``load_points``, ``advance_deg``); :func:`spark_section_toml` writes it
-as TOML (``python scripts/mbt_spark_map.py ENGINE`` prints it).
+as TOML (``python scripts/mbt_spark_map.py ENGINE`` prints it).  An engine whose file has
+neither a ``[spark]`` map nor a ``combustion.spark_advance_deg`` runs on this map
+(:meth:`fpem.engine.params.EngineParams.spark_schedule`).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from fpem.engine.params import EngineParams
+from fpem.engine.cylinder.knock import knock_limited_advance
 
-__all__ = ["mbt_advance", "mbt_spark_map", "spark_section_toml", "SPEED_POINTS",
-           "LOAD_POINTS", "IDLE_RETARD_DEG", "MBT_TOLERANCE_DEG"]
+__all__ = ["mbt_advance", "mbt_spark_map", "spark_section_toml", "calibrated_advance",
+           "SPEED_POINTS", "LOAD_POINTS", "IDLE_RETARD_DEG", "MBT_TOLERANCE_DEG"]
 
 #: Speeds of the map, rad/s (idle to 6200 rpm), and its manifold pressures, Pa.
 SPEED_POINTS = (50.0, 75.0, 100.0, 150.0, 250.0, 400.0, 650.0)
@@ -35,11 +43,17 @@ MBT_BRACKET_DEG = (0.0, 50.0)
 MBT_TOLERANCE_DEG = 0.05
 
 
-def mbt_advance(params: EngineParams, manifold_pressure: float, omega: float) -> float:
+def _charge(model):
+    """The :class:`fpem.engine.cylinder.charge.ChargeModel` of ``model`` (an
+    :class:`fpem.engine.params.EngineParams` or the charge model itself)."""
+    return getattr(model, "charge", model)
+
+
+def mbt_advance(model, manifold_pressure: float, omega: float) -> float:
     """MBT at ``(manifold_pressure Pa, omega rad/s)``, deg before firing TDC (the mean gross
-    IMEP over the cylinders is the torque measure)."""
+    IMEP over the cylinders is the torque measure).  ``model``: EngineParams or ChargeModel."""
     from scipy.optimize import minimize_scalar
-    ch = params.charge
+    ch = _charge(model)
 
     def minus_imep(advance):
         cycle = ch.steady_cycle(manifold_pressure, omega, advance, peak=False)
@@ -55,13 +69,25 @@ def idle_retard(omega: float) -> float:
     return float(np.interp(omega, w, r))
 
 
-def mbt_spark_map(params: EngineParams, speeds=SPEED_POINTS, loads=LOAD_POINTS,
+def calibrated_advance(model, manifold_pressure: float, omega: float) -> float:
+    """``min(MBT - idle retard, KLSA - knock margin)`` at ``(manifold_pressure Pa, omega
+    rad/s)``, deg before firing TDC (module docstring)."""
+    ch = _charge(model)
+    par = ch.settings
+    mbt = mbt_advance(ch, manifold_pressure, omega)
+    klsa = knock_limited_advance(ch, manifold_pressure, omega, par.octane_number, mbt)
+    return min(mbt - idle_retard(omega),
+               klsa - par.knock_margin_deg if klsa < mbt else np.inf)
+
+
+def mbt_spark_map(model, speeds=SPEED_POINTS, loads=LOAD_POINTS,
                   step_deg: float = 0.5, progress=None) -> dict:
-    """The ``[spark]`` section: MBT less the idle retard at every ``(speed, load)``, rounded
-    to ``step_deg``.  ``progress``: optional callable given each finished speed row."""
+    """The ``[spark]`` section: :func:`calibrated_advance` at every ``(speed, load)``,
+    rounded to ``step_deg``.  ``model``: EngineParams or ChargeModel.  ``progress``:
+    optional callable given each finished speed row."""
     rows = []
     for w in speeds:
-        row = [mbt_advance(params, p, w) - idle_retard(w) for p in loads]
+        row = [calibrated_advance(model, p, w) for p in loads]
         rows.append([round(a / step_deg) * step_deg for a in row])
         if progress is not None:
             progress(w, rows[-1])

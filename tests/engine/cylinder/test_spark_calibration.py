@@ -1,4 +1,4 @@
-"""fpem.engine.operating.spark_calibration: MBT on the model, the map scripts/mbt_spark_map.py prints."""
+"""fpem.engine.cylinder.spark_calibration: MBT on the model, the map scripts/mbt_spark_map.py prints."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import pytest
 import fpem
 from fpem.engine.params import EngineParams
 from fpem.engine.commands.spark import SparkMap
-from fpem.engine.operating.spark_calibration import (MBT_TOLERANCE_DEG, idle_retard, mbt_advance,
+from fpem.engine.cylinder.spark_calibration import (MBT_TOLERANCE_DEG, idle_retard, mbt_advance,
                                            mbt_spark_map, spark_section_toml)
 from shipped_paths import ENGINES_DIR
 
