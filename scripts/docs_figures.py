@@ -78,10 +78,76 @@ def _idle_plausibility() -> str:
     return "\n".join(rows)
 
 
+def _f(values, fmt="{:.2f}", sep="/"):
+    return sep.join(fmt.format(v) for v in values)
+
+
+def _scenario_row(name: str, s: dict) -> str:
+    """One row of the scenario figures: the numbers each scenario's plots show, from its
+    summary.json."""
+    run = s.get("run") or s.get("b") or s.get("baseline") or {}
+    kpa = lambda v: f"{v / 1e3:.1f}"
+    common = (f"{run.get('speed_min', float('nan')):.1f}-{run.get('speed_max', float('nan')):.1f}"
+              f" | {kpa(run.get('manifold_pressure_min', float('nan')))}-"
+              f"{kpa(run.get('manifold_pressure_max', float('nan')))}")
+    if name in ("square-wave", "staircase", "large-steps"):
+        fig = f"plateaus {_f(s['plateau_mean_speeds'])} rad/s"
+        if "target_speeds" in s:
+            fig += f" (targets {_f(s['target_speeds'], '{:g}')})"
+        if run.get("fuel_cut_cycles"):
+            iv = "; ".join(f"{a:.2f}-{b:.2f} s" for a, b in run["fuel_cut_intervals"])
+            fig += f"; fuel cut {run['fuel_cut_cycles']} cylinder cycles ({iv})"
+        fig += f"; peak cylinder pressure {run['peak_pressure'] / 1e5:.1f} bar"
+    elif name == "fluctuation":
+        lo, hi = s["rod1_axial_force_range"]
+        plo, phi = s["piston_position_range"]
+        fig = (f"{s['mean_speed']:.1f} rad/s mean, {s['speed_fluctuation_peak_to_peak']:.2f} "
+               f"rad/s peak to peak; rod 1 tension up to {s['rod1_tension_max'] / 1e3:.2f} kN, "
+               f"axial force {lo / 1e3:.1f} to {hi / 1e3:+.1f} kN; pistons "
+               f"{1e3 * plo:.0f}-{1e3 * phi:.0f} mm; peak pressure "
+               f"{run['peak_pressure'] / 1e5:.1f} bar")
+    elif name == "design-variation":
+        fig = (f"plateaus {_f(s['plateau_mean_speeds_baseline'])} (baseline) against "
+               f"{_f(s['plateau_mean_speeds_changed'])} rad/s (rod {1e3 * s['rod_length'][1]:.1f}"
+               f" mm, crank radius {1e3 * s['crank_radius'][1]:.1f} mm, bore "
+               f"{1e3 * s['bore'][1]:.1f} mm)")
+    elif name.startswith("misfire"):
+        d = s["speed_drop_per_misfire"]
+        fig = (f"{s['misfire_events']} misfire(s); drop per misfire "
+               f"{min(d):.1f}-{max(d):.1f} rad/s, other intervals within "
+               f"{s['largest_other_change']:.1f} rad/s")
+        if "recovered_at" in s:
+            fig += (f"; cycle mean dips {s['cycle_mean_dip']:.1f}, overshoots "
+                    f"{s['overshoot']:.1f} rad/s, back within {s['recovery_band']:g} rad/s "
+                    f"{s['recovery_time']:.2f} s after the misfire (at {s['recovered_at']:.2f} s)")
+    elif name == "fpem-vs-mvem":
+        fig = "; ".join(f"{r}: plateaus {_f(s[r]['plateau_mean_speeds'])} rad/s, manifold up to "
+                        f"{kpa(s[r]['manifold_pressure_max'])} kPa" for r in ("b", "a", "mvem"))
+    else:
+        fig = ""
+    return f"| `{name}` | {fig} | {common} |"
+
+
+def _scenario_figures() -> str:
+    """Every scenario of `fpem simulate --scenario` on thesis_i4 (its summary.json)."""
+    import tempfile
+    from fpem.engine.scenarios import SCENARIOS, run_scenario
+    rows = ["| scenario | figures (summary.json) | speed min-max rad/s | manifold min-max kPa |",
+            "|---|---|---|---|"]
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in SCENARIOS:
+            if name == "idle-speed-control":
+                continue          # its figures are docs/control.md's block
+            s = run_scenario(name, None, Path(tmp) / name)
+            rows.append(_scenario_row(name, s))
+    return "\n".join(rows)
+
+
 #: name -> (doc, function)
 BLOCKS = {
     "control-gains": ("docs/control.md", _control_gains),
     "idle-plausibility": ("docs/plausibility.md", _idle_plausibility),
+    "scenario-figures": ("docs/scenarios.md", _scenario_figures),
 }
 
 
