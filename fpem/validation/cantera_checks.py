@@ -8,7 +8,7 @@ process by two polytropes of constant exponent ``k_c``, ``k_e`` and a constant-v
 the Wiebe fraction.  Both run cylinder 1 at two operating points of every engine with
 ``[combustion]``: **idle** (the no-load steady state at 75 rad/s, as the whole-engine checks)
 and **part load** (60 kPa at 2000 rpm), at the engine's spark (its ``[spark]`` map, else
-``combustion.spark_advance_deg``), both from the same charge at IVC (manifold pressure,
+``combustion.spark_advance_deg``, else the map calibrated on its model), both from the same charge at IVC (manifold pressure,
 ``T_ivc`` and residual fraction of the definition, trapped fuel ``eta_v V_d P_man / (R
 T_man lambda (A/F)_s)``).
 
@@ -48,7 +48,6 @@ from fpem.engine.cylinder.combustion import CylinderPressureModel
 from fpem.engine.cylinder.charge import ChargeModel
 from fpem.engine.commands.inputs import EngineInputs
 from fpem.engine.params import EngineParams
-from fpem.engine.commands.spark import SparkSchedule
 from fpem.engine.operating.steady import steady_state, throttle_for_speed
 from fpem.validation.checks import CheckResult
 
@@ -71,8 +70,9 @@ def operating_points(engine) -> list[tuple[str, float, float]]:
 
 
 def _spark_deg(engine, p_man, omega) -> float:
-    c = engine.section("combustion")
-    sched = SparkSchedule.from_input(None, engine, c["spark_advance_deg"])
+    """The engine's own spark there (its [spark] map, its constant, or the map calibrated on
+    the model: :meth:`fpem.engine.params.EngineParams.spark_schedule`)."""
+    sched = EngineParams.from_engine(engine, "b").spark_schedule(EngineInputs(throttle=0.0))
     return float(sched.advance_deg(0.0, omega, p_man)[0])
 
 

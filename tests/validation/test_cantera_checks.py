@@ -39,3 +39,18 @@ def test_rows_of_one_point_and_a_gross_error(i4):
         i4, wrong, "part-load", *cantera_checks.PART_LOAD, cache=cache))}
     assert not bad["cantera-part-load-peak-pressure"].passed
     assert not bad["cantera-part-load-closed-imep"].passed
+
+
+def test_an_engine_without_spark_is_compared_at_its_calibrated_spark():
+    """No [spark] and no combustion.spark_advance_deg: the family takes the spark the runs
+    take (the map calibrated on the model), not a missing constant."""
+    from fpem.engine.params import EngineParams, calibrated_spark_map
+    from fpem.validation.cantera_checks import _spark_deg
+    data = fpem.load_engine(ENGINES_DIR / "single_offset.toml").to_dict()
+    data.pop("spark")
+    data["combustion"].pop("spark_advance_deg", None)
+    data["assumptions"] = {k: v for k, v in data.get("assumptions", {}).items()
+                           if not k.startswith("spark.")}
+    eng = fpem.engine_from_dict(data, source="single_offset without spark")
+    want = float(calibrated_spark_map(EngineParams.from_engine(eng))(0.0, 150.0, 60e3))
+    assert _spark_deg(eng, 60e3, 150.0) == want        # the same map evaluated: exact
