@@ -235,6 +235,36 @@ class CanteraCylinder:
         eta = c["combustion_efficiency"] * min(1.0, max(0.0, 1.2 * self.lam - 0.2))
         return trapped_fuel * c["heating_value"] * eta
 
+    def volume_rate(self, angle):
+        """``dV/dtheta`` at ``angle`` (rad after firing TDC), m^3/rad."""
+        a = self._a_tdc + np.asarray(angle, dtype=float)
+        r, l, e = self.radius, self.rod_length, self.pin_offset
+        w = e - r * np.sin(a)
+        return -self.piston_area * (-r * np.sin(a) + w * r * np.cos(a) / np.sqrt(l * l - w * w))
+
+    def adiabat(self, p_start: float, start_deg: float, end_deg: float, gamma: float,
+                step_deg: float | None = None):
+        """A closed, adiabatic charge of an ideal gas of constant ``gamma`` from
+        ``p_start`` (Pa) at ``start_deg`` to ``end_deg`` (deg after firing TDC): the first
+        law ``m c_v dT = -p dV`` with ``c_v = R/(gamma - 1)``, i.e. ``d ln T/dtheta =
+        -(gamma - 1) (dV/dtheta)/V``, integrated by RK4 in crank angle (no property tables,
+        no heat release, no wall).  Returns ``(angle_deg, pressure)`` on the grid of
+        ``step_deg`` (default the cylinder's) that ends exactly at ``end_deg``."""
+        step = self.step_deg if step_deg is None else float(step_deg)
+        n = max(1, int(math.ceil(abs(end_deg - start_deg) / step)))
+        grid = np.radians(np.linspace(start_deg, end_deg, n + 1))
+        h = grid[1] - grid[0]
+
+        def f(a):
+            return -(gamma - 1.0) * float(self.volume_rate(a)) / float(self.volume(a))
+        y = np.zeros(n + 1)                          # ln(T / T_start)
+        for i in range(n):
+            a = grid[i]
+            k1, k2, k4 = f(a), f(a + h / 2), f(a + h)
+            y[i + 1] = y[i] + h / 6 * (k1 + 4 * k2 + k4)     # RK4 of y' = f(theta)
+        vol = self.volume(grid)
+        return np.degrees(grid), p_start * (vol[0] / vol) * np.exp(y)
+
     # ------------------------------------------------------------------ the cycle
 
     def run(self, op: OperatingPoint, motored: "CylinderRun | None" = None) -> CylinderRun:

@@ -31,6 +31,17 @@ against variable ones, measured on the *reference alone*:
   when the reference lies above, ``Q_nominal - min_corner Q`` below.  A figure outside the
   box cannot be explained by constant exponents and properties.
 
+The **motored strokes** are compared with the reference's ideal-gas adiabats of constant
+``gamma`` (:meth:`reference_sims.cantera_cylinder.CanteraCylinder.adiabat`: the first law
+of a closed adiabatic charge, ``m c_v dT = -p dV``, on the reference's own geometry): with
+``gamma = k_c`` from IVC to ``theta_c`` and ``k_e`` from there to EVO, which is exactly what
+the FPEM's misfire trace claims to be.  These rows are required (tolerance
+:data:`ADIABAT_REL_TOL`): they check the exponent the FPEM uses on each stroke, its
+cylinder volume and compression ratio against the definition (a compression polytrope with
+the expansion exponent, or an exponent or compression ratio off by 0.5 %, fails them; the
+sensitivity self-test claims both), not whether constant exponents fit real gas (the rows
+above).
+
 The residual fraction is compared for information (``required=False``): the reference's
 is the clearance estimate (isentropic blow-down to the exhaust pressure, no back-flow over
 the overlap), the FPEM's a correlation or a fixed value; no derivable bound joins them.
@@ -179,7 +190,9 @@ def compare_point(ref_engine, fpem_engine, label, p_man, omega, cylinder_ref=Non
                                         cv=cv), charge=charge)[0])
                for kc in (c_lo, c_hi) for ke in (e_lo, e_hi) for cv in cv_box]
     reference = figures(fir.pressure)
-    return dict(label=label, manifold_pressure=p_man, omega=omega, spark_advance_deg=spark,
+    adiabats = _adiabat_points(ref, ref_engine, fpem_engine, p_man, omega, spark, charge,
+                               cache, label)
+    return dict(adiabats=adiabats, label=label, manifold_pressure=p_man, omega=omega, spark_advance_deg=spark,
                 compression=dict(fpem=k_c, lo=c_lo, hi=c_hi),
                 expansion=dict(fpem=k_e, lo=e_lo, hi=e_hi, from_deg=eob),
                 cv_box=cv_box, nominal=nominal, reference=reference,
@@ -188,6 +201,40 @@ def compare_point(ref_engine, fpem_engine, label, p_man, omega, cylinder_ref=Non
                 residual=dict(fpem=x_r, reference=fir.residual_fraction),
                 motored_tdc=dict(fpem=float(p_m[i_tdc]), reference=float(mot.pressure[i_tdc])),
                 heat=dict(released=fir.heat_released, wall=fir.heat_to_wall))
+
+
+#: Relative tolerance of the motored strokes against the ideal-gas adiabat: RK4 of
+#: ``d ln T/dtheta = f(theta)`` is Simpson's rule, whose step error at 0.1 deg,
+#: ``(h^4/180) max|f^(4)|``, is below 1e-13; measured 6e-14..1e-13 on every shipped
+#: engine (2.6e-13 at 0.05 deg, where the round-off of 2800 steps dominates).  1e-10 leaves
+#: a factor of 400 for other machines; the errors it must catch (an exponent or a
+#: compression ratio off by 0.5 %) move the trace by more than 1e-3.
+ADIABAT_REL_TOL = 1e-10
+
+
+def _adiabat_points(ref, ref_engine, fpem_engine, p_man, omega, spark, charge, cache,
+                    label) -> dict:
+    """The FPEM's motored strokes against the reference's ideal-gas adiabats of the true
+    engine's exponents: compression with ``k_c`` from IVC at ``P_man`` to ``theta_c``,
+    expansion with ``k_e`` from the adiabat's state there to EVO (the FPEM's misfire trace
+    is exactly these two polytropes, :mod:`fpem.engine.cylinder.charge`)."""
+    c = ref_engine.section("combustion")
+    key = ("adiabat", label, p_man)
+    if key not in cache:
+        comp = ref.adiabat(p_man, c["ivc_deg"], c["combustion_angle_deg"],
+                           c["polytropic_compression"])
+        exp = ref.adiabat(float(comp[1][-1]), c["combustion_angle_deg"], c["evo_deg"],
+                          c["polytropic_expansion"])
+        cache[key] = (comp, exp)
+    out = {}
+    for stroke, (ang, p_ref) in zip(("compression", "expansion"), cache[key]):
+        p_f, _ = _fpem_trace(fpem_engine, p_man, omega, spark, ang, fired=False,
+                             charge=charge)
+        k = int(np.argmax(np.abs(p_f - p_ref)))
+        out[stroke] = dict(error=float(abs(p_f[k] - p_ref[k])), at_deg=float(ang[k]),
+                           scale=float(np.max(np.abs(p_ref))), fpem=float(p_f[k]),
+                           reference=float(p_ref[k]))
+    return out
 
 
 def _cv_over_r(ref, run, sel, x_r):
@@ -243,6 +290,19 @@ def cantera_rows(point: dict) -> list[CheckResult]:
                     f"Pa, {point['omega']:.1f} rad/s, spark {point['spark_advance_deg']:.1f} "
                     "deg BTDC"),
             extra={"fpem": q, "cantera": r, "box": [lo, hi]}, required=REQUIRED))
+    for stroke, a in point["adiabats"].items():
+        tol = ADIABAT_REL_TOL * a["scale"]
+        rows.append(CheckResult(
+            name=f"cantera-{lab}-motored-{stroke}", reference="ideal-gas-adiabat",
+            passed=bool(a["error"] <= tol), max_abs_error=a["error"],
+            max_rel_error=a["error"] / a["scale"], tolerance=tol, unit="Pa", scale=a["scale"],
+            tolerance_reason=("the reference's step error (RK4 of d ln T/dtheta, Simpson's "
+                              "rule at 0.1 deg: < 1e-13 relative, measured 6e-14..1e-13) "
+                              "with a factor 400 for other machines: 1e-10 of the peak"),
+            detail=(f"largest difference at {a['at_deg']:.1f} deg: FPEM {a['fpem']:.6g} Pa, "
+                    f"adiabat {a['reference']:.6g} Pa (the definition's k_c, k_e, geometry "
+                    "and compression ratio)"),
+            extra=dict(a), required=True))
     res = point["residual"]
     err = abs(res["fpem"] - res["reference"])
     rows.append(CheckResult(

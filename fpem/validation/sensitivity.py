@@ -225,6 +225,12 @@ PINNED_CLAIMS: dict[str, tuple] = {
          ("manifold-volume-x1.01",), 40.0),
         (("engine-manifold-balance",), ("definition manifold balance",),
          ("discharge-coefficient-x1.01",), 600.0),
+        # the motored strokes against the ideal-gas adiabat: a 0.5 % exponent or
+        # compression ratio moves them by 0.6-1.4 % against a 1e-10 tolerance (6e7 or
+        # more tolerances, tests/validation/test_cantera_checks.py); pinned far below
+        (("cantera-idle-motored-compression", "cantera-part-load-motored-compression"),
+         ("ideal-gas-adiabat",), ("compression-exponent+0.5%", "compression-ratio+0.5%"),
+         1e6),
     ),
 }
 

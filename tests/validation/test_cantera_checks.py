@@ -3,6 +3,7 @@
 import pytest
 
 import fpem
+from fpem.engine.params import EngineParams
 from fpem.definition import engine_from_dict
 from fpem.validation import cantera_checks
 from shipped_paths import ENGINES_DIR
@@ -26,8 +27,11 @@ def test_rows_of_one_point_and_a_gross_error(i4):
     rows = {r.name: r for r in cantera_checks.cantera_rows(point)}
     assert set(rows) == {f"cantera-part-load-{k}" for k in (
         "compression-exponent", "expansion-exponent", "peak-pressure", "peak-angle-deg",
-        "closed-imep", "residual-fraction")}
-    assert all(not r.required for r in rows.values())
+        "closed-imep", "residual-fraction", "motored-compression", "motored-expansion")}
+    assert {n for n, r in rows.items() if r.required} == {
+        "cantera-part-load-motored-compression", "cantera-part-load-motored-expansion"}
+    assert all(rows[n].passed for n in ("cantera-part-load-motored-compression",
+                                        "cantera-part-load-motored-expansion"))
     assert rows["cantera-part-load-peak-pressure"].passed
     assert rows["cantera-part-load-closed-imep"].passed
     assert not rows["cantera-part-load-compression-exponent"].passed
@@ -54,3 +58,51 @@ def test_an_engine_without_spark_is_compared_at_its_calibrated_spark():
     eng = fpem.engine_from_dict(data, source="single_offset without spark")
     want = float(calibrated_spark_map(EngineParams.from_engine(eng))(0.0, 150.0, 60e3))
     assert _spark_deg(eng, 60e3, 150.0) == want        # the same map evaluated: exact
+
+
+def _adiabat_rows(ref_engine, fpem_engine, charge=None, p_man=40e3, omega=75.0):
+    """The motored-stroke rows alone (no Cantera property tables: the adiabat is the
+    reference's first law with a constant gamma)."""
+    from reference_sims.cantera_cylinder import CanteraCylinder
+    ref = CanteraCylinder(ref_engine)
+    charge = charge or EngineParams.from_engine(fpem_engine, "b").charge
+    spark = cantera_checks._spark_deg(ref_engine, p_man, omega)
+    pts = cantera_checks._adiabat_points(ref, ref_engine, fpem_engine, p_man, omega, spark,
+                                         charge, {}, "t")
+    return {k: v["error"] / v["scale"] for k, v in pts.items()}
+
+
+@pytest.mark.parametrize("name", ["thesis_i4", "v6_60", "inline3", "flat_twin",
+                                  "single_offset", "thesis_lumped"])
+def test_the_motored_strokes_are_the_adiabats_of_the_definition(name):
+    """Every shipped engine's misfire trace is the ideal-gas adiabat of its k_c (IVC to
+    theta_c) and k_e (to EVO), within the tolerance (measured 6e-14..1e-13)."""
+    eng = fpem.load_engine(ENGINES_DIR / f"{name}.toml")
+    err = _adiabat_rows(eng, eng)
+    assert max(err.values()) < cantera_checks.ADIABAT_REL_TOL
+
+
+@pytest.mark.parametrize("key, strokes, least", [
+    ("polytropic_compression", ("compression", "expansion"), 0.01),
+    ("compression_ratio", ("compression", "expansion"), 0.005),
+    ("polytropic_expansion", ("expansion",), 0.001)])
+def test_a_half_percent_error_of_the_fpem_fails_the_adiabat(i4, key, strokes, least):
+    """The FPEM given an exponent or a compression ratio x 1.005 (the reference keeps the
+    truth): off by more than 1e-3 (measured 1.4 %, 0.62 %, 0.18 %), seven orders above the
+    tolerance."""
+    data = i4.to_dict()
+    data["combustion"][key] *= 1.005
+    err = _adiabat_rows(i4, engine_from_dict(data, source="perturbed"))
+    for stroke in strokes:
+        assert err[stroke] > least
+    assert err["compression"] < cantera_checks.ADIABAT_REL_TOL or "compression" in strokes
+
+
+def test_the_compression_with_the_expansion_exponent_fails(i4):
+    """The bug of issue 25: ChargeModel's compression polytrope with k_e instead of k_c."""
+    import copy
+    charge = copy.copy(EngineParams.from_engine(i4, "b").charge)   # not the shared one
+    charge.model = copy.copy(charge.model)
+    charge.model._kc = charge.model._ke
+    err = _adiabat_rows(i4, i4, charge=charge)
+    assert err["compression"] > 0.05
