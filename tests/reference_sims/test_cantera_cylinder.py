@@ -74,3 +74,14 @@ def test_motored_adiabatic_limit_is_isentropic():
                                                                      run.volume[k])
     t_isentrope = np.interp(target, s, grid)
     assert abs(run.temperature[k] - t_isentrope) < 0.5
+
+
+def test_the_adiabat_is_the_polytrope_of_its_gamma():
+    """``CanteraCylinder.adiabat`` integrates ``d ln T = -(gamma - 1) d ln V``: its pressure is
+    ``p0 (V0/V)^gamma`` to the Simpson step error (< 1e-12 at 0.1 deg), and it ends exactly
+    at the angle asked for."""
+    ref = CanteraCylinder(fpem.load_engine(ENGINES_DIR / "thesis_i4.toml"))
+    ang, p = ref.adiabat(40e3, -130.0, 0.0, 1.3)
+    assert ang[0] == -130.0 and ang[-1] == 0.0
+    vol = ref.volume(np.radians(ang))
+    assert np.max(np.abs(p / (40e3 * (vol[0] / vol) ** 1.3) - 1.0)) < 1e-12
