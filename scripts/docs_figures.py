@@ -143,11 +143,49 @@ def _scenario_figures() -> str:
     return "\n".join(rows)
 
 
+def _install_figures() -> str:
+    """The wheel's size and contents, and the two validation commands of docs/installing.md
+    timed (a built wheel of the committed tree; `fpem` of this checkout)."""
+    import subprocess
+    import tempfile
+    import zipfile
+    rows = ["| what | figure |", "|---|---|"]
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        src = tmp / "src"
+        src.mkdir()
+        archive = subprocess.run(["git", "-C", str(ROOT), "archive", "HEAD"], check=True,
+                                 capture_output=True).stdout
+        subprocess.run(["tar", "-x", "-C", str(src)], input=archive, check=True)
+        subprocess.run([sys.executable, "-m", "build", "--no-isolation", "--wheel",
+                        "--outdir", str(tmp / "dist"), str(src)], check=True,
+                       capture_output=True)
+        wheel = next((tmp / "dist").glob("fpem-*.whl"))
+        names = zipfile.ZipFile(wheel).namelist()
+        engines = [n for n in names if n.startswith("fpem/_models/engines/")
+                   and n.endswith(".toml")]
+        models = [n for n in names if n.startswith("fpem/_models/")
+                  and n.endswith((".urdf", ".xml", ".mjcf"))]
+        rows.append(f"| wheel | {wheel.stat().st_size / 1e3:.0f} kB: {len(names)} files, "
+                    f"{len(engines)} engine definitions, {len(models)} model files |")
+        for label, args in (("`fpem validate --quick`", ["--quick"]),
+                            ("`fpem validate --engine thesis_i4`",
+                             ["--engine", "thesis_i4"])):
+            t0 = time.perf_counter()
+            run = subprocess.run([sys.executable, "-m", "fpem", "validate", *args, "--out",
+                                  str(tmp / "report")], capture_output=True, text=True)
+            wall = time.perf_counter() - t0
+            state = "exit 0" if run.returncode == 0 else f"exit {run.returncode}"
+            rows.append(f"| {label} | {wall:.0f} s wall ({state}) |")
+    return "\n".join(rows)
+
+
 #: name -> (doc, function)
 BLOCKS = {
     "control-gains": ("docs/control.md", _control_gains),
     "idle-plausibility": ("docs/plausibility.md", _idle_plausibility),
     "scenario-figures": ("docs/scenarios.md", _scenario_figures),
+    "install-figures": ("docs/installing.md", _install_figures),
 }
 
 
