@@ -39,6 +39,7 @@ from functools import cached_property
 
 import numpy as np
 
+from fpem.engine.cylinder import charge_tables
 from fpem.engine.cylinder.heat_transfer import (END_OF_BURN, chamber_area, mean_piston_speed,
                                        woschni_coefficient)
 from fpem.engine.cylinder.residual_gas import fox_cheng_heywood
@@ -322,8 +323,20 @@ class ChargeModel:
         return eta
 
     @cached_property
+    def _table_keys(self):
+        """The keys of this model's tables in :mod:`fpem.engine.cylinder.charge_tables`:
+        ``(work grid, heat table)``."""
+        part = charge_tables.model_key(self.model)
+        return charge_tables.work_key(self, part), charge_tables.heat_key(self, part)
+
+    @cached_property
     def _heat_table(self):
-        """``eta_hr`` on a grid over (ln X, ln omega, spark): (axes, values (N, a, b, c))."""
+        """``eta_hr`` on a grid over (ln X, ln omega, spark): (axes, values (N, a, b, c)),
+        shared by every model with the same key (:mod:`fpem.engine.cylinder.charge_tables`)."""
+        return charge_tables.shared(self._table_keys[1], self._build_heat_table)
+
+    def _build_heat_table(self):
+        """:attr:`_heat_table` computed."""
         ln_x = np.log(np.geomspace(8e3, 2.0e5, 9))
         omega = np.log(np.geomspace(20.0, 700.0, 11))
         soc = np.radians(np.arange(-60.0, 40.01, 5.0))        # spark 60 BTDC .. 40 ATDC
@@ -396,7 +409,12 @@ class ChargeModel:
     @cached_property
     def _heat_arrays(self):
         """:attr:`_heat_lookup` as the compiled kernel's arrays: axes (3, 3), sizes, the flat
-        table, the 16 corner offsets."""
+        table, the 16 corner offsets (shared as the table is)."""
+        return charge_tables.shared(self._table_keys[1] + ("kernel arrays",),
+                                    self._build_heat_arrays)
+
+    def _build_heat_arrays(self):
+        """:attr:`_heat_arrays` computed."""
         lk = self._heat_lookup
         return (np.array(lk["axes"], dtype=float), np.array(lk["sizes"], np.int64),
                 np.ascontiguousarray(lk["flat"], float), np.asarray(lk["offsets"], np.int64))
@@ -404,7 +422,13 @@ class ChargeModel:
     @cached_property
     def _heat_lookup(self):
         """The table of :attr:`_heat_table` for :meth:`heat_release_efficiency`: uniform axes
-        ``(first, step, n)``, the spark axis padded with its end values, flat."""
+        ``(first, step, n)``, the spark axis padded with its end values, flat (shared as the
+        table is)."""
+        return charge_tables.shared(self._table_keys[1] + ("lookup",),
+                                    self._build_heat_lookup)
+
+    def _build_heat_lookup(self):
+        """:attr:`_heat_lookup` computed."""
         (ax, aw, a_s), table = self._heat_table
         padded = np.concatenate([table[..., :1], table, table[..., -1:]], axis=-1)
         nx, nw, ns = padded.shape[1:]
@@ -442,11 +466,19 @@ class ChargeModel:
 
     def _work_coefficients(self, soc, fired):
         """Per-cylinder ``oint (A, B, C, D) dV`` gross and net, (2, 4, N), for spark ``soc``
-        (rad after firing TDC, shape (N,))."""
+        (rad after firing TDC, shape (N,)); kept per spark on the model and shared with
+        every model of the same work key (:mod:`fpem.engine.cylinder.charge_tables`)."""
         key = (tuple(np.round(np.atleast_1d(soc), 12).tolist()), bool(fired))
         cache = self.__dict__.setdefault("_work_cache", {})
-        if key in cache:
-            return cache[key]
+        out = cache.get(key)
+        if out is None:
+            out = cache[key] = charge_tables.shared(
+                self._table_keys[0] + key, lambda: self._build_work_coefficients(soc, fired))
+        return out
+
+    def _build_work_coefficients(self, soc, fired):
+        """:meth:`_work_coefficients` computed: the trapezoid rule on 2881 nodes over the
+        cycle."""
         n = 2881
         psi = np.linspace(-_TWO_PI, _TWO_PI, n)[:, None] + np.zeros(self.n_cylinders)
         parts = self.shape(psi, soc, fired)
@@ -459,26 +491,50 @@ class ChargeModel:
             steps = 0.5 * (part[1:] + part[:-1]) * dv
             out[0, q] = (steps * gross_mask).sum(0)
             out[1, q] = steps.sum(0)
-        cache[key] = out
         return out
 
     @cached_property
     def _work_grid(self):
         """Work coefficients on a 0.5 deg spark grid, for sparks that vary:
-        ``(soc (S,), fired (S, 2, 4, N), misfired (2, 4, N))``."""
+        ``(soc (S,), fired (S, 2, 4, N), misfired (2, 4, N))``, shared by every model with
+        the same work key (:mod:`fpem.engine.cylinder.charge_tables`)."""
+        return charge_tables.shared(self._table_keys[0], self._build_work_grid)
+
+    def _build_work_grid(self):
+        """:attr:`_work_grid` computed.  The trapezoid rule of :meth:`_work_coefficients`
+        written as weights on the nodes, ``sum_i (f_i + f_i+1) dV_i / 2 = sum_k f_k w_k``;
+        the spark enters the shapes only through the burnt fraction (``A``, ``B`` do not
+        depend on it, ``C = C_u + x_b C_g``, ``D = x_b D_b``), so every spark's integrals
+        are one product of ``x_b`` (S, nodes) with per-node weights: the same sums as the
+        exact integrals at each spark, in another order (equal to round-off)."""
         soc = np.radians(np.arange(-60.0, 40.01, 0.5))
         n = 2881
         psi = np.linspace(-_TWO_PI, _TWO_PI, n)[:, None] + np.zeros(self.n_cylinders)
         vol = self.model._volume_psi(psi)
         dv = np.diff(vol, axis=0)                                     # (n-1, N)
         inner = 0.5 * (psi[1:, 0] + psi[:-1, 0])
-        gross_mask = (np.abs(inner) < np.pi)[:, None, None]
+        gross = (np.abs(inner) < np.pi)[:, None]
+
+        def node_weights(step_weight):                               # (n-1, N) -> (n, N)
+            w = np.zeros((n, self.n_cylinders))
+            w[:-1] += 0.5 * step_weight
+            w[1:] += 0.5 * step_weight
+            return w
+
+        weights = (node_weights(dv * gross), node_weights(dv))        # gross, net
+        # the shapes at x_b = 0 and x_b = 1 (the spark far after, far before the nodes)
+        a, b, c_u, _ = self.shape(psi, 100.0, True)
+        _, _, c_1, d_1 = self.shape(psi, -100.0, True)
+        c_g = c_1 - c_u
+        m = self.model
+        u = m._ivc + np.mod(psi[:, 0] - m._ivc, _FOUR_PI)              # (n,)
+        x_b = self.burn_fraction(u[None, :], soc[:, None])            # (S, n)
         fired = np.empty((soc.size, 2, 4, self.n_cylinders))
-        parts = self.shape(psi[:, None, :], soc[None, :, None], True)   # each (n, S, N)
-        for q, part in enumerate(parts):
-            steps = 0.5 * (part[1:] + part[:-1]) * dv[:, None, :]
-            fired[:, 0, q] = (steps * gross_mask).sum(0)
-            fired[:, 1, q] = steps.sum(0)
+        for g, w in enumerate(weights):
+            fired[:, g, 0] = (a * w).sum(0)
+            fired[:, g, 1] = (b * w).sum(0)
+            fired[:, g, 2] = (c_u * w).sum(0) + x_b @ (c_g * w)
+            fired[:, g, 3] = x_b @ (d_1 * w)
         return soc, fired, self._work_coefficients(np.zeros(self.n_cylinders), False)
 
     def work_coefficients(self, soc, fired=True, exact=True):

@@ -5,15 +5,23 @@ a speed.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections import OrderedDict
+from dataclasses import astuple, dataclass
 
 import numpy as np
 
 from fpem.engine.air import airpath
-from fpem.engine.commands.inputs import EngineInputs
+from fpem.engine.commands.inputs import EngineInputs, LoadProfile
+from fpem.engine.cylinder import charge_tables
 from fpem.engine.params import EngineParams
+from fpem.mechanism import tables
 
-__all__ = ["SteadyState", "steady_state", "throttle_for_speed"]
+__all__ = ["SteadyState", "steady_state", "default_start", "steady_key",
+           "throttle_for_speed"]
+
+#: default starts kept by :func:`default_start` (the least recently used goes first)
+MAX_STARTS = 256
+_STARTS: "OrderedDict[tuple, SteadyState]" = OrderedDict()
 
 
 @dataclass(frozen=True)
@@ -132,6 +140,68 @@ def steady_state(params: EngineParams, inputs: EngineInputs, throttle_deg: float
                        friction_torque=float(airpath.friction_torque(
                            omega, params.friction, params.displacement)),
                        load_torque=float(params.load_torque(inputs, 0.0, omega)))
+
+
+def steady_key(params: EngineParams) -> tuple:
+    """What :func:`steady_state` reads of ``params``, exactly: every field of
+    :class:`EngineParams` but the engine object, the realization (the cycle-mean torques are
+    the same in all three) and the mechanism's mean inertia (a steady state has no
+    acceleration); the pressure and charge models by their tables' keys
+    (:mod:`fpem.engine.cylinder.charge_tables`: all of their values), and the one thing it
+    reads of the engine itself, the ``[spark]`` map of the default spark.  Kept on the
+    parameters."""
+    cache = params.__dict__.setdefault("_cache", {})
+    key = cache.get("steady key")
+    if key is None:
+        intake = dataclass_values(params.intake, skip=("source",))
+        spark = params.engine.section("spark") or {}
+        key = cache["steady key"] = (
+            params.charge._table_keys,          # pressure model, charge settings, eta_v
+            intake, dataclass_values(params.fuel), dataclass_values(params.friction),
+            dataclass_values(params.load), float(params.displacement),
+            float(params.manifold_temperature),
+            tuple(sorted((k, charge_tables.frozen(v)) for k, v in spark.items())))
+    return key
+
+
+def dataclass_values(obj, skip=()) -> tuple:
+    """The fields of a frozen parameter dataclass as an exact key (nested ones too)."""
+    return tuple((name, charge_tables.frozen(getattr(obj, name)))
+                 for name in obj.__dataclass_fields__ if name not in skip)
+
+
+def _inputs_key(inputs: EngineInputs):
+    """What :func:`steady_state` reads of ``inputs`` (throttle at t = 0, spark, A/F, load)
+    by value, or None when one of them is a callable (not comparable by value)."""
+    spark, load = inputs.spark_advance_deg, inputs.load_torque
+    if callable(load) and not isinstance(load, LoadProfile):
+        return None
+    if callable(spark) and not hasattr(spark, "__dataclass_fields__"):
+        return None
+    try:
+        return (float(inputs.throttle_deg(0.0)), charge_tables.frozen(spark),
+                charge_tables.frozen(inputs.air_fuel_ratio), charge_tables.frozen(load))
+    except TypeError:
+        return None
+
+
+def default_start(params: EngineParams, inputs: EngineInputs) -> SteadyState:
+    """:func:`steady_state` at the initial throttle, the start a run takes by default,
+    kept per process for each :func:`steady_key` and inputs (the same object for a variant
+    that changes only masses and inertias, or the realization: it does not depend on
+    them).  Inputs with a callable spark or load are not kept (computed each time)."""
+    ikey = _inputs_key(inputs)
+    if ikey is None:
+        return steady_state(params, inputs)
+    key = (steady_key(params), ikey, tables.compiled_enabled())
+    hit = _STARTS.get(key)
+    if hit is not None:
+        _STARTS.move_to_end(key)
+        return hit
+    out = _STARTS[key] = steady_state(params, inputs)
+    while len(_STARTS) > MAX_STARTS:
+        _STARTS.popitem(last=False)
+    return out
 
 
 def throttle_for_speed(params: EngineParams, inputs: EngineInputs, speed: float) -> float:

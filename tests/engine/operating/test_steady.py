@@ -4,6 +4,7 @@ import pytest
 
 from fpem.engine.commands.inputs import EngineInputs
 from fpem.engine.operating.steady import steady_state, throttle_for_speed
+from fpem.engine.params import EngineParams
 
 
 def test_throttle_for_speed_returns_only_a_throttle_that_runs_at_that_speed(params):
@@ -20,3 +21,32 @@ def test_throttle_for_speed_returns_only_a_throttle_that_runs_at_that_speed(para
     for speed in (4.0, 700.0):
         with pytest.raises(ValueError, match="speed"):
             throttle_for_speed(params, base, speed)
+
+
+def test_the_default_start_is_kept_for_variants_that_do_not_change_it():
+    """default_start: a crank-inertia (or rod-mass) variant gets the base's steady state
+    (the same object; a fresh steady_state of the variant gives the same numbers, since no
+    mass enters it); a load, friction or spark-input change gets its own; a callable load
+    is not kept but computed."""
+    import fpem
+    from fpem.engine.operating.steady import default_start, steady_key
+    from shipped_paths import ENGINES_DIR
+    base = fpem.load_engine(ENGINES_DIR / "thesis_i4.toml")
+    inputs = EngineInputs(throttle=16.0)
+    p0 = EngineParams.from_engine(base)
+    s0 = default_start(p0, inputs)
+    for change in ({"crankshaft": {"inertia": 0.13}}, {"rod": {"mass": 0.7}}):
+        p = EngineParams.from_engine(base.with_changes(**change))
+        assert default_start(p, inputs) is s0
+        assert steady_state(p, inputs) == s0
+    for change in ({"load": {"torque_points": [16.0, 16.0, 19.0, 22.0, 26.0]}},
+                   {"friction": {"a0": 56000.0}}):
+        p = EngineParams.from_engine(base.with_changes(**change))
+        assert steady_key(p) != steady_key(p0)
+        got = default_start(p, inputs)
+        assert got == steady_state(p, inputs) and got.speed != s0.speed
+    spark = EngineInputs(throttle=16.0, spark_advance_deg=20.0)
+    assert default_start(p0, spark) == steady_state(p0, spark) != s0
+    load = EngineInputs(throttle=16.0, load_torque=lambda t, w: 15.0 + 0.02 * w)
+    a, b = default_start(p0, load), default_start(p0, load)
+    assert a == steady_state(p0, load) and a is not b

@@ -1,0 +1,112 @@
+"""The charge model's thermodynamic tables, built once per process for each set of the
+values they depend on, and shared by every :class:`fpem.engine.cylinder.charge.ChargeModel`
+that needs the same ones.
+
+Two tables cost most of a fresh :class:`fpem.engine.params.EngineParams`' first run (docs/
+performance.md, "Where a fresh call goes"):
+
+* the work grid, ``oint (A, B, C, D) dV`` of fired cycles on a 0.5 deg spark grid
+  (:meth:`ChargeModel._work_grid`), which reads only the cylinder-pressure model
+  (geometry, valve events, Wiebe burn, polytropes, exhaust pressure);
+* the heat-release table, ``eta_hr`` by Woschni's integral on a grid over IVC pressure,
+  speed and spark (:meth:`ChargeModel._heat_table`), which reads the pressure model, the
+  heat-transfer and residual-gas settings, and the steady charge of the intake (the
+  volumetric-efficiency fit, ``R`` and ``T_man``).
+
+Neither sees a mass, an inertia, the friction, the load, the fuel film or the throttle, so
+an engine variant that changes only those (a crank-inertia or a load variant) finds its
+tables here.  The keys are exact: every attribute of the pressure model (all of its state
+but the engine object it was read from, whose values the attributes carry), the settings,
+and the intake values named above, arrays by dtype, shape and bytes, floats by value.
+``tests/engine/cylinder/test_charge_tables.py`` changes every numeric key of an engine
+file in turn and checks that each change that changes a table changes its key.
+
+The store keeps the :data:`MAX_ENTRIES` most recently used tables (a few hundred kB each);
+nothing writes into a stored table.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+import numpy as np
+
+__all__ = ["MAX_ENTRIES", "frozen", "model_key", "work_key", "heat_key", "shared", "clear", "stats"]
+
+#: tables kept (the least recently used one goes first)
+MAX_ENTRIES = 64
+
+#: attributes of the pressure model left out of its key: the engine it was read from (its
+#: values that the model uses are in the other attributes) and the scalar fast path's
+#: tuple (the same numbers as the arrays it was made from)
+_MODEL_SKIP = ("engine", "_scalar")
+
+_STORE: "OrderedDict[tuple, object]" = OrderedDict()
+_STATS = {"hits": 0, "builds": 0}
+
+
+def frozen(value):
+    """``value`` as a hashable, exact key part."""
+    if isinstance(value, np.ndarray):
+        return ("array", value.dtype.str, value.shape, value.tobytes())
+    if isinstance(value, (float, np.floating)):
+        return float(value)
+    if isinstance(value, (int, np.integer, bool, np.bool_)):
+        return int(value)
+    if isinstance(value, (tuple, list)):
+        return tuple(frozen(v) for v in value)
+    if value is None or isinstance(value, str):
+        return value
+    if isinstance(value, dict):
+        return tuple(sorted((k, frozen(v)) for k, v in value.items()))
+    if hasattr(value, "__dataclass_fields__"):
+        return (type(value).__name__,) + tuple(
+            frozen(getattr(value, name)) for name in value.__dataclass_fields__)
+    raise TypeError(f"no table key for {type(value).__name__}")
+
+
+def model_key(model) -> tuple:
+    """Every attribute of a :class:`fpem.engine.cylinder.combustion.CylinderPressureModel`
+    that its methods read, exactly (the combustion parameters among them)."""
+    return tuple((name, frozen(v)) for name, v in sorted(vars(model).items())
+                 if name not in _MODEL_SKIP)
+
+
+def work_key(charge, model_part=None) -> tuple:
+    """Key of the work grid of a ChargeModel: the pressure model alone (``model_part``:
+    its :func:`model_key`, if known)."""
+    return ("work grid", model_key(charge.model) if model_part is None else model_part)
+
+
+def heat_key(charge, model_part=None) -> tuple:
+    """Key of the heat-release table: the pressure model, the settings, and what the steady
+    charge reads of the intake (``eta_v`` fit, ``R``, ``T_man``)."""
+    ia = charge.intake
+    return ("heat table", model_key(charge.model) if model_part is None else model_part,
+            frozen(charge.settings),
+            frozen(tuple(ia.volumetric_efficiency)), float(ia.gas_constant),
+            float(ia.manifold_temperature))
+
+
+def shared(key: tuple, build):
+    """The stored value for ``key``, or ``build()`` stored under it."""
+    hit = _STORE.get(key)
+    if hit is not None:
+        _STORE.move_to_end(key)
+        _STATS["hits"] += 1
+        return hit
+    value = build()
+    _STATS["builds"] += 1
+    _STORE[key] = value
+    while len(_STORE) > MAX_ENTRIES:
+        _STORE.popitem(last=False)
+    return value
+
+
+def clear() -> None:
+    """Forget every stored table (tests, and timing a cold build)."""
+    _STORE.clear()
+
+
+def stats() -> dict:
+    """``{"hits", "builds", "entries"}`` since the process started."""
+    return dict(_STATS, entries=len(_STORE))
