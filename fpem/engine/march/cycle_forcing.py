@@ -154,9 +154,14 @@ class GasForcing:
 
     def _init_start(self, x0):
         """Latch the cycles whose IVC lies before the start from the steady charge of x0."""
+        self.port_mass0 = 0.0           # M at the start node (reference of M)
+        self.latched, self.last_event, self.last_cut = self._steady_start(x0)
+
+    def _steady_start(self, x0):
+        """:meth:`_init_start`'s latched cycles, last event ``(theta, M)`` and cut-off
+        state."""
         p0, th0, w0 = float(x0[0]), float(x0[1]), float(x0[2])
         par = self.params
-        self.port_mass0 = 0.0           # M at the start node (reference of M)
         m_ao = float(airpath.port_mass_flow(p0, w0, par.intake, par.displacement))
         # the last IVC event of each cylinder at or before the start (one cycle back too)
         events = []
@@ -176,11 +181,13 @@ class GasForcing:
                 air = m_ao * (theta_e - prev) / w0
             prev = theta_e
             airs.append(air)
-        self._latch_start(events, airs, th0, p0, w0)
-        self.last_event = (prev, m_ao * (prev - th0) / w0)      # (theta, M) of the last event
+        latched = {}
+        last_cut = self._latch_start(latched, events, airs, th0, p0, w0)
+        return latched, (prev, m_ao * (prev - th0) / w0), last_cut   # (theta, M) of the last
 
-    def _latch_start(self, events, airs, th0, p0, w0):
-        """Latch the start's events (all at the state of x0), vectorized over the events."""
+    def _latch_start(self, latched, events, airs, th0, p0, w0):
+        """Latch the start's events (all at the state of x0) into ``latched``, vectorized
+        over the events; the cut-off state after the last."""
         ch = self.charge_model
         theta_e = np.array([e[0] for e in events])
         cyl = np.array([e[1] for e in events])
@@ -195,9 +202,37 @@ class GasForcing:
         cuts = self._decide(self.inputs.throttle_deg(t_e), w0 * ones, False)
         y = np.where(cuts, 0.0, y)
         for i, (th, b, k) in enumerate(events):
-            self.latched[(b, k)] = (p0, float(y[i]), float(soc[i]), airs[i], th,
-                                    float(t_e[i]), None, float(eta[i]), bool(cuts[i]))
-        self.last_cut = bool(cuts[-1])
+            latched[(b, k)] = (p0, float(y[i]), float(soc[i]), airs[i], th, float(t_e[i]),
+                               None, float(eta[i]), bool(cuts[i]))
+        return bool(cuts[-1])
+
+    def shifted_start(self, x_end, period: float) -> dict:
+        """For the settled start (:mod:`fpem.engine.march.periodic`): the start-latched
+        cycles of a run from ``x_end`` (the state at this run's start + 4 pi, its first cycle
+        converged and committed), as this run latched them one cycle on, relative to the
+        steady charge of ``x_end``: ``X``, ``Y``, air, ``eta_hr`` and the port mass at the
+        last event as ratios to the steady ones, spark and time as differences; the
+        cut-off's decisions as they are."""
+        theta_end = float(x_end[1]) + FOUR_PI
+        steady, (_, m_steady), _ = self._steady_start(np.array(
+            [x_end[0], theta_end, x_end[2], 0.0]))
+        shape = {}
+        for bk, ref in steady.items():
+            v = self.latched[bk]
+            shape[(bk[0], bk[1] - 1)] = tuple(v[i] / ref[i] for i in (0, 1, 3, 7)) + (
+                v[2] - ref[2], v[5] - ref[5], v[8])
+        ratio_m = (self.last_event[1] - self.port_mass0) / m_steady
+        return dict(shape=shape, port_mass=ratio_m, last_cut=self.last_cut)
+
+    def restart(self, start: dict) -> None:
+        """Start from :meth:`shifted_start`'s cycles, applied to this run's steady start
+        (a run from the same start angle, before its first segment)."""
+        for bk, (rx, ry, ra, re, dsoc, dt, cut) in start["shape"].items():
+            v = self.latched[bk]
+            self.latched[bk] = (v[0] * rx, v[1] * ry, v[2] + dsoc, v[3] * ra, v[4], v[5] + dt,
+                                v[6], v[7] * re, cut)
+        th_e, m_e = self.last_event
+        self.last_event, self.last_cut = (th_e, m_e * start["port_mass"]), start["last_cut"]
 
     def _decide(self, throttle_deg, omega, cut_before: bool) -> np.ndarray:
         """The cut-off decisions of consecutive events (bool, one per event)."""

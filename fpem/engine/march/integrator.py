@@ -35,7 +35,7 @@ import numpy as np
 
 from fpem.definition import Engine
 from fpem.engine.air import airpath
-from fpem.engine.march import segment_sweep
+from fpem.engine.march import periodic, segment_sweep
 from fpem.engine.march.crank_grid import (CrankGrid, cumint, integrating_factor, linear_solve,
                                    segment_steps)
 from fpem.engine.commands.inputs import (_TWO_PI, EngineInputs, EngineStallError, ThrottleProfile,
@@ -43,7 +43,7 @@ from fpem.engine.commands.inputs import (_TWO_PI, EngineInputs, EngineStallError
 from fpem.engine.march.cycle_forcing import CHARGE_MODES, GasForcing
 from fpem.engine.params import EngineParams
 from fpem.engine.march.result import EngineResult
-from fpem.engine.operating.steady import steady_state
+from fpem.engine.operating.steady import default_start
 from fpem.mechanism import tables
 from fpem.mechanism.phasing import FOUR_PI, firing_angles
 
@@ -84,7 +84,8 @@ def simulate_engine(engine: Engine | EngineParams, inputs: EngineInputs, t_end: 
                     realization: str | None = None, x0=None, step_deg: float = 2.0,
                     segment_deg: float | None = None, rtol: float = 1e-7, max_sweeps: int = 40,
                     forces: str = "table", min_speed: float = 2.0,
-                    charge: str = "conserved", progress: bool = False) -> EngineResult:
+                    charge: str = "conserved", start: str = "mean-value",
+                    progress: bool = False) -> EngineResult:
     """Simulate the whole engine from ``x0`` for ``t_end`` seconds.
 
     Parameters
@@ -100,6 +101,11 @@ def simulate_engine(engine: Engine | EngineParams, inputs: EngineInputs, t_end: 
     x0 : array_like, shape (4,), optional
         ``[P_man, theta, omega, m_ff]``; default the mean-value steady state at the initial
         throttle (:func:`steady_state`) with ``theta = 0``.
+    start : {"mean-value", "settled"}
+        Without ``x0``: start from the mean-value steady state at the initial inputs, or
+        from the cycle-resolved periodic state of those inputs held (no start-up
+        transient; :mod:`fpem.engine.march.periodic`).  ``EngineResult.start`` says which
+        (``"given"`` with ``x0``); ``info["settled"]`` has the search's figures.
     step_deg : float
         Crank-angle grid step, deg CA; must divide 720.
     segment_deg : float, optional
@@ -138,21 +144,31 @@ def simulate_engine(engine: Engine | EngineParams, inputs: EngineInputs, t_end: 
     """
     wall0 = _time.perf_counter()
     params = _engine_params(engine, realization)
+    if start not in periodic.START_MODES or (start == "settled" and x0 is not None):
+        raise ValueError(f"start: one of {', '.join(periodic.START_MODES)} (and 'settled' "
+                         f"without x0: it finds its own), got {start!r}")
+    start = "given" if x0 is not None else start
     x0 = _checked_start(params, inputs, t_end, x0, forces, min_speed)
     if segment_deg is None:
         segment_deg = 720.0 if charge == "quasi-steady" else 2880.0
     seg_n = segment_steps(segment_deg, step_deg)
     if charge not in CHARGE_MODES:
         raise ValueError(f"charge: one of {', '.join(CHARGE_MODES)}, got {charge!r}")
+    settled = None
+    if start == "settled":
+        x0, settled = _settled_start(params, inputs, x0, step_deg, charge, forces, rtol,
+                                     max_sweeps, min_speed)
     run = _make_run(params, inputs, x0, step_deg, charge, forces, t_end, rtol, max_sweeps,
                     min_speed)
+    if settled is not None and settled.get("cycles") is not None:
+        run.forcing.restart(settled.pop("cycles"))
     n_seg, sweeps_total = _sweep_segments(run, x0, seg_n, progress, wall0)
     wall = _time.perf_counter() - wall0
     info = dict(step_deg=step_deg, segment_deg=segment_deg, rtol=rtol, segments=n_seg,
                 sweeps=sweeps_total, mean_sweeps=sweeps_total / max(n_seg, 1),
                 wall_time_s=wall, forces="direct" if run.forcing.direct else "table",
                 charge=charge if params.realization == "b" else "quasi-steady",
-                misfire=inputs.misfire, x0=x0.tolist(),
+                misfire=inputs.misfire, x0=x0.tolist(), start=start, settled=settled,
                 integrator="crank-angle segments, fixed-point sweeps, 4th-order quadrature",
                 sweeps_compiled=run.compiled is not None)
     return _assemble_result(run, info)
@@ -171,6 +187,33 @@ def _make_run(params, inputs, x0, step_deg, charge, forces, t_end, rtol, max_swe
     if isinstance(forcing, GasForcing):
         run.compiled = segment_sweep.sweep_data(params, inputs, forcing, run.rel_step)
     return run
+
+
+def _settled_start(params, inputs, x_guess, step_deg, charge, forces, rtol, max_sweeps,
+                   min_speed):
+    """The periodic state of the inputs held at t = 0 (:func:`fpem.engine.march.periodic.
+    settle`), each one-cycle map a fresh run's first 720 deg: ``(x0, info)``; the start's
+    latched cycles (conserved charge) in ``info["cycles"]``."""
+    held = periodic.held_inputs(inputs)
+    n = segment_steps(720.0, step_deg)
+
+    def advance(x0, cycles):
+        run = _make_run(params, held, x0, step_deg, charge, forces, math.inf, rtol,
+                        max_sweeps, min_speed)
+        latches = isinstance(run.forcing, GasForcing) and run.forcing.mode == "conserved"
+        if latches and cycles is not None:
+            run.forcing.restart(cycles)
+        e0 = 0.5 * run.inertia(np.zeros(1, np.intp))[0] * x0[2] ** 2
+        m, seg, (y_t, y_p, _, w, _), _ = _solve_segment(run, 0, n, (0.0, x0[0], e0), None, None)
+        if m != n:
+            raise RuntimeError("start='settled': the sweeps of one cycle at the initial "
+                               "inputs did not converge")
+        run.forcing.commit(seg)
+        y_m = run.fuel_film(y_p, w, x0[3], seg.get("inject"))[0]
+        period = float(y_t[-1])
+        x1 = np.array([y_p[-1], x0[1], w[-1], y_m[-1]])
+        return x1, period, run.forcing.shifted_start(x1, period) if latches else None
+    return periodic.settle(advance, x_guess, params.fuel.film_time_constant, tol=10.0 * rtol)
 
 
 def _grid(params: EngineParams, theta0: float, step_deg: float) -> CrankGrid:
@@ -213,7 +256,7 @@ def _checked_start(params: EngineParams, inputs: EngineInputs, t_end: float, x0,
     inputs.misfire.check(eng)
     params.spark_schedule(inputs)
     if x0 is None:
-        x0 = steady_state(params, inputs).state(0.0)
+        x0 = default_start(params, inputs).state(0.0)
     x0 = np.asarray(x0, dtype=float)
     if x0.shape != (4,) or not np.all(np.isfinite(x0)):
         raise ValueError(f"x0: [P_man, theta, omega, m_ff] of finite numbers, got {x0!r}")
@@ -491,7 +534,7 @@ def _assemble_result(run: _Run, info: dict) -> EngineResult:
         crank_torque=tau_n, indicated_torque=ti, pumping_torque=tp,
         cylinder_pressure=pressure, piston_force=force, fired=cat["fired"],
         firing_angles=firing_angles(eng), cycle_imep=imep, cycle_firing_time=imep_time,
-        info=info, port_air_mass_flow=cat["mao"],
+        info=info, port_air_mass_flow=cat["mao"], start=info["start"],
         cycles=run.forcing.cycle_table() if isinstance(run.forcing, GasForcing)
         and run.forcing.mode == "conserved" else None)
 

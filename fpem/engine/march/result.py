@@ -69,6 +69,10 @@ class EngineResult:
         ``ivc_pressure``, ``pressure_rise`` (Pa), ``spark_advance_deg``,
         ``heat_release_efficiency``, ``fuel_cut`` (bool: the overrun fuel cut-off,
         :mod:`fpem.engine.air.fuel_cutoff`, gave the cycle no fuel).
+    start : str
+        How the run started: ``"mean-value"`` (the mean-value steady state at the initial
+        inputs, the default), ``"settled"`` (the periodic state of those inputs,
+        :mod:`fpem.engine.march.periodic`) or ``"given"`` (the caller's ``x0``).
 
     Properties computed on first access (vectorized over all nodes): ``piston_position``
     (n, N) m; ``reactions`` (:class:`fpem.JointReactions`); ``rod_tension`` (n, N) N, the
@@ -96,6 +100,7 @@ class EngineResult:
     info: dict = field(default_factory=dict)
     port_air_mass_flow: np.ndarray | None = None
     cycles: dict | None = None
+    start: str = "mean-value"
 
     @property
     def state(self) -> np.ndarray:
