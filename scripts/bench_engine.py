@@ -1,7 +1,26 @@
 #!/usr/bin/env python
 """Wall time of the whole-engine FPEM against the reference simulators.
 
-Measures, in one run on one core:
+First, what users run (issue 23's workload; ``--users-only`` stops after it): thesis_i4 under
+a square wave between the idle (75 rad/s) and the 150 rad/s throttles of ``fpem steady``
+(:func:`fpem.engine.operating.steady.throttle_for_speed`), period 3 s, 6 s of engine time,
+everything at its defaults (the default start, the 2 deg grid), each timed from the call to
+the result:
+
+U1. a fresh variant (``engine.with_changes(crankshaft={"inertia": 0.11})``, an ``Engine``
+    given to :func:`simulate_engine`), one run; once with the process's table and start
+    stores holding the base engine's (a variant of an engine already used, what a sweep or
+    an identification sees after its first run), once with both emptied (the first run of
+    a process: every table built);
+U2. the same with ``start="settled"`` (the periodic state of the initial inputs);
+U3. :func:`simulate_batch` of ``--users-batch`` (default 256; ``--quick``: 32) such
+    variants, crank inertias spread evenly over +-10 % of the base's, given as ``Engine``
+    objects, on one core: the aggregate real-time factor (simulate_batch has no workers, so
+    there is no two-worker figure);
+U4. beside them, labelled, the old easy case: one ``EngineParams`` shared, the start state
+    computed outside the timing, a constant 150 rad/s throttle (the square wave too).
+
+Each figure comes with the machine's load average.  Then, in one run on one core:
 
 1. the full model (air path, fuel film, cylinder pressures, reduced mechanism; realization
    b) of ``thesis_i4`` for 10 s of engine time at the throttle whose steady state runs at
@@ -91,12 +110,22 @@ def main(argv=None) -> int:
                     help="runs of each reference (best CPU and wall time)")
     ap.add_argument("--no-references", action="store_true")
     ap.add_argument("--batch", type=int, default=256, help="members of the batch (0: skip)")
+    ap.add_argument("--users-batch", type=int, default=256,
+                    help="variants of the users' batch U3 (default 256, the issue's workload)")
+    ap.add_argument("--quick", action="store_true",
+                    help="users' batch of 32 variants instead of --users-batch")
+    ap.add_argument("--users-only", action="store_true",
+                    help="stop after the users' workload (U1-U4)")
     ap.add_argument("--step-deg", type=float, default=2.0,
                     help="crank-angle grid of the full model and the batch, deg CA "
                          "(must divide 720; default 2)")
     args = ap.parse_args(argv)
 
     engine = fpem.load_engine(args.engine)
+    users_rtf = users_figures(engine, args)
+    if args.users_only:
+        print(f"real-time factor: {users_rtf:.1f}")
+        return 0
     params = EngineParams.from_engine(engine, "b")
     base = EngineInputs(throttle=0.0)
     thr = throttle_for_speed(params, base, args.speed)
@@ -186,6 +215,101 @@ def main(argv=None) -> int:
         batch_figures(engine, thr, args)
     print(f"real-time factor: {rtf:.1f}")
     return 0
+
+
+def load() -> str:
+    """The machine's load average (1, 5, 15 min) and its cores."""
+    one, five, fifteen = os.getloadavg()
+    return f"load {one:.2f} / {five:.2f} / {fifteen:.2f} on {os.cpu_count()} cores"
+
+
+def users_figures(engine, args) -> float:
+    """U1-U4 of the module docstring; returns U1's real-time factor (warm stores)."""
+    from fpem.engine.commands.inputs import ThrottleProfile
+    from fpem.engine.operating import steady
+    try:                     # (the code before issue 23 had no stores: "before" figures)
+        from fpem.engine.cylinder import charge_tables
+    except ImportError:
+        charge_tables = None
+
+    t_end, period = 6.0, 3.0
+    params = EngineParams.from_engine(engine)
+    base = EngineInputs(throttle=0.0)
+    idle, high = (throttle_for_speed(params, base, w) for w in (75.0, 150.0))
+    square = EngineInputs(throttle=ThrottleProfile.square_wave(idle, high, period, t_end))
+    log(f"users' workload: square wave {idle:.3f} / {high:.3f} deg, period {period:g} s, "
+        f"{t_end:g} s ...")
+    simulate_engine(engine, square, 0.2)                 # compiled code loaded, stores filled
+
+    def timed(fn):
+        c, t = time.process_time(), time.perf_counter()
+        out = fn()
+        return time.perf_counter() - t, time.process_time() - c, out
+
+    def line(label, wall, cpu, engine_time, extra=""):
+        print(f"  {label}: {wall * 1e3:.1f} ms wall, {cpu * 1e3:.1f} ms CPU for "
+              f"{engine_time:g} s: {engine_time / wall:.0f}x real time ({engine_time / cpu:.0f}x "
+              f"on CPU){extra}; {load()}")
+        return engine_time / wall
+
+    print(f"users' workload (thesis_i4, square wave {idle:.2f} <-> {high:.2f} deg, period "
+          f"{period:g} s, {t_end:g} s, defaults, timed from the call to the result):")
+    inertia = engine.crankshaft.inertia
+    rtf, k = [], 0
+    for rep in range(max(3, args.repeat)):
+        k += 1
+        variant = engine.with_changes(crankshaft={"inertia": 0.11 + 1e-6 * k})
+        wall, cpu, r = timed(lambda: simulate_engine(variant, square, t_end))
+        rtf.append((wall, cpu))
+    wall, cpu = min(rtf)
+    kept = "tables and start kept for the base" if charge_tables else "no stores (the code " \
+        "before issue 23)"
+    out = line(f"U1 a fresh variant (crank inertia 0.11), {kept} (best of {len(rtf)})",
+               wall, cpu, t_end,
+               f", mean speed {r.mean_speed(0.0):.2f} rad/s")
+    cold = []
+    for rep in range(max(3, args.repeat) if charge_tables else 0):
+        k += 1
+        variant = engine.with_changes(crankshaft={"inertia": 0.11 + 1e-6 * k})
+        charge_tables.clear()
+        steady._STARTS.clear()
+        cold.append(timed(lambda: simulate_engine(variant, square, t_end))[:2])
+    if cold:
+        line(f"U1 the same, the first run of a process (stores emptied, every table built; "
+             f"best of {len(cold)})", *min(cold), t_end)
+    settled = []
+    for rep in range(max(3, args.repeat) if charge_tables else 0):
+        k += 1
+        variant = engine.with_changes(crankshaft={"inertia": 0.11 + 1e-6 * k})
+        wall, cpu, r = timed(lambda: simulate_engine(variant, square, t_end, start="settled"))
+        settled.append((wall, cpu))
+    if settled:
+        line(f"U2 a fresh variant, start='settled' ({r.info['settled']['cycles_marched']} "
+             f"one-cycle marches to find it; best of {len(settled)})", *min(settled), t_end)
+    n = 32 if args.quick else args.users_batch
+    if n:
+        members = [BatchMember(engine.with_changes(crankshaft={"inertia": float(j)}), square)
+                   for j in np.linspace(0.9 * inertia, 1.1 * inertia, n)]
+        log(f"U3 simulate_batch: {n} variants x {t_end:g} s ...")
+        wall, cpu, res = timed(lambda: simulate_batch(members, t_end))
+        speeds = [x.mean_speed(0.0) for x in res]
+        print(f"  U3 simulate_batch, {n} variants (crank inertia {0.9 * inertia:.3f}.."
+              f"{1.1 * inertia:.3f} kg m^2), one core: {wall:.2f} s wall, {cpu:.2f} s CPU: "
+              f"aggregate {n * t_end / wall:.0f}x real time ({n * t_end / cpu:.0f}x on CPU); "
+              f"mean speeds {min(speeds):.2f}..{max(speeds):.2f} rad/s; {load()} "
+              f"(no two-worker figure: simulate_batch has no workers)")
+    const = EngineInputs(throttle=high)
+    x0 = steady_state(params, const).state(0.0)
+    simulate_engine(params, const, 0.2, x0=x0)
+    best = min(timed(lambda: simulate_engine(params, const, t_end, x0=x0))[:2]
+               for _ in range(max(3, args.repeat)))
+    line("U4 old case (labelled): one EngineParams shared, start given, constant 150 rad/s "
+         "throttle", *best, t_end)
+    x0 = steady_state(params, square).state(0.0)
+    best = min(timed(lambda: simulate_engine(params, square, t_end, x0=x0))[:2]
+               for _ in range(max(3, args.repeat)))
+    line("U4 old case, the square wave: one EngineParams shared, start given", *best, t_end)
+    return out
 
 
 def batch_figures(engine, throttle, args) -> None:

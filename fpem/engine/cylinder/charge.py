@@ -272,7 +272,7 @@ class ChargeModel:
         frac = np.linspace(0.0, 1.0, n_nodes)
         u = soc[..., None] + span * frac                         # (M, n)
         u = np.minimum(u, m._evo)
-        vol = m._volume_psi(u[..., None])[..., cylinder]          # (M, n)
+        vol = m._volume_psi(u, cylinder)                          # (M, n)
         v_ivc, v3 = self._v_ivc[cylinder], self._v3[cylinder]
         r_c = (v_ivc / vol) ** m._kc
         r_e = (v3 / vol) ** m._ke

@@ -182,15 +182,19 @@ class CylinderPressureModel:
 
     # ----------------------------------------------------------------- geometry
 
-    def _volume_from_pin_angle(self, pin_angle):
+    def _volume_from_pin_angle(self, pin_angle, cylinder=slice(None)):
         r = self._radius
-        u = self._offset - r * np.sin(pin_angle)
-        s = r * np.cos(pin_angle) + np.sqrt(self._length_sq - u * u)
-        return self.clearance_volume + self.piston_area * (self._s_top - s)
+        u = self._offset[cylinder] - r * np.sin(pin_angle)
+        s = r * np.cos(pin_angle) + np.sqrt(self._length_sq[cylinder] - u * u)
+        return self.clearance_volume[cylinder] + self.piston_area[cylinder] * (
+            self._s_top[cylinder] - s)
 
-    def _volume_psi(self, psi):
-        """Volume at cycle angle ``psi`` (rad after each cylinder's firing TDC), m^3."""
-        return self._volume_from_pin_angle(self._a_tdc + psi)
+    def _volume_psi(self, psi, cylinder=None):
+        """Volume at cycle angle ``psi`` (rad after each cylinder's firing TDC), m^3; with
+        ``cylinder`` (0-based) that cylinder's alone (the same expressions)."""
+        if cylinder is None:
+            return self._volume_from_pin_angle(self._a_tdc + psi)
+        return self._volume_from_pin_angle(self._a_tdc[cylinder] + psi, cylinder)
 
     def volume(self, theta) -> np.ndarray:
         """Cylinder volumes, m^3, shape (..., N).
