@@ -473,7 +473,8 @@ class ChargeModel:
         out = cache.get(key)
         if out is None:
             out = cache[key] = charge_tables.shared(
-                self._table_keys[0] + key, lambda: self._build_work_coefficients(soc, fired))
+                self._table_keys[0] + key, lambda: self._build_work_coefficients(soc, fired),
+                small=True)
         return out
 
     def _build_work_coefficients(self, soc, fired):

@@ -21,8 +21,9 @@ and the intake values named above, arrays by dtype, shape and bytes, floats by v
 ``tests/engine/cylinder/test_charge_tables.py`` changes every numeric key of an engine
 file in turn and checks that each change that changes a table changes its key.
 
-The store keeps the :data:`MAX_ENTRIES` most recently used tables (a few hundred kB each);
-nothing writes into a stored table.
+The store keeps the :data:`MAX_ENTRIES` most recently used tables (tens of kB each) and,
+apart, the :data:`MAX_SMALL` most recently used work coefficients of single sparks; nothing
+writes into a stored table.
 """
 
 from __future__ import annotations
@@ -30,17 +31,20 @@ from __future__ import annotations
 from collections import OrderedDict
 import numpy as np
 
-__all__ = ["MAX_ENTRIES", "frozen", "model_key", "work_key", "heat_key", "shared", "clear", "stats"]
+__all__ = ["MAX_ENTRIES", "MAX_SMALL", "frozen", "model_key", "work_key", "heat_key", "shared", "clear", "stats"]
 
-#: tables kept (the least recently used one goes first)
+#: tables kept (the least recently used one goes first): the work grids and heat tables
 MAX_ENTRIES = 64
+#: small entries kept (the work coefficients of one spark, 32 numbers each), apart from the
+#: tables so that many sparks cannot push a table out
+MAX_SMALL = 1024
 
 #: attributes of the pressure model left out of its key: the engine it was read from (its
 #: values that the model uses are in the other attributes) and the scalar fast path's
 #: tuple (the same numbers as the arrays it was made from)
 _MODEL_SKIP = ("engine", "_scalar")
 
-_STORE: "OrderedDict[tuple, object]" = OrderedDict()
+_STORES: "dict[bool, OrderedDict[tuple, object]]" = {False: OrderedDict(), True: OrderedDict()}
 _STATS = {"hits": 0, "builds": 0}
 
 
@@ -87,26 +91,30 @@ def heat_key(charge, model_part=None) -> tuple:
             float(ia.manifold_temperature))
 
 
-def shared(key: tuple, build):
-    """The stored value for ``key``, or ``build()`` stored under it."""
-    hit = _STORE.get(key)
+def shared(key: tuple, build, small: bool = False):
+    """The stored value for ``key``, or ``build()`` stored under it (``small``: in the
+    store of small entries)."""
+    store = _STORES[small]
+    hit = store.get(key)
     if hit is not None:
-        _STORE.move_to_end(key)
+        store.move_to_end(key)
         _STATS["hits"] += 1
         return hit
     value = build()
     _STATS["builds"] += 1
-    _STORE[key] = value
-    while len(_STORE) > MAX_ENTRIES:
-        _STORE.popitem(last=False)
+    store[key] = value
+    while len(store) > (MAX_SMALL if small else MAX_ENTRIES):
+        store.popitem(last=False)
     return value
 
 
 def clear() -> None:
     """Forget every stored table (tests, and timing a cold build)."""
-    _STORE.clear()
+    for store in _STORES.values():
+        store.clear()
 
 
 def stats() -> dict:
-    """``{"hits", "builds", "entries"}`` since the process started."""
-    return dict(_STATS, entries=len(_STORE))
+    """``{"hits", "builds", "entries"}`` since the process started (entries: tables and
+    small ones)."""
+    return dict(_STATS, entries=sum(len(s) for s in _STORES.values()))
