@@ -32,6 +32,7 @@ from typing import Any, Sequence
 from fpem.engine.march.crank_grid import segment_steps
 from fpem.engine.commands.inputs import EngineInputs
 from fpem.engine.march.integrator import _checked_start, _engine_params, simulate_engine
+from fpem.engine.march.periodic import START_MODES
 from fpem.engine.params import EngineParams
 
 __all__ = ["BatchMember", "simulate_batch"]
@@ -57,15 +58,16 @@ class BatchMember:
 
 def simulate_batch(members: Sequence[BatchMember], t_end: float, *, step_deg: float = 2.0,
                    segment_deg: float = 2880.0, rtol: float = 1e-7, max_sweeps: int = 40,
-                   min_speed: float = 2.0, errors: str = "raise",
+                   min_speed: float = 2.0, start: str = "mean-value", errors: str = "raise",
                    progress: bool = False) -> list:
     """Simulate every member for ``t_end`` seconds; one :class:`EngineResult` per member.
 
     Parameters
     ----------
     members : sequence of BatchMember (or ``(engine, inputs[, x0])`` tuples)
-    t_end, step_deg, segment_deg, rtol, max_sweeps, min_speed
-        As :func:`fpem.engine.march.integrator.simulate_engine` (the same for every member).
+    t_end, step_deg, segment_deg, rtol, max_sweeps, min_speed, start
+        As :func:`fpem.engine.march.integrator.simulate_engine` (the same for every member;
+        ``start`` for the members without their own ``x0``).
     errors : {"raise", "return"}
         A member that fails (stall, no convergence, bad input) raises its exception
         (``"raise"``, after the others have run) or is returned as the exception instance
@@ -79,6 +81,8 @@ def simulate_batch(members: Sequence[BatchMember], t_end: float, *, step_deg: fl
     """
     if errors not in ("raise", "return"):
         raise ValueError(f"errors: 'raise' or 'return', got {errors!r}")
+    if start not in START_MODES:
+        raise ValueError(f"start: one of {', '.join(START_MODES)}, got {start!r}")
     members = [m if isinstance(m, BatchMember) else BatchMember(*m) for m in members]
     segment_steps(segment_deg, step_deg)                 # bad grid: ValueError before any run
     settings = dict(step_deg=step_deg, segment_deg=segment_deg, rtol=rtol,
@@ -106,7 +110,12 @@ def simulate_batch(members: Sequence[BatchMember], t_end: float, *, step_deg: fl
             out.append(prep)
         else:
             try:
-                out.append(simulate_engine(prep[0], m.inputs, t_end, x0=prep[1], **settings))
+                # a member without its own x0 starts as simulate_engine would (its default
+                # start is the one checked above, kept by default_start)
+                own = m.x0 is not None
+                out.append(simulate_engine(prep[0], m.inputs, t_end,
+                                           x0=prep[1] if own else None,
+                                           start="mean-value" if own else start, **settings))
             except Exception as exc:
                 out.append(exc)
         if progress and _time.perf_counter() - last > 2.0:

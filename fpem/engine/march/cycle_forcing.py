@@ -219,18 +219,22 @@ class GasForcing:
         shape = {}
         for bk, ref in steady.items():
             v = self.latched[bk]
-            shape[(bk[0], bk[1] - 1)] = tuple(v[i] / ref[i] for i in (0, 1, 3, 7)) + (
-                v[2] - ref[2], v[5] - ref[5], v[8])
+            # X, Y, air, eta_hr as ratios; where the steady value is 0 (a cycle the steady
+            # start's cut-off left unfuelled) the value itself
+            parts = tuple((v[i] / ref[i], None) if ref[i] else (None, v[i])
+                          for i in (0, 1, 3, 7))
+            shape[(bk[0], bk[1] - 1)] = parts + (v[2] - ref[2], v[5] - ref[5], v[8])
         ratio_m = (self.last_event[1] - self.port_mass0) / m_steady
         return dict(shape=shape, port_mass=ratio_m, last_cut=self.last_cut)
 
     def restart(self, start: dict) -> None:
         """Start from :meth:`shifted_start`'s cycles, applied to this run's steady start
         (a run from the same start angle, before its first segment)."""
-        for bk, (rx, ry, ra, re, dsoc, dt, cut) in start["shape"].items():
+        for bk, (*parts, dsoc, dt, cut) in start["shape"].items():
             v = self.latched[bk]
-            self.latched[bk] = (v[0] * rx, v[1] * ry, v[2] + dsoc, v[3] * ra, v[4], v[5] + dt,
-                                v[6], v[7] * re, cut)
+            x, y, air, eta = (v[i] * r if r is not None else value
+                              for i, (r, value) in zip((0, 1, 3, 7), parts))
+            self.latched[bk] = (x, y, v[2] + dsoc, air, v[4], v[5] + dt, v[6], eta, cut)
         th_e, m_e = self.last_event
         self.last_event, self.last_cut = (th_e, m_e * start["port_mass"]), start["last_cut"]
 

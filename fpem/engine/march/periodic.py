@@ -144,6 +144,11 @@ def _charge_change(before, after) -> float:
     out = abs(after["port_mass"] - before["port_mass"])
     for key, v in after["shape"].items():
         u = before["shape"][key]
-        for i in range(4):                            # X, Y, air, eta_hr: ratios to steady
-            out = max(out, abs(v[i] - u[i]))
+        for (r1, a1), (r0, a0) in zip(v[:4], u[:4]):  # X, Y, air, eta_hr: ratios to steady
+            if r1 is not None and r0 is not None:
+                out = max(out, abs(r1 - r0))
+            elif r1 is None and r0 is None:
+                out = max(out, abs(a1 - a0) / max(abs(a1), 1e-300))
+            else:
+                out = max(out, 1.0)
     return out

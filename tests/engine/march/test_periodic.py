@@ -80,3 +80,23 @@ def test_held_inputs_are_the_inputs_at_time_zero(throttles):
     held = held_inputs(inputs)
     assert held.throttle == 13.0 and held.load_torque == 10.0
     assert held.spark_advance_deg == 15.0 and held.misfire.is_healthy
+
+
+def test_a_batch_reports_and_passes_the_start(params, throttles):
+    """simulate_batch: members without x0 start as simulate_engine would (and say so), a
+    settled batch member is the settled run alone, a member with its own x0 the run given
+    it, array for array (the same code)."""
+    from fpem.engine.march.batch import BatchMember, simulate_batch
+    inputs = EngineInputs(throttle=throttles[150.0])
+    alone = simulate_engine(params, inputs, 0.3, start="settled")
+    given = alone.info["x0"]
+    (plain,) = simulate_batch([BatchMember(params, inputs)], 0.3)
+    settled, own = simulate_batch([BatchMember(params, inputs),
+                                   BatchMember(params, inputs, given)], 0.3, start="settled")
+    assert (plain.start, settled.start, own.start) == ("mean-value", "settled", "given")
+    np.testing.assert_array_equal(settled.speed, alone.speed)
+    # x0 alone is not the settled start: the run latches the steady charge of that state
+    np.testing.assert_array_equal(own.speed, simulate_engine(params, inputs, 0.3,
+                                                             x0=given).speed)
+    with pytest.raises(ValueError, match="start"):
+        simulate_batch([BatchMember(params, inputs)], 0.3, start="cold")
