@@ -9,10 +9,9 @@ at idle: +0.18 rad/s; a start-up transient of 1.5 rad/s in the cycle-mean speed 
 about 1.5 s to die out, docs/performance.md).  The settled start is the fixed point of the
 one-cycle map: with the inputs held at their values at ``t = 0`` (every cylinder firing),
 march one 720 deg cycle from ``(P_man, theta_0, omega, m_ff)`` and require the same
-``P_man`` and ``omega`` at ``theta_0 + 4 pi``.  Newton's method on ``(P_man, omega)`` with
-the Jacobian of the map by finite differences, taken once at the mean-value guess and kept
-(a chord method: the map contracts, so its Jacobian changes little), from the mean-value
-state.  With the conserved charge the cycles whose inlet valve closed before the start are
+``P_man`` and ``omega`` at ``theta_0 + 4 pi``.  Newton's method on ``(P_man, omega)`` from the mean-value
+state, the Jacobian of the map by finite differences there and Broyden's rank-one update
+after each step.  With the conserved charge the cycles whose inlet valve closed before the start are
 part of the state: the first map latches them with the steady charge of its start state
 (:meth:`fpem.engine.march.cycle_forcing.GasForcing._init_start`), every later one with the
 cycles the map before latched one cycle on, as ratios to the steady charge of its end
@@ -66,7 +65,7 @@ def held_inputs(inputs: EngineInputs) -> EngineInputs:
 
 
 def settle(advance, x_guess, film_time_constant: float, *, tol: float = 1e-6,
-           max_iterations: int = 12) -> tuple[np.ndarray, dict]:
+           max_iterations: int = 20) -> tuple[np.ndarray, dict]:
     """The fixed point of the one-cycle map ``advance``.
 
     Parameters
@@ -126,7 +125,11 @@ def settle(advance, x_guess, film_time_constant: float, *, tol: float = 1e-6,
         x[0] += dz[0]
         x[2] += dz[1]
         cycles = nxt
+        g_old = g
         g, out, period, nxt = gap(x, cycles)
+        # Broyden's update of the Jacobian: a far guess (a single cylinder's mean-value
+        # state lies 9 % off its orbit) would otherwise converge only linearly
+        jac += np.outer(g - g_old - jac @ dz, dz) / float(dz @ dz)
     # the fuel film: linear, m(T) = a m(0) + b along the orbit, periodic at b / (1 - a)
     a = math.exp(-period / film_time_constant)
     x[3] = (out[3] - a * x[3]) / (1.0 - a)

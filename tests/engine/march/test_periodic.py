@@ -100,3 +100,28 @@ def test_a_batch_reports_and_passes_the_start(params, throttles):
                                                              x0=given).speed)
     with pytest.raises(ValueError, match="start"):
         simulate_batch([BatchMember(params, inputs)], 0.3, start="cold")
+
+
+def _running_engines():
+    import fpem
+    from shipped_paths import ENGINE_FILES
+    return [f for f in ENGINE_FILES if fpem.load_engine(f).section("combustion")]
+
+
+@pytest.mark.parametrize("path", _running_engines(), ids=lambda p: p.stem)
+def test_every_shipped_engine_settles(path):
+    """Each shipped engine with a combustion model at its 100 rad/s throttle: the first
+    cycles from the settled start vary by less than 1e-3 rad/s (measured 2e-5..2e-4),
+    a tenth of the mean-value start's or less (measured 0.29..9 rad/s). The single
+    cylinder's orbit lies 9 % below its mean-value speed, which the search reaches only
+    with Broyden's update of its Jacobian (without it: no convergence in the 12 steps
+    it then had)."""
+    import fpem
+    from fpem.engine.operating.steady import throttle_for_speed
+    from fpem.engine.params import EngineParams
+    params = EngineParams.from_engine(fpem.load_engine(path))
+    inputs = EngineInputs(throttle=throttle_for_speed(params, EngineInputs(throttle=0.0),
+                                                      100.0))
+    settled = np.ptp(_cycle_means(simulate_engine(params, inputs, 1.0, start="settled")))
+    default = np.ptp(_cycle_means(simulate_engine(params, inputs, 1.0)))
+    assert settled < 1e-3 and settled < 0.1 * default
