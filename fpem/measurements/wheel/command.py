@@ -22,6 +22,7 @@ from fpem.measurements.wheel.decoded import Decoded, cam_changes
 from fpem.measurements.wheel.pattern import PRESETS, resolve_wheel
 from fpem.measurements.wheel.readers import DEFAULT_MIN_PULSE, read_capture
 from fpem.measurements.wheel.robust import decode_robust
+from fpem.errors import UsageError
 from fpem.outputs import make_temp_dir
 
 __all__ = ["decode_capture", "write_decode", "run_wheel_list", "run_wheel_decode",
@@ -33,6 +34,10 @@ def decode_capture(path, wheel_spec: str, *, channel=None, cam_channel=None, tdc
     """Read a capture and decode it both ways: ``(controller, robust)``."""
     wheel = resolve_wheel(wheel_spec, tdc_deg)
     cap = read_capture(path, channel=channel, cam_channel=cam_channel, min_pulse=min_pulse)
+    if wheel.needs_cam and cap.cam_rises is None:
+        raise UsageError(f"{path}: the {wheel.name} crank pattern repeats every "
+                         f"{360.0 * wheel.crank_period / wheel.n_teeth:g} deg, so only the cam "
+                         "can number its teeth: give its channel with --cam-channel")
     return decode_controller(cap, wheel), decode_robust(cap, wheel)
 
 
@@ -51,7 +56,9 @@ def decode_json(chosen: Decoded, other: Decoded) -> dict:
     out = {"decoder": chosen.decoder, "capture": cap.source, "format": cap.kind,
            "channel": cap.channel, "cam_channel": cap.cam_channel,
            "wheel": {"name": chosen.wheel.name, "teeth_deg": list(chosen.wheel.teeth_deg),
-                     "tdc_deg": chosen.wheel.tdc_deg},
+                     "tdc_deg": chosen.wheel.tdc_deg,
+                     "cam_deg": None if chosen.wheel.cam_deg is None else
+                     list(chosen.wheel.cam_deg)},
            "syncs": chosen.syncs, "cycle_rpm": chosen.cycle_rpm, "errors": chosen.errors,
            "rejected_pulses": cap.rejected_pulses, "phase": chosen.phase,
            "decoders": {d.decoder: d.summary() for d in (chosen, other)},
@@ -142,8 +149,14 @@ def run_wheel_list(args) -> int:
     for name, w in PRESETS.items():
         rule = w.sync_rule()
         windows = ", ".join(f"{lo:.3g}-{hi:.3g}" for lo, hi in zip(rule.low, rule.high))
+        cam = ""
+        if w.needs_cam:
+            counts = w.cam_counts()
+            cam = (" + cam: " + ", ".join(f"{c} edge{'s' if c > 1 else ''} before tooth "
+                                          f"{k % w.n_teeth + 1} of turn {k // w.n_teeth + 1}"
+                                          for k, c in enumerate(counts) if c) + ";")
         print(f"{name:<{width}}  {w.n_teeth:>2} teeth  sync on tooth {rule.tooth + 1} "
-              f"(ratios {windows})  {w.title}")
+              f"(ratios {windows}){cam}  {w.title}")
     return 0
 
 

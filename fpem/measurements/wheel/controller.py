@@ -20,12 +20,20 @@ What it does at each rising edge of the crank (as rusEFI's trigger decoder does,
 
 A controller cannot assign the teeth before its first sync point, nor those after a lost
 synchronisation until the next one: those edges stay undecoded.
+
+A wheel whose pattern repeats within a revolution (the Miata NB) has a sync point every
+``period`` teeth (:attr:`SyncRule.period`; the tooth counts of steps 3 and 4 are per period),
+and the crank alone leaves each tooth one of several alike: the cam's edges then number the
+teeth (:func:`fpem.measurements.wheel.cam_sync.track_cycle`).  Until the cam has done so the
+teeth stay undecoded, but their instant rpm is known (the intervals repeat with the pattern).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from fpem.measurements.wheel.cam_sync import (cam_counts_seen, cycle_syncs, placed_angle,
+                                              track_cycle)
 from fpem.measurements.wheel.decoded import Decoded, cycle_rpm, place_in_cycle
 from fpem.measurements.wheel.decoded import INSTANT_WINDOW_DEG
 from fpem.measurements.wheel.pattern import Wheel
@@ -66,7 +74,8 @@ def tooth_angle_error(time, angle_deg, rpm_90) -> np.ndarray:
 
 
 def _track(t: np.ndarray, rule, n: int, stop_s: float) -> dict:
-    """Steps 1-4 of the module docstring over the edge times ``t``.
+    """Steps 1-4 of the module docstring over the edge times ``t`` (``n`` teeth, a sync
+    point every ``rule.period`` of them).
 
     Returns ``tooth`` (pattern index of each synchronised edge, else -1), ``rev`` (sync
     points seen before it), ``run_start`` (first edge of its run since a stop), ``points``
@@ -75,6 +84,7 @@ def _track(t: np.ndarray, rule, n: int, stop_s: float) -> dict:
     """
     lo, hi = np.array(rule.low), np.array(rule.high)
     n_ratio = lo.size
+    period = rule.period or n
     m = t.size
     tooth = np.full(m, -1, dtype=int)
     rev_of = np.full(m, -1, dtype=int)
@@ -94,7 +104,7 @@ def _track(t: np.ndarray, rule, n: int, stop_s: float) -> dict:
                                     for j in range(n_ratio)):
             points.append(i)
             rev += 1
-            if synced and index + 1 != n:
+            if synced and index + 1 != period:
                 errors.append((i, "not enough teeth", index + 1))
                 synced = False
                 clean.append(False)
@@ -105,7 +115,7 @@ def _track(t: np.ndarray, rule, n: int, stop_s: float) -> dict:
             index = 0
         else:
             index += 1
-            if synced and index >= n:
+            if synced and index >= period:
                 errors.append((i, "too many teeth", index + 1))
                 synced = False
         if synced:
@@ -135,10 +145,13 @@ def decode_controller(capture: Capture, wheel: Wheel, *, stop_s: float = STOP_S)
     rel = np.mod(teeth[np.maximum(tooth, 0)] - teeth[rule.tooth], 360.0)
     angle_wheel = np.where(synced_at, teeth[rule.tooth] + 360.0 * tr["rev"] + rel, np.nan)
     rpm = _instant(t, wheel, tooth, synced_at, tr["run_start"])
-    angle, phase, cam_bad = place_in_cycle(wheel, capture, angle_wheel, synced_at)
     errors = [{"row": int(row[i]), "time": float(t[i]), "kind": kind, "teeth": count,
                "message": f"row {row[i]}: {kind} ({count} edges since the sync point, a "
-                          f"{wheel.name} wheel has {n})"} for i, kind, count in tr["errors"]]
+                          f"{wheel.name} wheel has {rule.period or n} between them)"}
+              for i, kind, count in tr["errors"]]
+    if wheel.needs_cam:
+        return _decode_by_cam(capture, wheel, tr, rpm, errors)
+    angle, phase, cam_bad = place_in_cycle(wheel, capture, angle_wheel, synced_at)
     err = tooth_angle_error(t, angle_wheel, rpm)
     info = {"sync_tooth": rule.tooth + 1,
             "max_tooth_angle_error_deg": float(np.nanmax(np.abs(err))) if np.any(
@@ -151,3 +164,38 @@ def decode_controller(capture: Capture, wheel: Wheel, *, stop_s: float = STOP_S)
                    syncs=[{"row": int(row[i]), "time": float(t[i])} for i in tr["syncs"]],
                    errors=errors, cycle_rpm=cycle_rpm(t, tr["points"], tr["clean"]),
                    phase=phase, info=info)
+
+
+def _decode_by_cam(capture: Capture, wheel: Wheel, tr: dict, rpm: np.ndarray,
+                   errors: list) -> Decoded:
+    """The teeth of a repeating crank pattern numbered by the cam's edges (module
+    docstring); without a cam channel none are."""
+    rule = wheel.sync_rule()
+    t, row = capture.time, capture.row
+    crank = tr["tooth"]
+    follows = np.zeros(t.size, dtype=bool)
+    follows[1:] = (crank[1:] >= 0) & (crank[:-1] >= 0) & (tr["run_start"][1:] ==
+                                                           tr["run_start"][:-1])
+    cam_syncs = []
+    if capture.cam_rises is None:
+        cycle = np.full(t.size, -1, dtype=int)
+    else:
+        seen = cam_counts_seen(t, capture.cam_rises)
+        adjacent = np.zeros(t.size, dtype=bool)
+        adjacent[1:] = tr["run_start"][1:] == tr["run_start"][:-1]
+        cycle, cam_syncs, cam_errors = track_cycle(wheel, crank, follows, seen, row, t,
+                                                   adjacent)
+        errors = sorted(errors + cam_errors, key=lambda e: e["time"])
+    tooth = np.where(cycle >= 0, cycle % wheel.n_teeth, -1)
+    angle = placed_angle(wheel, cycle, follows)
+    broken = [i for i in range(t.size) if any(e["row"] == row[i] for e in errors)]
+    sync_idx, clean = cycle_syncs(wheel, cycle, follows, broken)
+    info = {"sync_tooth": rule.tooth + 1, "crank_period_teeth": rule.period,
+            "sync_windows": [[float(a), float(b)] for a, b in zip(rule.low, rule.high)],
+            "sync_points": [int(row[i]) for i in tr["points"]],
+            "cam_sync_rows": [int(row[i]) for i in cam_syncs]}
+    return Decoded(decoder="controller", wheel=wheel, capture=capture, tooth=tooth,
+                   angle_deg=angle, rpm_90=rpm,
+                   syncs=[{"row": int(row[i]), "time": float(t[i])} for i in sync_idx],
+                   errors=errors, cycle_rpm=cycle_rpm(t, sync_idx, clean),
+                   phase="cam" if np.any(cycle >= 0) else "unknown", info=info)

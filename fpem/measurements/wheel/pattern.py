@@ -16,6 +16,14 @@ deviation), with the least L; among equals the one after the largest gap.  At le
 ratios are checked (the second confirms that the gap follows a regular tooth, as controllers
 do for redundancy).  For a ``N-M`` wheel this gives the window ``(M + 1) (1 +- 0.25)`` and a
 regular tooth before it: rusEFI's 36-2-1, 36-2-1-1 and 8-1 windows exactly.
+
+A wheel whose pattern repeats within a revolution (the Miata NB's 70/110/70/110 deg: it
+repeats every 180 deg, :attr:`Wheel.crank_period` = 2 teeth) cannot tell its repeats apart:
+teeth ``k`` and ``k + period`` look the same to any decoder.  The sync rule then finds the
+tooth within one period, and the cam finds the rest: :meth:`Wheel.cam_counts` is the number
+of cam rising edges in each crank interval of the 720 deg cycle, and of the ``2 n / period``
+positions the crank alone allows, the cam counts must single out one (checked here, so that
+a wheel file whose cam cannot do it is refused).  See :mod:`fpem.measurements.wheel.cam_sync`.
 """
 
 from __future__ import annotations
@@ -50,12 +58,16 @@ class SyncRule:
         Window of ratio j (``T(k - j) / T(k - j - 1)``), exclusive bounds.
     nominal : tuple of float
         The ratios at constant speed.
+    period : int
+        Teeth from one sync point to the next: the wheel's teeth, or fewer for a wheel whose
+        pattern repeats within a revolution (:attr:`Wheel.crank_period`).
     """
 
     tooth: int
     low: tuple
     high: tuple
     nominal: tuple
+    period: int = 0
 
 
 def nm_teeth(positions: int, missing: int) -> list[float]:
@@ -115,6 +127,37 @@ class Wheel:
     def n_teeth(self) -> int:
         return len(self.teeth_deg)
 
+    @property
+    def crank_period(self) -> int:
+        """The fewest teeth after which the intervals repeat (a divisor of the tooth count;
+        the tooth count for a wheel that does not repeat within a revolution)."""
+        t = self.intervals_deg()
+        n = t.size
+        for p in range(1, n):
+            if n % p == 0 and np.allclose(np.roll(t, -p), t, rtol=0.0, atol=1e-9):
+                return p
+        return n
+
+    @property
+    def needs_cam(self) -> bool:
+        """True when the crank alone cannot number the teeth (its pattern repeats)."""
+        return self.crank_period < self.n_teeth
+
+    def cam_counts(self) -> np.ndarray:
+        """Cam rising edges (``cam_deg[0::2]``) in each crank interval of the 720 deg cycle:
+        element ``c`` counts those in (tooth c - 1, tooth c], ``c = 0 .. 2 n - 1`` the teeth
+        of the cycle (tooth ``c`` at wheel-cycle angle ``teeth[c % n] + 360 (c // n)``)."""
+        a = np.asarray(self.teeth_deg)
+        cycle = np.concatenate([a, a + 360.0])
+        rises = np.mod(np.asarray(self.cam_deg)[0::2], 720.0)
+        prev = np.roll(cycle, 1)
+        prev[0] -= 720.0
+        out = np.zeros(cycle.size, dtype=int)
+        for r in rises:
+            for x in (r, r - 720.0):
+                out += (x > prev) & (x <= cycle)
+        return out
+
     def cam_level(self, cycle_deg) -> np.ndarray:
         """The cam level (0/1) at wheel-cycle angles ``cycle_deg`` (any, taken mod 720)."""
         edges = np.asarray(self.cam_deg)
@@ -152,13 +195,17 @@ class Wheel:
         if "_rule" in self.__dict__:
             return self.__dict__["_rule"]
         n = self.n_teeth
+        period = self.crank_period
+        if period < n:
+            self._check_cam(period)
         best = None
-        for s in range(n):
+        for s in range(period):
             for count in range(1, n + 1):
                 r = self.ratios(s, count)
                 lo, hi = r * (1 - deviation), r * (1 + deviation)
                 if all(np.any((q <= lo) | (q >= hi))
-                       for q in (self.ratios(k, count) for k in range(n) if k != s)):
+                       for q in (self.ratios(k, count) for k in range(n)
+                                 if (k - s) % period)):
                     key = (count, -r[0], s)
                     if best is None or key < best[0]:
                         best = (key, s, count)
@@ -169,9 +216,23 @@ class Wheel:
         _, s, count = best
         r = self.ratios(s, max(count, MIN_RATIOS))
         rule = SyncRule(tooth=s, low=tuple(r * (1 - deviation)), high=tuple(r * (1 + deviation)),
-                        nominal=tuple(r))
+                        nominal=tuple(r), period=period)
         object.__setattr__(self, "_rule", rule)
         return rule
+
+    def _check_cam(self, period: int) -> None:
+        """A repeating crank needs a cam whose counts single out one of its positions."""
+        n = self.n_teeth
+        if self.cam_deg is None:
+            raise ValueError(f"wheel {self.name}: the tooth pattern repeats every "
+                             f"{360.0 * period / n:g} deg, so the crank alone cannot number "
+                             "its teeth: give the cam signal's edges (cam_deg)")
+        counts = self.cam_counts()
+        shifts = [tuple(np.roll(counts, -j * period)) for j in range(2 * n // period)]
+        if len(set(shifts)) < len(shifts):
+            raise ValueError(f"wheel {self.name}: the cam edges (cam_deg) fall alike in the "
+                             f"crank's {len(shifts)} repeats of {360.0 * period / n:g} deg over "
+                             "720 deg: they cannot tell them apart")
 
     def to_toml(self) -> str:
         """The wheel as a TOML file :func:`resolve_wheel` reads back."""
@@ -214,9 +275,22 @@ PRESETS = {w.name: w for w in [
             "Nissan HR 36-2-2: groups of 10 and 22 teeth every 10 deg, two 30 deg gaps"),
     _preset("honda-k-12+1", [0.0] + [20.0 + 30.0 * k for k in range(12)],
             "Honda K 12+1: 12 teeth every 30 deg and an extra tooth 20 deg before one"),
+    # Mazda MX-5 / Miata NB (1999-2005, BP engine): rusEFI's TT_MIATA_VVT crank
+    # (trigger_mazda.cpp initializeMazdaMiataNb2Crank: rising edges 70 deg apart, repeated
+    # every 180 deg) and its VVT_MIATA_NB cam (initializeMazdaMiataVVtCamShape: rising
+    # edges at 360, 679 and 720 of its 720 deg, falling at 325, 641 and 700).  The cam's
+    # single tooth rises 93 deg after the second tooth of a crank pair (rusEFI: vvtOffset 98
+    # deg at zero VVT plus tdcPosition 715 deg, mod 720), in the 110 deg crank interval that
+    # Speeduino's decoder (triggerSetup_Miata9905) puts between its teeth at 710 and 100
+    # deg ATDC; cylinder 1's firing TDC is 10 deg after that tooth (Speeduino: "tooth #1 at
+    # 10 degrees BTDC"), so 80 deg after the first tooth of its pair (wheel angle 0).
+    Wheel(name="miata-nb", teeth_deg=(0.0, 70.0, 180.0, 250.0), tdc_deg=80.0,
+          cam_deg=(163.0, 444.0, 482.0, 503.0, 523.0, 848.0),
+          title="Mazda Miata NB 4+1 (1999-2005): 4 crank teeth 70 and 110 deg apart, "
+                "cam 1+2 teeth over 720 deg for the cycle (and the crank's own) phase"),
 ]}
 #: Other names the presets go by.
-ALIASES = {"36-2-2": "nissan-hr", "nissan-hr-36-2-2": "nissan-hr", "honda-k": "honda-k-12+1",
+ALIASES = {"miata-nb-4+1": "miata-nb", "miata-99-05": "miata-nb", "36-2-2": "nissan-hr", "nissan-hr-36-2-2": "nissan-hr", "honda-k": "honda-k-12+1",
            "12+1": "honda-k-12+1"}
 
 _TOML_KEYS = {"name", "title", "teeth_deg", "tdc_deg", "cam_deg"}

@@ -58,6 +58,10 @@ class Capture:
     channel, cam_channel : str
     kind : str
         ``"logic-analyzer"``, ``"tooth-logger"`` or ``"edge-file"``.
+    cam_rises : ndarray, shape (k,), or None
+        s, the cam channel's rising edges (deglitched as the crank's), if a cam channel of a
+        logic-analyzer or tooth-logger file was read: what a wheel whose crank pattern
+        repeats needs (:mod:`fpem.measurements.wheel.cam_sync`).
     """
 
     time: np.ndarray
@@ -69,6 +73,7 @@ class Capture:
     cam_channel: str | None = None
     kind: str = "logic-analyzer"
     info: dict = field(default_factory=dict)
+    cam_rises: np.ndarray | None = None
 
 
 def _pick(head: list[str], want, defaults, what: str, path) -> int | None:
@@ -159,13 +164,26 @@ def _read_levels(path: Path, head, body, channel, cam_channel, min_pulse, kind) 
         np.zeros(0, bool)
     tc, lc, rc = tc[~same], lc[~same], rc[~same]
     rise = lc == 1
-    cam = None
+    cam = cam_rises = None
     if jc is not None:
-        cam = _levels(path, body, jc, head[jc])[rc[rise] - 1].astype(int)
+        cam_level = _levels(path, body, jc, head[jc])
+        cam = cam_level[rc[rise] - 1].astype(int)
+        cam_rises = _rises(t, cam_level, rows, min_pulse)
     return Capture(time=tc[rise], row=rc[rise], cam=cam, rejected_pulses=rejected,
                    source=str(path), channel=head[j],
                    cam_channel=head[jc] if jc is not None else None, kind=kind,
-                   info={"rows": len(body)})
+                   info={"rows": len(body)}, cam_rises=cam_rises)
+
+
+def _rises(t: np.ndarray, level: np.ndarray, rows: np.ndarray, min_pulse: float):
+    """Times of a channel's rising edges, glitches cancelled as for the crank."""
+    prev = np.concatenate([[0], level[:-1]])
+    change = np.nonzero(level != prev)[0]
+    tc, lc, _, _ = _deglitch(t[change], level[change], rows[change], min_pulse)
+    if lc.size:
+        same = np.concatenate([[lc[0] == 0], lc[1:] == lc[:-1]])
+        tc, lc = tc[~same], lc[~same]
+    return tc[lc == 1]
 
 
 def _read_edge_file(path: Path, head, body, min_pulse) -> Capture:

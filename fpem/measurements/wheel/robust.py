@@ -10,12 +10,18 @@ regular interval on the gap (a false peak) every revolution, on top of whatever 
 does.  Consecutive blocks must agree (the phase advances by the block's tooth count); where
 they do not, a tooth was lost or added between them: that is reported as a decode error and
 the new block's phase is kept.
+
+A wheel whose crank pattern repeats within a revolution (the Miata NB) leaves alike phases
+equally smooth; the cam's edges then choose among them over each run between stops and
+phase jumps (:func:`fpem.measurements.wheel.cam_sync.fit_cycle`).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from fpem.measurements.wheel.cam_sync import (cam_counts_seen, cycle_syncs, fit_cycle,
+                                              placed_angle)
 from fpem.measurements.wheel.controller import STOP_S
 from fpem.measurements.wheel.decoded import (Decoded, cycle_rpm, instant_rpm,
                                              place_in_cycle, tooth_phase_breaks)
@@ -83,6 +89,8 @@ def decode_robust(capture: Capture, wheel: Wheel, *, stop_s: float = STOP_S) -> 
                                           "(a lost or extra tooth)"})
             tooth[s:e] = (p + np.arange(e - s)) % n
             expected = int((p + e - s) % n)
+    if wheel.needs_cam:
+        return _by_cam(capture, wheel, tooth, starts, errors, margins, block)
     ok = tooth >= 0
     gaps = wheel.intervals_deg()
     angle_wheel = np.full(m, np.nan)
@@ -114,3 +122,40 @@ def decode_robust(capture: Capture, wheel: Wheel, *, stop_s: float = STOP_S) -> 
     return Decoded(decoder="robust", wheel=wheel, capture=capture, tooth=tooth,
                    angle_deg=angle, rpm_90=rpm, syncs=syncs, errors=errors,
                    cycle_rpm=cycle_rpm(t, sync_idx, clean), phase=phase, info=info)
+
+
+def _by_cam(capture: Capture, wheel: Wheel, crank: np.ndarray, starts: list, errors: list,
+            margins: list, block: int) -> Decoded:
+    """A repeating crank's teeth numbered by the cam over each run (module docstring)."""
+    t, row = capture.time, capture.row
+    m = t.size
+    jumps = {int(np.searchsorted(row, e["row"])) for e in errors}
+    breaks = sorted(set(starts[1:-1]) | jumps)
+    follows = np.zeros(m, dtype=bool)
+    follows[1:] = (crank[1:] >= 0) & (crank[:-1] >= 0)
+    follows[breaks] = False
+    runs, a = [], None
+    for i in range(m + 1):
+        if i < m and crank[i] >= 0 and (a is not None and follows[i]):
+            continue
+        if a is not None and i - a > 1:
+            runs.append((a, i))
+        a = i if i < m and crank[i] >= 0 else None
+    if capture.cam_rises is None:
+        cycle, fit = np.full(m, -1, dtype=int), {"runs_without_cam_phase": len(runs)}
+    else:
+        cycle, fit = fit_cycle(wheel, crank, runs, cam_counts_seen(t, capture.cam_rises))
+    tooth = np.where(cycle >= 0, cycle % wheel.n_teeth, -1)
+    angle = placed_angle(wheel, cycle, follows)
+    rpm = np.full(m, np.nan)
+    for a, b in runs:
+        if np.all(cycle[a:b] >= 0):
+            rpm[a:b] = instant_rpm(t[a:b], angle[a:b])
+    sync_idx, clean = cycle_syncs(wheel, cycle, follows, sorted(jumps))
+    info = {"block_teeth": block,
+            "least_phase_margin": float(min(margins)) if margins else None, **fit}
+    return Decoded(decoder="robust", wheel=wheel, capture=capture, tooth=tooth,
+                   angle_deg=angle, rpm_90=rpm,
+                   syncs=[{"row": int(row[i]), "time": float(t[i])} for i in sync_idx],
+                   errors=errors, cycle_rpm=cycle_rpm(t, sync_idx, clean),
+                   phase="cam" if np.any(cycle >= 0) else "unknown", info=info)
