@@ -75,6 +75,14 @@ class Perturbation:
             not self.section or bool(engine.sections.get(self.section))) and \
             (engine.has_gravity or not self.needs_gravity)
 
+    def why_not(self, engine: Engine) -> str:
+        """What the engine lacks for this perturbation (for the log)."""
+        if engine.n_cylinders < self.min_cylinders:
+            return f"a {engine.n_cylinders}-cylinder engine"
+        if self.section and not engine.sections.get(self.section):
+            return f"an engine without [{self.section}]"
+        return "an engine without [world] gravity"
+
     def apply(self, engine: Engine) -> Engine:
         """The perturbed engine (validated again); every value explicit, so a perturbed
         length moves nothing else (a partial derivative)."""
@@ -322,8 +330,7 @@ def sensitivity_rows(run: RunState, steps, run_steps) -> list[dict]:
     done = []
     for p in PERTURBATIONS:
         if not p.applies_to(engine):
-            run.log(f"sensitivity: {p.name} does not apply to a "
-                    f"{engine.n_cylinders}-cylinder engine")
+            run.log(f"sensitivity: {p.name} does not apply to {p.why_not(engine)}")
             continue
         t0 = time.perf_counter()
         done.append(p)

@@ -262,3 +262,36 @@ def test_gravity_perturbation_scales_gravity():
     p = next(p for p in sensitivity.PERTURBATIONS if p.name == "gravity-x1.01")
     assert p.applies_to(eng)
     assert p.apply(eng).gravity == pytest.approx(tuple(1.01 * g for g in eng.gravity))
+
+
+def test_gravity_and_rod_com_errors_are_seen_on_a_gravity_engine():
+    """The self-test on msl_engine1b (gravity along the cylinder, issue 21), pointwise
+    families at quick sizes (3 s; thesis_i4, which CI's self-test runs, has no gravity, so
+    nothing else runs ``gravity-x1.01``): Pinocchio (both paths) and MuJoCo's exact path
+    detect and claim gravity x 1.01 and the rod's centre of mass + 0.1 % in the crank
+    acceleration and every reaction (measured 460 to 9e4 tolerances for gravity), none
+    claimed is missed, and the perturbations that need what this engine lacks are skipped
+    with the reason."""
+    eng = fpem.load_engine(ENGINES_DIR / "msl_engine1b.toml")
+    logged: list[str] = []
+    run = state.RunState(eng, str(eng.source), state.Sizes.quick(), runner.REFERENCES,
+                         runner.Progress(eng.name, logged.append), None)
+    run.build_references()
+    steps = [s for s in runner.CHECK_STEPS if s[0] in ("pointwise", "reactions")]
+    runner.run_steps(run, steps)
+    assert run.result.required and all(c.passed for c in run.result.required)
+    rows = sensitivity.sensitivity_rows(run, steps, runner.run_steps)
+    assert sensitivity.sensitivity_passed(rows)
+    exact = ("pinocchio-urdf", "pinocchio-mjcf", "mujoco-exact")
+    checks = {"crank-acceleration"} | {f"reaction-{q}" for q in (
+        "piston-pin", "crank-pin", "side-thrust", "rod-tension", "rod-axial-force",
+        "main-bearing")}
+    for pert in ("gravity-x1.01", "rod-com+0.1%"):
+        cells = {(r["check"], r["reference"]): r for r in rows if r["perturbation"] == pert}
+        for check in checks:
+            for ref in exact:
+                r = cells[(check, ref)]
+                assert r["detected"] and r["claimed"], (pert, check, ref)
+    text = "\n".join(logged)
+    assert "throw-2+0.01deg does not apply to a 1-cylinder engine" in text
+    assert "manifold-volume-x1.01 does not apply to an engine without [intake]" in text
