@@ -91,7 +91,9 @@ class Wheel:
     cam_deg : tuple of float or None
         A cam signal over the 720 deg cycle: the wheel-cycle angles (0 = tooth 1 of the
         cycle's first revolution) where it rises and falls, alternately, starting with a
-        rise.  It decides which revolution of the cycle each tooth is in.
+        rise.  It decides which revolution of the cycle each tooth is in, and, for a
+        crank whose pattern repeats (:attr:`crank_period`), which of the alike teeth a tooth
+        is (its rising edges, :meth:`cam_counts`).
     title : str
         One line for ``fpem wheel list``.
     """
