@@ -116,6 +116,18 @@ def _cmd_wheel(args) -> int:
     return wheel_command.run_wheel_decode(args)
 
 
+def _cmd_cranking(args) -> int:
+    check_writable(args.out)
+    _engine_arg(args)
+    if args.cranking_command == "simulate":
+        if not args.duration > 0.0 or args.duration > 600.0:
+            raise UsageError(f"--duration {args.duration:g}: give a time in (0, 600] s")
+        from fpem.engine.cranking.command import run_cranking_simulate
+        return run_cranking_simulate(args)
+    from fpem.measurements.cranking_fit import run_cranking_fit
+    return run_cranking_fit(args)
+
+
 def _cmd_identify(args) -> int:
     from fpem.measurements.commands import run_identify
     check_writable(args.out)
@@ -183,7 +195,8 @@ def build_parser() -> argparse.ArgumentParser:
         "validate": _cmd_validate, "generate": _cmd_generate, "simulate": _cmd_simulate,
         "fmu": _cmd_fmu, "misfire": _cmd_misfire, "identify": _cmd_identify,
         "steady": _cmd_steady, "derive": _cmd_derive, "sweep": _cmd_sweep,
-        "engines": _cmd_engines, "wheel": _cmd_wheel})
+        "engines": _cmd_engines, "wheel": _cmd_wheel,
+        "cranking": _cmd_cranking})
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -27,6 +27,7 @@ COMMANDS = {
     "sweep": "evaluate a grid or random design of engine variants",
     "misfire": "detect misfires from crank-wheel edge times or a real capture",
     "wheel": "crank wheels: list the presets, decode a real crank capture",
+    "cranking": "a cranking engine: fit it to a real crank capture, or simulate it",
     "identify": "tune an engine's parameters on a logged run (thesis Appendix A)",
     "fmu": "write an FMI 2.0 co-simulation FMU of an engine",
     "generate": "write the URDF and MJCF model files of an engine",
@@ -300,9 +301,43 @@ def _parser_wheel(sub):
     return w
 
 
+def _parser_cranking(sub):
+    c = _command(sub, "cranking", "The engine turned by its starter, no fuel: the FPEM "
+                 "mechanism against the compression of its cylinders (spark plugs in or out) "
+                 "and the friction at cranking speed. fit decodes a real crank capture and "
+                 "fits the inertia, the starter line, the friction and the compression "
+                 "(fitted.toml, fit.json, fit.png); simulate runs an engine from rest "
+                 "(speed.csv, summary.json, speed.png).",
+                 ["fpem cranking fit tests/data/crank-captures/6g75-withsparkplugs-cranking.csv "
+                  "--wheel 36-2-1-1 --engine mitsubishi_6g75 --out reports/cranking-fit",
+                  "fpem cranking simulate --engine reports/cranking-fit/fitted.toml "
+                  "--plugs out --out reports/cranking-out"])
+    cs = c.add_subparsers(dest="cranking_command", required=True, metavar="{fit,simulate}",
+                          help="fit: fit to a capture; simulate: run from rest")
+    f = cs.add_parser("fit", help="fit a cranking engine to a real crank capture")
+    f.add_argument("capture", metavar="CAPTURE", help="capture file (.csv, .teeth)")
+    f.add_argument("--wheel", required=True, metavar="WHEEL",
+                   help="N-M, a preset (fpem wheel list) or a TOML file with teeth_deg")
+    _engine_option(f)
+    f.add_argument("--channel", metavar="NAME", help="crank channel by name or index")
+    f.add_argument("--plugs", choices=["in", "out"], default="in",
+                   help="spark plugs of the capture (default in)")
+    f.add_argument("--out", metavar="DIR", default="reports/cranking-fit",
+                   help="folder for fitted.toml, fit.json, fit.png")
+    s = cs.add_parser("simulate", help="run a cranking engine from rest")
+    _engine_option(s)
+    s.add_argument("--plugs", choices=["in", "out"], default="in",
+                   help="spark plugs in (compression) or out (default in)")
+    s.add_argument("--duration", metavar="S", type=float, default=5.0,
+                   help="simulated time, s (default 5)")
+    s.add_argument("--out", metavar="DIR", default="reports/cranking",
+                   help="folder for speed.csv, summary.json, speed.png")
+    return c
+
+
 _BUILDERS = {
     "engines": _parser_engines, "simulate": _parser_simulate, "steady": _parser_steady,
     "validate": _parser_validate, "sweep": _parser_sweep, "misfire": _parser_misfire,
     "identify": _parser_identify, "fmu": _parser_fmu, "generate": _parser_generate,
-    "derive": _parser_derive, "wheel": _parser_wheel,
+    "derive": _parser_derive, "wheel": _parser_wheel, "cranking": _parser_cranking,
 }

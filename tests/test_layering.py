@@ -163,9 +163,11 @@ def test_the_checker_sees_a_violation(tmp_path):
 
 #: The rooms of the engine layer, lowest first (fpem/engine/__init__.py): a room imports only
 #: the rooms before it.  ``operating_point`` runs the march for its periodic orbit; the march
-#: starts from the mean-value steady state of ``operating``.
+#: starts from the mean-value steady state of ``operating``.  ``cranking`` (the engine turned
+#: by its starter) reads the cylinder's section and nothing of the march: it sits above all
+#: the running engine's rooms so that a scenario may show it.
 ENGINE_ROOMS = ("air", "commands", "cylinder", "params", "operating", "march",
-                "operating_point", "scenarios")
+                "operating_point", "cranking", "scenarios")
 
 
 def _engine_room(module: str) -> int | None:

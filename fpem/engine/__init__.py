@@ -21,10 +21,11 @@ Its rooms, one job each, lowest first (a room imports only the rooms before it;
 - :mod:`fpem.engine.scenarios`: the named runs behind ``fpem simulate --scenario``.
 """
 
-# the engine sections ([combustion], [intake], [fuel], [friction], [load]) register their
-# keys with the definition format on import
+# the engine sections ([combustion], [intake], [fuel], [friction], [load], [starter],
+# [cranking]) register their keys with the definition format on import
 from fpem.engine.air import airpath  # noqa: F401
 from fpem.engine.cylinder import combustion_params  # noqa: F401
+from fpem.engine.cranking import cylinder as _cranking, starter as _starter  # noqa: F401
 from fpem.engine.march.batch import BatchMember, simulate_batch
 from fpem.engine.commands.inputs import (EngineInputs, EngineStallError, LoadProfile,
                                          MisfirePattern, ThrottleProfile)
