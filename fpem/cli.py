@@ -124,7 +124,7 @@ def _cmd_cranking(args) -> int:
             raise UsageError(f"--duration {args.duration:g}: give a time in (0, 600] s")
         from fpem.engine.cranking.command import run_cranking_simulate
         return run_cranking_simulate(args)
-    from fpem.measurements.cranking_fit import run_cranking_fit
+    from fpem.measurements.cranking_report import run_cranking_fit
     return run_cranking_fit(args)
 
 

@@ -2,7 +2,17 @@
 (:mod:`fpem.engine.cranking.simulation` builds the arguments; the equations are in its
 docstring and in :mod:`fpem.engine.cranking.cylinder`).
 
-State ``y = [theta, omega, m_1..m_n, T_1..T_n]`` (rad, rad/s, kg, K).  The mechanism's
+State ``y = [theta, omega, m_1..m_n, T_1..T_n, omega_a]`` (rad, rad/s, kg, K, rad/s), with
+``omega_a`` the starter's armature speed referred to the crank (pinion speed / ratio).
+
+The starter drives the ring gear through an overrunning (one-way) clutch: while it pushes,
+armature and crank turn together, ``(J + J_r) omega' = tau_m(omega) + tau_rest`` with
+``J_r = ratio^2 J_pinion``; when the crank would have to pull the armature along (the clutch
+torque ``tau_m - J_r omega'`` would turn negative: an expansion stroke accelerating the
+crank faster than the motor can follow) they part, the crank runs alone,
+``J omega' = tau_rest``, and the armature, ``J_r omega_a' = tau_m(omega_a)``, until it catches
+up again: then the two speeds merge conserving angular momentum.  The mode is decided at the
+start of each step and held over it.  The mechanism's
 ``J(theta)``, ``J'(theta)/2``, ``s_b'(theta)`` and the cylinder volumes ``V_b(theta)`` come
 from tables over one revolution (linear interpolation, periodic).  ``P`` holds the scalar
 parameters at the indices named below.
@@ -15,11 +25,11 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["P_SIZE", "rhs", "rk4", "orifice_flow"]
+__all__ = ["P_SIZE", "rhs", "rk4", "orifice_flow", "motor_torque"]
 
 (J_EXTRA, STALL, FREE, ENGAGE, T0, VISC, W_S, P_AMB, T_AMB, T_WALL, R_GAS, CV, CD, A_BB,
- A_PLUG, C_W, BORE, STROKE, AREA, IVC, EVO, P_CC) = range(22)
-P_SIZE = 22
+ A_PLUG, C_W, BORE, STROKE, AREA, IVC, EVO, P_CC, J_ARM, RAMP) = range(24)
+P_SIZE = 24
 TWO_PI = 2.0 * math.pi
 
 
@@ -47,13 +57,15 @@ def orifice_flow(p_up, t_up, p_dn, area, cd, r_gas, gamma):
 
 @_jit
 def _exchange(p, temp, p_out, t_out, area, cd, r_gas, cv, gamma):
-    """Mass flow into the cylinder (kg/s) and the energy term it adds to ``m cv dT/dt`` (W)
-    through one orifice to a reservoir at ``p_out``, ``t_out``."""
+    """Mass flow into the cylinder (kg/s) and the enthalpy it carries in (W) through one
+    orifice to a reservoir at ``p_out``, ``t_out`` (out: ``-mdot cp T``; in:
+    ``mdot cp T_out``)."""
+    cp = cv + r_gas
     if p >= p_out:
         out = orifice_flow(p, temp, p_out, area, cd, r_gas, gamma)
-        return -out, -out * r_gas * temp
+        return -out, -out * cp * temp
     inflow = orifice_flow(p_out, t_out, p, area, cd, r_gas, gamma)
-    return inflow, inflow * ((cv + r_gas) * t_out - cv * temp)
+    return inflow, inflow * cp * t_out
 
 
 @_jit
@@ -66,9 +78,24 @@ def _interp(table, x_over_h, n_grid):
 
 
 @_jit
-def rhs(t, y, closed, P, J, HDJ, SP, VOL, fire, dy, pres):
-    """``dy/dt`` of the state ``y`` with each cylinder's valves ``closed`` (frozen over a
-    step); the cylinder pressures land in ``pres`` (Pa)."""
+def motor_torque(t, omega_a, P):
+    """Starter torque on the crank at armature speed ``omega_a`` (crank-referred), N m: the
+    line, 0 before engagement and above the free speed, ramped in linearly over ``RAMP`` s
+    (the solenoid closing its contacts, the pinion meshing)."""
+    if t < P[ENGAGE]:
+        return 0.0
+    tau = P[STALL] * (1.0 - omega_a / P[FREE])
+    if tau < 0.0:
+        tau = 0.0
+    if P[RAMP] > 0.0 and t < P[ENGAGE] + P[RAMP]:
+        tau *= (t - P[ENGAGE]) / P[RAMP]
+    return tau
+
+
+@_jit
+def rhs(t, y, closed, engaged, P, J, HDJ, SP, VOL, fire, dy, pres):
+    """``dy/dt`` of the state ``y`` with each cylinder's valves ``closed`` and the starter's
+    clutch ``engaged`` (frozen over a step); the cylinder pressures land in ``pres`` (Pa)."""
     n = fire.size
     n_grid = J.size
     h = TWO_PI / n_grid
@@ -103,14 +130,16 @@ def rhs(t, y, closed, P, J, HDJ, SP, VOL, fire, dy, pres):
         force_work += (pres[b] - P[P_CC]) * P[AREA] * s1
     j = _interp(J, x, n_grid) + P[J_EXTRA]
     hdj = _interp(HDJ, x, n_grid)
-    tau = 0.0
-    if t >= P[ENGAGE]:
-        tau = P[STALL] * (1.0 - omega / P[FREE])
-        if tau < 0.0:
-            tau = 0.0
-    tau -= P[T0] * math.tanh(omega / P[W_S]) + P[VISC] * omega
+    rest = -(P[T0] * math.tanh(omega / P[W_S]) + P[VISC] * omega) - hdj * omega * omega \
+        - force_work
+    k = 2 + 2 * n
     dy[0] = omega
-    dy[1] = (tau - hdj * omega * omega - force_work) / j
+    if engaged:
+        dy[1] = (motor_torque(t, omega, P) + rest) / (j + P[J_ARM])
+        dy[k] = dy[1]
+    else:
+        dy[1] = rest / j
+        dy[k] = motor_torque(t, y[k], P) / P[J_ARM]
 
 
 @_jit
@@ -137,7 +166,7 @@ def _ambient_fill(theta, P, VOL, closed, y, n_grid, every):
 @_jit
 def rk4(y0, t0, dt, n_steps, P, J, HDJ, SP, VOL, fire, out_t, out_y, out_p):
     """Fixed-step RK4 from ``(t0, y0)``; every step's time, state and cylinder pressures
-    into ``out_t`` (n_steps + 1), ``out_y`` (n_steps + 1, 2 + 2n), ``out_p`` (.., n)."""
+    into ``out_t`` (n_steps + 1), ``out_y`` (n_steps + 1, 3 + 2n), ``out_p`` (.., n)."""
     n = fire.size
     m = y0.size
     y = y0.copy()
@@ -148,10 +177,25 @@ def rk4(y0, t0, dt, n_steps, P, J, HDJ, SP, VOL, fire, out_t, out_y, out_p):
     t = t0
     # at rest every cylinder has leaked down to the ambient state
     _ambient_fill(y[0], P, VOL, closed, y, J.size, True)
+    ka = 2 + 2 * n
+    engaged = True
+    j_crank = 0.0
     for i in range(n_steps + 1):
         _valves(y[0], P, fire, closed)
         _ambient_fill(y[0], P, VOL, closed, y, J.size, False)
-        rhs(t, y, closed, P, J, HDJ, SP, VOL, fire, k1, pres)
+        if P[J_ARM] > 0.0:
+            if not engaged and y[ka] >= y[1]:
+                # the armature catches the ring gear: one speed, momentum kept
+                j_crank = _interp(J, (y[0] % TWO_PI) / (TWO_PI / J.size), J.size) + P[J_EXTRA]
+                y[1] = (j_crank * y[1] + P[J_ARM] * y[ka]) / (j_crank + P[J_ARM])
+                y[ka] = y[1]
+                engaged = True
+            if engaged:
+                rhs(t, y, closed, True, P, J, HDJ, SP, VOL, fire, k1, pres)
+                # the clutch's torque on the armature side: tau_m - J_r omega'
+                if motor_torque(t, y[1], P) - P[J_ARM] * k1[1] < 0.0:
+                    engaged = False
+        rhs(t, y, closed, engaged, P, J, HDJ, SP, VOL, fire, k1, pres)
         out_t[i] = t
         out_y[i, :] = y
         out_p[i, :] = pres
@@ -159,13 +203,13 @@ def rk4(y0, t0, dt, n_steps, P, J, HDJ, SP, VOL, fire, out_t, out_y, out_p):
             break
         for q in range(m):
             tmp[q] = y[q] + 0.5 * dt * k1[q]
-        rhs(t + 0.5 * dt, tmp, closed, P, J, HDJ, SP, VOL, fire, k2, pres)
+        rhs(t + 0.5 * dt, tmp, closed, engaged, P, J, HDJ, SP, VOL, fire, k2, pres)
         for q in range(m):
             tmp[q] = y[q] + 0.5 * dt * k2[q]
-        rhs(t + 0.5 * dt, tmp, closed, P, J, HDJ, SP, VOL, fire, k3, pres)
+        rhs(t + 0.5 * dt, tmp, closed, engaged, P, J, HDJ, SP, VOL, fire, k3, pres)
         for q in range(m):
             tmp[q] = y[q] + dt * k3[q]
-        rhs(t + dt, tmp, closed, P, J, HDJ, SP, VOL, fire, k4, pres)
+        rhs(t + dt, tmp, closed, engaged, P, J, HDJ, SP, VOL, fire, k4, pres)
         for q in range(m):
             y[q] += dt / 6.0 * (k1[q] + 2.0 * k2[q] + 2.0 * k3[q] + k4[q])
         t += dt

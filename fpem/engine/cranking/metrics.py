@@ -15,8 +15,9 @@ wheel, or a virtual wheel).  The speed of an interval is its angle over its time
 - ``spin_up_s``: from the first tooth to the first tooth at which the mean speed over the
   last ``720 / n_cylinders`` deg (one compression stroke of the next cylinder) reaches 90 % of
   ``mean_rpm``.
-- ``dip_angles_deg``: the crank angle (mod 720) of each dip's lowest interval speed in the
-  steady cycles, the angle being the interval's middle.
+- ``dip_angles_deg``: the crank angle (mod 720) of each dip in the steady cycles: the middle
+  of its excursion below ``mean - h`` (the bottom of a cranking dip is flat; its lowest
+  tooth jitters), the dips of all steady cycles within 30 deg grouped into one.
 """
 
 from __future__ import annotations
@@ -39,25 +40,28 @@ def interval_speeds(time: np.ndarray, angle_deg: np.ndarray) -> dict:
             "end_deg": angle_deg[1:], "speed": np.radians(da) / dt}
 
 
-def _dip_indices(speed: np.ndarray) -> list[int]:
+def _dip_spans(speed: np.ndarray) -> list[tuple[int, int]]:
+    """(first, last) interval of each dip's excursion below ``mean - h``."""
     mean = speed.mean()
     h = max(0.1 * (speed.max() - speed.min()), 0.01 * mean)
-    state, out, low = None, [], None
+    state, out = None, []
     for i, w in enumerate(speed):
         if w < mean - h:
             if state != "low":
-                out.append(i)
+                out.append([i, i])
                 state = "low"
-            elif speed[i] < speed[out[-1]]:
-                out[-1] = i
+            elif state == "low":
+                out[-1][1] = i
         elif w > mean + h:
             state = "high"
-    return out
+        if state == "low" and w < mean - h:
+            out[-1][1] = i
+    return [tuple(x) for x in out]
 
 
 def dips(speed: np.ndarray) -> int:
     """Number of dips of a speed trace (module docstring)."""
-    return len(_dip_indices(np.asarray(speed, float)))
+    return len(_dip_spans(np.asarray(speed, float)))
 
 
 def cranking_metrics(time, angle_deg, n_cylinders: int) -> dict:
@@ -92,9 +96,10 @@ def cranking_metrics(time, angle_deg, n_cylinders: int) -> dict:
     for _, _, sel in steady:
         w = s["speed"][sel]
         ripples.append(w.max() / w.min())
-        idx = _dip_indices(w)
-        counts.append(len(idx))
-        where += [float(s["angle_deg"][sel][i] % 720.0) for i in idx]
+        spans = _dip_spans(w)
+        counts.append(len(spans))
+        mid = s["angle_deg"][sel]
+        where += [float(0.5 * (mid[i] + mid[j]) % 720.0) for i, j in spans]
     # spin-up: trailing mean over one compression stroke
     window = 720.0 / n_cylinders
     t_back = np.interp(a_all - window, a_all, t_all, left=np.nan)

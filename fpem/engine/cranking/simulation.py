@@ -1,14 +1,15 @@
 """The cranking engine in time: the reduced FPEM mechanism (thesis eq. 4.17) driven by the
 starter, the motored cylinders' gas forces and the friction at cranking speed.
 
-    (J(theta) + ratio^2 J_pinion) theta'' + J'(theta)/2 omega^2
+    (J(theta) + ratio^2 J_pinion) theta'' + J'(theta)/2 omega^2     (clutch driving)
         = tau_starter(t, omega) - tau_friction(omega) - sum_b (p_b - p_cc) A_p s_b'(theta)
 
 ``J``, ``J'/2`` and ``s_b'`` are the mechanism's own (:func:`fpem.mechanism.control_affine`:
 ``J = 1/g_tau``, ``J'/2 = -f/omega^2 J``, ``s_b' = -g_b J``), tabulated over one revolution
 (:data:`GRID` nodes, linear interpolation, checked against the closed form in the tests);
-the cylinders' mass and temperature follow :mod:`fpem.engine.cranking.cylinder`.  The state
-``[theta, omega, m_1..m_n, T_1..T_n]`` is marched by a compiled fixed-step RK4
+the cylinders' mass and temperature follow :mod:`fpem.engine.cranking.cylinder`; the starter
+drives through its overrunning clutch (:mod:`fpem.engine.cranking.kernel`).  The state
+``[theta, omega, m_1..m_n, T_1..T_n, omega_a]`` is marched by a compiled fixed-step RK4
 (:mod:`fpem.engine.cranking.kernel`; step :data:`STEP`, checked against scipy's
 ``solve_ivp`` and against half the step in the tests).  The engine starts at rest, every
 cylinder holding ambient air (a cylinder at rest leaks down to ambient).
@@ -97,7 +98,9 @@ class CrankingModel:
                              "every cylinder")
         g, s = self.gas, self.starter
         P = np.zeros(_k.P_SIZE)
-        P[_k.J_EXTRA] = s.reflected_inertia + self.extra_inertia
+        P[_k.J_EXTRA] = self.extra_inertia
+        P[_k.J_ARM] = s.reflected_inertia
+        P[_k.RAMP] = s.ramp_time
         P[_k.STALL] = s.crank_stall_torque
         P[_k.FREE] = s.crank_free_speed
         P[_k.ENGAGE] = s.engage_time
@@ -140,6 +143,9 @@ class CrankingResult:
         Cylinder pressures, Pa.
     mass, temperature : ndarray, shape (k, n)
         Trapped mass (kg) and temperature (K) (ambient values while the valves are open).
+    armature_speed : ndarray, shape (k,)
+        The starter's armature speed referred to the crank, rad/s (equal to ``omega`` while
+        its clutch drives).
     info : dict
     """
 
@@ -149,6 +155,7 @@ class CrankingResult:
     pressure: np.ndarray
     mass: np.ndarray
     temperature: np.ndarray
+    armature_speed: np.ndarray
     info: dict = field(default_factory=dict)
 
     def time_at(self, theta) -> np.ndarray:
@@ -160,8 +167,9 @@ class CrankingResult:
 
 
 def simulate_cranking(model: CrankingModel, duration: float, theta0: float = 0.0, *,
-                      step: float = STEP) -> CrankingResult:
-    """March the cranking engine from rest at ``theta0`` (rad) and t = 0 for ``duration`` s."""
+                      step: float = STEP, omega0: float = 0.0) -> CrankingResult:
+    """March the cranking engine from ``theta0`` (rad) and t = 0 for ``duration`` s, from rest
+    (or at ``omega0`` rad/s, crank and armature, for the tests' energy balance)."""
     if not duration > 0.0:
         raise ValueError(f"duration must be positive, got {duration!r}")
     engine = model.engine
@@ -171,14 +179,16 @@ def simulate_cranking(model: CrankingModel, duration: float, theta0: float = 0.0
     vol = model.volume_tables()
     fire = np.ascontiguousarray(firing_angles(engine), dtype=float)
     n_steps = int(np.ceil(duration / step))
-    y0 = np.zeros(2 + 2 * n)
+    y0 = np.zeros(3 + 2 * n)
     y0[0] = theta0
+    y0[1] = y0[2 + 2 * n] = omega0
     out_t = np.empty(n_steps + 1)
-    out_y = np.empty((n_steps + 1, 2 + 2 * n))
+    out_y = np.empty((n_steps + 1, 3 + 2 * n))
     out_p = np.empty((n_steps + 1, n))
     _k.rk4(y0, 0.0, step, n_steps, P, t["J"], t["half_dJ"], t["s_prime"], vol, fire,
            out_t, out_y, out_p)
     return CrankingResult(time=out_t, theta=out_y[:, 0], omega=out_y[:, 1], pressure=out_p,
-                          mass=out_y[:, 2:2 + n], temperature=out_y[:, 2 + n:],
+                          mass=out_y[:, 2:2 + n], temperature=out_y[:, 2 + n:2 + 2 * n],
+                          armature_speed=out_y[:, 2 + 2 * n],
                           info={"integrator": "rk4", "step": step, "plugs": model.plugs,
                                 "theta0": theta0})

@@ -6,10 +6,11 @@ close to a straight torque-speed line) gives at its pinion
 
     T_pinion(w_p) = T_stall,eff (1 - w_p / w_free),      w_p = ratio * omega
 
-clipped at 0 above the free speed (the overrunning clutch lets the ring gear run away from
-the pinion), where ``ratio`` = ring-gear teeth / pinion teeth.  On the crank it is
-``tau = ratio * T_pinion``, and the armature (with a reduction starter's gears, all that the
-pinion turns) adds ``ratio^2 J_pinion`` to the crank's inertia.  The line is the motor's at
+clipped at 0 above the free speed, where ``ratio`` = ring-gear teeth / pinion teeth.  On the
+crank it is ``tau = ratio * T_pinion``, and the armature (with a reduction starter's gears,
+all that the pinion turns) adds ``ratio^2 J_pinion`` to the crank's inertia while its
+overrunning clutch drives; when the crank runs ahead (an expansion stroke) the clutch lets it
+go (:mod:`fpem.engine.cranking.kernel`).  The line is the motor's at
 a stiff supply; the battery's internal resistance ``R_b`` in series with the motor's
 ``R_m`` lowers the stall current, and so the stall torque, by ``R_m / (R_m + R_b)`` while
 the free speed (no current, no drop) stays: ``T_stall,eff = T_stall R_m / (R_m + R_b)``.
@@ -39,6 +40,9 @@ STARTER_KEYS = {
                          "ratio^2 times this to the crank", 2.0e-4, nonnegative=True),
     "engage_time": _f("s, when the starter engages (the crank is at rest before)", 0.0,
                       bounds=(0.0, 1.0e3)),
+    "ramp_time": _f("s, the torque rises linearly from 0 over this time after engagement "
+                    "(solenoid contacts closing, pinion meshing)", 0.0, nonnegative=True,
+                    bounds=(0.0, 2.0)),
     "motor_resistance": _f("ohm, the motor's own resistance (sets the battery's share of "
                            "the voltage drop)", 0.012, positive=True),
     "battery_resistance": _f("ohm, the battery's and cables' internal resistance: lowers "
@@ -63,7 +67,7 @@ class StarterParameters:
         Ring gear over pinion teeth.
     pinion_inertia : float
         kg m^2 at the pinion.
-    engage_time : float
+    engage_time, ramp_time : float
         s.
     motor_resistance, battery_resistance : float
         ohm.
@@ -74,6 +78,7 @@ class StarterParameters:
     ratio: float = STARTER_KEYS["ratio"].default
     pinion_inertia: float = STARTER_KEYS["pinion_inertia"].default
     engage_time: float = STARTER_KEYS["engage_time"].default
+    ramp_time: float = STARTER_KEYS["ramp_time"].default
     motor_resistance: float = STARTER_KEYS["motor_resistance"].default
     battery_resistance: float = STARTER_KEYS["battery_resistance"].default
 
@@ -109,7 +114,12 @@ class StarterParameters:
 
 def starter_torque(starter: StarterParameters, time, omega):
     """Starter torque on the crank, N m (module docstring), broadcast over ``time`` (s) and
-    ``omega`` (rad/s): 0 before ``engage_time`` and above the free speed."""
+    ``omega`` (rad/s, the armature's speed referred to the crank): 0 before ``engage_time``
+    and above the free speed, ramped in over ``ramp_time``."""
     time, omega = np.broadcast_arrays(np.asarray(time, float), np.asarray(omega, float))
-    line = starter.crank_stall_torque * (1.0 - omega / starter.crank_free_speed)
-    return np.where(time >= starter.engage_time, np.clip(line, 0.0, None), 0.0)
+    line = np.clip(starter.crank_stall_torque * (1.0 - omega / starter.crank_free_speed),
+                   0.0, None)
+    since = time - starter.engage_time
+    ramp = (np.clip(since / starter.ramp_time, 0.0, 1.0) if starter.ramp_time > 0.0
+            else (since >= 0.0).astype(float))
+    return np.where(since >= 0.0, line * ramp, 0.0)
