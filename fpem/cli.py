@@ -122,6 +122,11 @@ def _cmd_cranking(args) -> int:
     if args.cranking_command == "simulate":
         if not args.duration > 0.0 or args.duration > 600.0:
             raise UsageError(f"--duration {args.duration:g}: give a time in (0, 600] s")
+        if (args.compare is None) != (args.wheel is None):
+            raise UsageError("--compare CAPTURE and --wheel WHEEL go together")
+        if args.compare is not None:
+            from fpem.measurements.cranking_report import run_simulate_compare
+            return run_simulate_compare(args)
         from fpem.engine.cranking.command import run_cranking_simulate
         return run_cranking_simulate(args)
     from fpem.measurements.cranking_report import run_cranking_fit

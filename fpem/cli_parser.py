@@ -330,6 +330,11 @@ def _parser_cranking(sub):
                    help="spark plugs in (compression) or out (default in)")
     s.add_argument("--duration", metavar="S", type=float, default=5.0,
                    help="simulated time, s (default 5)")
+    s.add_argument("--compare", metavar="CAPTURE",
+                   help="a real capture of the same engine: its teeth measured against the "
+                        "model's at the same angles (compare.json; needs --wheel)")
+    s.add_argument("--wheel", metavar="WHEEL", help="the capture's crank wheel")
+    s.add_argument("--channel", metavar="NAME", help="crank channel of the capture")
     s.add_argument("--out", metavar="DIR", default="reports/cranking",
                    help="folder for speed.csv, summary.json, speed.png")
     return c

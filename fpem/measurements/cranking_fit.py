@@ -20,15 +20,17 @@ What the speed of a cranking engine can tell, and what is fitted:
   twin in effect, keeps ``woschni_multiplier``);
 * ``cranking.wheel_tdc_deg``: the wheel angle of cylinder 1's firing TDC, from the phase of
   the compression dips against the wheel (cross-correlation of the steady speed traces over
-  one firing interval, then kept fixed).  With n cylinders firing evenly it is known only
+  one firing interval, with the file's values), then fitted with the rest.  With n cylinders firing evenly it is known only
   modulo 720/n deg (which dip is cylinder 1's needs a cam signal and the cam's timing): the
   value in [0, 720/n) is taken.
 
 The residuals: of each tooth interval ``ln(w_model / w_measured)`` at the same angles, and
-of the time from the first tooth to every 120 deg after it ``ln(t_model / t_measured)``
-(weighted by the square root of the teeth per mark, so that together they count as much as
-the teeth: they hold the mean speed and the spin-up, which the per-tooth speeds weigh only
-through the teeth).
+of the time the crank takes for each 120 deg from the first tooth on,
+``ln(dt_model / dt_measured)`` (weighted by the square root of the teeth per 120 deg, so
+that together they count as much as the teeth: they hold the mean speed, which the
+per-tooth speeds weigh only through their harmonic mean).  Not the cumulative time from
+the first tooth: with it a model that spins up late is pulled to run fast after, to catch
+up.
 The first tooth after each gap of the wheel is left out of every speed, measured and
 model (its interval is merged with the next): a magnetic sensor's edge moves where the
 tooth spacing changes, and on the 6G75 the interval after each gap reads 30 % slow, the one
@@ -53,13 +55,11 @@ from fpem.measurements.wheel.command import decode_capture
 from fpem.measurements.wheel.pattern import Wheel
 
 __all__ = ["CaptureTeeth", "capture_teeth", "FIT_NAMES", "CrankingFit", "fit_cranking",
-           "model_teeth", "tdc_from_dips"]
+           "model_teeth", "tdc_from_dips", "compare_capture"]
 
 #: What is fitted, in this order (module docstring).
 FIT_NAMES = ("crankshaft.inertia", "starter.pinion_inertia", "starter.stall_torque",
-             "starter.ramp_time", "cranking.friction_torque", "cranking.blowby_area")
-#: ``starter.ramp_time`` is fitted as ``ln(ramp_time + RAMP_SHIFT)`` (it may be 0), s.
-RAMP_SHIFT = 0.01
+             "cranking.friction_torque", "cranking.blowby_area")
 #: Lower bound of the blow-by area in the fit (ln space), m^2.
 BLOWBY_FLOOR = 1.0e-8
 
@@ -203,17 +203,14 @@ def _set(base: CrankingModel, values: dict) -> CrankingModel:
 
 
 def _values(x: np.ndarray) -> dict:
-    """Every fitted value is ``exp(x)`` (ramp_time: ``exp(x) - RAMP_SHIFT``)."""
-    v = {n: math.exp(xi) for n, xi in zip(FIT_NAMES, x)}
-    v["starter.ramp_time"] -= RAMP_SHIFT
-    return v
+    """Every fitted value is ``exp(x)``."""
+    return {n: math.exp(xi) for n, xi in zip(FIT_NAMES, x)}
 
 
 def _x0(base: CrankingModel) -> np.ndarray:
     start = {"crankshaft.inertia": base.engine.crankshaft.inertia,
              "starter.pinion_inertia": max(base.starter.pinion_inertia, 1e-6),
              "starter.stall_torque": base.starter.stall_torque,
-             "starter.ramp_time": base.starter.ramp_time + RAMP_SHIFT,
              "cranking.friction_torque": max(base.gas.friction_torque, 1.0),
              "cranking.blowby_area": max(base.gas.blowby_area, BLOWBY_FLOOR)}
     return np.log([start[n] for n in FIT_NAMES])
@@ -226,23 +223,25 @@ def fit_cranking(engine: Engine, teeth: CaptureTeeth, plugs: str = "in",
     base = replace(base, starter=base.starter.with_values(engage_time=0.0))
     x0 = _x0(base)
     base = _set(base, _values(x0))
-    tdc = tdc_from_dips(base, teeth) if plugs == "in" else base.gas.wheel_tdc_deg
+    tdc0 = tdc_from_dips(base, teeth) if plugs == "in" else base.gas.wheel_tdc_deg
+    free_tdc = plugs == "in"
     w_meas = interval_speeds(teeth.time, teeth.angle_deg)["speed"]
     # the time of every 120 deg from the first tooth: the mean speed and the spin-up
     marks = teeth.angle_deg[0] + np.arange(120.0, teeth.angle_deg[-1] - teeth.angle_deg[0],
                                             120.0)
-    t_marks = np.interp(marks, teeth.angle_deg, teeth.time) - teeth.time[0]
+    t_marks = np.interp(marks, teeth.angle_deg, teeth.time)
     weight = math.sqrt(teeth.angle_deg.size / max(marks.size, 1))
     calls = [0]
 
     def residual(x):
         calls[0] += 1
-        tm, _ = model_teeth(_set(base, _values(x)), teeth, tdc)
+        tdc = x[-1] if free_tdc else tdc0
+        tm, _ = model_teeth(_set(base, _values(x[:len(FIT_NAMES)])), teeth, tdc)
         with np.errstate(invalid="ignore", divide="ignore"):
             w = np.radians(np.diff(teeth.angle_deg)) / np.diff(tm)
             r = np.log(w / w_meas)
-            tm_marks = np.interp(marks, teeth.angle_deg, tm) - tm[0]
-            r = np.concatenate([r, weight * np.log(tm_marks / t_marks)])
+            tm_marks = np.interp(marks, teeth.angle_deg, tm)
+            r = np.concatenate([r, weight * np.log(np.diff(tm_marks) / np.diff(t_marks))])
         r = np.where(np.isfinite(r), r, 3.0)       # the model stalled before this tooth
         if progress and calls[0] % 10 == 0:
             progress(f"fpem: cranking fit, {calls[0]} runs, cost {0.5 * r @ r:.4g}")
@@ -252,11 +251,21 @@ def fit_cranking(engine: Engine, teeth: CaptureTeeth, plugs: str = "in",
     hi = x0 + 3.0
     lo[FIT_NAMES.index("cranking.blowby_area")] = math.log(BLOWBY_FLOOR)
     hi[FIT_NAMES.index("cranking.blowby_area")] = math.log(1e-4)
-    lo[FIT_NAMES.index("starter.ramp_time")] = math.log(RAMP_SHIFT)
-    hi[FIT_NAMES.index("starter.ramp_time")] = math.log(0.5 + RAMP_SHIFT)
     x0 = np.clip(x0, lo, hi)
-    sol = least_squares(residual, x0, bounds=(lo, hi), x_scale=1.0, diff_step=1e-2,
+    if free_tdc:        # the phase, refined from the dips' estimate (deg)
+        period = 720.0 / engine.n_cylinders
+        x0, lo, hi = (np.append(x0, tdc0), np.append(lo, tdc0 - 0.25 * period),
+                      np.append(hi, tdc0 + 0.25 * period))
+    scale = np.ones(x0.size)
+    steps = np.full(x0.size, 1e-2)
+    if free_tdc:
+        scale[-1] = 5.0
+        steps[-1] = 0.2 / max(abs(tdc0), 1.0)      # 0.2 deg
+    sol = least_squares(residual, x0, bounds=(lo, hi), x_scale=scale, diff_step=steps,
                         xtol=1e-6, ftol=1e-8, max_nfev=300)
+    tdc = float(sol.x[-1]) % (720.0 / engine.n_cylinders) if free_tdc else tdc0
+    if free_tdc:
+        sol.x[-1] = tdc
     m, p = sol.fun.size, sol.x.size
     s2 = 2.0 * sol.cost / max(m - p, 1)
     jac = sol.jac
@@ -264,16 +273,40 @@ def fit_cranking(engine: Engine, teeth: CaptureTeeth, plugs: str = "in",
         cov_x = s2 * np.linalg.inv(jac.T @ jac)
     except np.linalg.LinAlgError:
         cov_x = np.full((p, p), np.nan)
-    vals = _values(sol.x)
-    # x = ln(value + shift): sigma(value) = exp(x) sigma(x)
+    vals = _values(sol.x[:len(FIT_NAMES)])
+    # x = ln(value): sigma(value) = value sigma(x)
     sig_x = np.sqrt(np.clip(np.diag(cov_x), 0.0, None))
     sigma = {n: math.exp(sol.x[i]) * sig_x[i] for i, n in enumerate(FIT_NAMES)}
+    names = FIT_NAMES
+    if free_tdc:
+        vals["cranking.wheel_tdc_deg"] = tdc
+        sigma["cranking.wheel_tdc_deg"] = float(sig_x[-1])
+        names = FIT_NAMES + ("cranking.wheel_tdc_deg",)
     corr = cov_x / np.outer(sig_x, sig_x)
-    fitted = _set(base, vals)
+    fitted = _set(base, {n: vals[n] for n in FIT_NAMES})
     tm, _ = model_teeth(fitted, teeth, tdc)
-    return CrankingFit(model=fitted, names=FIT_NAMES, initial=_values(x0), values=vals,
+    initial = _values(x0[:len(FIT_NAMES)])
+    if free_tdc:
+        initial["cranking.wheel_tdc_deg"] = tdc0
+    return CrankingFit(model=fitted, names=names, initial=initial, values=vals,
                        sigma=sigma, correlation=corr, tdc_deg=tdc, cost=float(sol.cost),
                        evaluations=calls[0], teeth=teeth, model_time=tm)
+
+
+def compare_capture(engine: Engine, path, wheel_spec: str, plugs: str, channel=None) -> dict:
+    """An engine's prediction sampled at a capture's teeth (from rest half a tooth before
+    its first, the engine's ``wheel_tdc_deg``), measured like the capture: ``{"measured",
+    "model", "relative_error"}`` of :func:`fpem.engine.cranking.metrics.cranking_metrics`."""
+    teeth = capture_teeth(path, wheel_spec, engine.n_cylinders, channel=channel)
+    model = CrankingModel.from_engine(engine, plugs)
+    model = replace(model, starter=model.starter.with_values(engage_time=0.0))
+    tm, _ = model_teeth(model, teeth, model.gas.wheel_tdc_deg)
+    meas = cranking_metrics(teeth.time, teeth.angle_deg, engine.n_cylinders)
+    mod = cranking_metrics(tm, teeth.angle_deg, engine.n_cylinders)
+    rel = {k: (mod[k] / meas[k] - 1.0 if meas[k] and mod[k] is not None else None)
+           for k in ("mean_rpm", "ripple", "spin_up_s")}
+    return {"capture": str(path), "plugs": plugs, "teeth": int(teeth.time.size),
+            "measured": meas, "model": mod, "relative_error": rel}
 
 
 def progress_stderr(msg: str) -> None:

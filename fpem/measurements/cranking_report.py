@@ -14,13 +14,14 @@ import numpy as np
 
 from fpem.definition import load_engine
 from fpem.engine.cranking.metrics import cranking_metrics, interval_speeds
-from fpem.measurements.cranking_fit import (FIT_NAMES, CrankingFit, capture_teeth,
+from fpem.engine.cranking.command import run_cranking_simulate
+from fpem.measurements.cranking_fit import (CrankingFit, capture_teeth, compare_capture,
                                             fit_cranking, progress_stderr)
 from fpem.measurements.reports import _engine_file, _json_text, provenance
 from fpem.measurements.identification import engine_with
 from fpem.outputs import make_temp_dir, replace_folder
 
-__all__ = ["fit_json", "plot_fit", "run_cranking_fit"]
+__all__ = ["fit_json", "plot_fit", "run_cranking_fit", "run_simulate_compare"]
 
 NOTES = {
     "crankshaft.inertia": "identifiable: spin-up rate and ripple depth",
@@ -28,10 +29,10 @@ NOTES = {
                               "adds to the crank only while it drives (flat dips, sharp peaks)",
     "starter.stall_torque": "with friction_torque: the net torque line's intercept and slope "
                             "(free_speed_rpm and friction_viscous kept: not separable)",
-    "starter.ramp_time": "the first compression of the spin-up",
     "cranking.friction_torque": "strongly correlated with blowby_area and stall_torque (both "
                                 "take energy per cycle)",
     "cranking.blowby_area": "the effective compression (woschni_multiplier kept: its twin)",
+    "cranking.wheel_tdc_deg": "the dips' phase against the wheel, modulo 720/n deg",
 }
 
 
@@ -107,12 +108,12 @@ def run_cranking_fit(args) -> int:
           file=sys.stderr)
     fit = fit_cranking(engine, teeth, plugs=args.plugs, progress=progress_stderr)
     values = dict(fit.values)
-    values["cranking.wheel_tdc_deg"] = fit.tdc_deg
+    values["cranking.wheel_tdc_deg"] = float(fit.tdc_deg)
     values["starter.engage_time"] = 0.0
     fitted = engine_with(engine, values)
     record = provenance(args.capture, "least-squares (trf) on tooth speeds and 120 deg "
                         "times", 2.0 * fit.cost, fit.evaluations,
-                        list(FIT_NAMES) + ["cranking.wheel_tdc_deg"], args.engine)
+                        list(fit.names), args.engine)
     text = _engine_file(fitted, record, f"{engine.name} fitted by fpem cranking fit to "
                         f"{args.capture}")
     data = fit_json(fit, args.engine)
@@ -129,9 +130,21 @@ def run_cranking_fit(args) -> int:
             shutil.rmtree(tmp, ignore_errors=True)
     for name in ("fitted.toml", "fit.json", "fit.png"):
         print(f"wrote {out / name}")
-    for n in FIT_NAMES:
+    for n in fit.names:
         print(f"{n} = {fit.values[n]:.4g} +- {fit.sigma[n]:.2g}")
     for k, v in data["figures"].items():
         if k != "dip_angles_deg":
             print(f"{k}: measured {v['measured']}, model {v['model']}")
     return 0
+
+
+def run_simulate_compare(args) -> int:
+    """``fpem cranking simulate ... --compare CAPTURE --wheel WHEEL``: the run's files and
+    ``compare.json`` (:func:`fpem.measurements.cranking_fit.compare_capture`)."""
+    engine = load_engine(args.engine)
+    comp = compare_capture(engine, args.compare, args.wheel, args.plugs, channel=args.channel)
+    code = run_cranking_simulate(args, {"compare.json": _json_text(comp)})
+    for k in ("mean_rpm", "ripple", "dips_per_cycle", "spin_up_s"):
+        print(f"against {args.compare}: {k} measured {comp['measured'][k]}, "
+              f"model {comp['model'][k]}")
+    return code

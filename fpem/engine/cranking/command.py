@@ -70,8 +70,9 @@ def plot_run(result: CrankingResult, path, title: str) -> None:
     plt.close(fig)
 
 
-def run_cranking_simulate(args) -> int:
-    """``fpem cranking simulate --engine ENGINE [--plugs in|out] [--duration S] --out DIR``."""
+def run_cranking_simulate(args, extra: dict | None = None) -> int:
+    """``fpem cranking simulate --engine ENGINE [--plugs in|out] [--duration S] --out DIR``;
+    ``extra`` = ``{file name: text}`` written into the same folder (``compare.json``)."""
     engine = load_engine(args.engine)
     model = CrankingModel.from_engine(engine, args.plugs)
     model = replace(model, starter=model.starter.with_values(engage_time=0.0))
@@ -89,12 +90,14 @@ def run_cranking_simulate(args) -> int:
         (tmp / "speed.csv").write_text("\n".join(rows) + "\n", encoding="utf-8")
         (tmp / "summary.json").write_text(json.dumps(summ, indent=1) + "\n", encoding="utf-8")
         plot_run(result, tmp / "speed.png", f"{engine.name}: cranking, plugs {args.plugs}")
+        for name, text in (extra or {}).items():
+            (tmp / name).write_text(text, encoding="utf-8")
         replace_folder(tmp, out)
     finally:
         if tmp.exists():
             import shutil
             shutil.rmtree(tmp, ignore_errors=True)
-    for name in ("speed.csv", "summary.json", "speed.png"):
+    for name in ("speed.csv", "summary.json", "speed.png") + tuple(extra or ()):
         print(f"wrote {out / name}")
     fmt = lambda v, f: "none" if v is None else format(v, f)   # noqa: E731
     print(f"mean {fmt(summ['mean_rpm'], '.1f')} rpm, ripple {fmt(summ['ripple'], '.3f')}, "
