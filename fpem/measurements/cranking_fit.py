@@ -60,6 +60,13 @@ __all__ = ["CaptureTeeth", "capture_teeth", "FIT_NAMES", "CrankingFit", "fit_cra
 #: What is fitted, in this order (module docstring).
 FIT_NAMES = ("crankshaft.inertia", "starter.pinion_inertia", "starter.stall_torque",
              "cranking.friction_torque", "cranking.blowby_area")
+#: The 120 deg durations of the first SPIN_UP_DEG after the first tooth weigh SPIN_UP_WEIGHT
+#: times more: the spin-up is one figure of the fit but only 6 of the 6G75's 37 durations.
+#: On the 6G75 the spin-up time came out +46 % with weight 1, +29 % with 3 and +15 % with
+#: 6, while the mean speed (+1.2, +1.8, +1.0 %) and the ripple (-2.7, -0.5, +0.6 %) stayed
+#: within their targets: 6 is kept.
+SPIN_UP_DEG = 720.0
+SPIN_UP_WEIGHT = 6.0
 #: Lower bound of the blow-by area in the fit (ln space), m^2.
 BLOWBY_FLOOR = 1.0e-8
 
@@ -230,7 +237,8 @@ def fit_cranking(engine: Engine, teeth: CaptureTeeth, plugs: str = "in",
     marks = teeth.angle_deg[0] + np.arange(120.0, teeth.angle_deg[-1] - teeth.angle_deg[0],
                                             120.0)
     t_marks = np.interp(marks, teeth.angle_deg, teeth.time)
-    weight = math.sqrt(teeth.angle_deg.size / max(marks.size, 1))
+    weight = math.sqrt(teeth.angle_deg.size / max(marks.size, 1)) * np.where(
+        marks[1:] - teeth.angle_deg[0] <= SPIN_UP_DEG, SPIN_UP_WEIGHT, 1.0)
     calls = [0]
 
     def residual(x):

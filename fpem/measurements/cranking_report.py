@@ -36,6 +36,10 @@ NOTES = {
 }
 
 
+def _g(x) -> str:
+    return "none" if x is None else f"{x:.4g}"
+
+
 def fit_json(fit: CrankingFit, engine_path: str) -> dict:
     t = fit.teeth
     meas = cranking_metrics(t.time, t.angle_deg, fit.model.engine.n_cylinders)
@@ -134,7 +138,7 @@ def run_cranking_fit(args) -> int:
         print(f"{n} = {fit.values[n]:.4g} +- {fit.sigma[n]:.2g}")
     for k, v in data["figures"].items():
         if k != "dip_angles_deg":
-            print(f"{k}: measured {v['measured']}, model {v['model']}")
+            print(f"{k}: measured {_g(v['measured'])}, model {_g(v['model'])}")
     return 0
 
 
@@ -145,6 +149,6 @@ def run_simulate_compare(args) -> int:
     comp = compare_capture(engine, args.compare, args.wheel, args.plugs, channel=args.channel)
     code = run_cranking_simulate(args, {"compare.json": _json_text(comp)})
     for k in ("mean_rpm", "ripple", "dips_per_cycle", "spin_up_s"):
-        print(f"against {args.compare}: {k} measured {comp['measured'][k]}, "
-              f"model {comp['model'][k]}")
+        print(f"against {args.compare}: {k} measured {_g(comp['measured'][k])}, "
+              f"model {_g(comp['model'][k])}")
     return code

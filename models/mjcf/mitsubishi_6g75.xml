@@ -25,7 +25,7 @@
       <geom name="liner_5" size="0.0494 0.083" pos="0.0894364269779 0 0.216" quat="0.707106781187 0 0.707106781187 0" type="cylinder" contype="0" conaffinity="0" group="1" rgba="0.546875 0.703125 0.84375 0.1875" mass="0"/>
       <geom name="liner_6" size="0.0494 0.083" pos="0.0447182134889 0.0774542177865 0.24" quat="0.707106781187 -0.612372435696 0.353553390593 0" type="cylinder" contype="0" conaffinity="0" group="1" rgba="0.546875 0.703125 0.84375 0.1875" mass="0"/>
       <body name="crankshaft">
-        <inertial pos="0 0 0" mass="22" diaginertia="0.3 0.3 0.3"/>
+        <inertial pos="0 0 0" mass="22" diaginertia="0.2 0.2 0.2"/>
         <joint name="crank"/>
         <geom name="main_journal" size="0.0189 0.1488" pos="0 0 0.12" type="cylinder" contype="0" conaffinity="0" rgba="0.359375 0.375 0.421875 1" mass="0"/>
         <geom name="crank_pin_1" size="0.0162 0.0135" pos="0.045 0 0" type="cylinder" contype="0" conaffinity="0" rgba="0.625 0.640625 0.6875 1" mass="0"/>

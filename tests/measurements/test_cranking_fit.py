@@ -18,10 +18,12 @@ def test_fit_on_the_6g75_capture(tmp_path, capsys):
                  "--wheel", "36-2-1-1", "--engine", "mitsubishi_6g75", "--out", str(out)]) == 0
     data = json.loads((out / "fit.json").read_text())
     fig = data["figures"]
-    # measured today: mean 172.9 against 166.2 rpm (+4.1 %), ripple 2.08 against 2.22
-    # (-6.3 %), six dips each, within 5 deg of the measured ones
-    assert abs(fig["mean_rpm"]["relative_error"]) < 0.05
+    # the issue's targets (mean within 3 %, ripple within 10 %, spin-up within 20 %); measured
+    # today: mean 167.8 against 166.2 rpm (+1.0 %), ripple 2.232 against 2.218 (+0.6 %),
+    # spin-up 0.572 against 0.498 s (+14.8 %), six dips each, within 5 deg of the measured
+    assert abs(fig["mean_rpm"]["relative_error"]) < 0.03
     assert abs(fig["ripple"]["relative_error"]) < 0.10
+    assert abs(fig["spin_up_s"]["relative_error"]) < 0.20
     assert fig["dips_per_cycle"]["measured"] == fig["dips_per_cycle"]["model"] == 6
     for a, b in zip(fig["dip_angles_deg"]["measured"], fig["dip_angles_deg"]["model"]):
         assert abs(a - b) < 10.0                 # a tooth of the wheel
@@ -52,3 +54,28 @@ def test_simulate_command_and_bad_input(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.startswith("fpem: error: ") and err.count("\n") == 1 and not bad.exists()
     assert "compression_ratio" in err
+
+
+@pytest.mark.slow
+def test_kawasaki_fit_with_the_plug_and_prediction_without(tmp_path, capsys):
+    """Fit with the plug in, predict with it out, compare with the capture without it."""
+    out = tmp_path / "fit"
+    assert main(["cranking", "fit", str(DATA / "kawasaki-8-1-with-spark-plug-re_11.teeth"),
+                 "--wheel", "8-1", "--engine", str(DATA / "kawasaki-estimate.toml"),
+                 "--out", str(out)]) == 0
+    fig = json.loads((out / "fit.json").read_text())["figures"]
+    # measured today: +1.2 %, -2.9 %, 4 dips each, +2.4 %
+    assert abs(fig["mean_rpm"]["relative_error"]) < 0.03
+    assert abs(fig["ripple"]["relative_error"]) < 0.10
+    assert fig["dips_per_cycle"]["model"] == 4
+    assert abs(fig["spin_up_s"]["relative_error"]) < 0.20
+    pred = tmp_path / "out"
+    assert main(["cranking", "simulate", "--engine", str(out / "fitted.toml"), "--plugs", "out",
+                 "--compare", str(DATA / "kawasaki-8-1-without-spark-plug-re_18.teeth"),
+                 "--wheel", "8-1", "--out", str(pred)]) == 0
+    comp = json.loads((pred / "compare.json").read_text())
+    # the prediction: 295.7 against 317.4 rpm measured (-6.8 %: the model has the engine
+    # slower without its plug, the capture 2.5 % faster; docs/cranking.md), ripple 1.004
+    # against 1.049.  A regression guard at the measured miss, not a target met.
+    assert comp["relative_error"]["mean_rpm"] == pytest.approx(-0.068, abs=0.02)
+    assert comp["model"]["ripple"] < 1.02 and comp["measured"]["ripple"] < 1.06
