@@ -51,16 +51,27 @@ NO_ENGINE = {"engines": "it lists the engines",
              "wheel": "a capture is decoded by its wheel alone (fpem misfire adds the engine)"}
 
 
+def _engine_options(parser):
+    """``--engine`` of a command, or of each of its subcommands (``fpem cranking fit``)."""
+    found = [a for a in parser._actions if "--engine" in a.option_strings]
+    for a in parser._actions:
+        if isinstance(a, argparse._SubParsersAction):
+            for sub in a.choices.values():
+                found += _engine_options(sub)
+    return found
+
+
 @pytest.mark.parametrize("name", list(COMMANDS))
 def test_every_command_takes_the_engine_the_same_way(name):
-    options = [a for a in COMMANDS[name]._actions if "--engine" in a.option_strings]
+    options = _engine_options(COMMANDS[name])
     if name in NO_ENGINE:
         assert not options, f"{name} takes no engine: {NO_ENGINE[name]}"
         return
-    engine = options[0]
-    assert engine.metavar == "NAME|FILE" and engine.default is None
-    assert "default: thesis_i4" in engine.help and "fpem engines" in engine.help
-    assert not engine.required, name
+    assert options, name
+    for engine in options:
+        assert engine.metavar == "NAME|FILE" and engine.default is None
+        assert "default: thesis_i4" in engine.help and "fpem engines" in engine.help
+        assert not engine.required, name
 
 
 def test_steady_and_fmu_default_to_thesis_i4(monkeypatch, capsys):
