@@ -107,3 +107,37 @@ def test_plugs_out_the_pressure_barely_rises(engine):
     assert s_out["peak_pressure"] < 1.3e5
     assert s_in["ripple"] > 1.5 and s_out["ripple"] < 1.05
     assert s_out["mean_rpm"] > s_in["mean_rpm"]
+
+
+def test_rk4_against_solve_ivp(engine):
+    """The compiled RK4 against scipy's DOP853 on the same right-hand side, where it is
+    smooth (valves closed throughout, the clutch driving, plugs out so the gas flows too)."""
+    from scipy.integrate import solve_ivp
+    from fpem.engine.cranking import kernel as k
+    from fpem.mechanism.phasing import firing_angles
+    model = _conservative(engine)
+    model = replace(model, plugs="out",
+                    gas=model.gas.with_values(woschni_multiplier=1.0, friction_torque=10.0),
+                    starter=model.starter.with_values(stall_torque=15.0))
+    run = simulate_cranking(model, 0.3, theta0=0.3, omega0=20.0)
+    t = mechanism_tables(engine)
+    P, vol = model.parameter_vector(), model.volume_tables()
+    fire = np.ascontiguousarray(firing_angles(engine), dtype=float)
+    n = engine.n_cylinders
+    closed = np.ones(n, dtype=np.bool_)
+    pres = np.empty(n)
+
+    def f(time, y):
+        dy = np.empty_like(y)
+        k.rhs(time, y, closed, True, P, t["J"], t["half_dJ"], t["s_prime"], vol, fire, dy,
+              pres)
+        return dy
+
+    y0 = np.concatenate([[0.3, 20.0], run.mass[0], run.temperature[0], [20.0]])
+    ref = solve_ivp(f, (0.0, 0.3), y0, method="DOP853", rtol=1e-10, atol=1e-12,
+                    t_eval=run.time[::500])
+    # measured 7.4e-7 rad and 1.5e-7 relative: the tables' linear interpolation has a kink
+    # every 0.1 deg, which takes RK4 to second order there; 3e-6 rad is 2e-4 deg, far below
+    # a tooth (10 deg).  A 1e-4 error in RK4's weights fails it.
+    np.testing.assert_allclose(run.theta[::500], ref.y[0], rtol=0, atol=3e-6)
+    np.testing.assert_allclose(run.omega[::500], ref.y[1], rtol=1e-6)
