@@ -10,7 +10,9 @@ grid (default 2 deg CA, :mod:`fpem.engine.march.crank_grid`).  On each segment t
 by a vectorized fixed-point (Picard / Gauss-Seidel waveform) iteration: every sweep evaluates
 all right-hand sides on the whole segment at once and integrates them with a fourth-order
 cumulative quadrature; the manifold equation is quasi-linearised in ``P_man`` and solved with
-an integrating factor (so its own stiffness does not slow the iteration); a segment whose
+an integrating factor (so its own stiffness does not slow the iteration; its quadrature is
+corrected at a throttle profile's breakpoints, :mod:`fpem.engine.march.kink_kernel`, so a
+tip-in keeps the scheme's order, issue 23); a segment whose
 sweeps fail from both first guesses is tried in halves, down to one cycle.  Because the grid
 is fixed in crank angle, the geometry (``J``, ``s'``) and the gas pressures at the grid's
 cycle angles are computed once per run: the pressure model is affine in ``P_man`` at fixed
@@ -38,14 +40,15 @@ from fpem.engine.air import airpath
 from fpem.engine.march import periodic, segment_sweep
 from fpem.engine.march.crank_grid import (CrankGrid, cumint, integrating_factor, linear_solve,
                                    segment_steps)
-from fpem.engine.commands.inputs import (_TWO_PI, EngineInputs, EngineStallError, ThrottleProfile,
-                                cycle_index)
+from fpem.engine.commands.inputs import EngineInputs, EngineStallError, ThrottleProfile
 from fpem.engine.march.cycle_forcing import CHARGE_MODES, GasForcing
+from fpem.engine.march.cycle_work import cycle_imep as _cycle_imep
+from fpem.engine.march.kink_kernel import throttle_kinks
 from fpem.engine.params import EngineParams
 from fpem.engine.march.result import EngineResult
 from fpem.engine.operating.steady import default_start
 from fpem.mechanism import tables
-from fpem.mechanism.phasing import FOUR_PI, firing_angles
+from fpem.mechanism.phasing import firing_angles
 
 __all__ = ["simulate_engine"]
 
@@ -185,7 +188,8 @@ def _make_run(params, inputs, x0, step_deg, charge, forces, t_end, rtol, max_swe
         forcing = _MeanForcing(params, inputs, grid)
     run = _Run(params, inputs, grid, forcing, t_end, rtol, max_sweeps, min_speed)
     if isinstance(forcing, GasForcing):
-        run.compiled = segment_sweep.sweep_data(params, inputs, forcing, run.rel_step)
+        run.compiled = segment_sweep.sweep_data(params, inputs, forcing, run.rel_step,
+                                                run.slope_renewal)
     return run
 
 
@@ -270,6 +274,9 @@ class _Run:
 
     #: relative step of ``P_man`` for the slope of the manifold equation
     rel_step = 1e-6
+    #: the sweeps' relative change below which the slope of the manifold equation is taken
+    #: once more (:meth:`converge`)
+    slope_renewal = 1e-3
     #: the compiled sweeps' per-run data (:mod:`fpem.engine.march.segment_sweep`), or None: the
     #: numpy sweeps of :meth:`converge`
     compiled = None
@@ -282,6 +289,14 @@ class _Run:
         self.mvem = params.realization == "mvem"
         self.rec = {k: [] for k in ("t", "idx", "p", "w", "m", "tau", "pres", "fired", "mao",
                                     "mfo", "ti", "tp")}
+        # a throttle profile's breakpoints for the quadrature's correction there (numpy
+        # sweeps; the compiled ones take them from their SweepData)
+        self.kinks = None
+        if isinstance(inputs.throttle, ThrottleProfile):
+            self.kinks = (np.asarray(inputs.throttle.times, float),
+                          np.asarray(inputs.throttle.angles_deg, float)) \
+                + segment_sweep.positioner_table(params) \
+                + (segment_sweep.air_scalars(params, self.rel_step, self.slope_renewal),)
         self._rows = {}             # (first grid row, nodes) -> (rows, J, E at min_speed)
         self._all_fired = {}        # nodes -> all-True (nodes, N) pattern
 
@@ -347,20 +362,38 @@ class _Run:
         t0, p0, e0 = start
         y_t, y_p, y_e = guess
         e_min = seg["e_min"]                   # rows(): 0.5 J min_speed^2 at the nodes
+        err = math.inf
+        renewed = False                        # the slope taken anew near the fixed point
         for sweep in range(self.max_sweeps):
             w = np.sqrt(2.0 * y_e / inertia)
             thr = inputs.throttle_deg(y_t)
             r0 = airpath.manifold_pressure_rate(thr, y_p, w, params.intake, params.displacement)
             inv_w = 1.0 / w
-            if sweep < 2:
-                # slope of the manifold equation in P_man (quasi-Newton: kept after sweep 1;
-                # the fixed point does not depend on it), and its integrating factor
+            if sweep < 2 or (not renewed and err < self.slope_renewal):
+                # slope of the manifold equation in P_man and its integrating factor
+                # (quasi-Newton: kept from sweep 1, and taken once more when the sweeps
+                # come within slope_renewal of the fixed point).  The exact solution does
+                # not depend on the slope, the discrete one does through the quadrature's
+                # error of phi and of (a - b P) / phi, fourth order only for a smooth b.
+                # Sweep 1's slope is not smooth where that sweep's pressure overshot the
+                # ambient one (the throttle flow's slope is singular there: -13 next to
+                # -0.1 per rad on a tip-in); kept to the end it left a glitch of 2.3 kPa
+                # at 2 deg in the converged pressure, first order in the step (issue 23).
+                # Taken once near the fixed point, not at every sweep: at the nodes past
+                # t_end, whose energy is held at min_speed, a slope renewed at each sweep
+                # keeps the sweeps from converging.
+                renewed = sweep >= 2
                 dpp = self.rel_step * y_p
                 r1 = airpath.manifold_pressure_rate(thr, y_p + dpp, w, params.intake,
                                                     params.displacement)
                 b = (r1 - r0) / dpp * inv_w
                 phi = integrating_factor(b, h)
-            p_new = linear_solve(r0 * inv_w - b * y_p, phi, p0, h)
+            # linear_solve(r0 / w - b P, phi, p0, h), corrected at a throttle profile's
+            # breakpoints (fpem.engine.march.kink_kernel: its Python original here)
+            cum = cumint((r0 * inv_w - b * y_p) / phi, h)
+            if self.kinks is not None:
+                throttle_kinks.py_func(y_t, y_p, w, phi, h, *self.kinks, cum)
+            p_new = phi * (p0 + cum)
             tau = params.crank_side_torque(inputs, y_t, w)
             gas = self.forcing.gas_term(seg, p_new, w, y_t)
             e_new = e0 + cumint(gas + tau, h)
@@ -537,65 +570,3 @@ def _assemble_result(run: _Run, info: dict) -> EngineResult:
         info=info, port_air_mass_flow=cat["mao"], start=info["start"],
         cycles=run.forcing.cycle_table() if isinstance(run.forcing, GasForcing)
         and run.forcing.mode == "conserved" else None)
-
-
-def _cycle_imep(engine, params, grid, idx, t, pressure):
-    """Net IMEP of each complete cycle of each cylinder from ``oint p dV`` on the grid."""
-    n = grid.n
-    if idx.size < n + 4:
-        return np.zeros((0, engine.n_cylinders)), np.zeros((0, engine.n_cylinders))
-    if tables.compiled_enabled():
-        return _cycle_imep_compiled(engine, params, grid, idx, t, pressure)
-    area = params.pressure_model.piston_area
-    s1 = grid.ratio[idx % n]
-    # dV/dtheta = -A_p s'
-    work_density = -pressure * area * s1
-    cum = cumint(work_density.T, grid.h).T             # (n_nodes, N)
-    theta = grid.theta(idx)
-    # cycle of each node, with the node before the run first: a cycle that begins at the
-    # run's first node counts as well
-    k = cycle_index(engine, np.concatenate([grid.theta(idx[:1] - 1), theta]))  # (1 + nodes, N)
-    swept = params.pressure_model.swept_volume
-    phi = firing_angles(engine)
-    rows, times = [], []
-    for b in range(engine.n_cylinders):
-        starts = np.nonzero(np.diff(k[:, b]) != 0)[0]     # first node of each cycle
-        s, e = starts[:-1], starts[1:]
-        rows.append((cum[e, b] - cum[s, b]) / swept[b])
-        times.append(np.interp(phi[b] + FOUR_PI * k[s + 1, b], theta, t))
-    return _stack_cycles(rows, times)
-
-
-def _cycle_imep_compiled(engine, params, grid, idx, t, pressure):
-    """:func:`_cycle_imep` with the work integral and the cycle starts compiled
-    (:func:`fpem.engine.march.sweep_kernel.cycle_work`: the same numbers)."""
-    from fpem.engine.march import sweep_kernel
-    n_nodes, n_cyl = pressure.shape
-    theta = grid.theta(idx)
-    phi = firing_angles(engine)
-    cum = np.empty((n_cyl, n_nodes))
-    width = n_nodes // grid.n + 3                       # cycles a cylinder can start
-    starts = np.empty((n_cyl, width), np.int64)
-    k_start = np.empty((n_cyl, width), np.int64)
-    counts = np.empty(n_cyl, np.int64)
-    sweep_kernel.cycle_work(np.ascontiguousarray(pressure, float), grid.ratio,
-                            np.ascontiguousarray(idx, np.int64),
-                            params.pressure_model.piston_area, grid.h, theta,
-                            float(grid.theta(idx[0] - 1)), phi, _TWO_PI, FOUR_PI, cum,
-                            starts, k_start, counts)
-    swept = params.pressure_model.swept_volume
-    rows, times = [], []
-    for b in range(n_cyl):
-        st = starts[b, :counts[b]]
-        s, e = st[:-1], st[1:]
-        rows.append((cum[b, e] - cum[b, s]) / swept[b])
-        times.append(np.interp(phi[b] + FOUR_PI * k_start[b, :counts[b] - 1], theta, t))
-    return _stack_cycles(rows, times)
-
-
-def _stack_cycles(rows, times):
-    """Each cylinder's cycle IMEPs and times, ``(cycles, N)``: the cycles all cylinders
-    completed."""
-    kmax = min(r.size for r in rows)
-    return (np.stack([r[:kmax] for r in rows], axis=1),
-            np.stack([r[:kmax] for r in times], axis=1))

@@ -52,9 +52,12 @@ def _as_array(values) -> np.ndarray:
     return np.ascontiguousarray(np.asarray(values, dtype=float).reshape(-1))
 
 
-def sweep_data(params, inputs, forcing, rel_step: float) -> SweepData | None:
+def sweep_data(params, inputs, forcing, rel_step: float,
+               slope_renewal: float) -> SweepData | None:
     """The kernel's arguments for this run, or None when the numpy sweeps must run
-    (``rel_step``: the relative step of ``P_man`` for the manifold equation's slope)."""
+    (``rel_step``: the relative step of ``P_man`` for the manifold equation's slope;
+    ``slope_renewal``: the sweeps' relative change below which the slope is taken once
+    more, :meth:`fpem.engine.march.integrator._Run.converge`)."""
     if not tables.compiled_enabled() or params.realization != "b" \
             or getattr(forcing, "mode", None) != "conserved":
         return None
@@ -95,10 +98,34 @@ def sweep_data(params, inputs, forcing, rel_step: float) -> SweepData | None:
                 np.zeros(16, np.int64))
     else:
         heat = (True,) + ch._heat_arrays
+    pm = ch.model
+    return SweepData(air=air_scalars(params, rel_step, slope_renewal),
+                     eta_v=_as_array(intake.volumetric_efficiency),
+                     fmep=_as_array(fric.coefficients),
+                     throttle=throttle + positioner_table(params),
+                     load=load,
+                     spark=spark, heat=heat,
+                     rise_per_air=_as_array(forcing._rise_per_air),
+                     wiebe=np.array([pm._wiebe_a, pm._wiebe_total, pm._wiebe_m + 1.0]),
+                     fuel=np.array([params.fuel.air_fuel_ratio, params.fuel.film_fraction,
+                                    params.fuel.film_time_constant], dtype=float),
+                     cutoff=params.fuel.cutoff.as_array())
+
+
+def positioner_table(params) -> tuple:
+    """The throttle positioner's table ``(speeds, angles)`` as the kernels take it."""
+    intake = params.intake
+    return (_as_array(intake.positioner_speed_points), _as_array(intake.positioner_throttle_deg))
+
+
+def air_scalars(params, rel_step: float, slope_renewal: float) -> np.ndarray:
+    """The air path's scalars of :class:`SweepData` (``air``; also what the numpy sweeps
+    give :func:`fpem.engine.march.kink_kernel.throttle_kinks`)."""
+    intake = params.intake
     g = intake.heat_capacity_ratio
     g_prime = 2.0 * g / (g - 1.0)
     # the scalars of airpath's formulas, each computed as there
-    air = np.array([
+    return np.array([
         intake.ambient_temperature * intake.heat_capacity_ratio * intake.gas_constant
         / intake.manifold_volume,
         intake.discharge_coefficient * intake.ambient_pressure * math.sqrt(g_prime)
@@ -108,19 +135,8 @@ def sweep_data(params, inputs, forcing, rel_step: float) -> SweepData | None:
         intake.idle_air_mass_flow, params.displacement,
         intake.gas_constant * intake.manifold_temperature * (4.0 * math.pi),
         rel_step, airpath.FRICTION_SIGN_SPEED,
-        float(airpath.pressure_ratio_function(airpath.critical_pressure_ratio(g), g))])
-    pm = ch.model
-    return SweepData(air=air, eta_v=_as_array(intake.volumetric_efficiency),
-                     fmep=_as_array(fric.coefficients),
-                     throttle=throttle + (_as_array(intake.positioner_speed_points),
-                                          _as_array(intake.positioner_throttle_deg)),
-                     load=load,
-                     spark=spark, heat=heat,
-                     rise_per_air=_as_array(forcing._rise_per_air),
-                     wiebe=np.array([pm._wiebe_a, pm._wiebe_total, pm._wiebe_m + 1.0]),
-                     fuel=np.array([params.fuel.air_fuel_ratio, params.fuel.film_fraction,
-                                    params.fuel.film_time_constant], dtype=float),
-                     cutoff=params.fuel.cutoff.as_array())
+        float(airpath.pressure_ratio_function(airpath.critical_pressure_ratio(g), g)),
+        slope_renewal])
 
 
 _EMPTY_I = np.zeros(0, np.int64)

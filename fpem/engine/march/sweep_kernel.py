@@ -29,6 +29,8 @@ import numpy as np
 
 # the heat-release lookup of one event, in numpy's order of operations
 from fpem.engine.cylinder.charge_kernel import heat_release
+# the quadrature's correction at a throttle profile's breakpoints
+from fpem.engine.march.kink_kernel import throttle_kinks
 # numba.njit(cache=True, nogil=True, error_model="numpy"), in memory when no cache location
 # is writable (fpem.mechanism.kernels.CACHED then says so)
 from fpem.mechanism.kernels import _jit
@@ -131,8 +133,8 @@ def _poly(c, x):
 
 
 # air path scalars (SweepData.air): indices
-_K_MAN, _SCALE, _AREA, _EXP1, _EXP2, _CRIT, _P_AMB, _IDLE, _VD, _DEN, _REL, _FSIGN, _CHOKED = \
-    range(13)
+_K_MAN, _SCALE, _AREA, _EXP1, _EXP2, _CRIT, _P_AMB, _IDLE, _VD, _DEN, _REL, _FSIGN, _CHOKED, \
+    _RENEW = range(14)
 
 
 @_jit
@@ -342,12 +344,15 @@ def _change(w_new, w, p_new, p, t_new, t, t0):
 
 
 @_jit
-def _manifold_solve(new_slope, y_p, w, eta_w, inv_w, thr, r0, air, h, p0, b, phi, work, cum,
-                    p_new):
+def _manifold_solve(new_slope, y_t, y_p, w, eta_w, inv_w, thr, r0, air, h, p0, b, phi, work,
+                    cum, p_new, thr_kind, thr_t, thr_a, pos_s, pos_a):
     """The manifold equation on the segment by its integrating factor: ``p_new``.  With
     ``new_slope`` the slope ``b`` in ``P_man`` and its factor ``phi`` first (quasi-Newton:
-    kept after sweep 1; the fixed point does not depend on it).  Returns the first node
-    with ``p_new <= 0``, else -1."""
+    kept from sweep 1 and taken once more when the sweeps come within ``air[_RENEW]``:
+    :meth:`fpem.engine.march.integrator._Run.converge` says why); the
+    quadrature corrected at the breakpoints of a throttle profile (``thr_kind`` 1,
+    :mod:`fpem.engine.march.kink_kernel`).  Returns the first node with ``p_new <= 0``,
+    else -1."""
     m = y_p.size
     if new_slope:
         for i in range(m):
@@ -360,6 +365,8 @@ def _manifold_solve(new_slope, y_p, w, eta_w, inv_w, thr, r0, air, h, p0, b, phi
     for i in range(m):
         work[i] = (r0[i] * inv_w[i] - b[i] * y_p[i]) / phi[i]
     _cumint(work, h, cum)
+    if thr_kind == 1:
+        throttle_kinks(y_t, y_p, w, phi, h, thr_t, thr_a, pos_s, pos_a, air, cum)
     for i in range(m):
         p_new[i] = phi[i] * (p0 + cum[i])
         if not p_new[i] > 0.0:
@@ -429,6 +436,7 @@ def converge(t0, p0, e0, y_t, y_p, y_e, inertia, h, e_min, t_end, rtol, max_swee
     # returns -1 exactly; the margin covers the rounding of this root)
     z_full = (50.0 / wiebe[0]) ** (1.0 / wiebe[2]) if wiebe[0] > 0.0 else np.inf
     err = np.inf
+    renewed = False                  # the slope taken once more near the fixed point
     eta_w = np.empty(m)              # the volumetric efficiency at the nodes' speeds
     r1n = np.empty(m)                # the friction polynomial at the nodes' speeds
     # the throttle area of the last plate angle (the same angle: the same area, no cosine)
@@ -443,8 +451,11 @@ def converge(t0, p0, e0, y_t, y_p, y_e, inertia, h, e_min, t_end, rtol, max_swee
         ang_last, area_last = _throttle_rates(y_t, y_p, w_out, eta_w, air, thr_kind, thr_t,
                                               thr_a, pos_s, pos_a, ang_last, area_last, thr,
                                               r0)
-        bad = _manifold_solve(sweep < 2, y_p, w_out, eta_w, inv_w, thr, r0, air, h, p0, b,
-                              phi, work, cum, p_new)
+        new_slope = sweep < 2 or (not renewed and err < air[_RENEW])
+        renewed = renewed or (new_slope and sweep >= 2)
+        bad = _manifold_solve(new_slope, y_t, y_p, w_out, eta_w, inv_w,
+                              thr, r0, air, h, p0, b, phi, work, cum, p_new, thr_kind, thr_t,
+                              thr_a, pos_s, pos_a)
         if bad >= 0:
             info[1] = bad
             return 3, sweep + 1
@@ -521,8 +532,8 @@ def fuel_film(y_p, w, m0, h, air, eta_v, fuel, masked, inject, y_m, m_ao, m_fo):
 @_jit
 def cycle_work(pressure, ratio, idx, area, h, theta, theta_before, phi, two_pi, four_pi,
                cum, starts, k_start, counts):
-    """The cumulative indicated work and the cycle starts of :func:`fpem.engine.march.integrator.
-    _cycle_imep` (the same expressions in their order).
+    """The cumulative indicated work and the cycle starts of :func:`fpem.engine.march.
+    cycle_work.cycle_imep` (the same expressions in their order).
 
     ``pressure`` (M, N) at the grid nodes ``idx`` (angles ``theta``; ``theta_before``: the
     node before the first), ``ratio`` the grid's ``s'`` (n, N), ``area`` the piston areas.

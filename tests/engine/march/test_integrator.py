@@ -1,6 +1,7 @@
 """The crank-angle integrator (fpem.engine.march.integrator): bad inputs, against a tight solve_ivp
 run, force tables, realizations a / b / MVEM, steady speeds, misfire, stall."""
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -185,7 +186,7 @@ def test_kept_segment_structure_gives_the_same_run(params, throttles, monkeypatc
 def test_compiled_cycle_imep_is_the_numpy_one(params, throttles):
     """The cycle IMEP of a result (work integral and cycle starts compiled) is the numpy
     formula's, bit for bit: a run from a start mid-cycle, with a misfiring cylinder."""
-    from fpem.engine.march import integrator
+    from fpem.engine.march import cycle_work
     from fpem.engine.march.crank_grid import CrankGrid
     from fpem.mechanism.tables import numpy_path
     inputs = EngineInputs(throttle=throttles[150.0], misfire=MisfirePattern.persistent_in(2))
@@ -194,10 +195,38 @@ def test_compiled_cycle_imep_is_the_numpy_one(params, throttles):
     grid = CrankGrid(params.engine, x0[1], 2.0)
     idx = np.arange(res.time.size)
     args = (params.engine, params, grid, idx, res.time, res.cylinder_pressure)
-    imep, times = integrator._cycle_imep(*args)
+    imep, times = cycle_work.cycle_imep(*args)
     with numpy_path():
-        imep_np, times_np = integrator._cycle_imep(*args)
+        imep_np, times_np = cycle_work.cycle_imep(*args)
     assert imep.shape == imep_np.shape and imep.shape[0] >= 5
     np.testing.assert_array_equal(imep, imep_np)
     np.testing.assert_array_equal(times, times_np)
     np.testing.assert_array_equal(imep, res.cycle_imep)
+
+
+def test_tip_in_error_falls_with_the_square_of_the_step(params, throttles):
+    """A sharp tip-in (idle, +25 deg in 10 ms at 0.5 s, 1 s; issue 23): the manifold
+    pressure on the 1, 2 and 4 deg grids against the 0.5 deg run, at the coarse runs' node
+    times.  Before the fix the error did not fall with the step (427, 2327, 549 Pa: a
+    slope of the manifold equation kept from an early sweep, singular where that sweep
+    overshot the ambient pressure; then 0.6, 3.2, 9.4 Pa, order 1.6 from 2 to 4 deg: the
+    throttle's breakpoints); now 0.018, 0.071, 1.8 Pa."""
+    idle = throttles[75.0]
+    prof = ThrottleProfile((0.0, 0.5, 0.51, 1.0), (idle, idle, idle + 25.0, idle + 25.0))
+    inputs = EngineInputs(throttle=prof)
+    x0 = steady_state(params, inputs).state(0.0)
+    ref = simulate_engine(params, inputs, 1.0, x0=x0, step_deg=0.5)
+    err = {}
+    for step in (1.0, 2.0, 4.0):
+        r = simulate_engine(params, inputs, 1.0, x0=x0, step_deg=step)
+        keep = r.time <= ref.time[-1]
+        # the reference's linear interpolation: its nodes lie within 1e-6 s of the coarse
+        # run's (the same crank angles), so it adds < 0.01 Pa
+        err[step] = float(np.max(np.abs(r.manifold_pressure[keep] - np.interp(
+            r.time[keep], ref.time, ref.manifold_pressure))))
+    # the issue's target at 4 deg (measured 1.8 Pa)
+    assert err[4.0] <= 10.0, err
+    # second order at least from 2 to 4 deg (measured 4.6) and from 1 to 4 deg overall
+    # (measured 3.3); 1 to 2 deg (1.95) is near the reference's own error, not tested
+    assert math.log2(err[4.0] / err[2.0]) >= 2.0, err
+    assert math.log(err[4.0] / err[1.0]) / math.log(4.0) >= 2.0, err
