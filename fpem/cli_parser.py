@@ -128,7 +128,8 @@ def _parser_simulate(sub):
                  "chapters 3 and 4, and an idle speed controller) and write its plots, "
                  "traces, summary.json and an OBD-like log.csv.",
                  ["fpem simulate --list", "fpem simulate --scenario square-wave",
-                  "fpem simulate --scenario misfire-single --engine inline3 --out runs/m1"])
+                  "fpem simulate --scenario misfire-single --engine inline3 --out runs/m1",
+                  "fpem simulate --scenario large-steps --grid-error"])
     s.add_argument("--scenario", metavar="NAME", help="scenario to run (see --list)")
     s.add_argument("--list", action="store_true",
                    help="print every scenario with a one-line description")
@@ -137,6 +138,10 @@ def _parser_simulate(sub):
                    help="result folder (default: reports/simulate/NAME)")
     s.add_argument("--logger-noise", action="store_true",
                    help="log.csv with OBD-like noise, quantisation and time-stamp jitter")
+    s.add_argument("--grid-error", action="store_true",
+                   help="also run every simulation on half the crank-angle step and report "
+                        "the estimated grid error of speed and manifold pressure (printed "
+                        "and in summary.json; about twice the run time)")
     return s
 
 

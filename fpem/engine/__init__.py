@@ -27,7 +27,8 @@ from fpem.engine.air import airpath  # noqa: F401
 from fpem.engine.cylinder import combustion_params  # noqa: F401
 from fpem.engine.march.batch import BatchMember, simulate_batch
 from fpem.engine.commands.inputs import (EngineInputs, EngineStallError, LoadProfile,
-                                         MisfirePattern, ThrottleProfile)
+                                         ManifoldPressureError, MisfirePattern,
+                                         ThrottleProfile)
 from fpem.engine.march.integrator import simulate_engine
 from fpem.engine.params import REALIZATIONS, EngineParams
 from fpem.engine.march.pressure_law import PressureForceLaw, simulate_law
@@ -38,7 +39,7 @@ from fpem.engine.operating.steady import SteadyState, steady_state, throttle_for
 __all__ = [
     "BatchMember", "simulate_batch",
     "REALIZATIONS", "STATE_NAMES", "EngineInputs", "EngineParams", "EngineResult",
-    "EngineStallError", "MisfirePattern", "PressureForceLaw", "SteadyState",
-    "ThrottleProfile", "LoadProfile", "rhs", "simulate_engine", "simulate_law", "steady_state",
-    "throttle_for_speed",
+    "EngineStallError", "ManifoldPressureError", "MisfirePattern", "PressureForceLaw",
+    "SteadyState", "ThrottleProfile", "LoadProfile", "rhs", "simulate_engine", "simulate_law",
+    "steady_state", "throttle_for_speed",
 ]

@@ -26,6 +26,7 @@ from fpem.mechanism.phasing import FOUR_PI, firing_angles
 __all__ = [
     "checked_breakpoints",
     "EngineStallError",
+    "ManifoldPressureError",
     "ThrottleProfile",
     "LoadProfile",
     "MisfirePattern",
@@ -52,6 +53,26 @@ class EngineStallError(RuntimeError):
         super().__init__(message)
         self.time = float(time)
         self.min_speed = float(min_speed)
+
+
+class ManifoldPressureError(RuntimeError):
+    """The sweeps of a segment drove the manifold pressure to zero or below.
+
+    The integrator retries the segment like a stall (from a constant-speed guess, then in
+    halves down to one cycle) before it raises this.
+
+    Attributes
+    ----------
+    pressure : float
+        The first non-positive value, Pa.
+    time : float
+        The sweep's time at that node, s.
+    """
+
+    def __init__(self, message: str, pressure: float = math.nan, time: float = math.nan):
+        super().__init__(message)
+        self.pressure = float(pressure)
+        self.time = float(time)
 
 
 def checked_breakpoints(name: str, times, values, values_name: str):

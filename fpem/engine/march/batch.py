@@ -59,7 +59,7 @@ class BatchMember:
 def simulate_batch(members: Sequence[BatchMember], t_end: float, *, step_deg: float = 2.0,
                    segment_deg: float = 2880.0, rtol: float = 1e-7, max_sweeps: int = 40,
                    min_speed: float = 2.0, start: str = "mean-value", errors: str = "raise",
-                   progress: bool = False) -> list:
+                   progress: bool = False, grid_error: bool | None = None) -> list:
     """Simulate every member for ``t_end`` seconds; one :class:`EngineResult` per member.
 
     Parameters
@@ -74,6 +74,9 @@ def simulate_batch(members: Sequence[BatchMember], t_end: float, *, step_deg: fl
         in its place (``"return"``).
     progress : bool
         Progress lines on stderr (members done, every 2 s of wall time).
+    grid_error : bool, optional
+        Each member's estimate of its grid error in its ``info["grid_error"]`` (as
+        :func:`simulate_engine`: the member run again on half the step).
 
     Returns
     -------
@@ -86,7 +89,7 @@ def simulate_batch(members: Sequence[BatchMember], t_end: float, *, step_deg: fl
     members = [m if isinstance(m, BatchMember) else BatchMember(*m) for m in members]
     segment_steps(segment_deg, step_deg)                 # bad grid: ValueError before any run
     settings = dict(step_deg=step_deg, segment_deg=segment_deg, rtol=rtol,
-                    max_sweeps=max_sweeps, min_speed=min_speed)
+                    max_sweeps=max_sweeps, min_speed=min_speed, grid_error=grid_error)
     prepared: list = []
     # id(Engine) -> its EngineParams: members given the same Engine share one (and the
     # tables kept on it); ``members`` keeps the engines alive, so their ids stay unique

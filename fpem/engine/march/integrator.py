@@ -40,7 +40,9 @@ from fpem.engine.air import airpath
 from fpem.engine.march import periodic, segment_sweep
 from fpem.engine.march.crank_grid import (CrankGrid, cumint, integrating_factor, linear_solve,
                                    segment_steps)
-from fpem.engine.commands.inputs import EngineInputs, EngineStallError, ThrottleProfile
+from fpem.engine.commands.inputs import (EngineInputs, EngineStallError, ManifoldPressureError,
+                                         ThrottleProfile)
+from fpem.engine.march import grid_error as grid_errors
 from fpem.engine.march.cycle_forcing import CHARGE_MODES, GasForcing
 from fpem.engine.march.cycle_work import cycle_imep as _cycle_imep
 from fpem.engine.march.kink_kernel import throttle_kinks
@@ -88,7 +90,7 @@ def simulate_engine(engine: Engine | EngineParams, inputs: EngineInputs, t_end: 
                     segment_deg: float | None = None, rtol: float = 1e-7, max_sweeps: int = 40,
                     forces: str = "table", min_speed: float = 2.0,
                     charge: str = "conserved", start: str = "mean-value",
-                    progress: bool = False) -> EngineResult:
+                    progress: bool = False, grid_error: bool | None = None) -> EngineResult:
     """Simulate the whole engine from ``x0`` for ``t_end`` seconds.
 
     Parameters
@@ -131,6 +133,10 @@ def simulate_engine(engine: Engine | EngineParams, inputs: EngineInputs, t_end: 
         rad/s; below it the run stops with :class:`EngineStallError`.
     progress : bool
         Print progress to stderr.
+    grid_error : bool, optional
+        Also run on half the step and put the estimate of this run's grid error into
+        ``info["grid_error"]`` (:mod:`fpem.engine.march.grid_error`; about twice the cost).
+        Default: off, or on inside ``with fpem.engine.march.grid_error.requested():``.
 
     Returns
     -------
@@ -142,6 +148,9 @@ def simulate_engine(engine: Engine | EngineParams, inputs: EngineInputs, t_end: 
         Bad arguments (throttle out of range, unknown realization, bad grid, ...).
     EngineStallError
         The speed fell below ``min_speed``.
+    ManifoldPressureError
+        The sweeps drove the manifold pressure to zero or below on every retry of a
+        segment (the message names the value, where, and what to change).
     RuntimeError
         A segment did not converge in ``max_sweeps`` sweeps.
     """
@@ -174,7 +183,28 @@ def simulate_engine(engine: Engine | EngineParams, inputs: EngineInputs, t_end: 
                 misfire=inputs.misfire, x0=x0.tolist(), start=start, settled=settled,
                 integrator="crank-angle segments, fixed-point sweeps, 4th-order quadrature",
                 sweeps_compiled=run.compiled is not None)
-    return _assemble_result(run, info)
+    result = _assemble_result(run, info)
+    if grid_error or (grid_error is None and grid_errors.is_requested()):
+        # the same start: the given or mean-value state, or the settled one found anew on
+        # the half step (its latched cycles are the grid's)
+        settled_start = start == "settled"
+        result.info["grid_error"] = _half_step_error(
+            result, params, inputs, t_end, dict(
+                x0=None if settled_start else x0, start="settled" if settled_start else
+                "mean-value", step_deg=0.5 * step_deg, segment_deg=segment_deg, rtol=rtol,
+                max_sweeps=max_sweeps, forces=forces, min_speed=min_speed, charge=charge,
+                progress=progress, grid_error=False))
+    return result
+
+
+def _half_step_error(result, params, inputs, t_end, settings) -> dict:
+    """``info["grid_error"]`` of ``result`` from the same run on half the step."""
+    try:
+        fine = simulate_engine(params, inputs, t_end, **settings)
+    except EngineStallError as exc:            # only the finer run stalls
+        return dict(step_deg=2.0 * settings["step_deg"], half_step_deg=settings["step_deg"],
+                    half_step_stall_time=exc.time)
+    return grid_errors.compare(result, fine)
 
 
 def _make_run(params, inputs, x0, step_deg, charge, forces, t_end, rtol, max_sweeps,
@@ -394,6 +424,9 @@ class _Run:
             if self.kinks is not None:
                 throttle_kinks.py_func(y_t, y_p, w, phi, h, *self.kinks, cum)
             p_new = phi * (p0 + cum)
+            if not np.all(p_new > 0.0):
+                k = int(np.argmin(p_new > 0.0))
+                raise segment_sweep.manifold_pressure_error(float(p_new[k]), k, y_t, theta, t0)
             tau = params.crank_side_torque(inputs, y_t, w)
             gas = self.forcing.gas_term(seg, p_new, w, y_t)
             e_new = e0 + cumint(gas + tau, h)
@@ -508,13 +541,16 @@ def _solve_segment(run: _Run, i0: int, n: int, start, prev, prev_prev):
 
     The extrapolated guess can lie far off after a sharp speed reversal and lead the sweeps
     astray; a true stall or failure shows again from the constant-speed guess.  When that
-    fails too, the segment is tried in halves down to one cycle (a long segment on overrun
+    fails too, the segment is tried in halves down to four steps (a long segment on overrun
     can see the sweeps' early speeds cut the fuel of every cycle, :mod:`fpem.engine.
     fuel_cutoff`, and stall before the later sweeps resume it); a true stall shows there
-    again.
+    again.  Below one cycle too: a segment whose nodes past ``t_end`` crawl through a stall
+    (their energy held at ``min_speed``) may not converge as a whole, and before issue 23
+    a run that ended 2-60 ms before a stall failed that way (thesis_i4 with a 0.04 kg m^2
+    flywheel on overrun, docs/plausibility.md); in halves it reaches ``t_end``.
     """
     grid = run.grid
-    min_n = max(int(round(720.0 / math.degrees(grid.h))), 4)
+    min_n = 4
     while True:
         idx = i0 + np.arange(n + 1)
         theta = grid.theta(idx)
@@ -532,6 +568,16 @@ def _solve_segment(run: _Run, i0: int, n: int, start, prev, prev_prev):
             try:
                 *out, sweeps = run.solve(seg, theta, inertia, start, guess)
                 return n, seg, out, sweeps
+            except ManifoldPressureError as exc:      # retried like a stall, then explained
+                if k == len(guesses) - 1 and n // 2 < min_n:
+                    raise ManifoldPressureError(
+                        f"{exc}, also from a constant-speed guess and on a segment of one "
+                        f"cycle: the run cannot go on from t = {start[0]:.4f} s (omega = "
+                        f"{math.sqrt(2.0 * start[2] / inertia[0]):.1f} rad/s, P_man = "
+                        f"{start[1]:.0f} Pa); try a finer step_deg (now "
+                        f"{math.degrees(grid.h):g}), or inputs the engine can follow there "
+                        "(a throttle or load that keeps it running)",
+                        pressure=exc.pressure, time=exc.time) from None
             except (EngineStallError, RuntimeError):
                 if k == len(guesses) - 1 and n // 2 < min_n:
                     raise

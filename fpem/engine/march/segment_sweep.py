@@ -24,11 +24,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from fpem.engine.air import airpath
-from fpem.engine.commands.inputs import EngineStallError, LoadProfile, ThrottleProfile
+from fpem.engine.commands.inputs import (EngineStallError, LoadProfile, ManifoldPressureError,
+                                         ThrottleProfile)
 from fpem.engine.commands.spark import SparkMap, SparkProfile
 from fpem.mechanism import tables
 
-__all__ = ["SweepData", "sweep_data", "converge", "first_guess", "fuel_film", "pressures"]
+__all__ = ["SweepData", "sweep_data", "converge", "first_guess", "fuel_film", "pressures",
+           "manifold_pressure_error"]
 
 
 @dataclass
@@ -192,8 +194,7 @@ def converge(run, data: SweepData, seg: dict, theta, inertia, start, guess):
                                f"t = {y_t[k]:.4f} s, theta = {theta[k]:.2f} rad",
                                time=float(y_t[k]), min_speed=run.min_speed)
     if status == 3:
-        raise ValueError(f"manifold_pressure: must be positive, got {y_p!r} (the sweeps of "
-                         f"the segment at t = {t0:.4f} s)")
+        raise manifold_pressure_error(float(info[0]), int(info[1]), y_t, theta, t0)
     if status == 1:
         raise RuntimeError(f"segment at t = {t0:.4f} s did not converge in {run.max_sweeps} "
                            f"sweeps (last relative change {info[0]:.2e}); try a smaller "
@@ -211,6 +212,15 @@ def converge(run, data: SweepData, seg: dict, theta, inertia, start, guess):
     if forcing.varying:
         seg["x_b"] = x_b
     return y_t, y_p, y_e, w, tau, int(sweeps)
+
+
+def manifold_pressure_error(value: float, k: int, y_t, theta, t0: float):
+    """The :class:`ManifoldPressureError` of a sweep whose manifold pressure at node ``k``
+    is ``value <= 0`` (``y_t``: the sweep's times, ``theta``: the nodes' angles)."""
+    return ManifoldPressureError(
+        f"the sweeps drove the manifold pressure to {value:.4g} Pa at t = {y_t[k]:.4f} s, "
+        f"theta = {theta[k]:.2f} rad (node {k} of the segment from t = {t0:.4f} s)",
+        pressure=value, time=float(y_t[k]))
 
 
 def first_guess(theta, inertia, start, prev, prev_prev):

@@ -17,8 +17,9 @@ The segment's first guess and its cylinder pressures are the compiled loops of
 :mod:`fpem.engine.march.segment_kernels`.
 
 Status codes of :func:`converge`: 0 converged, 1 not converged in ``max_sweeps``, 2 stalled
-(``info`` holds the node), 3 a manifold pressure <= 0 (the numpy path raises ValueError in
-the throttle flow there).
+(``info[1]`` holds the node), 3 a manifold pressure <= 0 (``info[0]`` its value,
+``info[1]`` the node; both paths raise :class:`fpem.engine.commands.inputs.
+ManifoldPressureError`, which the integrator retries like a stall).
 """
 
 from __future__ import annotations
@@ -457,6 +458,7 @@ def converge(t0, p0, e0, y_t, y_p, y_e, inertia, h, e_min, t_end, rtol, max_swee
                               thr, r0, air, h, p0, b, phi, work, cum, p_new, thr_kind, thr_t,
                               thr_a, pos_s, pos_a)
         if bad >= 0:
+            info[0] = p_new[bad]
             info[1] = bad
             return 3, sweep + 1
         # crank-side torque: -tau_fr - tau_L

@@ -25,6 +25,7 @@ import numpy as np
 
 from fpem.definition import Engine, load_engine
 from fpem.engine.commands.inputs import EngineStallError
+from fpem.engine.march import grid_error
 from fpem.engine.scenarios.common import _RUNS
 from fpem.outputs import json_text, make_temp_dir, replace_folder
 from fpem.engine.scenarios.runs import (_design_variation, _fluctuation, _fpem_vs_mvem,
@@ -191,6 +192,14 @@ def _run_into(tmp: Path, name: str, engine: Engine, progress: bool,
         _RUNS.reset(token)
     if after_run is not None:
         after_run(tmp, runs)
+    # each simulation's grid error, when asked for (fpem.engine.march.grid_error.requested)
+    errors: dict = {}
+    for label, _, _, r in runs:
+        if "grid_error" in r.info:
+            key = label if label not in errors else f"{label} ({len(errors) + 1})"
+            errors[key] = r.info["grid_error"]
+    if errors:
+        summary["grid_error"] = errors
     summary = dict(scenario=name, title=scenario.title, thesis_figures=scenario.figures,
                    engine=engine.name, engine_source=str(engine.source),
                    wall_time_s=_time.perf_counter() - wall, **summary)
@@ -250,7 +259,8 @@ def run_cli(args, after_run: Callable[[Path, list], None] | None = None) -> int:
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out}: exists and is not a folder")
     try:
-        summary = run_scenario(args.scenario, engine, out, after_run=after_run)
+        with grid_error.requested(bool(getattr(args, "grid_error", False))):
+            summary = run_scenario(args.scenario, engine, out, after_run=after_run)
     except EngineStallError as exc:
         from fpem.errors import RunError
         name = engine.name if engine is not None else "thesis-i4"
@@ -261,6 +271,8 @@ def run_cli(args, after_run: Callable[[Path, list], None] | None = None) -> int:
                        f"{kept}") from None
     except ValueError as exc:
         raise UsageError(str(exc)) from exc
+    for label, est in summary.get("grid_error", {}).items():
+        print(f"{label}: {grid_error.describe(est)}")
     for f in summary["files"]:
         print(f"wrote {out / f}")
     return 0

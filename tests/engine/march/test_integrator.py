@@ -10,8 +10,9 @@ from scipy.integrate import solve_ivp
 
 import fpem
 from fpem.engine.march.equations import rhs
-from fpem.engine.commands.inputs import (EngineInputs, EngineStallError, MisfirePattern,
-                                         ThrottleProfile)
+from fpem.engine.commands.inputs import (EngineInputs, EngineStallError, ManifoldPressureError,
+                                         MisfirePattern, ThrottleProfile)
+from fpem.engine.march import grid_error
 from fpem.engine.march.integrator import simulate_engine
 from fpem.engine.params import EngineParams, REALIZATIONS
 from fpem.engine.operating.steady import steady_state, throttle_for_speed
@@ -216,9 +217,9 @@ def test_tip_in_error_falls_with_the_square_of_the_step(params, throttles):
     inputs = EngineInputs(throttle=prof)
     x0 = steady_state(params, inputs).state(0.0)
     ref = simulate_engine(params, inputs, 1.0, x0=x0, step_deg=0.5)
-    err = {}
+    err, runs = {}, {}
     for step in (1.0, 2.0, 4.0):
-        r = simulate_engine(params, inputs, 1.0, x0=x0, step_deg=step)
+        r = runs[step] = simulate_engine(params, inputs, 1.0, x0=x0, step_deg=step)
         keep = r.time <= ref.time[-1]
         # the reference's linear interpolation: its nodes lie within 1e-6 s of the coarse
         # run's (the same crank angles), so it adds < 0.01 Pa
@@ -230,3 +231,53 @@ def test_tip_in_error_falls_with_the_square_of_the_step(params, throttles):
     # (measured 3.3); 1 to 2 deg (1.95) is near the reference's own error, not tested
     assert math.log2(err[4.0] / err[2.0]) >= 2.0, err
     assert math.log(err[4.0] / err[1.0]) / math.log(4.0) >= 2.0, err
+    # the grid-error estimate of the 4 deg run (from the 2 deg run, order 2 assumed) is
+    # honest: not below the error against the 0.5 deg run, not above twice it (1.4x)
+    est = grid_error.compare(runs[4.0], runs[2.0])["manifold_pressure_error"]
+    assert err[4.0] <= est <= 2.0 * err[4.0], (est, err)
+
+
+def _kernel_failing(monkeypatch, calls: int, value: float):
+    """The compiled sweeps report a non-positive manifold pressure (status 3, ``value`` at
+    node 5) on their first ``calls`` calls, then run as they are."""
+    from fpem.engine.march import sweep_kernel
+    real = sweep_kernel.converge
+    seen = []
+
+    def converge(*args):
+        seen.append(1)
+        if len(seen) <= calls:
+            info = args[-1]
+            info[0], info[1] = value, 5
+            return 3, 1
+        return real(*args)
+
+    monkeypatch.setattr(sweep_kernel, "converge", converge)
+    return seen
+
+
+def test_non_positive_manifold_pressure_is_retried_like_a_stall(params, throttles,
+                                                                monkeypatch):
+    inputs = EngineInputs(throttle=throttles[150.0])
+    x0 = steady_state(params, inputs).state(0.0)
+    plain = simulate_engine(params, inputs, 0.3, x0=x0)
+    seen = _kernel_failing(monkeypatch, 1, -1234.5)
+    r = simulate_engine(params, inputs, 0.3, x0=x0)
+    assert r.info["sweeps_compiled"] and len(seen) > 1
+    # the retry (the constant-speed guess) converges to the same fixed point: within the
+    # sweeps' tolerance (rtol 1e-7), 10x margin
+    np.testing.assert_allclose(r.manifold_pressure, plain.manifold_pressure, rtol=1e-6)
+
+
+def test_non_positive_manifold_pressure_says_what_to_change(params, throttles, monkeypatch):
+    inputs = EngineInputs(throttle=throttles[150.0])
+    x0 = steady_state(params, inputs).state(0.0)
+    _kernel_failing(monkeypatch, 10 ** 6, -1234.5)
+    with pytest.raises(ManifoldPressureError) as info:
+        simulate_engine(params, inputs, 0.3, x0=x0)
+    msg = str(info.value)
+    assert "manifold pressure to -1234 Pa at t = 0.0" in msg       # the value, when
+    assert "theta = " in msg and "node 5 of the segment from t = 0.0000 s" in msg   # where
+    assert "try a finer step_deg (now 2)" in msg and "constant-speed guess" in msg  # remedy
+    assert "\n" not in msg and info.value.pressure == -1234.5
+    assert isinstance(info.value, RuntimeError)           # callers catching that still do
