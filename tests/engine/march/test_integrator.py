@@ -281,3 +281,39 @@ def test_non_positive_manifold_pressure_says_what_to_change(params, throttles, m
     assert "try a finer step_deg (now 2)" in msg and "constant-speed guess" in msg  # remedy
     assert "\n" not in msg and info.value.pressure == -1234.5
     assert isinstance(info.value, RuntimeError)           # callers catching that still do
+
+
+@pytest.fixture(scope="module")
+def light_overrun():
+    """thesis_i4 with a 0.04 kg m^2 flywheel, throttle back from 250 rad/s to the idle
+    throttle at 0.3 s (scripts/overrun_stall.py, docs/plausibility.md)."""
+    eng = fpem.load_engine(ROOT / "models" / "engines" / "thesis_i4.toml").with_changes(
+        crankshaft={"inertia": 0.04})
+    p = EngineParams.from_engine(eng)
+    hi, idle = (throttle_for_speed(p, EngineInputs(throttle=0.0), w) for w in (250.0, 75.0))
+    inp = EngineInputs(throttle=ThrottleProfile((0.0, 0.3, 0.31, 2.0), (hi, hi, idle, idle)))
+    return p, inp, steady_state(p, inp).state(0.0)
+
+
+def test_light_flywheel_stalls_on_overrun_at_one_angle_on_any_grid(light_overrun):
+    """The stall is the model's, not the grid's: at the same crank angle on 2 and 1 deg
+    (measured 134.77 rad on 0.5-4 deg, one-cycle segments and rtol 1e-10; the time moves a
+    few ms with it, the speed near zero there)."""
+    p, inp, x0 = light_overrun
+    angles = []
+    for step in (2.0, 1.0):
+        with pytest.raises(EngineStallError) as info:
+            simulate_engine(p, inp, 2.0, x0=x0, step_deg=step)
+        assert 0.9 < info.value.time < 0.95
+        angles.append(float(info.value.args[0].split("theta = ")[1].split(" rad")[0]))
+    # 0.05 rad: the printed angle's rounding (0.01) and the grids' last nodes (measured 0)
+    assert abs(angles[0] - angles[1]) < 0.05, angles
+
+
+def test_run_ending_just_before_a_stall_reaches_its_end(light_overrun):
+    """Regression (issue 23): the last segment, whose nodes past t_end crawl through the
+    stall, did not converge and the run failed with 'manifold_pressure: must be positive';
+    halved below one cycle it reaches t_end."""
+    p, inp, x0 = light_overrun
+    r = simulate_engine(p, inp, 0.84, x0=x0)
+    assert r.time[-1] <= 0.84 < r.time[-1] + 0.01 and r.speed[-1] > 2.0
