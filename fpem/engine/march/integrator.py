@@ -46,6 +46,7 @@ from fpem.engine.march import grid_error as grid_errors
 from fpem.engine.march.cycle_forcing import CHARGE_MODES, GasForcing
 from fpem.engine.march.cycle_work import cycle_imep as _cycle_imep
 from fpem.engine.march.kink_kernel import throttle_kinks
+from fpem.engine.march.mean_forcing import MeanForcing as _MeanForcing
 from fpem.engine.params import EngineParams
 from fpem.engine.march.result import EngineResult
 from fpem.engine.operating.steady import default_start
@@ -53,36 +54,6 @@ from fpem.mechanism import tables
 from fpem.mechanism.phasing import firing_angles
 
 __all__ = ["simulate_engine"]
-
-
-class _MeanForcing:
-    """``dE/dtheta`` of realizations a and MVEM: the cycle-mean ``tau_i - tau_p`` of the
-    quasi-steady charge at each node."""
-
-    direct = False
-
-    def __init__(self, params: EngineParams, inputs: EngineInputs, grid: CrankGrid):
-        self.params, self.inputs, self.grid = params, inputs, grid
-        self.healthy = inputs.misfire.is_healthy
-
-    def segment(self, idx: np.ndarray, theta: np.ndarray, j=None) -> dict:
-        fired = None
-        if not self.healthy:
-            fired = self.inputs.misfire.fired(self.params.engine, theta)
-            if fired.all():
-                fired = None
-        return dict(j=idx % self.grid.n if j is None else j, fired=fired, theta=theta)
-
-    def gas_term(self, seg: dict, p_man, omega, t) -> np.ndarray:
-        fired = np.ones((p_man.size, self.params.engine.n_cylinders), bool) \
-            if seg["fired"] is None else seg["fired"]
-        ti, tp = self.params.indicated_torques(self.inputs, p_man, fired, omega, t)
-        if self.grid.gravity_torque is not None:       # [world] gravity: the weights' work
-            return ti - tp + self.grid.gravity_torque[seg["j"]]
-        return ti - tp
-
-    def commit(self, seg: dict) -> None:
-        pass
 
 
 def simulate_engine(engine: Engine | EngineParams, inputs: EngineInputs, t_end: float, *,

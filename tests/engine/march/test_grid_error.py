@@ -84,3 +84,15 @@ def test_simulate_command_prints_and_writes_it(params, throttles, tmp_path, caps
     # without the flag: none
     assert cli.main(["simulate", "--scenario", "fake", "--out", str(out)]) == 0
     assert "grid_error" not in json.loads((out / "summary.json").read_text())
+
+
+def test_settled_start_is_settled_again_on_the_half_step(params, throttles):
+    """With start='settled' the half-step run finds its own periodic start (the latched
+    cycles are the grid's): at steady running the estimate is then the grid's alone, tiny
+    (measured 1e-6 of the speed, 5e-7 of P_man at 2 deg; the coarse run's x0 taken over
+    without its latched cycles gives 3.6e-4 and 2.1e-4: a start-up transient)."""
+    r = simulate_engine(params, EngineInputs(throttle=throttles[150.0]), 0.5, start="settled",
+                        grid_error=True)
+    est = r.info["grid_error"]
+    # 1e-5: ten times the measured values, 20x below the start-up transient's
+    assert est["speed_relative_error"] < 1e-5 and est["manifold_pressure_relative_error"] < 1e-5
