@@ -1,6 +1,7 @@
 """The crank-angle integrator (fpem.engine.march.integrator): bad inputs, against a tight solve_ivp
 run, force tables, realizations a / b / MVEM, steady speeds, misfire, stall."""
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -9,8 +10,9 @@ from scipy.integrate import solve_ivp
 
 import fpem
 from fpem.engine.march.equations import rhs
-from fpem.engine.commands.inputs import (EngineInputs, EngineStallError, MisfirePattern,
-                                         ThrottleProfile)
+from fpem.engine.commands.inputs import (EngineInputs, EngineStallError, ManifoldPressureError,
+                                         MisfirePattern, ThrottleProfile)
+from fpem.engine.march import grid_error
 from fpem.engine.march.integrator import simulate_engine
 from fpem.engine.params import EngineParams, REALIZATIONS
 from fpem.engine.operating.steady import steady_state, throttle_for_speed
@@ -185,7 +187,7 @@ def test_kept_segment_structure_gives_the_same_run(params, throttles, monkeypatc
 def test_compiled_cycle_imep_is_the_numpy_one(params, throttles):
     """The cycle IMEP of a result (work integral and cycle starts compiled) is the numpy
     formula's, bit for bit: a run from a start mid-cycle, with a misfiring cylinder."""
-    from fpem.engine.march import integrator
+    from fpem.engine.march import cycle_work
     from fpem.engine.march.crank_grid import CrankGrid
     from fpem.mechanism.tables import numpy_path
     inputs = EngineInputs(throttle=throttles[150.0], misfire=MisfirePattern.persistent_in(2))
@@ -194,10 +196,124 @@ def test_compiled_cycle_imep_is_the_numpy_one(params, throttles):
     grid = CrankGrid(params.engine, x0[1], 2.0)
     idx = np.arange(res.time.size)
     args = (params.engine, params, grid, idx, res.time, res.cylinder_pressure)
-    imep, times = integrator._cycle_imep(*args)
+    imep, times = cycle_work.cycle_imep(*args)
     with numpy_path():
-        imep_np, times_np = integrator._cycle_imep(*args)
+        imep_np, times_np = cycle_work.cycle_imep(*args)
     assert imep.shape == imep_np.shape and imep.shape[0] >= 5
     np.testing.assert_array_equal(imep, imep_np)
     np.testing.assert_array_equal(times, times_np)
     np.testing.assert_array_equal(imep, res.cycle_imep)
+
+
+def test_tip_in_error_falls_with_the_square_of_the_step(params, throttles):
+    """A sharp tip-in (idle, +25 deg in 10 ms at 0.5 s, 1 s; issue 23): the manifold
+    pressure on the 1, 2 and 4 deg grids against the 0.5 deg run, at the coarse runs' node
+    times.  Before the fix the error did not fall with the step (427, 2327, 549 Pa: a
+    slope of the manifold equation kept from an early sweep, singular where that sweep
+    overshot the ambient pressure; then 0.6, 3.2, 9.4 Pa, order 1.6 from 2 to 4 deg: the
+    throttle's breakpoints); now 0.018, 0.071, 1.8 Pa."""
+    idle = throttles[75.0]
+    prof = ThrottleProfile((0.0, 0.5, 0.51, 1.0), (idle, idle, idle + 25.0, idle + 25.0))
+    inputs = EngineInputs(throttle=prof)
+    x0 = steady_state(params, inputs).state(0.0)
+    ref = simulate_engine(params, inputs, 1.0, x0=x0, step_deg=0.5)
+    err, runs = {}, {}
+    for step in (1.0, 2.0, 4.0):
+        r = runs[step] = simulate_engine(params, inputs, 1.0, x0=x0, step_deg=step)
+        keep = r.time <= ref.time[-1]
+        # the reference's linear interpolation: its nodes lie within 1e-6 s of the coarse
+        # run's (the same crank angles), so it adds < 0.01 Pa
+        err[step] = float(np.max(np.abs(r.manifold_pressure[keep] - np.interp(
+            r.time[keep], ref.time, ref.manifold_pressure))))
+    # the issue's target at 4 deg (measured 1.8 Pa)
+    assert err[4.0] <= 10.0, err
+    # second order at least from 2 to 4 deg (measured 4.6) and from 1 to 4 deg overall
+    # (measured 3.3); 1 to 2 deg (1.95) is near the reference's own error, not tested
+    assert math.log2(err[4.0] / err[2.0]) >= 2.0, err
+    assert math.log(err[4.0] / err[1.0]) / math.log(4.0) >= 2.0, err
+    # the grid-error estimate of the 4 deg run (from the 2 deg run, order 2 assumed) is
+    # honest: not below the error against the 0.5 deg run, not above twice it (1.4x)
+    est = grid_error.compare(runs[4.0], runs[2.0])["manifold_pressure_error"]
+    assert err[4.0] <= est <= 2.0 * err[4.0], (est, err)
+
+
+def _kernel_failing(monkeypatch, calls: int, value: float):
+    """The compiled sweeps report a non-positive manifold pressure (status 3, ``value`` at
+    node 5) on their first ``calls`` calls, then run as they are."""
+    from fpem.engine.march import sweep_kernel
+    real = sweep_kernel.converge
+    seen = []
+
+    def converge(*args):
+        seen.append(1)
+        if len(seen) <= calls:
+            info = args[-1]
+            info[0], info[1] = value, 5
+            return 3, 1
+        return real(*args)
+
+    monkeypatch.setattr(sweep_kernel, "converge", converge)
+    return seen
+
+
+def test_non_positive_manifold_pressure_is_retried_like_a_stall(params, throttles,
+                                                                monkeypatch):
+    inputs = EngineInputs(throttle=throttles[150.0])
+    x0 = steady_state(params, inputs).state(0.0)
+    plain = simulate_engine(params, inputs, 0.3, x0=x0)
+    seen = _kernel_failing(monkeypatch, 1, -1234.5)
+    r = simulate_engine(params, inputs, 0.3, x0=x0)
+    assert r.info["sweeps_compiled"] and len(seen) > 1
+    # the retry (the constant-speed guess) converges to the same fixed point: within the
+    # sweeps' tolerance (rtol 1e-7), 10x margin
+    np.testing.assert_allclose(r.manifold_pressure, plain.manifold_pressure, rtol=1e-6)
+
+
+def test_non_positive_manifold_pressure_says_what_to_change(params, throttles, monkeypatch):
+    inputs = EngineInputs(throttle=throttles[150.0])
+    x0 = steady_state(params, inputs).state(0.0)
+    _kernel_failing(monkeypatch, 10 ** 6, -1234.5)
+    with pytest.raises(ManifoldPressureError) as info:
+        simulate_engine(params, inputs, 0.3, x0=x0)
+    msg = str(info.value)
+    assert "manifold pressure to -1234 Pa at t = 0.0" in msg       # the value, when
+    assert "theta = " in msg and "node 5 of the segment from t = 0.0000 s" in msg   # where
+    assert "try a finer step_deg (now 2)" in msg and "constant-speed guess" in msg  # remedy
+    assert "\n" not in msg and info.value.pressure == -1234.5
+    assert isinstance(info.value, RuntimeError)           # callers catching that still do
+
+
+@pytest.fixture(scope="module")
+def light_overrun():
+    """thesis_i4 with a 0.04 kg m^2 flywheel, throttle back from 250 rad/s to the idle
+    throttle at 0.3 s (scripts/overrun_stall.py, docs/plausibility.md)."""
+    eng = fpem.load_engine(ROOT / "models" / "engines" / "thesis_i4.toml").with_changes(
+        crankshaft={"inertia": 0.04})
+    p = EngineParams.from_engine(eng)
+    hi, idle = (throttle_for_speed(p, EngineInputs(throttle=0.0), w) for w in (250.0, 75.0))
+    inp = EngineInputs(throttle=ThrottleProfile((0.0, 0.3, 0.31, 2.0), (hi, hi, idle, idle)))
+    return p, inp, steady_state(p, inp).state(0.0)
+
+
+def test_light_flywheel_stalls_on_overrun_at_one_angle_on_any_grid(light_overrun):
+    """The stall is the model's, not the grid's: at the same crank angle on 2 and 1 deg
+    (measured 134.77 rad on 0.5-4 deg, one-cycle segments and rtol 1e-10; the time moves a
+    few ms with it, the speed near zero there)."""
+    p, inp, x0 = light_overrun
+    angles = []
+    for step in (2.0, 1.0):
+        with pytest.raises(EngineStallError) as info:
+            simulate_engine(p, inp, 2.0, x0=x0, step_deg=step)
+        assert 0.9 < info.value.time < 0.95
+        angles.append(float(info.value.args[0].split("theta = ")[1].split(" rad")[0]))
+    # 0.05 rad: the printed angle's rounding (0.01) and the grids' last nodes (measured 0)
+    assert abs(angles[0] - angles[1]) < 0.05, angles
+
+
+def test_run_ending_just_before_a_stall_reaches_its_end(light_overrun):
+    """Regression (issue 23): the last segment, whose nodes past t_end crawl through the
+    stall, did not converge and the run failed with 'manifold_pressure: must be positive';
+    halved below one cycle it reaches t_end."""
+    p, inp, x0 = light_overrun
+    r = simulate_engine(p, inp, 0.84, x0=x0)
+    assert r.time[-1] <= 0.84 < r.time[-1] + 0.01 and r.speed[-1] > 2.0
