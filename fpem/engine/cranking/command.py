@@ -9,7 +9,6 @@ pressure) and ``speed.png`` into a folder, complete or not at all.
 
 from __future__ import annotations
 
-import json
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -19,7 +18,7 @@ import numpy as np
 from fpem.definition import load_engine
 from fpem.engine.cranking.metrics import cranking_metrics
 from fpem.engine.cranking.simulation import CrankingModel, CrankingResult, simulate_cranking
-from fpem.outputs import make_temp_dir, replace_folder
+from fpem.outputs import json_text, make_temp_dir, replace_folder
 
 __all__ = ["VIRTUAL_TEETH", "run_cranking_simulate", "summary", "plot_run"]
 
@@ -88,7 +87,7 @@ def run_cranking_simulate(args, extra: dict | None = None) -> int:
             f"{t:.6f},{th:.8g},{w:.8g}" for t, th, w in
             zip(result.time[::every], result.theta[::every], result.omega[::every])]
         (tmp / "speed.csv").write_text("\n".join(rows) + "\n", encoding="utf-8")
-        (tmp / "summary.json").write_text(json.dumps(summ, indent=1) + "\n", encoding="utf-8")
+        (tmp / "summary.json").write_text(json_text(summ, indent=1) + "\n", encoding="utf-8")
         plot_run(result, tmp / "speed.png", f"{engine.name}: cranking, plugs {args.plugs}")
         for name, text in (extra or {}).items():
             (tmp / name).write_text(text, encoding="utf-8")
