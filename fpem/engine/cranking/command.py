@@ -59,7 +59,11 @@ def plot_run(result: CrankingResult, path, title: str) -> None:
     ax1.set_xlabel("time, s")
     ax1.set_ylabel("speed over each 10 deg, rpm")
     ax1.grid(alpha=0.3)
-    ax2.plot(result.time, result.pressure / 1e5, lw=0.6)
+    lines = ax2.plot(result.time, result.pressure / 1e5, lw=0.6)
+    if len(lines) > 1:          # one line per cylinder, numbered as the engine file's
+        ax2.legend(lines, [f"cylinder {k + 1}" for k in range(len(lines))], fontsize=7,
+                   ncol=min(6, len(lines)), loc="upper center", bbox_to_anchor=(0.5, -0.18),
+                   frameon=False)
     ax2.set_xlabel("time, s")
     ax2.set_ylabel("cylinder pressure, bar")
     ax2.grid(alpha=0.3)
