@@ -25,6 +25,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+import numpy as np  # noqa: E402
+
 from fpem.definition import load_engine  # noqa: E402
 from fpem.shipped import engines_dir  # noqa: E402
 
@@ -180,12 +182,43 @@ def _install_figures() -> str:
     return "\n".join(rows)
 
 
+#: The crank captures of docs/measurements.md (tests/data/crank-captures/), their wheels
+#: and what they are.
+CAPTURES = (("4b11-running.csv", "36-2-1", "4B11 running"),
+            ("cranking_honda_k24a2_no_plugs.csv", "honda-k-12+1", "K24A2 cranking, no plugs"),
+            ("kawasaki-8-1-without-spark-plug-re_18.teeth", "8-1",
+             "Kawasaki cranking, no plug"),
+            ("kawasaki-8-1-with-spark-plug-re_11.teeth", "8-1", "Kawasaki cranking, plug in"),
+            ("6g75-withsparkplugs-cranking.csv", "36-2-1-1", "6G75 cranking, plugs in"),
+            ("nissan-HR12DDR-with-spark-plugs.csv", "nissan-hr", "HR12DDR start, plugs in"))
+
+
+def _capture_ripple() -> str:
+    """The speed ripple of every crank capture (the robust decoder, `decode.json`'s
+    "ripple": medians over the complete 720 deg cycles)."""
+    from fpem.measurements.wheel.analysis import ripple
+    from fpem.measurements.wheel.command import decode_capture
+    rows = ["| capture | cycles | mean rpm | max / min over 720 deg | dips per 720 deg |",
+            "|---|---|---|---|---|"]
+    for name, wheel, label in CAPTURES:
+        _, robust = decode_capture(ROOT / "tests" / "data" / "crank-captures" / name, wheel)
+        r = ripple(robust)
+        if not r["cycles"]:
+            rows.append(f"| {label} | 0 | - | - | - |")
+            continue
+        rpm = float(np.median([c["mean_speed"] for c in r["per_cycle"]])) * 30.0 / np.pi
+        rows.append(f"| {label} | {r['cycles']} | {rpm:.0f} | {r['max_over_min']:.2f} | "
+                    f"{r['dips']:g} |")
+    return "\n".join(rows)
+
+
 #: name -> (doc, function)
 BLOCKS = {
     "control-gains": ("docs/control.md", _control_gains),
     "idle-plausibility": ("docs/plausibility.md", _idle_plausibility),
     "scenario-figures": ("docs/scenarios.md", _scenario_figures),
     "install-figures": ("docs/installing.md", _install_figures),
+    "capture-ripple": ("docs/measurements.md", _capture_ripple),
 }
 
 
