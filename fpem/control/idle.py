@@ -167,6 +167,9 @@ class IdleRun:
     load_torque: np.ndarray
     speed_filtered: np.ndarray
     wall_time_s: float
+    #: what an :class:`fpem.engine.EngineResult` keeps in ``info`` (a closed loop has none
+    #: of the integrator's entries, e.g. no ``grid_error``)
+    info: dict = dataclasses.field(default_factory=dict)
 
     def cycle_mean_speed(self) -> np.ndarray:
         """Mean speed over the 720 deg CA before each sample, rad/s (nan in the first cycle)."""

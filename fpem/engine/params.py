@@ -304,35 +304,24 @@ def _hashable(value):
         return None
 
 
-#: Calibrated spark maps by the thermodynamics they depend on (:func:`calibrated_spark_map`).
-_CALIBRATED_MAPS: dict = {}
-
-
-def _thermodynamic_key(engine: Engine) -> tuple:
-    """What the charge's steady cycle depends on: the ``[combustion]`` and ``[intake]``
-    sections and each cylinder's geometry (not masses, inertias, friction or load)."""
-    def frozen(section):
-        return tuple(sorted((k, repr(v)) for k, v in engine.section(section).items()))
-    geometry = (engine.crankshaft.radius,) + tuple(
-        (c.rod.length, c.piston.pin_offset, c.piston.bore) for c in engine.cylinders)
-    return frozen("combustion"), frozen("intake"), geometry
-
-
 def calibrated_spark_map(params: "EngineParams") -> SparkMap:
     """The spark map of :func:`fpem.engine.cylinder.spark_calibration.mbt_spark_map` on the
     engine's own model (MBT less the idle retard, held below the knock limit): the default
     spark of an engine whose file gives neither ``[spark]`` nor
-    ``combustion.spark_advance_deg``.  About 1 s the first time; kept for every engine of
-    the same thermodynamics (a variant of the mechanism reuses it)."""
+    ``combustion.spark_advance_deg``.  About 1 s the first time; kept in the charge tables'
+    store (:mod:`fpem.engine.cylinder.charge_tables`) under the heat table's key, so a
+    variant of the mechanism reuses it."""
+    from fpem.engine.cylinder import charge_tables
     from fpem.engine.cylinder.spark_calibration import mbt_spark_map
-    key = _thermodynamic_key(params.engine)
-    if key not in _CALIBRATED_MAPS:
+
+    def build():
         section = mbt_spark_map(params.charge)
         n = len(section["load_points"])
         adv = np.asarray(section["advance_deg"], dtype=float).reshape(-1, n)
-        _CALIBRATED_MAPS[key] = SparkMap(tuple(section["speed_points"]),
-                                         tuple(section["load_points"]), adv)
-    return _CALIBRATED_MAPS[key]
+        return SparkMap(tuple(section["speed_points"]), tuple(section["load_points"]), adv)
+    # the steady cycle the calibration runs reads exactly what the heat table's key holds
+    return charge_tables.shared(("calibrated spark map", charge_tables.heat_key(params.charge)),
+                                build)
 
 
 def _check_spark_map(engine: Engine, model: CylinderPressureModel) -> None:

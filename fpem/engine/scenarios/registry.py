@@ -195,11 +195,9 @@ def _run_into(tmp: Path, name: str, engine: Engine, progress: bool,
     # each simulation's grid error, when asked for (fpem.engine.march.grid_error.requested)
     errors: dict = {}
     for label, _, _, r in runs:
-        # a closed-loop run (the idle-speed-control scenario's IdleRun) has no info of its own
-        info = getattr(r, "info", None) or {}
-        if "grid_error" in info:
+        if "grid_error" in r.info:
             key = label if label not in errors else f"{label} ({len(errors) + 1})"
-            errors[key] = info["grid_error"]
+            errors[key] = r.info["grid_error"]
     if errors:
         summary["grid_error"] = errors
     summary = dict(scenario=name, title=scenario.title, thesis_figures=scenario.figures,

@@ -15,7 +15,8 @@ from fpem.engine.commands.spark import SparkMap
 from fpem.engine.cylinder import knock
 from fpem.engine.cylinder.spark_calibration import calibrated_advance, mbt_advance
 from fpem.engine.operating_point import operating_point
-from fpem.engine.params import EngineParams, _CALIBRATED_MAPS, calibrated_spark_map
+from fpem.engine.cylinder import charge_tables
+from fpem.engine.params import EngineParams, calibrated_spark_map
 from shipped_paths import ENGINES_DIR
 
 
@@ -128,13 +129,18 @@ def test_an_engine_without_spark_runs_on_the_calibrated_map():
     assert const.spark_schedule(EngineInputs(throttle=5.0)).is_constant
 
 
+def _calibrated_maps() -> int:
+    """How many calibrated spark maps the charge tables' store holds."""
+    return sum(1 for key in charge_tables._STORES[False] if key[0] == "calibrated spark map")
+
+
 def test_the_calibrated_map_is_reused_by_mechanism_variants_only():
     eng = _without_spark("single_offset")
     first = calibrated_spark_map(EngineParams.from_engine(eng))
-    n = len(_CALIBRATED_MAPS)
+    n = _calibrated_maps()
     heavier = eng.with_changes(crankshaft={"inertia": 0.09})
     assert calibrated_spark_map(EngineParams.from_engine(heavier)) is first
-    assert len(_CALIBRATED_MAPS) == n
+    assert _calibrated_maps() == n
     other = eng.with_changes(combustion={"compression_ratio": 11.5})
     assert calibrated_spark_map(EngineParams.from_engine(other)) is not first
-    assert len(_CALIBRATED_MAPS) == n + 1
+    assert _calibrated_maps() == n + 1
