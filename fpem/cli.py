@@ -98,7 +98,13 @@ def _cmd_simulate(args) -> int:
     if args.out:
         check_writable(args.out)
     _engine_arg(args, default=False)
-    return scenarios.run_cli(args, after_run=scenario_writer(noise=args.logger_noise))
+    kw = {}
+    if args.log_period is not None:
+        if not 0.0 < args.log_period <= 10.0:
+            raise UsageError(f"--log-period: seconds per polling round, above 0 and at "
+                             f"most 10, got {args.log_period:g}")
+        kw["period"] = args.log_period
+    return scenarios.run_cli(args, after_run=scenario_writer(noise=args.logger_noise, **kw))
 
 
 def _cmd_misfire(args) -> int:

@@ -139,6 +139,10 @@ def _parser_simulate(sub):
                    help="result folder (default: reports/simulate/NAME)")
     s.add_argument("--logger-noise", action="store_true",
                    help="log.csv with OBD-like noise, quantisation and time-stamp jitter")
+    s.add_argument("--log-period", type=float, default=None, metavar="S",
+                   help="seconds per polling round of log.csv (each channel once per round; "
+                        "default 0.05: 20 Hz, fast enough for `fpem identify` to recover "
+                        "the engine within 1 %%; 0.1 is a slow OBD-II logger)")
     s.add_argument("--grid-error", action="store_true",
                    help="also run every simulation on half the crank-angle step and report "
                         "the estimated grid error of speed and manifold pressure (printed "

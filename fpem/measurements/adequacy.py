@@ -17,7 +17,21 @@ Decisive (each a reason in ``why``):
   proportional to it; for a correct model the two are unrelated.  Both series are slow
   (lag-1 autocorrelations 0.3-0.9 at 10 Hz), so the z-score counts the effective samples
   of two AR(1) series, ``n (1 - r_1 q_1) / (1 + r_1 q_1)`` (Bartlett): N(0, 1) under a
-  correct model, ``|z| > 3`` fails (0.3 %).
+  correct model, ``|z| > 3`` is significant (0.3 %).  Significance alone is not enough:
+  the model has a floor (the logged inputs between their stamps, the logger's speed
+  average) that is not noise, and on a noise-free or a long, fast log any floor becomes
+  significant (a correct model at z -3.5 on a noise-free 10 Hz log, -3.9 at 50 Hz).  So
+  the residual's part along ``dP_man/dt`` is also sized: its slope on ``dP_man/dt`` is a
+  lag (a manifold ``1 + delta`` times the model's fills ``delta tau`` later, ``tau`` the
+  filling time constant, :func:`manifold_rate`), and the lag over ``tau`` is the
+  volume error it implies.  The test fails when both ``|z| > 3`` and ``|delta| > 5 %``
+  (:data:`VOLUME_ERROR`).  Measured on thesis_i4 under the square-wave scenario (20 s,
+  noise-free and with noise, 10/20/50 Hz; docs/measurements.md has the table): a correct
+  model implies ``delta`` of -0.8 % (noise-free 10 Hz, its floor: the 50 ms throttle ramps
+  fall between the stamps), -0.2 % (20 Hz), -0.06 % (50 Hz) and -1.9..+1.3 % with noise;
+  a manifold 1.5 times the model's +16.3..+17.6 % (the fit bends the other parameters to
+  absorb part of the 50 %), at z +2.9..+6.6.  5 % is 2.6 times the largest floor and under
+  a third of the smallest effect.
 * **Parameter drift with the fit window.**  Step 1 is fitted again on the first and on the
   second half of the tuning log (disjoint: independent estimates under a correct model),
   each from the identified values; ``z = (x_1 - x_2) / (f sqrt(s_1^2 + s_2^2))`` with the
@@ -59,7 +73,9 @@ import math
 
 import numpy as np
 
-__all__ = ["assess", "DRIFT_Z", "CORRELATION_Z", "VALIDATION_RATIO", "runs_z", "lag1_z",
+from fpem.engine.air.airpath import manifold_pressure_rate
+
+__all__ = ["assess", "manifold_rate", "DRIFT_Z", "CORRELATION_Z", "VOLUME_ERROR", "VALIDATION_RATIO", "runs_z", "lag1_z",
            "effective_correlation_z"]
 
 #: ``|z|`` of a parameter's drift between the halves of the log that fails the fit.
@@ -67,6 +83,10 @@ DRIFT_Z = 3.0
 #: ``|z|`` of the manifold residual's correlation with the model's own ``dP_man/dt`` that
 #: fails the fit.
 CORRELATION_Z = 3.0
+#: Volume error (a fraction) the manifold residual's lag must imply, beyond its z-score,
+#: to fail the fit (module docstring: 2.6 times the largest floor of a correct model, under
+#: a third of what a 50 % larger manifold leaves).
+VOLUME_ERROR = 0.05
 #: Validation rmse over tuning rmse (per channel) that fails the fit.
 VALIDATION_RATIO = 2.0
 
@@ -148,19 +168,67 @@ def _step1_drift(ident, log, step1_names, refit, manifold_trace) -> dict | None:
             for n, x, y, zz in zip(step1_names, a, b, z)}
 
 
-def _manifold_correlation(manifold_trace) -> dict | None:
+def _manifold_correlation(manifold_trace, rate=None) -> dict | None:
     """The step-1 residual (manifold alone, identified parameters) against the model's own
     ``dP_man/dt`` at the log's stamps: a manifold that fills too fast or too slow leaves a
-    residual proportional to it."""
+    residual proportional to it.  With ``rate = (dP_man/dt, time constant)`` of the model
+    at the stamps (:func:`manifold_rate`) also the size of that part: the residual's slope
+    on the rate is the lag it amounts to (s), and the lag over the time constant the
+    volume error it implies (module docstring).  The z-score takes the trace's own
+    differences (``np.gradient``), which a sharp step blurs at the log's spacing; the
+    slope the model's rate, which it does not (a 1 % error at 20 Hz on a 0.1 s manifold
+    would read 0.7 %)."""
     t, m, s = (np.asarray(v, dtype=float) for v in manifold_trace)
     if t.size < 10:
         return None
-    z, n_eff = effective_correlation_z(s - m, np.gradient(s, t))
-    return {"z": z, "effective_samples": n_eff, "samples": int(t.size)}
+    r = s - m
+    z, n_eff = effective_correlation_z(r, np.gradient(s, t))
+    out = {"z": z, "effective_samples": n_eff, "samples": int(t.size)}
+    if rate is not None:
+        rate, time_constant = np.asarray(rate[0], dtype=float), rate[1]
+        var = float(np.var(rate))
+        lag = float(np.mean((r - r.mean()) * (rate - rate.mean())) / var) if var > 0 else 0.0
+        out.update(lag_s=lag, time_constant_s=float(time_constant),
+                   volume_error=lag / float(time_constant))
+    return out
+
+
+def _manifold_reason(corr) -> str | None:
+    """Why the manifold residual fails the fit, or None (module docstring): significant
+    (``|z|`` beyond :data:`CORRELATION_Z`) and, where its size is known, an implied
+    volume error beyond :data:`VOLUME_ERROR`."""
+    if corr is None or not abs(corr["z"]) > CORRELATION_Z:
+        return None
+    size = ""
+    if "volume_error" in corr:
+        if not abs(corr["volume_error"]) > VOLUME_ERROR:
+            return None
+        size = (f", a lag of {corr['lag_s'] * 1e3:.1f} ms on its {corr['time_constant_s'] * 1e3:.0f}"
+                f" ms time constant: a manifold {100 * corr['volume_error']:+.0f} % off")
+    return (f"manifold pressure: the residual of the manifold model follows its own dP/dt "
+            f"(z = {corr['z']:.1f} on {corr['effective_samples']:.0f} effective samples, "
+            f"beyond {CORRELATION_Z:g}{size}): the manifold fills at another rate than the "
+            "model's (its volume, or the flows into it)")
+
+
+def manifold_rate(params, log, trace) -> tuple[np.ndarray, float]:
+    """The model's ``dP_man/dt`` at the stamps of a step-1 ``trace`` ``(t, measured,
+    simulated)`` (the manifold equation at the simulated pressure and the logged throttle
+    and speed, the inputs the trace was driven by; Pa/s) and the manifold's filling time
+    constant along it (s): the median over the stamps of ``-1 / (d P_man' / d P_man)``.
+    A manifold volume error ``delta`` leaves a lag of ``delta`` times that constant
+    (module docstring)."""
+    t, _, p = (np.asarray(v, dtype=float) for v in trace)
+    thr, w = log.at("throttle_deg", t), log.at("crank_speed", t)
+    vd = params.displacement
+    r0 = manifold_pressure_rate(thr, p, w, params.intake, vd)
+    dp = 1e-6 * p
+    slope = (manifold_pressure_rate(thr, p + dp, w, params.intake, vd) - r0) / dp
+    return r0, float(np.median(-1.0 / slope))
 
 
 def assess(ident, log, validation_log=None, *, step1_names=(), refit=None,
-           manifold_trace=None):
+           manifold_trace=None, rate=None):
     """``{"adequate": bool, "why": [str], "diagnostics": {...}}`` of an
     :class:`~fpem.measurements.identification.Identification` (module docstring).
 
@@ -173,6 +241,10 @@ def assess(ident, log, validation_log=None, *, step1_names=(), refit=None,
         ``log`` selected by ``mask``, from the identified values.
     manifold_trace : (t, measured, simulated)
         Step 1's model with the identified parameters on ``log``'s manifold samples.
+    rate : (ndarray, float), optional
+        The model's ``dP_man/dt`` at that trace's stamps and the manifold's time constant
+        (:func:`manifold_rate`): the size gate of the correlation test; None decides on
+        the z-score alone.
     """
     why = []
     diag = {"assumption": "standard errors assume the model is right (the residual is "
@@ -190,13 +262,11 @@ def assess(ident, log, validation_log=None, *, step1_names=(), refit=None,
                        f"half of the log, {d['second']:.4g} on the second (z = {d['z']:.1f}, "
                        f"beyond {DRIFT_Z:g}): the model absorbs something that differs "
                        "between them")
-    corr = _manifold_correlation(manifold_trace) if step1_names else None
+    corr = _manifold_correlation(manifold_trace, rate) if step1_names else None
     diag["manifold_residual_vs_rate"] = corr
-    if corr is not None and abs(corr["z"]) > CORRELATION_Z:
-        why.append(f"manifold pressure: the residual of the manifold model follows its own "
-                   f"dP/dt (z = {corr['z']:.1f} on {corr['effective_samples']:.0f} effective "
-                   f"samples, beyond {CORRELATION_Z:g}): the manifold fills at another rate "
-                   "than the model's (its volume, or the flows into it)")
+    reason = _manifold_reason(corr)
+    if reason:
+        why.append(reason)
     fits = ident.fits
     if "validation" in fits and "tuning" in fits:
         ratios = {}

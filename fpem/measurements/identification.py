@@ -488,7 +488,7 @@ def identify(engine: Engine, log: EngineLog, *, validation_log: EngineLog | None
 def _assess(ident: Identification, log: EngineLog, validation_log, step1: list) -> dict:
     """:func:`fpem.measurements.adequacy.assess` with step 1's refit on parts of the log
     (least squares from the identified values) and its trace at the identified values."""
-    from fpem.measurements.adequacy import assess
+    from fpem.measurements.adequacy import assess, manifold_rate
     if not step1:
         return assess(ident, log, validation_log)
     base = ident.identified
@@ -506,9 +506,11 @@ def _assess(ident: Identification, log: EngineLog, validation_log, step1: list) 
         se = s.standard_error if s.standard_error is not None else np.full(len(specs),
                                                                             np.nan)
         return s.identified, se
-    trace = _manifold_channels(EngineParams.from_engine(base), log)["manifold_pressure"]
+    params = EngineParams.from_engine(base)
+    trace = _manifold_channels(params, log)["manifold_pressure"]
     return assess(ident, log, validation_log, step1_names=step1, refit=refit,
-                  manifold_trace=trace)
+                  manifold_trace=trace, rate=manifold_rate(params, log, trace))
+
 
 
 # --------------------------------------------------------------------------- eta_v (A.1)

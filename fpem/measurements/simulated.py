@@ -31,7 +31,7 @@ from fpem.measurements.logs import CHANNELS, write_log_csv
 from fpem.measurements.sensor import (THESIS_GAP_DEG, THESIS_WHEEL, Wheel, tooth_edges,
                                       write_edges)
 
-__all__ = ["obd_samples", "mean_speed_at", "window_mean_at", "NOISE", "RESOLUTION", "scenario_writer",
+__all__ = ["obd_samples", "mean_speed_at", "window_mean_at", "NOISE", "RESOLUTION", "scenario_writer", "SCENARIO_LOG_PERIOD",
            "EDGE_JITTER"]
 
 #: Standard deviation of the logger noise per channel (SI units), with ``noise`` on.
@@ -43,6 +43,13 @@ RESOLUTION = {"throttle_deg": 90.0 / 255.0, "manifold_pressure": 1000.0,
               "spark_advance_deg": 0.5}
 #: Time-stamp jitter of the logger with ``noise`` on, s.
 STAMP_JITTER = 2e-3
+#: s per polling round of the logs ``fpem simulate`` writes: 20 Hz, a fast CAN logger
+#: (OBD-II mode 01 takes up to six PIDs in one request).  :func:`obd_samples` alone keeps
+#: the 10 Hz of a slow OBD-II logger.  At 10 Hz the scenarios' 50 ms throttle ramps fall
+#: between two stamps, and `fpem identify` on a noise-free square-wave log of thesis_i4
+#: misses ``friction.a2`` by 1.6 % and the idle air by 0.9 %; at 20 Hz every parameter
+#: comes back within 0.4 % (docs/measurements.md, "Identification").
+SCENARIO_LOG_PERIOD = 0.05
 #: Edge-time jitter of simulated wheel edges, s (a 1 MHz capture timer plus sensor noise).
 EDGE_JITTER = 2e-6
 
@@ -164,18 +171,19 @@ def _edges_for(result, folder: Path, name: str) -> None:
         encoding="utf-8")
 
 
-def scenario_writer(noise: bool = False, seed: int = 0):
+def scenario_writer(noise: bool = False, seed: int = 0, period: float = SCENARIO_LOG_PERIOD):
     """The ``after_run`` hook of :func:`fpem.engine.scenarios.run_scenario`.
 
     Returns ``write(folder, runs)``; ``runs`` is the list of ``(label, params, inputs,
-    result)`` the scenario simulated.
+    result)`` the scenario simulated; ``period``: s per polling round of the logs
+    (:data:`SCENARIO_LOG_PERIOD`).
     """
     def write(folder: Path, runs: list) -> None:
         rng = np.random.default_rng(seed)
         for k, (label, params, inputs, result) in enumerate(runs):
             name = "log.csv" if k == 0 else f"log_{k + 1}.csv"
-            write_log_csv(folder / name, obd_samples(result, params, inputs, noise=noise,
-                                                     rng=rng))
+            write_log_csv(folder / name, obd_samples(result, params, inputs, period=period,
+                                                     noise=noise, rng=rng))
         misfire = [r for r in runs if not r[2].misfire.is_healthy]
         if misfire:
             _edges_for(misfire[0][3], folder, misfire[0][0])

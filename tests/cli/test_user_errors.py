@@ -224,3 +224,14 @@ def test_the_console_script_is_the_one_these_tests_run():
     import tomllib
     config = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))
     assert config["project"]["scripts"]["fpem"] == "fpem_entry:main"
+
+
+@pytest.mark.parametrize("period", ["0", "-0.1", "nan", "20"])
+def test_a_log_period_out_of_range_is_refused(period, tmp_path, capsys):
+    """``fpem simulate --log-period``: seconds per polling round, above 0 and at most 10;
+    refused before the scenario runs (exit 2, one line naming the option)."""
+    code = main(["simulate", "--scenario", "square-wave", "--log-period", period,
+                 "--out", str(tmp_path / "sw")])
+    err = capsys.readouterr().err
+    assert code == 2 and "--log-period" in err and "Traceback" not in err
+    assert not (tmp_path / "sw").exists()

@@ -14,6 +14,7 @@ import pytest
 import fpem
 from fpem.engine import EngineInputs, EngineParams, ThrottleProfile, simulate_engine
 from fpem.measurements.adequacy import (CORRELATION_Z, DRIFT_Z, VALIDATION_RATIO,
+                                       VOLUME_ERROR, _manifold_correlation, _manifold_reason,
                                        effective_correlation_z, lag1_z, runs_z)
 from fpem.measurements.identification import engine_with, identify
 from fpem.measurements.logs import read_log, write_log_csv
@@ -59,6 +60,52 @@ def test_effective_correlation_counts_slow_series():
     # and a residual that is the regressor plus noise is seen
     x = ar1(240)
     assert effective_correlation_z(x + rng.normal(size=240), x)[0] > 5
+
+
+def _lagged_trace(delta, tau, noise, seed=3):
+    """A first-order manifold (time constant ``tau``) under a square wave of its target,
+    20 Hz stamps over 20 s, and the "measured" trace of a manifold ``1 + delta`` times
+    larger: the same response ``delta tau`` later, plus white noise of ``noise`` Pa."""
+    t = np.arange(0.0, 20.0, 0.05)
+    fine = np.arange(-5.0, 20.0, 1e-4)
+    target = np.where(np.floor(fine / 2.5) % 2 == 0, 3.0e4, 6.0e4)
+    p = np.empty(fine.size)
+    p[0] = 3.0e4
+    for k in range(1, fine.size):          # implicit Euler, 0.1 ms: the exact response to 1e-3
+        p[k] = (p[k - 1] + 1e-4 / tau * target[k]) / (1.0 + 1e-4 / tau)
+    sim = np.interp(t, fine, p)
+    meas = np.interp(t - delta * tau, fine, p)
+    meas = meas + np.random.default_rng(seed).normal(0.0, noise, t.size) if noise else meas
+    rate = (np.interp(t, fine, target) - sim) / tau          # the model's own dP/dt
+    return (t, meas, sim), (rate, tau)
+
+
+@pytest.mark.parametrize("delta", [0.2, -0.2, 0.05, 0.01, -0.01])
+def test_the_lag_gives_the_volume_error(delta):
+    """The residual's slope on the model's dP/dt over the time constant recovers the
+    volume error of a lagged trace.  The lag is delta tau dP/dt to first order; the next
+    term, (delta tau)^2 P''/2, is relative delta/2 at most next to a step (measured: 0.5 %
+    off at 0.01, 2.5 % at 0.05, 11 % at 0.2), hence 2 % + |delta|/2."""
+    corr = _manifold_correlation(*_lagged_trace(delta, 0.1, 0.0))
+    assert corr["volume_error"] == pytest.approx(delta, rel=0.02 + 0.5 * abs(delta))
+    assert corr["lag_s"] == pytest.approx(delta * 0.1, rel=0.02 + 0.5 * abs(delta))
+
+
+def test_a_significant_floor_too_small_to_matter_is_adequate():
+    """Noise-free, the residual of a 1 % volume error is perfectly correlated with dP/dt
+    (z far beyond 3) but implies 1 % < VOLUME_ERROR: no reason; 20 % gives one; 20 %
+    under noise that hides it (z below 3) gives none, as before the size gate."""
+    small = _manifold_correlation(*_lagged_trace(0.01, 0.1, 0.0))
+    big = _manifold_correlation(*_lagged_trace(0.2, 0.1, 0.0))
+    hidden = _manifold_correlation(*_lagged_trace(0.2, 0.1, 3.0e4))
+    assert abs(small["z"]) > CORRELATION_Z and abs(small["volume_error"]) < VOLUME_ERROR
+    assert _manifold_reason(small) is None
+    assert abs(big["z"]) > CORRELATION_Z
+    assert "+22 % off" in _manifold_reason(big)      # 0.2 and its second-order term (above)
+    assert abs(hidden["z"]) < CORRELATION_Z and _manifold_reason(hidden) is None
+    # without a time constant the z-score alone decides (the 1 % floor fails then)
+    assert _manifold_reason(_manifold_correlation(_lagged_trace(0.01, 0.1, 0.0)[0])) \
+        is not None
 
 
 def _log(engine, throttle, t_end, path, seed, hidden_load=0.0):
@@ -117,6 +164,7 @@ def test_wrong_manifold_is_not_adequate(engines, tmp_path):
     assert not res.adequacy["adequate"]
     corr = res.adequacy["diagnostics"]["manifold_residual_vs_rate"]
     assert corr["z"] > CORRELATION_Z
+    assert corr["volume_error"] > VOLUME_ERROR
     assert any("dP/dt" in w for w in res.adequacy["why"])
 
 

@@ -184,26 +184,28 @@ def test_fpem_identify_command_outputs(tmp_path, logs, capsys):
 
 def test_a_noise_free_log_of_the_shipped_engine_gives_it_back(tmp_path):
     """The README's workflow on the shipped engine as it runs by default (its spark map, its
-    accessory load): a noise-free 10 Hz log of a square wave between the idle and the
-    150 rad/s throttles, identified from the same engine with the default parameters.  The
-    log's spark is the controller's last commanded advance and the model replays it as
-    logged; the run spans the log from its first sample.  Floors measured on this log:
-    C_D +0.07 %, idle air -0.9 %, a0 +0.02 %, a2 +1.6 % (step 1's manifold equation alone,
-    driven by the logged firing-interval speed, is the mean-value manifold: its idle air
-    carries that model difference, which step 2 takes into a2); the bounds are 1 % for the
-    first three and 2.5 % for a2.  Before the spark and span fixes: a0 +12.6 %, a2 -> 0."""
+    accessory load): a noise-free log of a square wave between the idle and the 150 rad/s
+    throttles at the rate ``fpem simulate`` logs (20 Hz), identified from the same engine
+    with the default parameters: every parameter within 1 % (issue 26) and the fit
+    adequate.  The log's spark is the controller's last commanded advance and the model
+    replays it as logged; the run spans the log from its first sample.  Measured on this
+    log: C_D +0.004 %, idle air +0.27 %, a0 -0.005 %, a2 +0.39 %.  At 10 Hz (``obd_samples``'
+    default) the 50 ms throttle ramps fall between the stamps: C_D +0.10 %, idle air -0.91 %,
+    a0 +0.05 %, a2 +2.04 % (SCENARIO_LOG_PERIOD), which this test fails.  Before the spark and span fixes: a0 +12.6 %, a2 -> 0."""
     from fpem.engine.scenarios.common import _idle_high_square_wave
+    from fpem.measurements.simulated import SCENARIO_LOG_PERIOD
     i4 = fpem.load_engine(ENGINES / "thesis_i4.toml")
     params = EngineParams.from_engine(i4)
     _, _, thr = _idle_high_square_wave(params, 10.0, period=5.0)
     inputs = EngineInputs(throttle=thr)
     r = simulate_engine(params, inputs, 10.0)
-    write_log_csv(tmp_path / "log.csv", obd_samples(r, params, inputs))
+    write_log_csv(tmp_path / "log.csv", obd_samples(r, params, inputs,
+                                                    period=SCENARIO_LOG_PERIOD))
     res = identify(i4, read_log(tmp_path / "log.csv"))
     table = res.parameter_table()
     assert set(table) == {"intake.discharge_coefficient", "intake.idle_air_mass_flow",
                           "friction.a0", "friction.a2"}
-    bound = {"friction.a2": 0.025}
     for name, row in table.items():
-        assert row["identified"] == pytest.approx(row["initial"], rel=bound.get(name, 0.01)), \
-            (name, row)
+        # issue 26's bound; the floor measured here is 0.39 % at most (docstring)
+        assert row["identified"] == pytest.approx(row["initial"], rel=0.01), (name, row)
+    assert res.adequacy["adequate"], res.adequacy["why"]

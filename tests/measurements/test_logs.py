@@ -13,8 +13,8 @@ from fpem.errors import UsageError
 from fpem.measurements.logs import CHANNELS, read_log, write_log_csv, write_log_mdf
 from fpem.measurements.sensor import Wheel, read_edges, synchronise
 from fpem.measurements.misfire import detect_misfires
-from fpem.measurements.simulated import (RESOLUTION, mean_speed_at, obd_samples,
-                                         scenario_writer)
+from fpem.measurements.simulated import (RESOLUTION, SCENARIO_LOG_PERIOD, mean_speed_at,
+                                         obd_samples, scenario_writer)
 
 HEADER = "t,throttle_deg,manifold_pressure_kpa,crank_speed_rpm,load_torque,spark_advance_deg"
 
@@ -141,6 +141,11 @@ def test_simulate_scenario_writes_log_and_edges(tmp_path, i4):
     assert {"log.csv", "edges.csv", "edges.json"} <= set(summary["files"])
     log = read_log(out / "log.csv")
     assert log.duration > 2.0 and 60.0 < np.mean(log["crank_speed"]) < 90.0
+    # each channel once per SCENARIO_LOG_PERIOD (20 Hz): the median spacing of its stamps
+    # is the period within the 2 ms of stamp jitter
+    for ch in CHANNELS:
+        spacing = np.median(np.diff(log.samples[ch][0]))
+        assert abs(spacing - SCENARIO_LOG_PERIOD) < 2e-3, (ch, spacing)
     meta = json.loads((out / "edges.json").read_text())
     wheel = Wheel.parse(meta["wheel"], meta["gap_deg"])
     assert wheel.name == "12-1"
