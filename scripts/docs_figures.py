@@ -212,6 +212,58 @@ def _capture_ripple() -> str:
     return "\n".join(rows)
 
 
+def _identification_adequacy() -> str:
+    """`fpem identify` on the square-wave scenario's log of thesis_i4 (20 s, the engine's
+    own spark and load) at three logger rates, noise-free and with noise: the parameters'
+    errors against the engine that wrote the log, and the manifold test of adequacy for it
+    and for an engine whose manifold is 1.5 times the model's."""
+    import tempfile
+    from fpem.engine.commands.inputs import EngineInputs
+    from fpem.engine.march.integrator import simulate_engine
+    from fpem.engine.params import EngineParams
+    from fpem.engine.scenarios.common import _idle_high_square_wave
+    from fpem.measurements.identification import _value, engine_with, identify
+    from fpem.measurements.logs import read_log, write_log_csv
+    from fpem.measurements.simulated import obd_samples
+    i4 = load_engine(engines_dir() / "thesis_i4.toml")
+    big = engine_with(i4, {"intake.manifold_volume":
+                           1.5 * i4.section("intake")["manifold_volume"]})
+    _, _, thr = _idle_high_square_wave(EngineParams.from_engine(i4), 20.0)
+    inputs = EngineInputs(throttle=thr)
+    names = ("intake.discharge_coefficient", "intake.idle_air_mass_flow", "friction.a0",
+             "friction.a2")
+    runs = {}
+    for label, truth in (("same", i4), ("big", big)):
+        params = EngineParams.from_engine(truth)
+        runs[label] = (params, simulate_engine(params, inputs, 20.0))
+    rows = ["| log | C_D / idle air / a0 / a2 off (same engine) | same engine: z, volume "
+            "error, verdict | manifold x 1.5: z, volume error, verdict |",
+            "|---|---|---|---|"]
+    with tempfile.TemporaryDirectory() as tmp:
+        for noise in (False, True):
+            for period in (0.1, 0.05, 0.02):
+                cells = []
+                for label in ("same", "big"):
+                    params, r = runs[label]
+                    path = Path(tmp) / f"{label}.csv"
+                    write_log_csv(path, obd_samples(r, params, inputs, period=period,
+                                                    noise=noise,
+                                                    rng=np.random.default_rng(0)))
+                    res = identify(i4, read_log(path))
+                    c = res.adequacy["diagnostics"]["manifold_residual_vs_rate"]
+                    verdict = "adequate" if res.adequacy["adequate"] else "not adequate"
+                    if label == "same":
+                        cells.append(" / ".join(
+                            f"{100 * (_value(res.identified, n) / _value(i4, n) - 1):+.2f} %"
+                            for n in names))
+                    cells.append(f"{c['z']:+.1f}, {100 * c['volume_error']:+.2f} %, "
+                                 f"{verdict}")
+                rate = f"{1 / period:.0f} Hz"
+                rows.append(f"| {'with noise' if noise else 'noise-free'}, {rate} | "
+                            + " | ".join(cells) + " |")
+    return "\n".join(rows)
+
+
 #: name -> (doc, function)
 BLOCKS = {
     "control-gains": ("docs/control.md", _control_gains),
@@ -219,6 +271,7 @@ BLOCKS = {
     "scenario-figures": ("docs/scenarios.md", _scenario_figures),
     "install-figures": ("docs/installing.md", _install_figures),
     "capture-ripple": ("docs/measurements.md", _capture_ripple),
+    "identification-adequacy": ("docs/measurements.md", _identification_adequacy),
 }
 
 
