@@ -264,6 +264,29 @@ def _identification_adequacy() -> str:
     return "\n".join(rows)
 
 
+def _script(name: str):
+    """A module of scripts/ (not a package), imported from its file."""
+    import importlib.util
+    spec = importlib.util.spec_from_file_location(name, ROOT / "scripts" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _misfire_detection() -> str:
+    """Misfire detection rates on thesis_i4 (scripts/misfire_detection_rates.py: FPEM and
+    MuJoCo edges, 12-1 and 60-2 wheels, 2 and 10 us jitter), per load, wheel, speed and
+    jitter."""
+    rates = _script("misfire_detection_rates")
+    rows = ["| load | wheel | speed | jitter | hits / misfires | misses | false alarms / "
+            "firings | largest healthy index | least misfire index |",
+            "|---|---|---|---|---|---|---|---|---|"]
+    for t in rates.totals(rates.detection_rows(progress=False)):
+        rows.append(f"| {t[0]} | {t[1]} | {t[2]:g} rad/s | {t[3] * 1e6:g} us | {t[4]} / {t[5]} "
+                    f"| {t[6]} | {t[7]} / {t[8]} | {t[9]:.2f} | {t[10]:.2f} |")
+    return "\n".join(rows)
+
+
 #: name -> (doc, function)
 BLOCKS = {
     "control-gains": ("docs/control.md", _control_gains),
@@ -272,6 +295,7 @@ BLOCKS = {
     "install-figures": ("docs/installing.md", _install_figures),
     "capture-ripple": ("docs/measurements.md", _capture_ripple),
     "identification-adequacy": ("docs/measurements.md", _identification_adequacy),
+    "misfire-detection": ("docs/measurements.md", _misfire_detection),
 }
 
 

@@ -68,11 +68,10 @@ def patterns(cycles: int, rng):
             "persistent": MisfirePattern.persistent_in(3), "random": MisfirePattern(events=rand)}
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seconds", type=float, default=6.0, help="FPEM run length, s")
-    ap.add_argument("--jitter", default="2e-6,1e-5", help="edge jitter values, s")
-    args = ap.parse_args(argv)
+def detection_rows(seconds: float = 6.0, jitters=(2e-6, 1e-5), progress: bool = True):
+    """One row per source, wheel, speed, jitter and pattern (module docstring): ``(source,
+    wheel, speed, jitter, "pattern (load load)", firings, misfires, hits, misses, false
+    alarms, largest healthy index, least misfire index)``."""
     eng = fpem.load_engine(ROOT / "models/engines/thesis_i4.toml")
     params = EngineParams.from_engine(eng)
     mj = reference_sims.MujocoEngine(eng)
@@ -82,7 +81,7 @@ def main(argv=None) -> int:
         thr = throttle_for_speed(params, base, speed)
         ss = steady_state(params, base, thr)
         thr_dead = throttle_for_speed(params, base, 95.0) if speed == 75.0 else thr
-        cycles_fpem = int(args.seconds * speed / FOUR_PI)
+        cycles_fpem = int(seconds * speed / FOUR_PI)
         for source in ("fpem", "mujoco"):
             cyc = cycles_fpem if source == "fpem" else 10
             for kind, pat in patterns(cyc, np.random.default_rng(5)).items():
@@ -92,7 +91,7 @@ def main(argv=None) -> int:
                     a = thr_dead if (kind == "persistent" and load is None) else thr
                     r = simulate_engine(params, EngineInputs(throttle=a, misfire=pat,
                                                              load_torque=load),
-                                        args.seconds, step_deg=1.0)
+                                        seconds, step_deg=1.0)
                     time, theta = r.time, r.crank_angle
                 else:
                     law = PressureForceLaw(params, EngineInputs(throttle=thr, misfire=pat,
@@ -104,7 +103,7 @@ def main(argv=None) -> int:
                     time, theta = tr.time, tr.theta
                 for wname, gap in WHEELS.items():
                     wheel = Wheel.parse(wname, gap)
-                    for jit in (float(x) for x in args.jitter.split(",")):
+                    for jit in jitters:
                         e = tooth_edges(wheel, time, theta, jitter=jit,
                                         rng=np.random.default_rng(17))
                         res = detect_misfires(eng, synchronise(e, wheel))
@@ -114,8 +113,32 @@ def main(argv=None) -> int:
                             if np.any(res.misfire) else math.nan
                         rows.append((source, wname, speed, jit, kind + f" ({load_name} load)",
                                      *score(eng, res, time, theta, pat), healthy_max, mis_min))
-                print(f"  {load_name} load {source} {speed:g} rad/s {kind} done",
-                      file=sys.stderr, flush=True)
+                if progress:
+                    print(f"  {load_name} load {source} {speed:g} rad/s {kind} done",
+                          file=sys.stderr, flush=True)
+    return rows
+
+
+def totals(rows):
+    """Per load, wheel, speed and jitter: ``(load, wheel, speed, jitter, hits, misfires,
+    misses, false alarms, firings, largest healthy index, least misfire index)``."""
+    load_of = lambda r: r[4].split("(")[1].split()[0]  # noqa: E731
+    out = []
+    for k in sorted({(load_of(r), r[1], r[2], r[3]) for r in rows}):
+        sel = [r for r in rows if (load_of(r), r[1], r[2], r[3]) == k]
+        out.append((*k, sum(r[7] for r in sel), sum(r[6] for r in sel),
+                    sum(r[8] for r in sel), sum(r[9] for r in sel), sum(r[5] for r in sel),
+                    float(np.nanmax([r[10] for r in sel])),
+                    float(np.nanmin([r[11] for r in sel]))))
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=6.0, help="FPEM run length, s")
+    ap.add_argument("--jitter", default="2e-6,1e-5", help="edge jitter values, s")
+    args = ap.parse_args(argv)
+    rows = detection_rows(args.seconds, tuple(float(x) for x in args.jitter.split(",")))
     print("| source | wheel | speed (rad/s) | jitter (us) | pattern | firings | misfires | hits "
           "| misses | false alarms | max healthy index | min misfire index |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
@@ -124,16 +147,10 @@ def main(argv=None) -> int:
               f"| {r[8]} | {r[9]} | {r[10]:.3f} | {r[11]:.2f} |")
     print("\ntotals per load, wheel, speed and jitter (hits/misfires, false alarms/firings, "
           "largest healthy index, least misfire index):")
-    load_of = lambda r: r[4].split("(")[1].split()[0]
-    keys = sorted({(load_of(r), r[1], r[2], r[3]) for r in rows})
-    for k in keys:
-        sel = [r for r in rows if (load_of(r), r[1], r[2], r[3]) == k]
-        print(f"  {k[0]} load {k[1]} {k[2]:g} rad/s jitter {k[3] * 1e6:g} us: hits "
-              f"{sum(r[7] for r in sel)}"
-              f"/{sum(r[6] for r in sel)}, misses {sum(r[8] for r in sel)}, false alarms "
-              f"{sum(r[9] for r in sel)}/{sum(r[5] for r in sel)} firings, healthy <= "
-              f"{np.nanmax([r[10] for r in sel]):.2f}, misfires >= "
-              f"{np.nanmin([r[11] for r in sel]):.2f}")
+    for t in totals(rows):
+        print(f"  {t[0]} load {t[1]} {t[2]:g} rad/s jitter {t[3] * 1e6:g} us: hits {t[4]}/"
+              f"{t[5]}, misses {t[6]}, false alarms {t[7]}/{t[8]} firings, healthy <= "
+              f"{t[9]:.2f}, misfires >= {t[10]:.2f}")
     return 0
 
 
