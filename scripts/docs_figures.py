@@ -287,6 +287,49 @@ def _misfire_detection() -> str:
     return "\n".join(rows)
 
 
+#: What rusEFI's own tests assert about each capture (its unit tests of these files; the
+#: peer's numbers, quoted, not computed).
+RUSEFI_ASSERTS = {
+    "4b11-running.csv": "first rpm at row 30: 1436.23 +- 0.1; tooth angle error under 3 deg",
+    "cranking_honda_k24a2_no_plugs.csv": "final rpm rounds to 188",
+    "6g75-withsparkplugs-cranking.csv": "final rpm 143.40 +- 0.1",
+    "kawasaki-8-1-without-spark-plug-re_18.teeth": "first sync at row 12, 285.71 +- 1 rpm; "
+                                                    "largest rpm 250-400",
+    "kawasaki-8-1-with-spark-plug-re_11.teeth": "never synchronises",
+    "nissan-HR12DDR-with-spark-plugs.csv": "final rpm rounds to 179 (a hard case)",
+}
+
+
+def _rusefi_captures() -> str:
+    """Both decoders on the six rusEFI captures (`fpem wheel decode`'s decode.json
+    figures) beside what rusEFI's tests assert about them."""
+    from fpem.measurements.wheel.command import decode_capture, disagreement
+    rows = ["| capture | rusEFI asserts | controller: first rpm (row), final rpm, largest "
+            "rpm, tooth angle error | controller: syncs, teeth decoded | robust: final rpm, "
+            "syncs, teeth decoded | teeth both decoded / different | decode errors "
+            "(controller / robust) | rejected pulses |", "|---|---|---|---|---|---|---|---|"]
+
+    def rpm(x):
+        return "-" if x is None else f"{x:.2f}"
+
+    for name, wheel, label in CAPTURES:
+        ctrl, robust = decode_capture(ROOT / "tests" / "data" / "crank-captures" / name,
+                                      wheel)
+        n = ctrl.capture.time.size
+        first = ctrl.first_rpm()
+        largest = float(np.nanmax(ctrl.rpm_90)) if np.isfinite(ctrl.rpm_90).any() else None
+        err = ctrl.info.get("max_tooth_angle_error_deg")
+        c1 = (f"{rpm(first[1])} (row {first[0]}), {rpm(ctrl.final_rpm())}, {rpm(largest)}, "
+              f"{'-' if err is None else f'{err:.2f} deg'}" if first else "never")
+        d = disagreement(ctrl, robust)
+        rows.append(f"| {label} | {RUSEFI_ASSERTS[name]} | {c1} | {len(ctrl.syncs)}, "
+                    f"{int(ctrl.accepted.sum())} of {n} | {rpm(robust.final_rpm())}, "
+                    f"{len(robust.syncs)}, {int(robust.accepted.sum())} of {n} | "
+                    f"{d['both_decoded']} / {d['different_tooth']} | {len(ctrl.errors)} / "
+                    f"{len(robust.errors)} | {ctrl.capture.rejected_pulses} |")
+    return "\n".join(rows)
+
+
 #: name -> (doc, function)
 BLOCKS = {
     "control-gains": ("docs/control.md", _control_gains),
@@ -296,6 +339,7 @@ BLOCKS = {
     "capture-ripple": ("docs/measurements.md", _capture_ripple),
     "identification-adequacy": ("docs/measurements.md", _identification_adequacy),
     "misfire-detection": ("docs/measurements.md", _misfire_detection),
+    "rusefi-captures": ("docs/measurements.md", _rusefi_captures),
 }
 
 
