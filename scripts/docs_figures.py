@@ -330,6 +330,60 @@ def _rusefi_captures() -> str:
     return "\n".join(rows)
 
 
+def _tooth_errors() -> str:
+    """The 4B11 capture's tooth errors learned on its first half and removed from its
+    second (`decode.json`'s "tooth_errors", the robust decoder)."""
+    from fpem.measurements.wheel.analysis import learn_tooth_errors
+    from fpem.measurements.wheel.command import decode_capture
+    _, robust = decode_capture(ROOT / "tests" / "data" / "crank-captures" / "4b11-running.csv",
+                               "36-2-1")
+    e = learn_tooth_errors(robust)
+    err = np.asarray(e["error_deg"])
+    lo, hi = int(np.argmin(err)), int(np.argmax(err))
+    return "\n".join([
+        "| | figure |", "|---|---|",
+        f"| spread of tooth speed about the revolution's mean (second half), before | "
+        f"{e['spread_before_percent']:.2f} % |",
+        f"| the same after learning | {e['spread_after_percent']:.2f} % |",
+        f"| learned errors, least to largest | {err[lo]:+.2f} deg (tooth {lo + 1}) to "
+        f"{err[hi]:+.2f} deg (tooth {hi + 1}): {e['error_range_deg']:.2f} deg |",
+        f"| revolutions learned from / checked on | {e['revolutions_learned']:.1f} / "
+        f"{e['revolutions_checked']:.1f} |"])
+
+
+#: The changed engine of tests/measurements/test_identification.py (its TRUE).
+RECOVERY_TRUE = {"intake.discharge_coefficient": 0.35, "intake.idle_air_mass_flow": 1.4e-4,
+                 "friction.a0": 6.0e4, "friction.a2": 0.6}
+
+
+def _identification_recovery() -> str:
+    """`identify` on a noise-free log of a changed thesis_i4 (the test's engine and 8 s
+    square wave, 10 Hz, spark 25 deg, no load), from the shipped values."""
+    import tempfile
+    from fpem.engine.commands.inputs import EngineInputs, ThrottleProfile
+    from fpem.engine.march.integrator import simulate_engine
+    from fpem.engine.params import EngineParams
+    from fpem.measurements.identification import _value, engine_with, identify
+    from fpem.measurements.logs import read_log, write_log_csv
+    from fpem.measurements.simulated import obd_samples
+    i4 = load_engine(engines_dir() / "thesis_i4.toml")
+    true = engine_with(i4, RECOVERY_TRUE)
+    params = EngineParams.from_engine(true)
+    inputs = EngineInputs(throttle=ThrottleProfile.square_wave(7.7, 11.2, 4.0, 8.0, ramp=0.5),
+                          load_torque=0.0, spark_advance_deg=25.0)
+    r = simulate_engine(params, inputs, 8.0, step_deg=1.0)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "clean.csv"
+        write_log_csv(path, obd_samples(r, params, inputs))
+        res = identify(i4, read_log(path), parameters=list(RECOVERY_TRUE))
+    rows = ["| parameter | true | initial | identified (noise-free log) |", "|---|---|---|---|"]
+    for name, x in RECOVERY_TRUE.items():
+        got = _value(res.identified, name)
+        rows.append(f"| {name} | {x:.6g} | {_value(i4, name):.6g} | {got:.6g} "
+                    f"({100 * (got / x - 1):+.2f} %) |")
+    return "\n".join(rows)
+
+
 #: name -> (doc, function)
 BLOCKS = {
     "control-gains": ("docs/control.md", _control_gains),
@@ -340,6 +394,8 @@ BLOCKS = {
     "identification-adequacy": ("docs/measurements.md", _identification_adequacy),
     "misfire-detection": ("docs/measurements.md", _misfire_detection),
     "rusefi-captures": ("docs/measurements.md", _rusefi_captures),
+    "tooth-errors": ("docs/measurements.md", _tooth_errors),
+    "identification-recovery": ("docs/measurements.md", _identification_recovery),
 }
 
 

@@ -42,3 +42,12 @@ def test_measurements_doc_states_the_identification_tests_tolerances():
     assert f"4 standard errors (the logger noise) plus {100 * tests.FLOOR:g} %" in flat
     assert f"speed rmse < {tests.SPEED_RMSE:g} rad/s" in flat
     assert f"pressure rmse < {tests.PRESSURE_RMSE / 420.0:g} x 420 Pa" in flat
+
+
+def test_the_recovery_block_identifies_the_tests_engine():
+    """docs/measurements.md's recovery table (block identification-recovery) is about the
+    engine the identification tests change: the same true values."""
+    figures = _module(ROOT / "scripts" / "docs_figures.py", "docs_figures")
+    tests = _module(ROOT / "tests" / "measurements" / "test_identification.py",
+                    "test_identification_constants")
+    assert figures.RECOVERY_TRUE == tests.TRUE
