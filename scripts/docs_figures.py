@@ -384,6 +384,50 @@ def _identification_recovery() -> str:
     return "\n".join(rows)
 
 
+def _adequacy_seeds() -> str:
+    """The step-1 diagnostics of adequacy (tests/measurements/test_adequacy.py's engines
+    and throttles) over six noise seeds: the changed engine and the same with a manifold
+    1.5 times the model's, on 8 s (two throttle steps) and 24 s (six) logs, 10 Hz, spark
+    25 deg, no load."""
+    import tempfile
+    from fpem.engine.commands.inputs import EngineInputs, ThrottleProfile
+    from fpem.engine.march.integrator import simulate_engine
+    from fpem.engine.params import EngineParams
+    from fpem.measurements.identification import engine_with, identify
+    from fpem.measurements.logs import read_log, write_log_csv
+    from fpem.measurements.simulated import obd_samples
+    i4 = load_engine(engines_dir() / "thesis_i4.toml")
+    true = engine_with(i4, RECOVERY_TRUE)
+    big = engine_with(true, {"intake.manifold_volume":
+                             1.5 * true.section("intake")["manifold_volume"]})
+    step1 = ["intake.discharge_coefficient", "intake.idle_air_mass_flow"]
+    rows = ["| log | correlation z | volume error | drift z (largest) | verdict |",
+            "|---|---|---|---|---|"]
+    with tempfile.TemporaryDirectory() as tmp:
+        for label, engine in (("same engine", true), ("manifold x 1.5", big)):
+            params = EngineParams.from_engine(engine)
+            for t_end, steps in ((8.0, 2), (24.0, 6)):
+                inputs = EngineInputs(throttle=ThrottleProfile.square_wave(
+                    7.7, 11.2, 4.0, t_end, ramp=0.5), load_torque=0.0, spark_advance_deg=25.0)
+                r = simulate_engine(params, inputs, t_end, step_deg=1.0)
+                z, vol, drift, ok = [], [], [], 0
+                for seed in range(1, 7):
+                    path = Path(tmp) / "log.csv"
+                    write_log_csv(path, obd_samples(r, params, inputs, noise=True,
+                                                    rng=np.random.default_rng(seed)))
+                    a = identify(i4, read_log(path), parameters=step1).adequacy
+                    c = a["diagnostics"]["manifold_residual_vs_rate"]
+                    z.append(c["z"])
+                    vol.append(100 * c["volume_error"])
+                    drift.append(max(abs(d["z"]) for d in a["diagnostics"]["step1_drift"]
+                                     .values()))
+                    ok += bool(a["adequate"])
+                rows.append(f"| {label}, {t_end:g} s ({steps} throttle steps) | "
+                            f"{min(z):+.1f} .. {max(z):+.1f} | {min(vol):+.1f} .. "
+                            f"{max(vol):+.1f} % | {max(drift):.1f} | adequate {ok}/6 |")
+    return "\n".join(rows)
+
+
 #: name -> (doc, function)
 BLOCKS = {
     "control-gains": ("docs/control.md", _control_gains),
@@ -396,6 +440,7 @@ BLOCKS = {
     "rusefi-captures": ("docs/measurements.md", _rusefi_captures),
     "tooth-errors": ("docs/measurements.md", _tooth_errors),
     "identification-recovery": ("docs/measurements.md", _identification_recovery),
+    "adequacy-seeds": ("docs/measurements.md", _adequacy_seeds),
 }
 
 

@@ -28,10 +28,11 @@ Decisive (each a reason in ``why``):
   (:data:`VOLUME_ERROR`).  Measured on thesis_i4 under the square-wave scenario (20 s,
   noise-free and with noise, 10/20/50 Hz; docs/measurements.md has the table): a correct
   model implies ``delta`` of -0.8 % (noise-free 10 Hz, its floor: the 50 ms throttle ramps
-  fall between the stamps), -0.2 % (20 Hz), -0.06 % (50 Hz) and -1.9..+1.3 % with noise;
-  a manifold 1.5 times the model's +16.3..+17.6 % (the fit bends the other parameters to
-  absorb part of the 50 %), at z +2.9..+6.6.  5 % is 2.6 times the largest floor and under
-  a third of the smallest effect.
+  fall between the stamps), -0.2 % (20 Hz), -0.06 % (50 Hz) and -1.9..+1.3 % with noise
+  (-2.0..+4.5 % over the six seeds below, whose short noisy logs scatter most); a manifold
+  1.5 times the model's +13.9..+23.3 % (the fit bends the other parameters to absorb part
+  of the 50 %), at z +2.0..+6.6.  5 % lies beyond every correct model measured and at
+  about a third of the smallest effect.
 * **Parameter drift with the fit window.**  Step 1 is fitted again on the first and on the
   second half of the tuning log (disjoint: independent estimates under a correct model),
   each from the identified values; ``z = (x_1 - x_2) / (f sqrt(s_1^2 + s_2^2))`` with the
@@ -46,11 +47,12 @@ Decisive (each a reason in ``why``):
   parameters fit the tuning log and not the engine.
 
 Measured on simulated OBD logs of the thesis engine (six noise seeds each,
-``docs/measurements.md``): a correct model gives correlation z -0.8..1.0 on 24 s logs
-(six throttle steps) and -0.6..1.1 on 8 s logs (two steps), drift z within +-2.7; a
-manifold 1.5 times the model's gives correlation z 2.9-3.5 on 24 s logs (not adequate in
-5 of 6 seeds) and 2.1-2.6 on 8 s logs, where it goes unseen: two throttle steps are too
-few to tell a 50 % manifold error from the noise.  Without the inflation the drift z of a
+``docs/measurements.md``, block adequacy-seeds of ``scripts/docs_figures.py``): a correct
+model gives correlation z -1.1..1.0 on 24 s logs (six throttle steps) and -0.5..1.5 on 8 s
+logs (two steps), drift z within 2.1; a manifold 1.5 times the model's gives correlation
+z 2.8-3.7 on 24 s logs (not adequate in 5 of 6 seeds) and 2.0-2.6 on 8 s logs, where it
+goes unseen: two throttle steps are too few to tell a 50 % manifold error from the
+noise.  Without the inflation the drift z of a
 correct model reached 3.9 (2 false alarms in 12 seeds).
 
 Informational (in ``diagnostics``, never decisive): the runs test (Wald-Wolfowitz) and the
@@ -84,8 +86,8 @@ DRIFT_Z = 3.0
 #: fails the fit.
 CORRELATION_Z = 3.0
 #: Volume error (a fraction) the manifold residual's lag must imply, beyond its z-score,
-#: to fail the fit (module docstring: 2.6 times the largest floor of a correct model, under
-#: a third of what a 50 % larger manifold leaves).
+#: to fail the fit (module docstring: beyond every correct model measured, about a third of
+#: the least a 50 % larger manifold leaves).
 VOLUME_ERROR = 0.05
 #: Validation rmse over tuning rmse (per channel) that fails the fit.
 VALIDATION_RATIO = 2.0

@@ -155,8 +155,9 @@ def test_same_engine_is_adequate(engines, tmp_path):
 @pytest.mark.slow
 def test_wrong_manifold_is_not_adequate(engines, tmp_path):
     """The engine's manifold 1.5 x the model's, a 24 s log: the fit bends the idle air and
-    a2, and the manifold residual follows the model's own dP/dt (measured z 2.9-3.5 over
-    six noise seeds, 5 of 6 beyond 3; this seed 3.46; a correct model -0.8..1.0)."""
+    a2, and the manifold residual follows the model's own dP/dt (measured z 2.8-3.7 over
+    six noise seeds, 5 of 6 beyond 3, volume error +13.9..+17.0 %; this seed 3.46; a correct
+    model -1.1..1.0, docs/measurements.md)."""
     i4, _, big = engines
     res = identify(i4, _log(big, LONG_TUNING, 24.0, tmp_path / "t.csv", 30),
                    validation_log=_log(big, VALIDATION, 6.0, tmp_path / "v.csv", 2),
