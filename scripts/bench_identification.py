@@ -44,29 +44,40 @@ def _log(engine, throttle, t_end, path, seed):
     return read_log(path)
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--duration", type=float, default=60.0)
-    ap.add_argument("--methods", default="nelder-mead,least-squares")
-    ap.add_argument("--max-evaluations", type=int, default=400)
-    args = ap.parse_args(argv)
+def run(duration: float = 60.0, methods=("nelder-mead", "least-squares"),
+        max_evaluations: int = 400, progress: bool = True) -> dict:
+    """The logs and one identification per method: ``{"logs": (tuning, validation, lo, hi,
+    folder), method: (wall s, CPU s, Identification)}``."""
     i4 = fpem.load_engine(ROOT / "models/engines/thesis_i4.toml")
     true = engine_with(i4, TRUE)
     pt = EngineParams.from_engine(true)
     base = EngineInputs(throttle=0.0)
     lo, hi = (throttle_for_speed(pt, base, w) for w in (75.0, 145.0))
     d = Path(tempfile.mkdtemp(prefix="bench_identification."))
-    tune = _log(true, ThrottleProfile.square_wave(lo, hi, 8.0, args.duration, ramp=0.5),
-                args.duration, d / "tuning.csv", 1)
+    tune = _log(true, ThrottleProfile.square_wave(lo, hi, 8.0, duration, ramp=0.5),
+                duration, d / "tuning.csv", 1)
     val = _log(true, ThrottleProfile.staircase(list(np.linspace(lo, hi, 6)), 5.0, ramp=0.5),
                30.0, d / "validation.csv", 2)
-    print(f"logs in {d}: tuning {tune.duration:.1f} s, validation {val.duration:.1f} s "
-          f"(throttle {lo:.2f}..{hi:.2f} deg)")
-    for method in args.methods.split(","):
+    out = {"logs": (tune, val, lo, hi, d)}
+    for method in methods:
         wall, cpu = time.perf_counter(), time.process_time()
         res = identify(i4, tune, validation_log=val, method=method,
-                       max_evaluations=args.max_evaluations, progress=True)
-        wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+                       max_evaluations=max_evaluations, progress=progress)
+        out[method] = (time.perf_counter() - wall, time.process_time() - cpu, res)
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=60.0)
+    ap.add_argument("--methods", default="nelder-mead,least-squares")
+    ap.add_argument("--max-evaluations", type=int, default=400)
+    args = ap.parse_args(argv)
+    runs = run(args.duration, args.methods.split(","), args.max_evaluations)
+    tune, val, lo, hi, d = runs.pop("logs")
+    print(f"logs in {d}: tuning {tune.duration:.1f} s, validation {val.duration:.1f} s "
+          f"(throttle {lo:.2f}..{hi:.2f} deg)")
+    for method, (wall, cpu, res) in runs.items():
         print(f"\n== {method}: {wall:.1f} s wall, {cpu:.1f} s CPU for a {tune.duration:.0f} s "
               f"log ({cpu / tune.duration:.2f} s CPU per s of log; the machine is shared: CPU "
               f"time is the figure that carries over), {res.evaluations} evaluations")

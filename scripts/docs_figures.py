@@ -428,6 +428,42 @@ def _adequacy_seeds() -> str:
     return "\n".join(rows)
 
 
+def _identification_bench() -> str:
+    """scripts/bench_identification.py: a 60 s noisy tuning log and a 30 s validation log
+    of a changed thesis_i4, seven parameters free, Nelder-Mead and least squares."""
+    bench = _script("bench_identification")
+    runs = bench.run(progress=False)
+    tune = runs.pop("logs")[0]
+    methods = list(runs)
+    res = {m: runs[m][2] for m in methods}
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    rows = ["| | " + " | ".join(m.replace("nelder-mead", "Nelder–Mead").replace(
+        "least-squares", "least squares") for m in methods) + " |",
+        "|---|" + "---|" * len(methods)]
+
+    def row(label, fn):
+        rows.append(f"| {label} | " + " | ".join(fn(m) for m in methods) + " |")
+
+    row(f"wall time (2-core machine, load {load:.1f})", lambda m: f"{runs[m][0]:.0f} s")
+    row("CPU time", lambda m: f"{runs[m][1]:.0f} s ({runs[m][1] / tune.duration:.2f} s per s "
+                              "of log)")
+    row("evaluations (step 1 + step 2)",
+        lambda m: " + ".join(str(s.evaluations) for s in res[m].steps))
+    row("final cost step 1 / step 2",
+        lambda m: " / ".join(f"{s.cost:.4e}" for s in res[m].steps))
+    for name in res[methods[0]].parameter_table():
+        row(f"{name.split('.')[1]} (true {bench.TRUE[name]:g})",
+            lambda m, n=name: "{:.4g} ± {:.2g}".format(
+                res[m].parameter_table()[n]["identified"],
+                res[m].parameter_table()[n].get("standard_error", float("nan"))))
+    for label in ("tuning", "validation"):
+        row(f"fit {label}: speed / pressure nrmse", lambda m, lab=label: " / ".join(
+            f"{res[m].fits[lab][ch]['nrmse']:.4f}" for ch in ("crank_speed",
+                                                            "manifold_pressure")))
+    row("adequate", lambda m: "yes" if res[m].adequacy["adequate"] else "no")
+    return "\n".join(rows)
+
+
 #: name -> (doc, function)
 BLOCKS = {
     "control-gains": ("docs/control.md", _control_gains),
@@ -441,6 +477,7 @@ BLOCKS = {
     "tooth-errors": ("docs/measurements.md", _tooth_errors),
     "identification-recovery": ("docs/measurements.md", _identification_recovery),
     "adequacy-seeds": ("docs/measurements.md", _adequacy_seeds),
+    "identification-bench": ("docs/measurements.md", _identification_bench),
 }
 
 
