@@ -464,6 +464,48 @@ def _identification_bench() -> str:
     return "\n".join(rows)
 
 
+def _tip_in_order() -> str:
+    """A sharp tip-in on thesis_i4 (idle, +25 deg in 10 ms at 0.5 s, 1 s) on the 1, 2, 4
+    and 6 deg grids against the 0.5 deg run, at the coarse runs' node times (the 0.5 deg
+    run interpolated linearly there), and the observed order of the manifold-pressure
+    error (tests/engine/march/test_integrator.py holds 1, 2, 4 deg)."""
+    import math
+    from fpem.engine.commands.inputs import EngineInputs, ThrottleProfile
+    from fpem.engine.march.integrator import simulate_engine
+    from fpem.engine.operating.steady import steady_state, throttle_for_speed
+    from fpem.engine.params import EngineParams
+    params = EngineParams.from_engine(load_engine(engines_dir() / "thesis_i4.toml"))
+    idle = throttle_for_speed(params, EngineInputs(throttle=0.0), 75.0)
+    inputs = EngineInputs(throttle=ThrottleProfile((0.0, 0.5, 0.51, 1.0),
+                                                   (idle, idle, idle + 25.0, idle + 25.0)))
+    x0 = steady_state(params, inputs).state(0.0)
+    ref = simulate_engine(params, inputs, 1.0, x0=x0, step_deg=0.5)
+    rows = ["| `step_deg` | P_man error | speed error | observed order of P_man (from the "
+            "step before) |", "|---|---:|---:|---:|"]
+    prev = None
+    for step in (1.0, 2.0, 4.0, 6.0):
+        r = simulate_engine(params, inputs, 1.0, x0=x0, step_deg=step)
+        keep = r.time <= ref.time[-1]
+        ep = float(np.max(np.abs(r.manifold_pressure[keep] - np.interp(
+            r.time[keep], ref.time, ref.manifold_pressure))))
+        ew = float(np.max(np.abs(r.speed[keep] - np.interp(r.time[keep], ref.time,
+                                                           ref.speed))))
+        order = "-" if prev is None else f"{math.log(ep / prev[1]) / math.log(step / prev[0]):.2f}"
+        rows.append(f"| {step:g} | {ep:.3g} Pa | {ew:.2g} rad/s | {order} |")
+        prev = (step, ep)
+    return "\n".join(rows)
+
+
+def _users_workload() -> str:
+    """`python scripts/bench_engine.py --users-only` (issue 23's workload: U1-U4), its
+    lines as printed."""
+    import subprocess
+    run = subprocess.run([sys.executable, str(ROOT / "scripts" / "bench_engine.py"),
+                          "--users-only"], capture_output=True, text=True, check=True)
+    lines = [ln.strip() for ln in run.stdout.splitlines() if ln.strip().startswith("U")]
+    return "\n".join(["```", *lines, "```"])
+
+
 #: name -> (doc, function)
 BLOCKS = {
     "control-gains": ("docs/control.md", _control_gains),

@@ -36,8 +36,14 @@ Decisive (each a reason in ``why``):
 * **Parameter drift with the fit window.**  Step 1 is fitted again on the first and on the
   second half of the tuning log (disjoint: independent estimates under a correct model),
   each from the identified values; ``z = (x_1 - x_2) / (f sqrt(s_1^2 + s_2^2))`` with the
-  Gauss-Newton errors inflated by ``f = sqrt((1 + r_1) / (1 - r_1))`` for the residual's
-  lag-1 autocorrelation ``r_1`` (the errors assume white residuals); ``|z| > 3`` fails.
+  Gauss-Newton errors (which assume white residuals) inflated by ``f``, the square root of
+  the residual's long-run variance over its variance (:func:`long_run_inflation`: Newey
+  and West's Bartlett-weighted autocorrelations over 1 s of lags, about eight manifold
+  time constants); ``|z| > 3`` fails.  The lag-1 (AR(1)) factor used before
+  under-corrected a 20 Hz log, whose residual stays correlated past one stamp: over 32
+  noise seeds of a correct model's 20 s square-wave log the idle air's drift z spread
+  1.26 (1 beyond 3, seed 0 of ``fpem simulate`` among them); with the 1 s window 1.07 (C_D
+  0.93) and none beyond 2.6.
 * **Tuning against validation.**  With a validation log, the identified model's rmse on it
   against its rmse on the tuning log, per channel.  For a correct model both are the logger
   noise plus the model's floor: an rmse from ``n`` samples has a relative standard error
@@ -49,7 +55,7 @@ Decisive (each a reason in ``why``):
 Measured on simulated OBD logs of the thesis engine (six noise seeds each,
 ``docs/measurements.md``, block adequacy-seeds of ``scripts/docs_figures.py``): a correct
 model gives correlation z -1.1..1.0 on 24 s logs (six throttle steps) and -0.5..1.5 on 8 s
-logs (two steps), drift z within 2.1; a manifold 1.5 times the model's gives correlation
+logs (two steps), drift z within 1.8; a manifold 1.5 times the model's gives correlation
 z 2.8-3.7 on 24 s logs (not adequate in 5 of 6 seeds) and 2.0-2.6 on 8 s logs, where it
 goes unseen: two throttle steps are too few to tell a 50 % manifold error from the
 noise.  Without the inflation the drift z of a
@@ -77,11 +83,14 @@ import numpy as np
 
 from fpem.engine.air.airpath import manifold_pressure_rate
 
-__all__ = ["assess", "manifold_rate", "DRIFT_Z", "CORRELATION_Z", "VOLUME_ERROR", "VALIDATION_RATIO", "runs_z", "lag1_z",
+__all__ = ["assess", "manifold_rate", "long_run_inflation", "DRIFT_WINDOW", "DRIFT_Z", "CORRELATION_Z", "VOLUME_ERROR", "VALIDATION_RATIO", "runs_z", "lag1_z",
            "effective_correlation_z"]
 
 #: ``|z|`` of a parameter's drift between the halves of the log that fails the fit.
 DRIFT_Z = 3.0
+#: s of residual lags the drift's standard errors take in (about eight of the manifold's
+#: 0.13 s time constant; module docstring).
+DRIFT_WINDOW = 1.0
 #: ``|z|`` of the manifold residual's correlation with the model's own ``dP_man/dt`` that
 #: fails the fit.
 CORRELATION_Z = 3.0
@@ -149,6 +158,24 @@ def _residual_diagnostics(traces, log) -> dict:
     return out
 
 
+def long_run_inflation(residual, t, window: float = None) -> float:
+    """``sqrt`` of the long-run variance of ``residual`` over its variance: the factor by
+    which its autocorrelation inflates the standard error of a mean-like estimate (Newey and
+    West's Bartlett-weighted sum ``1 + 2 sum_k (1 - k/(L+1)) rho_k``, at least 1), the lags
+    ``L`` the stamps within ``window`` seconds (:data:`DRIFT_WINDOW`; module docstring)."""
+    window = DRIFT_WINDOW if window is None else window
+    r = np.asarray(residual, dtype=float)
+    r = r - r.mean()
+    den = float(r @ r)
+    if den <= 0 or r.size < 3:
+        return 1.0
+    spacing = float(np.median(np.diff(np.asarray(t, dtype=float))))
+    lags = int(min(max(round(window / spacing), 1) if spacing > 0 else 1, r.size - 2))
+    k = np.arange(1, lags + 1)
+    rho = np.array([float(r[j:] @ r[:-j]) / den for j in k])
+    return math.sqrt(max(1.0 + 2.0 * float(np.sum((1.0 - k / (lags + 1.0)) * rho)), 1.0))
+
+
 def _step1_drift(ident, log, step1_names, refit, manifold_trace) -> dict | None:
     """Step 1 refitted on each half of ``log`` (``refit(mask) -> (values, standard
     errors)``, from the identified values; module docstring); ``None`` when step 1 did not
@@ -159,11 +186,10 @@ def _step1_drift(ident, log, step1_names, refit, manifold_trace) -> dict | None:
     mid = ts[0] + 0.5 * (ts[-1] - ts[0])
     (a, sa), (b, sb) = (tuple(np.asarray(v, dtype=float) for v in refit(mask))
                         for mask in (ts < mid, ts >= mid))
-    # the Gauss-Newton errors assume white residuals; the manifold residual is correlated
-    # (lag-1 r_1), which inflates the variance of a mean-like estimate by (1 + r_1)/(1 - r_1)
-    _, m, s_ = manifold_trace
-    r1 = min(max(_lag1(s_ - m), 0.0), 0.95)
-    inflate = math.sqrt((1.0 + r1) / (1.0 - r1))
+    # the Gauss-Newton errors assume white residuals; the manifold residual is correlated,
+    # which inflates the variance of a mean-like estimate by its long-run variance ratio
+    t, m, s_ = manifold_trace
+    inflate = long_run_inflation(np.asarray(s_) - np.asarray(m), np.asarray(t))
     z = (a - b) / (inflate * np.sqrt(sa ** 2 + sb ** 2))
     return {n: {"first": float(x), "second": float(y), "z": float(zz),
                 "error_inflation": inflate}
@@ -231,7 +257,7 @@ def manifold_rate(params, log, trace) -> tuple[np.ndarray, float]:
 
 def assess(ident, log, validation_log=None, *, step1_names=(), refit=None,
            manifold_trace=None, rate=None):
-    """``{"adequate": bool, "why": [str], "diagnostics": {...}}`` of an
+    """``{"adequate": bool, "why": [str], "not_tested": [str], "diagnostics": {...}}`` of an
     :class:`~fpem.measurements.identification.Identification` (module docstring).
 
     Parameters
@@ -288,4 +314,11 @@ def assess(ident, log, validation_log=None, *, step1_names=(), refit=None,
         tr = ident.traces.get(label, {}).get("identified")
         if tr is not None and lg is not None:
             diag[f"residuals_{label}"] = _residual_diagnostics(tr, lg)
-    return {"adequate": not why, "why": why, "diagnostics": diag}
+    not_tested = []
+    if not step1_names:
+        not_tested.append("the manifold tests (residual against dP/dt, drift with the fit "
+                          "window): step 1 did not run")
+    if diag["validation_over_tuning_rmse"] is None:
+        not_tested.append("tuning against validation: no validation log (an unlogged "
+                          "constant load is an a0 to the model and goes unseen without one)")
+    return {"adequate": not why, "why": why, "not_tested": not_tested, "diagnostics": diag}

@@ -251,6 +251,7 @@ def write_identification(result, out_dir: str | Path, *, log_path: str,
     if adequacy:
         fit["adequate"] = bool(adequacy["adequate"])
         fit["why"] = list(adequacy["why"])
+        fit["not_tested"] = list(adequacy.get("not_tested", []))
     metrics = {"engine": result.engine.name, "parameters": table, "fit": fit,
                "adequacy": adequacy.get("diagnostics"),
                "manifold_fit": result.manifold_fit,
@@ -268,8 +269,10 @@ def write_identification(result, out_dir: str | Path, *, log_path: str,
           "## Parameters (initial -> identified)", ""]
     verdict = ("adequate" if adequacy.get("adequate", True) else "**not adequate**") \
         if adequacy else "not assessed"
+    untested = adequacy.get("not_tested") if adequacy else None
     md += [f"Model adequacy: {verdict}" + ("" if not adequacy.get("why") else
-                                           ": " + "; ".join(adequacy["why"])) + ".", "",
+                                           ": " + "; ".join(adequacy["why"])) + "."
+           + ("" if not untested else " Not tested: " + "; ".join(untested) + "."), "",
            "| parameter | initial | identified | standard error (assumes a correct model) "
            "| change | determined by the log |", "|---|---|---|---|---|---|"]
     for n, v in table.items():

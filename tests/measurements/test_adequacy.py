@@ -181,3 +181,36 @@ def test_unlogged_load_is_not_adequate(engines, tmp_path):
     assert not res.adequacy["adequate"]
     ratios = res.adequacy["diagnostics"]["validation_over_tuning_rmse"]
     assert max(ratios.values()) > VALIDATION_RATIO
+
+
+def test_what_could_not_be_tested_is_said(tmp_path):
+    """Without a validation log the test that sees an unlogged load cannot run, and without
+    step 1 the manifold tests cannot: the verdict says so (metrics.json "not_tested", the
+    report's "Not tested:"), so "adequate" is never read as "every test passed"."""
+    from fpem.measurements.adequacy import assess
+
+    class _Ident:
+        fits = {"tuning": {"crank_speed": {"rmse": 1.0}}}
+        traces = {}
+
+    a = assess(_Ident(), log=None)
+    assert a["adequate"] and len(a["not_tested"]) == 2
+    assert any("no validation log" in n for n in a["not_tested"])
+    assert any("step 1 did not run" in n for n in a["not_tested"])
+
+
+def test_long_run_inflation_of_correlated_residuals():
+    """White noise: no inflation (within the sampling error of 20 Bartlett-weighted
+    autocorrelations of 4000 samples, ~0.05); an AR(1) residual of coefficient 0.5: the
+    long-run variance ratio (1 + 0.5) / (1 - 0.5) = 3, sqrt 1.73, less the Bartlett
+    weights' bias over 20 lags (sum_k 2 (k / 21) 0.5^k = 0.19: sqrt(2.81) = 1.68)."""
+    from fpem.measurements.adequacy import long_run_inflation
+    rng = np.random.default_rng(11)
+    t = np.arange(4000) * 0.05                       # 20 Hz: the 1 s window is 20 lags
+    assert long_run_inflation(rng.normal(size=t.size), t) == pytest.approx(1.0, abs=0.08)
+    x = np.empty(t.size)
+    x[0] = 0.0
+    e = rng.normal(size=t.size)
+    for k in range(1, t.size):
+        x[k] = 0.5 * x[k - 1] + e[k]
+    assert long_run_inflation(x, t) == pytest.approx(1.68, abs=0.1)

@@ -155,7 +155,9 @@ def test_fpem_identify_command_outputs(tmp_path, logs, capsys):
     metrics = json.loads((out / "metrics.json").read_text())
     assert set(metrics["parameters"]) == {"intake.discharge_coefficient", "friction.a0"}
     assert {"initial", "identified"} <= set(metrics["parameters"]["friction.a0"])
-    assert set(metrics["fit"]) == {"tuning", "validation", "adequate", "why"}
+    assert set(metrics["fit"]) == {"tuning", "validation", "adequate", "why", "not_tested"}
+    # with a validation log and step 1, every adequacy test ran
+    assert metrics["fit"]["not_tested"] == []
     assert set(metrics["fit"]["tuning"]["crank_speed"]) == {"rmse", "nrmse"}
     # the adequacy verdict (fpem/measurements/adequacy.py): in the report, and on stderr
     # exactly when the fit is not adequate (the exit status stays 0)
