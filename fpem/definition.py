@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from functools import cached_property
 from pathlib import Path
 from types import MappingProxyType
@@ -305,6 +305,14 @@ class Engine:
             throw=arr([c.throw for c in cyl]),
         )
 
+    def __reduce__(self):
+        """Pickling (worker processes of :func:`fpem.engine.simulate_batch`): the read-only
+        mapping views travel as plain dicts and are frozen again."""
+        state = {f.name: getattr(self, f.name) for f in fields(self)}
+        state["assumptions"] = dict(self.assumptions)
+        state["sections"] = {k: _thaw(v) for k, v in self.sections.items()}
+        return (_unpickle_engine, (state,))
+
     def section(self, name: str) -> Mapping[str, Any]:
         """The validated optional section ``name`` (``{}`` when the file has none)."""
         return self.sections.get(name, MappingProxyType({}))
@@ -416,6 +424,13 @@ def _thaw(value):
     if isinstance(value, tuple):
         return [_thaw(v) for v in value]
     return value
+
+
+def _unpickle_engine(state: dict) -> "Engine":
+    """The :class:`Engine` of :meth:`Engine.__reduce__`."""
+    return Engine(**dict(state, assumptions=MappingProxyType(dict(state["assumptions"])),
+                         sections=MappingProxyType({k: _freeze(v) for k, v in
+                                                    state["sections"].items()})))
 
 
 def _freeze(value):

@@ -15,8 +15,9 @@ U1. a fresh variant (``engine.with_changes(crankshaft={"inertia": 0.11})``, an `
 U2. the same with ``start="settled"`` (the periodic state of the initial inputs);
 U3. :func:`simulate_batch` of ``--users-batch`` (default 256; ``--quick``: 32) such
     variants, crank inertias spread evenly over +-10 % of the base's, given as ``Engine``
-    objects, on one core: the aggregate real-time factor (simulate_batch has no workers, so
-    there is no two-worker figure);
+    objects, on one core: the aggregate real-time factor; and the same batch with
+    ``workers=2`` (two processes), its ratio to one process and whether the results are
+    identical;
 U4. beside them, labelled, the old easy case: one ``EngineParams`` shared, the start state
     computed outside the timing, a constant 150 rad/s throttle (the square wave too).
 
@@ -296,8 +297,15 @@ def users_figures(engine, args) -> float:
         print(f"  U3 simulate_batch, {n} variants (crank inertia {0.9 * inertia:.3f}.."
               f"{1.1 * inertia:.3f} kg m^2), one core: {wall:.2f} s wall, {cpu:.2f} s CPU: "
               f"aggregate {n * t_end / wall:.0f}x real time ({n * t_end / cpu:.0f}x on CPU); "
-              f"mean speeds {min(speeds):.2f}..{max(speeds):.2f} rad/s; {load()} "
-              f"(no two-worker figure: simulate_batch has no workers)")
+              f"mean speeds {min(speeds):.2f}..{max(speeds):.2f} rad/s; {load()}")
+        t0 = time.perf_counter()
+        res2 = simulate_batch(members, t_end, workers=2)
+        wall2 = time.perf_counter() - t0
+        same = all(np.array_equal(a.speed, b.speed) for a, b in zip(res, res2))
+        print(f"  U3 the same batch, workers=2 (two processes): {wall2:.2f} s wall: aggregate "
+              f"{n * t_end / wall2:.0f}x real time, {wall / wall2:.2f}x one process "
+              f"({os.cpu_count()} CPUs; results {'identical' if same else 'DIFFERENT'}); "
+              f"{load()}")
     const = EngineInputs(throttle=high)
     x0 = steady_state(params, const).state(0.0)
     simulate_engine(params, const, 0.2, x0=x0)

@@ -362,3 +362,16 @@ def test_tdc_and_firing_angles_stay_in_their_ranges(engine):
     assert np.all((fire >= 0) & (fire < 4 * np.pi))
     # each firing angle is one of the cylinder's two TDCs
     assert np.allclose(np.mod(fire - tdc + 1e-9, 2 * np.pi), 1e-9, atol=1e-9)
+
+
+def test_every_shipped_engine_pickles():
+    """An Engine goes to worker processes (simulate_batch's workers) and comes back equal:
+    every field, its sections still read-only views."""
+    import pickle
+    from types import MappingProxyType
+    for path in sorted(ENGINES_DIR.glob("*.toml")):
+        e = fpem.load_engine(path)
+        back = pickle.loads(pickle.dumps(e))
+        assert back == e and back.to_dict() == e.to_dict(), path.name
+        assert isinstance(back.sections, MappingProxyType), path.name
+        assert all(isinstance(v, MappingProxyType) for v in back.sections.values()), path.name

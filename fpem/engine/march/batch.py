@@ -59,7 +59,8 @@ class BatchMember:
 def simulate_batch(members: Sequence[BatchMember], t_end: float, *, step_deg: float = 2.0,
                    segment_deg: float = 2880.0, rtol: float = 1e-7, max_sweeps: int = 40,
                    min_speed: float = 2.0, start: str = "mean-value", errors: str = "raise",
-                   progress: bool = False, grid_error: bool | None = None) -> list:
+                   progress: bool = False, grid_error: bool | None = None,
+                   workers: int = 1) -> list:
     """Simulate every member for ``t_end`` seconds; one :class:`EngineResult` per member.
 
     Parameters
@@ -77,6 +78,13 @@ def simulate_batch(members: Sequence[BatchMember], t_end: float, *, step_deg: fl
     grid_error : bool, optional
         Each member's estimate of its grid error in its ``info["grid_error"]`` (as
         :func:`simulate_engine`: the member run again on half the step).
+    workers : int
+        Processes to run the members in (default 1: this process).  With more, every
+        ``workers``-th member goes to the same process (so members alike in cost spread
+        evenly), each process runs its share as this function does, and the results come
+        back in member order: the same numbers as one process gives (a member's run does
+        not depend on the others).  The processes are forked where the platform can (they
+        start with this process's compiled kernels and tables), else spawned.
 
     Returns
     -------
@@ -86,10 +94,16 @@ def simulate_batch(members: Sequence[BatchMember], t_end: float, *, step_deg: fl
         raise ValueError(f"errors: 'raise' or 'return', got {errors!r}")
     if start not in START_MODES:
         raise ValueError(f"start: one of {', '.join(START_MODES)}, got {start!r}")
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers: a whole number of processes, at least 1, got {workers!r}")
     members = [m if isinstance(m, BatchMember) else BatchMember(*m) for m in members]
     segment_steps(segment_deg, step_deg)                 # bad grid: ValueError before any run
     settings = dict(step_deg=step_deg, segment_deg=segment_deg, rtol=rtol,
                     max_sweeps=max_sweeps, min_speed=min_speed, grid_error=grid_error)
+    if workers > 1 and len(members) > 1:
+        out = _in_processes(members, t_end, dict(settings, start=start, progress=progress),
+                            min(workers, len(members)))
+        return _raise_first(out) if errors == "raise" else out
     prepared: list = []
     # id(Engine) -> its EngineParams: members given the same Engine share one (and the
     # tables kept on it); ``members`` keeps the engines alive, so their ids stay unique
@@ -125,8 +139,47 @@ def simulate_batch(members: Sequence[BatchMember], t_end: float, *, step_deg: fl
             last = _time.perf_counter()
             print(f"  simulate_batch: {k + 1} / {len(members)} members, "
                   f"{last - wall0:.1f} s", file=sys.stderr, flush=True)
-    if errors == "raise":
-        for res in out:
-            if isinstance(res, BaseException):
-                raise res
+    return _raise_first(out) if errors == "raise" else out
+
+
+def _raise_first(out: list) -> list:
+    """``out``, or the first member's exception in it raised."""
+    for res in out:
+        if isinstance(res, BaseException):
+            raise res
+    return out
+
+
+#: The members of :func:`_in_processes`, set in each worker process by its initializer
+#: (forked processes get them without pickling: a member's throttle may be any callable).
+_MEMBERS: list = []
+
+
+def _set_members(members) -> None:
+    global _MEMBERS
+    _MEMBERS = members
+
+
+def _share(index, t_end, settings):
+    """One process's share of :func:`_in_processes`: the members at ``index``, their
+    results or errors."""
+    return simulate_batch([_MEMBERS[k] for k in index], t_end, errors="return", **settings)
+
+
+def _in_processes(members, t_end, settings, workers: int) -> list:
+    """:func:`simulate_batch` of ``members`` in ``workers`` processes, member ``k`` in
+    process ``k % workers``; the results in member order."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+    methods = multiprocessing.get_all_start_methods()
+    ctx = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
+    index = [list(range(w, len(members), workers)) for w in range(workers)]
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_set_members,
+                             initargs=(list(members),)) as pool:
+        done = [pool.submit(_share, idx, t_end, settings) for idx in index]
+        results = [f.result() for f in done]
+    out: list = [None] * len(members)
+    for idx, res in zip(index, results):
+        for k, r in zip(idx, res):
+            out[k] = r
     return out

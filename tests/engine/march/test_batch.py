@@ -103,3 +103,24 @@ def test_members_sharing_parameters_equal_fresh_runs(members):
                                           err_msg=name)
         for key, value in alone.cycles.items():
             np.testing.assert_array_equal(res.cycles[key], value, err_msg=key)
+
+
+def test_workers_give_the_same_results(members):
+    """Two worker processes: every member's result array for array the one of one process
+    (a member's run does not depend on the others), errors in their members' places, the
+    order kept (members alike in cost are dealt to the processes in turn)."""
+    m = members[0]
+    stall = BatchMember(m.engine, EngineInputs(throttle=m.inputs.throttle, load_torque=400.0),
+                        m.x0)
+    batch = list(members) + [stall]
+    one = simulate_batch(batch, 0.4, errors="return")
+    two = simulate_batch(batch, 0.4, errors="return", workers=2)
+    assert len(two) == len(batch)
+    for a, b in zip(one[:-1], two[:-1]):
+        for name in FIELDS:
+            np.testing.assert_array_equal(getattr(b, name), getattr(a, name), err_msg=name)
+    assert isinstance(two[-1], EngineStallError) and two[-1].time == one[-1].time
+    with pytest.raises(EngineStallError):
+        simulate_batch(batch, 0.4, workers=2)
+    with pytest.raises(ValueError, match="workers"):
+        simulate_batch(batch, 0.4, workers=0)
