@@ -79,9 +79,9 @@ def simulate_batch(members: Sequence[BatchMember], t_end: float, *, step_deg: fl
         Each member's estimate of its grid error in its ``info["grid_error"]`` (as
         :func:`simulate_engine`: the member run again on half the step).
     workers : int
-        Processes to run the members in (default 1: this process).  With more, every
-        ``workers``-th member goes to the same process (so members alike in cost spread
-        evenly), each process runs its share as this function does, and the results come
+        Processes to run the members in (default 1: this process).  With more, the
+        members are dealt in turn into shares (four per process, so members alike in cost
+        spread evenly), each process runs a share as this function does, and the results come
         back in member order: the same numbers as one process gives (a member's run does
         not depend on the others).  The processes are forked where the platform can (they
         start with this process's compiled kernels and tables), else spawned.
@@ -167,13 +167,16 @@ def _share(index, t_end, settings):
 
 
 def _in_processes(members, t_end, settings, workers: int) -> list:
-    """:func:`simulate_batch` of ``members`` in ``workers`` processes, member ``k`` in
-    process ``k % workers``; the results in member order."""
+    """:func:`simulate_batch` of ``members`` in ``workers`` processes (member ``k`` in share
+    ``k % n`` of ``n`` shares); the results in member order."""
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
     methods = multiprocessing.get_all_start_methods()
     ctx = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
-    index = [list(range(w, len(members), workers)) for w in range(workers)]
+    # four shares per process, dealt in turn: the parent takes in one share's results
+    # while the processes run the next, and a process that ends early takes another
+    n = min(len(members), 4 * workers)
+    index = [list(range(w, len(members), n)) for w in range(n)]
     with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_set_members,
                              initargs=(list(members),)) as pool:
         done = [pool.submit(_share, idx, t_end, settings) for idx in index]
