@@ -62,7 +62,7 @@ def _cumint(f, h, out):
 @_jit
 def _interp(x, xp, fp):
     """``np.interp(x, xp, fp)`` for one value (numpy's formula and end rules)."""
-    return _interp_from(x, xp, fp, -1)[0]
+    return _interp_from(x, xp, fp, -1, 0.0)[0]
 
 
 @_jit
@@ -72,25 +72,27 @@ def _slope(xp, fp, j):
 
 
 @_jit
-def _interp_from(x, xp, fp, hint):
-    """``np.interp(x, xp, fp)`` for one value and the interval it found: ``(value, j)``.
+def _interp_from(x, xp, fp, hint, slope):
+    """``np.interp(x, xp, fp)`` for one value, the interval it found and that interval's
+    slope: ``(value, j, slope)``.
 
-    ``hint``: the interval of the previous call (-1: none).  Along a sweep's nodes the
-    speed and the time move little from node to node, so the interval is nearly always the
-    last one; it is taken when ``xp[hint] <= x < xp[hint + 1]``, which makes it the largest
-    ``j`` with ``xp[j] <= x`` (``xp`` sorted), the bisection's own answer: the same
-    value, without the bisection's unpredictable branches."""
+    ``hint``: the interval of the previous call (-1: none), ``slope``: its slope as this
+    function returned it.  Along a sweep's nodes the speed and the time move little from
+    node to node, so the interval is nearly always the last one; it is taken when
+    ``xp[hint] <= x < xp[hint + 1]``, which makes it the largest ``j`` with ``xp[j] <= x``
+    (``xp`` sorted), the bisection's own answer, and its slope is the one already divided
+    out: the same value, without the bisection's unpredictable branches or a division."""
     n = xp.size
     if n == 1:
-        return fp[0], hint
+        return fp[0], hint, slope
     if x > xp[n - 1]:
-        return fp[n - 1], hint
+        return fp[n - 1], hint, slope
     if x < xp[0]:
-        return fp[0], hint
+        return fp[0], hint, slope
     if 0 <= hint < n - 1 and xp[hint] <= x < xp[hint + 1]:
         j = hint
     elif math.isnan(x):
-        return x, hint              # np.interp: NaN (a table of one value: that value)
+        return x, hint, slope       # np.interp: NaN (a table of one value: that value)
     else:
         lo, hi = 0, n
         while lo < hi:
@@ -100,17 +102,17 @@ def _interp_from(x, xp, fp, hint):
             else:
                 hi = mid
         j = lo - 1
-    if j >= n - 1:
-        return fp[n - 1], j
+        if j >= n - 1:
+            return fp[n - 1], hint, slope
+        slope = _slope(xp, fp, j)
     if xp[j] == x:
-        return fp[j], j
-    slope = _slope(xp, fp, j)
+        return fp[j], j, slope
     r = slope * (x - xp[j]) + fp[j]
     if math.isnan(r):
         r = slope * (x - xp[j + 1]) + fp[j + 1]
         if math.isnan(r) and fp[j] == fp[j + 1]:
             r = fp[j]
-    return r, j
+    return r, j, slope
 
 
 @_jit
@@ -243,19 +245,23 @@ def _throttle_rates(y_t, y_p, w, eta_w, air, thr_kind, thr_t, thr_a, pos_s, pos_
     """The throttle area ``thr`` and the manifold equation's rate ``r0`` at the nodes;
     ``(ang_last, area_last)``: the last plate angle and its area (the same angle: the same
     area, no cosine), returned updated."""
-    j_t = j_w = -1                   # the tables' intervals at the node before
+    j_t = j_w = -1                   # the tables' intervals at the node before, their slopes
+    s_t = s_w = 0.0
     # a constant throttle: the speeds at which the positioner cannot open the plate wider
-    free = _positioner_free(thr_a[0], pos_s, pos_a) if thr_kind == 0 and pos_s.size \
-        else -np.inf
+    # (a throttle profile: below its smallest angle, which no interpolation between its
+    # angles undercuts)
+    free = -np.inf
+    if pos_s.size:
+        free = _positioner_free(thr_a[0] if thr_kind == 0 else np.min(thr_a), pos_s, pos_a)
     for i in range(y_t.size):
         if thr_kind == 0:
             ang = thr_a[0]
         else:
-            ang, j_t = _interp_from(y_t[i], thr_t, thr_a, j_t)
+            ang, j_t, s_t = _interp_from(y_t[i], thr_t, thr_a, j_t, s_t)
         if pos_s.size and not w[i] <= free:
             # the throttle positioner (fpem.engine.air.positioner.plate_angle): the plate
             # angle is max(input, table over the speed)
-            pos, j_w = _interp_from(w[i], pos_s, pos_a, j_w)
+            pos, j_w, s_w = _interp_from(w[i], pos_s, pos_a, j_w, s_w)
             ang = max(ang, pos)
         if ang != ang_last:
             ang_last = ang
@@ -274,6 +280,7 @@ def _crank_torque(y_t, w, air, fmep, load_kind, load_s, load_t, tmp, fpoly, tau)
         tmp[i] = abs(w[i])
     _poly_nodes(fmep, tmp, fpoly)             # the fmep polynomial at |omega|
     j = -1                                    # the load table's interval at the node before
+    s_j = 0.0                                 # and its slope
     for i in range(m):
         wi = w[i]
         # tanh(20) is 1.0 in double precision (a test checks it): the same sign, no call
@@ -282,9 +289,9 @@ def _crank_torque(y_t, w, air, fmep, load_kind, load_s, load_t, tmp, fpoly, tau)
         if load_kind == 0:
             ld = load_t[0]
         elif load_kind == 1:                 # the engine file's table over the speed
-            ld, j = _interp_from(wi, load_s, load_t, j)
+            ld, j, s_j = _interp_from(wi, load_s, load_t, j, s_j)
         else:                                # LoadProfile: over the time
-            ld, j = _interp_from(y_t[i], load_s, load_t, j)
+            ld, j, s_j = _interp_from(y_t[i], load_s, load_t, j, s_j)
             ld = ld + 0.0 * wi
         tau[i] = -fr - ld
 
@@ -303,30 +310,59 @@ def _burnt_fraction(u, soc, wiebe, z_full):
 
 
 @_jit
-def _gas_nodes(slot_map, base, varying, burn, u_cyc, wiebe, z_full, burnt_after, wa, wb, wc,
-               wm, g0, g1, p_new, tau, x_b, work):
+def _gas_nodes(slot_t, base, varying, burn_t, u_cyc_t, wiebe, z_full, burnt_after_t, wa_t,
+               wb_t, wc_t, wm_t, g0, g1, p_new, tau, x_b_t, work):
     """``dE/dtheta`` at the nodes into ``work``: the gas term of every cylinder from its
     cycle's slot in ``base`` (X, Y, soc, cut), plus ``g0 + g1 P_man`` and the crank-side
-    torque; the burnt fractions into ``x_b`` (varying spark)."""
-    m, n_cyl = slot_map.shape
+    torque; the burnt fractions into ``x_b_t`` (varying spark).
+
+    The node arrays come cylinder by cylinder (``(N, m)``, the transposes of the segment's
+    ``(m, N)``), and each cylinder's nodes are taken run by run of nodes of one cycle (one
+    slot: the same X, Y, spark and cut), so the inner loops read memory in order and branch
+    only where the burn window starts and ends; at each node the cylinders' terms are
+    summed in their order, the same sums as a loop over the cylinders at each node."""
+    n_cyl, m = slot_t.shape
+    for c in range(n_cyl):
+        i = 0
+        while i < m:
+            sl = slot_t[c, i]
+            j = i + 1
+            while j < m and slot_t[c, j] == sl:
+                j += 1
+            _gas_run(c, i, j, base[0, sl], base[1, sl], base[2, sl], base[3, sl] != 0.0,
+                     varying, burn_t, u_cyc_t, wiebe, z_full, burnt_after_t, wa_t, wb_t, wc_t,
+                     wm_t, x_b_t, work)
+            i = j
     for i in range(m):
-        gsum = 0.0
-        for c in range(n_cyl):
-            sl = slot_map[i, c]
-            x, y = base[0, sl], base[1, sl]
-            if varying:
-                if burn[i, c]:
-                    xb = _burnt_fraction(u_cyc[i, c], base[2, sl], wiebe, z_full)
-                else:
-                    xb = burnt_after[i, c]
-                x_b[i, c] = xb
-                term = wa[i, c] * x + xb * (wb[i, c] * x + wc[i, c] * y)
+        work[i] = g0[i] + g1[i] * p_new[i] + work[i] + tau[i]
+
+
+@_jit
+def _gas_run(c, i, j, x, y, soc, cut, varying, burn_t, u_cyc_t, wiebe, z_full, burnt_after_t,
+             wa_t, wb_t, wc_t, wm_t, x_b_t, work):
+    """The gas term of cylinder ``c`` at its nodes ``i .. j - 1``, which belong to one cycle
+    (charge ``x, y``, spark ``soc``, ``cut``: no fuel), added to ``work`` (set at
+    ``c = 0``)."""
+    wa, wb = wa_t[c], wb_t[c]
+    first = c == 0
+    if varying:
+        burn, u, after, wc, xb_c = burn_t[c], u_cyc_t[c], burnt_after_t[c], wc_t[c], x_b_t[c]
+        for k in range(i, j):
+            if burn[k]:
+                xb = _burnt_fraction(u[k], soc, wiebe, z_full)
             else:
-                term = wa[i, c] * x + wb[i, c] * y
-            if base[3, sl] != 0.0:
-                term = wm[i, c] * x
-            gsum = term if c == 0 else gsum + term
-        work[i] = g0[i] + g1[i] * p_new[i] + gsum + tau[i]
+                xb = after[k]
+            xb_c[k] = xb
+            term = wa[k] * x + xb * (wb[k] * x + wc[k] * y)
+            if cut:
+                term = wm_t[c, k] * x
+            work[k] = term if first else work[k] + term
+    else:
+        for k in range(i, j):
+            term = wa[k] * x + wb[k] * y
+            if cut:
+                term = wm_t[c, k] * x
+            work[k] = term if first else work[k] + term
 
 
 @_jit
@@ -443,6 +479,17 @@ def converge(t0, p0, e0, y_t, y_p, y_e, inertia, h, e_min, t_end, rtol, max_swee
     # the throttle area of the last plate angle (the same angle: the same area, no cosine)
     ang_last = thr_a[0]
     area_last = _throttle_area(ang_last, air)
+    # the gas term's node arrays cylinder by cylinder (_gas_nodes)
+    slot_t = np.ascontiguousarray(slot_map.T)
+    wa_t, wb_t = np.ascontiguousarray(wa.T), np.ascontiguousarray(wb.T)
+    wm_t = np.ascontiguousarray(wm.T)
+    if varying:
+        wc_t, burn_t = np.ascontiguousarray(wc.T), np.ascontiguousarray(burn.T)
+        burnt_after_t, u_cyc_t = np.ascontiguousarray(burnt_after.T), np.ascontiguousarray(u_cyc.T)
+        x_b_t = np.empty((n_cyl, m))
+    else:
+        wc_t, burn_t, burnt_after_t, u_cyc_t = wc, burn, burnt_after, u_cyc
+        x_b_t = x_b
     for sweep in range(max_sweeps):
         # the arithmetic alone first (loops the compiler vectorizes; the same operations)
         for i in range(m):
@@ -477,8 +524,8 @@ def converge(t0, p0, e0, y_t, y_p, y_e, inertia, h, e_min, t_end, rtol, max_swee
             for e in range(n_ev):
                 base[0, e], base[1, e], base[2, e] = ev_out[1, e], ev_out[2, e], ev_out[3, e]
                 base[3, e] = ev_out[8, e]
-        _gas_nodes(slot_map, base, varying, burn, u_cyc, wiebe, z_full, burnt_after, wa, wb,
-                   wc, wm, g0, g1, p_new, tau, x_b, work)
+        _gas_nodes(slot_t, base, varying, burn_t, u_cyc_t, wiebe, z_full, burnt_after_t, wa_t,
+                   wb_t, wc_t, wm_t, g0, g1, p_new, tau, x_b_t, work)
         stall = _advance(work, h, e0, e_min, t0, y_t, t_end, inertia, cum, e_new, w_new,
                          t_new)
         if stall >= 0:
@@ -495,6 +542,8 @@ def converge(t0, p0, e0, y_t, y_p, y_e, inertia, h, e_min, t_end, rtol, max_swee
                     # the charges of the nodes' cycles in the converged sweep
                     sl = slot_map[i, c]
                     xn[i, c], yn[i, c] = base[0, sl], base[1, sl]
+                    if varying:
+                        x_b[i, c] = x_b_t[c, i]
             return 0, sweep + 1
     return 1, max_sweeps
 

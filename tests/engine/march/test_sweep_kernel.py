@@ -148,11 +148,14 @@ def test_interp_is_numpys():
     for xp in (np.array([3.0]), np.array([0.0, 2.0]), np.sort(rng.uniform(0, 10, 9))):
         fp = rng.uniform(-5, 5, xp.size)
         xs = np.concatenate([rng.uniform(-2, 12, 200), xp, [np.nan, -np.inf, np.inf]])
-        hint = -1
+        hint, slope = -1, 0.0
         for x in xs:
             ref = np.interp(x, xp, fp)
-            got, hint = sweep_kernel._interp_from(x, xp, fp, hint)
+            got, hint, slope = sweep_kernel._interp_from(x, xp, fp, hint, slope)
             assert got == ref or (math.isnan(got) and math.isnan(ref)), (x, xp.size)
+            if 0 <= hint < xp.size - 1:
+                # the slope handed on is the one of the interval handed on, bit for bit
+                assert slope == (fp[hint + 1] - fp[hint]) / (xp[hint + 1] - xp[hint])
             alone = sweep_kernel._interp(x, xp, fp)
             assert alone == ref or (math.isnan(alone) and math.isnan(ref)), (x, xp.size)
 
@@ -202,9 +205,12 @@ def test_table_lookup_shortcuts_are_exact(params):
     x = np.concatenate([rng.uniform(50.0, 450.0, 300), xp, [1e300, -1e300]])
     ref = np.interp(x, xp, fp)
     for hint in range(-1, xp.size + 1):
-        got = np.array([sweep_kernel._interp_from(v, xp, fp, hint)[0] for v in x])
+        # a hint comes with its interval's slope (what the call before returned)
+        slope = (fp[hint + 1] - fp[hint]) / (xp[hint + 1] - xp[hint]) \
+            if 0 <= hint < xp.size - 1 else 0.0
+        got = np.array([sweep_kernel._interp_from(v, xp, fp, hint, slope)[0] for v in x])
         np.testing.assert_array_equal(got, ref)
-        assert math.isnan(sweep_kernel._interp_from(np.nan, xp, fp, hint)[0])   # as numpy
+        assert math.isnan(sweep_kernel._interp_from(np.nan, xp, fp, hint, slope)[0])
     for ang in (0.0, 5.0, fp[2], fp[2] + 1e-12, 18.3434, fp[-1], 40.0):
         free = sweep_kernel._positioner_free(ang, xp, fp)
         if free == -np.inf:
@@ -214,3 +220,24 @@ def test_table_lookup_shortcuts_are_exact(params):
         assert np.all(np.maximum(ang, np.interp(w, xp, fp)) == ang)
         nxt = xp[xp > free]                  # the next knot is at or above the angle's margin
         assert nxt.size == 0 or fp[xp.size - nxt.size] >= ang - 1e-9 * abs(ang)
+
+
+def test_throttle_profile_skips_the_positioner_below_its_smallest_angle(params):
+    """Under a throttle profile the kernel skips the positioner's table up to the speed
+    where the table stays below the profile's smallest angle: no interpolation between the
+    profile's angles falls below that angle by the margin, so ``max(angle, table)`` is the
+    profile's angle there, bit for bit, at every time."""
+    from fpem.engine.march import sweep_kernel
+    xp = np.asarray(params.intake.positioner_speed_points, float)
+    fp = np.asarray(params.intake.positioner_throttle_deg, float)
+    rng = np.random.default_rng(5)
+    for lo in (fp[1], fp[1] + 1e-13, fp[2], 15.0, 18.3434):
+        times = np.cumsum(rng.uniform(1e-3, 0.5, 12))
+        angles = lo + np.concatenate([[0.0], rng.uniform(0.0, 10.0, 11)])
+        rng.shuffle(angles)                  # the smallest angle anywhere in the profile
+        free = sweep_kernel._positioner_free(float(np.min(angles)), xp, fp)
+        assert free > -np.inf                # each case exercises the shortcut
+        t = np.concatenate([np.linspace(times[0] - 1, times[-1] + 1, 40001), times])
+        ang = np.array([sweep_kernel._interp(v, times, angles) for v in t])
+        w = rng.uniform(0.0, free, t.size)
+        assert np.all(np.maximum(ang, np.interp(w, xp, fp)) == ang)
