@@ -228,6 +228,7 @@ def users_figures(engine, args) -> float:
     """U1-U4 of the module docstring; returns U1's real-time factor (warm stores)."""
     from fpem.engine.commands.inputs import ThrottleProfile
     from fpem.engine.operating import steady
+    from fpem.engine.march import cycle_forcing
     try:                     # (the code before issue 23 had no stores: "before" figures)
         from fpem.engine.cylinder import charge_tables
     except ImportError:
@@ -274,6 +275,8 @@ def users_figures(engine, args) -> float:
         variant = engine.with_changes(crankshaft={"inertia": 0.11 + 1e-6 * k})
         charge_tables.clear()
         steady._STARTS.clear()
+        if hasattr(cycle_forcing, "clear_run_tables"):     # (before: no such store)
+            cycle_forcing.clear_run_tables()
         cold.append(timed(lambda: simulate_engine(variant, square, t_end))[:2])
     if cold:
         line(f"U1 the same, the first run of a process (stores emptied, every table built; "

@@ -9,7 +9,7 @@ import numpy as np
 
 from fpem.definition import Engine
 from fpem.mechanism import tables
-from fpem.mechanism.closed_form import control_affine
+from fpem.mechanism.closed_form import control_affine, kinematics
 from fpem.mechanism.phasing import FOUR_PI
 
 __all__ = ["CrankGrid", "segment_steps", "cumint", "integrating_factor", "linear_solve"]
@@ -28,7 +28,10 @@ class CrankGrid:
         theta = self.theta0 + self.h * np.arange(n)
         ca = control_affine(engine, theta, 0.0)
         self.inertia = 1.0 / ca.g_tau                     # J, (n,)
-        self.ratio = -ca.g_b / ca.g_tau[:, None]          # s'_b, (n, N)
+        # s'_b = ds_b/dtheta, (n, N): the piston velocity at omega = 1 (kinematics alone, so
+        # the same bits for every mass and inertia; it is -g_b / g_tau of the control-affine
+        # form to rounding, tests/engine/march/test_crank_grid.py)
+        self.ratio = kinematics(engine, theta, 1.0).piston_velocity
         self.theta_cycle = theta
         # [world] gravity: the weights' generalized force on theta (f J at omega = 0), a
         # term of dE/dtheta at every node; None without gravity (the thesis's model)

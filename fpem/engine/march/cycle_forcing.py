@@ -23,6 +23,7 @@ steady state (the charge of :func:`fpem.engine.march.equations.rhs`).
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 from operator import itemgetter
 
 import numpy as np
@@ -35,7 +36,7 @@ from fpem.engine.params import EngineParams
 from fpem.mechanism import tables
 from fpem.mechanism.phasing import FOUR_PI, firing_angles
 
-__all__ = ["GasForcing", "CHARGE_MODES"]
+__all__ = ["GasForcing", "CHARGE_MODES", "clear_run_tables"]
 
 CHARGE_MODES = ("conserved", "quasi-steady")
 
@@ -43,10 +44,19 @@ CHARGE_MODES = ("conserved", "quasi-steady")
 #: hundred kB each at the 2 deg grid, so a long identification with a new spark at every
 #: run does not pile them up
 _SHARED_TABLES = 8
+#: run tables kept per process for parameters of equal values (:meth:`GasForcing._run_tables`;
+#: with the rows and events kept in them, about 1 MB each at the 2 deg grid)
+_PROCESS_TABLES = 8
+_PROCESS_STORE: "OrderedDict[tuple, dict]" = OrderedDict()
 
 #: the columns of a latched cycle that its cycle table gives (X, Y, soc, air, theta, t,
 #: eta, cut)
 _TABLE_COLUMNS = itemgetter(0, 1, 2, 3, 4, 5, 7, 8)
+
+
+def clear_run_tables() -> None:
+    """Forget the run tables kept per process (tests, and timing a cold build)."""
+    _PROCESS_STORE.clear()
 
 
 class GasForcing:
@@ -97,20 +107,66 @@ class GasForcing:
         and the caches of segment rows and event structures: they depend only on the
         parameters, the grid, the spark schedule, the A/F and the charge mode, so runs
         that share these (members of a batch with the same parameters and start angle)
-        share them, kept on the parameters.  Nothing writes into them."""
+        share them, kept on the parameters.  Parameters of other values whose tables are
+        the same values (:meth:`_shared_key`: a crank-inertia or load variant) find them in
+        a store of the process (the :data:`_PROCESS_TABLES` most recently used).  Nothing
+        writes into them but the rows and events kept for later segments."""
         store = params.__dict__.setdefault("_cache", {}).setdefault("gas tables", {})
         key = (id(grid), id(self.sched), self.mode, self.direct, self.lam,
                tables.compiled_enabled())
         hit = store.get(key)
         if hit is not None and hit[0] is grid and hit[1] is self.sched:
             return hit[2]
-        out = self._build_run_tables(params, grid)
-        # the rows of healthy segments and the event structures, per (first row, rows)
-        out["_rows_cache"], out["_events_cache"] = {}, {}
+        shared = self._shared_key(grid)
+        out = _PROCESS_STORE.get(shared) if shared is not None else None
+        if out is not None:
+            _PROCESS_STORE.move_to_end(shared)
+        else:
+            out = self._build_run_tables(params, grid)
+            # the rows of healthy segments and the event structures, per (first row, rows)
+            out["_rows_cache"], out["_events_cache"] = {}, {}
+            if shared is not None:
+                if len(_PROCESS_STORE) >= _PROCESS_TABLES:
+                    _PROCESS_STORE.popitem(last=False)     # the least recently used
+                _PROCESS_STORE[shared] = out
         if len(store) >= _SHARED_TABLES:
             del store[next(iter(store))]              # the oldest
         store[key] = (grid, self.sched, out)          # the objects whose ids are in the key
         return out
+
+    def _shared_key(self, grid) -> tuple | None:
+        """The values the run tables are computed from, exactly, so that parameters of other
+        values that share them (a crank-inertia, mass, friction, load, fuel-film or throttle
+        variant) share the tables within the process; None when the spark schedule is a
+        callable (no value to compare).
+
+        What :meth:`_build_run_tables` and the rows and events kept in the tables read: the
+        cylinder-pressure model, the charge settings and the intake's steady charge (the
+        heat table's key, :func:`fpem.engine.cylinder.charge_tables.heat_key`, which holds
+        every attribute of the pressure model: geometry, firing angles, valve events, burn,
+        crankcase pressure), the grid's angles and ``s'`` (from the geometry), the spark
+        schedule by value, ``lambda``, the charge mode, the fuel cut-off's presence and the
+        compiled switch."""
+        from fpem.engine.commands.spark import SparkMap, SparkProfile
+        from fpem.engine.cylinder import charge_tables
+        sched = self.sched
+        if sched.is_constant:
+            spark = ("constant", charge_tables.frozen(np.asarray(sched.constant, float)))
+        elif isinstance(sched._function, SparkMap):
+            spark = ("map", charge_tables.frozen(tuple(sched._function._arrays)))
+        elif isinstance(sched._function, SparkProfile):
+            fn = sched._function
+            spark = ("profile", charge_tables.frozen((np.asarray(fn.times, float),
+                                                      np.asarray(fn.advance_deg, float))))
+        else:
+            return None
+        if getattr(sched._function, "range_deg", None) is not None:
+            spark += (charge_tables.frozen(np.asarray(sched._function.range_deg, float)),)
+        frz = charge_tables.frozen
+        return ("run tables", self.charge_model._table_keys[1], frz(firing_angles(self.params.engine)),
+                frz(grid.theta_cycle), frz(grid.ratio), float(grid.h), spark,
+                frz(np.asarray(self.lam, float)), self.mode, self.direct, self.dfco,
+                tables.compiled_enabled())
 
     def _build_run_tables(self, params, grid) -> dict:
         """:meth:`_run_tables` computed (a dict of the attributes)."""

@@ -12,6 +12,9 @@ import fpem
 from fpem.definition import EngineDefinitionError, engine_from_dict
 from fpem.engine.commands.inputs import EngineInputs, ThrottleProfile
 from fpem.engine.cylinder import charge_tables
+from fpem.engine.march import cycle_forcing
+from fpem.engine.march.crank_grid import CrankGrid
+from fpem.engine.march.cycle_forcing import GasForcing
 from fpem.engine.march.integrator import simulate_engine
 from fpem.engine.operating import steady
 from fpem.engine.params import EngineParams
@@ -107,20 +110,26 @@ def test_a_change_of_a_table_input_rebuilds(base, path):
 
 
 def test_a_fresh_variant_runs_as_on_tables_built_afresh(base):
-    """A crank-inertia variant on the shared tables and the default start kept for the base
-    against the same run after both stores are emptied (everything built again, by the same
-    code): the same arrays bit for bit."""
+    """A crank-inertia variant on the shared tables, the run tables and the default start
+    kept for the base against the same run after the stores are emptied (everything built
+    again, by the same code): the same arrays bit for bit."""
     thr = ThrottleProfile.square_wave(12.8, 18.3, 0.4, 0.6)
     inputs = EngineInputs(throttle=thr)
     simulate_engine(base, inputs, 0.05)                  # the base fills the stores
     variant = base.with_changes(crankshaft={"inertia": 0.11})
     builds = charge_tables.stats()["builds"]
+    run_tables = list(cycle_forcing._PROCESS_STORE.values())
     shared = simulate_engine(variant, inputs, 0.6)
     assert charge_tables.stats()["builds"] == builds     # nothing was built for it
+    # nor run tables: the variant ran on the very objects the base left in the store
+    assert all(a is b for a, b in zip(cycle_forcing._PROCESS_STORE.values(), run_tables))
+    assert len(cycle_forcing._PROCESS_STORE) == len(run_tables) > 0
     charge_tables.clear()
     steady._STARTS.clear()
+    cycle_forcing.clear_run_tables()
     fresh = simulate_engine(variant, inputs, 0.6)
     assert charge_tables.stats()["builds"] > builds
+    assert len(cycle_forcing._PROCESS_STORE) == 1        # built afresh
     for name in ("time", "speed", "manifold_pressure", "cylinder_pressure", "cycle_imep"):
         np.testing.assert_array_equal(getattr(shared, name), getattr(fresh, name), name)
 
@@ -129,12 +138,15 @@ def test_a_fresh_variant_runs_as_on_tables_built_afresh(base):
 def test_every_number_of_the_file_that_changes_a_table_changes_its_key(base):
     """Each number of thesis_i4's file in turn, scaled by 1.01: where the tables built
     afresh for the variant differ from the base's, the key differs (the key is complete);
-    likewise for the mean-value steady state and its key (fpem.engine.operating.steady)."""
+    likewise for the mean-value steady state and its key (fpem.engine.operating.steady) and
+    for the march's run tables and their key (fpem.engine.march.cycle_forcing: shape tables,
+    work ratios, burn window of the engine file's spark map on the 2 deg grid)."""
     p0 = EngineParams.from_engine(base)
     work0, heat0 = p0.charge._build_work_grid()[1], p0.charge._build_heat_table()[1]
     inputs = EngineInputs(throttle=15.0)
     ss0 = steady.steady_state(p0, inputs)
-    tried = changed = 0
+    run0 = _run_tables(p0)
+    tried = changed = run_changed = 0
     for path in _numeric_paths(base.to_dict()):
         try:
             p = EngineParams.from_engine(_variant(base, path))
@@ -153,4 +165,56 @@ def test_every_number_of_the_file_that_changes_a_table_changes_its_key(base):
             ss = None
         if ss != ss0:
             assert steady.steady_key(p) != steady.steady_key(p0), path
+        run = _run_tables(p)
+        if not _same(run[1], run0[1]):
+            run_changed += 1
+            assert run[0] != run0[0], path
     assert tried >= 60 and changed >= 10        # the file's numbers were really tried
+    assert run_changed >= changed               # the run tables read the work grid's values
+
+
+def _run_tables(params):
+    """``(key, tables)`` of the march's run tables for ``params`` (the engine's spark, the 2
+    deg grid from 0), the tables built afresh, not taken from a store."""
+    grid = CrankGrid(params.engine, 0.0, 2.0)
+    forcing = GasForcing(params, EngineInputs(throttle=15.0), grid, "conserved",
+                         np.array([5.0e4, 0.0, 150.0, 0.0]))
+    return forcing._shared_key(grid), forcing._build_run_tables(params, grid)
+
+
+def _same(a, b) -> bool:
+    """Equal values, bit for bit, through dicts, tuples and arrays."""
+    if isinstance(a, dict):
+        return isinstance(b, dict) and a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, (tuple, list)):
+        return isinstance(b, (tuple, list)) and len(a) == len(b) \
+            and all(_same(x, y) for x, y in zip(a, b))
+    if a is None or b is None:
+        return a is b
+    return np.array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_run_tables_key_tells_variants_apart(base):
+    """The run tables' key (the tables a crank-inertia variant shares with its base) is the
+    base's for an inertia or mass change and differs where the tables differ: a rod length,
+    a burn, a polytrope, a spark of its own, another A/F; the tables are then different
+    values (the key is not merely different)."""
+    p0 = EngineParams.from_engine(base)
+    key0, tab0 = _run_tables(p0)
+    for change in ({"crankshaft": {"inertia": 0.11}},
+                   {"piston": {"mass": 0.55}}):
+        key, tab = _run_tables(EngineParams.from_engine(base.with_changes(**change)))
+        assert key == key0 and _same(tab, tab0), change
+    # a rod length (s' on the grid and the pressure shapes), a burn and a polytrope (the
+    # shapes alone: the same s')
+    for change in ({"rod": {"length": 0.1414}}, {"combustion": {"burn_duration_deg": 26.0}},
+                   {"combustion": {"polytropic_expansion": 1.31}}):
+        key, tab = _run_tables(EngineParams.from_engine(base.with_changes(**change)))
+        assert key != key0 and not _same(tab, tab0), change
+    grid = CrankGrid(base, 0.0, 2.0)
+    x0 = np.array([5.0e4, 0.0, 150.0, 0.0])
+    for inputs in (EngineInputs(throttle=15.0, spark_advance_deg=20.0),
+                   EngineInputs(throttle=15.0, air_fuel_ratio=13.0)):
+        f = GasForcing(p0, inputs, grid, "conserved", x0)
+        assert f._shared_key(grid) != key0
+        assert not _same(f._build_run_tables(p0, grid), tab0)

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from fpem.engine.march import cycle_forcing
 from fpem.engine.march.batch import BatchMember, simulate_batch
 from fpem.engine.commands.inputs import EngineInputs, EngineStallError, MisfirePattern
 from fpem.engine.march.integrator import simulate_engine
@@ -97,6 +98,7 @@ def test_members_sharing_parameters_equal_fresh_runs(members):
     assert got[-1].cycles["fuel_cut"].sum() == 0 and got[4].cycles["fuel_cut"].any()
     for m, res in zip(shared + shared[:1], got):
         fresh = EngineParams.from_engine(p.engine)
+        cycle_forcing.clear_run_tables()          # built afresh, not found in the process
         alone = simulate_engine(fresh, m.inputs, 0.5, x0=m.x0)
         for name in FIELDS:
             np.testing.assert_array_equal(getattr(res, name), getattr(alone, name),
