@@ -311,10 +311,14 @@ def _burnt_fraction(u, soc, wiebe, z_full):
 
 @_jit
 def _gas_nodes(slot_t, base, varying, burn_t, u_cyc_t, wiebe, z_full, burnt_after_t, wa_t,
-               wb_t, wc_t, wm_t, g0, g1, p_new, tau, x_b_t, work):
+               wb_t, wc_t, wm_t, g0, g1, p_new, tau, x_b_t, work, soc_done):
     """``dE/dtheta`` at the nodes into ``work``: the gas term of every cylinder from its
     cycle's slot in ``base`` (X, Y, soc, cut), plus ``g0 + g1 P_man`` and the crank-side
-    torque; the burnt fractions into ``x_b_t`` (varying spark).
+    torque; the burnt fractions into ``x_b_t`` (varying spark).  ``soc_done[sl]``: the
+    spark of slot ``sl`` whose burnt fractions ``x_b_t`` holds from the sweep before (NaN:
+    none); a slot whose spark is the same number again (a cycle latched before the
+    segment, or an event whose spark has settled) keeps them, the values the burnt
+    fraction would give again, and ``soc_done`` is updated.
 
     The node arrays come cylinder by cylinder (``(N, m)``, the transposes of the segment's
     ``(m, N)``), and each cylinder's nodes are taken run by run of nodes of one cycle (one
@@ -330,25 +334,29 @@ def _gas_nodes(slot_t, base, varying, burn_t, u_cyc_t, wiebe, z_full, burnt_afte
             while j < m and slot_t[c, j] == sl:
                 j += 1
             _gas_run(c, i, j, base[0, sl], base[1, sl], base[2, sl], base[3, sl] != 0.0,
-                     varying, burn_t, u_cyc_t, wiebe, z_full, burnt_after_t, wa_t, wb_t, wc_t,
-                     wm_t, x_b_t, work)
+                     varying, base[2, sl] == soc_done[sl], burn_t, u_cyc_t, wiebe, z_full,
+                     burnt_after_t, wa_t, wb_t, wc_t, wm_t, x_b_t, work)
             i = j
+    for sl in range(soc_done.size):
+        soc_done[sl] = base[2, sl]
     for i in range(m):
         work[i] = g0[i] + g1[i] * p_new[i] + work[i] + tau[i]
 
 
 @_jit
-def _gas_run(c, i, j, x, y, soc, cut, varying, burn_t, u_cyc_t, wiebe, z_full, burnt_after_t,
-             wa_t, wb_t, wc_t, wm_t, x_b_t, work):
+def _gas_run(c, i, j, x, y, soc, cut, varying, kept, burn_t, u_cyc_t, wiebe, z_full,
+             burnt_after_t, wa_t, wb_t, wc_t, wm_t, x_b_t, work):
     """The gas term of cylinder ``c`` at its nodes ``i .. j - 1``, which belong to one cycle
     (charge ``x, y``, spark ``soc``, ``cut``: no fuel), added to ``work`` (set at
-    ``c = 0``)."""
+    ``c = 0``); ``kept``: ``x_b_t`` holds these nodes' burnt fractions for this spark."""
     wa, wb = wa_t[c], wb_t[c]
     first = c == 0
     if varying:
         burn, u, after, wc, xb_c = burn_t[c], u_cyc_t[c], burnt_after_t[c], wc_t[c], x_b_t[c]
         for k in range(i, j):
-            if burn[k]:
+            if kept:
+                xb = xb_c[k]
+            elif burn[k]:
                 xb = _burnt_fraction(u[k], soc, wiebe, z_full)
             else:
                 xb = after[k]
@@ -479,7 +487,9 @@ def converge(t0, p0, e0, y_t, y_p, y_e, inertia, h, e_min, t_end, rtol, max_swee
     # the throttle area of the last plate angle (the same angle: the same area, no cosine)
     ang_last = thr_a[0]
     area_last = _throttle_area(ang_last, air)
-    # the gas term's node arrays cylinder by cylinder (_gas_nodes)
+    # the gas term's node arrays cylinder by cylinder, the sparks of the burnt fractions
+    # they hold (_gas_nodes)
+    soc_done = np.full(base.shape[1], np.nan)
     slot_t = np.ascontiguousarray(slot_map.T)
     wa_t, wb_t = np.ascontiguousarray(wa.T), np.ascontiguousarray(wb.T)
     wm_t = np.ascontiguousarray(wm.T)
@@ -525,7 +535,7 @@ def converge(t0, p0, e0, y_t, y_p, y_e, inertia, h, e_min, t_end, rtol, max_swee
                 base[0, e], base[1, e], base[2, e] = ev_out[1, e], ev_out[2, e], ev_out[3, e]
                 base[3, e] = ev_out[8, e]
         _gas_nodes(slot_t, base, varying, burn_t, u_cyc_t, wiebe, z_full, burnt_after_t, wa_t,
-                   wb_t, wc_t, wm_t, g0, g1, p_new, tau, x_b_t, work)
+                   wb_t, wc_t, wm_t, g0, g1, p_new, tau, x_b_t, work, soc_done)
         stall = _advance(work, h, e0, e_min, t0, y_t, t_end, inertia, cum, e_new, w_new,
                          t_new)
         if stall >= 0:

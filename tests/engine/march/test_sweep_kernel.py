@@ -102,6 +102,30 @@ def test_overrun_under_the_throttle_positioner(params, throttles):
     _close(got, ref)
 
 
+def test_throttle_profile_under_the_positioner(params, throttles):
+    """A tip-out by a throttle profile (from the 250 rad/s throttle to the idle one in 20
+    ms at 0.1 s): the positioner holds the plate above the profile's angle while the engine
+    runs down, and the compiled sweeps, which skip its table only below the profile's
+    smallest angle, carry it like the numpy ones (a profile that skipped it up to its
+    largest angle's speed fails here)."""
+    from fpem.engine.air.positioner import plate_angle
+    from fpem.engine.commands.inputs import ThrottleProfile
+    from fpem.engine.operating.steady import throttle_for_speed
+    high = throttle_for_speed(params, EngineInputs(throttle=0.0), 250.0)
+    idle = throttles[75.0]
+    inputs = EngineInputs(throttle=ThrottleProfile((0.0, 0.1, 0.12, 0.6),
+                                                   (high, high, idle, idle)))
+    x0 = steady_state(params, EngineInputs(throttle=high)).state(0.0)
+    got = simulate_engine(params, inputs, 0.6, x0=x0)
+    assert got.info["sweeps_compiled"]
+    plate = plate_angle(inputs.throttle_deg(got.time), got.speed, params.intake)
+    held = plate > inputs.throttle_deg(got.time)
+    assert held.sum() > 100                      # the positioner held the plate open
+    with numpy_path():
+        ref = simulate_engine(params, inputs, 0.6, x0=x0)
+    _close(got, ref)
+
+
 def test_callables_run_the_numpy_sweeps(params, throttles):
     thr = throttles[150.0]
     inputs = EngineInputs(throttle=lambda t: thr + 0.0 * np.asarray(t))
