@@ -29,6 +29,8 @@ import time as _time
 from dataclasses import dataclass
 from typing import Any, Sequence
 
+import numpy as np
+
 from fpem.engine.march.crank_grid import segment_steps
 from fpem.engine.commands.inputs import EngineInputs
 from fpem.engine.march.integrator import _checked_start, _engine_params, simulate_engine
@@ -162,8 +164,84 @@ def _set_members(members) -> None:
 
 def _share(index, t_end, settings):
     """One process's share of :func:`_in_processes`: the members at ``index``, their
-    results or errors."""
-    return simulate_batch([_MEMBERS[k] for k in index], t_end, errors="return", **settings)
+    results or errors, packed by :func:`_pack`."""
+    return _pack(simulate_batch([_MEMBERS[k] for k in index], t_end, errors="return",
+                                **settings))
+
+
+def _pack(obj):
+    """``obj`` pickled with its arrays' memory out of band, in one shared-memory block:
+    ``(pickle bytes, block name or None, buffer sizes)``.  A result's arrays are megabytes;
+    through the pool's pipe they cost more than the run (6 ms a result against 2.5 ms of
+    march on the users' batch, measured), through shared memory a copy each way."""
+    import pickle
+    from multiprocessing import resource_tracker, shared_memory
+    buffers = []
+    data = pickle.dumps(obj, protocol=5, buffer_callback=buffers.append)
+    raws = [b.raw() for b in buffers]
+    sizes = [r.nbytes for r in raws]
+    if not sum(sizes):
+        return data, None, sizes
+    block = shared_memory.SharedMemory(create=True, size=sum(sizes))
+    pos = 0
+    for r in raws:
+        block.buf[pos:pos + r.nbytes] = r
+        pos += r.nbytes
+    name = block.name
+    block.close()
+    # the parent owns the block from here (it unlinks it); not this process's tracker
+    resource_tracker.unregister(block._name, "shared_memory")
+    return data, name, sizes
+
+
+def _discard(futures) -> None:
+    """Free the blocks of the shares that finished, when the batch is given up (an
+    interrupt, a failed process): shared memory outlives the processes otherwise."""
+    from multiprocessing import shared_memory
+    for f in futures:
+        f.cancel()
+        if f.done() and not f.cancelled() and f.exception() is None and f.result()[1]:
+            try:
+                shared_memory.SharedMemory(name=f.result()[1]).unlink()
+            except FileNotFoundError:       # already taken in
+                pass
+
+
+def _unpack(packed):
+    """The object of :func:`_pack`, the block freed.  On POSIX the arrays keep the block's
+    pages mapped (no copy: the mapping lives as long as they do, the name is gone at once);
+    elsewhere they are copied out."""
+    import pickle
+    data, name, sizes = packed
+    if name is None:
+        return pickle.loads(data, buffers=[bytearray(0) for _ in sizes])
+    try:
+        import mmap
+        import os
+        import _posixshmem
+    except ImportError:
+        _posixshmem = None
+    if _posixshmem is not None:
+        fd = _posixshmem.shm_open("/" + name.lstrip("/"), os.O_RDWR, mode=0o600)
+        try:
+            mapped = memoryview(mmap.mmap(fd, sum(sizes)))
+        finally:
+            os.close(fd)
+            _posixshmem.shm_unlink("/" + name.lstrip("/"))
+        offsets = np.concatenate([[0], np.cumsum(sizes)])
+        return pickle.loads(data, buffers=[mapped[a:b] for a, b in zip(offsets[:-1],
+                                                                         offsets[1:])])
+    from multiprocessing import shared_memory
+    block = shared_memory.SharedMemory(name=name)
+    try:
+        pos, own = 0, []
+        for n in sizes:
+            own.append(bytearray(block.buf[pos:pos + n]))
+            pos += n
+    finally:
+        block.close()
+        block.unlink()
+    return pickle.loads(data, buffers=own)
 
 
 def _in_processes(members, t_end, settings, workers: int) -> list:
@@ -180,7 +258,11 @@ def _in_processes(members, t_end, settings, workers: int) -> list:
     with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_set_members,
                              initargs=(list(members),)) as pool:
         done = [pool.submit(_share, idx, t_end, settings) for idx in index]
-        results = [f.result() for f in done]
+        try:
+            results = [_unpack(f.result()) for f in done]
+        except BaseException:
+            _discard(done)
+            raise
     out: list = [None] * len(members)
     for idx, res in zip(index, results):
         for k, r in zip(idx, res):
