@@ -171,77 +171,97 @@ def _share(index, t_end, settings):
 
 def _pack(obj):
     """``obj`` pickled with its arrays' memory out of band, in one shared-memory block:
-    ``(pickle bytes, block name or None, buffer sizes)``.  A result's arrays are megabytes;
-    through the pool's pipe they cost more than the run (6 ms a result against 2.5 ms of
-    march on the users' batch, measured), through shared memory a copy each way."""
+    ``(pickle bytes, block name or None, buffer sizes or None)``.  A result's arrays are
+    megabytes; through the pool's pipe they cost more than the run (6 ms a result against
+    2.5 ms of march on the users' batch, measured), through shared memory one copy.  When
+    the shared memory has no room (a small ``/dev/shm``), in band through the pipe."""
     import pickle
-    from multiprocessing import resource_tracker, shared_memory
     buffers = []
     data = pickle.dumps(obj, protocol=5, buffer_callback=buffers.append)
     raws = [b.raw() for b in buffers]
     sizes = [r.nbytes for r in raws]
     if not sum(sizes):
         return data, None, sizes
-    block = shared_memory.SharedMemory(create=True, size=sum(sizes))
-    pos = 0
-    for r in raws:
-        block.buf[pos:pos + r.nbytes] = r
-        pos += r.nbytes
-    name = block.name
-    block.close()
-    # the parent owns the block from here (it unlinks it); not this process's tracker
-    resource_tracker.unregister(block._name, "shared_memory")
+    name = _write_block(raws, sum(sizes))
+    if name is None:
+        return pickle.dumps(obj, protocol=5), None, None
     return data, name, sizes
+
+
+def _write_block(raws, size: int):
+    """A new shared-memory block holding ``raws`` one after the other: its name, or None
+    when there is no room.  On POSIX the block is allocated whole before it is written
+    (``posix_fallocate``: a full ``/dev/shm`` is an error here, not a SIGBUS on a page
+    later) and the parent takes it over (:func:`_unpack`); elsewhere None."""
+    import os
+    try:
+        import mmap
+        import secrets
+        import _posixshmem
+    except ImportError:
+        _posixshmem = None
+    if _posixshmem is None:          # Windows: a block dies with its last handle; in band
+        return None
+    name = "/fpem_" + secrets.token_hex(8)
+    fd = _posixshmem.shm_open(name, os.O_CREAT | os.O_EXCL | os.O_RDWR, mode=0o600)
+    try:
+        try:
+            if hasattr(os, "posix_fallocate"):
+                os.posix_fallocate(fd, 0, size)
+            else:
+                os.ftruncate(fd, size)
+        except OSError:
+            _posixshmem.shm_unlink(name)
+            return None
+        with mmap.mmap(fd, size) as mm:
+            pos = 0
+            for r in raws:
+                mm[pos:pos + r.nbytes] = r
+                pos += r.nbytes
+    finally:
+        os.close(fd)
+    return name
+
+
+def _free_block(name: str) -> None:
+    """Unlink a block of :func:`_write_block` (nothing when it is gone already)."""
+    import _posixshmem
+    try:
+        _posixshmem.shm_unlink(name)
+    except FileNotFoundError:
+        pass
 
 
 def _discard(futures) -> None:
     """Free the blocks of the shares that finished, when the batch is given up (an
     interrupt, a failed process): shared memory outlives the processes otherwise."""
-    from multiprocessing import shared_memory
     for f in futures:
         f.cancel()
         if f.done() and not f.cancelled() and f.exception() is None and f.result()[1]:
-            try:
-                shared_memory.SharedMemory(name=f.result()[1]).unlink()
-            except FileNotFoundError:       # already taken in
-                pass
+            _free_block(f.result()[1])
 
 
 def _unpack(packed):
-    """The object of :func:`_pack`, the block freed.  On POSIX the arrays keep the block's
-    pages mapped (no copy: the mapping lives as long as they do, the name is gone at once);
-    elsewhere they are copied out."""
+    """The object of :func:`_pack`, the block's name freed at once: the arrays keep its
+    pages mapped (no copy) for as long as they live."""
     import pickle
     data, name, sizes = packed
+    if sizes is None:
+        return pickle.loads(data)                       # in band (no shared memory)
     if name is None:
         return pickle.loads(data, buffers=[bytearray(0) for _ in sizes])
+    import mmap
+    import os
+    import _posixshmem
+    fd = _posixshmem.shm_open(name, os.O_RDWR, mode=0o600)
     try:
-        import mmap
-        import os
-        import _posixshmem
-    except ImportError:
-        _posixshmem = None
-    if _posixshmem is not None:
-        fd = _posixshmem.shm_open("/" + name.lstrip("/"), os.O_RDWR, mode=0o600)
-        try:
-            mapped = memoryview(mmap.mmap(fd, sum(sizes)))
-        finally:
-            os.close(fd)
-            _posixshmem.shm_unlink("/" + name.lstrip("/"))
-        offsets = np.concatenate([[0], np.cumsum(sizes)])
-        return pickle.loads(data, buffers=[mapped[a:b] for a, b in zip(offsets[:-1],
-                                                                         offsets[1:])])
-    from multiprocessing import shared_memory
-    block = shared_memory.SharedMemory(name=name)
-    try:
-        pos, own = 0, []
-        for n in sizes:
-            own.append(bytearray(block.buf[pos:pos + n]))
-            pos += n
+        mapped = memoryview(mmap.mmap(fd, sum(sizes)))
     finally:
-        block.close()
-        block.unlink()
-    return pickle.loads(data, buffers=own)
+        os.close(fd)
+        _posixshmem.shm_unlink(name)
+    offsets = np.concatenate([[0], np.cumsum(sizes)])
+    return pickle.loads(data, buffers=[mapped[a:b] for a, b in zip(offsets[:-1],
+                                                                     offsets[1:])])
 
 
 def _in_processes(members, t_end, settings, workers: int) -> list:

@@ -126,3 +126,27 @@ def test_workers_give_the_same_results(members):
         simulate_batch(batch, 0.4, workers=2)
     with pytest.raises(ValueError, match="workers"):
         simulate_batch(batch, 0.4, workers=0)
+
+
+def _blocks():
+    import os
+    return {n for n in os.listdir("/dev/shm") if n.startswith("fpem_")} \
+        if os.path.isdir("/dev/shm") else set()
+
+
+def test_workers_results_through_shared_memory_or_the_pipe(members, monkeypatch):
+    """The workers' results come back through shared memory, and through the pipe when it
+    has no room (the worker's block refused): the same arrays either way, and no block
+    left behind in /dev/shm."""
+    from fpem.engine.march import batch
+    before = _blocks()
+    batch_members = list(members[:4])
+    one = simulate_batch(batch_members, 0.3)
+    shm = simulate_batch(batch_members, 0.3, workers=2)
+    monkeypatch.setattr(batch, "_write_block", lambda raws, size: None)   # forked: inherited
+    pipe = simulate_batch(batch_members, 0.3, workers=2)
+    for a, b, c in zip(one, shm, pipe):
+        for name in FIELDS:
+            np.testing.assert_array_equal(getattr(b, name), getattr(a, name), err_msg=name)
+            np.testing.assert_array_equal(getattr(c, name), getattr(a, name), err_msg=name)
+    assert _blocks() == before
