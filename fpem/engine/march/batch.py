@@ -86,7 +86,8 @@ def simulate_batch(members: Sequence[BatchMember], t_end: float, *, step_deg: fl
         spread evenly), each process runs a share as this function does, and the results come
         back in member order: the same numbers as one process gives (a member's run does
         not depend on the others).  The processes are forked where the platform can (they
-        start with this process's compiled kernels and tables), else spawned.
+        start with this process's compiled kernels and tables), else spawned (then the
+        members must pickle: a throttle given as a module-level function, not a lambda).
 
     Returns
     -------
