@@ -83,7 +83,8 @@ import numpy as np
 
 from fpem.engine.air.airpath import manifold_pressure_rate
 
-__all__ = ["assess", "manifold_rate", "long_run_inflation", "DRIFT_WINDOW", "DRIFT_Z", "CORRELATION_Z", "VOLUME_ERROR", "VALIDATION_RATIO", "runs_z", "lag1_z",
+__all__ = ["assess", "manifold_rate", "long_run_inflation", "DRIFT_WINDOW", "DRIFT_Z",
+           "CORRELATION_Z", "VOLUME_ERROR", "VALIDATION_RATIO", "runs_z", "lag1_z",
            "effective_correlation_z"]
 
 #: ``|z|`` of a parameter's drift between the halves of the log that fails the fit.
@@ -158,7 +159,7 @@ def _residual_diagnostics(traces, log) -> dict:
     return out
 
 
-def long_run_inflation(residual, t, window: float = None) -> float:
+def long_run_inflation(residual, t, window: float | None = None) -> float:
     """``sqrt`` of the long-run variance of ``residual`` over its variance: the factor by
     which its autocorrelation inflates the standard error of a mean-like estimate (Newey and
     West's Bartlett-weighted sum ``1 + 2 sum_k (1 - k/(L+1)) rho_k``, at least 1), the lags
@@ -231,8 +232,9 @@ def _manifold_reason(corr) -> str | None:
     if "volume_error" in corr:
         if not abs(corr["volume_error"]) > VOLUME_ERROR:
             return None
-        size = (f", a lag of {corr['lag_s'] * 1e3:.1f} ms on its {corr['time_constant_s'] * 1e3:.0f}"
-                f" ms time constant: a manifold {100 * corr['volume_error']:+.0f} % off")
+        size = (f", a lag of {corr['lag_s'] * 1e3:.1f} ms on its "
+                f"{corr['time_constant_s'] * 1e3:.0f} ms time constant: a manifold "
+                f"{100 * corr['volume_error']:+.0f} % off")
     return (f"manifold pressure: the residual of the manifold model follows its own dP/dt "
             f"(z = {corr['z']:.1f} on {corr['effective_samples']:.0f} effective samples, "
             f"beyond {CORRELATION_Z:g}{size}): the manifold fills at another rate than the "

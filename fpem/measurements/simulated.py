@@ -31,8 +31,8 @@ from fpem.measurements.logs import CHANNELS, write_log_csv
 from fpem.measurements.sensor import (THESIS_GAP_DEG, THESIS_WHEEL, Wheel, tooth_edges,
                                       write_edges)
 
-__all__ = ["obd_samples", "mean_speed_at", "window_mean_at", "NOISE", "RESOLUTION", "scenario_writer", "SCENARIO_LOG_PERIOD",
-           "EDGE_JITTER"]
+__all__ = ["obd_samples", "mean_speed_at", "window_mean_at", "NOISE", "RESOLUTION",
+           "scenario_writer", "SCENARIO_LOG_PERIOD", "EDGE_JITTER"]
 
 #: Standard deviation of the logger noise per channel (SI units), with ``noise`` on.
 NOISE = {"throttle_deg": 0.1, "manifold_pressure": 300.0, "crank_speed": 0.3,
