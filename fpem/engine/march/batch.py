@@ -153,6 +153,9 @@ def _raise_first(out: list) -> list:
     return out
 
 
+#: Shares per worker process of :func:`_in_processes` (more: better balance at the end, one
+#: more shared-memory block each).
+_SHARES_PER_WORKER = 4
 #: The members of :func:`_in_processes`, set in each worker process by its initializer
 #: (forked processes get them without pickling: a member's throttle may be any callable).
 _MEMBERS: list = []
@@ -274,7 +277,7 @@ def _in_processes(members, t_end, settings, workers: int) -> list:
     ctx = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
     # four shares per process, dealt in turn: the parent takes in one share's results
     # while the processes run the next, and a process that ends early takes another
-    n = min(len(members), 4 * workers)
+    n = min(len(members), _SHARES_PER_WORKER * workers)
     index = [list(range(w, len(members), n)) for w in range(n)]
     with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_set_members,
                              initargs=(list(members),)) as pool:
