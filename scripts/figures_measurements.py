@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import time
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +11,24 @@ from fpem.definition import load_engine
 from fpem.shipped import engines_dir
 
 ROOT = Path(__file__).resolve().parent.parent
+#: The real crank captures (rusEFI's test data; provenance in its README.md).
+CAPTURE_DIR = ROOT / "tests" / "data" / "crank-captures"
+
+
+def _logged(path: Path, result, params, inputs, **obd):
+    """The OBD-like log of a run (:func:`fpem.measurements.simulated.obd_samples` with
+    ``obd``) written to ``path`` and read back, as `fpem identify` reads it."""
+    from fpem.measurements.logs import read_log, write_log_csv
+    from fpem.measurements.simulated import obd_samples
+    write_log_csv(path, obd_samples(result, params, inputs, **obd))
+    return read_log(path)
+
+
+def _bigger_manifold(engine):
+    """``engine`` with a manifold 1.5 times its own (the wrong-model case of adequacy)."""
+    from fpem.measurements.identification import engine_with
+    return engine_with(engine, {"intake.manifold_volume":
+                                1.5 * engine.section("intake")["manifold_volume"]})
 
 
 #: The crank captures of docs/measurements.md (tests/data/crank-captures/), their wheels
@@ -33,7 +50,7 @@ def _capture_ripple() -> str:
     rows = ["| capture | cycles | mean rpm | max / min over 720 deg | dips per 720 deg |",
             "|---|---|---|---|---|"]
     for name, wheel, label in CAPTURES:
-        _, robust = decode_capture(ROOT / "tests" / "data" / "crank-captures" / name, wheel)
+        _, robust = decode_capture(CAPTURE_DIR / name, wheel)
         r = ripple(robust)
         if not r["cycles"]:
             rows.append(f"| {label} | 0 | - | - | - |")
@@ -54,12 +71,9 @@ def _identification_adequacy() -> str:
     from fpem.engine.march.integrator import simulate_engine
     from fpem.engine.params import EngineParams
     from fpem.engine.scenarios.common import _idle_high_square_wave
-    from fpem.measurements.identification import _value, engine_with, identify
-    from fpem.measurements.logs import read_log, write_log_csv
-    from fpem.measurements.simulated import obd_samples
+    from fpem.measurements.identification import _value, identify
     i4 = load_engine(engines_dir() / "thesis_i4.toml")
-    big = engine_with(i4, {"intake.manifold_volume":
-                           1.5 * i4.section("intake")["manifold_volume"]})
+    big = _bigger_manifold(i4)
     _, _, thr = _idle_high_square_wave(EngineParams.from_engine(i4), 20.0)
     inputs = EngineInputs(throttle=thr)
     names = ("intake.discharge_coefficient", "intake.idle_air_mass_flow", "friction.a0",
@@ -77,11 +91,9 @@ def _identification_adequacy() -> str:
                 cells = []
                 for label in ("same", "big"):
                     params, r = runs[label]
-                    path = Path(tmp) / f"{label}.csv"
-                    write_log_csv(path, obd_samples(r, params, inputs, period=period,
-                                                    noise=noise,
-                                                    rng=np.random.default_rng(0)))
-                    res = identify(i4, read_log(path))
+                    res = identify(i4, _logged(Path(tmp) / f"{label}.csv", r, params,
+                                               inputs, period=period, noise=noise,
+                                               rng=np.random.default_rng(0)))
                     c = res.adequacy["diagnostics"]["manifold_residual_vs_rate"]
                     verdict = "adequate" if res.adequacy["adequate"] else "not adequate"
                     if label == "same":
@@ -145,7 +157,7 @@ def _rusefi_captures() -> str:
         return "-" if x is None else f"{x:.2f}"
 
     for name, wheel, label in CAPTURES:
-        ctrl, robust = decode_capture(ROOT / "tests" / "data" / "crank-captures" / name,
+        ctrl, robust = decode_capture(CAPTURE_DIR / name,
                                       wheel)
         n = ctrl.capture.time.size
         first = ctrl.first_rpm()
@@ -167,7 +179,7 @@ def _tooth_errors() -> str:
     second (`decode.json`'s "tooth_errors", the robust decoder)."""
     from fpem.measurements.wheel.analysis import learn_tooth_errors
     from fpem.measurements.wheel.command import decode_capture
-    _, robust = decode_capture(ROOT / "tests" / "data" / "crank-captures" / "4b11-running.csv",
+    _, robust = decode_capture(CAPTURE_DIR / "4b11-running.csv",
                                "36-2-1")
     e = learn_tooth_errors(robust)
     err = np.asarray(e["error_deg"])
@@ -196,8 +208,6 @@ def _identification_recovery() -> str:
     from fpem.engine.march.integrator import simulate_engine
     from fpem.engine.params import EngineParams
     from fpem.measurements.identification import _value, engine_with, identify
-    from fpem.measurements.logs import read_log, write_log_csv
-    from fpem.measurements.simulated import obd_samples
     i4 = load_engine(engines_dir() / "thesis_i4.toml")
     true = engine_with(i4, RECOVERY_TRUE)
     params = EngineParams.from_engine(true)
@@ -205,9 +215,8 @@ def _identification_recovery() -> str:
                           load_torque=0.0, spark_advance_deg=25.0)
     r = simulate_engine(params, inputs, 8.0, step_deg=1.0)
     with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "clean.csv"
-        write_log_csv(path, obd_samples(r, params, inputs))
-        res = identify(i4, read_log(path), parameters=list(RECOVERY_TRUE))
+        res = identify(i4, _logged(Path(tmp) / "clean.csv", r, params, inputs),
+                       parameters=list(RECOVERY_TRUE))
     rows = ["| parameter | true | initial | identified (noise-free log) |", "|---|---|---|---|"]
     for name, x in RECOVERY_TRUE.items():
         got = _value(res.identified, name)
@@ -226,12 +235,9 @@ def _adequacy_seeds() -> str:
     from fpem.engine.march.integrator import simulate_engine
     from fpem.engine.params import EngineParams
     from fpem.measurements.identification import engine_with, identify
-    from fpem.measurements.logs import read_log, write_log_csv
-    from fpem.measurements.simulated import obd_samples
     i4 = load_engine(engines_dir() / "thesis_i4.toml")
     true = engine_with(i4, RECOVERY_TRUE)
-    big = engine_with(true, {"intake.manifold_volume":
-                             1.5 * true.section("intake")["manifold_volume"]})
+    big = _bigger_manifold(true)
     step1 = ["intake.discharge_coefficient", "intake.idle_air_mass_flow"]
     rows = ["| log | correlation z | volume error | drift z (largest) | verdict |",
             "|---|---|---|---|---|"]
@@ -244,10 +250,9 @@ def _adequacy_seeds() -> str:
                 r = simulate_engine(params, inputs, t_end, step_deg=1.0)
                 z, vol, drift, ok = [], [], [], 0
                 for seed in range(1, 7):
-                    path = Path(tmp) / "log.csv"
-                    write_log_csv(path, obd_samples(r, params, inputs, noise=True,
-                                                    rng=np.random.default_rng(seed)))
-                    a = identify(i4, read_log(path), parameters=step1).adequacy
+                    log = _logged(Path(tmp) / "log.csv", r, params, inputs, noise=True,
+                                  rng=np.random.default_rng(seed))
+                    a = identify(i4, log, parameters=step1).adequacy
                     c = a["diagnostics"]["manifold_residual_vs_rate"]
                     z.append(c["z"])
                     vol.append(100 * c["volume_error"])
@@ -262,7 +267,7 @@ def _adequacy_seeds() -> str:
 
 def _identification_bench() -> str:
     """scripts/bench_identification.py: a 60 s noisy tuning log and a 30 s validation log
-    of a changed thesis_i4, seven parameters free, Nelder-Mead and least squares."""
+    of a changed thesis_i4, the default parameters free, Nelder-Mead and least squares."""
     bench = _script("bench_identification")
     runs = bench.run(progress=False)
     tune = runs.pop("logs")[0]

@@ -184,7 +184,7 @@ class EngineParams:
                                  f"{self.engine.source} has no [spark] and no "
                                  f"combustion.spark_advance_deg)")
         fn = sched.constant if sched.is_constant else None
-        rng = getattr(sched._function, "range_deg", None)
+        rng = None if sched.is_constant else sched.range_deg
         for value in ([fn] if fn is not None else []) + ([list(rng)] if rng else []):
             self.pressure_model._spark(np.asarray(value, dtype=float))   # range check
         cache[key] = (inputs.spark_advance_deg, sched)     # keep the object alive with its id

@@ -218,6 +218,20 @@ class SparkSchedule:
     def is_constant(self) -> bool:
         return self.constant is not None
 
+    @property
+    def function(self):
+        """What gives the advance when it is not constant: a :class:`SparkMap`, a
+        :class:`SparkProfile`, a callable, or None (constant)."""
+        return self._function
+
+    @property
+    def range_deg(self) -> tuple[float, float] | None:
+        """The least and the largest advance the schedule can give, deg; None for a
+        callable (its values are not known before it is called)."""
+        if self.constant is not None:
+            return float(np.min(self.constant)), float(np.max(self.constant))
+        return getattr(self._function, "range_deg", None)
+
     def advance_deg(self, t, omega, manifold_pressure) -> np.ndarray:
         """Advance for events at ``(t, omega, P_man)``, deg, shape ``np.shape(t) + (N,)``."""
         shape = np.broadcast_shapes(np.shape(t), np.shape(omega), np.shape(manifold_pressure))

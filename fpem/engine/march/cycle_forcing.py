@@ -148,25 +148,18 @@ class GasForcing:
         schedule by value, ``lambda``, the charge mode, the fuel cut-off's presence and the
         compiled switch."""
         from fpem.engine.commands.spark import SparkMap, SparkProfile
-        from fpem.engine.cylinder import charge_tables
+        from fpem.engine.cylinder.charge_tables import frozen
         sched = self.sched
         if sched.is_constant:
-            spark = ("constant", charge_tables.frozen(np.asarray(sched.constant, float)))
-        elif isinstance(sched._function, SparkMap):
-            spark = ("map", charge_tables.frozen(tuple(sched._function._arrays)))
-        elif isinstance(sched._function, SparkProfile):
-            fn = sched._function
-            spark = ("profile", charge_tables.frozen((np.asarray(fn.times, float),
-                                                      np.asarray(fn.advance_deg, float))))
+            spark = frozen(np.asarray(sched.constant, float))
+        elif isinstance(sched.function, (SparkMap, SparkProfile)):
+            spark = frozen(sched.function)          # its fields: every value it reads
         else:
             return None
-        if getattr(sched._function, "range_deg", None) is not None:
-            spark += (charge_tables.frozen(np.asarray(sched._function.range_deg, float)),)
-        frz = charge_tables.frozen
-        return ("run tables", self.charge_model._table_keys[1], frz(firing_angles(self.params.engine)),
-                frz(grid.theta_cycle), frz(grid.ratio), float(grid.h), spark,
-                frz(np.asarray(self.lam, float)), self.mode, self.direct, self.dfco,
-                tables.compiled_enabled())
+        return ("run tables", self.charge_model._table_keys[1],
+                frozen(firing_angles(self.params.engine)), frozen(grid.theta_cycle),
+                frozen(grid.ratio), float(grid.h), spark, frozen(np.asarray(self.lam, float)),
+                self.mode, self.direct, self.dfco, tables.compiled_enabled())
 
     def _build_run_tables(self, params, grid) -> dict:
         """:meth:`_run_tables` computed (a dict of the attributes)."""
@@ -190,9 +183,8 @@ class GasForcing:
             t["u_cycle"] = pm._ivc + np.mod(t["psi_cycle"] - pm._ivc, 4.0 * math.pi)
             # the burn window: nodes where 0 < x_b < 1 in double precision for any spark the
             # schedule can give; before it x_b = 0, after it x_b = 1 (a x^(m+1) > 40)
-            rng = self.sched.constant if self.sched.is_constant else \
-                getattr(self.sched._function, "range_deg", None)
-            lo, hi = (-90.0, 90.0) if rng is None else (float(np.min(rng)), float(np.max(rng)))
+            rng = self.sched.range_deg
+            lo, hi = (-90.0, 90.0) if rng is None else rng
             soc_lo, soc_hi = -math.radians(hi), -math.radians(lo)
             full = pm._wiebe_total * (40.0 / pm._wiebe_a) ** (1.0 / (pm._wiebe_m + 1.0))
             closed = (t["c_gain"] != 0.0) | (t["d_burnt"] != 0.0)

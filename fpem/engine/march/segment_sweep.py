@@ -86,11 +86,11 @@ def sweep_data(params, inputs, forcing, rel_step: float,
     dummy = np.zeros((2, 2))
     if sched.is_constant:
         spark = (0, _as_array(sched.constant), np.zeros(1), np.zeros(1), dummy)
-    elif isinstance(sched._function, SparkMap):
-        s, ld_, a = sched._function._arrays
+    elif isinstance(sched.function, SparkMap):
+        s, ld_, a = sched.function._arrays
         spark = (1, np.zeros(1), _as_array(s), _as_array(ld_), np.ascontiguousarray(a, float))
-    elif isinstance(sched._function, SparkProfile):
-        fn = sched._function
+    elif isinstance(sched.function, SparkProfile):
+        fn = sched.function
         spark = (2, np.zeros(1), _as_array(fn.times), _as_array(fn.advance_deg), dummy)
     else:
         return None
