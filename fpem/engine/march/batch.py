@@ -59,7 +59,7 @@ class BatchMember:
 
 
 def simulate_batch(members: Sequence[BatchMember], t_end: float, *, step_deg: float = 2.0,
-                   segment_deg: float = 2880.0, rtol: float = 1e-7, max_sweeps: int = 40,
+                   segment_deg: float | None = None, rtol: float = 1e-7, max_sweeps: int = 40,
                    min_speed: float = 2.0, start: str = "mean-value", errors: str = "raise",
                    progress: bool = False, grid_error: bool | None = None,
                    workers: int = 1) -> list:
@@ -100,7 +100,8 @@ def simulate_batch(members: Sequence[BatchMember], t_end: float, *, step_deg: fl
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers: a whole number of processes, at least 1, got {workers!r}")
     members = [m if isinstance(m, BatchMember) else BatchMember(*m) for m in members]
-    segment_steps(segment_deg, step_deg)                 # bad grid: ValueError before any run
+    if segment_deg is not None:
+        segment_steps(segment_deg, step_deg)             # bad grid: ValueError before any run
     settings = dict(step_deg=step_deg, segment_deg=segment_deg, rtol=rtol,
                     max_sweeps=max_sweeps, min_speed=min_speed, grid_error=grid_error)
     if workers > 1 and len(members) > 1:

@@ -552,6 +552,24 @@ class GasForcing:
         xn, yn = seg["xy"]
         return a + b * p_man[:, None] + c * xn + d * yn
 
+    def drop_events_after(self, seg: dict, node: int, due=None) -> None:
+        """Forget the segment's events after its node ``node`` (the first at or past the
+        run's end: the cycles that close later are not the run's).  ``due``: the node at
+        which each event is solved (default: the node after it, or its own when on it)."""
+        if self.mode != "conserved" or not seg.get("events"):
+            return
+        if due is None:
+            due = np.where(seg["ev_s"] == 0.0, seg["ev_q"], seg["ev_q"] + 1)
+        n_ev = int(np.count_nonzero(np.asarray(due) <= node))
+        if n_ev == len(seg["events"]):
+            return
+        seg["events"] = seg["events"][:n_ev]
+        for key in ("ev_q", "ev_s", "ev_b"):
+            seg[key] = seg[key][:n_ev]
+        last = seg.get("last")
+        if last is not None:
+            seg["last"] = {k: v[:n_ev] for k, v in last.items()} if n_ev else None
+
     def commit(self, seg: dict) -> None:
         """Latch the converged segment's events; the port mass at its last node becomes the
         next segment's reference."""

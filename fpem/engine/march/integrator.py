@@ -5,9 +5,15 @@ equation becomes exactly ``dE/dtheta = tau_N - sum_b F_b s_b'(theta)`` (the work
 eq. 4.17; with ``[world] gravity`` plus the weights' generalized force, the grid's
 ``gravity_torque``), and ``dt/dtheta = 1/omega``, ``dP/dtheta = P_dot/omega``,
 ``dm_ff/dtheta = m_ff_dot/omega`` (state layout in :mod:`fpem.engine.march.equations`).
-The angle axis is cut into segments (default 2880 deg CA, four cycles) of a fixed crank-angle
-grid (default 2 deg CA, :mod:`fpem.engine.march.crank_grid`).  On each segment the states are found
-by a vectorized fixed-point (Picard / Gauss-Seidel waveform) iteration: every sweep evaluates
+The angle axis is a fixed crank-angle grid (default 2 deg CA,
+:mod:`fpem.engine.march.crank_grid`) cut into segments.  Where the compiled path runs
+(realization b, the conserved charge, a constant or profile throttle, spark and load) the
+default march goes node by node (:mod:`fpem.engine.march.step_kernel`: fourth-order
+Adams-Moulton, each node's implicit equations solved by a few corrections, the throttle
+profile's breakpoints corrected as below; segments of sixteen cycles, which only bound the
+Python's bookkeeping).  Otherwise, or with ``march="sweeps"``, the segments (default 2880
+deg CA, four cycles) are solved by a vectorized fixed-point (Picard / Gauss-Seidel
+waveform) iteration: every sweep evaluates
 all right-hand sides on the whole segment at once and integrates them with a fourth-order
 cumulative quadrature; the manifold equation is quasi-linearised in ``P_man`` and solved with
 an integrating factor (so its own stiffness does not slow the iteration; its quadrature is
@@ -53,7 +59,14 @@ from fpem.engine.operating.steady import default_start
 from fpem.mechanism import tables
 from fpem.mechanism.phasing import firing_angles
 
-__all__ = ["simulate_engine"]
+__all__ = ["simulate_engine", "MARCHES"]
+
+#: the marches of :func:`simulate_engine`: the fixed-point sweeps of each segment, or the
+#: step-by-step march (:mod:`fpem.engine.march.step_kernel`, compiled path only)
+MARCHES = ("sweeps", "step")
+#: the step march's default segment, deg CA: sixteen cycles (its result does not depend on
+#: the segments' length; longer ones cost less Python per node)
+STEP_SEGMENT_DEG = 11520.0
 
 
 def simulate_engine(engine: Engine | EngineParams, inputs: EngineInputs, t_end: float, *,
@@ -61,7 +74,8 @@ def simulate_engine(engine: Engine | EngineParams, inputs: EngineInputs, t_end: 
                     segment_deg: float | None = None, rtol: float = 1e-7, max_sweeps: int = 40,
                     forces: str = "table", min_speed: float = 2.0,
                     charge: str = "conserved", start: str = "mean-value",
-                    progress: bool = False, grid_error: bool | None = None) -> EngineResult:
+                    progress: bool = False, grid_error: bool | None = None,
+                    march: str | None = None) -> EngineResult:
     """Simulate the whole engine from ``x0`` for ``t_end`` seconds.
 
     Parameters
@@ -85,12 +99,22 @@ def simulate_engine(engine: Engine | EngineParams, inputs: EngineInputs, t_end: 
     step_deg : float
         Crank-angle grid step, deg CA; must divide 720.
     segment_deg : float, optional
-        Length of one iteration segment, deg CA (a multiple of ``step_deg``); default 2880
-        (four cycles), 720 with ``charge="quasi-steady"`` (its charge follows the speed at
-        every node, which slows the sweeps' contraction at idle).
+        Length of one segment, deg CA (a multiple of ``step_deg``).  The step march: default
+        11520 (sixteen cycles; the result does not depend on it beyond rounding); the
+        sweeps: default 2880 (four cycles), 720 with ``charge="quasi-steady"`` (its charge
+        follows the speed at every node, which slows the sweeps' contraction at idle).
     rtol : float
-        Convergence of the fixed-point sweeps: largest relative change of speed and manifold
-        pressure (and of time, relative to the segment's duration).
+        Convergence: of each node's corrections in the step march (largest relative change
+        of energy and manifold pressure, and of the step's time), of the fixed-point sweeps
+        otherwise (of speed and manifold pressure, and of time relative to the segment's
+        duration).
+    march : {"step", "sweeps"}, optional
+        ``"step"``: node by node, fourth-order Adams-Moulton (:mod:`fpem.engine.march.
+        step_kernel`; the compiled path only: realization b, the conserved charge, a constant
+        or profile throttle, spark and load); ``"sweeps"``: fixed-point sweeps of each
+        segment on the centred four-point rule.  Default: the step march where it runs, else
+        the sweeps.  ``info["march"]`` says which ran; the two agree within the grid error
+        (docs/performance.md).
     max_sweeps : int
     forces : {"table", "direct"}
         ``"table"``: the pressure shapes at the grid nodes from per-run tables when the
@@ -132,27 +156,40 @@ def simulate_engine(engine: Engine | EngineParams, inputs: EngineInputs, t_end: 
                          f"without x0: it finds its own), got {start!r}")
     start = "given" if x0 is not None else start
     x0 = _checked_start(params, inputs, t_end, x0, forces, min_speed)
-    if segment_deg is None:
-        segment_deg = 720.0 if charge == "quasi-steady" else 2880.0
-    seg_n = segment_steps(segment_deg, step_deg)
+    if segment_deg is not None:
+        segment_steps(segment_deg, step_deg)          # checked before any work
     if charge not in CHARGE_MODES:
         raise ValueError(f"charge: one of {', '.join(CHARGE_MODES)}, got {charge!r}")
+    if march is not None and march not in MARCHES:
+        raise ValueError(f"march: one of {', '.join(MARCHES)} (or None: the step march where "
+                         f"it runs), got {march!r}")
     settled = None
     if start == "settled":
         x0, settled = _settled_start(params, inputs, x0, step_deg, charge, forces, rtol,
-                                     max_sweeps, min_speed)
+                                     max_sweeps, min_speed, march)
     run = _make_run(params, inputs, x0, step_deg, charge, forces, t_end, rtol, max_sweeps,
-                    min_speed)
+                    min_speed, march)
+    march = "step" if run.step else "sweeps"
+    if segment_deg is None:
+        segment_deg = STEP_SEGMENT_DEG if run.step else \
+            720.0 if charge == "quasi-steady" else 2880.0
+    seg_n = segment_steps(segment_deg, step_deg)
     if settled is not None and settled.get("cycles") is not None:
         run.forcing.restart(settled.pop("cycles"))
     n_seg, sweeps_total = _sweep_segments(run, x0, seg_n, progress, wall0)
     wall = _time.perf_counter() - wall0
+    if run.step:        # one pass over each segment; its count is of evaluations
+        evaluations, sweeps_total = sweeps_total, n_seg
     info = dict(step_deg=step_deg, segment_deg=segment_deg, rtol=rtol, segments=n_seg,
                 sweeps=sweeps_total, mean_sweeps=sweeps_total / max(n_seg, 1),
                 wall_time_s=wall, forces="direct" if run.forcing.direct else "table",
                 charge=charge if params.realization == "b" else "quasi-steady",
                 misfire=inputs.misfire, x0=x0.tolist(), start=start, settled=settled,
-                integrator="crank-angle segments, fixed-point sweeps, 4th-order quadrature",
+                integrator=("crank-angle steps, 4th-order Adams-Moulton" if run.step else
+                            "crank-angle segments, fixed-point sweeps, 4th-order quadrature"),
+                march=march,
+                evaluations_per_node=(evaluations / max(sum(v.size for v in run.rec["t"]), 1)
+                                      if run.step else None),
                 sweeps_compiled=run.compiled is not None)
     result = _assemble_result(run, info)
     if grid_error or (grid_error is None and grid_errors.is_requested()):
@@ -164,7 +201,7 @@ def simulate_engine(engine: Engine | EngineParams, inputs: EngineInputs, t_end: 
                 x0=None if settled_start else x0, start="settled" if settled_start else
                 "mean-value", step_deg=0.5 * step_deg, segment_deg=segment_deg, rtol=rtol,
                 max_sweeps=max_sweeps, forces=forces, min_speed=min_speed, charge=charge,
-                progress=progress, grid_error=False))
+                progress=progress, grid_error=False, march=march))
     return result
 
 
@@ -179,9 +216,10 @@ def _half_step_error(result, params, inputs, t_end, settings) -> dict:
 
 
 def _make_run(params, inputs, x0, step_deg, charge, forces, t_end, rtol, max_sweeps,
-              min_speed) -> "_Run":
+              min_speed, march=None) -> "_Run":
     """The run's grid, forcing (gas forces of realization b, else the cycle-mean torques)
-    and, when the run allows, the compiled sweeps' data."""
+    and, when the run allows, the compiled kernels' data; the step march where it runs,
+    unless ``march`` is ``"sweeps"`` (``"step"`` where it cannot run: ValueError)."""
     grid = _grid(params, float(x0[1]), step_deg)
     if params.realization == "b":
         forcing = GasForcing(params, inputs, grid, charge, x0, direct=forces == "direct")
@@ -191,11 +229,18 @@ def _make_run(params, inputs, x0, step_deg, charge, forces, t_end, rtol, max_swe
     if isinstance(forcing, GasForcing):
         run.compiled = segment_sweep.sweep_data(params, inputs, forcing, run.rel_step,
                                                 run.slope_renewal)
+    if march == "step" and run.compiled is None:
+        raise ValueError("march='step' runs on the compiled path only (realization b, the "
+                         "conserved charge, a constant or profile throttle, spark and load; "
+                         "FPEM_COMPILED not 0)")
+    if run.compiled is not None and march != "sweeps":
+        run.step = True
+        run.step_kinks = np.zeros((4, 4))
     return run
 
 
 def _settled_start(params, inputs, x_guess, step_deg, charge, forces, rtol, max_sweeps,
-                   min_speed):
+                   min_speed, march=None):
     """The periodic state of the inputs held at t = 0 (:func:`fpem.engine.march.periodic.
     settle`), each one-cycle map a fresh run's first 720 deg: ``(x0, info)``; the start's
     latched cycles (conserved charge) in ``info["cycles"]``."""
@@ -204,12 +249,17 @@ def _settled_start(params, inputs, x_guess, step_deg, charge, forces, rtol, max_
 
     def advance(x0, cycles):
         run = _make_run(params, held, x0, step_deg, charge, forces, math.inf, rtol,
-                        max_sweeps, min_speed)
+                        max_sweeps, min_speed, march)
         latches = isinstance(run.forcing, GasForcing) and run.forcing.mode == "conserved"
         if latches and cycles is not None:
             run.forcing.restart(cycles)
         e0 = 0.5 * run.inertia(np.zeros(1, np.intp))[0] * x0[2] ** 2
-        m, seg, (y_t, y_p, _, w, _), _ = _solve_segment(run, 0, n, (0.0, x0[0], e0), None, None)
+        if run.step:
+            m, seg, (y_t, y_p, _, w, _), _, _ = _step_segment(run, 0, n, (0.0, x0[0], e0),
+                                                              None)
+        else:
+            m, seg, (y_t, y_p, _, w, _), _ = _solve_segment(run, 0, n, (0.0, x0[0], e0),
+                                                            None, None)
         if m != n:
             raise RuntimeError("start='settled': the sweeps of one cycle at the initial "
                                "inputs did not converge")
@@ -281,6 +331,8 @@ class _Run:
     #: the compiled sweeps' per-run data (:mod:`fpem.engine.march.segment_sweep`), or None: the
     #: numpy sweeps of :meth:`converge`
     compiled = None
+    #: the step-by-step march (:mod:`fpem.engine.march.step_kernel`) instead of the sweeps
+    step = False
 
     def __init__(self, params: EngineParams, inputs: EngineInputs, grid: CrankGrid,
                  forcing: _Forcing, t_end: float, rtol: float, max_sweeps: int,
@@ -479,15 +531,25 @@ def _sweep_segments(run: _Run, x0: np.ndarray, seg_n: int, progress: bool,
     prev = prev_prev = None          # the last two segments' (t, P_man, E)
     sweeps_total, n_seg = 0, 0
     last_report = wall0
+    hist = None                      # the step march: derivatives at the last three nodes
     while True:
-        n, seg, out, sweeps = _solve_segment(run, i0, seg_n, (t0, p0, e0), prev, prev_prev)
+        if run.step:
+            n, seg, out, sweeps, hist = _step_segment(run, i0, seg_n, (t0, p0, e0), hist)
+        else:
+            n, seg, out, sweeps = _solve_segment(run, i0, seg_n, (t0, p0, e0), prev,
+                                                 prev_prev)
         y_t, y_p, y_e, w, tau = out
+        done = y_t[-1] >= t_end
+        if done and not run.step and isinstance(run.forcing, GasForcing):
+            # the cycles closing after the first node at or past t_end are not the run's
+            # (the sweeps' nodes there hold the energy at min_speed); the step march drops
+            # them itself
+            run.forcing.drop_events_after(seg, int(np.searchsorted(y_t, t_end, side="left")))
         run.forcing.commit(seg)
         sweeps_total += sweeps
         n_seg += 1
         y_m, m_ao, m_fo = run.fuel_film(y_p, w, m0, seg.get("inject"))
         keep = slice(0, n)
-        done = y_t[-1] >= t_end
         if done:
             last = int(np.searchsorted(y_t, t_end, side="right"))
             keep = slice(0, max(last, 1))
@@ -504,6 +566,37 @@ def _sweep_segments(run: _Run, x0: np.ndarray, seg_n: int, progress: bool,
             last_report = _time.perf_counter()
             print(f"  simulate_engine[{run.params.realization}]: t = {t0:.2f} / {t_end:g} s, "
                   f"omega = {w[-1]:.1f} rad/s", file=sys.stderr, flush=True)
+
+
+def _segment_data(run: _Run, i0: int, n: int):
+    """The segment of ``n`` steps from node ``i0``: ``(seg, theta, inertia)``."""
+    grid = run.grid
+    idx = i0 + np.arange(n + 1)
+    theta = grid.theta(idx)
+    j, inertia, e_min = run.rows(i0, n + 1)
+    seg = run.forcing.segment(idx, theta, j)
+    seg["idx"], seg["e_min"] = idx, e_min
+    if grid.gravity_torque is not None and "g0" in seg:
+        seg["g0"] = seg["g0"] + grid.gravity_torque[j]
+    return seg, theta, inertia
+
+
+def _step_segment(run: _Run, i0: int, n: int, start, hist):
+    """The step march on the segment of ``n`` steps from node ``i0`` (at least four at the
+    run's start): ``(n, seg, (t, P_man, E, omega, tau), evaluations, history)``.  The march
+    is deterministic: a stall or a non-positive pressure is raised as found."""
+    seg, theta, inertia = _segment_data(run, i0, n)
+    try:
+        y_t, y_p, y_e, w, tau, evals, der, last = segment_sweep.march(
+            run, run.compiled, seg, theta, inertia, start, hist, run.step_kinks)
+    except ManifoldPressureError as exc:
+        raise ManifoldPressureError(
+            f"{exc}: the run cannot go on from t = {start[0]:.4f} s (omega = "
+            f"{math.sqrt(2.0 * start[2] / inertia[0]):.1f} rad/s, P_man = {start[1]:.0f} Pa); "
+            f"try a finer step_deg (now {math.degrees(run.grid.h):g}), or inputs the engine "
+            "can follow there (a throttle or load that keeps it running)",
+            pressure=exc.pressure, time=exc.time) from None
+    return n, seg, (y_t, y_p, y_e, w, tau), evals, np.vstack([der[:, n - 4:], tau[None, n - 4:]])
 
 
 def _solve_segment(run: _Run, i0: int, n: int, start, prev, prev_prev):

@@ -266,3 +266,91 @@ def pressures(forcing, seg: dict, p_man) -> np.ndarray:
                               cutn if cut_on else _EMPTY_B, seg["cm"] if cut_on else _EMPTY_2,
                               out)
     return out
+
+
+def march(run, data: SweepData, seg: dict, theta, inertia, start, hist, kinks):
+    """One segment of the step-by-step march (:mod:`fpem.engine.march.step_kernel`) on the
+    kernel's data: ``(t, P_man, E, omega, tau, evaluations, derivatives, last node)``, the
+    segment's dict filled as :func:`converge` fills it.  ``hist``: the derivatives and torques at the
+    four nodes before the segment and its first (None: the run's start); ``kinks``: the throttle
+    breakpoints in the rule's stencil (:func:`fpem.engine.march.step_kernel.march`; updated
+    in place).  Nodes after the last one solved
+    (the first at or past ``t_end``) repeat its state one second later (they are past the
+    end, and the run discards them); its events after that node are dropped."""
+    from fpem.engine.march import step_kernel
+    forcing, h = run.forcing, run.grid.h
+    t0, p0, e0 = start
+    m = theta.size
+    n = forcing.n
+    if forcing.varying:
+        wa, wb, wc = seg["wr_parts"]
+        burn, burnt_after, u_cyc = seg["burn_window"], seg["burnt_after"], seg["u_cycle"]
+    else:
+        wa, wb = seg["gc"], seg["gd"]
+        wc = burnt_after = u_cyc = _EMPTY_2
+        burn = _EMPTY_B
+    wm = seg["wm"] if forcing.dfco else _EMPTY_2
+    slot_base, slot_map = seg["slots"]
+    if seg["events"]:
+        ev_q, ev_s, ev_b = seg["ev_q"], seg["ev_s"], seg["ev_b"]
+    else:
+        ev_q, ev_s, ev_b = _EMPTY_I, _EMPTY_F, _EMPTY_I
+    y_t, y_p, y_e, w, tau, f, mass = (np.empty(m) for _ in range(7))
+    xn, yn = np.empty((m, n)), np.empty((m, n))
+    x_b = np.zeros((m, n))
+    ev_out = np.zeros((9, ev_q.size))
+    der = np.empty((4, m))
+    info = np.zeros(3)
+    th, ld, sp, ht = data.throttle, data.load, data.spark, data.heat
+    hist_arr = _EMPTY_HIST if hist is None else hist
+    status, evals = step_kernel.march(
+        float(t0), float(p0), float(e0), hist_arr, 0 if hist is None else 5, kinks, y_t, y_p,
+        y_e,
+        np.ascontiguousarray(inertia, float), h, seg["e_min"], float(run.t_end),
+        float(run.rtol), int(run.max_sweeps), data.air, data.eta_v, data.fmep,
+        th[0], th[1], th[2], th[3], th[4], ld[0], ld[1], ld[2],
+        seg["g0"], seg["g1"], forcing.varying, wa, wb, wc, burn, burnt_after, u_cyc,
+        data.wiebe, slot_base, slot_map,
+        ev_q, ev_s, ev_b, float(forcing.port_mass0), float(forcing.last_event[1]),
+        sp[0], sp[1], sp[2], sp[3], sp[4], ht[0], ht[1], ht[2], ht[3], ht[4],
+        data.rise_per_air, data.cutoff, float(forcing.last_cut), wm,
+        w, tau, f, mass, xn, yn, x_b, ev_out, der, info)
+    if status == 2:
+        k = int(info[1])
+        raise EngineStallError(f"the engine stalled: speed below {run.min_speed} rad/s at "
+                               f"t = {y_t[k]:.4f} s, theta = {theta[k]:.2f} rad",
+                               time=float(y_t[k]), min_speed=run.min_speed)
+    if status == 3:
+        raise manifold_pressure_error(float(info[0]), int(info[1]), y_t, theta, t0)
+    if status == 1:
+        k = int(info[1])
+        raise RuntimeError(f"the step march did not converge at node {k} of the segment from "
+                           f"t = {t0:.4f} s in {run.max_sweeps} corrections (last relative "
+                           f"change {info[0]:.2e})")
+    last = int(info[2])
+    if last < m - 1:
+        rest = slice(last + 1, m)
+        for v in (y_p, y_e, w, tau, f, mass):
+            v[rest] = v[last]
+        y_t[rest] = y_t[last] + 1.0
+        xn[rest], yn[rest], x_b[rest] = xn[last], yn[last], x_b[last]
+        der[:, rest] = der[:, last:last + 1]
+    seg["port"] = (f, mass)
+    seg["last"] = dict(air=ev_out[0], x=ev_out[1], y=ev_out[2], soc=ev_out[3], t=ev_out[4],
+                       w=ev_out[5], m=ev_out[6], eta=ev_out[7],
+                       cut=ev_out[8] != 0.0) if ev_q.size else None
+    if forcing.dfco:
+        base = slot_base.copy()
+        base[3, :ev_q.size] = ev_out[8]
+        seg["cutn"] = forcing.node_cuts(base, slot_map)
+    seg["xy"] = (xn, yn)
+    seg["compiled"] = True
+    if forcing.varying:
+        seg["x_b"] = x_b
+    if last < m - 1 and ev_q.size:       # the events the march did not reach
+        forcing.drop_events_after(seg, last, step_kernel._due(
+            ev_q, ev_s, ev_b, forcing.varying, wa, wb, wc, wm))
+    return y_t, y_p, y_e, w, tau, int(evals), der, last
+
+
+_EMPTY_HIST = np.zeros((5, 5))

@@ -160,7 +160,8 @@ def test_cycle_imep_starts_with_each_cylinders_first_complete_cycle(params, thro
     assert k_first[3] == 0
 
 
-def test_kept_segment_structure_gives_the_same_run(params, throttles, monkeypatch):
+@pytest.mark.parametrize("march", ["step", "sweeps"])
+def test_kept_segment_structure_gives_the_same_run(params, throttles, monkeypatch, march):
     """GasForcing keeps each segment's event structure per (grid row, length) and fills in
     only the angles and latched values: bit for bit the run that derives it every time
     (overrun with the fuel cut-off and a misfire, so events, latched and cut cycles all
@@ -174,10 +175,10 @@ def test_kept_segment_structure_gives_the_same_run(params, throttles, monkeypatc
     fill = cycle_forcing.GasForcing._fill_events
     monkeypatch.setattr(cycle_forcing.GasForcing, "_fill_events",
                         lambda self, *a: used.append(fill(self, *a)) or used[-1])
-    kept = simulate_engine(params, inputs, 1.2, x0=x0)
+    kept = simulate_engine(params, inputs, 1.2, x0=x0, march=march, segment_deg=1440.0)
     assert sum(used) >= 3 and kept.cycles["fuel_cut"].any()
     monkeypatch.setattr(cycle_forcing.GasForcing, "_fill_events", lambda self, *a: False)
-    direct = simulate_engine(params, inputs, 1.2, x0=x0)
+    direct = simulate_engine(params, inputs, 1.2, x0=x0, march=march, segment_deg=1440.0)
     for f in ("time", "speed", "manifold_pressure", "cylinder_pressure", "fuel_film", "fired"):
         np.testing.assert_array_equal(getattr(kept, f), getattr(direct, f), err_msg=f)
     for k, v in direct.cycles.items():
@@ -260,9 +261,9 @@ def test_non_positive_manifold_pressure_is_retried_like_a_stall(params, throttle
                                                                 monkeypatch):
     inputs = EngineInputs(throttle=throttles[150.0])
     x0 = steady_state(params, inputs).state(0.0)
-    plain = simulate_engine(params, inputs, 0.3, x0=x0)
+    plain = simulate_engine(params, inputs, 0.3, x0=x0, march="sweeps")
     seen = _kernel_failing(monkeypatch, 1, -1234.5)
-    r = simulate_engine(params, inputs, 0.3, x0=x0)
+    r = simulate_engine(params, inputs, 0.3, x0=x0, march="sweeps")
     assert r.info["sweeps_compiled"] and len(seen) > 1
     # the retry (the constant-speed guess) converges to the same fixed point: within the
     # sweeps' tolerance (rtol 1e-7), 10x margin
@@ -274,7 +275,7 @@ def test_non_positive_manifold_pressure_says_what_to_change(params, throttles, m
     x0 = steady_state(params, inputs).state(0.0)
     _kernel_failing(monkeypatch, 10 ** 6, -1234.5)
     with pytest.raises(ManifoldPressureError) as info:
-        simulate_engine(params, inputs, 0.3, x0=x0)
+        simulate_engine(params, inputs, 0.3, x0=x0, march="sweeps")
     msg = str(info.value)
     assert "manifold pressure to -1234 Pa at t = 0.0" in msg       # the value, when
     assert "theta = " in msg and "node 5 of the segment from t = 0.0000 s" in msg   # where

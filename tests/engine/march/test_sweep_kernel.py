@@ -56,7 +56,7 @@ def test_compiled_sweeps_equal_numpy_sweeps(params, throttles, case):
     kw = CASES[case]
     inputs = EngineInputs(throttle=throttles[150.0], **kw)
     x0 = steady_state(params, inputs).state(0.1)
-    got = simulate_engine(params, inputs, 0.6, x0=x0)
+    got = simulate_engine(params, inputs, 0.6, x0=x0, march="sweeps")
     assert got.info["sweeps_compiled"]
     with numpy_path():
         ref = simulate_engine(params, inputs, 0.6, x0=x0)
@@ -69,7 +69,7 @@ def test_throttle_step_and_idle(params, throttles):
     thr = ThrottleProfile.steps([0.25], [throttles[75.0], 25.0], 0.01)
     inputs = EngineInputs(throttle=thr)
     x0 = steady_state(params, EngineInputs(throttle=throttles[75.0])).state(0.0)
-    got = simulate_engine(params, inputs, 0.7, x0=x0)
+    got = simulate_engine(params, inputs, 0.7, x0=x0, march="sweeps")
     assert got.info["sweeps_compiled"]
     with numpy_path():
         ref = simulate_engine(params, inputs, 0.7, x0=x0)
@@ -90,7 +90,7 @@ def test_overrun_under_the_throttle_positioner(params, throttles):
     from fpem.engine.operating.steady import throttle_for_speed
     high = throttle_for_speed(params, EngineInputs(throttle=0.0), 250.0)
     x0 = steady_state(params, EngineInputs(throttle=high)).state(0.0)
-    got = simulate_engine(params, inputs, 0.5, x0=x0)
+    got = simulate_engine(params, inputs, 0.5, x0=x0, march="sweeps")
     assert got.info["sweeps_compiled"]
     plate = plate_angle(throttles[75.0], got.speed, params.intake)
     fast = got.speed > 160.0
@@ -116,7 +116,7 @@ def test_throttle_profile_under_the_positioner(params, throttles):
     inputs = EngineInputs(throttle=ThrottleProfile((0.0, 0.1, 0.12, 0.6),
                                                    (high, high, idle, idle)))
     x0 = steady_state(params, EngineInputs(throttle=high)).state(0.0)
-    got = simulate_engine(params, inputs, 0.6, x0=x0)
+    got = simulate_engine(params, inputs, 0.6, x0=x0, march="sweeps")
     assert got.info["sweeps_compiled"]
     plate = plate_angle(inputs.throttle_deg(got.time), got.speed, params.intake)
     held = plate > inputs.throttle_deg(got.time)
@@ -131,7 +131,7 @@ def test_callables_run_the_numpy_sweeps(params, throttles):
     inputs = EngineInputs(throttle=lambda t: thr + 0.0 * np.asarray(t))
     got = simulate_engine(params, inputs, 0.2)
     assert not got.info["sweeps_compiled"]
-    same = simulate_engine(params, EngineInputs(throttle=thr), 0.2)
+    same = simulate_engine(params, EngineInputs(throttle=thr), 0.2, march="sweeps")
     assert same.info["sweeps_compiled"]
     np.testing.assert_allclose(got.speed, same.speed, rtol=RTOL)
 

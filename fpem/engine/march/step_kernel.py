@@ -1,0 +1,488 @@
+"""Compiled step-by-step march of one crank-angle segment (realization b, conserved charge).
+
+:func:`march` solves the same equations as the fixed-point sweeps of
+:mod:`fpem.engine.march.sweep_kernel` on the same crank-angle grid, but visits each node
+once: ``t``, ``P_man``, ``E`` and the port mass advance from node to node by the
+fourth-order Adams-Moulton rule
+
+    y_k = y_(k-1) + h/24 (9 f_k + 19 f_(k-1) - 5 f_(k-2) + f_(k-3)),
+
+implicit in ``f_k`` only, solved at each node by a few corrections: ``P_man`` by Newton's
+method on its own equation (the manifold equation's slope in ``P_man`` analytic, so its
+stiffness near the ambient pressure costs nothing), ``t`` and ``E`` by substitution (their
+equations depend on the node's own state through the friction and the charge only weakly:
+``9 h / 24`` times it).  The node's events at IVC (trapped air by cubic Hermite
+interpolation of the port mass, the spark of the schedule, the heat-release efficiency, the
+overrun fuel cut-off) are computed when the node after the event is (or the node itself
+when the event lies on it, :func:`_due`): every node before an IVC in its cycle has no
+charge term (its shape coefficients are exactly zero, the open part), so the charges a
+node needs are known when it is solved.  At a breakpoint of a throttle profile the
+manifold equation's integrand jumps or kinks; as in :mod:`fpem.engine.march.kink_kernel`
+its singular part is integrated in closed form and the rule's integral of its nodal values
+taken off, on each of the (four) steps whose stencil straddles the breakpoint, so a
+tip-in keeps the order (breakpoints within a run's first three steps are not corrected).  The burnt fraction, the throttle, the positioner, friction and
+load are the sweeps' own functions, so the two marches differ only in the rule that
+integrates the same right-hand sides (the sweeps' rule is the centred four-point rule on
+the whole segment).
+
+A run's first three nodes have no history: they are solved together on the four-point
+rule of :func:`fpem.engine.march.crank_grid.cumint` (a sweep of four nodes), after which the
+march carries the last four nodes' derivatives from segment to segment (``hist``), so the
+segments' length does not change the result (to rounding).  The march stops at the first node at or past
+``t_end`` (no node beyond it is solved).
+
+Status codes: 0 done, 1 a node's corrections did not converge, 2 stalled (``info[1]``: the
+node), 3 a manifold pressure <= 0 (``info[0]``: its value, ``info[1]``: the node).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from fpem.engine.cylinder.charge_kernel import heat_release
+from fpem.engine.march.kink_kernel import _area, _area_slope, _flow_factor, _plate_held
+from fpem.engine.march.sweep_kernel import (_burnt_fraction, _interp, _interp_from, _poly,
+                                             _positioner_free, _spark_map, _throttle_area)
+# numba.njit(cache=True, nogil=True, error_model="numpy"), in memory when no cache location
+# is writable (fpem.mechanism.kernels.CACHED then says so)
+from fpem.mechanism.kernels import _jit
+
+__all__ = ["march"]
+
+# the air path scalars (segment_sweep.SweepData.air), as in sweep_kernel
+_K_MAN, _SCALE, _EXP1, _EXP2, _CRIT, _P_AMB, _IDLE, _VD, _DEN, _FSIGN, _CHOKED = \
+    0, 1, 3, 4, 5, 6, 7, 8, 9, 11, 12
+
+# rows of the derivative arrays: dt/dtheta, dP_man/dtheta, dE/dtheta, port mass per angle
+_DT, _DP, _DE, _DM = range(4)
+
+
+@numba.njit(inline="always")
+def _manifold(beta1, p, w, air, eta_w):
+    """The manifold equation's rate ``P_dot`` at one node and its slope in ``P_man``
+    (``sweep_kernel._manifold_rate``'s expressions; the slope is that of the same formula:
+    0 where the flow is choked or the pressure ratio is clipped at 1)."""
+    pr = p / air[_P_AMB]
+    prc = min(max(pr, 0.0), 1.0)
+    dbeta = 0.0
+    if prc <= air[_CRIT]:
+        beta2 = air[_CHOKED]
+    else:
+        a1 = prc ** air[_EXP1]
+        a2 = prc ** air[_EXP2]
+        beta2 = math.sqrt(max(a1 - a2, 0.0))
+        if 0.0 < pr < 1.0 and beta2 > 0.0:
+            dbeta = (air[_EXP1] * a1 - air[_EXP2] * a2) / (prc * 2.0 * beta2 * air[_P_AMB])
+    m_ai = air[_SCALE] * beta1 * beta2 + air[_IDLE]
+    port = eta_w * air[_VD] * w / air[_DEN]
+    m_ao = port * p
+    return air[_K_MAN] * (m_ai - m_ao), air[_K_MAN] * (air[_SCALE] * beta1 * dbeta - port)
+
+
+@_jit
+def _event(q, s, b, h, t_q, p_q, w_q, m_q, f_q, t_1, p_1, w_1, m_1, f_1, prev, cut_before,
+           spark_kind, spark_const, spark_s, spark_l, spark_a, heat_on, axes, sizes, flat,
+           offsets, rise_per_air, cutoff, thr_kind, thr_t, thr_a, out, e):
+    """One event of ``sweep_kernel._events`` (the same expressions) from the nodes ``q`` and
+    ``q + 1`` (``_q``, ``_1``) into column ``e`` of ``out``; returns ``(port mass, cut)``."""
+    u2 = s * s
+    u3 = s * s * s
+    h00 = 2 * u3 - 3 * u2 + 1
+    h10 = u3 - 2 * u2 + s
+    h01 = -2 * u3 + 3 * u2
+    h11 = u3 - u2
+    m_e = h00 * m_q + h10 * h * f_q + h01 * m_1 + h11 * h * f_1
+    p_e = p_q + s * (p_1 - p_q)
+    w_e = w_q + s * (w_1 - w_q)
+    t_e = t_q + s * (t_1 - t_q)
+    air = m_e - prev
+    if spark_kind == 0:
+        adv = spark_const[b] + 0.0 * t_e
+    elif spark_kind == 1:
+        adv = _spark_map(w_e, p_e, spark_s, spark_l, spark_a)
+    else:
+        adv = _interp(t_e, spark_s, spark_l)
+    soc = -(adv * (math.pi / 180.0))
+    eta = heat_release(p_e, w_e, soc, b, axes, sizes, flat, offsets) if heat_on else 1.0
+    y = air * rise_per_air[b] * eta
+    cut = cut_before
+    if cutoff[0] != 0.0:
+        ang = thr_a[0] if thr_kind == 0 else _interp(t_e, thr_t, thr_a)
+        if not ang <= cutoff[3]:
+            cut = False
+        elif w_e > cutoff[1]:
+            cut = True
+        else:
+            cut = cut and w_e >= cutoff[2]
+        if cut:
+            y = 0.0
+    else:
+        cut = False
+    out[0, e], out[1, e], out[2, e], out[3, e] = air, p_e, y, soc
+    out[4, e], out[5, e], out[6, e], out[7, e] = t_e, w_e, m_e, eta
+    out[8, e] = 1.0 if cut else 0.0
+    return m_e, cut
+
+
+@numba.njit(inline="always")
+def _gas(k, p, tau, g0, g1, varying, wa, wb, wc, burn, burnt_after, u_cyc, wiebe, z_full,
+         base, slot_map, wm, x_b, xb_soc):
+    """``dE/dtheta`` at node ``k`` (``sweep_kernel._gas_nodes`` at one node: the cylinders'
+    terms summed in their order); the burnt fractions into ``x_b[k]``, each computed again
+    only when its cycle's spark changed (``xb_soc[c]``: the spark it holds, NaN: none)."""
+    total = 0.0
+    for c in range(slot_map.shape[1]):
+        sl = slot_map[k, c]
+        x, y, soc = base[0, sl], base[1, sl], base[2, sl]
+        if varying:
+            if burn[k, c]:
+                if soc != xb_soc[c]:
+                    x_b[k, c] = _burnt_fraction(u_cyc[k, c], soc, wiebe, z_full)
+                    xb_soc[c] = soc
+                xb = x_b[k, c]
+            else:
+                xb = burnt_after[k, c]
+                x_b[k, c] = xb
+            term = wa[k, c] * x + xb * (wb[k, c] * x + wc[k, c] * y)
+        else:
+            term = wa[k, c] * x + wb[k, c] * y
+        if base[3, sl] != 0.0:
+            term = wm[k, c] * x
+        total = term if c == 0 else total + term
+    return g0[k] + g1[k] * p + total + tau
+
+
+
+
+@numba.njit(inline="always")
+def _singular(x, xb, jump, kink, h):
+    """``J H(x - xb) + K h (x - xb)_+`` at the node ``x`` (node units; kink_kernel's)."""
+    d = x - xb
+    if d < 0.0:
+        return 0.0
+    return jump + kink * h * d
+
+
+@numba.njit(inline="always")
+def _step_error(k, xb, jump, kink, h):
+    """The exact integral of the singular part over the step to node ``k`` minus the
+    Adams-Moulton rule's of its nodal values (a breakpoint at ``xb``, node units)."""
+    x = float(k)
+    rule = (9.0 * _singular(x, xb, jump, kink, h) + 19.0 * _singular(x - 1.0, xb, jump, kink, h)
+            - 5.0 * _singular(x - 2.0, xb, jump, kink, h)
+            + _singular(x - 3.0, xb, jump, kink, h))
+    hi = max(x - xb, 0.0)
+    lo = max(x - 1.0 - xb, 0.0)
+    exact = jump * h * (hi - lo) + 0.5 * kink * h * h * (hi * hi - lo * lo)
+    return exact - rule * (h / 24.0)
+
+
+@numba.njit(inline="always")
+def _breakpoint(j, jl, tb, s, w_b, p_b, thr_t, thr_a, pos_s, pos_a, air):
+    """The jump and the kink of ``P_dot / omega`` at the throttle profile's breakpoints
+    ``j .. jl`` (one time ``tb``; kink_kernel's formulas with ``phi = 1``), zero where the
+    positioner holds the plate."""
+    nb = thr_t.size
+    a_lo, a_hi = thr_a[j], thr_a[jl]
+    if _plate_held(w_b, min(a_lo, a_hi), pos_s, pos_a):
+        return 0.0, 0.0
+    s_lo = (thr_a[j] - thr_a[j - 1]) / (tb - thr_t[j - 1]) if j > 0 else 0.0
+    s_hi = (thr_a[jl + 1] - thr_a[jl]) / (thr_t[jl + 1] - tb) if jl + 1 < nb else 0.0
+    gain = air[_K_MAN] * air[_SCALE] * _flow_factor(p_b, air) / w_b
+    jump = gain * (_area(a_hi, air) - _area(a_lo, air))
+    kink = gain * (_area_slope(a_hi, air) * s_hi - _area_slope(a_lo, air) * s_lo) / w_b
+    return jump, kink
+
+
+@_jit
+def _due(ev_q, ev_s, ev_b, varying, wa, wb, wc, wm):
+    """The node at which each event is solved: the first node whose charge term uses it.
+    That is ``q + 1`` for an event inside the interval ``(q, q + 1]``, unless node ``q``
+    already has a charge term for the event's cylinder: the event lies on the node (its
+    fraction ``s`` is 0, or a rounding above it where the tables' angles and the events'
+    differ in the last bits), and it is solved at ``q`` from that node's values."""
+    n_ev = ev_q.size
+    due = np.empty(n_ev, np.int64)
+    for e in range(n_ev):
+        q, b = ev_q[e], ev_b[e]
+        used = wa[q, b] != 0.0 or wb[q, b] != 0.0
+        if varying:
+            used = used or wc[q, b] != 0.0
+        if wm.shape[0] > 1:
+            used = used or wm[q, b] != 0.0
+        due[e] = q if (ev_s[e] == 0.0 or used) else q + 1
+    return due
+
+
+# the four-point rule of crank_grid.cumint on nodes 0..3, in units of h/24: node k's
+# weights of f_0 .. f_3 (the run's first three nodes, solved together)
+_START_W = np.array([[9.0, 19.0, -5.0, 1.0], [8.0, 32.0, 8.0, 0.0], [9.0, 27.0, 27.0, 9.0]])
+
+
+@_jit
+def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_end, tol,
+          max_iter, air, eta_v, fmep, thr_kind, thr_t, thr_a, pos_s, pos_a, load_kind, load_s,
+          load_t, g0, g1, varying, wa, wb, wc, burn, burnt_after, u_cyc, wiebe,
+          slot_base, slot_map, ev_q, ev_s, ev_b, port_mass0, last_m,
+          spark_kind, spark_const, spark_s, spark_l, spark_a,
+          heat_on, axes, sizes, flat, offsets, rise_per_air, cutoff, last_cut, wm,
+          w_out, tau, f, mass, xn, yn, x_b, ev_out, der, info):
+    """March one segment node by node from ``(t0, P_man0, E0)`` at node 0.
+
+    ``hist`` (5, 5): the derivatives (rows dt/dtheta, dP_man/dtheta, dE/dtheta, port mass
+    per angle) and the crank-side torque at the four nodes before node 0 and at node 0 (the
+    last of the segment before), when ``n_hist`` is 5; otherwise the first three nodes are
+    solved together (the run's start).  ``kinks`` (4, K): the throttle
+    breakpoints still inside the rule's stencil (rows: position in node units, jump, kink,
+    used; K >= 3), in and out (out: relative to the segment's last node).  The outputs are
+    those of :func:`fpem.engine.march.sweep_kernel.converge` (``y_t, y_p, y_e`` written,
+    not read), plus ``der`` (4, m): the derivatives at the nodes.  ``info[0]``: a
+    non-positive pressure or the last change, ``info[1]``: the node of a stall, of that
+    pressure or of no convergence, ``info[2]``: the last node solved (the first at or
+    past ``t_end``, else the segment's last).  Returns ``(status, evaluations)``."""
+    m = y_t.size
+    n_cyl = slot_map.shape[1]
+    base = slot_base.copy()
+    n_ev = ev_q.size
+    due = _due(ev_q, ev_s, ev_b, varying, wa, wb, wc, wm)
+    z_full = (50.0 / wiebe[0]) ** (1.0 / wiebe[2]) if wiebe[0] > 0.0 else np.inf
+    free = -np.inf
+    if pos_s.size:
+        free = _positioner_free(thr_a[0] if thr_kind == 0 else np.min(thr_a), pos_s, pos_a)
+    # the table look-ups' intervals and slopes at the node before (throttle, positioner,
+    # load), the last plate angle and its area
+    j_t = j_w = j_l = -1
+    s_t = s_w = s_l = 0.0
+    ang_last = thr_a[0]
+    area_last = _throttle_area(ang_last, air)
+    xb_soc = np.empty(n_cyl)
+    c = np.zeros(4)
+    pred = np.zeros(4)
+    a9 = 9.0 * h / 24.0
+    # the throttle profile's next breakpoint after t0, the ones in the stencil
+    nb = thr_t.size if thr_kind == 1 else 0
+    jb = 0
+    while jb < nb and thr_t[jb] <= t0:
+        jb += 1
+    n_k = kinks.shape[1]
+    det = np.zeros(4)                  # a breakpoint found at this node: xb, jump, kink, jl
+    prev, cut = last_m, last_cut != 0.0
+    ev_next = 0
+    evals = 0
+    info[2] = m - 1
+    start = n_hist < 5                 # solving nodes 1-3 together
+    if start and m < 4:
+        info[1] = 0
+        return 1, 0
+    sweep_err = 0.0
+    sweeps = 0
+    k = 0
+    while k < m:
+        # --- the node's known part (c), the weight of its own derivative (a), its start
+        fix = 0.0                      # the breakpoints' corrections of P_man, known ones
+        if k == 0:
+            a = 0.0
+            t, p, e = t0, p0, e0
+            c[0], c[1], c[2], c[3] = t0, p0, e0, port_mass0
+        elif start:
+            wk = _START_W[k - 1]
+            a = wk[k] * h / 24.0
+            for r in range(4):
+                acc = 0.0
+                for jj in range(4):
+                    if jj != k:
+                        acc += wk[jj] * der[r, jj]
+                c[r] = acc * (h / 24.0)
+            c[0] += y_t[0]
+            c[1] += y_p[0]
+            c[2] += y_e[0]
+            c[3] += mass[0]
+            t, p, e = y_t[k], y_p[k], y_e[k]
+        else:
+            a = a9
+            for r in range(4):
+                f1 = der[r, k - 1] if k >= 1 else hist[r, 3 + k]
+                f2 = der[r, k - 2] if k >= 2 else hist[r, 2 + k]
+                f3 = der[r, k - 3] if k >= 3 else hist[r, 1 + k]
+                f4 = der[r, k - 4] if k >= 4 else hist[r, k]
+                c[r] = (19.0 * f1 - 5.0 * f2 + f3) * (h / 24.0)
+                pred[r] = 4.0 * f1 - 6.0 * f2 + 4.0 * f3 - f4
+            c[0] += y_t[k - 1]
+            c[1] += y_p[k - 1]
+            c[2] += y_e[k - 1]
+            c[3] += mass[k - 1]
+            t, p, e = c[0] + a9 * pred[0], c[1] + a9 * pred[1], c[2] + a9 * pred[2]
+            if not (p > 0.0 and e > 0.0):
+                t, p, e = y_t[k - 1] + h * der[0, k - 1], y_p[k - 1], y_e[k - 1]
+            for i in range(n_k):
+                if kinks[3, i] != 0.0 and kinks[0, i] > k - 3.0:
+                    fix += _step_error(k, kinks[0, i], kinks[1, i], kinks[2, i], h)
+        # --- corrections
+        xb_soc[:] = np.nan
+        det[3] = -1.0
+        converged = False
+        err = 0.0
+        prev_k, cut_k = prev, cut
+        w = r_dot = slope = de = fk = tq = m_k = 0.0
+        for it in range(max_iter):
+            # the right-hand sides at (t, p, e)
+            w = math.sqrt(2.0 * e / inertia[k])
+            eta_w = _poly(eta_v, w)
+            if thr_kind == 0:
+                ang = thr_a[0]
+            else:
+                ang, j_t, s_t = _interp_from(t, thr_t, thr_a, j_t, s_t)
+            if pos_s.size and not w <= free:
+                pos, j_w, s_w = _interp_from(w, pos_s, pos_a, j_w, s_w)
+                ang = max(ang, pos)
+            if ang != ang_last:
+                ang_last = ang
+                area_last = _throttle_area(ang, air)
+            r_dot, slope = _manifold(area_last, p, w, air, eta_w)
+            sign = 1.0 if w > 20.0 * air[_FSIGN] else math.tanh(w / air[_FSIGN])
+            fr = sign * air[_VD] * _poly(fmep, abs(w)) / (4.0 * math.pi)
+            if load_kind == 0:
+                ld = load_t[0]
+            elif load_kind == 1:
+                ld, j_l, s_l = _interp_from(w, load_s, load_t, j_l, s_l)
+            else:
+                ld, j_l, s_l = _interp_from(t, load_s, load_t, j_l, s_l)
+                ld = ld + 0.0 * w
+            tq = -fr - ld
+            fk = eta_w * air[_VD] * w * p / air[_DEN] / w
+            m_k = c[3] + a * fk
+            prev_k, cut_k = prev, cut
+            e_i = ev_next
+            while e_i < n_ev and due[e_i] == k:
+                q = ev_q[e_i]
+                if due[e_i] == q:          # the event on the node itself: its values alone
+                    t_q, p_q, w_q, m_q, f_q = t, p, w, m_k, fk
+                else:
+                    t_q, p_q, w_q, m_q, f_q = y_t[q], y_p[q], w_out[q], mass[q], f[q]
+                prev_k, cut_k = _event(q, ev_s[e_i], ev_b[e_i], h, t_q, p_q, w_q, m_q, f_q, t,
+                                       p, w, m_k, fk, prev_k, cut_k, spark_kind, spark_const,
+                                       spark_s, spark_l, spark_a, heat_on, axes, sizes, flat,
+                                       offsets, rise_per_air, cutoff, thr_kind, thr_t, thr_a,
+                                       ev_out, e_i)
+                base[0, e_i], base[1, e_i] = ev_out[1, e_i], ev_out[2, e_i]
+                base[2, e_i], base[3, e_i] = ev_out[3, e_i], ev_out[8, e_i]
+                e_i += 1
+            de = _gas(k, p, tq, g0, g1, varying, wa, wb, wc, burn, burnt_after, u_cyc, wiebe,
+                      z_full, base, slot_map, wm, x_b, xb_soc)
+            evals += 1
+            if k == 0:
+                converged = True
+                break
+            # a throttle breakpoint crossed in this step (steps after the start only)
+            found = 0.0
+            det[3] = -1.0
+            if not start and jb < nb and thr_t[jb] <= t:
+                jl = jb
+                while jl + 1 < nb and thr_t[jl + 1] == thr_t[jb]:
+                    jl += 1
+                tb = thr_t[jb]
+                s_b = (tb - y_t[k - 1]) / (t - y_t[k - 1])
+                w_b = w_out[k - 1] + s_b * (w - w_out[k - 1])
+                p_b = y_p[k - 1] + s_b * (p - y_p[k - 1])
+                jump, kink = _breakpoint(jb, jl, tb, s_b, w_b, p_b, thr_t, thr_a, pos_s,
+                                         pos_a, air)
+                det[0], det[1], det[2], det[3] = k - 1.0 + s_b, jump, kink, jl
+                found = _step_error(k, det[0], jump, kink, h)
+            # Newton's step for P_man, substitution for E and t
+            g = p - c[1] - fix - found - a * r_dot / w
+            p_new = p - g / (1.0 - a * slope / w)
+            e_new = c[2] + a * de
+            t_new = c[0] + a / w
+            if not (p_new > 0.0 and e_new > 0.0):
+                # the stall's or the pressure's node at the time the corrections reached
+                y_t[k] = t_new if t_new > y_t[k - 1] else t
+                info[0], info[1] = p_new, k
+                return 3 if not p_new > 0.0 else 2, evals
+            err = max(abs(p_new - p) / p_new, abs(e_new - e) / e_new,
+                      abs(t_new - t) / (t_new - y_t[k - 1]))
+            t, p, e = t_new, p_new, e_new
+            if start or err < tol:
+                converged = True
+                break
+        if not converged:
+            info[0], info[1] = err, k
+            return 1, evals
+        # --- keep the node
+        y_t[k], y_p[k], y_e[k] = t, p, e
+        w_out[k] = math.sqrt(2.0 * e / inertia[k])
+        tau[k], f[k], mass[k] = tq, fk, m_k
+        der[0, k], der[1, k], der[2, k], der[3, k] = 1.0 / w, r_dot / w, de, fk
+        if k == 0 and not start:
+            # the last node of the segment before: its values as solved there (the same
+            # march whatever the segments' length)
+            for r in range(4):
+                der[r, 0] = hist[r, 4]
+            f[0], tau[0] = hist[3, 4], hist[4, 4]
+        for cc in range(n_cyl):
+            sl = slot_map[k, cc]
+            xn[k, cc], yn[k, cc] = base[0, sl], base[1, sl]
+        prev, cut = prev_k, cut_k
+        while ev_next < n_ev and due[ev_next] == k:
+            ev_next += 1
+        if det[3] >= 0.0:             # keep the breakpoint for the next steps' corrections
+            slot = -1
+            for i in range(n_k):
+                if kinks[3, i] == 0.0 or kinks[0, i] <= k - 3.0:
+                    slot = i
+                    break
+            kinks[0, slot], kinks[1, slot], kinks[2, slot], kinks[3, slot] = \
+                det[0], det[1], det[2], 1.0
+            jb = int(det[3]) + 1
+        # --- the next node
+        if k == 0:
+            if start:                  # nodes 1-3 from constant speed
+                for kk in range(1, 4):
+                    y_t[kk] = t0 + kk * h / w_out[0]
+                    y_p[kk] = p0
+                    y_e[kk] = e0 * inertia[kk] / inertia[0]
+                    mass[kk] = port_mass0
+                    for r in range(4):
+                        der[r, kk] = der[r, 0]
+            k = 1
+            continue
+        if start:
+            sweep_err = max(sweep_err, err)
+            if k < 3:
+                k += 1
+                continue
+            sweeps += 1
+            if sweep_err >= tol and sweeps < 4 * max_iter:
+                sweep_err = 0.0
+                prev, cut = last_m, last_cut != 0.0
+                ev_next = 0
+                k = 1
+                continue
+            if sweep_err >= tol:
+                info[0], info[1] = sweep_err, 3
+                return 1, evals
+            start = False
+            while jb < nb and thr_t[jb] <= y_t[3]:
+                jb += 1              # (breakpoints in the first three steps are not seen)
+            for kk in range(1, 4):
+                if y_e[kk] <= e_min[kk] and y_t[kk] <= t_end:
+                    info[1] = kk
+                    return 2, evals
+                if y_t[kk] >= t_end:
+                    info[2] = kk
+                    return 0, evals
+            k = 4
+            continue
+        if e <= e_min[k] and t <= t_end:
+            info[1] = k
+            return 2, evals
+        if t >= t_end:
+            info[2] = k
+            break
+        k += 1
+    last = int(info[2])
+    for i in range(n_k):              # the breakpoints' positions from the last node
+        kinks[0, i] -= last
+    return 0, evals

@@ -1,0 +1,135 @@
+"""fpem.engine.march.step_kernel: the step-by-step march against the fine-grid reference.
+
+The step march and the fixed-point sweeps integrate the same right-hand sides on the same
+grid with two fourth-order rules (Adams-Moulton, error constant 19/720; the centred
+four-point rule, 11/720).  The reference is the sweeps on a 0.5 deg grid, whose error is
+about 4^4 = 256 times below either's at 2 deg, so each run's difference to it is that run's
+grid error.  The step march must not be worse than four times the sweeps' on any case:
+1.7 from the error constants, and it integrates the kinks of load and spark profiles
+without the sweeps' centred stencil (measured up to 3.5 times, on a single misfire with a
+load step, at errors of 2e-4 rad/s); a wrong charge, event or breakpoint is tens to
+hundreds of times worse (an event solved one node late: 300 times).
+"""
+
+import numpy as np
+import pytest
+
+from fpem.engine.commands.inputs import (EngineInputs, LoadProfile, MisfirePattern,
+                                         ThrottleProfile)
+from fpem.engine.commands.spark import SparkProfile
+from fpem.engine.march.integrator import simulate_engine
+from fpem.engine.operating.steady import steady_state, throttle_for_speed
+
+#: the step march's grid error against the sweeps' on the same grid (module docstring)
+WORSE = 4.0
+
+CASES = {
+    "spark map": dict(),
+    "constant spark": dict(spark_advance_deg=18.0),
+    "spark profile": dict(spark_advance_deg=SparkProfile((0.0, 0.3, 0.31), (10.0, 10.0, 25.0))),
+    "misfire": dict(misfire=MisfirePattern.persistent_in(3)),
+    "single misfire, constant load": dict(misfire=MisfirePattern.single(2, 3),
+                                          load_torque=6.0),
+    "load profile": dict(load_torque=LoadProfile((0.0, 0.2, 0.25), (2.0, 2.0, 12.0))),
+    "throttle step from idle": dict(start=75.0, throttle="step"),
+    "overrun: positioner and fuel cut-off": dict(start=250.0, throttle=75.0),
+    "tip-out under the positioner": dict(start=250.0, throttle="tip-out"),
+}
+
+
+def _inputs(params, throttles, case):
+    kw = dict(CASES[case])
+    start = kw.pop("start", 150.0)
+    thr = kw.pop("throttle", 150.0)
+    high = throttle_for_speed(params, EngineInputs(throttle=0.0), 250.0)
+    if thr == "step":
+        thr = ThrottleProfile.steps([0.25], [throttles[75.0], 25.0], 0.01)
+    elif thr == "tip-out":
+        thr = ThrottleProfile((0.0, 0.1, 0.12, 0.6), (high, high, throttles[75.0],
+                                                      throttles[75.0]))
+    else:
+        thr = throttles[thr]
+    w0 = high if start == 250.0 else throttles[start]
+    x0 = steady_state(params, EngineInputs(throttle=w0)).state(0.1)
+    return EngineInputs(throttle=thr, **kw), x0
+
+
+def _errors(run, ref):
+    keep = run.time <= ref.time[-1]
+    t = run.time[keep]
+    return (float(np.max(np.abs(run.speed[keep] - np.interp(t, ref.time, ref.speed)))),
+            float(np.max(np.abs(run.manifold_pressure[keep]
+                                - np.interp(t, ref.time, ref.manifold_pressure)))))
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_step_march_against_the_fine_grid(params, throttles, case):
+    inputs, x0 = _inputs(params, throttles, case)
+    ref = simulate_engine(params, inputs, 0.6, x0=x0, step_deg=0.5, march="sweeps")
+    # the sweeps' segments (a cycle's intake-stroke nodes in the segment before its IVC
+    # count as fired, in both marches: `fired` alone depends on the cut)
+    step = simulate_engine(params, inputs, 0.6, x0=x0, segment_deg=2880.0)
+    sweeps = simulate_engine(params, inputs, 0.6, x0=x0, march="sweeps")
+    assert step.info["march"] == "step" and sweeps.info["march"] == "sweeps"
+    (ew, ep), (sw, sp) = _errors(step, ref), _errors(sweeps, ref)
+    assert ew <= WORSE * sw and ep <= WORSE * sp, (ew, sw, ep, sp)
+    # the same nodes (the grid's), up to the last at or past t_end
+    np.testing.assert_array_equal(step.crank_angle, sweeps.crank_angle)
+    # the cycles both latched: the same discrete decisions (cut-off, misfires), the same
+    # charges to the grid error (measured <= 3e-6 relative)
+    n = step.cycles["cylinder"].size
+    assert n >= 0.6 * sweeps.cycles["cylinder"].size
+    np.testing.assert_array_equal(step.cycles["cylinder"], sweeps.cycles["cylinder"][:n])
+    np.testing.assert_array_equal(step.cycles["fuel_cut"], sweeps.cycles["fuel_cut"][:n])
+    np.testing.assert_array_equal(step.fired, sweeps.fired)
+    np.testing.assert_allclose(step.cycles["trapped_air"], sweeps.cycles["trapped_air"][:n],
+                               rtol=1e-4)
+
+
+def test_step_march_does_not_depend_on_the_segments(params, throttles):
+    """Each segment starts from the last four nodes' derivatives of the one before: one
+    march however the run is cut, to rounding: the events' positions are measured from
+    each segment's first node (1e-16 relative), which moves the spark of the map by as
+    much, and the burnt fraction near its start is sensitive to the spark
+    (``(m + 1) / (theta - theta_s)``): measured 6.2e-10 of the largest cylinder pressure,
+    2.3e-12 of the speed by 0.8 s on this tip-in; 1e-8 allows 16 times that, and a segment
+    started without its history is 1e-6 off.  The fuel
+    film is not held to it: it does not feed back and is solved on each segment by its
+    integrating factor on the segment's four-point rule (4e-10 relative between these
+    cuts)."""
+    idle = throttles[75.0]
+    inputs = EngineInputs(throttle=ThrottleProfile((0.0, 0.3, 0.31, 1.0),
+                                                   (idle, idle, idle + 10.0, idle + 10.0)))
+    x0 = steady_state(params, EngineInputs(throttle=idle)).state(0.0)
+    runs = [simulate_engine(params, inputs, 0.8, x0=x0, segment_deg=sd)
+            for sd in (720.0, 2880.0, None)]
+    assert [r.info["segments"] for r in runs][:2] == [6, 2] or runs[0].info["segments"] > 3
+    for r in runs[1:]:
+        for name in ("time", "speed", "manifold_pressure", "cylinder_pressure",
+                     "crank_torque", "cycle_imep"):
+            a, b = getattr(r, name), getattr(runs[0], name)
+            assert a.shape == b.shape, name
+            assert float(np.max(np.abs(a - b))) <= 1e-8 * float(np.max(np.abs(b))), name
+
+
+def test_step_march_stops_at_t_end(params, throttles):
+    """No node past the first at or beyond t_end is solved; the result ends where the
+    sweeps' does, and no cycle after it is latched."""
+    inputs = EngineInputs(throttle=throttles[150.0])
+    x0 = steady_state(params, inputs).state(0.0)
+    r = simulate_engine(params, inputs, 0.25, x0=x0)
+    s = simulate_engine(params, inputs, 0.25, x0=x0, march="sweeps")
+    assert r.time[-1] <= 0.25 and r.time.size == s.time.size
+    assert r.cycles["ivc_time"].max() <= 0.25 + 2.0 * np.diff(r.time).max()
+    assert r.info["evaluations_per_node"] < 3.0        # measured 2.1-2.4
+
+
+def test_step_march_only_where_compiled(params, throttles):
+    thr = throttles[150.0]
+    inputs = EngineInputs(throttle=lambda t: thr + 0.0 * np.asarray(t))
+    r = simulate_engine(params, inputs, 0.05)
+    assert r.info["march"] == "sweeps"                  # the default falls back
+    with pytest.raises(ValueError, match="march='step' runs on the compiled path only"):
+        simulate_engine(params, inputs, 0.05, march="step")
+    with pytest.raises(ValueError, match="march: one of"):
+        simulate_engine(params, EngineInputs(throttle=thr), 0.05, march="euler")
