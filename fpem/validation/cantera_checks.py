@@ -244,11 +244,14 @@ def _cv_over_r(ref, run, sel, x_r):
 
 
 #: Whether the exponent and figure rows fail the run.  Not yet: with the derived tolerances
-#: they fail on the shipped engines, whose ``k_c = 1.25`` lies below the range the
-#: first-law cylinder with the engines' own Woschni loss traverses (1.28-1.34), and whose
-#: ``k_e = 1.30`` below its expansion range at idle (1.36-1.44): a finding about the
-#: engine files' exponents, not about the code, for the engine files to resolve; the
-#: tolerances are not widened to pass (docs/validation.md, "Cantera cylinder").
+#: they fail on the shipped engines.  Their ``k_c = 1.25`` lies below the range the
+#: first-law cylinder with the engines' own Woschni loss traverses (1.28-1.34; 1.31 would
+#: pass at every point).  The expansion, idle peak and idle IMEP rows fail on the model
+#: itself: it has no wall loss after 99 % burnt (the reference's expansion exponent is
+#: the burnt gas's 1.24 plus +0.14..0.20 at idle, +0.07..0.10 at part load, so no constant
+#: ``k_e`` fits both), and ``eta_hr`` takes the burn's loss from the spark on.  The
+#: tolerances are not widened to pass (docs/validation.md, "Why the exponent and figure
+#: rows fail, measured"; scripts/cantera_exponent_analysis.py).
 REQUIRED = False
 
 _UNITS = {"peak_pressure": "Pa", "peak_angle_deg": "deg", "closed_imep": "Pa"}
