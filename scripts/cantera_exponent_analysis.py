@@ -1,5 +1,5 @@
 """What makes the informational rows of the Cantera family fail: a decomposition per engine
-and operating point (docs/validation.md, "Why the exponent and figure rows fail").
+and operating point (docs/validation.md, "Why the exponent and figure rows fail, measured").
 
     python scripts/cantera_exponent_analysis.py [ENGINE ...]     (default: every shipped
                                                                    engine with [combustion])
@@ -21,10 +21,14 @@ prints, beside the rows' own figures:
   99 % burnt, ``d(p V^k)/dtheta = -(k - 1) V^(k - 1) dQ_w/dtheta`` with ``k`` the
   reference's own burnt-gas isentrope (the no-wall run) and ``Q_w`` Woschni's
   correlation on the prototype's own pressure and temperature (:func:`_post_burn_loss`),
-  and its secant exponent against the reference's range.
-
+  and its secant exponent against the reference's range;
+* the rows of a prototype of the whole change (:func:`_prototype`): the blend with
+  ``k_c = 1.31``, the burnt asymptote an isentrope ``k_b``, no ``eta_hr``, and the wall
+  loss from the spark to EVO by the first law on its own trace, with the check's own box
+  tolerances (:func:`_prototype_rows`);
 * what a single loss shape per spark would cost: each point's prototype with the other
-  point's loss profile ``I(theta)/I(EVO)`` scaled to its own total
+  point's loss profile ``I(theta)/I(EVO)`` scaled to its own total, and with two
+  amplitudes (the loss to 99 % burnt and after it) each on the other point's shape
   (:func:`separability`).
 
 About 8 s per engine.  Nothing here changes the model: it measures what a change would
@@ -168,7 +172,7 @@ def _rise_ratio(ref, op, mot, i_tdc, mass, r_over_cv):
 
 
 def _prototype(charge, ang, p_man, omega, spark_deg, x_r, k_c, k_b, cv, shape_of=None,
-               profile=False):
+               profile=False, split_at=None):
     """A prototype of the change (docs/validation.md): the FPEM's blend with the burnt
     asymptote an isentrope of exponent ``k_b`` and the heat released without loss
     (``eta_hr = 1``, ``Y`` at this ``c_v``), less the wall loss that Woschni's correlation
@@ -179,7 +183,9 @@ def _prototype(charge, ang, p_man, omega, spark_deg, x_r, k_c, k_b, cv, shape_of
     ``shape_of``: ``(p_man, omega)`` of another operating point whose loss profile
     ``I(theta) / I(EVO)`` (at this spark) replaces this point's, scaled to this point's own
     total: the separable form ``L = Lambda(X, omega, spark) E(theta, spark)`` that a table
-    over the axes of ``eta_hr`` would give (its error is printed)."""
+    over the axes of ``eta_hr`` would give (its error is printed); with ``split_at`` (the
+    index of 99 % burnt) two amplitudes, the loss to that point and after it, each with the
+    other point's shape."""
     m, s, par = charge.model, charge.settings, charge.parameters
     u = np.radians(ang)
     vol = m._volume_psi(u, 0)
@@ -223,7 +229,14 @@ def _prototype(charge, ang, p_man, omega, spark_deg, x_r, k_c, k_b, cv, shape_of
         return p
     other = _prototype(charge, ang, shape_of[0], shape_of[1], spark_deg, x_r, k_c, k_b, cv,
                        profile=True)
-    return base - (k_b - 1.0) * cum[-1] * (other / other[-1]) / vol ** k_b
+    if split_at is None:
+        return base - (k_b - 1.0) * cum[-1] * (other / other[-1]) / vol ** k_b
+    # two amplitudes: the loss to 99 % burnt and the loss after it, each with its shape
+    k = split_at
+    burn = np.where(np.arange(u.size) <= k, cum[k] * other / other[k], cum[k])
+    after = np.where(np.arange(u.size) <= k, 0.0,
+                     (cum[-1] - cum[k]) * (other - other[k]) / (other[-1] - other[k]))
+    return base - (k_b - 1.0) * (burn + after) / vol ** k_b
 
 
 def _prototype_rows(charge, ang, vol, swept, pt, spark, x_r, i_eob, nominal):
@@ -415,14 +428,19 @@ def separability(name: str) -> list[str]:
         spark = cc._spark_deg(eng, p, w)
         x_r = float(np.atleast_1d(ch.residual_fraction(p, w, float(ch.lam())))[0])
         own = _prototype(ch, ang, p, w, spark, x_r, k_c, k_b, cv)
-        sep = _prototype(ch, ang, p, w, spark, x_r, k_c, k_b, cv, shape_of=(p2, w2))
+        i_eob = int(np.argmax(ch.burn_fraction(np.radians(ang), -math.radians(spark))
+                              >= 0.99))
 
         def figs(q):
             pk, pa = cc._peak(ang, q)
             return pk, pa, float(np.sum(0.5 * (q[1:] + q[:-1]) * np.diff(vol)))
-        (pk, pa, im), (pk2, pa2, im2) = figs(own), figs(sep)
-        lines.append(f"{name} {lab} with {lab2}'s loss profile: peak {pk2 / pk - 1:+.2%}, "
-                     f"angle {pa2 - pa:+.2f} deg, closed IMEP {im2 / im - 1:+.2%}")
+        pk, pa, im = figs(own)
+        for how, split in (("one amplitude", None), ("two (burn, after)", i_eob)):
+            pk2, pa2, im2 = figs(_prototype(ch, ang, p, w, spark, x_r, k_c, k_b, cv,
+                                            shape_of=(p2, w2), split_at=split))
+            lines.append(f"{name} {lab} with {lab2}'s loss profile, {how}: peak "
+                         f"{pk2 / pk - 1:+.2%}, angle {pa2 - pa:+.2f} deg, closed IMEP "
+                         f"{im2 / im - 1:+.2%}")
     return lines
 
 
