@@ -29,9 +29,12 @@ prints, beside the rows' own figures:
 * what a single loss shape per spark would cost: each point's prototype with the other
   point's loss profile ``I(theta)/I(EVO)`` scaled to its own total, and with two
   amplitudes (the loss to 99 % burnt and after it) each on the other point's shape
-  (:func:`separability`).
+  (:func:`separability`);
+* the reference again with the engine file's constant ``c_v`` and ``R`` (no composition
+  term) against its variable-property run, beside the FPEM's own error
+  (:func:`constant_properties`).
 
-About 8 s per engine.  Nothing here changes the model: it measures what a change would
+About 10 s per engine.  Nothing here changes the model: it measures what a change would
 have to carry.
 """
 
@@ -444,6 +447,43 @@ def separability(name: str) -> list[str]:
     return lines
 
 
+def constant_properties(name: str) -> list[str]:
+    """The reference run again with the engine file's constant ``c_v`` and ``R`` for the
+    unburnt and the burnt gas alike (no composition term): how far constant properties
+    alone move the figures, the approximation the FPEM makes by construction, against the
+    FPEM's own error (a candidate tolerance of the figure rows, docs/validation.md)."""
+    import reference_sims.cantera_cylinder as cyl
+    eng = load_engine(resolve_engine(name))
+    c = eng.section("combustion")
+    r, cv = float(c["gas_constant"]), float(c["cv"])
+    grid = cyl._T_GRID
+    u = cv * (grid - cyl._T_REF)
+    const = (r, r, u, u, np.full(grid.size, cv), np.full(grid.size, cv),
+             cv * np.log(grid / cyl._T_REF))
+    lines = []
+    for label, p_man, omega in cc.operating_points(eng):
+        pt = cc.compare_point(eng, eng, label, p_man, omega, CanteraCylinder(eng))
+        fuel, x_r, t_ivc, t_man = cc._charge(eng, p_man, omega)
+        op = OperatingPoint(p_man, t_man, omega, pt["spark_advance_deg"], fuel, x_r, t_ivc)
+        original = cyl._mixtures
+        cyl._mixtures = lambda afr: const
+        try:
+            ref = CanteraCylinder(eng)
+            fir = ref.run(op)
+        finally:
+            cyl._mixtures = original
+        fig = {"peak_pressure": cc._peak(fir.angle_deg, fir.pressure)[0],
+               "closed_imep": fir.work / ref.swept_volume}
+        parts = []
+        for key, lab in (("peak_pressure", "peak"), ("closed_imep", "closed IMEP")):
+            var, fp = pt["reference"][key], pt["nominal"][key]
+            parts.append(f"{lab} variable {var / 1e5:.3f} bar, constant {fig[key] / 1e5:.3f} "
+                         f"({fig[key] / var - 1:+.1%}), FPEM {fp / 1e5:.3f} "
+                         f"({fp / var - 1:+.1%})")
+        lines.append(f"{name} {label}: " + "; ".join(parts))
+    return lines
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("engines", nargs="*", default=list(ENGINES))
@@ -452,6 +492,8 @@ def main(argv=None) -> int:
     sys.stdout.write(report(rows))
     sys.stdout.write("\n" + "\n".join(line for name in args.engines
                                        for line in separability(name)) + "\n")
+    sys.stdout.write("\n" + "\n".join(line for name in args.engines
+                                       for line in constant_properties(name)) + "\n")
     return 0
 
 
