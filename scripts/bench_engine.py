@@ -11,13 +11,14 @@ U1. a fresh variant (``engine.with_changes(crankshaft={"inertia": 0.11})``, an `
     given to :func:`simulate_engine`), one run; once with the process's table and start
     stores holding the base engine's (a variant of an engine already used, what a sweep or
     an identification sees after its first run), once with both emptied (the first run of
-    a process: every table built);
+    a process: every table built); and U1 again on the fixed-point sweeps
+    (``march="sweeps"``, the march before the step march) with the ratio;
 U2. the same with ``start="settled"`` (the periodic state of the initial inputs);
 U3. :func:`simulate_batch` of ``--users-batch`` (default 256; ``--quick``: 32) such
     variants, crank inertias spread evenly over +-10 % of the base's, given as ``Engine``
     objects, on one core: the aggregate real-time factor; and the same batch with
     ``workers=2`` (two processes), its ratio to one process and whether the results are
-    identical;
+    identical; and the one-core batch on the sweeps, with the ratio;
 U4. beside them, labelled, the old easy case: one ``EngineParams`` shared, the start state
     computed outside the timing, a constant 150 rad/s throttle (the square wave too).
 
@@ -269,6 +270,18 @@ def users_figures(engine, args) -> float:
     out = line(f"U1 a fresh variant (crank inertia 0.11), {kept} (best of {len(rtf)})",
                wall, cpu, t_end,
                f", mean speed {r.mean_speed(0.0):.2f} rad/s")
+    if "march" in simulate_engine.__code__.co_varnames:     # (before: the sweeps alone)
+        print(f"  U1's march: {r.info['march']}, {r.info['evaluations_per_node']:.2f} "
+              "evaluations a node")
+        old = []
+        for rep in range(max(3, args.repeat)):
+            k += 1
+            variant = engine.with_changes(crankshaft={"inertia": 0.11 + 1e-6 * k})
+            old.append(timed(lambda: simulate_engine(variant, square, t_end,
+                                                     march="sweeps"))[:2])
+        w_old, c_old = min(old)
+        line(f"U1 the same on the fixed-point sweeps (march='sweeps'; best of {len(old)})",
+             w_old, c_old, t_end, f": the step march {w_old / wall:.2f}x faster")
     cold = []
     for rep in range(max(3, args.repeat) if charge_tables else 0):
         k += 1
@@ -297,6 +310,11 @@ def users_figures(engine, args) -> float:
         log(f"U3 simulate_batch: {n} variants x {t_end:g} s ...")
         wall, cpu, res = timed(lambda: simulate_batch(members, t_end))
         speeds = [x.mean_speed(0.0) for x in res]
+        if "march" in simulate_batch.__code__.co_varnames:
+            w_old = timed(lambda: simulate_batch(members, t_end, march="sweeps"))[0]
+            print(f"  U3 on the fixed-point sweeps (march='sweeps'): {w_old:.2f} s wall: "
+                  f"aggregate {n * t_end / w_old:.0f}x real time; the step march "
+                  f"{w_old / wall:.2f}x faster; {load()}")
         print(f"  U3 simulate_batch, {n} variants (crank inertia {0.9 * inertia:.3f}.."
               f"{1.1 * inertia:.3f} kg m^2), one core: {wall:.2f} s wall, {cpu:.2f} s CPU: "
               f"aggregate {n * t_end / wall:.0f}x real time ({n * t_end / cpu:.0f}x on CPU); "

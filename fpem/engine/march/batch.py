@@ -62,13 +62,13 @@ def simulate_batch(members: Sequence[BatchMember], t_end: float, *, step_deg: fl
                    segment_deg: float | None = None, rtol: float = 1e-7, max_sweeps: int = 40,
                    min_speed: float = 2.0, start: str = "mean-value", errors: str = "raise",
                    progress: bool = False, grid_error: bool | None = None,
-                   workers: int = 1) -> list:
+                   workers: int = 1, march: str | None = None) -> list:
     """Simulate every member for ``t_end`` seconds; one :class:`EngineResult` per member.
 
     Parameters
     ----------
     members : sequence of BatchMember (or ``(engine, inputs[, x0])`` tuples)
-    t_end, step_deg, segment_deg, rtol, max_sweeps, min_speed, start
+    t_end, step_deg, segment_deg, rtol, max_sweeps, min_speed, start, march
         As :func:`fpem.engine.march.integrator.simulate_engine` (the same for every member;
         ``start`` for the members without their own ``x0``).
     errors : {"raise", "return"}
@@ -103,7 +103,8 @@ def simulate_batch(members: Sequence[BatchMember], t_end: float, *, step_deg: fl
     if segment_deg is not None:
         segment_steps(segment_deg, step_deg)             # bad grid: ValueError before any run
     settings = dict(step_deg=step_deg, segment_deg=segment_deg, rtol=rtol,
-                    max_sweeps=max_sweeps, min_speed=min_speed, grid_error=grid_error)
+                    max_sweeps=max_sweeps, min_speed=min_speed, grid_error=grid_error,
+                    march=march)
     if workers > 1 and len(members) > 1:
         out = _in_processes(members, t_end, dict(settings, start=start, progress=progress),
                             min(workers, len(members)))

@@ -31,6 +31,14 @@ march carries the last four nodes' derivatives from segment to segment (``hist``
 segments' length does not change the result (to rounding).  The march stops at the first node at or past
 ``t_end`` (no node beyond it is solved).
 
+Why :func:`march` is one long loop: the node's evaluation reads some forty arrays and
+scalars.  numba inlines a helper only below about thirty arguments (``inline="always"``
+fails above), a helper called with the arrays costs their reference counts at every node
+(the node's evaluation as a called function ran the march 5 times slower; keeping each
+node's values through a helper of 25 arguments, 15 % slower; measured on the users'
+workload), and grouping them in tuples costs the same; so the evaluation and the keeping
+are written out in the loop, and only helpers of few arguments are separate.
+
 Status codes: 0 done, 1 a node's corrections did not converge, 2 stalled (``info[1]``: the
 node), 3 a manifold pressure <= 0 (``info[0]``: its value, ``info[1]``: the node).
 """
@@ -222,6 +230,86 @@ def _due(ev_q, ev_s, ev_b, varying, wa, wb, wc, wm):
 _START_W = np.array([[9.0, 19.0, -5.0, 1.0], [8.0, 32.0, 8.0, 0.0], [9.0, 27.0, 27.0, 9.0]])
 
 
+@numba.njit(inline="always")
+def _known(k, start, der, hist, y_t, y_p, y_e, mass, h, c, pred):
+    """The known part ``c`` of node ``k``'s rule (rows t, P_man, E, port mass) and the
+    weight of its own derivative; returns ``(weight, t, P_man, E)``, the corrections' start:
+    the current values on the run's first three nodes (the four-point rule, solved
+    together), else Adams-Moulton's known terms and the derivatives' cubic extrapolation
+    (``pred``)."""
+    if start:
+        wk = _START_W[k - 1]
+        for r in range(4):
+            acc = 0.0
+            for jj in range(4):
+                if jj != k:
+                    acc += wk[jj] * der[r, jj]
+            c[r] = acc * (h / 24.0)
+        c[0] += y_t[0]
+        c[1] += y_p[0]
+        c[2] += y_e[0]
+        c[3] += mass[0]
+        return wk[k] * h / 24.0, y_t[k], y_p[k], y_e[k]
+    for r in range(4):
+        f1 = der[r, k - 1] if k >= 1 else hist[r, 3 + k]
+        f2 = der[r, k - 2] if k >= 2 else hist[r, 2 + k]
+        f3 = der[r, k - 3] if k >= 3 else hist[r, 1 + k]
+        f4 = der[r, k - 4] if k >= 4 else hist[r, k]
+        c[r] = (19.0 * f1 - 5.0 * f2 + f3) * (h / 24.0)
+        pred[r] = 4.0 * f1 - 6.0 * f2 + 4.0 * f3 - f4
+    c[0] += y_t[k - 1]
+    c[1] += y_p[k - 1]
+    c[2] += y_e[k - 1]
+    c[3] += mass[k - 1]
+    a9 = 9.0 * h / 24.0
+    t, p, e = c[0] + a9 * pred[0], c[1] + a9 * pred[1], c[2] + a9 * pred[2]
+    if not (p > 0.0 and e > 0.0):
+        t, p, e = y_t[k - 1] + h * der[0, k - 1], y_p[k - 1], y_e[k - 1]
+    return a9, t, p, e
+
+
+@numba.njit(inline="always")
+def _kinks_known(k, kinks, h):
+    """The correction of ``P_man`` at node ``k`` from the breakpoints found at earlier
+    nodes and still inside the stencil."""
+    fix = 0.0
+    for i in range(kinks.shape[1]):
+        if kinks[3, i] != 0.0 and kinks[0, i] > k - 3.0:
+            fix += _step_error(k, kinks[0, i], kinks[1, i], kinks[2, i], h)
+    return fix
+
+
+@numba.njit(inline="always")
+def _crossing(k, t, p, w, jb, thr_t, thr_a, pos_s, pos_a, air, y_t, y_p, w_out, h, det):
+    """The correction of ``P_man`` at node ``k`` (time ``t``) for the throttle breakpoint
+    ``jb`` crossed since the node before (with those at the same time: a step); ``det``:
+    its position, jump, kink and last index."""
+    nb = thr_t.size
+    jl = jb
+    while jl + 1 < nb and thr_t[jl + 1] == thr_t[jb]:
+        jl += 1
+    tb = thr_t[jb]
+    s_b = (tb - y_t[k - 1]) / (t - y_t[k - 1])
+    w_b = w_out[k - 1] + s_b * (w - w_out[k - 1])
+    p_b = y_p[k - 1] + s_b * (p - y_p[k - 1])
+    jump, kink = _breakpoint(jb, jl, tb, s_b, w_b, p_b, thr_t, thr_a, pos_s, pos_a, air)
+    det[0], det[1], det[2], det[3] = k - 1.0 + s_b, jump, kink, jl
+    return _step_error(k, det[0], jump, kink, h)
+
+
+@numba.njit(inline="always")
+def _remember(k, det, kinks):
+    """Keep the breakpoint ``det`` found at node ``k`` for the next steps' corrections (in
+    a slot whose breakpoint has left the stencil); returns the next breakpoint's index."""
+    slot = kinks.shape[1] - 1
+    for i in range(kinks.shape[1]):
+        if kinks[3, i] == 0.0 or kinks[0, i] <= k - 3.0:
+            slot = i
+            break
+    kinks[0, slot], kinks[1, slot], kinks[2, slot], kinks[3, slot] = det[0], det[1], det[2], 1.0
+    return int(det[3]) + 1
+
+
 @_jit
 def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_end, tol,
           max_iter, air, eta_v, fmep, thr_kind, thr_t, thr_a, pos_s, pos_a, load_kind, load_s,
@@ -235,40 +323,38 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
     ``hist`` (5, 5): the derivatives (rows dt/dtheta, dP_man/dtheta, dE/dtheta, port mass
     per angle) and the crank-side torque at the four nodes before node 0 and at node 0 (the
     last of the segment before), when ``n_hist`` is 5; otherwise the first three nodes are
-    solved together (the run's start).  ``kinks`` (4, K): the throttle
-    breakpoints still inside the rule's stencil (rows: position in node units, jump, kink,
-    used; K >= 3), in and out (out: relative to the segment's last node).  The outputs are
-    those of :func:`fpem.engine.march.sweep_kernel.converge` (``y_t, y_p, y_e`` written,
-    not read), plus ``der`` (4, m): the derivatives at the nodes.  ``info[0]``: a
-    non-positive pressure or the last change, ``info[1]``: the node of a stall, of that
-    pressure or of no convergence, ``info[2]``: the last node solved (the first at or
-    past ``t_end``, else the segment's last).  Returns ``(status, evaluations)``."""
+    solved together (the run's start).  ``kinks`` (4, K): the throttle breakpoints still
+    inside the rule's stencil (rows: position in node units, jump, kink, used; K >= 3), in
+    and out (out: relative to the segment's last node).  The outputs are those of
+    :func:`fpem.engine.march.sweep_kernel.converge` (``y_t, y_p, y_e`` written, not read),
+    plus ``der`` (4, m): the derivatives at the nodes.  ``info[0]``: a non-positive
+    pressure or the last change, ``info[1]``: the node of a stall, of that pressure or of
+    no convergence, ``info[2]``: the last node solved (the first at or past ``t_end``, else
+    the segment's last).  Returns ``(status, evaluations)``."""
     m = y_t.size
     n_cyl = slot_map.shape[1]
-    base = slot_base.copy()
     n_ev = ev_q.size
     due = _due(ev_q, ev_s, ev_b, varying, wa, wb, wc, wm)
     z_full = (50.0 / wiebe[0]) ** (1.0 / wiebe[2]) if wiebe[0] > 0.0 else np.inf
     free = -np.inf
     if pos_s.size:
         free = _positioner_free(thr_a[0] if thr_kind == 0 else np.min(thr_a), pos_s, pos_a)
-    # the table look-ups' intervals and slopes at the node before (throttle, positioner,
-    # load), the last plate angle and its area
+    # the look-ups' intervals and slopes at the node before (throttle, positioner, load),
+    # the last plate angle and its area
     j_t = j_w = j_l = -1
     s_t = s_w = s_l = 0.0
     ang_last = thr_a[0]
     area_last = _throttle_area(ang_last, air)
+    base = slot_base.copy()
     xb_soc = np.empty(n_cyl)
     c = np.zeros(4)
     pred = np.zeros(4)
-    a9 = 9.0 * h / 24.0
-    # the throttle profile's next breakpoint after t0, the ones in the stencil
+    det = np.zeros(4)                  # a breakpoint found at this node: xb, jump, kink, jl
+    # the throttle profile's next breakpoint after t0
     nb = thr_t.size if thr_kind == 1 else 0
     jb = 0
     while jb < nb and thr_t[jb] <= t0:
         jb += 1
-    n_k = kinks.shape[1]
-    det = np.zeros(4)                  # a breakpoint found at this node: xb, jump, kink, jl
     prev, cut = last_m, last_cut != 0.0
     ev_next = 0
     evals = 0
@@ -281,46 +367,14 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
     sweeps = 0
     k = 0
     while k < m:
-        # --- the node's known part (c), the weight of its own derivative (a), its start
-        fix = 0.0                      # the breakpoints' corrections of P_man, known ones
+        fix = 0.0                      # the corrections of P_man for known breakpoints
         if k == 0:
-            a = 0.0
-            t, p, e = t0, p0, e0
-            c[0], c[1], c[2], c[3] = t0, p0, e0, port_mass0
-        elif start:
-            wk = _START_W[k - 1]
-            a = wk[k] * h / 24.0
-            for r in range(4):
-                acc = 0.0
-                for jj in range(4):
-                    if jj != k:
-                        acc += wk[jj] * der[r, jj]
-                c[r] = acc * (h / 24.0)
-            c[0] += y_t[0]
-            c[1] += y_p[0]
-            c[2] += y_e[0]
-            c[3] += mass[0]
-            t, p, e = y_t[k], y_p[k], y_e[k]
+            a, t, p, e = 0.0, t0, p0, e0
+            c[3] = port_mass0
         else:
-            a = a9
-            for r in range(4):
-                f1 = der[r, k - 1] if k >= 1 else hist[r, 3 + k]
-                f2 = der[r, k - 2] if k >= 2 else hist[r, 2 + k]
-                f3 = der[r, k - 3] if k >= 3 else hist[r, 1 + k]
-                f4 = der[r, k - 4] if k >= 4 else hist[r, k]
-                c[r] = (19.0 * f1 - 5.0 * f2 + f3) * (h / 24.0)
-                pred[r] = 4.0 * f1 - 6.0 * f2 + 4.0 * f3 - f4
-            c[0] += y_t[k - 1]
-            c[1] += y_p[k - 1]
-            c[2] += y_e[k - 1]
-            c[3] += mass[k - 1]
-            t, p, e = c[0] + a9 * pred[0], c[1] + a9 * pred[1], c[2] + a9 * pred[2]
-            if not (p > 0.0 and e > 0.0):
-                t, p, e = y_t[k - 1] + h * der[0, k - 1], y_p[k - 1], y_e[k - 1]
-            for i in range(n_k):
-                if kinks[3, i] != 0.0 and kinks[0, i] > k - 3.0:
-                    fix += _step_error(k, kinks[0, i], kinks[1, i], kinks[2, i], h)
-        # --- corrections
+            a, t, p, e = _known(k, start, der, hist, y_t, y_p, y_e, mass, h, c, pred)
+            if not start:
+                fix = _kinks_known(k, kinks, h)
         xb_soc[:] = np.nan
         det[3] = -1.0
         converged = False
@@ -328,7 +382,7 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
         prev_k, cut_k = prev, cut
         w = r_dot = slope = de = fk = tq = m_k = 0.0
         for it in range(max_iter):
-            # the right-hand sides at (t, p, e)
+            # --- the right-hand sides at (t, p, e) (one node of the sweeps' functions)
             w = math.sqrt(2.0 * e / inertia[k])
             eta_w = _poly(eta_v, w)
             if thr_kind == 0:
@@ -345,28 +399,28 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
             sign = 1.0 if w > 20.0 * air[_FSIGN] else math.tanh(w / air[_FSIGN])
             fr = sign * air[_VD] * _poly(fmep, abs(w)) / (4.0 * math.pi)
             if load_kind == 0:
-                ld = load_t[0]
-            elif load_kind == 1:
-                ld, j_l, s_l = _interp_from(w, load_s, load_t, j_l, s_l)
+                load = load_t[0]
             else:
-                ld, j_l, s_l = _interp_from(t, load_s, load_t, j_l, s_l)
-                ld = ld + 0.0 * w
-            tq = -fr - ld
+                load, j_l, s_l = _interp_from(w if load_kind == 1 else t, load_s, load_t,
+                                              j_l, s_l)
+                if load_kind == 2:
+                    load = load + 0.0 * w
+            tq = -fr - load
             fk = eta_w * air[_VD] * w * p / air[_DEN] / w
             m_k = c[3] + a * fk
             prev_k, cut_k = prev, cut
             e_i = ev_next
             while e_i < n_ev and due[e_i] == k:
                 q = ev_q[e_i]
-                if due[e_i] == q:          # the event on the node itself: its values alone
+                if due[e_i] == q:      # the event on the node itself: its values alone
                     t_q, p_q, w_q, m_q, f_q = t, p, w, m_k, fk
                 else:
                     t_q, p_q, w_q, m_q, f_q = y_t[q], y_p[q], w_out[q], mass[q], f[q]
-                prev_k, cut_k = _event(q, ev_s[e_i], ev_b[e_i], h, t_q, p_q, w_q, m_q, f_q, t,
-                                       p, w, m_k, fk, prev_k, cut_k, spark_kind, spark_const,
-                                       spark_s, spark_l, spark_a, heat_on, axes, sizes, flat,
-                                       offsets, rise_per_air, cutoff, thr_kind, thr_t, thr_a,
-                                       ev_out, e_i)
+                prev_k, cut_k = _event(q, ev_s[e_i], ev_b[e_i], h, t_q, p_q, w_q, m_q, f_q,
+                                       t, p, w, m_k, fk, prev_k, cut_k, spark_kind,
+                                       spark_const, spark_s, spark_l, spark_a, heat_on, axes,
+                                       sizes, flat, offsets, rise_per_air, cutoff, thr_kind,
+                                       thr_t, thr_a, ev_out, e_i)
                 base[0, e_i], base[1, e_i] = ev_out[1, e_i], ev_out[2, e_i]
                 base[2, e_i], base[3, e_i] = ev_out[3, e_i], ev_out[8, e_i]
                 e_i += 1
@@ -376,21 +430,11 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
             if k == 0:
                 converged = True
                 break
-            # a throttle breakpoint crossed in this step (steps after the start only)
             found = 0.0
             det[3] = -1.0
             if not start and jb < nb and thr_t[jb] <= t:
-                jl = jb
-                while jl + 1 < nb and thr_t[jl + 1] == thr_t[jb]:
-                    jl += 1
-                tb = thr_t[jb]
-                s_b = (tb - y_t[k - 1]) / (t - y_t[k - 1])
-                w_b = w_out[k - 1] + s_b * (w - w_out[k - 1])
-                p_b = y_p[k - 1] + s_b * (p - y_p[k - 1])
-                jump, kink = _breakpoint(jb, jl, tb, s_b, w_b, p_b, thr_t, thr_a, pos_s,
-                                         pos_a, air)
-                det[0], det[1], det[2], det[3] = k - 1.0 + s_b, jump, kink, jl
-                found = _step_error(k, det[0], jump, kink, h)
+                found = _crossing(k, t, p, w, jb, thr_t, thr_a, pos_s, pos_a, air, y_t, y_p,
+                                  w_out, h, det)
             # Newton's step for P_man, substitution for E and t
             g = p - c[1] - fix - found - a * r_dot / w
             p_new = p - g / (1.0 - a * slope / w)
@@ -410,14 +454,14 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
         if not converged:
             info[0], info[1] = err, k
             return 1, evals
-        # --- keep the node
+        # --- keep the node: its state and its last evaluation's values
         y_t[k], y_p[k], y_e[k] = t, p, e
         w_out[k] = math.sqrt(2.0 * e / inertia[k])
         tau[k], f[k], mass[k] = tq, fk, m_k
         der[0, k], der[1, k], der[2, k], der[3, k] = 1.0 / w, r_dot / w, de, fk
         if k == 0 and not start:
-            # the last node of the segment before: its values as solved there (the same
-            # march whatever the segments' length)
+            # the last node of the segment before, as solved there (one march whatever
+            # the segments)
             for r in range(4):
                 der[r, 0] = hist[r, 4]
             f[0], tau[0] = hist[3, 4], hist[4, 4]
@@ -427,25 +471,13 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
         prev, cut = prev_k, cut_k
         while ev_next < n_ev and due[ev_next] == k:
             ev_next += 1
-        if det[3] >= 0.0:             # keep the breakpoint for the next steps' corrections
-            slot = -1
-            for i in range(n_k):
-                if kinks[3, i] == 0.0 or kinks[0, i] <= k - 3.0:
-                    slot = i
-                    break
-            kinks[0, slot], kinks[1, slot], kinks[2, slot], kinks[3, slot] = \
-                det[0], det[1], det[2], 1.0
-            jb = int(det[3]) + 1
+        if det[3] >= 0.0:
+            jb = _remember(k, det, kinks)
         # --- the next node
         if k == 0:
             if start:                  # nodes 1-3 from constant speed
-                for kk in range(1, 4):
-                    y_t[kk] = t0 + kk * h / w_out[0]
-                    y_p[kk] = p0
-                    y_e[kk] = e0 * inertia[kk] / inertia[0]
-                    mass[kk] = port_mass0
-                    for r in range(4):
-                        der[r, kk] = der[r, 0]
+                _start_guess(t0, p0, e0, h, inertia, port_mass0, y_t, y_p, y_e, mass, w_out,
+                             der)
             k = 1
             continue
         if start:
@@ -454,15 +486,15 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
                 k += 1
                 continue
             sweeps += 1
-            if sweep_err >= tol and sweeps < 4 * max_iter:
-                sweep_err = 0.0
+            if sweep_err >= tol:
+                if sweeps >= 4 * max_iter:
+                    info[0], info[1] = sweep_err, 3
+                    return 1, evals
+                sweep_err = 0.0        # another sweep over nodes 1-3
                 prev, cut = last_m, last_cut != 0.0
                 ev_next = 0
                 k = 1
                 continue
-            if sweep_err >= tol:
-                info[0], info[1] = sweep_err, 3
-                return 1, evals
             start = False
             while jb < nb and thr_t[jb] <= y_t[3]:
                 jb += 1              # (breakpoints in the first three steps are not seen)
@@ -483,6 +515,18 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
             break
         k += 1
     last = int(info[2])
-    for i in range(n_k):              # the breakpoints' positions from the last node
+    for i in range(kinks.shape[1]):    # the breakpoints' positions from the last node
         kinks[0, i] -= last
     return 0, evals
+
+
+@numba.njit(inline="always")
+def _start_guess(t0, p0, e0, h, inertia, port_mass0, y_t, y_p, y_e, mass, w_out, der):
+    """Nodes 1-3 of a run's start at constant speed, with node 0's derivatives."""
+    for k in range(1, 4):
+        y_t[k] = t0 + k * h / w_out[0]
+        y_p[k] = p0
+        y_e[k] = e0 * inertia[k] / inertia[0]
+        mass[k] = port_mass0
+        for r in range(4):
+            der[r, k] = der[r, 0]
