@@ -36,7 +36,8 @@ scalars.  numba inlines a helper only below about thirty arguments (``inline="al
 fails above), a helper called with the arrays costs their reference counts at every node
 (the node's evaluation as a called function ran the march 5 times slower; keeping each
 node's values through a helper of 25 arguments, 15 % slower; measured on the users'
-workload), and grouping them in tuples costs the same; so the evaluation and the keeping
+workload), and an inlined evaluation taking them grouped in tuples ran it twice as slow;
+so the evaluation and the keeping
 are written out in the loop, and only helpers of few arguments are separate.
 
 Status codes: 0 done, 1 a node's corrections did not converge, 2 stalled (``info[1]``: the
