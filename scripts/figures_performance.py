@@ -19,7 +19,8 @@ def _tip_in_order() -> str:
     """A sharp tip-in on thesis_i4 (idle, +25 deg in 10 ms at 0.5 s, 1 s) on the 1, 2, 4
     and 6 deg grids against the 0.5 deg run, at the coarse runs' node times (the 0.5 deg
     run interpolated linearly there), and the observed order of the manifold-pressure
-    error (tests/engine/march/test_integrator.py holds 1, 2, 4 deg)."""
+    error, for the step march (the default) and the fixed-point sweeps, each against its
+    own 0.5 deg run (tests/engine/march/test_integrator.py holds 1, 2, 4 deg)."""
     import math
     from fpem.engine.commands.inputs import EngineInputs, ThrottleProfile
     from fpem.engine.march.integrator import simulate_engine
@@ -30,20 +31,23 @@ def _tip_in_order() -> str:
     inputs = EngineInputs(throttle=ThrottleProfile((0.0, 0.5, 0.51, 1.0),
                                                    (idle, idle, idle + 25.0, idle + 25.0)))
     x0 = steady_state(params, inputs).state(0.0)
-    ref = simulate_engine(params, inputs, 1.0, x0=x0, step_deg=0.5)
-    rows = ["| `step_deg` | P_man error | speed error | observed order of P_man (from the "
-            "step before) |", "|---|---:|---:|---:|"]
-    prev = None
-    for step in (1.0, 2.0, 4.0, 6.0):
-        r = simulate_engine(params, inputs, 1.0, x0=x0, step_deg=step)
-        keep = r.time <= ref.time[-1]
-        ep = float(np.max(np.abs(r.manifold_pressure[keep] - np.interp(
-            r.time[keep], ref.time, ref.manifold_pressure))))
-        ew = float(np.max(np.abs(r.speed[keep] - np.interp(r.time[keep], ref.time,
-                                                           ref.speed))))
-        order = "-" if prev is None else f"{math.log(ep / prev[1]) / math.log(step / prev[0]):.2f}"
-        rows.append(f"| {step:g} | {ep:.3g} Pa | {ew:.2g} rad/s | {order} |")
-        prev = (step, ep)
+    rows = ["| march | `step_deg` | P_man error | speed error | observed order of P_man "
+            "(from the step before) |", "|---|---:|---:|---:|---:|"]
+    for march in ("step", "sweeps"):
+        ref = simulate_engine(params, inputs, 1.0, x0=x0, step_deg=0.5, march=march)
+        prev = None
+        for step in (1.0, 2.0, 4.0, 6.0):
+            r = simulate_engine(params, inputs, 1.0, x0=x0, step_deg=step, march=march)
+            keep = r.time <= ref.time[-1]
+            ep = float(np.max(np.abs(r.manifold_pressure[keep] - np.interp(
+                r.time[keep], ref.time, ref.manifold_pressure))))
+            ew = float(np.max(np.abs(r.speed[keep] - np.interp(r.time[keep], ref.time,
+                                                               ref.speed))))
+            order = "-" if prev is None else \
+                f"{math.log(ep / prev[1]) / math.log(step / prev[0]):.2f}"
+            name = f"{march}{' (default)' if march == 'step' else ''}" if prev is None else ""
+            rows.append(f"| {name} | {step:g} | {ep:.3g} Pa | {ew:.2g} rad/s | {order} |")
+            prev = (step, ep)
     return "\n".join(rows)
 
 

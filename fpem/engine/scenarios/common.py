@@ -131,7 +131,10 @@ def _summary_run(r: EngineResult) -> dict:
                manifold_pressure_max=float(r.manifold_pressure.max()),
                wall_time_s=float(r.info["wall_time_s"]),
                real_time_factor=float(r.time[-1] / r.info["wall_time_s"]),
-               mean_sweeps=float(r.info["mean_sweeps"]), step_deg=r.info["step_deg"])
+               mean_sweeps=float(r.info["mean_sweeps"]), step_deg=r.info["step_deg"],
+               march=r.info.get("march"))
+    if r.info.get("evaluations_per_node") is not None:
+        out["evaluations_per_node"] = float(r.info["evaluations_per_node"])
     if r.cycles is not None:
         out.update(_fuel_cut_summary(r.cycles))
     if r.cylinder_pressure is not None:
