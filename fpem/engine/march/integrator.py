@@ -568,6 +568,17 @@ def _sweep_segments(run: _Run, x0: np.ndarray, seg_n: int, progress: bool,
                   f"omega = {w[-1]:.1f} rad/s", file=sys.stderr, flush=True)
 
 
+def _cannot_go_on(exc, tried: str, run: _Run, start, inertia) -> ManifoldPressureError:
+    """``exc``, a non-positive manifold pressure, with where the run stopped and what to
+    change (``tried``: what was tried before giving up)."""
+    return ManifoldPressureError(
+        f"{exc}{tried}: the run cannot go on from t = {start[0]:.4f} s (omega = "
+        f"{math.sqrt(2.0 * start[2] / inertia[0]):.1f} rad/s, P_man = {start[1]:.0f} Pa); "
+        f"try a finer step_deg (now {math.degrees(run.grid.h):g}), or inputs the engine can "
+        "follow there (a throttle or load that keeps it running)",
+        pressure=exc.pressure, time=exc.time)
+
+
 def _segment_data(run: _Run, i0: int, n: int):
     """The segment of ``n`` steps from node ``i0``: ``(seg, theta, inertia)``."""
     grid = run.grid
@@ -577,6 +588,8 @@ def _segment_data(run: _Run, i0: int, n: int):
     seg = run.forcing.segment(idx, theta, j)
     seg["idx"], seg["e_min"] = idx, e_min
     if grid.gravity_torque is not None and "g0" in seg:
+        # [world] gravity: the weights' work per angle joins the gas forcing's constant
+        # term of dE/dtheta (both marches read it; a new array: the rows are shared)
         seg["g0"] = seg["g0"] + grid.gravity_torque[j]
     return seg, theta, inertia
 
@@ -590,12 +603,7 @@ def _step_segment(run: _Run, i0: int, n: int, start, hist):
         y_t, y_p, y_e, w, tau, evals, der, last = segment_sweep.march(
             run, run.compiled, seg, theta, inertia, start, hist, run.step_kinks)
     except ManifoldPressureError as exc:
-        raise ManifoldPressureError(
-            f"{exc}: the run cannot go on from t = {start[0]:.4f} s (omega = "
-            f"{math.sqrt(2.0 * start[2] / inertia[0]):.1f} rad/s, P_man = {start[1]:.0f} Pa); "
-            f"try a finer step_deg (now {math.degrees(run.grid.h):g}), or inputs the engine "
-            "can follow there (a throttle or load that keeps it running)",
-            pressure=exc.pressure, time=exc.time) from None
+        raise _cannot_go_on(exc, "", run, start, inertia) from None
     return n, seg, (y_t, y_p, y_e, w, tau), evals, np.vstack([der[:, n - 4:], tau[None, n - 4:]])
 
 
@@ -613,18 +621,9 @@ def _solve_segment(run: _Run, i0: int, n: int, start, prev, prev_prev):
     a run that ended 2-60 ms before a stall failed that way (thesis_i4 with a 0.04 kg m^2
     flywheel on overrun, docs/plausibility.md); in halves it reaches ``t_end``.
     """
-    grid = run.grid
     min_n = 4
     while True:
-        idx = i0 + np.arange(n + 1)
-        theta = grid.theta(idx)
-        j, inertia, e_min = run.rows(i0, n + 1)
-        seg = run.forcing.segment(idx, theta, j)
-        seg["idx"], seg["e_min"] = idx, e_min
-        if grid.gravity_torque is not None and "g0" in seg:
-            # [world] gravity: the weights' work per angle joins the gas forcing's constant
-            # term of dE/dtheta (both sweeps read it; a new array: the rows are shared)
-            seg["g0"] = seg["g0"] + grid.gravity_torque[j]
+        seg, theta, inertia = _segment_data(run, i0, n)
         guesses = [(prev, prev_prev)] if prev is not None else []
         guesses.append((None, None))
         for k, (d1, d2) in enumerate(guesses):
@@ -634,14 +633,8 @@ def _solve_segment(run: _Run, i0: int, n: int, start, prev, prev_prev):
                 return n, seg, out, sweeps
             except ManifoldPressureError as exc:      # retried like a stall, then explained
                 if k == len(guesses) - 1 and n // 2 < min_n:
-                    raise ManifoldPressureError(
-                        f"{exc}, also from a constant-speed guess and on a segment of one "
-                        f"cycle: the run cannot go on from t = {start[0]:.4f} s (omega = "
-                        f"{math.sqrt(2.0 * start[2] / inertia[0]):.1f} rad/s, P_man = "
-                        f"{start[1]:.0f} Pa); try a finer step_deg (now "
-                        f"{math.degrees(grid.h):g}), or inputs the engine can follow there "
-                        "(a throttle or load that keeps it running)",
-                        pressure=exc.pressure, time=exc.time) from None
+                    raise _cannot_go_on(exc, ", also from a constant-speed guess and on a "
+                                        "segment of one cycle", run, start, inertia) from None
             except (EngineStallError, RuntimeError):
                 if k == len(guesses) - 1 and n // 2 < min_n:
                     raise

@@ -148,16 +148,10 @@ _EMPTY_B = np.zeros((1, 1), bool)
 _EMPTY_BOOL = np.zeros(1, bool)
 
 
-def converge(run, data: SweepData, seg: dict, theta, inertia, start, guess):
-    """:meth:`fpem.engine.march.integrator._Run.converge` on the compiled kernel (same returns,
-    same errors)."""
-    from fpem.engine.march import sweep_kernel
-    forcing, h = run.forcing, run.grid.h
-    t0, p0, e0 = start
-    # the guess is this call's own (written in place; a failed call's guess is not reused)
-    y_t, y_p, y_e = (np.ascontiguousarray(v, dtype=float) for v in guess)
-    m = y_t.size
-    n = forcing.n
+def _segment_arrays(forcing, seg: dict) -> tuple:
+    """The segment's arrays as both kernels take them: the work ratios (varying spark:
+    ``C_unburnt, C_gain, D_burnt``, with the burn window, the burnt fraction after it and
+    the cycle angle; else ``C, D``), the cut cycles' shape, the slots and the events."""
     if forcing.varying:
         wa, wb, wc = seg["wr_parts"]
         burn, burnt_after, u_cyc = seg["burn_window"], seg["burnt_after"], seg["u_cycle"]
@@ -171,6 +165,39 @@ def converge(run, data: SweepData, seg: dict, theta, inertia, start, guess):
         ev_q, ev_s, ev_b = seg["ev_q"], seg["ev_s"], seg["ev_b"]
     else:
         ev_q, ev_s, ev_b = _EMPTY_I, _EMPTY_F, _EMPTY_I
+    return wa, wb, wc, burn, burnt_after, u_cyc, wm, slot_base, slot_map, ev_q, ev_s, ev_b
+
+
+def _keep_segment(forcing, seg, f, mass, ev_out, n_ev, slot_base, slot_map, xn, yn, x_b):
+    """Leave in the segment's dict what :class:`fpem.engine.march.cycle_forcing.GasForcing`
+    keeps after a numpy sweep: port flow and mass, the events' values, the cut cycles'
+    nodes, the nodes' charges and burnt fractions."""
+    seg["port"] = (f, mass)
+    seg["last"] = dict(air=ev_out[0], x=ev_out[1], y=ev_out[2], soc=ev_out[3], t=ev_out[4],
+                       w=ev_out[5], m=ev_out[6], eta=ev_out[7],
+                       cut=ev_out[8] != 0.0) if n_ev else None
+    if forcing.dfco:
+        base = slot_base.copy()
+        base[3, :n_ev] = ev_out[8]
+        seg["cutn"] = forcing.node_cuts(base, slot_map)
+    seg["xy"] = (xn, yn)
+    seg["compiled"] = True
+    if forcing.varying:
+        seg["x_b"] = x_b
+
+
+def converge(run, data: SweepData, seg: dict, theta, inertia, start, guess):
+    """:meth:`fpem.engine.march.integrator._Run.converge` on the compiled kernel (same returns,
+    same errors)."""
+    from fpem.engine.march import sweep_kernel
+    forcing, h = run.forcing, run.grid.h
+    t0, p0, e0 = start
+    # the guess is this call's own (written in place; a failed call's guess is not reused)
+    y_t, y_p, y_e = (np.ascontiguousarray(v, dtype=float) for v in guess)
+    m = y_t.size
+    n = forcing.n
+    wa, wb, wc, burn, burnt_after, u_cyc, wm, slot_base, slot_map, ev_q, ev_s, ev_b = \
+        _segment_arrays(forcing, seg)
     e_min = seg["e_min"]                   # the run's rows(): 0.5 J min_speed^2
     w, tau, f, mass = (np.empty(m) for _ in range(4))
     xn, yn, x_b = (np.empty((m, n)) for _ in range(3))
@@ -188,30 +215,25 @@ def converge(run, data: SweepData, seg: dict, theta, inertia, start, guess):
         sp[0], sp[1], sp[2], sp[3], sp[4], ht[0], ht[1], ht[2], ht[3], ht[4],
         data.rise_per_air, data.cutoff, float(forcing.last_cut), wm,
         w, tau, f, mass, xn, yn, x_b, ev_out, info)
-    if status == 2:
-        k = int(info[1])
-        raise EngineStallError(f"the engine stalled: speed below {run.min_speed} rad/s at "
-                               f"t = {y_t[k]:.4f} s, theta = {theta[k]:.2f} rad",
-                               time=float(y_t[k]), min_speed=run.min_speed)
-    if status == 3:
-        raise manifold_pressure_error(float(info[0]), int(info[1]), y_t, theta, t0)
+    if status in (2, 3):
+        raise _stopped(status, run, info, y_t, theta, t0)
     if status == 1:
         raise RuntimeError(f"segment at t = {t0:.4f} s did not converge in {run.max_sweeps} "
                            f"sweeps (last relative change {info[0]:.2e}); try a smaller "
                            "segment_deg")
-    seg["port"] = (f, mass)
-    seg["last"] = dict(air=ev_out[0], x=ev_out[1], y=ev_out[2], soc=ev_out[3], t=ev_out[4],
-                       w=ev_out[5], m=ev_out[6], eta=ev_out[7],
-                       cut=ev_out[8] != 0.0) if ev_q.size else None
-    if forcing.dfco:
-        base = slot_base.copy()
-        base[3, :ev_q.size] = ev_out[8]
-        seg["cutn"] = forcing.node_cuts(base, slot_map)
-    seg["xy"] = (xn, yn)
-    seg["compiled"] = True
-    if forcing.varying:
-        seg["x_b"] = x_b
+    _keep_segment(forcing, seg, f, mass, ev_out, ev_q.size, slot_base, slot_map, xn, yn, x_b)
     return y_t, y_p, y_e, w, tau, int(sweeps)
+
+
+def _stopped(status: int, run, info, y_t, theta, t0: float):
+    """The error of a kernel's status 2 (a stall at node ``info[1]``) or 3 (a manifold
+    pressure ``info[0]`` <= 0 there)."""
+    k = int(info[1])
+    if status == 2:
+        return EngineStallError(f"the engine stalled: speed below {run.min_speed} rad/s at "
+                                f"t = {y_t[k]:.4f} s, theta = {theta[k]:.2f} rad",
+                                time=float(y_t[k]), min_speed=run.min_speed)
+    return manifold_pressure_error(float(info[0]), k, y_t, theta, t0)
 
 
 def manifold_pressure_error(value: float, k: int, y_t, theta, t0: float):
@@ -282,19 +304,8 @@ def march(run, data: SweepData, seg: dict, theta, inertia, start, hist, kinks):
     t0, p0, e0 = start
     m = theta.size
     n = forcing.n
-    if forcing.varying:
-        wa, wb, wc = seg["wr_parts"]
-        burn, burnt_after, u_cyc = seg["burn_window"], seg["burnt_after"], seg["u_cycle"]
-    else:
-        wa, wb = seg["gc"], seg["gd"]
-        wc = burnt_after = u_cyc = _EMPTY_2
-        burn = _EMPTY_B
-    wm = seg["wm"] if forcing.dfco else _EMPTY_2
-    slot_base, slot_map = seg["slots"]
-    if seg["events"]:
-        ev_q, ev_s, ev_b = seg["ev_q"], seg["ev_s"], seg["ev_b"]
-    else:
-        ev_q, ev_s, ev_b = _EMPTY_I, _EMPTY_F, _EMPTY_I
+    wa, wb, wc, burn, burnt_after, u_cyc, wm, slot_base, slot_map, ev_q, ev_s, ev_b = \
+        _segment_arrays(forcing, seg)
     y_t, y_p, y_e, w, tau, f, mass = (np.empty(m) for _ in range(7))
     xn, yn = np.empty((m, n)), np.empty((m, n))
     x_b = np.zeros((m, n))
@@ -315,13 +326,8 @@ def march(run, data: SweepData, seg: dict, theta, inertia, start, hist, kinks):
         sp[0], sp[1], sp[2], sp[3], sp[4], ht[0], ht[1], ht[2], ht[3], ht[4],
         data.rise_per_air, data.cutoff, float(forcing.last_cut), wm,
         w, tau, f, mass, xn, yn, x_b, ev_out, der, info)
-    if status == 2:
-        k = int(info[1])
-        raise EngineStallError(f"the engine stalled: speed below {run.min_speed} rad/s at "
-                               f"t = {y_t[k]:.4f} s, theta = {theta[k]:.2f} rad",
-                               time=float(y_t[k]), min_speed=run.min_speed)
-    if status == 3:
-        raise manifold_pressure_error(float(info[0]), int(info[1]), y_t, theta, t0)
+    if status in (2, 3):
+        raise _stopped(status, run, info, y_t, theta, t0)
     if status == 1:
         k = int(info[1])
         raise RuntimeError(f"the step march did not converge at node {k} of the segment from "
@@ -335,18 +341,7 @@ def march(run, data: SweepData, seg: dict, theta, inertia, start, hist, kinks):
         y_t[rest] = y_t[last] + 1.0
         xn[rest], yn[rest], x_b[rest] = xn[last], yn[last], x_b[last]
         der[:, rest] = der[:, last:last + 1]
-    seg["port"] = (f, mass)
-    seg["last"] = dict(air=ev_out[0], x=ev_out[1], y=ev_out[2], soc=ev_out[3], t=ev_out[4],
-                       w=ev_out[5], m=ev_out[6], eta=ev_out[7],
-                       cut=ev_out[8] != 0.0) if ev_q.size else None
-    if forcing.dfco:
-        base = slot_base.copy()
-        base[3, :ev_q.size] = ev_out[8]
-        seg["cutn"] = forcing.node_cuts(base, slot_map)
-    seg["xy"] = (xn, yn)
-    seg["compiled"] = True
-    if forcing.varying:
-        seg["x_b"] = x_b
+    _keep_segment(forcing, seg, f, mass, ev_out, ev_q.size, slot_base, slot_map, xn, yn, x_b)
     if last < m - 1 and ev_q.size:       # the events the march did not reach
         forcing.drop_events_after(seg, last, step_kernel._due(
             ev_q, ev_s, ev_b, forcing.varying, wa, wb, wc, wm))

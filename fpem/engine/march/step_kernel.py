@@ -51,10 +51,9 @@ import math
 import numba
 import numpy as np
 
-from fpem.engine.cylinder.charge_kernel import heat_release
 from fpem.engine.march.kink_kernel import _area, _area_slope, _flow_factor, _plate_held
-from fpem.engine.march.sweep_kernel import (_burnt_fraction, _interp, _interp_from, _poly,
-                                             _positioner_free, _spark_map, _throttle_area)
+from fpem.engine.march.sweep_kernel import (_burnt_fraction, _event, _interp_from, _poly,
+                                             _positioner_free, _throttle_area)
 # numba.njit(cache=True, nogil=True, error_model="numpy"), in memory when no cache location
 # is writable (fpem.mechanism.kernels.CACHED then says so)
 from fpem.mechanism.kernels import _jit
@@ -89,51 +88,6 @@ def _manifold(beta1, p, w, air, eta_w):
     port = eta_w * air[_VD] * w / air[_DEN]
     m_ao = port * p
     return air[_K_MAN] * (m_ai - m_ao), air[_K_MAN] * (air[_SCALE] * beta1 * dbeta - port)
-
-
-@_jit
-def _event(q, s, b, h, t_q, p_q, w_q, m_q, f_q, t_1, p_1, w_1, m_1, f_1, prev, cut_before,
-           spark_kind, spark_const, spark_s, spark_l, spark_a, heat_on, axes, sizes, flat,
-           offsets, rise_per_air, cutoff, thr_kind, thr_t, thr_a, out, e):
-    """One event of ``sweep_kernel._events`` (the same expressions) from the nodes ``q`` and
-    ``q + 1`` (``_q``, ``_1``) into column ``e`` of ``out``; returns ``(port mass, cut)``."""
-    u2 = s * s
-    u3 = s * s * s
-    h00 = 2 * u3 - 3 * u2 + 1
-    h10 = u3 - 2 * u2 + s
-    h01 = -2 * u3 + 3 * u2
-    h11 = u3 - u2
-    m_e = h00 * m_q + h10 * h * f_q + h01 * m_1 + h11 * h * f_1
-    p_e = p_q + s * (p_1 - p_q)
-    w_e = w_q + s * (w_1 - w_q)
-    t_e = t_q + s * (t_1 - t_q)
-    air = m_e - prev
-    if spark_kind == 0:
-        adv = spark_const[b] + 0.0 * t_e
-    elif spark_kind == 1:
-        adv = _spark_map(w_e, p_e, spark_s, spark_l, spark_a)
-    else:
-        adv = _interp(t_e, spark_s, spark_l)
-    soc = -(adv * (math.pi / 180.0))
-    eta = heat_release(p_e, w_e, soc, b, axes, sizes, flat, offsets) if heat_on else 1.0
-    y = air * rise_per_air[b] * eta
-    cut = cut_before
-    if cutoff[0] != 0.0:
-        ang = thr_a[0] if thr_kind == 0 else _interp(t_e, thr_t, thr_a)
-        if not ang <= cutoff[3]:
-            cut = False
-        elif w_e > cutoff[1]:
-            cut = True
-        else:
-            cut = cut and w_e >= cutoff[2]
-        if cut:
-            y = 0.0
-    else:
-        cut = False
-    out[0, e], out[1, e], out[2, e], out[3, e] = air, p_e, y, soc
-    out[4, e], out[5, e], out[6, e], out[7, e] = t_e, w_e, m_e, eta
-    out[8, e] = 1.0 if cut else 0.0
-    return m_e, cut
 
 
 @numba.njit(inline="always")

@@ -183,44 +183,60 @@ def _events(ev_q, ev_s, ev_b, y_t, p, w, f, mass, last_m, h, spark_kind, spark_c
     prev = last_m
     cut = last_cut != 0.0
     for e in range(ev_q.size):
-        q, s, b = ev_q[e], ev_s[e], ev_b[e]
-        u2 = s * s
-        u3 = s * s * s
-        h00 = 2 * u3 - 3 * u2 + 1
-        h10 = u3 - 2 * u2 + s
-        h01 = -2 * u3 + 3 * u2
-        h11 = u3 - u2
-        m_e = h00 * mass[q] + h10 * h * f[q] + h01 * mass[q + 1] + h11 * h * f[q + 1]
-        p_e = p[q] + s * (p[q + 1] - p[q])
-        w_e = w[q] + s * (w[q + 1] - w[q])
-        t_e = y_t[q] + s * (y_t[q + 1] - y_t[q])
-        air = m_e - prev
-        prev = m_e
-        if spark_kind == 0:
-            adv = spark_const[b] + 0.0 * t_e
-        elif spark_kind == 1:
-            adv = _spark_map(w_e, p_e, spark_s, spark_l, spark_a)
-        else:
-            adv = _interp(t_e, spark_s, spark_l)
-        soc = -(adv * (math.pi / 180.0))
-        eta = heat_release(p_e, w_e, soc, b, axes, sizes, flat, offsets) if heat_on else 1.0
-        y = air * rise_per_air[b] * eta
-        if cutoff[0] != 0.0:
-            # fuel_cutoff.decide on the input throttle (not the positioner's plate)
-            ang = thr_a[0] if thr_kind == 0 else _interp(t_e, thr_t, thr_a)
-            if not ang <= cutoff[3]:
-                cut = False
-            elif w_e > cutoff[1]:
-                cut = True
-            else:
-                cut = cut and w_e >= cutoff[2]
-            if cut:
-                y = 0.0
-        else:
+        q = ev_q[e]
+        prev, cut = _event(q, ev_s[e], ev_b[e], h, y_t[q], p[q], w[q], mass[q], f[q],
+                           y_t[q + 1], p[q + 1], w[q + 1], mass[q + 1], f[q + 1], prev, cut,
+                           spark_kind, spark_const, spark_s, spark_l, spark_a, heat_on, axes,
+                           sizes, flat, offsets, rise_per_air, cutoff, thr_kind, thr_t, thr_a,
+                           out, e)
+
+
+@_jit
+def _event(q, s, b, h, t_q, p_q, w_q, m_q, f_q, t_1, p_1, w_1, m_1, f_1, prev, cut_before,
+           spark_kind, spark_const, spark_s, spark_l, spark_a, heat_on, axes, sizes, flat,
+           offsets, rise_per_air, cutoff, thr_kind, thr_t, thr_a, out, e):
+    """Event ``e`` of :func:`_events` (``GasForcing._event_values``' expressions) from the
+    nodes ``q`` and ``q + 1`` (``_q``, ``_1``: time, manifold pressure, speed, port mass
+    and its rate per angle) into column ``e`` of ``out``, chained from the port mass
+    ``prev`` and the cut-off state ``cut_before`` of the event before; returns ``(port
+    mass, cut)``.  The step march (:mod:`fpem.engine.march.step_kernel`) calls it too."""
+    u2 = s * s
+    u3 = s * s * s
+    h00 = 2 * u3 - 3 * u2 + 1
+    h10 = u3 - 2 * u2 + s
+    h01 = -2 * u3 + 3 * u2
+    h11 = u3 - u2
+    m_e = h00 * m_q + h10 * h * f_q + h01 * m_1 + h11 * h * f_1
+    p_e = p_q + s * (p_1 - p_q)
+    w_e = w_q + s * (w_1 - w_q)
+    t_e = t_q + s * (t_1 - t_q)
+    air = m_e - prev
+    if spark_kind == 0:
+        adv = spark_const[b] + 0.0 * t_e
+    elif spark_kind == 1:
+        adv = _spark_map(w_e, p_e, spark_s, spark_l, spark_a)
+    else:
+        adv = _interp(t_e, spark_s, spark_l)
+    soc = -(adv * (math.pi / 180.0))
+    eta = heat_release(p_e, w_e, soc, b, axes, sizes, flat, offsets) if heat_on else 1.0
+    y = air * rise_per_air[b] * eta
+    cut = cut_before
+    if cutoff[0] != 0.0:
+        ang = thr_a[0] if thr_kind == 0 else _interp(t_e, thr_t, thr_a)
+        if not ang <= cutoff[3]:
             cut = False
-        out[0, e], out[1, e], out[2, e], out[3, e] = air, p_e, y, soc
-        out[4, e], out[5, e], out[6, e], out[7, e] = t_e, w_e, m_e, eta
-        out[8, e] = 1.0 if cut else 0.0
+        elif w_e > cutoff[1]:
+            cut = True
+        else:
+            cut = cut and w_e >= cutoff[2]
+        if cut:
+            y = 0.0
+    else:
+        cut = False
+    out[0, e], out[1, e], out[2, e], out[3, e] = air, p_e, y, soc
+    out[4, e], out[5, e], out[6, e], out[7, e] = t_e, w_e, m_e, eta
+    out[8, e] = 1.0 if cut else 0.0
+    return m_e, cut
 
 
 @_jit
