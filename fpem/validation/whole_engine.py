@@ -322,7 +322,7 @@ def engine_manifold_balance(engine: Engine, air_run, *, progress: bool = True) -
         max_rel_error=bal["error"] / bal["swing"], tolerance=tol, unit="Pa",
         scale=bal["swing"],
         tolerance_reason=(f"quadrature bound {bal['quadrature']:.2e} Pa (the spline integral "
-                          f"on every second node) + the sweeps' convergence {sweep:.2e} Pa "
+                          f"on every second node) + the march's convergence {sweep:.2e} Pa "
                           f"(rtol {rtol:g} x max P_man x {segments} segments)"),
         detail=(f"simulate_engine from {thr:.2f} deg, throttle step to {hi:.2f} deg at 0.2 s: "
                 f"P_man swings {bal['swing'] / 1e3:.2f} kPa; dP/dtheta = (T_amb gamma R / "
