@@ -333,6 +333,9 @@ class _Run:
     compiled = None
     #: the step-by-step march (:mod:`fpem.engine.march.step_kernel`) instead of the sweeps
     step = False
+    #: the step march's throttle breakpoints still in the rule's stencil (carried across
+    #: segments, :func:`fpem.engine.march.step_kernel.march`)
+    step_kinks = None
 
     def __init__(self, params: EngineParams, inputs: EngineInputs, grid: CrankGrid,
                  forcing: _Forcing, t_end: float, rtol: float, max_sweeps: int,
@@ -531,7 +534,7 @@ def _sweep_segments(run: _Run, x0: np.ndarray, seg_n: int, progress: bool,
     prev = prev_prev = None          # the last two segments' (t, P_man, E)
     sweeps_total, n_seg = 0, 0
     last_report = wall0
-    hist = None                      # the step march: derivatives at the last three nodes
+    hist = None                      # the step march: the last segment's last five nodes
     while True:
         if run.step:
             n, seg, out, sweeps, hist = _step_segment(run, i0, seg_n, (t0, p0, e0), hist)
@@ -600,7 +603,7 @@ def _step_segment(run: _Run, i0: int, n: int, start, hist):
     is deterministic: a stall or a non-positive pressure is raised as found."""
     seg, theta, inertia = _segment_data(run, i0, n)
     try:
-        y_t, y_p, y_e, w, tau, evals, der, last = segment_sweep.march(
+        y_t, y_p, y_e, w, tau, evals, der = segment_sweep.march(
             run, run.compiled, seg, theta, inertia, start, hist, run.step_kinks)
     except ManifoldPressureError as exc:
         raise _cannot_go_on(exc, "", run, start, inertia) from None

@@ -114,6 +114,22 @@ def _plate_held(w, ang, pos_s, pos_a):
 
 
 @_jit
+def breakpoint_jump(j, jl, tb, w_b, p_b, phi_b, thr_t, thr_a, air):
+    """The jump ``J`` and the kink ``K`` of the integrand at the profile's breakpoints
+    ``j .. jl`` (one time ``tb``: a step when ``jl > j``), at the speed ``w_b``, manifold
+    pressure ``p_b`` and integrating factor ``phi_b`` there (1: the step march's
+    ``P_dot / omega``, :mod:`fpem.engine.march.step_kernel`)."""
+    nb = thr_t.size
+    a_lo, a_hi = thr_a[j], thr_a[jl]
+    s_lo = (thr_a[j] - thr_a[j - 1]) / (tb - thr_t[j - 1]) if j > 0 else 0.0
+    s_hi = (thr_a[jl + 1] - thr_a[jl]) / (thr_t[jl + 1] - tb) if jl + 1 < nb else 0.0
+    gain = air[_K_MAN] * air[_SCALE] * _flow_factor(p_b, air) / (w_b * phi_b)
+    jump = gain * (_area(a_hi, air) - _area(a_lo, air))
+    kink = gain * (_area_slope(a_hi, air) * s_hi - _area_slope(a_lo, air) * s_lo) / w_b
+    return jump, kink
+
+
+@_jit
 def throttle_kinks(y_t, y_p, w, phi, h, thr_t, thr_a, pos_s, pos_a, air, cum):
     """Add the correction of the module docstring to ``cum``, the cumulative integral of
     ``g`` from the segment's first node (``y_t, y_p, w, phi``: the sweep's time, manifold
@@ -135,8 +151,6 @@ def throttle_kinks(y_t, y_p, w, phi, h, thr_t, thr_a, pos_s, pos_a, air, cum):
             break
         if tb > y_t[0]:
             a_lo, a_hi = thr_a[j], thr_a[jl]
-            s_lo = (thr_a[j] - thr_a[j - 1]) / (tb - thr_t[j - 1]) if j > 0 else 0.0
-            s_hi = (thr_a[jl + 1] - thr_a[jl]) / (thr_t[jl + 1] - tb) if jl + 1 < nb else 0.0
             while y_t[q + 1] < tb:               # the interval (y_t[q], y_t[q + 1]] of tb
                 q += 1
             s = (tb - y_t[q]) / (y_t[q + 1] - y_t[q])
@@ -144,10 +158,7 @@ def throttle_kinks(y_t, y_p, w, phi, h, thr_t, thr_a, pos_s, pos_a, air, cum):
             if not _plate_held(w_b, min(a_lo, a_hi), pos_s, pos_a):
                 p_b = y_p[q] + s * (y_p[q + 1] - y_p[q])
                 phi_b = phi[q] + s * (phi[q + 1] - phi[q])
-                gain = air[_K_MAN] * air[_SCALE] * _flow_factor(p_b, air) / (w_b * phi_b)
-                jump = gain * (_area(a_hi, air) - _area(a_lo, air))
-                kink = gain * (_area_slope(a_hi, air) * s_hi
-                               - _area_slope(a_lo, air) * s_lo) / w_b
+                jump, kink = breakpoint_jump(j, jl, tb, w_b, p_b, phi_b, thr_t, thr_a, air)
                 xb = q + s
                 # the intervals whose stencil straddles the breakpoint (the rule is exact
                 # for the singular part on every other)

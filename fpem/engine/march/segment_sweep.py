@@ -292,7 +292,7 @@ def pressures(forcing, seg: dict, p_man) -> np.ndarray:
 
 def march(run, data: SweepData, seg: dict, theta, inertia, start, hist, kinks):
     """One segment of the step-by-step march (:mod:`fpem.engine.march.step_kernel`) on the
-    kernel's data: ``(t, P_man, E, omega, tau, evaluations, derivatives, last node)``, the
+    kernel's data: ``(t, P_man, E, omega, tau, evaluations, derivatives)``, the
     segment's dict filled as :func:`converge` fills it.  ``hist``: the derivatives and torques at the
     four nodes before the segment and its first (None: the run's start); ``kinks``: the throttle
     breakpoints in the rule's stencil (:func:`fpem.engine.march.step_kernel.march`; updated
@@ -314,6 +314,7 @@ def march(run, data: SweepData, seg: dict, theta, inertia, start, hist, kinks):
     info = np.zeros(3)
     th, ld, sp, ht = data.throttle, data.load, data.spark, data.heat
     hist_arr = _EMPTY_HIST if hist is None else hist
+    due = step_kernel._due(ev_q, ev_s, ev_b, forcing.varying, wa, wb, wc, wm)
     status, evals = step_kernel.march(
         float(t0), float(p0), float(e0), hist_arr, 0 if hist is None else 5, kinks, y_t, y_p,
         y_e,
@@ -322,7 +323,7 @@ def march(run, data: SweepData, seg: dict, theta, inertia, start, hist, kinks):
         th[0], th[1], th[2], th[3], th[4], ld[0], ld[1], ld[2],
         seg["g0"], seg["g1"], forcing.varying, wa, wb, wc, burn, burnt_after, u_cyc,
         data.wiebe, slot_base, slot_map,
-        ev_q, ev_s, ev_b, float(forcing.port_mass0), float(forcing.last_event[1]),
+        ev_q, ev_s, ev_b, due, float(forcing.port_mass0), float(forcing.last_event[1]),
         sp[0], sp[1], sp[2], sp[3], sp[4], ht[0], ht[1], ht[2], ht[3], ht[4],
         data.rise_per_air, data.cutoff, float(forcing.last_cut), wm,
         w, tau, f, mass, xn, yn, x_b, ev_out, der, info)
@@ -340,12 +341,10 @@ def march(run, data: SweepData, seg: dict, theta, inertia, start, hist, kinks):
             v[rest] = v[last]
         y_t[rest] = y_t[last] + 1.0
         xn[rest], yn[rest], x_b[rest] = xn[last], yn[last], x_b[last]
-        der[:, rest] = der[:, last:last + 1]
     _keep_segment(forcing, seg, f, mass, ev_out, ev_q.size, slot_base, slot_map, xn, yn, x_b)
-    if last < m - 1 and ev_q.size:       # the events the march did not reach
-        forcing.drop_events_after(seg, last, step_kernel._due(
-            ev_q, ev_s, ev_b, forcing.varying, wa, wb, wc, wm))
-    return y_t, y_p, y_e, w, tau, int(evals), der, last
+    if last < m - 1:                     # the events the march did not reach
+        forcing.drop_events_after(seg, last, due)
+    return y_t, y_p, y_e, w, tau, int(evals), der
 
 
 _EMPTY_HIST = np.zeros((5, 5))

@@ -51,7 +51,7 @@ import math
 import numba
 import numpy as np
 
-from fpem.engine.march.kink_kernel import _area, _area_slope, _flow_factor, _plate_held
+from fpem.engine.march.kink_kernel import _plate_held, _singular, breakpoint_jump
 from fpem.engine.march.sweep_kernel import (_burnt_fraction, _event, _interp_from, _poly,
                                              _positioner_free, _throttle_area)
 # numba.njit(cache=True, nogil=True, error_model="numpy"), in memory when no cache location
@@ -63,10 +63,6 @@ __all__ = ["march"]
 # the air path scalars (segment_sweep.SweepData.air), as in sweep_kernel
 _K_MAN, _SCALE, _EXP1, _EXP2, _CRIT, _P_AMB, _IDLE, _VD, _DEN, _FSIGN, _CHOKED = \
     0, 1, 3, 4, 5, 6, 7, 8, 9, 11, 12
-
-# rows of the derivative arrays: dt/dtheta, dP_man/dtheta, dE/dtheta, port mass per angle
-_DT, _DP, _DE, _DM = range(4)
-
 
 @numba.njit(inline="always")
 def _manifold(beta1, p, w, air, eta_w):
@@ -118,17 +114,6 @@ def _gas(k, p, tau, g0, g1, varying, wa, wb, wc, burn, burnt_after, u_cyc, wiebe
     return g0[k] + g1[k] * p + total + tau
 
 
-
-
-@numba.njit(inline="always")
-def _singular(x, xb, jump, kink, h):
-    """``J H(x - xb) + K h (x - xb)_+`` at the node ``x`` (node units; kink_kernel's)."""
-    d = x - xb
-    if d < 0.0:
-        return 0.0
-    return jump + kink * h * d
-
-
 @numba.njit(inline="always")
 def _step_error(k, xb, jump, kink, h):
     """The exact integral of the singular part over the step to node ``k`` minus the
@@ -141,23 +126,6 @@ def _step_error(k, xb, jump, kink, h):
     lo = max(x - 1.0 - xb, 0.0)
     exact = jump * h * (hi - lo) + 0.5 * kink * h * h * (hi * hi - lo * lo)
     return exact - rule * (h / 24.0)
-
-
-@numba.njit(inline="always")
-def _breakpoint(j, jl, tb, s, w_b, p_b, thr_t, thr_a, pos_s, pos_a, air):
-    """The jump and the kink of ``P_dot / omega`` at the throttle profile's breakpoints
-    ``j .. jl`` (one time ``tb``; kink_kernel's formulas with ``phi = 1``), zero where the
-    positioner holds the plate."""
-    nb = thr_t.size
-    a_lo, a_hi = thr_a[j], thr_a[jl]
-    if _plate_held(w_b, min(a_lo, a_hi), pos_s, pos_a):
-        return 0.0, 0.0
-    s_lo = (thr_a[j] - thr_a[j - 1]) / (tb - thr_t[j - 1]) if j > 0 else 0.0
-    s_hi = (thr_a[jl + 1] - thr_a[jl]) / (thr_t[jl + 1] - tb) if jl + 1 < nb else 0.0
-    gain = air[_K_MAN] * air[_SCALE] * _flow_factor(p_b, air) / w_b
-    jump = gain * (_area(a_hi, air) - _area(a_lo, air))
-    kink = gain * (_area_slope(a_hi, air) * s_hi - _area_slope(a_lo, air) * s_lo) / w_b
-    return jump, kink
 
 
 @_jit
@@ -247,7 +215,9 @@ def _crossing(k, t, p, w, jb, thr_t, thr_a, pos_s, pos_a, air, y_t, y_p, w_out, 
     s_b = (tb - y_t[k - 1]) / (t - y_t[k - 1])
     w_b = w_out[k - 1] + s_b * (w - w_out[k - 1])
     p_b = y_p[k - 1] + s_b * (p - y_p[k - 1])
-    jump, kink = _breakpoint(jb, jl, tb, s_b, w_b, p_b, thr_t, thr_a, pos_s, pos_a, air)
+    jump = kink = 0.0
+    if not _plate_held(w_b, min(thr_a[jb], thr_a[jl]), pos_s, pos_a):
+        jump, kink = breakpoint_jump(jb, jl, tb, w_b, p_b, 1.0, thr_t, thr_a, air)
     det[0], det[1], det[2], det[3] = k - 1.0 + s_b, jump, kink, jl
     return _step_error(k, det[0], jump, kink, h)
 
@@ -269,7 +239,7 @@ def _remember(k, det, kinks):
 def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_end, tol,
           max_iter, air, eta_v, fmep, thr_kind, thr_t, thr_a, pos_s, pos_a, load_kind, load_s,
           load_t, g0, g1, varying, wa, wb, wc, burn, burnt_after, u_cyc, wiebe,
-          slot_base, slot_map, ev_q, ev_s, ev_b, port_mass0, last_m,
+          slot_base, slot_map, ev_q, ev_s, ev_b, due, port_mass0, last_m,
           spark_kind, spark_const, spark_s, spark_l, spark_a,
           heat_on, axes, sizes, flat, offsets, rise_per_air, cutoff, last_cut, wm,
           w_out, tau, f, mass, xn, yn, x_b, ev_out, der, info):
@@ -280,7 +250,8 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
     last of the segment before), when ``n_hist`` is 5; otherwise the first three nodes are
     solved together (the run's start).  ``kinks`` (4, K): the throttle breakpoints still
     inside the rule's stencil (rows: position in node units, jump, kink, used; K >= 3), in
-    and out (out: relative to the segment's last node).  The outputs are those of
+    and out (out: relative to the segment's last node).  ``due``: each event's node
+    (:func:`_due`).  The outputs are those of
     :func:`fpem.engine.march.sweep_kernel.converge` (``y_t, y_p, y_e`` written, not read),
     plus ``der`` (4, m): the derivatives at the nodes.  ``info[0]``: a non-positive
     pressure or the last change, ``info[1]``: the node of a stall, of that pressure or of
@@ -289,7 +260,6 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
     m = y_t.size
     n_cyl = slot_map.shape[1]
     n_ev = ev_q.size
-    due = _due(ev_q, ev_s, ev_b, varying, wa, wb, wc, wm)
     z_full = (50.0 / wiebe[0]) ** (1.0 / wiebe[2]) if wiebe[0] > 0.0 else np.inf
     free = -np.inf
     if pos_s.size:

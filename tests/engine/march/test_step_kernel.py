@@ -14,23 +14,18 @@ hundreds of times worse (an event solved one node late: 300 times).
 import numpy as np
 import pytest
 
-from fpem.engine.commands.inputs import (EngineInputs, LoadProfile, MisfirePattern,
-                                         ThrottleProfile)
-from fpem.engine.commands.spark import SparkProfile
+from fpem.engine.commands.inputs import EngineInputs, ThrottleProfile
 from fpem.engine.march.integrator import simulate_engine
 from fpem.engine.operating.steady import steady_state, throttle_for_speed
+from test_sweep_kernel import CASES as SWEEP_CASES
 
 #: the step march's grid error against the sweeps' on the same grid (module docstring)
 WORSE = 4.0
 
+#: the compiled sweeps' cases (tests/engine/march/test_sweep_kernel.py), and three of
+#: throttle profiles, the positioner and the fuel cut-off
 CASES = {
-    "spark map": dict(),
-    "constant spark": dict(spark_advance_deg=18.0),
-    "spark profile": dict(spark_advance_deg=SparkProfile((0.0, 0.3, 0.31), (10.0, 10.0, 25.0))),
-    "misfire": dict(misfire=MisfirePattern.persistent_in(3)),
-    "single misfire, constant load": dict(misfire=MisfirePattern.single(2, 3),
-                                          load_torque=6.0),
-    "load profile": dict(load_torque=LoadProfile((0.0, 0.2, 0.25), (2.0, 2.0, 12.0))),
+    **SWEEP_CASES,
     "throttle step from idle": dict(start=75.0, throttle="step"),
     "overrun: positioner and fuel cut-off": dict(start=250.0, throttle=75.0),
     "tip-out under the positioner": dict(start=250.0, throttle="tip-out"),
