@@ -86,8 +86,8 @@ def test_step_march_does_not_depend_on_the_segments(params, throttles):
     march however the run is cut, to rounding: the events' positions are measured from
     each segment's first node (1e-16 relative), which moves the spark of the map by as
     much, and the burnt fraction near its start is sensitive to the spark
-    (``(m + 1) / (theta - theta_s)``): measured 6.2e-10 of the largest cylinder pressure,
-    2.3e-12 of the speed by 0.8 s on this tip-in; 1e-8 allows 16 times that, and a segment
+    (``(m + 1) / (theta - theta_s)``): measured 6.1e-10 of the largest cylinder pressure,
+    1.6e-12 of the speed by 0.8 s on this tip-in; 1e-8 allows 16 times that, and a segment
     started without its history is 1e-6 off.  The fuel
     film is not held to it: it does not feed back and is solved on each segment by its
     integrating factor on the segment's four-point rule (4e-10 relative between these
@@ -116,7 +116,10 @@ def test_step_march_stops_at_t_end(params, throttles):
     s = simulate_engine(params, inputs, 0.25, x0=x0, march="sweeps")
     assert r.time[-1] <= 0.25 and r.time.size == s.time.size
     assert r.cycles["ivc_time"].max() <= 0.25 + 2.0 * np.diff(r.time).max()
-    assert r.info["evaluations_per_node"] < 3.0        # measured 2.1-2.4
+    # the node kept after one evaluation where the next correction would change less than
+    # half of rtol (step_kernel._next_change): measured 1.02; corrections to convergence
+    # take 2.2
+    assert r.info["evaluations_per_node"] < 1.2
 
 
 def test_step_march_only_where_compiled(params, throttles):
@@ -128,3 +131,24 @@ def test_step_march_only_where_compiled(params, throttles):
         simulate_engine(params, inputs, 0.05, march="step")
     with pytest.raises(ValueError, match="march: one of"):
         simulate_engine(params, EngineInputs(throttle=thr), 0.05, march="euler")
+
+
+def test_one_evaluation_a_node_is_the_converged_march(params, throttles):
+    """Most nodes are kept after one evaluation, with the next correction's predicted
+    change made and the derivatives carried to the kept state on their tangents
+    (step_kernel._next_change).  That march is the converged one to far below rtol:
+    against the same run converged to rtol 1e-12 (2.75 evaluations a node), measured
+    8.2e-10 of the largest speed and 1.1e-9 of the largest manifold pressure on this
+    tip-in (1.01 evaluations a node); 1e-8 allows nine times that.  Without the manifold
+    slope in the carried derivative the pressure was 4.6e-7 off (over 2 s)."""
+    idle = throttles[75.0]
+    inputs = EngineInputs(throttle=ThrottleProfile((0.0, 0.3, 0.31, 1.0),
+                                                   (idle, idle, idle + 25.0, idle + 25.0)))
+    x0 = steady_state(params, EngineInputs(throttle=idle)).state(0.0)
+    a = simulate_engine(params, inputs, 1.0, x0=x0)
+    b = simulate_engine(params, inputs, 1.0, x0=x0, rtol=1e-12)
+    assert a.info["evaluations_per_node"] < 1.2 < 2.0 < b.info["evaluations_per_node"]
+    n = min(a.time.size, b.time.size)
+    for name in ("time", "speed", "manifold_pressure"):
+        x, y = getattr(a, name)[:n], getattr(b, name)[:n]
+        assert float(np.max(np.abs(x - y))) <= 1e-8 * float(np.max(np.abs(y))), name
