@@ -20,9 +20,7 @@ that change made and the node's derivatives carried to the kept state on their t
 (1.03 evaluations a node on the users' workload, against 2.2 for corrections to
 convergence).  A node with events, a throttle breakpoint, a moving plate or the positioner
 in charge, or in the friction's sign region is corrected to convergence (a change below
-``rtol``).  A correction after the node's first takes the throttle's flow function on its
-tangent (:data:`_TANGENT`), and the cylinders' terms, which the state does not change, from
-the first.  The node's events at IVC (trapped air by cubic Hermite
+``rtol``).  The node's events at IVC (trapped air by cubic Hermite
 interpolation of the port mass, the spark of the schedule, the heat-release efficiency, the
 overrun fuel cut-off) are computed when the node after the event is (or the node itself
 when the event lies on it, :func:`_due`): every node before an IVC in its cycle has no
@@ -111,13 +109,6 @@ def _manifold(beta1, beta2, dbeta, p, w, air, eta_w):
     port = eta_w * air[_VD] * w / air[_DEN]
     m_ao = port * p
     return air[_K_MAN] * (m_ai - m_ao), air[_K_MAN] * (air[_SCALE] * beta1 * dbeta - port)
-
-
-#: a correction after the node's first takes the flow function on its tangent from the last
-#: pressure it was evaluated at when the pressure moved by less than this fraction of its
-#: distance from the ambient pressure (the tangent's error, about the fraction squared over
-#: eight of beta2 where beta2 ~ sqrt(1 - P/P_amb) is most curved, lies far below ``rtol``)
-_TANGENT = 1e-4
 
 
 @numba.njit(inline="always")
@@ -346,7 +337,6 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
     s_t = s_w = s_l = 0.0
     ang_last = thr_a[0]
     area_last = _throttle_area(ang_last, air)
-    beta2_fl = dbeta_fl = 0.0
     base = slot_base.copy()
     xb_soc = np.empty(n_cyl)
     c = np.zeros(4)
@@ -382,8 +372,7 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
         converged = False
         err = 0.0
         prev_k, cut_k = prev, cut
-        w = w_new = r_dot = slope = de = fk = tq = m_k = gas_k = 0.0
-        p_fl = -1.0                    # the pressure of the last flow function (none yet)
+        w = w_new = r_dot = slope = de = fk = tq = m_k = 0.0
         for it in range(max_iter):
             # --- the right-hand sides at (t, p, e) (one node of the sweeps' functions)
             if it == 0:
@@ -402,12 +391,8 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
             if ang != ang_last:
                 ang_last = ang
                 area_last = _throttle_area(ang, air)
-                p_fl = -1.0
-            if not (p_fl > 0.0 and abs(p - p_fl) <= _TANGENT * abs(air[_P_AMB] - p_fl)):
-                beta2_fl, dbeta_fl = _flow_function(p, air)
-                p_fl = p
-            r_dot, slope = _manifold(area_last, beta2_fl + dbeta_fl * (p - p_fl), dbeta_fl, p,
-                                     w, air, eta_w)
+            beta2, dbeta = _flow_function(p, air)
+            r_dot, slope = _manifold(area_last, beta2, dbeta, p, w, air, eta_w)
             sign = 1.0 if w > 20.0 * air[_FSIGN] else math.tanh(w / air[_FSIGN])
             fr = sign * air[_VD] * _poly(fmep, abs(w)) / (4.0 * math.pi)
             if load_kind == 0:
@@ -436,12 +421,8 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
                 base[0, e_i], base[1, e_i] = ev_out[1, e_i], ev_out[2, e_i]
                 base[2, e_i], base[3, e_i] = ev_out[3, e_i], ev_out[8, e_i]
                 e_i += 1
-            if it == 0 or e_i > ev_next:
-                de = _gas(k, p, tq, g0, g1, varying, wa, wb, wc, burn, burnt_after, u_cyc,
-                          wiebe, z_full, base, slot_map, wm, x_b, xb_soc)
-                gas_k = de - g1[k] * p - tq    # the cylinders' terms: the state does not
-            else:                              # change them (the node's events do)
-                de = gas_k + g1[k] * p + tq
+            de = _gas(k, p, tq, g0, g1, varying, wa, wb, wc, burn, burnt_after, u_cyc, wiebe,
+                      z_full, base, slot_map, wm, x_b, xb_soc)
             evals += 1
             if k == 0:
                 converged = True
