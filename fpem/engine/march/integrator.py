@@ -105,7 +105,9 @@ def simulate_engine(engine: Engine | EngineParams, inputs: EngineInputs, t_end: 
         follows the speed at every node, which slows the sweeps' contraction at idle).
     rtol : float
         Convergence: of each node's corrections in the step march (largest relative change
-        of energy and manifold pressure, and of the step's time), of the fixed-point sweeps
+        of energy and manifold pressure, and of the step's time; a node is kept after one
+        evaluation when the next correction's predicted change is below half of it,
+        :func:`fpem.engine.march.step_kernel._next_change`), of the fixed-point sweeps
         otherwise (of speed and manifold pressure, and of time relative to the segment's
         duration).
     march : {"step", "sweeps"}, optional
