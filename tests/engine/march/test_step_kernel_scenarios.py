@@ -7,8 +7,8 @@ same step, and on the sweeps at a quarter of the step (the reference: its error 
 4^4 = 256 times below either's).  The step march's largest speed and manifold-pressure
 differences to the reference must not exceed :data:`test_step_kernel.WORSE` times the
 sweeps' (that module's docstring gives the reason for 4).  Measured on thesis_i4 (24 Dec):
-0.97-1.21 times, at speed errors of 5.6e-4 (the misfires, 1 deg) to 2.6e-2 rad/s (the
-large steps, 20 s on 2 deg) and manifold-pressure errors of 0.024-0.81 Pa.  A scenario
+0.97-1.21 times, at speed errors of 4.2e-5 (the fluctuation, 0.5 deg) to 2.6e-2 rad/s (the
+large steps, 20 s on 2 deg) and manifold-pressure errors of 0.0022-0.81 Pa.  A scenario
 whose runs all fell back to the sweeps would fail here, not pass with nothing checked.
 """
 
