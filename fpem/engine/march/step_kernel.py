@@ -125,9 +125,10 @@ def _next_change(a, w, w1, p, p1, e1, dt_it, dt_step, r_dot, slope, fk, air, eta
                  g1k, dload, load_kind):
     """After a node's first correction from ``(P_man, omega) = (p, w)`` to ``(p1, w1)``
     (``E`` to ``e1``, the time by ``dt_it``; the step's time ``dt_step``): the relative
-    change the next correction would make, predicted, and the derivatives' partials in
-    omega at fixed ``P_man`` that carry the node's values to the new state: ``(change,
-    d(P_dot/omega)/domega, the crank-side torque's change, d(port flow per angle)/domega)``.
+    change the next correction would make, predicted, the changes themselves, and the
+    derivatives' partials in omega at fixed ``P_man`` that carry the node's values to the
+    new state: ``(change, dP_man, dE, dt, d(P_dot/omega)/domega, the crank-side torque's
+    change, d(port flow per angle)/domega)``.
 
     The corrections are ordered (``P_man`` by Newton's step with its own slope, then ``E``
     with the pumping term at the new ``P_man``, then ``t`` exactly from ``E``), so what
