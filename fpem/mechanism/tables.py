@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import os
 from contextlib import contextmanager
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -233,11 +234,53 @@ def group_table(g: Groups, inertia: float, incidence: np.ndarray,
                                           + [incidence]), dtype=float)
 
 
+#: The compiled tables of recent engines by their mechanism without the crank inertia
+#: (:func:`_mechanism_key`): a variant that changes only ``crankshaft.inertia`` (a design
+#: sweep, identification, a batch of inertias) takes them with that one column set.
+_SHARED_TABLES: dict = {}
+_SHARED_TABLES_MAX = 32
+
+
+def _mechanism_key(engine: Engine) -> bytes:
+    """Every value :func:`compiled_tables` reads but the crank inertia, as bytes."""
+    a = engine.arrays
+    crank = engine.crankshaft
+    parts = [np.ascontiguousarray(getattr(a, f.name), dtype=float).tobytes()
+             for f in dataclasses.fields(a)]
+    parts.append(np.array([*crank.mass_moment, crank.mass if crank.mass is not None
+                           else np.nan, *engine.gravity, float(engine.has_gravity)],
+                          dtype=float).tobytes())
+    return b"|".join(parts)
+
+
+#: the inertia's column of the group table (``group_table``'s tenth)
+_INERTIA_COLUMN = 9
+
+
 @per_engine
 def compiled_tables(engine: Engine):
     """What the kernels need for this engine: the group table, one cylinder's masses and
     the rod length per group, the group of each cylinder, the banks' cos/sin, m_c, and
-    the per-cylinder table and pin phases of the kinematics."""
+    the per-cylinder table and pin phases of the kinematics.  An engine whose mechanism
+    equals a recent one's but for the crank inertia takes that engine's tables with the
+    inertia's column set (the same numbers as building them)."""
+    key = _mechanism_key(engine)
+    inertia = float(engine.crankshaft.inertia)
+    known = _SHARED_TABLES.get(key)
+    if known is not None:
+        out = dict(known)
+        for name in ("table", "cylinders"):
+            out[name] = known[name].copy()
+            out[name][:, _INERTIA_COLUMN] = inertia
+        return out
+    out = _build_compiled_tables(engine)
+    if len(_SHARED_TABLES) >= _SHARED_TABLES_MAX:
+        del _SHARED_TABLES[next(iter(_SHARED_TABLES))]       # the oldest
+    _SHARED_TABLES[key] = out
+    return out
+
+
+def _build_compiled_tables(engine: Engine):
     g = groups(engine)
     a = engine.arrays
     crank = engine.crankshaft

@@ -272,3 +272,27 @@ def test_law_without_table_runs_in_python(i4):
     assert law.cycle_table() is None          # a callable load
     r = simulate_mechanism_rk4(i4, law, 0.0, 150.0, 0.002, dt=1e-5)
     assert r.info["loop"] == "python"
+
+
+def test_an_inertia_variant_shares_the_tables_exactly(i4):
+    """An engine that differs from a recent one only in ``crankshaft.inertia`` takes its
+    compiled tables with the inertia's column set: the same numbers as building them; any
+    other change of the mechanism builds its own."""
+    from fpem.mechanism import tables
+    tables.compiled_tables(i4)
+    for changes in ({"crankshaft": {"inertia": 0.123}}, {"rod": {"mass": 0.61}},
+                    {"crankshaft": {"inertia": 0.123, "com_radius": 0.01}}):
+        variant = i4.with_changes(**changes)
+        shared = tables.compiled_tables(variant)
+        built = tables._build_compiled_tables(variant)
+        assert shared.keys() == built.keys()
+        for name, value in built.items():
+            if isinstance(value, np.ndarray):
+                np.testing.assert_array_equal(shared[name], value, err_msg=name)
+            else:
+                assert shared[name] == value, name
+        shared_table = tables._mechanism_key(variant) == tables._mechanism_key(i4)
+        assert shared_table == (changes == {"crankshaft": {"inertia": 0.123}})
+    # the variant's own table is a copy: the first engine's stays as it was
+    assert tables.compiled_tables(i4)["table"][0, tables._INERTIA_COLUMN] == \
+        i4.crankshaft.inertia
