@@ -241,8 +241,10 @@ _SHARED_TABLES: dict = {}
 _SHARED_TABLES_MAX = 32
 
 
+@per_engine
 def _mechanism_key(engine: Engine) -> bytes:
-    """Every value :func:`compiled_tables` reads but the crank inertia, as bytes."""
+    """Every value :func:`compiled_tables` reads but the crank inertia, as bytes (kept on
+    the engine)."""
     a = engine.arrays
     crank = engine.crankshaft
     parts = [np.ascontiguousarray(getattr(a, f.name), dtype=float).tobytes()

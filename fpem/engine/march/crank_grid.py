@@ -30,8 +30,9 @@ class CrankGrid:
         self.inertia = 1.0 / ca.g_tau                     # J, (n,)
         # s'_b = ds_b/dtheta, (n, N): the piston velocity at omega = 1 (kinematics alone, so
         # the same bits for every mass and inertia; it is -g_b / g_tau of the control-affine
-        # form to rounding, tests/engine/march/test_crank_grid.py)
-        self.ratio = kinematics(engine, theta, 1.0).piston_velocity
+        # form to rounding, tests/engine/march/test_crank_grid.py); kept per mechanism and
+        # grid, so a variant of masses or inertias takes it from the last such engine
+        self.ratio = _piston_ratio(engine, theta, self.theta0, n)
         self.theta_cycle = theta
         # [world] gravity: the weights' generalized force on theta (f J at omega = 0), a
         # term of dE/dtheta at every node; None without gravity (the thesis's model)
@@ -39,6 +40,25 @@ class CrankGrid:
 
     def theta(self, idx):
         return self.theta0 + self.h * idx
+
+
+#: :func:`_piston_ratio`'s arrays by mechanism (``tables._mechanism_key``), start and steps
+_RATIOS: dict = {}
+_RATIOS_MAX = 32
+
+
+def _piston_ratio(engine: Engine, theta, theta0: float, n: int) -> np.ndarray:
+    """``kinematics(engine, theta, 1.0).piston_velocity`` on the grid's cycle, computed once
+    per mechanism, start angle and steps (every grid of them shares it: nothing writes into
+    a grid's tables)."""
+    key = (tables._mechanism_key(engine), theta0, n, tables.compiled_enabled())
+    ratio = _RATIOS.get(key)
+    if ratio is None:
+        ratio = kinematics(engine, theta, 1.0).piston_velocity
+        if len(_RATIOS) >= _RATIOS_MAX:
+            del _RATIOS[next(iter(_RATIOS))]        # the oldest
+        _RATIOS[key] = ratio
+    return ratio
 
 
 def segment_steps(segment_deg: float, step_deg: float) -> int:

@@ -38,3 +38,16 @@ def test_ratio_is_the_same_for_mass_and_inertia_variants():
         grid = CrankGrid(eng.with_changes(**change), 0.0, 2.0)
         assert not np.array_equal(grid.inertia, base.inertia)
         np.testing.assert_array_equal(grid.ratio, base.ratio)
+
+
+def test_kept_ratio_is_the_kinematics_of_its_own_engine():
+    """The grids keep s' per mechanism (``crank_grid._piston_ratio``): an inertia variant
+    takes the base's, a changed geometry gets its own, each the kinematics' very bits."""
+    from fpem.mechanism.closed_form import kinematics
+    eng = fpem.load_engine(ENGINES_DIR / "thesis_i4.toml")
+    CrankGrid(eng, 0.0, 2.0)
+    for change in ({"crankshaft": {"inertia": 0.11}}, {"rod": {"length": 0.15}}):
+        variant = eng.with_changes(**change)
+        grid = CrankGrid(variant, 0.0, 2.0)
+        direct = kinematics(variant, grid.theta_cycle, 1.0).piston_velocity
+        np.testing.assert_array_equal(grid.ratio, direct)
