@@ -235,14 +235,14 @@ def group_table(g: Groups, inertia: float, incidence: np.ndarray,
 
 
 #: The compiled tables of recent engines by their mechanism without the crank inertia
-#: (:func:`_mechanism_key`): a variant that changes only ``crankshaft.inertia`` (a design
+#: (:func:`mechanism_key`): a variant that changes only ``crankshaft.inertia`` (a design
 #: sweep, identification, a batch of inertias) takes them with that one column set.
 _SHARED_TABLES: dict = {}
 _SHARED_TABLES_MAX = 32
 
 
 @per_engine
-def _mechanism_key(engine: Engine) -> bytes:
+def mechanism_key(engine: Engine) -> bytes:
     """Every value :func:`compiled_tables` reads but the crank inertia, as bytes (kept on
     the engine)."""
     a = engine.arrays
@@ -266,7 +266,7 @@ def compiled_tables(engine: Engine):
     the per-cylinder table and pin phases of the kinematics.  An engine whose mechanism
     equals a recent one's but for the crank inertia takes that engine's tables with the
     inertia's column set (the same numbers as building them)."""
-    key = _mechanism_key(engine)
+    key = mechanism_key(engine)
     inertia = float(engine.crankshaft.inertia)
     known = _SHARED_TABLES.get(key)
     if known is not None:

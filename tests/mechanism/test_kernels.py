@@ -291,7 +291,7 @@ def test_an_inertia_variant_shares_the_tables_exactly(i4):
                 np.testing.assert_array_equal(shared[name], value, err_msg=name)
             else:
                 assert shared[name] == value, name
-        shared_table = tables._mechanism_key(variant) == tables._mechanism_key(i4)
+        shared_table = tables.mechanism_key(variant) == tables.mechanism_key(i4)
         assert shared_table == (changes == {"crankshaft": {"inertia": 0.123}})
     # the variant's own table is a copy: the first engine's stays as it was
     assert tables.compiled_tables(i4)["table"][0, tables._INERTIA_COLUMN] == \

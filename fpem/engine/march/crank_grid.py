@@ -42,7 +42,7 @@ class CrankGrid:
         return self.theta0 + self.h * idx
 
 
-#: :func:`_piston_ratio`'s arrays by mechanism (``tables._mechanism_key``), start and steps
+#: :func:`_piston_ratio`'s arrays by mechanism (``tables.mechanism_key``), start and steps
 _RATIOS: dict = {}
 _RATIOS_MAX = 32
 
@@ -51,7 +51,7 @@ def _piston_ratio(engine: Engine, theta, theta0: float, n: int) -> np.ndarray:
     """``kinematics(engine, theta, 1.0).piston_velocity`` on the grid's cycle, computed once
     per mechanism, start angle and steps (every grid of them shares it: nothing writes into
     a grid's tables)."""
-    key = (tables._mechanism_key(engine), theta0, n, tables.compiled_enabled())
+    key = (tables.mechanism_key(engine), theta0, n, tables.compiled_enabled())
     ratio = _RATIOS.get(key)
     if ratio is None:
         ratio = kinematics(engine, theta, 1.0).piston_velocity

@@ -84,27 +84,21 @@ _K_MAN, _SCALE, _EXP1, _EXP2, _CRIT, _P_AMB, _IDLE, _VD, _DEN, _FSIGN, _CHOKED =
     0, 1, 3, 4, 5, 6, 7, 8, 9, 11, 12
 
 @numba.njit(inline="always")
-def _flow_function(p, air):
-    """The throttle's flow function ``beta2`` of the manifold pressure and its slope in
-    ``P_man`` (``sweep_kernel._manifold_rate``'s expressions; the slope is that of the same
-    formula: 0 where the flow is choked or the pressure ratio is clipped at 1)."""
+def _manifold(beta1, p, w, air, eta_w):
+    """The manifold equation's rate ``P_dot`` at one node and its slope in ``P_man``
+    (``sweep_kernel._manifold_rate``'s expressions; the slope is that of the same formula:
+    0 where the flow is choked or the pressure ratio is clipped at 1)."""
     pr = p / air[_P_AMB]
     prc = min(max(pr, 0.0), 1.0)
-    if prc <= air[_CRIT]:
-        return air[_CHOKED], 0.0
-    a1 = prc ** air[_EXP1]
-    a2 = prc ** air[_EXP2]
-    beta2 = math.sqrt(max(a1 - a2, 0.0))
     dbeta = 0.0
-    if 0.0 < pr < 1.0 and beta2 > 0.0:
-        dbeta = (air[_EXP1] * a1 - air[_EXP2] * a2) / (prc * 2.0 * beta2 * air[_P_AMB])
-    return beta2, dbeta
-
-
-@numba.njit(inline="always")
-def _manifold(beta1, beta2, dbeta, p, w, air, eta_w):
-    """The manifold equation's rate ``P_dot`` at one node and its slope in ``P_man``, from
-    the flow function ``beta2`` and its slope ``dbeta`` (:func:`_flow_function`)."""
+    if prc <= air[_CRIT]:
+        beta2 = air[_CHOKED]
+    else:
+        a1 = prc ** air[_EXP1]
+        a2 = prc ** air[_EXP2]
+        beta2 = math.sqrt(max(a1 - a2, 0.0))
+        if 0.0 < pr < 1.0 and beta2 > 0.0:
+            dbeta = (air[_EXP1] * a1 - air[_EXP2] * a2) / (prc * 2.0 * beta2 * air[_P_AMB])
     m_ai = air[_SCALE] * beta1 * beta2 + air[_IDLE]
     port = eta_w * air[_VD] * w / air[_DEN]
     m_ao = port * p
@@ -121,10 +115,11 @@ def _poly_slope(c, x):
 
 
 @numba.njit(inline="always")
-def _next_change(a, w, w1, p, p1, e1, dt_it, dt_step, r_dot, slope, fk, air, eta_v, fmep,
+def _next_change(a, w, w1, p, p1, e1, dt_it, dt_step, r_dot, newton, fk, air, eta_v, fmep,
                  g1k, dload, load_kind):
     """After a node's first correction from ``(P_man, omega) = (p, w)`` to ``(p1, w1)``
-    (``E`` to ``e1``, the time by ``dt_it``; the step's time ``dt_step``): the relative
+    (``E`` to ``e1``, the time by ``dt_it``; the step's time ``dt_step``; ``newton``: the
+    Newton step's slope ``1 - a P_dot'/omega``): the relative
     change the next correction would make, predicted, the changes themselves, and the
     derivatives' partials in omega at fixed ``P_man`` that carry the node's values to the
     new state: ``(change, dP_man, dE, dt, d(P_dot/omega)/domega, the crank-side torque's
@@ -147,7 +142,7 @@ def _next_change(a, w, w1, p, p1, e1, dt_it, dt_step, r_dot, slope, fk, air, eta
         dtq -= dload * dw
     elif load_kind == 2:
         dtq -= dload * dt_it
-    dp2 = a * dq * dw / (1.0 - a * slope / w)
+    dp2 = a * dq * dw / newton
     de2 = a * (dtq + g1k * dp2)
     dt2 = -0.5 * a * de2 / (e1 * w1)          # a d(1/omega) = -a dE / (2 E omega)
     est = max(abs(dp2) / p1, abs(de2) / e1, abs(dt2) / dt_step)
@@ -378,8 +373,8 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
             # --- the right-hand sides at (t, p, e) (one node of the sweeps' functions)
             if it == 0:
                 w = math.sqrt(2.0 * e / inertia[k])
-            else:
-                w = w_new
+            else:                      # the last correction's omega(E) (the same bits;
+                w = w_new              # computing it again made the march 6 % slower)
             eta_w = _poly(eta_v, w)
             if thr_kind == 0:
                 ang = thr_a[0]
@@ -392,8 +387,7 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
             if ang != ang_last:
                 ang_last = ang
                 area_last = _throttle_area(ang, air)
-            beta2, dbeta = _flow_function(p, air)
-            r_dot, slope = _manifold(area_last, beta2, dbeta, p, w, air, eta_w)
+            r_dot, slope = _manifold(area_last, p, w, air, eta_w)
             sign = 1.0 if w > 20.0 * air[_FSIGN] else math.tanh(w / air[_FSIGN])
             fr = sign * air[_VD] * _poly(fmep, abs(w)) / (4.0 * math.pi)
             if load_kind == 0:
@@ -436,7 +430,8 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
             # Newton's step for P_man; then E with the pumping term at the new P_man, and t
             # from the new E (its equation is dt/dtheta = 1/omega(E): exact at once)
             g = p - c[1] - fix - found - a * r_dot / w
-            p_new = p - g / (1.0 - a * slope / w)
+            newton = 1.0 - a * slope / w      # the step's slope in P_man
+            p_new = p - g / newton
             e_new = c[2] + a * (de + g1[k] * (p_new - p))
             if not (p_new > 0.0 and e_new > 0.0):
                 # the stall's or the pressure's node at the time the corrections reached
@@ -464,7 +459,7 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
                 if load_kind != 0 and load_s[0] < (w if load_kind == 1 else t) < load_s[-1]:
                     dload = s_l
                 est, dp2, de2, dt2, dq, dtq, dfk = _next_change(
-                    a, w, w_new, p, p_new, e_new, t_new - t, t_new - y_t[k - 1], r_dot, slope,
+                    a, w, w_new, p, p_new, e_new, t_new - t, t_new - y_t[k - 1], r_dot, newton,
                     fk, air, eta_v, fmep, g1[k], dload, load_kind)
                 if ang1 == plate and (err < tol or (est < 0.5 * tol and e_i == ev_next)):
                     dw, dp = w_new - w, p_new - p
