@@ -39,6 +39,7 @@ Modelling choices (stated once, here):
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass
 
@@ -112,7 +113,8 @@ class EngineParams:
     manifold_temperature : float
         ``T_man = T_amb``, K.
     mean_inertia : float
-        Mean of ``J(theta)`` over a revolution, kg m^2 (the MVEM's ``J``).
+        Mean of ``J(theta)`` over a revolution, kg m^2 (the MVEM's ``J``; computed when
+        first read).
     charge : ChargeModel
         Trapped charge, residual gas, heat release (:mod:`fpem.engine.cylinder.charge`).
     """
@@ -126,7 +128,6 @@ class EngineParams:
     load: airpath.LoadParameters
     displacement: float
     manifold_temperature: float
-    mean_inertia: float
     charge: ChargeModel
 
     @classmethod
@@ -144,14 +145,12 @@ class EngineParams:
         intake = airpath.IntakeParameters.from_engine(engine)
         model = CylinderPressureModel(engine)
         _check_spark_map(engine, model)
-        theta = np.linspace(0.0, _TWO_PI, 720, endpoint=False)
-        j_mean = float(np.mean(1.0 / control_affine(engine, theta, 0.0).g_tau))
         return cls(engine=engine, realization=realization, pressure_model=model,
                    intake=intake, fuel=airpath.FuelParameters.from_engine(engine),
                    friction=airpath.FrictionParameters.from_engine(engine),
                    load=airpath.LoadParameters.from_engine(engine),
                    displacement=airpath.displacement(engine),
-                   manifold_temperature=intake.manifold_temperature, mean_inertia=j_mean,
+                   manifold_temperature=intake.manifold_temperature,
                    charge=ChargeModel(model, intake, ChargeSettings.from_engine(engine)))
 
     def with_realization(self, realization: str) -> "EngineParams":
@@ -162,7 +161,17 @@ class EngineParams:
             return self
         other = dataclasses.replace(self, realization=realization)
         other.__dict__["_cache"] = self.__dict__.setdefault("_cache", {})
+        if "mean_inertia" in self.__dict__:
+            other.__dict__["mean_inertia"] = self.mean_inertia
         return other
+
+    @functools.cached_property
+    def mean_inertia(self) -> float:
+        """Mean of ``J(theta)`` over a revolution (720 angles), kg m^2: the MVEM's ``J``,
+        computed when first read (realization b does not read it; it was a third of a
+        fresh variant's :meth:`from_engine`)."""
+        theta = np.linspace(0.0, _TWO_PI, 720, endpoint=False)
+        return float(np.mean(1.0 / control_affine(self.engine, theta, 0.0).g_tau))
 
     # ----------------------------------------------------------------- helpers
 

@@ -31,6 +31,8 @@ from fpem.engine.commands.inputs import checked_breakpoints
 
 __all__ = ["SPARK_KEYS", "SparkProfile", "SparkMap", "SparkSchedule"]
 
+_NOT_READ = object()          # SparkMap.from_engine: the engine's map not read yet
+
 
 #: Keys of the ``[spark]`` section (module docstring).
 SPARK_KEYS: dict[str, Key] = {
@@ -129,13 +131,21 @@ class SparkMap:
 
     @classmethod
     def from_engine(cls, engine: Engine) -> "SparkMap | None":
-        """The engine's ``[spark]`` map, or None when the file has no such section."""
+        """The engine's ``[spark]`` map, or None when the file has no such section (one
+        object per engine, kept on it: the map is immutable, and a run reads it three
+        times)."""
+        kept = engine.__dict__.get("_spark_map", _NOT_READ)
+        if kept is not _NOT_READ:
+            return kept
         v = engine.section("spark")
         if not v:
-            return None
-        s, ld = list(v["speed_points"]), list(v["load_points"])
-        a = np.asarray(v["advance_deg"], dtype=float).reshape(len(s), len(ld))
-        return cls(tuple(s), tuple(ld), a)
+            out = None
+        else:
+            s, ld = list(v["speed_points"]), list(v["load_points"])
+            a = np.asarray(v["advance_deg"], dtype=float).reshape(len(s), len(ld))
+            out = cls(tuple(s), tuple(ld), a)
+        engine.__dict__["_spark_map"] = out        # a frozen dataclass: its own __dict__
+        return out
 
     def __call__(self, t, omega, manifold_pressure):
         """Advance at speed ``omega`` (rad/s) and ``manifold_pressure`` (Pa), deg; arrays
