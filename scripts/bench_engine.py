@@ -11,7 +11,9 @@ U1. a fresh variant (``engine.with_changes(crankshaft={"inertia": 0.11})``, an `
     given to :func:`simulate_engine`), one run; once with the process's table and start
     stores holding the base engine's (a variant of an engine already used, what a sweep or
     an identification sees after its first run), once with both emptied (the first run of
-    a process: every table built); and U1 again on the fixed-point sweeps
+    a process: every table built); where a fresh variant's CPU goes (the step kernel, the
+    other compiled calls, the Python around them: medians, with the real-time factors the
+    compiled parts alone would give); and U1 again on the fixed-point sweeps
     (``march="sweeps"``, the march before the step march) with the ratio;
 U2. the same with ``start="settled"`` (the periodic state of the initial inputs);
 U3. :func:`simulate_batch` of ``--users-batch`` (default 256; ``--quick``: 32) such
@@ -225,6 +227,54 @@ def load() -> str:
     return f"load {one:.2f} / {five:.2f} / {fifteen:.2f} on {os.cpu_count()} cores"
 
 
+def _u1_split(engine, square, t_end: float, repeat: int, k: int) -> int:
+    """Print where U1's CPU goes: the step kernel, the other compiled calls (fuel film,
+    pressures, cycle work, the events' nodes) and the Python around them, each the median
+    of ``repeat`` fresh variants (only the compiled calls are timed, thirteen a run, so the
+    timing adds nothing measurable); returns the variants' counter ``k``."""
+    from fpem.engine.march import segment_kernels, step_kernel, sweep_kernel
+    spent: dict = {}
+    wrapped = [(step_kernel, "march"), (step_kernel, "_due"), (segment_kernels, "pressures"),
+               (sweep_kernel, "fuel_film"), (sweep_kernel, "cycle_work")]
+    originals = [getattr(mod, name) for mod, name in wrapped]
+
+    def timer(fn, name):
+        def run(*a):
+            c = time.process_time()
+            try:
+                return fn(*a)
+            finally:
+                spent[name] = spent.get(name, 0.0) + time.process_time() - c
+        return run
+
+    rows, nodes = [], 0
+    try:
+        for (mod, name), fn in zip(wrapped, originals):
+            setattr(mod, name, timer(fn, name))
+        for _ in range(repeat):
+            k += 1
+            variant = engine.with_changes(crankshaft={"inertia": 0.11 + 1e-6 * k})
+            spent.clear()
+            c = time.process_time()
+            r = simulate_engine(variant, square, t_end)
+            total = time.process_time() - c
+            kernel = spent.get("march", 0.0)
+            rows.append((total, kernel, sum(spent.values()) - kernel))
+            nodes = r.time.size
+    finally:
+        for (mod, name), fn in zip(wrapped, originals):
+            setattr(mod, name, fn)
+    total, kernel, other = (float(v) for v in np.median(np.array(rows), axis=0))
+    python = total - kernel - other
+    print(f"  U1's CPU split (median of {repeat}): {total * 1e3:.2f} ms; the step kernel "
+          f"{kernel * 1e3:.2f} ms ({kernel / total:.0%}, {kernel / nodes * 1e9:.0f} ns a node "
+          f"of {nodes}), the other compiled calls {other * 1e3:.2f} ms ({other / total:.0%}), "
+          f"Python {python * 1e3:.2f} ms ({python / total:.0%}); the kernel alone would run "
+          f"{t_end / kernel:.0f}x real time, with the other compiled calls "
+          f"{t_end / (kernel + other):.0f}x; {load()}")
+    return k
+
+
 def users_figures(engine, args) -> float:
     """U1-U4 of the module docstring; returns U1's real-time factor (warm stores)."""
     from fpem.engine.commands.inputs import ThrottleProfile
@@ -273,6 +323,8 @@ def users_figures(engine, args) -> float:
     if "march" in simulate_engine.__code__.co_varnames:     # (before: the sweeps alone)
         print(f"  U1's march: {r.info['march']}, {r.info['evaluations_per_node']:.2f} "
               "evaluations a node")
+        if r.info["march"] == "step":
+            k = _u1_split(engine, square, t_end, max(3, args.repeat), k)
         old = []
         for rep in range(max(3, args.repeat)):
             k += 1
