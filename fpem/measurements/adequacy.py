@@ -14,13 +14,34 @@ Decisive (each a reason in ``why``):
   manifold alone with the identified parameters, driven by the logged throttle and speed)
   is correlated with that model's ``dP_man/dt`` at the log's stamps.  A manifold that fills
   faster or slower than the model's (its volume, the flows into it) leaves a residual
-  proportional to it; for a correct model the two are unrelated.  Both series are slow
-  (lag-1 autocorrelations 0.3-0.9 at 10 Hz), so the z-score counts the effective samples
-  of two AR(1) series, ``n (1 - r_1 q_1) / (1 + r_1 q_1)`` (Bartlett): N(0, 1) under a
-  correct model, ``|z| > 3`` is significant (0.3 %).  Significance alone is not enough:
+  proportional to it; for a correct model the two are unrelated.  Both series are slow,
+  so the z-score is the correlation times the square root of their effective samples,
+  Bartlett's ``n / (1 + 2 sum_k w_k rho_r(k) rho_x(k))`` (the sample autocorrelations,
+  Newey and West's weights ``1 - k/(L+1)``, the lags ``L`` within 1 s,
+  :data:`CORRELATION_WINDOW`: the drift's window, where the residual's autocorrelation has
+  died out): N(0, 1) under a correct model, ``|z| > 3`` is significant (0.3 %).  The
+  AR(1) closed form ``n (1 - r_1 q_1) / (1 + r_1 q_1)`` from the lag-1 autocorrelations
+  alone, used before, fails on these series, which are smooth, not AR(1): a smooth
+  series has ``1 - r_1`` of the order of the stamp spacing squared, so the form counts a
+  faster log of the same engine as fewer samples.  On the square-wave log of a manifold
+  1.5 times the model's (noise-free) it counted 66, 42 and 20 effective samples at 10, 20
+  and 50 Hz (z +5.8, +4.3, +2.9: the 50 Hz log was adequate); its residual's
+  autocorrelation is 0.99 at one 50 Hz stamp but 0.74, 0.27 and -0.20 at 0.1, 0.2 and
+  0.5 s, where AR(1) extrapolates 0.94, 0.88 and 0.73.  Bartlett's sum: 91, 102 and 107
+  (z +6.8, +6.7, +6.7), the same at every rate; over 0.5-4 s of lags the 50 Hz z is
+  +7.1..+6.2.  The other way, the jagged residual of a correct model's noise-free 50 Hz
+  log (lag-1 -0.37) made 1000 stamps 2109 effective samples (z -3.9); Bartlett's sum
+  gives 549 (z -2.0), and never more than ``n``.  Two unrelated smooth series (white
+  noise through a 0.1 s Gaussian) give a z spread of 0.77, 0.55, 0.39 and 0.27 at 10, 20,
+  50 and 100 Hz with the AR(1) form and 1.00-1.11 with the sum.  (The exact small-sample
+  test, ``t = r sqrt(n_eff - 2) / sqrt(1 - r^2)`` on ``n_eff - 2`` degrees of freedom at
+  the same tail, moved the AR(1) form's 50 Hz miss to 3.03 only, a hair, and on the
+  sum's ``n_eff`` changes no correct model's z by 0.1; the regressor is not the cause
+  either: the trace's ``np.gradient`` and the model's :func:`manifold_rate` correlate
+  0.645 and 0.642 with that residual.)  Significance alone is not enough:
   the model has a floor (the logged inputs between their stamps, the logger's speed
   average) that is not noise, and on a noise-free or a long, fast log any floor becomes
-  significant (a correct model at z -3.5 on a noise-free 10 Hz log, -3.9 at 50 Hz).  So
+  significant (a correct model at z -3.6 on a noise-free 10 Hz log, -3.1 at 20 Hz).  So
   the residual's part along ``dP_man/dt`` is also sized: its slope on ``dP_man/dt`` is a
   lag (a manifold ``1 + delta`` times the model's fills ``delta tau`` later, ``tau`` the
   filling time constant, :func:`manifold_rate`), and the lag over ``tau`` is the
@@ -29,10 +50,12 @@ Decisive (each a reason in ``why``):
   noise-free and with noise, 10/20/50 Hz; docs/measurements.md has the table): a correct
   model implies ``delta`` of -0.8 % (noise-free 10 Hz, its floor: the 50 ms throttle ramps
   fall between the stamps), -0.2 % (20 Hz), -0.06 % (50 Hz) and -1.9..+1.3 % with noise
-  (-2.0..+4.5 % over the six seeds below, whose short noisy logs scatter most); a manifold
-  1.5 times the model's +13.9..+23.3 % (the fit bends the other parameters to absorb part
-  of the 50 %), at z +2.0..+6.6.  5 % lies beyond every correct model measured and at
-  about a third of the smallest effect.
+  (-2.0..+4.5 % over the six seeds below, whose short noisy logs scatter most), at z
+  -1.6..+1.3 with noise (-2.3..+1.7 over 32 noise seeds of the 20 Hz log, spread 1.04); a
+  manifold 1.5 times the model's +13.9..+23.3 % (the fit bends the other parameters to
+  absorb part of the 50 %), at z +6.4..+6.8 on these logs (+5.7..+6.8 over the 32 seeds)
+  and +2.3..+4.2 on the short logs below.  5 % lies beyond every correct model measured
+  and at about a third of the smallest effect.
 * **Parameter drift with the fit window.**  Step 1 is fitted again on the first and on the
   second half of the tuning log (disjoint: independent estimates under a correct model),
   each from the identified values; ``z = (x_1 - x_2) / (f sqrt(s_1^2 + s_2^2))`` with the
@@ -56,10 +79,10 @@ Measured on simulated OBD logs of the thesis engine (six noise seeds each,
 ``docs/measurements.md``, block adequacy-seeds of ``scripts/docs_figures.py``): a correct
 model gives correlation z -1.1..1.0 on 24 s logs (six throttle steps) and -0.5..1.5 on 8 s
 logs (two steps), drift z within 1.8; a manifold 1.5 times the model's gives correlation
-z 2.8-3.7 on 24 s logs (not adequate in 5 of 6 seeds) and 2.0-2.6 on 8 s logs, where it
-goes unseen: two throttle steps are too few to tell a 50 % manifold error from the
-noise.  Without the inflation the drift z of a
-correct model reached 3.9 (2 false alarms in 12 seeds).
+z 3.2-4.2 on 24 s logs (not adequate in 6 of 6 seeds; 2.8-3.7 and 5 of 6 with the AR(1)
+form) and 2.3-3.0 on 8 s logs, where it goes unseen (one seed at 3.04): two throttle
+steps are too few to tell a 50 % manifold error from the noise.  Without the inflation
+the drift z of a correct model reached 3.9 (2 false alarms in 12 seeds).
 
 Informational (in ``diagnostics``, never decisive): the runs test (Wald-Wolfowitz) and the
 lag-1 autocorrelation of each channel's residual, and its correlation with the logged
@@ -84,7 +107,7 @@ import numpy as np
 from fpem.engine.air.airpath import manifold_pressure_rate
 
 __all__ = ["assess", "manifold_rate", "long_run_inflation", "DRIFT_WINDOW", "DRIFT_Z",
-           "CORRELATION_Z", "VOLUME_ERROR", "VALIDATION_RATIO", "runs_z", "lag1_z",
+           "CORRELATION_Z", "CORRELATION_WINDOW", "VOLUME_ERROR", "VALIDATION_RATIO", "runs_z", "lag1_z",
            "effective_correlation_z"]
 
 #: ``|z|`` of a parameter's drift between the halves of the log that fails the fit.
@@ -95,6 +118,9 @@ DRIFT_WINDOW = 1.0
 #: ``|z|`` of the manifold residual's correlation with the model's own ``dP_man/dt`` that
 #: fails the fit.
 CORRELATION_Z = 3.0
+#: s of lags the correlation's effective samples take in (Bartlett's sum; the drift's
+#: window, about eight of the manifold's time constants; module docstring).
+CORRELATION_WINDOW = 1.0
 #: Volume error (a fraction) the manifold residual's lag must imply, beyond its z-score,
 #: to fail the fit (module docstring: beyond every correct model measured, about a third of
 #: the least a 50 % larger manifold leaves).
@@ -125,26 +151,45 @@ def lag1_z(residual) -> float:
     return float(r[1:] @ r[:-1] / den * math.sqrt(r.size)) if den > 0 else 0.0
 
 
-def _lag1(x) -> float:
+def _window_lags(t, window: float, n: int) -> int:
+    """The stamps of ``t`` within ``window`` seconds: at least 1, at most ``n - 2``."""
+    spacing = float(np.median(np.diff(np.asarray(t, dtype=float))))
+    return int(min(max(round(window / spacing), 1) if spacing > 0 else 1, n - 2))
+
+
+def _autocorrelation(x, lags: int) -> np.ndarray:
+    """Sample autocorrelations of ``x`` at lags ``1 .. lags``."""
     x = np.asarray(x, dtype=float)
     x = x - x.mean()
     den = float(x @ x)
-    return float(x[1:] @ x[:-1] / den) if den > 0 else 0.0
+    if den <= 0:
+        return np.zeros(lags)
+    return np.array([float(x[k:] @ x[:-k]) / den for k in range(1, lags + 1)])
 
 
-def effective_correlation_z(residual, regressor) -> tuple[float, float]:
-    """Correlation of ``residual`` with ``regressor`` as a z-score on the effective number
-    of samples of two AR(1) series, ``n (1 - r_1 q_1) / (1 + r_1 q_1)`` (Bartlett; ``r_1``,
-    ``q_1`` their lag-1 autocorrelations): N(0, 1) when they are unrelated, however slowly
-    each varies.  Returns ``(z, n_eff)``."""
+def effective_correlation_z(residual, regressor, lags: int) -> tuple[float, float]:
+    """Correlation of ``residual`` with ``regressor`` as a z-score on their effective
+    number of samples, Bartlett's ``n / (1 + 2 sum_k w_k rho_r(k) rho_x(k))`` over
+    ``k = 1 .. lags`` (``rho`` the sample autocorrelations, ``w_k = 1 - k / (lags + 1)``
+    Newey and West's weights, which keep the sum positive; at most ``n``): N(0, 1) when
+    they are unrelated, however slowly each varies, once ``lags`` spans the time over which
+    the residual's autocorrelation dies out.  Returns ``(z, n_eff)``.
+
+    Not the AR(1) closed form ``n (1 - r_1 q_1) / (1 + r_1 q_1)`` from the lag-1
+    autocorrelations alone: a smooth series (a derivative that exists) has
+    ``1 - r_1`` proportional to the stamp spacing squared, so that form's ``n_eff``
+    shrinks in proportion to the spacing, and more stamps of the same log count as fewer
+    samples (module docstring)."""
     r = np.asarray(residual, dtype=float)
     x = np.asarray(regressor, dtype=float)
     if np.ptp(r) == 0 or np.ptp(x) == 0:
         return 0.0, float(r.size)
     c = float(np.corrcoef(r, x)[0, 1])
-    a = _lag1(r) * _lag1(x)
-    n_eff = r.size * (1.0 - a) / (1.0 + a)
-    return c * math.sqrt(max(n_eff, 1.0)), float(n_eff)
+    lags = int(min(max(lags, 1), r.size - 2))
+    w = 1.0 - np.arange(1, lags + 1) / (lags + 1.0)
+    s = 1.0 + 2.0 * float(np.sum(w * _autocorrelation(r, lags) * _autocorrelation(x, lags)))
+    n_eff = r.size / max(s, 1.0)
+    return c * math.sqrt(n_eff), float(n_eff)
 
 
 def _residual_diagnostics(traces, log) -> dict:
@@ -170,8 +215,7 @@ def long_run_inflation(residual, t, window: float | None = None) -> float:
     den = float(r @ r)
     if den <= 0 or r.size < 3:
         return 1.0
-    spacing = float(np.median(np.diff(np.asarray(t, dtype=float))))
-    lags = int(min(max(round(window / spacing), 1) if spacing > 0 else 1, r.size - 2))
+    lags = _window_lags(t, window, r.size)
     k = np.arange(1, lags + 1)
     rho = np.array([float(r[j:] @ r[:-j]) / den for j in k])
     return math.sqrt(max(1.0 + 2.0 * float(np.sum((1.0 - k / (lags + 1.0)) * rho)), 1.0))
@@ -211,7 +255,8 @@ def _manifold_correlation(manifold_trace, rate=None) -> dict | None:
     if t.size < 10:
         return None
     r = s - m
-    z, n_eff = effective_correlation_z(r, np.gradient(s, t))
+    z, n_eff = effective_correlation_z(r, np.gradient(s, t),
+                                       _window_lags(t, CORRELATION_WINDOW, t.size))
     out = {"z": z, "effective_samples": n_eff, "samples": int(t.size)}
     if rate is not None:
         rate, time_constant = np.asarray(rate[0], dtype=float), rate[1]

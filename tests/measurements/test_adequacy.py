@@ -40,7 +40,7 @@ def test_effective_correlation_counts_slow_series():
     """Two unrelated slow AR(1) series (coefficient 0.9): their plain correlation z is
     overdispersed (its spread over 200 draws about 3), the effective-sample z about N(0, 1)
     (spread below 1.5: the sampling error of a spread from 200 draws is ~5 %, the Bartlett
-    formula's own approximation a few per cent more)."""
+    formula's own approximation a few per cent more; 20 lags, where 0.9^2k is 0.015)."""
     rng = np.random.default_rng(7)
 
     def ar1(n):
@@ -54,12 +54,56 @@ def test_effective_correlation_counts_slow_series():
     for _ in range(200):
         a, b = ar1(240), ar1(240)
         plain.append(np.corrcoef(a, b)[0, 1] * math.sqrt(240))
-        eff.append(effective_correlation_z(a, b)[0])
+        eff.append(effective_correlation_z(a, b, 20)[0])
     assert np.std(plain) > 2.0
     assert np.std(eff) < 1.5
     # and a residual that is the regressor plus noise is seen
     x = ar1(240)
-    assert effective_correlation_z(x + rng.normal(size=240), x)[0] > 5
+    assert effective_correlation_z(x + rng.normal(size=240), x, 20)[0] > 5
+
+
+def _smooth(rng, n, width):
+    """White noise through a Gaussian of ``width`` stamps (sd): a smooth series (lag-1
+    autocorrelation near 1 when ``width`` is many stamps) whose memory is ~``width``, not
+    an AR(1) one."""
+    k = np.arange(-4 * width, 4 * width + 1)
+    w = np.exp(-0.5 * (k / width) ** 2)
+    return np.convolve(rng.normal(size=n + k.size - 1), w, mode="valid")
+
+
+def _smooth_trace(rng, hz, residual, every=1):
+    """A 20 s manifold trace at ``hz`` whose simulated pressure's gradient is a smooth
+    series of 0.1 s memory, and its residual: another one (``residual == "unrelated"``) or
+    that gradient plus another one (``"follows"``); ``every``: keep every so many stamps
+    (the same log at a lower rate)."""
+    t = np.arange(0.0, 20.0, 1.0 / hz)
+    x = _smooth(rng, t.size, 0.1 * hz)
+    s = 3.0e4 + np.cumsum(x) / hz
+    other = _smooth(rng, t.size, 0.1 * hz)
+    r = other if residual == "unrelated" else np.gradient(s, t) + other
+    return t[::every], (s - r)[::every], s[::every]
+
+
+def test_smooth_series_count_by_time_not_stamps():
+    """The manifold residual and dP/dt are smooth, not AR(1): the lag-1 form of the
+    effective samples, n (1 - r_1 q_1) / (1 + r_1 q_1), shrinks with the stamp spacing
+    (1 - r_1 ~ spacing^2), so it undercounts more the faster the log (measured: the z of
+    two unrelated smooth series spread 0.77, 0.55, 0.39, 0.27 at 10, 20, 50, 100 Hz).
+    Bartlett's sum over the 1 s window counts the same ~90 samples at every rate: spread
+    1.00-1.11 over 300 draws (here 150 at 20 and 100 Hz; the sampling error of a spread
+    ~6 %).  And one log of a residual that follows dP/dt, kept at 100 Hz and at every
+    tenth stamp (10 Hz): the same z at both rates (the lag-1 form: 1.7 against 5.0)."""
+    rng = np.random.default_rng(17)
+    for hz in (20, 100):
+        z = [_manifold_correlation(_smooth_trace(rng, hz, "unrelated"))["z"]
+             for _ in range(150)]
+        assert 0.8 < np.std(z) < 1.3, hz
+    for _ in range(3):
+        state = rng.bit_generator.state
+        fast = _manifold_correlation(_smooth_trace(rng, 100, "follows"))
+        rng.bit_generator.state = state
+        slow = _manifold_correlation(_smooth_trace(rng, 100, "follows", every=10))
+        assert fast["z"] > 4 and fast["z"] == pytest.approx(slow["z"], rel=0.25)
 
 
 def _lagged_trace(delta, tau, noise, seed=3):
@@ -155,9 +199,10 @@ def test_same_engine_is_adequate(engines, tmp_path):
 @pytest.mark.slow
 def test_wrong_manifold_is_not_adequate(engines, tmp_path):
     """The engine's manifold 1.5 x the model's, a 24 s log: the fit bends the idle air and
-    a2, and the manifold residual follows the model's own dP/dt (measured z 2.8-3.7 over
-    six noise seeds, 5 of 6 beyond 3, volume error +13.9..+17.0 %; this seed 3.46; a correct
-    model -1.1..1.0, docs/measurements.md)."""
+    a2, and the manifold residual follows the model's own dP/dt (measured z 3.2-4.2 over
+    six noise seeds, 6 of 6 beyond 3, volume error +13.9..+17.0 %; this seed 4.04, 3.46 with
+    the AR(1) form of the effective samples; a correct model -1.1..1.0,
+    docs/measurements.md)."""
     i4, _, big = engines
     res = identify(i4, _log(big, LONG_TUNING, 24.0, tmp_path / "t.csv", 30),
                    validation_log=_log(big, VALIDATION, 6.0, tmp_path / "v.csv", 2),
@@ -167,6 +212,38 @@ def test_wrong_manifold_is_not_adequate(engines, tmp_path):
     assert corr["z"] > CORRELATION_Z
     assert corr["volume_error"] > VOLUME_ERROR
     assert any("dP/dt" in w for w in res.adequacy["why"])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("factor", [1.0, 1.5])
+def test_a_fast_noise_free_log_of_a_wrong_manifold_is_seen(tmp_path, factor):
+    """The README's square-wave log of the shipped engine (20 s), noise-free at 50 Hz, step
+    1 identified: the residual of a manifold 1.5 times the model's is smooth (lag-1
+    autocorrelation 0.99), and the lag-1 form of the effective samples counted its 1000
+    stamps as 20 (z 2.85, adequate; docs/measurements.md).  Bartlett's sum over 1 s: 107
+    effective samples, z 6.7, volume error +16.3 %, not adequate; the same engine's log
+    stays adequate (z -2.0 on 549, volume error -0.06 %)."""
+    from fpem.engine.scenarios.common import _idle_high_square_wave
+    i4 = fpem.load_engine(ENGINES_DIR / "thesis_i4.toml")
+    truth = engine_with(i4, {"intake.manifold_volume":
+                             factor * i4.section("intake")["manifold_volume"]})
+    params = EngineParams.from_engine(truth)
+    _, _, thr = _idle_high_square_wave(EngineParams.from_engine(i4), 20.0)
+    inputs = EngineInputs(throttle=thr)
+    r = simulate_engine(params, inputs, 20.0)
+    write_log_csv(tmp_path / "log.csv", obd_samples(r, params, inputs, period=0.02,
+                                                    noise=False))
+    res = identify(i4, read_log(tmp_path / "log.csv"),
+                   parameters=["intake.discharge_coefficient", "intake.idle_air_mass_flow"])
+    corr = res.adequacy["diagnostics"]["manifold_residual_vs_rate"]
+    if factor == 1.0:
+        assert res.adequacy["adequate"], res.adequacy["why"]
+        assert abs(corr["volume_error"]) < 0.2 * VOLUME_ERROR
+    else:
+        assert not res.adequacy["adequate"]
+        assert corr["z"] > 1.5 * CORRELATION_Z and corr["effective_samples"] > 50
+        assert corr["volume_error"] > 2 * VOLUME_ERROR
+        assert any("dP/dt" in w for w in res.adequacy["why"])
 
 
 @pytest.mark.slow
