@@ -107,8 +107,8 @@ import numpy as np
 from fpem.engine.air.airpath import manifold_pressure_rate
 
 __all__ = ["assess", "manifold_rate", "long_run_inflation", "DRIFT_WINDOW", "DRIFT_Z",
-           "CORRELATION_Z", "CORRELATION_WINDOW", "VOLUME_ERROR", "VALIDATION_RATIO", "runs_z", "lag1_z",
-           "effective_correlation_z"]
+           "CORRELATION_Z", "CORRELATION_WINDOW", "VOLUME_ERROR", "VALIDATION_RATIO",
+           "runs_z", "lag1_z", "effective_correlation_z"]
 
 #: ``|z|`` of a parameter's drift between the halves of the log that fails the fit.
 DRIFT_Z = 3.0
