@@ -47,14 +47,31 @@ CACHED = True
 drop_stale_caches()               # before any kernel loads from the disk cache
 
 
-def _jit(fn):
-    """``numba.njit(cache=True)``, or without the disk cache when no location is writable."""
+def _jit(fn, **options):
+    """``numba.njit(cache=True)``, or without the disk cache when no location is writable
+    (``options``: numba's others)."""
     global CACHED
     try:
-        return numba.njit(cache=True, nogil=True, error_model="numpy")(fn)
+        return numba.njit(cache=True, nogil=True, error_model="numpy", **options)(fn)
     except RuntimeError:          # numba: "cannot cache function ...: no locator available"
         CACHED = False
-        return numba.njit(cache=False, nogil=True, error_model="numpy")(fn)
+        return numba.njit(cache=False, nogil=True, error_model="numpy", **options)(fn)
+
+
+#: numba's option to compile without its runtime (``_nrt``): a function that allocates
+#: nothing then counts no references either.  Private in numba (0.60-0.68 have it); where it
+#: is missing the runtime stays on (:func:`_jit_without_refcounts`: the same numbers).
+NO_REFCOUNTS = hasattr(numba.core.cpu.CPUTargetOptions, "_nrt")
+
+
+def _jit_without_refcounts(fn):
+    """:func:`_jit` without numba's runtime, for a long loop that allocates nothing: every
+    array an inlined helper takes is otherwise counted in and out at each call
+    (``NRT_incref``/``NRT_decref``, a call and an atomic add each), which in the step
+    march's node loop (:mod:`fpem.engine.march.step_kernel`) was a third of its time.
+    The function must allocate no array (its scratch comes from the caller) and may call
+    compiled functions that do."""
+    return _jit(fn, _nrt=False) if NO_REFCOUNTS else _jit(fn)
 
 
 #: The line :func:`compile_notice` prints: the kernels compile on a first run (measured

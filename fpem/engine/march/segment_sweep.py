@@ -326,6 +326,7 @@ def march(run, data: SweepData, seg: dict, theta, inertia, start, hist, kinks):
         ev_q, ev_s, ev_b, due, float(forcing.port_mass0), float(forcing.last_event[1]),
         sp[0], sp[1], sp[2], sp[3], sp[4], ht[0], ht[1], ht[2], ht[3], ht[4],
         data.rise_per_air, data.cutoff, float(forcing.last_cut), wm,
+        np.empty(slot_base.shape), np.empty(n), np.empty((3, 4)),
         w, tau, f, mass, xn, yn, x_b, ev_out, der, info)
     if status in (2, 3):
         raise _stopped(status, run, info, y_t, theta, t0)

@@ -53,6 +53,13 @@ workload), and an inlined evaluation taking them grouped in tuples ran it twice 
 so the evaluation and the keeping
 are written out in the loop, and only helpers of few arguments are separate.
 
+Those helpers are inlined, but numba's runtime still counted each array they take in and
+out at every call (``NRT_incref``/``NRT_decref``: a call and an atomic add each; some
+thirty a node).  :func:`march` is therefore compiled without the runtime
+(:func:`fpem.mechanism.kernels._jit_without_refcounts`: it allocates nothing, its scratch
+comes from the caller): the users' workload's march 5.81 -> 3.83 ms, a third less, with
+the same numbers bit for bit (docs/performance.md).
+
 Status codes: 0 done, 1 a node's corrections did not converge, 2 stalled (``info[1]``: the
 node), 3 a manifold pressure <= 0 (``info[0]``: its value, ``info[1]``: the node).
 """
@@ -74,8 +81,9 @@ _poly = numba.njit(inline="always")(_sweep._poly.py_func)
 _burnt_fraction = numba.njit(inline="always")(_sweep._burnt_fraction.py_func)
 _throttle_area = numba.njit(inline="always")(_sweep._throttle_area.py_func)
 # numba.njit(cache=True, nogil=True, error_model="numpy"), in memory when no cache location
-# is writable (fpem.mechanism.kernels.CACHED then says so)
-from fpem.mechanism.kernels import _jit
+# is writable (fpem.mechanism.kernels.CACHED then says so); the march without numba's
+# runtime (no reference counts: march's docstring)
+from fpem.mechanism.kernels import _jit, _jit_without_refcounts
 
 __all__ = ["march"]
 
@@ -298,14 +306,14 @@ def _remember(k, det, kinks):
     return int(det[3]) + 1
 
 
-@_jit
+@_jit_without_refcounts
 def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_end, tol,
           max_iter, air, eta_v, fmep, thr_kind, thr_t, thr_a, pos_s, pos_a, load_kind, load_s,
           load_t, g0, g1, varying, wa, wb, wc, burn, burnt_after, u_cyc, wiebe,
           slot_base, slot_map, ev_q, ev_s, ev_b, due, port_mass0, last_m,
           spark_kind, spark_const, spark_s, spark_l, spark_a,
           heat_on, axes, sizes, flat, offsets, rise_per_air, cutoff, last_cut, wm,
-          w_out, tau, f, mass, xn, yn, x_b, ev_out, der, info):
+          base, xb_soc, work, w_out, tau, f, mass, xn, yn, x_b, ev_out, der, info):
     """March one segment node by node from ``(t0, P_man0, E0)`` at node 0.
 
     ``hist`` (5, 5): the derivatives (rows dt/dtheta, dP_man/dtheta, dE/dtheta, port mass
@@ -314,7 +322,8 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
     solved together (the run's start).  ``kinks`` (4, K): the throttle breakpoints still
     inside the rule's stencil (rows: position in node units, jump, kink, used; K >= 3), in
     and out (out: relative to the segment's last node).  ``due``: each event's node
-    (:func:`_due`).  The outputs are those of
+    (:func:`_due`).  ``base`` (shape of ``slot_base``), ``xb_soc`` (N), ``work`` (3, 4):
+    scratch, overwritten (the march allocates nothing).  The outputs are those of
     :func:`fpem.engine.march.sweep_kernel.converge` (``y_t, y_p, y_e`` written, not read),
     plus ``der`` (4, m): the derivatives at the nodes.  ``info[0]``: a non-positive
     pressure or the last change, ``info[1]``: the node of a stall, of that pressure or of
@@ -326,18 +335,27 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
     z_full = (50.0 / wiebe[0]) ** (1.0 / wiebe[2]) if wiebe[0] > 0.0 else np.inf
     free = -np.inf
     if pos_s.size:
-        free = _positioner_free(thr_a[0] if thr_kind == 0 else np.min(thr_a), pos_s, pos_a)
+        lowest = thr_a[0]              # (np.min needs numba's runtime)
+        if thr_kind != 0:
+            for i in range(1, thr_a.size):
+                lowest = min(lowest, thr_a[i])
+        free = _positioner_free(lowest, pos_s, pos_a)
     # the look-ups' intervals and slopes at the node before (throttle, positioner, load),
     # the last plate angle and its area
     j_t = j_w = j_l = -1
     s_t = s_w = s_l = 0.0
     ang_last = thr_a[0]
     area_last = _throttle_area(ang_last, air)
-    base = slot_base.copy()
-    xb_soc = np.empty(n_cyl)
-    c = np.zeros(4)
-    pred = np.zeros(4)
-    det = np.zeros(4)                  # a breakpoint found at this node: xb, jump, kink, jl
+    # the scratch (the march allocates nothing: it runs without numba's runtime): the
+    # slots' values as the events fill them, the burnt fractions' sparks, the rule's known
+    # part, the derivatives' extrapolation, a breakpoint found at the node (xb, jump,
+    # kink, jl)
+    for r in range(slot_base.shape[0]):
+        for sl in range(slot_base.shape[1]):
+            base[r, sl] = slot_base[r, sl]
+    c, pred, det = work[0], work[1], work[2]
+    for r in range(4):
+        c[r] = pred[r] = det[r] = 0.0
     # the throttle profile's next breakpoint after t0
     nb = thr_t.size if thr_kind == 1 else 0
     jb = 0
@@ -363,7 +381,8 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
             a, t, p, e = _known(k, start, der, hist, y_t, y_p, y_e, mass, h, c, pred)
             if not start:
                 fix = _kinks_known(k, kinks, h)
-        xb_soc[:] = np.nan
+        for cc in range(n_cyl):
+            xb_soc[cc] = np.nan
         det[3] = -1.0
         converged = False
         err = 0.0

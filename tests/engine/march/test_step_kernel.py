@@ -152,3 +152,14 @@ def test_one_evaluation_a_node_is_the_converged_march(params, throttles):
     for name in ("time", "speed", "manifold_pressure"):
         x, y = getattr(a, name)[:n], getattr(b, name)[:n]
         assert float(np.max(np.abs(x - y))) <= 1e-8 * float(np.max(np.abs(y))), name
+
+
+def test_the_march_runs_without_numba_runtime():
+    """The node loop counts no references (its inlined helpers' arrays were counted in
+    and out at every call: a fifth of the march, docs/performance.md): it is compiled
+    without numba's runtime where numba has the option, and allocates nothing."""
+    from fpem.engine.march import step_kernel
+    from fpem.mechanism import kernels
+    assert kernels.NO_REFCOUNTS, "numba without the _nrt option: the march counts references"
+    assert step_kernel.march.targetoptions.get("_nrt") is False
+    assert step_kernel._due.targetoptions.get("_nrt", True) is not False   # allocates
