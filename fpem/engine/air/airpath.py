@@ -390,9 +390,15 @@ def throttle_area(throttle_deg, intake: IntakeParameters):
     """
     alpha = np.asarray(throttle_deg, dtype=float)
     lo, hi = intake.throttle_min_deg, intake.throttle_max_deg
-    if np.any(~((alpha >= lo) & (alpha <= hi))):
-        raise ValueError(f"throttle_deg: {throttle_deg!r} lies outside the throttle range "
-                         f"[{lo:g}, {hi:g}] deg of {intake.source}: intake")
+    bad = ~((alpha >= lo) & (alpha <= hi))
+    if np.any(bad):
+        first = float(alpha[bad].flat[0])
+        what = "not a number" if math.isnan(first) else f"{first:g} deg"
+        where = "" if alpha.ndim == 0 else \
+            f" ({int(np.count_nonzero(bad))} of {alpha.size} values; the first: {what})"
+        raise ValueError(f"throttle_deg: {what if alpha.ndim == 0 else 'an angle'} lies "
+                         f"outside the throttle range [{lo:g}, {hi:g}] deg of the engine's "
+                         f"[intake] ({intake.source}){where}")
     return 0.25 * math.pi * intake.throttle_diameter ** 2 * (1.0 - np.cos(np.radians(alpha)))
 
 

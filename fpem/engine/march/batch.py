@@ -31,7 +31,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from fpem.engine.march.crank_grid import segment_steps
+from fpem.engine.march.crank_grid import grid_steps, segment_steps
 from fpem.engine.commands.inputs import EngineInputs
 from fpem.engine.march.integrator import _checked_start, _engine_params, simulate_engine
 from fpem.engine.march.periodic import START_MODES
@@ -100,8 +100,9 @@ def simulate_batch(members: Sequence[BatchMember], t_end: float, *, step_deg: fl
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers: a whole number of processes, at least 1, got {workers!r}")
     members = [m if isinstance(m, BatchMember) else BatchMember(*m) for m in members]
+    grid_steps(step_deg)                                 # bad grid: ValueError before any run
     if segment_deg is not None:
-        segment_steps(segment_deg, step_deg)             # bad grid: ValueError before any run
+        segment_steps(segment_deg, step_deg)
     settings = dict(step_deg=step_deg, segment_deg=segment_deg, rtol=rtol,
                     max_sweeps=max_sweeps, min_speed=min_speed, grid_error=grid_error,
                     march=march)

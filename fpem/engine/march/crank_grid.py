@@ -5,6 +5,8 @@ engine integrator (:mod:`fpem.engine.march.integrator`) and the force-law simula
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from fpem.definition import Engine
@@ -12,16 +14,14 @@ from fpem.mechanism import tables
 from fpem.mechanism.closed_form import control_affine, kinematics
 from fpem.mechanism.phasing import FOUR_PI
 
-__all__ = ["CrankGrid", "segment_steps", "cumint", "integrating_factor", "linear_solve"]
+__all__ = ["CrankGrid", "MIN_STEP_DEG", "grid_steps", "segment_steps", "cumint", "integrating_factor", "linear_solve"]
 
 
 class CrankGrid:
     """The fixed crank-angle grid of a run and the per-node tables on one cycle of it."""
 
     def __init__(self, engine: Engine, theta0: float, step_deg: float):
-        n = int(round(720.0 / step_deg))
-        if n < 8 or abs(n * step_deg - 720.0) > 1e-9:
-            raise ValueError(f"step_deg: {step_deg} must divide 720 deg into at least 8 steps")
+        n = grid_steps(step_deg)
         self.n = n
         self.h = FOUR_PI / n
         self.theta0 = float(theta0)
@@ -61,8 +61,31 @@ def _piston_ratio(engine: Engine, theta, theta0: float, n: int) -> np.ndarray:
     return ratio
 
 
+#: the finest grid a run takes, deg CA (0.01 deg: 72 000 nodes a cycle)
+MIN_STEP_DEG = 0.01
+
+
+def grid_steps(step_deg: float) -> int:
+    """Nodes of one cycle (720 deg) of the grid ``step_deg``; ValueError naming
+    ``step_deg`` unless it is a number from :data:`MIN_STEP_DEG` to 90 that divides 720."""
+    if isinstance(step_deg, (bool, np.bool_)) or not isinstance(step_deg, (int, float,
+                                                                          np.number)):
+        raise ValueError(f"step_deg: a number of degrees that divides 720, got "
+                         f"{step_deg!r}")
+    step = float(step_deg)
+    if not (math.isfinite(step) and MIN_STEP_DEG <= step <= 90.0):
+        raise ValueError(f"step_deg: {step_deg!r} must divide 720 deg into at least 8 steps, "
+                         f"and be at least {MIN_STEP_DEG:g} deg (the default is 2)")
+    n = int(round(720.0 / step))
+    if abs(n * step - 720.0) > 1e-9:
+        raise ValueError(f"step_deg: {step_deg} must divide 720 deg into at least 8 steps "
+                         f"(for instance 0.5, 1, 2, 3, 4 or 6)")
+    return n
+
+
 def segment_steps(segment_deg: float, step_deg: float) -> int:
     """Grid steps of one iteration segment; ValueError unless a multiple (>= 4) of the step."""
+    grid_steps(step_deg)
     n = int(round(segment_deg / step_deg))
     if n < 4 or abs(n * step_deg - segment_deg) > 1e-9:
         raise ValueError(f"segment_deg: {segment_deg} must be a multiple (>= 4) of step_deg")

@@ -44,8 +44,8 @@ import numpy as np
 from fpem.definition import Engine
 from fpem.engine.air import airpath
 from fpem.engine.march import periodic, segment_sweep
-from fpem.engine.march.crank_grid import (CrankGrid, cumint, integrating_factor, linear_solve,
-                                   segment_steps)
+from fpem.engine.march.crank_grid import (CrankGrid, cumint, grid_steps, integrating_factor,
+                                          linear_solve, segment_steps)
 from fpem.engine.commands.inputs import (EngineInputs, EngineStallError, ManifoldPressureError,
                                          ThrottleProfile)
 from fpem.engine.march import grid_error as grid_errors
@@ -152,6 +152,7 @@ def simulate_engine(engine: Engine | EngineParams, inputs: EngineInputs, t_end: 
         A segment did not converge in ``max_sweeps`` sweeps.
     """
     wall0 = _time.perf_counter()
+    grid_steps(step_deg)                             # checked before any work
     params = _engine_params(engine, realization)
     if start not in periodic.START_MODES or (start == "settled" and x0 is not None):
         raise ValueError(f"start: one of {', '.join(periodic.START_MODES)} (and 'settled' "
@@ -308,8 +309,16 @@ def _checked_start(params: EngineParams, inputs: EngineInputs, t_end: float, x0,
     if isinstance(inputs.throttle, ThrottleProfile):
         inputs.throttle.check_range(params.intake)
     else:
-        thr = inputs.throttle_deg(np.linspace(0.0, t_end, 1001))
-        airpath.throttle_area(thr, params.intake)
+        times = np.linspace(0.0, t_end, 1001)
+        thr = np.asarray(inputs.throttle_deg(times), dtype=float)
+        lo, hi = params.intake.throttle_min_deg, params.intake.throttle_max_deg
+        bad = ~((thr >= lo) & (thr <= hi))
+        if np.any(bad):
+            k = int(np.argmax(bad))
+            value = "not a number" if math.isnan(thr[k]) else f"{thr[k]:g} deg"
+            raise ValueError(f"throttle: {value} at t = {times[k]:g} s lies outside the "
+                             f"throttle range [{lo:g}, {hi:g}] deg of the engine's [intake] "
+                             f"({params.intake.source})")
     inputs.misfire.check(eng)
     params.spark_schedule(inputs)
     if x0 is None:

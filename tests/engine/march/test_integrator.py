@@ -34,6 +34,31 @@ def test_bad_inputs(params):
         simulate_engine(params, EngineInputs(throttle=10.0), 0.1, step_deg=7.0)
 
 
+@pytest.mark.parametrize("step_deg", [0.0, -2.0, float("nan"), 1e-9, 720.0, "2", True])
+def test_a_grid_step_that_is_no_grid_is_named(params, step_deg):
+    """A step of 0, NaN or 1e-9 deg raised ZeroDivisionError, a NaN conversion error and a
+    5 TiB MemoryError (found by trying a user's mistakes); each is now a ValueError naming
+    ``step_deg``, before any work, in the batch too."""
+    from fpem.engine.march.batch import simulate_batch
+    with pytest.raises(ValueError, match=r"^step_deg: "):
+        simulate_engine(params, EngineInputs(throttle=10.0), 0.1, step_deg=step_deg)
+    with pytest.raises(ValueError, match=r"^step_deg: "):
+        simulate_batch([(params, EngineInputs(throttle=10.0))], 0.1, step_deg=step_deg)
+
+
+@pytest.mark.parametrize("throttle, said", [(-5.0, "-5 deg at t = 0 s"),
+                                            (float("nan"), "not a number at t = 0 s"),
+                                            (lambda t: 10.0 + 400.0 * t, "90.2 deg at t = 0.2005 s")])
+def test_a_throttle_outside_its_range_is_named_once(params, throttle, said):
+    """The angle and the time where the throttle input leaves the intake's range, not the
+    thousand angles it was sampled at (every t_end / 1000: 0.2005 s is the first sample
+    past 90 deg of a throttle that crosses it at 0.2 s)."""
+    with pytest.raises(ValueError, match=r"^throttle: ") as info:
+        simulate_engine(params, EngineInputs(throttle=throttle), 0.5)
+    assert said in str(info.value) and "[0, 90] deg" in str(info.value)
+    assert "array(" not in str(info.value)
+
+
 def test_integrator_matches_tight_solve_ivp(params, throttles):
     """Speed, angle and manifold pressure against DOP853 at rtol 1e-10 through a throttle
     step: the crank-angle scheme at its default 2 deg CA grid is within 1e-6 of the speed
