@@ -21,7 +21,8 @@ from fpem.measurements.reports import _engine_file, _json_text, provenance
 from fpem.measurements.identification import engine_with
 from fpem.outputs import make_temp_dir, replace_folder
 
-__all__ = ["fit_json", "plot_fit", "run_cranking_fit", "run_simulate_compare"]
+__all__ = ["UNDETERMINED", "RIPPLE_RATIO", "adequacy", "fit_json", "plot_fit",
+           "run_cranking_fit", "run_simulate_compare"]
 
 NOTES = {
     "crankshaft.inertia": "identifiable: spin-up rate and ripple depth",
@@ -34,6 +35,55 @@ NOTES = {
     "cranking.blowby_area": "the effective compression (woschni_multiplier kept: its twin)",
     "cranking.wheel_tdc_deg": "the dips' phase against the wheel, modulo 720/n deg",
 }
+
+
+#: A fitted value whose standard error is beyond this fraction of it is not determined by the
+#: capture (the correct fits of the shipped captures: at most 0.13; a wrong wheel: 0.65-4).
+UNDETERMINED = 0.5
+#: The model's speed ripple over the capture's (or back) beyond which the model does not
+#: reproduce the capture (the correct fits: within 1.06; a wrong wheel: 3.8-5.5).
+RIPPLE_RATIO = 1.5
+
+
+def adequacy(data: dict) -> dict:
+    """Whether the fitted model explains the capture (``fit.json``'s ``"fit"``): ``{"adequate",
+    "why"}``.  Not adequate when a fitted value is not determined by the capture (its standard
+    error beyond :data:`UNDETERMINED` of it), when, with the plugs in, the capture's
+    compression dips per cycle are not the model's (one per cylinder: a wrong ``--wheel``
+    numbers the teeth so that the cycle spans more or fewer of them), or when the model's
+    speed ripple is not the capture's (beyond :data:`RIPPLE_RATIO`); the wheel angle of TDC
+    is undetermined beyond a quarter of the spacing of the compressions.  Measured on the
+    6G75's capture: with its 36-2-1-1 wheel every value within 13 % of its standard error,
+    6 dips against 6, ripple 2.218 against 2.232 %; decoded as a 60-2 wheel five values not
+    determined, 12 dips against 6, ripple 5.7 against 1.0 %; as 36-1, two not determined,
+    ripple 4.1 against 1.1 %."""
+    why = []
+    n_cyl = data["cylinders"]
+    for name, p in data["parameters"].items():
+        value, sigma = p["value"], p["sigma"]
+        if name == "cranking.wheel_tdc_deg":
+            # an angle, not a size: undetermined beyond a quarter of the dips' spacing
+            if not (abs(sigma) <= 0.25 * 720.0 / n_cyl):
+                why.append(f"{name} = {value:.4g} +- {sigma:.2g} deg is not determined by the "
+                           f"capture (its standard error beyond a quarter of the "
+                           f"{720.0 / n_cyl:g} deg between compressions)")
+        elif not (abs(sigma) <= UNDETERMINED * abs(value)):
+            why.append(f"{name} = {value:.4g} +- {sigma:.2g} is not determined by the capture "
+                       f"(its standard error beyond {UNDETERMINED:.0%} of it)")
+    fig = data["figures"]
+    dips = fig["dips_per_cycle"]
+    if data["plugs"] == "in" and dips["measured"] is not None and dips["model"] is not None \
+            and abs(dips["measured"] - dips["model"]) >= 1.0:
+        why.append(f"the capture shows {dips['measured']:g} compression dips per 720 deg, the "
+                   f"model {dips['model']:g}: is --wheel the capture's crank wheel, and "
+                   f"--engine its engine?")
+    rip = fig["ripple"]
+    if rip["measured"] and rip["model"]:
+        ratio = rip["measured"] / rip["model"]
+        if not (1.0 / RIPPLE_RATIO <= ratio <= RIPPLE_RATIO):
+            why.append(f"the model's speed ripple {rip['model']:.3g} % is not the capture's "
+                       f"{rip['measured']:.3g} %")
+    return {"adequate": not why, "why": why}
 
 
 def _g(x) -> str:
@@ -55,7 +105,7 @@ def fit_json(fit: CrankingFit, engine_path: str) -> dict:
                                  "note": "wheel angle mod 720 of the decoded capture; theta = "
                                          "wheel angle - wheel_tdc_deg"}
     return {"capture": t.source, "engine": engine_path, "plugs": fit.model.plugs,
-            "wheel_tdc_deg": fit.tdc_deg,
+            "cylinders": fit.model.engine.n_cylinders, "wheel_tdc_deg": fit.tdc_deg,
             "parameters": {n: {"initial": fit.initial[n], "value": fit.values[n],
                                "sigma": fit.sigma[n], "note": NOTES[n]} for n in fit.names},
             "correlation": {"names": list(fit.names),
@@ -69,6 +119,12 @@ def fit_json(fit: CrankingFit, engine_path: str) -> dict:
             "cost": fit.cost, "evaluations": fit.evaluations,
             "uncertainty": "formal: s^2 (J^T J)^-1 at the optimum; neighbouring teeth's "
                            "residuals are correlated, so these are lower bounds"}
+
+
+def _with_adequacy(data: dict) -> dict:
+    """``data`` with its ``"fit"`` verdict (:func:`adequacy`)."""
+    data["fit"] = adequacy(data)
+    return data
 
 
 def plot_fit(fit: CrankingFit, path) -> None:
@@ -120,7 +176,7 @@ def run_cranking_fit(args) -> int:
                         list(fit.names), args.engine)
     text = _engine_file(fitted, record, f"{engine.name} fitted by fpem cranking fit to "
                         f"{args.capture}")
-    data = fit_json(fit, args.engine)
+    data = _with_adequacy(fit_json(fit, args.engine))
     out = Path(args.out)
     tmp = make_temp_dir(out.parent, f".{out.name}.", ".tmp")
     try:
@@ -139,6 +195,10 @@ def run_cranking_fit(args) -> int:
     for k, v in data["figures"].items():
         if k != "dip_angles_deg":
             print(f"{k}: measured {_g(v['measured'])}, model {_g(v['model'])}")
+    if not data["fit"]["adequate"]:
+        # the fit ran (exit 0, as fpem identify): the user is told it explains nothing
+        print("fpem cranking fit: the fit is not adequate (the model cannot explain the "
+              "capture): " + "; ".join(data["fit"]["why"]), file=sys.stderr)
     return 0
 
 

@@ -28,6 +28,8 @@ def test_fit_on_the_6g75_capture(tmp_path, capsys):
     for a, b in zip(fig["dip_angles_deg"]["measured"], fig["dip_angles_deg"]["model"]):
         assert abs(a - b) < 10.0                 # a tooth of the wheel
     assert set(data["parameters"]) >= {"crankshaft.inertia", "starter.stall_torque"}
+    assert data["fit"] == {"adequate": True, "why": []}
+    assert "not adequate" not in capsys.readouterr().err
     assert (out / "fitted.toml").read_text().count("[identification]") == 1
     assert (out / "fit.png").stat().st_size > 20000
     # the fitted engine predicts the plugs out: barely any pressure, faster, no dips
@@ -68,6 +70,7 @@ def test_kawasaki_fit_with_the_plug_and_prediction_without(tmp_path, capsys):
     assert abs(fig["mean_rpm"]["relative_error"]) < 0.03
     assert abs(fig["ripple"]["relative_error"]) < 0.10
     assert fig["dips_per_cycle"]["model"] == 4
+    assert json.loads((out / "fit.json").read_text())["fit"]["adequate"] is True
     assert abs(fig["spin_up_s"]["relative_error"]) < 0.20
     pred = tmp_path / "out"
     assert main(["cranking", "simulate", "--engine", str(out / "fitted.toml"), "--plugs", "out",
@@ -79,3 +82,59 @@ def test_kawasaki_fit_with_the_plug_and_prediction_without(tmp_path, capsys):
     # against 1.049.  A regression guard at the measured miss, not a target met.
     assert comp["relative_error"]["mean_rpm"] == pytest.approx(-0.068, abs=0.02)
     assert comp["model"]["ripple"] < 1.02 and comp["measured"]["ripple"] < 1.06
+
+
+@pytest.mark.slow
+def test_a_wrong_wheel_is_a_fit_that_explains_nothing(tmp_path, capsys):
+    """The 6G75's capture decoded as a 60-2 wheel: the fit runs (exit 0, as identify) but is
+    not adequate, on stderr and in fit.json: values not determined (inertia 0.54 +- 1.8),
+    12 dips against the model's 6, ripple 5.7 against 1.0 % (found by a user's mistake:
+    it used to end as a confident fit)."""
+    out = tmp_path / "fit"
+    assert main(["cranking", "fit", str(DATA / "6g75-withsparkplugs-cranking.csv"),
+                 "--wheel", "60-2", "--engine", "mitsubishi_6g75", "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "the fit is not adequate" in err and "--wheel" in err
+    verdict = json.loads((out / "fit.json").read_text())["fit"]
+    assert verdict["adequate"] is False
+    assert any("crankshaft.inertia" in w and "not determined" in w for w in verdict["why"])
+    assert any("12 compression dips" in w for w in verdict["why"])
+
+
+def _fit_data(**over):
+    """A fit.json's parts that :func:`adequacy` reads, of a good fit (the 6G75's)."""
+    data = {"plugs": "in", "cylinders": 6,
+            "parameters": {"crankshaft.inertia": {"value": 0.076, "sigma": 0.0046},
+                           "cranking.wheel_tdc_deg": {"value": 88.9, "sigma": 0.46}},
+            "figures": {"dips_per_cycle": {"measured": 6, "model": 6},
+                        "ripple": {"measured": 2.218, "model": 2.232}}}
+    for key, value in over.items():
+        part, name, field = key.split("__")
+        data[part][name][field] = value
+    return data
+
+
+@pytest.mark.parametrize("over, reason", [
+    ({}, None),
+    ({"parameters__crankshaft.inertia__sigma": 0.05}, "crankshaft.inertia"),
+    ({"parameters__cranking.wheel_tdc_deg__value": 0.2}, None),     # an angle near 0: fine
+    ({"parameters__cranking.wheel_tdc_deg__sigma": 42.0}, "wheel_tdc_deg"),
+    ({"figures__dips_per_cycle__measured": 12}, "12 compression dips"),
+    ({"figures__ripple__model": 1.04}, "speed ripple"),
+    ({"figures__ripple__measured": 1.4}, "speed ripple"),
+])
+def test_adequacy_of_a_cranking_fit(over, reason):
+    """Each criterion on its own, at the measured values of a good and a wrong-wheel fit."""
+    from fpem.measurements.cranking_report import adequacy
+    verdict = adequacy(_fit_data(**over))
+    assert verdict["adequate"] is (reason is None)
+    if reason is not None:
+        assert len(verdict["why"]) == 1 and reason in verdict["why"][0]
+
+
+def test_no_dips_are_expected_with_the_plugs_out():
+    from fpem.measurements.cranking_report import adequacy
+    data = _fit_data(figures__dips_per_cycle__measured=3)
+    data["figures"]["dips_per_cycle"]["model"] = 0
+    data["plugs"] = "out"
+    assert adequacy(data)["adequate"] is True
