@@ -228,8 +228,38 @@ def main(argv: list[str] | None = None) -> int:
             raise
 
 
+def _unknown_option(parser: argparse.ArgumentParser, argv: list[str]) -> str | None:
+    """The first ``--option`` of ``argv`` that its command does not have, with the nearest
+    one it has, or None.  (argparse names a missing required option first: ``fpem steady
+    --sped 75`` said only that ``--speed`` is required.)"""
+    import difflib
+    command, known, words = parser, set(parser._option_string_actions), []
+    for token in argv:
+        if token == "--":
+            break
+        subs = [a for a in command._actions if isinstance(a, argparse._SubParsersAction)]
+        if not token.startswith("-") and subs and token in subs[0].choices:
+            command = subs[0].choices[token]
+            known = set(command._option_string_actions)
+            words.append(token)
+            continue
+        if token.startswith("--"):
+            name = token.split("=", 1)[0]
+            matches = [k for k in known if k.startswith(name)]   # argparse's abbreviations
+            if name not in known and not matches:
+                near = difflib.get_close_matches(name, sorted(known), n=1)
+                hint = f" (did you mean {near[0]}?)" if near else ""
+                where = " ".join(["fpem", *words])
+                return f"{where}: unknown option {name}{hint}; {where} --help lists them"
+    return None
+
+
 def _run(argv: list[str] | None) -> int:
     parser = build_parser()
+    unknown = _unknown_option(parser, sys.argv[1:] if argv is None else list(argv))
+    if unknown is not None:
+        print(f"fpem: error: {unknown}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     args = parser.parse_args(argv)
     from fpem.mechanism.kernels import compile_notice
     stdout = sys.stdout = _WatchedStdout(sys.stdout)

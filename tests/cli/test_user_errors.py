@@ -235,3 +235,24 @@ def test_a_log_period_out_of_range_is_refused(period, tmp_path, capsys):
     err = capsys.readouterr().err
     assert code == 2 and "--log-period" in err and "Traceback" not in err
     assert not (tmp_path / "sw").exists()
+
+
+@pytest.mark.parametrize("argv, said", [
+    (["steady", "--sped", "75"], "fpem steady: unknown option --sped (did you mean --speed?)"),
+    (["steady", "--speed", "75", "--tabel"], "unknown option --tabel (did you mean --table?)"),
+    (["cranking", "fit", "x.csv", "--wheeel", "36-1"],
+     "fpem cranking fit: unknown option --wheeel (did you mean --wheel?)"),
+    (["validate", "--quik"], "unknown option --quik (did you mean --quick?)"),
+])
+def test_a_misspelt_option_is_named(argv, said, capsys):
+    """argparse names a missing required option first, so ``fpem steady --sped 75`` said
+    only that --speed is required; the misspelt option is named now, with the nearest one,
+    before any work (exit 2)."""
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert said in err and err.count("\n") == 1
+
+
+def test_an_abbreviated_option_still_works(capsys):
+    assert main(["steady", "--spe", "75"]) == 0           # argparse's abbreviation
+    assert "unknown option" not in capsys.readouterr().err
