@@ -14,7 +14,7 @@ import re
 from dataclasses import dataclass
 from typing import Any, Callable, Mapping
 
-__all__ = ["SCHEMA_VERSION", "SCHEMA", "EngineDefinitionError", "Key", "float_key",
+__all__ = ["key_unit", "SCHEMA_VERSION", "SCHEMA", "EngineDefinitionError", "Key", "float_key",
            "MAGNITUDE_LIMIT", "register_section", "register_engine_check"]
 
 SCHEMA_VERSION = 1
@@ -300,3 +300,27 @@ def _join(prefix: str, name: str) -> str:
 def _type_name(value: Any) -> str:
     return {bool: "a boolean", int: "an integer", float: "a number", str: "a string",
             list: "an array", dict: "a table"}.get(type(value), type(value).__name__)
+
+
+_UNIT_SYMBOLS = {"m", "mm", "kg", "s", "K", "Pa", "J", "W", "N", "rad", "deg", "rpm", "V", "A",
+                 "ohm"}
+
+
+def key_unit(dotted: str) -> str:
+    """The unit of an engine-file key (``"rod.length"`` -> ``"m"``), read from the leading
+    unit words of its documentation (``""`` for a dimensionless or unknown key)."""
+    section, _, name = dotted.partition(".")
+    spec = SCHEMA.get(section, {}).get(name) if isinstance(SCHEMA.get(section), dict) else None
+    doc = getattr(spec, "doc", "") or ""
+    words = []
+    for token in doc.split():
+        core = token.rstrip(",;")
+        parts = [x for x in re.split(r"[/()^0-9*.\-]+", core) if x]
+        if not parts or any(x not in _UNIT_SYMBOLS for x in parts):
+            break
+        words.append(core)
+        if token != core:                   # the unit ends at a comma
+            break
+    unit = " ".join(words)
+    return unit if unit.count("(") == unit.count(")") else ""
+

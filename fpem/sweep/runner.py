@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fpem.schema import key_unit
 from fpem.definition import Engine
 from fpem.errors import UsageError
 from fpem.outputs import json_text, make_temp_dir, replace_folder
@@ -265,6 +266,24 @@ def write_outputs(folder: Path, engine: Engine, design: Design, task: SweepTask,
     return info["files"]
 
 
+def _tick_text(axis):
+    """A tick label function for ``axis``: ``%g`` with at least six digits, more where the
+    ticks' spacing is small against their size (150.0135 and 150.0140 read as 150.014
+    twice with six), and every integer digit of large values."""
+    def text(value, _pos):
+        locs = np.asarray(axis.get_majorticklocs(), float)
+        digits = 6
+        if locs.size > 1:
+            step = float(np.min(np.abs(np.diff(locs))))
+            big = float(np.max(np.abs(locs)))
+            if step > 0 and big > 0:
+                digits = max(6, int(math.ceil(math.log10(big / step))) + 2)
+            if big >= 1.0:                 # every integer digit: 1556000, not 1.556e+06
+                digits = max(digits, int(math.floor(math.log10(big))) + 1)
+        return f"{value:.{digits}g}"
+    return text
+
+
 def _plots(folder: Path, design: Design, cols: dict[str, list]) -> list[str]:
     import matplotlib
     matplotlib.use("Agg")
@@ -276,6 +295,7 @@ def _plots(folder: Path, design: Design, cols: dict[str, list]) -> list[str]:
     files = []
     for p in design.keys:
         x = np.asarray(cols[p], float)
+        x_unit = key_unit(p)
         for page in range(max(1, math.ceil(len(outputs) / per_page))):
             names = outputs[page * per_page:(page + 1) * per_page]
             nrows = max(1, math.ceil(len(names) / ncols))
@@ -287,12 +307,12 @@ def _plots(folder: Path, design: Design, cols: dict[str, list]) -> list[str]:
                 ax.plot(x[sel], y[sel], "o", ms=3.5, color="C0")
                 unit = OUTPUTS[name].unit if name in OUTPUTS else ""
                 ax.set_title(name + (f" [{unit}]" if unit else ""), fontsize=9)
-                ax.set_xlabel(p, fontsize=8)
+                ax.set_xlabel(p + (f" [{x_unit}]" if x_unit else ""), fontsize=8)
                 ax.tick_params(labelsize=7)
                 # full numbers on the ticks: no offset or multiplier text above the axes,
-                # where it would run into the title
+                # where it would run into the title; as many digits as tell the ticks apart
                 for axis in (ax.xaxis, ax.yaxis):
-                    axis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:.6g}"))
+                    axis.set_major_formatter(FuncFormatter(_tick_text(axis)))
                 ax.grid(alpha=0.3)
             for ax in list(axes.flat)[len(names):]:
                 ax.set_visible(False)

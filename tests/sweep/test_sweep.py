@@ -162,3 +162,28 @@ def test_a_sweep_row_is_its_variant_run_directly(i4):
     # the largest pressure of four cycles moves 0.3 % with the cycle-to-cycle charge
     assert row["peak_pressure"] == pytest.approx(r.cylinder_pressure[w].max(), rel=1e-2)
     assert row["speed_fluctuation"] == pytest.approx(np.ptp(r.speed[w]), rel=2e-2)
+
+
+def test_the_plots_say_the_parameter_unit_and_tell_the_ticks_apart():
+    """A user's look at `sweep_rod.length.png`: the x axis had no unit, and the mean-speed
+    ticks read 150.014, 150.014, 150.013, 150.013 (six digits for 150.0135..150.0150)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from fpem.schema import key_unit
+    from fpem.sweep.runner import _tick_text
+    assert (key_unit("rod.length"), key_unit("crankshaft.inertia"),
+            key_unit("intake.gas_constant"), key_unit("friction.a2")) == \
+        ("m", "kg m^2", "J/(kg K)", "Pa (s/rad)^2")
+    assert key_unit("intake.discharge_coefficient") == key_unit("no.such") == ""
+    fig, ax = plt.subplots()
+    ax.plot([0, 1, 2, 3], [150.0125, 150.0138, 150.0144, 150.0157])
+    ax.set_ylim(150.0125, 150.0157)
+    fig.canvas.draw()
+    text = _tick_text(ax.yaxis)
+    labels = [text(v, i) for i, v in enumerate(ax.yaxis.get_majorticklocs())]
+    assert len(set(labels)) == len(labels)
+    ax.set_ylim(1549000.0, 1556000.0)
+    fig.canvas.draw()
+    assert all("e+" not in text(v, i) for i, v in enumerate(ax.yaxis.get_majorticklocs()))
+    plt.close(fig)
