@@ -57,8 +57,8 @@ Those helpers are inlined, but numba's runtime still counted each array they tak
 out at every call (``NRT_incref``/``NRT_decref``: a call and an atomic add each; some
 thirty a node).  :func:`march` is therefore compiled without the runtime
 (:func:`fpem.mechanism.kernels._jit_without_refcounts`: it allocates nothing, its scratch
-comes from the caller): the users' workload's march 5.81 -> 3.83 ms, a third less, with
-the same numbers bit for bit (docs/performance.md).
+comes from the caller): the users' workload's march 4.80-4.92 -> 3.75-3.90 ms, about a
+fifth less, with the same numbers bit for bit (docs/performance.md).
 
 Status codes: 0 done, 1 a node's corrections did not converge, 2 stalled (``info[1]``: the
 node), 3 a manifold pressure <= 0 (``info[0]``: its value, ``info[1]``: the node).
