@@ -52,7 +52,12 @@ def test_a_cold_cache_says_it_compiles_and_a_warm_one_does_not(tmp_path):
                               env=env, capture_output=True, text=True, timeout=600)
         assert proc.returncode == 0, proc.stderr
         errs.append(proc.stderr)
-    assert errs[0].splitlines()[0] == COMPILE_NOTICE
+    # the notice before any other output but the command's own first line (since
+    # EngineParams computes its mean inertia only when read, the first kernel compiles
+    # after that line, not before it)
+    lines = errs[0].splitlines()
+    assert COMPILE_NOTICE in lines
+    assert all(line.startswith("fpem steady: ") for line in lines[:lines.index(COMPILE_NOTICE)])
     assert COMPILE_NOTICE not in errs[1]
     assert any(tmp_path.rglob("*.nbi"))           # the cache the second run loaded
 
