@@ -14,8 +14,8 @@ import re
 from dataclasses import dataclass
 from typing import Any, Callable, Mapping
 
-__all__ = ["key_unit", "SCHEMA_VERSION", "SCHEMA", "EngineDefinitionError", "Key", "float_key",
-           "MAGNITUDE_LIMIT", "register_section", "register_engine_check"]
+__all__ = ["SCHEMA_VERSION", "SCHEMA", "EngineDefinitionError", "Key", "float_key",
+           "MAGNITUDE_LIMIT", "register_section", "register_engine_check", "key_unit"]
 
 SCHEMA_VERSION = 1
 _NAME_RE = re.compile(r"^[a-z0-9]+(-[a-z0-9]+)*$")
@@ -310,7 +310,7 @@ def key_unit(dotted: str) -> str:
     """The unit of an engine-file key (``"rod.length"`` -> ``"m"``), read from the leading
     unit words of its documentation (``""`` for a dimensionless or unknown key)."""
     section, _, name = dotted.partition(".")
-    spec = SCHEMA.get(section, {}).get(name) if isinstance(SCHEMA.get(section), dict) else None
+    spec = (SCHEMA.get(section) or {}).get(name)
     doc = getattr(spec, "doc", "") or ""
     words = []
     for token in doc.split():
@@ -323,4 +323,3 @@ def key_unit(dotted: str) -> str:
             break
     unit = " ".join(words)
     return unit if unit.count("(") == unit.count(")") else ""
-

@@ -161,15 +161,13 @@ class EngineParams:
             return self
         other = dataclasses.replace(self, realization=realization)
         other.__dict__["_cache"] = self.__dict__.setdefault("_cache", {})
-        if "mean_inertia" in self.__dict__:
-            other.__dict__["mean_inertia"] = self.mean_inertia
         return other
 
     @functools.cached_property
     def mean_inertia(self) -> float:
         """Mean of ``J(theta)`` over a revolution (720 angles), kg m^2: the MVEM's ``J``,
-        computed when first read (realization b does not read it; it was a third of a
-        fresh variant's :meth:`from_engine`)."""
+        computed when first read (realization b does not read it; 0.075 ms of a fresh
+        variant's :meth:`from_engine`)."""
         theta = np.linspace(0.0, _TWO_PI, 720, endpoint=False)
         return float(np.mean(1.0 / control_affine(self.engine, theta, 0.0).g_tau))
 

@@ -121,12 +121,6 @@ def fit_json(fit: CrankingFit, engine_path: str) -> dict:
                            "residuals are correlated, so these are lower bounds"}
 
 
-def _with_adequacy(data: dict) -> dict:
-    """``data`` with its ``"fit"`` verdict (:func:`adequacy`)."""
-    data["fit"] = adequacy(data)
-    return data
-
-
 def plot_fit(fit: CrankingFit, path) -> None:
     import matplotlib
     matplotlib.use("Agg")
@@ -176,7 +170,8 @@ def run_cranking_fit(args) -> int:
                         list(fit.names), args.engine)
     text = _engine_file(fitted, record, f"{engine.name} fitted by fpem cranking fit to "
                         f"{args.capture}")
-    data = _with_adequacy(fit_json(fit, args.engine))
+    data = fit_json(fit, args.engine)
+    data["fit"] = adequacy(data)
     out = Path(args.out)
     tmp = make_temp_dir(out.parent, f".{out.name}.", ".tmp")
     try:

@@ -47,7 +47,8 @@ __all__ = [
     "INTAKE_KEYS", "FUEL_KEYS", "FRICTION_KEYS", "LOAD_KEYS", "FRICTION_SIGN_SPEED",
     "IntakeParameters", "FuelParameters", "FrictionParameters", "LoadParameters",
     "displacement", "critical_pressure_ratio", "plate_angle", "positioner_slope",
-    "throttle_area", "pressure_ratio_function",
+    "throttle_area", "throttle_outside", "throttle_range_text",
+    "pressure_ratio_function",
     "throttle_mass_flow", "volumetric_efficiency", "port_mass_flow", "manifold_pressure_rate",
     "fuel_film_rate", "fuel_into_cylinders", "injected_fuel_for_air",
     "friction_mean_effective_pressure", "friction_torque", "load_torque",
@@ -379,6 +380,27 @@ def critical_pressure_ratio(gamma: float) -> float:
     return (2.0 / (gamma + 1.0)) ** (gamma / (gamma - 1.0))
 
 
+def _in_range(alpha: np.ndarray, intake: IntakeParameters) -> np.ndarray:
+    return (alpha >= intake.throttle_min_deg) & (alpha <= intake.throttle_max_deg)
+
+
+def throttle_outside(throttle_deg, intake: IntakeParameters) -> int | None:
+    """The flat index of the first angle outside ``[throttle_min_deg, throttle_max_deg]``
+    (NaN included), or None."""
+    bad = ~_in_range(np.asarray(throttle_deg, dtype=float), intake)
+    return int(np.argmax(bad)) if np.any(bad) else None
+
+
+def throttle_range_text(intake: IntakeParameters) -> str:
+    """``the throttle range [lo, hi] deg of the engine's [intake] (FILE)``, for messages."""
+    return (f"the throttle range [{intake.throttle_min_deg:g}, {intake.throttle_max_deg:g}] "
+            f"deg of the engine's [intake] ({intake.source})")
+
+
+def _angle_text(value: float) -> str:
+    return "not a number" if math.isnan(value) else f"{value:g} deg"
+
+
 def throttle_area(throttle_deg, intake: IntakeParameters):
     """``beta_1 = (pi/4) D^2 (1 - cos alpha)``, m^2 (eq. 3.21b).
 
@@ -389,16 +411,14 @@ def throttle_area(throttle_deg, intake: IntakeParameters):
         ``[throttle_min_deg, throttle_max_deg]``.
     """
     alpha = np.asarray(throttle_deg, dtype=float)
-    lo, hi = intake.throttle_min_deg, intake.throttle_max_deg
-    bad = ~((alpha >= lo) & (alpha <= hi))
-    if np.any(bad):
-        first = float(alpha[bad].flat[0])
-        what = "not a number" if math.isnan(first) else f"{first:g} deg"
+    bad = throttle_outside(alpha, intake)
+    if bad is not None:
+        what = _angle_text(alpha.flat[bad])
+        n_bad = int(np.count_nonzero(~_in_range(alpha, intake)))
         where = "" if alpha.ndim == 0 else \
-            f" ({int(np.count_nonzero(bad))} of {alpha.size} values; the first: {what})"
+            f" ({n_bad} of {alpha.size} values; the first: {what})"
         raise ValueError(f"throttle_deg: {what if alpha.ndim == 0 else 'an angle'} lies "
-                         f"outside the throttle range [{lo:g}, {hi:g}] deg of the engine's "
-                         f"[intake] ({intake.source}){where}")
+                         f"outside {throttle_range_text(intake)}{where}")
     return 0.25 * math.pi * intake.throttle_diameter ** 2 * (1.0 - np.cos(np.radians(alpha)))
 
 

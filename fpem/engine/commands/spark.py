@@ -28,10 +28,9 @@ import numpy as np
 
 from fpem.definition import Engine, EngineDefinitionError, Key, register_section
 from fpem.engine.commands.inputs import checked_breakpoints
+from fpem.mechanism.tables import per_engine
 
 __all__ = ["SPARK_KEYS", "SparkProfile", "SparkMap", "SparkSchedule"]
-
-_NOT_READ = object()          # SparkMap.from_engine: the engine's map not read yet
 
 
 #: Keys of the ``[spark]`` section (module docstring).
@@ -134,18 +133,7 @@ class SparkMap:
         """The engine's ``[spark]`` map, or None when the file has no such section (one
         object per engine, kept on it: the map is immutable, and a run reads it three
         times)."""
-        kept = engine.__dict__.get("_spark_map", _NOT_READ)
-        if kept is not _NOT_READ:
-            return kept
-        v = engine.section("spark")
-        if not v:
-            out = None
-        else:
-            s, ld = list(v["speed_points"]), list(v["load_points"])
-            a = np.asarray(v["advance_deg"], dtype=float).reshape(len(s), len(ld))
-            out = cls(tuple(s), tuple(ld), a)
-        engine.__dict__["_spark_map"] = out        # a frozen dataclass: its own __dict__
-        return out
+        return _engine_spark_map(engine)
 
     def __call__(self, t, omega, manifold_pressure):
         """Advance at speed ``omega`` (rad/s) and ``manifold_pressure`` (Pa), deg; arrays
@@ -165,6 +153,17 @@ class SparkMap:
     def range_deg(self) -> tuple[float, float]:
         a = self._arrays[2]
         return float(a.min()), float(a.max())
+
+
+@per_engine
+def _engine_spark_map(engine: Engine) -> "SparkMap | None":
+    """:meth:`SparkMap.from_engine`, read once per engine (kept on it)."""
+    v = engine.section("spark")
+    if not v:
+        return None
+    s, ld = list(v["speed_points"]), list(v["load_points"])
+    a = np.asarray(v["advance_deg"], dtype=float).reshape(len(s), len(ld))
+    return SparkMap(tuple(s), tuple(ld), a)
 
 
 class SparkSchedule:

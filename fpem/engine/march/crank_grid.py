@@ -14,7 +14,8 @@ from fpem.mechanism import tables
 from fpem.mechanism.closed_form import control_affine, kinematics
 from fpem.mechanism.phasing import FOUR_PI
 
-__all__ = ["CrankGrid", "MIN_STEP_DEG", "grid_steps", "segment_steps", "cumint", "integrating_factor", "linear_solve"]
+__all__ = ["CrankGrid", "MIN_STEP_DEG", "grid_steps", "segment_steps", "cumint",
+           "integrating_factor", "linear_solve"]
 
 
 class CrankGrid:

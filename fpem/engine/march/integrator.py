@@ -310,15 +310,12 @@ def _checked_start(params: EngineParams, inputs: EngineInputs, t_end: float, x0,
         inputs.throttle.check_range(params.intake)
     else:
         times = np.linspace(0.0, t_end, 1001)
-        thr = np.asarray(inputs.throttle_deg(times), dtype=float)
-        lo, hi = params.intake.throttle_min_deg, params.intake.throttle_max_deg
-        bad = ~((thr >= lo) & (thr <= hi))
-        if np.any(bad):
-            k = int(np.argmax(bad))
+        thr = np.broadcast_to(np.asarray(inputs.throttle_deg(times), dtype=float), times.shape)
+        k = airpath.throttle_outside(thr, params.intake)
+        if k is not None:
             value = "not a number" if math.isnan(thr[k]) else f"{thr[k]:g} deg"
-            raise ValueError(f"throttle: {value} at t = {times[k]:g} s lies outside the "
-                             f"throttle range [{lo:g}, {hi:g}] deg of the engine's [intake] "
-                             f"({params.intake.source})")
+            raise ValueError(f"throttle: {value} at t = {times[k]:g} s lies outside "
+                             f"{airpath.throttle_range_text(params.intake)}")
     inputs.misfire.check(eng)
     params.spark_schedule(inputs)
     if x0 is None:
