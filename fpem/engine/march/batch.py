@@ -197,37 +197,51 @@ def _pack(obj):
 
 def _write_block(raws, size: int):
     """A new shared-memory block holding ``raws`` one after the other: its name, or None
-    when there is no room.  On POSIX the block is allocated whole before it is written
-    (``posix_fallocate``: a full ``/dev/shm`` is an error here, not a SIGBUS on a page
-    later) and the parent takes it over (:func:`_unpack`); elsewhere None."""
+    when there is no room.  On POSIX the buffers are written with ``pwritev`` (the kernel
+    copies them into the block's pages: half the time of a copy through a mapping, which
+    faults every page in twice; a full ``/dev/shm`` is an ``OSError`` here, not a SIGBUS
+    on a page later) and the parent takes the block over (:func:`_unpack`); elsewhere
+    None."""
     import os
     try:
-        import mmap
         import secrets
         import _posixshmem
     except ImportError:
         _posixshmem = None
-    if _posixshmem is None:          # Windows: a block dies with its last handle; in band
+    if _posixshmem is None or not hasattr(os, "pwritev"):   # Windows: in band
         return None
     name = "/fpem_" + secrets.token_hex(8)
     fd = _posixshmem.shm_open(name, os.O_CREAT | os.O_EXCL | os.O_RDWR, mode=0o600)
     try:
         try:
-            if hasattr(os, "posix_fallocate"):
-                os.posix_fallocate(fd, 0, size)
-            else:
-                os.ftruncate(fd, size)
+            _write_all(fd, raws)
         except OSError:
             _posixshmem.shm_unlink(name)
             return None
-        with mmap.mmap(fd, size) as mm:
-            pos = 0
-            for r in raws:
-                mm[pos:pos + r.nbytes] = r
-                pos += r.nbytes
     finally:
         os.close(fd)
     return name
+
+
+def _write_all(fd: int, raws) -> None:
+    """``raws`` written to ``fd`` from offset 0, one after the other (``pwritev`` in
+    groups of at most ``IOV_MAX`` buffers, a short write resumed where it stopped)."""
+    import os
+    group = max(1, min(os.sysconf("SC_IOV_MAX") if hasattr(os, "sysconf") else 16, 1024))
+    pos, pending = 0, [memoryview(r).cast("B") for r in raws if r.nbytes]
+    while pending:
+        chunk = pending[:group]
+        done = os.pwritev(fd, chunk, pos)
+        if done <= 0:
+            raise OSError("pwritev wrote nothing")
+        pos += done
+        for k, buf in enumerate(chunk):        # drop what was written, keep the rest
+            if done < buf.nbytes:
+                pending = [buf[done:]] + pending[k + 1:]
+                break
+            done -= buf.nbytes
+        else:
+            pending = pending[len(chunk):]
 
 
 def _free_block(name: str) -> None:

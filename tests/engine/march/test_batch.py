@@ -150,3 +150,49 @@ def test_workers_results_through_shared_memory_or_the_pipe(members, monkeypatch)
             np.testing.assert_array_equal(getattr(b, name), getattr(a, name), err_msg=name)
             np.testing.assert_array_equal(getattr(c, name), getattr(a, name), err_msg=name)
     assert _blocks() == before
+
+
+def test_a_block_is_written_whole_through_short_writes_and_refused_when_full(monkeypatch):
+    """``_write_block`` resumes a short ``pwritev`` where it stopped (the block holds every
+    byte, in order), and a full ``/dev/shm`` (ENOSPC part-way) gives None with the block
+    unlinked, so the result goes through the pipe."""
+    import errno
+    import os
+    from fpem.engine.march import batch
+    if not hasattr(os, "pwritev") or not os.path.isdir("/dev/shm"):
+        pytest.skip("POSIX shared memory only")          # Windows: always in band
+    rng = np.random.default_rng(5)
+    arrays = [rng.random(n) for n in (3, 0, 1000, 17, 4096)]
+    raws = [memoryview(a).cast("B") for a in arrays]
+    size = sum(r.nbytes for r in raws)
+    real = os.pwritev
+    calls = []
+
+    def short(fd, buffers, offset):                   # at most 1000 bytes a call
+        calls.append(offset)
+        head, left = [], 1000
+        for b in buffers:
+            head.append(b[:left])
+            left -= head[-1].nbytes
+            if not left:
+                break
+        return real(fd, head, offset)
+
+    before = _blocks()
+    monkeypatch.setattr(os, "pwritev", short)
+    name = batch._write_block(raws, size)
+    assert name is not None and len(calls) == -(-size // 1000)
+    data, sizes = b"", [r.nbytes for r in raws]
+    with open("/dev/shm" + name, "rb") as f:
+        data = f.read()
+    batch._free_block(name)
+    assert data == b"".join(bytes(r) for r in raws) and len(data) == sum(sizes)
+
+    def full(fd, buffers, offset):
+        if offset:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real(fd, buffers[:1], offset)
+
+    monkeypatch.setattr(os, "pwritev", full)
+    assert batch._write_block(raws, size) is None
+    assert _blocks() == before
