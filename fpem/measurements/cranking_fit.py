@@ -89,6 +89,8 @@ class CaptureTeeth:
     end_time : float
         Last tooth of the steady cranking kept.
     source : str
+    wheel_check : dict or None
+        :func:`fpem.measurements.wheel.check.check_wheel` of the capture and wheel.
     """
 
     time: np.ndarray
@@ -98,6 +100,7 @@ class CaptureTeeth:
     rest_angle_deg: float
     end_time: float
     source: str
+    wheel_check: dict | None = None
 
 
 def _post_gap_teeth(wheel: Wheel) -> np.ndarray:
@@ -134,7 +137,7 @@ def capture_teeth(path, wheel_spec: str, n_cylinders: int, channel=None) -> Capt
     before = dec.wheel.intervals_deg()[tooth[0]]
     return CaptureTeeth(time=t[keep], angle_deg=a[keep], all_time=t, all_angle_deg=a,
                         rest_angle_deg=float(a[0] - 0.5 * before), end_time=float(t[-1]),
-                        source=str(path))
+                        source=str(path), wheel_check=dec.info.get("wheel_check"))
 
 
 def model_teeth(model: CrankingModel, teeth: CaptureTeeth, tdc_deg: float,

@@ -56,8 +56,13 @@ def adequacy(data: dict) -> dict:
     6G75's capture: with its 36-2-1-1 wheel every value within 13 % of its standard error,
     6 dips against 6, ripple 2.218 against 2.232 %; decoded as a 60-2 wheel five values not
     determined, 12 dips against 6, ripple 5.7 against 1.0 %; as 36-1, two not determined,
-    ripple 4.1 against 1.1 %."""
+    ripple 4.1 against 1.1 %.  First of all, not adequate when the capture's tooth count is
+    not the wheel's (``data["wheel_check"]``, :func:`fpem.measurements.wheel.check.
+    check_wheel`)."""
     why = []
+    check = data.get("wheel_check") or {}
+    if check.get("fits") is False:
+        why.append(f"the capture does not look like its --wheel: {check['why']}")
     n_cyl = data["cylinders"]
     for name, p in data["parameters"].items():
         value, sigma = p["value"], p["sigma"]
@@ -116,6 +121,7 @@ def fit_json(fit: CrankingFit, engine_path: str) -> dict:
                                    "note": "with the first tooth after each gap kept (its "
                                            "sensor edge is displaced)"},
             "teeth_fitted": int(t.time.size), "end_time": t.end_time,
+            "wheel_check": t.wheel_check,
             "cost": fit.cost, "evaluations": fit.evaluations,
             "uncertainty": "formal: s^2 (J^T J)^-1 at the optimum; neighbouring teeth's "
                            "residuals are correlated, so these are lower bounds"}
@@ -158,6 +164,10 @@ def run_cranking_fit(args) -> int:
     """``fpem cranking fit CAPTURE --wheel WHEEL --engine ENGINE [--plugs] --out DIR``."""
     engine = load_engine(args.engine)
     teeth = capture_teeth(args.capture, args.wheel, engine.n_cylinders, channel=args.channel)
+    if (teeth.wheel_check or {}).get("fits") is False:
+        print(f"fpem cranking fit: {args.capture} does not look like a --wheel "
+              f"{args.wheel} capture: {teeth.wheel_check['why']}; fitting anyway (the fit will "
+              "not be adequate)", file=sys.stderr)
     print(f"fpem: fitting {engine.name} to {teeth.time.size} teeth of {args.capture} ...",
           file=sys.stderr)
     fit = fit_cranking(engine, teeth, plugs=args.plugs, progress=progress_stderr)

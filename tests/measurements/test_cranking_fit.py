@@ -99,6 +99,8 @@ def test_a_wrong_wheel_is_a_fit_that_explains_nothing(tmp_path, capsys):
     assert verdict["adequate"] is False
     assert any("crankshaft.inertia" in w and "not determined" in w for w in verdict["why"])
     assert any("12 compression dips" in w for w in verdict["why"])
+    assert any("does not look like its --wheel" in w and "every 32 teeth" in w
+               for w in verdict["why"])
 
 
 def _fit_data(**over):
@@ -138,3 +140,15 @@ def test_no_dips_are_expected_with_the_plugs_out():
     data["figures"]["dips_per_cycle"]["model"] = 0
     data["plugs"] = "out"
     assert adequacy(data)["adequate"] is True
+
+
+@pytest.mark.parametrize("fits, adequate", [(True, True), (None, True), (False, False)])
+def test_a_capture_of_another_wheel_is_not_adequate(fits, adequate):
+    """The wheel check's verdict joins the fit's: a capture whose tooth count is not the
+    wheel's makes the fit not adequate; one too short to tell leaves it to the rest."""
+    from fpem.measurements.cranking_report import adequacy
+    data = _fit_data()
+    data["wheel_check"] = {"fits": fits, "why": "its tooth intervals repeat every 32 teeth"}
+    verdict = adequacy(data)
+    assert verdict["adequate"] is adequate
+    assert (not adequate) == any("--wheel" in w and "32 teeth" in w for w in verdict["why"])

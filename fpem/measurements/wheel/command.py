@@ -12,11 +12,13 @@ from __future__ import annotations
 import csv
 import json
 import shutil
+import sys
 from pathlib import Path
 
 import numpy as np
 
 from fpem.measurements.wheel.analysis import learn_tooth_errors, ripple
+from fpem.measurements.wheel.check import check_wheel
 from fpem.measurements.wheel.controller import decode_controller
 from fpem.measurements.wheel.decoded import Decoded, cam_changes
 from fpem.measurements.wheel.pattern import PRESETS, resolve_wheel
@@ -31,14 +33,20 @@ __all__ = ["decode_capture", "write_decode", "run_wheel_list", "run_wheel_decode
 
 def decode_capture(path, wheel_spec: str, *, channel=None, cam_channel=None, tdc_deg=None,
                    min_pulse: float = DEFAULT_MIN_PULSE) -> tuple[Decoded, Decoded]:
-    """Read a capture and decode it both ways: ``(controller, robust)``."""
+    """Read a capture and decode it both ways: ``(controller, robust)``; each one's
+    ``info["wheel_check"]`` says whether the capture's tooth count is the wheel's
+    (:func:`fpem.measurements.wheel.check.check_wheel`)."""
     wheel = resolve_wheel(wheel_spec, tdc_deg)
     cap = read_capture(path, channel=channel, cam_channel=cam_channel, min_pulse=min_pulse)
     if wheel.needs_cam and cap.cam_rises is None:
         raise UsageError(f"{path}: the {wheel.name} crank pattern repeats every "
                          f"{360.0 * wheel.crank_period / wheel.n_teeth:g} deg, so only the cam "
                          "can number its teeth: give its channel with --cam-channel")
-    return decode_controller(cap, wheel), decode_robust(cap, wheel)
+    decoded = decode_controller(cap, wheel), decode_robust(cap, wheel)
+    verdict = check_wheel(cap.time, wheel)
+    for d in decoded:
+        d.info["wheel_check"] = verdict
+    return decoded
 
 
 def disagreement(a: Decoded, b: Decoded) -> dict:
@@ -59,6 +67,7 @@ def decode_json(chosen: Decoded, other: Decoded) -> dict:
                      "tdc_deg": chosen.wheel.tdc_deg,
                      "cam_deg": None if chosen.wheel.cam_deg is None else
                      list(chosen.wheel.cam_deg)},
+           "wheel_check": chosen.info.get("wheel_check"),
            "syncs": chosen.syncs, "cycle_rpm": chosen.cycle_rpm, "errors": chosen.errors,
            "rejected_pulses": cap.rejected_pulses, "phase": chosen.phase,
            "decoders": {d.decoder: d.summary() for d in (chosen, other)},
@@ -179,4 +188,9 @@ def run_wheel_decode(args) -> int:
     dis = disagreement(ctrl, rob)
     print(f"rejected pulses: {ctrl.capture.rejected_pulses}; the decoders give different "
           f"teeth on {dis['different_tooth']} of {dis['both_decoded']} edges both decoded")
+    check = rob.info["wheel_check"]
+    if check["fits"] is False:
+        print(f"fpem wheel decode: {args.capture} does not look like a {rob.wheel.name} "
+              f"wheel: {check['why']}; the teeth numbered here are not its teeth (is --wheel "
+              "the capture's crank wheel?)", file=sys.stderr)
     return 0
