@@ -39,7 +39,10 @@ CAPTURES = (("4b11-running.csv", "36-2-1", "4B11 running"),
              "Kawasaki cranking, no plug"),
             ("kawasaki-8-1-with-spark-plug-re_11.teeth", "8-1", "Kawasaki cranking, plug in"),
             ("6g75-withsparkplugs-cranking.csv", "36-2-1-1", "6G75 cranking, plugs in"),
-            ("nissan-HR12DDR-with-spark-plugs.csv", "nissan-hr", "HR12DDR start, plugs in"))
+            ("nissan-HR12DDR-with-spark-plugs.csv", "nissan-hr", "HR12DDR start, plugs in"),
+            ("nb2-cranking-good.csv", "miata-nb", "Miata NB2 cranking and start, with its cam"))
+#: the captures whose cam the wheel needs, and its channel
+CAM_CHANNELS = {"nb2-cranking-good.csv": "cam"}
 
 
 def _capture_ripple() -> str:
@@ -50,7 +53,8 @@ def _capture_ripple() -> str:
     rows = ["| capture | cycles | mean rpm | max / min over 720 deg | dips per 720 deg |",
             "|---|---|---|---|---|"]
     for name, wheel, label in CAPTURES:
-        _, robust = decode_capture(CAPTURE_DIR / name, wheel)
+        _, robust = decode_capture(CAPTURE_DIR / name, wheel,
+                                   cam_channel=CAM_CHANNELS.get(name))
         r = ripple(robust)
         if not r["cycles"]:
             rows.append(f"| {label} | 0 | - | - | - |")
@@ -141,11 +145,12 @@ RUSEFI_ASSERTS = {
                                                     "largest rpm 250-400",
     "kawasaki-8-1-with-spark-plug-re_11.teeth": "never synchronises",
     "nissan-HR12DDR-with-spark-plugs.csv": "final rpm rounds to 179 (a hard case)",
+    "nb2-cranking-good.csv": "final rpm rounds to 876; VVT position 4.2627 +- 1e-4 deg",
 }
 
 
 def _rusefi_captures() -> str:
-    """Both decoders on the six rusEFI captures (`fpem wheel decode`'s decode.json
+    """Both decoders on the seven rusEFI captures (`fpem wheel decode`'s decode.json
     figures) beside what rusEFI's tests assert about them."""
     from fpem.measurements.wheel.command import decode_capture, disagreement
     rows = ["| capture | rusEFI asserts | controller: first rpm (row), final rpm, largest "
@@ -157,8 +162,8 @@ def _rusefi_captures() -> str:
         return "-" if x is None else f"{x:.2f}"
 
     for name, wheel, label in CAPTURES:
-        ctrl, robust = decode_capture(CAPTURE_DIR / name,
-                                      wheel)
+        ctrl, robust = decode_capture(CAPTURE_DIR / name, wheel,
+                                      cam_channel=CAM_CHANNELS.get(name))
         n = ctrl.capture.time.size
         first = ctrl.first_rpm()
         largest = float(np.nanmax(ctrl.rpm_90)) if np.isfinite(ctrl.rpm_90).any() else None

@@ -23,7 +23,7 @@ import numpy as np
 from fpem.measurements.wheel.controller import STOP_S
 from fpem.measurements.wheel.decoded import Decoded
 
-__all__ = ["speed_table", "ripple", "learn_tooth_errors"]
+__all__ = ["speed_table", "ripple", "learn_tooth_errors", "cam_phase"]
 
 
 def speed_table(decoded: Decoded) -> dict:
@@ -152,3 +152,33 @@ def learn_tooth_errors(decoded: Decoded) -> dict:
             "spread_after_percent": float(100 * np.std(after)),
             "revolutions_learned": float(np.count_nonzero(learn) / n),
             "revolutions_checked": float(np.count_nonzero(check) / n)}
+
+
+def cam_phase(decoded: Decoded) -> list[dict]:
+    """The cam's phase at each of its rising edges: ``[{"time", "edge_deg", "deg"}]``,
+    ``edge_deg`` the wheel-cycle angle where the wheel's ``cam_deg`` puts that edge and ``deg``
+    = ``edge_deg`` - the angle where it came, as engine controllers report a VVT position
+    (positive: the cam early).  The edge's angle is the controller's: the last decoded tooth
+    before it plus the time since, at the instant rpm of that tooth (``rpm_90``; rusEFI's
+    ``getCurrentEnginePhase`` with ``alwaysInstantRpm``).  Edges before the first numbered
+    tooth, or farther than a quarter of the gap to the next nominal edge from every nominal
+    edge, are left out.  Empty without a cam channel or ``cam_deg``."""
+    cap, wheel = decoded.capture, decoded.wheel
+    if cap.cam_rises is None or wheel.cam_deg is None or wheel.tdc_deg is None:
+        return []
+    ok = decoded.accepted & np.isfinite(decoded.rpm_90) & np.isfinite(decoded.angle_deg)
+    t, angle, rpm = cap.time[ok], decoded.angle_deg[ok], decoded.rpm_90[ok]
+    nominal = np.sort(np.mod(np.asarray(wheel.cam_deg[0::2], dtype=float), 720.0))
+    spacing = np.diff(np.concatenate([nominal, nominal[:1] + 720.0]))
+    reach = 0.25 * np.minimum(spacing, np.roll(spacing, 1))    # each edge's own quarter gap
+    out = []
+    for tc in cap.cam_rises:
+        k = int(np.searchsorted(t, tc, side="right")) - 1
+        if k < 0 or (k + 1 < t.size and tc - t[k] > t[k + 1] - t[k]):
+            continue                          # before the teeth, or across a stop
+        seen = np.mod(angle[k] + rpm[k] * 6.0 * (tc - t[k]) + wheel.tdc_deg, 720.0)
+        off = np.mod(nominal - seen + 360.0, 720.0) - 360.0
+        j = int(np.argmin(np.abs(off)))
+        if abs(off[j]) <= reach[j]:
+            out.append({"time": float(tc), "edge_deg": float(nominal[j]), "deg": float(off[j])})
+    return out

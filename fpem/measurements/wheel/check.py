@@ -18,7 +18,7 @@ stop slows down), within each run between stops, and their correlation with them
   wheel's ``crank_period`` reaches :data:`MIN_CORRELATION` (a capture of an 8-1 wheel
   repeats every 7 teeth, so also every 35: it is no 36-1).
 
-Measured on the six shipped captures (rusEFI's, each decoded with its own wheel and with
+Measured on the seven shipped captures (rusEFI's, each decoded with its own wheel and with
 every other preset): the own wheel's correlation is 0.86-1.00, and every other lag, and
 every wrong tooth count, at most 0.46, except multiples of the true period, which the
 second rule turns away (``tests/measurements/wheel/test_check.py``).  A wrong wheel with
@@ -104,7 +104,7 @@ def check_wheel(time: np.ndarray, wheel: Wheel, stop_s: float = STOP_S) -> dict:
                f"wheel's do (correlation {r[lag]:.2f} at {lag} teeth, below "
                f"{MIN_CORRELATION})")
     elif short:
-        k = max(short, key=lambda k: r[k])
+        k = min(short)                      # the capture's own period
         why = (f"its tooth intervals repeat every {k} teeth (correlation {r[k]:.2f}), "
                f"sooner than the {wheel.name} wheel's {n}")
     if why is not None and best is not None and r[best] >= MIN_CORRELATION:

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fpem.measurements.wheel.analysis import learn_tooth_errors, ripple
+from fpem.measurements.wheel.analysis import cam_phase, learn_tooth_errors, ripple
 from fpem.measurements.wheel.check import check_wheel
 from fpem.measurements.wheel.controller import decode_controller
 from fpem.measurements.wheel.decoded import Decoded, cam_changes
@@ -72,7 +72,8 @@ def decode_json(chosen: Decoded, other: Decoded) -> dict:
            "rejected_pulses": cap.rejected_pulses, "phase": chosen.phase,
            "decoders": {d.decoder: d.summary() for d in (chosen, other)},
            "disagreement": disagreement(chosen, other), "ripple": ripple(chosen),
-           "cam_changes_deg": cam_changes(chosen.angle_deg, cap, chosen.accepted)}
+           "cam_changes_deg": cam_changes(chosen.angle_deg, cap, chosen.accepted),
+           "cam_phase": cam_phase(chosen)}
     try:
         out["tooth_errors"] = learn_tooth_errors(chosen)
     except ValueError as exc:

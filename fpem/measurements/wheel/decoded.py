@@ -117,7 +117,8 @@ class Decoded:
                 "first_rpm": None if first is None else {"row": first[0], "rpm": first[1]},
                 "final_rpm": self.final_rpm(),
                 "max_rpm_90": float(finite.max()) if finite.size else None,
-                "error_count": len(self.errors), "phase": self.phase, **self.info}
+                "error_count": len(self.errors), "phase": self.phase,
+                **{k: v for k, v in self.info.items() if k != "wheel_check"}}
 
 
 def cycle_rpm(time: np.ndarray, sync_index: list[int], clean: list[bool]) -> list[dict]:

@@ -201,3 +201,51 @@ def test_4b11_cam_gives_the_cycle_phase(tmp_path):
                                   source="cut", channel=cap.channel), wheel)
     d = np.mod(blind.angle_deg - full.angle_deg[k:], 720.0)
     np.testing.assert_allclose(d, 360.0, atol=1e-9)   # same wheel angle, other revolution
+
+
+def _whole_microseconds(cap):
+    """The capture as rusEFI's replay sees it: every time truncated to a whole microsecond
+    (``unit_tests/logicdata_csv_reader.cpp``: ``setTimeAndInvokeEventsUs(1'000'000 * t)``)."""
+    import dataclasses
+    cut = lambda t: np.floor(np.asarray(t) * 1e6) / 1e6
+    return dataclasses.replace(cap, time=cut(cap.time), cam_rises=cut(cap.cam_rises))
+
+
+def test_nb2_final_rpm_876_and_vvt_4_2627():
+    """rusEFI's realCrankingNB2.normalCranking on the same capture (the Miata NB 4+1 crank,
+    numbered by its cam; ``alwaysInstantRpm``): the final rpm rounds to 876 and the VVT
+    position is 4.2627 +- 1e-4 deg (its own tolerance).  Both decoders give both on whole
+    microseconds, as rusEFI replays the file; on the file's own times the VVT position is
+    4.2664, 0.0037 deg off: the truncation at 876 rpm (1 us = 0.0053 deg)."""
+    from fpem.measurements.wheel.analysis import cam_phase
+    from fpem.measurements.wheel.controller import decode_controller
+    from fpem.measurements.wheel.pattern import PRESETS
+    from fpem.measurements.wheel.readers import read_capture
+    from fpem.measurements.wheel.robust import decode_robust
+    wheel = PRESETS["miata-nb"]
+    cap = read_capture(DATA / "nb2-cranking-good.csv", cam_channel="cam")
+    for c, vvt in ((_whole_microseconds(cap), 4.2627), (cap, 4.2664)):
+        for decode in (decode_controller, decode_robust):
+            d = decode(c, wheel)
+            assert d.phase == "cam" and round(d.final_rpm()) == 876
+            sync = [p for p in cam_phase(d) if p["edge_deg"] == wheel.cam_deg[0]]
+            assert sync[-1]["time"] == pytest.approx(c.cam_rises[-1], abs=0.0)
+            assert sync[-1]["deg"] == pytest.approx(vvt, abs=1e-4), decode.__name__
+    assert d.errors == [] and d.info["cam_mismatched_teeth"] == 0     # the robust decoder
+
+
+def test_fpem_wheel_decode_reports_the_cam_phase(tmp_path):
+    """decode.json's ``cam_phase``: every rising cam edge the teeth place, with the wheel's
+    nominal edge and the phase against it.  The NB2's single edge, 44 times: within 25 deg
+    of nominal throughout (while cranking the instant rpm extrapolates across the
+    compressions' speed swings: -23 to +18 deg), 4-8 deg in the last of it (the 876 rpm of
+    the end), the last 4.2664 (the file's times; 4.2627 on whole microseconds, above)."""
+    assert main(["wheel", "decode", str(DATA / "nb2-cranking-good.csv"), "--wheel",
+                 "miata-nb", "--cam-channel", "cam", "--out", str(tmp_path / "nb2")]) == 0
+    out = json.loads((tmp_path / "nb2" / "decode.json").read_text())
+    assert out["wheel_check"]["fits"] is True
+    phase = out["cam_phase"]
+    assert {p["edge_deg"] for p in phase} == {163.0, 482.0, 523.0}
+    single = [p["deg"] for p in phase if p["edge_deg"] == 163.0]
+    assert len(single) == 44 and single[-1] == pytest.approx(4.2664, abs=1e-4)
+    assert max(map(abs, single)) < 25.0 and all(4.0 < x < 8.0 for x in single[-9:])

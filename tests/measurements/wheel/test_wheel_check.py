@@ -1,4 +1,4 @@
-"""fpem.measurements.wheel.check: the six real captures (tests/data/crank-captures, rusEFI's,
+"""fpem.measurements.wheel.check: the seven real captures (tests/data/crank-captures, rusEFI's,
 GPL-3.0) against every preset wheel: the capture's own tooth count fits, every other does
 not, and ``fpem wheel decode`` says so."""
 
@@ -19,18 +19,20 @@ WHEELS = {"4b11-running.csv": "36-2-1", "cranking_honda_k24a2_no_plugs.csv": "ho
           "6g75-withsparkplugs-cranking.csv": "36-2-1-1",
           "kawasaki-8-1-without-spark-plug-re_18.teeth": "8-1",
           "kawasaki-8-1-with-spark-plug-re_11.teeth": "8-1",
-          "nissan-HR12DDR-with-spark-plugs.csv": "nissan-hr"}
+          "nissan-HR12DDR-with-spark-plugs.csv": "nissan-hr",
+          "nb2-cranking-good.csv": "miata-nb"}
 
 
 @pytest.fixture(scope="module")
 def times():
-    return {f: read_capture(DATA / f).time for f in WHEELS}
+    return {f: read_capture(DATA / f, channel="crank" if f.startswith("nb2") else None).time
+            for f in WHEELS}
 
 
 @pytest.mark.parametrize("capture", sorted(WHEELS))
 def test_only_the_captures_own_tooth_count_fits(times, capture):
-    """Every preset is tried on every capture: it fits exactly when its tooth count is the
-    capture's wheel's (a preset of the same count, the 6G75's 36-2-1-1 read as a 36-2-2,
+    """Every preset is tried on every capture (the NB2's crank channel, without its cam): it
+    fits exactly when its tooth count is the capture's wheel's (a preset of the same count, the 6G75's 36-2-1-1 read as a 36-2-2,
     is not claimed: module docstring).  The measured margins the threshold rests on: the own
     wheel at 0.86 or more, every other lag and count at most 0.46 (a multiple of the true
     period aside, which the shorter lag turns away)."""
@@ -40,7 +42,8 @@ def test_only_the_captures_own_tooth_count_fits(times, capture):
         assert verdict["fits"] is (wheel.n_teeth == own.n_teeth), (name, verdict["why"])
     mine = check_wheel(times[capture], own)
     assert mine["correlation"] >= 0.85
-    assert mine["lag"] in (own.n_teeth, 2 * own.n_teeth)
+    # the turn or the cycle; the Miata's pattern repeats every 2 of its 4 teeth
+    assert mine["lag"] in (own.crank_period, own.n_teeth, 2 * own.n_teeth)
     assert mine["best_correlation"] <= 0.5 < MIN_CORRELATION
 
 
