@@ -8,24 +8,31 @@ the engine's own speed swings every turn or every cycle, ``n`` or ``2 n`` teeth.
 
 The check takes the changes of the logarithm of the tooth intervals,
 ``x_i = ln dt_i+1 - ln dt_i`` (the change removes the run's trend: a start accelerates, a
-stop slows down), within each run between stops, and their correlation with themselves
-``L`` teeth later, pooled over the runs.  The wheel fits when
+stop slows down), within each run between stops, and their correlation ``r(L)`` with
+themselves ``L`` teeth later, pooled over the runs.  The capture's period is the
+shortest lag whose correlation is within :data:`PERIOD_BAND` of the largest (lags from 2
+to twice the longest preset's teeth).  The wheel, whose pattern repeats every ``p``
+teeth (``crank_period``: ``n``, or fewer for a pattern that repeats within the turn),
+fits when
 
-* the pattern repeats at the wheel's own period: the largest correlation at ``n`` or
-  ``2 n`` teeth (or a multiple of ``crank_period`` up to ``2 n``) is at least
-  :data:`MIN_CORRELATION`, and
-* it does not repeat sooner: no lag shorter than ``n`` that is not a multiple of the
-  wheel's ``crank_period`` reaches :data:`MIN_CORRELATION` (a capture of an 8-1 wheel
-  repeats every 7 teeth, so also every 35: it is no 36-1).
+* the capture's period is a multiple of ``p``, and at most ``2 n`` (the turn, or the
+  cycle when the engine's own swings make that the stronger repeat): a capture of an
+  8-1 wheel repeats every 7 teeth, so it is no 36-1 although it repeats every 35 too;
+* ``r(p)`` is at least half the largest correlation (the wheel's own pattern comes round
+  every ``p`` teeth, not only the cycle's: a 29-tooth wheel does not fit a 58-tooth
+  capture that repeats every 58).
 
-Measured on the seven shipped captures (rusEFI's, each decoded with its own wheel and with
-every other preset): the own wheel's correlation is 0.86-1.00, and every other lag, and
-every wrong tooth count, at most 0.46, except multiples of the true period, which the
-second rule turns away (``tests/measurements/wheel/test_check.py``).  A wrong wheel with
-the right tooth count (a 36-2-1-1 capture read as a 36-2-2, 32 teeth both) passes: where
-the gaps are is confounded with the engine's own speed swings on a cranking engine (on
-the 6G75 its compressions come round with the gaps, three a turn), so the check does not
-claim it.
+A capture whose largest correlation is below :data:`MIN_CORRELATION` shows no pattern to
+check against (``fits`` None), as does one too short.  Measured on the seven shipped
+captures (rusEFI's, each decoded with its own wheel and with every other preset): the
+period is the own wheel's (its correlation 0.86-1.00), every other tooth count is turned
+away (``tests/measurements/wheel/test_wheel_check.py``); synthetic captures of every
+preset with a speed ripple of up to 60 % twice a turn and up to 20 us of jitter fit their
+own wheel (the correlation falls to 0.65 for a 60-2 at 300 rad/s with 20 us).  A wrong
+wheel with the right tooth count (a 36-2-1-1 capture read as a 36-2-2, 32 teeth both)
+passes: where the gaps are is confounded with the engine's own speed swings on a
+cranking engine (on the 6G75 its compressions come round with the gaps, three a turn),
+so the check does not claim it.
 """
 
 from __future__ import annotations
@@ -36,11 +43,14 @@ from fpem.measurements.wheel.controller import STOP_S
 from fpem.measurements.wheel.decoded import tooth_phase_breaks
 from fpem.measurements.wheel.pattern import PRESETS, Wheel
 
-__all__ = ["check_wheel", "MIN_CORRELATION", "interval_correlation"]
+__all__ = ["check_wheel", "MIN_CORRELATION", "PERIOD_BAND", "interval_correlation"]
 
-#: The correlation at which a lag counts as the capture's period (module docstring: the
-#: shipped captures' own wheels 0.86-1.00, everything else at most 0.46).
-MIN_CORRELATION = 0.6
+#: Below this largest correlation the capture shows no repeating pattern to check (the
+#: shipped captures: 0.86-1.00; noise alone: about 2 / sqrt(pairs)).
+MIN_CORRELATION = 0.3
+#: A lag within this of the largest correlation counts as a repeat of the capture's period
+#: (a pattern repeats at every multiple of its period, with nearly the same correlation).
+PERIOD_BAND = 0.05
 #: Fewer pairs than this at a lag (over all runs) and the lag is not judged.
 MIN_PAIRS = 24
 
@@ -77,44 +87,44 @@ def _period_teeth(wheel: Wheel) -> int:
 
 
 def check_wheel(time: np.ndarray, wheel: Wheel, stop_s: float = STOP_S) -> dict:
-    """``{"fits": True | False | None, "why", "teeth", "correlation", "lag",
-    "best_lag", "best_correlation", "presets"}`` for the capture's crank edge times (module
-    docstring).  ``fits`` None: too few teeth between stops to tell (fewer than
-    :data:`MIN_PAIRS` pairs a wheel period apart)."""
+    """``{"fits": True | False | None, "why", "teeth", "wheel_period", "period",
+    "correlation", "own_correlation", "presets"}`` for the capture's crank edge times
+    (module docstring): ``period`` the capture's, ``correlation`` there, ``own_correlation``
+    at the wheel's ``crank_period``, ``presets`` those whose period the capture's is.
+    ``fits`` None: too few teeth between stops, or no repeating pattern."""
     n, p = wheel.n_teeth, _period_teeth(wheel)
     max_lag = max(2 * n, 2 * max(w.n_teeth for w in PRESETS.values()))
     r = interval_correlation(time, max_lag, stop_s)
-    own_lags = [lag for lag in range(p, 2 * n + 1, p) if np.isfinite(r[lag])]
-    others = [lag for lag in range(2, max_lag + 1) if lag % p and np.isfinite(r[lag])]
-    best = max(others, key=lambda lag: r[lag]) if others else None
-    out = {"teeth": n, "lag": None, "correlation": None,
-           "best_lag": best, "best_correlation": None if best is None else float(r[best]),
+    lags = [lag for lag in range(2, max_lag + 1) if np.isfinite(r[lag])]
+    out = {"teeth": n, "wheel_period": p, "period": None, "correlation": None,
+           "own_correlation": float(r[p]) if p < r.size and np.isfinite(r[p]) else None,
            "min_correlation": MIN_CORRELATION, "presets": []}
-    if not own_lags:
+    if not lags or out["own_correlation"] is None and p >= 2:
         out.update(fits=None, why=f"too few teeth between stops to check a {n}-tooth "
                                   "pattern")
         return out
-    top = max(r[k] for k in own_lags)
-    lag = min(k for k in own_lags if r[k] >= top - 0.05)      # the turn before the cycle
-    out.update(lag=int(lag), correlation=float(r[lag]))
-    short = [k for k in others if k < n and r[k] >= MIN_CORRELATION]
-    why = None
-    if r[lag] < MIN_CORRELATION:
-        why = (f"its tooth intervals do not repeat every {n} teeth, as the {wheel.name} "
-               f"wheel's do (correlation {r[lag]:.2f} at {lag} teeth, below "
-               f"{MIN_CORRELATION})")
-    elif short:
-        k = min(short)                      # the capture's own period
-        why = (f"its tooth intervals repeat every {k} teeth (correlation {r[k]:.2f}), "
-               f"sooner than the {wheel.name} wheel's {n}")
-    if why is not None and best is not None and r[best] >= MIN_CORRELATION:
-        period = min(k for k in others if r[k] >= MIN_CORRELATION)
-        out["presets"] = [name for name, w in PRESETS.items()
-                          if period in (w.crank_period, w.n_teeth, 2 * w.n_teeth)]
-        why += f"; they repeat every {period} teeth" + (
-            f" (presets of that period: {', '.join(out['presets'])})" if out["presets"]
-            else "")
-    out.update(fits=why is None, why=why or f"its tooth intervals repeat every {lag} teeth "
-                                            f"(correlation {r[lag]:.2f}), as the "
-                                            f"{wheel.name} wheel's do")
+    top = max(r[k] for k in lags)
+    if top < MIN_CORRELATION:
+        out.update(fits=None, why=f"its tooth intervals show no repeating pattern to check "
+                                  f"(largest correlation {top:.2f}, below "
+                                  f"{MIN_CORRELATION})")
+        return out
+    period = min(k for k in lags if r[k] >= top - PERIOD_BAND)
+    own = r[p] if p >= 2 else 1.0
+    out.update(period=int(period), correlation=float(r[period]))
+    out["presets"] = [name for name, w in PRESETS.items()
+                      if period % w.crank_period == 0 and period <= 2 * w.n_teeth
+                      and (w.crank_period < 2 or r[w.crank_period] >= 0.5 * top)]
+    seen = f"its tooth intervals repeat every {period} teeth (correlation {r[period]:.2f})"
+    if period % p or period > 2 * n:
+        why = f"{seen}, not every {p} as the {wheel.name} wheel's do"
+    elif own < 0.5 * top:
+        why = (f"{seen} but not every {p} as the {wheel.name} wheel's do (correlation "
+               f"{own:.2f})")
+    else:
+        out.update(fits=True, why=f"{seen}, as the {wheel.name} wheel's do")
+        return out
+    others = [name for name in out["presets"] if name != wheel.name]
+    out.update(fits=False, why=why + (f"; presets of that period: {', '.join(others)}"
+                                      if others else ""))
     return out

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from fpem.cli import main
-from fpem.measurements.wheel.check import MIN_CORRELATION, check_wheel, interval_correlation
-from fpem.measurements.wheel.pattern import PRESETS, resolve_wheel
+from fpem.measurements.wheel.check import check_wheel, interval_correlation
+from fpem.measurements.wheel.pattern import PRESETS, Wheel, nm_teeth, resolve_wheel
 from fpem.measurements.wheel.readers import read_capture
 
 from shipped_paths import ROOT
@@ -32,34 +32,58 @@ def times():
 @pytest.mark.parametrize("capture", sorted(WHEELS))
 def test_only_the_captures_own_tooth_count_fits(times, capture):
     """Every preset is tried on every capture (the NB2's crank channel, without its cam): it
-    fits exactly when its tooth count is the capture's wheel's (a preset of the same count, the 6G75's 36-2-1-1 read as a 36-2-2,
-    is not claimed: module docstring).  The measured margins the threshold rests on: the own
-    wheel at 0.86 or more, every other lag and count at most 0.46 (a multiple of the true
-    period aside, which the shorter lag turns away)."""
+    fits exactly when its tooth count is the capture's wheel's (a preset of the same count,
+    the 6G75's 36-2-1-1 read as a 36-2-2, is not claimed: module docstring).  The capture's
+    period is its own wheel's turn or cycle (the Miata's pattern repeats every 2 of its 4
+    teeth), at a correlation of 0.86 or more."""
     own = resolve_wheel(WHEELS[capture])
     for name, wheel in PRESETS.items():
         verdict = check_wheel(times[capture], wheel)
         assert verdict["fits"] is (wheel.n_teeth == own.n_teeth), (name, verdict["why"])
     mine = check_wheel(times[capture], own)
-    assert mine["correlation"] >= 0.85
-    # the turn or the cycle; the Miata's pattern repeats every 2 of its 4 teeth
-    assert mine["lag"] in (own.crank_period, own.n_teeth, 2 * own.n_teeth)
-    assert mine["best_correlation"] <= 0.5 < MIN_CORRELATION
+    assert mine["correlation"] >= 0.85 and mine["own_correlation"] >= 0.75
+    assert mine["period"] in (own.crank_period, own.n_teeth, 2 * own.n_teeth)
+    assert own.name in mine["presets"]
 
 
 def test_a_wrong_wheel_is_told_the_captures_period(times):
     """The 6G75's capture read as a 60-2 (the mistake that decoded with one error) and the
-    Kawasaki's 8-1 read as a 36-1 (35 teeth: a multiple of its 7, so its own lag correlates
-    too): each says what the capture repeats at, and which presets have that period."""
+    Kawasaki's 8-1 read as a 36-1 (35 teeth: a multiple of its 7, so the 36-1's own lag
+    correlates too): each says what the capture repeats at, and which presets have that
+    period."""
     wrong = check_wheel(times["6g75-withsparkplugs-cranking.csv"], resolve_wheel("60-2"))
-    assert wrong["fits"] is False and wrong["correlation"] < 0.2
-    assert "do not repeat every 58 teeth" in wrong["why"] and "every 32 teeth" in wrong["why"]
-    assert "36-2-1-1" in wrong["presets"]
+    assert wrong["fits"] is False and wrong["period"] == 32
+    assert "repeat every 32 teeth" in wrong["why"] and "not every 58" in wrong["why"]
+    assert {"36-2-1-1", "nissan-hr"} <= set(wrong["presets"])
     multiple = check_wheel(times["kawasaki-8-1-with-spark-plug-re_11.teeth"],
                            resolve_wheel("36-1"))
-    assert multiple["fits"] is False and multiple["correlation"] > 0.9
-    assert "repeat every 7 teeth" in multiple["why"] and "sooner" in multiple["why"]
+    assert multiple["fits"] is False and multiple["own_correlation"] > 0.9
+    assert multiple["period"] == 7 and "not every 35" in multiple["why"]
     assert multiple["presets"] == ["8-1"]
+
+
+def test_synthetic_captures_fit_their_own_wheel_only():
+    """Every preset's synthetic capture (scripts/synthetic_capture.py: a speed ripple of 30 %
+    twice a turn, 20 us of jitter at 300 rad/s, some 300 teeth) fits its own wheel and no wheel of another
+    tooth count; a wheel of half the teeth, whose doubled turn is the capture's period, is
+    turned away by its own lag (a 30-1 on a 60-2: correlation 0 at 29 teeth); uniform
+    random intervals show no pattern (None)."""
+    import sys
+    from shipped_paths import ROOT
+    sys.path.insert(0, str(ROOT / "scripts"))
+    from synthetic_capture import edge_times
+    rng = np.random.default_rng(11)
+    for name, wheel in PRESETS.items():
+        cycles = max(6, 300 // (2 * wheel.n_teeth))      # some 300 teeth: every lag judged
+        crank, _ = edge_times(wheel, 300.0, 0.3, 13.0, cycles)
+        t = np.sort(crank + 2e-5 * rng.standard_normal(crank.size))
+        for other in PRESETS.values():
+            assert check_wheel(t, other)["fits"] is (other.n_teeth == wheel.n_teeth), \
+                (name, other.name)
+    crank, _ = edge_times(PRESETS["60-2"], 80.0, 0.05, 13.0, 6)
+    half = check_wheel(crank, Wheel(name="30-1", teeth_deg=tuple(nm_teeth(30, 1))))
+    assert half["fits"] is False and half["period"] == 58 and "not every 29" in half["why"]
+    assert check_wheel(rng.random(500).cumsum(), PRESETS["60-2"])["fits"] is None
 
 
 def test_the_correlation_of_a_known_pattern():
@@ -91,7 +115,7 @@ def test_fpem_wheel_decode_says_when_the_wheel_is_not_the_captures(tmp_path, cap
     err = capsys.readouterr().err
     assert "does not look like a 60-2 wheel" in err and "every 32 teeth" in err
     check = json.loads((tmp_path / "w" / "decode.json").read_text())["wheel_check"]
-    assert check["fits"] is False and check["best_lag"] == 32
+    assert check["fits"] is False and check["period"] == 32
     assert main(["wheel", "decode", str(cap), "--wheel", "36-2-1-1", "--out",
                  str(tmp_path / "r")]) == 0
     assert "does not look like" not in capsys.readouterr().err
