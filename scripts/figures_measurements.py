@@ -39,6 +39,7 @@ CAPTURES = (("4b11-running.csv", "36-2-1", "4B11 running"),
              "Kawasaki cranking, no plug"),
             ("kawasaki-8-1-with-spark-plug-re_11.teeth", "8-1", "Kawasaki cranking, plug in"),
             ("6g75-withsparkplugs-cranking.csv", "36-2-1-1", "6G75 cranking, plugs in"),
+            ("6g75-without-spark-crank.csv", "36-2-1-1", "6G75 cranking, plugs out"),
             ("nissan-HR12DDR-with-spark-plugs.csv", "nissan-hr", "HR12DDR start, plugs in"),
             ("nb2-cranking-good.csv", "miata-nb", "Miata NB2 cranking and start, with its cam"))
 #: the captures whose cam the wheel needs, and its channel
@@ -141,6 +142,7 @@ RUSEFI_ASSERTS = {
     "4b11-running.csv": "first rpm at row 30: 1436.23 +- 0.1; tooth angle error under 3 deg",
     "cranking_honda_k24a2_no_plugs.csv": "final rpm rounds to 188",
     "6g75-withsparkplugs-cranking.csv": "final rpm 143.40 +- 0.1",
+    "6g75-without-spark-crank.csv": "rpm of the 720 deg before the last sync: 144.73 +- 0.1",
     "kawasaki-8-1-without-spark-plug-re_18.teeth": "first sync at row 12, 285.71 +- 1 rpm; "
                                                     "largest rpm 250-400",
     "kawasaki-8-1-with-spark-plug-re_11.teeth": "never synchronises",
@@ -150,13 +152,14 @@ RUSEFI_ASSERTS = {
 
 
 def _rusefi_captures() -> str:
-    """Both decoders on the seven rusEFI captures (`fpem wheel decode`'s decode.json
+    """Both decoders on the eight rusEFI captures (`fpem wheel decode`'s decode.json
     figures) beside what rusEFI's tests assert about them."""
     from fpem.measurements.wheel.command import decode_capture, disagreement
     rows = ["| capture | rusEFI asserts | controller: first rpm (row), final rpm, largest "
             "rpm, tooth angle error | controller: syncs, teeth decoded | robust: final rpm, "
-            "syncs, teeth decoded | teeth both decoded / different | decode errors "
-            "(controller / robust) | rejected pulses |", "|---|---|---|---|---|---|---|---|"]
+            "syncs, teeth decoded | robust: rpm of the 720 deg before the last sync | teeth "
+            "both decoded / different | decode errors (controller / robust) | rejected "
+            "pulses |", "|---|---|---|---|---|---|---|---|---|"]
 
     def rpm(x):
         return "-" if x is None else f"{x:.2f}"
@@ -171,9 +174,12 @@ def _rusefi_captures() -> str:
         c1 = (f"{rpm(first[1])} (row {first[0]}), {rpm(ctrl.final_rpm())}, {rpm(largest)}, "
               f"{'-' if err is None else f'{err:.2f} deg'}" if first else "never")
         d = disagreement(ctrl, robust)
+        syncs = [x["time"] for x in robust.syncs]
+        cycle = 120.0 / (syncs[-1] - syncs[-3]) if len(syncs) >= 3 else None
         rows.append(f"| {label} | {RUSEFI_ASSERTS[name]} | {c1} | {len(ctrl.syncs)}, "
                     f"{int(ctrl.accepted.sum())} of {n} | {rpm(robust.final_rpm())}, "
                     f"{len(robust.syncs)}, {int(robust.accepted.sum())} of {n} | "
+                    f"{rpm(cycle)} | "
                     f"{d['both_decoded']} / {d['different_tooth']} | {len(ctrl.errors)} / "
                     f"{len(robust.errors)} | {ctrl.capture.rejected_pulses} |")
     return "\n".join(rows)

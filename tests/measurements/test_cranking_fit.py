@@ -39,6 +39,18 @@ def test_fit_on_the_6g75_capture(tmp_path, capsys):
     s = json.loads((pred / "summary.json").read_text())
     assert s["peak_pressure"] < 1.3e5 and s["ripple"] < 1.05
     assert s["mean_rpm"] > fig["mean_rpm"]["model"]
+    # against the engine's own capture with its plugs out (rusEFI's, recorded apart from
+    # the other): 188.3 rpm predicted against 163.0 measured (+15.6 %: the model has it
+    # 12 % faster than with the plugs, the captures 2 % slower; docs/cranking.md), ripple
+    # 1.005 against 1.029, spin-up 0.33 against 0.54 s.  A regression guard at the
+    # measured miss, not a target met.
+    cmp_dir = tmp_path / "compare"
+    assert main(["cranking", "simulate", "--engine", str(out / "fitted.toml"), "--plugs",
+                 "out", "--compare", str(DATA / "6g75-without-spark-crank.csv"), "--wheel",
+                 "36-2-1-1", "--out", str(cmp_dir)]) == 0
+    comp = json.loads((cmp_dir / "compare.json").read_text())
+    assert comp["relative_error"]["mean_rpm"] == pytest.approx(0.156, abs=0.02)
+    assert comp["model"]["ripple"] < 1.02 and comp["measured"]["ripple"] < 1.05
 
 
 def test_simulate_command_and_bad_input(tmp_path, capsys):

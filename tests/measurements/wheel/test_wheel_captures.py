@@ -16,6 +16,7 @@ from shipped_paths import ROOT
 DATA = ROOT / "tests" / "data" / "crank-captures"
 WHEELS = {"4b11-running.csv": "36-2-1", "cranking_honda_k24a2_no_plugs.csv": "honda-k-12+1",
           "6g75-withsparkplugs-cranking.csv": "36-2-1-1",
+          "6g75-without-spark-crank.csv": "36-2-1-1",
           "kawasaki-8-1-without-spark-plug-re_18.teeth": "8-1",
           "kawasaki-8-1-with-spark-plug-re_11.teeth": "8-1",
           "nissan-HR12DDR-with-spark-plugs.csv": "nissan-hr"}
@@ -249,3 +250,19 @@ def test_fpem_wheel_decode_reports_the_cam_phase(tmp_path):
     single = [p["deg"] for p in phase if p["edge_deg"] == 163.0]
     assert len(single) == 44 and single[-1] == pytest.approx(4.2664, abs=1e-4)
     assert max(map(abs, single)) < 25.0 and all(4.0 < x < 8.0 for x in single[-9:])
+
+
+def test_6g75_without_plugs_final_rpm_144_73(decoded):
+    """rusEFI's real6g75without.real: the rpm at the end is 144.73 +- 0.1, the 720 deg before
+    the last synchronisation (its test engine's rpm, computed at every sync over the cycle
+    before it: 120 / (t_last - t_two_syncs_before)).  Both decoders synchronise on the same
+    teeth and give 144.73; the controller's last cycle rpm is that cycle.  The instant rpm
+    at the last tooth, 59.7, is the engine coming to rest."""
+    ctrl, robust = decoded["6g75-without-spark-crank.csv"]
+    for d in (ctrl, robust):
+        t = [s["time"] for s in d.syncs]
+        assert 120.0 / (t[-1] - t[-3]) == pytest.approx(144.73, abs=0.1)
+        assert d.errors == [] and d.capture.rejected_pulses == 0
+    assert ctrl.cycle_rpm[-1]["rpm"] == pytest.approx(144.73, abs=0.1)
+    assert ctrl.final_rpm() == pytest.approx(59.7, abs=0.1)
+    assert disagreement(ctrl, robust)["different_tooth"] == 0

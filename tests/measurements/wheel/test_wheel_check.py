@@ -1,4 +1,4 @@
-"""fpem.measurements.wheel.check: the seven real captures (tests/data/crank-captures, rusEFI's,
+"""fpem.measurements.wheel.check: the eight real captures (tests/data/crank-captures, rusEFI's,
 GPL-3.0) against every preset wheel: the capture's own tooth count fits, every other does
 not, and ``fpem wheel decode`` says so."""
 
@@ -17,6 +17,7 @@ from shipped_paths import ROOT
 DATA = ROOT / "tests" / "data" / "crank-captures"
 WHEELS = {"4b11-running.csv": "36-2-1", "cranking_honda_k24a2_no_plugs.csv": "honda-k-12+1",
           "6g75-withsparkplugs-cranking.csv": "36-2-1-1",
+          "6g75-without-spark-crank.csv": "36-2-1-1",
           "kawasaki-8-1-without-spark-plug-re_18.teeth": "8-1",
           "kawasaki-8-1-with-spark-plug-re_11.teeth": "8-1",
           "nissan-HR12DDR-with-spark-plugs.csv": "nissan-hr",
