@@ -160,9 +160,10 @@ def cam_phase(decoded: Decoded) -> list[dict]:
     = ``edge_deg`` - the angle where it came, as engine controllers report a VVT position
     (positive: the cam early).  The edge's angle is the controller's: the last decoded tooth
     before it plus the time since, at the instant rpm of that tooth (``rpm_90``; rusEFI's
-    ``getCurrentEnginePhase`` with ``alwaysInstantRpm``).  Edges before the first numbered
-    tooth, or farther than a quarter of the gap to the next nominal edge from every nominal
-    edge, are left out.  Empty without a cam channel or ``cam_deg``."""
+    ``getCurrentEnginePhase`` with ``alwaysInstantRpm``).  Left out: edges before the first
+    numbered tooth, more than a stop (:data:`STOP_S`) after the tooth before them, or
+    farther from every nominal edge than a quarter of its gap to the next.  Empty without a
+    cam channel or ``cam_deg``."""
     cap, wheel = decoded.capture, decoded.wheel
     if cap.cam_rises is None or wheel.cam_deg is None or wheel.tdc_deg is None:
         return []
@@ -174,8 +175,8 @@ def cam_phase(decoded: Decoded) -> list[dict]:
     out = []
     for tc in cap.cam_rises:
         k = int(np.searchsorted(t, tc, side="right")) - 1
-        if k < 0 or (k + 1 < t.size and tc - t[k] > t[k + 1] - t[k]):
-            continue                          # before the teeth, or across a stop
+        if k < 0 or tc - t[k] > STOP_S:
+            continue                          # before the teeth, or after a stop
         seen = np.mod(angle[k] + rpm[k] * 6.0 * (tc - t[k]) + wheel.tdc_deg, 720.0)
         off = np.mod(nominal - seen + 360.0, 720.0) - 360.0
         j = int(np.argmin(np.abs(off)))

@@ -23,7 +23,7 @@ fits when
   capture that repeats every 58).
 
 A capture whose largest correlation is below :data:`MIN_CORRELATION` shows no pattern to
-check against (``fits`` None), as does one too short.  Measured on the seven shipped
+check against (``fits`` None), as does one too short.  Measured on the eight shipped
 captures (rusEFI's, each decoded with its own wheel and with every other preset): the
 period is the own wheel's (its correlation 0.86-1.00), every other tooth count is turned
 away (``tests/measurements/wheel/test_wheel_check.py``); synthetic captures of every

@@ -11,20 +11,16 @@ from fpem.cli import main
 from fpem.measurements.wheel.analysis import learn_tooth_errors, ripple
 from fpem.measurements.wheel.command import decode_capture, disagreement
 
-from shipped_paths import ROOT
+from shipped_paths import CAPTURE_CAM, CAPTURE_DIR, CAPTURE_WHEELS
 
-DATA = ROOT / "tests" / "data" / "crank-captures"
-WHEELS = {"4b11-running.csv": "36-2-1", "cranking_honda_k24a2_no_plugs.csv": "honda-k-12+1",
-          "6g75-withsparkplugs-cranking.csv": "36-2-1-1",
-          "6g75-without-spark-crank.csv": "36-2-1-1",
-          "kawasaki-8-1-without-spark-plug-re_18.teeth": "8-1",
-          "kawasaki-8-1-with-spark-plug-re_11.teeth": "8-1",
-          "nissan-HR12DDR-with-spark-plugs.csv": "nissan-hr"}
+DATA = CAPTURE_DIR
+WHEELS = CAPTURE_WHEELS
 
 
 @pytest.fixture(scope="module")
 def decoded():
-    return {f: decode_capture(DATA / f, w) for f, w in WHEELS.items()}
+    return {f: decode_capture(DATA / f, w, cam_channel=CAPTURE_CAM.get(f))
+            for f, w in WHEELS.items()}
 
 
 def test_4b11_first_rpm_at_row_30(decoded):

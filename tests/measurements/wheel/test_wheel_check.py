@@ -12,16 +12,10 @@ from fpem.measurements.wheel.check import check_wheel, interval_correlation
 from fpem.measurements.wheel.pattern import PRESETS, Wheel, nm_teeth, resolve_wheel
 from fpem.measurements.wheel.readers import read_capture
 
-from shipped_paths import ROOT
+from shipped_paths import CAPTURE_DIR, CAPTURE_WHEELS
 
-DATA = ROOT / "tests" / "data" / "crank-captures"
-WHEELS = {"4b11-running.csv": "36-2-1", "cranking_honda_k24a2_no_plugs.csv": "honda-k-12+1",
-          "6g75-withsparkplugs-cranking.csv": "36-2-1-1",
-          "6g75-without-spark-crank.csv": "36-2-1-1",
-          "kawasaki-8-1-without-spark-plug-re_18.teeth": "8-1",
-          "kawasaki-8-1-with-spark-plug-re_11.teeth": "8-1",
-          "nissan-HR12DDR-with-spark-plugs.csv": "nissan-hr",
-          "nb2-cranking-good.csv": "miata-nb"}
+DATA = CAPTURE_DIR
+WHEELS = CAPTURE_WHEELS
 
 
 @pytest.fixture(scope="module")
@@ -65,14 +59,17 @@ def test_a_wrong_wheel_is_told_the_captures_period(times):
 
 def test_synthetic_captures_fit_their_own_wheel_only():
     """Every preset's synthetic capture (scripts/synthetic_capture.py: a speed ripple of 30 %
-    twice a turn, 20 us of jitter at 300 rad/s, some 300 teeth) fits its own wheel and no wheel of another
-    tooth count; a wheel of half the teeth, whose doubled turn is the capture's period, is
-    turned away by its own lag (a 30-1 on a 60-2: correlation 0 at 29 teeth); uniform
-    random intervals show no pattern (None)."""
-    import sys
+    twice a turn, 20 us of jitter at 300 rad/s, some 300 teeth) fits its own wheel and no
+    wheel of another tooth count; a wheel of half the teeth, whose doubled turn is the
+    capture's period, is turned away by its own lag (a 30-1 on a 60-2: correlation 0 at 29
+    teeth); uniform random intervals show no pattern (None)."""
+    import importlib.util
     from shipped_paths import ROOT
-    sys.path.insert(0, str(ROOT / "scripts"))
-    from synthetic_capture import edge_times
+    spec = importlib.util.spec_from_file_location("synthetic_capture",
+                                                  ROOT / "scripts" / "synthetic_capture.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    edge_times = script.edge_times
     rng = np.random.default_rng(11)
     for name, wheel in PRESETS.items():
         cycles = max(6, 300 // (2 * wheel.n_teeth))      # some 300 teeth: every lag judged
