@@ -59,7 +59,12 @@ def _misfire_sync(args, engine):
             wheel = Wheel.parse(args.wheel, args.gap_deg)
         except ValueError as exc:
             raise UsageError(f"--wheel/--gap-deg: {exc}") from exc
-        return synchronise(read_edges(args.edges), wheel), None
+        from fpem.measurements.wheel.check import check_wheel
+        from fpem.measurements.wheel.pattern import Wheel as Pattern, nm_teeth
+        edges = read_edges(args.edges)
+        pattern = Pattern(name=wheel.name, teeth_deg=tuple(nm_teeth(wheel.positions,
+                                                                    wheel.missing)))
+        return synchronise(edges, wheel), _wheel_warning(args, check_wheel(edges.time, pattern))
     from fpem.measurements.wheel.command import decode_capture
     tdc = args.tdc_deg
     if tdc is None and args.gap_deg is not None:
@@ -76,11 +81,22 @@ def _misfire_sync(args, engine):
             errors = learn_tooth_errors(robust)["error_deg"]
         except ValueError as exc:
             raise UsageError(f"--learn-tooth-errors: {exc}") from exc
-    note = None
+    notes = [_wheel_warning(args, robust.info["wheel_check"])]
     if robust.phase != "cam":
-        note = ("fpem: warning: no cam signal: the 720 deg phase is assumed, so cylinders "
-                "whose firing TDCs are 360 deg apart may be swapped")
-    return from_decoded(robust, tooth_error_deg=errors), note
+        notes.append("fpem: warning: no cam signal: the 720 deg phase is assumed, so "
+                     "cylinders whose firing TDCs are 360 deg apart may be swapped")
+    return from_decoded(robust, tooth_error_deg=errors), \
+        "\n".join(n for n in notes if n) or None
+
+
+def _wheel_warning(args, check: dict) -> str | None:
+    """The stderr line for a capture that is not the ``--wheel``'s
+    (:func:`fpem.measurements.wheel.check.check_wheel`), or None."""
+    if check["fits"] is not False:
+        return None
+    return (f"fpem misfire: warning: {args.edges} does not look like a {args.wheel} wheel: "
+            f"{check['why']}; the misfires below count the teeth of another wheel (is "
+            "--wheel the capture's crank wheel?)")
 
 
 def run_misfire(args) -> int:

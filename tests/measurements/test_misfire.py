@@ -175,3 +175,18 @@ def test_detection_at_zero_load(params, i4_module, speed):
             # told the (zero) load, the result is the same
             told = detect_misfires(i4_module, synchronise(edges, wheel), load_torque_nm=0.0)
             np.testing.assert_array_equal(told.index, res.index)
+
+
+def test_a_capture_of_another_wheel_is_said(tmp_path, capsys):
+    """A real capture given the wrong --wheel: the misfires are still counted (exit 0), with
+    a warning that the capture's tooth count is not the wheel's (the 4B11's 36-2-1 read as a
+    60-2 gives 8 false misfires in 18 firings); with its own wheel, no such warning."""
+    from shipped_paths import CAPTURE_DIR
+    cap = str(CAPTURE_DIR / "4b11-running.csv")
+    assert main(["misfire", "--engine", "thesis_i4", "--edges", cap, "--wheel", "60-2",
+                 "--tdc-deg", "10", "--out", str(tmp_path / "wrong")]) == 0
+    err = capsys.readouterr().err
+    assert "does not look like a 60-2 wheel" in err and "every 33 teeth" in err
+    assert main(["misfire", "--engine", "thesis_i4", "--edges", cap, "--wheel", "36-2-1",
+                 "--tdc-deg", "10", "--out", str(tmp_path / "right")]) == 0
+    assert "does not look like" not in capsys.readouterr().err
