@@ -81,7 +81,7 @@ def _misfire_sync(args, engine):
             errors = learn_tooth_errors(robust)["error_deg"]
         except ValueError as exc:
             raise UsageError(f"--learn-tooth-errors: {exc}") from exc
-    notes = [_wheel_warning(args, robust.info["wheel_check"])]
+    notes = [_wheel_warning(args, robust.wheel_check)]
     if robust.phase != "cam":
         notes.append("fpem: warning: no cam signal: the 720 deg phase is assumed, so "
                      "cylinders whose firing TDCs are 360 deg apart may be swapped")
@@ -91,12 +91,12 @@ def _misfire_sync(args, engine):
 
 def _wheel_warning(args, check: dict) -> str | None:
     """The stderr line for a capture that is not the ``--wheel``'s
-    (:func:`fpem.measurements.wheel.check.check_wheel`), or None."""
-    if check["fits"] is not False:
-        return None
-    return (f"fpem misfire: warning: {args.edges} does not look like a {args.wheel} wheel: "
-            f"{check['why']}; the misfires below count the teeth of another wheel (is "
-            "--wheel the capture's crank wheel?)")
+    (:func:`fpem.measurements.wheel.check.mismatch`), or None."""
+    from fpem.measurements.wheel.check import mismatch
+    wrong = mismatch(check, args.edges, args.wheel)
+    return None if wrong is None else (
+        f"fpem misfire: warning: {wrong}; the misfires below count the teeth of another "
+        "wheel (is --wheel the capture's crank wheel?)")
 
 
 def run_misfire(args) -> int:

@@ -137,7 +137,7 @@ def capture_teeth(path, wheel_spec: str, n_cylinders: int, channel=None) -> Capt
     before = dec.wheel.intervals_deg()[tooth[0]]
     return CaptureTeeth(time=t[keep], angle_deg=a[keep], all_time=t, all_angle_deg=a,
                         rest_angle_deg=float(a[0] - 0.5 * before), end_time=float(t[-1]),
-                        source=str(path), wheel_check=dec.info.get("wheel_check"))
+                        source=str(path), wheel_check=dec.wheel_check)
 
 
 def model_teeth(model: CrankingModel, teeth: CaptureTeeth, tdc_deg: float,

@@ -15,6 +15,7 @@ import numpy as np
 from fpem.definition import load_engine
 from fpem.engine.cranking.metrics import cranking_metrics, interval_speeds
 from fpem.engine.cranking.command import run_cranking_simulate
+from fpem.measurements.wheel.check import mismatch
 from fpem.measurements.cranking_fit import (CrankingFit, capture_teeth, compare_capture,
                                             fit_cranking, progress_stderr)
 from fpem.measurements.reports import _engine_file, _json_text, provenance
@@ -164,10 +165,10 @@ def run_cranking_fit(args) -> int:
     """``fpem cranking fit CAPTURE --wheel WHEEL --engine ENGINE [--plugs] --out DIR``."""
     engine = load_engine(args.engine)
     teeth = capture_teeth(args.capture, args.wheel, engine.n_cylinders, channel=args.channel)
-    if (teeth.wheel_check or {}).get("fits") is False:
-        print(f"fpem cranking fit: {args.capture} does not look like a --wheel "
-              f"{args.wheel} capture: {teeth.wheel_check['why']}; fitting anyway (the fit will "
-              "not be adequate)", file=sys.stderr)
+    wrong = mismatch(teeth.wheel_check, args.capture, args.wheel)
+    if wrong:
+        print(f"fpem cranking fit: {wrong}; fitting anyway (the fit will not be adequate)",
+              file=sys.stderr)
     print(f"fpem: fitting {engine.name} to {teeth.time.size} teeth of {args.capture} ...",
           file=sys.stderr)
     fit = fit_cranking(engine, teeth, plugs=args.plugs, progress=progress_stderr)

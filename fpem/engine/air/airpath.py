@@ -47,7 +47,7 @@ __all__ = [
     "INTAKE_KEYS", "FUEL_KEYS", "FRICTION_KEYS", "LOAD_KEYS", "FRICTION_SIGN_SPEED",
     "IntakeParameters", "FuelParameters", "FrictionParameters", "LoadParameters",
     "displacement", "critical_pressure_ratio", "plate_angle", "positioner_slope",
-    "throttle_area", "throttle_outside", "throttle_range_text",
+    "throttle_area", "throttle_outside", "throttle_range_text", "throttle_angle_text",
     "pressure_ratio_function",
     "throttle_mass_flow", "volumetric_efficiency", "port_mass_flow", "manifold_pressure_rate",
     "fuel_film_rate", "fuel_into_cylinders", "injected_fuel_for_air",
@@ -397,7 +397,8 @@ def throttle_range_text(intake: IntakeParameters) -> str:
             f"deg of the engine's [intake] ({intake.source})")
 
 
-def _angle_text(value: float) -> str:
+def throttle_angle_text(value: float) -> str:
+    """``12.5 deg``, or ``not a number``, for messages."""
     return "not a number" if math.isnan(value) else f"{value:g} deg"
 
 
@@ -413,7 +414,7 @@ def throttle_area(throttle_deg, intake: IntakeParameters):
     alpha = np.asarray(throttle_deg, dtype=float)
     bad = throttle_outside(alpha, intake)
     if bad is not None:
-        what = _angle_text(alpha.flat[bad])
+        what = throttle_angle_text(alpha.flat[bad])
         n_bad = int(np.count_nonzero(~_in_range(alpha, intake)))
         where = "" if alpha.ndim == 0 else \
             f" ({n_bad} of {alpha.size} values; the first: {what})"

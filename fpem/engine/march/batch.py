@@ -189,13 +189,13 @@ def _pack(obj):
     sizes = [r.nbytes for r in raws]
     if not sum(sizes):
         return data, None, sizes
-    name = _write_block(raws, sum(sizes))
+    name = _write_block(raws)
     if name is None:
         return pickle.dumps(obj, protocol=5), None, None
     return data, name, sizes
 
 
-def _write_block(raws, size: int):
+def _write_block(raws):
     """A new shared-memory block holding ``raws`` one after the other: its name, or None
     when there is no room.  On POSIX the buffers are written with ``pwritev`` (the kernel
     copies them into the block's pages: half the time of a copy through a mapping, which
@@ -227,7 +227,7 @@ def _write_all(fd: int, raws) -> None:
     """``raws`` written to ``fd`` from offset 0, one after the other (``pwritev`` in
     groups of at most ``IOV_MAX`` buffers, a short write resumed where it stopped)."""
     import os
-    group = max(1, min(os.sysconf("SC_IOV_MAX") if hasattr(os, "sysconf") else 16, 1024))
+    group = max(1, min(os.sysconf("SC_IOV_MAX"), 1024))     # POSIX: pwritev has sysconf
     pos, pending = 0, [memoryview(r).cast("B") for r in raws if r.nbytes]
     while pending:
         chunk = pending[:group]

@@ -313,7 +313,7 @@ def _checked_start(params: EngineParams, inputs: EngineInputs, t_end: float, x0,
         thr = np.broadcast_to(np.asarray(inputs.throttle_deg(times), dtype=float), times.shape)
         k = airpath.throttle_outside(thr, params.intake)
         if k is not None:
-            value = "not a number" if math.isnan(thr[k]) else f"{thr[k]:g} deg"
+            value = airpath.throttle_angle_text(thr[k])
             raise ValueError(f"throttle: {value} at t = {times[k]:g} s lies outside "
                              f"{airpath.throttle_range_text(params.intake)}")
     inputs.misfire.check(eng)

@@ -43,7 +43,8 @@ from fpem.measurements.wheel.controller import STOP_S
 from fpem.measurements.wheel.decoded import tooth_phase_breaks
 from fpem.measurements.wheel.pattern import PRESETS, Wheel
 
-__all__ = ["check_wheel", "MIN_CORRELATION", "PERIOD_BAND", "interval_correlation"]
+__all__ = ["check_wheel", "mismatch", "MIN_CORRELATION", "PERIOD_BAND",
+           "interval_correlation"]
 
 #: Below this largest correlation the capture shows no repeating pattern to check (the
 #: shipped captures: 0.86-1.00; noise alone: about 2 / sqrt(pairs)).
@@ -81,23 +82,18 @@ def interval_correlation(time: np.ndarray, max_lag: int, stop_s: float = STOP_S
     return out
 
 
-def _period_teeth(wheel: Wheel) -> int:
-    """Teeth after which the wheel's pattern repeats."""
-    return int(wheel.crank_period)
-
-
 def check_wheel(time: np.ndarray, wheel: Wheel, stop_s: float = STOP_S) -> dict:
     """``{"fits": True | False | None, "why", "teeth", "wheel_period", "period",
     "correlation", "own_correlation", "presets"}`` for the capture's crank edge times
     (module docstring): ``period`` the capture's, ``correlation`` there, ``own_correlation``
     at the wheel's ``crank_period``, ``presets`` those whose period the capture's is.
     ``fits`` None: too few teeth between stops, or no repeating pattern."""
-    n, p = wheel.n_teeth, _period_teeth(wheel)
+    n, p = wheel.n_teeth, int(wheel.crank_period)
     max_lag = max(2 * n, 2 * max(w.n_teeth for w in PRESETS.values()))
     r = interval_correlation(time, max_lag, stop_s)
     lags = [lag for lag in range(2, max_lag + 1) if np.isfinite(r[lag])]
     out = {"teeth": n, "wheel_period": p, "period": None, "correlation": None,
-           "own_correlation": float(r[p]) if p < r.size and np.isfinite(r[p]) else None,
+           "own_correlation": float(r[p]) if np.isfinite(r[p]) else None,
            "min_correlation": MIN_CORRELATION, "presets": []}
     if not lags or out["own_correlation"] is None and p >= 2:
         out.update(fits=None, why=f"too few teeth between stops to check a {n}-tooth "
@@ -128,3 +124,12 @@ def check_wheel(time: np.ndarray, wheel: Wheel, stop_s: float = STOP_S) -> dict:
     out.update(fits=False, why=why + (f"; presets of that period: {', '.join(others)}"
                                       if others else ""))
     return out
+
+
+def mismatch(check: dict | None, source, wheel_name: str) -> str | None:
+    """``SOURCE does not look like a NAME wheel: WHY`` when ``check`` (of
+    :func:`check_wheel`) says the capture is not the wheel's, else None: the sentence
+    every command that decodes a capture prints."""
+    if not check or check.get("fits") is not False:
+        return None
+    return f"{source} does not look like a {wheel_name} wheel: {check['why']}"

@@ -10,6 +10,7 @@ and under ``"disagreement"`` the edges both decoded where they give different te
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import shutil
 import sys
@@ -18,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from fpem.measurements.wheel.analysis import cam_phase, learn_tooth_errors, ripple
-from fpem.measurements.wheel.check import check_wheel
+from fpem.measurements.wheel.check import check_wheel, mismatch
 from fpem.measurements.wheel.controller import decode_controller
 from fpem.measurements.wheel.decoded import Decoded, cam_changes
 from fpem.measurements.wheel.pattern import PRESETS, resolve_wheel
@@ -34,7 +35,7 @@ __all__ = ["decode_capture", "write_decode", "run_wheel_list", "run_wheel_decode
 def decode_capture(path, wheel_spec: str, *, channel=None, cam_channel=None, tdc_deg=None,
                    min_pulse: float = DEFAULT_MIN_PULSE) -> tuple[Decoded, Decoded]:
     """Read a capture and decode it both ways: ``(controller, robust)``; each one's
-    ``info["wheel_check"]`` says whether the capture's tooth count is the wheel's
+    ``wheel_check`` says whether the capture's tooth count is the wheel's
     (:func:`fpem.measurements.wheel.check.check_wheel`)."""
     wheel = resolve_wheel(wheel_spec, tdc_deg)
     cap = read_capture(path, channel=channel, cam_channel=cam_channel, min_pulse=min_pulse)
@@ -42,11 +43,9 @@ def decode_capture(path, wheel_spec: str, *, channel=None, cam_channel=None, tdc
         raise UsageError(f"{path}: the {wheel.name} crank pattern repeats every "
                          f"{360.0 * wheel.crank_period / wheel.n_teeth:g} deg, so only the cam "
                          "can number its teeth: give its channel with --cam-channel")
-    decoded = decode_controller(cap, wheel), decode_robust(cap, wheel)
     verdict = check_wheel(cap.time, wheel)
-    for d in decoded:
-        d.info["wheel_check"] = verdict
-    return decoded
+    return tuple(dataclasses.replace(decode(cap, wheel), wheel_check=verdict)
+                 for decode in (decode_controller, decode_robust))
 
 
 def disagreement(a: Decoded, b: Decoded) -> dict:
@@ -67,7 +66,7 @@ def decode_json(chosen: Decoded, other: Decoded) -> dict:
                      "tdc_deg": chosen.wheel.tdc_deg,
                      "cam_deg": None if chosen.wheel.cam_deg is None else
                      list(chosen.wheel.cam_deg)},
-           "wheel_check": chosen.info.get("wheel_check"),
+           "wheel_check": chosen.wheel_check,
            "syncs": chosen.syncs, "cycle_rpm": chosen.cycle_rpm, "errors": chosen.errors,
            "rejected_pulses": cap.rejected_pulses, "phase": chosen.phase,
            "decoders": {d.decoder: d.summary() for d in (chosen, other)},
@@ -189,9 +188,8 @@ def run_wheel_decode(args) -> int:
     dis = disagreement(ctrl, rob)
     print(f"rejected pulses: {ctrl.capture.rejected_pulses}; the decoders give different "
           f"teeth on {dis['different_tooth']} of {dis['both_decoded']} edges both decoded")
-    check = rob.info["wheel_check"]
-    if check["fits"] is False:
-        print(f"fpem wheel decode: {args.capture} does not look like a {rob.wheel.name} "
-              f"wheel: {check['why']}; the teeth numbered here are not its teeth (is --wheel "
-              "the capture's crank wheel?)", file=sys.stderr)
+    wrong = mismatch(rob.wheel_check, args.capture, rob.wheel.name)
+    if wrong:
+        print(f"fpem wheel decode: {wrong}; the teeth numbered here are not its teeth (is "
+              "--wheel the capture's crank wheel?)", file=sys.stderr)
     return 0

@@ -63,6 +63,10 @@ class Decoded:
     phase : str
         How the 720 deg cycle phase was found (``"cam"``, or ``"unknown"``).
     info : dict
+    wheel_check : dict or None
+        Whether the capture's tooth count is the wheel's
+        (:func:`fpem.measurements.wheel.check.check_wheel`; set by
+        :func:`fpem.measurements.wheel.command.decode_capture`).
     """
 
     decoder: str
@@ -76,6 +80,7 @@ class Decoded:
     cycle_rpm: list
     phase: str = "unknown"
     info: dict = field(default_factory=dict)
+    wheel_check: dict | None = None
 
     @property
     def accepted(self) -> np.ndarray:
@@ -117,8 +122,7 @@ class Decoded:
                 "first_rpm": None if first is None else {"row": first[0], "rpm": first[1]},
                 "final_rpm": self.final_rpm(),
                 "max_rpm_90": float(finite.max()) if finite.size else None,
-                "error_count": len(self.errors), "phase": self.phase,
-                **{k: v for k, v in self.info.items() if k != "wheel_check"}}
+                "error_count": len(self.errors), "phase": self.phase, **self.info}
 
 
 def cycle_rpm(time: np.ndarray, sync_index: list[int], clean: list[bool]) -> list[dict]:

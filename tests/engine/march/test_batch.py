@@ -143,7 +143,7 @@ def test_workers_results_through_shared_memory_or_the_pipe(members, monkeypatch)
     batch_members = list(members[:4])
     one = simulate_batch(batch_members, 0.3)
     shm = simulate_batch(batch_members, 0.3, workers=2)
-    monkeypatch.setattr(batch, "_write_block", lambda raws, size: None)   # forked: inherited
+    monkeypatch.setattr(batch, "_write_block", lambda raws: None)   # forked: inherited
     pipe = simulate_batch(batch_members, 0.3, workers=2)
     for a, b, c in zip(one, shm, pipe):
         for name in FIELDS:
@@ -180,7 +180,7 @@ def test_a_block_is_written_whole_through_short_writes_and_refused_when_full(mon
 
     before = _blocks()
     monkeypatch.setattr(os, "pwritev", short)
-    name = batch._write_block(raws, size)
+    name = batch._write_block(raws)
     assert name is not None and len(calls) == -(-size // 1000)
     data, sizes = b"", [r.nbytes for r in raws]
     with open("/dev/shm" + name, "rb") as f:
@@ -194,5 +194,5 @@ def test_a_block_is_written_whole_through_short_writes_and_refused_when_full(mon
         return real(fd, buffers[:1], offset)
 
     monkeypatch.setattr(os, "pwritev", full)
-    assert batch._write_block(raws, size) is None
+    assert batch._write_block(raws) is None
     assert _blocks() == before
