@@ -186,9 +186,15 @@ class CanteraCylinder:
         0-based; its bore, rod and pin offset.
     step_deg : float
         Crank-angle step of the RK4 integration.
+    wall_until_deg : float, optional
+        The wall takes no heat after this angle (deg after firing TDC): the burnt gas's
+        own expansion, with the same burn and the same state before it (the Cantera
+        family's box of the burnt gas's isentrope).
     """
 
-    def __init__(self, engine: Engine, cylinder: int = 0, step_deg: float = 0.1):
+    def __init__(self, engine: Engine, cylinder: int = 0, step_deg: float = 0.1,
+                 wall_until_deg: float | None = None):
+        self.wall_until = math.inf if wall_until_deg is None else math.radians(wall_until_deg)
         c = engine.section("combustion")
         if not c:
             raise ValueError(f"{engine.source}: the Cantera cylinder needs a [combustion] "
@@ -333,6 +339,7 @@ class CanteraCylinder:
         r_, l_, e_, a_tdc = self.radius, self.rod_length, self.pin_offset, self._a_tdc
         v_c, s_top = self.clearance_volume, self._s_top
         fired = op.fired
+        wall_until = self.wall_until
 
         def rhs(angle, temp, p_motored):
             a = a_tdc + angle                          # geometry: volume and dV/dtheta
@@ -357,7 +364,7 @@ class CanteraCylinder:
             cv = (1.0 - xb_all) * cu + xb_all * cb
             p = mass * ((1.0 - xb_all) * r_u + xb_all * r_b) * temp / vol
             release = (q_fuel - mass * (1.0 - x_r) * du) * dxb
-            if burn_lossless and spark < angle < end_of_burn:
+            if (burn_lossless and spark < angle < end_of_burn) or angle > wall_until:
                 return (release - p * dvol) / (mass * cv), p, 0.0, xb
             w = 2.28 * sp + (gas_term * max(p - p_motored, 0.0)
                              if fired and angle > spark else 0.0)

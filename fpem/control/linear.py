@@ -157,7 +157,7 @@ def pressure_derivatives(model, theta: float, manifold_pressure: float,
     x = np.maximum(u - soc, 0.0) / total
     ex = np.exp(-wa * x ** (wm + 1.0))
     rate = np.where(x > 0, wa * (wm + 1.0) * x ** wm * ex / total, 0.0)   # d x_b / d theta
-    x_b = np.where(fired, 1.0 - ex, (u > theta_c).astype(float))
+    x_b = np.where(fired, 1.0 - ex, 0.0)      # a misfire stays on the compression polytrope
     rate = np.where(fired, rate, 0.0)
     p_cl = p_c + x_b * (p_e - p_c)
     dp_cl = dp_c + rate * (p_e - p_c) + x_b * (dp_e - dp_c)
@@ -470,7 +470,9 @@ def _fpem_model(engine, speed, load, spark) -> LinearModel:
     m_ff = float(op.state[3])
     y = op.state[[0, 2]].copy()
     source = op.spark_source
-    for _ in range(8):                  # throttle until the orbit's mean speed is `speed`
+    # throttle until the orbit's mean speed is `speed`, the spark of the map at the orbit's
+    # means (a fixed point that converges linearly, about 25x a step at idle)
+    for _ in range(20):
         y, mean, period = _periodic_orbit(cmap, y, u, m_ff)
         if spark is None:               # the engine's map at the orbit's cycle means
             mapped, source = engine_spark(cmap.params, mean[0], mean[1])

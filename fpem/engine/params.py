@@ -203,7 +203,8 @@ class EngineParams:
         return -np.radians(adv)
 
     def quasi_steady_rise(self, inputs: EngineInputs, p_man, omega, soc):
-        """``Y`` of the charge the state ``(P_man, omega)`` traps at steady state, Pa, (..., N)."""
+        """``Y`` of the charge the state ``(P_man, omega)`` traps at steady state, Pa, (..., N)
+        (with the work-equivalent ``eta_hr`` of its wall loss)."""
         ch = self.charge
         air = ch.steady_trapped_air(p_man, omega)
         lam = ch.lam(inputs.air_fuel_ratio)
@@ -280,7 +281,10 @@ class EngineParams:
         return self.charge.work_coefficients(soc, True, exact=False)
 
     def piston_forces(self, inputs: EngineInputs, theta, p_man, fired, omega, t=0.0):
-        """Gas forces of the quasi-steady charge, N, shape (..., N)."""
+        """Gas forces of the quasi-steady charge, N, shape (..., N).  Its wall loss is the
+        work-equivalent ``eta_hr`` (the first-law loss's shape needs each cycle's own charge:
+        the conserved charge of :mod:`fpem.engine.march.cycle_forcing` takes it), so these
+        forces do the work of :meth:`indicated_torques` exactly."""
         p = np.asarray(p_man, dtype=float)
         omega = np.asarray(omega, dtype=float)
         soc = self._soc(inputs, t, omega, p)

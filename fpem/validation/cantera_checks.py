@@ -3,9 +3,12 @@
 :class:`reference_sims.cantera_cylinder.CanteraCylinder` integrates the first law with
 Cantera's variable properties and Woschni's wall loss (its docstring).  The FPEM's cylinder
 (:class:`fpem.engine.cylinder.charge.ChargeModel`, the path ``simulate_engine`` runs) replaces that
-process by two polytropes of constant exponent ``k_c``, ``k_e`` and a constant-volume rise
-``Y = R m_f q_HV eta_f eta_hr / (c_v V_3)`` with constant ``R`` and ``c_v``, blended by
-the Wiebe fraction.  Both run cylinder 1 at two operating points of every engine with
+process by a compression polytrope of constant exponent ``k_c``, the burnt gas's isentrope
+of constant exponent ``k_e`` from a constant-volume rise ``Y = R m_f q_HV eta_f / (c_v V_3)``
+with constant ``R`` and ``c_v``, blended by the Wiebe fraction, less Woschni's wall loss
+taken off the burnt gas by the first law (:mod:`fpem.engine.cylinder.wall_loss`: its shape
+tabulated, its amplitude the cycle's own, as the march takes it).
+Both run cylinder 1 at two operating points of every engine with
 ``[combustion]``: **idle** (the no-load steady state at 75 rad/s, as the whole-engine checks)
 and **part load** (60 kPa at 2000 rpm), at the engine's spark (its ``[spark]`` map, else
 ``combustion.spark_advance_deg``, else the map calibrated on its model), both from the same charge at IVC (manifold pressure,
@@ -25,7 +28,9 @@ against variable ones, measured on the *reference alone*:
 * the **fired figures** (peak pressure, its angle, the closed-part IMEP ``int p dV / V_d``
   from IVC to EVO): the FPEM's figure is evaluated again over the box of constant-property
   approximations consistent with the reference, ``k_c`` over the compression range,
-  ``k_e`` over the expansion range and ``c_v R_file / R_ref`` over the reference's
+  ``k_e`` over the burnt gas's own isentrope (the reference run again with its wall switched
+  off after 99 % burnt, from 99 % burnt + 10 deg to EVO; with ``heat_transfer = "none"``,
+  where ``k_e`` stands for the wall too, the expansion range) and ``c_v R_file / R_ref`` over the reference's
   ``c_v / R`` from the spark to the peak temperature (8 corners); the tolerance is the box's
   reach from the FPEM's nominal figure toward the reference's, ``max_corner Q - Q_nominal``
   when the reference lies above, ``Q_nominal - min_corner Q`` below.  A figure outside the
@@ -34,8 +39,8 @@ against variable ones, measured on the *reference alone*:
 The **motored strokes** are compared with the reference's ideal-gas adiabats of constant
 ``gamma`` (:meth:`reference_sims.cantera_cylinder.CanteraCylinder.adiabat`: the first law
 of a closed adiabatic charge, ``m c_v dT = -p dV``, on the reference's own geometry): with
-``gamma = k_c`` from IVC to ``theta_c`` and ``k_e`` from there to EVO, which is exactly what
-the FPEM's misfire trace claims to be.  These rows are required (tolerance
+``gamma = k_c`` from IVC to ``theta_c`` and from there on to EVO, which is exactly what
+the FPEM's misfire trace claims to be (the unburnt charge on its compression polytrope).  These rows are required (tolerance
 :data:`ADIABAT_REL_TOL`): they check the exponent the FPEM uses on each stroke, its
 cylinder volume and compression ratio against the definition (a compression polytrope with
 the expansion exponent, or an exponent or compression ratio off by 0.5 %, fails them; the
@@ -113,13 +118,15 @@ def _fpem_trace(engine, p_man, omega, spark_deg, angle_deg, overrides=None, fire
     soc = np.full(n, -math.radians(spark_deg))
     air = ch.steady_trapped_air(p_man, omega)
     lam = ch.lam()
-    x_r = ch.residual_fraction(p_man, omega, lam)
     y0 = ch.pressure_rise(air, lam, 1.0)
-    eta = ch.heat_release_efficiency_direct(np.full(n, p_man), y0, np.full(n, omega), soc,
-                                            np.broadcast_to(x_r, (n,)), cylinder=0)
-    y = ch.pressure_rise(air, lam, eta) if fired else np.zeros(n)
     psi = np.radians(angle_deg)[:, None] + np.zeros(n)
-    p = ch.pressure(psi, p_man, np.full(n, p_man), y, soc, fired)[:, 0]
+    if fired:
+        # the model as the march runs it: the tabulated amplitude of the wall loss
+        z = ch.loss_amplitude(np.full(n, p_man), np.full(n, omega), soc, y0)
+        p = ch.pressure(psi, p_man, np.full(n, p_man), y0, soc, True,
+                        loss=(z, np.full(n, omega)))[:, 0]
+    else:
+        p = ch.pressure(psi, p_man, np.full(n, p_man), np.zeros(n), soc, False)[:, 0]
     return p, ch.model.volume_combustion[0]
 
 
@@ -164,6 +171,15 @@ def compare_point(ref_engine, fpem_engine, label, p_man, omega, cylinder_ref=Non
     eob = float(ang[np.argmax(fir.burnt_fraction >= 0.99)])
     c_lo, c_hi, i_ivc = _secant_range(ang, mot.pressure, vol, ivc + 40.0, 0.0, ivc)
     e_lo, e_hi, _ = _secant_range(ang, fir.pressure, vol, eob + 10.0, evo, eob)
+    # the burnt gas's own isentrope: the same run with the wall off after 99 % burnt
+    gkey = ("cantera-gas", label, p_man, omega)
+    if gkey not in cache:
+        from reference_sims.cantera_cylinder import CanteraCylinder as _Cyl
+        cache[gkey] = _Cyl(ref_engine, step_deg=ref.step_deg, wall_until_deg=eob).run(op, mot)
+    g_lo, g_hi, _ = _secant_range(ang, cache[gkey].pressure, vol, eob + 10.0, evo, eob)
+    # the box's expansion exponent: with the first-law wall loss, the FPEM's k_e is the burnt
+    # gas's isentrope (the loss apart); without it, a polytrope standing for both
+    k_box = (g_lo, g_hi) if charge_loss(fpem_engine) else (e_lo, e_hi)
     # c_v / R of the reference's mixture from the spark to the peak temperature
     sel = (ang >= -spark) & (ang <= ang[np.argmax(fir.temperature)])
     cv_over_r = _cv_over_r(ref, fir, sel, x_r)
@@ -188,13 +204,14 @@ def compare_point(ref_engine, fpem_engine, label, p_man, omega, cylinder_ref=Non
     corners = [figures(_fpem_trace(fpem_engine, p_man, omega, spark, ang,
                                    dict(polytropic_compression=kc, polytropic_expansion=ke,
                                         cv=cv), charge=charge)[0])
-               for kc in (c_lo, c_hi) for ke in (e_lo, e_hi) for cv in cv_box]
+               for kc in (c_lo, c_hi) for ke in k_box for cv in cv_box]
     reference = figures(fir.pressure)
     adiabats = _adiabat_points(ref, ref_engine, fpem_engine, p_man, omega, spark, charge,
                                cache, label)
     return dict(adiabats=adiabats, label=label, manifold_pressure=p_man, omega=omega, spark_advance_deg=spark,
                 compression=dict(fpem=k_c, lo=c_lo, hi=c_hi),
                 expansion=dict(fpem=k_e, lo=e_lo, hi=e_hi, from_deg=eob),
+                expansion_box=k_box, burnt_gas=dict(lo=g_lo, hi=g_hi),
                 cv_box=cv_box, nominal=nominal, reference=reference,
                 box={k: (min(cn[k] for cn in corners), max(cn[k] for cn in corners))
                      for k in nominal},
@@ -216,15 +233,15 @@ def _adiabat_points(ref, ref_engine, fpem_engine, p_man, omega, spark, charge, c
                     label) -> dict:
     """The FPEM's motored strokes against the reference's ideal-gas adiabats of the true
     engine's exponents: compression with ``k_c`` from IVC at ``P_man`` to ``theta_c``,
-    expansion with ``k_e`` from the adiabat's state there to EVO (the FPEM's misfire trace
-    is exactly these two polytropes, :mod:`fpem.engine.cylinder.charge`)."""
+    expansion with ``k_c`` from the adiabat's state there to EVO (the FPEM's misfire trace
+    is exactly this polytrope, :mod:`fpem.engine.cylinder.charge`)."""
     c = ref_engine.section("combustion")
     key = ("adiabat", label, p_man)
     if key not in cache:
         comp = ref.adiabat(p_man, c["ivc_deg"], c["combustion_angle_deg"],
                            c["polytropic_compression"])
         exp = ref.adiabat(float(comp[1][-1]), c["combustion_angle_deg"], c["evo_deg"],
-                          c["polytropic_expansion"])
+                          c["polytropic_compression"])
         cache[key] = (comp, exp)
     out = {}
     for stroke, (ang, p_ref) in zip(("compression", "expansion"), cache[key]):
@@ -237,22 +254,27 @@ def _adiabat_points(ref, ref_engine, fpem_engine, p_man, omega, spark, charge, c
     return out
 
 
+def charge_loss(engine) -> bool:
+    """Whether the engine's FPEM cylinder takes the first-law wall loss (heat_transfer
+    "woschni")."""
+    c = engine.section("combustion") or {}
+    return c.get("heat_transfer", "woschni") != "none"
+
+
 def _cv_over_r(ref, run, sel, x_r):
     """``c_v / R`` of the reference's zone along ``sel`` of ``run``."""
     from reference_sims.cantera_cylinder import mixture_properties
     return mixture_properties(ref, run.temperature[sel], run.burnt_fraction[sel], x_r)
 
 
-#: Whether the exponent and figure rows fail the run.  Not yet: with the derived tolerances
-#: they fail on the shipped engines.  Their ``k_c = 1.25`` lies below the range the
-#: first-law cylinder with the engines' own Woschni loss traverses (1.28-1.34; 1.31 would
-#: pass at every point).  The expansion, idle peak and idle IMEP rows fail on the model
-#: itself: it has no wall loss after 99 % burnt (the reference's expansion exponent is
-#: the burnt gas's 1.24 plus +0.14..0.20 at idle, +0.07..0.10 at part load, so no constant
-#: ``k_e`` fits both), and ``eta_hr`` takes the burn's loss from the spark on.  The
-#: tolerances are not widened to pass (docs/validation.md, "Why the exponent and figure
-#: rows fail, measured"; scripts/cantera_exponent_analysis.py).
-REQUIRED = False
+#: Whether the exponent and figure rows fail the run: yes.  With the files' ``k_c = 1.31``
+#: (inside the compression range of every shipped engine), ``k_e`` the burnt gas's
+#: isentrope (1.245) and the wall loss taken by the first law through the whole trace
+#: (:mod:`fpem.engine.cylinder.wall_loss`), every row passes on every shipped engine; with
+#: the former ``eta_hr`` (the burn's loss from the spark on, none after 99 % burnt, a
+#: constant ``k_e = 1.30``) the expansion, idle peak and idle IMEP rows failed on the model
+#: itself (docs/validation.md, "The exponent and figure rows, measured").
+REQUIRED = True
 
 _UNITS = {"peak_pressure": "Pa", "peak_angle_deg": "deg", "closed_imep": "Pa"}
 
@@ -288,7 +310,7 @@ def cantera_rows(point: dict) -> list[CheckResult]:
                               "consistent with the reference (k_c {:.3f}..{:.3f}, k_e "
                               "{:.3f}..{:.3f}, c_v {:.0f}..{:.0f} J/(kg K))").format(
                 point["compression"]["lo"], point["compression"]["hi"],
-                point["expansion"]["lo"], point["expansion"]["hi"], *point["cv_box"]),
+                *point["expansion_box"], *point["cv_box"]),
             detail=(f"FPEM {q:.6g}, Cantera {r:.6g} {unit} at {point['manifold_pressure']:.0f} "
                     f"Pa, {point['omega']:.1f} rad/s, spark {point['spark_advance_deg']:.1f} "
                     "deg BTDC"),
@@ -303,7 +325,7 @@ def cantera_rows(point: dict) -> list[CheckResult]:
                               "rule at 0.1 deg: < 1e-13 relative, measured 6e-14..1e-13) "
                               "with a factor 400 for other machines: 1e-10 of the peak"),
             detail=(f"largest difference at {a['at_deg']:.1f} deg: FPEM {a['fpem']:.6g} Pa, "
-                    f"adiabat {a['reference']:.6g} Pa (the definition's k_c, k_e, geometry "
+                    f"adiabat {a['reference']:.6g} Pa (the definition's k_c, geometry "
                     "and compression ratio)"),
             extra=dict(a), required=True))
     res = point["residual"]

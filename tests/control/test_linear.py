@@ -115,10 +115,18 @@ def test_the_linear_models_run_the_engines_own_spark(i4, idle_models):
     from fpem.engine.operating.steady import steady_state
     params = engine_params(i4, "b")
     steady = steady_point(params, 75.0, load_torque=0.0)
+    sched = params.spark_schedule(EngineInputs(throttle=0.0))
     for lm in idle_models.values():
-        # the same map at the same point; the FPEM's orbit means differ from the MVEM's
-        # equilibrium by a few Pa, which moves the map's value by < 1e-4 deg
-        assert abs(lm.spark_advance_deg - steady.spark_advance_deg) < 1e-3
+        # the engine's map at the model's own operating point (the FPEM's: its orbit's cycle
+        # means), to the convergence of the steady solver and of the spark's fixed point
+        # (measured 6.8e-6 deg: the MVEM's point is the steady solver's, to its tolerance)
+        at = float(np.asarray(sched.advance_deg(0.0, lm.speed, lm.manifold_pressure)).ravel()[0])
+        assert abs(lm.spark_advance_deg - at) < 1e-4
+        # and that point is fpem steady's: the FPEM's orbit means differ from the MVEM's
+        # equilibrium by the speed ripple's nonlinearity, 6 Pa at idle (0.03 %; the map
+        # moves by 0.2 deg/kPa there, so the sparks differ by 1.2e-3 deg)
+        assert abs(lm.manifold_pressure - steady.manifold_pressure) < 1e-3 * steady.manifold_pressure
+        assert abs(lm.spark_advance_deg - steady.spark_advance_deg) < 1e-2
         assert "map of" in lm.spark_source and "thesis_i4.toml" in lm.spark_source
     lm = idle_models["mvem"]
     h = 0.25

@@ -6,8 +6,9 @@ jitter on (:mod:`fpem.measurements.simulated`).
 
 Tolerance of a recovered parameter: ``4 sigma + 2.5 %``.  ``sigma`` is the Gauss-Newton
 standard error the identification reports (from the residual variance: the logger noise);
-2.5 % is the method's floor without noise, measured 1.64 % for ``friction.a2`` and 1.19 %
-for ``idle_air_mass_flow`` (at most 0.2 % for the others): step 1's manifold equation alone,
+2.5 % is the method's floor without noise, measured 0.81 % for ``idle_air_mass_flow`` and
+0.09 % for ``friction.a2`` (at most 0.05 % for the others; 1.64 % and 1.19 % before the
+first-law wall loss, at a fixed 25 deg spark): step 1's manifold equation alone,
 driven by the logged firing-interval speed at 10 Hz, is the mean-value manifold, and step 2
 takes its idle-air difference into a2 (:func:`test_noise_free_log_recovers_within_the_floor`).
 Before the logged spark was replayed as logged and the run spanned the log from its first
@@ -30,20 +31,23 @@ from shipped_paths import ENGINES_DIR as ENGINES
 
 TRUE = {"intake.discharge_coefficient": 0.35, "intake.idle_air_mass_flow": 1.4e-4,
         "friction.a0": 6.0e4, "friction.a2": 0.6}
-FLOOR = 0.025     # measured noise-free: 1.64 % for friction.a2, 1.19 % for idle air
+FLOOR = 0.025     # measured noise-free: 0.81 % for idle air, 0.09 % for friction.a2
 #: The validation fit within the logger noise: MAP 1 kPa steps + 300 Pa noise ~ 420 Pa rms
 #: (twice that), speed 0.3 rad/s noise plus the idle fluctuation the logger's average
-#: leaves (measured 1.05 rad/s since issue 9).  docs/measurements.md states these
-#: (tests/test_docs.py).
+#: leaves (measured 1.08 rad/s with the first-law wall loss, 1.05 since issue 9).
+#: docs/measurements.md states these (tests/test_docs.py).
 PRESSURE_RMSE = 2.0 * 420.0
 SPEED_RMSE = 1.3
 
 
 def _log(engine, throttle, t_end, path, noise, seed):
     params = EngineParams.from_engine(engine)
-    # without the accessory load and at a fixed spark (the logger records both): the
-    # throttle range below spans idle to ~140 rad/s of the engine without accessories
-    inputs = EngineInputs(throttle=throttle, load_torque=0.0, spark_advance_deg=25.0)
+    # without the accessory load and on the engine's own spark map (the logger records
+    # both; the throttle range below spans ~45-120 rad/s of the engine without
+    # accessories).  A fixed spark of 15 or 25 deg, as before the first-law wall loss,
+    # biases the noisy fit of friction.a2 by 3-9 standard errors (a0 the other way) while
+    # the noise-free fit at 15 deg lands within 0.2 % (docs/measurements.md)
+    inputs = EngineInputs(throttle=throttle, load_torque=0.0)
     r = simulate_engine(params, inputs, t_end, step_deg=1.0)
     write_log_csv(path, obd_samples(r, params, inputs, noise=noise,
                                     rng=np.random.default_rng(seed)))
@@ -90,7 +94,7 @@ def test_identification_recovers_the_true_parameters(logs):
     val = res.fits["validation"]
     assert val["manifold_pressure"]["rmse"] < PRESSURE_RMSE
     # issue 9's calibration (conserved charge, wall heat loss) lets the idle speed fluctuate
-    # more, which the logger's averaging leaves in the residual: measured 1.05 rad/s (was
+    # more, which the logger's averaging leaves in the residual: measured 1.08 rad/s (was
     # below 1.0 before)
     assert val["crank_speed"]["rmse"] < SPEED_RMSE
     init = res.traces["validation"]["initial"]

@@ -16,11 +16,12 @@ def i4():
 
 @pytest.mark.slow
 def test_rows_of_one_point_and_a_gross_error(i4):
-    """Part load of thesis_i4: every row present with a derived tolerance; the figures
-    within their box (measured: peak 33.3 against 34.8 bar, reach 2.3 bar; closed-part
-    IMEP 6.55 against 6.43 bar, reach 1.2 bar); the exponents outside the reference's
-    ranges (the finding of docs/validation.md); the FPEM's heating value x 1.5 (the
-    reference keeps the truth) puts peak pressure and IMEP outside the box."""
+    """Part load of thesis_i4: every row present with a derived tolerance, every row but the
+    residual fraction required, and all of them passed (measured: peak 36.2 against 34.8
+    bar, reach 5.5 bar; closed-part IMEP 6.75 against 6.43 bar, reach 2.0 bar; the
+    exponents 1.310 and 1.340 inside the reference's 1.303-1.344 and 1.315-1.346); the
+    FPEM's heating value x 1.5 (the reference keeps the truth) puts peak pressure and IMEP
+    outside the box."""
     cache = {}
     point = cantera_checks.compare_point(i4, i4, "part-load", *cantera_checks.PART_LOAD,
                                          cache=cache)
@@ -28,14 +29,13 @@ def test_rows_of_one_point_and_a_gross_error(i4):
     assert set(rows) == {f"cantera-part-load-{k}" for k in (
         "compression-exponent", "expansion-exponent", "peak-pressure", "peak-angle-deg",
         "closed-imep", "residual-fraction", "motored-compression", "motored-expansion")}
-    assert {n for n, r in rows.items() if r.required} == {
-        "cantera-part-load-motored-compression", "cantera-part-load-motored-expansion"}
-    assert all(rows[n].passed for n in ("cantera-part-load-motored-compression",
-                                        "cantera-part-load-motored-expansion"))
-    assert rows["cantera-part-load-peak-pressure"].passed
-    assert rows["cantera-part-load-closed-imep"].passed
-    assert not rows["cantera-part-load-compression-exponent"].passed
+    assert {n for n, r in rows.items() if not r.required} == {
+        "cantera-part-load-residual-fraction"}
+    assert all(r.passed for n, r in rows.items() if r.required)
     assert 1.28 < point["compression"]["lo"] < point["compression"]["hi"] < 1.36
+    # the box's expansion exponent: the burnt gas's own isentrope, below the with-wall range
+    gas, wall = point["burnt_gas"], point["expansion"]
+    assert 1.19 < gas["lo"] < gas["hi"] < 1.25 < wall["lo"]
     data = i4.to_dict()
     data["combustion"]["heating_value"] *= 1.5
     wrong = engine_from_dict(data)
@@ -76,7 +76,8 @@ def _adiabat_rows(ref_engine, fpem_engine, charge=None, p_man=40e3, omega=75.0):
                                   "single_offset", "thesis_lumped"])
 def test_the_motored_strokes_are_the_adiabats_of_the_definition(name):
     """Every shipped engine's misfire trace is the ideal-gas adiabat of its k_c (IVC to
-    theta_c) and k_e (to EVO), within the tolerance (measured 6e-14..1e-13)."""
+    theta_c and on to EVO: the unburnt charge), within the tolerance (measured
+    6e-14..1e-13)."""
     eng = fpem.load_engine(ENGINES_DIR / f"{name}.toml")
     err = _adiabat_rows(eng, eng)
     assert max(err.values()) < cantera_checks.ADIABAT_REL_TOL
@@ -84,12 +85,11 @@ def test_the_motored_strokes_are_the_adiabats_of_the_definition(name):
 
 @pytest.mark.parametrize("key, strokes, least", [
     ("polytropic_compression", ("compression", "expansion"), 0.01),
-    ("compression_ratio", ("compression", "expansion"), 0.005),
-    ("polytropic_expansion", ("expansion",), 0.001)])
+    ("compression_ratio", ("compression", "expansion"), 0.005)])
 def test_a_half_percent_error_of_the_fpem_fails_the_adiabat(i4, key, strokes, least):
-    """The FPEM given an exponent or a compression ratio x 1.005 (the reference keeps the
-    truth): off by more than 1e-3 (measured 1.4 %, 0.62 %, 0.18 %), seven orders above the
-    tolerance."""
+    """The FPEM given its compression exponent or compression ratio x 1.005 (the reference
+    keeps the truth): off by more than 1e-3 (measured 1.4 % and 0.62 %), seven orders above
+    the tolerance.  (The misfire trace no longer reads ``k_e``, the burnt gas's exponent.)"""
     data = i4.to_dict()
     data["combustion"][key] *= 1.005
     err = _adiabat_rows(i4, engine_from_dict(data, source="perturbed"))

@@ -18,14 +18,23 @@ With that charge the pressure of the analytic model (Eriksson and Andersson, the
 * ``X_k = P_man`` at IVC: the compression polytrope starts from the manifold pressure, as
   the thesis and ref. [78] have it, ``C = w_bd ((1 - x_b) R_c + x_b R_c(theta_c) R_e)``
   with ``R_c = (V_ivc/V)^k_c``, ``R_e = (V_3/V)^k_e`` and ``w_bd`` the blow-down weight;
-* ``Y_k = R m_f q_HV eta_f(lambda) eta_hr / (c_v V_3)``: the pressure rise of the
+* ``Y_k = R m_f q_HV eta_f(lambda) / (c_v V_3)``: the pressure rise of the
   constant-volume burn at ``theta_c`` (``p_3 - p_2 = m R Delta T / V_3`` with
-  ``m Delta T = m_f q_HV eta_f eta_hr / c_v``), ``D = w_bd x_b R_e``, ``x_b`` the Wiebe
-  fraction from the cycle's spark.
+  ``m Delta T = m_f q_HV eta_f / c_v``), ``D = w_bd x_b R_e``, ``x_b`` the Wiebe
+  fraction from the cycle's spark;
+* with ``heat_transfer = "woschni"``, less ``E Z_k``: Woschni's wall loss taken off the
+  burnt gas by the first law, ``E = w_bd (k_e - 1) V^-k_e F(theta; spark, omega)`` the
+  tabulated shape and ``Z_k = r(X, omega, spark) Y_k`` the cycle's own amplitude
+  (:mod:`fpem.engine.cylinder.wall_loss`); ``k_e`` is then the burnt gas's isentrope.
+
+Where only the cycle's work counts (realization a's cycle-mean torques, the MVEM, the steady
+state, the spark calibration) the loss is carried by the work-equivalent heat-release
+efficiency ``eta_hr = 1 - r e / d`` (``e``, ``d`` the work integrals of ``E`` and ``D``):
+``D Y eta_hr`` does the work of ``D Y - E Z``.
 
 The burn's pressure rise therefore depends only on the fuel the cylinder trapped (so on the
-air it drew), the combustion efficiency against lambda and the heat-release efficiency
-``eta_hr`` of :mod:`fpem.engine.cylinder.heat_transfer`.  The residual fraction ``x_r`` (fixed, or
+air it drew) and the combustion efficiency against lambda, its wall loss on the cycle's IVC
+pressure, speed and spark too.  The residual fraction ``x_r`` (fixed, or
 :func:`fpem.engine.cylinder.residual_gas.fox_cheng_heywood` of the manifold and exhaust pressure and
 the speed) sets the temperature at IVC, ``T_ivc = (1 - x_r) T_man + x_r T_r``, and with it the
 gas temperatures ``T = T_ivc p V / (X V_ivc)`` the wall heat transfer sees.
@@ -39,9 +48,7 @@ from functools import cached_property
 
 import numpy as np
 
-from fpem.engine.cylinder import charge_tables
-from fpem.engine.cylinder.heat_transfer import (END_OF_BURN, chamber_area, mean_piston_speed,
-                                       woschni_coefficient)
+from fpem.engine.cylinder import charge_tables, wall_loss
 from fpem.engine.cylinder.residual_gas import fox_cheng_heywood
 from fpem.mechanism import tables
 
@@ -214,8 +221,8 @@ class ChargeModel:
         """``(A, B, C, D)`` of the module docstring at cycle angles ``psi`` (rad, (..., N)).
 
         ``soc`` (rad after firing TDC, broadcastable to ``psi``) is the spark of the cycle;
-        ``fired`` False gives the misfire's cycle (``D = 0``, the expansion polytrope from
-        the compression state at ``theta_c``).
+        ``fired`` False gives the misfire's cycle (``D = 0``, the unburnt charge on its
+        compression polytrope through the whole closed part).
         """
         m = self.model
         p_exh = self.parameters.exhaust_pressure
@@ -226,7 +233,8 @@ class ChargeModel:
         r_c = (self._v_ivc / vol) ** m._kc
         r_e = (self._v3 / vol) ** m._ke
         fired = np.asarray(fired, dtype=bool)
-        x_b = np.where(fired, self.burn_fraction(u, soc), (u > m._theta_c).astype(float))
+        # a misfired (or cut) charge never burns: it stays on the compression polytrope
+        x_b = np.where(fired, self.burn_fraction(u, soc), 0.0)
         w_bd = 0.5 * (1.0 + np.cos(np.pi * np.clip((u - m._evo) / m._blowdown, 0.0, 1.0)))
         w_ov = 0.5 * (1.0 - np.cos(np.pi * np.clip((u - m._ivo) / (m._evc - m._ivo), 0.0, 1.0)))
         zero = np.zeros(np.broadcast_shapes(psi.shape, np.shape(soc), fired.shape))
@@ -236,20 +244,34 @@ class ChargeModel:
         b = np.where(closed, 0.0, w_ov) + zero
         return a, b, c, d
 
-    def pressure(self, psi, manifold_pressure, x, y, soc, fired=True):
-        """Cylinder pressure, Pa, (..., N), from the decomposition."""
+    def pressure(self, psi, manifold_pressure, x, y, soc, fired=True, loss=None):
+        """Cylinder pressure, Pa, (..., N), from the decomposition.
+
+        ``loss``: ``(Z, omega)`` of the cycles (broadcast to ``psi``), the first-law wall
+        loss ``- E Z`` (:mod:`fpem.engine.cylinder.wall_loss`) with ``y`` the loss-free
+        ``Y``; None: no loss term (``y`` as given, e.g. with the work-equivalent
+        ``eta_hr``)."""
         a, b, c, d = self.shape(psi, soc, fired)
         p = np.asarray(manifold_pressure, dtype=float)
         if p.ndim < np.ndim(psi):
             p = p[..., None]
-        return a + b * p + c * x + d * y
+        out = a + b * p + c * x + d * y
+        if loss is not None and self.settings.heat_transfer != "none":
+            z, omega = loss
+            e = wall_loss.loss_shape(self, psi, soc, omega)
+            out = out - np.where(np.asarray(fired, dtype=bool), e * z, 0.0)
+        return out
+
+    def loss_amplitude(self, x, omega, soc, y0, cylinder=None):
+        """``Z = r Y`` of cycles with loss-free rise ``y0`` (:meth:`loss_ratio`)."""
+        return self.loss_ratio(x, omega, soc, cylinder) * np.asarray(y0, dtype=float)
 
     # ----------------------------------------------------------------- heat transfer
 
     def heat_release_efficiency_direct(self, x, y0, omega, soc, residual_fraction,
-                                       cylinder: int = 0, n_nodes: int = 41,
-                                       iterations: int = 8):
-        """``eta_hr`` by Woschni's integral over the burn (:mod:`fpem.engine.cylinder.heat_transfer`).
+                                       cylinder: int = 0):
+        """``eta_hr`` of cycles, computed (no table): the work-equivalent efficiency of the
+        first-law wall loss, ``1 - r e / d`` (:mod:`fpem.engine.cylinder.wall_loss`).
 
         Parameters
         ----------
@@ -264,63 +286,24 @@ class ChargeModel:
         """
         if self.settings.heat_transfer == "none":
             return np.ones(np.broadcast_shapes(np.shape(x), np.shape(omega), np.shape(soc)))
-        m = self.model
-        x, y0, omega, soc, x_r = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (
-            x, y0, omega, soc, residual_fraction)))
-        span = m._wiebe_total * (math.log(1.0 / (1.0 - END_OF_BURN)) / m._wiebe_a) \
-            ** (1.0 / (m._wiebe_m + 1.0))
-        frac = np.linspace(0.0, 1.0, n_nodes)
-        u = soc[..., None] + span * frac                         # (M, n)
-        u = np.minimum(u, m._evo)
-        vol = m._volume_psi(u, cylinder)                          # (M, n)
-        v_ivc, v3 = self._v_ivc[cylinder], self._v3[cylinder]
-        r_c = (v_ivc / vol) ** m._kc
-        r_e = (v3 / vol) ** m._ke
-        x_b = self.burn_fraction(u, soc[..., None])
-        base = x[..., None] * ((1.0 - x_b) * r_c + x_b * self._rc_c[cylinder] * r_e)
-        rise = x_b * r_e
-        p_mot = x[..., None] * r_c
-        t_ivc = self.ivc_temperature(x_r)[..., None]
-        bore = float(self.bore[cylinder])
-        area = chamber_area(vol, float(self.piston_area[cylinder]), bore)
-        s_p = mean_piston_speed(omega, float(self.stroke[cylinder]))[..., None]
-        c2 = 3.24e-3 * self.swept_volume[cylinder] * t_ivc / (x[..., None] * v_ivc)
-        # heat released by the burn against which the loss counts: m_f q_HV eta_f =
-        # Y0 c_v V_3 / R
-        q_fuel = y0 * self.parameters.cv * v3 / self.parameters.gas_constant
-        du = np.diff(u, axis=-1)
+        r = self.loss_ratio_direct(x, y0, omega, soc, residual_fraction, cylinder)
+        soc_b, omega_b = np.broadcast_arrays(np.asarray(soc, float), np.asarray(omega, float))
+        e, d = wall_loss.loss_work(self, soc_b.ravel(), omega_b.ravel(), cylinder)
+        return 1.0 - r * (e / d).reshape(soc_b.shape)
 
-        def excess(eta):
-            """``eta - (1 - Q_wall(eta) / Q_fuel)``: increasing in eta (a hotter burn loses
-            more), zero at the heat-release efficiency."""
-            p = base + rise * (y0 * eta)[..., None]
-            temp = t_ivc * p * vol / (x[..., None] * v_ivc)
-            w = 2.28 * s_p + c2 * (p - p_mot)
-            flux = woschni_coefficient(p, temp, w, bore, self.settings.woschni_multiplier) \
-                * area * (temp - self.settings.wall_temperature)
-            q_wall = (0.5 * (flux[..., 1:] + flux[..., :-1]) * du).sum(-1) / omega
-            return eta - (1.0 - q_wall / np.maximum(q_fuel, 1e-300))
+    def loss_ratio_direct(self, x, y0, omega, soc, residual_fraction, cylinder: int = 0):
+        """``r = Z / Y`` of cycles, computed (no table; :func:`fpem.engine.cylinder.wall_loss.
+        loss_ratio_direct`): the first-law wall loss's amplitude per pascal of ``Y``."""
+        if self.settings.heat_transfer == "none":
+            return np.zeros(np.broadcast_shapes(np.shape(x), np.shape(omega), np.shape(soc)))
+        return wall_loss.loss_ratio_direct(self, x, y0, omega, soc, residual_fraction,
+                                           cylinder)
 
-        # Illinois (regula falsi) on the bracket [0.05, 1], vectorized; the plain fixed point
-        # eta <- 1 - Q_wall/Q_fuel oscillates where the loss is large
-        lo, hi = np.full_like(x, 0.05), np.ones_like(x)
-        g_lo, g_hi = excess(lo), excess(hi)
-        low_ok = g_lo >= 0.0                      # loss so large that eta stays at the floor
-        high_ok = g_hi <= 0.0                     # no net loss
-        side = np.zeros(x.shape)
-        eta = hi.copy()
-        for _ in range(iterations):
-            eta = np.where(g_hi != g_lo, hi - g_hi * (hi - lo) / (g_hi - g_lo), 0.5 * (lo + hi))
-            g = excess(eta)
-            up = g > 0.0
-            hi, g_hi = np.where(up, eta, hi), np.where(up, g, g_hi)
-            lo, g_lo = np.where(up, lo, eta), np.where(up, g_lo, g)
-            # Illinois: halve the value at the end that stayed twice in a row
-            g_lo = np.where(up & (side > 0), 0.5 * g_lo, g_lo)
-            g_hi = np.where(~up & (side < 0), 0.5 * g_hi, g_hi)
-            side = np.where(up, 1.0, -1.0)
-        eta = np.where(low_ok, 0.05, np.where(high_ok, 1.0, eta))
-        return eta
+    @cached_property
+    def _loss_table(self):
+        """``F`` of :mod:`fpem.engine.cylinder.wall_loss` (shared as the heat table is)."""
+        return charge_tables.shared(self._table_keys[1] + ("loss integral",),
+                                    lambda: wall_loss.loss_table(self))
 
     @cached_property
     def _table_keys(self):
@@ -336,72 +319,69 @@ class ChargeModel:
         return charge_tables.shared(self._table_keys[1], self._build_heat_table)
 
     def _build_heat_table(self):
-        """:attr:`_heat_table` computed."""
-        ln_x = np.log(np.geomspace(8e3, 2.0e5, 9))
-        omega = np.log(np.geomspace(20.0, 700.0, 11))
-        soc = np.radians(np.arange(-60.0, 40.01, 5.0))        # spark 60 BTDC .. 40 ATDC
-        gx, gw_ln, gs = np.meshgrid(ln_x, omega, soc, indexing="ij")
-        gw = np.exp(gw_ln)
-        vals = []
-        distinct = {}
-        for i in range(self.n_cylinders):
-            key = (round(float(self.swept_volume[i]), 15), round(float(self.bore[i]), 12))
-            if key not in distinct:
-                xx = np.exp(gx.ravel())
-                air = self.steady_trapped_air(xx, gw.ravel())
-                lam = float(self.lam())
-                y0 = self.pressure_rise(air, lam, 1.0)[:, i]
-                x_r = self.residual_fraction(xx, gw.ravel(), lam)
-                distinct[key] = self.heat_release_efficiency_direct(
-                    xx, y0, gw.ravel(), gs.ravel(), x_r, cylinder=i).reshape(gx.shape)
-            vals.append(distinct[key])
-        return (ln_x, omega, soc), np.stack(vals)
+        """:attr:`_heat_table` computed: ``eta_hr`` and, apart (:attr:`_loss_ratio_table`),
+        ``r = Z / Y`` on the grid."""
+        return self._wall_tables[0]
+
+    @cached_property
+    def _loss_ratio_table(self):
+        """``r = Z / Y`` of the first-law wall loss on the heat table's grid:
+        (axes, values (N, a, b, c))."""
+        return self._wall_tables[1]
+
+    @cached_property
+    def _wall_tables(self):
+        """``((axes, eta_hr), (axes, r))`` on the grid, shared by the heat key."""
+        return charge_tables.shared(self._table_keys[1] + ("wall tables",),
+                                    self._build_wall_tables)
+
+    def _build_wall_tables(self):
+        """:attr:`_wall_tables` computed (:func:`fpem.engine.cylinder.wall_loss.wall_tables`)."""
+        return wall_loss.wall_tables(self)
 
     def heat_release_efficiency(self, x, omega, soc, cylinder=None):
         """``eta_hr`` of cycles at IVC pressure ``x`` (Pa), speed ``omega`` and spark ``soc``
-        (rad after firing TDC), each shape (..., N): the Woschni integral at the steady charge,
-        tabulated (9 x 11 x 21 points over ln X, ln omega, spark), linear in ln X and ln omega
-        and Catmull-Rom (C1) in the spark between the points, held beyond them.  Shape: the
-        arguments broadcast with (N,); or, with ``cylinder`` (0-based indices), the broadcast
-        of the arguments and ``cylinder``."""
+        (rad after firing TDC), each shape (..., N): the work-equivalent efficiency of the
+        first-law wall loss at the steady charge (:mod:`fpem.engine.cylinder.wall_loss`),
+        tabulated (9 x 11 x 21 points over ln X, ln omega, spark), linear in ln X and ln
+        omega and Catmull-Rom (C1) in the spark between the points, held beyond them.
+        Shape: the arguments broadcast with (N,); or, with ``cylinder`` (0-based indices),
+        the broadcast of the arguments and ``cylinder``."""
+        return self._table_value("heat", x, omega, soc, cylinder)
+
+    def loss_ratio(self, x, omega, soc, cylinder=None):
+        """``r = Z / Y`` of cycles (the wall loss's amplitude per pascal of the loss-free
+        ``Y``), tabulated as :meth:`heat_release_efficiency` is (times ``eta_v(omega)``, taken
+        off here); 0 without heat transfer."""
+        out = self._table_value("loss", x, omega, soc, cylinder)
+        if self.settings.heat_transfer == "none":
+            return out
+        from fpem.engine.air.airpath import volumetric_efficiency
+        return out / volumetric_efficiency(np.asarray(omega, dtype=float), self.intake)
+
+    def _table_value(self, which, x, omega, soc, cylinder):
+        """:meth:`heat_release_efficiency` (``which`` "heat") or :meth:`loss_ratio`
+        ("loss")."""
         tail = (self.n_cylinders,) if cylinder is None else np.shape(cylinder)
         shape = np.broadcast_shapes(np.shape(x), np.shape(omega), np.shape(soc), tail)
         if self.settings.heat_transfer == "none":
-            return np.ones(shape)
+            return np.ones(shape) if which == "heat" else np.zeros(shape)
         if cylinder is None and tables.compiled_enabled():
-            return self._heat_release_compiled(x, omega, soc, shape)
-        lookup = self._heat_lookup
-        vals = []
-        for val, (lo, step, n) in zip((np.log(np.asarray(x, dtype=float)),
-                                       np.log(np.asarray(omega, dtype=float)),
-                                       np.asarray(soc, dtype=float)), lookup["axes"]):
-            pos = (np.clip(np.broadcast_to(val, shape), lo, lo + step * (n - 1)) - lo) / step
-            k = np.minimum(pos.astype(np.intp), n - 2)
-            vals.append((k, pos - k))
-        (i, u), (j, v), (k, t) = vals
+            return self._table_compiled(which, x, omega, soc, shape)
+        lookup = self._heat_lookup if which == "heat" else self._loss_lookup
         cyl = np.broadcast_to(np.arange(self.n_cylinders) if cylinder is None
                               else np.asarray(cylinder, dtype=np.intp), shape)
-        nx, nw, ns = lookup["sizes"]
-        # linear in ln X and ln omega, Catmull-Rom (C1) in the spark, so that the efficiency
-        # has a slope in the spark at the grid nodes too; the spark axis is padded with its
-        # end values, and the 16 corner values are gathered in one flat index
-        base = ((cyl * nx + i) * nw + j) * ns + k
-        t2 = t * t
-        t3 = t2 * t
-        w_s = np.stack([0.5 * (-t3 + 2 * t2 - t), 0.5 * (3 * t3 - 5 * t2 + 2),
-                        0.5 * (-3 * t3 + 4 * t2 + t), 0.5 * (t3 - t2)], axis=-1)
-        w_xw = np.stack([(1 - u) * (1 - v), (1 - u) * v, u * (1 - v), u * v], axis=-1)
-        wts = (w_xw[..., :, None] * w_s[..., None, :]).reshape(shape + (16,))
-        return (lookup["flat"][base[..., None] + lookup["offsets"]] * wts).sum(-1)
+        return charge_tables.lookup_value(lookup, x, omega, soc, cyl, shape)
 
-    def _heat_release_compiled(self, x, omega, soc, shape):
-        """:meth:`heat_release_efficiency` (``cylinder=None``) on the compiled kernel of
+    def _table_compiled(self, which, x, omega, soc, shape):
+        """:meth:`_table_value` (``cylinder=None``) on the compiled kernel of
         :mod:`fpem.engine.cylinder.charge_kernel`: the same expressions value by value."""
         from fpem.engine.cylinder import charge_kernel
         flat = lambda v: np.ascontiguousarray(
             np.broadcast_to(np.asarray(v, dtype=float), shape)).reshape(-1)
         out = np.empty(shape)
-        axes, sizes, table, offsets = self._heat_arrays
+        axes, sizes, table, offsets = self._heat_arrays if which == "heat" \
+            else self._loss_arrays
         charge_kernel.heat_release_rows(flat(x), flat(omega), flat(soc), self.n_cylinders,
                                         axes, sizes, table, offsets, out.reshape(-1))
         return out
@@ -411,11 +391,17 @@ class ChargeModel:
         """:attr:`_heat_lookup` as the compiled kernel's arrays: axes (3, 3), sizes, the flat
         table, the 16 corner offsets (shared as the table is)."""
         return charge_tables.shared(self._table_keys[1] + ("kernel arrays",),
-                                    self._build_heat_arrays)
+                                    lambda: self._kernel_arrays(self._heat_lookup))
 
-    def _build_heat_arrays(self):
-        """:attr:`_heat_arrays` computed."""
-        lk = self._heat_lookup
+    @cached_property
+    def _loss_arrays(self):
+        """:attr:`_loss_lookup` as the compiled kernel's arrays."""
+        return charge_tables.shared(self._table_keys[1] + ("loss kernel arrays",),
+                                    lambda: self._kernel_arrays(self._loss_lookup))
+
+    @staticmethod
+    def _kernel_arrays(lk):
+        """A lookup's arrays for the compiled kernel."""
         return (np.array(lk["axes"], dtype=float), np.array(lk["sizes"], np.int64),
                 np.ascontiguousarray(lk["flat"], float), np.asarray(lk["offsets"], np.int64))
 
@@ -425,11 +411,18 @@ class ChargeModel:
         ``(first, step, n)``, the spark axis padded with its end values, flat (shared as the
         table is)."""
         return charge_tables.shared(self._table_keys[1] + ("lookup",),
-                                    self._build_heat_lookup)
+                                    lambda: self._build_lookup(self._heat_table))
 
-    def _build_heat_lookup(self):
-        """:attr:`_heat_lookup` computed."""
-        (ax, aw, a_s), table = self._heat_table
+    @cached_property
+    def _loss_lookup(self):
+        """The table of :attr:`_loss_ratio_table` for :meth:`loss_ratio`."""
+        return charge_tables.shared(self._table_keys[1] + ("loss lookup",),
+                                    lambda: self._build_lookup(self._loss_ratio_table))
+
+    @staticmethod
+    def _build_lookup(heat_table):
+        """A lookup of a table on the heat grid."""
+        (ax, aw, a_s), table = heat_table
         padded = np.concatenate([table[..., :1], table, table[..., -1:]], axis=-1)
         nx, nw, ns = padded.shape[1:]
         offsets = np.array([(dx * nw + dw) * ns + ds for dx in (0, 1) for dw in (0, 1)
@@ -598,7 +591,13 @@ class ChargeModel:
         fuel_heat = fuel * self.parameters.heating_value
         if peak:
             psi = np.radians(np.arange(-60.0, 120.0, 0.05))[:, None] + np.zeros(n)
-            trace = self.pressure(psi, p, x, y, soc, fired)
+            if fired and self.settings.heat_transfer != "none":
+                lam = self.lam(air_fuel_ratio)
+                y0 = np.broadcast_to(self.pressure_rise(air, lam, 1.0), (n,))
+                z = self.loss_amplitude(p, omega, soc, y0)
+                trace = self.pressure(psi, p, x, y0, soc, fired, loss=(z, omega))
+            else:
+                trace = self.pressure(psi, p, x, y, soc, fired)
             k = np.argmax(trace, axis=0)
             pk = trace[k, np.arange(n)]
             pk_deg = np.degrees(psi[k, 0])

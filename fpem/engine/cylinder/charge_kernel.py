@@ -129,3 +129,40 @@ def mean_works(cf, cm, p, y, fired, wg, wn):
                 nt += (cm[1, 0, b] + (cm[1, 1, b] + cm[1, 2, b]) * pr) + cm[1, 3, b] * 0.0
         wg[r] = g
         wn[r] = nt
+
+
+@numba.njit(inline="always")
+def _hermite_z(lflat, q, h00, h10, h01, h11):
+    """Cubic Hermite in z from node ``q`` (values and slopes interleaved)."""
+    return (h00 * lflat[2 * q] + h10 * lflat[2 * q + 1]) \
+        + (h01 * lflat[2 * q + 2] + h11 * lflat[2 * q + 3])
+
+
+@numba.njit(inline="always")
+def loss_integral(u, soc, ln_w, cyl, laxes, lsizes, lflat, evo):
+    """:func:`fpem.engine.cylinder.wall_loss.loss_integral` of one node (the same
+    arithmetic): ``F`` at cycle angle ``u`` for the spark ``soc`` and ``ln omega`` of its
+    cycle, cylinder ``cyl``; 0 before the spark."""
+    z = min(u, evo) - soc
+    if not z > 0.0:
+        return 0.0
+    nw, ns, nz = lsizes[0], lsizes[1], lsizes[2]
+    j, a = _axis(ln_w, laxes[0, 0], laxes[0, 1], nw)
+    i, b = _axis(soc, laxes[1, 0], laxes[1, 1], ns)
+    m, c = _axis(z, laxes[2, 0], laxes[2, 1], nz)
+    dz = laxes[2, 1]
+    c2 = c * c
+    c3 = c2 * c
+    h00 = 2 * c3 - 3 * c2 + 1
+    h10 = (c3 - 2 * c2 + c) * dz
+    h01 = -2 * c3 + 3 * c2
+    h11 = (c3 - c2) * dz
+    q = ((lsizes[3 + cyl] * nw + j) * ns + i) * nz + m      # the cylinder's row
+    lo = _hermite_z(lflat, q, h00, h10, h01, h11)
+    hi = _hermite_z(lflat, q + nz, h00, h10, h01, h11)
+    f0 = lo + b * (hi - lo)
+    q = q + ns * nz
+    lo = _hermite_z(lflat, q, h00, h10, h01, h11)
+    hi = _hermite_z(lflat, q + nz, h00, h10, h01, h11)
+    f1 = lo + b * (hi - lo)
+    return max(f0 + a * (f1 - f0), 0.0)

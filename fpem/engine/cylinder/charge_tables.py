@@ -31,7 +31,8 @@ from __future__ import annotations
 from collections import OrderedDict
 import numpy as np
 
-__all__ = ["MAX_ENTRIES", "MAX_SMALL", "frozen", "model_key", "work_key", "heat_key", "shared", "clear", "stats"]
+__all__ = ["MAX_ENTRIES", "MAX_SMALL", "frozen", "model_key", "work_key", "heat_key", "shared",
+           "lookup_value", "clear", "stats"]
 
 #: tables kept (the least recently used one goes first): the work grids and heat tables
 MAX_ENTRIES = 64
@@ -106,6 +107,32 @@ def shared(key: tuple, build, small: bool = False):
     while len(store) > (MAX_SMALL if small else MAX_ENTRIES):
         store.popitem(last=False)
     return value
+
+
+def lookup_value(lookup: dict, x, omega, soc, cylinder, shape):
+    """A heat-grid table's value (:meth:`fpem.engine.cylinder.charge.ChargeModel.
+    heat_release_efficiency`) at IVC pressures ``x`` (Pa), speeds ``omega`` (rad/s), sparks
+    ``soc`` (rad) and cylinder indices ``cylinder``, broadcast to ``shape``: linear in ln X
+    and ln omega, Catmull-Rom (C1) in the spark, so that the value has a slope in the spark
+    at the grid nodes too; the spark axis is padded with its end values, and the 16 corner
+    values are gathered in one flat index."""
+    vals = []
+    for val, (lo, step, n) in zip((np.log(np.asarray(x, dtype=float)),
+                                   np.log(np.asarray(omega, dtype=float)),
+                                   np.asarray(soc, dtype=float)), lookup["axes"]):
+        pos = (np.clip(np.broadcast_to(val, shape), lo, lo + step * (n - 1)) - lo) / step
+        k = np.minimum(pos.astype(np.intp), n - 2)
+        vals.append((k, pos - k))
+    (i, u), (j, v), (k, t) = vals
+    nx, nw, ns = lookup["sizes"]
+    base = ((cylinder * nx + i) * nw + j) * ns + k
+    t2 = t * t
+    t3 = t2 * t
+    w_s = np.stack([0.5 * (-t3 + 2 * t2 - t), 0.5 * (3 * t3 - 5 * t2 + 2),
+                    0.5 * (-3 * t3 + 4 * t2 + t), 0.5 * (t3 - t2)], axis=-1)
+    w_xw = np.stack([(1 - u) * (1 - v), (1 - u) * v, u * (1 - v), u * v], axis=-1)
+    wts = (w_xw[..., :, None] * w_s[..., None, :]).reshape(shape + (16,))
+    return (lookup["flat"][base[..., None] + lookup["offsets"]] * wts).sum(-1)
 
 
 def clear() -> None:

@@ -23,11 +23,13 @@ The model joins the asymptotes of the four strokes (thesis eqs. 3.19-3.20, 4.19-
 Every join is continuous in pressure (the compression polytrope starts from ``p_man`` at IVC;
 the cosine blends have zero slope at both ends), so the piston forces contain no jumps that
 would stall a step-size controlled ODE solver.  The only kinks (continuous value, jump in
-slope) are at IVC and, for a misfire, at ``theta_c``.
+slope) are at IVC.
 
 A misfire (thesis section 4.4.2) replaces the burn by nothing: intake, the compression
-polytrope up to ``theta_c``, then the expansion polytrope from the same state
-``p_c(theta_c) (V_3 / V)^k_e``, blow-down and exhaust as in a fired cycle.
+polytrope, which the unburnt charge follows back down on the expansion stroke (``k_e`` is
+the burnt gas's exponent: with the wall loss taken apart, ``heat_transfer = "woschni"``,
+its isentrope; a misfired charge expanding on it would give back more work than its
+compression took), blow-down and exhaust as in a fired cycle.
 
 The trapped charge is a per-cycle quantity; as the thesis does, it is taken quasi-steady from
 the current manifold pressure and temperature: ``m = p_ivc V_ivc / (R T_ivc)``, of which
@@ -335,7 +337,7 @@ class CylinderPressureModel:
                     x_b = -math.expm1(-self._wiebe_a * x ** (self._wiebe_m + 1.0))
                 else:
                     delta_t = 0.0
-                    x_b = 1.0 if u > theta_c else 0.0
+                    x_b = 0.0              # unburnt: the compression polytrope
                 if x_b > 0.0:
                     t_c = t_ivc * comp_c ** ((kc - 1.0) / kc)
                     p_e = p_man * comp_c * (t_c + delta_t) / t_c * (v3 / vol) ** ke
@@ -393,7 +395,7 @@ class CylinderPressureModel:
         p_e = p3 * ratio_e ** ke
         x = np.maximum(u - soc, 0.0) / self._wiebe_total
         x_b = -np.expm1(-self._wiebe_a * x ** (self._wiebe_m + 1.0))
-        x_b = np.where(fired, x_b, (u > self._theta_c).astype(float))
+        x_b = np.where(fired, x_b, 0.0)        # a misfire stays on the compression polytrope
         p_closed = p_c + x_b * (p_e - p_c)
 
         # blow-down weight: 1 up to EVO, raised cosine to 0 at EVO + blowdown
@@ -407,7 +409,7 @@ class CylinderPressureModel:
         if not want_temperature:
             return pressure, None
 
-        n_exp = (ke - 1.0) / ke
+        n_exp = np.where(fired, (ke - 1.0) / ke, (kc - 1.0) / kc)
         t_closed = (t_ivc * ratio_c ** (kc - 1.0)) * (1.0 - x_b) \
             + x_b * (t3 * ratio_e ** (ke - 1.0))
         t_blow = t_closed * (pressure / p_closed) ** n_exp
@@ -416,7 +418,7 @@ class CylinderPressureModel:
         p_e_end = p3 * (self.volume_combustion / v_end) ** ke
         p_c_end = p_man * (self.volume_ivc / v_end) ** kc
         x_end = np.maximum(self._closed_end - soc, 0.0) / self._wiebe_total
-        xb_end = np.where(fired, -np.expm1(-self._wiebe_a * x_end ** (self._wiebe_m + 1.0)), 1.0)
+        xb_end = np.where(fired, -np.expm1(-self._wiebe_a * x_end ** (self._wiebe_m + 1.0)), 0.0)
         p_closed_end = p_c_end + xb_end * (p_e_end - p_c_end)
         t_closed_end = (t_ivc * (self.volume_ivc / v_end) ** (kc - 1.0)) * (1.0 - xb_end) \
             + xb_end * t3 * (self.volume_combustion / v_end) ** (ke - 1.0)
@@ -538,6 +540,7 @@ class CylinderPressureModel:
         t2 = t_ivc * self._compression_at_c ** ((kc - 1.0) / kc)
         delta_t = np.where(fired_arr, self._temperature_rise(lam), 0.0)
         p3 = p2 * (t2 + delta_t) / t2
+        ke = np.where(fired_arr, ke, kc)           # a misfire expands on k_c
         p4 = p3 * (v3 / v4) ** ke
         q_rej_c = (p2 * v3 - p_man * v1) * (1.0 / (kc - 1.0) - 1.0 / (gamma - 1.0))
         q_rej_e = (p4 * v4 - p3 * v3) * (1.0 / (ke - 1.0) - 1.0 / (gamma - 1.0))

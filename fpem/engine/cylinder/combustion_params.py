@@ -77,10 +77,12 @@ COMBUSTION_KEYS: dict[str, Key] = {
     "crankcase_pressure": _f("Pa, P_ck, constant (thesis eq. 4.18b)", 1.0e5, positive=True),
     "exhaust_pressure": _f("Pa, exhaust back pressure on the exhaust stroke", 1.1e5,
                            positive=True),
-    "polytropic_compression": _f("k_c, compression polytrope exponent (thesis gamma_c)", 1.25,
+    "polytropic_compression": _f("k_c, compression polytrope exponent (thesis gamma_c)", 1.31,
                                  check=_gt(1.0, "a polytropic compression exponent"),
                                  bounds=(0.0, 2.0)),
-    "polytropic_expansion": _f("k_e, expansion polytrope exponent (thesis gamma_e)", 1.30,
+    "polytropic_expansion": _f("k_e, expansion polytrope exponent (thesis gamma_e; with "
+                               "heat_transfer = \"woschni\" the burnt gas's isentrope, the wall "
+                               "loss apart)", 1.245,
                                check=_gt(1.0, "a polytropic expansion exponent"),
                                bounds=(0.0, 2.0)),
     "heating_value": _f("J/kg, lower heating value of the fuel, q_HV", 44.0e6, positive=True),

@@ -1,22 +1,19 @@
-"""Wall heat transfer during combustion: Woschni's correlation on the model's own trace.
+"""Woschni's wall heat transfer: the correlation and the chamber's area.
 
 The analytic pressure model (Eriksson and Andersson) releases the fuel's heat as a
-constant-volume temperature rise; its polytropes (``k_c``, ``k_e``) carry the heat lost on
-compression and expansion, but nothing is lost while the charge burns.  Here the heat that
-leaves the burning gas for the walls is the integral of Woschni's correlation (Woschni
-1967; Heywood, *Internal Combustion Engine Fundamentals*, section 12.4) along the model's
-pressure and temperature from the spark to the end of the burn (99 % burnt):
+constant-volume temperature rise; its compression polytrope (``k_c``) carries the heat lost
+on compression.  The heat the burnt gas gives to the walls is Woschni's correlation
+(Woschni 1967; Heywood, *Internal Combustion Engine Fundamentals*, section 12.4) along the
+model's pressure and temperature, taken off the pressure by the first law in
+:mod:`fpem.engine.cylinder.wall_loss`:
 
     h = C_w 3.26 B^-0.2 p^0.8 T^-0.55 w^0.8         (W/(m^2 K), p in kPa, B in m)
     w = 2.28 S_p + 3.24e-3 (V_d T_ivc / (p_ivc V_ivc)) (p - p_mot)     (m/s)
-    Q_wall = int h A (T - T_wall) dtheta / omega,   A = 2 A_p + 4 V / B
+    dQ_wall/dtheta = h A (T - T_wall) / omega,   A = 2 A_p + 4 V / B
 
 with ``S_p`` the mean piston speed, ``p_mot`` the motored (compression-polytrope) pressure,
 ``A`` the area of a flat head and crown plus the liner above the piston, and ``C_w`` the
-multiplier ``combustion.woschni_multiplier``.  The heat-release efficiency
-``eta_hr = 1 - Q_wall / Q_fuel`` scales the burn's pressure rise; since the trace depends
-on ``eta_hr`` it is the root of ``eta = 1 - Q_wall(eta) / Q_fuel``, found by regula falsi
-(Illinois) on [0.05, 1].
+multiplier ``combustion.woschni_multiplier``.
 
 The loss grows as the manifold pressure and the speed fall (``Q_wall / Q_fuel`` scales about
 as ``p^-0.2 omega^-0.2`` at fixed phasing) and as the spark advances (the burn then sits
@@ -32,7 +29,7 @@ import numpy as np
 
 __all__ = ["woschni_coefficient", "chamber_area", "END_OF_BURN"]
 
-#: Burnt fraction at which the heat-loss integral stops (the end of the burn).
+#: Burnt fraction that ends the burn (the Cantera family's expansion starts there).
 END_OF_BURN = 0.99
 
 

@@ -13,7 +13,7 @@ Douaud and Eyzat (SAE 780080, 1978; Heywood, *Internal Combustion Engine Fundame
     tau = 17.68 ms (ON / 100)^3.402 (p / 1 atm)^-1.7 exp(3800 K / T_u).
 
 On the analytic cylinder-pressure model (:mod:`fpem.engine.cylinder.charge`) ``p`` is the
-cycle's trace ``A + B P_man + C X + D Y`` and the unburnt gas is compressed from its IVC
+cycle's trace ``A + B P_man + C X + D Y - E Z`` (the first-law wall loss included) and the unburnt gas is compressed from its IVC
 state isentropically with the compression exponent: ``T_u = T_ivc (p / X)^((k_c - 1)/k_c)``
 (the burnt gas expands behind the flame; the end gas only sees the pressure).  The integral
 runs at the engine speed ``omega`` (``dt = dpsi / omega``) up to :data:`END_OF_KNOCK_BURNT`
@@ -78,12 +78,17 @@ def knock_integral(charge, manifold_pressure: float, omega: float, advance_deg: 
     x, y, x_r, _ = charge.cycle_values(p, omega, air, soc)
     n = charge.n_cylinders
     x = np.broadcast_to(x, (n,))
-    y = np.broadcast_to(y, (n,))
     t_ivc = np.broadcast_to(charge.ivc_temperature(x_r), (n,))
     end = _burn_end_angle(charge, soc)
     k = max(2, int(math.ceil((end - m._ivc) / STEP)))
     psi = np.linspace(m._ivc, end, k + 1)[:, None] + np.zeros(n)
-    trace = charge.pressure(psi, p, x, y, soc)
+    if charge.settings.heat_transfer != "none":
+        # the trace as the march runs it: the first-law wall loss, not eta_hr
+        y0 = np.broadcast_to(charge.pressure_rise(air, charge.lam(), 1.0), (n,))
+        z = charge.loss_amplitude(p, omega, np.full(n, soc), y0)
+        trace = charge.pressure(psi, p, x, y0, soc, loss=(z, np.full(n, float(omega))))
+    else:
+        trace = charge.pressure(psi, p, x, np.broadcast_to(y, (n,)), soc)
     kc = charge.parameters.polytropic_compression
     t_u = t_ivc * (trace / x) ** ((kc - 1.0) / kc)
     rate = 1.0 / (float(omega) * induction_time(trace, t_u, octane_number))   # per rad

@@ -31,6 +31,7 @@ import numpy as np
 from fpem.engine.air import airpath
 from fpem.engine.march.crank_grid import CrankGrid, cumint
 from fpem.engine.air.fuel_cutoff import decide
+from fpem.engine.cylinder import wall_loss
 from fpem.engine.commands.inputs import EngineInputs, cycle_coordinate, cycle_index
 from fpem.engine.params import EngineParams
 from fpem.mechanism import tables
@@ -50,8 +51,26 @@ _PROCESS_TABLES = 8
 _PROCESS_STORE: "OrderedDict[tuple, dict]" = OrderedDict()
 
 #: the columns of a latched cycle that its cycle table gives (X, Y, soc, air, theta, t,
-#: eta, cut)
-_TABLE_COLUMNS = itemgetter(0, 1, 2, 3, 4, 5, 7, 8)
+#: eta, cut, Y_gas, Z, omega); a latched cycle is ``(X, Y, soc, air, theta, t, x_r, eta, cut, Y_gas, Z,
+#: omega)``: ``Y`` the work-equivalent rise ``Y_0 eta_hr``, ``Y_gas`` the rise the gas term
+#: takes (the loss-free ``Y_0`` with the first-law wall loss ``Z``, else ``Y``)
+_TABLE_COLUMNS = itemgetter(0, 1, 2, 3, 4, 5, 7, 8, 9, 10, 11)
+
+
+def _slot(lat) -> tuple:
+    """A latched cycle's slot in the gas term: ``(X, Y_gas, soc, cut, Z, ln omega)``."""
+    return (lat[0], lat[9], lat[2], float(lat[8]), lat[10], math.log(lat[11]))
+
+
+#: the slot of a cycle whose IVC lies after the segment (its open part needs no charge)
+_EMPTY_SLOT = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+#: rows of a slot
+SLOT_ROWS = 6
+
+
+#: the latched values a settled start carries as ratios to the steady start's (X, Y, air,
+#: eta, Y_gas, Z; the first four are what fpem.engine.march.periodic compares)
+_RATIOS = (0, 1, 3, 7, 9, 10)
 
 
 def clear_run_tables() -> None:
@@ -193,6 +212,14 @@ class GasForcing:
             # dE/dtheta per Pa of X and Y on the grid's nodes (healthy cycles)
             t["wr_parts"] = (t["work_ratio"] * t["c_unburnt"], t["work_ratio"] * t["c_gain"],
                              t["work_ratio"] * t["d_burnt"])
+        # the first-law wall loss (fpem.engine.cylinder.wall_loss): E = w_bd (k - 1) V^-k F
+        # (the conserved charge's cycles: the quasi-steady charge takes the work-equivalent
+        # eta_hr, fpem.engine.params.EngineParams.piston_forces)
+        t["loss_on"] = ch.settings.heat_transfer != "none" and self.mode == "conserved"
+        if t["loss_on"]:
+            t["u_cycle"] = pm._ivc + np.mod(t["psi_cycle"] - pm._ivc, 4.0 * math.pi)
+            t["loss_weight"] = wall_loss.loss_weight(ch, t["psi_cycle"])
+            t["wr_loss"] = t["work_ratio"] * t["loss_weight"]
         wr_all = t["work_ratio"]
         t["g0_cycle"] = (wr_all * (t["tables"][True][0] - self.p_ck)).sum(1)
         t["g1_cycle"] = (wr_all * t["tables"][True][1]).sum(1)
@@ -246,12 +273,19 @@ class GasForcing:
         rows = np.arange(len(events))
         eta = np.asarray(ch.heat_release_efficiency(p0, w0, soc[:, None]))[rows, cyl]
         air = np.array(airs)
-        y = np.asarray(ch.pressure_rise(air[:, None], self.lam, eta[:, None]))[rows, cyl]
+        y0 = np.asarray(ch.pressure_rise(air[:, None], self.lam, 1.0))[rows, cyl]
+        y = y0 * eta
         cuts = self._decide(self.inputs.throttle_deg(t_e), w0 * ones, False)
-        y = np.where(cuts, 0.0, y)
+        y, y0 = np.where(cuts, 0.0, y), np.where(cuts, 0.0, y0)
+        if self.loss_on:
+            z = np.asarray(ch.loss_ratio(p0, w0, soc[:, None]))[rows, cyl] * y0
+            y_gas = y0
+        else:
+            z, y_gas = np.zeros_like(y), y
         for i, (th, b, k) in enumerate(events):
             latched[(b, k)] = (p0, float(y[i]), float(soc[i]), airs[i], th, float(t_e[i]),
-                               None, float(eta[i]), bool(cuts[i]))
+                               None, float(eta[i]), bool(cuts[i]), float(y_gas[i]),
+                               float(z[i]), w0)
         return bool(cuts[-1])
 
     def shifted_start(self, x_end, period: float) -> dict:
@@ -270,19 +304,21 @@ class GasForcing:
             # X, Y, air, eta_hr as ratios; where the steady value is 0 (a cycle the steady
             # start's cut-off left unfuelled) the value itself
             parts = tuple((v[i] / ref[i], None) if ref[i] else (None, v[i])
-                          for i in (0, 1, 3, 7))
-            shape[(bk[0], bk[1] - 1)] = parts + (v[2] - ref[2], v[5] - ref[5], v[8])
+                          for i in _RATIOS)
+            shape[(bk[0], bk[1] - 1)] = parts + (v[2] - ref[2], v[5] - ref[5],
+                                                 v[11] - ref[11], v[8])
         ratio_m = (self.last_event[1] - self.port_mass0) / m_steady
         return dict(shape=shape, port_mass=ratio_m, last_cut=self.last_cut)
 
     def restart(self, start: dict) -> None:
         """Start from :meth:`shifted_start`'s cycles, applied to this run's steady start
         (a run from the same start angle, before its first segment)."""
-        for bk, (*parts, dsoc, dt, cut) in start["shape"].items():
+        for bk, (*parts, dsoc, dt, dw, cut) in start["shape"].items():
             v = self.latched[bk]
-            x, y, air, eta = (v[i] * r if r is not None else value
-                              for i, (r, value) in zip((0, 1, 3, 7), parts))
-            self.latched[bk] = (x, y, v[2] + dsoc, air, v[4], v[5] + dt, v[6], eta, cut)
+            x, y, air, eta, y_gas, z = (v[i] * r if r is not None else value
+                                        for i, (r, value) in zip(_RATIOS, parts))
+            self.latched[bk] = (x, y, v[2] + dsoc, air, v[4], v[5] + dt, v[6], eta, cut,
+                                y_gas, z, v[11] + dw)
         th_e, m_e = self.last_event
         self.last_event, self.last_cut = (th_e, m_e * start["port_mass"]), start["last_cut"]
 
@@ -343,6 +379,12 @@ class GasForcing:
         if self.dfco:
             # a cut cycle: the misfire's C (no burn), no D
             seg["cm"], seg["wm"] = mc, wr * mc
+        if self.loss_on:
+            lw, wl = self.loss_weight[j], self.wr_loss[j]
+            if fired is not None:
+                lw, wl = np.where(fired, lw, 0.0), np.where(fired, wl, 0.0)
+            seg["loss_parts"] = (lw, wl)
+            seg["u_cycle"] = self.u_cycle[j]
         if self.varying:
             seg["burn_window"] = self.burn_window[j]
             seg["burn_nodes"] = np.nonzero(seg["burn_window"])
@@ -393,7 +435,7 @@ class GasForcing:
             lat = latched.get((b, k0 + dk))
             if lat is None:
                 return False
-            base.append(lat[:3] + (float(lat[8]),))
+            base.append(_slot(lat))
         ev_k = [k0 + dk for dk in ev_dk]
         for bk in zip(ev_b_list, ev_k):
             if bk in latched:
@@ -401,7 +443,7 @@ class GasForcing:
         th_e = phi_ev + FOUR_PI * np.array(ev_k, dtype=float) + self.ivc
         seg["events"] = list(zip(th_e.tolist(), ev_b_list, ev_k))
         n_ev = len(ev_k)
-        arr = np.zeros((4, n_ev + len(base) + 1))
+        arr = np.zeros((SLOT_ROWS, n_ev + len(base) + 1))
         if base:
             arr[:, n_ev:n_ev + len(base)] = np.array(base, dtype=float).T
         seg["slots"] = (arr, slot_map)
@@ -430,7 +472,7 @@ class GasForcing:
         # segment's events (filled at every sweep) and one empty slot for cycles whose IVC
         # lies after the segment (only their open part, which needs no charge, is here)
         slot_of = {(b, k): i for i, (_, b, k) in enumerate(ev)}
-        base = [(0.0, 0.0, 0.0, 0.0)] * len(ev)
+        base = [_EMPTY_SLOT] * len(ev)
         for b in range(self.n):
             for k in range(k_lo[b], k_hi[b] + 1):
                 bk = (b, k)
@@ -439,9 +481,9 @@ class GasForcing:
                     if lat is None:
                         continue
                     slot_of[bk] = len(base)
-                    base.append(tuple(lat[:3]) + (float(lat[8]),))
+                    base.append(_slot(lat))
         empty = len(base)
-        base.append((0.0, 0.0, 0.0, 0.0))
+        base.append(_EMPTY_SLOT)
         # one lookup table over (cylinder, cycle - first cycle of the segment)
         k0 = min(k_lo)
         width = max(k_hi) - k0 + 1
@@ -487,23 +529,31 @@ class GasForcing:
         b = seg["ev_b"]
         soc = -np.radians(self.sched.events(t_e, w_e, p_e, b))
         eta = ch.heat_release_efficiency(p_e, w_e, soc, cylinder=b)
-        y = air * self._rise_per_air[b] * eta
+        y0 = air * self._rise_per_air[b]
+        y = y0 * eta
         cut = self._decide(self.inputs.throttle_deg(t_e), w_e, self.last_cut)
         if self.dfco:
-            y = np.where(cut, 0.0, y)
-        return dict(air=air, x=p_e, y=y, soc=soc, t=t_e, w=w_e, m=m_e, eta=eta, cut=cut)
+            y, y0 = np.where(cut, 0.0, y), np.where(cut, 0.0, y0)
+        if self.loss_on:
+            z, y_gas = ch.loss_ratio(p_e, w_e, soc, cylinder=b) * y0, y0
+        else:
+            z, y_gas = np.zeros_like(y), y
+        return dict(air=air, x=p_e, y=y, soc=soc, t=t_e, w=w_e, m=m_e, eta=eta, cut=cut,
+                    y_gas=y_gas, z=z)
 
     def _node_values(self, seg, evs):
-        """X, Y, soc at the nodes (m, N) from the latched and the segment's events; the
-        cut-off's node mask in ``seg["cutn"]`` (None: no node of a cut cycle)."""
+        """X, Y (the gas term's), soc, Z and ln omega at the nodes (m, N) from the latched
+        and the segment's events; the cut-off's node mask in ``seg["cutn"]`` (None: no
+        node of a cut cycle)."""
         base, slot_map = seg["slots"]
         if evs is not None:
             base = base.copy()
             n_ev = evs["x"].size
-            base[0, :n_ev], base[1, :n_ev], base[2, :n_ev] = evs["x"], evs["y"], evs["soc"]
+            base[0, :n_ev], base[1, :n_ev], base[2, :n_ev] = evs["x"], evs["y_gas"], evs["soc"]
             base[3, :n_ev] = evs["cut"]
+            base[4, :n_ev], base[5, :n_ev] = evs["z"], np.log(np.maximum(evs["w"], 1.0))
         seg["cutn"] = self.node_cuts(base, slot_map)
-        return base[0][slot_map], base[1][slot_map], base[2][slot_map]
+        return tuple(base[r][slot_map] for r in (0, 1, 2, 4, 5))
 
     def node_cuts(self, base, slot_map):
         """The nodes (m, N) that belong to cut cycles, or None when none does."""
@@ -518,13 +568,19 @@ class GasForcing:
             f = airpath.port_mass_flow(p_man, omega, par.intake, par.displacement) / omega
             seg["port"] = (f, self.port_mass0 + cumint(f, self.grid.h))
             evs = self._event_values(seg, t, p_man, omega) if seg["events"] else None
-            xn, yn, socn = self._node_values(seg, evs)
+            xn, yn, socn, zn, lnwn = self._node_values(seg, evs)
             seg["last"] = evs
         else:
             xn = np.broadcast_to(p_man[:, None], (p_man.size, self.n))
             socn = self.params._soc(self.inputs, t, omega, p_man)
+            # the work-equivalent eta_hr (EngineParams.piston_forces): no loss term
             yn = self.params.quasi_steady_rise(self.inputs, p_man, omega, socn)
         seg["xy"] = (xn, yn)
+        if self.loss_on:
+            # Z F at the nodes (the loss's pressure per unit of its weight)
+            cyl = np.broadcast_to(np.arange(self.n), xn.shape)
+            seg["zf"] = zn * wall_loss.loss_integral(
+                self.charge_model._loss_table, seg["u_cycle"], socn, np.exp(lnwn), cyl)
         if self.varying:
             rows, cols = seg["burn_nodes"]
             x_b = seg["burnt_after"].copy()
@@ -535,6 +591,8 @@ class GasForcing:
             gas = w_cu * xn + x_b * (w_cg * xn + w_d * yn)
         else:
             gas = seg["gc"] * xn + seg["gd"] * yn
+        if self.loss_on:
+            gas = gas - seg["loss_parts"][1] * seg["zf"]
         if seg.get("cutn") is not None:
             gas = np.where(seg["cutn"], seg["wm"] * xn, gas)
         return seg["g0"] + seg["g1"] * p_man + gas.sum(1)
@@ -550,7 +608,13 @@ class GasForcing:
         if seg.get("cutn") is not None:
             c = np.where(seg["cutn"], seg["cm"], c)
         xn, yn = seg["xy"]
-        return a + b * p_man[:, None] + c * xn + d * yn
+        out = a + b * p_man[:, None] + c * xn + d * yn
+        if self.loss_on:
+            loss = seg["loss_parts"][0] * seg["zf"]
+            if seg.get("cutn") is not None:
+                loss = np.where(seg["cutn"], 0.0, loss)
+            out = out - loss
+        return out
 
     def drop_events_after(self, seg: dict, node: int, due=None) -> None:
         """Forget the segment's events after its node ``node`` (the first at or past the
@@ -578,12 +642,12 @@ class GasForcing:
         evs = seg.get("last")
         seg["inject"] = None
         if evs is not None:
-            x, y, soc, air, t, eta = (evs[k].tolist() for k in ("x", "y", "soc", "air", "t",
-                                                                 "eta"))
+            x, y, soc, air, t, eta, y_gas, z, w = (evs[k].tolist() for k in (
+                "x", "y", "soc", "air", "t", "eta", "y_gas", "z", "w"))
             cut = np.asarray(evs["cut"], bool)
             for i, (th_e, b, k) in enumerate(seg["events"]):
                 self.latched[(b, k)] = (x[i], y[i], soc[i], air[i], th_e, t[i], None, eta[i],
-                                        bool(cut[i]))
+                                        bool(cut[i]), y_gas[i], z[i], w[i])
             self.last_event = (seg["events"][-1][0], float(evs["m"][-1]))
             if self.last_cut or cut.any():
                 # the injector follows the controller's state: from each event to the next
@@ -601,15 +665,18 @@ class GasForcing:
         ``cycle``, ``ivc_angle`` (rad), ``ivc_time`` (s), ``trapped_air`` (kg),
         ``ivc_pressure`` (Pa), ``pressure_rise`` (Pa), ``spark_advance_deg``,
         ``heat_release_efficiency``, ``fuel_cut`` (bool: the overrun fuel cut-off left the
-        cycle without fuel)."""
+        cycle without fuel), ``ivc_speed`` (rad/s), ``gas_rise`` (Pa: the ``Y`` the pressure
+        takes, loss-free with the first-law wall loss) and ``wall_loss_amplitude`` (its ``Z``,
+        :mod:`fpem.engine.cylinder.wall_loss`; 0 without)."""
         bk = np.array(list(self.latched), dtype=int).reshape(-1, 2)
         cyl, cycle = bk[:, 0], bk[:, 1]
         # columns X, Y, soc, air, theta, t, eta, cut of the latched values
         raw = np.array(list(map(_TABLE_COLUMNS, self.latched.values())),
-                       dtype=float).reshape(-1, 8).T
+                       dtype=float).reshape(-1, 11).T
         order = np.lexsort((cycle, cyl, raw[4]))       # by angle, then cylinder and cycle
         col = raw[:, order]
         return dict(cylinder=cyl[order] + 1, cycle=cycle[order], ivc_angle=col[4],
                     ivc_time=col[5], trapped_air=col[3], ivc_pressure=col[0],
                     pressure_rise=col[1], spark_advance_deg=-np.degrees(col[2]),
-                    heat_release_efficiency=col[6], fuel_cut=col[7] != 0.0)
+                    heat_release_efficiency=col[6], fuel_cut=col[7] != 0.0,
+                    ivc_speed=col[10], gas_rise=col[8], wall_loss_amplitude=col[9])

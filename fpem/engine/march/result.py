@@ -68,7 +68,9 @@ class EngineResult:
         ``cylinder``, ``cycle``, ``ivc_angle``, ``ivc_time``, ``trapped_air`` (kg),
         ``ivc_pressure``, ``pressure_rise`` (Pa), ``spark_advance_deg``,
         ``heat_release_efficiency``, ``fuel_cut`` (bool: the overrun fuel cut-off,
-        :mod:`fpem.engine.air.fuel_cutoff`, gave the cycle no fuel).
+        :mod:`fpem.engine.air.fuel_cutoff`, gave the cycle no fuel), ``ivc_speed``,
+        ``gas_rise`` and ``wall_loss_amplitude`` (the ``Y`` and ``Z`` its pressure takes,
+        :mod:`fpem.engine.cylinder.wall_loss`).
     start : str
         How the run started: ``"mean-value"`` (the mean-value steady state at the initial
         inputs, the default), ``"settled"`` (the periodic state of those inputs,

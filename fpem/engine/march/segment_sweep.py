@@ -48,6 +48,9 @@ class SweepData:
     wiebe: np.ndarray
     fuel: np.ndarray
     cutoff: np.ndarray               # fpem.engine.air.fuel_cutoff.FuelCutoff.as_array()
+    #: the first-law wall loss: (on, F's axes, sizes, flat table, (EVO, end of blow-down),
+    #: r's axes, sizes, flat table, offsets)
+    loss: tuple = ()
 
 
 def _as_array(values) -> np.ndarray:
@@ -98,8 +101,14 @@ def sweep_data(params, inputs, forcing, rel_step: float,
     if ch.settings.heat_transfer == "none":
         heat = (False, np.zeros((3, 3)), np.zeros(3, np.int64), np.zeros(1),
                 np.zeros(16, np.int64))
+        loss = (False, np.zeros((3, 3)), np.zeros(3, np.int64), np.zeros(1),
+                np.zeros(2)) + heat[1:]
     else:
         heat = (True,) + ch._heat_arrays
+        lt = ch._loss_table
+        # (EVO, end of blow-down): F is frozen at EVO, the loss lives on the closed part
+        bounds = np.array([lt["evo"], ch.model._closed_end])
+        loss = (True, lt["axes"], lt["sizes"], lt["flat"], bounds) + ch._loss_arrays
     pm = ch.model
     return SweepData(air=air_scalars(params, rel_step, slope_renewal),
                      eta_v=_as_array(intake.volumetric_efficiency),
@@ -111,7 +120,7 @@ def sweep_data(params, inputs, forcing, rel_step: float,
                      wiebe=np.array([pm._wiebe_a, pm._wiebe_total, pm._wiebe_m + 1.0]),
                      fuel=np.array([params.fuel.air_fuel_ratio, params.fuel.film_fraction,
                                     params.fuel.film_time_constant], dtype=float),
-                     cutoff=params.fuel.cutoff.as_array())
+                     cutoff=params.fuel.cutoff.as_array(), loss=loss)
 
 
 def positioner_table(params) -> tuple:
@@ -160,27 +169,35 @@ def _segment_arrays(forcing, seg: dict) -> tuple:
         wc = burnt_after = u_cyc = _EMPTY_2
         burn = _EMPTY_B
     wm = seg["wm"] if forcing.dfco else _EMPTY_2
+    if forcing.loss_on:
+        lw = seg["loss_parts"][1]
+        u_cyc = seg["u_cycle"]
+    else:
+        lw = _EMPTY_2
     slot_base, slot_map = seg["slots"]
     if seg["events"]:
         ev_q, ev_s, ev_b = seg["ev_q"], seg["ev_s"], seg["ev_b"]
     else:
         ev_q, ev_s, ev_b = _EMPTY_I, _EMPTY_F, _EMPTY_I
-    return wa, wb, wc, burn, burnt_after, u_cyc, wm, slot_base, slot_map, ev_q, ev_s, ev_b
+    return wa, wb, wc, burn, burnt_after, u_cyc, wm, lw, slot_base, slot_map, ev_q, ev_s, ev_b
 
 
-def _keep_segment(forcing, seg, f, mass, ev_out, n_ev, slot_base, slot_map, xn, yn, x_b):
+def _keep_segment(forcing, seg, f, mass, ev_out, n_ev, slot_base, slot_map, xn, yn, x_b,
+                  zf):
     """Leave in the segment's dict what :class:`fpem.engine.march.cycle_forcing.GasForcing`
     keeps after a numpy sweep: port flow and mass, the events' values, the cut cycles'
     nodes, the nodes' charges and burnt fractions."""
     seg["port"] = (f, mass)
     seg["last"] = dict(air=ev_out[0], x=ev_out[1], y=ev_out[2], soc=ev_out[3], t=ev_out[4],
                        w=ev_out[5], m=ev_out[6], eta=ev_out[7],
-                       cut=ev_out[8] != 0.0) if n_ev else None
+                       cut=ev_out[8] != 0.0, y_gas=ev_out[9], z=ev_out[10]) if n_ev else None
     if forcing.dfco:
         base = slot_base.copy()
         base[3, :n_ev] = ev_out[8]
         seg["cutn"] = forcing.node_cuts(base, slot_map)
     seg["xy"] = (xn, yn)
+    if forcing.loss_on:
+        seg["zf"] = zf
     seg["compiled"] = True
     if forcing.varying:
         seg["x_b"] = x_b
@@ -196,12 +213,12 @@ def converge(run, data: SweepData, seg: dict, theta, inertia, start, guess):
     y_t, y_p, y_e = (np.ascontiguousarray(v, dtype=float) for v in guess)
     m = y_t.size
     n = forcing.n
-    wa, wb, wc, burn, burnt_after, u_cyc, wm, slot_base, slot_map, ev_q, ev_s, ev_b = \
+    wa, wb, wc, burn, burnt_after, u_cyc, wm, lw, slot_base, slot_map, ev_q, ev_s, ev_b = \
         _segment_arrays(forcing, seg)
     e_min = seg["e_min"]                   # the run's rows(): 0.5 J min_speed^2
     w, tau, f, mass = (np.empty(m) for _ in range(4))
-    xn, yn, x_b = (np.empty((m, n)) for _ in range(3))
-    ev_out = np.empty((9, ev_q.size))
+    xn, yn, x_b, zf = (np.empty((m, n)) for _ in range(4))
+    ev_out = np.empty((11, ev_q.size))
     info = np.zeros(2)
     th, ld, sp, ht = data.throttle, data.load, data.spark, data.heat
     status, sweeps = sweep_kernel.converge(
@@ -213,16 +230,24 @@ def converge(run, data: SweepData, seg: dict, theta, inertia, start, guess):
         data.wiebe, slot_base, slot_map,
         ev_q, ev_s, ev_b, float(forcing.port_mass0), float(forcing.last_event[1]),
         sp[0], sp[1], sp[2], sp[3], sp[4], ht[0], ht[1], ht[2], ht[3], ht[4],
-        data.rise_per_air, data.cutoff, float(forcing.last_cut), wm,
-        w, tau, f, mass, xn, yn, x_b, ev_out, info)
+        data.rise_per_air, data.cutoff, float(forcing.last_cut), wm, *_loss_args(data, lw),
+        w, tau, f, mass, xn, yn, x_b, zf, ev_out, info)
     if status in (2, 3):
         raise _stopped(status, run, info, y_t, theta, t0)
     if status == 1:
         raise RuntimeError(f"segment at t = {t0:.4f} s did not converge in {run.max_sweeps} "
                            f"sweeps (last relative change {info[0]:.2e}); try a smaller "
                            "segment_deg")
-    _keep_segment(forcing, seg, f, mass, ev_out, ev_q.size, slot_base, slot_map, xn, yn, x_b)
+    _keep_segment(forcing, seg, f, mass, ev_out, ev_q.size, slot_base, slot_map, xn, yn, x_b,
+                  zf)
     return y_t, y_p, y_e, w, tau, int(sweeps)
+
+
+def _loss_args(data: SweepData, lw) -> tuple:
+    """The kernels' arguments of the first-law wall loss: ``loss_on, lw, laxes, lsizes,
+    lflat, levo, raxes, rsizes, rflat, roffsets``."""
+    on, laxes, lsizes, lflat, levo, raxes, rsizes, rflat, roffsets = data.loss
+    return (on, lw, laxes, lsizes, lflat, levo, raxes, rsizes, rflat, roffsets)
 
 
 def _stopped(status: int, run, info, y_t, theta, t0: float):
@@ -287,6 +312,9 @@ def pressures(forcing, seg: dict, p_man) -> np.ndarray:
                               np.ascontiguousarray(p_man, float), forcing.varying, cut_on,
                               cutn if cut_on else _EMPTY_B, seg["cm"] if cut_on else _EMPTY_2,
                               out)
+    if forcing.loss_on:
+        loss = seg["loss_parts"][0] * seg["zf"]
+        out -= np.where(cutn, 0.0, loss) if cut_on else loss
     return out
 
 
@@ -304,12 +332,13 @@ def march(run, data: SweepData, seg: dict, theta, inertia, start, hist, kinks):
     t0, p0, e0 = start
     m = theta.size
     n = forcing.n
-    wa, wb, wc, burn, burnt_after, u_cyc, wm, slot_base, slot_map, ev_q, ev_s, ev_b = \
+    wa, wb, wc, burn, burnt_after, u_cyc, wm, lw, slot_base, slot_map, ev_q, ev_s, ev_b = \
         _segment_arrays(forcing, seg)
     y_t, y_p, y_e, w, tau, f, mass = (np.empty(m) for _ in range(7))
     xn, yn = np.empty((m, n)), np.empty((m, n))
     x_b = np.zeros((m, n))
-    ev_out = np.zeros((9, ev_q.size))
+    zf = np.zeros((m, n)) if forcing.loss_on else _EMPTY_2
+    ev_out = np.zeros((11, ev_q.size))
     der = np.empty((4, m))
     info = np.zeros(3)
     th, ld, sp, ht = data.throttle, data.load, data.spark, data.heat
@@ -325,13 +354,21 @@ def march(run, data: SweepData, seg: dict, theta, inertia, start, hist, kinks):
         data.wiebe, slot_base, slot_map,
         ev_q, ev_s, ev_b, due, float(forcing.port_mass0), float(forcing.last_event[1]),
         sp[0], sp[1], sp[2], sp[3], sp[4], ht[0], ht[1], ht[2], ht[3], ht[4],
-        data.rise_per_air, data.cutoff, float(forcing.last_cut), wm,
+        data.rise_per_air, data.cutoff, float(forcing.last_cut), wm, *_loss_args(data, lw),
         np.empty(slot_base.shape), np.empty(n), np.empty((3, 4)),
-        w, tau, f, mass, xn, yn, x_b, ev_out, der, info)
+        w, tau, f, mass, xn, yn, x_b, zf, ev_out, der, info)
     if status in (2, 3):
         raise _stopped(status, run, info, y_t, theta, t0)
     if status == 1:
         k = int(info[1])
+        if _crawling_to_a_stall(w, k, run.min_speed):
+            # the crank nearly stops between nodes (the step's time h / omega grows without
+            # bound): the corrections cannot follow the speed below, and the engine stalls
+            raise EngineStallError(
+                f"the engine stalled: speed falling through {w[k - 1]:.2f} rad/s at "
+                f"t = {y_t[k - 1]:.4f} s, theta = {theta[k - 1]:.2f} rad (toward "
+                f"{run.min_speed} rad/s; the march cannot resolve it below)",
+                time=float(y_t[k - 1]), min_speed=run.min_speed)
         raise RuntimeError(f"the step march did not converge at node {k} of the segment from "
                            f"t = {t0:.4f} s in {run.max_sweeps} corrections (last relative "
                            f"change {info[0]:.2e})")
@@ -342,10 +379,28 @@ def march(run, data: SweepData, seg: dict, theta, inertia, start, hist, kinks):
             v[rest] = v[last]
         y_t[rest] = y_t[last] + 1.0
         xn[rest], yn[rest], x_b[rest] = xn[last], yn[last], x_b[last]
-    _keep_segment(forcing, seg, f, mass, ev_out, ev_q.size, slot_base, slot_map, xn, yn, x_b)
+        if forcing.loss_on:
+            zf[rest] = zf[last]
+    _keep_segment(forcing, seg, f, mass, ev_out, ev_q.size, slot_base, slot_map, xn, yn, x_b,
+                  zf)
     if last < m - 1:                     # the events the march did not reach
         forcing.drop_events_after(seg, last, due)
     return y_t, y_p, y_e, w, tau, int(evals), der
 
 
 _EMPTY_HIST = np.zeros((5, 5))
+
+#: the speed, in units of ``min_speed``, below which a falling speed whose node the step
+#: march cannot converge is a stall (thesis_i4 with a 0.04 kg m^2 flywheel on overrun: on
+#: the 2 deg grid the corrections stop converging after 15.1, 12.2 and 8.6 rad/s, 6 ms
+#: before the 4, 1 and 0.5 deg grids and the sweeps report the stall at 2 rad/s)
+CRAWL_SPEEDS = 10.0
+
+
+def _crawling_to_a_stall(w, k: int, min_speed: float) -> bool:
+    """Whether node ``k``'s failed corrections follow a speed falling toward ``min_speed``:
+    the last three solved speeds falling, the last below :data:`CRAWL_SPEEDS` of it."""
+    if k < 3:
+        return False
+    a, b, c = float(w[k - 3]), float(w[k - 2]), float(w[k - 1])
+    return a > b > c and c < CRAWL_SPEEDS * min_speed

@@ -74,6 +74,7 @@ import numpy as np
 from fpem.engine.march.kink_kernel import _plate_held, _singular, breakpoint_jump
 from fpem.engine.march import sweep_kernel as _sweep
 from fpem.engine.march.sweep_kernel import _event, _positioner_free
+from fpem.engine.cylinder.charge_kernel import loss_integral
 # the sweeps' look-up, polynomial, burnt fraction and throttle area, inlined into the node's
 # loop (called, they cost the arrays' reference counts: three to five calls a correction)
 _interp_from = numba.njit(inline="always")(_sweep._interp_from.py_func)
@@ -159,10 +160,11 @@ def _next_change(a, w, w1, p, p1, e1, dt_it, dt_step, r_dot, newton, fk, air, et
 
 @numba.njit(inline="always")
 def _gas(k, p, tau, g0, g1, varying, wa, wb, wc, burn, burnt_after, u_cyc, wiebe, z_full,
-         base, slot_map, wm, x_b, xb_soc):
+         base, slot_map, wm, x_b, xb_soc, loss_on, lw, laxes, lsizes, lflat, levo, zf):
     """``dE/dtheta`` at node ``k`` (``sweep_kernel._gas_nodes`` at one node: the cylinders'
     terms summed in their order); the burnt fractions into ``x_b[k]``, each computed again
-    only when its cycle's spark changed (``xb_soc[c]``: the spark it holds, NaN: none)."""
+    only when its cycle's spark changed (``xb_soc[c]``: the spark it holds, NaN: none);
+    with ``loss_on`` the first-law wall loss ``- lw Z F``, ``Z F`` into ``zf[k]``."""
     total = 0.0
     for c in range(slot_map.shape[1]):
         sl = slot_map[k, c]
@@ -181,6 +183,15 @@ def _gas(k, p, tau, g0, g1, varying, wa, wb, wc, burn, burnt_after, u_cyc, wiebe
             term = wa[k, c] * x + wb[k, c] * y
         if base[3, sl] != 0.0:
             term = wm[k, c] * x
+            if loss_on:
+                zf[k, c] = 0.0
+        elif loss_on:
+            v = 0.0
+            if base[4, sl] != 0.0 and u_cyc[k, c] <= levo[1]:
+                v = base[4, sl] * loss_integral(u_cyc[k, c], soc, base[5, sl], c, laxes,
+                                                lsizes, lflat, levo[0])
+                term = term - lw[k, c] * v
+            zf[k, c] = v
         total = term if c == 0 else total + term
     return g0[k] + g1[k] * p + total + tau
 
@@ -313,7 +324,8 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
           slot_base, slot_map, ev_q, ev_s, ev_b, due, port_mass0, last_m,
           spark_kind, spark_const, spark_s, spark_l, spark_a,
           heat_on, axes, sizes, flat, offsets, rise_per_air, cutoff, last_cut, wm,
-          base, xb_soc, work, w_out, tau, f, mass, xn, yn, x_b, ev_out, der, info):
+          loss_on, lw, laxes, lsizes, lflat, levo, raxes, rsizes, rflat, roffsets,
+          base, xb_soc, work, w_out, tau, f, mass, xn, yn, x_b, zf, ev_out, der, info):
     """March one segment node by node from ``(t0, P_man0, E0)`` at node 0.
 
     ``hist`` (5, 5): the derivatives (rows dt/dtheta, dP_man/dtheta, dE/dtheta, port mass
@@ -431,12 +443,15 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
                                        t, p, w, m_k, fk, prev_k, cut_k, spark_kind,
                                        spark_const, spark_s, spark_l, spark_a, heat_on, axes,
                                        sizes, flat, offsets, rise_per_air, cutoff, thr_kind,
-                                       thr_t, thr_a, ev_out, e_i)
-                base[0, e_i], base[1, e_i] = ev_out[1, e_i], ev_out[2, e_i]
+                                       thr_t, thr_a, loss_on, raxes, rsizes, rflat, roffsets,
+                                       eta_v, ev_out, e_i)
+                base[0, e_i], base[1, e_i] = ev_out[1, e_i], ev_out[9, e_i]
                 base[2, e_i], base[3, e_i] = ev_out[3, e_i], ev_out[8, e_i]
+                base[4, e_i], base[5, e_i] = ev_out[10, e_i], math.log(max(ev_out[5, e_i], 1.0))
                 e_i += 1
             de = _gas(k, p, tq, g0, g1, varying, wa, wb, wc, burn, burnt_after, u_cyc, wiebe,
-                      z_full, base, slot_map, wm, x_b, xb_soc)
+                      z_full, base, slot_map, wm, x_b, xb_soc, loss_on, lw, laxes, lsizes,
+                      lflat, levo, zf)
             evals += 1
             if k == 0:
                 converged = True

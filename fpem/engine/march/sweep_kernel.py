@@ -29,7 +29,7 @@ import math
 import numpy as np
 
 # the heat-release lookup of one event, in numpy's order of operations
-from fpem.engine.cylinder.charge_kernel import heat_release
+from fpem.engine.cylinder.charge_kernel import heat_release, loss_integral
 # the quadrature's correction at a throttle profile's breakpoints
 from fpem.engine.march.kink_kernel import throttle_kinks
 # numba.njit(cache=True, nogil=True, error_model="numpy"), in memory when no cache location
@@ -176,10 +176,12 @@ def _spark_map(w, p, s, ld, a):
 @_jit
 def _events(ev_q, ev_s, ev_b, y_t, p, w, f, mass, last_m, h, spark_kind, spark_const,
             spark_s, spark_l, spark_a, heat_on, axes, sizes, flat, offsets, rise_per_air,
-            cutoff, last_cut, thr_kind, thr_t, thr_a, out):
-    """``GasForcing._event_values``: rows of ``out`` air, X, Y, soc, t, omega, M, eta, cut
-    (the overrun fuel cut-off of :mod:`fpem.engine.air.fuel_cutoff`, ``cutoff``: its
-    ``as_array()``)."""
+            cutoff, last_cut, thr_kind, thr_t, thr_a, loss_on, raxes, rsizes, rflat, roffsets,
+            eta_v, out):
+    """``GasForcing._event_values``: rows of ``out`` air, X, Y, soc, t, omega, M, eta, cut,
+    Y of the gas term and Z (the overrun fuel cut-off of :mod:`fpem.engine.air.fuel_cutoff`,
+    ``cutoff``: its ``as_array()``; ``loss_on``: the first-law wall loss, its ``r`` table
+    ``raxes .. roffsets``)."""
     prev = last_m
     cut = last_cut != 0.0
     for e in range(ev_q.size):
@@ -188,13 +190,14 @@ def _events(ev_q, ev_s, ev_b, y_t, p, w, f, mass, last_m, h, spark_kind, spark_c
                            y_t[q + 1], p[q + 1], w[q + 1], mass[q + 1], f[q + 1], prev, cut,
                            spark_kind, spark_const, spark_s, spark_l, spark_a, heat_on, axes,
                            sizes, flat, offsets, rise_per_air, cutoff, thr_kind, thr_t, thr_a,
-                           out, e)
+                           loss_on, raxes, rsizes, rflat, roffsets, eta_v, out, e)
 
 
 @_jit
 def _event(q, s, b, h, t_q, p_q, w_q, m_q, f_q, t_1, p_1, w_1, m_1, f_1, prev, cut_before,
            spark_kind, spark_const, spark_s, spark_l, spark_a, heat_on, axes, sizes, flat,
-           offsets, rise_per_air, cutoff, thr_kind, thr_t, thr_a, out, e):
+           offsets, rise_per_air, cutoff, thr_kind, thr_t, thr_a, loss_on, raxes, rsizes,
+           rflat, roffsets, eta_v, out, e):
     """Event ``e`` of :func:`_events` (``GasForcing._event_values``' expressions) from the
     nodes ``q`` and ``q + 1`` (``_q``, ``_1``: time, manifold pressure, speed, port mass
     and its rate per angle) into column ``e`` of ``out``, chained from the port mass
@@ -219,7 +222,8 @@ def _event(q, s, b, h, t_q, p_q, w_q, m_q, f_q, t_1, p_1, w_1, m_1, f_1, prev, c
         adv = _interp(t_e, spark_s, spark_l)
     soc = -(adv * (math.pi / 180.0))
     eta = heat_release(p_e, w_e, soc, b, axes, sizes, flat, offsets) if heat_on else 1.0
-    y = air * rise_per_air[b] * eta
+    y0 = air * rise_per_air[b]
+    y = y0 * eta
     cut = cut_before
     if cutoff[0] != 0.0:
         ang = thr_a[0] if thr_kind == 0 else _interp(t_e, thr_t, thr_a)
@@ -231,11 +235,20 @@ def _event(q, s, b, h, t_q, p_q, w_q, m_q, f_q, t_1, p_1, w_1, m_1, f_1, prev, c
             cut = cut and w_e >= cutoff[2]
         if cut:
             y = 0.0
+            y0 = 0.0
     else:
         cut = False
     out[0, e], out[1, e], out[2, e], out[3, e] = air, p_e, y, soc
     out[4, e], out[5, e], out[6, e], out[7, e] = t_e, w_e, m_e, eta
     out[8, e] = 1.0 if cut else 0.0
+    if loss_on:
+        out[9, e] = y0
+        # the table holds r eta_v(omega) (ChargeModel.loss_ratio)
+        out[10, e] = heat_release(p_e, w_e, soc, b, raxes, rsizes, rflat, roffsets) * y0 \
+            / _poly(eta_v, w_e)
+    else:
+        out[9, e] = y
+        out[10, e] = 0.0
     return m_e, cut
 
 
@@ -327,7 +340,8 @@ def _burnt_fraction(u, soc, wiebe, z_full):
 
 @_jit
 def _gas_nodes(slot_t, base, varying, burn_t, u_cyc_t, wiebe, z_full, burnt_after_t, wa_t,
-               wb_t, wc_t, wm_t, g0, g1, p_new, tau, x_b_t, work, soc_done):
+               wb_t, wc_t, wm_t, g0, g1, p_new, tau, x_b_t, work, soc_done, loss_on, lw_t,
+               laxes, lsizes, lflat, levo, zf_t):
     """``dE/dtheta`` at the nodes into ``work``: the gas term of every cylinder from its
     cycle's slot in ``base`` (X, Y, soc, cut), plus ``g0 + g1 P_man`` and the crank-side
     torque; the burnt fractions into ``x_b_t`` (varying spark).  ``soc_done[sl]``: the
@@ -340,7 +354,9 @@ def _gas_nodes(slot_t, base, varying, burn_t, u_cyc_t, wiebe, z_full, burnt_afte
     ``(m, N)``), and each cylinder's nodes are taken run by run of nodes of one cycle (one
     slot: the same X, Y, spark and cut), so the inner loops read memory in order and branch
     only where the burn window starts and ends; at each node the cylinders' terms are
-    summed in their order, the same sums as a loop over the cylinders at each node."""
+    summed in their order, the same sums as a loop over the cylinders at each node.
+    ``loss_on``: the first-law wall loss, ``- lw Z F`` (slot rows 4, 5: Z, ln omega; ``F``
+    of :func:`fpem.engine.cylinder.charge_kernel.loss_integral`), ``Z F`` into ``zf_t``."""
     n_cyl, m = slot_t.shape
     for c in range(n_cyl):
         i = 0
@@ -352,11 +368,31 @@ def _gas_nodes(slot_t, base, varying, burn_t, u_cyc_t, wiebe, z_full, burnt_afte
             _gas_run(c, i, j, base[0, sl], base[1, sl], base[2, sl], base[3, sl] != 0.0,
                      varying, base[2, sl] == soc_done[sl], burn_t, u_cyc_t, wiebe, z_full,
                      burnt_after_t, wa_t, wb_t, wc_t, wm_t, x_b_t, work)
+            if loss_on and base[4, sl] != 0.0 and base[3, sl] == 0.0:
+                _loss_run(c, i, j, base[4, sl], base[2, sl], base[5, sl], u_cyc_t, lw_t,
+                          laxes, lsizes, lflat, levo, zf_t, work)
+            elif loss_on:
+                for k in range(i, j):
+                    zf_t[c, k] = 0.0
             i = j
     for sl in range(soc_done.size):
         soc_done[sl] = base[2, sl]
     for i in range(m):
         work[i] = g0[i] + g1[i] * p_new[i] + work[i] + tau[i]
+
+
+@_jit
+def _loss_run(c, i, j, z, soc, ln_w, u_cyc_t, lw_t, laxes, lsizes, lflat, levo, zf_t, work):
+    """The first-law wall loss of cylinder ``c`` at its nodes ``i .. j - 1`` (one cycle:
+    amplitude ``z``, spark ``soc``, ``ln omega``) taken off ``work``; ``Z F`` into ``zf_t``."""
+    lw, u, zf = lw_t[c], u_cyc_t[c], zf_t[c]
+    for k in range(i, j):
+        if u[k] <= levo[1]:              # the closed part (its work ratio is 0 at TDC/BDC)
+            v = z * loss_integral(u[k], soc, ln_w, c, laxes, lsizes, lflat, levo[0])
+            zf[k] = v
+            work[k] = work[k] - lw[k] * v
+        else:
+            zf[k] = 0.0
 
 
 @_jit
@@ -468,7 +504,8 @@ def converge(t0, p0, e0, y_t, y_p, y_e, inertia, h, e_min, t_end, rtol, max_swee
              slot_base, slot_map, ev_q, ev_s, ev_b, port_mass0, last_m,
              spark_kind, spark_const, spark_s, spark_l, spark_a,
              heat_on, axes, sizes, flat, offsets, rise_per_air, cutoff, last_cut, wm,
-             w_out, tau, f, mass, xn, yn, x_b, ev_out, info):
+             loss_on, lw, laxes, lsizes, lflat, levo, raxes, rsizes, rflat, roffsets,
+             w_out, tau, f, mass, xn, yn, x_b, zf, ev_out, info):
     """The sweeps of one segment; ``y_t, y_p, y_e`` (guess in, result out) and the output
     arrays are written in place.  ``info[0]``: the last relative change, ``info[1]``: the
     node of a stall.  Returns ``(status, sweeps)``.
@@ -476,7 +513,10 @@ def converge(t0, p0, e0, y_t, y_p, y_e, inertia, h, e_min, t_end, rtol, max_swee
     ``varying``: ``wa, wb, wc`` are the work ratios of ``C_unburnt, C_gain, D_burnt`` and the
     burnt fraction is computed in the ``burn`` window (else ``burnt_after``); otherwise
     ``wa, wb`` multiply X and Y directly.  A node of a cycle the fuel cut-off left without
-    fuel (slot row 3) takes ``wm`` X, the misfire's shape.
+    fuel (slot row 3) takes ``wm`` X, the misfire's shape.  ``loss_on``: the first-law
+    wall loss (``lw`` its work ratios at the nodes, ``laxes .. levo`` the table of ``F``,
+    ``raxes .. roffsets`` the table of ``r``; ``u_cyc`` given); ``zf`` (m, N): ``Z F`` at
+    the nodes, out.
     """
     m = y_t.size
     n_cyl = slot_map.shape[1]
@@ -511,11 +551,14 @@ def converge(t0, p0, e0, y_t, y_p, y_e, inertia, h, e_min, t_end, rtol, max_swee
     wm_t = np.ascontiguousarray(wm.T)
     if varying:
         wc_t, burn_t = np.ascontiguousarray(wc.T), np.ascontiguousarray(burn.T)
-        burnt_after_t, u_cyc_t = np.ascontiguousarray(burnt_after.T), np.ascontiguousarray(u_cyc.T)
+        burnt_after_t = np.ascontiguousarray(burnt_after.T)
         x_b_t = np.empty((n_cyl, m))
     else:
-        wc_t, burn_t, burnt_after_t, u_cyc_t = wc, burn, burnt_after, u_cyc
+        wc_t, burn_t, burnt_after_t = wc, burn, burnt_after
         x_b_t = x_b
+    u_cyc_t = np.ascontiguousarray(u_cyc.T) if (varying or loss_on) else u_cyc
+    lw_t = np.ascontiguousarray(lw.T) if loss_on else lw
+    zf_t = np.zeros((n_cyl, m)) if loss_on else zf
     for sweep in range(max_sweeps):
         # the arithmetic alone first (loops the compiler vectorizes; the same operations)
         for i in range(m):
@@ -546,12 +589,15 @@ def converge(t0, p0, e0, y_t, y_p, y_e, inertia, h, e_min, t_end, rtol, max_swee
         if n_ev:
             _events(ev_q, ev_s, ev_b, y_t, p_new, w_out, f, mass, last_m, h, spark_kind,
                     spark_const, spark_s, spark_l, spark_a, heat_on, axes, sizes, flat,
-                    offsets, rise_per_air, cutoff, last_cut, thr_kind, thr_t, thr_a, ev_out)
+                    offsets, rise_per_air, cutoff, last_cut, thr_kind, thr_t, thr_a, loss_on,
+                    raxes, rsizes, rflat, roffsets, eta_v, ev_out)
             for e in range(n_ev):
-                base[0, e], base[1, e], base[2, e] = ev_out[1, e], ev_out[2, e], ev_out[3, e]
+                base[0, e], base[1, e], base[2, e] = ev_out[1, e], ev_out[9, e], ev_out[3, e]
                 base[3, e] = ev_out[8, e]
+                base[4, e], base[5, e] = ev_out[10, e], math.log(max(ev_out[5, e], 1.0))
         _gas_nodes(slot_t, base, varying, burn_t, u_cyc_t, wiebe, z_full, burnt_after_t, wa_t,
-                   wb_t, wc_t, wm_t, g0, g1, p_new, tau, x_b_t, work, soc_done)
+                   wb_t, wc_t, wm_t, g0, g1, p_new, tau, x_b_t, work, soc_done, loss_on, lw_t,
+                   laxes, lsizes, lflat, levo, zf_t)
         stall = _advance(work, h, e0, e_min, t0, y_t, t_end, inertia, cum, e_new, w_new,
                          t_new)
         if stall >= 0:
@@ -570,6 +616,8 @@ def converge(t0, p0, e0, y_t, y_p, y_e, inertia, h, e_min, t_end, rtol, max_swee
                     xn[i, c], yn[i, c] = base[0, sl], base[1, sl]
                     if varying:
                         x_b[i, c] = x_b_t[c, i]
+                    if loss_on:
+                        zf[i, c] = zf_t[c, i]
             return 0, sweep + 1
     return 1, max_sweeps
 

@@ -63,8 +63,9 @@ def test_residual_fraction_against_manifold_pressure():
 
 
 def test_heat_release_efficiency_moves_with_the_operating_point(params):
-    """Woschni: more of the fuel's heat is lost at idle than at part load, and more with
-    advanced spark; the table the model uses matches the direct integral."""
+    """Woschni by the first law: more of the fuel's work is lost at idle than at part load,
+    and more with advanced spark; the tables the model uses match the direct root."""
+    from fpem.engine.cylinder import wall_loss
     ch = params.charge
     eta = lambda p, w, sa: float(ch.heat_release_efficiency(p, w, -math.radians(sa))[0])
     assert eta(3e4, 75.0, 10.0) < eta(6e4, 300.0, 10.0) - 0.05
@@ -76,17 +77,23 @@ def test_heat_release_efficiency_moves_with_the_operating_point(params):
     soc = np.radians(rng.uniform(-45.0, 10.0, n))
     air = ch.steady_trapped_air(p, w)[:, 0]
     y0 = ch.pressure_rise(air[:, None], ch.lam(), 1.0)[:, 0]
-    direct = ch.heat_release_efficiency_direct(p, y0, w, soc, ch.residual_fraction(p, w))
+    x_r = ch.residual_fraction(p, w)
+    direct = ch.heat_release_efficiency_direct(p, y0, w, soc, x_r)
     table = ch.heat_release_efficiency(p[:, None], w[:, None], soc[:, None])[:, 0]
-    assert np.all((0.55 < direct) & (direct < 1.0))
-    # the root is converged: more regula-falsi steps do not move it
-    again = ch.heat_release_efficiency_direct(p[:20], y0[:20], w[:20], soc[:20],
-                                              ch.residual_fraction(p[:20], w[:20]),
-                                              iterations=30)
-    np.testing.assert_allclose(direct[:20], again, atol=1e-9)
-    # interpolation on the 9 x 11 x 21 grid (ln X, ln omega linear; spark Catmull-Rom): the largest
-    # difference over these 400 points is 2.5e-3 (at 52 rad/s, 16 kPa)
-    np.testing.assert_allclose(table, direct, atol=3e-3)
+    # the work-equivalent efficiency of the whole wall loss (spark to EVO): measured
+    # 0.29 (24 kPa, 78 rad/s, 42 deg before TDC: the burn at TDC at idle) to 0.95
+    assert np.all((0.2 < direct) & (direct < 1.0))
+    # the root is converged: more nodes and regula-falsi steps move r by < 5e-5 of it
+    r = ch.loss_ratio_direct(p[:20], y0[:20], w[:20], soc[:20], x_r[:20])
+    fine = wall_loss.loss_ratio_direct(ch, p[:20], y0[:20], w[:20], soc[:20], x_r[:20],
+                                       n_nodes=321, iterations=30)
+    np.testing.assert_allclose(r, fine, rtol=5e-5)
+    # interpolation on the 9 x 11 x 21 grid (ln X, ln omega linear; spark Catmull-Rom)
+    err = float(np.max(np.abs(table - direct)))
+    assert err < 1e-2, err
+    lr = ch.loss_ratio(p[:, None], w[:, None], soc[:, None])[:, 0]
+    direct_r = ch.loss_ratio_direct(p, y0, w, soc, x_r)
+    assert float(np.max(np.abs(lr / direct_r - 1.0))) < 2e-2
 
 
 def test_mbt_exists_with_peak_pressure_after_tdc(params):

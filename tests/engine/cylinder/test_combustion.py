@@ -267,7 +267,8 @@ def _asymptote_work_numeric(model, p_man, fired=True):
     t2 = t_ivc * (vc[0] / vc[-1]) ** (kc - 1)
     lam = 1.0
     dT = 0.93 * 44e6 * 0.95 / ((lam * 14.67 + 1) * par.cv) if fired else 0.0
-    pe = pc[-1] * (t2 + dT) / t2 * (ve[0] / ve) ** ke
+    k_exp = ke if fired else kc        # a misfired charge expands on its compression polytrope
+    pe = pc[-1] * (t2 + dT) / t2 * (ve[0] / ve) ** k_exp
     trap = lambda p, v: np.sum(0.5 * (p[1:] + p[:-1]) * np.diff(v))   # noqa: E731
     return trap(pc, vc) + trap(pe, ve)
 
@@ -296,8 +297,10 @@ def test_blended_cycle_work_close_to_asymptote(model):
 
 
 def test_heat_rejection_sign_and_zero_at_gamma(i4):
-    """Heat leaves the gas when k_c < gamma < k_e; none when the polytropes are isentropes."""
-    m = C.CylinderPressureModel(with_combustion(i4)).cycle(1.0e5, T_MAN)
+    """Heat leaves the gas when k_c < gamma < k_e; none when the polytropes are isentropes
+    (the exponents given: the shipped k_e is the burnt gas's isentrope, below gamma)."""
+    m = C.CylinderPressureModel(with_combustion(
+        i4, polytropic_compression=1.25, polytropic_expansion=1.30)).cycle(1.0e5, T_MAN)
     assert np.all(m.heat_rejected_compression > 0) and np.all(m.heat_rejected_expansion > 0)
     gamma = 1.0 + 287.0 / 1000.0
     iso = C.CylinderPressureModel(with_combustion(

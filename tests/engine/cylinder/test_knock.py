@@ -36,20 +36,24 @@ def test_induction_time_is_douaud_and_eyzats_correlation():
 
 def test_the_integral_agrees_with_adaptive_quadrature(i4):
     """The 0.25 deg trapezoid sum against scipy's adaptive quadrature of the same integrand
-    (pressure from the charge model, end-gas temperature isentropic from IVC): within
-    1e-4 relative (the trapezoid's error over a smooth ~10 deg peak is ~1e-5)."""
+    (pressure from the charge model with its first-law wall loss, end-gas temperature
+    isentropic from IVC): within 1e-4 relative (the trapezoid's error over a smooth ~10
+    deg peak is ~1e-5)."""
     ch = i4.charge
     m = ch.model
     p_man, w, adv = 95e3, 80.0, 20.0
     soc = -math.radians(adv)
     air = ch.steady_trapped_air(p_man, w)
     x, y, x_r, _ = ch.cycle_values(p_man, w, air, soc)
-    x, y = float(np.ravel(x)[0]), float(np.ravel(y)[0])
+    x = float(np.ravel(x)[0])
+    y0 = np.ravel(ch.pressure_rise(air, ch.lam(), 1.0))
+    z = ch.loss_amplitude(p_man, w, np.full(ch.n_cylinders, soc), y0)
     t_ivc = float(np.ravel(ch.ivc_temperature(x_r))[0])
     kc = ch.parameters.polytropic_compression
 
     def rate(psi):
-        p = float(ch.pressure(np.array([[psi] * ch.n_cylinders]), p_man, x, y, soc)[0, 0])
+        p = float(ch.pressure(np.array([[psi] * ch.n_cylinders]), p_man, x, y0, soc,
+                              loss=(z, np.full(ch.n_cylinders, w)))[0, 0])
         t_u = t_ivc * (p / x) ** ((kc - 1.0) / kc)
         return 1.0 / (w * float(knock.induction_time(p, t_u, 95.0)))
     end = knock._burn_end_angle(ch, soc)
@@ -69,16 +73,18 @@ def test_knock_grows_with_advance_and_load_and_falls_with_octane_and_speed(i4):
 
 def test_wide_open_low_speed_is_knock_limited_part_load_is_not(i4):
     """thesis_i4 (r_c 10.5) on 95 octane: knock-limited below MBT at full load and 75 rad/s
-    (as engines of that compression ratio are at low speed), free at half load; the limit
-    is the edge of the integral reaching 1 (to the bisection's 0.05 deg)."""
+    (as engines of that compression ratio are at low speed), free at 40 kPa (the limit meets
+    MBT near 45-50 kPa there: at 50 kPa it lies 1.4 deg below it, the end gas compressed on
+    k_c = 1.31); the limit is the edge of the integral reaching 1 (to the bisection's
+    0.05 deg)."""
     ch = i4.charge
     mbt = mbt_advance(ch, 101e3, 75.0)
     klsa = knock.knock_limited_advance(ch, 101e3, 75.0, 95.0, mbt)
     assert klsa < mbt - 1.0
     assert knock.knock_integral(ch, 101e3, 75.0, klsa, 95.0) < 1.0
     assert knock.knock_integral(ch, 101e3, 75.0, klsa + 0.06, 95.0) >= 1.0
-    mbt50 = mbt_advance(ch, 50e3, 75.0)
-    assert knock.knock_limited_advance(ch, 50e3, 75.0, 95.0, mbt50) == mbt50
+    mbt40 = mbt_advance(ch, 40e3, 75.0)
+    assert knock.knock_limited_advance(ch, 40e3, 75.0, 95.0, mbt40) == mbt40
     # the calibrated advance holds the margin below the limit where knock binds
     low_octane = EngineParams.from_engine(i4.engine.with_changes(
         combustion={"octane_number": 85.0, "knock_margin_deg": 2.0})).charge

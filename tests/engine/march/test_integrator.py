@@ -323,14 +323,15 @@ def light_overrun():
 
 def test_light_flywheel_stalls_on_overrun_at_one_angle_on_any_grid(light_overrun):
     """The stall is the model's, not the grid's: at the same crank angle on 2 and 1 deg
-    (measured 134.77 rad on 0.5-4 deg, one-cycle segments and rtol 1e-10; the time moves a
-    few ms with it, the speed near zero there)."""
+    (measured 128.63-128.67 rad on 0.5-4 deg; the time moves a few ms with it, the speed
+    near zero there; on 2 deg the step march reports it while the speed falls through
+    8.6 rad/s, :data:`fpem.engine.march.segment_sweep.CRAWL_SPEEDS`)."""
     p, inp, x0 = light_overrun
     angles = []
     for step in (2.0, 1.0):
         with pytest.raises(EngineStallError) as info:
             simulate_engine(p, inp, 2.0, x0=x0, step_deg=step)
-        assert 0.9 < info.value.time < 0.95
+        assert 0.79 < info.value.time < 0.83
         angles.append(float(info.value.args[0].split("theta = ")[1].split(" rad")[0]))
     # 0.05 rad: the printed angle's rounding (0.01) and the grids' last nodes (measured 0)
     assert abs(angles[0] - angles[1]) < 0.05, angles
@@ -339,7 +340,7 @@ def test_light_flywheel_stalls_on_overrun_at_one_angle_on_any_grid(light_overrun
 def test_run_ending_just_before_a_stall_reaches_its_end(light_overrun):
     """Regression (issue 23): the last segment, whose nodes past t_end crawl through the
     stall, did not converge and the run failed with 'manifold_pressure: must be positive';
-    halved below one cycle it reaches t_end."""
+    halved below one cycle it reaches t_end (20 ms before the stall at 0.80 s)."""
     p, inp, x0 = light_overrun
-    r = simulate_engine(p, inp, 0.84, x0=x0)
-    assert r.time[-1] <= 0.84 < r.time[-1] + 0.01 and r.speed[-1] > 2.0
+    r = simulate_engine(p, inp, 0.78, x0=x0)
+    assert r.time[-1] <= 0.78 < r.time[-1] + 0.01 and r.speed[-1] > 2.0
