@@ -39,14 +39,12 @@ the loss term's work is carried by a work-equivalent heat-release efficiency,
 ``eta_hr = 1 - r e / d`` with ``e = oint E dV`` and ``d = oint D dV`` (gross, of the same
 spark and speed), so ``D Y eta_hr`` does the same work as ``D Y - E Z``.
 
-Why this split, measured against the first-law cylinder (``scripts/
-cantera_exponent_analysis.py``, docs/validation.md): Woschni's flux on the cycle's own
-trace, marched with the first law (no split), puts every expansion exponent, peak pressure,
-its angle and the closed IMEP of the six engines with ``[combustion]`` inside the Cantera
-family's tolerances at idle and part load; the same with a flux shape fixed in crank angle
-(not weighted by ``x_b``) misses 2-3 of the five figures at every point, and a shape of one
-speed for every cycle misses the idle expansion exponent; the shape of the cycle's own
-speed, weighted by ``x_b``, passes them all.
+Why this split, measured against the first-law cylinder (docs/validation.md, "The wall
+loss by the first law"): a flux shape fixed in crank angle (not weighted by ``x_b``) misses
+2-3 of the Cantera family's five figures at every point, and a shape of one speed for every
+cycle misses the idle expansion exponent of every engine; the shape of the cycle's own
+speed, weighted by ``x_b``, passes them all (as Woschni on each cycle's own trace marched
+by the first law, with no table, nearly does: 59 of 60).
 """
 
 from __future__ import annotations
