@@ -213,7 +213,7 @@ RECOVERY_TRUE = {"intake.discharge_coefficient": 0.35, "intake.idle_air_mass_flo
 
 def _identification_recovery() -> str:
     """`identify` on a noise-free log of a changed thesis_i4 (the test's engine and 8 s
-    square wave, 10 Hz, spark 25 deg, no load), from the shipped values."""
+    square wave, 10 Hz, the engine's spark map, no load), from the shipped values."""
     import tempfile
     from fpem.engine.commands.inputs import EngineInputs, ThrottleProfile
     from fpem.engine.march.integrator import simulate_engine
@@ -223,7 +223,7 @@ def _identification_recovery() -> str:
     true = engine_with(i4, RECOVERY_TRUE)
     params = EngineParams.from_engine(true)
     inputs = EngineInputs(throttle=ThrottleProfile.square_wave(7.7, 11.2, 4.0, 8.0, ramp=0.5),
-                          load_torque=0.0, spark_advance_deg=25.0)
+                          load_torque=0.0)
     r = simulate_engine(params, inputs, 8.0, step_deg=1.0)
     with tempfile.TemporaryDirectory() as tmp:
         res = identify(i4, _logged(Path(tmp) / "clean.csv", r, params, inputs),

@@ -154,7 +154,10 @@ def test_a_significant_floor_too_small_to_matter_is_adequate():
 
 def _log(engine, throttle, t_end, path, seed, hidden_load=0.0):
     params = EngineParams.from_engine(engine)
-    inputs = EngineInputs(throttle=throttle, load_torque=hidden_load, spark_advance_deg=25.0)
+    # on the engine's own spark map, as tests/measurements/test_identification.py (a fixed
+    # 25 deg, past this model's MBT, biases the noisy friction fit and stalls the engine
+    # with the hidden load at the low throttle)
+    inputs = EngineInputs(throttle=throttle, load_torque=hidden_load)
     r = simulate_engine(params, inputs, t_end, step_deg=1.0)
     samples = obd_samples(r, params, inputs, noise=True, rng=np.random.default_rng(seed))
     if hidden_load:            # the logger does not see the load

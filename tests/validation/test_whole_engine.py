@@ -133,8 +133,9 @@ def test_manifold_balance_catches_a_wrong_manifold(params):
 @pytest.mark.slow
 def test_run_forces_catch_a_wrong_crank_inertia(params):
     """The FPEM's crank inertia x 1.001 (the reference keeps the true one): driven by the
-    run's own forces the reference's speed parts from the run's by 0.057 rad/s, 26 times
-    the tolerance (measured)."""
+    run's own forces the reference's speed parts from the run's by 0.031 rad/s, 8.3 times
+    the tolerance (measured; 0.057 rad/s and 26 times before the first-law wall loss and
+    its spark map: the error follows the run's speed excursion, smaller now)."""
     from fpem.definition import engine_from_dict
     from reference_sims import PinocchioEngine
     eng = params.engine
@@ -143,4 +144,4 @@ def test_run_forces_catch_a_wrong_crank_inertia(params):
     wrong = engine_from_dict(data)
     run = whole_engine._air_path_run(wrong)
     c, = whole_engine.engine_run_forces(wrong, run, [PinocchioEngine(eng)], progress=False)
-    assert not c.passed and c.max_abs_error > 10 * c.tolerance
+    assert not c.passed and c.max_abs_error > 4 * c.tolerance
