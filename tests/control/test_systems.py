@@ -16,7 +16,11 @@ from fpem.engine import EngineInputs, EngineParams, STATE_NAMES, ThrottleProfile
 from shipped_paths import ENGINES_DIR
 
 T = np.linspace(0.0, 0.3, 301)
-SOLVER = dict(method="DOP853", rtol=1e-9, atol=[1e-4, 1e-10, 1e-9, 1e-16], max_step=1e-3)
+# rtol 1e-11: at 1e-9 DOP853 itself was off by 8e-7 rad on the b realization (its rhs takes
+# the work-equivalent eta_hr, whose table kinks where the trajectory crosses its cells),
+# four times the crank-angle integrator's own 0.5 deg error; at 1e-11 by 1.3e-7 against the
+# 0.25 deg run (measured)
+SOLVER = dict(method="DOP853", rtol=1e-11, atol=[1e-4, 1e-10, 1e-9, 1e-16], max_step=1e-3)
 
 
 @pytest.fixture(scope="module")
@@ -65,7 +69,8 @@ def test_input_output_response_matches_simulate_engine(i4, idle, realization, sp
     sel = T <= ref.time[-1]
     at = lambda y: CubicSpline(ref.time, y)(T[sel])
     # tolerances: the crank-angle integrator on 0.5 deg CA is accurate to 4.8e-6 rad/s,
-    # 2.2e-7 rad and 9e-4 Pa (docs/scenarios.md); DOP853 at rtol 1e-9 adds far less.  5x.
+    # 2.2e-7 rad and 9e-4 Pa (docs/scenarios.md; measured here against a 0.25 deg run:
+    # 4.2e-6 rad/s, 5.0e-7 rad, 6.4e-4 Pa); DOP853 at rtol 1e-11 adds less (SOLVER).  5x.
     assert np.max(np.abs(r.outputs[0][sel] - at(ref.speed))) < 2.5e-5
     assert np.max(np.abs(r.outputs[1][sel] - at(ref.manifold_pressure))) < 5e-3
     assert np.max(np.abs(r.outputs[2][sel] - at(ref.crank_angle))) < 1.1e-6

@@ -27,9 +27,11 @@ def test_steady_prints_one_json_object(capsys):
     assert 10e5 <= out["peak_pressure"] <= 20e5
     assert out["speed_min_deg"] < 30.0 and 40.0 <= out["speed_max_deg"] <= 90.0
     # the JSON keeps 12 significant digits (fpem.outputs.JSON_DIGITS): each value is off by
-    # at most 5e-13 of itself, so the identities hold to the sum of those roundings (x 2)
-    assert out["fuel_mass_flow"] == pytest.approx(out["air_mass_flow"] / 14.67, rel=2e-12)
-    assert out["pmep"] == pytest.approx(out["imep_gross"] - out["imep_net"], abs=1e-12 * (
+    # at most half a unit of its 12th digit, 5e-12 of itself when it begins with a 1, so the
+    # identities hold to the sum of those roundings (a run printed pmep 74486.0369224
+    # against imep_gross - imep_net = 74486.036923: 6e-7 apart)
+    assert out["fuel_mass_flow"] == pytest.approx(out["air_mass_flow"] / 14.67, rel=1e-11)
+    assert out["pmep"] == pytest.approx(out["imep_gross"] - out["imep_net"], abs=5e-12 * (
         out["imep_gross"] + out["imep_net"] + out["pmep"]))
 
 

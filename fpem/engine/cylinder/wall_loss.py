@@ -29,9 +29,10 @@ cycle's own trace would cost a march per cycle, so it is split into a shape and 
 * **the amplitude** ``Z`` of a cycle: the same first law's total, Woschni's flux on the
   cycle's *own* pressure and temperature (the model's trace less its own loss), from the
   spark to EVO, ``Z F(EVO) = int_soc^EVO V^(k - 1) dQ_w``.  The trace depends on ``Z``, so
-  ``Z`` is the root of that equation (regula falsi, :func:`loss_ratio_direct`); it is
-  tabulated as ``r = Z / Y`` (``Y`` without loss) over the heat table's axes (ln X, ln omega,
-  spark).
+  ``Z`` is the root of that equation (regula falsi, :func:`loss_ratio_direct`: 41 nodes from
+  the spark to EVO, within 5e-5 of the root on 321 nodes); it is tabulated as
+  ``r = Z / Y`` (``Y`` without loss) over the heat table's axes (ln X, ln omega, spark),
+  kept times ``eta_v(omega)`` (:func:`wall_tables`).
 
 The pressure is then ``p = A + B P_man + C X + D Y - E Z`` with ``E = w_bd (k - 1) V^-k F``.
 For the cycle-mean work (realization a, the MVEM, the steady state, the spark calibration)
