@@ -116,15 +116,11 @@ def _fpem_trace(engine, p_man, omega, spark_deg, angle_deg, overrides=None, fire
         ch = ChargeModel(model, ch.intake, ch.settings)
     n = engine.n_cylinders
     soc = np.full(n, -math.radians(spark_deg))
-    air = ch.steady_trapped_air(p_man, omega)
-    lam = ch.lam()
-    y0 = ch.pressure_rise(air, lam, 1.0)
     psi = np.radians(angle_deg)[:, None] + np.zeros(n)
     if fired:
         # the model as the march runs it: the tabulated amplitude of the wall loss
-        z = ch.loss_amplitude(np.full(n, p_man), np.full(n, omega), soc, y0)
-        p = ch.pressure(psi, p_man, np.full(n, p_man), y0, soc, True,
-                        loss=(z, np.full(n, omega)))[:, 0]
+        air = ch.steady_trapped_air(p_man, omega)
+        p = ch.steady_pressure(psi, p_man, omega, air, soc)[:, 0]
     else:
         p = ch.pressure(psi, p_man, np.full(n, p_man), np.zeros(n), soc, False)[:, 0]
     return p, ch.model.volume_combustion[0]
@@ -177,9 +173,6 @@ def compare_point(ref_engine, fpem_engine, label, p_man, omega, cylinder_ref=Non
         from reference_sims.cantera_cylinder import CanteraCylinder as _Cyl
         cache[gkey] = _Cyl(ref_engine, step_deg=ref.step_deg, wall_until_deg=eob).run(op, mot)
     g_lo, g_hi, _ = _secant_range(ang, cache[gkey].pressure, vol, eob + 10.0, evo, eob)
-    # the box's expansion exponent: with the first-law wall loss, the FPEM's k_e is the burnt
-    # gas's isentrope (the loss apart); without it, a polytrope standing for both
-    k_box = (g_lo, g_hi) if charge_loss(fpem_engine) else (e_lo, e_hi)
     # c_v / R of the reference's mixture from the spark to the peak temperature
     sel = (ang >= -spark) & (ang <= ang[np.argmax(fir.temperature)])
     cv_over_r = _cv_over_r(ref, fir, sel, x_r)
@@ -187,6 +180,9 @@ def compare_point(ref_engine, fpem_engine, label, p_man, omega, cylinder_ref=Non
     cv_box = (float(cv_over_r.min()) * r_file, float(cv_over_r.max()) * r_file)
 
     charge = EngineParams.from_engine(fpem_engine, "b").charge
+    # the box's expansion exponent: with the first-law wall loss, the FPEM's k_e is the burnt
+    # gas's isentrope (the loss apart); without it, a polytrope standing for both
+    k_box = (e_lo, e_hi) if charge.settings.heat_transfer == "none" else (g_lo, g_hi)
     p_f, _ = _fpem_trace(fpem_engine, p_man, omega, spark, ang, charge=charge)
     p_m, _ = _fpem_trace(fpem_engine, p_man, omega, spark, ang, fired=False, charge=charge)
     i_tdc = int(np.argmin(np.abs(ang)))
@@ -252,13 +248,6 @@ def _adiabat_points(ref, ref_engine, fpem_engine, p_man, omega, spark, charge, c
                            scale=float(np.max(np.abs(p_ref))), fpem=float(p_f[k]),
                            reference=float(p_ref[k]))
     return out
-
-
-def charge_loss(engine) -> bool:
-    """Whether the engine's FPEM cylinder takes the first-law wall loss (heat_transfer
-    "woschni")."""
-    c = engine.section("combustion") or {}
-    return c.get("heat_transfer", "woschni") != "none"
 
 
 def _cv_over_r(ref, run, sel, x_r):

@@ -266,6 +266,21 @@ class ChargeModel:
         """``Z = r Y`` of cycles with loss-free rise ``y0`` (:meth:`loss_ratio`)."""
         return self.loss_ratio(x, omega, soc, cylinder) * np.asarray(y0, dtype=float)
 
+    def steady_pressure(self, psi, manifold_pressure: float, omega: float, trapped_air, soc,
+                        air_fuel_ratio=None):
+        """The fired cycle's pressure at a steady charge (``X = P_man``, trapped air
+        ``trapped_air``, spark ``soc`` per cylinder) as the march takes it: the loss-free
+        ``Y`` less the first-law wall loss of the tabulated amplitude, Pa, (..., N)."""
+        n = self.n_cylinders
+        p, w = float(manifold_pressure), np.full(n, float(omega))
+        soc = np.broadcast_to(np.asarray(soc, dtype=float), (n,))
+        y0 = np.broadcast_to(self.pressure_rise(trapped_air, self.lam(air_fuel_ratio), 1.0),
+                             (n,))
+        loss = None
+        if self.settings.heat_transfer != "none":
+            loss = (self.loss_amplitude(np.full(n, p), w, soc, y0), w)
+        return self.pressure(psi, p, np.full(n, p), y0, soc, True, loss=loss)
+
     # ----------------------------------------------------------------- heat transfer
 
     def heat_release_efficiency_direct(self, x, y0, omega, soc, residual_fraction,
@@ -591,11 +606,8 @@ class ChargeModel:
         fuel_heat = fuel * self.parameters.heating_value
         if peak:
             psi = np.radians(np.arange(-60.0, 120.0, 0.05))[:, None] + np.zeros(n)
-            if fired and self.settings.heat_transfer != "none":
-                lam = self.lam(air_fuel_ratio)
-                y0 = np.broadcast_to(self.pressure_rise(air, lam, 1.0), (n,))
-                z = self.loss_amplitude(p, omega, soc, y0)
-                trace = self.pressure(psi, p, x, y0, soc, fired, loss=(z, omega))
+            if fired:
+                trace = self.steady_pressure(psi, p, omega, air, soc, air_fuel_ratio)
             else:
                 trace = self.pressure(psi, p, x, y, soc, fired)
             k = np.argmax(trace, axis=0)

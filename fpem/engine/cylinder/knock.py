@@ -75,20 +75,15 @@ def knock_integral(charge, manifold_pressure: float, omega: float, advance_deg: 
     soc = -math.radians(float(advance_deg))
     p = float(manifold_pressure)
     air = charge.steady_trapped_air(p, omega)
-    x, y, x_r, _ = charge.cycle_values(p, omega, air, soc)
+    x, _, x_r, _ = charge.cycle_values(p, omega, air, soc)
     n = charge.n_cylinders
     x = np.broadcast_to(x, (n,))
     t_ivc = np.broadcast_to(charge.ivc_temperature(x_r), (n,))
     end = _burn_end_angle(charge, soc)
     k = max(2, int(math.ceil((end - m._ivc) / STEP)))
     psi = np.linspace(m._ivc, end, k + 1)[:, None] + np.zeros(n)
-    if charge.settings.heat_transfer != "none":
-        # the trace as the march runs it: the first-law wall loss, not eta_hr
-        y0 = np.broadcast_to(charge.pressure_rise(air, charge.lam(), 1.0), (n,))
-        z = charge.loss_amplitude(p, omega, np.full(n, soc), y0)
-        trace = charge.pressure(psi, p, x, y0, soc, loss=(z, np.full(n, float(omega))))
-    else:
-        trace = charge.pressure(psi, p, x, np.broadcast_to(y, (n,)), soc)
+    # the trace as the march runs it: the first-law wall loss, not eta_hr
+    trace = charge.steady_pressure(psi, p, omega, air, np.full(n, soc))
     kc = charge.parameters.polytropic_compression
     t_u = t_ivc * (trace / x) ** ((kc - 1.0) / kc)
     rate = 1.0 / (float(omega) * induction_time(trace, t_u, octane_number))   # per rad

@@ -328,7 +328,7 @@ def wall_tables(charge):
     product leaves out of the interpolation (:meth:`ChargeModel.loss_ratio` divides)."""
     from fpem.engine.air.airpath import volumetric_efficiency
     ln_x = np.log(np.geomspace(8e3, 2.0e5, 9))
-    omega = np.log(np.geomspace(20.0, 700.0, 11))
+    omega = LN_OMEGA                                  # the loss table's speeds
     soc = np.radians(np.arange(-60.0, 40.01, 5.0))        # spark 60 BTDC .. 40 ATDC
     gx, gw_ln, gs = np.meshgrid(ln_x, omega, soc, indexing="ij")
     gw = np.exp(gw_ln)
