@@ -151,7 +151,8 @@ def run_identify(args) -> int:
     if args.volumetric_efficiency:
         log = read_log(args.log, required=("throttle_deg", "manifold_pressure", "crank_speed"),
                        throttle_range_deg=rng, max_speed=top)
-        fit = ident.fit_volumetric_efficiency(engine, log)
+        from fpem.measurements.volumetric_fit import fit_volumetric_efficiency
+        fit = fit_volumetric_efficiency(engine, log)
         coef = [float(c) for c in fit.coefficients]
         try:
             identified = ident.engine_with(engine, {"intake.volumetric_efficiency": coef})

@@ -39,9 +39,9 @@ from fpem.engine.march.batch import BatchMember, simulate_batch
 from fpem.engine.march.integrator import simulate_engine
 from fpem.engine.params import EngineParams
 from fpem.engine.commands.spark import SparkProfile
-from fpem.engine.air.airpath import (displacement, injected_fuel_for_air, manifold_pressure_rate,
-                                 port_mass_flow, throttle_mass_flow)
+from fpem.engine.air.airpath import injected_fuel_for_air, manifold_pressure_rate, port_mass_flow
 from fpem.errors import UsageError
+from fpem.measurements.input_noise import DRAWS, InputNoise, propagate
 from fpem.measurements.logs import EngineLog
 from fpem.measurements.optimise import FAILED_COST, FAILURES, StepResult, optimise
 from fpem.measurements.simulated import mean_speed_at
@@ -49,8 +49,7 @@ from fpem.measurements.simulated import mean_speed_at
 __all__ = ["ParameterSpec", "parameter_spec", "identifiable", "check_parameters",
            "engine_with", "simulate_manifold",
            "simulate_log", "fit_errors", "StepResult", "Identification", "identify",
-           "STEP1_DEFAULT", "STEP2_DEFAULT", "FIT_CHANNELS", "EtaFit", "fit_volumetric_efficiency",
-           "steady_points"]
+           "STEP1_DEFAULT", "STEP2_DEFAULT", "FIT_CHANNELS"]
 
 STEP1_DEFAULT = ("intake.discharge_coefficient", "intake.idle_air_mass_flow")
 #: Step 2's default: the friction terms a log of running speeds determines.  Over idle to
@@ -323,28 +322,44 @@ def _log_residuals_many(base: Engine, names, xs, log: EngineLog, step_deg: float
     their whole-engine runs of the log as one :func:`simulate_batch` call: each the run
     :func:`simulate_log` gives alone.  ``None`` for a set that fails (one of
     :data:`fpem.measurements.optimise.FAILURES`); any other error is raised."""
-    out: list = [None] * len(xs)
-    members, index = [], []
-    inputs = log_inputs(log)
-    t0, t1 = log_span(log)
-    for k, x in enumerate(xs):
+    runs = []
+    for x in xs:
         try:
-            params = EngineParams.from_engine(engine_with(base, dict(zip(names, x))))
-            members.append(BatchMember(params, inputs, _start(params, log, start)))
+            runs.append((engine_with(base, dict(zip(names, x))), log))
+        except FAILURES:
+            runs.append((None, log))
+    return _batch_residuals(runs, step_deg, start)
+
+
+def _batch_residuals(runs, step_deg: float, start: str) -> list:
+    """The whole-engine residuals of ``runs``, pairs ``(engine, log)`` (engine None: a set
+    that failed before it ran), each engine driven by its log's inputs and compared with
+    its log's channels, as one :func:`simulate_batch` call; ``None`` for a failed run."""
+    out: list = [None] * len(runs)
+    members, index = [], []
+    for k, (engine, log) in enumerate(runs):
+        if engine is None:
+            continue
+        try:
+            params = EngineParams.from_engine(engine)
+            members.append(BatchMember(params, log_inputs(log), _start(params, log, start)))
         except FAILURES:
             continue
         index.append(k)
+    if not members:
+        return out
+    t0, t1 = log_span(runs[index[0]][1])
     try:
-        runs = simulate_batch(members, t1 - t0, step_deg=step_deg, errors="return")
+        results = simulate_batch(members, t1 - t0, step_deg=step_deg, errors="return")
     except FAILURES:                   # a bad grid: every set fails, as each run alone would
         return out
-    for k, member, res in zip(index, members, runs):
+    for k, member, res in zip(index, members, results):
         if isinstance(res, BaseException):
             if not isinstance(res, FAILURES):
                 raise res
             continue
         try:
-            out[k] = _residuals(_simulated_channels(member.engine, log, res))
+            out[k] = _residuals(_simulated_channels(member.engine, runs[k][1], res))
         except FAILURES:
             pass
     return out
@@ -371,6 +386,8 @@ class Identification:
     manifold_fit: dict = field(default_factory=dict)
     #: :func:`fpem.measurements.adequacy.assess`: can the model explain the log?
     adequacy: dict = field(default_factory=dict)
+    #: :func:`fpem.measurements.input_noise.propagate`: the logged inputs' noise
+    input_noise: InputNoise | None = None
 
     @property
     def evaluations(self) -> int:
@@ -381,14 +398,29 @@ class Identification:
         return self.steps[-1].cost if self.steps else math.nan
 
     def parameter_table(self) -> dict:
+        """``{name: {"initial", "identified", "standard_error", ...}}``.  With the inputs'
+        noise propagated (:mod:`fpem.measurements.input_noise`), ``standard_error`` is
+        ``sqrt(standard_error_output^2 + standard_error_inputs^2)``: the Gauss-Newton part
+        of the compared channels' noise and the part of the logged inputs' noise (and, in
+        step 2, of step 1's uncertainty); without it, the Gauss-Newton part alone."""
         out = {}
+        errors = self.input_noise.errors if self.input_noise is not None else {}
         for s in self.steps:          # the first step's initial, the last step's result
             for name, a, b in zip(s.parameters, s.initial, s.identified):
-                out.setdefault(name, {"initial": float(a)})["identified"] = float(b)
-                out[name].pop("standard_error", None)
-            if s.standard_error is not None:
-                for name, e in zip(s.parameters, s.standard_error):
-                    out[name]["standard_error"] = float(e)
+                row = out.setdefault(name, {"initial": float(a)})
+                row["identified"] = float(b)
+                for key in ("standard_error", "standard_error_output",
+                            "standard_error_inputs"):
+                    row.pop(key, None)
+            if s.standard_error is None:
+                continue
+            inputs = errors.get(s.name)
+            for k, (name, e) in enumerate(zip(s.parameters, s.standard_error)):
+                out[name]["standard_error"] = float(e)
+                if inputs is not None:
+                    out[name]["standard_error_output"] = float(e)
+                    out[name]["standard_error_inputs"] = float(inputs[k])
+                    out[name]["standard_error"] = float(math.hypot(e, inputs[k]))
         return out
 
 
@@ -402,7 +434,7 @@ def split_parameters(names) -> tuple[list, list]:
 def identify(engine: Engine, log: EngineLog, *, validation_log: EngineLog | None = None,
              parameters=None, method: str = "nelder-mead", step_deg: float = 4.0,
              max_evaluations: int = 400, progress: bool = False,
-             start: str = "steady") -> Identification:
+             start: str = "steady", input_noise: bool = True) -> Identification:
     """Two-step identification (module docstring) and the fits on tuning and validation log.
 
     Parameters
@@ -424,6 +456,9 @@ def identify(engine: Engine, log: EngineLog, *, validation_log: EngineLog | None
     progress : bool
     start : {"steady", "log"}
         Start of step 2's whole-engine runs (:func:`simulate_log`).
+    input_noise : bool
+        Count the logged inputs' noise in the standard errors
+        (:mod:`fpem.measurements.input_noise`: 64 more runs of each step).
     """
     _start(EngineParams.from_engine(engine), log, start)          # ValueError for a bad one
     names = list(STEP1_DEFAULT + STEP2_DEFAULT) if parameters is None else list(parameters)
@@ -463,6 +498,12 @@ def identify(engine: Engine, log: EngineLog, *, validation_log: EngineLog | None
         steps.append(s2)
         current = engine_with(current, dict(zip(step2, s2.identified)))
     out = Identification(engine=engine, identified=current, method=method, steps=steps)
+    if input_noise and steps:
+        if progress:
+            print(f"identify: the logged inputs' noise ({DRAWS} perturbed copies of the log)",
+                  file=sys.stderr, flush=True)
+        out.input_noise = _input_noise(engine, current, log, steps, step1 if specs1 else [],
+                                       step2 if specs2 else [], step_deg, start)
     for label, lg in (("tuning", log), ("validation", validation_log)):
         if lg is None:
             continue
@@ -483,6 +524,34 @@ def identify(engine: Engine, log: EngineLog, *, validation_log: EngineLog | None
         out.manifold_fit[label] = fit_errors(_manifold_channels(p_id, lg))
     out.adequacy = _assess(out, log, validation_log, step1 if specs1 else [])
     return out
+
+
+def _input_noise(engine: Engine, identified: Engine, log: EngineLog, steps: list,
+                 step1: list, step2: list, step_deg: float, start: str):
+    """:func:`fpem.measurements.input_noise.propagate` for the steps of :func:`identify`:
+    step 1's manifold and step 2's whole engine at the identified values on copies of the
+    log."""
+    s1 = steps[0] if step1 else None
+    s2 = steps[-1] if step2 else None
+    x1 = np.asarray(s1.identified) if s1 is not None else None
+
+    def residual1(copy):
+        return _residuals(_manifold_channels(EngineParams.from_engine(identified), copy))
+
+    def residuals2(pairs):
+        runs = []
+        for copy, dx1 in pairs:
+            try:
+                eng = identified if dx1 is None else engine_with(
+                    identified, dict(zip(step1, x1 + dx1)))
+            except FAILURES:
+                eng = None
+            runs.append((eng, copy))
+        return _batch_residuals(runs, step_deg, start)
+    intake = EngineParams.from_engine(engine).intake
+    limits = {"throttle_deg": (intake.throttle_min_deg, intake.throttle_max_deg),
+              "crank_speed": (1e-3, math.inf)}
+    return propagate(log, s1, residual1, s2, residuals2, limits=limits)
 
 
 def _assess(ident: Identification, log: EngineLog, validation_log, step1: list) -> dict:
@@ -510,91 +579,3 @@ def _assess(ident: Identification, log: EngineLog, validation_log, step1: list) 
     trace = _manifold_channels(params, log)["manifold_pressure"]
     return assess(ident, log, validation_log, step1_names=step1, refit=refit,
                   manifold_trace=trace, rate=manifold_rate(params, log, trace))
-
-
-
-# --------------------------------------------------------------------------- eta_v (A.1)
-
-@dataclass
-class EtaFit:
-    """Cubic ``eta_v = b0 + b1 w + b2 w^2 + b3 w^3`` fitted to steady points (eq. A.1)."""
-
-    coefficients: np.ndarray          # b0..b3
-    initial: np.ndarray
-    speed: np.ndarray                 # rad/s of the steady points
-    eta: np.ndarray                   # eta_v of the points
-    manifold_pressure: np.ndarray
-    throttle_deg: np.ndarray
-    rms: float                        # sqrt(SSE / (n - 4)), as Matlab's curve fitting RMSE
-    rms_plain: float                  # sqrt(SSE / n)
-
-
-def steady_points(log: EngineLog, *, window: float = 1.0, throttle_tol_deg: float = 0.2,
-                  speed_tol: float = 0.03, pressure_tol: float = 0.02) -> np.ndarray:
-    """Means of ``(throttle, speed, pressure, dP/dt)`` over quasi-steady windows, (k, 4).
-
-    The log is cut into windows of ``window`` s; a window counts when no throttle step lies
-    inside it (the means of its halves differ by less than ``throttle_tol_deg``, its range
-    is below 1 deg) and speed and pressure drift by less than the relative tolerances
-    between its halves (means: logger noise and quantisation do not break a plateau).
-    ``dP/dt`` is the slope of a straight line through the window's pressure samples.
-    Consecutive windows at one throttle whose speeds differ by less than 1 % are merged."""
-    t = log.time
-    edges = np.arange(t[0], t[-1] + 1e-9, window)
-    rows = []
-    for a, b in zip(edges[:-1], edges[1:]):
-        sel = (t >= a) & (t < b)
-        if np.count_nonzero(sel) < 6:
-            continue
-        thr, w, p = log["throttle_deg"][sel], log["crank_speed"][sel], \
-            log["manifold_pressure"][sel]
-        h = sel.sum() // 2
-        drift = [abs(x[:h].mean() - x[h:].mean()) for x in (thr, w, p)]
-        if (drift[0] < throttle_tol_deg and np.ptp(thr) < 1.0
-                and drift[1] < speed_tol * w.mean() and drift[2] < pressure_tol * p.mean()):
-            slope = float(np.polyfit(t[sel], p, 1)[0])
-            rows.append((thr.mean(), w.mean(), p.mean(), slope, a))
-    groups: list[list] = []
-    for r in rows:
-        g = groups[-1] if groups else None
-        if g and abs(g[-1][0] - r[0]) <= throttle_tol_deg and abs(g[-1][4] + window - r[4]) \
-                < 1e-9 and abs(g[-1][1] - r[1]) < 0.01 * r[1]:
-            g.append(r)
-        else:
-            groups.append([r])
-    return np.array([np.mean([x[:4] for x in g], axis=0) for g in groups]).reshape(-1, 4)
-
-
-def fit_volumetric_efficiency(engine: Engine, log: EngineLog, **kw) -> EtaFit:
-    """Fit eq. A.1 from a log's quasi-steady points.
-
-    The port flow follows from the manifold equation (3.22) at each point,
-    ``m_ao = m_ai(alpha, P_man) - V_man dP_man/dt / (gamma R T_amb)`` (at a steady point the
-    throttle flow; the slope term corrects a manifold still settling), with the engine's
-    throttle model (its ``discharge_coefficient`` and ``idle_air_mass_flow``, e.g. from
-    step 1); then ``eta_v = m_ao R T_man 4 pi / (V_d omega P_man)`` (eq. 3.23).  The cubic
-    is fitted by linear least squares (``numpy.polyfit``).
-
-    Raises
-    ------
-    UsageError
-        Fewer than 5 points (4 coefficients and one degree of freedom).
-    """
-    params = EngineParams.from_engine(engine)
-    pts = steady_points(log, **kw)
-    if pts.shape[0] < 5:
-        raise UsageError(f"{log.source}: {pts.shape[0]} quasi-steady points found; the eta_v "
-                         "cubic needs at least 5 (hold the throttle at 5 or more levels, "
-                         "2 s each)")
-    thr, w, p, slope = pts.T
-    intake = params.intake
-    m_ao = throttle_mass_flow(thr, p, intake) - intake.manifold_volume * slope / (
-        intake.heat_capacity_ratio * intake.gas_constant * intake.ambient_temperature)
-    eta = m_ao * intake.gas_constant * intake.manifold_temperature * 4.0 * math.pi / (
-        displacement(engine) * w * p)
-    coef = np.polyfit(w, eta, 3)[::-1]
-    resid = eta - np.polyval(coef[::-1], w)
-    sse = float(resid @ resid)
-    return EtaFit(coefficients=coef, initial=np.asarray(intake.volumetric_efficiency, float),
-                  speed=w, eta=eta, manifold_pressure=p, throttle_deg=thr,
-                  rms=math.sqrt(sse / (w.size - 4)), rms_plain=math.sqrt(sse / w.size))

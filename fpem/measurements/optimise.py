@@ -51,6 +51,12 @@ class StepResult:
     wall_time_s: float
     message: str
     standard_error: np.ndarray | None = None     # Gauss-Newton, SI units (same order)
+    #: Gauss-Newton covariance of the parameters, SI units, shape (p, p)
+    covariance: np.ndarray | None = None
+    #: d(residual)/d(parameter) at the optimum, SI units, shape (n, p)
+    jacobian: np.ndarray | None = None
+    #: the residuals at the optimum, shape (n,)
+    residual: np.ndarray | None = None
 
 
 class _Evaluations:
@@ -127,20 +133,23 @@ def optimise(step: str, specs, residual_fn, method: str, max_evaluations: int,
         raise UsageError(f"--method: {method!r} is not nelder-mead or least-squares")
     u_best = np.clip(res.x, lo, hi)
     r = ev.one(u_best)
+    jac, cov = _gauss_newton(ev, u_best, r, lo, hi)
     return StepResult(name=step, parameters=[s.name for s in specs],
                       initial=np.array([s.initial for s in specs]),
                       identified=u_best * scale, initial_cost=initial_cost,
                       cost=float(r @ r), evaluations=len(ev.history), history=ev.history,
                       wall_time_s=_time.perf_counter() - wall0, message=str(res.message),
-                      standard_error=_standard_errors(ev, u_best, r, lo, hi) * scale)
+                      standard_error=np.sqrt(np.maximum(np.diag(cov), 0.0)) * scale,
+                      covariance=cov * np.outer(scale, scale), jacobian=jac / scale,
+                      residual=r)
 
 
-def _standard_errors(ev: _Evaluations, u, r, lo, hi, step: float = 1e-3) -> np.ndarray:
-    """Gauss-Newton standard errors at the optimum, in u: ``s^2 (J^T J)^-1`` with
-    ``s^2 = r.r / (n - p)`` (the residual variance, each channel weighted by its nrmse
-    scale) and ``J`` by one-sided differences of ``step`` (away from a bound), its columns
-    evaluated together.  NaN when ``J^T J`` is singular (a parameter the log does not
-    determine)."""
+def _gauss_newton(ev: _Evaluations, u, r, lo, hi, step: float = 1e-3):
+    """``(J, C)`` at the optimum, in u: the Jacobian ``J`` by one-sided differences of
+    ``step`` (away from a bound), its columns evaluated together, and the Gauss-Newton
+    covariance ``C = s^2 (J^T J)^-1`` with ``s^2 = r.r / (n - p)`` (the residual variance,
+    each channel weighted by its nrmse scale).  ``C`` is NaN when ``J^T J`` is singular (a
+    parameter the log does not determine)."""
     steps = np.array([step if u[i] + step <= hi[i] else -step for i in range(u.size)])
     points = [u + np.eye(u.size)[i] * steps[i] for i in range(u.size)]
     cols = [(ri - r) / h for ri, h in zip(ev.several(points), steps)]
@@ -150,5 +159,5 @@ def _standard_errors(ev: _Evaluations, u, r, lo, hi, step: float = 1e-3) -> np.n
     try:
         cov = s2 * np.linalg.inv(jac.T @ jac)
     except np.linalg.LinAlgError:
-        return np.full(u.size, np.nan)
-    return np.sqrt(np.maximum(np.diag(cov), 0.0))
+        cov = np.full((u.size, u.size), np.nan)
+    return jac, cov

@@ -252,8 +252,11 @@ def write_identification(result, out_dir: str | Path, *, log_path: str,
         fit["adequate"] = bool(adequacy["adequate"])
         fit["why"] = list(adequacy["why"])
         fit["not_tested"] = list(adequacy.get("not_tested", []))
+    noise = getattr(result, "input_noise", None)
+    noise = None if noise is None else {"noise": noise.noise, "copies": noise.draws,
+                                        "failed_copies": noise.failed}
     metrics = {"engine": result.engine.name, "parameters": table, "fit": fit,
-               "adequacy": adequacy.get("diagnostics"),
+               "adequacy": adequacy.get("diagnostics"), "input_noise": noise,
                "manifold_fit": result.manifold_fit,
                "method": result.method, "evaluations": result.evaluations,
                "steps": [{"name": s.name, "parameters": s.parameters, "initial_cost":
@@ -274,7 +277,8 @@ def write_identification(result, out_dir: str | Path, *, log_path: str,
                                            ": " + "; ".join(adequacy["why"])) + "."
            + ("" if not untested else " Not tested: " + "; ".join(untested) + "."), "",
            "| parameter | initial | identified | standard error (assumes a correct model) "
-           "| change | determined by the log |", "|---|---|---|---|---|---|"]
+           "| of which the logged inputs' noise | change | determined by the log |",
+           "|---|---|---|---|---|---|---|"]
     for n, v in table.items():
         ch = (v["identified"] - v["initial"]) / v["initial"] if v["initial"] else math.nan
         se = v.get("standard_error", math.nan)
@@ -283,7 +287,8 @@ def write_identification(result, out_dir: str | Path, *, log_path: str,
         if adequacy and not adequacy.get("adequate", True):
             determined += " (fit not adequate: the model cannot explain the log)"
         md.append(f"| {n} | {_fmt(v['initial'])} | {_fmt(v['identified'])} | "
-                  f"{_fmt(se)} | {ch:+.2%} | {determined} |")
+                  f"{_fmt(se)} | {_fmt(v.get('standard_error_inputs', math.nan))} | "
+                  f"{ch:+.2%} | {determined} |")
     md += ["", "## Steps", "", "| step | parameters | initial cost | final cost | evaluations "
            "| wall time (s) |", "|---|---|---|---|---|---|"]
     for s in result.steps:
@@ -300,11 +305,21 @@ def write_identification(result, out_dir: str | Path, *, log_path: str,
         e = fit["manifold_pressure"]
         md.append(f"| {label} (manifold alone, logged speed) | manifold_pressure | "
                   f"{e['rmse']:.4g} Pa | {e['nrmse']:.4f} |")
+    noise = getattr(result, "input_noise", None)
+    if noise is not None:
+        levels = ", ".join(f"{k} {_fmt(v)}" for k, v in noise.noise.items())
+        failed = sum(noise.failed.values())
+        inputs_note = (f" and, added in quadrature, the part of the logged inputs' noise "
+                       f"(estimated from the log: {levels}, SI units), propagated through "
+                       f"{noise.draws} perturbed copies of the log, step 1's uncertainty "
+                       f"through step 2 with them ({failed} copies failed to run; "
+                       "fpem/measurements/input_noise.py)")
+    else:
+        inputs_note = " (the logged inputs taken as exact; step 2's without step 1's uncertainty)"
     md += ["", "nrmse = rmse / (max - min of the measured channel). Standard errors: "
-           "Gauss-Newton at the optimum from the residual variance (noise only; step 2's "
-           "do not include step 1's uncertainty); they assume the model is right and do not "
-           "cover model error: the adequacy line above (fpem/measurements/adequacy.py) "
-           "tests that assumption."]
+           "Gauss-Newton at the optimum from the residual variance" + inputs_note +
+           "; they assume the model is right and do not cover model error: the adequacy "
+           "line above (fpem/measurements/adequacy.py) tests that assumption."]
     images = [(f"{label} log: measured and simulated", _trace_figure(label, tr))
               for label, tr in result.traces.items()
               if any(v is not None for v in tr.values())]

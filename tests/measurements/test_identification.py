@@ -23,10 +23,10 @@ import pytest
 import fpem
 from fpem.cli import main
 from fpem.engine import EngineInputs, EngineParams, ThrottleProfile, simulate_engine
-from fpem.measurements.identification import (engine_with, fit_volumetric_efficiency,
-                                              identify, simulate_manifold)
+from fpem.measurements.identification import engine_with, identify, simulate_manifold
 from fpem.measurements.logs import read_log, write_log_csv
 from fpem.measurements.simulated import obd_samples
+from fpem.measurements.volumetric_fit import fit_volumetric_efficiency
 from shipped_paths import ENGINES_DIR as ENGINES
 
 TRUE = {"intake.discharge_coefficient": 0.35, "intake.idle_air_mass_flow": 1.4e-4,

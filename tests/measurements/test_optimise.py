@@ -15,6 +15,7 @@ import fpem
 from fpem.engine import EngineInputs, EngineParams, ThrottleProfile, simulate_engine
 from fpem.measurements import identification as ident
 from fpem.measurements.identification import engine_with, identify
+from fpem.measurements.input_noise import DRAWS
 from fpem.measurements.logs import read_log, write_log_csv
 from fpem.measurements.optimise import FAILED_COST, optimise
 from fpem.measurements.simulated import obd_samples
@@ -94,7 +95,9 @@ def test_whole_engine_step_runs_its_batches_in_simulate_batch(short_log, monkeyp
     monkeypatch.setattr(ident, "simulate_batch", spy)
     got = identify(i4, log, parameters=["friction.a0", "friction.a1"],
                    method="least-squares", max_evaluations=12)
-    assert sizes and all(s == 2 for s in sizes)
+    # the Jacobian's columns two at a time; last, the 64 copies of the log of the inputs'
+    # noise (fpem.measurements.input_noise), in one batch too
+    assert sizes[:-1] and all(s == 2 for s in sizes[:-1]) and sizes[-1] == DRAWS
 
     def alone(members, t_end, **kw):                        # each member on its own
         kw.pop("errors")
