@@ -39,7 +39,8 @@ def test_measurements_doc_states_the_identification_tests_tolerances():
                     "test_identification_constants")
     doc = (ROOT / "docs" / "measurements.md").read_text(encoding="utf-8")
     flat = " ".join(doc.split())
-    assert f"4 standard errors (the logger noise) plus {100 * tests.FLOOR:g} %" in flat
+    assert (f"4 standard errors (the logger noise and the logged inputs' noise) plus "
+            f"{100 * tests.FLOOR:g} %") in flat
     assert f"speed rmse < {tests.SPEED_RMSE:g} rad/s" in flat
     assert f"pressure rmse < {tests.PRESSURE_RMSE / 420.0:g} x 420 Pa" in flat
 

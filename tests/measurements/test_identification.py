@@ -4,8 +4,9 @@ The logs come from an engine whose parameters were changed (the truth), sampled 
 logger does (10 Hz per channel, staggered stamps) with noise, quantisation and stamp
 jitter on (:mod:`fpem.measurements.simulated`).
 
-Tolerance of a recovered parameter: ``4 sigma + 2.5 %``.  ``sigma`` is the Gauss-Newton
-standard error the identification reports (from the residual variance: the logger noise);
+Tolerance of a recovered parameter: ``4 sigma + 2.5 %``.  ``sigma`` is the standard error
+the identification reports: Gauss-Newton from the residual variance (the logger noise) and
+the logged inputs' noise (:mod:`fpem.measurements.input_noise`);
 2.5 % is the method's floor without noise, measured 0.81 % for ``idle_air_mass_flow`` and
 0.09 % for ``friction.a2`` (at most 0.05 % for the others; 1.64 % and 1.19 % before the
 first-law wall loss, at a fixed 25 deg spark): step 1's manifold equation alone,
