@@ -182,7 +182,9 @@ def run_identify(args) -> int:
                                   validation_path=args.validation_log):
         print(f"wrote {p}")
     for name, v in result.parameter_table().items():
-        print(f"  {name}: {v['initial']:.6g} -> {v['identified']:.6g}")
+        se = v.get("standard_error")
+        print(f"  {name}: {v['initial']:.6g} -> {v['identified']:.6g}"
+              + ("" if se is None else f" (standard error {se:.2g})"))
     for label, fit in result.fits.items():
         print(f"  {label}: " + ", ".join(f"{ch} nrmse {e['nrmse']:.4f}"
                                          for ch, e in fit.items()))
