@@ -18,8 +18,10 @@ What this module adds, from the log alone:
    v_{i+1})`` (``w_+-`` the time-stamp weights), divided by ``sqrt(1 + w_-^2 + w_+^2)``
    so that it has the noise's variance for white noise; its rms with samples beyond 4 of
    it dropped until the rms settles, so that the few samples at a step or at a ramp's
-   corner do not count as noise.  A smooth signal between samples adds a little (a ramp's
-   corners, a speed transient): the estimate errs high.  Quantisation counts where it
+   corner do not count as noise.  A signal that is not straight between its samples adds
+   to it: on noise-free 10 Hz logs of thesis_i4 the crank speed gives 0.47-0.50 rad/s
+   (the logger's noise is 0.3), the throttle's ramp corners 0.08 deg; the estimate errs
+   high.  Quantisation counts where it
    makes the samples flicker; a channel that sits on one quantisation step has an error
    of up to half a step that this cannot see.
 2. :data:`DRAWS` copies of the log with independent Gaussian noise of those levels on each
