@@ -17,6 +17,10 @@ i.e. the squared nrmse, the simulation compared at the channel's own time stamps
 simulated crank speed is averaged over the last firing interval as the logger's
 (:func:`fpem.measurements.simulated.mean_speed_at`).
 
+The standard errors count, besides the compared channels' noise (Gauss-Newton, per step),
+the noise of the logged inputs that drive each step and, in step 2, step 1's uncertainty
+(:mod:`fpem.measurements.input_noise`).
+
 Parameters are optimised in scaled units ``u = x / scale`` within bounds
 (:func:`parameter_spec`) by :func:`fpem.measurements.optimise.optimise`: Nelder-Mead (the
 thesis's method) or bounded least squares, whose finite-difference Jacobian and the
@@ -333,8 +337,9 @@ def _log_residuals_many(base: Engine, names, xs, log: EngineLog, step_deg: float
 
 def _batch_residuals(runs, step_deg: float, start: str) -> list:
     """The whole-engine residuals of ``runs``, pairs ``(engine, log)`` (engine None: a set
-    that failed before it ran), each engine driven by its log's inputs and compared with
-    its log's channels, as one :func:`simulate_batch` call; ``None`` for a failed run."""
+    that failed before it ran; the logs share one :func:`log_span`), each engine driven by
+    its log's inputs and compared with its log's channels, as one :func:`simulate_batch`
+    call; ``None`` for a failed run."""
     out: list = [None] * len(runs)
     members, index = [], []
     for k, (engine, log) in enumerate(runs):
