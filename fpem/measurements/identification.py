@@ -507,7 +507,7 @@ def identify(engine: Engine, log: EngineLog, *, validation_log: EngineLog | None
         if progress:
             print(f"identify: the logged inputs' noise ({DRAWS} perturbed copies of the log)",
                   file=sys.stderr, flush=True)
-        out.input_noise = _input_noise(engine, current, log, steps, step1 if specs1 else [],
+        out.input_noise = _input_noise(current, log, steps, step1 if specs1 else [],
                                        step2 if specs2 else [], step_deg, start)
     for label, lg in (("tuning", log), ("validation", validation_log)):
         if lg is None:
@@ -531,17 +531,18 @@ def identify(engine: Engine, log: EngineLog, *, validation_log: EngineLog | None
     return out
 
 
-def _input_noise(engine: Engine, identified: Engine, log: EngineLog, steps: list,
-                 step1: list, step2: list, step_deg: float, start: str):
+def _input_noise(identified: Engine, log: EngineLog, steps: list, step1: list, step2: list,
+                 step_deg: float, start: str):
     """:func:`fpem.measurements.input_noise.propagate` for the steps of :func:`identify`:
     step 1's manifold and step 2's whole engine at the identified values on copies of the
     log."""
     s1 = steps[0] if step1 else None
     s2 = steps[-1] if step2 else None
     x1 = np.asarray(s1.identified) if s1 is not None else None
+    params = EngineParams.from_engine(identified)          # step 1's: the manifold's
 
     def residual1(copy):
-        return _residuals(_manifold_channels(EngineParams.from_engine(identified), copy))
+        return _residuals(_manifold_channels(params, copy))
 
     def residuals2(pairs):
         runs = []
@@ -553,7 +554,8 @@ def _input_noise(engine: Engine, identified: Engine, log: EngineLog, steps: list
                 eng = None
             runs.append((eng, copy))
         return _batch_residuals(runs, step_deg, start)
-    intake = EngineParams.from_engine(engine).intake
+
+    intake = params.intake
     limits = {"throttle_deg": (intake.throttle_min_deg, intake.throttle_max_deg),
               "crank_speed": (1e-3, math.inf)}
     return propagate(log, s1, residual1, s2, residuals2, limits=limits)

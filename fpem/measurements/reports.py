@@ -252,11 +252,12 @@ def write_identification(result, out_dir: str | Path, *, log_path: str,
         fit["adequate"] = bool(adequacy["adequate"])
         fit["why"] = list(adequacy["why"])
         fit["not_tested"] = list(adequacy.get("not_tested", []))
-    noise = getattr(result, "input_noise", None)
-    noise = None if noise is None else {"noise": noise.noise, "copies": noise.draws,
-                                        "failed_copies": noise.failed}
+    noise = getattr(result, "input_noise", None)         # fpem.measurements.input_noise
     metrics = {"engine": result.engine.name, "parameters": table, "fit": fit,
-               "adequacy": adequacy.get("diagnostics"), "input_noise": noise,
+               "adequacy": adequacy.get("diagnostics"),
+               "input_noise": None if noise is None else {
+                   "noise": noise.noise, "copies": noise.draws,
+                   "failed_copies": noise.failed},
                "manifold_fit": result.manifold_fit,
                "method": result.method, "evaluations": result.evaluations,
                "steps": [{"name": s.name, "parameters": s.parameters, "initial_cost":
@@ -305,7 +306,6 @@ def write_identification(result, out_dir: str | Path, *, log_path: str,
         e = fit["manifold_pressure"]
         md.append(f"| {label} (manifold alone, logged speed) | manifold_pressure | "
                   f"{e['rmse']:.4g} Pa | {e['nrmse']:.4f} |")
-    noise = getattr(result, "input_noise", None)
     if noise is not None:
         levels = ", ".join(f"{k} {_fmt(v)}" for k, v in noise.noise.items())
         failed = sum(noise.failed.values())

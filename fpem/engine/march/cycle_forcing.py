@@ -535,7 +535,7 @@ class GasForcing:
         if self.dfco:
             y, y0 = np.where(cut, 0.0, y), np.where(cut, 0.0, y0)
         if self.loss_on:
-            z, y_gas = ch.loss_ratio(p_e, w_e, soc, cylinder=b) * y0, y0
+            z, y_gas = ch.loss_amplitude(p_e, w_e, soc, y0, cylinder=b), y0
         else:
             z, y_gas = np.zeros_like(y), y
         return dict(air=air, x=p_e, y=y, soc=soc, t=t_e, w=w_e, m=m_e, eta=eta, cut=cut,
