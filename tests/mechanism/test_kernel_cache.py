@@ -44,3 +44,18 @@ def test_the_package_keeps_its_stamp():
     folder = Path(kernels.__file__).parent / "__pycache__"
     assert (folder / "fpem-kernels.stamp").is_file()
     assert not drop_stale_caches()                       # just stamped: nothing to drop
+
+
+def test_every_module_with_kernels_is_listed():
+    """A module that compiles with numba (directly or through kernels._jit) and is not in
+    KERNEL_MODULES keeps its stale cache
+    when a kernel it inlines changes in another file (the check cannot see it)."""
+    import re
+    from pathlib import Path
+    import fpem
+    from fpem.mechanism.kernel_cache import KERNEL_MODULES
+    root = Path(fpem.__file__).parent
+    found = {p.relative_to(root).as_posix() for p in root.rglob("*.py")
+             if re.search(r"^\s*(import numba|from numba|from fpem\.mechanism\.kernels import .*_jit)", p.read_text(encoding="utf-8"), re.M)
+             and p.name != "kernel_cache.py"}
+    assert found == set(KERNEL_MODULES)
