@@ -23,11 +23,12 @@ __all__ = ["KERNEL_MODULES", "drop_stale_caches"]
 #: drove thesis_i4 from 314 to 265 rad/s while the Python loop held 303-314).
 #: Every module that imports numba is here (tests/mechanism/test_kernel_cache.py checks it:
 #: the step march's modules and the cranking kernel were missing until 24 Dec 2026, so an
-#: edit of a helper in ``kink_kernel`` ran the old machine code of ``step_kernel.march``).
+#: edit of ``mean_kernel.mean_gas`` ran the old machine code of ``step_kernel.march``).
 KERNEL_MODULES = ("mechanism/kernels.py", "mechanism/rk4_kernel.py", "mechanism/tables.py",
                   "engine/march/sweep_kernel.py", "engine/march/segment_kernels.py",
                   "engine/march/step_kernel.py", "engine/march/kink_kernel.py",
-                  "engine/cylinder/charge_kernel.py", "engine/cranking/kernel.py")
+                  "engine/march/mean_kernel.py", "engine/cylinder/charge_kernel.py",
+                  "engine/cranking/kernel.py")
 _STAMP = "fpem-kernels.stamp"
 
 

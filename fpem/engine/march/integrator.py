@@ -7,8 +7,8 @@ eq. 4.17; with ``[world] gravity`` plus the weights' generalized force, the grid
 ``dm_ff/dtheta = m_ff_dot/omega`` (state layout in :mod:`fpem.engine.march.equations`).
 The angle axis is a fixed crank-angle grid (default 2 deg CA,
 :mod:`fpem.engine.march.crank_grid`) cut into segments.  Where the compiled path runs
-(realization b, the conserved charge, a constant or profile throttle, spark and load) the
-default march goes node by node (:mod:`fpem.engine.march.step_kernel`: fourth-order
+(realization b with the conserved charge, or realizations a and MVEM; a constant or
+profile throttle, spark and load) the default march goes node by node (:mod:`fpem.engine.march.step_kernel`: fourth-order
 Adams-Moulton, each node's implicit equations solved by a few corrections, the throttle
 profile's breakpoints corrected as below; segments of sixteen cycles, which only bound the
 Python's bookkeeping).  Otherwise, or with ``march="sweeps"``, the segments (default 2880
@@ -43,7 +43,7 @@ import numpy as np
 
 from fpem.definition import Engine
 from fpem.engine.air import airpath
-from fpem.engine.march import periodic, segment_sweep
+from fpem.engine.march import mean_step, periodic, segment_sweep
 from fpem.engine.march.crank_grid import (CrankGrid, cumint, grid_steps, integrating_factor,
                                           linear_solve, segment_steps)
 from fpem.engine.commands.inputs import (EngineInputs, EngineStallError, ManifoldPressureError,
@@ -112,8 +112,9 @@ def simulate_engine(engine: Engine | EngineParams, inputs: EngineInputs, t_end: 
         duration).
     march : {"step", "sweeps"}, optional
         ``"step"``: node by node, fourth-order Adams-Moulton (:mod:`fpem.engine.march.
-        step_kernel`; the compiled path only: realization b, the conserved charge, a constant
-        or profile throttle, spark and load); ``"sweeps"``: fixed-point sweeps of each
+        step_kernel`; the compiled path only: realization b with the conserved charge, or
+        realizations a and MVEM (:mod:`fpem.engine.march.mean_step`); a constant or
+        profile throttle, spark and load); ``"sweeps"``: fixed-point sweeps of each
         segment on the centred four-point rule.  Default: the step march where it runs, else
         the sweeps.  ``info["march"]`` says which ran; the two agree within the grid error
         (docs/performance.md).
@@ -232,10 +233,14 @@ def _make_run(params, inputs, x0, step_deg, charge, forces, t_end, rtol, max_swe
     if isinstance(forcing, GasForcing):
         run.compiled = segment_sweep.sweep_data(params, inputs, forcing, run.rel_step,
                                                 run.slope_renewal)
+    elif march != "sweeps":
+        # realizations a and MVEM: the step march's tables (their sweeps run on numpy;
+        # with march="sweeps" they run those)
+        run.compiled = mean_step.mean_data(params, inputs, run.rel_step, run.slope_renewal)
     if march == "step" and run.compiled is None:
-        raise ValueError("march='step' runs on the compiled path only (realization b, the "
-                         "conserved charge, a constant or profile throttle, spark and load; "
-                         "FPEM_COMPILED not 0)")
+        raise ValueError("march='step' runs on the compiled path only (the conserved charge "
+                         "of realization b, or realizations a and MVEM; a constant or "
+                         "profile throttle, spark and load; FPEM_COMPILED not 0)")
     if run.compiled is not None and march != "sweeps":
         run.step = True
         run.step_kinks = np.zeros((4, 4))
@@ -492,7 +497,9 @@ class _Run:
         cut-off turns it off, :mod:`fpem.engine.air.fuel_cutoff`)."""
         params, h = self.params, self.grid.h
         if self.compiled is not None:
-            return segment_sweep.fuel_film(self.compiled, y_p, w, m0, h, inject)
+            data = self.compiled.sweep if isinstance(self.compiled, mean_step.MeanData) \
+                else self.compiled
+            return segment_sweep.fuel_film(data, y_p, w, m0, h, inject)
         m_ao = airpath.port_mass_flow(y_p, w, params.intake, params.displacement)
         m_fi = airpath.injected_fuel_for_air(m_ao, params.fuel)
         if inject is not None:
@@ -610,9 +617,11 @@ def _step_segment(run: _Run, i0: int, n: int, start, hist):
     run's start): ``(n, seg, (t, P_man, E, omega, tau), evaluations, history)``.  The march
     is deterministic: a stall or a non-positive pressure is raised as found."""
     seg, theta, inertia = _segment_data(run, i0, n)
+    step = mean_step.march if isinstance(run.compiled, mean_step.MeanData) else \
+        segment_sweep.march
     try:
-        y_t, y_p, y_e, w, tau, evals, der = segment_sweep.march(
-            run, run.compiled, seg, theta, inertia, start, hist, run.step_kinks)
+        y_t, y_p, y_e, w, tau, evals, der = step(run, run.compiled, seg, theta, inertia,
+                                                 start, hist, run.step_kinks)
     except ManifoldPressureError as exc:
         raise _cannot_go_on(exc, "", run, start, inertia) from None
     return n, seg, (y_t, y_p, y_e, w, tau), evals, np.vstack([der[:, n - 4:], tau[None, n - 4:]])

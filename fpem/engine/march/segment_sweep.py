@@ -11,9 +11,11 @@ recording and the latching are the same code on both paths.
 The compiled path covers realization b with the conserved charge, healthy or misfiring,
 with a constant or piecewise-linear (:class:`ThrottleProfile`) throttle, the spark constant,
 a :class:`SparkProfile` or a :class:`SparkMap`, and the load of the engine file, a constant
-or a :class:`LoadProfile`; everything else (callables for throttle, spark or load, the
-quasi-steady charge, realizations a and MVEM) runs the numpy sweeps.  ``FPEM_COMPILED=0``
-or :func:`fpem.mechanism.tables.numpy_path` select the numpy sweeps for every run.
+or a :class:`LoadProfile`.  Realizations a and MVEM with the same inputs run compiled on
+the step march only (:mod:`fpem.engine.march.mean_step`; ``march="sweeps"`` gives them the
+numpy sweeps); everything else (callables for throttle, spark or load, the quasi-steady
+charge of realization b) runs the numpy sweeps.  ``FPEM_COMPILED=0`` or
+:func:`fpem.mechanism.tables.numpy_path` select the numpy sweeps for every run.
 """
 
 from __future__ import annotations
@@ -63,10 +65,39 @@ def sweep_data(params, inputs, forcing, rel_step: float,
     (``rel_step``: the relative step of ``P_man`` for the manifold equation's slope;
     ``slope_renewal``: the sweeps' relative change below which the slope is taken once
     more, :meth:`fpem.engine.march.integrator._Run.converge`)."""
-    if not tables.compiled_enabled() or params.realization != "b" \
-            or getattr(forcing, "mode", None) != "conserved":
+    if params.realization != "b" or getattr(forcing, "mode", None) != "conserved":
         return None
-    intake, fric = params.intake, params.friction
+    commands = input_tables(params, inputs, forcing.sched)
+    if commands is None:
+        return None
+    throttle, load, spark = commands
+    ch = forcing.charge_model
+    heat = heat_table(ch)
+    if ch.settings.heat_transfer == "none":
+        loss = (False, np.zeros((3, 3)), np.zeros(3, np.int64), np.zeros(1),
+                np.zeros(2)) + heat[1:]
+    else:
+        lt = ch._loss_table
+        # (EVO, end of blow-down): F is frozen at EVO, the loss lives on the closed part
+        bounds = np.array([lt["evo"], ch.model._closed_end])
+        loss = (True, lt["axes"], lt["sizes"], lt["flat"], bounds) + ch._loss_arrays
+    pm = ch.model
+    return SweepData(air=air_scalars(params, rel_step, slope_renewal),
+                     eta_v=_as_array(params.intake.volumetric_efficiency),
+                     fmep=_as_array(params.friction.coefficients),
+                     throttle=throttle, load=load, spark=spark, heat=heat,
+                     rise_per_air=_as_array(forcing._rise_per_air),
+                     wiebe=np.array([pm._wiebe_a, pm._wiebe_total, pm._wiebe_m + 1.0]),
+                     fuel=fuel_scalars(params), cutoff=params.fuel.cutoff.as_array(),
+                     loss=loss)
+
+
+def input_tables(params, inputs, sched) -> tuple | None:
+    """The run's throttle, load and spark as the kernels take them (kind codes and tables;
+    the throttle with the positioner's table), or None: the compiled path is off
+    (``FPEM_COMPILED=0``) or an input is a callable, which only the numpy sweeps call."""
+    if not tables.compiled_enabled():
+        return None
     thr = inputs.throttle
     if isinstance(thr, ThrottleProfile):
         throttle = (1, _as_array(thr.times), _as_array(thr.angles_deg))
@@ -85,7 +116,6 @@ def sweep_data(params, inputs, forcing, rel_step: float,
         return None
     else:
         load = (0, np.zeros(1), _as_array([float(lt)]))
-    sched = forcing.sched
     dummy = np.zeros((2, 2))
     if sched.is_constant:
         spark = (0, _as_array(sched.constant), np.zeros(1), np.zeros(1), dummy)
@@ -97,30 +127,23 @@ def sweep_data(params, inputs, forcing, rel_step: float,
         spark = (2, np.zeros(1), _as_array(fn.times), _as_array(fn.advance_deg), dummy)
     else:
         return None
-    ch = forcing.charge_model
-    if ch.settings.heat_transfer == "none":
-        heat = (False, np.zeros((3, 3)), np.zeros(3, np.int64), np.zeros(1),
+    return throttle + positioner_table(params), load, spark
+
+
+def heat_table(charge) -> tuple:
+    """``(on, axes, sizes, flat, offsets)`` of the tabulated heat-release efficiency
+    (:meth:`fpem.engine.cylinder.charge.ChargeModel.heat_release_efficiency`) as the
+    kernels take it; ``on`` False without heat transfer (``eta_hr = 1``)."""
+    if charge.settings.heat_transfer == "none":
+        return (False, np.zeros((3, 3)), np.zeros(3, np.int64), np.zeros(1),
                 np.zeros(16, np.int64))
-        loss = (False, np.zeros((3, 3)), np.zeros(3, np.int64), np.zeros(1),
-                np.zeros(2)) + heat[1:]
-    else:
-        heat = (True,) + ch._heat_arrays
-        lt = ch._loss_table
-        # (EVO, end of blow-down): F is frozen at EVO, the loss lives on the closed part
-        bounds = np.array([lt["evo"], ch.model._closed_end])
-        loss = (True, lt["axes"], lt["sizes"], lt["flat"], bounds) + ch._loss_arrays
-    pm = ch.model
-    return SweepData(air=air_scalars(params, rel_step, slope_renewal),
-                     eta_v=_as_array(intake.volumetric_efficiency),
-                     fmep=_as_array(fric.coefficients),
-                     throttle=throttle + positioner_table(params),
-                     load=load,
-                     spark=spark, heat=heat,
-                     rise_per_air=_as_array(forcing._rise_per_air),
-                     wiebe=np.array([pm._wiebe_a, pm._wiebe_total, pm._wiebe_m + 1.0]),
-                     fuel=np.array([params.fuel.air_fuel_ratio, params.fuel.film_fraction,
-                                    params.fuel.film_time_constant], dtype=float),
-                     cutoff=params.fuel.cutoff.as_array(), loss=loss)
+    return (True,) + charge._heat_arrays
+
+
+def fuel_scalars(params) -> np.ndarray:
+    """``(A/F, film fraction, film time constant)`` of :func:`fuel_film`."""
+    return np.array([params.fuel.air_fuel_ratio, params.fuel.film_fraction,
+                     params.fuel.film_time_constant], dtype=float)
 
 
 def positioner_table(params) -> tuple:
@@ -355,8 +378,27 @@ def march(run, data: SweepData, seg: dict, theta, inertia, start, hist, kinks):
         ev_q, ev_s, ev_b, due, float(forcing.port_mass0), float(forcing.last_event[1]),
         sp[0], sp[1], sp[2], sp[3], sp[4], ht[0], ht[1], ht[2], ht[3], ht[4],
         data.rise_per_air, data.cutoff, float(forcing.last_cut), wm, *_loss_args(data, lw),
-        np.empty(slot_base.shape), np.empty(n), np.empty((3, 4)),
+        False, *_NOT_MEAN[n], np.empty(slot_base.shape), np.empty(n), np.empty((3, 4)),
         w, tau, f, mass, xn, yn, x_b, zf, ev_out, der, info)
+    finish_march(run, status, info, theta, t0, y_t, y_p, y_e, w, tau, f, mass, evals, der)
+    last = int(info[2])
+    if last < m - 1:
+        rest = slice(last + 1, m)
+        xn[rest], yn[rest], x_b[rest] = xn[last], yn[last], x_b[last]
+        if forcing.loss_on:
+            zf[rest] = zf[last]
+    _keep_segment(forcing, seg, f, mass, ev_out, ev_q.size, slot_base, slot_map, xn, yn, x_b,
+                  zf)
+    if last < m - 1:                     # the events the march did not reach
+        forcing.drop_events_after(seg, last, due)
+    return y_t, y_p, y_e, w, tau, int(evals), der
+
+
+def finish_march(run, status: int, info, theta, t0: float, y_t, y_p, y_e, w, tau, f, mass,
+                 evals, der):
+    """After :func:`fpem.engine.march.step_kernel.march`: its status 1-3 raised as the
+    error it stands for; the nodes after the last one solved filled with its state, their
+    times one second later.  Returns the march's outputs as :func:`march` does."""
     if status in (2, 3):
         raise _stopped(status, run, info, y_t, theta, t0)
     if status == 1:
@@ -373,22 +415,29 @@ def march(run, data: SweepData, seg: dict, theta, inertia, start, hist, kinks):
                            f"t = {t0:.4f} s in {run.max_sweeps} corrections (last relative "
                            f"change {info[0]:.2e})")
     last = int(info[2])
-    if last < m - 1:
-        rest = slice(last + 1, m)
+    if last < y_t.size - 1:
+        rest = slice(last + 1, y_t.size)
         for v in (y_p, y_e, w, tau, f, mass):
             v[rest] = v[last]
         y_t[rest] = y_t[last] + 1.0
-        xn[rest], yn[rest], x_b[rest] = xn[last], yn[last], x_b[last]
-        if forcing.loss_on:
-            zf[rest] = zf[last]
-    _keep_segment(forcing, seg, f, mass, ev_out, ev_q.size, slot_base, slot_map, xn, yn, x_b,
-                  zf)
-    if last < m - 1:                     # the events the march did not reach
-        forcing.drop_events_after(seg, last, due)
     return y_t, y_p, y_e, w, tau, int(evals), der
 
 
 _EMPTY_HIST = np.zeros((5, 5))
+
+
+class _NotMean(dict):
+    """The step march's arguments of the mean-torque realizations
+    (:mod:`fpem.engine.march.mean_step`) that realization b does not read, per number of
+    cylinders (the same types: one compiled march)."""
+
+    def __missing__(self, n: int):
+        out = self[n] = (np.ones((1, 1), bool), np.zeros((2, 4, n)), np.zeros((2, 4, n)),
+                         np.zeros((2, 2, 4, n)), np.zeros(3), np.zeros(n))
+        return out
+
+
+_NOT_MEAN = _NotMean()
 
 #: the speed, in units of ``min_speed``, below which a falling speed whose node the step
 #: march cannot converge is a stall (thesis_i4 with a 0.04 kg m^2 flywheel on overrun: on

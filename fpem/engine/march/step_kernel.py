@@ -1,4 +1,5 @@
-"""Compiled step-by-step march of one crank-angle segment (realization b, conserved charge).
+"""Compiled step-by-step march of one crank-angle segment (realization b, conserved charge;
+realizations a and MVEM through :mod:`fpem.engine.march.mean_step`).
 
 :func:`march` solves the same equations as the fixed-point sweeps of
 :mod:`fpem.engine.march.sweep_kernel` on the same crank-angle grid, but visits each node
@@ -75,6 +76,7 @@ from fpem.engine.march.kink_kernel import _plate_held, _singular, breakpoint_jum
 from fpem.engine.march import sweep_kernel as _sweep
 from fpem.engine.march.sweep_kernel import _event, _positioner_free
 from fpem.engine.cylinder.charge_kernel import loss_integral
+from fpem.engine.march.mean_kernel import mean_gas
 # the sweeps' look-up, polynomial, burnt fraction and throttle area, inlined into the node's
 # loop (called, they cost the arrays' reference counts: three to five calls a correction)
 _interp_from = numba.njit(inline="always")(_sweep._interp_from.py_func)
@@ -325,6 +327,7 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
           spark_kind, spark_const, spark_s, spark_l, spark_a,
           heat_on, axes, sizes, flat, offsets, rise_per_air, cutoff, last_cut, wm,
           loss_on, lw, laxes, lsizes, lflat, levo, raxes, rsizes, rflat, roffsets,
+          mean, fired, fired_work, motored_work, work_table, work_axis, rise,
           base, xb_soc, work, w_out, tau, f, mass, xn, yn, x_b, zf, ev_out, der, info):
     """March one segment node by node from ``(t0, P_man0, E0)`` at node 0.
 
@@ -334,7 +337,11 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
     solved together (the run's start).  ``kinks`` (4, K): the throttle breakpoints still
     inside the rule's stencil (rows: position in node units, jump, kink, used; K >= 3), in
     and out (out: relative to the segment's last node).  ``due``: each event's node
-    (:func:`_due`).  ``base`` (shape of ``slot_base``), ``xb_soc`` (N), ``work`` (3, 4):
+    (:func:`_due`).  ``mean``: realizations a and MVEM, whose gas term is
+    :func:`fpem.engine.march.mean_kernel.mean_gas` of ``fired .. rise`` at the node's state
+    (``g0`` the weights' work per angle; no events, charges or wall loss; every node
+    corrected to convergence); realization b passes ``mean`` False and does not read
+    those.  ``base`` (shape of ``slot_base``), ``xb_soc`` (N), ``work`` (3, 4):
     scratch, overwritten (the march allocates nothing).  The outputs are those of
     :func:`fpem.engine.march.sweep_kernel.converge` (``y_t, y_p, y_e`` written, not read),
     plus ``der`` (4, m): the derivatives at the nodes.  ``info[0]``: a non-positive
@@ -399,7 +406,7 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
         converged = False
         err = 0.0
         prev_k, cut_k = prev, cut
-        w = w_new = r_dot = slope = de = fk = tq = m_k = 0.0
+        w = w_new = r_dot = slope = de = fk = tq = m_k = g1k = 0.0
         for it in range(max_iter):
             # --- the right-hand sides at (t, p, e) (one node of the sweeps' functions)
             if it == 0:
@@ -433,6 +440,16 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
             m_k = c[3] + a * fk
             prev_k, cut_k = prev, cut
             e_i = ev_next
+            if mean:                   # realizations a and MVEM: the cycle-mean torques
+                gas, g1k = mean_gas(k, p, w, t, eta_w, fired, fired_work, motored_work,
+                                    work_table, work_axis, rise, spark_kind, spark_const,
+                                    spark_s, spark_l, spark_a, heat_on, axes, sizes, flat,
+                                    offsets)
+                de = g0[k] + gas + tq
+                evals += 1
+                if k == 0:
+                    converged = True
+                    break
             while e_i < n_ev and due[e_i] == k:
                 q = ev_q[e_i]
                 if due[e_i] == q:      # the event on the node itself: its values alone
@@ -449,13 +466,15 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
                 base[2, e_i], base[3, e_i] = ev_out[3, e_i], ev_out[8, e_i]
                 base[4, e_i], base[5, e_i] = ev_out[10, e_i], math.log(max(ev_out[5, e_i], 1.0))
                 e_i += 1
-            de = _gas(k, p, tq, g0, g1, varying, wa, wb, wc, burn, burnt_after, u_cyc, wiebe,
-                      z_full, base, slot_map, wm, x_b, xb_soc, loss_on, lw, laxes, lsizes,
-                      lflat, levo, zf)
-            evals += 1
-            if k == 0:
-                converged = True
-                break
+            if not mean:
+                de = _gas(k, p, tq, g0, g1, varying, wa, wb, wc, burn, burnt_after, u_cyc,
+                          wiebe, z_full, base, slot_map, wm, x_b, xb_soc, loss_on, lw, laxes,
+                          lsizes, lflat, levo, zf)
+                g1k = g1[k]
+                evals += 1
+                if k == 0:
+                    converged = True
+                    break
             found = 0.0
             det[3] = -1.0
             if not start and jb < nb and thr_t[jb] <= t:
@@ -466,7 +485,7 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
             g = p - c[1] - fix - found - a * r_dot / w
             newton = 1.0 - a * slope / w      # the step's slope in P_man
             p_new = p - g / newton
-            e_new = c[2] + a * (de + g1[k] * (p_new - p))
+            e_new = c[2] + a * (de + g1k * (p_new - p))
             if not (p_new > 0.0 and e_new > 0.0):
                 # the stall's or the pressure's node at the time the corrections reached
                 t_new = c[0] + a / w
@@ -477,7 +496,7 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
             t_new = c[0] + a / w_new
             err = max(abs(p_new - p) / p_new, abs(e_new - e) / e_new,
                       abs(t_new - t) / (t_new - y_t[k - 1]))
-            if it == 0 and not start and det[3] < 0.0 and ang == plate \
+            if it == 0 and not start and not mean and det[3] < 0.0 and ang == plate \
                     and w > 20.0 * air[_FSIGN]:
                 # the next correction's change, predicted from the speed's change (the only
                 # coupling the ordered corrections leave, :func:`_next_change`).  Below half
@@ -494,12 +513,12 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
                     dload = s_l
                 est, dp2, de2, dt2, dq, dtq, dfk = _next_change(
                     a, w, w_new, p, p_new, e_new, t_new - t, t_new - y_t[k - 1], r_dot, newton,
-                    fk, air, eta_v, fmep, g1[k], dload, load_kind)
+                    fk, air, eta_v, fmep, g1k, dload, load_kind)
                 if ang1 == plate and (err < tol or (est < 0.5 * tol and e_i == ev_next)):
                     dw, dp = w_new - w, p_new - p
                     r_dot = ((r_dot + slope * dp) / w + dq * dw) * w_new
                     tq += dtq
-                    de += g1[k] * dp + dtq
+                    de += g1k * dp + dtq
                     fk = fk * (p_new / p) + dfk * dw
                     m_k = c[3] + a * fk
                     w = w_new
@@ -526,9 +545,10 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
             for r in range(4):
                 der[r, 0] = hist[r, 4]
             f[0], tau[0] = hist[3, 4], hist[4, 4]
-        for cc in range(n_cyl):
-            sl = slot_map[k, cc]
-            xn[k, cc], yn[k, cc] = base[0, sl], base[1, sl]
+        if not mean:
+            for cc in range(n_cyl):
+                sl = slot_map[k, cc]
+                xn[k, cc], yn[k, cc] = base[0, sl], base[1, sl]
         prev, cut = prev_k, cut_k
         while ev_next < n_ev and due[ev_next] == k:
             ev_next += 1

@@ -74,7 +74,9 @@ def test_other_realizations_run_alone(members):
     got = simulate_batch([mvem, m], 0.3)
     alone = simulate_engine(mvem.engine, m.inputs, 0.3, x0=m.x0)
     np.testing.assert_array_equal(got[0].speed, alone.speed)
-    assert not got[0].info["sweeps_compiled"] and got[1].info["sweeps_compiled"]
+    # the MVEM runs compiled too, on the step march (fpem/engine/march/mean_step.py)
+    assert got[0].info["march"] == "step" and got[0].info["sweeps_compiled"]
+    assert got[1].info["sweeps_compiled"]
 
 
 def test_members_sharing_parameters_equal_fresh_runs(members):

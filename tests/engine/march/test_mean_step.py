@@ -1,0 +1,81 @@
+"""fpem.engine.march.mean_step: realizations a and MVEM on the step march against the fine grid.
+
+The step march and the numpy sweeps integrate the same cycle-mean right-hand sides on the
+same grid with two fourth-order rules (Adams-Moulton, error constant 19/720; the centred
+four-point rule, 11/720), and the sweeps on a 0.5 deg grid are the reference (their grid
+error about 4^4 = 256 times below either's at 2 deg).  The step march must not be worse
+than ``WORSE`` times the sweeps' grid error on any case: 1.7 from the error constants;
+measured at 2 deg up to 1.94 (realization a's misfire, ``P_man``; 1.79 the largest of the
+rest, where the grid error is above the floor below), so 2.5.  A gas term of the wrong
+size is far worse: a fired cycle's work scaled by 1.001 in
+:func:`fpem.engine.march.mean_kernel.mean_gas` fails every case, at 5 to 5e5 times the
+bound (5-15 on the single misfire with a load, whose grid error is the largest).
+
+Where the grid error vanishes (the MVEM at a steady state: no fluctuation to integrate)
+both marches are left with their convergence (each node, or each sweep, corrected until
+its relative change is below rtol = 1e-7): measured 1.1e-5 Pa (2e-10 of ``P_man``) and
+6e-9 rad/s between the two on the 0.5 deg grid, the same at 2 and 6 deg.  ``FLOOR`` adds
+1e-9 of each field's largest value to the bound for it, a hundredth of rtol.
+"""
+
+import numpy as np
+import pytest
+
+import fpem
+from fpem.engine.commands.inputs import EngineInputs
+from fpem.engine.march.integrator import simulate_engine
+from fpem.engine.operating.steady import throttle_for_speed
+from fpem.engine.params import EngineParams
+from shipped_paths import ENGINES_DIR
+from test_step_kernel import CASES, _inputs
+
+#: the step march's grid error against the sweeps' on the same grid (module docstring)
+WORSE = 2.5
+#: both marches' convergence, relative to each field's largest value (module docstring)
+FLOOR = 1e-9
+
+
+@pytest.fixture(scope="module", params=["a", "mvem"])
+def mean_engine(request):
+    params = EngineParams.from_engine(fpem.load_engine(ENGINES_DIR / "thesis_i4.toml"),
+                                      request.param)
+    base = EngineInputs(throttle=0.0)
+    return params, {w: throttle_for_speed(params, base, w) for w in (75.0, 150.0)}
+
+
+def _errors(run, ref):
+    """Largest speed and ``P_man`` differences to the reference, and each field's floor."""
+    keep = run.time <= ref.time[-1]
+    t = run.time[keep]
+    out = []
+    for name in ("speed", "manifold_pressure"):
+        r = getattr(ref, name)
+        out.append(float(np.max(np.abs(getattr(run, name)[keep] - np.interp(t, ref.time, r)))))
+        out.append(FLOOR * float(np.max(np.abs(r))))
+    return out
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_mean_step_march_against_the_fine_grid(mean_engine, case):
+    params, throttles = mean_engine
+    inputs, x0 = _inputs(params, throttles, case)
+    ref = simulate_engine(params, inputs, 0.6, x0=x0, step_deg=0.5, march="sweeps")
+    step = simulate_engine(params, inputs, 0.6, x0=x0, segment_deg=2880.0)
+    sweeps = simulate_engine(params, inputs, 0.6, x0=x0, march="sweeps")
+    assert step.info["march"] == "step" and step.info["sweeps_compiled"]
+    assert sweeps.info["march"] == "sweeps" and not sweeps.info["sweeps_compiled"]
+    (ew, fw, ep, fp), (sw, _, sp, _) = _errors(step, ref), _errors(sweeps, ref)
+    assert ew <= WORSE * sw + fw and ep <= WORSE * sp + fp, (ew, sw, ep, sp)
+    np.testing.assert_array_equal(step.crank_angle, sweeps.crank_angle)
+    np.testing.assert_array_equal(step.fired, sweeps.fired)
+    assert step.cycles is None and sweeps.cycles is None   # no charges latched: cycle means
+
+
+def test_mean_step_march_only_where_compiled(mean_engine):
+    """A callable input runs the numpy sweeps, as for realization b."""
+    params, throttles = mean_engine
+    thr = throttles[150.0]
+    inputs = EngineInputs(throttle=lambda t: thr + 0.0 * np.asarray(t))
+    assert simulate_engine(params, inputs, 0.05).info["march"] == "sweeps"
+    with pytest.raises(ValueError, match="march='step' runs on the compiled path only"):
+        simulate_engine(params, inputs, 0.05, march="step")
