@@ -170,9 +170,16 @@ def main(argv=None) -> int:
     print(f"  with joint reactions at every node: {wall_r:.3f} s wall "
           f"({args.t_end / wall_r:.0f}x real time)")
     for real in ("a", "mvem"):
-        w_, _ = best_of(args.repeat, lambda: simulate_engine(params, inputs, args.t_end,
-                                                                  x0=x0, realization=real))
-        print(f"  realization {real}: {w_:.3f} s wall ({args.t_end / w_:.0f}x real time)")
+        w_, ra = best_of(args.repeat, lambda: simulate_engine(params, inputs, args.t_end,
+                                                                   x0=x0, realization=real),
+                         key=real)
+        best_of(args.repeat, lambda: simulate_engine(
+            params, inputs, args.t_end, x0=x0, realization=real, march="sweeps"),
+            key=real + "-sweeps")
+        print(f"  realization {real}: {w_:.3f} s wall, CPU time {CPU[real]:.3f} s "
+              f"({args.t_end / CPU[real]:.0f}x real time on CPU time, "
+              f"{ra.info['march']} march); its numpy sweeps (march='sweeps') "
+              f"{CPU[real + '-sweeps']:.3f} s CPU, {CPU[real + '-sweeps'] / CPU[real]:.1f}x more")
 
     law = PressureForceLaw(params, inputs, ss.manifold_pressure, ss.speed)
     w_law, tr = best_of(args.repeat, lambda: simulate_law(engine, law, 0.0, ss.speed,
