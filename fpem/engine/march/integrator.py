@@ -7,8 +7,8 @@ eq. 4.17; with ``[world] gravity`` plus the weights' generalized force, the grid
 ``dm_ff/dtheta = m_ff_dot/omega`` (state layout in :mod:`fpem.engine.march.equations`).
 The angle axis is a fixed crank-angle grid (default 2 deg CA,
 :mod:`fpem.engine.march.crank_grid`) cut into segments.  Where the compiled path runs
-(realization b with the conserved charge, or realizations a and MVEM; a constant or
-profile throttle, spark and load) the default march goes node by node (:mod:`fpem.engine.march.step_kernel`: fourth-order
+(a constant or profile throttle, spark and load; every realization and charge) the
+default march goes node by node (:mod:`fpem.engine.march.step_kernel`: fourth-order
 Adams-Moulton, each node's implicit equations solved by a few corrections, the throttle
 profile's breakpoints corrected as below; segments of sixteen cycles, which only bound the
 Python's bookkeeping).  Otherwise, or with ``march="sweeps"``, the segments (default 2880
@@ -112,9 +112,9 @@ def simulate_engine(engine: Engine | EngineParams, inputs: EngineInputs, t_end: 
         duration).
     march : {"step", "sweeps"}, optional
         ``"step"``: node by node, fourth-order Adams-Moulton (:mod:`fpem.engine.march.
-        step_kernel`; the compiled path only: realization b with the conserved charge, or
-        realizations a and MVEM (:mod:`fpem.engine.march.mean_step`); a constant or
-        profile throttle, spark and load); ``"sweeps"``: fixed-point sweeps of each
+        step_kernel`; the compiled path only: a constant or profile throttle, spark and
+        load; realizations a and MVEM through :mod:`fpem.engine.march.mean_step`);
+        ``"sweeps"``: fixed-point sweeps of each
         segment on the centred four-point rule.  Default: the step march where it runs, else
         the sweeps.  ``info["march"]`` says which ran; the two agree within the grid error
         (docs/performance.md).
@@ -233,13 +233,16 @@ def _make_run(params, inputs, x0, step_deg, charge, forces, t_end, rtol, max_swe
     if isinstance(forcing, GasForcing):
         run.compiled = segment_sweep.sweep_data(params, inputs, forcing, run.rel_step,
                                                 run.slope_renewal)
+        if forcing.mode == "quasi-steady" and march != "sweeps":
+            # the quasi-steady charge: the step march only (its sweeps run on numpy)
+            run.compiled = segment_sweep.quasi_steady_data(params, inputs, forcing,
+                                                           run.rel_step, run.slope_renewal)
     elif march != "sweeps":
         # realizations a and MVEM: the step march's tables (their sweeps run on numpy;
         # with march="sweeps" they run those)
         run.compiled = mean_step.mean_data(params, inputs, run.rel_step, run.slope_renewal)
     if march == "step" and run.compiled is None:
-        raise ValueError("march='step' runs on the compiled path only (the conserved charge "
-                         "of realization b, or realizations a and MVEM; a constant or "
+        raise ValueError("march='step' runs on the compiled path only (a constant or "
                          "profile throttle, spark and load; FPEM_COMPILED not 0)")
     if run.compiled is not None and march != "sweeps":
         run.step = True

@@ -15,7 +15,7 @@ corrected until its change is below ``rtol`` (the one-evaluation shortcut of
 :func:`mean_data` packs a run's tables (None where the compiled path does not run:
 ``FPEM_COMPILED=0`` or a callable input; the numpy sweeps take those), and :func:`march`
 runs one segment.  The sweeps of both realizations stay available as ``march="sweeps"``;
-the two marches agree within the grid error (``tests/engine/march/test_mean_step.py``).
+the two marches agree within the grid error (``tests/engine/march/test_mean_kernel.py``).
 """
 
 from __future__ import annotations
@@ -71,11 +71,7 @@ def mean_data(params, inputs, rel_step: float, slope_renewal: float) -> MeanData
         grid, table, _ = ch._work_grid
         fired = motored
         axis = np.array([grid[0], grid[1] - grid[0], grid.size - 1.000001])
-    # Y = air (kg) x rise per kg of air (lambda, eta_f): EngineParams.quasi_steady_rise
-    air_per_pa = np.asarray(ch.swept_volume, float) / (
-        params.intake.gas_constant * params.intake.manifold_temperature)
-    rise = np.ascontiguousarray(
-        air_per_pa * ch.pressure_rise(np.ones(n), ch.lam(inputs.air_fuel_ratio), 1.0), float)
+    rise = segment_sweep.rise_per_pascal(params, inputs)
     return MeanData(sweep=sweep, fired_work=fired, motored_work=motored,
                     work_table=np.ascontiguousarray(table, float), work_axis=axis, rise=rise)
 
@@ -107,7 +103,7 @@ def march(run, data: MeanData, seg: dict, theta, inertia, start, hist, kinks):
         *_NO_EVENTS, 0.0, 0.0, sp[0], sp[1], sp[2], sp[3], sp[4], ht[0], ht[1], ht[2],
         ht[3], ht[4], sw.rise_per_air, sw.cutoff, 0.0, segment_sweep._EMPTY_2,
         False, segment_sweep._EMPTY_2, *_NO_LOSS,
-        True, fired, data.fired_work, data.motored_work, data.work_table, data.work_axis,
+        1, fired, data.fired_work, data.motored_work, data.work_table, data.work_axis,
         data.rise,
         np.empty((6, 1)), np.empty(n), np.empty((3, 4)), w, tau, f, mass,
         segment_sweep._EMPTY_2, segment_sweep._EMPTY_2, segment_sweep._EMPTY_2,

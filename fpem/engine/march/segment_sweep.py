@@ -11,11 +11,11 @@ recording and the latching are the same code on both paths.
 The compiled path covers realization b with the conserved charge, healthy or misfiring,
 with a constant or piecewise-linear (:class:`ThrottleProfile`) throttle, the spark constant,
 a :class:`SparkProfile` or a :class:`SparkMap`, and the load of the engine file, a constant
-or a :class:`LoadProfile`.  Realizations a and MVEM with the same inputs run compiled on
-the step march only (:mod:`fpem.engine.march.mean_step`; ``march="sweeps"`` gives them the
-numpy sweeps); everything else (callables for throttle, spark or load, the quasi-steady
-charge of realization b) runs the numpy sweeps.  ``FPEM_COMPILED=0`` or
-:func:`fpem.mechanism.tables.numpy_path` select the numpy sweeps for every run.
+or a :class:`LoadProfile`.  With the same inputs realization b's quasi-steady charge
+(:func:`quasi_steady_data`) and realizations a and MVEM (:mod:`fpem.engine.march.
+mean_step`) run compiled on the step march only (``march="sweeps"`` gives them the numpy
+sweeps); callables for throttle, spark or load run the numpy sweeps.  ``FPEM_COMPILED=0``
+or :func:`fpem.mechanism.tables.numpy_path` select the numpy sweeps for every run.
 """
 
 from __future__ import annotations
@@ -53,6 +53,9 @@ class SweepData:
     #: the first-law wall loss: (on, F's axes, sizes, flat table, (EVO, end of blow-down),
     #: r's axes, sizes, flat table, offsets)
     loss: tuple = ()
+    #: the quasi-steady charge (step march only): ``Y`` per pascal of ``eta_v P_man`` and
+    #: unit ``eta_hr`` per cylinder (:func:`rise_per_pascal`); None: the conserved charge
+    quasi_steady: np.ndarray | None = None
 
 
 def _as_array(values) -> np.ndarray:
@@ -67,13 +70,46 @@ def sweep_data(params, inputs, forcing, rel_step: float,
     more, :meth:`fpem.engine.march.integrator._Run.converge`)."""
     if params.realization != "b" or getattr(forcing, "mode", None) != "conserved":
         return None
+    return _gas_data(params, inputs, forcing, rel_step, slope_renewal)
+
+
+def quasi_steady_data(params, inputs, forcing, rel_step: float,
+                      slope_renewal: float) -> SweepData | None:
+    """The step march's arguments for realization b with ``charge="quasi-steady"`` (the
+    charge the node's state traps, :func:`fpem.engine.march.mean_kernel.quasi_steady_slots`;
+    no wall-loss term, no cut-off, as ``GasForcing.gas_term``'s quasi-steady branch), or
+    None where the numpy sweeps must run.  The compiled sweeps do not take it."""
+    if params.realization != "b" or getattr(forcing, "mode", None) != "quasi-steady":
+        return None
+    data = _gas_data(params, inputs, forcing, rel_step, slope_renewal, loss=False)
+    if data is not None:
+        data.quasi_steady = rise_per_pascal(params, inputs)
+    return data
+
+
+def rise_per_pascal(params, inputs) -> np.ndarray:
+    """``Y`` of the quasi-steady charge per pascal of ``eta_v(omega) P_man`` at unit
+    ``eta_hr``, per cylinder: ``V_d,i / (R T_man)`` kg of air per pascal times the rise per
+    kg of air (lambda, eta_f; :meth:`fpem.engine.params.EngineParams.quasi_steady_rise`)."""
+    ch = params.charge
+    n = params.engine.n_cylinders
+    air_per_pa = np.asarray(ch.swept_volume, float) / (
+        params.intake.gas_constant * params.intake.manifold_temperature)
+    return np.ascontiguousarray(
+        air_per_pa * ch.pressure_rise(np.ones(n), ch.lam(inputs.air_fuel_ratio), 1.0), float)
+
+
+def _gas_data(params, inputs, forcing, rel_step, slope_renewal, loss=True):
+    """:class:`SweepData` of a realization-b run (``loss`` False: without the wall loss's
+    tables, whatever the engine's heat transfer), or None: an input the kernels cannot
+    take."""
     commands = input_tables(params, inputs, forcing.sched)
     if commands is None:
         return None
     throttle, load, spark = commands
     ch = forcing.charge_model
     heat = heat_table(ch)
-    if ch.settings.heat_transfer == "none":
+    if ch.settings.heat_transfer == "none" or not loss:
         loss = (False, np.zeros((3, 3)), np.zeros(3, np.int64), np.zeros(1),
                 np.zeros(2)) + heat[1:]
     else:
@@ -197,8 +233,13 @@ def _segment_arrays(forcing, seg: dict) -> tuple:
         u_cyc = seg["u_cycle"]
     else:
         lw = _EMPTY_2
-    slot_base, slot_map = seg["slots"]
-    if seg["events"]:
+    if "slots" in seg:
+        slot_base, slot_map = seg["slots"]
+    else:                                # the quasi-steady charge: a slot per cylinder
+        n = forcing.n
+        slot_base = np.zeros((6, n))
+        slot_map = np.ascontiguousarray(np.broadcast_to(np.arange(n), (seg["j"].size, n)))
+    if seg.get("events"):
         ev_q, ev_s, ev_b = seg["ev_q"], seg["ev_s"], seg["ev_b"]
     else:
         ev_q, ev_s, ev_b = _EMPTY_I, _EMPTY_F, _EMPTY_I
@@ -378,7 +419,7 @@ def march(run, data: SweepData, seg: dict, theta, inertia, start, hist, kinks):
         ev_q, ev_s, ev_b, due, float(forcing.port_mass0), float(forcing.last_event[1]),
         sp[0], sp[1], sp[2], sp[3], sp[4], ht[0], ht[1], ht[2], ht[3], ht[4],
         data.rise_per_air, data.cutoff, float(forcing.last_cut), wm, *_loss_args(data, lw),
-        False, *_NOT_MEAN[n], np.empty(slot_base.shape), np.empty(n), np.empty((3, 4)),
+        *_mode_args(data, n), np.empty(slot_base.shape), np.empty(n), np.empty((3, 4)),
         w, tau, f, mass, xn, yn, x_b, zf, ev_out, der, info)
     finish_march(run, status, info, theta, t0, y_t, y_p, y_e, w, tau, f, mass, evals, der)
     last = int(info[2])
@@ -424,6 +465,15 @@ def finish_march(run, status: int, info, theta, t0: float, y_t, y_p, y_e, w, tau
 
 
 _EMPTY_HIST = np.zeros((5, 5))
+
+
+def _mode_args(data: SweepData, n: int) -> tuple:
+    """The step march's ``mode`` and the mean march's arguments (:func:`fpem.engine.march.
+    step_kernel.march`): 0 for the conserved charge, 2 with the quasi-steady charge's
+    ``rise``."""
+    if data.quasi_steady is None:
+        return (0,) + _NOT_MEAN[n]
+    return (2,) + _NOT_MEAN[n][:5] + (data.quasi_steady,)
 
 
 class _NotMean(dict):

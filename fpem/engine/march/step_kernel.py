@@ -1,4 +1,4 @@
-"""Compiled step-by-step march of one crank-angle segment (realization b, conserved charge;
+"""Compiled step-by-step march of one crank-angle segment (realization b with either charge;
 realizations a and MVEM through :mod:`fpem.engine.march.mean_step`).
 
 :func:`march` solves the same equations as the fixed-point sweeps of
@@ -76,7 +76,7 @@ from fpem.engine.march.kink_kernel import _plate_held, _singular, breakpoint_jum
 from fpem.engine.march import sweep_kernel as _sweep
 from fpem.engine.march.sweep_kernel import _event, _positioner_free
 from fpem.engine.cylinder.charge_kernel import loss_integral
-from fpem.engine.march.mean_kernel import mean_gas
+from fpem.engine.march.mean_kernel import mean_gas, quasi_steady_slots
 # the sweeps' look-up, polynomial, burnt fraction and throttle area, inlined into the node's
 # loop (called, they cost the arrays' reference counts: three to five calls a correction)
 _interp_from = numba.njit(inline="always")(_sweep._interp_from.py_func)
@@ -327,7 +327,7 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
           spark_kind, spark_const, spark_s, spark_l, spark_a,
           heat_on, axes, sizes, flat, offsets, rise_per_air, cutoff, last_cut, wm,
           loss_on, lw, laxes, lsizes, lflat, levo, raxes, rsizes, rflat, roffsets,
-          mean, fired, fired_work, motored_work, work_table, work_axis, rise,
+          mode, fired, fired_work, motored_work, work_table, work_axis, rise,
           base, xb_soc, work, w_out, tau, f, mass, xn, yn, x_b, zf, ev_out, der, info):
     """March one segment node by node from ``(t0, P_man0, E0)`` at node 0.
 
@@ -337,11 +337,14 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
     solved together (the run's start).  ``kinks`` (4, K): the throttle breakpoints still
     inside the rule's stencil (rows: position in node units, jump, kink, used; K >= 3), in
     and out (out: relative to the segment's last node).  ``due``: each event's node
-    (:func:`_due`).  ``mean``: realizations a and MVEM, whose gas term is
-    :func:`fpem.engine.march.mean_kernel.mean_gas` of ``fired .. rise`` at the node's state
-    (``g0`` the weights' work per angle; no events, charges or wall loss; every node
-    corrected to convergence); realization b passes ``mean`` False and does not read
-    those.  ``base`` (shape of ``slot_base``), ``xb_soc`` (N), ``work`` (3, 4):
+    (:func:`_due`).  ``mode``: 0 realization b with the conserved charge; 1 realizations a
+    and MVEM, whose gas term is :func:`fpem.engine.march.mean_kernel.mean_gas` of ``fired
+    .. rise`` at the node's state (``g0`` the weights' work per angle; no events, charges
+    or wall loss); 2 realization b with the quasi-steady charge, each cylinder's slot
+    (``slot_map[k, c] = c``, no events) holding the charge the node's state traps
+    (:func:`fpem.engine.march.mean_kernel.quasi_steady_slots`, ``rise`` per cylinder).
+    Modes 1 and 2 correct every node to convergence (:func:`_next_change` assumes the
+    conserved charge's coupling); mode 0 does not read ``fired .. rise``.  ``base`` (shape of ``slot_base``), ``xb_soc`` (N), ``work`` (3, 4):
     scratch, overwritten (the march allocates nothing).  The outputs are those of
     :func:`fpem.engine.march.sweep_kernel.converge` (``y_t, y_p, y_e`` written, not read),
     plus ``der`` (4, m): the derivatives at the nodes.  ``info[0]``: a non-positive
@@ -440,7 +443,7 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
             m_k = c[3] + a * fk
             prev_k, cut_k = prev, cut
             e_i = ev_next
-            if mean:                   # realizations a and MVEM: the cycle-mean torques
+            if mode == 1:              # realizations a and MVEM: the cycle-mean torques
                 gas, g1k = mean_gas(k, p, w, t, eta_w, fired, fired_work, motored_work,
                                     work_table, work_axis, rise, spark_kind, spark_const,
                                     spark_s, spark_l, spark_a, heat_on, axes, sizes, flat,
@@ -466,11 +469,17 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
                 base[2, e_i], base[3, e_i] = ev_out[3, e_i], ev_out[8, e_i]
                 base[4, e_i], base[5, e_i] = ev_out[10, e_i], math.log(max(ev_out[5, e_i], 1.0))
                 e_i += 1
-            if not mean:
+            if mode != 1:
+                if mode == 2:          # the quasi-steady charge: the node's own, per slot
+                    quasi_steady_slots(p, w, t, eta_w, rise, spark_kind, spark_const, spark_s,
+                                       spark_l, spark_a, heat_on, axes, sizes, flat, offsets,
+                                       base)
                 de = _gas(k, p, tq, g0, g1, varying, wa, wb, wc, burn, burnt_after, u_cyc,
                           wiebe, z_full, base, slot_map, wm, x_b, xb_soc, loss_on, lw, laxes,
                           lsizes, lflat, levo, zf)
                 g1k = g1[k]
+                if mode == 2:          # its terms are proportional to P_man (but eta_hr)
+                    g1k += (de - g0[k] - g1[k] * p - tq) / p
                 evals += 1
                 if k == 0:
                     converged = True
@@ -496,7 +505,7 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
             t_new = c[0] + a / w_new
             err = max(abs(p_new - p) / p_new, abs(e_new - e) / e_new,
                       abs(t_new - t) / (t_new - y_t[k - 1]))
-            if it == 0 and not start and not mean and det[3] < 0.0 and ang == plate \
+            if it == 0 and not start and mode == 0 and det[3] < 0.0 and ang == plate \
                     and w > 20.0 * air[_FSIGN]:
                 # the next correction's change, predicted from the speed's change (the only
                 # coupling the ordered corrections leave, :func:`_next_change`).  Below half
@@ -545,7 +554,7 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
             for r in range(4):
                 der[r, 0] = hist[r, 4]
             f[0], tau[0] = hist[3, 4], hist[4, 4]
-        if not mean:
+        if mode != 1:
             for cc in range(n_cyl):
                 sl = slot_map[k, cc]
                 xn[k, cc], yn[k, cc] = base[0, sl], base[1, sl]

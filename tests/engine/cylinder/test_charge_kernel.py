@@ -132,7 +132,7 @@ def test_indicated_torques(params, spark, kernel_calls):
 def test_mean_value_runs_are_the_numpy_runs(params):
     """A misfiring MVEM run on both paths' sweeps: the same trajectory (the integrator's
     cumulative quadrature is compiled on one path only, with the same order of operations).
-    The default step march of the compiled path is another rule: test_mean_step.py."""
+    The default step march of the compiled path is another rule: test_mean_kernel.py."""
     from fpem.engine import simulate_engine, steady_state
     inputs = EngineInputs(throttle=12.0, misfire=MisfirePattern.persistent_in(2))
     x0 = steady_state(params, inputs).state(0.0)

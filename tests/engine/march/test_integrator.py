@@ -62,7 +62,8 @@ def test_a_throttle_outside_its_range_is_named_once(params, throttle, said):
 def test_integrator_matches_tight_solve_ivp(params, throttles):
     """Speed, angle and manifold pressure against DOP853 at rtol 1e-10 through a throttle
     step: the crank-angle scheme at its default 2 deg CA grid is within 1e-6 of the speed
-    (with the charge of the rhs, the quasi-steady one)."""
+    (with the charge of the rhs, the quasi-steady one; on the step march by default, the
+    sweeps measured 4.3e-5 rad/s, 1.8e-6 rad and 0.0035 Pa)."""
     thr150 = throttles[150.0]
     thr = ThrottleProfile.steps([0.02], [thr150, thr150 - 2.17], ramp=0.02)
     inp = EngineInputs(throttle=thr)
@@ -72,10 +73,11 @@ def test_integrator_matches_tight_solve_ivp(params, throttles):
                     rtol=1e-10, atol=[1e-6, 1e-10, 1e-8, 1e-14], dense_output=True)
     assert sol.success
     r = simulate_engine(params, inp, t_end, x0=x0, charge="quasi-steady")
+    assert r.info["march"] == "step"
     y = sol.sol(r.time)
-    assert np.max(np.abs(y[2] - r.speed)) < 1e-6 * 150.0          # measured 1.9e-5 rad/s
-    assert np.max(np.abs(y[1] - r.crank_angle)) < 1e-5              # measured 3e-7 rad
-    assert np.max(np.abs(y[0] - r.manifold_pressure)) < 0.1         # Pa; measured 0.011
+    assert np.max(np.abs(y[2] - r.speed)) < 1e-6 * 150.0          # measured 4.7e-5 rad/s
+    assert np.max(np.abs(y[1] - r.crank_angle)) < 1e-5              # measured 2.4e-6 rad
+    assert np.max(np.abs(y[0] - r.manifold_pressure)) < 0.1         # Pa; measured 0.0047
     # and it did change the operating point
     assert r.speed[-1] < r.speed[0] - 1.0
 

@@ -1,15 +1,22 @@
-"""fpem.engine.march.mean_step: realizations a and MVEM on the step march against the fine grid.
+"""fpem.engine.march.mean_kernel: the quasi-steady charge on the step march against the fine grid.
 
-The step march and the numpy sweeps integrate the same cycle-mean right-hand sides on the
+Three runs take the charge the node's own state traps: realizations a and MVEM (their
+cycle-mean torque, :func:`fpem.engine.march.mean_kernel.mean_gas`, through
+:mod:`fpem.engine.march.mean_step`) and realization b with ``charge="quasi-steady"`` (its
+gas forces of that charge, :func:`fpem.engine.march.mean_kernel.quasi_steady_slots`).
+
+The step march and the numpy sweeps integrate the same right-hand sides on the
 same grid with two fourth-order rules (Adams-Moulton, error constant 19/720; the centred
 four-point rule, 11/720), and the sweeps on a 0.5 deg grid are the reference (their grid
 error about 4^4 = 256 times below either's at 2 deg).  The step march must not be worse
 than ``WORSE`` times the sweeps' grid error on any case: 1.7 from the error constants;
 measured at 2 deg up to 1.94 (realization a's misfire, ``P_man``; 1.79 the largest of the
-rest, where the grid error is above the floor below), so 2.5.  A gas term of the wrong
-size is far worse: a fired cycle's work scaled by 1.001 in
-:func:`fpem.engine.march.mean_kernel.mean_gas` fails every case, at 5 to 5e5 times the
-bound (5-15 on the single misfire with a load, whose grid error is the largest).
+MVEM's where the grid error is above the floor below; realization b's quasi-steady
+charge 0.31-1.87), so 2.5.  A gas term of the wrong size is far worse: a fired cycle's
+work scaled by 1.001 in ``mean_gas`` fails every case of a and MVEM, at 5 to 5e5 times
+the bound (5-15 on the single misfire with a load, whose grid error is the largest);
+``Y`` scaled by 1.001 in ``quasi_steady_slots`` fails every case of b, at 77 to 1200
+times the bound.
 
 Where the grid error vanishes (the MVEM at a steady state: no fluctuation to integrate)
 both marches are left with their convergence (each node, or each sweep, corrected until
@@ -35,12 +42,14 @@ WORSE = 2.5
 FLOOR = 1e-9
 
 
-@pytest.fixture(scope="module", params=["a", "mvem"])
+@pytest.fixture(scope="module", params=["a", "mvem", "b quasi-steady"])
 def mean_engine(request):
-    params = EngineParams.from_engine(fpem.load_engine(ENGINES_DIR / "thesis_i4.toml"),
-                                      request.param)
+    """``(params, throttles, charge)``: each run of the quasi-steady charge."""
+    real, _, charge = request.param.partition(" ")
+    params = EngineParams.from_engine(fpem.load_engine(ENGINES_DIR / "thesis_i4.toml"), real)
     base = EngineInputs(throttle=0.0)
-    return params, {w: throttle_for_speed(params, base, w) for w in (75.0, 150.0)}
+    return (params, {w: throttle_for_speed(params, base, w) for w in (75.0, 150.0)},
+            charge or "conserved")
 
 
 def _errors(run, ref):
@@ -56,12 +65,14 @@ def _errors(run, ref):
 
 
 @pytest.mark.parametrize("case", list(CASES))
-def test_mean_step_march_against_the_fine_grid(mean_engine, case):
-    params, throttles = mean_engine
+def test_quasi_steady_step_march_against_the_fine_grid(mean_engine, case):
+    params, throttles, charge = mean_engine
     inputs, x0 = _inputs(params, throttles, case)
-    ref = simulate_engine(params, inputs, 0.6, x0=x0, step_deg=0.5, march="sweeps")
-    step = simulate_engine(params, inputs, 0.6, x0=x0, segment_deg=2880.0)
-    sweeps = simulate_engine(params, inputs, 0.6, x0=x0, march="sweeps")
+    ref = simulate_engine(params, inputs, 0.6, x0=x0, step_deg=0.5, march="sweeps",
+                          charge=charge)
+    step = simulate_engine(params, inputs, 0.6, x0=x0, segment_deg=2880.0, charge=charge)
+    sweeps = simulate_engine(params, inputs, 0.6, x0=x0, march="sweeps", charge=charge)
+    assert step.info["charge"] == "quasi-steady"
     assert step.info["march"] == "step" and step.info["sweeps_compiled"]
     assert sweeps.info["march"] == "sweeps" and not sweeps.info["sweeps_compiled"]
     (ew, fw, ep, fp), (sw, _, sp, _) = _errors(step, ref), _errors(sweeps, ref)
@@ -71,11 +82,11 @@ def test_mean_step_march_against_the_fine_grid(mean_engine, case):
     assert step.cycles is None and sweeps.cycles is None   # no charges latched: cycle means
 
 
-def test_mean_step_march_only_where_compiled(mean_engine):
+def test_quasi_steady_step_march_only_where_compiled(mean_engine):
     """A callable input runs the numpy sweeps, as for realization b."""
-    params, throttles = mean_engine
+    params, throttles, charge = mean_engine
     thr = throttles[150.0]
     inputs = EngineInputs(throttle=lambda t: thr + 0.0 * np.asarray(t))
-    assert simulate_engine(params, inputs, 0.05).info["march"] == "sweeps"
+    assert simulate_engine(params, inputs, 0.05, charge=charge).info["march"] == "sweeps"
     with pytest.raises(ValueError, match="march='step' runs on the compiled path only"):
-        simulate_engine(params, inputs, 0.05, march="step")
+        simulate_engine(params, inputs, 0.05, march="step", charge=charge)
