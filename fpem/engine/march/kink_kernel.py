@@ -21,22 +21,25 @@ derivative through ``dP_dot/dA = k_man C_d p_amb sqrt(2 gamma / (gamma - 1)) bet
 ``phi``, all at ``theta_b``.  A breakpoint where the throttle positioner holds the plate
 (:mod:`fpem.engine.air.positioner`) on either side is left alone.
 
-One function serves both paths: the compiled sweeps (:mod:`fpem.engine.march.sweep_kernel`)
+One function serves both sweeps: the compiled sweeps (:mod:`fpem.engine.march.sweep_kernel`)
 call it compiled, the numpy sweeps (:class:`fpem.engine.march.integrator._Run`) its Python
-original (``throttle_kinks.py_func``): the same operations on the same floats.
+original (``throttle_kinks.py_func``): the same operations on the same floats.  The step
+march (:mod:`fpem.engine.march.step_kernel`) corrects each Adams-Moulton step the same
+way (:func:`crossing`, :func:`kinks_known`, :func:`remember`, inlined there).
 """
 
 from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 
 # numba.njit(cache=True, nogil=True, error_model="numpy"), in memory when no cache location
 # is writable (fpem.mechanism.kernels.CACHED then says so)
 from fpem.mechanism.kernels import _jit
 
-__all__ = ["throttle_kinks"]
+__all__ = ["throttle_kinks", "crossing", "kinks_known", "remember"]
 
 # the air path scalars of segment_sweep.SweepData.air used here (the indices of
 # sweep_kernel's _K_MAN, _SCALE, _AREA, _EXP1, _EXP2, _CRIT, _P_AMB, _CHOKED)
@@ -172,3 +175,63 @@ def throttle_kinks(y_t, y_p, w, phi, h, thr_t, thr_a, pos_s, pos_a, air, cum):
             acc += inc[k]
             cum[k] += acc
     return any_kink
+
+
+# --- the step march's correction (fpem.engine.march.step_kernel.march, inlined there): the
+# same singular part, on each Adams-Moulton step whose stencil straddles a breakpoint
+@numba.njit(inline="always")
+def _step_error(k, xb, jump, kink, h):
+    """The exact integral of the singular part over the step to node ``k`` minus the
+    Adams-Moulton rule's of its nodal values (a breakpoint at ``xb``, node units)."""
+    x = float(k)
+    rule = (9.0 * _singular(x, xb, jump, kink, h) + 19.0 * _singular(x - 1.0, xb, jump, kink, h)
+            - 5.0 * _singular(x - 2.0, xb, jump, kink, h)
+            + _singular(x - 3.0, xb, jump, kink, h))
+    hi = max(x - xb, 0.0)
+    lo = max(x - 1.0 - xb, 0.0)
+    exact = jump * h * (hi - lo) + 0.5 * kink * h * h * (hi * hi - lo * lo)
+    return exact - rule * (h / 24.0)
+
+
+@numba.njit(inline="always")
+def kinks_known(k, kinks, h):
+    """The correction of ``P_man`` at node ``k`` from the breakpoints found at earlier
+    nodes and still inside the stencil."""
+    fix = 0.0
+    for i in range(kinks.shape[1]):
+        if kinks[3, i] != 0.0 and kinks[0, i] > k - 3.0:
+            fix += _step_error(k, kinks[0, i], kinks[1, i], kinks[2, i], h)
+    return fix
+
+
+@numba.njit(inline="always")
+def crossing(k, t, p, w, jb, thr_t, thr_a, pos_s, pos_a, air, y_t, y_p, w_out, h, det):
+    """The correction of ``P_man`` at node ``k`` (time ``t``) for the throttle breakpoint
+    ``jb`` crossed since the node before (with those at the same time: a step); ``det``:
+    its position, jump, kink and last index."""
+    nb = thr_t.size
+    jl = jb
+    while jl + 1 < nb and thr_t[jl + 1] == thr_t[jb]:
+        jl += 1
+    tb = thr_t[jb]
+    s_b = (tb - y_t[k - 1]) / (t - y_t[k - 1])
+    w_b = w_out[k - 1] + s_b * (w - w_out[k - 1])
+    p_b = y_p[k - 1] + s_b * (p - y_p[k - 1])
+    jump = kink = 0.0
+    if not _plate_held(w_b, min(thr_a[jb], thr_a[jl]), pos_s, pos_a):
+        jump, kink = breakpoint_jump(jb, jl, tb, w_b, p_b, 1.0, thr_t, thr_a, air)
+    det[0], det[1], det[2], det[3] = k - 1.0 + s_b, jump, kink, jl
+    return _step_error(k, det[0], jump, kink, h)
+
+
+@numba.njit(inline="always")
+def remember(k, det, kinks):
+    """Keep the breakpoint ``det`` found at node ``k`` for the next steps' corrections (in
+    a slot whose breakpoint has left the stencil); returns the next breakpoint's index."""
+    slot = kinks.shape[1] - 1
+    for i in range(kinks.shape[1]):
+        if kinks[3, i] == 0.0 or kinks[0, i] <= k - 3.0:
+            slot = i
+            break
+    kinks[0, slot], kinks[1, slot], kinks[2, slot], kinks[3, slot] = det[0], det[1], det[2], 1.0
+    return int(det[3]) + 1

@@ -72,7 +72,7 @@ import math
 import numba
 import numpy as np
 
-from fpem.engine.march.kink_kernel import _plate_held, _singular, breakpoint_jump
+from fpem.engine.march.kink_kernel import crossing, kinks_known, remember
 from fpem.engine.march import sweep_kernel as _sweep
 from fpem.engine.march.sweep_kernel import _event, _positioner_free
 from fpem.engine.cylinder.charge_kernel import loss_integral
@@ -198,20 +198,6 @@ def _gas(k, p, tau, g0, g1, varying, wa, wb, wc, burn, burnt_after, u_cyc, wiebe
     return g0[k] + g1[k] * p + total + tau
 
 
-@numba.njit(inline="always")
-def _step_error(k, xb, jump, kink, h):
-    """The exact integral of the singular part over the step to node ``k`` minus the
-    Adams-Moulton rule's of its nodal values (a breakpoint at ``xb``, node units)."""
-    x = float(k)
-    rule = (9.0 * _singular(x, xb, jump, kink, h) + 19.0 * _singular(x - 1.0, xb, jump, kink, h)
-            - 5.0 * _singular(x - 2.0, xb, jump, kink, h)
-            + _singular(x - 3.0, xb, jump, kink, h))
-    hi = max(x - xb, 0.0)
-    lo = max(x - 1.0 - xb, 0.0)
-    exact = jump * h * (hi - lo) + 0.5 * kink * h * h * (hi * hi - lo * lo)
-    return exact - rule * (h / 24.0)
-
-
 @_jit
 def _due(ev_q, ev_s, ev_b, varying, wa, wb, wc, wm):
     """The node at which each event is solved: the first node whose charge term uses it.
@@ -273,50 +259,6 @@ def _known(k, start, der, hist, y_t, y_p, y_e, mass, h, c, pred):
     if not (p > 0.0 and e > 0.0):
         t, p, e = y_t[k - 1] + h * der[0, k - 1], y_p[k - 1], y_e[k - 1]
     return a9, t, p, e
-
-
-@numba.njit(inline="always")
-def _kinks_known(k, kinks, h):
-    """The correction of ``P_man`` at node ``k`` from the breakpoints found at earlier
-    nodes and still inside the stencil."""
-    fix = 0.0
-    for i in range(kinks.shape[1]):
-        if kinks[3, i] != 0.0 and kinks[0, i] > k - 3.0:
-            fix += _step_error(k, kinks[0, i], kinks[1, i], kinks[2, i], h)
-    return fix
-
-
-@numba.njit(inline="always")
-def _crossing(k, t, p, w, jb, thr_t, thr_a, pos_s, pos_a, air, y_t, y_p, w_out, h, det):
-    """The correction of ``P_man`` at node ``k`` (time ``t``) for the throttle breakpoint
-    ``jb`` crossed since the node before (with those at the same time: a step); ``det``:
-    its position, jump, kink and last index."""
-    nb = thr_t.size
-    jl = jb
-    while jl + 1 < nb and thr_t[jl + 1] == thr_t[jb]:
-        jl += 1
-    tb = thr_t[jb]
-    s_b = (tb - y_t[k - 1]) / (t - y_t[k - 1])
-    w_b = w_out[k - 1] + s_b * (w - w_out[k - 1])
-    p_b = y_p[k - 1] + s_b * (p - y_p[k - 1])
-    jump = kink = 0.0
-    if not _plate_held(w_b, min(thr_a[jb], thr_a[jl]), pos_s, pos_a):
-        jump, kink = breakpoint_jump(jb, jl, tb, w_b, p_b, 1.0, thr_t, thr_a, air)
-    det[0], det[1], det[2], det[3] = k - 1.0 + s_b, jump, kink, jl
-    return _step_error(k, det[0], jump, kink, h)
-
-
-@numba.njit(inline="always")
-def _remember(k, det, kinks):
-    """Keep the breakpoint ``det`` found at node ``k`` for the next steps' corrections (in
-    a slot whose breakpoint has left the stencil); returns the next breakpoint's index."""
-    slot = kinks.shape[1] - 1
-    for i in range(kinks.shape[1]):
-        if kinks[3, i] == 0.0 or kinks[0, i] <= k - 3.0:
-            slot = i
-            break
-    kinks[0, slot], kinks[1, slot], kinks[2, slot], kinks[3, slot] = det[0], det[1], det[2], 1.0
-    return int(det[3]) + 1
 
 
 @_jit_without_refcounts
@@ -402,7 +344,7 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
         else:
             a, t, p, e = _known(k, start, der, hist, y_t, y_p, y_e, mass, h, c, pred)
             if not start:
-                fix = _kinks_known(k, kinks, h)
+                fix = kinks_known(k, kinks, h)
         for cc in range(n_cyl):
             xb_soc[cc] = np.nan
         det[3] = -1.0
@@ -487,8 +429,8 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
             found = 0.0
             det[3] = -1.0
             if not start and jb < nb and thr_t[jb] <= t:
-                found = _crossing(k, t, p, w, jb, thr_t, thr_a, pos_s, pos_a, air, y_t, y_p,
-                                  w_out, h, det)
+                found = crossing(k, t, p, w, jb, thr_t, thr_a, pos_s, pos_a, air, y_t, y_p,
+                                 w_out, h, det)
             # Newton's step for P_man; then E with the pumping term at the new P_man, and t
             # from the new E (its equation is dt/dtheta = 1/omega(E): exact at once)
             g = p - c[1] - fix - found - a * r_dot / w
@@ -562,7 +504,7 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
         while ev_next < n_ev and due[ev_next] == k:
             ev_next += 1
         if det[3] >= 0.0:
-            jb = _remember(k, det, kinks)
+            jb = remember(k, det, kinks)
         # --- the next node
         if k == 0:
             if start:                  # nodes 1-3 from constant speed
