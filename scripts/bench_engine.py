@@ -20,7 +20,8 @@ U3. :func:`simulate_batch` of ``--users-batch`` (default 256; ``--quick``: 32) s
     variants, crank inertias spread evenly over +-10 % of the base's, given as ``Engine``
     objects, on one core: the aggregate real-time factor; and the same batch with
     ``workers=2`` (two processes), its ratio to one process and whether the results are
-    identical; and the one-core batch on the sweeps, with the ratio;
+    identical (each timed three times, alternated: the best of each); and the one-core
+    batch on the sweeps, with the ratio;
 U4. beside them, labelled, the old easy case: one ``EngineParams`` shared, the start state
     computed outside the timing, a constant 150 rad/s throttle (the square wave too).
 
@@ -282,6 +283,11 @@ def _u1_split(engine, square, t_end: float, repeat: int, k: int) -> int:
     return k
 
 
+#: U3's one-core and two-worker batches, each timed this many times, alternated (one pair
+#: varied from 1.16x to 1.96x on the 2-core development host, 24 Dec)
+BATCH_REPEAT = 3
+
+
 def users_figures(engine, args) -> float:
     """U1-U4 of the module docstring; returns U1's real-time factor (warm stores)."""
     from fpem.engine.commands.inputs import ThrottleProfile
@@ -366,8 +372,17 @@ def users_figures(engine, args) -> float:
     if n:
         members = [BatchMember(engine.with_changes(crankshaft={"inertia": float(j)}), square)
                    for j in np.linspace(0.9 * inertia, 1.1 * inertia, n)]
-        log(f"U3 simulate_batch: {n} variants x {t_end:g} s ...")
-        wall, cpu, res = timed(lambda: simulate_batch(members, t_end))
+        log(f"U3 simulate_batch: {n} variants x {t_end:g} s, one core and workers=2 "
+            f"alternated, best of {BATCH_REPEAT} each ...")
+        one, two = [], []
+        for _ in range(BATCH_REPEAT):
+            one.append(timed(lambda: simulate_batch(members, t_end)))
+            t0 = time.perf_counter()
+            res2 = simulate_batch(members, t_end, workers=2)
+            two.append(time.perf_counter() - t0)
+        wall, cpu = min(o[0] for o in one), min(o[1] for o in one)
+        res = one[-1][2]
+        wall2 = min(two)
         speeds = [x.mean_speed(0.0) for x in res]
         if "march" in simulate_batch.__code__.co_varnames:
             w_old = timed(lambda: simulate_batch(members, t_end, march="sweeps"))[0]
@@ -378,14 +393,12 @@ def users_figures(engine, args) -> float:
               f"{1.1 * inertia:.3f} kg m^2), one core: {wall:.2f} s wall, {cpu:.2f} s CPU: "
               f"aggregate {n * t_end / wall:.0f}x real time ({n * t_end / cpu:.0f}x on CPU); "
               f"mean speeds {min(speeds):.2f}..{max(speeds):.2f} rad/s; {load()}")
-        t0 = time.perf_counter()
-        res2 = simulate_batch(members, t_end, workers=2)
-        wall2 = time.perf_counter() - t0
         same = all(np.array_equal(a.speed, b.speed) for a, b in zip(res, res2))
         print(f"  U3 the same batch, workers=2 (two processes): {wall2:.2f} s wall: aggregate "
               f"{n * t_end / wall2:.0f}x real time, {wall / wall2:.2f}x one process "
-              f"({os.cpu_count()} CPUs; results {'identical' if same else 'DIFFERENT'}); "
-              f"{load()}")
+              f"({os.cpu_count()} CPUs; results {'identical' if same else 'DIFFERENT'}; "
+              f"the {BATCH_REPEAT} pairs' ratios "
+              f"{', '.join(f'{o[0] / w2:.2f}' for o, w2 in zip(one, two))}); {load()}")
     const = EngineInputs(throttle=high)
     x0 = steady_state(params, const).state(0.0)
     simulate_engine(params, const, 0.2, x0=x0)

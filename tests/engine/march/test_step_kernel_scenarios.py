@@ -58,8 +58,9 @@ def test_every_scenario_run_against_the_fine_grid(monkeypatch, tmp_path, name):
     calls = _recorded_calls(monkeypatch, name, tmp_path)
     step_runs = [c for c in calls if c[4].info["march"] == "step"]
     others = [c[4].realization for c in calls if c[4].info["march"] != "step"]
-    # fpem-vs-mvem's realization a and MVEM runs are the sweeps' by design
-    assert step_runs and "b" not in others, others
+    # every run is the step march's (fpem-vs-mvem's realization a and MVEM too, since
+    # fpem/engine/march/mean_step.py)
+    assert step_runs and not others, others
     for params, inputs, t_end, kw, run in step_runs:
         (ew, ep), (sw, sp) = _against_the_fine_grid(params, inputs, t_end, kw, run)
         assert ew <= WORSE * sw and ep <= WORSE * sp, (name, ew, sw, ep, sp)
