@@ -230,21 +230,21 @@ def _make_run(params, inputs, x0, step_deg, charge, forces, t_end, rtol, max_swe
     else:
         forcing = _MeanForcing(params, inputs, grid)
     run = _Run(params, inputs, grid, forcing, t_end, rtol, max_sweeps, min_speed)
-    if isinstance(forcing, GasForcing):
+    steps = march != "sweeps"
+    if isinstance(forcing, GasForcing) and forcing.mode == "conserved":
         run.compiled = segment_sweep.sweep_data(params, inputs, forcing, run.rel_step,
                                                 run.slope_renewal)
-        if forcing.mode == "quasi-steady" and march != "sweeps":
-            # the quasi-steady charge: the step march only (its sweeps run on numpy)
-            run.compiled = segment_sweep.quasi_steady_data(params, inputs, forcing,
-                                                           run.rel_step, run.slope_renewal)
-    elif march != "sweeps":
-        # realizations a and MVEM: the step march's tables (their sweeps run on numpy;
-        # with march="sweeps" they run those)
+    elif isinstance(forcing, GasForcing) and steps:
+        # the quasi-steady charges (realization b's; a and MVEM below): compiled on the
+        # step march only, their sweeps run on numpy
+        run.compiled = segment_sweep.quasi_steady_data(params, inputs, forcing,
+                                                       run.rel_step, run.slope_renewal)
+    elif steps:
         run.compiled = mean_step.mean_data(params, inputs, run.rel_step, run.slope_renewal)
     if march == "step" and run.compiled is None:
         raise ValueError("march='step' runs on the compiled path only (a constant or "
                          "profile throttle, spark and load; FPEM_COMPILED not 0)")
-    if run.compiled is not None and march != "sweeps":
+    if run.compiled is not None and steps:
         run.step = True
         run.step_kinks = np.zeros((4, 4))
     return run

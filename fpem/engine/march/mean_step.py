@@ -48,20 +48,17 @@ class MeanData:
 
 def mean_data(params, inputs, rel_step: float, slope_renewal: float) -> MeanData | None:
     """The tables of a run of realization a or MVEM, or None where the numpy sweeps run."""
+    if params.realization not in ("a", "mvem"):
+        return None
     sched = params.spark_schedule(inputs)
     commands = segment_sweep.input_tables(params, inputs, sched)
-    if commands is None or params.realization not in ("a", "mvem"):
+    if commands is None:
         return None
-    throttle, load, spark = commands
     ch, n = params.charge, params.engine.n_cylinders
     empty = np.zeros(1)
-    sweep = segment_sweep.SweepData(
-        air=segment_sweep.air_scalars(params, rel_step, slope_renewal),
-        eta_v=np.ascontiguousarray(params.intake.volumetric_efficiency, float),
-        fmep=np.ascontiguousarray(params.friction.coefficients, float),
-        throttle=throttle, load=load, spark=spark, heat=segment_sweep.heat_table(ch),
-        rise_per_air=empty, wiebe=empty, fuel=segment_sweep.fuel_scalars(params),
-        cutoff=params.fuel.cutoff.as_array())
+    sweep = segment_sweep.common_data(params, commands, segment_sweep.heat_table(ch),
+                                      rel_step, slope_renewal, rise_per_air=empty,
+                                      wiebe=empty)
     motored = np.ascontiguousarray(ch.work_coefficients(np.zeros(n), False), float)
     if sched.is_constant:
         fired = np.ascontiguousarray(

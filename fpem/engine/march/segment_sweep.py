@@ -106,7 +106,6 @@ def _gas_data(params, inputs, forcing, rel_step, slope_renewal, loss=True):
     commands = input_tables(params, inputs, forcing.sched)
     if commands is None:
         return None
-    throttle, load, spark = commands
     ch = forcing.charge_model
     heat = heat_table(ch)
     if ch.settings.heat_transfer == "none" or not loss:
@@ -118,14 +117,23 @@ def _gas_data(params, inputs, forcing, rel_step, slope_renewal, loss=True):
         bounds = np.array([lt["evo"], ch.model._closed_end])
         loss = (True, lt["axes"], lt["sizes"], lt["flat"], bounds) + ch._loss_arrays
     pm = ch.model
+    return common_data(params, commands, heat, rel_step, slope_renewal,
+                       rise_per_air=_as_array(forcing._rise_per_air),
+                       wiebe=np.array([pm._wiebe_a, pm._wiebe_total, pm._wiebe_m + 1.0]),
+                       loss=loss)
+
+
+def common_data(params, commands, heat, rel_step, slope_renewal, **charge) -> SweepData:
+    """:class:`SweepData` of the parts every march's kernel reads (air path, friction,
+    fuel film, cut-off, the input tables ``commands`` of :func:`input_tables` and the
+    heat-release table ``heat``), with the charge's fields ``charge``."""
+    throttle, load, spark = commands
     return SweepData(air=air_scalars(params, rel_step, slope_renewal),
                      eta_v=_as_array(params.intake.volumetric_efficiency),
                      fmep=_as_array(params.friction.coefficients),
                      throttle=throttle, load=load, spark=spark, heat=heat,
-                     rise_per_air=_as_array(forcing._rise_per_air),
-                     wiebe=np.array([pm._wiebe_a, pm._wiebe_total, pm._wiebe_m + 1.0]),
                      fuel=fuel_scalars(params), cutoff=params.fuel.cutoff.as_array(),
-                     loss=loss)
+                     **charge)
 
 
 def input_tables(params, inputs, sched) -> tuple | None:

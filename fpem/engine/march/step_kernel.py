@@ -286,8 +286,8 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
     (``slot_map[k, c] = c``, no events) holding the charge the node's state traps
     (:func:`fpem.engine.march.mean_kernel.quasi_steady_slots`, ``rise`` per cylinder).
     Modes 1 and 2 correct every node to convergence (:func:`_next_change` assumes the
-    conserved charge's coupling); mode 0 does not read ``fired .. rise``.  ``base`` (shape of ``slot_base``), ``xb_soc`` (N), ``work`` (3, 4):
-    scratch, overwritten (the march allocates nothing).  The outputs are those of
+    conserved charge's coupling); mode 0 does not read ``fired .. rise``.  ``base``
+    (shape of ``slot_base``), ``xb_soc`` (N), ``work`` (3, 4): scratch, overwritten (the march allocates nothing).  The outputs are those of
     :func:`fpem.engine.march.sweep_kernel.converge` (``y_t, y_p, y_e`` written, not read),
     plus ``der`` (4, m): the derivatives at the nodes.  ``info[0]``: a non-positive
     pressure or the last change, ``info[1]``: the node of a stall, of that pressure or of
@@ -385,16 +385,6 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
             m_k = c[3] + a * fk
             prev_k, cut_k = prev, cut
             e_i = ev_next
-            if mode == 1:              # realizations a and MVEM: the cycle-mean torques
-                gas, g1k = mean_gas(k, p, w, t, eta_w, fired, fired_work, motored_work,
-                                    work_table, work_axis, rise, spark_kind, spark_const,
-                                    spark_s, spark_l, spark_a, heat_on, axes, sizes, flat,
-                                    offsets)
-                de = g0[k] + gas + tq
-                evals += 1
-                if k == 0:
-                    converged = True
-                    break
             while e_i < n_ev and due[e_i] == k:
                 q = ev_q[e_i]
                 if due[e_i] == q:      # the event on the node itself: its values alone
@@ -411,7 +401,13 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
                 base[2, e_i], base[3, e_i] = ev_out[3, e_i], ev_out[8, e_i]
                 base[4, e_i], base[5, e_i] = ev_out[10, e_i], math.log(max(ev_out[5, e_i], 1.0))
                 e_i += 1
-            if mode != 1:
+            if mode == 1:              # realizations a and MVEM: the cycle-mean torques
+                gas, g1k = mean_gas(k, p, w, t, eta_w, fired, fired_work, motored_work,
+                                    work_table, work_axis, rise, spark_kind, spark_const,
+                                    spark_s, spark_l, spark_a, heat_on, axes, sizes, flat,
+                                    offsets)
+                de = g0[k] + gas + tq
+            else:
                 if mode == 2:          # the quasi-steady charge: the node's own, per slot
                     quasi_steady_slots(p, w, t, eta_w, rise, spark_kind, spark_const, spark_s,
                                        spark_l, spark_a, heat_on, axes, sizes, flat, offsets,
@@ -422,10 +418,10 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
                 g1k = g1[k]
                 if mode == 2:          # its terms are proportional to P_man (but eta_hr)
                     g1k += (de - g0[k] - g1[k] * p - tq) / p
-                evals += 1
-                if k == 0:
-                    converged = True
-                    break
+            evals += 1
+            if k == 0:
+                converged = True
+                break
             found = 0.0
             det[3] = -1.0
             if not start and jb < nb and thr_t[jb] <= t:
