@@ -14,7 +14,8 @@ U1. a fresh variant (``engine.with_changes(crankshaft={"inertia": 0.11})``, an `
     a process: every table built); where a fresh variant's CPU goes (the step kernel, the
     other compiled calls, the Python around them: medians, with the real-time factors the
     compiled parts alone would give); and U1 again on the fixed-point sweeps
-    (``march="sweeps"``, the march before the step march) with the ratio;
+    (``march="sweeps"``, the march before the step march) with the ratio; and U1 with the
+    square wave as a Python callable of time on both marches;
 U2. the same with ``start="settled"`` (the periodic state of the initial inputs);
 U3. :func:`simulate_batch` of ``--users-batch`` (default 256; ``--quick``: 32) such
     variants, crank inertias spread evenly over +-10 % of the base's, given as ``Engine``
@@ -60,6 +61,7 @@ The last line of the output reads exactly ``real-time factor: <number>`` (item 1
 from __future__ import annotations
 
 import argparse
+import inspect
 import os
 import sys
 import time
@@ -72,6 +74,7 @@ import numpy as np  # noqa: E402
 
 import fpem  # noqa: E402
 from fpem.engine.commands.inputs import EngineInputs  # noqa: E402
+from fpem.engine.march import segment_sweep  # noqa: E402
 from fpem.engine.march.integrator import simulate_engine  # noqa: E402
 from fpem.engine.params import EngineParams  # noqa: E402
 from fpem.engine.march.pressure_law import PressureForceLaw, simulate_law  # noqa: E402
@@ -288,6 +291,30 @@ def _u1_split(engine, square, t_end: float, repeat: int, k: int) -> int:
 BATCH_REPEAT = 3
 
 
+def _u1_callable(engine, square, t_end: float, repeat: int, k: int, timed, line) -> int:
+    """U1 with the square wave given as a Python callable of time (``np.interp`` of the
+    profile, as users write one): on the step march, which calls it once a node's
+    evaluation (fpem/engine/march/input_calls.py), and on the numpy sweeps, which call it
+    vectorized once a sweep; alternated, best CPU of each.  Returns the variant counter."""
+    if "callables" not in inspect.signature(segment_sweep.input_tables).parameters:
+        return k                      # (before 25 Dec 2026: callables ran the sweeps only)
+    profile = square.throttle
+    calls = EngineInputs(throttle=lambda t: profile(t))
+    got = {None: [], "sweeps": []}
+    for rep in range(repeat):
+        for march in got:
+            k += 1
+            variant = engine.with_changes(crankshaft={"inertia": 0.11 + 1e-6 * k})
+            got[march].append(timed(lambda: simulate_engine(variant, calls, t_end,
+                                                            march=march))[:2])
+    step, sweeps = min(got[None], key=lambda x: x[1]), min(got["sweeps"], key=lambda x: x[1])
+    line(f"U1 the square wave as a Python callable (np.interp), step march (best CPU of "
+         f"{repeat})", *step, t_end)
+    line(f"U1 the same callable on the numpy sweeps (march='sweeps')", *sweeps, t_end,
+         f": the step march {sweeps[1] / step[1]:.2f}x faster on CPU")
+    return k
+
+
 def users_figures(engine, args) -> float:
     """U1-U4 of the module docstring; returns U1's real-time factor (warm stores)."""
     from fpem.engine.commands.inputs import ThrottleProfile
@@ -347,6 +374,7 @@ def users_figures(engine, args) -> float:
         w_old, c_old = min(old)
         line(f"U1 the same on the fixed-point sweeps (march='sweeps'; best of {len(old)})",
              w_old, c_old, t_end, f": the step march {w_old / wall:.2f}x faster")
+        k = _u1_callable(engine, square, t_end, max(3, args.repeat), k, timed, line)
     cold = []
     for rep in range(max(3, args.repeat) if charge_tables else 0):
         k += 1

@@ -217,8 +217,9 @@ class EngineParams:
         lt = inputs.load_torque
         if lt is None:
             return np.asarray(airpath.load_torque(t, omega, self.load), dtype=float)
-        if callable(lt):
-            return np.asarray(lt(t, omega), dtype=float)
+        if callable(lt):             # (a callable of one value may return a scalar)
+            return np.broadcast_to(np.asarray(lt(t, omega), dtype=float),
+                                   np.broadcast_shapes(np.shape(t), np.shape(omega)))
         return np.full(np.broadcast_shapes(np.shape(t), np.shape(omega)), float(lt))
 
     def crank_side_torque(self, inputs: EngineInputs, t, omega):

@@ -27,8 +27,8 @@ __all__ = ["KERNEL_MODULES", "drop_stale_caches"]
 KERNEL_MODULES = ("mechanism/kernels.py", "mechanism/rk4_kernel.py", "mechanism/tables.py",
                   "engine/march/sweep_kernel.py", "engine/march/segment_kernels.py",
                   "engine/march/step_kernel.py", "engine/march/kink_kernel.py",
-                  "engine/march/mean_kernel.py", "engine/cylinder/charge_kernel.py",
-                  "engine/cranking/kernel.py")
+                  "engine/march/mean_kernel.py", "engine/march/input_calls.py",
+                  "engine/cylinder/charge_kernel.py", "engine/cranking/kernel.py")
 _STAMP = "fpem-kernels.stamp"
 
 

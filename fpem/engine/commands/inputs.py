@@ -328,6 +328,6 @@ class EngineInputs:
     def throttle_deg(self, t):
         """Throttle angle at time(s) ``t``, deg."""
         thr = self.throttle
-        if callable(thr):
-            return np.asarray(thr(t), dtype=float)
+        if callable(thr):            # (a callable of one value may return a scalar)
+            return np.broadcast_to(np.asarray(thr(t), dtype=float), np.shape(t))
         return np.full(np.shape(t), float(thr))

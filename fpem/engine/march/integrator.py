@@ -7,11 +7,14 @@ eq. 4.17; with ``[world] gravity`` plus the weights' generalized force, the grid
 ``dm_ff/dtheta = m_ff_dot/omega`` (state layout in :mod:`fpem.engine.march.equations`).
 The angle axis is a fixed crank-angle grid (default 2 deg CA,
 :mod:`fpem.engine.march.crank_grid`) cut into segments.  Where the compiled path runs
-(a constant or profile throttle, spark and load; every realization and charge) the
-default march goes node by node (:mod:`fpem.engine.march.step_kernel`: fourth-order
+(every realization, charge and input: a Python callable of the throttle, spark or load is
+called from the march, :mod:`fpem.engine.march.input_calls`) the default march goes node
+by node (:mod:`fpem.engine.march.step_kernel`: fourth-order
 Adams-Moulton, each node's implicit equations solved by a few corrections, the throttle
 profile's breakpoints corrected as below; segments of sixteen cycles, which only bound the
-Python's bookkeeping).  Otherwise, or with ``march="sweeps"``, the segments (default 2880
+Python's bookkeeping).  With the compiled kernels off (``FPEM_COMPILED=0``,
+:func:`fpem.mechanism.tables.numpy_path`: the numpy reference of every compiled path), or
+with ``march="sweeps"``, the segments (default 2880
 deg CA, four cycles) are solved by a vectorized fixed-point (Picard / Gauss-Seidel
 waveform) iteration: every sweep evaluates
 all right-hand sides on the whole segment at once and integrates them with a fourth-order
@@ -112,11 +115,12 @@ def simulate_engine(engine: Engine | EngineParams, inputs: EngineInputs, t_end: 
         duration).
     march : {"step", "sweeps"}, optional
         ``"step"``: node by node, fourth-order Adams-Moulton (:mod:`fpem.engine.march.
-        step_kernel`; the compiled path only: a constant or profile throttle, spark and
-        load; realizations a and MVEM through :mod:`fpem.engine.march.mean_step`);
-        ``"sweeps"``: fixed-point sweeps of each
-        segment on the centred four-point rule.  Default: the step march where it runs, else
-        the sweeps.  ``info["march"]`` says which ran; the two agree within the grid error
+        step_kernel`; the compiled kernels only; realizations a and MVEM through
+        :mod:`fpem.engine.march.mean_step`; a Python callable of an input is called from it,
+        :mod:`fpem.engine.march.input_calls`); ``"sweeps"``: fixed-point sweeps of each
+        segment on the centred four-point rule (numpy's with a callable input).  Default:
+        the step march, or the numpy sweeps with the compiled kernels off
+        (``FPEM_COMPILED=0``).  ``info["march"]`` says which ran; the two agree within the grid error
         (docs/performance.md).
     max_sweeps : int
     forces : {"table", "direct"}
@@ -233,7 +237,7 @@ def _make_run(params, inputs, x0, step_deg, charge, forces, t_end, rtol, max_swe
     steps = march != "sweeps"
     if isinstance(forcing, GasForcing) and forcing.mode == "conserved":
         run.compiled = segment_sweep.sweep_data(params, inputs, forcing, run.rel_step,
-                                                run.slope_renewal)
+                                                run.slope_renewal, callables=steps)
     elif isinstance(forcing, GasForcing) and steps:
         # the quasi-steady charges (realization b's; a and MVEM below): compiled on the
         # step march only, their sweeps run on numpy
@@ -242,8 +246,8 @@ def _make_run(params, inputs, x0, step_deg, charge, forces, t_end, rtol, max_swe
     elif steps:
         run.compiled = mean_step.mean_data(params, inputs, run.rel_step, run.slope_renewal)
     if march == "step" and run.compiled is None:
-        raise ValueError("march='step' runs on the compiled path only (a constant or "
-                         "profile throttle, spark and load; FPEM_COMPILED not 0)")
+        raise ValueError("march='step' needs the compiled kernels (they are off: "
+                         "FPEM_COMPILED=0 or fpem.mechanism.tables.numpy_path)")
     if run.compiled is not None and steps:
         run.step = True
         run.step_kinks = np.zeros((4, 4))

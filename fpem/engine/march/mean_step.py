@@ -13,8 +13,8 @@ corrected until its change is below ``rtol`` (the one-evaluation shortcut of
 :func:`fpem.engine.march.step_kernel._next_change` assumes realization b's coupling).
 
 :func:`mean_data` packs a run's tables (None where the compiled path does not run:
-``FPEM_COMPILED=0`` or a callable input; the numpy sweeps take those), and :func:`march`
-runs one segment.  The sweeps of both realizations stay available as ``march="sweeps"``;
+``FPEM_COMPILED=0``; the numpy sweeps take those; a callable input is called from the
+march, :mod:`fpem.engine.march.input_calls`), and :func:`march` runs one segment.  The sweeps of both realizations stay available as ``march="sweeps"``;
 the two marches agree within the grid error (``tests/engine/march/test_mean_kernel.py``).
 """
 
@@ -51,7 +51,7 @@ def mean_data(params, inputs, rel_step: float, slope_renewal: float) -> MeanData
     if params.realization not in ("a", "mvem"):
         return None
     sched = params.spark_schedule(inputs)
-    commands = segment_sweep.input_tables(params, inputs, sched)
+    commands = segment_sweep.input_tables(params, inputs, sched, callables=True)
     if commands is None:
         return None
     ch, n = params.charge, params.engine.n_cylinders
@@ -101,7 +101,7 @@ def march(run, data: MeanData, seg: dict, theta, inertia, start, hist, kinks):
         ht[3], ht[4], sw.rise_per_air, sw.cutoff, 0.0, segment_sweep._EMPTY_2,
         False, segment_sweep._EMPTY_2, *_NO_LOSS,
         1, fired, data.fired_work, data.motored_work, data.work_table, data.work_axis,
-        data.rise,
+        data.rise, sw.call_addresses,
         np.empty((6, 1)), np.empty(n), np.empty((3, 4)), w, tau, f, mass,
         segment_sweep._EMPTY_2, segment_sweep._EMPTY_2, segment_sweep._EMPTY_2,
         segment_sweep._EMPTY_2, np.zeros((11, 0)), der, info)

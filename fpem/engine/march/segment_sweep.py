@@ -14,8 +14,11 @@ a :class:`SparkProfile` or a :class:`SparkMap`, and the load of the engine file,
 or a :class:`LoadProfile`.  With the same inputs realization b's quasi-steady charge
 (:func:`quasi_steady_data`) and realizations a and MVEM (:mod:`fpem.engine.march.
 mean_step`) run compiled on the step march only (``march="sweeps"`` gives them the numpy
-sweeps); callables for throttle, spark or load run the numpy sweeps.  ``FPEM_COMPILED=0``
-or :func:`fpem.mechanism.tables.numpy_path` select the numpy sweeps for every run.
+sweeps).  Python callables for throttle, spark or load run on the step march, which calls
+them (:mod:`fpem.engine.march.input_calls`; :func:`input_tables` with ``callables``); the
+compiled sweeps call none, so ``march="sweeps"`` with a callable runs the numpy sweeps.
+``FPEM_COMPILED=0`` or :func:`fpem.mechanism.tables.numpy_path` select the numpy sweeps
+for every run.
 """
 
 from __future__ import annotations
@@ -29,6 +32,8 @@ from fpem.engine.air import airpath
 from fpem.engine.commands.inputs import (EngineStallError, LoadProfile, ManifoldPressureError,
                                          ThrottleProfile)
 from fpem.engine.commands.spark import SparkMap, SparkProfile
+from fpem.engine.march import input_calls
+from fpem.engine.march.input_calls import InputCalls
 from fpem.mechanism import tables
 
 __all__ = ["SweepData", "sweep_data", "converge", "first_guess", "fuel_film", "pressures",
@@ -56,21 +61,30 @@ class SweepData:
     #: the quasi-steady charge (step march only): ``Y`` per pascal of ``eta_v P_man`` and
     #: unit ``eta_hr`` per cylinder (:func:`rise_per_pascal`); None: the conserved charge
     quasi_steady: np.ndarray | None = None
+    #: the inputs' Python callables, which the step march calls
+    #: (:class:`fpem.engine.march.input_calls.InputCalls`); None: the inputs are tables
+    calls: InputCalls | None = None
+
+    @property
+    def call_addresses(self) -> np.ndarray:
+        """The step march's ``calls`` argument."""
+        return input_calls.NONE if self.calls is None else self.calls.addresses
 
 
 def _as_array(values) -> np.ndarray:
     return np.ascontiguousarray(np.asarray(values, dtype=float).reshape(-1))
 
 
-def sweep_data(params, inputs, forcing, rel_step: float,
-               slope_renewal: float) -> SweepData | None:
+def sweep_data(params, inputs, forcing, rel_step: float, slope_renewal: float,
+               callables: bool = False) -> SweepData | None:
     """The kernel's arguments for this run, or None when the numpy sweeps must run
     (``rel_step``: the relative step of ``P_man`` for the manifold equation's slope;
     ``slope_renewal``: the sweeps' relative change below which the slope is taken once
-    more, :meth:`fpem.engine.march.integrator._Run.converge`)."""
+    more, :meth:`fpem.engine.march.integrator._Run.converge`; ``callables``: an input may
+    be a Python callable, for the step march only: the compiled sweeps call none)."""
     if params.realization != "b" or getattr(forcing, "mode", None) != "conserved":
         return None
-    return _gas_data(params, inputs, forcing, rel_step, slope_renewal)
+    return _gas_data(params, inputs, forcing, rel_step, slope_renewal, callables=callables)
 
 
 def quasi_steady_data(params, inputs, forcing, rel_step: float,
@@ -81,7 +95,8 @@ def quasi_steady_data(params, inputs, forcing, rel_step: float,
     None where the numpy sweeps must run.  The compiled sweeps do not take it."""
     if params.realization != "b" or getattr(forcing, "mode", None) != "quasi-steady":
         return None
-    data = _gas_data(params, inputs, forcing, rel_step, slope_renewal, loss=False)
+    data = _gas_data(params, inputs, forcing, rel_step, slope_renewal, loss=False,
+                     callables=True)
     if data is not None:
         data.quasi_steady = rise_per_pascal(params, inputs)
     return data
@@ -99,11 +114,11 @@ def rise_per_pascal(params, inputs) -> np.ndarray:
         air_per_pa * ch.pressure_rise(np.ones(n), ch.lam(inputs.air_fuel_ratio), 1.0), float)
 
 
-def _gas_data(params, inputs, forcing, rel_step, slope_renewal, loss=True):
+def _gas_data(params, inputs, forcing, rel_step, slope_renewal, loss=True, callables=False):
     """:class:`SweepData` of a realization-b run (``loss`` False: without the wall loss's
     tables, whatever the engine's heat transfer), or None: an input the kernels cannot
-    take."""
-    commands = input_tables(params, inputs, forcing.sched)
+    take (``callables``: :func:`input_tables`)."""
+    commands = input_tables(params, inputs, forcing.sched, callables)
     if commands is None:
         return None
     ch = forcing.charge_model
@@ -127,26 +142,32 @@ def common_data(params, commands, heat, rel_step, slope_renewal, **charge) -> Sw
     """:class:`SweepData` of the parts every march's kernel reads (air path, friction,
     fuel film, cut-off, the input tables ``commands`` of :func:`input_tables` and the
     heat-release table ``heat``), with the charge's fields ``charge``."""
-    throttle, load, spark = commands
+    throttle, load, spark, calls = commands
     return SweepData(air=air_scalars(params, rel_step, slope_renewal),
                      eta_v=_as_array(params.intake.volumetric_efficiency),
                      fmep=_as_array(params.friction.coefficients),
                      throttle=throttle, load=load, spark=spark, heat=heat,
                      fuel=fuel_scalars(params), cutoff=params.fuel.cutoff.as_array(),
-                     **charge)
+                     calls=calls, **charge)
 
 
-def input_tables(params, inputs, sched) -> tuple | None:
+def input_tables(params, inputs, sched, callables: bool = False) -> tuple | None:
     """The run's throttle, load and spark as the kernels take them (kind codes and tables;
-    the throttle with the positioner's table), or None: the compiled path is off
-    (``FPEM_COMPILED=0``) or an input is a callable, which only the numpy sweeps call."""
+    the throttle with the positioner's table) and the :class:`InputCalls` of its
+    callables (None: none), or None: the compiled path is off (``FPEM_COMPILED=0``), or an
+    input is a callable and ``callables`` is False (the compiled sweeps call none; the step
+    march calls them: throttle kind 2, load and spark kind 3)."""
     if not tables.compiled_enabled():
         return None
+    calls = {}
     thr = inputs.throttle
     if isinstance(thr, ThrottleProfile):
         throttle = (1, _as_array(thr.times), _as_array(thr.angles_deg))
     elif callable(thr):
-        return None
+        if not callables:
+            return None
+        calls["throttle"] = thr
+        throttle = (2, np.zeros(1), np.zeros(1))
     else:
         throttle = (0, np.zeros(1), _as_array([float(thr)]))
     lt = inputs.load_torque
@@ -157,7 +178,10 @@ def input_tables(params, inputs, sched) -> tuple | None:
     elif isinstance(lt, LoadProfile):
         load = (2, _as_array(lt.times), _as_array(lt.torques))
     elif callable(lt):
-        return None
+        if not callables:
+            return None
+        calls["load"] = lt
+        load = (3, np.zeros(1), np.zeros(1))
     else:
         load = (0, np.zeros(1), _as_array([float(lt)]))
     dummy = np.zeros((2, 2))
@@ -169,9 +193,13 @@ def input_tables(params, inputs, sched) -> tuple | None:
     elif isinstance(sched.function, SparkProfile):
         fn = sched.function
         spark = (2, np.zeros(1), _as_array(fn.times), _as_array(fn.advance_deg), dummy)
+    elif callables:
+        calls["spark"] = sched.function
+        spark = (3, np.zeros(1), np.zeros(1), np.zeros(1), dummy)
     else:
         return None
-    return throttle + positioner_table(params), load, spark
+    return (throttle + positioner_table(params), load, spark,
+            InputCalls(**calls) if calls else None)
 
 
 def heat_table(charge) -> tuple:
@@ -427,7 +455,8 @@ def march(run, data: SweepData, seg: dict, theta, inertia, start, hist, kinks):
         ev_q, ev_s, ev_b, due, float(forcing.port_mass0), float(forcing.last_event[1]),
         sp[0], sp[1], sp[2], sp[3], sp[4], ht[0], ht[1], ht[2], ht[3], ht[4],
         data.rise_per_air, data.cutoff, float(forcing.last_cut), wm, *_loss_args(data, lw),
-        *_mode_args(data, n), np.empty(slot_base.shape), np.empty(n), np.empty((3, 4)),
+        *_mode_args(data, n), data.call_addresses, np.empty(slot_base.shape), np.empty(n),
+        np.empty((3, 4)),
         w, tau, f, mass, xn, yn, x_b, zf, ev_out, der, info)
     finish_march(run, status, info, theta, t0, y_t, y_p, y_e, w, tau, f, mass, evals, der)
     last = int(info[2])
@@ -445,9 +474,14 @@ def march(run, data: SweepData, seg: dict, theta, inertia, start, hist, kinks):
 
 def finish_march(run, status: int, info, theta, t0: float, y_t, y_p, y_e, w, tau, f, mass,
                  evals, der):
-    """After :func:`fpem.engine.march.step_kernel.march`: its status 1-3 raised as the
-    error it stands for; the nodes after the last one solved filled with its state, their
-    times one second later.  Returns the march's outputs as :func:`march` does."""
+    """After :func:`fpem.engine.march.step_kernel.march`: the exception of an input's
+    callable raised (status 4, or a failure after the march's last check), its status 1-3
+    raised as the error it stands for; the nodes after the last one solved filled with its
+    state, their times one second later.  Returns the march's outputs as :func:`march`
+    does."""
+    data = run.compiled.sweep if hasattr(run.compiled, "sweep") else run.compiled
+    if data.calls is not None:
+        data.calls.raise_pending()
     if status in (2, 3):
         raise _stopped(status, run, info, y_t, theta, t0)
     if status == 1:

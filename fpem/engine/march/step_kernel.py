@@ -62,7 +62,8 @@ comes from the caller): the users' workload's march 4.80-4.92 -> 3.75-3.90 ms, a
 fifth less, with the same numbers bit for bit (docs/performance.md).
 
 Status codes: 0 done, 1 a node's corrections did not converge, 2 stalled (``info[1]``: the
-node), 3 a manifold pressure <= 0 (``info[0]``: its value, ``info[1]``: the node).
+node), 3 a manifold pressure <= 0 (``info[0]``: its value, ``info[1]``: the node), 4 an
+input's Python callable failed (:mod:`fpem.engine.march.input_calls`).
 """
 
 from __future__ import annotations
@@ -76,6 +77,7 @@ from fpem.engine.march.kink_kernel import crossing, kinks_known, remember
 from fpem.engine.march import sweep_kernel as _sweep
 from fpem.engine.march.sweep_kernel import _event, _positioner_free
 from fpem.engine.cylinder.charge_kernel import loss_integral
+from fpem.engine.march.input_calls import call_input
 from fpem.engine.march.mean_kernel import mean_gas, quasi_steady_slots
 # the sweeps' look-up, polynomial, burnt fraction and throttle area, inlined into the node's
 # loop (called, they cost the arrays' reference counts: three to five calls a correction)
@@ -269,7 +271,7 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
           spark_kind, spark_const, spark_s, spark_l, spark_a,
           heat_on, axes, sizes, flat, offsets, rise_per_air, cutoff, last_cut, wm,
           loss_on, lw, laxes, lsizes, lflat, levo, raxes, rsizes, rflat, roffsets,
-          mode, fired, fired_work, motored_work, work_table, work_axis, rise,
+          mode, fired, fired_work, motored_work, work_table, work_axis, rise, calls,
           base, xb_soc, work, w_out, tau, f, mass, xn, yn, x_b, zf, ev_out, der, info):
     """March one segment node by node from ``(t0, P_man0, E0)`` at node 0.
 
@@ -285,6 +287,9 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
     or wall loss); 2 realization b with the quasi-steady charge, each cylinder's slot
     (``slot_map[k, c] = c``, no events) holding the charge the node's state traps
     (:func:`fpem.engine.march.mean_kernel.quasi_steady_slots`, ``rise`` per cylinder).
+    ``calls``: :class:`fpem.engine.march.input_calls.InputCalls`' ``addresses``, the
+    callables of a throttle of kind 2, a load of kind 3, a spark of kind 3 (status 4 once
+    one failed).
     Modes 1 and 2 correct every node to convergence (:func:`_next_change` assumes the
     conserved charge's coupling); mode 0 does not read ``fired .. rise``.  ``base``
     (shape of ``slot_base``), ``xb_soc`` (N), ``work`` (3, 4): scratch, overwritten (the march allocates nothing).  The outputs are those of
@@ -298,7 +303,7 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
     n_ev = ev_q.size
     z_full = (50.0 / wiebe[0]) ** (1.0 / wiebe[2]) if wiebe[0] > 0.0 else np.inf
     free = -np.inf
-    if pos_s.size:
+    if pos_s.size and thr_kind != 2:
         lowest = thr_a[0]              # (np.min needs numba's runtime)
         if thr_kind != 0:
             for i in range(1, thr_a.size):
@@ -361,8 +366,10 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
             eta_w = _poly(eta_v, w)
             if thr_kind == 0:
                 ang = thr_a[0]
-            else:
+            elif thr_kind == 1:
                 ang, j_t, s_t = _interp_from(t, thr_t, thr_a, j_t, s_t)
+            else:                      # a callable's
+                ang = call_input(calls[0], t, 0.0, 0.0)
             plate = ang                # the throttle's own angle (without the positioner)
             if pos_s.size and not w <= free:
                 pos, j_w, s_w = _interp_from(w, pos_s, pos_a, j_w, s_w)
@@ -375,6 +382,8 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
             fr = sign * air[_VD] * _poly(fmep, abs(w)) / (4.0 * math.pi)
             if load_kind == 0:
                 load = load_t[0]
+            elif load_kind == 3:       # a callable's
+                load = call_input(calls[1], t, w, 0.0)
             else:
                 load, j_l, s_l = _interp_from(w if load_kind == 1 else t, load_s, load_t,
                                               j_l, s_l)
@@ -396,7 +405,7 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
                                        spark_const, spark_s, spark_l, spark_a, heat_on, axes,
                                        sizes, flat, offsets, rise_per_air, cutoff, thr_kind,
                                        thr_t, thr_a, loss_on, raxes, rsizes, rflat, roffsets,
-                                       eta_v, ev_out, e_i)
+                                       eta_v, ev_out, e_i, calls)
                 base[0, e_i], base[1, e_i] = ev_out[1, e_i], ev_out[9, e_i]
                 base[2, e_i], base[3, e_i] = ev_out[3, e_i], ev_out[8, e_i]
                 base[4, e_i], base[5, e_i] = ev_out[10, e_i], math.log(max(ev_out[5, e_i], 1.0))
@@ -405,13 +414,13 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
                 gas, g1k = mean_gas(k, p, w, t, eta_w, fired, fired_work, motored_work,
                                     work_table, work_axis, rise, spark_kind, spark_const,
                                     spark_s, spark_l, spark_a, heat_on, axes, sizes, flat,
-                                    offsets)
+                                    offsets, calls)
                 de = g0[k] + gas + tq
             else:
                 if mode == 2:          # the quasi-steady charge: the node's own, per slot
                     quasi_steady_slots(p, w, t, eta_w, rise, spark_kind, spark_const, spark_s,
                                        spark_l, spark_a, heat_on, axes, sizes, flat, offsets,
-                                       base)
+                                       base, calls)
                 de = _gas(k, p, tq, g0, g1, varying, wa, wb, wc, burn, burnt_after, u_cyc,
                           wiebe, z_full, base, slot_map, wm, x_b, xb_soc, loss_on, lw, laxes,
                           lsizes, lflat, levo, zf)
@@ -419,6 +428,9 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
                 if mode == 2:          # its terms are proportional to P_man (but eta_hr)
                     g1k += (de - g0[k] - g1[k] * p - tq) / p
             evals += 1
+            if calls[3] != 0:          # a callable failed (its exception waits in Python)
+                info[1] = k
+                return 4, evals
             if k == 0:
                 converged = True
                 break
@@ -444,7 +456,7 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
             err = max(abs(p_new - p) / p_new, abs(e_new - e) / e_new,
                       abs(t_new - t) / (t_new - y_t[k - 1]))
             if it == 0 and not start and mode == 0 and det[3] < 0.0 and ang == plate \
-                    and w > 20.0 * air[_FSIGN]:
+                    and w > 20.0 * air[_FSIGN] and load_kind != 3:
                 # the next correction's change, predicted from the speed's change (the only
                 # coupling the ordered corrections leave, :func:`_next_change`).  Below half
                 # the tolerance on a node without events (their values are the evaluated
@@ -454,6 +466,13 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
                 if thr_kind == 1:
                     ang1, j_t, s_t = _interp_from(t_new, thr_t, thr_a, j_t, s_t)
                 else:
+                    # a callable's plate is taken as fixed over the first correction's change
+                    # of time (t_new - t, the extrapolation's error: a small fraction of the
+                    # step's time), so a jump of the callable inside it moves by that much;
+                    # not called again, which halves its calls (U1 with an np.interp
+                    # callable: 102.8 -> 61.3 ms; tests/engine/march/test_input_calls.py
+                    # holds the march to the tables' runs and the fine grid either way).  A
+                    # profile's breakpoints are corrected in closed form and must be seen
                     ang1 = plate
                 dload = 0.0
                 if load_kind != 0 and load_s[0] < (w if load_kind == 1 else t) < load_s[-1]:

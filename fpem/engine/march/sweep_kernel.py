@@ -30,6 +30,8 @@ import numpy as np
 
 # the heat-release lookup of one event, in numpy's order of operations
 from fpem.engine.cylinder.charge_kernel import heat_release, loss_integral
+# the step march's calls of an input's Python callable (the sweeps' kernel has none)
+from fpem.engine.march.input_calls import NONE as _NO_CALLS, call_input
 # the quadrature's correction at a throttle profile's breakpoints
 from fpem.engine.march.kink_kernel import throttle_kinks
 # numba.njit(cache=True, nogil=True, error_model="numpy"), in memory when no cache location
@@ -190,19 +192,21 @@ def _events(ev_q, ev_s, ev_b, y_t, p, w, f, mass, last_m, h, spark_kind, spark_c
                            y_t[q + 1], p[q + 1], w[q + 1], mass[q + 1], f[q + 1], prev, cut,
                            spark_kind, spark_const, spark_s, spark_l, spark_a, heat_on, axes,
                            sizes, flat, offsets, rise_per_air, cutoff, thr_kind, thr_t, thr_a,
-                           loss_on, raxes, rsizes, rflat, roffsets, eta_v, out, e)
+                           loss_on, raxes, rsizes, rflat, roffsets, eta_v, out, e, _NO_CALLS)
 
 
 @_jit
 def _event(q, s, b, h, t_q, p_q, w_q, m_q, f_q, t_1, p_1, w_1, m_1, f_1, prev, cut_before,
            spark_kind, spark_const, spark_s, spark_l, spark_a, heat_on, axes, sizes, flat,
            offsets, rise_per_air, cutoff, thr_kind, thr_t, thr_a, loss_on, raxes, rsizes,
-           rflat, roffsets, eta_v, out, e):
+           rflat, roffsets, eta_v, out, e, calls):
     """Event ``e`` of :func:`_events` (``GasForcing._event_values``' expressions) from the
     nodes ``q`` and ``q + 1`` (``_q``, ``_1``: time, manifold pressure, speed, port mass
     and its rate per angle) into column ``e`` of ``out``, chained from the port mass
     ``prev`` and the cut-off state ``cut_before`` of the event before; returns ``(port
-    mass, cut)``.  The step march (:mod:`fpem.engine.march.step_kernel`) calls it too."""
+    mass, cut)``.  The step march (:mod:`fpem.engine.march.step_kernel`) calls it too,
+    with the run's callables (``calls``: a spark of kind 3, a throttle of kind 2; the
+    sweeps' kernel takes neither)."""
     u2 = s * s
     u3 = s * s * s
     h00 = 2 * u3 - 3 * u2 + 1
@@ -218,15 +222,22 @@ def _event(q, s, b, h, t_q, p_q, w_q, m_q, f_q, t_1, p_1, w_1, m_1, f_1, prev, c
         adv = spark_const[b] + 0.0 * t_e
     elif spark_kind == 1:
         adv = _spark_map(w_e, p_e, spark_s, spark_l, spark_a)
-    else:
+    elif spark_kind == 2:
         adv = _interp(t_e, spark_s, spark_l)
+    else:
+        adv = call_input(calls[2], t_e, w_e, p_e)
     soc = -(adv * (math.pi / 180.0))
     eta = heat_release(p_e, w_e, soc, b, axes, sizes, flat, offsets) if heat_on else 1.0
     y0 = air * rise_per_air[b]
     y = y0 * eta
     cut = cut_before
     if cutoff[0] != 0.0:
-        ang = thr_a[0] if thr_kind == 0 else _interp(t_e, thr_t, thr_a)
+        if thr_kind == 0:
+            ang = thr_a[0]
+        elif thr_kind == 1:
+            ang = _interp(t_e, thr_t, thr_a)
+        else:
+            ang = call_input(calls[0], t_e, 0.0, 0.0)
         if not ang <= cutoff[3]:
             cut = False
         elif w_e > cutoff[1]:

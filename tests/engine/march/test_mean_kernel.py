@@ -33,6 +33,7 @@ from fpem.engine.commands.inputs import EngineInputs
 from fpem.engine.march.integrator import simulate_engine
 from fpem.engine.operating.steady import throttle_for_speed
 from fpem.engine.params import EngineParams
+from fpem.mechanism.tables import numpy_path
 from shipped_paths import ENGINES_DIR
 from test_step_kernel import CASES, _inputs
 
@@ -83,10 +84,13 @@ def test_quasi_steady_step_march_against_the_fine_grid(mean_engine, case):
 
 
 def test_quasi_steady_step_march_only_where_compiled(mean_engine):
-    """A callable input runs the numpy sweeps, as for realization b."""
+    """A callable input runs the step march too; the numpy path runs the numpy sweeps, as
+    for realization b."""
     params, throttles, charge = mean_engine
     thr = throttles[150.0]
     inputs = EngineInputs(throttle=lambda t: thr + 0.0 * np.asarray(t))
-    assert simulate_engine(params, inputs, 0.05, charge=charge).info["march"] == "sweeps"
-    with pytest.raises(ValueError, match="march='step' runs on the compiled path only"):
-        simulate_engine(params, inputs, 0.05, march="step", charge=charge)
+    assert simulate_engine(params, inputs, 0.05, charge=charge).info["march"] == "step"
+    with numpy_path():
+        assert simulate_engine(params, inputs, 0.05, charge=charge).info["march"] == "sweeps"
+        with pytest.raises(ValueError, match="march='step' needs the compiled kernels"):
+            simulate_engine(params, inputs, 0.05, march="step", charge=charge)

@@ -17,6 +17,7 @@ import pytest
 from fpem.engine.commands.inputs import EngineInputs, ThrottleProfile
 from fpem.engine.march.integrator import simulate_engine
 from fpem.engine.operating.steady import steady_state, throttle_for_speed
+from fpem.mechanism.tables import numpy_path
 from test_sweep_kernel import CASES as SWEEP_CASES
 
 #: the step march's grid error against the sweeps' on the same grid (module docstring)
@@ -125,10 +126,12 @@ def test_step_march_stops_at_t_end(params, throttles):
 def test_step_march_only_where_compiled(params, throttles):
     thr = throttles[150.0]
     inputs = EngineInputs(throttle=lambda t: thr + 0.0 * np.asarray(t))
-    r = simulate_engine(params, inputs, 0.05)
-    assert r.info["march"] == "sweeps"                  # the default falls back
-    with pytest.raises(ValueError, match="march='step' runs on the compiled path only"):
-        simulate_engine(params, inputs, 0.05, march="step")
+    assert simulate_engine(params, inputs, 0.05).info["march"] == "step"   # callables too
+    with numpy_path():
+        r = simulate_engine(params, inputs, 0.05)
+        assert r.info["march"] == "sweeps"              # the default falls back
+        with pytest.raises(ValueError, match="march='step' needs the compiled kernels"):
+            simulate_engine(params, inputs, 0.05, march="step")
     with pytest.raises(ValueError, match="march: one of"):
         simulate_engine(params, EngineInputs(throttle=thr), 0.05, march="euler")
 

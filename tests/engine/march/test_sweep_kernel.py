@@ -127,9 +127,11 @@ def test_throttle_profile_under_the_positioner(params, throttles):
 
 
 def test_callables_run_the_numpy_sweeps(params, throttles):
+    """The compiled sweeps call no Python callable (the step march does,
+    tests/engine/march/test_input_calls.py): ``march="sweeps"`` runs the numpy sweeps."""
     thr = throttles[150.0]
     inputs = EngineInputs(throttle=lambda t: thr + 0.0 * np.asarray(t))
-    got = simulate_engine(params, inputs, 0.2)
+    got = simulate_engine(params, inputs, 0.2, march="sweeps")
     assert not got.info["sweeps_compiled"]
     same = simulate_engine(params, EngineInputs(throttle=thr), 0.2, march="sweeps")
     assert same.info["sweeps_compiled"]

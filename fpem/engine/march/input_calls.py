@@ -1,0 +1,117 @@
+"""Python callables of a run's inputs, called from the compiled step march.
+
+A throttle ``f(t)``, a load ``tau_L(t, omega)`` or a spark ``f(t, omega, P_man)`` given as a
+Python callable is not a table the kernels can read, so the step march calls it: each
+callable is wrapped in a C function pointer (:mod:`ctypes`, ``double f(double t, double
+omega, double P_man)``; ctypes takes the GIL for the call, so the kernels may run without
+it), and :func:`call_input` calls that pointer from compiled code.  The march evaluates
+the callable where it would look a table up: the throttle and the load at each
+correction's node state, the spark at each event's (realization b) or node's (a, MVEM, the
+quasi-steady charge) state, one value a call (the numpy sweeps call it on a whole sweep's
+nodes at once).
+
+An exception inside a callable cannot cross the compiled frames: the wrapper keeps the
+first one, answers the kernel with the last good value (never NaN: the kernels index
+tables by the spark), and raises the run's flag ``addresses[3]``, which the march reads
+after each evaluation and answers with status 4; :meth:`InputCalls.raise_pending` then
+raises the kept exception with a note naming the input and the time.  A callable that
+returns NaN or an infinity is such an error too (ValueError).
+
+Measured on this host: 0.3 us a call of a plain lambda, 3 us of a scalar ``np.interp``.
+"""
+
+from __future__ import annotations
+
+import ctypes
+
+import numpy as np
+from llvmlite import ir
+from numba import types
+from numba.extending import intrinsic
+
+__all__ = ["call_input", "InputCalls", "NONE"]
+
+#: The C type of a wrapped input: ``double f(double t, double omega, double P_man)``.
+_CALL = ctypes.CFUNCTYPE(ctypes.c_double, ctypes.c_double, ctypes.c_double, ctypes.c_double)
+
+#: ``addresses`` of a run without callables.
+NONE = np.zeros(4, np.int64)
+
+
+@intrinsic
+def call_input(typingctx, address, t, omega, p_man):
+    """The wrapped input at ``address`` (an :class:`InputCalls` pointer) called with
+    ``(t, omega, P_man)``, in compiled code."""
+    sig = types.float64(types.int64, types.float64, types.float64, types.float64)
+
+    def codegen(context, builder, signature, args):
+        dbl = ir.DoubleType()
+        fn = builder.inttoptr(args[0], ir.FunctionType(dbl, [dbl, dbl, dbl]).as_pointer())
+        return builder.call(fn, args[1:])
+    return sig, codegen
+
+
+class InputCalls:
+    """The C function pointers of a run's callable inputs.
+
+    ``addresses`` (int64, 4): the throttle's, the load's and the spark's pointers (0: that
+    input is not a callable) and the error flag (1 once a callable failed).  The object
+    keeps the wrappers alive: hold it for as long as a kernel may call them.
+    """
+
+    def __init__(self, throttle=None, load=None, spark=None):
+        self.addresses = np.zeros(4, np.int64)
+        self.error: BaseException | None = None
+        self._wrappers = []
+        for i, (name, fn, arity) in enumerate((("throttle", throttle, 1),
+                                               ("load_torque", load, 2),
+                                               ("spark_advance_deg", spark, 3))):
+            if fn is not None:
+                wrapper = _CALL(self._wrap(name, fn, arity))
+                self._wrappers.append(wrapper)
+                self.addresses[i] = ctypes.cast(wrapper, ctypes.c_void_p).value
+
+    @property
+    def any(self) -> bool:
+        return bool(self.addresses[:3].any())
+
+    def _wrap(self, name, fn, arity):
+        """The wrapper of ``fn``, which takes the first ``arity`` of ``(t, omega, P_man)``
+        (written out per arity: the wrapper's own cost is part of every call)."""
+        last = [0.0]
+        call = fn if arity == 3 else (lambda t, w, p: fn(t, w)) if arity == 2 else \
+            (lambda t, w, p: fn(t))
+
+        def wrapper(t, omega, p_man):
+            if self.error is None:
+                try:
+                    value = float(call(t, omega, p_man))
+                except BaseException as exc:  # kept, raised after the kernel returns
+                    exc.add_note(f"(raised by the {name} callable at "
+                                 f"{_state_text(arity, t, omega, p_man)}, called from the "
+                                 f"step march)")
+                    self._fail(exc)
+                else:
+                    if value - value == 0.0:  # finite
+                        last[0] = value
+                    else:
+                        self._fail(ValueError(f"{name}: the callable returned {value} at "
+                                              + _state_text(arity, t, omega, p_man)))
+            return last[0]
+        return wrapper
+
+    def _fail(self, exc):
+        self.error = exc
+        self.addresses[3] = 1
+
+    def raise_pending(self):
+        """Raise the exception a callable raised during the last kernel call, if any."""
+        if self.error is not None:
+            exc, self.error = self.error, None
+            self.addresses[3] = 0
+            raise exc
+
+
+def _state_text(arity, t, omega, p_man) -> str:
+    parts = [f"t = {t:.6g} s", f"omega = {omega:.6g} rad/s", f"P_man = {p_man:.6g} Pa"]
+    return ", ".join(parts[:arity])
