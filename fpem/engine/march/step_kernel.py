@@ -142,7 +142,8 @@ def _next_change(a, w, w1, p, p1, e1, dt_it, dt_step, r_dot, newton, fk, air, et
     with the pumping term at the new ``P_man``, then ``t`` exactly from ``E``), so what
     the next correction changes comes from the speed's change alone, through the manifold
     equation (the throttle flow per angle, the port flow's volumetric efficiency) and the
-    friction and load torques (a load of time: through the time's change).  Valid where the
+    friction and load torques (a load of time: through the time's change; ``dload``: the
+    table's slope, or a callable's change itself, ``load_kind`` 3).  Valid where the
     throttle plate, the positioner and the friction's sign are fixed (the caller checks)."""
     k_man = air[_K_MAN]
     dfk = _poly_slope(eta_v, w) * air[_VD] * p / air[_DEN]
@@ -155,6 +156,8 @@ def _next_change(a, w, w1, p, p1, e1, dt_it, dt_step, r_dot, newton, fk, air, et
         dtq -= dload * dw
     elif load_kind == 2:
         dtq -= dload * dt_it
+    elif load_kind == 3:                      # a callable's: its change itself
+        dtq -= dload
     dp2 = a * dq * dw / newton
     de2 = a * (dtq + g1k * dp2)
     dt2 = -0.5 * a * de2 / (e1 * w1)          # a d(1/omega) = -a dE / (2 E omega)
@@ -456,7 +459,7 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
             err = max(abs(p_new - p) / p_new, abs(e_new - e) / e_new,
                       abs(t_new - t) / (t_new - y_t[k - 1]))
             if it == 0 and not start and mode == 0 and det[3] < 0.0 and ang == plate \
-                    and w > 20.0 * air[_FSIGN] and load_kind != 3:
+                    and w > 20.0 * air[_FSIGN]:
                 # the next correction's change, predicted from the speed's change (the only
                 # coupling the ordered corrections leave, :func:`_next_change`).  Below half
                 # the tolerance on a node without events (their values are the evaluated
@@ -475,7 +478,9 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
                     # profile's breakpoints are corrected in closed form and must be seen
                     ang1 = plate
                 dload = 0.0
-                if load_kind != 0 and load_s[0] < (w if load_kind == 1 else t) < load_s[-1]:
+                if load_kind == 3:     # a callable's change, called at the corrected state
+                    dload = call_input(calls[1], t_new, w_new, 0.0) - load
+                elif load_kind != 0 and load_s[0] < (w if load_kind == 1 else t) < load_s[-1]:
                     dload = s_l
                 est, dp2, de2, dt2, dq, dtq, dfk = _next_change(
                     a, w, w_new, p, p_new, e_new, t_new - t, t_new - y_t[k - 1], r_dot, newton,

@@ -4,11 +4,15 @@ A throttle, load or spark given as a Python callable runs on the compiled step m
 calls it at each node's and event's state.  Three independent checks:
 
 * the same inputs as tables (a :class:`ThrottleProfile`, a :class:`SparkMap`, the engine
-  file's load table, ...) and as callables of those tables give the same run, but for the
-  corrections' convergence (each node corrected until its relative change is below rtol =
-  1e-7: measured at most 1.0e-7 rad/s and 2.9e-5 Pa, about 1e-9 of each field; bound
-  ``CONVERGED`` = rtol of each field's largest value).  A throttle profile's breakpoints
-  are the exception: the tables' march integrates their kinks in closed form
+  file's load table, ...) and as callables of those tables give the same run to rounding:
+  the callables return the tables' values, which enter the same expressions (the same
+  bits on every case of realizations a, MVEM and b's quasi-steady charge; on realization
+  b's conserved charge numpy's spark map and the kernel's differ in the last bits, measured
+  5.7e-14 rad/s and 7.3e-12 Pa, and the same bits elsewhere; bound ``ROUNDING`` of each
+  field's largest value).  Corrections to convergence instead of the one-evaluation
+  shortcut would differ by up to rtol = 1e-7 (measured 1e-7 rad/s and 2.9e-5 Pa when a
+  callable load had no shortcut), which the bound does not allow.  A throttle profile's
+  breakpoints are the exception: the tables' march integrates their kinks in closed form
   (:mod:`fpem.engine.march.kink_kernel`), a callable's kinks are not known to it;
 * against the fine-grid reference (the sweeps on 0.5 deg with the tables), the step march
   with callables is within ``WORSE`` (tests/engine/march/test_step_kernel.py) of the numpy
@@ -32,8 +36,8 @@ from fpem.engine.params import EngineParams
 from shipped_paths import ENGINES_DIR
 from test_step_kernel import CASES, WORSE, _errors, _inputs
 
-#: the corrections' convergence, relative to each field's largest value (module docstring)
-CONVERGED = 1e-7
+#: rounding, relative to each field's largest value (module docstring)
+ROUNDING = 1e-11
 #: cases whose throttle profile has breakpoints inside the run (kinks a callable hides)
 KINKED = ("throttle step from idle", "tip-out under the positioner")
 
@@ -64,11 +68,11 @@ def as_callables(params, inputs):
 
 
 def _same_run(got, ref):
-    """``got`` is ``ref`` but for the corrections' convergence (module docstring)."""
+    """``got`` is ``ref`` to rounding (module docstring)."""
     assert got.time.size == ref.time.size
     for name in ("time", "speed", "manifold_pressure", "crank_angle"):
         a, b = getattr(got, name), getattr(ref, name)
-        assert float(np.max(np.abs(a - b))) <= CONVERGED * float(np.max(np.abs(b))), name
+        assert float(np.max(np.abs(a - b))) <= ROUNDING * float(np.max(np.abs(b))), name
 
 
 @pytest.mark.parametrize("case", list(CASES))
