@@ -243,7 +243,7 @@ def _u1_split(engine, square, t_end: float, repeat: int, k: int) -> int:
     pressures, cycle work, the events' nodes) and the Python around them, each the median
     of ``repeat`` fresh variants (only the compiled calls are timed, thirteen a run, so the
     timing adds nothing measurable); returns the variants' counter ``k``."""
-    from fpem.engine.march import segment_kernels, step_kernel, sweep_kernel
+    from fpem.engine.march.kernels import segment_kernels, step_kernel, sweep_kernel
     spent: dict = {}
     wrapped = [(step_kernel, "march"), (step_kernel, "_due"), (segment_kernels, "pressures"),
                (sweep_kernel, "fuel_film"), (sweep_kernel, "cycle_work")]
@@ -294,7 +294,7 @@ BATCH_REPEAT = 3
 def _u1_callable(engine, square, t_end: float, repeat: int, k: int, timed, line) -> int:
     """U1 with the square wave given as a Python callable of time (``np.interp`` of the
     profile, as users write one): on the step march, which calls it once a node's
-    evaluation (fpem/engine/march/input_calls.py), and on the numpy sweeps, which call it
+    evaluation (fpem/engine/march/kernels/input_calls.py), and on the numpy sweeps, which call it
     vectorized once a sweep; alternated, best CPU of each.  Returns the variant counter."""
     if "callables" not in inspect.signature(segment_sweep.input_tables).parameters:
         return k                      # (before 25 Dec 2026: callables ran the sweeps only)

@@ -25,9 +25,10 @@ __all__ = ["KERNEL_MODULES", "drop_stale_caches"]
 #: the step march's modules and the cranking kernel were missing until 24 Dec 2026, so an
 #: edit of ``mean_kernel.mean_gas`` ran the old machine code of ``step_kernel.march``).
 KERNEL_MODULES = ("mechanism/kernels.py", "mechanism/rk4_kernel.py", "mechanism/tables.py",
-                  "engine/march/sweep_kernel.py", "engine/march/segment_kernels.py",
-                  "engine/march/step_kernel.py", "engine/march/kink_kernel.py",
-                  "engine/march/mean_kernel.py", "engine/march/input_calls.py",
+                  "engine/march/kernels/sweep_kernel.py",
+                  "engine/march/kernels/segment_kernels.py",
+                  "engine/march/kernels/step_kernel.py", "engine/march/kernels/kink_kernel.py",
+                  "engine/march/kernels/mean_kernel.py", "engine/march/kernels/input_calls.py",
                   "engine/cylinder/charge_kernel.py", "engine/cranking/kernel.py")
 _STAMP = "fpem-kernels.stamp"
 

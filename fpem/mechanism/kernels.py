@@ -68,7 +68,7 @@ def _jit_without_refcounts(fn):
     """:func:`_jit` without numba's runtime, for a long loop that allocates nothing: every
     array an inlined helper takes is otherwise counted in and out at each call
     (``NRT_incref``/``NRT_decref``, a call and an atomic add each), which in the step
-    march's node loop (:mod:`fpem.engine.march.step_kernel`) was a fifth of its time.
+    march's node loop (:mod:`fpem.engine.march.kernels.step_kernel`) was a fifth of its time.
     The function must allocate no array (its scratch comes from the caller) and may call
     compiled functions that do."""
     return _jit(fn, _nrt=False) if NO_REFCOUNTS else _jit(fn)

@@ -43,8 +43,8 @@ def cycle_imep(engine, params, grid, idx, t, pressure):
 
 def _cycle_imep_compiled(engine, params, grid, idx, t, pressure):
     """:func:`cycle_imep` with the work integral and the cycle starts compiled
-    (:func:`fpem.engine.march.sweep_kernel.cycle_work`: the same numbers)."""
-    from fpem.engine.march import sweep_kernel
+    (:func:`fpem.engine.march.kernels.sweep_kernel.cycle_work`: the same numbers)."""
+    from fpem.engine.march.kernels import sweep_kernel
     n_nodes, n_cyl = pressure.shape
     theta = grid.theta(idx)
     phi = firing_angles(engine)

@@ -8,8 +8,8 @@ eq. 4.17; with ``[world] gravity`` plus the weights' generalized force, the grid
 The angle axis is a fixed crank-angle grid (default 2 deg CA,
 :mod:`fpem.engine.march.crank_grid`) cut into segments.  Where the compiled path runs
 (every realization, charge and input: a Python callable of the throttle, spark or load is
-called from the march, :mod:`fpem.engine.march.input_calls`) the default march goes node
-by node (:mod:`fpem.engine.march.step_kernel`: fourth-order
+called from the march, :mod:`fpem.engine.march.kernels.input_calls`) the default march goes node
+by node (:mod:`fpem.engine.march.kernels.step_kernel`: fourth-order
 Adams-Moulton, each node's implicit equations solved by a few corrections, the throttle
 profile's breakpoints corrected as below; segments of sixteen cycles, which only bound the
 Python's bookkeeping).  With the compiled kernels off (``FPEM_COMPILED=0``,
@@ -20,7 +20,7 @@ waveform) iteration: every sweep evaluates
 all right-hand sides on the whole segment at once and integrates them with a fourth-order
 cumulative quadrature; the manifold equation is quasi-linearised in ``P_man`` and solved with
 an integrating factor (so its own stiffness does not slow the iteration; its quadrature is
-corrected at a throttle profile's breakpoints, :mod:`fpem.engine.march.kink_kernel`, so a
+corrected at a throttle profile's breakpoints, :mod:`fpem.engine.march.kernels.kink_kernel`, so a
 tip-in keeps the scheme's order, issue 23); a segment whose
 sweeps fail from both first guesses is tried in halves, down to one cycle.  Because the grid
 is fixed in crank angle, the geometry (``J``, ``s'``) and the gas pressures at the grid's
@@ -32,7 +32,7 @@ and solved exactly on each converged segment (it does not feed back:
 :mod:`fpem.engine.params`).  Accuracy is shown against a tight ``solve_ivp`` run of
 :func:`fpem.engine.march.equations.rhs` in the tests and in docs/scenarios.md.  For realization b
 with the conserved charge each segment's sweeps run as one compiled kernel
-(:mod:`fpem.engine.march.segment_sweep`, :mod:`fpem.engine.march.sweep_kernel`): the same expressions in
+(:mod:`fpem.engine.march.segment_sweep`, :mod:`fpem.engine.march.kernels.sweep_kernel`): the same expressions in
 the same order, the same trajectories to rounding.
 """
 
@@ -54,7 +54,7 @@ from fpem.engine.commands.inputs import (EngineInputs, EngineStallError, Manifol
 from fpem.engine.march import grid_error as grid_errors
 from fpem.engine.march.cycle_forcing import CHARGE_MODES, GasForcing
 from fpem.engine.march.cycle_work import cycle_imep as _cycle_imep
-from fpem.engine.march.kink_kernel import throttle_kinks
+from fpem.engine.march.kernels.kink_kernel import throttle_kinks
 from fpem.engine.march.mean_forcing import MeanForcing as _MeanForcing
 from fpem.engine.params import EngineParams
 from fpem.engine.march.result import EngineResult
@@ -65,7 +65,7 @@ from fpem.mechanism.phasing import firing_angles
 __all__ = ["simulate_engine", "MARCHES"]
 
 #: the marches of :func:`simulate_engine`: the fixed-point sweeps of each segment, or the
-#: step-by-step march (:mod:`fpem.engine.march.step_kernel`, compiled path only)
+#: step-by-step march (:mod:`fpem.engine.march.kernels.step_kernel`, compiled path only)
 MARCHES = ("sweeps", "step")
 #: the step march's default segment, deg CA: sixteen cycles (its result does not depend on
 #: the segments' length; longer ones cost less Python per node)
@@ -110,14 +110,14 @@ def simulate_engine(engine: Engine | EngineParams, inputs: EngineInputs, t_end: 
         Convergence: of each node's corrections in the step march (largest relative change
         of energy and manifold pressure, and of the step's time; a node is kept after one
         evaluation when the next correction's predicted change is below half of it,
-        :func:`fpem.engine.march.step_kernel._next_change`), of the fixed-point sweeps
+        :func:`fpem.engine.march.kernels.step_kernel._next_change`), of the fixed-point sweeps
         otherwise (of speed and manifold pressure, and of time relative to the segment's
         duration).
     march : {"step", "sweeps"}, optional
         ``"step"``: node by node, fourth-order Adams-Moulton (:mod:`fpem.engine.march.
-        step_kernel`; the compiled kernels only; realizations a and MVEM through
+        kernels.step_kernel`; the compiled kernels only; realizations a and MVEM through
         :mod:`fpem.engine.march.mean_step`; a Python callable of an input is called from it,
-        :mod:`fpem.engine.march.input_calls`); ``"sweeps"``: fixed-point sweeps of each
+        :mod:`fpem.engine.march.kernels.input_calls`); ``"sweeps"``: fixed-point sweeps of each
         segment on the centred four-point rule (numpy's with a callable input).  Default:
         the step march, or the numpy sweeps with the compiled kernels off
         (``FPEM_COMPILED=0``).  ``info["march"]`` says which ran; the two agree within the grid error
@@ -351,10 +351,10 @@ class _Run:
     #: the compiled sweeps' per-run data (:mod:`fpem.engine.march.segment_sweep`), or None: the
     #: numpy sweeps of :meth:`converge`
     compiled = None
-    #: the step-by-step march (:mod:`fpem.engine.march.step_kernel`) instead of the sweeps
+    #: the step-by-step march (:mod:`fpem.engine.march.kernels.step_kernel`) instead of the sweeps
     step = False
     #: the step march's throttle breakpoints still in the rule's stencil (carried across
-    #: segments, :func:`fpem.engine.march.step_kernel.march`)
+    #: segments, :func:`fpem.engine.march.kernels.step_kernel.march`)
     step_kinks = None
 
     def __init__(self, params: EngineParams, inputs: EngineInputs, grid: CrankGrid,
@@ -465,7 +465,7 @@ class _Run:
                 b = (r1 - r0) / dpp * inv_w
                 phi = integrating_factor(b, h)
             # linear_solve(r0 / w - b P, phi, p0, h), corrected at a throttle profile's
-            # breakpoints (fpem.engine.march.kink_kernel: its Python original here)
+            # breakpoints (fpem.engine.march.kernels.kink_kernel: its Python original here)
             cum = cumint((r0 * inv_w - b * y_p) / phi, h)
             if self.kinks is not None:
                 throttle_kinks.py_func(y_t, y_p, w, phi, h, *self.kinks, cum)

@@ -1,4 +1,4 @@
-"""The compiled path of the segment sweeps (:mod:`fpem.engine.march.sweep_kernel`) and when it
+"""The compiled path of the segment sweeps (:mod:`fpem.engine.march.kernels.sweep_kernel`) and when it
 applies.
 
 :func:`sweep_data` packs what the kernel needs from a run's parameters and inputs (the air
@@ -15,7 +15,7 @@ or a :class:`LoadProfile`.  With the same inputs realization b's quasi-steady ch
 (:func:`quasi_steady_data`) and realizations a and MVEM (:mod:`fpem.engine.march.
 mean_step`) run compiled on the step march only (``march="sweeps"`` gives them the numpy
 sweeps).  Python callables for throttle, spark or load run on the step march, which calls
-them (:mod:`fpem.engine.march.input_calls`; :func:`input_tables` with ``callables``); the
+them (:mod:`fpem.engine.march.kernels.input_calls`; :func:`input_tables` with ``callables``); the
 compiled sweeps call none, so ``march="sweeps"`` with a callable runs the numpy sweeps.
 ``FPEM_COMPILED=0`` or :func:`fpem.mechanism.tables.numpy_path` select the numpy sweeps
 for every run.
@@ -32,8 +32,8 @@ from fpem.engine.air import airpath
 from fpem.engine.commands.inputs import (EngineStallError, LoadProfile, ManifoldPressureError,
                                          ThrottleProfile)
 from fpem.engine.commands.spark import SparkMap, SparkProfile
-from fpem.engine.march import input_calls
-from fpem.engine.march.input_calls import InputCalls
+from fpem.engine.march.kernels import input_calls
+from fpem.engine.march.kernels.input_calls import InputCalls
 from fpem.mechanism import tables
 
 __all__ = ["SweepData", "sweep_data", "converge", "first_guess", "fuel_film", "pressures",
@@ -42,7 +42,7 @@ __all__ = ["SweepData", "sweep_data", "converge", "first_guess", "fuel_film", "p
 
 @dataclass
 class SweepData:
-    """The per-run arguments of :func:`fpem.engine.march.sweep_kernel.converge`."""
+    """The per-run arguments of :func:`fpem.engine.march.kernels.sweep_kernel.converge`."""
 
     air: np.ndarray
     eta_v: np.ndarray
@@ -62,7 +62,7 @@ class SweepData:
     #: unit ``eta_hr`` per cylinder (:func:`rise_per_pascal`); None: the conserved charge
     quasi_steady: np.ndarray | None = None
     #: the inputs' Python callables, which the step march calls
-    #: (:class:`fpem.engine.march.input_calls.InputCalls`); None: the inputs are tables
+    #: (:class:`fpem.engine.march.kernels.input_calls.InputCalls`); None: the inputs are tables
     calls: InputCalls | None = None
 
     @property
@@ -90,7 +90,7 @@ def sweep_data(params, inputs, forcing, rel_step: float, slope_renewal: float,
 def quasi_steady_data(params, inputs, forcing, rel_step: float,
                       slope_renewal: float) -> SweepData | None:
     """The step march's arguments for realization b with ``charge="quasi-steady"`` (the
-    charge the node's state traps, :func:`fpem.engine.march.mean_kernel.quasi_steady_slots`;
+    charge the node's state traps, :func:`fpem.engine.march.kernels.mean_kernel.quasi_steady_slots`;
     no wall-loss term, no cut-off, as ``GasForcing.gas_term``'s quasi-steady branch), or
     None where the numpy sweeps must run.  The compiled sweeps do not take it."""
     if params.realization != "b" or getattr(forcing, "mode", None) != "quasi-steady":
@@ -226,7 +226,7 @@ def positioner_table(params) -> tuple:
 
 def air_scalars(params, rel_step: float, slope_renewal: float) -> np.ndarray:
     """The air path's scalars of :class:`SweepData` (``air``; also what the numpy sweeps
-    give :func:`fpem.engine.march.kink_kernel.throttle_kinks`)."""
+    give :func:`fpem.engine.march.kernels.kink_kernel.throttle_kinks`)."""
     intake = params.intake
     g = intake.heat_capacity_ratio
     g_prime = 2.0 * g / (g - 1.0)
@@ -306,7 +306,7 @@ def _keep_segment(forcing, seg, f, mass, ev_out, n_ev, slot_base, slot_map, xn, 
 def converge(run, data: SweepData, seg: dict, theta, inertia, start, guess):
     """:meth:`fpem.engine.march.integrator._Run.converge` on the compiled kernel (same returns,
     same errors)."""
-    from fpem.engine.march import sweep_kernel
+    from fpem.engine.march.kernels import sweep_kernel
     forcing, h = run.forcing, run.grid.h
     t0, p0, e0 = start
     # the guess is this call's own (written in place; a failed call's guess is not reused)
@@ -372,7 +372,7 @@ def manifold_pressure_error(value: float, k: int, y_t, theta, t0: float):
 
 def first_guess(theta, inertia, start, prev, prev_prev):
     """:meth:`fpem.engine.march.integrator._Run.first_guess` compiled: ``(t, P_man, E)``."""
-    from fpem.engine.march import segment_kernels
+    from fpem.engine.march.kernels import segment_kernels
     m = theta.size
     y_t, y_p, y_e = np.empty(m), np.empty(m), np.empty(m)
     mode = 0 if prev is None else 1 if prev_prev is None else 2
@@ -386,7 +386,7 @@ def first_guess(theta, inertia, start, prev, prev_prev):
 
 def fuel_film(data: SweepData, y_p, w, m0, h, inject=None):
     """:meth:`fpem.engine.march.integrator._Run.fuel_film` compiled: ``(m_ff, m_ao, m_fo)``."""
-    from fpem.engine.march import sweep_kernel
+    from fpem.engine.march.kernels import sweep_kernel
     m = y_p.size
     y_m, m_ao, m_fo = np.empty(m), np.empty(m), np.empty(m)
     sweep_kernel.fuel_film(y_p, w, float(m0), h, data.air, data.eta_v, data.fuel,
@@ -397,7 +397,7 @@ def fuel_film(data: SweepData, y_p, w, m0, h, inject=None):
 
 def pressures(forcing, seg: dict, p_man) -> np.ndarray:
     """``GasForcing.pressures`` of a compiled segment, Pa, (m, N)."""
-    from fpem.engine.march import segment_kernels
+    from fpem.engine.march.kernels import segment_kernels
     a, b = seg["ab"]
     xn, yn = seg["xy"]
     if forcing.varying:
@@ -419,15 +419,15 @@ def pressures(forcing, seg: dict, p_man) -> np.ndarray:
 
 
 def march(run, data: SweepData, seg: dict, theta, inertia, start, hist, kinks):
-    """One segment of the step-by-step march (:mod:`fpem.engine.march.step_kernel`) on the
+    """One segment of the step-by-step march (:mod:`fpem.engine.march.kernels.step_kernel`) on the
     kernel's data: ``(t, P_man, E, omega, tau, evaluations, derivatives)``, the
     segment's dict filled as :func:`converge` fills it.  ``hist``: the derivatives and torques at the
     four nodes before the segment and its first (None: the run's start); ``kinks``: the throttle
-    breakpoints in the rule's stencil (:func:`fpem.engine.march.step_kernel.march`; updated
+    breakpoints in the rule's stencil (:func:`fpem.engine.march.kernels.step_kernel.march`; updated
     in place).  Nodes after the last one solved
     (the first at or past ``t_end``) repeat its state one second later (they are past the
     end, and the run discards them); its events after that node are dropped."""
-    from fpem.engine.march import step_kernel
+    from fpem.engine.march.kernels import step_kernel
     forcing, h = run.forcing, run.grid.h
     t0, p0, e0 = start
     m = theta.size
@@ -474,7 +474,7 @@ def march(run, data: SweepData, seg: dict, theta, inertia, start, hist, kinks):
 
 def finish_march(run, status: int, info, theta, t0: float, y_t, y_p, y_e, w, tau, f, mass,
                  evals, der):
-    """After :func:`fpem.engine.march.step_kernel.march`: the exception of an input's
+    """After :func:`fpem.engine.march.kernels.step_kernel.march`: the exception of an input's
     callable raised (status 4, or a failure after the march's last check), its status 1-3
     raised as the error it stands for; the nodes after the last one solved filled with its
     state, their times one second later.  Returns the march's outputs as :func:`march`
@@ -511,7 +511,7 @@ _EMPTY_HIST = np.zeros((5, 5))
 
 def _mode_args(data: SweepData, n: int) -> tuple:
     """The step march's ``mode`` and the mean march's arguments (:func:`fpem.engine.march.
-    step_kernel.march`): 0 for the conserved charge, 2 with the quasi-steady charge's
+    kernels.step_kernel.march`): 0 for the conserved charge, 2 with the quasi-steady charge's
     ``rise``."""
     if data.quasi_steady is None:
         return (0,) + _NOT_MEAN[n]

@@ -49,7 +49,7 @@ def test_batch_equals_members_alone(members):
         assert got.info["sweeps"] == alone.info["sweeps"]
         assert got.info["segments"] == alone.info["segments"]
         # every member runs the compiled step march, as alone (fpem/engine/march/batch.py),
-        # the member with a callable throttle too (fpem/engine/march/input_calls.py)
+        # the member with a callable throttle too (fpem/engine/march/kernels/input_calls.py)
         assert got.info["sweeps_compiled"] and got.info["march"] == "step"
     assert np.ptp([r.mean_speed() for r in batch]) > 5.0        # the members do differ
 

@@ -268,7 +268,7 @@ def test_tip_in_error_falls_with_the_square_of_the_step(params, throttles):
 def _kernel_failing(monkeypatch, calls: int, value: float):
     """The compiled sweeps report a non-positive manifold pressure (status 3, ``value`` at
     node 5) on their first ``calls`` calls, then run as they are."""
-    from fpem.engine.march import sweep_kernel
+    from fpem.engine.march.kernels import sweep_kernel
     real = sweep_kernel.converge
     seen = []
 

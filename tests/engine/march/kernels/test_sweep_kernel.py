@@ -1,4 +1,4 @@
-"""fpem.engine.march.sweep_kernel: the compiled segment sweeps give the numpy sweeps' trajectories.
+"""fpem.engine.march.kernels.sweep_kernel: the compiled segment sweeps give the numpy sweeps' trajectories.
 
 Both paths evaluate the same expressions in the same order; they differ where libm's
 ``pow``/``exp``/``log``/``cos``/``tanh`` round differently from numpy's loops (an ulp an
@@ -128,7 +128,7 @@ def test_throttle_profile_under_the_positioner(params, throttles):
 
 def test_callables_run_the_numpy_sweeps(params, throttles):
     """The compiled sweeps call no Python callable (the step march does,
-    tests/engine/march/test_input_calls.py): ``march="sweeps"`` runs the numpy sweeps."""
+    tests/engine/march/kernels/test_input_calls.py): ``march="sweeps"`` runs the numpy sweeps."""
     thr = throttles[150.0]
     inputs = EngineInputs(throttle=lambda t: thr + 0.0 * np.asarray(t))
     got = simulate_engine(params, inputs, 0.2, march="sweeps")
@@ -143,7 +143,7 @@ def test_kernel_shortcuts_are_exact(params):
     20 rad/s (the friction sign), and the heat-release lookup of an event is numpy's
     (its sum of 16 terms in the order of numpy's pairwise summation), bit for bit when
     libm's and numpy's logarithms agree on the sample, else to an ulp of the logarithm."""
-    from fpem.engine.march import sweep_kernel
+    from fpem.engine.march.kernels import sweep_kernel
     # tanh(20) = 1 - 8.5e-18, under half an ulp of 1 (5.6e-17): a correctly rounded tanh
     # gives 1.0; any libm within one ulp (numpy's SIMD loops differ by machine) gives 1.0
     # or the double just below it, which is what the kernel's shortcut may differ by
@@ -169,7 +169,7 @@ def test_kernel_shortcuts_are_exact(params):
 def test_interp_is_numpys():
     """The kernel's one-value interpolation is ``np.interp``: inside, on the points, past
     both ends, NaN, tables of one and two points, with and without the previous interval."""
-    from fpem.engine.march import sweep_kernel
+    from fpem.engine.march.kernels import sweep_kernel
     rng = np.random.default_rng(4)
     for xp in (np.array([3.0]), np.array([0.0, 2.0]), np.sort(rng.uniform(0, 10, 9))):
         fp = rng.uniform(-5, 5, xp.size)
@@ -194,7 +194,7 @@ def test_burnt_fraction_shortcuts_are_exact(params):
     sides call two different libraries' pow and expm1 (LLVM's libm calls against numpy's
     SIMD loops, which differ by machine: AVX-512 takes other kernels than AVX2), so they
     agree to rounding, not to the bit."""
-    from fpem.engine.march import sweep_kernel
+    from fpem.engine.march.kernels import sweep_kernel
     pm = params.charge.model
     a, total, q = pm._wiebe_a, pm._wiebe_total, pm._wiebe_m + 1.0
     z_full = (50.0 / a) ** (1.0 / q)
@@ -224,7 +224,7 @@ def test_table_lookup_shortcuts_are_exact(params):
     the bisection's bits, np.interp's, also off the table and on its knots), and a constant
     throttle skips the positioner's table up to the speed where it stays below the plate
     angle (there max(angle, table) is the angle itself, at every speed up to that one)."""
-    from fpem.engine.march import sweep_kernel
+    from fpem.engine.march.kernels import sweep_kernel
     xp = np.asarray(params.intake.positioner_speed_points, float)
     fp = np.asarray(params.intake.positioner_throttle_deg, float)
     rng = np.random.default_rng(3)
@@ -253,7 +253,7 @@ def test_throttle_profile_skips_the_positioner_below_its_smallest_angle(params):
     where the table stays below the profile's smallest angle: no interpolation between the
     profile's angles falls below that angle by the margin, so ``max(angle, table)`` is the
     profile's angle there, bit for bit, at every time."""
-    from fpem.engine.march import sweep_kernel
+    from fpem.engine.march.kernels import sweep_kernel
     xp = np.asarray(params.intake.positioner_speed_points, float)
     fp = np.asarray(params.intake.positioner_throttle_deg, float)
     rng = np.random.default_rng(5)

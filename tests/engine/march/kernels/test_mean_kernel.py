@@ -1,9 +1,9 @@
-"""fpem.engine.march.mean_kernel: the quasi-steady charge on the step march against the fine grid.
+"""fpem.engine.march.kernels.mean_kernel: the quasi-steady charge on the step march against the fine grid.
 
 Three runs take the charge the node's own state traps: realizations a and MVEM (their
-cycle-mean torque, :func:`fpem.engine.march.mean_kernel.mean_gas`, through
+cycle-mean torque, :func:`fpem.engine.march.kernels.mean_kernel.mean_gas`, through
 :mod:`fpem.engine.march.mean_step`) and realization b with ``charge="quasi-steady"`` (its
-gas forces of that charge, :func:`fpem.engine.march.mean_kernel.quasi_steady_slots`).
+gas forces of that charge, :func:`fpem.engine.march.kernels.mean_kernel.quasi_steady_slots`).
 
 The step march and the numpy sweeps integrate the same right-hand sides on the
 same grid with two fourth-order rules (Adams-Moulton, error constant 19/720; the centred

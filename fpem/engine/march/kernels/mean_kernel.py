@@ -5,7 +5,7 @@
 packs its tables and runs the march); :func:`quasi_steady_slots` is realization b's
 quasi-steady charge (``charge="quasi-steady"``), the ``X, Y, soc`` that
 ``EngineParams.quasi_steady_rise`` gives the node's state.  Both are inlined into
-:func:`fpem.engine.march.step_kernel.march`.
+:func:`fpem.engine.march.kernels.step_kernel.march`.
 """
 
 from __future__ import annotations
@@ -15,8 +15,8 @@ import math
 import numba
 
 from fpem.engine.cylinder.charge_kernel import _heat_release_ln
-from fpem.engine.march.input_calls import call_input
-from fpem.engine.march.sweep_kernel import _interp, _spark_map
+from fpem.engine.march.kernels.input_calls import call_input
+from fpem.engine.march.kernels.sweep_kernel import _interp, _spark_map
 
 __all__ = ["mean_gas", "quasi_steady_slots"]
 

@@ -1,4 +1,4 @@
-"""fpem.engine.march.kink_kernel: the quadrature's correction at a throttle profile's
+"""fpem.engine.march.kernels.kink_kernel: the quadrature's correction at a throttle profile's
 breakpoints, against adaptive quadrature split at the breakpoints (scipy.integrate.quad)."""
 
 import math
@@ -11,7 +11,7 @@ from fpem.engine.air import airpath
 from fpem.engine.commands.inputs import ThrottleProfile
 from fpem.engine.march import segment_sweep
 from fpem.engine.march.crank_grid import cumint
-from fpem.engine.march.kink_kernel import throttle_kinks
+from fpem.engine.march.kernels.kink_kernel import throttle_kinks
 
 OMEGA = 80.0          # rad/s, constant on the test segment
 P_MAN = 60e3          # Pa: unchoked, so the flow factor is the subsonic one

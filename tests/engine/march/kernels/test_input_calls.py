@@ -1,4 +1,4 @@
-"""fpem.engine.march.input_calls: the inputs' Python callables on the step march.
+"""fpem.engine.march.kernels.input_calls: the inputs' Python callables on the step march.
 
 A throttle, load or spark given as a Python callable runs on the compiled step march, which
 calls it at each node's and event's state.  Three independent checks:
@@ -13,9 +13,9 @@ calls it at each node's and event's state.  Three independent checks:
   shortcut would differ by up to rtol = 1e-7 (measured 1e-7 rad/s and 2.9e-5 Pa when a
   callable load had no shortcut), which the bound does not allow.  A throttle profile's
   breakpoints are the exception: the tables' march integrates their kinks in closed form
-  (:mod:`fpem.engine.march.kink_kernel`), a callable's kinks are not known to it;
+  (:mod:`fpem.engine.march.kernels.kink_kernel`), a callable's kinks are not known to it;
 * against the fine-grid reference (the sweeps on 0.5 deg with the tables), the step march
-  with callables is within ``WORSE`` (tests/engine/march/test_step_kernel.py) of the numpy
+  with callables is within ``WORSE`` (tests/engine/march/kernels/test_step_kernel.py) of the numpy
   sweeps with the same callables, which call them vectorized by other code: measured
   0.32-2.77 (2.77: the speed on the tip-out under the positioner, whose kinks neither
   march sees in a callable);

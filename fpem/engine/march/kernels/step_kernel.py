@@ -2,7 +2,7 @@
 realizations a and MVEM through :mod:`fpem.engine.march.mean_step`).
 
 :func:`march` solves the same equations as the fixed-point sweeps of
-:mod:`fpem.engine.march.sweep_kernel` on the same crank-angle grid, but visits each node
+:mod:`fpem.engine.march.kernels.sweep_kernel` on the same crank-angle grid, but visits each node
 once: ``t``, ``P_man``, ``E`` and the port mass advance from node to node by the
 fourth-order Adams-Moulton rule
 
@@ -27,7 +27,7 @@ overrun fuel cut-off) are computed when the node after the event is (or the node
 when the event lies on it, :func:`_due`): every node before an IVC in its cycle has no
 charge term (its shape coefficients are exactly zero, the open part), so the charges a
 node needs are known when it is solved.  At a breakpoint of a throttle profile the
-manifold equation's integrand jumps or kinks; as in :mod:`fpem.engine.march.kink_kernel`
+manifold equation's integrand jumps or kinks; as in :mod:`fpem.engine.march.kernels.kink_kernel`
 its singular part is integrated in closed form and the rule's integral of its nodal values
 taken off, on each of the (four) steps whose stencil straddles the breakpoint, so a
 tip-in keeps the order (breakpoints within a run's first three steps are not corrected).  The burnt fraction, the throttle, the positioner, friction and
@@ -63,7 +63,7 @@ fifth less, with the same numbers bit for bit (docs/performance.md).
 
 Status codes: 0 done, 1 a node's corrections did not converge, 2 stalled (``info[1]``: the
 node), 3 a manifold pressure <= 0 (``info[0]``: its value, ``info[1]``: the node), 4 an
-input's Python callable failed (:mod:`fpem.engine.march.input_calls`).
+input's Python callable failed (:mod:`fpem.engine.march.kernels.input_calls`).
 """
 
 from __future__ import annotations
@@ -73,12 +73,12 @@ import math
 import numba
 import numpy as np
 
-from fpem.engine.march.kink_kernel import crossing, kinks_known, remember
-from fpem.engine.march import sweep_kernel as _sweep
-from fpem.engine.march.sweep_kernel import _event, _positioner_free
+from fpem.engine.march.kernels.kink_kernel import crossing, kinks_known, remember
+from fpem.engine.march.kernels import sweep_kernel as _sweep
+from fpem.engine.march.kernels.sweep_kernel import _event, _positioner_free
 from fpem.engine.cylinder.charge_kernel import loss_integral
-from fpem.engine.march.input_calls import call_input
-from fpem.engine.march.mean_kernel import mean_gas, quasi_steady_slots
+from fpem.engine.march.kernels.input_calls import call_input
+from fpem.engine.march.kernels.mean_kernel import mean_gas, quasi_steady_slots
 # the sweeps' look-up, polynomial, burnt fraction and throttle area, inlined into the node's
 # loop (called, they cost the arrays' reference counts: three to five calls a correction)
 _interp_from = numba.njit(inline="always")(_sweep._interp_from.py_func)
@@ -285,18 +285,18 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
     inside the rule's stencil (rows: position in node units, jump, kink, used; K >= 3), in
     and out (out: relative to the segment's last node).  ``due``: each event's node
     (:func:`_due`).  ``mode``: 0 realization b with the conserved charge; 1 realizations a
-    and MVEM, whose gas term is :func:`fpem.engine.march.mean_kernel.mean_gas` of ``fired
+    and MVEM, whose gas term is :func:`fpem.engine.march.kernels.mean_kernel.mean_gas` of ``fired
     .. rise`` at the node's state (``g0`` the weights' work per angle; no events, charges
     or wall loss); 2 realization b with the quasi-steady charge, each cylinder's slot
     (``slot_map[k, c] = c``, no events) holding the charge the node's state traps
-    (:func:`fpem.engine.march.mean_kernel.quasi_steady_slots`, ``rise`` per cylinder).
-    ``calls``: :class:`fpem.engine.march.input_calls.InputCalls`' ``addresses``, the
+    (:func:`fpem.engine.march.kernels.mean_kernel.quasi_steady_slots`, ``rise`` per cylinder).
+    ``calls``: :class:`fpem.engine.march.kernels.input_calls.InputCalls`' ``addresses``, the
     callables of a throttle of kind 2, a load of kind 3, a spark of kind 3 (status 4 once
     one failed).
     Modes 1 and 2 correct every node to convergence (:func:`_next_change` assumes the
     conserved charge's coupling); mode 0 does not read ``fired .. rise``.  ``base``
     (shape of ``slot_base``), ``xb_soc`` (N), ``work`` (3, 4): scratch, overwritten (the march allocates nothing).  The outputs are those of
-    :func:`fpem.engine.march.sweep_kernel.converge` (``y_t, y_p, y_e`` written, not read),
+    :func:`fpem.engine.march.kernels.sweep_kernel.converge` (``y_t, y_p, y_e`` written, not read),
     plus ``der`` (4, m): the derivatives at the nodes.  ``info[0]``: a non-positive
     pressure or the last change, ``info[1]``: the node of a stall, of that pressure or of
     no convergence, ``info[2]``: the last node solved (the first at or past ``t_end``, else
@@ -473,7 +473,7 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
                     # of time (t_new - t, the extrapolation's error: a small fraction of the
                     # step's time), so a jump of the callable inside it moves by that much;
                     # not called again, which halves its calls (U1 with an np.interp
-                    # callable: 102.8 -> 61.3 ms; tests/engine/march/test_input_calls.py
+                    # callable: 102.8 -> 61.3 ms; tests/engine/march/kernels/test_input_calls.py
                     # holds the march to the tables' runs and the fine grid either way).  A
                     # profile's breakpoints are corrected in closed form and must be seen
                     ang1 = plate

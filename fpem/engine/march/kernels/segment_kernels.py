@@ -1,4 +1,4 @@
-"""Compiled loops around the segment sweeps of :mod:`fpem.engine.march.sweep_kernel`: a
+"""Compiled loops around the segment sweeps of :mod:`fpem.engine.march.kernels.sweep_kernel`: a
 segment's first guess and the cylinder pressures of a converged segment, each the numpy
 path's expressions in their order (the same numbers; :mod:`fpem.engine.march.segment_sweep`
 calls them).  They call no other compiled function, so numba's disk cache of each stays

@@ -21,10 +21,10 @@ derivative through ``dP_dot/dA = k_man C_d p_amb sqrt(2 gamma / (gamma - 1)) bet
 ``phi``, all at ``theta_b``.  A breakpoint where the throttle positioner holds the plate
 (:mod:`fpem.engine.air.positioner`) on either side is left alone.
 
-One function serves both sweeps: the compiled sweeps (:mod:`fpem.engine.march.sweep_kernel`)
+One function serves both sweeps: the compiled sweeps (:mod:`fpem.engine.march.kernels.sweep_kernel`)
 call it compiled, the numpy sweeps (:class:`fpem.engine.march.integrator._Run`) its Python
 original (``throttle_kinks.py_func``): the same operations on the same floats.  The step
-march (:mod:`fpem.engine.march.step_kernel`) corrects each Adams-Moulton step the same
+march (:mod:`fpem.engine.march.kernels.step_kernel`) corrects each Adams-Moulton step the same
 way (:func:`crossing`, :func:`kinks_known`, :func:`remember`, inlined there).
 """
 
@@ -121,7 +121,7 @@ def breakpoint_jump(j, jl, tb, w_b, p_b, phi_b, thr_t, thr_a, air):
     """The jump ``J`` and the kink ``K`` of the integrand at the profile's breakpoints
     ``j .. jl`` (one time ``tb``: a step when ``jl > j``), at the speed ``w_b``, manifold
     pressure ``p_b`` and integrating factor ``phi_b`` there (1: the step march's
-    ``P_dot / omega``, :mod:`fpem.engine.march.step_kernel`)."""
+    ``P_dot / omega``, :mod:`fpem.engine.march.kernels.step_kernel`)."""
     nb = thr_t.size
     a_lo, a_hi = thr_a[j], thr_a[jl]
     s_lo = (thr_a[j] - thr_a[j - 1]) / (tb - thr_t[j - 1]) if j > 0 else 0.0
@@ -177,7 +177,7 @@ def throttle_kinks(y_t, y_p, w, phi, h, thr_t, thr_a, pos_s, pos_a, air, cum):
     return any_kink
 
 
-# --- the step march's correction (fpem.engine.march.step_kernel.march, inlined there): the
+# --- the step march's correction (fpem.engine.march.kernels.step_kernel.march, inlined there): the
 # same singular part, on each Adams-Moulton step whose stencil straddles a breakpoint
 @numba.njit(inline="always")
 def _step_error(k, xb, jump, kink, h):

@@ -1,4 +1,4 @@
-"""fpem.engine.march.step_kernel on what users run: every scenario's runs and a batch,
+"""fpem.engine.march.kernels.step_kernel on what users run: every scenario's runs and a batch,
 each against the fine-grid reference.
 
 Each ``simulate_engine`` call a scenario makes (``fpem simulate --scenario NAME``, recorded

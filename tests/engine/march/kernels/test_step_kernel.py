@@ -1,4 +1,4 @@
-"""fpem.engine.march.step_kernel: the step-by-step march against the fine-grid reference.
+"""fpem.engine.march.kernels.step_kernel: the step-by-step march against the fine-grid reference.
 
 The step march and the fixed-point sweeps integrate the same right-hand sides on the same
 grid with two fourth-order rules (Adams-Moulton, error constant 19/720; the centred
@@ -23,7 +23,7 @@ from test_sweep_kernel import CASES as SWEEP_CASES
 #: the step march's grid error against the sweeps' on the same grid (module docstring)
 WORSE = 4.0
 
-#: the compiled sweeps' cases (tests/engine/march/test_sweep_kernel.py), and three of
+#: the compiled sweeps' cases (tests/engine/march/kernels/test_sweep_kernel.py), and three of
 #: throttle profiles, the positioner and the fuel cut-off
 CASES = {
     **SWEEP_CASES,
@@ -161,7 +161,7 @@ def test_the_march_runs_without_numba_runtime():
     """The node loop counts no references (its inlined helpers' arrays were counted in
     and out at every call: a fifth of the march, docs/performance.md): it is compiled
     without numba's runtime where numba has the option, and allocates nothing."""
-    from fpem.engine.march import step_kernel
+    from fpem.engine.march.kernels import step_kernel
     from fpem.mechanism import kernels
     assert kernels.NO_REFCOUNTS, "numba without the _nrt option: the march counts references"
     assert step_kernel.march.targetoptions.get("_nrt") is False

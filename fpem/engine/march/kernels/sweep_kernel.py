@@ -14,7 +14,7 @@ run's :class:`fpem.engine.params.EngineParams` and inputs at each run (:class:`S
 never as constants here.
 
 The segment's first guess and its cylinder pressures are the compiled loops of
-:mod:`fpem.engine.march.segment_kernels`.
+:mod:`fpem.engine.march.kernels.segment_kernels`.
 
 Status codes of :func:`converge`: 0 converged, 1 not converged in ``max_sweeps``, 2 stalled
 (``info[1]`` holds the node), 3 a manifold pressure <= 0 (``info[0]`` its value,
@@ -31,9 +31,9 @@ import numpy as np
 # the heat-release lookup of one event, in numpy's order of operations
 from fpem.engine.cylinder.charge_kernel import heat_release, loss_integral
 # the step march's calls of an input's Python callable (the sweeps' kernel has none)
-from fpem.engine.march.input_calls import NONE as _NO_CALLS, call_input
+from fpem.engine.march.kernels.input_calls import NONE as _NO_CALLS, call_input
 # the quadrature's correction at a throttle profile's breakpoints
-from fpem.engine.march.kink_kernel import throttle_kinks
+from fpem.engine.march.kernels.kink_kernel import throttle_kinks
 # numba.njit(cache=True, nogil=True, error_model="numpy"), in memory when no cache location
 # is writable (fpem.mechanism.kernels.CACHED then says so)
 from fpem.mechanism.kernels import _jit
@@ -204,7 +204,7 @@ def _event(q, s, b, h, t_q, p_q, w_q, m_q, f_q, t_1, p_1, w_1, m_1, f_1, prev, c
     nodes ``q`` and ``q + 1`` (``_q``, ``_1``: time, manifold pressure, speed, port mass
     and its rate per angle) into column ``e`` of ``out``, chained from the port mass
     ``prev`` and the cut-off state ``cut_before`` of the event before; returns ``(port
-    mass, cut)``.  The step march (:mod:`fpem.engine.march.step_kernel`) calls it too,
+    mass, cut)``.  The step march (:mod:`fpem.engine.march.kernels.step_kernel`) calls it too,
     with the run's callables (``calls``: a spark of kind 3, a throttle of kind 2; the
     sweeps' kernel takes neither)."""
     u2 = s * s
@@ -459,7 +459,7 @@ def _manifold_solve(new_slope, y_t, y_p, w, eta_w, inv_w, thr, r0, air, h, p0, b
     kept from sweep 1 and taken once more when the sweeps come within ``air[_RENEW]``:
     :meth:`fpem.engine.march.integrator._Run.converge` says why); the
     quadrature corrected at the breakpoints of a throttle profile (``thr_kind`` 1,
-    :mod:`fpem.engine.march.kink_kernel`).  Returns the first node with ``p_new <= 0``,
+    :mod:`fpem.engine.march.kernels.kink_kernel`).  Returns the first node with ``p_new <= 0``,
     else -1."""
     m = y_p.size
     if new_slope:
