@@ -305,7 +305,10 @@ class EngineInputs:
     Attributes
     ----------
     throttle : ThrottleProfile or callable or float
-        Throttle angle, deg, as a function of time (vectorized), or a constant.
+        Throttle angle, deg, as a function of time, or a constant.  A callable (here and
+        below) is called with arrays (the start, the range checks, the numpy sweeps) and,
+        on the step march, with single floats (:mod:`fpem.engine.march.kernels.
+        input_calls`): write it with numpy operations.
     spark_advance_deg : float, sequence of float, SparkProfile, SparkMap or callable, optional
         deg before firing TDC: a constant (one value or one per cylinder), a profile in
         time, a map over speed and manifold pressure, or ``f(t, omega, P_man)``
@@ -324,6 +327,38 @@ class EngineInputs:
     air_fuel_ratio: float | None = None
     load_torque: Any = None
     misfire: MisfirePattern = field(default_factory=MisfirePattern)
+
+    def check_callables(self) -> None:
+        """Call each input given as a Python function with arrays at ``t = 0`` (the start
+        and the checks call it with arrays, the step march with single values); ValueError
+        naming the input when it cannot take them (a function written for one value, ``10.0
+        if t < 1.0 else 20.0``, fails on an array; ``np.where(t < 1.0, 10.0, 20.0)`` takes
+        both) or returns a shape that does not broadcast to them."""
+        t = np.zeros(2)
+        w, p = np.full(2, 100.0), np.full(2, 5e4)
+        spark = self.spark_advance_deg
+        for name, fn, args in (
+                ("throttle", self.throttle, (t,)),
+                ("load_torque", self.load_torque, (t, w)),
+                ("spark_advance_deg", None if hasattr(spark, "range_deg") else spark,
+                 (t, w, p))):
+            if not callable(fn) or isinstance(fn, (ThrottleProfile, LoadProfile)):
+                continue
+            shown = ", ".join(("t", "omega", "P_man")[:len(args)])
+            try:
+                out = np.asarray(fn(*args), dtype=float)
+            except Exception as exc:
+                raise ValueError(
+                    f"{name}: called with arrays ({shown}) at t = 0, the function raised "
+                    f"{type(exc).__name__}: {exc}. Inputs given as functions are called "
+                    f"with arrays (the start, the checks) and with single values (the step "
+                    f"march): a function written for one value ('10.0 if t < 1.0 else "
+                    f"20.0') fails on arrays; write it with numpy operations "
+                    f"(np.where(t < 1.0, 10.0, 20.0))") from exc
+            if out.ndim and out.shape != t.shape and out.size != 1:
+                raise ValueError(f"{name}: the function returned shape {out.shape} for "
+                                 f"arrays ({shown}) of shape {t.shape}: it must return one "
+                                 f"value per time (a scalar or the arguments' shape)")
 
     def throttle_deg(self, t):
         """Throttle angle at time(s) ``t``, deg."""

@@ -318,6 +318,7 @@ def _checked_start(params: EngineParams, inputs: EngineInputs, t_end: float, x0,
         raise ValueError(f"t_end: must be positive and finite, got {t_end}")
     if forces not in ("table", "direct"):
         raise ValueError(f"forces: 'table' or 'direct', got {forces!r}")
+    inputs.check_callables()
     if isinstance(inputs.throttle, ThrottleProfile):
         inputs.throttle.check_range(params.intake)
     else:

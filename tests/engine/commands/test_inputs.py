@@ -1,10 +1,11 @@
-"""Engine inputs (fpem.engine.commands.inputs): the cycle-index convention of misfires."""
+"""Engine inputs (fpem.engine.commands.inputs): the cycle-index convention of misfires, the
+profiles' breakpoints, the callables' check at the front door."""
 
 import numpy as np
 import pytest
 
-from fpem.engine.commands.inputs import checked_breakpoints, cycle_index, MisfirePattern, \
-    ThrottleProfile
+from fpem.engine.commands.inputs import checked_breakpoints, cycle_index, EngineInputs, \
+    LoadProfile, MisfirePattern, ThrottleProfile
 from fpem.engine.commands.spark import SparkProfile
 from fpem.mechanism.phasing import firing_angles
 
@@ -41,3 +42,30 @@ def test_checked_breakpoints_returns_floats_and_allows_steps():
     assert times == (0.0, 1.0, 1.0) and values == (1.0, 2.0, 3.0)
     assert all(type(x) is float for x in times + values)
     assert ThrottleProfile((0, 1, 1), (1, 2, 3))(1.0 - 1e-12) == pytest.approx(2.0)
+
+
+@pytest.mark.parametrize("kw, message", [
+    (dict(throttle=lambda t: 10.0 if t < 1.0 else 20.0),
+     r"throttle: called with arrays \(t\) at t = 0, the function raised ValueError: .*"
+     r"np\.where"),
+    (dict(throttle=15.0, load_torque=lambda t, w: 5.0 if w > 100 else 2.0),
+     r"load_torque: called with arrays \(t, omega\) at t = 0"),
+    (dict(throttle=15.0, spark_advance_deg=lambda t, w, p: np.full(4, 20.0)),
+     r"spark_advance_deg: the function returned shape \(4,\) for arrays \(t, omega, P_man\) "
+     r"of shape \(2,\)"),
+])
+def test_a_callable_for_one_value_is_named(kw, message):
+    """The mistake of a function written for one value is caught at the front door, with
+    the input's name and the remedy (it used to fail inside the start's steady state)."""
+    with pytest.raises(ValueError, match=message):
+        EngineInputs(**kw).check_callables()
+
+
+def test_callables_that_take_arrays_and_values_pass():
+    inputs = EngineInputs(throttle=lambda t: 12.8 + 5.4 * (t % 3.0 > 1.5),
+                          load_torque=lambda t, w: 2.0 + 0.01 * w,
+                          spark_advance_deg=lambda t, w, p: 20.0 + 0.0 * t,
+                          misfire=MisfirePattern())
+    inputs.check_callables()
+    EngineInputs(throttle=ThrottleProfile((0.0, 1.0), (10.0, 20.0)),
+                 load_torque=LoadProfile((0.0, 1.0), (2.0, 3.0))).check_callables()

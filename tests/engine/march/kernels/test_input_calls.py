@@ -154,3 +154,11 @@ def test_a_failing_callable_stops_the_run(params, throttles, realization):
     with pytest.raises(ZeroDivisionError) as info:
         simulate_engine(p, EngineInputs(throttle=thr, spark_advance_deg=spark), 0.5, x0=x0)
     assert "spark_advance_deg callable" in info.value.__notes__[0]
+
+
+def test_a_callable_for_one_value_is_caught_at_the_front_door(params):
+    """Written for one value, a callable passes on the step march but not through the
+    start and the checks, which call it with arrays: simulate_engine says so first."""
+    with pytest.raises(ValueError, match=r"throttle: called with arrays \(t\) at t = 0"):
+        simulate_engine(params, EngineInputs(throttle=lambda t: 10.0 if t < 1.0 else 20.0),
+                        0.1)
