@@ -27,13 +27,10 @@ import re
 import numpy as np
 import pytest
 
-import fpem
 from fpem.engine.air import airpath
 from fpem.engine.commands.inputs import EngineInputs, ThrottleProfile
 from fpem.engine.march.integrator import simulate_engine
-from fpem.engine.operating.steady import steady_state, throttle_for_speed
-from fpem.engine.params import EngineParams
-from shipped_paths import ENGINES_DIR
+from fpem.engine.operating.steady import steady_state
 from test_step_kernel import CASES, WORSE, _errors, _inputs
 
 #: rounding, relative to each field's largest value (module docstring)
@@ -90,21 +87,11 @@ def test_callables_on_the_step_march(params, throttles, case):
     assert ew <= WORSE * sw and ep <= WORSE * sp, (ew, sw, ep, sp)
 
 
-@pytest.fixture(scope="module", params=["a", "mvem", "b quasi-steady"])
-def quasi_steady_engine(request):
-    """``(params, throttles, charge)`` of each run of the quasi-steady charge."""
-    real, _, charge = request.param.partition(" ")
-    p = EngineParams.from_engine(fpem.load_engine(ENGINES_DIR / "thesis_i4.toml"), real)
-    base = EngineInputs(throttle=0.0)
-    return (p, {w: throttle_for_speed(p, base, w) for w in (75.0, 150.0)},
-            charge or "conserved")
-
-
 @pytest.mark.parametrize("case", ["spark map", "spark profile", "load profile", "misfire"])
-def test_callables_of_the_quasi_steady_charge(quasi_steady_engine, case):
+def test_callables_of_the_quasi_steady_charge(mean_engine, case):
     """Realizations a and MVEM (the spark enters their cycle-mean torque at each node) and
     realization b's quasi-steady charge: callables give the tables' run."""
-    p, throttles, charge = quasi_steady_engine
+    p, throttles, charge = mean_engine
     inputs, x0 = _inputs(p, throttles, case)
     got = simulate_engine(p, as_callables(p, inputs), 0.6, x0=x0, charge=charge)
     assert got.info["march"] == "step"

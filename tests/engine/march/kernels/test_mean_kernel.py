@@ -28,29 +28,15 @@ its relative change is below rtol = 1e-7): measured 1.1e-5 Pa (2e-10 of ``P_man`
 import numpy as np
 import pytest
 
-import fpem
 from fpem.engine.commands.inputs import EngineInputs
 from fpem.engine.march.integrator import simulate_engine
-from fpem.engine.operating.steady import throttle_for_speed
-from fpem.engine.params import EngineParams
 from fpem.mechanism.tables import numpy_path
-from shipped_paths import ENGINES_DIR
 from test_step_kernel import CASES, _inputs
 
 #: the step march's grid error against the sweeps' on the same grid (module docstring)
 WORSE = 2.5
 #: both marches' convergence, relative to each field's largest value (module docstring)
 FLOOR = 1e-9
-
-
-@pytest.fixture(scope="module", params=["a", "mvem", "b quasi-steady"])
-def mean_engine(request):
-    """``(params, throttles, charge)``: each run of the quasi-steady charge."""
-    real, _, charge = request.param.partition(" ")
-    params = EngineParams.from_engine(fpem.load_engine(ENGINES_DIR / "thesis_i4.toml"), real)
-    base = EngineInputs(throttle=0.0)
-    return (params, {w: throttle_for_speed(params, base, w) for w in (75.0, 150.0)},
-            charge or "conserved")
 
 
 def _errors(run, ref):
