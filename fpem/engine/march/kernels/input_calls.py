@@ -71,10 +71,6 @@ class InputCalls:
                 self._wrappers.append(wrapper)
                 self.addresses[i] = ctypes.cast(wrapper, ctypes.c_void_p).value
 
-    @property
-    def any(self) -> bool:
-        return bool(self.addresses[:3].any())
-
     def _wrap(self, name, fn, arity):
         """The wrapper of ``fn``, which takes the first ``arity`` of ``(t, omega, P_man)``
         (written out per arity: the wrapper's own cost is part of every call)."""

@@ -19,9 +19,12 @@ workload: within 1 % at 99 % of the nodes, and never off where it matters, the r
 changes of 4e-12); below half of ``rtol`` the node is kept after one evaluation, with
 that change made and the node's derivatives carried to the kept state on their tangents
 (1.03 evaluations a node on the users' workload, against 2.2 for corrections to
-convergence).  A node with events, a throttle breakpoint, a moving plate or the positioner
-in charge, or in the friction's sign region is corrected to convergence (a change below
-``rtol``).  The node's events at IVC (trapped air by cubic Hermite
+convergence).  A node with events, a throttle breakpoint, a moving plate (of a profile: a
+Python callable's plate is taken as fixed over the correction, which is not called for
+it again) or the positioner in charge, or in the friction's sign region is corrected to
+convergence (a change below ``rtol``).  Python callables of the throttle, load and spark
+are called where the tables would be looked up (:mod:`fpem.engine.march.kernels.
+input_calls`; kinds 2, 3 and 3).  The node's events at IVC (trapped air by cubic Hermite
 interpolation of the port mass, the spark of the schedule, the heat-release efficiency, the
 overrun fuel cut-off) are computed when the node after the event is (or the node itself
 when the event lies on it, :func:`_due`): every node before an IVC in its cycle has no
