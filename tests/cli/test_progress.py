@@ -30,7 +30,8 @@ def test_the_notice_comes_once_when_an_fpem_kernel_compiles():
     with compile_notice(stream):
         _new_kernel("not_fpem")(1.0)                 # another library's kernel: no line
         assert stream.getvalue() == ""
-        _new_kernel("fpem.engine.march.kernels.sweep_kernel")(1.0)     # a real compilation: the line
+        # a real compilation: the line
+        _new_kernel("fpem.engine.march.kernels.sweep_kernel")(1.0)
         _new_kernel("fpem.engine.march.kernels.sweep_kernel")(np.arange(3.0))     # once only
     assert stream.getvalue() == COMPILE_NOTICE + "\n"
     stream = io.StringIO()

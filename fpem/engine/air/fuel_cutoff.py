@@ -21,7 +21,8 @@ no fuel: it does not burn (``Y = 0`` and the misfire's pressure shape, the motor
 film only evaporates).  The decisions are in ``EngineResult.cycles["fuel_cut"]``.
 
 Realization b with the conserved charge honours it (the numpy sweeps and the compiled
-sweeps of :mod:`fpem.engine.march.kernels.sweep_kernel` alike); the quasi-steady charge, realization a and
+sweeps of :mod:`fpem.engine.march.kernels.sweep_kernel` alike); the quasi-steady charge,
+realization a and
 the MVEM have no cycle events and do not (docs/plausibility.md).  Without the three keys
 there is no cut-off.
 """

@@ -2,7 +2,8 @@
 
 :func:`simulate_batch` runs every member through the crank-angle integrator of
 :mod:`fpem.engine.march.integrator` (:func:`simulate_engine`, whose segment sweeps are the compiled
-kernel of :mod:`fpem.engine.march.kernels.sweep_kernel` for realization b), one member after the other on
+kernel of :mod:`fpem.engine.march.kernels.sweep_kernel` for realization b), one member after
+the other on
 one core, so each result is exactly the one that member gives alone (the tests compare them
 array for array).  The call adds what running many variants needs: one error per member
 (raised after the others have run, or returned in its place), progress on stderr, and the

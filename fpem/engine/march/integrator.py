@@ -32,7 +32,8 @@ and solved exactly on each converged segment (it does not feed back:
 :mod:`fpem.engine.params`).  Accuracy is shown against a tight ``solve_ivp`` run of
 :func:`fpem.engine.march.equations.rhs` in the tests and in docs/scenarios.md.  For realization b
 with the conserved charge each segment's sweeps run as one compiled kernel
-(:mod:`fpem.engine.march.segment_sweep`, :mod:`fpem.engine.march.kernels.sweep_kernel`): the same expressions in
+(:mod:`fpem.engine.march.segment_sweep`, :mod:`fpem.engine.march.kernels.sweep_kernel`): the
+same expressions in
 the same order, the same trajectories to rounding.
 """
 

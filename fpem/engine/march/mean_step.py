@@ -5,17 +5,19 @@ Their gas side is the cycle-mean torque of the quasi-steady charge at the node's
 indicated_torques`: per cylinder ``c0 + (c1 + c2) P_man + c3 Y`` of the fired cycle's work
 coefficients, or of the motored cycle's for a misfire, with ``Y`` the rise of the charge
 ``eta_v(omega) V_d,i P_man / (R T_man)`` traps at the tabulated heat-release efficiency).
-:func:`fpem.engine.march.kernels.mean_kernel.mean_gas` is that sum at one node, with its slope in ``P_man`` for the march's
-Newton step; the march's node loop, throttle, manifold, friction, load, the run's start and
-the throttle breakpoints' correction are realization b's.  The gas term depends on the
+:func:`fpem.engine.march.kernels.mean_kernel.mean_gas` is that sum at one node, with its slope
+in ``P_man`` for the march's Newton step; the march's node loop, throttle, manifold,
+friction, load, the run's start and the throttle breakpoints' correction are realization
+b's.  The gas term depends on the
 node's speed and pressure (not only on charges latched at events), so each node is
 corrected until its change is below ``rtol`` (the one-evaluation shortcut of
 :func:`fpem.engine.march.kernels.step_kernel._next_change` assumes realization b's coupling).
 
 :func:`mean_data` packs a run's tables (None where the compiled path does not run:
 ``FPEM_COMPILED=0``; the numpy sweeps take those; a callable input is called from the
-march, :mod:`fpem.engine.march.kernels.input_calls`), and :func:`march` runs one segment.  The sweeps of both realizations stay available as ``march="sweeps"``;
-the two marches agree within the grid error (``tests/engine/march/kernels/test_mean_kernel.py``).
+march, :mod:`fpem.engine.march.kernels.input_calls`), and :func:`march` runs one segment.
+The sweeps of both realizations stay available as ``march="sweeps"``; the two marches
+agree within the grid error (``tests/engine/march/kernels/test_mean_kernel.py``).
 """
 
 from __future__ import annotations

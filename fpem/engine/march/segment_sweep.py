@@ -1,4 +1,5 @@
-"""The compiled path of the segment sweeps (:mod:`fpem.engine.march.kernels.sweep_kernel`) and when it
+"""The compiled path of the segment sweeps (:mod:`fpem.engine.march.kernels.sweep_kernel`)
+and when it
 applies.
 
 :func:`sweep_data` packs what the kernel needs from a run's parameters and inputs (the air

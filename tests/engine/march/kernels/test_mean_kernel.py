@@ -1,4 +1,5 @@
-"""fpem.engine.march.kernels.mean_kernel: the quasi-steady charge on the step march against the fine grid.
+"""fpem.engine.march.kernels.mean_kernel: the quasi-steady charge on the step march against
+the fine grid.
 
 Three runs take the charge the node's own state traps: realizations a and MVEM (their
 cycle-mean torque, :func:`fpem.engine.march.kernels.mean_kernel.mean_gas`, through

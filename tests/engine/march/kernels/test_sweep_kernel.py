@@ -1,4 +1,5 @@
-"""fpem.engine.march.kernels.sweep_kernel: the compiled segment sweeps give the numpy sweeps' trajectories.
+"""fpem.engine.march.kernels.sweep_kernel: the compiled segment sweeps give the numpy
+sweeps' trajectories.
 
 Both paths evaluate the same expressions in the same order; they differ where libm's
 ``pow``/``exp``/``log``/``cos``/``tanh`` round differently from numpy's loops (an ulp an
