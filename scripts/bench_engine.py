@@ -245,8 +245,10 @@ def _u1_split(engine, square, t_end: float, repeat: int, k: int) -> int:
     timing adds nothing measurable); returns the variants' counter ``k``."""
     from fpem.engine.march.kernels import segment_kernels, step_kernel, sweep_kernel
     spent: dict = {}
+    # (before 25 Dec 2026 the fuel film and the cycle work were sweep_kernel's)
+    after = segment_kernels if hasattr(segment_kernels, "fuel_film") else sweep_kernel
     wrapped = [(step_kernel, "march"), (step_kernel, "_due"), (segment_kernels, "pressures"),
-               (sweep_kernel, "fuel_film"), (sweep_kernel, "cycle_work")]
+               (after, "fuel_film"), (after, "cycle_work")]
     originals = [getattr(mod, name) for mod, name in wrapped]
 
     def timer(fn, name):

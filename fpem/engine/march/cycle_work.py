@@ -43,8 +43,8 @@ def cycle_imep(engine, params, grid, idx, t, pressure):
 
 def _cycle_imep_compiled(engine, params, grid, idx, t, pressure):
     """:func:`cycle_imep` with the work integral and the cycle starts compiled
-    (:func:`fpem.engine.march.kernels.sweep_kernel.cycle_work`: the same numbers)."""
-    from fpem.engine.march.kernels import sweep_kernel
+    (:func:`fpem.engine.march.kernels.segment_kernels.cycle_work`: the same numbers)."""
+    from fpem.engine.march.kernels import segment_kernels
     n_nodes, n_cyl = pressure.shape
     theta = grid.theta(idx)
     phi = firing_angles(engine)
@@ -53,11 +53,11 @@ def _cycle_imep_compiled(engine, params, grid, idx, t, pressure):
     starts = np.empty((n_cyl, width), np.int64)
     k_start = np.empty((n_cyl, width), np.int64)
     counts = np.empty(n_cyl, np.int64)
-    sweep_kernel.cycle_work(np.ascontiguousarray(pressure, float), grid.ratio,
-                            np.ascontiguousarray(idx, np.int64),
-                            params.pressure_model.piston_area, grid.h, theta,
-                            float(grid.theta(idx[0] - 1)), phi, _TWO_PI, FOUR_PI, cum,
-                            starts, k_start, counts)
+    segment_kernels.cycle_work(np.ascontiguousarray(pressure, float), grid.ratio,
+                               np.ascontiguousarray(idx, np.int64),
+                               params.pressure_model.piston_area, grid.h, theta,
+                               float(grid.theta(idx[0] - 1)), phi, _TWO_PI, FOUR_PI, cum,
+                               starts, k_start, counts)
     swept = params.pressure_model.swept_volume
     rows, times = [], []
     for b in range(n_cyl):

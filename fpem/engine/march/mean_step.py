@@ -109,7 +109,7 @@ def march(run, data: MeanData, seg: dict, theta, inertia, start, hist, kinks):
         segment_sweep._EMPTY_2, segment_sweep._EMPTY_2, segment_sweep._EMPTY_2,
         segment_sweep._EMPTY_2, np.zeros((11, 0)), der, info)
     return segment_sweep.finish_march(run, status, info, theta, start[0], y_t, y_p, y_e, w,
-                                      tau, f, mass, evals, der)
+                                      tau, f, mass, evals, der, sw.calls)
 
 
 # realization b's arguments the mean march does not read: the charge's shape parts

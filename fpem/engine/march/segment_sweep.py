@@ -81,7 +81,7 @@ def sweep_data(params, inputs, forcing, rel_step: float, slope_renewal: float,
     """The kernel's arguments for this run, or None when the numpy sweeps must run
     (``rel_step``: the relative step of ``P_man`` for the manifold equation's slope;
     ``slope_renewal``: the sweeps' relative change below which the slope is taken once
-    more, :meth:`fpem.engine.march.integrator._Run.converge`; ``callables``: an input may
+    more, :meth:`fpem.engine.march.run.Run.converge`; ``callables``: an input may
     be a Python callable, for the step march only: the compiled sweeps call none)."""
     if params.realization != "b" or getattr(forcing, "mode", None) != "conserved":
         return None
@@ -305,7 +305,7 @@ def _keep_segment(forcing, seg, f, mass, ev_out, n_ev, slot_base, slot_map, xn, 
 
 
 def converge(run, data: SweepData, seg: dict, theta, inertia, start, guess):
-    """:meth:`fpem.engine.march.integrator._Run.converge` on the compiled kernel (same returns,
+    """:meth:`fpem.engine.march.run.Run.converge` on the compiled kernel (same returns,
     same errors)."""
     from fpem.engine.march.kernels import sweep_kernel
     forcing, h = run.forcing, run.grid.h
@@ -372,7 +372,7 @@ def manifold_pressure_error(value: float, k: int, y_t, theta, t0: float):
 
 
 def first_guess(theta, inertia, start, prev, prev_prev):
-    """:meth:`fpem.engine.march.integrator._Run.first_guess` compiled: ``(t, P_man, E)``."""
+    """:meth:`fpem.engine.march.run.Run.first_guess` compiled: ``(t, P_man, E)``."""
     from fpem.engine.march.kernels import segment_kernels
     m = theta.size
     y_t, y_p, y_e = np.empty(m), np.empty(m), np.empty(m)
@@ -386,13 +386,13 @@ def first_guess(theta, inertia, start, prev, prev_prev):
 
 
 def fuel_film(data: SweepData, y_p, w, m0, h, inject=None):
-    """:meth:`fpem.engine.march.integrator._Run.fuel_film` compiled: ``(m_ff, m_ao, m_fo)``."""
-    from fpem.engine.march.kernels import sweep_kernel
+    """:meth:`fpem.engine.march.run.Run.fuel_film` compiled: ``(m_ff, m_ao, m_fo)``."""
+    from fpem.engine.march.kernels import segment_kernels
     m = y_p.size
     y_m, m_ao, m_fo = np.empty(m), np.empty(m), np.empty(m)
-    sweep_kernel.fuel_film(y_p, w, float(m0), h, data.air, data.eta_v, data.fuel,
-                           inject is not None, _EMPTY_BOOL if inject is None else inject,
-                           y_m, m_ao, m_fo)
+    segment_kernels.fuel_film(y_p, w, float(m0), h, data.air, data.eta_v, data.fuel,
+                              inject is not None, _EMPTY_BOOL if inject is None else inject,
+                              y_m, m_ao, m_fo)
     return y_m, m_ao, m_fo
 
 
@@ -459,7 +459,8 @@ def march(run, data: SweepData, seg: dict, theta, inertia, start, hist, kinks):
         *_mode_args(data, n), data.call_addresses, np.empty(slot_base.shape), np.empty(n),
         np.empty((3, 4)),
         w, tau, f, mass, xn, yn, x_b, zf, ev_out, der, info)
-    finish_march(run, status, info, theta, t0, y_t, y_p, y_e, w, tau, f, mass, evals, der)
+    finish_march(run, status, info, theta, t0, y_t, y_p, y_e, w, tau, f, mass, evals, der,
+                 data.calls)
     last = int(info[2])
     if last < m - 1:
         rest = slice(last + 1, m)
@@ -474,15 +475,14 @@ def march(run, data: SweepData, seg: dict, theta, inertia, start, hist, kinks):
 
 
 def finish_march(run, status: int, info, theta, t0: float, y_t, y_p, y_e, w, tau, f, mass,
-                 evals, der):
+                 evals, der, calls: InputCalls | None):
     """After :func:`fpem.engine.march.kernels.step_kernel.march`: the exception of an input's
-    callable raised (status 4, or a failure after the march's last check), its status 1-3
-    raised as the error it stands for; the nodes after the last one solved filled with its
-    state, their times one second later.  Returns the march's outputs as :func:`march`
-    does."""
-    data = run.compiled.sweep if hasattr(run.compiled, "sweep") else run.compiled
-    if data.calls is not None:
-        data.calls.raise_pending()
+    callable (``calls``) raised (status 4, or a failure after the march's last check), its
+    status 1-3 raised as the error it stands for; the nodes after the last one solved
+    filled with its state, their times one second later.  Returns the march's outputs as
+    :func:`march` does."""
+    if calls is not None:
+        calls.raise_pending()
     if status in (2, 3):
         raise _stopped(status, run, info, y_t, theta, t0)
     if status == 1:

@@ -3,13 +3,13 @@
 * :mod:`~fpem.engine.march.kernels.step_kernel`: the default march, node by node
   (fourth-order Adams-Moulton), of every realization and charge;
 * :mod:`~fpem.engine.march.kernels.sweep_kernel`: the fixed-point sweeps of one segment
-  (realization b, the conserved charge), the fuel film and the cycle work;
+  (realization b, the conserved charge) and the spark look-up both marches share;
 * :mod:`~fpem.engine.march.kernels.kink_kernel`: the quadrature's correction at a throttle
   profile's breakpoints, for both marches;
 * :mod:`~fpem.engine.march.kernels.mean_kernel`: the quasi-steady charge at one node
   (realizations a and MVEM, and b's quasi-steady charge);
-* :mod:`~fpem.engine.march.kernels.segment_kernels`: a segment's first guess and recorded
-  cylinder pressures;
+* :mod:`~fpem.engine.march.kernels.segment_kernels`: a segment's first guess, recorded
+  cylinder pressures and fuel film, and a run's cycle work;
 * :mod:`~fpem.engine.march.kernels.input_calls`: the inputs' Python callables, called from
   the step march.
 

@@ -22,7 +22,7 @@ derivative through ``dP_dot/dA = k_man C_d p_amb sqrt(2 gamma / (gamma - 1)) bet
 (:mod:`fpem.engine.air.positioner`) on either side is left alone.
 
 One function serves both sweeps: the compiled sweeps (:mod:`fpem.engine.march.kernels.sweep_kernel`)
-call it compiled, the numpy sweeps (:class:`fpem.engine.march.integrator._Run`) its Python
+call it compiled, the numpy sweeps (:class:`fpem.engine.march.run.Run`) its Python
 original (``throttle_kinks.py_func``): the same operations on the same floats.  The step
 march (:mod:`fpem.engine.march.kernels.step_kernel`) corrects each Adams-Moulton step the same
 way (:func:`crossing`, :func:`kinks_known`, :func:`remember`, inlined there).

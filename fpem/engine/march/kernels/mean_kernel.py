@@ -15,26 +15,11 @@ import math
 import numba
 
 from fpem.engine.cylinder.charge_kernel import _heat_release_ln
-from fpem.engine.march.kernels.input_calls import call_input
-from fpem.engine.march.kernels.sweep_kernel import _interp, _spark_map
+from fpem.engine.march.kernels.sweep_kernel import spark_advance
 
 __all__ = ["mean_gas", "quasi_steady_slots"]
 
 _FOUR_PI = 4.0 * math.pi
-
-
-@numba.njit(inline="always")
-def _node_advance(p, w, t, spark_kind, spark_s, spark_l, spark_a, calls):
-    """The node's spark advance, deg: of the map (``spark_kind`` 1) at ``(omega, P_man)``,
-    of the profile (2) at ``t``, of the callable (3) at ``(t, omega, P_man)``; 0 for a
-    constant spark (per cylinder: :func:`_soc_eta`)."""
-    if spark_kind == 1:
-        return _spark_map(w, p, spark_s, spark_l, spark_a)
-    if spark_kind == 2:
-        return _interp(t, spark_s, spark_l)
-    if spark_kind == 3:
-        return call_input(calls[2], t, w, p)
-    return 0.0
 
 
 @numba.njit(inline="always")
@@ -57,7 +42,7 @@ def mean_gas(k, p, w, t, eta_w, fired, fired_work, motored_work, work_table, wor
     """``(tau_i - tau_p, its slope in P_man)`` at node ``k`` of state ``(P_man, omega) =
     (p, w)`` at time ``t`` (``eta_w = eta_v(omega)``; ``fired`` (m, N), or (1, 1): every
     cycle fired): ``EngineParams.indicated_torques``' sums, the cylinders in order."""
-    adv = _node_advance(p, w, t, spark_kind, spark_s, spark_l, spark_a, calls)
+    adv = spark_advance(p, w, t, spark_kind, spark_s, spark_l, spark_a, calls)
     ln_x, ln_w = math.log(p), math.log(w)
     total = 0.0
     slope = 0.0
@@ -101,7 +86,7 @@ def quasi_steady_slots(p, w, t, eta_w, rise, spark_kind, spark_const, spark_s, s
     of ``eta_v P_man``) and ``eta_hr`` at the node's spark, and ``soc``
     (:meth:`fpem.engine.params.EngineParams.quasi_steady_rise` at one node; no cut-off,
     no wall-loss term: ``GasForcing.gas_term``'s quasi-steady branch)."""
-    adv = _node_advance(p, w, t, spark_kind, spark_s, spark_l, spark_a, calls)
+    adv = spark_advance(p, w, t, spark_kind, spark_s, spark_l, spark_a, calls)
     ln_x, ln_w = math.log(p), math.log(w)
     for c in range(rise.size):
         soc, eta = _soc_eta(c, adv, ln_x, ln_w, spark_kind, spark_const, heat_on, axes, sizes,

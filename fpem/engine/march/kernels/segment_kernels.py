@@ -1,19 +1,22 @@
-"""Compiled loops around the segment sweeps of :mod:`fpem.engine.march.kernels.sweep_kernel`: a
-segment's first guess and the cylinder pressures of a converged segment, each the numpy
-path's expressions in their order (the same numbers; :mod:`fpem.engine.march.segment_sweep`
-calls them).  They call no other compiled function, so numba's disk cache of each stays
-valid by this file alone.
+"""Compiled loops around a march's segments: the sweeps' first guess, and for both marches
+a segment's recorded cylinder pressures and fuel film and a run's cycle work, each the
+numpy path's expressions in their order (the same numbers; :mod:`fpem.engine.march.
+segment_sweep` and :mod:`fpem.engine.march.cycle_work` call them).  The fuel film takes the
+sweeps' quadrature and polynomial (:mod:`fpem.engine.march.kernels.sweep_kernel`).
 """
 
 from __future__ import annotations
 
 import math
 
+import numpy as np
+
+from fpem.engine.march.kernels.sweep_kernel import _DEN, _VD, _cumint, _poly
 # numba.njit(cache=True, nogil=True, error_model="numpy"), in memory when no cache location
 # is writable (fpem.mechanism.kernels.CACHED then says so)
 from fpem.mechanism.kernels import _jit
 
-__all__ = ["pressures", "first_guess"]
+__all__ = ["pressures", "first_guess", "fuel_film", "cycle_work"]
 
 
 @_jit
@@ -35,7 +38,7 @@ def pressures(a, b, cu, cg, db, x_b, xn, yn, p_man, varying, cut_on, cutn, cm, o
 
 @_jit
 def first_guess(theta, inertia, t0, p0, e0, mode, a_t, a_p, a_e, b_t, b_p, b_e, y_t, y_p, y_e):
-    """:meth:`fpem.engine.march.integrator._Run.first_guess` (the same expressions): ``mode`` 0
+    """:meth:`fpem.engine.march.run.Run.first_guess` (the same expressions): ``mode`` 0
     constant speed, 1 the increments of the last segment ``a``, 2 those of ``a`` and ``b``
     extrapolated linearly; written into ``y_t, y_p, y_e``."""
     m = theta.size
@@ -60,3 +63,75 @@ def first_guess(theta, inertia, t0, p0, e0, mode, a_t, a_p, a_e, b_t, b_p, b_e, 
         for i in range(m):
             y_e[i] = e0
             y_p[i] = p0
+
+
+@_jit
+def fuel_film(y_p, w, m0, h, air, eta_v, fuel, masked, inject, y_m, m_ao, m_fo):
+    """:meth:`fpem.engine.march.run.Run.fuel_film` (``fuel``: A/F, film fraction, film
+    time constant; ``masked``: the injector is off where ``inject`` is False):
+    ``y_m, m_ao, m_fo`` written in place."""
+    m = y_p.size
+    afr, eps, tau_f = fuel[0], fuel[1], fuel[2]
+    m_fi = np.empty(m)
+    a = np.empty(m)
+    cum = np.empty(m)
+    phi = np.empty(m)
+    for i in range(m):
+        m_ao[i] = _poly(eta_v, w[i]) * air[_VD] * w[i] * y_p[i] / air[_DEN]
+        m_fi[i] = m_ao[i] / afr
+        if masked and not inject[i]:
+            m_fi[i] = 0.0
+        dm0 = eps * m_fi[i] - 0.0 / tau_f
+        dm1 = eps * m_fi[i] - 1.0 / tau_f
+        inv_w = 1.0 / w[i]
+        a[i] = (dm1 - dm0) * inv_w
+        phi[i] = dm0 * inv_w            # kept until the factor is known
+    _cumint(a, h, cum)
+    for i in range(m):
+        f = math.exp(cum[i])
+        a[i] = phi[i] / f
+        phi[i] = f
+    _cumint(a, h, cum)
+    for i in range(m):
+        y_m[i] = phi[i] * (m0 + cum[i])
+        m_fo[i] = (1.0 - eps) * m_fi[i] + y_m[i] / tau_f
+
+
+@_jit
+def cycle_work(pressure, ratio, idx, area, h, theta, theta_before, phi, two_pi, four_pi,
+               cum, starts, k_start, counts):
+    """The cumulative indicated work and the cycle starts of :func:`fpem.engine.march.
+    cycle_work.cycle_imep` (the same expressions in their order).
+
+    ``pressure`` (M, N) at the grid nodes ``idx`` (angles ``theta``; ``theta_before``: the
+    node before the first), ``ratio`` the grid's ``s'`` (n, N), ``area`` the piston areas.
+    Writes ``cum[b]``: ``int -p A s' dtheta`` from the first node (fourth-order rule), and
+    for each cylinder the nodes where its cycle index ``floor((theta - phi_b + 2 pi) /
+    (4 pi) + 1e-12)`` changes (``starts[b, :counts[b]]``, the new index in ``k_start``)."""
+    m, n_cyl = pressure.shape
+    n_grid = ratio.shape[0]
+    wd = np.empty(m)
+    row = np.empty(m)
+    rows = np.empty(m, np.int64)          # idx % n_grid, counted on along consecutive nodes
+    for i in range(m):
+        if i > 0 and idx[i] == idx[i - 1] + 1:
+            j = rows[i - 1] + 1
+            rows[i] = 0 if j == n_grid else j
+        else:
+            rows[i] = idx[i] % n_grid
+    for b in range(n_cyl):
+        for i in range(m):
+            wd[i] = -pressure[i, b] * area[b] * ratio[rows[i], b]
+        _cumint(wd, h, row)
+        for i in range(m):
+            cum[b, i] = row[i]
+        k_prev = math.floor((theta_before - phi[b] + two_pi) / four_pi + 1e-12)
+        c = 0
+        for i in range(m):
+            k = math.floor((theta[i] - phi[b] + two_pi) / four_pi + 1e-12)
+            if k != k_prev:
+                starts[b, c] = i
+                k_start[b, c] = k
+                c += 1
+            k_prev = k
+        counts[b] = c

@@ -1,6 +1,6 @@
 """Compiled fixed-point sweeps of one crank-angle segment (realization b, conserved charge).
 
-:func:`converge` is :meth:`fpem.engine.march.integrator._Run.converge` with the gas term of
+:func:`converge` is :meth:`fpem.engine.march.run.Run.converge` with the gas term of
 :meth:`fpem.engine.march.cycle_forcing.GasForcing.gas_term` (``charge="conserved"``) as one numba
 kernel: throttle and port flow (:mod:`fpem.engine.air.airpath`), friction and load, the
 integrating-factor solve of the manifold equation, the per-cycle events at IVC (port mass by
@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 
 # the heat-release lookup of one event, in numpy's order of operations
@@ -38,7 +39,7 @@ from fpem.engine.march.kernels.kink_kernel import throttle_kinks
 # is writable (fpem.mechanism.kernels.CACHED then says so)
 from fpem.mechanism.kernels import _jit
 
-__all__ = ["converge", "fuel_film", "cycle_work"]
+__all__ = ["converge"]
 
 
 @_jit
@@ -175,6 +176,22 @@ def _spark_map(w, p, s, ld, a):
             + (1 - u) * v * a[i, j + 1] + u * v * a[i + 1, j + 1])
 
 
+@numba.njit(inline="always")
+def spark_advance(p, w, t, spark_kind, spark_s, spark_l, spark_a, calls):
+    """The spark advance of a state ``(P_man, omega, t) = (p, w, t)``, deg: of the map
+    (``spark_kind`` 1) at ``(omega, P_man)``, of the profile (2) at ``t``, of the callable
+    (3, ``calls[2]``) at ``(t, omega, P_man)``; 0 for a constant spark (per cylinder: the
+    caller's).  The events' look-up (:func:`_event`) and the step march's at a node
+    (:mod:`fpem.engine.march.kernels.mean_kernel`)."""
+    if spark_kind == 1:
+        return _spark_map(w, p, spark_s, spark_l, spark_a)
+    if spark_kind == 2:
+        return _interp(t, spark_s, spark_l)
+    if spark_kind == 3:
+        return call_input(calls[2], t, w, p)
+    return 0.0
+
+
 @_jit
 def _events(ev_q, ev_s, ev_b, y_t, p, w, f, mass, last_m, h, spark_kind, spark_const,
             spark_s, spark_l, spark_a, heat_on, axes, sizes, flat, offsets, rise_per_air,
@@ -220,12 +237,8 @@ def _event(q, s, b, h, t_q, p_q, w_q, m_q, f_q, t_1, p_1, w_1, m_1, f_1, prev, c
     air = m_e - prev
     if spark_kind == 0:
         adv = spark_const[b] + 0.0 * t_e
-    elif spark_kind == 1:
-        adv = _spark_map(w_e, p_e, spark_s, spark_l, spark_a)
-    elif spark_kind == 2:
-        adv = _interp(t_e, spark_s, spark_l)
     else:
-        adv = call_input(calls[2], t_e, w_e, p_e)
+        adv = spark_advance(p_e, w_e, t_e, spark_kind, spark_s, spark_l, spark_a, calls)
     soc = -(adv * (math.pi / 180.0))
     eta = heat_release(p_e, w_e, soc, b, axes, sizes, flat, offsets) if heat_on else 1.0
     y0 = air * rise_per_air[b]
@@ -457,7 +470,7 @@ def _manifold_solve(new_slope, y_t, y_p, w, eta_w, inv_w, thr, r0, air, h, p0, b
     """The manifold equation on the segment by its integrating factor: ``p_new``.  With
     ``new_slope`` the slope ``b`` in ``P_man`` and its factor ``phi`` first (quasi-Newton:
     kept from sweep 1 and taken once more when the sweeps come within ``air[_RENEW]``:
-    :meth:`fpem.engine.march.integrator._Run.converge` says why); the
+    :meth:`fpem.engine.march.run.Run.converge` says why); the
     quadrature corrected at the breakpoints of a throttle profile (``thr_kind`` 1,
     :mod:`fpem.engine.march.kernels.kink_kernel`).  Returns the first node with ``p_new <= 0``,
     else -1."""
@@ -631,75 +644,3 @@ def converge(t0, p0, e0, y_t, y_p, y_e, inertia, h, e_min, t_end, rtol, max_swee
                         zf[i, c] = zf_t[c, i]
             return 0, sweep + 1
     return 1, max_sweeps
-
-
-@_jit
-def fuel_film(y_p, w, m0, h, air, eta_v, fuel, masked, inject, y_m, m_ao, m_fo):
-    """:meth:`fpem.engine.march.integrator._Run.fuel_film` (``fuel``: A/F, film fraction, film
-    time constant; ``masked``: the injector is off where ``inject`` is False):
-    ``y_m, m_ao, m_fo`` written in place."""
-    m = y_p.size
-    afr, eps, tau_f = fuel[0], fuel[1], fuel[2]
-    m_fi = np.empty(m)
-    a = np.empty(m)
-    cum = np.empty(m)
-    phi = np.empty(m)
-    for i in range(m):
-        m_ao[i] = _poly(eta_v, w[i]) * air[_VD] * w[i] * y_p[i] / air[_DEN]
-        m_fi[i] = m_ao[i] / afr
-        if masked and not inject[i]:
-            m_fi[i] = 0.0
-        dm0 = eps * m_fi[i] - 0.0 / tau_f
-        dm1 = eps * m_fi[i] - 1.0 / tau_f
-        inv_w = 1.0 / w[i]
-        a[i] = (dm1 - dm0) * inv_w
-        phi[i] = dm0 * inv_w            # kept until the factor is known
-    _cumint(a, h, cum)
-    for i in range(m):
-        f = math.exp(cum[i])
-        a[i] = phi[i] / f
-        phi[i] = f
-    _cumint(a, h, cum)
-    for i in range(m):
-        y_m[i] = phi[i] * (m0 + cum[i])
-        m_fo[i] = (1.0 - eps) * m_fi[i] + y_m[i] / tau_f
-
-
-@_jit
-def cycle_work(pressure, ratio, idx, area, h, theta, theta_before, phi, two_pi, four_pi,
-               cum, starts, k_start, counts):
-    """The cumulative indicated work and the cycle starts of :func:`fpem.engine.march.
-    cycle_work.cycle_imep` (the same expressions in their order).
-
-    ``pressure`` (M, N) at the grid nodes ``idx`` (angles ``theta``; ``theta_before``: the
-    node before the first), ``ratio`` the grid's ``s'`` (n, N), ``area`` the piston areas.
-    Writes ``cum[b]``: ``int -p A s' dtheta`` from the first node (fourth-order rule), and
-    for each cylinder the nodes where its cycle index ``floor((theta - phi_b + 2 pi) /
-    (4 pi) + 1e-12)`` changes (``starts[b, :counts[b]]``, the new index in ``k_start``)."""
-    m, n_cyl = pressure.shape
-    n_grid = ratio.shape[0]
-    wd = np.empty(m)
-    row = np.empty(m)
-    rows = np.empty(m, np.int64)          # idx % n_grid, counted on along consecutive nodes
-    for i in range(m):
-        if i > 0 and idx[i] == idx[i - 1] + 1:
-            j = rows[i - 1] + 1
-            rows[i] = 0 if j == n_grid else j
-        else:
-            rows[i] = idx[i] % n_grid
-    for b in range(n_cyl):
-        for i in range(m):
-            wd[i] = -pressure[i, b] * area[b] * ratio[rows[i], b]
-        _cumint(wd, h, row)
-        for i in range(m):
-            cum[b, i] = row[i]
-        k_prev = math.floor((theta_before - phi[b] + two_pi) / four_pi + 1e-12)
-        c = 0
-        for i in range(m):
-            k = math.floor((theta[i] - phi[b] + two_pi) / four_pi + 1e-12)
-            if k != k_prev:
-                starts[b, c] = i
-                k_start[b, c] = k
-                c += 1
-            k_prev = k
-        counts[b] = c
