@@ -15,16 +15,19 @@ whose runs all fell back to the sweeps would fail here, not pass with nothing ch
 import numpy as np
 import pytest
 
+from fpem.definition import load_engine
 from fpem.engine.commands.inputs import EngineInputs, ThrottleProfile
 from fpem.engine.march.batch import BatchMember, simulate_batch
 from fpem.engine.march.integrator import simulate_engine
 from fpem.engine.params import EngineParams
 from fpem.engine.scenarios import common, registry
+from shipped_paths import ENGINES_DIR
 from test_step_kernel import WORSE, _errors
 
 #: the scenarios of fpem.engine (fpem.control's idle-speed-control integrates its closed
-#: loop with python-control's system, and its open loop has a load of (t, omega), which
-#: only the sweeps run)
+#: loop with python-control's system; its one simulate_engine run, the throttle held
+#: through a load step of (t, omega), is :func:`test_idle_speed_controls_open_loop_against_
+#: the_fine_grid`'s)
 SCENARIOS = [n for n, s in registry.SCENARIOS.items() if s.run.__module__.startswith(
     "fpem.engine.")]
 
@@ -64,6 +67,34 @@ def test_every_scenario_run_against_the_fine_grid(monkeypatch, tmp_path, name):
     for params, inputs, t_end, kw, run in step_runs:
         (ew, ep), (sw, sp) = _against_the_fine_grid(params, inputs, t_end, kw, run)
         assert ew <= WORSE * sw and ep <= WORSE * sp, (name, ew, sw, ep, sp)
+
+
+def test_idle_speed_controls_open_loop_against_the_fine_grid(monkeypatch):
+    """idle-speed-control's one ``simulate_engine`` run (``fpem.control.scenario._open_loop``:
+    the designed controller's throttle held, a load step of ``(t, omega)`` as a Python
+    callable, a misfire; 5 s at idle) takes the step march since the march calls the
+    callables (fpem/engine/march/kernels/input_calls.py), and is held to the fine grid as
+    the other scenarios' runs are.  Measured (25 Dec): the step march 0.0027 rad/s and
+    0.149 Pa from the 0.5 deg sweeps, the 2 deg sweeps 0.0033 rad/s and 0.171 Pa."""
+    from fpem.control import scenario as idle_scenario
+    from fpem.control.idle import design_idle_controller
+    engine = load_engine(ENGINES_DIR / "thesis_i4.toml")
+    ctrl = design_idle_controller(engine, idle_scenario.IDLE_SPEED, 0.0,
+                                  bandwidth=idle_scenario.BANDWIDTH,
+                                  phase_margin=idle_scenario.PHASE_MARGIN)
+    calls = []
+
+    def recording(params, inputs, t_end, **kw):
+        r = simulate_engine(params, inputs, t_end, **kw)
+        calls.append((params, inputs, t_end, kw, r))
+        return r
+    monkeypatch.setattr(idle_scenario, "simulate_engine", recording)
+    run, stall = idle_scenario._open_loop(engine, ctrl, idle_scenario.T_END)
+    assert stall is None and len(calls) == 1
+    params, inputs, t_end, kw, run = calls[0]
+    assert callable(inputs.load_torque) and run.info["march"] == "step"
+    (ew, ep), (sw, sp) = _against_the_fine_grid(params, inputs, t_end, kw, run)
+    assert ew <= WORSE * sw and ep <= WORSE * sp, (ew, sw, ep, sp)
 
 
 def test_a_batch_against_the_fine_grid(params, throttles):
