@@ -333,7 +333,8 @@ class EngineInputs:
         and the checks call it with arrays, the step march with single values); ValueError
         naming the input when it cannot take them (a function written for one value, ``10.0
         if t < 1.0 else 20.0``, fails on an array; ``np.where(t < 1.0, 10.0, 20.0)`` takes
-        both) or returns a shape that does not broadcast to them."""
+        both) or returns a shape that does not broadcast to them; then with single values,
+        for which it must return a single value (not ``[value]``)."""
         t = np.zeros(2)
         w, p = np.full(2, 100.0), np.full(2, 5e4)
         spark = self.spark_advance_deg
@@ -359,6 +360,19 @@ class EngineInputs:
                 raise ValueError(f"{name}: the function returned shape {out.shape} for "
                                  f"arrays ({shown}) of shape {t.shape}: it must return one "
                                  f"value per time (a scalar or the arguments' shape)")
+            try:
+                single = np.shape(fn(*(float(a[0]) for a in args)))
+            except Exception as exc:
+                raise ValueError(
+                    f"{name}: called with single values ({shown}) at t = 0, the function "
+                    f"raised {type(exc).__name__}: {exc}. The step march calls inputs given "
+                    f"as functions with single values (floats), the start and the checks "
+                    f"with arrays: write it for both (np.where, np.interp)") from exc
+            if single != ():
+                raise ValueError(f"{name}: the function returned shape {single} for single "
+                                 f"values ({shown}) at t = 0: it must return a single value "
+                                 f"for them (the step march calls it with single values), "
+                                 f"e.g. np.where(...) or a float, not a list or [value]")
 
     def throttle_deg(self, t):
         """Throttle angle at time(s) ``t``, deg."""

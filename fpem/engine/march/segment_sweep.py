@@ -199,8 +199,11 @@ def input_tables(params, inputs, sched, callables: bool = False) -> tuple | None
         spark = (3, np.zeros(1), np.zeros(1), np.zeros(1), dummy)
     else:
         return None
+    intake = params.intake
     return (throttle + positioner_table(params), load, spark,
-            InputCalls(**calls) if calls else None)
+            InputCalls(**calls, throttle_range=(intake.throttle_min_deg, intake.throttle_max_deg,
+                                                airpath.throttle_range_text(intake)))
+            if calls else None)
 
 
 def heat_table(charge) -> tuple:

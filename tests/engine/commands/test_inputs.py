@@ -53,6 +53,11 @@ def test_checked_breakpoints_returns_floats_and_allows_steps():
     (dict(throttle=15.0, spark_advance_deg=lambda t, w, p: np.full(4, 20.0)),
      r"spark_advance_deg: the function returned shape \(4,\) for arrays \(t, omega, P_man\) "
      r"of shape \(2,\)"),
+    (dict(throttle=lambda t: [15.0]),
+     r"throttle: the function returned shape \(1,\) for single values \(t\) at t = 0"),
+    (dict(throttle=15.0, load_torque=lambda t, w: 2.0 + 0.0 * w[...]),   # arrays only
+     r"load_torque: called with single values \(t, omega\) at t = 0, the function raised "
+     r"TypeError"),
 ])
 def test_a_callable_for_one_value_is_named(kw, message):
     """The mistake of a function written for one value is caught at the front door, with

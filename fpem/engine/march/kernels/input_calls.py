@@ -15,7 +15,11 @@ first one, answers the kernel with the last good value (never NaN: the kernels i
 tables by the spark), and raises the run's flag ``addresses[3]``, which the march reads
 after each evaluation and answers with status 4; :meth:`InputCalls.raise_pending` then
 raises the kept exception with a note naming the input and the time.  A callable that
-returns NaN or an infinity is such an error too (ValueError).
+returns NaN or an infinity is such an error too (ValueError), and so is a throttle angle
+outside the engine's throttle range (``throttle_range``: the throttle area of eq. 3.21b is
+defined there; the numpy sweeps' :func:`fpem.engine.air.airpath.throttle_area` raises on
+such an angle, and the run's front door samples a callable at 1001 times only, so a
+shorter excursion reaches the march).
 
 Measured on this host: 0.3 us a call of a plain lambda, 3 us of a scalar ``np.interp``.
 """
@@ -59,9 +63,12 @@ class InputCalls:
     keeps the wrappers alive: hold it for as long as a kernel may call them.
     """
 
-    def __init__(self, throttle=None, load=None, spark=None):
+    def __init__(self, throttle=None, load=None, spark=None, throttle_range=None):
+        """``throttle_range``: ``(lowest, highest, text)``, the throttle angles the callable
+        may return, deg, and the range's words for the message (None: any finite angle)."""
         self.addresses = np.zeros(4, np.int64)
         self.error: BaseException | None = None
+        self._range = throttle_range
         self._wrappers = []
         for i, (name, fn, arity) in enumerate((("throttle", throttle, 1),
                                                ("load_torque", load, 2),
@@ -77,6 +84,8 @@ class InputCalls:
         last = [0.0]
         call = fn if arity == 3 else (lambda t, w, p: fn(t, w)) if arity == 2 else \
             (lambda t, w, p: fn(t))
+        lo, hi, words = self._range if name == "throttle" and self._range is not None \
+            else (-np.inf, np.inf, "")
 
         def wrapper(t, omega, p_man):
             if self.error is None:
@@ -88,8 +97,14 @@ class InputCalls:
                                  f"step march)")
                     self._fail(exc)
                 else:
-                    if value - value == 0.0:  # finite
+                    finite = value - value == 0.0
+                    if finite and lo <= value <= hi:   # (a throttle: within its range)
                         last[0] = value
+                    elif finite:
+                        self._fail(ValueError(f"{name}: {value:g} deg at "
+                                              f"{_state_text(arity, t, omega, p_man)} lies "
+                                              f"outside {words} (the callable's value, "
+                                              f"called from the step march)"))
                     else:
                         self._fail(ValueError(f"{name}: the callable returned {value} at "
                                               + _state_text(arity, t, omega, p_man)))

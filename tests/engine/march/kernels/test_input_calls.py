@@ -143,6 +143,31 @@ def test_a_failing_callable_stops_the_run(params, throttles, realization):
     assert "spark_advance_deg callable" in info.value.__notes__[0]
 
 
+@pytest.mark.parametrize("realization, charge", [("b", "conserved"), ("b", "quasi-steady"),
+                                                 ("a", "conserved"), ("mvem", "conserved")])
+def test_a_throttle_outside_its_range_stops_the_step_march(params, throttles, realization,
+                                                           charge):
+    """An excursion shorter than the front door's 1001 samples (0.3 ms in 0.5 s) reaches
+    the march: the step march stops at it as the numpy sweeps' throttle area does (the
+    area of eq. 3.21b is defined on the engine's range); before, it ran on at 120 deg."""
+    p = params.with_realization(realization)
+    thr = throttles[150.0]
+    glitch = EngineInputs(throttle=lambda t: np.where((t > 0.3001) & (t < 0.3004), 120.0, thr))
+    with pytest.raises(ValueError, match=r"throttle: 120 deg at t = 0\.300[1-4][0-9]* s lies "
+                       r"outside the throttle range \[0, 90\] deg .*step march"):
+        simulate_engine(p, glitch, 0.5, charge=charge)
+    with pytest.raises(ValueError, match="outside the throttle range"):
+        simulate_engine(p, glitch, 0.5, charge=charge, march="sweeps")
+
+
+def test_an_infinite_load_stops_the_step_march(params, throttles):
+    thr = throttles[150.0]
+    x0 = steady_state(params, EngineInputs(throttle=thr)).state(0.1)
+    load = lambda t, w: np.where(np.asarray(t) > 0.1, np.inf, 2.0 + 0.0 * np.asarray(w))  # noqa
+    with pytest.raises(ValueError, match=r"load_torque: the callable returned inf at t = 0\.10"):
+        simulate_engine(params, EngineInputs(throttle=thr, load_torque=load), 0.3, x0=x0)
+
+
 def test_a_callable_for_one_value_is_caught_at_the_front_door(params):
     """Written for one value, a callable passes on the step march but not through the
     start and the checks, which call it with arrays: simulate_engine says so first."""
