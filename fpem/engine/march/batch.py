@@ -150,9 +150,14 @@ def simulate_batch(members: Sequence[BatchMember], t_end: float, *, step_deg: fl
 
 
 def _raise_first(out: list) -> list:
-    """``out``, or the first member's exception in it raised."""
-    for res in out:
+    """``out``, or the first member's exception in it raised, with a note naming the
+    member (its index in ``members``: in a batch of hundreds the error alone does not say
+    which one failed)."""
+    for k, res in enumerate(out):
         if isinstance(res, BaseException):
+            res.add_note(f"(member {k} of the {len(out)} of simulate_batch, the first that "
+                         "failed; errors='return' gives each member's result or exception "
+                         "in its place)")
             raise res
     return out
 

@@ -64,8 +64,10 @@ def test_failed_member_is_returned_or_raised(members):
     assert isinstance(out[2], ValueError) and "throttle" in str(out[2])
     alone = simulate_engine(m.engine, m.inputs, 0.5, x0=m.x0)
     np.testing.assert_array_equal(out[1].speed, alone.speed)
-    with pytest.raises(EngineStallError):
-        simulate_batch([m, stall], 0.5)
+    with pytest.raises(EngineStallError) as info:
+        simulate_batch([m, stall, bad], 0.5)
+    # the error names its member (in a batch of hundreds it alone does not say which)
+    assert info.value.__notes__[-1].startswith("(member 1 of the 3 of simulate_batch")
 
 
 def test_other_realizations_run_alone(members):
@@ -124,8 +126,9 @@ def test_workers_give_the_same_results(members):
         for name in FIELDS:
             np.testing.assert_array_equal(getattr(b, name), getattr(a, name), err_msg=name)
     assert isinstance(two[-1], EngineStallError) and two[-1].time == one[-1].time
-    with pytest.raises(EngineStallError):
+    with pytest.raises(EngineStallError) as info:
         simulate_batch(batch, 0.4, workers=2)
+    assert info.value.__notes__[-1].startswith(f"(member {len(batch) - 1} of the {len(batch)} ")
     with pytest.raises(ValueError, match="workers"):
         simulate_batch(batch, 0.4, workers=0)
 
