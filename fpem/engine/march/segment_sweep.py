@@ -498,9 +498,13 @@ def finish_march(run, status: int, info, theta, t0: float, y_t, y_p, y_e, w, tau
                 f"t = {y_t[k - 1]:.4f} s, theta = {theta[k - 1]:.2f} rad (toward "
                 f"{run.min_speed} rad/s; the march cannot resolve it below)",
                 time=float(y_t[k - 1]), min_speed=run.min_speed)
-        raise RuntimeError(f"the step march did not converge at node {k} of the segment from "
-                           f"t = {t0:.4f} s in {run.max_sweeps} corrections (last relative "
-                           f"change {info[0]:.2e})")
+        after = float(y_t[k - 1]) if k >= 1 else t0
+        raise RuntimeError(f"the step march did not converge after t = {after:.4f} s (node {k} "
+                           f"of the segment from t = {t0:.4f} s, theta = {theta[k]:.2f} rad) in "
+                           f"{run.max_sweeps} corrections (last relative change "
+                           f"{info[0]:.2e}, rtol {run.rtol:g}): raise max_sweeps (now "
+                           f"{run.max_sweeps}: the corrections of a node), or try a finer "
+                           f"step_deg (now {math.degrees(run.grid.h):g})")
     last = int(info[2])
     if last < y_t.size - 1:
         rest = slice(last + 1, y_t.size)

@@ -123,6 +123,17 @@ def test_step_march_stops_at_t_end(params, throttles):
     assert r.info["evaluations_per_node"] < 1.2
 
 
+def test_a_node_that_does_not_converge_says_when_and_what_to_change(params, throttles):
+    """One correction a node (``max_sweeps=1``) leaves the first node that needs a second
+    unconverged: the error names the time, the angle and the two remedies (it named only
+    the node's index in its segment)."""
+    with pytest.raises(RuntimeError, match=r"the step march did not converge after t = "
+                       r"0\.0[0-9]+ s \(node [0-9]+ of the segment from t = 0\.0000 s, theta = "
+                       r"[0-9.]+ rad\) in 1 corrections .*rtol 1e-07\): raise max_sweeps "
+                       r"\(now 1: .*a finer step_deg \(now 2\)"):
+        simulate_engine(params, EngineInputs(throttle=throttles[150.0]), 0.3, max_sweeps=1)
+
+
 def test_step_march_only_where_compiled(params, throttles):
     thr = throttles[150.0]
     inputs = EngineInputs(throttle=lambda t: thr + 0.0 * np.asarray(t))
