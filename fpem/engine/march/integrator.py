@@ -123,6 +123,9 @@ def simulate_engine(engine: Engine | EngineParams, inputs: EngineInputs, t_end: 
         (``FPEM_COMPILED=0``).  ``info["march"]`` says which ran; the two agree within the grid error
         (docs/performance.md).
     max_sweeps : int
+        The most corrections of one node on the step march (about 1.02 are taken on the
+        users' workload), the most sweeps of one segment on the sweeps; beyond them a
+        RuntimeError says where.
     forces : {"table", "direct"}
         ``"table"``: the pressure shapes at the grid nodes from per-run tables when the
         spark does not vary; ``"direct"``: the shapes evaluated at every sweep (slower, same
