@@ -32,14 +32,21 @@ SCENARIOS = [n for n, s in registry.SCENARIOS.items() if s.run.__module__.starts
     "fpem.engine.")]
 
 
-def _recorded_calls(monkeypatch, name, tmp_path):
+def _recording(monkeypatch, module) -> list:
+    """``module.simulate_engine`` replaced by one that records each call and its result
+    into the list returned: ``(params, inputs, t_end, keywords, result)``."""
     calls = []
 
     def recording(params, inputs, t_end, **kw):
         r = simulate_engine(params, inputs, t_end, **kw)
         calls.append((params, inputs, t_end, kw, r))
         return r
-    monkeypatch.setattr(common, "simulate_engine", recording)
+    monkeypatch.setattr(module, "simulate_engine", recording)
+    return calls
+
+
+def _recorded_calls(monkeypatch, name, tmp_path):
+    calls = _recording(monkeypatch, common)
     registry.run_scenario(name, None, tmp_path / "out", progress=False)
     return calls
 
@@ -82,13 +89,7 @@ def test_idle_speed_controls_open_loop_against_the_fine_grid(monkeypatch):
     ctrl = design_idle_controller(engine, idle_scenario.IDLE_SPEED, 0.0,
                                   bandwidth=idle_scenario.BANDWIDTH,
                                   phase_margin=idle_scenario.PHASE_MARGIN)
-    calls = []
-
-    def recording(params, inputs, t_end, **kw):
-        r = simulate_engine(params, inputs, t_end, **kw)
-        calls.append((params, inputs, t_end, kw, r))
-        return r
-    monkeypatch.setattr(idle_scenario, "simulate_engine", recording)
+    calls = _recording(monkeypatch, idle_scenario)
     run, stall = idle_scenario._open_loop(engine, ctrl, idle_scenario.T_END)
     assert stall is None and len(calls) == 1
     params, inputs, t_end, kw, run = calls[0]
