@@ -477,27 +477,25 @@ def _assemble_result(run: Run, info: dict) -> EngineResult:
     eng = params.engine
     cat = {k: (np.concatenate(v) if v else None) for k, v in run.rec.items()}
     theta_all = grid.theta(cat["idx"])
-    n_cyl = eng.n_cylinders
-    pressure = force = imep = imep_time = None
+    pressure = force_scale = imep = imep_time = None
     ti = tp = None
     tau_n = cat["tau"]
     if params.realization == "b":
         pressure = cat["pres"]
-        force = (pressure - params.pressure_model.parameters.crankcase_pressure) \
-            * params.pressure_model.piston_area
+        # the piston force is the result's, from the pressure when first read
+        force_scale = (params.pressure_model.parameters.crankcase_pressure,
+                       params.pressure_model.piston_area)
         imep, imep_time = _cycle_imep(eng, params, grid, cat["idx"], cat["t"], pressure)
     else:
         ti, tp = cat["ti"], cat["tp"]
         tau_n = tau_n + ti - tp
-        if params.realization == "a":
-            force = np.zeros((theta_all.size, n_cyl))
     return EngineResult(
         realization=params.realization, engine=eng, time=cat["t"], crank_angle=theta_all,
         speed=cat["w"], manifold_pressure=cat["p"], fuel_film=cat["m"],
         throttle_deg=inputs.throttle_deg(cat["t"]),
         delivered_air_fuel_ratio=cat["mao"] / np.maximum(cat["mfo"], 1e-300),
         crank_torque=tau_n, indicated_torque=ti, pumping_torque=tp,
-        cylinder_pressure=pressure, piston_force=force, fired=cat["fired"],
+        cylinder_pressure=pressure, force_scale=force_scale, fired=cat["fired"],
         firing_angles=firing_angles(eng), cycle_imep=imep, cycle_firing_time=imep_time,
         info=info, port_air_mass_flow=cat["mao"], start=info["start"],
         cycles=run.forcing.cycle_table() if isinstance(run.forcing, GasForcing)

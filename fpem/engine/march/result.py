@@ -47,7 +47,9 @@ class EngineResult:
     cylinder_pressure : ndarray, shape (n, N) or None
         Pa (realization b).
     piston_force : ndarray, shape (n, N) or None
-        N, > 0 toward the crank (b: gas forces; a: zeros; MVEM: None).
+        N, > 0 toward the crank (b: gas forces; a: zeros; MVEM: None).  Computed on first
+        access from ``cylinder_pressure`` (``(p - p_crankcase) A_piston``), so a result
+        that is never asked for it does not hold it (a fifth of realization b's arrays).
     fired : ndarray of bool, shape (n, N)
         Burn state of each cylinder's current cycle (False in a misfire and in a cycle the
         overrun fuel cut-off left without fuel).
@@ -94,7 +96,6 @@ class EngineResult:
     indicated_torque: np.ndarray | None
     pumping_torque: np.ndarray | None
     cylinder_pressure: np.ndarray | None
-    piston_force: np.ndarray | None
     fired: np.ndarray
     firing_angles: np.ndarray
     cycle_imep: np.ndarray | None
@@ -103,6 +104,19 @@ class EngineResult:
     port_air_mass_flow: np.ndarray | None = None
     cycles: dict | None = None
     start: str = "mean-value"
+    #: realization b: ``(crankcase pressure Pa, piston areas m^2)`` of the piston force
+    force_scale: tuple | None = field(default=None, repr=False)
+
+    @cached_property
+    def piston_force(self) -> np.ndarray | None:
+        """Gas force on each piston, N, > 0 toward the crank, shape (n, N): realization b's
+        ``(p - p_crankcase) A_piston``; zeros for realization a; None for the MVEM."""
+        if self.realization == "b":
+            p_ck, area = self.force_scale
+            return (self.cylinder_pressure - p_ck) * area
+        if self.realization == "a":
+            return np.zeros((self.time.size, self.firing_angles.size))
+        return None
 
     @property
     def state(self) -> np.ndarray:

@@ -44,3 +44,20 @@ def test_result_arrays(params, throttles):
     psi = np.degrees(np.mod(r.crank_angle[k] - firing_angles(params.engine)[0] + np.pi,
                             4 * np.pi) - np.pi)
     assert 0.0 < psi < 40.0
+
+
+def test_piston_force_is_the_pressures_when_read(params, throttles):
+    """The piston force is computed from the cylinder pressure when first read, so a result
+    never asked for it (a batch's, kept by the hundred) does not hold a fifth more arrays;
+    its values are the gas force on each piston, realization a's zeros, the MVEM's None."""
+    inp = EngineInputs(throttle=throttles[150.0])
+    r = simulate_engine(params, inp, 0.1)
+    assert "piston_force" not in r.__dict__             # not held before it is read
+    pm = params.pressure_model
+    expected = (r.cylinder_pressure - pm.parameters.crankcase_pressure) * pm.piston_area
+    # the same expression on the same arrays: the same bits
+    np.testing.assert_array_equal(r.piston_force, expected)
+    assert r.piston_force is r.piston_force              # computed once
+    a = simulate_engine(params.with_realization("a"), inp, 0.05)
+    assert a.piston_force.shape == (a.time.size, 4) and not a.piston_force.any()
+    assert simulate_engine(params.with_realization("mvem"), inp, 0.05).piston_force is None
