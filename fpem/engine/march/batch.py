@@ -34,7 +34,7 @@ import numpy as np
 
 from fpem.engine.march.crank_grid import grid_steps, segment_steps
 from fpem.engine.commands.inputs import EngineInputs
-from fpem.engine.march.integrator import _checked_start, _engine_params, simulate_engine
+from fpem.engine.march.integrator import _engine_params, simulate_engine
 from fpem.engine.march.periodic import START_MODES
 from fpem.engine.params import EngineParams
 
@@ -111,11 +111,12 @@ def simulate_batch(members: Sequence[BatchMember], t_end: float, *, step_deg: fl
         out = _in_processes(members, t_end, dict(settings, start=start, progress=progress),
                             min(workers, len(members)))
         return _raise_first(out) if errors == "raise" else out
-    prepared: list = []
     # id(Engine) -> its EngineParams: members given the same Engine share one (and the
     # tables kept on it); ``members`` keeps the engines alive, so their ids stay unique
     built: dict = {}
-    for m in members:
+    out: list = []
+    last = wall0 = _time.perf_counter()
+    for k, m in enumerate(members):
         try:
             if isinstance(m.engine, EngineParams):
                 params = m.engine
@@ -123,25 +124,13 @@ def simulate_batch(members: Sequence[BatchMember], t_end: float, *, step_deg: fl
                 params = built.get(id(m.engine))
                 if params is None:
                     params = built[id(m.engine)] = _engine_params(m.engine, None)
-            prepared.append((params, _checked_start(params, m.inputs, t_end, m.x0, "table",
-                                                    min_speed)))
-        except Exception as exc:                       # bad member: its own error
-            prepared.append(exc)
-    out: list = []
-    last = wall0 = _time.perf_counter()
-    for k, (m, prep) in enumerate(zip(members, prepared)):
-        if isinstance(prep, BaseException):
-            out.append(prep)
-        else:
-            try:
-                # a member without its own x0 starts as simulate_engine would (its default
-                # start is the one checked above, kept by default_start)
-                own = m.x0 is not None
-                out.append(simulate_engine(prep[0], m.inputs, t_end,
-                                           x0=prep[1] if own else None,
-                                           start="mean-value" if own else start, **settings))
-            except Exception as exc:
-                out.append(exc)
+            # simulate_engine checks the member's inputs and start (a bad member: its own
+            # error, in its place)
+            own = m.x0 is not None
+            out.append(simulate_engine(params, m.inputs, t_end, x0=m.x0,
+                                       start="mean-value" if own else start, **settings))
+        except Exception as exc:
+            out.append(exc)
         if progress and _time.perf_counter() - last > 2.0:
             last = _time.perf_counter()
             print(f"  simulate_batch: {k + 1} / {len(members)} members, "
