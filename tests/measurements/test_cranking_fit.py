@@ -40,9 +40,9 @@ def test_fit_on_the_6g75_capture(tmp_path, capsys):
     assert s["peak_pressure"] < 1.3e5 and s["ripple"] < 1.05
     assert s["mean_rpm"] > fig["mean_rpm"]["model"]
     # against the engine's own capture with its plugs out (rusEFI's, recorded apart from
-    # the other): 188.3 rpm predicted against 163.0 measured (+15.6 %: the model has it
-    # 12 % faster than with the plugs, the captures 2 % slower; docs/cranking.md), ripple
-    # 1.005 against 1.029, spin-up 0.33 against 0.54 s.  A regression guard at the
+    # the other): 188.9 rpm predicted against 163.0 measured (+15.9 %, 25 Dec: the model
+    # has it 12.5 % faster than with the plugs, the captures 2 % slower; docs/cranking.md),
+    # ripple 1.005 against 1.029, spin-up 0.33 against 0.54 s.  A regression guard at the
     # measured miss, not a target met.
     cmp_dir = tmp_path / "compare"
     assert main(["cranking", "simulate", "--engine", str(out / "fitted.toml"), "--plugs",
@@ -89,8 +89,9 @@ def test_kawasaki_fit_with_the_plug_and_prediction_without(tmp_path, capsys):
                  "--compare", str(DATA / "kawasaki-8-1-without-spark-plug-re_18.teeth"),
                  "--wheel", "8-1", "--out", str(pred)]) == 0
     comp = json.loads((pred / "compare.json").read_text())
-    # the prediction: 295.7 against 317.4 rpm measured (-6.8 %: the model has the engine
-    # slower without its plug, the capture 2.5 % faster; docs/cranking.md), ripple 1.004
+    # the prediction: 301.0 against 317.4 rpm measured (-5.2 %, 25 Dec; -6.8 % when the
+    # guard was set, with the same code and older libraries: docs/cranking.md): the model
+    # has the engine slower without its plug, the capture 2.5 % faster; ripple 1.004
     # against 1.049.  A regression guard at the measured miss, not a target met.
     assert comp["relative_error"]["mean_rpm"] == pytest.approx(-0.068, abs=0.02)
     assert comp["model"]["ripple"] < 1.02 and comp["measured"]["ripple"] < 1.06

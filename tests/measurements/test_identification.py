@@ -196,10 +196,10 @@ def test_a_noise_free_log_of_the_shipped_engine_gives_it_back(tmp_path):
     with the default parameters: every parameter within 1 % (issue 26) and the fit
     adequate.  The log's spark is the controller's last commanded advance and the model
     replays it as logged; the run spans the log from its first sample.  Measured on this
-    log: C_D +0.004 %, idle air +0.27 %, a0 -0.008 %, a2 +0.41 % (step march; the sweeps: a0
-    -0.005 %, a2 +0.39 %).  At 10 Hz (``obd_samples``'
-    default) the 50 ms throttle ramps fall between the stamps: C_D +0.10 %, idle air -0.91 %,
-    a0 +0.05 %, a2 +2.06 % (SCENARIO_LOG_PERIOD), which this test fails.  Before the spark and span fixes: a0 +12.6 %, a2 -> 0."""
+    log (25 Dec, docs/measurements.md): C_D +0.009 %, idle air +0.15 %, a0 -0.010 %, a2
+    +0.37 % (step march).  At 10 Hz (``obd_samples``' default) the 50 ms throttle ramps fall
+    between the stamps: C_D +0.095 %, idle air -0.89 %, a0 +0.035 %, a2 +1.99 %, which this
+    test fails (SCENARIO_LOG_PERIOD is the 20 Hz).  Before the spark and span fixes: a0 +12.6 %, a2 -> 0."""
     from fpem.engine.scenarios.common import _idle_high_square_wave
     from fpem.measurements.simulated import SCENARIO_LOG_PERIOD
     i4 = fpem.load_engine(ENGINES / "thesis_i4.toml")
@@ -214,6 +214,6 @@ def test_a_noise_free_log_of_the_shipped_engine_gives_it_back(tmp_path):
     assert set(table) == {"intake.discharge_coefficient", "intake.idle_air_mass_flow",
                           "friction.a0", "friction.a2"}
     for name, row in table.items():
-        # issue 26's bound; the floor measured here is 0.41 % at most (docstring)
+        # issue 26's bound; the floor measured here is 0.37 % at most (docstring)
         assert row["identified"] == pytest.approx(row["initial"], rel=0.01), (name, row)
     assert res.adequacy["adequate"], res.adequacy["why"]
