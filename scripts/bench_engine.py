@@ -289,8 +289,9 @@ def _u1_split(engine, square, t_end: float, repeat: int, k: int) -> int:
 
 
 #: U3's one-core and two-worker batches, each timed this many times, alternated (one pair
-#: varied from 1.16x to 1.96x on the 2-core development host, 24 Dec)
-BATCH_REPEAT = 3
+#: varied from 1.16x to 1.96x on the 2-core development host, 24 Dec; the best of each and
+#: the pairs' median are printed)
+BATCH_REPEAT = 5
 
 
 def _u1_callable(engine, square, t_end: float, repeat: int, k: int, timed, line) -> int:
@@ -406,12 +407,16 @@ def users_figures(engine, args) -> float:
             f"alternated, best of {BATCH_REPEAT} each ...")
         one, two = [], []
         for _ in range(BATCH_REPEAT):
-            one.append(timed(lambda: simulate_batch(members, t_end)))
+            # the last pair's results only: a process that holds every repeat's (2.6 GB at
+            # the fifth pair) forks its workers ever slower (25 Dec: the pairs' ratios 1.49,
+            # then 0.97, 1.03, 0.95, 0.94 with all held)
+            res = res2 = None
+            w_one, c_one, res = timed(lambda: simulate_batch(members, t_end))
+            one.append((w_one, c_one))
             t0 = time.perf_counter()
             res2 = simulate_batch(members, t_end, workers=2)
             two.append(time.perf_counter() - t0)
         wall, cpu = min(o[0] for o in one), min(o[1] for o in one)
-        res = one[-1][2]
         wall2 = min(two)
         speeds = [x.mean_speed(0.0) for x in res]
         if "march" in simulate_batch.__code__.co_varnames:
@@ -428,7 +433,8 @@ def users_figures(engine, args) -> float:
               f"{n * t_end / wall2:.0f}x real time, {wall / wall2:.2f}x one process "
               f"({os.cpu_count()} CPUs; results {'identical' if same else 'DIFFERENT'}; "
               f"the {BATCH_REPEAT} pairs' ratios "
-              f"{', '.join(f'{o[0] / w2:.2f}' for o, w2 in zip(one, two))}); {load()}")
+              f"{', '.join(f'{o[0] / w2:.2f}' for o, w2 in zip(one, two))}, their median "
+              f"{float(np.median([o[0] / w2 for o, w2 in zip(one, two)])):.2f}); {load()}")
     const = EngineInputs(throttle=high)
     x0 = steady_state(params, const).state(0.0)
     simulate_engine(params, const, 0.2, x0=x0)
