@@ -14,6 +14,7 @@ function of the crank angle alone.
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass, field
 from typing import Any, Sequence
 
@@ -298,6 +299,15 @@ def cycle_coordinate(theta, phi):
     return (theta - phi + _TWO_PI) / FOUR_PI + 1e-12
 
 
+def _is_number(value) -> bool:
+    """A real number (a numpy scalar or 0-d array too), not a bool or a string."""
+    if isinstance(value, (bool, np.bool_)):
+        return False
+    if isinstance(value, np.ndarray):
+        return value.ndim == 0 and np.issubdtype(value.dtype, np.number)
+    return isinstance(value, numbers.Real)
+
+
 @dataclass(frozen=True)
 class EngineInputs:
     """Inputs of the engine model.
@@ -327,6 +337,23 @@ class EngineInputs:
     air_fuel_ratio: float | None = None
     load_torque: Any = None
     misfire: MisfirePattern = field(default_factory=MisfirePattern)
+
+    def __post_init__(self):
+        """TypeError naming the input given as something it cannot be (``throttle="15"``
+        failed inside the run with numpy's "could not convert string to float")."""
+        if not (callable(self.throttle) or _is_number(self.throttle)):
+            raise TypeError(f"throttle: a number (deg), a ThrottleProfile or a function of "
+                            f"time, got {self.throttle!r}")
+        lt = self.load_torque
+        if lt is not None and not (callable(lt) or _is_number(lt)):
+            raise TypeError(f"load_torque: a number (N m), a LoadProfile or a function "
+                            f"tau_L(t, omega), got {lt!r}")
+        afr = self.air_fuel_ratio
+        if afr is not None and not (_is_number(afr) and float(afr) > 0):
+            raise ValueError(f"air_fuel_ratio: a positive number, got {afr!r}")
+        if not isinstance(self.misfire, MisfirePattern):
+            raise TypeError(f"misfire: a MisfirePattern (MisfirePattern.single, ...), got "
+                            f"{self.misfire!r}")
 
     def check_callables(self) -> None:
         """Call each input given as a Python function with arrays at ``t = 0`` (the start

@@ -34,7 +34,7 @@ import numpy as np
 
 from fpem.engine.march.crank_grid import grid_steps, segment_steps
 from fpem.engine.commands.inputs import EngineInputs
-from fpem.engine.march.integrator import _engine_params, simulate_engine
+from fpem.engine.march.integrator import _engine_params, check_settings, simulate_engine
 from fpem.engine.march.periodic import START_MODES
 from fpem.engine.params import EngineParams
 
@@ -102,6 +102,7 @@ def simulate_batch(members: Sequence[BatchMember], t_end: float, *, step_deg: fl
         raise ValueError(f"workers: a whole number of processes, at least 1, got {workers!r}")
     members = [m if isinstance(m, BatchMember) else BatchMember(*m) for m in members]
     grid_steps(step_deg)                                 # bad grid: ValueError before any run
+    check_settings(rtol, max_sweeps, min_speed)
     if segment_deg is not None:
         segment_steps(segment_deg, step_deg)
     settings = dict(step_deg=step_deg, segment_deg=segment_deg, rtol=rtol,

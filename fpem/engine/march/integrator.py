@@ -62,7 +62,7 @@ from fpem.engine.operating.steady import default_start
 from fpem.mechanism import tables
 from fpem.mechanism.phasing import firing_angles
 
-__all__ = ["simulate_engine", "MARCHES"]
+__all__ = ["simulate_engine", "MARCHES", "check_settings"]
 
 #: the marches of :func:`simulate_engine`: the fixed-point sweeps of each segment, or the
 #: step-by-step march (:mod:`fpem.engine.march.kernels.step_kernel`, compiled path only)
@@ -161,6 +161,7 @@ def simulate_engine(engine: Engine | EngineParams, inputs: EngineInputs, t_end: 
     """
     wall0 = _time.perf_counter()
     grid_steps(step_deg)                             # checked before any work
+    check_settings(rtol, max_sweeps, min_speed)
     params = _engine_params(engine, realization)
     if start not in periodic.START_MODES or (start == "settled" and x0 is not None):
         raise ValueError(f"start: one of {', '.join(periodic.START_MODES)} (and 'settled' "
@@ -214,6 +215,23 @@ def simulate_engine(engine: Engine | EngineParams, inputs: EngineInputs, t_end: 
                 max_sweeps=max_sweeps, forces=forces, min_speed=min_speed, charge=charge,
                 progress=progress, grid_error=False, march=march))
     return result
+
+
+def check_settings(rtol: float, max_sweeps: int, min_speed: float) -> None:
+    """ValueError naming the first of the march's settings out of its range (``rtol`` 0
+    or below ran every node to ``max_sweeps`` corrections and failed with "did not
+    converge"; a negative ``min_speed`` never detected a stall)."""
+    if not (isinstance(rtol, (int, float, np.floating)) and 0.0 < rtol < 1.0):
+        raise ValueError(f"rtol: a relative tolerance in (0, 1), got {rtol!r} (the default "
+                         "is 1e-7)")
+    if isinstance(max_sweeps, (bool, np.bool_)) or not isinstance(
+            max_sweeps, (int, np.integer)) or max_sweeps < 1:
+        raise ValueError(f"max_sweeps: a whole number, at least 1, got {max_sweeps!r} (the "
+                         "default is 40)")
+    if not (isinstance(min_speed, (int, float, np.floating)) and 0.0 < min_speed
+            < math.inf):
+        raise ValueError(f"min_speed: a positive speed in rad/s, got {min_speed!r} (the "
+                         "default is 2; the run stops as a stall below it)")
 
 
 def _half_step_error(result, params, inputs, t_end, settings) -> dict:

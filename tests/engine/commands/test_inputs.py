@@ -74,3 +74,27 @@ def test_callables_that_take_arrays_and_values_pass():
     inputs.check_callables()
     EngineInputs(throttle=ThrottleProfile((0.0, 1.0), (10.0, 20.0)),
                  load_torque=LoadProfile((0.0, 1.0), (2.0, 3.0))).check_callables()
+
+
+@pytest.mark.parametrize("kw, message", [
+    (dict(throttle="15"), r"^throttle: a number \(deg\), a ThrottleProfile or a function"),
+    (dict(throttle=True), r"^throttle: "),
+    (dict(throttle=[10.0, 20.0]), r"^throttle: "),
+    (dict(throttle=15.0, load_torque="2"), r"^load_torque: a number \(N m\)"),
+    (dict(throttle=15.0, misfire=(1, 3)), r"^misfire: a MisfirePattern"),
+])
+def test_an_input_of_the_wrong_kind_is_named(kw, message):
+    """``throttle="15"`` failed inside the run with numpy's "could not convert string to
+    float": each input of the wrong kind is named where it is given."""
+    with pytest.raises(TypeError, match=message):
+        EngineInputs(**kw)
+
+
+def test_an_air_fuel_ratio_must_be_positive():
+    with pytest.raises(ValueError, match=r"^air_fuel_ratio: a positive number, got -14"):
+        EngineInputs(throttle=15.0, air_fuel_ratio=-14.7)
+
+
+def test_numbers_of_every_kind_are_inputs():
+    for value in (15, 15.0, np.float64(15.0), np.float32(15.0), np.array(15.0), np.int64(15)):
+        EngineInputs(throttle=value, load_torque=value, air_fuel_ratio=value)

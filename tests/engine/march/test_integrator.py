@@ -46,6 +46,22 @@ def test_a_grid_step_that_is_no_grid_is_named(params, step_deg):
         simulate_batch([(params, EngineInputs(throttle=10.0))], 0.1, step_deg=step_deg)
 
 
+@pytest.mark.parametrize("setting, value", [("rtol", 0.0), ("rtol", -1e-7), ("rtol", 2.0),
+                                            ("rtol", "1e-7"), ("max_sweeps", 0),
+                                            ("max_sweeps", 2.5), ("max_sweeps", True),
+                                            ("min_speed", -5.0), ("min_speed", 0.0),
+                                            ("min_speed", float("nan"))])
+def test_a_march_setting_out_of_its_range_is_named(params, setting, value):
+    """rtol 0 ran every node to max_sweeps corrections and failed with "did not converge";
+    a negative min_speed never saw a stall (found by trying a user's mistakes): each is a
+    ValueError naming the setting, before any work, in the batch too."""
+    from fpem.engine.march.batch import simulate_batch
+    with pytest.raises(ValueError, match=rf"^{setting}: "):
+        simulate_engine(params, EngineInputs(throttle=10.0), 0.1, **{setting: value})
+    with pytest.raises(ValueError, match=rf"^{setting}: "):
+        simulate_batch([(params, EngineInputs(throttle=10.0))], 0.1, **{setting: value})
+
+
 @pytest.mark.parametrize("throttle, said", [(-5.0, "-5 deg at t = 0 s"),
                                             (float("nan"), "not a number at t = 0 s"),
                                             (lambda t: 10.0 + 400.0 * t, "90.2 deg at t = 0.2005 s")])
