@@ -168,6 +168,12 @@ def simulate_engine(engine: Engine | EngineParams, inputs: EngineInputs, t_end: 
                          f"without x0: it finds its own), got {start!r}")
     start = "given" if x0 is not None else start
     x0 = _checked_start(params, inputs, t_end, x0, forces, min_speed)
+    first_step = math.radians(step_deg) / float(x0[2])
+    if t_end < first_step:
+        # the march keeps the nodes up to t_end: the start's alone, silently, before
+        raise ValueError(f"t_end: {t_end:g} s is shorter than the grid's first step "
+                         f"({step_deg:g} deg at {float(x0[2]):.1f} rad/s: "
+                         f"{first_step:.3g} s); ask for a longer run or a finer step_deg")
     if segment_deg is not None:
         segment_steps(segment_deg, step_deg)          # checked before any work
     if charge not in CHARGE_MODES:

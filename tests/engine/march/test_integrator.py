@@ -62,6 +62,14 @@ def test_a_march_setting_out_of_its_range_is_named(params, setting, value):
         simulate_batch([(params, EngineInputs(throttle=10.0))], 0.1, **{setting: value})
 
 
+def test_a_run_shorter_than_one_step_is_named(params):
+    """A run shorter than the grid's first step returned the start's node alone."""
+    with pytest.raises(ValueError, match=r"^t_end: 0\.0001 s is shorter than the grid's first "
+                       r"step \(2 deg at [0-9.]+ rad/s: 0\.000[0-9]+ s\)"):
+        simulate_engine(params, EngineInputs(throttle=15.0), 1e-4)
+    assert simulate_engine(params, EngineInputs(throttle=15.0), 1e-3).time.size >= 3
+
+
 @pytest.mark.parametrize("throttle, said", [(-5.0, "-5 deg at t = 0 s"),
                                             (float("nan"), "not a number at t = 0 s"),
                                             (lambda t: 10.0 + 400.0 * t, "90.2 deg at t = 0.2005 s")])
