@@ -308,6 +308,16 @@ def _is_number(value) -> bool:
     return isinstance(value, numbers.Real)
 
 
+def _called(name: str, fn, args: tuple, what: str, remedy: str):
+    """``fn(*args)``, or a ValueError naming the input ``name``, what it was called with,
+    the error and the ``remedy``."""
+    try:
+        return fn(*args)
+    except Exception as exc:
+        raise ValueError(f"{name}: called with {what} at t = 0, the function raised "
+                         f"{type(exc).__name__}: {exc}. {remedy}") from exc
+
+
 @dataclass(frozen=True)
 class EngineInputs:
     """Inputs of the engine model.
@@ -373,28 +383,21 @@ class EngineInputs:
             if not callable(fn) or isinstance(fn, (ThrottleProfile, LoadProfile)):
                 continue
             shown = ", ".join(("t", "omega", "P_man")[:len(args)])
-            try:
-                out = np.asarray(fn(*args), dtype=float)
-            except Exception as exc:
-                raise ValueError(
-                    f"{name}: called with arrays ({shown}) at t = 0, the function raised "
-                    f"{type(exc).__name__}: {exc}. Inputs given as functions are called "
-                    f"with arrays (the start, the checks) and with single values (the step "
-                    f"march): a function written for one value ('10.0 if t < 1.0 else "
-                    f"20.0') fails on arrays; write it with numpy operations "
-                    f"(np.where(t < 1.0, 10.0, 20.0))") from exc
+            out = _called(name, lambda *a: np.asarray(fn(*a), dtype=float), args,
+                          f"arrays ({shown})", (
+                "Inputs given as functions are called with arrays (the start, the checks) "
+                "and with single values (the step march): a function written for one value "
+                "('10.0 if t < 1.0 else 20.0') fails on arrays; write it with numpy "
+                "operations (np.where(t < 1.0, 10.0, 20.0))"))
             if out.ndim and out.shape != t.shape and out.size != 1:
                 raise ValueError(f"{name}: the function returned shape {out.shape} for "
                                  f"arrays ({shown}) of shape {t.shape}: it must return one "
                                  f"value per time (a scalar or the arguments' shape)")
-            try:
-                single = np.shape(fn(*(float(a[0]) for a in args)))
-            except Exception as exc:
-                raise ValueError(
-                    f"{name}: called with single values ({shown}) at t = 0, the function "
-                    f"raised {type(exc).__name__}: {exc}. The step march calls inputs given "
-                    f"as functions with single values (floats), the start and the checks "
-                    f"with arrays: write it for both (np.where, np.interp)") from exc
+            single = _called(name, lambda *a: np.shape(fn(*a)),
+                             tuple(float(a[0]) for a in args), f"single values ({shown})", (
+                "The step march calls inputs given as functions with single values "
+                "(floats), the start and the checks with arrays: write it for both "
+                "(np.where, np.interp)"))
             if single != ():
                 raise ValueError(f"{name}: the function returned shape {single} for single "
                                  f"values ({shown}) at t = 0: it must return a single value "

@@ -68,24 +68,25 @@ class InputCalls:
         may return, deg, and the range's words for the message (None: any finite angle)."""
         self.addresses = np.zeros(4, np.int64)
         self.error: BaseException | None = None
-        self._range = throttle_range
         self._wrappers = []
-        for i, (name, fn, arity) in enumerate((("throttle", throttle, 1),
-                                               ("load_torque", load, 2),
-                                               ("spark_advance_deg", spark, 3))):
+        anything = (-np.inf, np.inf, "")
+        for i, (name, fn, arity, bounds) in enumerate((
+                ("throttle", throttle, 1, throttle_range or anything),
+                ("load_torque", load, 2, anything),
+                ("spark_advance_deg", spark, 3, anything))):
             if fn is not None:
-                wrapper = _CALL(self._wrap(name, fn, arity))
+                wrapper = _CALL(self._wrap(name, fn, arity, bounds))
                 self._wrappers.append(wrapper)
                 self.addresses[i] = ctypes.cast(wrapper, ctypes.c_void_p).value
 
-    def _wrap(self, name, fn, arity):
+    def _wrap(self, name, fn, arity, bounds):
         """The wrapper of ``fn``, which takes the first ``arity`` of ``(t, omega, P_man)``
-        (written out per arity: the wrapper's own cost is part of every call)."""
+        (written out per arity: the wrapper's own cost is part of every call) and must
+        return a finite value within ``bounds = (lowest, highest, their words)``."""
         last = [0.0]
         call = fn if arity == 3 else (lambda t, w, p: fn(t, w)) if arity == 2 else \
             (lambda t, w, p: fn(t))
-        lo, hi, words = self._range if name == "throttle" and self._range is not None \
-            else (-np.inf, np.inf, "")
+        lo, hi, words = bounds
 
         def wrapper(t, omega, p_man):
             if self.error is None:
