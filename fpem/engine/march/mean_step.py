@@ -105,7 +105,7 @@ def march(run, data: MeanData, seg: dict, theta, inertia, start, hist, kinks):
         False, segment_sweep._EMPTY_2, *_NO_LOSS,
         1, fired, data.fired_work, data.motored_work, data.work_table, data.work_axis,
         data.rise, sw.call_addresses,
-        np.empty((6, 1)), np.empty(n), np.empty((3, 4)), w, tau, f, mass,
+        np.empty((step_kernel.BASE_ROWS, 1)), np.empty(n), np.empty((3, 4)), w, tau, f, mass,
         segment_sweep._EMPTY_2, segment_sweep._EMPTY_2, segment_sweep._EMPTY_2,
         segment_sweep._EMPTY_2, np.zeros((11, 0)), der, info)
     return segment_sweep.finish_march(run, status, info, theta, start[0], y_t, y_p, y_e, w,

@@ -459,7 +459,8 @@ def march(run, data: SweepData, seg: dict, theta, inertia, start, hist, kinks):
         ev_q, ev_s, ev_b, due, float(forcing.port_mass0), float(forcing.last_event[1]),
         sp[0], sp[1], sp[2], sp[3], sp[4], ht[0], ht[1], ht[2], ht[3], ht[4],
         data.rise_per_air, data.cutoff, float(forcing.last_cut), wm, *_loss_args(data, lw),
-        *_mode_args(data, n), data.call_addresses, np.empty(slot_base.shape), np.empty(n),
+        *_mode_args(data, n), data.call_addresses,
+        np.empty((step_kernel.BASE_ROWS, slot_base.shape[1])), np.empty(n),
         np.empty((3, 4)),
         w, tau, f, mass, xn, yn, x_b, zf, ev_out, der, info)
     finish_march(run, status, info, theta, t0, y_t, y_p, y_e, w, tau, f, mass, evals, der,

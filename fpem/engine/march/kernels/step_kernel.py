@@ -79,7 +79,7 @@ import numpy as np
 from fpem.engine.march.kernels.kink_kernel import crossing, kinks_known, remember
 from fpem.engine.march.kernels import sweep_kernel as _sweep
 from fpem.engine.march.kernels.sweep_kernel import _event, _positioner_free
-from fpem.engine.cylinder.charge_kernel import loss_integral
+from fpem.engine.cylinder.charge_kernel import loss_along, loss_axes
 from fpem.engine.march.kernels.input_calls import call_input
 from fpem.engine.march.kernels.mean_kernel import mean_gas, quasi_steady_slots
 # the sweeps' look-up, polynomial, burnt fraction and throttle area, inlined into the node's
@@ -93,7 +93,7 @@ _throttle_area = numba.njit(inline="always")(_sweep._throttle_area.py_func)
 # runtime (no reference counts: march's docstring)
 from fpem.mechanism.kernels import _jit, _jit_without_refcounts
 
-__all__ = ["march"]
+__all__ = ["march", "BASE_ROWS"]
 
 # the air path scalars (segment_sweep.SweepData.air), as in sweep_kernel
 _K_MAN, _SCALE, _EXP1, _EXP2, _CRIT, _P_AMB, _IDLE, _VD, _DEN, _FSIGN, _CHOKED = \
@@ -198,12 +198,34 @@ def _gas(k, p, tau, g0, g1, varying, wa, wb, wc, burn, burnt_after, u_cyc, wiebe
         elif loss_on:
             v = 0.0
             if base[4, sl] != 0.0 and u_cyc[k, c] <= levo[1]:
-                v = base[4, sl] * loss_integral(u_cyc[k, c], soc, base[5, sl], c, laxes,
-                                                lsizes, lflat, levo[0])
+                # charge_kernel.loss_integral, its cycle's table positions kept in the slot
+                z = min(u_cyc[k, c], levo[0]) - soc
+                if z > 0.0:
+                    v = base[4, sl] * loss_along(z, int(base[6, sl]), base[7, sl],
+                                                 int(base[8, sl]), base[9, sl], c, laxes,
+                                                 lsizes, lflat)
+                else:                  # loss_integral's 0 before the spark (its bits)
+                    v = base[4, sl] * 0.0
                 term = term - lw[k, c] * v
             zf[k, c] = v
         total = term if c == 0 else total + term
     return g0[k] + g1[k] * p + total + tau
+
+
+@numba.njit(inline="always")
+def _keep_loss_axes(base, sl, laxes, lsizes):
+    """The wall-loss table's positions of slot ``sl``'s speed and spark into ``base[6:10,
+    sl]`` (:func:`fpem.engine.cylinder.charge_kernel.loss_axes`: a cycle's own, looked up
+    once for its slot instead of at each of its nodes; 8-10 % of the march on the users'
+    workload, the same numbers)."""
+    if base[4, sl] != 0.0:
+        j, a, i, b = loss_axes(base[5, sl], base[2, sl], laxes, lsizes)
+        base[6, sl], base[7, sl], base[8, sl], base[9, sl] = j, a, i, b
+
+
+#: rows of the march's slot scratch ``base``: the slots' six (``slot_base``) and the
+#: wall-loss table's positions of each slot's cycle (:func:`_keep_loss_axes`)
+BASE_ROWS = 10
 
 
 @_jit
@@ -298,7 +320,8 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
     one failed).
     Modes 1 and 2 correct every node to convergence (:func:`_next_change` assumes the
     conserved charge's coupling); mode 0 does not read ``fired .. rise``.  ``base``
-    (shape of ``slot_base``), ``xb_soc`` (N), ``work`` (3, 4): scratch, overwritten (the march allocates nothing).  The outputs are those of
+    (:data:`BASE_ROWS`, the slots of ``slot_base``), ``xb_soc`` (N), ``work`` (3, 4):
+    scratch, overwritten (the march allocates nothing).  The outputs are those of
     :func:`fpem.engine.march.kernels.sweep_kernel.converge` (``y_t, y_p, y_e`` written, not read),
     plus ``der`` (4, m): the derivatives at the nodes.  ``info[0]``: a non-positive
     pressure or the last change, ``info[1]``: the node of a stall, of that pressure or of
@@ -328,6 +351,9 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
     for r in range(slot_base.shape[0]):
         for sl in range(slot_base.shape[1]):
             base[r, sl] = slot_base[r, sl]
+    if loss_on:
+        for sl in range(slot_base.shape[1]):
+            _keep_loss_axes(base, sl, laxes, lsizes)
     c, pred, det = work[0], work[1], work[2]
     for r in range(4):
         c[r] = pred[r] = det[r] = 0.0
@@ -415,6 +441,8 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
                 base[0, e_i], base[1, e_i] = ev_out[1, e_i], ev_out[9, e_i]
                 base[2, e_i], base[3, e_i] = ev_out[3, e_i], ev_out[8, e_i]
                 base[4, e_i], base[5, e_i] = ev_out[10, e_i], math.log(max(ev_out[5, e_i], 1.0))
+                if loss_on:
+                    _keep_loss_axes(base, e_i, laxes, lsizes)
                 e_i += 1
             if mode == 1:              # realizations a and MVEM: the cycle-mean torques
                 gas, g1k = mean_gas(k, p, w, t, eta_w, fired, fired_work, motored_work,
