@@ -11,8 +11,8 @@ The angle axis is a fixed crank-angle grid (default 2 deg CA,
 called from the march, :mod:`fpem.engine.march.kernels.input_calls`) the default march goes node
 by node (:mod:`fpem.engine.march.kernels.step_kernel`: fourth-order
 Adams-Moulton, each node's implicit equations solved by a few corrections, the throttle
-profile's breakpoints corrected as below; segments of sixteen cycles, which only bound the
-Python's bookkeeping).  With the compiled kernels off (``FPEM_COMPILED=0``,
+profile's breakpoints corrected as below; segments of up to 64 cycles, each no longer than
+the run still needs at its present speed, which only bound the Python's bookkeeping).  With the compiled kernels off (``FPEM_COMPILED=0``,
 :func:`fpem.mechanism.tables.numpy_path`: the numpy reference of every compiled path), or
 with ``march="sweeps"``, the segments (default 2880
 deg CA, four cycles) are solved by a vectorized fixed-point (Picard / Gauss-Seidel
@@ -67,9 +67,13 @@ __all__ = ["simulate_engine", "MARCHES", "check_settings"]
 #: the marches of :func:`simulate_engine`: the fixed-point sweeps of each segment, or the
 #: step-by-step march (:mod:`fpem.engine.march.kernels.step_kernel`, compiled path only)
 MARCHES = ("sweeps", "step")
-#: the step march's default segment, deg CA: sixteen cycles (its result does not depend on
-#: the segments' length; longer ones cost less Python per node)
-STEP_SEGMENT_DEG = 11520.0
+#: the step march's default segment, deg CA: 64 cycles (its result does not depend on the
+#: segments' length beyond rounding; longer ones cost less Python per node: U1 about 7 %
+#: cheaper than on 16 cycles), each cut to what the run still needs (:func:`_step_nodes`)
+STEP_SEGMENT_DEG = 46080.0
+#: the step march's segment covers the nodes to ``t_end`` at its first node's speed and
+#: this much more (a faster engine: another segment follows), in whole cycles
+_STEP_MARGIN = 1.1
 
 
 def simulate_engine(engine: Engine | EngineParams, inputs: EngineInputs, t_end: float, *,
@@ -103,7 +107,8 @@ def simulate_engine(engine: Engine | EngineParams, inputs: EngineInputs, t_end: 
         Crank-angle grid step, deg CA; must divide 720.
     segment_deg : float, optional
         Length of one segment, deg CA (a multiple of ``step_deg``).  The step march: default
-        11520 (sixteen cycles; the result does not depend on it beyond rounding); the
+        46080 (64 cycles, each segment cut to the whole cycles the run still needs at its
+        first node's speed; the result does not depend on it beyond rounding); the
         sweeps: default 2880 (four cycles), 720 with ``charge="quasi-steady"`` (its charge
         follows the speed at every node, which slows the sweeps' contraction at idle).
     rtol : float
@@ -385,7 +390,9 @@ def _sweep_segments(run: Run, x0: np.ndarray, seg_n: int, progress: bool,
     hist = None                      # the step march: the last segment's last five nodes
     while True:
         if run.step:
-            n, seg, out, sweeps, hist = _step_segment(run, i0, seg_n, (t0, p0, e0), hist)
+            n, seg, out, sweeps, hist = _step_segment(run, i0, _step_nodes(run, i0, seg_n, t0,
+                                                                           e0),
+                                                      (t0, p0, e0), hist)
         else:
             n, seg, out, sweeps = _solve_segment(run, i0, seg_n, (t0, p0, e0), prev,
                                                  prev_prev)
@@ -417,6 +424,20 @@ def _sweep_segments(run: Run, x0: np.ndarray, seg_n: int, progress: bool,
             last_report = _time.perf_counter()
             print(f"  simulate_engine[{run.params.realization}]: t = {t0:.2f} / {t_end:g} s, "
                   f"omega = {w[-1]:.1f} rad/s", file=sys.stderr, flush=True)
+
+
+def _step_nodes(run: Run, i0: int, seg_n: int, t0: float, e0: float) -> int:
+    """The step march's segment from node ``i0`` (time ``t0``, energy ``e0``): ``seg_n``
+    steps, or fewer when the run ends sooner: the whole cycles that hold the steps to
+    ``t_end`` at node ``i0``'s speed, and a tenth more (``_STEP_MARGIN``; an engine that
+    speeds up gets another segment).  A segment's tables are built for all its nodes, so a
+    0.3 s run on a segment of 64 cycles cost 1.6 times one of 16 (measured)."""
+    grid = run.grid
+    inertia = run.params.mean_inertia if run.mvem else grid.inertia[i0 % grid.n]
+    steps = (run.t_end - t0) * math.sqrt(2.0 * e0 / inertia) / grid.h * _STEP_MARGIN
+    if not steps < seg_n:                         # (also an infinite t_end)
+        return seg_n
+    return min(seg_n, max(1, math.ceil(steps / grid.n)) * grid.n)
 
 
 def _cannot_go_on(exc, tried: str, run: Run, start, inertia) -> ManifoldPressureError:

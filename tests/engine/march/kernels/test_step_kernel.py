@@ -108,6 +108,42 @@ def test_step_march_does_not_depend_on_the_segments(params, throttles):
             assert float(np.max(np.abs(a - b))) <= 1e-8 * float(np.max(np.abs(b))), name
 
 
+def test_step_segments_are_cut_to_what_the_run_needs(params, throttles, monkeypatch):
+    """A segment's tables are built for all its nodes, so the default segment (64 cycles)
+    is cut to the whole cycles the run still needs at its first node's speed, and a tenth
+    more (integrator._step_nodes): a 0.1 s run at 150 rad/s needs 430 steps (473 with the
+    tenth), two cycles.  An engine that speeds up past that estimate gets another
+    segment and still reaches t_end, with the run of one-cycle segments' numbers (to the
+    bound of the test above)."""
+    from fpem.engine.march import integrator
+    sizes = []
+    step_segment = integrator._step_segment
+
+    def spy(run, i0, n, start, hist):
+        sizes.append(n)
+        return step_segment(run, i0, n, start, hist)
+    monkeypatch.setattr(integrator, "_step_segment", spy)
+    x0 = steady_state(params, EngineInputs(throttle=throttles[150.0])).state(0.0)
+    simulate_engine(params, EngineInputs(throttle=throttles[150.0]), 0.1, x0=x0)
+    assert sizes == [720]
+    idle = throttles[75.0]
+    tip_in = EngineInputs(throttle=ThrottleProfile((0.0, 0.05, 0.06, 1.5),
+                                                   (idle, idle, throttles[150.0],
+                                                    throttles[150.0])))
+    x0 = steady_state(params, EngineInputs(throttle=idle)).state(0.0)
+    sizes.clear()
+    cut = simulate_engine(params, tip_in, 1.5, x0=x0)
+    # 1.5 s at 75 rad/s, and a tenth: 3545 steps, ten cycles; the tip-in needs more
+    assert sizes[0] == 3600 and len(sizes) >= 2 and max(sizes) <= 64 * 360
+    assert cut.time[-1] >= 1.5 - 2.0 * float(np.diff(cut.time).max())
+    monkeypatch.setattr(integrator, "_step_segment", step_segment)
+    cycles = simulate_engine(params, tip_in, 1.5, x0=x0, segment_deg=720.0)
+    for name in ("time", "speed", "manifold_pressure", "cylinder_pressure"):
+        a, b = getattr(cut, name), getattr(cycles, name)
+        assert a.shape == b.shape, name
+        assert float(np.max(np.abs(a - b))) <= 1e-8 * float(np.max(np.abs(b))), name
+
+
 def test_step_march_stops_at_t_end(params, throttles):
     """No node past the first at or beyond t_end is solved; the result ends where the
     sweeps' does, and no cycle after it is latched."""
