@@ -328,6 +328,10 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
     no convergence, ``info[2]``: the last node solved (the first at or past ``t_end``, else
     the segment's last).  Returns ``(status, evaluations)``."""
     m = y_t.size
+    # the port flow per angle's constant and, at each node, 2 / J: divisions taken out of
+    # the corrections (they were five of a node's some twenty-five; about 6 % of the march,
+    # A/B on the users' workload; the numbers move by rounding, 5e-15 relative)
+    vd_den = air[_VD] / air[_DEN]
     n_cyl = slot_map.shape[1]
     n_ev = ev_q.size
     z_full = (50.0 / wiebe[0]) ** (1.0 / wiebe[2]) if wiebe[0] > 0.0 else np.inf
@@ -384,6 +388,7 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
                 fix = kinks_known(k, kinks, h)
         for cc in range(n_cyl):
             xb_soc[cc] = np.nan
+        two_j = 2.0 / inertia[k]
         det[3] = -1.0
         converged = False
         err = 0.0
@@ -392,7 +397,7 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
         for it in range(max_iter):
             # --- the right-hand sides at (t, p, e) (one node of the sweeps' functions)
             if it == 0:
-                w = math.sqrt(2.0 * e / inertia[k])
+                w = math.sqrt(e * two_j)
             else:                      # the last correction's omega(E) (the same bits;
                 w = w_new              # computing it again made the march 6 % slower)
             eta_w = _poly(eta_v, w)
@@ -422,7 +427,7 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
                 if load_kind == 2:
                     load = load + 0.0 * w
             tq = -fr - load
-            fk = eta_w * air[_VD] * w * p / air[_DEN] / w
+            fk = eta_w * vd_den * p     # the port flow m_ao = fk omega, per angle
             m_k = c[3] + a * fk
             prev_k, cut_k = prev, cut
             e_i = ev_next
@@ -475,8 +480,9 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
                                  w_out, h, det)
             # Newton's step for P_man; then E with the pumping term at the new P_man, and t
             # from the new E (its equation is dt/dtheta = 1/omega(E): exact at once)
-            g = p - c[1] - fix - found - a * r_dot / w
-            newton = 1.0 - a * slope / w      # the step's slope in P_man
+            a_w = a / w
+            g = p - c[1] - fix - found - a_w * r_dot
+            newton = 1.0 - a_w * slope      # the step's slope in P_man
             p_new = p - g / newton
             e_new = c[2] + a * (de + g1k * (p_new - p))
             if not (p_new > 0.0 and e_new > 0.0):
@@ -485,7 +491,7 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
                 y_t[k] = t_new if t_new > y_t[k - 1] else t
                 info[0], info[1] = p_new, k
                 return 3 if not p_new > 0.0 else 2, evals
-            w_new = math.sqrt(2.0 * e_new / inertia[k])
+            w_new = math.sqrt(e_new * two_j)
             t_new = c[0] + a / w_new
             err = max(abs(p_new - p) / p_new, abs(e_new - e) / e_new,
                       abs(t_new - t) / (t_new - y_t[k - 1]))
@@ -538,7 +544,7 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
             return 1, evals
         # --- keep the node: its state and its last evaluation's values
         y_t[k], y_p[k], y_e[k] = t, p, e
-        w_out[k] = math.sqrt(2.0 * e / inertia[k])
+        w_out[k] = math.sqrt(e * two_j)
         tau[k], f[k], mass[k] = tq, fk, m_k
         der[0, k], der[1, k], der[2, k], der[3, k] = 1.0 / w, r_dot / w, de, fk
         if k == 0 and not start:
