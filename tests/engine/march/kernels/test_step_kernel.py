@@ -213,3 +213,21 @@ def test_the_march_runs_without_numba_runtime():
     assert kernels.NO_REFCOUNTS, "numba without the _nrt option: the march counts references"
     assert step_kernel.march.targetoptions.get("_nrt") is False
     assert step_kernel._due.targetoptions.get("_nrt", True) is not False   # allocates
+
+
+@pytest.mark.slow
+def test_the_kernel_ab_script_replays_this_march_bit_for_bit():
+    """``scripts/bench_step_kernel_ab.py`` against this checkout's own kernel file: the
+    same evaluations and bits (its B is the same source, compiled afresh as a module of its
+    own), so a ratio it prints compares the kernels and nothing else.  Slow: B compiles."""
+    import subprocess
+    import sys
+    from shipped_paths import ROOT
+    kernel = ROOT / "fpem" / "engine" / "march" / "kernels" / "step_kernel.py"
+    done = subprocess.run([sys.executable, str(ROOT / "scripts" / "bench_step_kernel_ab.py"),
+                           str(kernel), "--repeat", "1"], capture_output=True, text=True,
+                          timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    evals = done.stdout.split("evaluations A ")[1].split(";")[0]
+    a, b = evals.split(", B ")
+    assert a == b and "B the same bits: True" in done.stdout, done.stdout
