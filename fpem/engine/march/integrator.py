@@ -12,7 +12,8 @@ called from the march, :mod:`fpem.engine.march.kernels.input_calls`) the default
 by node (:mod:`fpem.engine.march.kernels.step_kernel`: fourth-order
 Adams-Moulton, each node's implicit equations solved by a few corrections, the throttle
 profile's breakpoints corrected as below; segments of up to 64 cycles, each no longer than
-the run still needs at its present speed, which only bound the Python's bookkeeping).  With the compiled kernels off (``FPEM_COMPILED=0``,
+the run still needs at its present speed, which only bound the Python's bookkeeping).
+With the compiled kernels off (``FPEM_COMPILED=0``,
 :func:`fpem.mechanism.tables.numpy_path`: the numpy reference of every compiled path), or
 with ``march="sweeps"``, the segments (default 2880
 deg CA, four cycles) are solved by a vectorized fixed-point (Picard / Gauss-Seidel
@@ -68,8 +69,9 @@ __all__ = ["simulate_engine", "MARCHES", "check_settings"]
 #: step-by-step march (:mod:`fpem.engine.march.kernels.step_kernel`, compiled path only)
 MARCHES = ("sweeps", "step")
 #: the step march's default segment, deg CA: 64 cycles (its result does not depend on the
-#: segments' length beyond rounding; longer ones cost less Python per node: U1 about 7 %
-#: cheaper than on 16 cycles), each cut to what the run still needs (:func:`_step_nodes`)
+#: segments' length beyond rounding; longer ones cost less Python per node), each cut to
+#: what the run still needs (:func:`_step_nodes`; against 16 cycles uncut, measured: a
+#: 0.1 s run 0.78 of the time, 1 s 0.91, U1's 6 s 0.98)
 STEP_SEGMENT_DEG = 46080.0
 #: the step march's segment covers the nodes to ``t_end`` at its first node's speed and
 #: this much more (a faster engine: another segment follows), in whole cycles
