@@ -73,6 +73,9 @@ MARCHES = ("sweeps", "step")
 #: what the run still needs (:func:`_step_nodes`; against 16 cycles uncut, measured: a
 #: 0.1 s run 0.78 of the time, 1 s 0.91, U1's 6 s 0.98)
 STEP_SEGMENT_DEG = 46080.0
+#: ... and at most this many steps (a finer grid: fewer cycles, 16 at 0.5 deg as before; a
+#: segment's tables are some 13 arrays of (steps, cylinders))
+STEP_SEGMENT_STEPS = 23040
 #: the step march's segment covers the nodes to ``t_end`` at its first node's speed and
 #: this much more (a faster engine: another segment follows), in whole cycles
 _STEP_MARGIN = 1.1
@@ -109,8 +112,9 @@ def simulate_engine(engine: Engine | EngineParams, inputs: EngineInputs, t_end: 
         Crank-angle grid step, deg CA; must divide 720.
     segment_deg : float, optional
         Length of one segment, deg CA (a multiple of ``step_deg``).  The step march: default
-        46080 (64 cycles, each segment cut to the whole cycles the run still needs at its
-        first node's speed; the result does not depend on it beyond rounding); the
+        46080 (64 cycles; at most 23040 steps: 16 cycles on a 0.5 deg grid), each segment
+        cut to the whole cycles the run still needs at its first node's speed (the result
+        does not depend on it beyond rounding); the
         sweeps: default 2880 (four cycles), 720 with ``charge="quasi-steady"`` (its charge
         follows the speed at every node, which slows the sweeps' contraction at idle).
     rtol : float
@@ -196,7 +200,7 @@ def simulate_engine(engine: Engine | EngineParams, inputs: EngineInputs, t_end: 
                     min_speed, march)
     march = "step" if run.step else "sweeps"
     if segment_deg is None:
-        segment_deg = STEP_SEGMENT_DEG if run.step else \
+        segment_deg = min(STEP_SEGMENT_DEG, STEP_SEGMENT_STEPS * step_deg) if run.step else \
             720.0 if charge == "quasi-steady" else 2880.0
     seg_n = segment_steps(segment_deg, step_deg)
     if settled is not None and settled.get("cycles") is not None:

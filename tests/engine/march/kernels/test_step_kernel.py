@@ -114,7 +114,7 @@ def test_step_segments_are_cut_to_what_the_run_needs(params, throttles, monkeypa
     more (integrator._step_nodes): a 0.1 s run at 150 rad/s needs 430 steps (473 with the
     tenth), two cycles.  An engine that speeds up past that estimate gets another
     segment and still reaches t_end, with the run of one-cycle segments' numbers (to the
-    bound of the test above)."""
+    bound of the test above).  On a fine grid the default keeps to 23040 steps."""
     from fpem.engine.march import integrator
     sizes = []
     step_segment = integrator._step_segment
@@ -136,7 +136,15 @@ def test_step_segments_are_cut_to_what_the_run_needs(params, throttles, monkeypa
     # 1.5 s at 75 rad/s, and a tenth: 3545 steps, ten cycles; the tip-in needs more
     assert sizes[0] == 3600 and len(sizes) >= 2 and max(sizes) <= 64 * 360
     assert cut.time[-1] >= 1.5 - 2.0 * float(np.diff(cut.time).max())
+    # a fine grid's default segment keeps to 23040 steps (16 cycles at 0.5 deg), the
+    # segment of 16 cycles before: its tables grow with the steps
+    x0 = steady_state(params, EngineInputs(throttle=throttles[150.0])).state(0.0)
+    sizes.clear()
+    simulate_engine(params, EngineInputs(throttle=throttles[150.0]), 2.0, x0=x0,
+                    step_deg=0.5)
+    assert sizes[0] == integrator.STEP_SEGMENT_STEPS == 16 * 1440
     monkeypatch.setattr(integrator, "_step_segment", step_segment)
+    x0 = steady_state(params, EngineInputs(throttle=idle)).state(0.0)
     cycles = simulate_engine(params, tip_in, 1.5, x0=x0, segment_deg=720.0)
     for name in ("time", "speed", "manifold_pressure", "cylinder_pressure"):
         a, b = getattr(cut, name), getattr(cycles, name)
