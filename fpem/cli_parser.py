@@ -129,9 +129,12 @@ def _parser_simulate(sub):
                  "chapters 3 and 4, and an idle speed controller) and write its plots, "
                  "traces, summary.json and an OBD-like log.csv.",
                  ["fpem simulate --list", "fpem simulate --scenario square-wave",
+                  "fpem simulate staircase",
                   "fpem simulate --scenario misfire-single --engine inline3 --out runs/m1",
                   "fpem simulate --scenario large-steps --grid-error"])
     s.add_argument("--scenario", metavar="NAME", help="scenario to run (see --list)")
+    s.add_argument("scenario_name", metavar="SCENARIO", nargs="?",
+                   help="the same as --scenario (`fpem simulate square-wave`)")
     s.add_argument("--list", action="store_true",
                    help="print every scenario with a one-line description")
     _engine_option(s)

@@ -52,6 +52,23 @@ def test_unknown_scenario_exits_2_and_writes_nothing(tmp_path, capsys):
     assert not out.exists() and list(tmp_path.iterdir()) == []
 
 
+def test_the_scenario_may_be_given_without_its_option(tmp_path, capsys):
+    """``fpem simulate square-wave`` failed with argparse's "unrecognized arguments:
+    square-wave" (found by trying a user's mistake); the name is now taken as
+    ``--scenario``'s, with the same checks, and two different names are refused."""
+    out = tmp_path / "fluct"
+    assert cli.main(["simulate", "fluctuation", "--out", str(out)]) == 0
+    assert (out / "summary.json").is_file()
+    capsys.readouterr()
+    assert cli.main(["simulate", "fluctuatoin"]) == 2
+    assert "did you mean 'fluctuation'?" in capsys.readouterr().err
+    assert cli.main(["simulate", "fluctuation", "--scenario", "staircase"]) == 2
+    err = capsys.readouterr().err
+    assert "two scenarios given" in err and "staircase" in err
+    assert cli.main(["simulate", "fluctuation", "--scenario", "fluctuation", "--out",
+                     str(out)]) == 0
+
+
 def test_missing_scenario_argument(capsys):
     assert cli.main(["simulate"]) == 2
     assert "--scenario" in capsys.readouterr().err

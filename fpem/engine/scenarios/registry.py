@@ -235,10 +235,17 @@ def _did_you_mean(name: str) -> str:
 
 
 def run_cli(args, after_run: Callable[[Path, list], None] | None = None) -> int:
-    """The ``fpem simulate`` sub-command (``args.scenario``, ``args.list``, ``args.engine``,
+    """The ``fpem simulate`` sub-command (``args.scenario`` or the positional
+    ``args.scenario_name``, ``args.list``, ``args.engine``,
     ``args.out``; ``after_run`` as in :func:`run_scenario`).  Bad input raises
     :class:`fpem.cli.UsageError` (exit status 2)."""
     from fpem.errors import UsageError
+    given = getattr(args, "scenario_name", None)     # `fpem simulate square-wave`
+    if given is not None:
+        if args.scenario is not None and args.scenario != given:
+            raise UsageError(f"two scenarios given: {given!r} and --scenario "
+                             f"{args.scenario!r}; give one")
+        args.scenario = given
     if args.list:
         if args.scenario:
             raise UsageError("--list and --scenario exclude each other")
