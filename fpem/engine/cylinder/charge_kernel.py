@@ -143,27 +143,27 @@ def loss_integral(u, soc, ln_w, cyl, laxes, lsizes, lflat, evo):
     """:func:`fpem.engine.cylinder.wall_loss.loss_integral` of one node (the same
     arithmetic): ``F`` at cycle angle ``u`` for the spark ``soc`` and ``ln omega`` of its
     cycle, cylinder ``cyl``; 0 before the spark."""
-    z = min(u, evo) - soc
-    if not z > 0.0:
-        return 0.0
     j, a, i, b = loss_axes(ln_w, soc, laxes, lsizes)
-    return loss_along(z, j, a, i, b, cyl, laxes, lsizes, lflat)
+    return loss_at(u, soc, evo, j, a, i, b, cyl, laxes, lsizes, lflat)
 
 
 @numba.njit(inline="always")
 def loss_axes(ln_w, soc, laxes, lsizes):
     """The speed's and the spark's positions on the loss table, ``(j, a, i, b)``: a
-    cycle's own, the same at each of its nodes (the step march keeps them with the
-    cycle's slot)."""
+    cycle's own, the same at each of its nodes (the marches look them up once a cycle)."""
     j, a = _axis(ln_w, laxes[0, 0], laxes[0, 1], lsizes[0])
     i, b = _axis(soc, laxes[1, 0], laxes[1, 1], lsizes[1])
     return j, a, i, b
 
 
 @numba.njit(inline="always")
-def loss_along(z, j, a, i, b, cyl, laxes, lsizes, lflat):
-    """:func:`loss_integral` at ``z = min(u, evo) - soc > 0`` from the cycle's positions
-    of :func:`loss_axes`: cubic Hermite in ``z``, linear in the spark and ``ln omega``."""
+def loss_at(u, soc, evo, j, a, i, b, cyl, laxes, lsizes, lflat):
+    """:func:`loss_integral` from the cycle's positions of :func:`loss_axes`: cubic
+    Hermite in ``z = min(u, evo) - soc``, linear in the spark and ``ln omega``; 0 before
+    the spark."""
+    z = min(u, evo) - soc
+    if not z > 0.0:
+        return 0.0
     nw, ns, nz = lsizes[0], lsizes[1], lsizes[2]
     m, c = _axis(z, laxes[2, 0], laxes[2, 1], nz)
     dz = laxes[2, 1]

@@ -394,11 +394,11 @@ def _sweep_segments(run: Run, x0: np.ndarray, seg_n: int, progress: bool,
     sweeps_total, n_seg = 0, 0
     last_report = wall0
     hist = None                      # the step march: the last segment's last five nodes
+    w0 = float(x0[2])                # the speed at the segment's first node
     while True:
         if run.step:
-            n, seg, out, sweeps, hist = _step_segment(run, i0, _step_nodes(run, i0, seg_n, t0,
-                                                                           e0),
-                                                      (t0, p0, e0), hist)
+            n_step = _step_nodes(run, seg_n, t0, w0)
+            n, seg, out, sweeps, hist = _step_segment(run, i0, n_step, (t0, p0, e0), hist)
         else:
             n, seg, out, sweeps = _solve_segment(run, i0, seg_n, (t0, p0, e0), prev,
                                                  prev_prev)
@@ -424,7 +424,7 @@ def _sweep_segments(run: Run, x0: np.ndarray, seg_n: int, progress: bool,
             prev_prev, prev = prev, (y_t, y_p, y_e)
         else:
             prev = prev_prev = None           # a shortened segment: no increments to reuse
-        t0, p0, e0, m0 = y_t[-1], y_p[-1], y_e[-1], y_m[-1]
+        t0, p0, e0, m0, w0 = y_t[-1], y_p[-1], y_e[-1], y_m[-1], w[-1]
         i0 += n
         if progress and _time.perf_counter() - last_report > 2.0:
             last_report = _time.perf_counter()
@@ -432,15 +432,14 @@ def _sweep_segments(run: Run, x0: np.ndarray, seg_n: int, progress: bool,
                   f"omega = {w[-1]:.1f} rad/s", file=sys.stderr, flush=True)
 
 
-def _step_nodes(run: Run, i0: int, seg_n: int, t0: float, e0: float) -> int:
-    """The step march's segment from node ``i0`` (time ``t0``, energy ``e0``): ``seg_n``
-    steps, or fewer when the run ends sooner: the whole cycles that hold the steps to
-    ``t_end`` at node ``i0``'s speed, and a tenth more (``_STEP_MARGIN``; an engine that
-    speeds up gets another segment).  A segment's tables are built for all its nodes, so a
-    0.3 s run on a segment of 64 cycles cost 1.6 times one of 16 (measured)."""
+def _step_nodes(run: Run, seg_n: int, t0: float, w0: float) -> int:
+    """The step march's segment from time ``t0`` at speed ``w0``: ``seg_n`` steps, or
+    fewer when the run ends sooner: the whole cycles that hold the steps to ``t_end`` at
+    that speed, and a tenth more (``_STEP_MARGIN``; an engine that speeds up gets another
+    segment).  A segment's tables are built for all its nodes, so a 0.3 s run on a segment
+    of 64 cycles cost 1.6 times one of 16 (measured)."""
     grid = run.grid
-    inertia = run.params.mean_inertia if run.mvem else grid.inertia[i0 % grid.n]
-    steps = (run.t_end - t0) * math.sqrt(2.0 * e0 / inertia) / grid.h * _STEP_MARGIN
+    steps = (run.t_end - t0) * w0 / grid.h * _STEP_MARGIN
     if not steps < seg_n:                         # (also an infinite t_end)
         return seg_n
     return min(seg_n, max(1, math.ceil(steps / grid.n)) * grid.n)

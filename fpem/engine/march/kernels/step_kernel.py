@@ -79,7 +79,7 @@ import numpy as np
 from fpem.engine.march.kernels.kink_kernel import crossing, kinks_known, remember
 from fpem.engine.march.kernels import sweep_kernel as _sweep
 from fpem.engine.march.kernels.sweep_kernel import _event, _positioner_free
-from fpem.engine.cylinder.charge_kernel import loss_along, loss_axes
+from fpem.engine.cylinder.charge_kernel import loss_at, loss_axes
 from fpem.engine.march.kernels.input_calls import call_input
 from fpem.engine.march.kernels.mean_kernel import mean_gas, quasi_steady_slots
 # the sweeps' look-up, polynomial, burnt fraction and throttle area, inlined into the node's
@@ -199,13 +199,9 @@ def _gas(k, p, tau, g0, g1, varying, wa, wb, wc, burn, burnt_after, u_cyc, wiebe
             v = 0.0
             if base[4, sl] != 0.0 and u_cyc[k, c] <= levo[1]:
                 # charge_kernel.loss_integral, its cycle's table positions kept in the slot
-                z = min(u_cyc[k, c], levo[0]) - soc
-                if z > 0.0:
-                    v = base[4, sl] * loss_along(z, int(base[6, sl]), base[7, sl],
-                                                 int(base[8, sl]), base[9, sl], c, laxes,
-                                                 lsizes, lflat)
-                else:                  # loss_integral's 0 before the spark (its bits)
-                    v = base[4, sl] * 0.0
+                v = base[4, sl] * loss_at(u_cyc[k, c], soc, levo[0], int(base[6, sl]),
+                                          base[7, sl], int(base[8, sl]), base[9, sl], c,
+                                          laxes, lsizes, lflat)
                 term = term - lw[k, c] * v
             zf[k, c] = v
         total = term if c == 0 else total + term

@@ -30,7 +30,7 @@ import numba
 import numpy as np
 
 # the heat-release lookup of one event, in numpy's order of operations
-from fpem.engine.cylinder.charge_kernel import heat_release, loss_along, loss_axes
+from fpem.engine.cylinder.charge_kernel import heat_release, loss_at, loss_axes
 # the step march's calls of an input's Python callable (the sweeps' kernel has none)
 from fpem.engine.march.kernels.input_calls import NONE as _NO_CALLS, call_input
 # the quadrature's correction at a throttle profile's breakpoints
@@ -414,11 +414,7 @@ def _loss_run(c, i, j, z, soc, ln_w, u_cyc_t, lw_t, laxes, lsizes, lflat, levo, 
     ja, a, ib, b = loss_axes(ln_w, soc, laxes, lsizes)
     for k in range(i, j):
         if u[k] <= levo[1]:              # the closed part (its work ratio is 0 at TDC/BDC)
-            zk = min(u[k], levo[0]) - soc
-            if zk > 0.0:
-                v = z * loss_along(zk, ja, a, ib, b, c, laxes, lsizes, lflat)
-            else:                        # loss_integral's 0 before the spark (its bits)
-                v = z * 0.0
+            v = z * loss_at(u[k], soc, levo[0], ja, a, ib, b, c, laxes, lsizes, lflat)
             zf[k] = v
             work[k] = work[k] - lw[k] * v
         else:
