@@ -48,8 +48,8 @@ def _cycle_imep_compiled(engine, params, grid, idx, t, pressure):
     n_nodes, n_cyl = pressure.shape
     theta = grid.theta(idx)
     phi = firing_angles(engine)
-    cum = np.empty((n_cyl, n_nodes))
     width = n_nodes // grid.n + 3                       # cycles a cylinder can start
+    cum = np.empty((n_cyl, width))                      # the work at each start
     starts = np.empty((n_cyl, width), np.int64)
     k_start = np.empty((n_cyl, width), np.int64)
     counts = np.empty(n_cyl, np.int64)
@@ -61,9 +61,8 @@ def _cycle_imep_compiled(engine, params, grid, idx, t, pressure):
     swept = params.pressure_model.swept_volume
     rows, times = [], []
     for b in range(n_cyl):
-        st = starts[b, :counts[b]]
-        s, e = st[:-1], st[1:]
-        rows.append((cum[b, e] - cum[b, s]) / swept[b])
+        at = cum[b, :counts[b]]
+        rows.append((at[1:] - at[:-1]) / swept[b])
         times.append(np.interp(phi[b] + FOUR_PI * k_start[b, :counts[b] - 1], theta, t))
     return _stack_cycles(rows, times)
 

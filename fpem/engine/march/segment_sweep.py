@@ -412,13 +412,12 @@ def pressures(forcing, seg: dict, p_man) -> np.ndarray:
     out = np.empty(xn.shape)
     cutn = seg.get("cutn")
     cut_on = cutn is not None
+    loss_on = forcing.loss_on
     segment_kernels.pressures(a, b, cu, cg, db, x_b, xn, yn,
                               np.ascontiguousarray(p_man, float), forcing.varying, cut_on,
                               cutn if cut_on else _EMPTY_B, seg["cm"] if cut_on else _EMPTY_2,
-                              out)
-    if forcing.loss_on:
-        loss = seg["loss_parts"][0] * seg["zf"]
-        out -= np.where(cutn, 0.0, loss) if cut_on else loss
+                              loss_on, seg["loss_parts"][0] if loss_on else _EMPTY_2,
+                              seg["zf"] if loss_on else _EMPTY_2, out)
     return out
 
 

@@ -20,10 +20,12 @@ __all__ = ["pressures", "first_guess", "fuel_film", "cycle_work"]
 
 
 @_jit
-def pressures(a, b, cu, cg, db, x_b, xn, yn, p_man, varying, cut_on, cutn, cm, out):
+def pressures(a, b, cu, cg, db, x_b, xn, yn, p_man, varying, cut_on, cutn, cm, loss_on, lw,
+              zf, out):
     """``GasForcing.pressures``: ``a + b P_man + c X + d Y`` (varying spark:
     ``c = cu + x_b cg``, ``d = x_b db``; else ``cu, db`` are ``c, d``; ``c = cm`` on the
-    nodes ``cutn`` of cycles without fuel), Pa, (m, N)."""
+    nodes ``cutn`` of cycles without fuel), less the first-law wall loss ``lw Z F`` with
+    ``loss_on`` (``zf``: ``Z F``; none on the cut cycles' nodes), Pa, (m, N)."""
     for i in range(out.shape[0]):
         for k in range(out.shape[1]):
             if varying:
@@ -31,9 +33,14 @@ def pressures(a, b, cu, cg, db, x_b, xn, yn, p_man, varying, cut_on, cutn, cm, o
                 d = x_b[i, k] * db[i, k]
             else:
                 c, d = cu[i, k], db[i, k]
-            if cut_on and cutn[i, k]:
+            cut = cut_on and cutn[i, k]
+            if cut:
                 c = cm[i, k]
-            out[i, k] = a[i, k] + b[i, k] * p_man[i] + c * xn[i, k] + d * yn[i, k]
+            v = a[i, k] + b[i, k] * p_man[i] + c * xn[i, k] + d * yn[i, k]
+            if loss_on:
+                # numpy's out - where(cutn, 0, lw zf): v - 0.0 is v (also -0.0)
+                v = v - (0.0 if cut else lw[i, k] * zf[i, k])
+            out[i, k] = v
 
 
 @_jit
@@ -100,18 +107,19 @@ def fuel_film(y_p, w, m0, h, air, eta_v, fuel, masked, inject, y_m, m_ao, m_fo):
 @_jit
 def cycle_work(pressure, ratio, idx, area, h, theta, theta_before, phi, two_pi, four_pi,
                cum, starts, k_start, counts):
-    """The cumulative indicated work and the cycle starts of :func:`fpem.engine.march.
-    cycle_work.cycle_imep` (the same expressions in their order).
+    """The indicated work at the cycle starts of :func:`fpem.engine.march.cycle_work.
+    cycle_imep` (the same expressions in their order).
 
     ``pressure`` (M, N) at the grid nodes ``idx`` (angles ``theta``; ``theta_before``: the
     node before the first), ``ratio`` the grid's ``s'`` (n, N), ``area`` the piston areas.
-    Writes ``cum[b]``: ``int -p A s' dtheta`` from the first node (fourth-order rule), and
-    for each cylinder the nodes where its cycle index ``floor((theta - phi_b + 2 pi) /
-    (4 pi) + 1e-12)`` changes (``starts[b, :counts[b]]``, the new index in ``k_start``)."""
+    For each cylinder the nodes where its cycle index ``floor((theta - phi_b + 2 pi) /
+    (4 pi) + 1e-12)`` changes (``starts[b, :counts[b]]``, the new index in ``k_start``)
+    and ``cum[b, :counts[b]]``: ``int -p A s' dtheta`` from the first node to each of them
+    (:func:`fpem.engine.march.crank_grid.cumint`'s fourth-order rule and its order of
+    operations: the cumulative integral's values at the starts, bit for bit)."""
     m, n_cyl = pressure.shape
     n_grid = ratio.shape[0]
     wd = np.empty(m)
-    row = np.empty(m)
     rows = np.empty(m, np.int64)          # idx % n_grid, counted on along consecutive nodes
     for i in range(m):
         if i > 0 and idx[i] == idx[i - 1] + 1:
@@ -119,19 +127,46 @@ def cycle_work(pressure, ratio, idx, area, h, theta, theta_before, phi, two_pi, 
             rows[i] = 0 if j == n_grid else j
         else:
             rows[i] = idx[i] % n_grid
+    scale = h / 24.0
+    last_node = m - 1
     for b in range(n_cyl):
         for i in range(m):
             wd[i] = -pressure[i, b] * area[b] * ratio[rows[i], b]
-        _cumint(wd, h, row)
-        for i in range(m):
-            cum[b, i] = row[i]
         k_prev = math.floor((theta_before - phi[b] + two_pi) / four_pi + 1e-12)
         c = 0
+        # the index is evaluated only near its next change: the formula is monotone in
+        # theta (each rounding is), so on increasing angles below the change's angle less a
+        # margin far above the 1e-12 it is k_prev (the same starts)
+        last = theta_before
+        near = _next_start(k_prev, phi[b], two_pi, four_pi)
+        acc = 0.0
         for i in range(m):
-            k = math.floor((theta[i] - phi[b] + two_pi) / four_pi + 1e-12)
+            if i == 1:                    # _cumint's increments, accumulated unscaled
+                acc += 9.0 * wd[0] + 19.0 * wd[1] - 5.0 * wd[2] + wd[3]
+            elif i == last_node:
+                acc += wd[i - 3] - 5.0 * wd[i - 2] + 19.0 * wd[i - 1] + 9.0 * wd[i]
+            elif i > 1:
+                acc += 13.0 * (wd[i - 1] + wd[i]) - (wd[i - 2] + wd[i + 1])
+            th = theta[i]
+            if th < near and th >= last:
+                last = th
+                continue
+            last = th
+            k = math.floor((th - phi[b] + two_pi) / four_pi + 1e-12)
             if k != k_prev:
                 starts[b, c] = i
                 k_start[b, c] = k
+                cum[b, c] = acc * scale
                 c += 1
+                near = _next_start(k, phi[b], two_pi, four_pi)
             k_prev = k
         counts[b] = c
+
+
+@_jit
+def _next_start(k, phi, two_pi, four_pi):
+    """An angle below which the cycle index of :func:`cycle_work` stays ``k`` (its change's
+    angle less a margin of 1e-9 relative: the 1e-12 of the index and rounding are far
+    below it)."""
+    edge = (k + 1) * four_pi + phi - two_pi
+    return edge - 1e-9 * (abs(edge) + 1.0)
