@@ -131,7 +131,8 @@ def _parser_simulate(sub):
                  ["fpem simulate --list", "fpem simulate --scenario square-wave",
                   "fpem simulate staircase",
                   "fpem simulate --scenario misfire-single --engine inline3 --out runs/m1",
-                  "fpem simulate --scenario large-steps --grid-error"])
+                  "fpem simulate --scenario large-steps --grid-error",
+                  "fpem simulate square-wave --step-deg 6 --grid-error"])
     s.add_argument("--scenario", metavar="NAME", help="scenario to run (see --list)")
     s.add_argument("scenario_name", metavar="SCENARIO", nargs="?",
                    help="the same as --scenario (`fpem simulate square-wave`)")
@@ -150,6 +151,10 @@ def _parser_simulate(sub):
                    help="also run every simulation on half the crank-angle step and report "
                         "the estimated grid error of speed and manifold pressure (printed "
                         "and in summary.json; about twice the run time)")
+    s.add_argument("--step-deg", type=float, default=None, metavar="DEG",
+                   help="crank-angle step of every simulation of the scenario, deg CA "
+                        "(dividing 720; default each one's own: 2, fluctuation 0.5, the "
+                        "misfires 1); coarser is faster, --grid-error says what it costs")
     return s
 
 

@@ -25,7 +25,7 @@ from fpem.control.systems import INPUT_NAMES, engine_params
 from fpem.definition import Engine
 from fpem.engine.commands.inputs import EngineInputs, EngineStallError, MisfirePattern
 from fpem.engine.march.integrator import simulate_engine
-from fpem.engine.scenarios.common import HIGH_SPEED, IDLE_SPEED, record_run
+from fpem.engine.scenarios.common import HIGH_SPEED, IDLE_SPEED, record_run, scenario_step
 from fpem.engine.scenarios.registry import Scenario, register_scenario
 
 __all__ = ["IDLE_SCENARIO", "BANDWIDTH", "PHASE_MARGIN", "LOAD_STEP", "settling_figures"]
@@ -152,7 +152,7 @@ def _open_loop(engine, ctrl, t_end):
     inputs = EngineInputs(throttle=ctrl.throttle_0, spark_advance_deg=ctrl.plant.spark_advance_deg,
                           load_torque=load, misfire=MisfirePattern.single(1, MISFIRE_CYCLE))
     try:
-        return simulate_engine(params, inputs, t_end), None
+        return simulate_engine(params, inputs, t_end, step_deg=scenario_step()), None
     except EngineStallError as exc:
         return None, exc.time
 

@@ -69,6 +69,31 @@ def test_the_scenario_may_be_given_without_its_option(tmp_path, capsys):
                      str(out)]) == 0
 
 
+def test_step_deg_sets_every_grid_run_of_the_scenario(tmp_path, capsys):
+    """``--step-deg`` (issue 23: a user who picks a coarser grid, with ``--grid-error``
+    saying what it costs) replaces each run's own step (fluctuation's 0.5 deg here); the
+    summary says which was asked; a step that does not divide 720 exits 2 and writes
+    nothing."""
+    out = tmp_path / "fl"
+    assert cli.main(["simulate", "fluctuation", "--step-deg", "6", "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
+    assert summary["step_deg"] == 6.0 and summary["run"]["step_deg"] == 6.0
+    capsys.readouterr()
+    bad = tmp_path / "bad"
+    assert cli.main(["simulate", "fluctuation", "--step-deg", "7", "--out", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("fpem: error: --step-deg: 7.0 must divide 720")
+    assert not bad.exists()
+    with pytest.raises(ValueError, match="step_deg"):
+        scenarios.run_scenario("fluctuation", out_dir=bad, step_deg=7.0)
+    assert not bad.exists()
+    # without it, each run keeps its own step, and the summary says none was asked
+    default = tmp_path / "default"
+    assert cli.main(["simulate", "fluctuation", "--out", str(default)]) == 0
+    summary = json.loads((default / "summary.json").read_text(encoding="utf-8"))
+    assert summary["step_deg"] is None and summary["run"]["step_deg"] == 0.5
+
+
 def test_missing_scenario_argument(capsys):
     assert cli.main(["simulate"]) == 2
     assert "--scenario" in capsys.readouterr().err

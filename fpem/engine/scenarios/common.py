@@ -19,7 +19,7 @@ from fpem.engine.operating.steady import throttle_for_speed
 from fpem.mechanism.closed_form import joint_reactions
 from fpem.mechanism.phasing import FOUR_PI
 
-__all__ = ["IDLE_SPEED", "HIGH_SPEED", "record_run"]
+__all__ = ["IDLE_SPEED", "HIGH_SPEED", "record_run", "scenario_step"]
 
 #: rad/s, the two ends of the thesis's speed range (Appendix A).
 IDLE_SPEED, HIGH_SPEED = 75.0, 150.0
@@ -56,7 +56,21 @@ def record_run(label: str, params: EngineParams, inputs: EngineInputs,
         runs.append((label, params, inputs, result))
 
 
-def _simulate(params, inputs, t_end, progress, label, **kw) -> EngineResult:
+#: The crank-angle step (deg) every grid run of the scenario being run takes instead of its
+#: own (``run_scenario(..., step_deg=...)``, ``fpem simulate --step-deg``; None: its own).
+_STEP: contextvars.ContextVar = contextvars.ContextVar("scenario_step", default=None)
+
+
+def scenario_step(own: float = 2.0) -> float:
+    """The step of a scenario's crank-angle run: the one asked for the scenario as a whole
+    (:data:`_STEP`), else the run's ``own``."""
+    step = _STEP.get()
+    return own if step is None else step
+
+
+def _simulate(params, inputs, t_end, progress, label, step_deg: float = 2.0,
+              **kw) -> EngineResult:
+    kw["step_deg"] = scenario_step(step_deg)
     if progress:
         print(f"  {label}: {t_end:g} s of engine time ...", file=sys.stderr, flush=True)
     r = simulate_engine(params, inputs, t_end, progress=progress, **kw)

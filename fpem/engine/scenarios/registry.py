@@ -26,7 +26,8 @@ import numpy as np
 from fpem.definition import Engine, load_engine
 from fpem.engine.commands.inputs import EngineStallError
 from fpem.engine.march import grid_error
-from fpem.engine.scenarios.common import _RUNS
+from fpem.engine.march.crank_grid import grid_steps
+from fpem.engine.scenarios.common import _RUNS, _STEP
 from fpem.outputs import json_text, make_temp_dir, replace_folder
 from fpem.engine.scenarios.runs import (_design_variation, _fluctuation, _fpem_vs_mvem,
                                         _misfire, _square_wave, _throttle_steps)
@@ -119,7 +120,8 @@ def default_out_dir(name: str) -> Path:
 
 def run_scenario(name: str, engine: Engine | str | Path | None = None,
                  out_dir: str | Path | None = None, *, progress: bool = True,
-                 after_run: Callable[[Path, list], None] | None = None) -> dict:
+                 after_run: Callable[[Path, list], None] | None = None,
+                 step_deg: float | None = None) -> dict:
     """Run scenario ``name`` and write its files into ``out_dir``.
 
     Parameters
@@ -137,6 +139,11 @@ def run_scenario(name: str, engine: Engine | str | Path | None = None,
         ``after_run(folder, runs)`` writes more files into the (temporary) folder after the
         scenario ran; ``runs`` lists its simulations as ``(label, params, inputs, result)``
         (``fpem simulate`` writes the OBD-like ``log.csv`` this way).
+    step_deg : float, optional
+        The crank-angle step (deg CA, dividing 720) of every run of the scenario on the
+        crank-angle grid, instead of each run's own (2 deg; ``fluctuation`` 0.5, the
+        misfires 1); the summary's ``step_deg`` says which was asked.  The closed loop of
+        ``idle-speed-control`` is not on the grid (an ODE solver's steps) and keeps them.
 
     Returns
     -------
@@ -153,6 +160,8 @@ def run_scenario(name: str, engine: Engine | str | Path | None = None,
     """
     if name not in SCENARIOS:
         raise KeyError(f"unknown scenario {name!r}; valid: {', '.join(SCENARIOS)}")
+    if step_deg is not None:
+        grid_steps(step_deg)                   # ValueError naming step_deg, before any work
     from fpem.shipped import default_engine_path
     if engine is None:
         engine = default_engine_path()
@@ -163,7 +172,11 @@ def run_scenario(name: str, engine: Engine | str | Path | None = None,
     tmp = make_temp_dir(out.parent, f".{out.name}.", ".tmp")      # the umask's permissions
     ok = False
     try:
-        summary = _run_into(tmp, name, engine, progress, after_run)
+        token = _STEP.set(None if step_deg is None else float(step_deg))
+        try:
+            summary = _run_into(tmp, name, engine, progress, after_run)
+        finally:
+            _STEP.reset(token)
         replace_folder(tmp, out)
         ok = True
     finally:
@@ -201,7 +214,7 @@ def _run_into(tmp: Path, name: str, engine: Engine, progress: bool,
     if errors:
         summary["grid_error"] = errors
     summary = dict(scenario=name, title=scenario.title, thesis_figures=scenario.figures,
-                   engine=engine.name, engine_source=str(engine.source),
+                   engine=engine.name, engine_source=str(engine.source), step_deg=_STEP.get(),
                    wall_time_s=_time.perf_counter() - wall, **summary)
     summary["files"] = sorted(p.name for p in tmp.iterdir()) + ["summary.json"]
     (tmp / "summary.json").write_text(json_text(summary, indent=2, default=_json),
@@ -261,13 +274,20 @@ def run_cli(args, after_run: Callable[[Path, list], None] | None = None) -> int:
     if args.scenario not in SCENARIOS:
         raise UsageError(f"unknown scenario {args.scenario!r}{_did_you_mean(args.scenario)}; "
                          f"valid scenarios: {', '.join(SCENARIOS)}")
+    step = getattr(args, "step_deg", None)
+    if step is not None:
+        try:
+            grid_steps(step)
+        except ValueError as exc:
+            raise UsageError(f"--step-deg: {exc}".replace("step_deg: ", "")) from None
     engine = load_engine(args.engine) if args.engine else None     # EngineDefinitionError: 2
     out = Path(args.out) if args.out else default_out_dir(args.scenario)
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out}: exists and is not a folder")
     try:
         with grid_error.requested(bool(getattr(args, "grid_error", False))):
-            summary = run_scenario(args.scenario, engine, out, after_run=after_run)
+            summary = run_scenario(args.scenario, engine, out, after_run=after_run,
+                                   step_deg=step)
     except EngineStallError as exc:
         from fpem.errors import RunError
         name = engine.name if engine is not None else "thesis-i4"
