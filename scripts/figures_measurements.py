@@ -239,8 +239,10 @@ def _identification_recovery() -> str:
 def _adequacy_seeds() -> str:
     """The step-1 diagnostics of adequacy (tests/measurements/test_adequacy.py's engines
     and throttles) over six noise seeds: the changed engine and the same with a manifold
-    1.5 times the model's, on 8 s (two throttle steps) and 24 s (six) logs, 10 Hz, spark
-    25 deg, no load."""
+    1.5 times the model's, on 8 s (two throttle steps) and 24 s (six) logs, 10 Hz, the
+    engine's own spark map (as the test: with a fixed 25 deg, past this model's MBT, the
+    bigger manifold's engine stalls at 5.8 s on the low throttle, on every grid), no
+    load."""
     import tempfile
     from fpem.engine.commands.inputs import EngineInputs, ThrottleProfile
     from fpem.engine.march.integrator import simulate_engine
@@ -257,7 +259,7 @@ def _adequacy_seeds() -> str:
             params = EngineParams.from_engine(engine)
             for t_end, steps in ((8.0, 2), (24.0, 6)):
                 inputs = EngineInputs(throttle=ThrottleProfile.square_wave(
-                    7.7, 11.2, 4.0, t_end, ramp=0.5), load_torque=0.0, spark_advance_deg=25.0)
+                    7.7, 11.2, 4.0, t_end, ramp=0.5), load_torque=0.0)
                 r = simulate_engine(params, inputs, t_end, step_deg=1.0)
                 z, vol, drift, ok = [], [], [], 0
                 for seed in range(1, 7):

@@ -522,7 +522,14 @@ class GasForcing:
         h00, h10, h01, h11 = 2 * u3 - 3 * u2 + 1, u3 - 2 * u2 + s, -2 * u3 + 3 * u2, u3 - u2
         m_e = h00 * mass[q] + h10 * h * f[q] + h01 * mass[q + 1] + h11 * h * f[q + 1]
         lin = lambda v: v[q] + s * (v[q + 1] - v[q])
-        p_e, w_e, t_e = lin(p), lin(w), lin(y_t)
+        p_e, t_e = lin(p), lin(y_t)
+        # the speed: the quadratic through the nodes q - 1 .. q + 1 where q >= 1
+        # (sweep_kernel._event_speed, the same expression), else the straight line
+        w = np.asarray(w, dtype=float)
+        w_b = w[np.maximum(q - 1, 0)]
+        w_q, w_1 = w[q], w[q + 1]
+        w_e = np.where(q >= 1, w_q + s * 0.5 * (w_1 - w_b) + 0.5 * s * s
+                       * (w_1 - 2.0 * w_q + w_b), w_q + s * (w_1 - w_q))
         prev_m = np.concatenate([[self.last_event[1]], m_e[:-1]])
         air = m_e - prev_m
         ch = self.charge_model

@@ -483,7 +483,8 @@ def _step_segment(run: Run, i0: int, n: int, start, hist):
                                                  start, hist, run.step_kinks)
     except ManifoldPressureError as exc:
         raise _cannot_go_on(exc, "", run, start, inertia) from None
-    return n, seg, (y_t, y_p, y_e, w, tau), evals, np.vstack([der[:, n - 4:], tau[None, n - 4:]])
+    return n, seg, (y_t, y_p, y_e, w, tau), evals, np.vstack([der[:, n - 4:], tau[None, n - 4:],
+                                                             w[None, n - 4:]])
 
 
 def _solve_segment(run: Run, i0: int, n: int, start, prev, prev_prev):

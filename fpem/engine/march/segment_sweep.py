@@ -514,7 +514,7 @@ def finish_march(run, status: int, info, theta, t0: float, y_t, y_p, y_e, w, tau
     return y_t, y_p, y_e, w, tau, int(evals), der
 
 
-_EMPTY_HIST = np.zeros((5, 5))
+_EMPTY_HIST = np.zeros((6, 5))
 
 
 def _mode_args(data: SweepData, n: int) -> tuple:

@@ -263,7 +263,9 @@ def test_tip_in_error_falls_with_the_square_of_the_step(params, throttles):
     times.  Before the fix the error did not fall with the step (427, 2327, 549 Pa: a
     slope of the manifold equation kept from an early sweep, singular where that sweep
     overshot the ambient pressure; then 0.6, 3.2, 9.4 Pa, order 1.6 from 2 to 4 deg: the
-    throttle's breakpoints); now 0.018, 0.071, 1.8 Pa."""
+    throttle's breakpoints); then 0.0125, 0.061, 2.3 Pa, the jump from 2 to 4 deg (order
+    5.2) the IVC's landing between the 4 deg nodes (the next test); now 0.0125, 0.061,
+    0.46 Pa, order 2.9."""
     idle = throttles[75.0]
     prof = ThrottleProfile((0.0, 0.5, 0.51, 1.0), (idle, idle, idle + 25.0, idle + 25.0))
     inputs = EngineInputs(throttle=prof)
@@ -277,16 +279,38 @@ def test_tip_in_error_falls_with_the_square_of_the_step(params, throttles):
         # run's (the same crank angles), so it adds < 0.01 Pa
         err[step] = float(np.max(np.abs(r.manifold_pressure[keep] - np.interp(
             r.time[keep], ref.time, ref.manifold_pressure))))
-    # the issue's target at 4 deg (measured 1.8 Pa)
+    # the issue's target at 4 deg (measured 0.46 Pa)
     assert err[4.0] <= 10.0, err
-    # second order at least from 2 to 4 deg (measured 4.6) and from 1 to 4 deg overall
-    # (measured 3.3); 1 to 2 deg (1.95) is near the reference's own error, not tested
+    # second order at least from 2 to 4 deg (measured 2.9) and from 1 to 4 deg overall
+    # (measured 2.6); 1 to 2 deg (2.3) is near the reference's own error, not tested
     assert math.log2(err[4.0] / err[2.0]) >= 2.0, err
     assert math.log(err[4.0] / err[1.0]) / math.log(4.0) >= 2.0, err
     # the grid-error estimate of the 4 deg run (from the 2 deg run, order 2 assumed) is
     # honest: not below the error against the 0.5 deg run, not above twice it (1.4x)
     est = grid_error.compare(runs[4.0], runs[2.0])["manifold_pressure_error"]
     assert err[4.0] <= est <= 2.0 * err[4.0], (est, err)
+
+
+def test_a_coarse_grid_is_as_accurate_with_the_ivc_between_its_nodes(params, throttles):
+    """thesis_i4's IVCs lie 50 deg after multiples of 180: on the nodes of the 1 and 2 deg
+    grids, between those of the 4 deg grid from theta = 0 (on them from 2 deg).  The
+    event's speed was the straight line between its nodes, and the firing ripple curves
+    it: 0.45 s at idle on 4 deg, the largest speed error against the 0.5 deg run was
+    4.8e-3 rad/s from 0 against 1.0e-3 from 2 deg (the time drifted 13.7 us against
+    0.4).  On the quadratic through three nodes (``sweep_kernel._event_speed``) it is
+    1.14e-3 against 1.04e-3; the straight line fails the 1.5x allowed here with 4.6x."""
+    inputs = EngineInputs(throttle=throttles[75.0])
+    errors = {}
+    for theta0_deg in (0.0, 2.0):
+        x0 = steady_state(params, inputs).state(math.radians(theta0_deg))
+        ref = simulate_engine(params, inputs, 0.45, x0=x0, step_deg=0.5)
+        r = simulate_engine(params, inputs, 0.45, x0=x0, step_deg=4.0)
+        n = min(r.time.size, ref.time[::8].size)
+        # the same crank angles (every 8th node of the reference)
+        np.testing.assert_allclose(r.crank_angle[:n], ref.crank_angle[::8][:n], rtol=1e-12)
+        errors[theta0_deg] = float(np.max(np.abs(r.speed[:n] - ref.speed[::8][:n])))
+    assert errors[0.0] <= 1.5 * errors[2.0], errors
+    assert errors[2.0] <= 2e-3, errors          # the on-node error itself (1.04e-3)
 
 
 def _kernel_failing(monkeypatch, calls: int, value: float):

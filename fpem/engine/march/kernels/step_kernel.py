@@ -25,7 +25,9 @@ it again) or the positioner in charge, or in the friction's sign region is corre
 convergence (a change below ``rtol``).  Python callables of the throttle, load and spark
 are called where the tables would be looked up (:mod:`fpem.engine.march.kernels.
 input_calls`; kinds 2, 3 and 3).  The node's events at IVC (trapped air by cubic Hermite
-interpolation of the port mass, the spark of the schedule, the heat-release efficiency, the
+interpolation of the port mass, the speed by the quadratic through the nodes before, at
+and after the step (:func:`fpem.engine.march.kernels.sweep_kernel._event_speed`), the
+spark of the schedule, the heat-release efficiency, the
 overrun fuel cut-off) are computed when the node after the event is (or the node itself
 when the event lies on it, :func:`_due`): every node before an IVC in its cycle has no
 charge term (its shape coefficients are exactly zero, the open part), so the charges a
@@ -299,10 +301,10 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
           base, xb_soc, work, w_out, tau, f, mass, xn, yn, x_b, zf, ev_out, der, info):
     """March one segment node by node from ``(t0, P_man0, E0)`` at node 0.
 
-    ``hist`` (5, 5): the derivatives (rows dt/dtheta, dP_man/dtheta, dE/dtheta, port mass
-    per angle) and the crank-side torque at the four nodes before node 0 and at node 0 (the
-    last of the segment before), when ``n_hist`` is 5; otherwise the first three nodes are
-    solved together (the run's start).  ``kinks`` (4, K): the throttle breakpoints still
+    ``hist`` (6, 5): the derivatives (rows dt/dtheta, dP_man/dtheta, dE/dtheta, port mass
+    per angle), the crank-side torque and the speed at the four nodes before node 0 and at
+    node 0 (the last of the segment before), when ``n_hist`` is 5; otherwise the first
+    three nodes are solved together (the run's start).  ``kinks`` (4, K): the throttle breakpoints still
     inside the rule's stencil (rows: position in node units, jump, kink, used; K >= 3), in
     and out (out: relative to the segment's last node).  ``due``: each event's node
     (:func:`_due`).  ``mode``: 0 realization b with the conserved charge; 1 realizations a
@@ -429,16 +431,21 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
             e_i = ev_next
             while e_i < n_ev and due[e_i] == k:
                 q = ev_q[e_i]
+                w_b = -1.0             # the speed at node q - 1 (the event's quadratic)
                 if due[e_i] == q:      # the event on the node itself: its values alone
                     t_q, p_q, w_q, m_q, f_q = t, p, w, m_k, fk
                 else:
                     t_q, p_q, w_q, m_q, f_q = y_t[q], y_p[q], w_out[q], mass[q], f[q]
+                    if q >= 1:
+                        w_b = w_out[q - 1]
+                    elif n_hist == 5:  # the segment before's last but one node
+                        w_b = hist[5, 3]
                 prev_k, cut_k = _event(q, ev_s[e_i], ev_b[e_i], h, t_q, p_q, w_q, m_q, f_q,
                                        t, p, w, m_k, fk, prev_k, cut_k, spark_kind,
                                        spark_const, spark_s, spark_l, spark_a, heat_on, axes,
                                        sizes, flat, offsets, rise_per_air, cutoff, thr_kind,
                                        thr_t, thr_a, loss_on, raxes, rsizes, rflat, roffsets,
-                                       eta_v, ev_out, e_i, calls)
+                                       eta_v, ev_out, e_i, calls, w_b)
                 base[0, e_i], base[1, e_i] = ev_out[1, e_i], ev_out[9, e_i]
                 base[2, e_i], base[3, e_i] = ev_out[3, e_i], ev_out[8, e_i]
                 base[4, e_i], base[5, e_i] = ev_out[10, e_i], math.log(max(ev_out[5, e_i], 1.0))

@@ -205,25 +205,45 @@ def _events(ev_q, ev_s, ev_b, y_t, p, w, f, mass, last_m, h, spark_kind, spark_c
     cut = last_cut != 0.0
     for e in range(ev_q.size):
         q = ev_q[e]
+        w_before = w[q - 1] if q >= 1 else -1.0
         prev, cut = _event(q, ev_s[e], ev_b[e], h, y_t[q], p[q], w[q], mass[q], f[q],
                            y_t[q + 1], p[q + 1], w[q + 1], mass[q + 1], f[q + 1], prev, cut,
                            spark_kind, spark_const, spark_s, spark_l, spark_a, heat_on, axes,
                            sizes, flat, offsets, rise_per_air, cutoff, thr_kind, thr_t, thr_a,
-                           loss_on, raxes, rsizes, rflat, roffsets, eta_v, out, e, _NO_CALLS)
+                           loss_on, raxes, rsizes, rflat, roffsets, eta_v, out, e, _NO_CALLS,
+                           w_before)
+
+
+@_jit
+def _event_speed(s, w_before, w_q, w_1):
+    """The crank speed at an event a fraction ``s`` of the step after node ``q``: the
+    quadratic through the nodes ``q - 1, q, q + 1`` (``w_before > 0``), else the straight
+    line of ``q, q + 1``.  The firing ripple curves the speed between nodes, and the event's
+    speed sets its spark (the ``[spark]`` map's speed axis) and its heat-release
+    efficiency; on a straight line it was the largest error of a coarse grid wherever the
+    IVC falls between nodes (thesis_i4, IVC 50 deg after a multiple of 180: on the nodes
+    of the 1 and 2 deg grids, between those of 3, 4 and 6 deg).  Measured at idle, 0.45 s
+    against a 0.1 deg run: the largest speed error at 4 deg 4.8e-3 -> 1.1e-3 rad/s, the
+    time's drift 13.7 -> 2.6 us; a sharp tip-in's manifold-pressure error at 4 deg 2.3 ->
+    0.48 Pa (docs/performance.md).  ``GasForcing._event_values`` has the same expression."""
+    if w_before > 0.0:
+        return w_q + s * 0.5 * (w_1 - w_before) + 0.5 * s * s * (w_1 - 2.0 * w_q + w_before)
+    return w_q + s * (w_1 - w_q)
 
 
 @_jit
 def _event(q, s, b, h, t_q, p_q, w_q, m_q, f_q, t_1, p_1, w_1, m_1, f_1, prev, cut_before,
            spark_kind, spark_const, spark_s, spark_l, spark_a, heat_on, axes, sizes, flat,
            offsets, rise_per_air, cutoff, thr_kind, thr_t, thr_a, loss_on, raxes, rsizes,
-           rflat, roffsets, eta_v, out, e, calls):
+           rflat, roffsets, eta_v, out, e, calls, w_before):
     """Event ``e`` of :func:`_events` (``GasForcing._event_values``' expressions) from the
     nodes ``q`` and ``q + 1`` (``_q``, ``_1``: time, manifold pressure, speed, port mass
     and its rate per angle) into column ``e`` of ``out``, chained from the port mass
     ``prev`` and the cut-off state ``cut_before`` of the event before; returns ``(port
     mass, cut)``.  The step march (:mod:`fpem.engine.march.kernels.step_kernel`) calls it too,
     with the run's callables (``calls``: a spark of kind 3, a throttle of kind 2; the
-    sweeps' kernel takes neither)."""
+    sweeps' kernel takes neither).  ``w_before``: the speed at node ``q - 1`` (> 0), or
+    -1 where there is none (:func:`_event_speed`)."""
     u2 = s * s
     u3 = s * s * s
     h00 = 2 * u3 - 3 * u2 + 1
@@ -232,7 +252,7 @@ def _event(q, s, b, h, t_q, p_q, w_q, m_q, f_q, t_1, p_1, w_1, m_1, f_1, prev, c
     h11 = u3 - u2
     m_e = h00 * m_q + h10 * h * f_q + h01 * m_1 + h11 * h * f_1
     p_e = p_q + s * (p_1 - p_q)
-    w_e = w_q + s * (w_1 - w_q)
+    w_e = _event_speed(s, w_before, w_q, w_1)
     t_e = t_q + s * (t_1 - t_q)
     air = m_e - prev
     if spark_kind == 0:
