@@ -15,7 +15,8 @@ U1. a fresh variant (``engine.with_changes(crankshaft={"inertia": 0.11})``, an `
     other compiled calls, the Python around them: medians, with the real-time factors the
     compiled parts alone would give); and U1 again on the fixed-point sweeps
     (``march="sweeps"``, the march before the step march) with the ratio; and U1 with the
-    square wave as a Python callable of time on both marches;
+    square wave as a Python callable of time on both marches; and U1 on the 4 and 6 deg
+    grids, with their errors against the 0.5 deg run;
 U2. the same with ``start="settled"`` (the periodic state of the initial inputs);
 U3. :func:`simulate_batch` of ``--users-batch`` (default 256; ``--quick``: 32) such
     variants, crank inertias spread evenly over +-10 % of the base's, given as ``Engine``
@@ -318,6 +319,31 @@ def _u1_callable(engine, square, t_end: float, repeat: int, k: int, timed, line)
     return k
 
 
+def _u1_coarse(engine, square, t_end: float, repeat: int, k: int, timed, line) -> int:
+    """U1 on the 4 and 6 deg grids (``step_deg``), with each grid's error: the largest
+    speed and manifold-pressure differences of the base variant's run from its 0.5 deg
+    run, at the coarse run's node times (what a user trades for the speed)."""
+    base = engine.with_changes(crankshaft={"inertia": 0.11})
+    ref = simulate_engine(base, square, t_end, step_deg=0.5)
+    for step in (4.0, 6.0):
+        best = []
+        for rep in range(repeat):
+            k += 1
+            variant = engine.with_changes(crankshaft={"inertia": 0.11 + 1e-6 * k})
+            best.append(timed(lambda: simulate_engine(variant, square, t_end,
+                                                      step_deg=step))[:2])
+        r = simulate_engine(base, square, t_end, step_deg=step)
+        keep = r.time <= ref.time[-1]
+        err_w = float(np.max(np.abs(r.speed[keep] - np.interp(r.time[keep], ref.time,
+                                                               ref.speed))))
+        err_p = float(np.max(np.abs(r.manifold_pressure[keep] - np.interp(
+            r.time[keep], ref.time, ref.manifold_pressure))))
+        line(f"U1 on step_deg={step:g} (best of {repeat})", *min(best), t_end,
+             f"; against the 0.5 deg run: speed {err_w:.2g} rad/s, manifold pressure "
+             f"{err_p:.2g} Pa")
+    return k
+
+
 def users_figures(engine, args) -> float:
     """U1-U4 of the module docstring; returns U1's real-time factor (warm stores)."""
     from fpem.engine.commands.inputs import ThrottleProfile
@@ -378,6 +404,7 @@ def users_figures(engine, args) -> float:
         line(f"U1 the same on the fixed-point sweeps (march='sweeps'; best of {len(old)})",
              w_old, c_old, t_end, f": the step march {w_old / wall:.2f}x faster")
         k = _u1_callable(engine, square, t_end, max(3, args.repeat), k, timed, line)
+    k = _u1_coarse(engine, square, t_end, max(3, args.repeat), k, timed, line)
     cold = []
     for rep in range(max(3, args.repeat) if charge_tables else 0):
         k += 1
