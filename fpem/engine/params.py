@@ -49,7 +49,7 @@ from fpem.definition import Engine
 from fpem.engine.air import airpath
 from fpem.engine.cylinder.charge import ChargeModel, ChargeSettings
 from fpem.engine.cylinder.combustion import CylinderPressureModel
-from fpem.engine.commands.spark import SparkMap, SparkSchedule
+from fpem.engine.commands.spark import SparkMap, SparkProfile, SparkSchedule
 from fpem.engine.commands.inputs import EngineInputs
 from fpem.mechanism import tables
 from fpem.mechanism.closed_form import control_affine
@@ -190,6 +190,10 @@ class EngineParams:
             sched.description = (f"map calibrated on the model (MBT, knock limit; "
                                  f"{self.engine.source} has no [spark] and no "
                                  f"combustion.spark_advance_deg)")
+        if not sched.is_constant and not isinstance(sched.function,
+                                                    (SparkMap, SparkProfile)):
+            # a callable: its values are checked where they are taken
+            sched.check = functools.partial(_check_spark_values, self.pressure_model)
         fn = sched.constant if sched.is_constant else None
         rng = None if sched.is_constant else sched.range_deg
         for value in ([fn] if fn is not None else []) + ([list(rng)] if rng else []):
@@ -334,6 +338,40 @@ def calibrated_spark_map(params: "EngineParams") -> SparkMap:
     # the steady cycle the calibration runs reads exactly what the heat table's key holds
     return charge_tables.shared(("calibrated spark map", charge_tables.heat_key(params.charge)),
                                 build)
+
+
+def spark_range(model: CylinderPressureModel) -> tuple[float, float, str]:
+    """The advances, deg, that put the spark inside the closed part of the cycle of
+    ``model`` (IVC..EVO, open ends), as :class:`fpem.engine.march.kernels.input_calls.
+    InputCalls` takes a range: ``(lowest, highest, its words)``."""
+    par = model.parameters
+    return (float(np.nextafter(-par.evo_deg, np.inf)), float(np.nextafter(-par.ivc_deg,
+                                                                         -np.inf)),
+            f"the closed part of the cycle (IVC {par.ivc_deg:g} to EVO {par.evo_deg:g} deg "
+            f"after firing TDC: advances between {-par.evo_deg:g} and {-par.ivc_deg:g} deg; "
+            f"{model.engine.source}: combustion)")
+
+
+def _check_spark_values(model: CylinderPressureModel, values, t, omega, p_man) -> None:
+    """A spark callable's ``values`` (deg) at ``(t, omega, P_man)``: ValueError naming
+    ``spark_advance_deg``, the first bad value and where, unless every one is finite and
+    puts the spark inside the closed part of the cycle (what ``model`` burns: a constant
+    advance is held to the same when the run starts)."""
+    adv = np.asarray(values, dtype=float)
+    soc = -np.radians(adv)
+    with np.errstate(invalid="ignore"):
+        bad = ~(np.isfinite(adv) & (soc > model._ivc) & (soc < model._evo))
+    if not np.any(bad):
+        return
+    k = int(np.flatnonzero(bad.ravel())[0])
+    at = [np.broadcast_to(np.asarray(v, dtype=float), adv.shape).ravel()[k]
+          for v in (t, omega, p_man)]
+    value = adv.ravel()[k]
+    where = f"t = {at[0]:.6g} s, omega = {at[1]:.6g} rad/s, P_man = {at[2]:.6g} Pa"
+    if not np.isfinite(value):
+        raise ValueError(f"spark_advance_deg: the callable returned {value} at {where}")
+    raise ValueError(f"spark_advance_deg: the callable returned {value:g} deg at {where}, "
+                     f"outside {spark_range(model)[2]}")
 
 
 def _check_spark_map(engine: Engine, model: CylinderPressureModel) -> None:

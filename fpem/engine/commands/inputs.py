@@ -333,7 +333,10 @@ class EngineInputs:
         deg before firing TDC: a constant (one value or one per cylinder), a profile in
         time, a map over speed and manifold pressure, or ``f(t, omega, P_man)``
         (:mod:`fpem.engine.commands.spark`); default the engine's ``[spark]`` map, else
-        ``combustion.spark_advance_deg``.  Each cycle takes the value at its IVC.
+        ``combustion.spark_advance_deg``.  Each cycle takes the value at its IVC.  Every
+        value must be finite and put the spark inside the closed part of the cycle (IVC to
+        EVO): a constant's when the run starts, a callable's where it is called
+        (ValueError naming the value and ``t, omega, P_man``).
     air_fuel_ratio : float, optional
         A/F of the burnt charge; default the ``[combustion]`` section's.
     load_torque : callable or float, optional

@@ -183,11 +183,24 @@ class SparkSchedule:
         The advance per cylinder when it does not vary (the fast path of the integrator).
     """
 
+    #: for a callable: ``check(values, t, omega, manifold_pressure)``, a ValueError for
+    #: values the engine cannot burn (set by :meth:`fpem.engine.params.EngineParams.
+    #: spark_schedule`: finite, inside the closed part of the cycle), or None
+    check = None
+
     def __init__(self, function, constant, n_cylinders: int, description: str):
         self._function = function
         self.constant = constant
         self.n_cylinders = n_cylinders
         self.description = description
+
+    def _call(self, t, omega, manifold_pressure, shape) -> np.ndarray:
+        """The function's advances at the events, shape ``shape``, checked (:attr:`check`)."""
+        val = np.broadcast_to(np.asarray(self._function(t, omega, manifold_pressure),
+                                         dtype=float), shape)
+        if self.check is not None:
+            self.check(val, t, omega, manifold_pressure)
+        return val
 
     @classmethod
     def from_input(cls, value: Any, engine: Engine, default_deg: float) -> "SparkSchedule":
@@ -246,8 +259,7 @@ class SparkSchedule:
         shape = np.broadcast_shapes(np.shape(t), np.shape(omega), np.shape(manifold_pressure))
         if self.constant is not None:
             return np.broadcast_to(self.constant, shape + (self.n_cylinders,))
-        val = np.asarray(self._function(t, omega, manifold_pressure), dtype=float)
-        val = np.broadcast_to(val, shape)
+        val = self._call(t, omega, manifold_pressure, shape)
         return np.repeat(val[..., None], self.n_cylinders, axis=-1)
 
     def events(self, t, omega, manifold_pressure, cylinder) -> np.ndarray:
@@ -256,5 +268,4 @@ class SparkSchedule:
         t = np.asarray(t, dtype=float)
         if self.constant is not None:
             return self.constant[np.asarray(cylinder, dtype=int)] + 0.0 * t
-        return np.broadcast_to(np.asarray(self._function(t, omega, manifold_pressure),
-                                          dtype=float), t.shape).astype(float)
+        return self._call(t, omega, manifold_pressure, t.shape).astype(float)

@@ -114,7 +114,8 @@ def simulate_engine(engine: Engine | EngineParams, inputs: EngineInputs, t_end: 
         Length of one segment, deg CA (a multiple of ``step_deg``).  The step march: default
         46080 (64 cycles; at most 23040 steps: 16 cycles on a 0.5 deg grid), each segment
         cut to the whole cycles the run still needs at its first node's speed (the result
-        does not depend on it beyond rounding); the
+        does not depend on it beyond rounding; ``info["segment_steps"]`` has the steps of
+        each segment the run took, ``info["segment_deg"]`` the setting); the
         sweeps: default 2880 (four cycles), 720 with ``charge="quasi-steady"`` (its charge
         follows the speed at every node, which slows the sweeps' contraction at idle).
     rtol : float
@@ -210,6 +211,7 @@ def simulate_engine(engine: Engine | EngineParams, inputs: EngineInputs, t_end: 
     if run.step:        # one pass over each segment; its count is of evaluations
         evaluations, sweeps_total = sweeps_total, n_seg
     info = dict(step_deg=step_deg, segment_deg=segment_deg, rtol=rtol, segments=n_seg,
+                segment_steps=run.segment_steps,
                 sweeps=sweeps_total, mean_sweeps=sweeps_total / max(n_seg, 1),
                 wall_time_s=wall, forces="direct" if run.forcing.direct else "table",
                 charge=charge if params.realization == "b" else "quasi-steady",
@@ -412,6 +414,7 @@ def _sweep_segments(run: Run, x0: np.ndarray, seg_n: int, progress: bool,
         run.forcing.commit(seg)
         sweeps_total += sweeps
         n_seg += 1
+        run.segment_steps.append(int(n))
         y_m, m_ao, m_fo = run.fuel_film(y_p, w, m0, seg.get("inject"))
         keep = slice(0, n)
         if done:

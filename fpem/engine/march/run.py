@@ -49,6 +49,7 @@ class Run:
         self.mvem = params.realization == "mvem"
         self.rec = {k: [] for k in ("t", "idx", "p", "w", "m", "tau", "pres", "fired", "mao",
                                     "mfo", "ti", "tp")}
+        self.segment_steps: list[int] = []      # the steps of each segment marched
         # a throttle profile's breakpoints for the quadrature's correction there (numpy
         # sweeps; the compiled ones take them from their SweepData)
         self.kinks = None

@@ -35,6 +35,7 @@ from fpem.engine.commands.inputs import (EngineStallError, LoadProfile, Manifold
 from fpem.engine.commands.spark import SparkMap, SparkProfile
 from fpem.engine.march.kernels import input_calls
 from fpem.engine.march.kernels.input_calls import InputCalls
+from fpem.engine.params import spark_range
 from fpem.mechanism import tables
 
 __all__ = ["SweepData", "sweep_data", "converge", "first_guess", "fuel_film", "pressures",
@@ -202,7 +203,8 @@ def input_tables(params, inputs, sched, callables: bool = False) -> tuple | None
     intake = params.intake
     return (throttle + positioner_table(params), load, spark,
             InputCalls(**calls, throttle_range=(intake.throttle_min_deg, intake.throttle_max_deg,
-                                                airpath.throttle_range_text(intake)))
+                                                airpath.throttle_range_text(intake)),
+                       spark_range=spark_range(params.pressure_model))
             if calls else None)
 
 

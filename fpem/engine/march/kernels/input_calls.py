@@ -19,7 +19,9 @@ returns NaN or an infinity is such an error too (ValueError), and so is a thrott
 outside the engine's throttle range (``throttle_range``: the throttle area of eq. 3.21b is
 defined there; the numpy sweeps' :func:`fpem.engine.air.airpath.throttle_area` raises on
 such an angle, and the run's front door samples a callable at 1001 times only, so a
-shorter excursion reaches the march).
+shorter excursion reaches the march) or a spark advance outside the closed part of the
+cycle (``spark_range``; the numpy path's :class:`fpem.engine.commands.spark.SparkSchedule`
+checks the same).
 
 Measured on this host: 0.3 us a call of a plain lambda, 3 us of a scalar ``np.interp``.
 """
@@ -63,9 +65,12 @@ class InputCalls:
     keeps the wrappers alive: hold it for as long as a kernel may call them.
     """
 
-    def __init__(self, throttle=None, load=None, spark=None, throttle_range=None):
+    def __init__(self, throttle=None, load=None, spark=None, throttle_range=None,
+                 spark_range=None):
         """``throttle_range``: ``(lowest, highest, text)``, the throttle angles the callable
-        may return, deg, and the range's words for the message (None: any finite angle)."""
+        may return, deg, and the range's words for the message (None: any finite angle);
+        ``spark_range`` the same of the spark advance (:func:`fpem.engine.params.
+        spark_range`: the closed part of the cycle)."""
         self.addresses = np.zeros(4, np.int64)
         self.error: BaseException | None = None
         self._wrappers = []
@@ -73,7 +78,7 @@ class InputCalls:
         for i, (name, fn, arity, bounds) in enumerate((
                 ("throttle", throttle, 1, throttle_range or anything),
                 ("load_torque", load, 2, anything),
-                ("spark_advance_deg", spark, 3, anything))):
+                ("spark_advance_deg", spark, 3, spark_range or anything))):
             if fn is not None:
                 wrapper = _CALL(self._wrap(name, fn, arity, bounds))
                 self._wrappers.append(wrapper)

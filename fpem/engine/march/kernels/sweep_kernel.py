@@ -224,8 +224,8 @@ def _event_speed(s, w_before, w_q, w_1):
     IVC falls between nodes (thesis_i4, IVC 50 deg after a multiple of 180: on the nodes
     of the 1 and 2 deg grids, between those of 3, 4 and 6 deg).  Measured at idle, 0.45 s
     against a 0.1 deg run: the largest speed error at 4 deg 4.8e-3 -> 1.1e-3 rad/s, the
-    time's drift 13.7 -> 2.6 us; a sharp tip-in's manifold-pressure error at 4 deg 2.3 ->
-    0.48 Pa (docs/performance.md).  ``GasForcing._event_values`` has the same expression."""
+    time's drift 13.7 -> 2.5 us; a sharp tip-in's manifold-pressure error at 4 deg 2.3 ->
+    0.46 Pa (docs/performance.md).  ``GasForcing._event_values`` has the same expression."""
     if w_before > 0.0:
         return w_q + s * 0.5 * (w_1 - w_before) + 0.5 * s * s * (w_1 - 2.0 * w_q + w_before)
     return w_q + s * (w_1 - w_q)

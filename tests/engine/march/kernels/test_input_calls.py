@@ -160,6 +160,29 @@ def test_a_throttle_outside_its_range_stops_the_step_march(params, throttles, re
         simulate_engine(p, glitch, 0.5, charge=charge, march="sweeps")
 
 
+@pytest.mark.parametrize("march", ["step", "sweeps"])
+def test_a_spark_outside_the_closed_part_of_the_cycle_stops_the_run(params, throttles, march):
+    """A spark callable's advances are held to what a constant advance is (inside IVC..EVO,
+    finite): before, 500 deg ended in 'no running equilibrium at 15 deg' from the default
+    start, NaN in 'no manifold balance', and one excursion mid-run ran on with the spark
+    in the exhaust stroke."""
+    thr = throttles[150.0]
+    for value, text in ((500.0, r"returned 500 deg at t = 0 s.* outside the closed part of "
+                                r"the cycle \(IVC -130 to EVO 140 deg after firing TDC"),
+                        (np.nan, r"returned nan at t = 0 s")):
+        spark = lambda t, w, pm, v=value: v + 0.0 * np.asarray(t)          # noqa: E731
+        with pytest.raises(ValueError, match=r"spark_advance_deg: the callable " + text):
+            simulate_engine(params, EngineInputs(throttle=thr, spark_advance_deg=spark), 0.3,
+                            march=march)
+    # mid-run, from a start given: at an event of the step march or a sweep's events
+    x0 = steady_state(params, EngineInputs(throttle=thr)).state(0.0)
+    late = lambda t, w, pm: 20.0 + 200.0 * (np.asarray(t) > 0.1)             # noqa: E731
+    with pytest.raises(ValueError, match=r"spark_advance_deg.* 220 deg at t = 0\.1.*outside "
+                                         r"the closed part of the cycle"):
+        simulate_engine(params, EngineInputs(throttle=thr, spark_advance_deg=late), 0.3,
+                        x0=x0, march=march)
+
+
 def test_an_infinite_load_stops_the_step_march(params, throttles):
     thr = throttles[150.0]
     x0 = steady_state(params, EngineInputs(throttle=thr)).state(0.1)

@@ -135,6 +135,9 @@ def test_step_segments_are_cut_to_what_the_run_needs(params, throttles, monkeypa
     cut = simulate_engine(params, tip_in, 1.5, x0=x0)
     # 1.5 s at 75 rad/s, and a tenth: 3545 steps, ten cycles; the tip-in needs more
     assert sizes[0] == 3600 and len(sizes) >= 2 and max(sizes) <= 64 * 360
+    # the result says so: the steps of each segment, beside the setting
+    assert cut.info["segment_steps"] == sizes and cut.info["segment_deg"] == 46080.0
+    assert cut.info["segments"] == len(sizes)
     assert cut.time[-1] >= 1.5 - 2.0 * float(np.diff(cut.time).max())
     # a fine grid's default segment keeps to 23040 steps (16 cycles at 0.5 deg), the
     # segment of 16 cycles before: its tables grow with the steps
