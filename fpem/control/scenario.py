@@ -152,7 +152,7 @@ def _open_loop(engine, ctrl, t_end):
     inputs = EngineInputs(throttle=ctrl.throttle_0, spark_advance_deg=ctrl.plant.spark_advance_deg,
                           load_torque=load, misfire=MisfirePattern.single(1, MISFIRE_CYCLE))
     try:
-        return simulate_engine(params, inputs, t_end, step_deg=scenario_step()), None
+        return simulate_engine(params, inputs, t_end, **scenario_step({})), None
     except EngineStallError as exc:
         return None, exc.time
 

@@ -358,9 +358,8 @@ def _check_spark_values(model: CylinderPressureModel, values, t, omega, p_man) -
     puts the spark inside the closed part of the cycle (what ``model`` burns: a constant
     advance is held to the same when the run starts)."""
     adv = np.asarray(values, dtype=float)
-    soc = -np.radians(adv)
-    with np.errstate(invalid="ignore"):
-        bad = ~(np.isfinite(adv) & (soc > model._ivc) & (soc < model._evo))
+    lo, hi, words = spark_range(model)          # the step march's wrapper takes the same
+    bad = ~((adv >= lo) & (adv <= hi))          # (NaN too)
     if not np.any(bad):
         return
     k = int(np.flatnonzero(bad.ravel())[0])
@@ -371,7 +370,7 @@ def _check_spark_values(model: CylinderPressureModel, values, t, omega, p_man) -
     if not np.isfinite(value):
         raise ValueError(f"spark_advance_deg: the callable returned {value} at {where}")
     raise ValueError(f"spark_advance_deg: the callable returned {value:g} deg at {where}, "
-                     f"outside {spark_range(model)[2]}")
+                     f"outside {words}")
 
 
 def _check_spark_map(engine: Engine, model: CylinderPressureModel) -> None:

@@ -393,7 +393,7 @@ def _sweep_segments(run: Run, x0: np.ndarray, seg_n: int, progress: bool,
     j0 = grid.inertia[0] if not run.mvem else run.params.mean_inertia
     e0 = 0.5 * j0 * x0[2] ** 2
     prev = prev_prev = None          # the last two segments' (t, P_man, E)
-    sweeps_total, n_seg = 0, 0
+    sweeps_total = 0
     last_report = wall0
     hist = None                      # the step march: the last segment's last five nodes
     w0 = float(x0[2])                # the speed at the segment's first node
@@ -413,7 +413,6 @@ def _sweep_segments(run: Run, x0: np.ndarray, seg_n: int, progress: bool,
             run.forcing.drop_events_after(seg, int(np.searchsorted(y_t, t_end, side="left")))
         run.forcing.commit(seg)
         sweeps_total += sweeps
-        n_seg += 1
         run.segment_steps.append(int(n))
         y_m, m_ao, m_fo = run.fuel_film(y_p, w, m0, seg.get("inject"))
         keep = slice(0, n)
@@ -422,7 +421,7 @@ def _sweep_segments(run: Run, x0: np.ndarray, seg_n: int, progress: bool,
             keep = slice(0, max(last, 1))
         run.record(seg, seg["idx"], keep, y_t, y_p, w, y_m, tau, m_ao, m_fo)
         if done:
-            return n_seg, sweeps_total
+            return len(run.segment_steps), sweeps_total
         if n == seg_n:
             prev_prev, prev = prev, (y_t, y_p, y_e)
         else:

@@ -61,16 +61,15 @@ def record_run(label: str, params: EngineParams, inputs: EngineInputs,
 _STEP: contextvars.ContextVar = contextvars.ContextVar("scenario_step", default=None)
 
 
-def scenario_step(own: float = 2.0) -> float:
-    """The step of a scenario's crank-angle run: the one asked for the scenario as a whole
-    (:data:`_STEP`), else the run's ``own``."""
+def scenario_step(kw: dict) -> dict:
+    """``simulate_engine``'s keywords ``kw`` of a scenario's crank-angle run, with the step
+    asked for the scenario as a whole (:data:`_STEP`) in place of the run's own."""
     step = _STEP.get()
-    return own if step is None else step
+    return kw if step is None else dict(kw, step_deg=step)
 
 
-def _simulate(params, inputs, t_end, progress, label, step_deg: float = 2.0,
-              **kw) -> EngineResult:
-    kw["step_deg"] = scenario_step(step_deg)
+def _simulate(params, inputs, t_end, progress, label, **kw) -> EngineResult:
+    kw = scenario_step(kw)
     if progress:
         print(f"  {label}: {t_end:g} s of engine time ...", file=sys.stderr, flush=True)
     r = simulate_engine(params, inputs, t_end, progress=progress, **kw)

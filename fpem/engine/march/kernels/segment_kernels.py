@@ -127,11 +127,11 @@ def cycle_work(pressure, ratio, idx, area, h, theta, theta_before, phi, two_pi, 
             rows[i] = 0 if j == n_grid else j
         else:
             rows[i] = idx[i] % n_grid
-    scale = h / 24.0
-    last_node = m - 1
+    row = np.empty(m)
     for b in range(n_cyl):
         for i in range(m):
             wd[i] = -pressure[i, b] * area[b] * ratio[rows[i], b]
+        _cumint(wd, h, row)
         k_prev = math.floor((theta_before - phi[b] + two_pi) / four_pi + 1e-12)
         c = 0
         # the index is evaluated only near its next change: the formula is monotone in
@@ -139,14 +139,7 @@ def cycle_work(pressure, ratio, idx, area, h, theta, theta_before, phi, two_pi, 
         # margin far above the 1e-12 it is k_prev (the same starts)
         last = theta_before
         near = _next_start(k_prev, phi[b], two_pi, four_pi)
-        acc = 0.0
         for i in range(m):
-            if i == 1:                    # _cumint's increments, accumulated unscaled
-                acc += 9.0 * wd[0] + 19.0 * wd[1] - 5.0 * wd[2] + wd[3]
-            elif i == last_node:
-                acc += wd[i - 3] - 5.0 * wd[i - 2] + 19.0 * wd[i - 1] + 9.0 * wd[i]
-            elif i > 1:
-                acc += 13.0 * (wd[i - 1] + wd[i]) - (wd[i - 2] + wd[i + 1])
             th = theta[i]
             if th < near and th >= last:
                 last = th
@@ -156,7 +149,7 @@ def cycle_work(pressure, ratio, idx, area, h, theta, theta_before, phi, two_pi, 
             if k != k_prev:
                 starts[b, c] = i
                 k_start[b, c] = k
-                cum[b, c] = acc * scale
+                cum[b, c] = row[i]
                 c += 1
                 near = _next_start(k, phi[b], two_pi, four_pi)
             k_prev = k
