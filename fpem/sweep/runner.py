@@ -186,7 +186,11 @@ def _execute_dask(task: SweepTask, points: list[dict], scheduler, progress: bool
     try:
         workers = len(client.scheduler_info().get("workers", {}))
         prog = _Progress(len(points), f"dask, {workers} workers", progress)
-        shared = client.scatter(task, broadcast=True)
+        # The task's key is this sweep's own (hash=False), never its content's hash: a
+        # content key is shared with any earlier sweep of the same task on this cluster,
+        # whose release (sent asynchronously when it ends) then deletes the data under
+        # this one ("Could not find data", every variant "lost dependencies").
+        shared = client.scatter(task, broadcast=True, hash=False)
         tag = uuid.uuid4().hex[:8]
         futures = [client.submit(evaluate_variant, shared, i, values, pure=False,
                                  key=f"fpem-sweep-{tag}-{i}")

@@ -83,8 +83,22 @@ def test_same_table_in_local_processes(i4):
 
 def test_same_table_serial_and_local_cluster(i4):
     """A 2-worker LocalCluster gives the serial table exactly (by Client and by address);
-    the failed variant (a rod that cannot reach) is recorded with its error."""
+    the failed variant (a rod that cannot reach) is recorded with its error.
+
+    Each sweep scatters the task under a key of its own.  Under the task's content hash (dask's
+    default) the by-address sweep shared the first one's key, and the first one's release,
+    which reaches the scheduler asynchronously, now and then deleted the data under the second:
+    every variant "lost dependencies" (seen once in CI)."""
     from dask.distributed import Client, LocalCluster
+
+    class Recording(Client):
+        keys: list = []
+
+        def scatter(self, *args, **kwargs):
+            out = super().scatter(*args, **kwargs)
+            self.keys.append(out.key)
+            return out
+
     task, design = _design_and_task(i4)
     serial = _strip(execute(task, design, workers=1, progress=False))
     assert [r["status"] for r in serial] == ["failed", "ok", "ok"]
@@ -92,11 +106,13 @@ def test_same_table_serial_and_local_cluster(i4):
     assert set(OUTPUTS) <= set(serial[1]) and all(math.isfinite(serial[1][k]) for k in OUTPUTS)
     assert serial[1]["rod_tension_max"] != serial[2]["rod_tension_max"]
     with LocalCluster(n_workers=2, threads_per_worker=1, dashboard_address=None,
-                      processes=True) as cluster, Client(cluster) as client:
+                      processes=True) as cluster, Recording(cluster) as client:
         on_cluster = _strip(execute(task, design, scheduler=client, progress=False))
+        again = _strip(execute(task, design, scheduler=client, progress=False))
         by_address = _strip(execute(task, design, scheduler=cluster.scheduler_address,
                                     progress=False))
-    assert on_cluster == serial and by_address == serial
+    assert on_cluster == serial and again == serial and by_address == serial
+    assert len(client.keys) == 2 and client.keys[0] != client.keys[1]
 
 
 def test_evaluate_variant_never_raises(i4):
