@@ -22,7 +22,8 @@ U3. :func:`simulate_batch` of ``--users-batch`` (default 256; ``--quick``: 32) s
     variants, crank inertias spread evenly over +-10 % of the base's, given as ``Engine``
     objects, on one core: the aggregate real-time factor; and the same batch with
     ``workers=2`` (two processes), its ratio to one process and whether the results are
-    identical (each timed three times, alternated: the best of each); and the one-core
+    identical (each timed three times, alternated: the best of each); the same two with
+    ``keep=`` reducing each result to three numbers where it ran; and the one-core
     batch on the sweeps, with the ratio;
 U4. beside them, labelled, the old easy case: one ``EngineParams`` shared, the start state
     computed outside the timing, a constant 150 rad/s throttle (the square wave too).
@@ -295,6 +296,11 @@ def _u1_split(engine, square, t_end: float, repeat: int, k: int) -> int:
 BATCH_REPEAT = 5
 
 
+def _summary(result):
+    """U3's ``keep=``: what a design study keeps of a member (three numbers)."""
+    return (result.mean_speed(0.0), float(result.speed.min()), float(result.speed.max()))
+
+
 def _u1_callable(engine, square, t_end: float, repeat: int, k: int, timed, line) -> int:
     """U1 with the square wave given as a Python callable of time (``np.interp`` of the
     profile, as users write one): on the step march, which calls it once a node's
@@ -432,7 +438,7 @@ def users_figures(engine, args) -> float:
                    for j in np.linspace(0.9 * inertia, 1.1 * inertia, n)]
         log(f"U3 simulate_batch: {n} variants x {t_end:g} s, one core and workers=2 "
             f"alternated, best of {BATCH_REPEAT} each ...")
-        one, two = [], []
+        one, two, one_k, two_k = [], [], [], []
         for _ in range(BATCH_REPEAT):
             # the last pair's results only: a process that holds every repeat's (2.6 GB at
             # the fifth pair) forks its workers ever slower (25 Dec: the pairs' ratios 1.49,
@@ -443,6 +449,10 @@ def users_figures(engine, args) -> float:
             t0 = time.perf_counter()
             res2 = simulate_batch(members, t_end, workers=2)
             two.append(time.perf_counter() - t0)
+            for held, kw in ((one_k, {}), (two_k, dict(workers=2))):
+                t0 = time.perf_counter()
+                reduced = simulate_batch(members, t_end, keep=_summary, **kw)
+                held.append(time.perf_counter() - t0)
         wall, cpu = min(o[0] for o in one), min(o[1] for o in one)
         wall2 = min(two)
         speeds = [x.mean_speed(0.0) for x in res]
@@ -462,6 +472,15 @@ def users_figures(engine, args) -> float:
               f"the {BATCH_REPEAT} pairs' ratios "
               f"{', '.join(f'{o[0] / w2:.2f}' for o, w2 in zip(one, two))}, their median "
               f"{float(np.median([o[0] / w2 for o, w2 in zip(one, two)])):.2f}); {load()}")
+        same = reduced == [_summary(x) for x in res]
+        print(f"  U3 the same batch with keep= (three numbers a member, reduced where it ran): "
+              f"one core {min(one_k):.2f} s wall, aggregate {n * t_end / min(one_k):.0f}x; "
+              f"workers=2 {min(two_k):.2f} s, aggregate {n * t_end / min(two_k):.0f}x real "
+              f"time, {min(one_k) / min(two_k):.2f}x one process with keep= and "
+              f"{wall / min(two_k):.2f}x one process without (values "
+              f"{'identical' if same else 'DIFFERENT'}; the pairs' ratios "
+              f"{', '.join(f'{a / b:.2f}' for a, b in zip(one_k, two_k))}, their median "
+              f"{float(np.median([a / b for a, b in zip(one_k, two_k)])):.2f}); {load()}")
     const = EngineInputs(throttle=high)
     x0 = steady_state(params, const).state(0.0)
     simulate_engine(params, const, 0.2, x0=x0)

@@ -63,7 +63,7 @@ def simulate_batch(members: Sequence[BatchMember], t_end: float, *, step_deg: fl
                    segment_deg: float | None = None, rtol: float = 1e-7, max_sweeps: int = 40,
                    min_speed: float = 2.0, start: str = "mean-value", errors: str = "raise",
                    progress: bool = False, grid_error: bool | None = None,
-                   workers: int = 1, march: str | None = None) -> list:
+                   workers: int = 1, march: str | None = None, keep=None) -> list:
     """Simulate every member for ``t_end`` seconds; one :class:`EngineResult` per member.
 
     Parameters
@@ -89,10 +89,17 @@ def simulate_batch(members: Sequence[BatchMember], t_end: float, *, step_deg: fl
         not depend on the others).  The processes are forked where the platform can (they
         start with this process's compiled kernels and tables), else spawned (then the
         members must pickle: a throttle given as a module-level function, not a lambda).
+    keep : callable, optional
+        ``keep(result)`` is taken in each member's result's place, where the member ran (in
+        its worker process with ``workers > 1``): what a batch of many members keeps (a few
+        numbers, an array) instead of whole results, about 2 MB each for 6 s of a four
+        cylinder on the 2 deg grid.  A member whose ``keep`` raises fails with that
+        exception (``errors``).  Spawned processes need it to pickle, as the members.
 
     Returns
     -------
-    list of EngineResult (or exception instances with ``errors="return"``), in member order.
+    list of EngineResult (or of ``keep``'s values; exception instances with
+    ``errors="return"``), in member order.
     """
     if errors not in ("raise", "return"):
         raise ValueError(f"errors: 'raise' or 'return', got {errors!r}")
@@ -100,6 +107,8 @@ def simulate_batch(members: Sequence[BatchMember], t_end: float, *, step_deg: fl
         raise ValueError(f"start: one of {', '.join(START_MODES)}, got {start!r}")
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers: a whole number of processes, at least 1, got {workers!r}")
+    if keep is not None and not callable(keep):
+        raise ValueError(f"keep: a function of a member's EngineResult, got {keep!r}")
     members = [m if isinstance(m, BatchMember) else BatchMember(*m) for m in members]
     grid_steps(step_deg)                                 # bad grid: ValueError before any run
     check_settings(rtol, max_sweeps, min_speed)
@@ -110,7 +119,7 @@ def simulate_batch(members: Sequence[BatchMember], t_end: float, *, step_deg: fl
                     march=march)
     if workers > 1 and len(members) > 1:
         out = _in_processes(members, t_end, dict(settings, start=start, progress=progress),
-                            min(workers, len(members)))
+                            min(workers, len(members)), keep)
         return _raise_first(out) if errors == "raise" else out
     # id(Engine) -> its EngineParams: members given the same Engine share one (and the
     # tables kept on it); ``members`` keeps the engines alive, so their ids stay unique
@@ -128,8 +137,9 @@ def simulate_batch(members: Sequence[BatchMember], t_end: float, *, step_deg: fl
             # simulate_engine checks the member's inputs and start (a bad member: its own
             # error, in its place)
             own = m.x0 is not None
-            out.append(simulate_engine(params, m.inputs, t_end, x0=m.x0,
-                                       start="mean-value" if own else start, **settings))
+            res = simulate_engine(params, m.inputs, t_end, x0=m.x0,
+                                  start="mean-value" if own else start, **settings)
+            out.append(res if keep is None else keep(res))
         except Exception as exc:
             out.append(exc)
         if progress and _time.perf_counter() - last > 2.0:
@@ -155,21 +165,23 @@ def _raise_first(out: list) -> list:
 #: Shares per worker process of :func:`_in_processes` (more: better balance at the end, one
 #: more shared-memory block each).
 _SHARES_PER_WORKER = 4
-#: The members of :func:`_in_processes`, set in each worker process by its initializer
-#: (forked processes get them without pickling: a member's throttle may be any callable).
+#: The members of :func:`_in_processes` and the batch's ``keep``, set in each worker
+#: process by its initializer (forked processes get them without pickling: a member's
+#: throttle, or ``keep``, may be any callable).
 _MEMBERS: list = []
+_KEEP = None
 
 
-def _set_members(members) -> None:
-    global _MEMBERS
-    _MEMBERS = members
+def _set_members(members, keep=None) -> None:
+    global _MEMBERS, _KEEP
+    _MEMBERS, _KEEP = members, keep
 
 
 def _share(index, t_end, settings):
     """One process's share of :func:`_in_processes`: the members at ``index``, their
-    results or errors, packed by :func:`_pack`."""
+    results (or ``keep``'s values) or errors, packed by :func:`_pack`."""
     return _pack(simulate_batch([_MEMBERS[k] for k in index], t_end, errors="return",
-                                **settings))
+                                keep=_KEEP, **settings))
 
 
 def _pack(obj):
@@ -281,7 +293,7 @@ def _unpack(packed):
                                                                      offsets[1:])])
 
 
-def _in_processes(members, t_end, settings, workers: int) -> list:
+def _in_processes(members, t_end, settings, workers: int, keep=None) -> list:
     """:func:`simulate_batch` of ``members`` in ``workers`` processes (member ``k`` in share
     ``k % n`` of ``n`` shares); the results in member order."""
     import multiprocessing
@@ -293,7 +305,7 @@ def _in_processes(members, t_end, settings, workers: int) -> list:
     n = min(len(members), _SHARES_PER_WORKER * workers)
     index = [list(range(w, len(members), n)) for w in range(n)]
     with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_set_members,
-                             initargs=(list(members),)) as pool:
+                             initargs=(list(members), keep)) as pool:
         done = [pool.submit(_share, idx, t_end, settings) for idx in index]
         try:
             results = [_unpack(f.result()) for f in done]

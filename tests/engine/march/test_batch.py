@@ -133,6 +133,37 @@ def test_workers_give_the_same_results(members):
         simulate_batch(batch, 0.4, workers=0)
 
 
+def test_keep_takes_each_results_place_where_the_member_ran(members):
+    """``keep`` reduces each member's result where it ran (in its worker with workers=2, a
+    lambda through the fork): the values ``keep`` gives the full results, a member whose
+    ``keep`` raises fails with that error in its place, and a ``keep`` that is no function
+    is refused before any run."""
+    batch = list(members[:4])
+    full = simulate_batch(batch, 0.3)
+
+    def keep(res):
+        return res.mean_speed(), res.speed[-3:].copy(), res.info["segments"]
+
+    for workers in (1, 2):
+        got = simulate_batch(batch, 0.3, keep=keep, workers=workers)
+        assert len(got) == len(batch)
+        for g, res in zip(got, full):
+            w = keep(res)
+            assert g[0] == w[0] and g[2] == w[2]
+            np.testing.assert_array_equal(g[1], w[1])
+        picky = simulate_batch(batch, 0.3, keep=lambda r: 1.0 / (r.mean_speed() > 125.0),
+                               errors="return", workers=workers)
+        for g, res in zip(picky, full):
+            if res.mean_speed() > 125.0:
+                assert g == 1.0
+            else:
+                assert isinstance(g, ZeroDivisionError)
+    assert any(r.mean_speed() > 125.0 for r in full) and any(r.mean_speed() <= 125.0
+                                                              for r in full)
+    with pytest.raises(ValueError, match="keep"):
+        simulate_batch(batch, 0.3, keep="mean_speed")
+
+
 def _blocks():
     import os
     return {n for n in os.listdir("/dev/shm") if n.startswith("fpem_")} \
