@@ -230,6 +230,9 @@ class GasForcing:
     def _init_start(self, x0):
         """Latch the cycles whose IVC lies before the start from the steady charge of x0."""
         self.port_mass0 = 0.0           # M at the start node (reference of M)
+        # the speed at the node before the next segment's first (the sweeps' events in a
+        # segment's first step take the quadratic through it); -1: the run's first segment
+        self.w_before = -1.0
         self.latched, self.last_event, self.last_cut = self._steady_start(x0)
 
     def _steady_start(self, x0):
@@ -523,12 +526,13 @@ class GasForcing:
         m_e = h00 * mass[q] + h10 * h * f[q] + h01 * mass[q + 1] + h11 * h * f[q + 1]
         lin = lambda v: v[q] + s * (v[q + 1] - v[q])
         p_e, t_e = lin(p), lin(y_t)
-        # the speed: the quadratic through the nodes q - 1 .. q + 1 where q >= 1
-        # (sweep_kernel._event_speed, the same expression), else the straight line
+        # the speed: the quadratic through the nodes q - 1 .. q + 1 (sweep_kernel.
+        # _event_speed, the same expression; node -1 the segment before's), else (the
+        # run's first step) the straight line
         w = np.asarray(w, dtype=float)
-        w_b = w[np.maximum(q - 1, 0)]
+        w_b = np.where(q >= 1, w[np.maximum(q - 1, 0)], self.w_before)
         w_q, w_1 = w[q], w[q + 1]
-        w_e = np.where(q >= 1, w_q + s * 0.5 * (w_1 - w_b) + 0.5 * s * s
+        w_e = np.where(w_b > 0.0, w_q + s * 0.5 * (w_1 - w_b) + 0.5 * s * s
                        * (w_1 - 2.0 * w_q + w_b), w_q + s * (w_1 - w_q))
         prev_m = np.concatenate([[self.last_event[1]], m_e[:-1]])
         air = m_e - prev_m

@@ -427,6 +427,8 @@ def _sweep_segments(run: Run, x0: np.ndarray, seg_n: int, progress: bool,
         else:
             prev = prev_prev = None           # a shortened segment: no increments to reuse
         t0, p0, e0, m0, w0 = y_t[-1], y_p[-1], y_e[-1], y_m[-1], w[-1]
+        if isinstance(run.forcing, GasForcing):
+            run.forcing.w_before = float(w[n - 1])    # the sweeps' events' node -1
         i0 += n
         if progress and _time.perf_counter() - last_report > 2.0:
             last_report = _time.perf_counter()

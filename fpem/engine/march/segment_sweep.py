@@ -337,7 +337,7 @@ def converge(run, data: SweepData, seg: dict, theta, inertia, start, guess):
         ev_q, ev_s, ev_b, float(forcing.port_mass0), float(forcing.last_event[1]),
         sp[0], sp[1], sp[2], sp[3], sp[4], ht[0], ht[1], ht[2], ht[3], ht[4],
         data.rise_per_air, data.cutoff, float(forcing.last_cut), wm, *_loss_args(data, lw),
-        w, tau, f, mass, xn, yn, x_b, zf, ev_out, info)
+        float(forcing.w_before), w, tau, f, mass, xn, yn, x_b, zf, ev_out, info)
     if status in (2, 3):
         raise _stopped(status, run, info, y_t, theta, t0)
     if status == 1:

@@ -313,6 +313,36 @@ def test_a_coarse_grid_is_as_accurate_with_the_ivc_between_its_nodes(params, thr
     assert errors[2.0] <= 2e-3, errors          # the on-node error itself (1.04e-3)
 
 
+def test_the_sweeps_event_speed_in_a_segments_first_step_uses_the_segment_before(params,
+                                                                                throttles):
+    """The sweeps' event in a segment's first step takes the quadratic through the segment
+    before's last but one node, as the step march does (its history): from theta = 48 deg
+    on 4 deg and segments of 720 deg, every segment's first step holds an IVC (50 deg after
+    a multiple of 180).  Against the step march, the event speeds there differ no more than
+    at the other events (measured 1.0x, compiled and numpy sweeps); on the straight line
+    they differed 4.9x more (1.1e-2 rad/s against 2.3e-3)."""
+    from fpem.mechanism.tables import numpy_path
+    inputs = EngineInputs(throttle=throttles[75.0])
+    theta0 = math.radians(48.0)
+    x0 = steady_state(params, inputs).state(theta0)
+    step = simulate_engine(params, inputs, 0.6, x0=x0, step_deg=4.0, march="step").cycles
+    sweeps = simulate_engine(params, inputs, 0.6, x0=x0, step_deg=4.0, march="sweeps",
+                             segment_deg=720.0)
+    assert sweeps.info["sweeps_compiled"] and sweeps.info["segments"] >= 3
+    with numpy_path():
+        numpy = simulate_engine(params, inputs, 0.6, x0=x0, step_deg=4.0, march="sweeps",
+                                segment_deg=720.0)
+    assert not numpy.info["sweeps_compiled"]
+    for got in (sweeps.cycles, numpy.cycles):
+        n = min(step["ivc_speed"].size, got["ivc_speed"].size)
+        np.testing.assert_array_equal(got["ivc_angle"][:n], step["ivc_angle"][:n])
+        diff = np.abs(got["ivc_speed"][:n] - step["ivc_speed"][:n])
+        first = np.mod(got["ivc_angle"][:n] - theta0, 4.0 * math.pi) < math.radians(4.0)
+        assert first.sum() >= 3
+        # the two marches' own difference at 4 deg (1.1e-3 rad/s) bounds the first steps'
+        assert diff[first].max() <= 1.5 * diff[~first].max(), (diff[first], diff[~first])
+
+
 def _kernel_failing(monkeypatch, calls: int, value: float):
     """The compiled sweeps report a non-positive manifold pressure (status 3, ``value`` at
     node 5) on their first ``calls`` calls, then run as they are."""

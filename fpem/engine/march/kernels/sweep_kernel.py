@@ -196,16 +196,17 @@ def spark_advance(p, w, t, spark_kind, spark_s, spark_l, spark_a, calls):
 def _events(ev_q, ev_s, ev_b, y_t, p, w, f, mass, last_m, h, spark_kind, spark_const,
             spark_s, spark_l, spark_a, heat_on, axes, sizes, flat, offsets, rise_per_air,
             cutoff, last_cut, thr_kind, thr_t, thr_a, loss_on, raxes, rsizes, rflat, roffsets,
-            eta_v, out):
+            eta_v, out, w_prev):
     """``GasForcing._event_values``: rows of ``out`` air, X, Y, soc, t, omega, M, eta, cut,
     Y of the gas term and Z (the overrun fuel cut-off of :mod:`fpem.engine.air.fuel_cutoff`,
     ``cutoff``: its ``as_array()``; ``loss_on``: the first-law wall loss, its ``r`` table
-    ``raxes .. roffsets``)."""
+    ``raxes .. roffsets``; ``w_prev``: the speed at the node before node 0, the segment
+    before's, or -1 at the run's start)."""
     prev = last_m
     cut = last_cut != 0.0
     for e in range(ev_q.size):
         q = ev_q[e]
-        w_before = w[q - 1] if q >= 1 else -1.0
+        w_before = w[q - 1] if q >= 1 else w_prev
         prev, cut = _event(q, ev_s[e], ev_b[e], h, y_t[q], p[q], w[q], mass[q], f[q],
                            y_t[q + 1], p[q + 1], w[q + 1], mass[q + 1], f[q + 1], prev, cut,
                            spark_kind, spark_const, spark_s, spark_l, spark_a, heat_on, axes,
@@ -551,10 +552,12 @@ def converge(t0, p0, e0, y_t, y_p, y_e, inertia, h, e_min, t_end, rtol, max_swee
              spark_kind, spark_const, spark_s, spark_l, spark_a,
              heat_on, axes, sizes, flat, offsets, rise_per_air, cutoff, last_cut, wm,
              loss_on, lw, laxes, lsizes, lflat, levo, raxes, rsizes, rflat, roffsets,
-             w_out, tau, f, mass, xn, yn, x_b, zf, ev_out, info):
+             w_prev, w_out, tau, f, mass, xn, yn, x_b, zf, ev_out, info):
     """The sweeps of one segment; ``y_t, y_p, y_e`` (guess in, result out) and the output
     arrays are written in place.  ``info[0]``: the last relative change, ``info[1]``: the
-    node of a stall.  Returns ``(status, sweeps)``.
+    node of a stall.  Returns ``(status, sweeps)``.  ``w_prev``: the speed at the node
+    before node 0 (the segment before's; -1 at the run's start), for the events' speed in
+    the segment's first step (:func:`_event_speed`).
 
     ``varying``: ``wa, wb, wc`` are the work ratios of ``C_unburnt, C_gain, D_burnt`` and the
     burnt fraction is computed in the ``burn`` window (else ``burnt_after``); otherwise
@@ -636,7 +639,7 @@ def converge(t0, p0, e0, y_t, y_p, y_e, inertia, h, e_min, t_end, rtol, max_swee
             _events(ev_q, ev_s, ev_b, y_t, p_new, w_out, f, mass, last_m, h, spark_kind,
                     spark_const, spark_s, spark_l, spark_a, heat_on, axes, sizes, flat,
                     offsets, rise_per_air, cutoff, last_cut, thr_kind, thr_t, thr_a, loss_on,
-                    raxes, rsizes, rflat, roffsets, eta_v, ev_out)
+                    raxes, rsizes, rflat, roffsets, eta_v, ev_out, w_prev)
             for e in range(n_ev):
                 base[0, e], base[1, e], base[2, e] = ev_out[1, e], ev_out[9, e], ev_out[3, e]
                 base[3, e] = ev_out[8, e]
