@@ -19,7 +19,7 @@ import math
 import numba
 import numpy as np
 
-from fpem.mechanism.kernels import _jit
+from fpem.mechanism.kernels import _jit, _jit_without_refcounts
 
 __all__ = ["heat_release", "heat_release_rows", "work_rows", "mean_works"]
 
@@ -145,6 +145,21 @@ def loss_integral(u, soc, ln_w, cyl, laxes, lsizes, lflat, evo):
     cycle, cylinder ``cyl``; 0 before the spark."""
     j, a, i, b = loss_axes(ln_w, soc, laxes, lsizes)
     return loss_at(u, soc, evo, j, a, i, b, cyl, laxes, lsizes, lflat)
+
+
+@_jit_without_refcounts
+def loss_integral_rows(u, soc, ln_w, cyl, laxes, lsizes, lflat, evo, out):
+    """:func:`loss_integral` on rows: ``u`` (M, n) (any strides: a broadcast row too), each
+    row's spark, ``ln omega`` and cylinder ``soc, ln_w, cyl`` (M,), into ``out`` (M, n); the
+    positions of a row's spark and speed looked up once, as the marches do a cycle's.
+    Without numba's runtime: with it, the three tables' reference counts at each value
+    took most of the time (286 000 values, a new pressure model's ``loss_work``: 14.6 ms
+    against 3.3; numpy's lookup 55 ms)."""
+    for r in range(u.shape[0]):
+        j, a, i, b = loss_axes(ln_w[r], soc[r], laxes, lsizes)
+        for k in range(u.shape[1]):
+            out[r, k] = loss_at(u[r, k], soc[r], evo, j, a, i, b, cyl[r], laxes, lsizes,
+                                lflat)
 
 
 @numba.njit(inline="always")

@@ -56,6 +56,7 @@ import numpy as np
 
 from fpem.engine.cylinder.heat_transfer import (chamber_area, mean_piston_speed,
                                                 woschni_coefficient)
+from fpem.mechanism import tables
 
 __all__ = ["X_SHAPE", "loss_table", "loss_integral", "loss_weight", "loss_shape", "wall_tables", "loss_ratio_direct",
            "loss_work", "LOSS_SOC_DEG", "LOSS_Z_STEP_DEG"]
@@ -168,7 +169,11 @@ def loss_integral(tab: dict, u, soc, omega, cylinder):
     (the tabulated values and slopes, so ``F`` is C1 along a cycle and the march's
     quadrature keeps its order), linear in the spark and ``ln omega``; 0 before the spark,
     frozen at EVO; the same arithmetic as the compiled
-    :func:`fpem.engine.cylinder.charge_kernel.loss_integral`."""
+    :func:`fpem.engine.cylinder.charge_kernel.loss_integral`, which it runs value by value
+    (:func:`~fpem.engine.cylinder.charge_kernel.loss_integral_rows`) unless inside
+    :func:`fpem.mechanism.tables.numpy_path`."""
+    if tables.compiled_enabled():
+        return _loss_integral_compiled(tab, u, soc, omega, cylinder)
     u, soc, omega, cylinder = np.broadcast_arrays(
         np.asarray(u, float), np.asarray(soc, float), np.asarray(omega, float),
         np.asarray(cylinder, np.intp))
@@ -201,6 +206,31 @@ def loss_integral(tab: dict, u, soc, omega, cylinder):
     # the cubic may dip below 0 by a few 1e-9 of the pressure in the first degree after
     # the spark (where x_b grows as z^(m+1)): the loss is never a gain
     return np.where(z > 0.0, np.maximum(out, 0.0), 0.0)
+
+
+def _loss_integral_compiled(tab: dict, u, soc, omega, cylinder):
+    """:func:`loss_integral` on the compiled kernel: in rows along the last axis when the
+    spark, the speed and the cylinder are the same along it (the tables' builders: a
+    cycle's angles), else value by value."""
+    from fpem.engine.cylinder import charge_kernel
+    u = np.asarray(u, float)
+    soc, ln_w = np.asarray(soc, float), np.log(np.asarray(omega, float))
+    cyl = np.asarray(cylinder, np.intp)
+    shape = np.broadcast_shapes(u.shape, soc.shape, ln_w.shape, cyl.shape)
+    if shape and all(v.ndim == 0 or v.shape[-1] == 1 for v in (soc, ln_w, cyl)):
+        lead, n = shape[:-1], shape[-1]
+        row = lambda v, kind: np.ascontiguousarray(np.broadcast_to(
+            v[..., 0] if v.ndim else v, lead), dtype=kind).reshape(-1)
+        uu = np.broadcast_to(u, shape).reshape(-1, n)
+    else:
+        row = lambda v, kind: np.ascontiguousarray(np.broadcast_to(v, shape),
+                                                   dtype=kind).reshape(-1)
+        uu = row(u, float)[:, None]
+    out = np.empty(uu.shape)
+    charge_kernel.loss_integral_rows(uu, row(soc, float), row(ln_w, float), row(cyl, np.intp),
+                                     tab["axes"], tab["sizes"], tab["flat"],
+                                     float(tab["evo"]), out)
+    return out.reshape(shape)
 
 
 def loss_weight(charge, psi):

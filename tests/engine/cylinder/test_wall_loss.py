@@ -10,6 +10,7 @@ import pytest
 import fpem
 from fpem.engine import EngineInputs, EngineParams, simulate_engine
 from fpem.engine.cylinder import charge_kernel, wall_loss
+from fpem.mechanism.tables import numpy_path
 from shipped_paths import ENGINES_DIR
 
 
@@ -58,11 +59,21 @@ def test_the_compiled_lookup_is_numpys(charge):
     u = rng.uniform(-1.0, 2.8, 200)
     soc = rng.uniform(-1.0, 0.5, 200)
     w = np.exp(rng.uniform(np.log(15.0), np.log(800.0), 200))
-    want = wall_loss.loss_integral(tab, u, soc, w, 0)
+    with numpy_path():
+        want = wall_loss.loss_integral(tab, u, soc, w, 0)
     got = np.array([charge_kernel.loss_integral(a, b, math.log(c), 0, tab["axes"],
                                                 tab["sizes"], tab["flat"], tab["evo"])
                     for a, b, c in zip(u, soc, w)])
     np.testing.assert_allclose(got, want, rtol=1e-13, atol=1e-300)
+    # the public lookup runs the kernel value by value (the tables' builders call it on
+    # broadcast (M, n) arrays): the same values, in the broadcast shape
+    cyl = np.array([0, 1, 2, 3])[:, None]
+    u2, soc2, w2 = u[None, :50], soc[:50, None][:4], w[:4, None]
+    with numpy_path():
+        want2 = wall_loss.loss_integral(tab, u2, soc2, w2, cyl)
+    got2 = wall_loss.loss_integral(tab, u2, soc2, w2, cyl)
+    assert got2.shape == want2.shape == (4, 50) and (want2 > 0).sum() > 20
+    np.testing.assert_allclose(got2, want2, rtol=1e-13, atol=1e-300)
 
 
 def test_the_march_runs_the_charge_models_pressure(charge):
