@@ -126,15 +126,20 @@ def loss_table(charge) -> dict:
     n_fine = (n_z - 1) * ratio + 1
     z = fine * np.arange(n_fine)                                 # (nf,)
     x_b = charge.burn_fraction(z, 0.0)                           # depends on z alone
-    # the angles soc_i + z_m, capped at EVO (the loss is frozen there)
-    u = np.minimum(socs[:, None] + z[None, :], m._evo)           # (S, nf)
+    # the angles soc_i + z_m lie on the fine grid from the first spark (the sparks' step is
+    # a whole number of fine steps), and the burnt gas's flux depends on the angle alone:
+    # it is computed once an angle (51 times fewer than per spark and angle), capped at
+    # EVO (the loss is frozen there)
+    per_soc = int(round(step / fine))
+    assert abs(per_soc * fine - step) < 1e-12 * step, "the sparks' step: whole fine steps"
+    index = per_soc * np.arange(n_s)[:, None] + np.arange(n_fine)[None, :]    # (S, nf)
+    angles = np.minimum(lo + fine * np.arange(index.max() + 1), m._evo)
     frozen = socs[:, None] + z[None, :] > m._evo
     rows, distinct, row_of = [], {}, []
     for c in range(charge.n_cylinders):
         key = (round(float(charge.swept_volume[c]), 15), round(float(charge.bore[c]), 12))
         if key not in distinct:
-            g = _burnt_shape(charge, c, u.ravel(), np.exp(LN_OMEGA)).reshape(
-                LN_OMEGA.size, n_s, n_fine)
+            g = _burnt_shape(charge, c, angles, np.exp(LN_OMEGA))[:, index]   # (W, S, nf)
             f = np.where(frozen, 0.0, x_b * g)
             cum = np.concatenate([np.zeros(f.shape[:-1] + (1,)),
                                   np.cumsum(0.5 * (f[..., 1:] + f[..., :-1]) * fine, axis=-1)],
