@@ -222,6 +222,8 @@ def _loss_integral_compiled(tab: dict, u, soc, omega, cylinder):
     soc, ln_w = np.asarray(soc, float), np.log(np.asarray(omega, float))
     cyl = np.asarray(cylinder, np.intp)
     shape = np.broadcast_shapes(u.shape, soc.shape, ln_w.shape, cyl.shape)
+    if 0 in shape:
+        return np.zeros(shape)
     if shape and all(v.ndim == 0 or v.shape[-1] == 1 for v in (soc, ln_w, cyl)):
         lead, n = shape[:-1], shape[-1]
         row = lambda v, kind: np.ascontiguousarray(np.broadcast_to(
