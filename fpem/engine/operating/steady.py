@@ -78,6 +78,40 @@ def _balanced_manifold_pressure(params: EngineParams, throttle_deg: float,
     return brentq(f, 1e-3 * p_amb, top, xtol=1e-10, rtol=1e-14)
 
 
+def _scan_net_torques(params: EngineParams, inputs: EngineInputs, throttle_deg: float,
+                      omegas: np.ndarray) -> np.ndarray:
+    """:func:`_mean_net_torque` at each of ``omegas`` at once, for :func:`steady_state`'s scan
+    for the bracket of its root (its signs; the root itself is then found on the scalar
+    :func:`_mean_net_torque`, so the equilibrium's numbers do not change).  The manifold
+    balance by bisection, all speeds together, in the scalar bracket (``P_amb`` doubled up
+    to 8 times it; nan where the balance lies beyond it or no near-empty manifold fills),
+    60 halvings: within 1e-12 of ``P_amb`` of the scalar root.  The scan was 40 of the
+    steady state's 48 balances and about 30 ms of a new variant's start."""
+    p_amb = params.intake.ambient_pressure
+    omegas = np.asarray(omegas, dtype=float)
+    plate = airpath.plate_angle(throttle_deg, omegas, params.intake)
+    f = lambda p, w=omegas, a=plate: airpath.throttle_mass_flow(a, p, params.intake) \
+        - airpath.port_mass_flow(p, w, params.intake, params.displacement)
+    tops = p_amb * np.array([1.0, 2.0, 4.0, 8.0])
+    below = np.stack([f(np.full(omegas.shape, top)) <= 0.0 for top in tops])
+    lo = np.full(omegas.shape, 1e-3 * p_amb)
+    ok = below.any(axis=0) & (f(lo) > 0.0)
+    hi = np.where(ok, tops[np.argmax(below, axis=0)], np.nan)
+    w, a = omegas[ok], np.broadcast_to(plate, omegas.shape)[ok]
+    lo, hi = lo[ok], hi[ok]
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        up = f(mid, w, a) > 0.0          # the throttle passes more: the root lies above
+        lo, hi = np.where(up, mid, lo), np.where(up, hi, mid)
+    out = np.full(omegas.shape, np.nan)
+    if w.size:
+        p = 0.5 * (lo + hi)
+        ti, tp = params.indicated_torques(inputs, p, np.ones(params.engine.n_cylinders,
+                                                             dtype=bool), w)
+        out[ok] = ti - tp + params.crank_side_torque(inputs, 0.0, w)
+    return out
+
+
 def _mean_net_torque(params: EngineParams, inputs: EngineInputs, throttle_deg: float,
                      omega: float) -> float:
     """Cycle-mean ``tau_i - tau_p - tau_fr - tau_L`` at ``omega`` with the manifold balanced,
@@ -118,7 +152,7 @@ def steady_state(params: EngineParams, inputs: EngineInputs, throttle_deg: float
     lo, hi = speed_bounds
     hi = params.intake.max_speed if hi is None else hi
     grid = np.linspace(lo, hi, 40)
-    vals = np.array([balance(w) for w in grid])
+    vals = _scan_net_torques(params, inputs, throttle_deg, grid)
     # the stable equilibrium: net torque falls through zero as speed rises
     stable = [k for k in range(grid.size - 1) if vals[k] > 0 > vals[k + 1]]
     if not stable:

@@ -50,3 +50,27 @@ def test_the_default_start_is_kept_for_variants_that_do_not_change_it():
     load = EngineInputs(throttle=16.0, load_torque=lambda t, w: 15.0 + 0.02 * w)
     a, b = default_start(p0, load), default_start(p0, load)
     assert a == steady_state(p0, load) and a is not b
+
+
+def test_the_scan_for_the_bracket_is_the_scalar_balance_at_each_speed(params):
+    """steady_state scans 40 speeds for the sign change of the net torque all at once
+    (``_scan_net_torques``: the manifold balance by bisection of all speeds together) and
+    then finds the root on the scalar balance.  At each speed the scan is the scalar
+    ``_mean_net_torque`` to 1e-9 N m (measured 9e-13 on the shipped engines), with its nan
+    where no manifold balance exists, through the positioner's hold (thesis_i4 holds the
+    plate open above 100 rad/s), a throttle wide open, and speeds beyond the engine's
+    range where the cylinders draw more than the throttle passes (above 1100 rad/s)."""
+    import numpy as np
+    from fpem.engine.operating import steady
+    grid = np.concatenate([np.linspace(5.0, params.intake.max_speed, 40),
+                           np.geomspace(1000.0, 1e4, 8)])
+    seen_nan = False
+    for throttle in (0.0, 3.0, 12.8, 60.0, 90.0):
+        inputs = EngineInputs(throttle=throttle, load_torque=10.0)
+        scan = steady._scan_net_torques(params, inputs, throttle, grid)
+        scalar = np.array([steady._mean_net_torque(params, inputs, throttle, w) for w in grid])
+        np.testing.assert_array_equal(np.isnan(scan), np.isnan(scalar))
+        seen_nan |= bool(np.isnan(scalar).any())
+        ok = ~np.isnan(scalar)
+        np.testing.assert_allclose(scan[ok], scalar[ok], rtol=0.0, atol=1e-9)
+    assert seen_nan, "a speed without a manifold balance was not reached"
