@@ -55,6 +55,14 @@ class SteadyState:
         return np.array([self.manifold_pressure, theta, self.speed, self.fuel_film])
 
 
+#: the manifold balance's bracket, in ambient pressures: from a near-empty manifold to the
+#: first of these tops where the cylinders draw at least what the throttle passes (above
+#: ambient the throttle passes only the idle air, so at low speed the balance may lie above
+#: it); none: no balance (:func:`_balanced_manifold_pressure`, :func:`_scan_net_torques`)
+_BRACKET_LOW = 1e-3
+_BRACKET_TOPS = (1.0, 2.0, 4.0, 8.0)
+
+
 def _balanced_manifold_pressure(params: EngineParams, throttle_deg: float,
                                 omega: float) -> float:
     """``P_man`` where the throttle passes the port air flow at ``omega``, Pa (nan: none)."""
@@ -66,16 +74,16 @@ def _balanced_manifold_pressure(params: EngineParams, throttle_deg: float,
                         - airpath.port_mass_flow(p, omega, params.intake, params.displacement))
     # above ambient the throttle passes only the idle air (no reverse flow), so the
     # balance may lie above P_amb at low speed: widen the bracket up to 8 P_amb
-    top = p_amb
-    while f(top) > 0.0:
-        top *= 2.0
-        if top > 8.0 * p_amb:
-            return math.nan
-    if not f(1e-3 * p_amb) > 0.0:
+    for top in (k * p_amb for k in _BRACKET_TOPS):
+        if not f(top) > 0.0:
+            break
+    else:
+        return math.nan
+    if not f(_BRACKET_LOW * p_amb) > 0.0:
         # the cylinders draw more than the throttle passes even from a near-empty manifold
         # (a speed far above the engine's range, a displacement the throttle cannot feed)
         return math.nan
-    return brentq(f, 1e-3 * p_amb, top, xtol=1e-10, rtol=1e-14)
+    return brentq(f, _BRACKET_LOW * p_amb, top, xtol=1e-10, rtol=1e-14)
 
 
 def _scan_net_torques(params: EngineParams, inputs: EngineInputs, throttle_deg: float,
@@ -83,8 +91,8 @@ def _scan_net_torques(params: EngineParams, inputs: EngineInputs, throttle_deg: 
     """:func:`_mean_net_torque` at each of ``omegas`` at once, for :func:`steady_state`'s scan
     for the bracket of its root (its signs; the root itself is then found on the scalar
     :func:`_mean_net_torque`, so the equilibrium's numbers do not change).  The manifold
-    balance by bisection, all speeds together, in the scalar bracket (``P_amb`` doubled up
-    to 8 times it; nan where the balance lies beyond it or no near-empty manifold fills),
+    balance by bisection, all speeds together, in the scalar bracket (:data:`_BRACKET_TOPS`;
+    nan where the balance lies beyond it or no near-empty manifold fills),
     60 halvings: within 1e-12 of ``P_amb`` of the scalar root.  The scan was 40 of the
     steady state's 48 balances and about 30 ms of a new variant's start."""
     p_amb = params.intake.ambient_pressure
@@ -92,9 +100,9 @@ def _scan_net_torques(params: EngineParams, inputs: EngineInputs, throttle_deg: 
     plate = airpath.plate_angle(throttle_deg, omegas, params.intake)
     f = lambda p, w=omegas, a=plate: airpath.throttle_mass_flow(a, p, params.intake) \
         - airpath.port_mass_flow(p, w, params.intake, params.displacement)
-    tops = p_amb * np.array([1.0, 2.0, 4.0, 8.0])
-    below = np.stack([f(np.full(omegas.shape, top)) <= 0.0 for top in tops])
-    lo = np.full(omegas.shape, 1e-3 * p_amb)
+    tops = p_amb * np.array(_BRACKET_TOPS)
+    below = np.stack([~(f(np.full(omegas.shape, top)) > 0.0) for top in tops])
+    lo = np.full(omegas.shape, _BRACKET_LOW * p_amb)
     ok = below.any(axis=0) & (f(lo) > 0.0)
     hi = np.where(ok, tops[np.argmax(below, axis=0)], np.nan)
     w, a = omegas[ok], np.broadcast_to(plate, omegas.shape)[ok]
