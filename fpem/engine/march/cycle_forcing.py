@@ -230,8 +230,8 @@ class GasForcing:
     def _init_start(self, x0):
         """Latch the cycles whose IVC lies before the start from the steady charge of x0."""
         self.port_mass0 = 0.0           # M at the start node (reference of M)
-        # the speed at the node before the next segment's first (the sweeps' events in a
-        # segment's first step take the quadratic through it); -1: the run's first segment
+        # the speed at the node before the next segment's first (both marches' events in
+        # a segment's first step take the quadratic through it); -1: the run's first segment
         self.w_before = -1.0
         self.latched, self.last_event, self.last_cut = self._steady_start(x0)
 

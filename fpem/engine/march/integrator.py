@@ -428,7 +428,7 @@ def _sweep_segments(run: Run, x0: np.ndarray, seg_n: int, progress: bool,
             prev = prev_prev = None           # a shortened segment: no increments to reuse
         t0, p0, e0, m0, w0 = y_t[-1], y_p[-1], y_e[-1], y_m[-1], w[-1]
         if isinstance(run.forcing, GasForcing):
-            run.forcing.w_before = float(w[n - 1])    # the sweeps' events' node -1
+            run.forcing.w_before = float(w[n - 1])    # the events' node -1 (both marches)
         i0 += n
         if progress and _time.perf_counter() - last_report > 2.0:
             last_report = _time.perf_counter()
@@ -487,8 +487,7 @@ def _step_segment(run: Run, i0: int, n: int, start, hist):
                                                  start, hist, run.step_kinks)
     except ManifoldPressureError as exc:
         raise _cannot_go_on(exc, "", run, start, inertia) from None
-    return n, seg, (y_t, y_p, y_e, w, tau), evals, np.vstack([der[:, n - 4:], tau[None, n - 4:],
-                                                             w[None, n - 4:]])
+    return n, seg, (y_t, y_p, y_e, w, tau), evals, np.vstack([der[:, n - 4:], tau[None, n - 4:]])
 
 
 def _solve_segment(run: Run, i0: int, n: int, start, prev, prev_prev):

@@ -93,10 +93,10 @@ def march(run, data: MeanData, seg: dict, theta, inertia, start, hist, kinks):
     g0 = np.zeros(m) if gravity is None else np.ascontiguousarray(gravity[seg["j"]], float)
     fired = _NO_FIRED if seg["fired"] is None else np.ascontiguousarray(seg["fired"])
     th, ld, sp, ht = sw.throttle, sw.load, sw.spark, sw.heat
-    status, evals = step_kernel.march(
+    status, evals = step_kernel.march(            # (no events: no event speed, -1)
         float(start[0]), float(start[1]), float(start[2]),
         segment_sweep._EMPTY_HIST if hist is None else hist, 0 if hist is None else 5,
-        kinks, y_t, y_p, y_e, np.ascontiguousarray(inertia, float), h, seg["e_min"],
+        -1.0, kinks, y_t, y_p, y_e, np.ascontiguousarray(inertia, float), h, seg["e_min"],
         float(run.t_end), float(run.rtol), int(run.max_sweeps), sw.air, sw.eta_v, sw.fmep,
         th[0], th[1], th[2], th[3], th[4], ld[0], ld[1], ld[2], g0, np.zeros(1), False,
         *_NO_CHARGE, sw.wiebe, np.zeros((6, 1)), np.zeros((1, n), np.int64),

@@ -450,8 +450,8 @@ def march(run, data: SweepData, seg: dict, theta, inertia, start, hist, kinks):
     hist_arr = _EMPTY_HIST if hist is None else hist
     due = step_kernel._due(ev_q, ev_s, ev_b, forcing.varying, wa, wb, wc, wm)
     status, evals = step_kernel.march(
-        float(t0), float(p0), float(e0), hist_arr, 0 if hist is None else 5, kinks, y_t, y_p,
-        y_e,
+        float(t0), float(p0), float(e0), hist_arr, 0 if hist is None else 5,
+        -1.0 if hist is None else float(forcing.w_before), kinks, y_t, y_p, y_e,
         np.ascontiguousarray(inertia, float), h, seg["e_min"], float(run.t_end),
         float(run.rtol), int(run.max_sweeps), data.air, data.eta_v, data.fmep,
         th[0], th[1], th[2], th[3], th[4], ld[0], ld[1], ld[2],
@@ -516,7 +516,7 @@ def finish_march(run, status: int, info, theta, t0: float, y_t, y_p, y_e, w, tau
     return y_t, y_p, y_e, w, tau, int(evals), der
 
 
-_EMPTY_HIST = np.zeros((6, 5))
+_EMPTY_HIST = np.zeros((5, 5))
 
 
 def _mode_args(data: SweepData, n: int) -> tuple:

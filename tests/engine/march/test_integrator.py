@@ -316,7 +316,7 @@ def test_a_coarse_grid_is_as_accurate_with_the_ivc_between_its_nodes(params, thr
 def test_the_sweeps_event_speed_in_a_segments_first_step_uses_the_segment_before(params,
                                                                                 throttles):
     """The sweeps' event in a segment's first step takes the quadratic through the segment
-    before's last but one node, as the step march does (its history): from theta = 48 deg
+    before's last but one node (GasForcing.w_before), as the step march does: from theta = 48 deg
     on 4 deg and segments of 720 deg, every segment's first step holds an IVC (50 deg after
     a multiple of 180).  Against the step march, the event speeds there differ no more than
     at the other events (measured 1.0x, compiled and numpy sweeps); on the straight line
@@ -341,6 +341,24 @@ def test_the_sweeps_event_speed_in_a_segments_first_step_uses_the_segment_before
         assert first.sum() >= 3
         # the two marches' own difference at 4 deg (1.1e-3 rad/s) bounds the first steps'
         assert diff[first].max() <= 1.5 * diff[~first].max(), (diff[first], diff[~first])
+
+
+def test_the_step_march_does_not_depend_on_its_segments_with_events_in_their_first_step(
+        params, throttles):
+    """The step march's event in a segment's first step takes the speed of the segment
+    before's last node but one (``GasForcing.w_before``), so from theta = 48 deg on 4 deg,
+    where every 720 deg segment's first step holds an IVC, four segments give the one
+    segment's run to rounding (measured 2.8e-14 rad/s; 1.2e-3 with the straight line
+    there)."""
+    inputs = EngineInputs(throttle=throttles[75.0])
+    x0 = steady_state(params, inputs).state(math.radians(48.0))
+    whole = simulate_engine(params, inputs, 0.6, x0=x0, step_deg=4.0, march="step")
+    parts = simulate_engine(params, inputs, 0.6, x0=x0, step_deg=4.0, march="step",
+                            segment_deg=720.0)
+    assert whole.info["segments"] == 1 and parts.info["segments"] >= 3
+    np.testing.assert_allclose(parts.speed, whole.speed, rtol=0.0, atol=1e-9)
+    np.testing.assert_allclose(parts.cycles["ivc_speed"], whole.cycles["ivc_speed"],
+                               rtol=0.0, atol=1e-9)
 
 
 def _kernel_failing(monkeypatch, calls: int, value: float):

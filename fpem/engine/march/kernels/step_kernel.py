@@ -290,7 +290,7 @@ def _known(k, start, der, hist, y_t, y_p, y_e, mass, h, c, pred):
 
 
 @_jit_without_refcounts
-def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_end, tol,
+def march(t0, p0, e0, hist, n_hist, w_prev, kinks, y_t, y_p, y_e, inertia, h, e_min, t_end, tol,
           max_iter, air, eta_v, fmep, thr_kind, thr_t, thr_a, pos_s, pos_a, load_kind, load_s,
           load_t, g0, g1, varying, wa, wb, wc, burn, burnt_after, u_cyc, wiebe,
           slot_base, slot_map, ev_q, ev_s, ev_b, due, port_mass0, last_m,
@@ -301,10 +301,13 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
           base, xb_soc, work, w_out, tau, f, mass, xn, yn, x_b, zf, ev_out, der, info):
     """March one segment node by node from ``(t0, P_man0, E0)`` at node 0.
 
-    ``hist`` (6, 5): the derivatives (rows dt/dtheta, dP_man/dtheta, dE/dtheta, port mass
-    per angle), the crank-side torque and the speed at the four nodes before node 0 and at
-    node 0 (the last of the segment before), when ``n_hist`` is 5; otherwise the first
-    three nodes are solved together (the run's start).  ``kinks`` (4, K): the throttle breakpoints still
+    ``hist`` (5, 5): the derivatives (rows dt/dtheta, dP_man/dtheta, dE/dtheta, port mass
+    per angle) and the crank-side torque at the four nodes before node 0 and at node 0 (the
+    last of the segment before), when ``n_hist`` is 5; otherwise the first three nodes are
+    solved together (the run's start).  ``w_prev``: the speed at the node before node 0
+    (the segment before's, ``GasForcing.w_before``; -1 at the run's start), for an event in
+    the first step (:func:`fpem.engine.march.kernels.sweep_kernel._event_speed`).
+    ``kinks`` (4, K): the throttle breakpoints still
     inside the rule's stencil (rows: position in node units, jump, kink, used; K >= 3), in
     and out (out: relative to the segment's last node).  ``due``: each event's node
     (:func:`_due`).  ``mode``: 0 realization b with the conserved charge; 1 realizations a
@@ -436,10 +439,7 @@ def march(t0, p0, e0, hist, n_hist, kinks, y_t, y_p, y_e, inertia, h, e_min, t_e
                     t_q, p_q, w_q, m_q, f_q = t, p, w, m_k, fk
                 else:
                     t_q, p_q, w_q, m_q, f_q = y_t[q], y_p[q], w_out[q], mass[q], f[q]
-                    if q >= 1:
-                        w_b = w_out[q - 1]
-                    elif n_hist == 5:  # the segment before's last but one node
-                        w_b = hist[5, 3]
+                    w_b = w_out[q - 1] if q >= 1 else w_prev
                 prev_k, cut_k = _event(q, ev_s[e_i], ev_b[e_i], h, t_q, p_q, w_q, m_q, f_q,
                                        t, p, w, m_k, fk, prev_k, cut_k, spark_kind,
                                        spark_const, spark_s, spark_l, spark_a, heat_on, axes,
