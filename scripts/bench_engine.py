@@ -76,7 +76,7 @@ import numpy as np  # noqa: E402
 
 import fpem  # noqa: E402
 from fpem.engine.commands.inputs import EngineInputs  # noqa: E402
-from fpem.engine.march import segment_sweep  # noqa: E402
+from fpem.engine.march import grid_error, segment_sweep  # noqa: E402
 from fpem.engine.march.integrator import simulate_engine  # noqa: E402
 from fpem.engine.params import EngineParams  # noqa: E402
 from fpem.engine.march.pressure_law import PressureForceLaw, simulate_law  # noqa: E402
@@ -338,15 +338,11 @@ def _u1_coarse(engine, square, t_end: float, repeat: int, k: int, timed, line) -
             variant = engine.with_changes(crankshaft={"inertia": 0.11 + 1e-6 * k})
             best.append(timed(lambda: simulate_engine(variant, square, t_end,
                                                       step_deg=step))[:2])
-        r = simulate_engine(base, square, t_end, step_deg=step)
-        keep = r.time <= ref.time[-1]
-        err_w = float(np.max(np.abs(r.speed[keep] - np.interp(r.time[keep], ref.time,
-                                                               ref.speed))))
-        err_p = float(np.max(np.abs(r.manifold_pressure[keep] - np.interp(
-            r.time[keep], ref.time, ref.manifold_pressure))))
+        # the differences at the coarse run's node times, as simulate_engine's grid_error
+        diff = grid_error.compare(simulate_engine(base, square, t_end, step_deg=step), ref)
         line(f"U1 on step_deg={step:g} (best of {repeat})", *min(best), t_end,
-             f"; against the 0.5 deg run: speed {err_w:.2g} rad/s, manifold pressure "
-             f"{err_p:.2g} Pa")
+             f"; against the 0.5 deg run: speed {diff['speed_difference']:.2g} rad/s, "
+             f"manifold pressure {diff['manifold_pressure_difference']:.2g} Pa")
     return k
 
 
