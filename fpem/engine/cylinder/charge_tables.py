@@ -58,6 +58,8 @@ def frozen(value):
     if isinstance(value, (int, np.integer, bool, np.bool_)):
         return int(value)
     if isinstance(value, (tuple, list)):
+        if all(type(v) is float for v in value):
+            return tuple(value)              # (the same key, without a call a number)
         return tuple(frozen(v) for v in value)
     if value is None or isinstance(value, str):
         return value

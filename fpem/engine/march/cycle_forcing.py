@@ -32,6 +32,7 @@ from fpem.engine.air import airpath
 from fpem.engine.march.crank_grid import CrankGrid, cumint
 from fpem.engine.air.fuel_cutoff import decide
 from fpem.engine.cylinder import wall_loss
+from fpem.engine.cylinder.charge_tables import frozen
 from fpem.engine.commands.inputs import EngineInputs, cycle_coordinate, cycle_index
 from fpem.engine.params import EngineParams
 from fpem.mechanism import tables
@@ -49,6 +50,8 @@ _SHARED_TABLES = 8
 #: with the rows and events kept in them, about 1 MB each at the 2 deg grid)
 _PROCESS_TABLES = 8
 _PROCESS_STORE: "OrderedDict[tuple, dict]" = OrderedDict()
+#: starts kept in a run's shared tables (:meth:`GasForcing._steady_start`)
+_KEPT_STARTS = 16
 
 #: the columns of a latched cycle that its cycle table gives (X, Y, soc, air, theta, t,
 #: eta, cut, Y_gas, Z, omega); a latched cycle is ``(X, Y, soc, air, theta, t, x_r, eta, cut, Y_gas, Z,
@@ -145,6 +148,7 @@ class GasForcing:
             # the rows of healthy segments and the event structures, per (first row, rows)
             out["_rows_cache"], out["_events_cache"] = {}, {}
             if shared is not None:
+                out["_start_cache"] = {}           # _steady_start's, when shared by value
                 if len(_PROCESS_STORE) >= _PROCESS_TABLES:
                     _PROCESS_STORE.popitem(last=False)     # the least recently used
                 _PROCESS_STORE[shared] = out
@@ -167,7 +171,6 @@ class GasForcing:
         schedule by value, ``lambda``, the charge mode, the fuel cut-off's presence and the
         compiled switch."""
         from fpem.engine.commands.spark import SparkMap, SparkProfile
-        from fpem.engine.cylinder.charge_tables import frozen
         sched = self.sched
         if sched.is_constant:
             spark = frozen(np.asarray(sched.constant, float))
@@ -234,13 +237,20 @@ class GasForcing:
         # a segment's first step take the quadratic through it); -1: the run's first segment
         self.w_before = -1.0
         self.latched, self.last_event, self.last_cut = self._steady_start(x0)
+        # the cycles latched at the start, and each commit's as columns of the cycle table
+        # (cylinder and cycle, the columns of _TABLE_COLUMNS): cycle_table stacks them
+        # instead of converting the latched tuples back (0.2 ms of a 6 s run)
+        self._start_keys = list(self.latched)
+        self._committed = []
 
     def _steady_start(self, x0):
         """:meth:`_init_start`'s latched cycles, last event ``(theta, M)`` and cut-off
-        state."""
+        state.  Kept in the run tables (when they are shared by value,
+        :meth:`_shared_key`) for each start and the throttle and cut-off settings at the
+        start's events: what else it reads is in the tables' key, so a crank-inertia
+        variant's default start latches the same cycles (0.3-0.4 ms of a fresh variant's
+        6 s run); the kept cycles are copied, later segments latch into the copy."""
         p0, th0, w0 = float(x0[0]), float(x0[1]), float(x0[2])
-        par = self.params
-        m_ao = float(airpath.port_mass_flow(p0, w0, par.intake, par.displacement))
         # the last IVC event of each cylinder at or before the start (one cycle back too)
         events = []
         for b, phi in enumerate(self.phi_list):
@@ -248,6 +258,27 @@ class GasForcing:
             for kk in (k - 1, k):
                 events.append((phi + FOUR_PI * kk + self.ivc, b, kk))
         events.sort()
+        t_e = (np.array([e[0] for e in events]) - th0) / w0
+        throttle = np.broadcast_to(np.asarray(self.inputs.throttle_deg(t_e), dtype=float),
+                                   t_e.shape)
+        kept = getattr(self, "_start_cache", None)
+        if kept is None:
+            return self._latched_start(events, t_e, throttle, p0, th0, w0)
+        key = (p0, th0, w0, throttle.tobytes(), float(self.params.displacement),
+               frozen(self.cutoff) if self.dfco else None)
+        hit = kept.get(key)
+        if hit is None:
+            if len(kept) >= _KEPT_STARTS:
+                del kept[next(iter(kept))]            # the oldest
+            hit = kept[key] = self._latched_start(events, t_e, throttle, p0, th0, w0)
+        latched, last_event, last_cut = hit
+        return dict(latched), last_event, last_cut
+
+    def _latched_start(self, events, t_e, throttle, p0, th0, w0):
+        """:meth:`_steady_start` computed: the start's ``events`` (angle, cylinder, cycle)
+        at times ``t_e`` with the throttle angles ``throttle`` there."""
+        par = self.params
+        m_ao = float(airpath.port_mass_flow(p0, w0, par.intake, par.displacement))
         prev = None
         airs = []
         for theta_e, b, k in events:
@@ -260,16 +291,15 @@ class GasForcing:
             prev = theta_e
             airs.append(air)
         latched = {}
-        last_cut = self._latch_start(latched, events, airs, th0, p0, w0)
+        last_cut = self._latch_start(latched, events, airs, t_e, throttle, p0, w0)
         return latched, (prev, m_ao * (prev - th0) / w0), last_cut   # (theta, M) of the last
 
-    def _latch_start(self, latched, events, airs, th0, p0, w0):
-        """Latch the start's events (all at the state of x0) into ``latched``, vectorized
-        over the events; the cut-off state after the last."""
+    def _latch_start(self, latched, events, airs, t_e, throttle, p0, w0):
+        """Latch the start's events (all at the state of x0; times ``t_e``, throttle angles
+        ``throttle``) into ``latched``, vectorized over the events; the cut-off state after
+        the last."""
         ch = self.charge_model
-        theta_e = np.array([e[0] for e in events])
         cyl = np.array([e[1] for e in events])
-        t_e = (theta_e - th0) / w0
         ones = np.ones(len(events))
         adv = self.sched.events(t_e, w0 * ones, p0 * ones, cyl)
         soc = -np.radians(adv)
@@ -278,7 +308,7 @@ class GasForcing:
         air = np.array(airs)
         y0 = np.asarray(ch.pressure_rise(air[:, None], self.lam, 1.0))[rows, cyl]
         y = y0 * eta
-        cuts = self._decide(self.inputs.throttle_deg(t_e), w0 * ones, False)
+        cuts = self._decide(throttle, w0 * ones, False)
         y, y0 = np.where(cuts, 0.0, y), np.where(cuts, 0.0, y0)
         if self.loss_on:
             z = np.asarray(ch.loss_ratio(p0, w0, soc[:, None]))[rows, cyl] * y0
@@ -653,12 +683,18 @@ class GasForcing:
         evs = seg.get("last")
         seg["inject"] = None
         if evs is not None:
-            x, y, soc, air, t, eta, y_gas, z, w = (evs[k].tolist() for k in (
-                "x", "y", "soc", "air", "t", "eta", "y_gas", "z", "w"))
+            events = seg["events"]
+            n_ev = len(events)
+            cols = [evs[k][:n_ev] for k in ("x", "y", "soc", "air", "t", "eta", "y_gas", "z",
+                                             "w")]
+            x, y, soc, air, t, eta, y_gas, z, w = (c.tolist() for c in cols)
             cut = np.asarray(evs["cut"], bool)
-            for i, (th_e, b, k) in enumerate(seg["events"]):
+            for i, (th_e, b, k) in enumerate(events):
                 self.latched[(b, k)] = (x[i], y[i], soc[i], air[i], th_e, t[i], None, eta[i],
                                         bool(cut[i]), y_gas[i], z[i], w[i])
+            ev = np.array(events, dtype=float).reshape(-1, 3)
+            self._committed.append((ev[:, 1:].astype(np.int64), np.stack(
+                cols[:4] + [ev[:, 0], cols[4], cols[5], cut[:n_ev].astype(float)] + cols[6:])))
             self.last_event = (seg["events"][-1][0], float(evs["m"][-1]))
             if self.last_cut or cut.any():
                 # the injector follows the controller's state: from each event to the next
@@ -679,11 +715,8 @@ class GasForcing:
         cycle without fuel), ``ivc_speed`` (rad/s), ``gas_rise`` (Pa: the ``Y`` the pressure
         takes, loss-free with the first-law wall loss) and ``wall_loss_amplitude`` (its ``Z``,
         :mod:`fpem.engine.cylinder.wall_loss`; 0 without)."""
-        bk = np.array(list(self.latched), dtype=int).reshape(-1, 2)
+        bk, raw = self._table_columns()
         cyl, cycle = bk[:, 0], bk[:, 1]
-        # columns X, Y, soc, air, theta, t, eta, cut of the latched values
-        raw = np.array(list(map(_TABLE_COLUMNS, self.latched.values())),
-                       dtype=float).reshape(-1, 11).T
         order = np.lexsort((cycle, cyl, raw[4]))       # by angle, then cylinder and cycle
         col = raw[:, order]
         return dict(cylinder=cyl[order] + 1, cycle=cycle[order], ivc_angle=col[4],
@@ -691,3 +724,23 @@ class GasForcing:
                     pressure_rise=col[1], spark_advance_deg=-np.degrees(col[2]),
                     heat_release_efficiency=col[6], fuel_cut=col[7] != 0.0,
                     ivc_speed=col[10], gas_rise=col[8], wall_loss_amplitude=col[9])
+
+    def _table_columns(self):
+        """The latched cycles' ``(cylinder, cycle)`` (M, 2) and the columns of
+        :data:`_TABLE_COLUMNS` (11, M), in the order they were latched: the start's from
+        the latched tuples (a settled start rewrites them, :meth:`restart`), each commit's
+        as it kept them; from the tuples alone if the two do not add up to them (a cycle
+        latched twice)."""
+        start = [self.latched[bk] for bk in self._start_keys if bk in self.latched]
+        blocks = self._committed
+        if len(start) + sum(k.shape[0] for k, _ in blocks) != len(self.latched) \
+                or len(start) != len(self._start_keys):
+            keys, start, blocks = list(self.latched), list(self.latched.values()), []
+        else:
+            keys = self._start_keys
+        bk = np.array(keys, dtype=np.int64).reshape(-1, 2)
+        raw = np.array(list(map(_TABLE_COLUMNS, start)), dtype=float).reshape(-1, 11).T
+        if blocks:
+            bk = np.concatenate([bk] + [k for k, _ in blocks])
+            raw = np.concatenate([raw] + [c for _, c in blocks], axis=1)
+        return bk, raw
