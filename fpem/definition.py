@@ -18,7 +18,8 @@ from dataclasses import dataclass, field, fields
 from functools import cached_property
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 
@@ -418,7 +419,15 @@ def _shared(tables: list[dict], explicit: bool) -> tuple[dict, list[dict]]:
                     for t in tables]
 
 
+#: the leaves of an engine's sections, returned as they are by :func:`_thaw` and
+#: :func:`_freeze` before the (slower) Mapping check: ``with_changes`` thaws and freezes
+#: every value of the engine (0.85 -> 0.6 ms a variant of thesis_i4)
+_LEAVES = (float, int, str, bool)
+
+
 def _thaw(value):
+    if type(value) in _LEAVES:
+        return value
     if isinstance(value, Mapping):
         return {k: _thaw(v) for k, v in value.items()}
     if isinstance(value, tuple):
@@ -434,6 +443,8 @@ def _unpickle_engine(state: dict) -> "Engine":
 
 
 def _freeze(value):
+    if type(value) in _LEAVES:
+        return value
     if isinstance(value, Mapping):
         return MappingProxyType({k: _freeze(v) for k, v in value.items()})
     if isinstance(value, list):

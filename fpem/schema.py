@@ -12,7 +12,8 @@ import difflib
 import math
 import re
 from dataclasses import dataclass
-from typing import Any, Callable, Mapping
+from collections.abc import Mapping
+from typing import Any, Callable
 
 __all__ = ["SCHEMA_VERSION", "SCHEMA", "EngineDefinitionError", "Key", "float_key",
            "MAGNITUDE_LIMIT", "register_section", "register_engine_check", "key_unit"]
@@ -164,10 +165,13 @@ def register_section(name: str, keys: Mapping[str, Key],
 
 
 
+_INDEXED_PART = re.compile(r"([A-Za-z_0-9]+)\[(\d+)\]")
+
+
 def _key_exists(mapping: Mapping[str, Any], dotted: str) -> bool:
     node: Any = mapping
-    for part in re.split(r"\.", dotted):
-        m = re.fullmatch(r"([A-Za-z_0-9]+)\[(\d+)\]", part)
+    for part in dotted.split("."):
+        m = _INDEXED_PART.fullmatch(part) if "[" in part else None
         if m:
             name, idx = m.group(1), int(m.group(2))
             if not isinstance(node, Mapping) or not isinstance(node.get(name), list):

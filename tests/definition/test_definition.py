@@ -290,6 +290,11 @@ def test_assumption_must_name_an_existing_value():
     ok = fpem.engine_from_dict(variant(assumptions={"rod.mass": "typical",
                                                     "cylinder[1].throw_deg": "reference"}))
     assert ok.assumptions["rod.mass"] == "typical"
+    # an indexed part names a cylinder of the file (it has one), or fails
+    for key in ("cylinder[5].throw_deg", "cylinder[0].throw_deg", "cylinder[1].bogus",
+                "rod[1].mass"):
+        err = error_of(variant(assumptions={key: "reference"}))
+        assert err.key == f"assumptions.{key}", key
 
 
 # ------------------------------------------------------------------ files and the CLI
