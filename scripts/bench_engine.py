@@ -379,10 +379,12 @@ def users_figures(engine, args) -> float:
     print(f"users' workload (thesis_i4, square wave {idle:.2f} <-> {high:.2f} deg, period "
           f"{period:g} s, {t_end:g} s, defaults, timed from the call to the result):")
     inertia = engine.crankshaft.inertia
-    rtf, k = [], 0
+    rtf, made, k = [], [], 0
     for rep in range(max(3, args.repeat)):
         k += 1
-        variant = engine.with_changes(crankshaft={"inertia": 0.11 + 1e-6 * k})
+        w_made, _, variant = timed(lambda: engine.with_changes(
+            crankshaft={"inertia": 0.11 + 1e-6 * k}))
+        made.append(w_made)
         wall, cpu, r = timed(lambda: simulate_engine(variant, square, t_end))
         rtf.append((wall, cpu))
     wall, cpu = min(rtf)
@@ -391,6 +393,8 @@ def users_figures(engine, args) -> float:
     out = line(f"U1 a fresh variant (crank inertia 0.11), {kept} (best of {len(rtf)})",
                wall, cpu, t_end,
                f", mean speed {r.mean_speed(0.0):.2f} rad/s")
+    print(f"  U1's variant made by Engine.with_changes (before the call, not in U1's time; "
+          f"best of {len(made)}): {min(made) * 1e3:.2f} ms, {min(made) / wall:.0%} of the run")
     if "march" in simulate_engine.__code__.co_varnames:     # (before: the sweeps alone)
         print(f"  U1's march: {r.info['march']}, {r.info['evaluations_per_node']:.2f} "
               "evaluations a node")
