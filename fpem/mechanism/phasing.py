@@ -37,8 +37,19 @@ def firing_angles(engine: Engine) -> np.ndarray:
 
     The first cylinder of the firing order fires at its TDC in [0, 2 pi) (cylinder 1 at
     theta = 0); each next one at its first TDC after the previous firing.  Without a
-    firing order, cylinders fire in index order.
+    firing order, cylinders fire in index order.  Computed once per engine and kept on it
+    (a run of the whole engine reads it some ten times, 10-40 us each); each call returns
+    its own copy.
     """
+    store = engine.__dict__
+    out = store.get("_cache_firing_angles")
+    if out is None:
+        out = store["_cache_firing_angles"] = _firing_angles(engine)
+    return out.copy()
+
+
+def _firing_angles(engine: Engine) -> np.ndarray:
+    """:func:`firing_angles` computed (ValueError when the firings do not fit)."""
     order = engine.firing_order or tuple(range(1, engine.n_cylinders + 1))
     tdc = tdc_angles(engine)
     out = np.empty(engine.n_cylinders)

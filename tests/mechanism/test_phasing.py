@@ -50,3 +50,18 @@ def test_an_offset_pin_moves_tdc():
     a = e.arrays
     want = math.degrees(math.asin(float(a.pin_offset[0]) / float(a.rod_length[0] + a.radius)))
     assert want > 0.1 and row["tdc_deg"][0] == pytest.approx(want, abs=1e-12)
+
+
+def test_firing_angles_are_kept_per_engine_and_each_call_gets_its_own_copy():
+    """The angles are computed once per engine (a variant computes its own: its throws
+    may differ), and writing into one call's array does not reach the next call's."""
+    import numpy as np
+    from fpem.mechanism.phasing import _firing_angles, firing_angles
+    e = _twin(90.0)
+    first = firing_angles(e)
+    np.testing.assert_array_equal(first, _firing_angles(e))
+    first[:] = -1.0
+    np.testing.assert_array_equal(firing_angles(e), _firing_angles(e))
+    other = e.with_changes(cylinder=[{"throw_deg": 0.0}, {"throw_deg": 270.0}])
+    np.testing.assert_array_equal(firing_angles(other), _firing_angles(other))
+    assert not np.array_equal(firing_angles(other), firing_angles(e))

@@ -23,6 +23,9 @@ if TYPE_CHECKING:                  # (annotations only: the integrator builds th
 
 __all__ = ["Run"]
 
+#: segment rows kept on a grid (:meth:`Run.rows`)
+_ROWS_KEPT = 32
+
 
 class Run:
     """One run of the integrator: its settings, forcing, and the nodes recorded so far."""
@@ -58,19 +61,25 @@ class Run:
                           np.asarray(inputs.throttle.angles_deg, float)) \
                 + segment_sweep.positioner_table(params) \
                 + (segment_sweep.air_scalars(params, self.rel_step, self.slope_renewal),)
-        self._rows = {}             # (first grid row, nodes) -> (rows, J, E at min_speed)
         self._all_fired = {}        # nodes -> all-True (nodes, N) pattern
 
     def rows(self, i0: int, nodes: int):
         """Grid rows ``j`` of the nodes ``i0 ..`` of a segment, ``J`` there and the energy
-        at ``min_speed`` (kept per first row and length: segments of whole cycles share
-        them)."""
-        key = (i0 % self.grid.n, nodes)
-        out = self._rows.get(key)
+        at ``min_speed``, read-only: kept on the grid per first row, length, ``min_speed``
+        and ``J`` (the MVEM's is its mean), so segments of whole cycles share them, and so
+        do the runs on the grid (each run built them anew: 50 us a segment)."""
+        store = self.grid.__dict__.setdefault("_rows", {})
+        key = (i0 % self.grid.n, nodes, self.min_speed, self.mvem)
+        out = store.get(key)
         if out is None:
             j = (i0 + np.arange(nodes)) % self.grid.n
             inertia = self.inertia(j)
-            out = self._rows[key] = (j, inertia, 0.5 * inertia * self.min_speed ** 2)
+            out = (j, inertia, 0.5 * inertia * self.min_speed ** 2)
+            for v in out:
+                v.flags.writeable = False
+            if len(store) >= _ROWS_KEPT:
+                del store[next(iter(store))]            # the oldest
+            store[key] = out
         return out
 
     def inertia(self, jj: np.ndarray) -> np.ndarray:
