@@ -421,7 +421,8 @@ def _shared(tables: list[dict], explicit: bool) -> tuple[dict, list[dict]]:
 
 #: the leaves of an engine's sections, returned as they are by :func:`_thaw` and
 #: :func:`_freeze` before the (slower) Mapping check: ``with_changes`` thaws and freezes
-#: every value of the engine (0.85 -> 0.6 ms a variant of thesis_i4)
+#: every value of the engine (0.68-0.74 -> 0.49 ms a variant of thesis_i4, together with
+#: fpem.schema's split of the assumptions' keys)
 _LEAVES = (float, int, str, bool)
 
 
