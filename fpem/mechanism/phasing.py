@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from fpem.definition import Engine, EngineDefinitionError, register_engine_check
+from fpem.mechanism.tables import per_engine
 
 __all__ = ["tdc_angles", "firing_angles", "cycle_angle", "firing_table", "describe_firing",
            "FOUR_PI"]
@@ -41,15 +42,13 @@ def firing_angles(engine: Engine) -> np.ndarray:
     (a run of the whole engine reads it some ten times, 10-40 us each); each call returns
     its own copy.
     """
-    store = engine.__dict__
-    out = store.get("_cache_firing_angles")
-    if out is None:
-        out = store["_cache_firing_angles"] = _firing_angles(engine)
-    return out.copy()
+    return _firing_angles(engine).copy()
 
 
+@per_engine
 def _firing_angles(engine: Engine) -> np.ndarray:
-    """:func:`firing_angles` computed (ValueError when the firings do not fit)."""
+    """:func:`firing_angles` computed, kept on the engine (ValueError when the firings do
+    not fit: nothing is kept then)."""
     order = engine.firing_order or tuple(range(1, engine.n_cylinders + 1))
     tdc = tdc_angles(engine)
     out = np.empty(engine.n_cylinders)

@@ -59,9 +59,10 @@ def test_firing_angles_are_kept_per_engine_and_each_call_gets_its_own_copy():
     from fpem.mechanism.phasing import _firing_angles, firing_angles
     e = _twin(90.0)
     first = firing_angles(e)
+    want = np.array(first)
     np.testing.assert_array_equal(first, _firing_angles(e))
     first[:] = -1.0
-    np.testing.assert_array_equal(firing_angles(e), _firing_angles(e))
+    np.testing.assert_array_equal(firing_angles(e), want)
     other = e.with_changes(cylinder=[{"throw_deg": 0.0}, {"throw_deg": 270.0}])
     np.testing.assert_array_equal(firing_angles(other), _firing_angles(other))
     assert not np.array_equal(firing_angles(other), firing_angles(e))

@@ -18,7 +18,7 @@ with the same :class:`EngineParams` object (members given as the same ``Engine``
 one, built once; and the same start angle, spark schedule, A/F) use the
 same crank-angle grid and gas-forcing tables, built by the first of them and kept on the
 parameters (:func:`fpem.engine.march.integrator._grid`,
-:meth:`fpem.engine.march.cycle_forcing.GasForcing._run_tables`), with the same numbers bit for
+:func:`fpem.engine.march.run_tables.tables_for`), with the same numbers bit for
 bit.  docs/performance.md gives the measured aggregate, where its time goes, and what a
 coarser grid (``step_deg``) gives up in accuracy for speed.
 """

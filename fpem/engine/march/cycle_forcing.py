@@ -23,33 +23,25 @@ steady state (the charge of :func:`fpem.engine.march.equations.rhs`).
 from __future__ import annotations
 
 import math
-from collections import OrderedDict
 from operator import itemgetter
 
 import numpy as np
 
 from fpem.engine.air import airpath
+from fpem.engine.march import run_tables
 from fpem.engine.march.crank_grid import CrankGrid, cumint
+from fpem.engine.march.run_tables import clear_run_tables
 from fpem.engine.air.fuel_cutoff import decide
 from fpem.engine.cylinder import wall_loss
 from fpem.engine.cylinder.charge_tables import frozen
 from fpem.engine.commands.inputs import EngineInputs, cycle_coordinate, cycle_index
 from fpem.engine.params import EngineParams
-from fpem.mechanism import tables
 from fpem.mechanism.phasing import FOUR_PI, firing_angles
 
 __all__ = ["GasForcing", "CHARGE_MODES", "clear_run_tables"]
 
 CHARGE_MODES = ("conserved", "quasi-steady")
 
-#: run tables kept per EngineParams (grids x spark schedules x A/F x charge modes): a few
-#: hundred kB each at the 2 deg grid, so a long identification with a new spark at every
-#: run does not pile them up
-_SHARED_TABLES = 8
-#: run tables kept per process for parameters of equal values (:meth:`GasForcing._run_tables`;
-#: with the rows and events kept in them, about 1 MB each at the 2 deg grid)
-_PROCESS_TABLES = 8
-_PROCESS_STORE: "OrderedDict[tuple, dict]" = OrderedDict()
 #: starts kept in a run's shared tables (:meth:`GasForcing._steady_start`)
 _KEPT_STARTS = 16
 
@@ -58,6 +50,9 @@ _KEPT_STARTS = 16
 #: omega)``: ``Y`` the work-equivalent rise ``Y_0 eta_hr``, ``Y_gas`` the rise the gas term
 #: takes (the loss-free ``Y_0`` with the first-law wall loss ``Z``, else ``Y``)
 _TABLE_COLUMNS = itemgetter(0, 1, 2, 3, 4, 5, 7, 8, 9, 10, 11)
+#: the same columns by the names of a segment's event values (``seg["last"]``; ``theta``
+#: its events' angles)
+_TABLE_KEYS = ("x", "y", "soc", "air", "theta", "t", "eta", "cut", "y_gas", "z", "w")
 
 
 def _slot(lat) -> tuple:
@@ -74,11 +69,6 @@ SLOT_ROWS = 6
 #: the latched values a settled start carries as ratios to the steady start's (X, Y, air,
 #: eta, Y_gas, Z; the first four are what fpem.engine.march.periodic compares)
 _RATIOS = (0, 1, 3, 7, 9, 10)
-
-
-def clear_run_tables() -> None:
-    """Forget the run tables kept per process (tests, and timing a cold build)."""
-    _PROCESS_STORE.clear()
 
 
 class GasForcing:
@@ -114,7 +104,7 @@ class GasForcing:
         # the overrun fuel cut-off (conserved charge only: it is decided at the IVC events)
         self.cutoff = params.fuel.cutoff
         self.dfco = self.cutoff.enabled and charge == "conserved"
-        self.__dict__.update(self._run_tables(params, grid))
+        self.__dict__.update(run_tables.tables_for(self, params, grid))
         self.phi = firing_angles(eng)
         self.phi_list = self.phi.tolist()
         self.ivc = math.radians(pm.parameters.ivc_deg)
@@ -123,110 +113,6 @@ class GasForcing:
         self.latched = {}           # (cylinder, cycle) -> (X, Y, soc, air, theta, t, x_r, eta)
         self.theta_ref = float(grid.theta0)
         self._init_start(x0)
-
-    def _run_tables(self, params, grid) -> dict:
-        """The run's tables on the grid's cycle (shape tables, work ratios, burn window)
-        and the caches of segment rows and event structures: they depend only on the
-        parameters, the grid, the spark schedule, the A/F and the charge mode, so runs
-        that share these (members of a batch with the same parameters and start angle)
-        share them, kept on the parameters.  Parameters of other values whose tables are
-        the same values (:meth:`_shared_key`: a crank-inertia or load variant) find them in
-        a store of the process (the :data:`_PROCESS_TABLES` most recently used).  Nothing
-        writes into them but the rows and events kept for later segments."""
-        store = params.__dict__.setdefault("_cache", {}).setdefault("gas tables", {})
-        key = (id(grid), id(self.sched), self.mode, self.direct, self.lam,
-               tables.compiled_enabled())
-        hit = store.get(key)
-        if hit is not None and hit[0] is grid and hit[1] is self.sched:
-            return hit[2]
-        shared = self._shared_key(grid)
-        out = _PROCESS_STORE.get(shared) if shared is not None else None
-        if out is not None:
-            _PROCESS_STORE.move_to_end(shared)
-        else:
-            out = self._build_run_tables(params, grid)
-            # the rows of healthy segments and the event structures, per (first row, rows)
-            out["_rows_cache"], out["_events_cache"] = {}, {}
-            if shared is not None:
-                out["_start_cache"] = {}           # _steady_start's, when shared by value
-                if len(_PROCESS_STORE) >= _PROCESS_TABLES:
-                    _PROCESS_STORE.popitem(last=False)     # the least recently used
-                _PROCESS_STORE[shared] = out
-        if len(store) >= _SHARED_TABLES:
-            del store[next(iter(store))]              # the oldest
-        store[key] = (grid, self.sched, out)          # the objects whose ids are in the key
-        return out
-
-    def _shared_key(self, grid) -> tuple | None:
-        """The values the run tables are computed from, exactly, so that parameters of other
-        values that share them (a crank-inertia, mass, friction, load, fuel-film or throttle
-        variant) share the tables within the process; None when the spark schedule is a
-        callable (no value to compare).
-
-        What :meth:`_build_run_tables` and the rows and events kept in the tables read: the
-        cylinder-pressure model, the charge settings and the intake's steady charge (the
-        heat table's key, :func:`fpem.engine.cylinder.charge_tables.heat_key`, which holds
-        every attribute of the pressure model: geometry, firing angles, valve events, burn,
-        crankcase pressure), the grid's angles and ``s'`` (from the geometry), the spark
-        schedule by value, ``lambda``, the charge mode, the fuel cut-off's presence and the
-        compiled switch."""
-        from fpem.engine.commands.spark import SparkMap, SparkProfile
-        sched = self.sched
-        if sched.is_constant:
-            spark = frozen(np.asarray(sched.constant, float))
-        elif isinstance(sched.function, (SparkMap, SparkProfile)):
-            spark = frozen(sched.function)          # its fields: every value it reads
-        else:
-            return None
-        return ("run tables", self.charge_model._table_keys[1],
-                frozen(firing_angles(self.params.engine)), frozen(grid.theta_cycle),
-                frozen(grid.ratio), float(grid.h), spark, frozen(np.asarray(self.lam, float)),
-                self.mode, self.direct, self.dfco, tables.compiled_enabled())
-
-    def _build_run_tables(self, params, grid) -> dict:
-        """:meth:`_run_tables` computed (a dict of the attributes)."""
-        ch, pm = self.charge_model, params.pressure_model
-        t = {}
-        t["psi_cycle"] = pm.cycle_angle(grid.theta_cycle)            # (n, N)
-        t["work_ratio"] = -self.area * grid.ratio                    # dE/dtheta per Pa, (n, N)
-        # Y per kg of trapped air at eta_hr = 1, Pa/kg, (N,)
-        t["_rise_per_air"] = np.asarray(ch.pressure_rise(np.ones(self.n), self.lam, 1.0))
-        if not self.varying:
-            soc = -np.radians(self.sched.constant)
-            t["tables"] = {f: ch.shape(t["psi_cycle"], soc, f) for f in (True, False)}
-        else:
-            # the spark enters only through the burnt fraction x_b: C = C_c + x_b (C_e - C_c),
-            # D = x_b D_e on the grid's nodes (fired cycles); A and B do not depend on it
-            a_f, b_f, c_unburnt, _ = ch.shape(t["psi_cycle"], 10.0, True)   # x_b = 0
-            _, _, c_burnt, d_burnt = ch.shape(t["psi_cycle"], -10.0, True)  # x_b = 1
-            t["tables"] = {True: (a_f, b_f, None, None),
-                           False: ch.shape(t["psi_cycle"], 0.0, False)}
-            t["c_unburnt"], t["c_gain"], t["d_burnt"] = c_unburnt, c_burnt - c_unburnt, d_burnt
-            t["u_cycle"] = pm._ivc + np.mod(t["psi_cycle"] - pm._ivc, 4.0 * math.pi)
-            # the burn window: nodes where 0 < x_b < 1 in double precision for any spark the
-            # schedule can give; before it x_b = 0, after it x_b = 1 (a x^(m+1) > 40)
-            rng = self.sched.range_deg
-            lo, hi = (-90.0, 90.0) if rng is None else rng
-            soc_lo, soc_hi = -math.radians(hi), -math.radians(lo)
-            full = pm._wiebe_total * (40.0 / pm._wiebe_a) ** (1.0 / (pm._wiebe_m + 1.0))
-            closed = (t["c_gain"] != 0.0) | (t["d_burnt"] != 0.0)
-            t["burn_window"] = closed & (t["u_cycle"] > soc_lo) & (t["u_cycle"] < soc_hi + full)
-            t["burnt_after"] = closed & (t["u_cycle"] >= soc_hi + full)
-            # dE/dtheta per Pa of X and Y on the grid's nodes (healthy cycles)
-            t["wr_parts"] = (t["work_ratio"] * t["c_unburnt"], t["work_ratio"] * t["c_gain"],
-                             t["work_ratio"] * t["d_burnt"])
-        # the first-law wall loss (fpem.engine.cylinder.wall_loss): E = w_bd (k - 1) V^-k F
-        # (the conserved charge's cycles: the quasi-steady charge takes the work-equivalent
-        # eta_hr, fpem.engine.params.EngineParams.piston_forces)
-        t["loss_on"] = ch.settings.heat_transfer != "none" and self.mode == "conserved"
-        if t["loss_on"]:
-            t["u_cycle"] = pm._ivc + np.mod(t["psi_cycle"] - pm._ivc, 4.0 * math.pi)
-            t["loss_weight"] = wall_loss.loss_weight(ch, t["psi_cycle"])
-            t["wr_loss"] = t["work_ratio"] * t["loss_weight"]
-        wr_all = t["work_ratio"]
-        t["g0_cycle"] = (wr_all * (t["tables"][True][0] - self.p_ck)).sum(1)
-        t["g1_cycle"] = (wr_all * t["tables"][True][1]).sum(1)
-        return t
 
     # ----------------------------------------------------------------- start
 
@@ -246,7 +132,7 @@ class GasForcing:
     def _steady_start(self, x0):
         """:meth:`_init_start`'s latched cycles, last event ``(theta, M)`` and cut-off
         state.  Kept in the run tables (when they are shared by value,
-        :meth:`_shared_key`) for each start and the throttle and cut-off settings at the
+        :func:`fpem.engine.march.run_tables.shared_key`) for each start and the throttle and cut-off settings at the
         start's events: what else it reads is in the tables' key, so a crank-inertia
         variant's default start latches the same cycles (0.3-0.4 ms of a fresh variant's
         6 s run); the kept cycles are copied, later segments latch into the copy."""
@@ -685,17 +571,18 @@ class GasForcing:
         if evs is not None:
             events = seg["events"]
             n_ev = len(events)
-            cols = [evs[k][:n_ev] for k in ("x", "y", "soc", "air", "t", "eta", "y_gas", "z",
-                                             "w")]
-            x, y, soc, air, t, eta, y_gas, z, w = (c.tolist() for c in cols)
+            x, y, soc, air, t, eta, y_gas, z, w = (evs[k][:n_ev].tolist() for k in (
+                "x", "y", "soc", "air", "t", "eta", "y_gas", "z", "w"))
             cut = np.asarray(evs["cut"], bool)
             for i, (th_e, b, k) in enumerate(events):
                 self.latched[(b, k)] = (x[i], y[i], soc[i], air[i], th_e, t[i], None, eta[i],
                                         bool(cut[i]), y_gas[i], z[i], w[i])
+            # the cycle table's columns of these events (_TABLE_COLUMNS' order)
             ev = np.array(events, dtype=float).reshape(-1, 3)
+            columns = dict(evs, theta=ev[:, 0], cut=cut.astype(float))
             self._committed.append((ev[:, 1:].astype(np.int64), np.stack(
-                cols[:4] + [ev[:, 0], cols[4], cols[5], cut[:n_ev].astype(float)] + cols[6:])))
-            self.last_event = (seg["events"][-1][0], float(evs["m"][-1]))
+                [columns[k][:n_ev] for k in _TABLE_KEYS])))
+            self.last_event = (events[-1][0], float(evs["m"][-1]))
             if self.last_cut or cut.any():
                 # the injector follows the controller's state: from each event to the next
                 state = np.concatenate([[self.last_cut], cut])

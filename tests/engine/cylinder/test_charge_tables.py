@@ -16,6 +16,7 @@ from fpem.engine.march import cycle_forcing
 from fpem.engine.march.crank_grid import CrankGrid
 from fpem.engine.march.cycle_forcing import GasForcing
 from fpem.engine.march.integrator import simulate_engine
+from fpem.engine.march.run_tables import _PROCESS_STORE, build_run_tables, shared_key
 from fpem.engine.operating import steady
 from fpem.engine.params import EngineParams
 from shipped_paths import ENGINES_DIR
@@ -118,18 +119,18 @@ def test_a_fresh_variant_runs_as_on_tables_built_afresh(base):
     simulate_engine(base, inputs, 0.05)                  # the base fills the stores
     variant = base.with_changes(crankshaft={"inertia": 0.11})
     builds = charge_tables.stats()["builds"]
-    run_tables = list(cycle_forcing._PROCESS_STORE.values())
+    run_tables = list(_PROCESS_STORE.values())
     shared = simulate_engine(variant, inputs, 0.6)
     assert charge_tables.stats()["builds"] == builds     # nothing was built for it
     # nor run tables: the variant ran on the very objects the base left in the store
-    assert all(a is b for a, b in zip(cycle_forcing._PROCESS_STORE.values(), run_tables))
-    assert len(cycle_forcing._PROCESS_STORE) == len(run_tables) > 0
+    assert all(a is b for a, b in zip(_PROCESS_STORE.values(), run_tables))
+    assert len(_PROCESS_STORE) == len(run_tables) > 0
     charge_tables.clear()
     steady._STARTS.clear()
     cycle_forcing.clear_run_tables()
     fresh = simulate_engine(variant, inputs, 0.6)
     assert charge_tables.stats()["builds"] > builds
-    assert len(cycle_forcing._PROCESS_STORE) == 1        # built afresh
+    assert len(_PROCESS_STORE) == 1        # built afresh
     for name in ("time", "speed", "manifold_pressure", "cylinder_pressure", "cycle_imep"):
         np.testing.assert_array_equal(getattr(shared, name), getattr(fresh, name), name)
 
@@ -139,7 +140,7 @@ def test_every_number_of_the_file_that_changes_a_table_changes_its_key(base):
     """Each number of thesis_i4's file in turn, scaled by 1.01: where the tables built
     afresh for the variant differ from the base's, the key differs (the key is complete);
     likewise for the mean-value steady state and its key (fpem.engine.operating.steady) and
-    for the march's run tables and their key (fpem.engine.march.cycle_forcing: shape tables,
+    for the march's run tables and their key (fpem.engine.march.run_tables: shape tables,
     work ratios, burn window of the engine file's spark map on the 2 deg grid)."""
     p0 = EngineParams.from_engine(base)
     work0, heat0 = p0.charge._build_work_grid()[1], p0.charge._build_heat_table()[1]
@@ -179,7 +180,7 @@ def _run_tables(params):
     grid = CrankGrid(params.engine, 0.0, 2.0)
     forcing = GasForcing(params, EngineInputs(throttle=15.0), grid, "conserved",
                          np.array([5.0e4, 0.0, 150.0, 0.0]))
-    return forcing._shared_key(grid), forcing._build_run_tables(params, grid)
+    return shared_key(forcing, grid), build_run_tables(forcing, params, grid)
 
 
 def _same(a, b) -> bool:
@@ -216,5 +217,5 @@ def test_run_tables_key_tells_variants_apart(base):
     for inputs in (EngineInputs(throttle=15.0, spark_advance_deg=20.0),
                    EngineInputs(throttle=15.0, air_fuel_ratio=13.0)):
         f = GasForcing(p0, inputs, grid, "conserved", x0)
-        assert f._shared_key(grid) != key0
-        assert not _same(f._build_run_tables(p0, grid), tab0)
+        assert shared_key(f, grid) != key0
+        assert not _same(build_run_tables(f, p0, grid), tab0)
